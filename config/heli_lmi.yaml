@@ -1,0 +1,33 @@
+# Parameters of every heli_lmi_ros node and of `heli-lmi --config`, in the ros__parameters format.
+# Each node declares only the parameters it uses; ranges and meanings: README "Parameters".
+/**:
+  ros__parameters:
+    # model and synthesis (synthesis_node; model_file also controller_node and plant_sim_node)
+    model_file: ""                 # empty: the packaged Raptor 90 SE-class model (config/raptor90se_hover.yaml)
+    mode: certified                # certified | paper
+    tau1: 0.0                      # 1/s; 0 = search in [tau1_min, tau1_max] (certified); paper mode needs > 0 (paper: 14)
+    tau1_min: 0.05
+    tau1_max: 10.0
+    invariant_scale: 0.05          # certified: arbitrary references proven saturation-free inside this fraction of E(R)
+    lambda_split: 0.5
+    reference_bounds: [10.0, 4.0, 4.0, 0.7853981633974483]   # eq. 25: |u|<=10, |v|<=4, |w|<=4 m/s, |psi|<=pi/4 rad
+    tracked_states: [u, v, w, psi]
+    error_weight: [1.0]
+    integral_weight: [1.0]
+    control_weight: [0.0]
+    solver: CLARABEL
+    reference_omega: [2.0]         # rad/s (reference_node; certificates)
+    # loop
+    control_rate: 100.0            # Hz (controller_node, reference_node)
+    sim_rate: 500.0                # Hz (plant_sim_node)
+    state_timeout: 0.1             # s
+    flapping_timeout: 0.1          # s
+    failsafe_command: [0.0, 0.0, 0.0, 0.0]
+    disturbance_std: 0.0
+    seed: 0
+    duration: 20.0                 # s (embedded run, reference_node scenario)
+    scenario: paper                # paper | path to a scenario YAML (config/scenario_*.yaml) | "" (setpoints only)
+    # ROS only
+    publish_clock: false           # plant_sim_node publishes /clock (launch argument use_sim_time)
+    bag_path: ""                   # recorder_node; empty: heli_lmi_bag_<UTC time>
+    flush_period: 1.0              # s, recorder_node chunk flush + fsync

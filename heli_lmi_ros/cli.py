@@ -1,0 +1,275 @@
+"""The ``heli-lmi`` command: synth, simulate, replay, recover.
+
+Exit status: 0 success; 1 synthesis gave no gains, a certificate or the replay check failed;
+2 bad input (the one-line reason names the field or file).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from heli_lmi_ros.errors import ConfigError, SynthesisError
+from heli_lmi_ros.recording import BagError
+
+EXIT_FAILED, EXIT_BAD_INPUT = 1, 2
+
+
+def _jsonable(v: Any) -> Any:
+    if isinstance(v, np.ndarray):
+        return _jsonable(v.tolist())
+    if isinstance(v, dict):
+        return {k: _jsonable(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_jsonable(x) for x in v]
+    if isinstance(v, float) and not math.isfinite(v):
+        return None if math.isnan(v) else ("inf" if v > 0 else "-inf")
+    if isinstance(v, (np.floating, np.integer, np.bool_)):
+        return _jsonable(v.item())
+    return v
+
+
+def _params(args: argparse.Namespace) -> dict[str, Any]:
+    from heli_lmi_ros.settings import load_config, validate
+
+    params = load_config(args.config)
+    overrides = {k: getattr(args, k) for k in ("mode", "tau1") if getattr(args, k, None) is not None}
+    return validate({**params, **overrides}, "command line") if overrides else params
+
+
+def synth_report(design: Any, gains: Any, certs: dict[str, Any] | None) -> dict[str, Any]:
+    """The JSON object of ``heli-lmi synth --json`` (field names are the DESIGN.md contract)."""
+    s = design.system
+    return _jsonable(
+        {
+            "status": gains.status,
+            "reason": gains.reason,
+            "mode": gains.mode,
+            "gamma": gains.gamma,
+            "tau1": gains.tau1,
+            "tau2": gains.tau2,
+            "K": gains.K,
+            "L": gains.L,
+            "X": gains.X,
+            "P": gains.P,
+            "A_a": s.A_a,
+            "B1": s.B1,
+            "B2": s.B2,
+            "C": s.C,
+            "D1": s.D1,
+            "D2": s.D2,
+            "R": design.R,
+            "state_names": s.state_names,
+            "input_names": s.input_names,
+            "reference_names": s.tracked,
+            "reference_omega": design.omega,
+            "invariant_scale": gains.extra.get("invariant_scale"),
+            "solver": gains.solver,
+            "solver_status": gains.solver_status,
+            "solve_time_s": gains.solve_time_s,
+            "solves": gains.solves,
+            "tau1_search": gains.extra.get("tau1_search"),
+            "certificates": certs,
+        }
+    )
+
+
+def _print_summary(rep: dict[str, Any]) -> None:
+    print(
+        f"mode {rep['mode']}: {rep['status']}  "
+        f"(solver {rep['solver']}, {rep['solves']} SDP(s), {rep['solve_time_s']:.2f} s)"
+    )
+    if rep["status"] != "optimal":
+        print(f"  reason: {rep['reason']}")
+        return
+    c = rep["certificates"]
+    print(f"  gamma = {rep['gamma']:.6g}   tau1 = {rep['tau1']:.4g}   tau2 = {rep['tau2']:.4g}")
+    print(f"  closed loop Hurwitz: {c['hurwitz']}  (decay rate {c['decay_rate']:.4g} 1/s)")
+    print(
+        f"  ||T_rz||_inf = {c['hinf_norm']:.6g} at {c['hinf_omega']:.4g} rad/s (sweep {c['hinf_sweep']:.6g});"
+        f" gamma is an upper bound: {c['gamma_is_upper_bound']}"
+    )
+    names = rep["input_names"]
+    print(
+        "  worst |u_i| over step targets c^T R c <= 1: "
+        + ", ".join(f"{n} {v:.4f}" for n, v in zip(names, c["step_set_bound"], strict=False))
+    )
+    if "ellipsoid_bound" in c:
+        print(
+            "  eq. 24 ellipsoid bound on |u_i|:           "
+            + ", ".join(f"{n} {v:.4f}" for n, v in zip(names, c["ellipsoid_bound"], strict=False))
+        )
+        print(
+            f"  E(P) invariant for its reference set: {c['ellipsoid_invariant']} "
+            f"(margin {c['ellipsoid_invariance_margin']:.3g})"
+        )
+    ar = c.get("arbitrary_reference")
+    if ar and ar.get("bound"):
+        print(
+            f"  arbitrary r(t) in E(R): |u_i| <= {max(ar['bound']):.4f}; saturation-free for r(t) in "
+            f"{ar['reference_scale']:.4f} x E(R)"
+        )
+
+
+def cmd_synth(args: argparse.Namespace) -> int:
+    from heli_lmi_ros.design import build_design, run_synthesis
+
+    design = build_design(_params(args))
+    gains, certs = run_synthesis(design)
+    rep = synth_report(design, gains, certs)
+    if args.json:
+        print(json.dumps(rep))
+    else:
+        _print_summary(rep)
+    if not gains.ok:
+        print(f"heli-lmi: synthesis failed: {gains.reason}", file=sys.stderr)
+        return EXIT_FAILED
+    return 0
+
+
+def cmd_simulate(args: argparse.Namespace) -> int:
+    from heli_lmi_ros.design import build_design, run_synthesis
+    from heli_lmi_ros.embedded import run_closed_loop
+    from heli_lmi_ros.figures import write_figures
+
+    params = _params(args)
+    out = Path(args.out)
+    bag = out / "run"
+    if bag.exists():
+        raise ConfigError(f"--out {out}: {bag} already exists; choose a new directory")
+    out.mkdir(parents=True, exist_ok=True)
+    design = build_design(params)
+    gains, certs = run_synthesis(design)
+    if not gains.ok:
+        raise SynthesisError(gains.reason, gains)
+    t0 = time.perf_counter()
+    res = run_closed_loop(params, None if args.no_record else bag, design, (gains, certs))
+    wall = time.perf_counter() - t0
+    figures = [] if args.no_figures else write_figures(res, design.system.tracked, design.system.input_names, out)
+    summary = _jsonable(
+        {
+            **res.summary,
+            "mode": gains.mode,
+            "gamma": gains.gamma,
+            "certificates": certs,
+            "loop_wall_time_s": wall,
+            "real_time_factor": res.summary["duration_s"] / wall,
+            "bag": None if args.no_record else str(bag),
+            "figures": [str(p) for p in figures],
+        }
+    )
+    (out / "summary.json").write_text(json.dumps(summary, indent=2))
+    print(
+        f"{gains.mode} gains: gamma = {gains.gamma:.6g}; closed loop {res.summary['duration_s']:.1f} s simulated "
+        f"in {wall:.2f} s ({summary['real_time_factor']:.0f}x real time)"
+    )
+    for name, m in res.summary["tracking"].items():
+        print(
+            f"  {name:4s} overshoot {m['overshoot_pct']:6.3f} %   settling {m['settling_time_s']:6.2f} s   "
+            f"final error {m['final_error']:+.2e}"
+        )
+    for name in design.system.input_names:
+        print(
+            f"  u_{name:4s} peak |u| {res.summary['peak_abs_command'][name]:.4f}   "
+            f"saturated {100 * res.summary['saturated_fraction'][name]:.1f} % of the time"
+        )
+    print(
+        f"  outputs in {out}: "
+        + ", ".join(["run/ (rosbag2 MCAP)"] * (not args.no_record) + [p.name for p in figures] + ["summary.json"])
+    )
+    return 0
+
+
+def cmd_replay(args: argparse.Namespace) -> int:
+    from heli_lmi_ros.model import load_model
+    from heli_lmi_ros.replay import replay
+
+    p = _params(args)
+    rep = replay(
+        args.bag,
+        load_model(p["model_file"] or None),
+        p["control_rate"],
+        p["state_timeout"],
+        p["flapping_timeout"],
+        np.array(p["failsafe_command"]),
+    )
+    print(
+        f"replayed {rep.commands} commands ({rep.skipped} before gains): largest |recorded - recomputed| = "
+        f"{rep.max_abs_diff:.3g} at t = {rep.worst_time_s:.3f} s; dropped inputs: {rep.rejected or 'none'}"
+    )
+    if rep.max_abs_diff > args.tolerance:
+        print(f"heli-lmi: replay differs by {rep.max_abs_diff:.3g} > tolerance {args.tolerance:g}", file=sys.stderr)
+        return EXIT_FAILED
+    return 0
+
+
+def cmd_recover(args: argparse.Namespace) -> int:
+    from heli_lmi_ros.recording import recover
+
+    counts = recover(args.bag, args.out)
+    print(
+        f"recovered {sum(counts.values())} messages into {args.out}: "
+        + ", ".join(f"{t} {n}" for t, n in sorted(counts.items()))
+    )
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="heli-lmi", description="LMI H-infinity tracking control of a small helicopter"
+    )
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    def add_config(p: argparse.ArgumentParser, design: bool = True) -> None:
+        p.add_argument("--config", help="parameters YAML (ros__parameters format); default: packaged defaults")
+        if design:
+            p.add_argument("--mode", choices=("paper", "certified"), help="synthesis mode (default: certified)")
+            p.add_argument("--tau1", type=float, help="fix tau1 (1/s); certified mode searches it otherwise")
+
+    s = sub.add_parser("synth", help="compute K, L and their certificates")
+    add_config(s)
+    s.add_argument("--json", action="store_true", help="print one JSON object")
+    s.set_defaults(func=cmd_synth)
+
+    s = sub.add_parser("simulate", help="embedded closed loop of the paper's scenario, recorded to MCAP")
+    add_config(s)
+    s.add_argument("--out", default="heli_lmi_run", help="output directory (default: heli_lmi_run)")
+    s.add_argument("--no-record", action="store_true", help="do not write the bag")
+    s.add_argument("--no-figures", action="store_true", help="do not write the PNG figures")
+    s.set_defaults(func=cmd_simulate)
+
+    s = sub.add_parser("replay", help="re-run the controller core over a bag and compare commands")
+    add_config(s, design=False)
+    s.add_argument("bag")
+    s.add_argument("--tolerance", type=float, default=1e-6, help="largest allowed difference (default 1e-6)")
+    s.set_defaults(func=cmd_replay)
+
+    s = sub.add_parser("recover", help="rebuild a complete bag from a killed recording")
+    s.add_argument("bag")
+    s.add_argument("out")
+    s.set_defaults(func=cmd_recover)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except (ConfigError, BagError, FileNotFoundError) as exc:
+        print(f"heli-lmi: error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except SynthesisError as exc:
+        print(f"heli-lmi: synthesis failed: {exc}", file=sys.stderr)
+        return EXIT_FAILED
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,219 @@
+"""Controller core: integrator, ``u = K x_a + L r`` (eq. 4), saturation check, staleness, input hygiene.
+
+It never emits a non-finite value: every input is checked before it can reach the state,
+rejected inputs are counted by reason, and a state older than ``state_timeout`` gives the
+documented failsafe command (default zero = hover trim of the linear model).
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from heli_lmi_ros.model import HeliModel
+from heli_lmi_ros.reference import zoh
+
+# Status words of a command, also the diagnostics' vocabulary.
+NO_GAINS = "no_gains"
+NO_STATE = "no_state"
+STALE = "stale_state"
+OK = "ok"
+
+
+@dataclass
+class Command:
+    """One controller output.
+
+    Attributes
+    ----------
+    u : ndarray, shape (m,) or None
+        Command in [-1, 1]; None when nothing may be published (no gains yet).
+    status : str
+        ``ok``, ``stale_state``, ``no_state`` or ``no_gains``.
+    saturated : ndarray of bool, shape (m,)
+        Channels whose unclipped value exceeded +-1.
+    raw : ndarray, shape (m,) or None
+        The unclipped ``K x_a + L r``.
+    flapping_estimated : bool
+        The flapping states came from the model estimate, not from a measurement.
+    """
+
+    u: np.ndarray | None
+    status: str
+    saturated: np.ndarray
+    raw: np.ndarray | None = None
+    flapping_estimated: bool = False
+
+
+@dataclass
+class Counters:
+    """Running counts, reported on /diagnostics."""
+
+    rejected: Counter = field(default_factory=Counter)
+    commands: int = 0
+    saturated_commands: int = 0
+    saturated_per_channel: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=int))
+    failsafe_commands: int = 0
+    peak_abs_raw: np.ndarray = field(default_factory=lambda: np.zeros(0))
+
+
+class FlappingEstimator:
+    """Open-loop estimate of the flapping states (a, b) from the model's flapping rows.
+
+    Driven by the measured remaining states (q, p, ...) and the controller's own commands,
+    discretised exactly (ZOH) at the control step, as DESIGN.md asks for vehicles without a
+    flapping measurement.
+    """
+
+    def __init__(self, model: HeliModel, dt: float) -> None:
+        names = model.state_names
+        self.idx = np.array([names.index("a"), names.index("b")])
+        rest = np.setdiff1d(np.arange(model.A.shape[0]), self.idx)
+        self.rest = rest
+        A_ff = model.A[np.ix_(self.idx, self.idx)]
+        B_ext = np.hstack([model.A[np.ix_(self.idx, rest)], model.B[self.idx]])
+        self.Phi, self.Gamma = zoh(A_ff, B_ext, dt)
+        self.ab = np.zeros(2)
+
+    def reset(self, ab: np.ndarray) -> None:
+        self.ab = np.array(ab, dtype=float)
+
+    def step(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """Advance one control step with x (n,) and the held command u (m,); returns (a, b)."""
+        self.ab = self.Phi @ self.ab + self.Gamma @ np.concatenate([x[self.rest], u])
+        return self.ab
+
+
+class Controller:
+    """Discrete state-feedback + feedforward tracking controller.
+
+    Parameters
+    ----------
+    model : HeliModel
+        For sizes and the flapping estimator.
+    dt : float
+        Control period, s.
+    state_timeout : float
+        A state older than this gives the failsafe command, s.
+    flapping_timeout : float
+        A flapping measurement older than this is replaced by the estimate, s.
+    failsafe : ndarray, shape (m,)
+        Command on stale state, inside [-1, 1].
+    """
+
+    def __init__(
+        self,
+        model: HeliModel,
+        dt: float,
+        state_timeout: float = 0.1,
+        flapping_timeout: float = 0.1,
+        failsafe: np.ndarray | None = None,
+    ) -> None:
+        self.n, self.m = model.A.shape[0], model.B.shape[1]
+        self.dt = dt
+        self.state_timeout = state_timeout
+        self.flapping_timeout = flapping_timeout
+        self.failsafe = np.zeros(self.m) if failsafe is None else np.asarray(failsafe, dtype=float)
+        self.estimator = FlappingEstimator(model, dt)
+        self.state_names = model.state_names
+        self.K: np.ndarray | None = None
+        self.L: np.ndarray | None = None
+        self.C_t: np.ndarray | None = None
+        self.xi = np.zeros(0)
+        self.r = np.zeros(0)
+        self.x: np.ndarray | None = None
+        self.t_state = -np.inf
+        self.t_flap = -np.inf
+        self.u_last = np.zeros(self.m)
+        self.counters = Counters(saturated_per_channel=np.zeros(self.m, dtype=int), peak_abs_raw=np.zeros(self.m))
+
+    @property
+    def has_gains(self) -> bool:
+        return self.K is not None
+
+    def reject(self, reason: str) -> bool:
+        """Count a dropped input; always returns False so callers can ``return self.reject(...)``."""
+        self.counters.rejected[reason] += 1
+        return False
+
+    def set_gains(self, K: np.ndarray, L: np.ndarray, tracked: list[str] | tuple[str, ...]) -> bool:
+        """Install gains K (m, n+p), L (m, p) for the tracked states; resets the integrators."""
+        K, L = np.asarray(K, dtype=float), np.asarray(L, dtype=float)
+        p = len(tracked)
+        if not set(tracked) <= set(self.state_names) or len(set(tracked)) != p:
+            return self.reject("gains_bad_tracked_states")
+        if K.shape != (self.m, self.n + p) or L.shape != (self.m, p):
+            return self.reject("gains_wrong_shape")
+        if not (np.all(np.isfinite(K)) and np.all(np.isfinite(L))):
+            return self.reject("gains_non_finite")
+        C_t = np.zeros((p, self.n))
+        C_t[np.arange(p), [self.state_names.index(t) for t in tracked]] = 1.0
+        if self.C_t is None or self.C_t.shape != C_t.shape or self.r.size != p:
+            self.r = np.zeros(p)
+        self.K, self.L, self.C_t = K, L, C_t
+        self.xi = np.zeros(p)
+        return True
+
+    def update_state(self, x: np.ndarray, t: float) -> bool:
+        """Accept a state (n,) measured at time t (s); its a, b entries are replaced in :meth:`step`."""
+        x = np.asarray(x, dtype=float)
+        if x.shape != (self.n,):
+            return self.reject("state_wrong_size")
+        if not np.all(np.isfinite(x)) or not np.isfinite(t):
+            return self.reject("state_non_finite")
+        if t < self.t_state:
+            return self.reject("state_out_of_order")
+        self.x, self.t_state = x, t
+        return True
+
+    def update_flapping(self, ab: np.ndarray, t: float) -> bool:
+        """Accept a flapping measurement (a, b) in rad at time t."""
+        ab = np.asarray(ab, dtype=float)
+        if ab.shape != (2,):
+            return self.reject("flapping_wrong_size")
+        if not np.all(np.isfinite(ab)) or not np.isfinite(t):
+            return self.reject("flapping_non_finite")
+        if t < self.t_flap:
+            return self.reject("flapping_out_of_order")
+        self.t_flap = t
+        self.estimator.reset(ab)
+        return True
+
+    def update_reference(self, r: np.ndarray) -> bool:
+        """Accept a shaped reference (p,) in the tracked states' units."""
+        r = np.asarray(r, dtype=float)
+        if self.C_t is not None and r.shape != (self.C_t.shape[0],):
+            return self.reject("reference_wrong_size")
+        if r.ndim != 1 or not np.all(np.isfinite(r)):
+            return self.reject("reference_non_finite")
+        self.r = r
+        return True
+
+    def step(self, t: float) -> Command:
+        """Compute the command at time t (s) and advance the integrators by one period."""
+        none = np.zeros(self.m, dtype=bool)
+        if not self.has_gains:
+            return Command(None, NO_GAINS, none)
+        if self.x is None or t - self.t_state > self.state_timeout:
+            self.counters.failsafe_commands += 1
+            self.u_last = self.failsafe.copy()
+            return Command(self.failsafe.copy(), NO_STATE if self.x is None else STALE, none)
+        x = self.x.copy()
+        estimated = t - self.t_flap > self.flapping_timeout
+        x[self.estimator.idx] = self.estimator.ab  # the last measurement, or the running estimate
+        raw = self.K @ np.concatenate([x, self.xi]) + self.L @ self.r  # eq. 4
+        saturated = np.abs(raw) > 1.0
+        u = np.clip(raw, -1.0, 1.0)
+        c = self.counters
+        c.commands += 1
+        c.peak_abs_raw = np.maximum(c.peak_abs_raw, np.abs(raw))
+        if saturated.any():
+            c.saturated_commands += 1
+            c.saturated_per_channel += saturated
+        else:  # conditional integration: no wind-up while a channel is clipped
+            self.xi = self.xi + self.dt * (self.r - self.C_t @ x)  # xi' = r - x_t (eq. 3)
+        self.estimator.step(x, u)
+        self.u_last = u
+        return Command(u, OK, saturated, raw, estimated)

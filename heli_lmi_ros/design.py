@@ -1,0 +1,88 @@
+"""From validated parameters to a certified controller: model, augmentation, SDP, certificates."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from heli_lmi_ros.certify import certify
+from heli_lmi_ros.model import HeliModel, load_model
+from heli_lmi_ros.reference import omega_vector
+from heli_lmi_ros.settings import per_reference, reference_R
+from heli_lmi_ros.synthesis import Gains, SynthesisConfig, synthesize
+from heli_lmi_ros.tracking import TrackingSystem, augment
+
+
+@dataclass(frozen=True)
+class Design:
+    """Everything a synthesis run depends on.
+
+    Attributes
+    ----------
+    model : HeliModel
+    system : TrackingSystem
+    config : SynthesisConfig
+    R : ndarray, shape (p, p)
+        Reference set of eq. 7.
+    omega : ndarray, shape (p,)
+        Reference-model bandwidths, rad/s.
+    """
+
+    model: HeliModel
+    system: TrackingSystem
+    config: SynthesisConfig
+    R: np.ndarray
+    omega: np.ndarray
+
+
+def build_design(p: Mapping[str, Any]) -> Design:
+    """Build the design problem from parameters already checked by :func:`settings.validate`."""
+    model = load_model(p["model_file"] or None)
+    n_ref = len(p["tracked_states"])
+    system = augment(
+        model,
+        p["tracked_states"],
+        per_reference(p["error_weight"], n_ref),
+        per_reference(p["integral_weight"], n_ref),
+        p["control_weight"] if len(p["control_weight"]) > 1 else p["control_weight"][0],
+    )
+    R = reference_R(p)
+    config = SynthesisConfig(
+        mode=p["mode"],
+        R=R,
+        tau1=p["tau1"] if p["tau1"] > 0.0 else None,
+        tau1_range=(p["tau1_min"], p["tau1_max"]),
+        invariant_scale=p["invariant_scale"],
+        lambda_split=p["lambda_split"],
+        solver=p["solver"],
+        fallback_solvers=tuple(s for s in ("SCS", "CLARABEL") if s != p["solver"])[:1],
+    )
+    return Design(
+        model,
+        system,
+        config,
+        R,
+        omega_vector(p["reference_omega"] if len(p["reference_omega"]) > 1 else p["reference_omega"][0], n_ref),
+    )
+
+
+def run_synthesis(design: Design, arbitrary_references: bool = True) -> tuple[Gains, dict[str, Any] | None]:
+    """Solve the SDP and, when it succeeds, compute every certificate from K and L.
+
+    Returns
+    -------
+    gains : Gains
+    certificates : dict or None
+        None when synthesis failed.
+    """
+    gains = synthesize(design.system, design.config)
+    if not gains.ok:
+        return gains, None
+    R_inv = design.R / design.config.invariant_scale**2 if design.config.mode == "certified" else design.R
+    certificates = certify(
+        design.system, gains.K, gains.L, design.R, design.omega, gains.gamma, gains.P, R_inv, arbitrary_references
+    )
+    return gains, certificates

@@ -1,0 +1,72 @@
+"""What each component reports on /diagnostics, as ``(level, name, message, values)`` tuples.
+
+Levels follow diagnostic_msgs/msg/DiagnosticStatus (0 OK, 1 WARN, 2 ERROR, 3 STALE).  The
+meanings are listed in the README's diagnostics table.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from heli_lmi_ros.control import NO_GAINS, NO_STATE, STALE, Command, Controller
+from heli_lmi_ros.messages import ERROR, OK, WARN
+from heli_lmi_ros.synthesis import Gains
+
+Status = tuple[int, str, str, dict[str, Any]]
+
+SYNTHESIS = "heli_lmi_ros: synthesis"
+CONTROLLER = "heli_lmi_ros: controller"
+PLANT = "heli_lmi_ros: plant_sim"
+REFERENCE = "heli_lmi_ros: reference"
+RECORDER = "heli_lmi_ros: recorder"
+
+
+def synthesis_status(gains: Gains, certificates: dict[str, Any] | None) -> Status:
+    """OK with gamma and the certificates; WARN if a certificate fails; ERROR when there are no gains."""
+    values: dict[str, Any] = {
+        "mode": gains.mode,
+        "status": gains.status,
+        "solver": gains.solver,
+        "solve_time_s": f"{gains.solve_time_s:.3f}",
+    }
+    if not gains.ok:
+        values["reason"] = gains.reason
+        return ERROR, SYNTHESIS, f"synthesis failed: {gains.status}", values
+    values.update(gamma=repr(gains.gamma), tau1=repr(gains.tau1), tau2=repr(gains.tau2))
+    level, message = OK, f"gains published, gamma={gains.gamma:.4g}"
+    if certificates:
+        for key in ("hurwitz", "hinf_norm", "gamma_is_upper_bound", "step_set_saturation_free", "ellipsoid_invariant"):
+            if key in certificates:
+                values[key] = repr(certificates[key])
+        values["step_set_bound"] = repr([round(v, 6) for v in certificates["step_set_bound"]])
+        failed = [k for k in ("hurwitz", "step_set_saturation_free") if not certificates.get(k, True)]
+        if gains.mode == "certified" and not certificates.get("gamma_is_upper_bound", True):
+            failed.append("gamma_is_upper_bound")
+        if failed:
+            level, message = WARN, f"gains published, certificate(s) failed: {', '.join(failed)}"
+    return level, SYNTHESIS, message, values
+
+
+def controller_status(ctrl: Controller, cmd: Command) -> Status:
+    """WARN without gains or on saturation, ERROR on stale/missing state; counts of dropped input."""
+    c = ctrl.counters
+    values: dict[str, Any] = {
+        "status": cmd.status,
+        "commands": c.commands,
+        "failsafe_commands": c.failsafe_commands,
+        "saturated_commands": c.saturated_commands,
+        "saturated_per_channel": list(map(int, c.saturated_per_channel)),
+        "peak_abs_raw_command": [round(float(v), 6) for v in c.peak_abs_raw],
+        "flapping_estimated": cmd.flapping_estimated,
+        "rejected_total": sum(c.rejected.values()),
+    }
+    values.update({f"rejected_{k}": v for k, v in sorted(c.rejected.items())})
+    if cmd.status == NO_GAINS:
+        return WARN, CONTROLLER, "waiting for gains on /heli/gains; publishing nothing", values
+    if cmd.status in (STALE, NO_STATE):
+        return ERROR, CONTROLLER, f"{cmd.status}: failsafe command {ctrl.failsafe.tolist()}", values
+    if cmd.saturated.any():
+        return WARN, CONTROLLER, "command saturated (clipped to +-1)", values
+    if c.rejected:
+        return WARN, CONTROLLER, f"running; {sum(c.rejected.values())} input message(s) dropped", values
+    return OK, CONTROLLER, "running", values

@@ -1,0 +1,225 @@
+"""The closed loop in one process, in lock step and simulated time, on the ROS graph's topics.
+
+Every exchange goes through the same stock messages the nodes publish (built with rosbags'
+classes), in the causal order of one control period::
+
+    reference (r_k)  ->  controller (u_k from the newest odom, flapping, r_k)  ->  plant
+    plant steps sim_rate/control_rate times holding u_k, publishing odom + flapping each step
+
+so the recorded bag is what ``ros2 bag record`` would see and replays exactly.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from heli_lmi_ros import topics
+from heli_lmi_ros.control import Controller
+from heli_lmi_ros.design import Design, build_design, run_synthesis
+from heli_lmi_ros.diagnostics import controller_status, synthesis_status
+from heli_lmi_ros.errors import ConfigError, SynthesisError
+from heli_lmi_ros.messages import MsgFactory, measured_state
+from heli_lmi_ros.plant import Plant
+from heli_lmi_ros.recording import BagWriter
+from heli_lmi_ros.reference import ReferenceModel, Scenario, load_scenario, paper_scenario
+from heli_lmi_ros.synthesis import Gains
+
+NS = 1_000_000_000
+
+
+@dataclass
+class RunResult:
+    """Histories of an embedded run, sampled at the control rate.
+
+    Attributes
+    ----------
+    t : ndarray, shape (k,)
+        Control instants, s.
+    x : ndarray, shape (k, n)
+        Plant state at each instant.
+    target : ndarray, shape (k, p)
+        Step targets in force.
+    r : ndarray, shape (k, p)
+        Shaped references.
+    u : ndarray, shape (k, m)
+        Commands sent (clipped).
+    raw : ndarray, shape (k, m)
+        Unclipped ``K x_a + L r``.
+    tracked_index : list[int]
+        Columns of x that track r.
+    gains : Gains
+    certificates : dict
+    summary : dict
+    """
+
+    t: np.ndarray
+    x: np.ndarray
+    target: np.ndarray
+    r: np.ndarray
+    u: np.ndarray
+    raw: np.ndarray
+    tracked_index: list[int]
+    gains: Gains
+    certificates: dict[str, Any]
+    summary: dict[str, Any]
+
+
+def rate_ratio(sim_rate: float, control_rate: float) -> int:
+    """Plant steps per control period; the rates must divide exactly for lock step."""
+    ratio = sim_rate / control_rate
+    if abs(ratio - round(ratio)) > 1e-9 * ratio:
+        raise ConfigError(
+            f"'sim_rate' ({sim_rate} Hz) must be an integer multiple of 'control_rate' ({control_rate} Hz)"
+        )
+    return round(ratio)
+
+
+def step_metrics(
+    t: np.ndarray, y: np.ndarray, target: np.ndarray, t_step: float, band: float = 0.02
+) -> dict[str, float]:
+    """Overshoot (% of the step), 2 % settling time after the step (s) and final error of one channel."""
+    after = t >= t_step
+    step = target[-1] - y[after][0]
+    final_err = float(target[-1] - y[-1])
+    if abs(step) < 1e-12:
+        return {"overshoot_pct": 0.0, "settling_time_s": 0.0, "final_error": final_err}
+    e = (y[after] - target[-1]) / step
+    overshoot = max(0.0, float(np.max(e)) * 100.0)
+    outside = np.nonzero(np.abs(e) > band)[0]
+    ta = t[after]
+    settle = (
+        0.0 if outside.size == 0 else (float(ta[outside[-1] + 1] - t_step) if outside[-1] + 1 < ta.size else math.inf)
+    )
+    return {"overshoot_pct": overshoot, "settling_time_s": settle, "final_error": final_err}
+
+
+def summarise(
+    res: RunResult, scenario: Scenario, names: tuple[str, ...], input_names: tuple[str, ...]
+) -> dict[str, Any]:
+    """Per-channel tracking and actuator figures of a run."""
+    t_step = float(scenario.times[-1])
+    channels = {}
+    for j, name in enumerate(names):
+        channels[name] = step_metrics(res.t, res.x[:, res.tracked_index[j]], res.target[:, j], t_step)
+    sat = np.abs(res.raw) > 1.0
+    return {
+        "tracking": channels,
+        "peak_abs_command": {n: float(v) for n, v in zip(input_names, np.abs(res.raw).max(axis=0), strict=False)},
+        "saturated_fraction": {n: float(v) for n, v in zip(input_names, sat.mean(axis=0), strict=False)},
+        "clipped_samples": int(sat.any(axis=1).sum()),
+        "duration_s": float(res.t[-1]),
+    }
+
+
+def scenario_from(params: Mapping[str, Any], p: int) -> Scenario | None:
+    """The ``scenario`` parameter: 'paper', a YAML path, or '' (None: no scenario)."""
+    if params["scenario"] == "paper":
+        return paper_scenario(p, params["duration"])
+    return load_scenario(params["scenario"], p) if params["scenario"] else None
+
+
+def run_closed_loop(
+    params: Mapping[str, Any],
+    bag_path: str | Path | None = None,
+    design: Design | None = None,
+    precomputed: tuple[Gains, dict[str, Any]] | None = None,
+) -> RunResult:
+    """Synthesis, then the closed loop of the scenario, optionally recorded.
+
+    Parameters
+    ----------
+    params : mapping
+        Validated parameters (:func:`heli_lmi_ros.settings.validate`).
+    bag_path : path, optional
+        New bag directory to record every topic to.
+    design, precomputed : optional
+        Reuse a design and its (gains, certificates) instead of solving again.
+
+    Raises
+    ------
+    SynthesisError
+        Synthesis gave no usable gains (the message is its one-line reason).
+    """
+    design = design or build_design(params)
+    gains, certs = precomputed or run_synthesis(design, arbitrary_references=False)
+    if not gains.ok:
+        raise SynthesisError(gains.reason, gains)
+    sys, model = design.system, design.model
+    p = sys.p
+    scenario = scenario_from(params, p)
+    if scenario is None:
+        raise ConfigError("'scenario' must be 'paper' or a scenario file for an embedded run, got ''")
+    n_sub = rate_ratio(params["sim_rate"], params["control_rate"])
+    dt_c = 1.0 / params["control_rate"]
+    plant = Plant(model, dt_c / n_sub, params["disturbance_std"], params["seed"])
+    ctrl = Controller(
+        model, dt_c, params["state_timeout"], params["flapping_timeout"], np.array(params["failsafe_command"])
+    )
+    refm = ReferenceModel(design.omega, dt_c)
+    f = MsgFactory.rosbags()
+    bag = BagWriter(bag_path, topics.RUN_TOPICS) if bag_path is not None else None
+    flap_idx = ctrl.estimator.idx
+
+    def publish(topic: str, msg: Any, t_ns: int) -> None:
+        bag.write(topic, msg, t_ns)
+
+    steps = round(scenario.duration / dt_c) + 1
+    hist = {k: [] for k in ("t", "x", "target", "r", "u", "raw")}
+    try:
+        ctrl.set_gains(gains.K, gains.L, sys.tracked)
+        if bag is not None:
+            publish(topics.GAINS.name, f.gains(gains.K, gains.L, sys.input_names, sys.state_names, sys.tracked), 0)
+            publish(topics.DIAGNOSTICS.name, f.diagnostics(0, [synthesis_status(gains, certs)]), 0)
+            publish(topics.ODOM.name, f.odometry(plant.x, 0), 0)
+            publish(topics.FLAPPING.name, f.flapping(plant.x[flap_idx], 0), 0)
+        last_target: np.ndarray | None = None
+        diag_every = max(1, round(params["control_rate"]))
+        t_meas = 0.0
+        for k in range(steps):
+            t = k * dt_c
+            t_ns = round(t * NS)
+            target = scenario.target_at(t)
+            r = refm.r
+            if bag is not None:
+                if last_target is None or not np.array_equal(target, last_target):
+                    publish(topics.SETPOINT.name, f.vector_msg(target, "setpoint", sys.tracked), t_ns)
+                    last_target = target
+                publish(topics.REFERENCE.name, f.vector_msg(r, "reference", sys.tracked), t_ns)
+            refm.step(target)
+            # The controller sees exactly what the messages carry (measured_state is the Odometry round trip).
+            ctrl.update_state(measured_state(plant.x), t_meas)
+            ctrl.update_flapping(plant.x[flap_idx], t_meas)
+            ctrl.update_reference(r)
+            cmd = ctrl.step(t)
+            if bag is not None:
+                publish(topics.CMD.name, f.vector_msg(cmd.u, "cmd", sys.input_names), t_ns)
+                if k % diag_every == 0:
+                    publish(topics.DIAGNOSTICS.name, f.diagnostics(t_ns, [controller_status(ctrl, cmd)]), t_ns)
+            hist["t"].append(t)
+            hist["x"].append(plant.x)
+            hist["target"].append(target)
+            hist["r"].append(r)
+            hist["u"].append(cmd.u)
+            hist["raw"].append(cmd.raw)
+            plant.set_command(cmd.u)
+            for j in range(1, n_sub + 1):
+                plant.step()
+                if bag is not None:
+                    ts = round((t + j * dt_c / n_sub) * NS)
+                    publish(topics.ODOM.name, f.odometry(plant.x, ts), ts)
+                    publish(topics.FLAPPING.name, f.flapping(plant.x[flap_idx], ts), ts)
+            t_meas = (k + 1) * dt_c
+    finally:
+        if bag is not None:
+            bag.close()
+    arrays = {k: np.asarray(v, dtype=float) for k, v in hist.items()}
+    idx = [model.state_names.index(s) for s in sys.tracked]
+    res = RunResult(**arrays, tracked_index=idx, gains=gains, certificates=certs or {}, summary={})
+    res.summary = summarise(res, scenario, sys.tracked, sys.input_names)
+    return res

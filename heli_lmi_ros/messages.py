@@ -1,0 +1,283 @@
+"""numpy <-> stock ROS 2 messages, for rosbags' message classes and rclpy's alike.
+
+A :class:`MsgFactory` hides the two differences between them: where the classes come from
+and how a ``float64[]`` sequence is built (numpy for rosbags, ``array.array`` for rclpy).
+Everything else is written once.
+
+Float64MultiArray topics carry a self-describing layout: one dimension per axis whose label
+is ``<kind>:<comma-separated names>``, for example ``reference:u,v,w,psi``.  A message with
+an empty layout is accepted by size (``ros2 topic pub`` users); a labelled one must match.
+"""
+
+from __future__ import annotations
+
+import array
+import importlib
+import math
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import numpy as np
+
+from heli_lmi_ros.model import STATE_NAMES
+from heli_lmi_ros.topics import BODY_FRAME, WORLD_FRAME
+
+_IDX = {name: k for k, name in enumerate(STATE_NAMES)}
+
+#: Diagnostic levels (diagnostic_msgs/msg/DiagnosticStatus).
+OK, WARN, ERROR, STALE = 0, 1, 2, 3
+
+
+def euler_to_quaternion(phi: float, theta: float, psi: float) -> tuple[float, float, float, float]:
+    """(x, y, z, w) of the ZYX (yaw psi, pitch theta, roll phi) rotation, rad.
+
+    The closed form equals ``scipy.spatial.transform.Rotation.from_euler("ZYX", [psi, theta, phi])``
+    (checked in the tests) at a twentieth of its per-call cost, which dominates a 500 Hz loop.
+    """
+    cr, sr = math.cos(phi / 2), math.sin(phi / 2)
+    cp, sp = math.cos(theta / 2), math.sin(theta / 2)
+    cy, sy = math.cos(psi / 2), math.sin(psi / 2)
+    return (
+        sr * cp * cy - cr * sp * sy,
+        cr * sp * cy + sr * cp * sy,
+        cr * cp * sy - sr * sp * cy,
+        cr * cp * cy + sr * sp * sy,
+    )
+
+
+def quaternion_to_euler(x: float, y: float, z: float, w: float) -> tuple[float, float, float]:
+    """(phi, theta, psi) of a unit quaternion, ZYX convention, rad (inverse of :func:`euler_to_quaternion`)."""
+    phi = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
+    theta = math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x))))
+    psi = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+    return phi, theta, psi
+
+
+def measured_state(x: np.ndarray) -> np.ndarray:
+    """The state as a controller sees it after an Odometry round trip (a = b = 0), without building messages."""
+    out = np.zeros_like(x)
+    body = [_IDX["u"], _IDX["v"], _IDX["w"], _IDX["p"], _IDX["q"], _IDX["r"]]
+    out[body] = x[body]
+    q = euler_to_quaternion(x[_IDX["phi"]], x[_IDX["theta"]], x[_IDX["psi"]])
+    out[[_IDX["phi"], _IDX["theta"], _IDX["psi"]]] = quaternion_to_euler(*q)
+    return out
+
+
+class MessageError(ValueError):
+    """A message is malformed; the text is the reason it was dropped."""
+
+
+class MsgFactory:
+    """Builds messages of one library.
+
+    Parameters
+    ----------
+    get_class : callable
+        ``"pkg/msg/Type" -> class``.
+    make_array : callable
+        ``ndarray -> value`` of a ``float64[]`` field.
+    byte_level : bool
+        DiagnosticStatus.level is ``bytes`` (rclpy) rather than ``int`` (rosbags).
+    """
+
+    def __init__(
+        self, get_class: Callable[[str], type], make_array: Callable[[np.ndarray], Any], byte_level: bool
+    ) -> None:
+        self._get = get_class
+        self._array = make_array
+        self._byte_level = byte_level
+        self._cache: dict[str, type] = {}
+
+    @classmethod
+    def rosbags(cls) -> MsgFactory:
+        """Factory for rosbags' ROS2_JAZZY typestore classes."""
+        from rosbags.typesys import Stores, get_typestore
+
+        store = get_typestore(Stores.ROS2_JAZZY)
+        return cls(lambda name: store.types[name], lambda a: np.asarray(a, dtype=np.float64), byte_level=False)
+
+    @classmethod
+    def rclpy(cls) -> MsgFactory:
+        """Factory for the rclpy (rosidl_generator_py) classes."""
+
+        def get(name: str) -> type:
+            pkg, _, typ = name.split("/")
+            return getattr(importlib.import_module(f"{pkg}.msg"), typ)
+
+        def make(a: np.ndarray) -> array.array:
+            out = array.array("d")
+            out.frombytes(np.ascontiguousarray(a, dtype=np.float64).tobytes())
+            return out
+
+        return cls(get, make, byte_level=True)
+
+    def cls(self, name: str) -> type:
+        if name not in self._cache:
+            self._cache[name] = self._get(name)
+        return self._cache[name]
+
+    # -- building blocks ------------------------------------------------------------------
+    def time(self, t_ns: int) -> Any:
+        return self.cls("builtin_interfaces/msg/Time")(
+            sec=int(t_ns // 1_000_000_000), nanosec=int(t_ns % 1_000_000_000)
+        )
+
+    def header(self, t_ns: int, frame_id: str) -> Any:
+        return self.cls("std_msgs/msg/Header")(stamp=self.time(t_ns), frame_id=frame_id)
+
+    def vector3(self, v: Sequence[float]) -> Any:
+        return self.cls("geometry_msgs/msg/Vector3")(x=float(v[0]), y=float(v[1]), z=float(v[2]))
+
+    # -- topics ---------------------------------------------------------------------------
+    def odometry(self, x: np.ndarray, t_ns: int, position: np.ndarray | None = None) -> Any:
+        """Odometry from the model state (n,): body (FRD) twist, NED attitude (ZYX Euler psi, theta, phi)."""
+        qx, qy, qz, qw = euler_to_quaternion(x[_IDX["phi"]], x[_IDX["theta"]], x[_IDX["psi"]])
+        pos = np.zeros(3) if position is None else position
+        c = self.cls
+        pose = c("geometry_msgs/msg/Pose")(
+            position=c("geometry_msgs/msg/Point")(x=float(pos[0]), y=float(pos[1]), z=float(pos[2])),
+            orientation=c("geometry_msgs/msg/Quaternion")(x=float(qx), y=float(qy), z=float(qz), w=float(qw)),
+        )
+        twist = c("geometry_msgs/msg/Twist")(
+            linear=self.vector3(x[[_IDX["u"], _IDX["v"], _IDX["w"]]]),
+            angular=self.vector3(x[[_IDX["p"], _IDX["q"], _IDX["r"]]]),
+        )
+        zeros36 = np.zeros(36)
+        return c("nav_msgs/msg/Odometry")(
+            header=self.header(t_ns, WORLD_FRAME),
+            child_frame_id=BODY_FRAME,
+            pose=c("geometry_msgs/msg/PoseWithCovariance")(pose=pose, covariance=zeros36),
+            twist=c("geometry_msgs/msg/TwistWithCovariance")(twist=twist, covariance=zeros36.copy()),
+        )
+
+    def flapping(self, ab: np.ndarray, t_ns: int) -> Any:
+        """Vector3Stamped with x = a (longitudinal), y = b (lateral), rad."""
+        return self.cls("geometry_msgs/msg/Vector3Stamped")(
+            header=self.header(t_ns, BODY_FRAME), vector=self.vector3([ab[0], ab[1], 0.0])
+        )
+
+    def float_array(self, values: np.ndarray, labels: Sequence[str]) -> Any:
+        """Float64MultiArray with one layout dimension per axis of ``values``, labelled as given."""
+        values = np.asarray(values, dtype=np.float64)
+        c = self.cls
+        dims, stride = [], values.size
+        for label, size in zip(labels, values.shape, strict=False):
+            dims.append(c("std_msgs/msg/MultiArrayDimension")(label=label, size=int(size), stride=int(stride)))
+            stride //= max(size, 1)
+        layout = c("std_msgs/msg/MultiArrayLayout")(dim=dims, data_offset=0)
+        return c("std_msgs/msg/Float64MultiArray")(layout=layout, data=self._array(values.ravel()))
+
+    def vector_msg(self, values: np.ndarray, kind: str, names: Sequence[str]) -> Any:
+        """1-D labelled array ``kind:name1,name2,...``."""
+        return self.float_array(values, [f"{kind}:{','.join(names)}"])
+
+    def gains(
+        self,
+        K: np.ndarray,
+        L: np.ndarray,
+        input_names: Sequence[str],
+        state_names: Sequence[str],
+        tracked: Sequence[str],
+    ) -> Any:
+        """[K L] as a 2-D array: rows ``input:...``, columns ``gain:<x_a names>,ref_<tracked>``."""
+        cols = [*state_names, *(f"ref_{t}" for t in tracked)]
+        return self.float_array(np.hstack([K, L]), [f"input:{','.join(input_names)}", f"gain:{','.join(cols)}"])
+
+    def diagnostics(self, t_ns: int, statuses: Sequence[tuple[int, str, str, dict[str, Any]]]) -> Any:
+        """DiagnosticArray from ``(level, name, message, values)`` tuples."""
+        c = self.cls
+        items = []
+        for level, name, message, values in statuses:
+            kv = [c("diagnostic_msgs/msg/KeyValue")(key=str(k), value=str(v)) for k, v in values.items()]
+            items.append(
+                c("diagnostic_msgs/msg/DiagnosticStatus")(
+                    level=bytes([level]) if self._byte_level else level,
+                    name=name,
+                    message=message,
+                    hardware_id="heli_lmi_ros",
+                    values=kv,
+                )
+            )
+        return c("diagnostic_msgs/msg/DiagnosticArray")(header=self.header(t_ns, ""), status=items)
+
+    def clock(self, t_ns: int) -> Any:
+        return self.cls("rosgraph_msgs/msg/Clock")(clock=self.time(t_ns))
+
+
+# -- decoding (works on either library's objects) ---------------------------------------------
+def stamp_ns(header: Any) -> int:
+    """Header stamp in ns."""
+    return int(header.stamp.sec) * 1_000_000_000 + int(header.stamp.nanosec)
+
+
+def _finite(values: Sequence[float], what: str) -> None:
+    if not all(math.isfinite(v) for v in values):
+        raise MessageError(f"{what}_non_finite")
+
+
+def odometry_to_state(msg: Any) -> tuple[np.ndarray, int]:
+    """Model state (n,) with a = b = 0, and the stamp in ns; raises MessageError if malformed."""
+    q = msg.pose.pose.orientation
+    lin, ang = msg.twist.twist.linear, msg.twist.twist.angular
+    quat = [q.x, q.y, q.z, q.w]
+    _finite([*quat, lin.x, lin.y, lin.z, ang.x, ang.y, ang.z], "odom")
+    norm = math.sqrt(sum(v * v for v in quat))
+    if abs(norm - 1.0) > 1e-3:
+        raise MessageError("odom_quaternion_not_unit")
+    phi, theta, psi = quaternion_to_euler(*quat)
+    x = np.zeros(len(STATE_NAMES))
+    x[[_IDX["u"], _IDX["v"], _IDX["w"]]] = [lin.x, lin.y, lin.z]
+    x[[_IDX["p"], _IDX["q"], _IDX["r"]]] = [ang.x, ang.y, ang.z]
+    x[[_IDX["phi"], _IDX["theta"], _IDX["psi"]]] = [phi, theta, psi]
+    return x, stamp_ns(msg.header)
+
+
+def flapping_to_ab(msg: Any) -> tuple[np.ndarray, int]:
+    """(a, b) in rad and the stamp in ns."""
+    v = msg.vector
+    _finite([v.x, v.y], "flapping")
+    return np.array([v.x, v.y]), stamp_ns(msg.header)
+
+
+def _labels(msg: Any) -> list[tuple[str, list[str], int]]:
+    out = []
+    for d in msg.layout.dim:
+        kind, _, names = str(d.label).partition(":")
+        out.append((kind, names.split(",") if names else [], int(d.size)))
+    return out
+
+
+def vector_from_msg(msg: Any, kind: str, names: Sequence[str]) -> np.ndarray:
+    """Values (len(names),) of a 1-D labelled array; raises MessageError on any mismatch."""
+    data = np.asarray(msg.data, dtype=np.float64)
+    dims = _labels(msg)
+    if dims:
+        if len(dims) != 1 or dims[0][0] != kind or (dims[0][1] and dims[0][1] != list(names)):
+            raise MessageError(f"{kind}_layout_mismatch")
+    if data.shape != (len(names),):
+        raise MessageError(f"{kind}_wrong_size")
+    _finite(data.tolist(), kind)
+    return data
+
+
+def gains_from_msg(
+    msg: Any, input_names: Sequence[str], state_names: Sequence[str]
+) -> tuple[np.ndarray, np.ndarray, list[str]]:
+    """(K, L, tracked) from a gains message; the tracked states come from the ``ref_`` column labels."""
+    dims = _labels(msg)
+    if len(dims) != 2 or dims[0][0] != "input" or dims[1][0] != "gain":
+        raise MessageError("gains_layout_mismatch")
+    (_, rows, m), (_, cols, ncol) = dims
+    if rows != list(input_names) or len(cols) != ncol:
+        raise MessageError("gains_layout_mismatch")
+    tracked = [c[4:] for c in cols if c.startswith("ref_")]
+    expected = [*state_names, *(f"int_{t}" for t in tracked), *(f"ref_{t}" for t in tracked)]
+    if cols != expected:
+        raise MessageError("gains_layout_mismatch")
+    data = np.asarray(msg.data, dtype=np.float64)
+    if data.size != m * ncol:
+        raise MessageError("gains_wrong_size")
+    _finite(data.tolist(), "gains")
+    G = data.reshape(m, ncol)
+    p = len(tracked)
+    return G[:, : ncol - p], G[:, ncol - p :], tracked

@@ -1,0 +1,121 @@
+"""rclpy plumbing shared by the nodes: parameters from the spec table, QoS from the topic table, main()."""
+
+from __future__ import annotations
+
+import sys
+import traceback
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import rclpy
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
+from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+from heli_lmi_ros.errors import ConfigError
+from heli_lmi_ros.messages import MsgFactory
+from heli_lmi_ros.settings import SPEC_BY_NAME, check_consistency, defaults
+from heli_lmi_ros.topics import TopicSpec
+
+FACTORY = MsgFactory.rclpy()
+
+
+def qos(spec: TopicSpec, depth: int | None = None) -> QoSProfile:
+    """The QoS of a topic in the topic table (``depth`` overrides the history depth)."""
+    return QoSProfile(
+        history=HistoryPolicy.KEEP_LAST,
+        depth=spec.depth if depth is None else depth,
+        reliability=ReliabilityPolicy.RELIABLE if spec.reliable else ReliabilityPolicy.BEST_EFFORT,
+        durability=DurabilityPolicy.TRANSIENT_LOCAL if spec.transient_local else DurabilityPolicy.VOLATILE,
+    )
+
+
+def descriptor(name: str, read_only: bool = False) -> ParameterDescriptor:
+    """ParameterDescriptor with the spec's description and, for scalars, its range."""
+    spec = SPEC_BY_NAME[name]
+    d = ParameterDescriptor(description=spec.description, read_only=read_only)
+    d.additional_constraints = spec.range_text()
+    if isinstance(spec.default, float) and spec.low is not None and spec.high is not None:
+        d.floating_point_range = [FloatingPointRange(from_value=float(spec.low), to_value=float(spec.high), step=0.0)]
+    elif isinstance(spec.default, int) and not isinstance(spec.default, bool) and spec.low is not None:
+        d.integer_range = [IntegerRange(from_value=int(spec.low), to_value=int(spec.high), step=1)]
+    return d
+
+
+class HeliNode(Node):
+    """A node whose parameters come from :data:`heli_lmi_ros.settings.SPECS`.
+
+    Every value, at start-up (launch file, ``--ros-args -p``) or on a later set, goes through the
+    spec's check and the cross-field rules; a refused value is reported with its reason and
+    leaves the node unchanged.  ``read_only`` names are fixed after start-up.
+    """
+
+    def __init__(self, name: str, params: Sequence[str], read_only: Sequence[str] = ()) -> None:
+        super().__init__(name)
+        self._param_names = tuple(params)
+        self._values: dict[str, Any] = defaults()
+        self._declared = False
+        self.add_on_set_parameters_callback(self._on_set)
+        for p in self._param_names:
+            self.declare_parameter(p, SPEC_BY_NAME[p].default, descriptor(p, read_only=p in read_only))
+        self._declared = True
+        check_consistency(self._values)
+
+    @property
+    def params(self) -> dict[str, Any]:
+        """Current values of every spec parameter (defaults for those this node does not declare)."""
+        return dict(self._values)
+
+    def _on_set(self, parameters: list[Parameter]) -> SetParametersResult:
+        candidate = dict(self._values)
+        try:
+            for p in parameters:
+                if p.name in SPEC_BY_NAME:
+                    candidate[p.name] = SPEC_BY_NAME[p.name].check(p.value)
+            if self._declared:
+                check_consistency(candidate)
+        except ConfigError as exc:
+            self.get_logger().error(f"parameter refused: {exc}")
+            return SetParametersResult(successful=False, reason=str(exc))
+        changed = {k for k in candidate if candidate[k] != self._values[k]}
+        self._values = candidate
+        if self._declared and changed:
+            self.on_parameters_changed(changed)
+        return SetParametersResult(successful=True)
+
+    def on_parameters_changed(self, names: set[str]) -> None:
+        """Hook for nodes that apply changes at run time."""
+
+    def now_ns(self) -> int:
+        return self.get_clock().now().nanoseconds
+
+
+def main_for(make_node: Callable[[], Node], args: Sequence[str] | None = None) -> int:
+    """Init, build the node, spin until shutdown; exit codes: 0 clean, 1 runtime failure, 2 bad parameter."""
+    rclpy.init(args=args)
+    node = None
+    code = 0
+    try:
+        node = make_node()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except SystemExit as exc:
+        code = int(exc.code or 0)
+    except (ConfigError, InvalidParameterValueException, InvalidParameterTypeException) as exc:
+        print(f"[heli_lmi_ros] bad parameter: {exc}", file=sys.stderr)
+        code = 2
+    except Exception:  # noqa: BLE001 - report, then exit non-zero rather than hang
+        traceback.print_exc()
+        code = 1
+    finally:
+        if node is not None:
+            try:
+                node.destroy_node()
+            except KeyboardInterrupt:  # a second SIGINT during destruction
+                pass
+        rclpy.try_shutdown()
+    return code

@@ -1,0 +1,92 @@
+"""plant_sim_node: integrates the linear model at ``sim_rate``; /heli/cmd in, /heli/odom + /heli/flapping out.
+
+With ``publish_clock`` it owns simulated time: each step advances it by 1/sim_rate and publishes
+/clock, so the other nodes run on it with ``use_sim_time``.  ``~/set_paused`` (std_srvs/SetBool)
+stops and resumes the plant (publishing stops too: how the controller's failsafe is exercised).
+"""
+
+from __future__ import annotations
+
+import sys
+from collections import Counter
+
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import Vector3Stamped
+from nav_msgs.msg import Odometry
+from rosgraph_msgs.msg import Clock
+from std_msgs.msg import Float64MultiArray
+from std_srvs.srv import SetBool
+
+from heli_lmi_ros import topics
+from heli_lmi_ros.diagnostics import PLANT
+from heli_lmi_ros.messages import OK, WARN, MessageError, vector_from_msg
+from heli_lmi_ros.model import INPUT_NAMES, load_model
+from heli_lmi_ros.nodes.common import FACTORY, HeliNode, main_for, qos
+from heli_lmi_ros.plant import Plant
+
+PARAMS = ("model_file", "sim_rate", "disturbance_std", "seed", "publish_clock")
+
+
+class PlantSimNode(HeliNode):
+    def __init__(self) -> None:
+        super().__init__("plant_sim_node", PARAMS, read_only=PARAMS)
+        p = self.params
+        self.plant = Plant(load_model(p["model_file"] or None), 1.0 / p["sim_rate"], p["disturbance_std"], p["seed"])
+        self.flap_idx = [self.plant.model.state_names.index(s) for s in ("a", "b")]
+        self.paused = False
+        self.rejected: Counter = Counter()
+        self.sim_ns = 0
+        self.odom_pub = self.create_publisher(Odometry, topics.ODOM.name, qos(topics.ODOM))
+        self.flap_pub = self.create_publisher(Vector3Stamped, topics.FLAPPING.name, qos(topics.FLAPPING))
+        self.diag_pub = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS.name, qos(topics.DIAGNOSTICS))
+        self.clock_pub = (
+            self.create_publisher(Clock, topics.CLOCK.name, qos(topics.CLOCK)) if p["publish_clock"] else None
+        )
+        self.create_subscription(Float64MultiArray, topics.CMD.name, self._on_cmd, qos(topics.CMD))
+        self.create_service(SetBool, "~/set_paused", self._on_pause)
+        self.create_timer(1.0 / p["sim_rate"], self._on_timer)
+        self.create_timer(1.0, self._publish_diagnostics)
+
+    def _on_cmd(self, msg: Float64MultiArray) -> None:
+        try:
+            u = vector_from_msg(msg, "cmd", INPUT_NAMES)
+        except MessageError as exc:
+            self.rejected[str(exc)] += 1
+            return
+        self.plant.set_command(u)
+
+    def _on_pause(self, request: SetBool.Request, response: SetBool.Response) -> SetBool.Response:
+        self.paused = bool(request.data)
+        response.success, response.message = True, "paused" if self.paused else "running"
+        return response
+
+    def _on_timer(self) -> None:
+        if self.paused:
+            return
+        x = self.plant.step()
+        if self.clock_pub is not None:
+            self.sim_ns += round(1e9 * self.plant.dt)
+            self.clock_pub.publish(FACTORY.clock(self.sim_ns))
+            t_ns = self.sim_ns
+        else:
+            t_ns = self.now_ns()
+        self.odom_pub.publish(FACTORY.odometry(x, t_ns))
+        self.flap_pub.publish(FACTORY.flapping(x[self.flap_idx], t_ns))
+
+    def _publish_diagnostics(self) -> None:
+        level = WARN if self.rejected or self.paused else OK
+        message = "paused" if self.paused else ("running; commands dropped" if self.rejected else "running")
+        values = {
+            "sim_time_s": f"{self.plant.t:.3f}",
+            "command": self.plant.u.tolist(),
+            **{f"rejected_{k}": v for k, v in self.rejected.items()},
+        }
+        self.diag_pub.publish(FACTORY.diagnostics(self.now_ns(), [(level, PLANT, message, values)]))
+
+
+def main(args: list[str] | None = None) -> int:
+    return main_for(PlantSimNode, args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

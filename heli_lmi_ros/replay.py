@@ -1,0 +1,124 @@
+"""Offline replay: re-run the controller core over a recorded bag and compare the commands.
+
+Messages are fed in receive-time order; at equal times the causal order of one control
+period applies (gains, state, reference, then the command), which is how the embedded run
+and a ``ros2 bag record`` of the ROS graph both lay them down.  At every recorded
+``/heli/cmd`` the core computes its own command from what it has received so far.
+
+A bag of the embedded run replays exactly (difference 0).  A bag of the ROS graph replays up to
+the executor's timing: a message that arrived between the controller's computation and the
+recorder's reception of the command is seen one period early, so use a looser tolerance.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from heli_lmi_ros import topics
+from heli_lmi_ros.control import Controller
+from heli_lmi_ros.messages import (
+    MessageError,
+    flapping_to_ab,
+    gains_from_msg,
+    odometry_to_state,
+    vector_from_msg,
+)
+from heli_lmi_ros.model import INPUT_NAMES, STATE_NAMES, HeliModel
+from heli_lmi_ros.recording import BagError, read_bag
+
+REQUIRED = (topics.GAINS.name, topics.ODOM.name, topics.REFERENCE.name, topics.CMD.name)
+_ORDER = {
+    topics.GAINS.name: 0,
+    topics.ODOM.name: 1,
+    topics.FLAPPING.name: 1,
+    topics.REFERENCE.name: 2,
+    topics.CMD.name: 3,
+}
+NS = 1_000_000_000
+
+
+@dataclass(frozen=True)
+class ReplayReport:
+    """Outcome of a replay.
+
+    Attributes
+    ----------
+    commands : int
+        Recorded commands compared.
+    max_abs_diff : float
+        Largest ``|u_recorded - u_recomputed|`` over all commands and channels.
+    worst_time_s : float
+        Receive time of that command, s.
+    skipped : int
+        Recorded commands before the first gains (nothing to compare with).
+    rejected : dict[str, int]
+        Inputs the core dropped, by reason.
+    """
+
+    commands: int
+    max_abs_diff: float
+    worst_time_s: float
+    skipped: int
+    rejected: dict[str, int]
+
+
+def replay(
+    bag: str | Path,
+    model: HeliModel,
+    control_rate: float,
+    state_timeout: float,
+    flapping_timeout: float,
+    failsafe: np.ndarray,
+) -> ReplayReport:
+    """Replay ``bag`` through a fresh :class:`~heli_lmi_ros.control.Controller`.
+
+    Raises
+    ------
+    BagError
+        The bag is unreadable, lacks a required topic or has no gains to replay.
+    """
+    data = read_bag(bag, REQUIRED, optional=[topics.FLAPPING.name])
+    events = sorted(
+        ((t, _ORDER[topic], k, topic, msg) for topic, msgs in data.items() for k, (t, msg) in enumerate(msgs)),
+        key=lambda e: e[:3],
+    )
+    ctrl = Controller(model, 1.0 / control_rate, state_timeout, flapping_timeout, failsafe)
+    worst, worst_t, compared, skipped = 0.0, 0.0, 0, 0
+    for t_ns, _, _, topic, msg in events:
+        try:
+            if topic == topics.GAINS.name:
+                ctrl.set_gains(*gains_from_msg(msg, INPUT_NAMES, STATE_NAMES))
+            elif topic == topics.ODOM.name:
+                x, _ = odometry_to_state(msg)
+                ctrl.update_state(x, t_ns / NS)  # arrival time, as the controller node measures staleness
+            elif topic == topics.FLAPPING.name:
+                ab, _ = flapping_to_ab(msg)
+                ctrl.update_flapping(ab, t_ns / NS)
+            elif topic == topics.REFERENCE.name:
+                if not ctrl.has_gains:
+                    continue  # as the controller node: the layout is checked against the gains
+                ctrl.update_reference(vector_from_msg(msg, "reference", _tracked(ctrl)))
+            else:
+                recorded = vector_from_msg(msg, "cmd", INPUT_NAMES)
+                cmd = ctrl.step(t_ns / NS)
+                if cmd.u is None:
+                    skipped += 1
+                    continue
+                diff = float(np.abs(cmd.u - recorded).max())
+                compared += 1
+                if diff > worst:
+                    worst, worst_t = diff, t_ns / NS
+        except MessageError as exc:
+            ctrl.reject(str(exc))
+    if compared == 0:
+        raise BagError(f"{bag}: no command could be recomputed (no valid /heli/gains before the commands)")
+    return ReplayReport(compared, worst, worst_t, skipped, dict(ctrl.counters.rejected))
+
+
+def _tracked(ctrl: Controller) -> list[str]:
+    if ctrl.C_t is None:
+        return []
+    return [STATE_NAMES[int(np.argmax(row))] for row in ctrl.C_t]

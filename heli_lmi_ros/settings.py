@@ -1,0 +1,280 @@
+"""Every run-time parameter in one table: name, default, range, description, validation.
+
+The same specs declare the ROS parameters of the nodes (with descriptors and range
+checks) and validate the ``heli-lmi`` config file, so a value is refused with the same
+message wherever it comes from.  Config files use the ``ros__parameters`` format::
+
+    /**:
+      ros__parameters:
+        mode: certified
+        control_rate: 100.0
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+from heli_lmi_ros.errors import ConfigError
+from heli_lmi_ros.model import INPUT_NAMES, STATE_NAMES
+from heli_lmi_ros.synthesis import MODES
+
+
+@dataclass(frozen=True)
+class ParamSpec:
+    """One parameter.
+
+    Attributes
+    ----------
+    name : str
+    default : bool, int, float, str or list
+        Also fixes the ROS parameter type.
+    description : str
+        Includes the unit.
+    low, high : float, optional
+        Inclusive range of a scalar, or of every element of a numeric list.
+    choices : tuple[str, ...], optional
+        Allowed strings (or list elements).
+    length : tuple[int, ...], optional
+        Allowed list lengths.
+    """
+
+    name: str
+    default: Any
+    description: str
+    low: float | None = None
+    high: float | None = None
+    choices: tuple[str, ...] | None = None
+    length: tuple[int, ...] | None = None
+
+    def range_text(self) -> str:
+        parts = []
+        if self.low is not None or self.high is not None:
+            parts.append(
+                f"[{self.low if self.low is not None else '-inf'}, {self.high if self.high is not None else 'inf'}]"
+            )
+        if self.choices:
+            parts.append(f"one of {list(self.choices)}")
+        if self.length:
+            parts.append(f"length {' or '.join(map(str, self.length))}")
+        return ", ".join(parts) or "any"
+
+    def check(self, value: Any) -> Any:
+        """Return ``value`` converted to the spec's type, or raise ConfigError naming the field."""
+        kind = type(self.default)
+        fail = f"'{self.name}' must be {self._kind_text()} in {self.range_text()}, got {value!r}"
+        if kind is bool:
+            if not isinstance(value, bool):
+                raise ConfigError(fail)
+            return value
+        if kind is str:
+            if not isinstance(value, str) or (self.choices and value not in self.choices):
+                raise ConfigError(fail)
+            return value
+        if kind in (int, float):
+            if (
+                isinstance(value, bool)
+                or not isinstance(value, (int, float))
+                or (kind is int and not isinstance(value, int))
+            ):
+                raise ConfigError(fail)
+            self._check_range(float(value), fail)
+            return kind(value)
+        # lists
+        if not isinstance(value, (list, tuple)) or (self.length and len(value) not in self.length):
+            raise ConfigError(fail)
+        if (self.default and isinstance(self.default[0], str)) or self.choices:
+            if not all(isinstance(v, str) for v in value) or (self.choices and not set(value) <= set(self.choices)):
+                raise ConfigError(fail)
+            return list(value)
+        if not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value):
+            raise ConfigError(fail)
+        for v in value:
+            self._check_range(float(v), fail)
+        return [float(v) for v in value]
+
+    def _check_range(self, v: float, fail: str) -> None:
+        if not math.isfinite(v) or (self.low is not None and v < self.low) or (self.high is not None and v > self.high):
+            raise ConfigError(fail)
+
+    def _kind_text(self) -> str:
+        kind = type(self.default)
+        if kind is list:
+            return "a list of strings" if self.choices else "a list of numbers"
+        return {bool: "true or false", str: "a string", int: "an integer", float: "a number"}[kind]
+
+
+_P = len(("u", "v", "w", "psi"))
+SPECS: tuple[ParamSpec, ...] = (
+    # model and synthesis
+    ParamSpec("model_file", "", "model YAML file; empty: the packaged Raptor 90 SE-class model"),
+    ParamSpec("mode", "certified", "synthesis mode: 'paper' (eq. 23-24 as printed) or 'certified'", choices=MODES),
+    ParamSpec("tau1", 0.0, "S-procedure multiplier tau1, 1/s; 0 searches it (certified only)", low=0.0, high=1000.0),
+    ParamSpec("tau1_min", 0.05, "lower end of the certified-mode tau1 search, 1/s", low=1e-6, high=1000.0),
+    ParamSpec("tau1_max", 10.0, "upper end of the certified-mode tau1 search, 1/s", low=1e-6, high=1000.0),
+    ParamSpec(
+        "invariant_scale",
+        0.05,
+        "certified: arbitrary-reference guarantee proven for r^T R r <= rho^2",
+        low=1e-4,
+        high=1.0,
+    ),
+    ParamSpec(
+        "lambda_split", 0.5, "certified: weight of the state ellipsoid in the saturation LMI", low=0.01, high=0.99
+    ),
+    ParamSpec(
+        "reference_bounds",
+        [10.0, 4.0, 4.0, math.pi / 4],
+        "semi-axes of the reference set, R = diag(1/b^2) (eq. 25); m/s, m/s, m/s, rad",
+        low=1e-6,
+        high=1e6,
+        length=(1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11),
+    ),
+    ParamSpec(
+        "tracked_states",
+        ["u", "v", "w", "psi"],
+        "tracked states, in reference order",
+        choices=STATE_NAMES,
+        length=tuple(range(1, 12)),
+    ),
+    ParamSpec(
+        "error_weight",
+        [1.0],
+        "weight W_e on the tracking errors in z (one value or one per reference)",
+        low=0.0,
+        high=1e6,
+    ),
+    ParamSpec(
+        "integral_weight",
+        [1.0],
+        "weight W_i on the error integrals in z (one value or one per reference)",
+        low=0.0,
+        high=1e6,
+    ),
+    ParamSpec("control_weight", [0.0], "weight W_u on u in z (one value or one per input; 0 omits)", low=0.0, high=1e6),
+    ParamSpec("solver", "CLARABEL", "cvxpy SDP solver", choices=("CLARABEL", "SCS", "MOSEK", "CVXOPT", "COPT", "SDPA")),
+    ParamSpec(
+        "reference_omega",
+        [2.0],
+        "reference-model bandwidth, rad/s (one value or one per reference)",
+        low=0.01,
+        high=100.0,
+    ),
+    # loop
+    ParamSpec("control_rate", 100.0, "controller rate, Hz", low=1.0, high=2000.0),
+    ParamSpec("sim_rate", 500.0, "plant integration rate, Hz", low=1.0, high=20000.0),
+    ParamSpec("state_timeout", 0.1, "state older than this triggers the failsafe command, s", low=1e-3, high=10.0),
+    ParamSpec(
+        "flapping_timeout", 0.1, "flapping older than this is replaced by the model estimate, s", low=1e-3, high=10.0
+    ),
+    ParamSpec(
+        "failsafe_command",
+        [0.0, 0.0, 0.0, 0.0],
+        "command sent on stale state [lon lat col ped] (0 = hover trim)",
+        low=-1.0,
+        high=1.0,
+        length=(len(INPUT_NAMES),),
+    ),
+    ParamSpec(
+        "disturbance_std",
+        0.0,
+        "std of a white input disturbance added at the plant, per unit command",
+        low=0.0,
+        high=1.0,
+    ),
+    ParamSpec("seed", 0, "seed of the disturbance generator", low=0, high=2**31 - 1),
+    ParamSpec("duration", 20.0, "length of an embedded run or a scenario, s", low=0.01, high=3600.0),
+    ParamSpec(
+        "scenario", "paper", "step scenario: 'paper' (the paper's steps), a scenario YAML path, or '' (setpoints only)"
+    ),
+    # ROS-only
+    ParamSpec("publish_clock", False, "plant_sim: publish /clock from its own simulated time (for use_sim_time)"),
+    ParamSpec("bag_path", "", "recorder: new bag directory; empty: heli_lmi_bag_<UTC time> in the working directory"),
+    ParamSpec("flush_period", 1.0, "recorder: close the MCAP chunk and fsync this often, s", low=0.01, high=60.0),
+)
+SPEC_BY_NAME: dict[str, ParamSpec] = {s.name: s for s in SPECS}
+
+
+def defaults() -> dict[str, Any]:
+    """Every parameter at its default."""
+    return {s.name: s.default for s in SPECS}
+
+
+def validate(values: Mapping[str, Any], source: str = "<parameters>") -> dict[str, Any]:
+    """Merge ``values`` over the defaults, checking each field and the cross-field rules."""
+    out = defaults()
+    for key, value in values.items():
+        if key not in SPEC_BY_NAME:
+            raise ConfigError(f"{source}: unknown parameter '{key}'; known: {sorted(SPEC_BY_NAME)}")
+        try:
+            out[key] = SPEC_BY_NAME[key].check(value)
+        except ConfigError as exc:
+            raise ConfigError(f"{source}: {exc}") from None
+    try:
+        check_consistency(out)
+    except ConfigError as exc:
+        raise ConfigError(f"{source}: {exc}") from None
+    return out
+
+
+def check_consistency(p: Mapping[str, Any]) -> None:
+    """Cross-field rules that single-parameter ranges cannot express."""
+    n_ref = len(p["tracked_states"])
+    if len(set(p["tracked_states"])) != n_ref:
+        raise ConfigError(f"'tracked_states' has duplicates: {p['tracked_states']}")
+    for name in ("reference_bounds", "error_weight", "integral_weight", "reference_omega"):
+        if len(p[name]) not in (1, n_ref):
+            raise ConfigError(f"'{name}' must have 1 or {n_ref} (= len(tracked_states)) entries, got {len(p[name])}")
+    if len(p["control_weight"]) not in (1, len(INPUT_NAMES)):
+        raise ConfigError(f"'control_weight' must have 1 or {len(INPUT_NAMES)} entries, got {len(p['control_weight'])}")
+    if p["tau1_min"] >= p["tau1_max"]:
+        raise ConfigError(f"'tau1_min' ({p['tau1_min']}) must be < 'tau1_max' ({p['tau1_max']})")
+    if p["mode"] == "paper" and p["tau1"] <= 0.0:
+        raise ConfigError("'tau1' must be > 0 in paper mode (the paper uses 14)")
+    if p["sim_rate"] < p["control_rate"]:
+        raise ConfigError(f"'sim_rate' ({p['sim_rate']} Hz) must be >= 'control_rate' ({p['control_rate']} Hz)")
+
+
+def per_reference(values: list[float], p: int) -> np.ndarray:
+    """Broadcast a 1- or p-element list to shape (p,)."""
+    return np.full(p, values[0]) if len(values) == 1 else np.asarray(values, dtype=float)
+
+
+def reference_R(p_values: Mapping[str, Any]) -> np.ndarray:
+    """R = diag(1 / b^2) from ``reference_bounds`` (eq. 7, 25)."""
+    b = per_reference(p_values["reference_bounds"], len(p_values["tracked_states"]))
+    return np.diag(1.0 / b**2)
+
+
+def load_config(path: str | Path | None) -> dict[str, Any]:
+    """Read a ``ros__parameters`` YAML file (all node sections merged, ``/**`` first) and validate it."""
+    if path is None:
+        return validate({})
+    path = Path(path)
+    try:
+        data = yaml.safe_load(path.read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot read config ({exc.strerror})") from None
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"{path}: not valid YAML ({exc})") from None
+    if data is None:
+        return validate({}, str(path))
+    if not isinstance(data, dict):
+        raise ConfigError(f"{path}: a config file must be a mapping of node names to 'ros__parameters'")
+    merged: dict[str, Any] = {}
+    for node in sorted(data, key=lambda k: k != "/**"):
+        section = data[node]
+        if (
+            not isinstance(section, dict)
+            or set(section) != {"ros__parameters"}
+            or not isinstance(section["ros__parameters"], dict)
+        ):
+            raise ConfigError(f"{path}: section '{node}' must contain only a 'ros__parameters' mapping")
+        merged.update(section["ros__parameters"])
+    return validate(merged, str(path))

@@ -1,0 +1,42 @@
+"""ament_python package; `pip install .` works without ROS and gives the `heli-lmi` command."""
+
+from glob import glob
+
+from setuptools import find_packages, setup
+
+package_name = "heli_lmi_ros"
+nodes = ["synthesis_node", "controller_node", "plant_sim_node", "reference_node", "recorder_node"]
+
+setup(
+    name=package_name,
+    version="0.1.0",
+    packages=find_packages(exclude=["test", "test.*", "benchmarks"]),
+    data_files=[
+        ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
+        ("share/" + package_name, ["package.xml"]),
+        ("share/" + package_name + "/launch", glob("launch/*.launch.py")),
+        ("share/" + package_name + "/config", glob("config/*.yaml")),
+    ],
+    python_requires=">=3.11",
+    install_requires=[
+        "setuptools",
+        "numpy>=1.26",
+        "scipy>=1.11",
+        "cvxpy>=1.5",
+        "clarabel>=0.9",
+        "scs>=3.2",
+        "mcap>=1.2",
+        "rosbags>=0.10.11",
+        "matplotlib>=3.8",
+        "pyyaml>=6.0",
+    ],
+    extras_require={"test": ["pytest>=8", "mcap-ros2-support>=0.5", "ruff>=0.6"]},
+    zip_safe=True,
+    maintainer="heli_lmi_ros developers",
+    maintainer_email="heli-lmi-ros@users.noreply.github.com",
+    description="LMI H-infinity tracking control of a small-scale helicopter for ROS 2 Jazzy",
+    license="Apache-2.0",
+    entry_points={
+        "console_scripts": ["heli-lmi = heli_lmi_ros.cli:main"] + [f"{n} = heli_lmi_ros.nodes.{n}:main" for n in nodes],
+    },
+)

@@ -1,0 +1,36 @@
+"""Shared fixtures: the default model and one synthesis per mode, computed once per session."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from heli_lmi_ros.design import Design, build_design, run_synthesis
+from heli_lmi_ros.model import HeliModel, load_model
+from heli_lmi_ros.settings import validate
+
+
+@pytest.fixture(scope="session")
+def model() -> HeliModel:
+    return load_model()
+
+
+@pytest.fixture(scope="session")
+def certified() -> tuple[Design, object, dict]:
+    design = build_design(validate({}))
+    gains, certs = run_synthesis(design)
+    assert gains.ok, gains.reason
+    return design, gains, certs
+
+
+@pytest.fixture(scope="session")
+def paper_tau1() -> tuple[Design, object, dict]:
+    design = build_design(validate({"mode": "paper", "tau1": 1.0}))
+    gains, certs = run_synthesis(design, arbitrary_references=False)
+    assert gains.ok, gains.reason
+    return design, gains, certs
+
+
+@pytest.fixture
+def rng() -> np.random.Generator:
+    return np.random.default_rng(12345)

@@ -1,0 +1,45 @@
+"""Plant core: exact ZOH step against a fine ODE integration; actuator limits; seeded disturbance."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+
+from heli_lmi_ros.errors import ConfigError
+from heli_lmi_ros.plant import Plant
+
+
+def test_zoh_matches_solve_ivp(model, rng):
+    plant = Plant(model, 0.002)
+    plant.x = rng.normal(0.0, 0.1, 11)
+    x0 = plant.x.copy()
+    u = np.array([0.3, -0.2, 0.1, -0.4])
+    plant.set_command(u)
+    for _ in range(250):
+        plant.step()
+    sol = solve_ivp(lambda t, x: model.A @ x + model.B @ u, (0.0, 0.5), x0, method="DOP853", rtol=1e-12, atol=1e-12)
+    # DOP853 at rtol 1e-12 over fast modes (|lambda| ~ 20 rad/s) is good to ~1e-10 of the state scale.
+    assert np.max(np.abs(plant.x - sol.y[:, -1])) < 1e-9 * max(1.0, np.abs(sol.y[:, -1]).max())
+
+
+def test_actuator_limits_and_refused_commands(model):
+    plant = Plant(model, 0.01)
+    assert plant.set_command(np.array([5.0, -3.0, 0.5, 1.0]))
+    assert np.array_equal(plant.applied_input(), [1.0, -1.0, 0.5, 1.0])
+    assert not plant.set_command(np.array([np.nan, 0, 0, 0]))
+    assert not plant.set_command(np.zeros(3))
+    assert np.array_equal(plant.u, [5.0, -3.0, 0.5, 1.0])  # the refused commands changed nothing
+
+
+def test_disturbance_is_seeded(model):
+    a, b, c = (Plant(model, 0.01, 0.05, seed=s) for s in (7, 7, 8))
+    for p in (a, b, c):
+        for _ in range(10):
+            p.step()
+    assert np.array_equal(a.x, b.x) and not np.allclose(a.x, c.x)
+
+
+def test_bad_step():
+    with pytest.raises(ConfigError, match="'dt' must be > 0"):
+        Plant(None, -1.0)  # type: ignore[arg-type]

@@ -1,0 +1,67 @@
+"""Reference models against the analytic step response; scenario validation."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from heli_lmi_ros.errors import ConfigError
+from heli_lmi_ros.reference import ReferenceModel, omega_vector, paper_scenario, parse_scenario
+
+
+def test_exact_step_response_and_no_overshoot():
+    omega = np.array([2.0, 0.5, 4.0])
+    dt = 0.01
+    ref = ReferenceModel(omega, dt)
+    c = np.array([1.0, -3.0, 0.25])
+    r = np.array([ref.step(c) for _ in range(2000)])
+    t = dt * np.arange(1, 2001)[:, None]
+    analytic = c * (1.0 - (1.0 + omega * t) * np.exp(-omega * t))
+    # ZOH is exact for a held step: only rounding of expm and 2000 products remains.
+    assert np.max(np.abs(r - analytic)) < 1e-12 * 2000
+    assert np.all(np.abs(r) <= np.abs(c) * (1 + 1e-12))  # monotone approach, never beyond the target
+    assert np.all(np.diff(r[:, 0]) >= -1e-15)
+
+
+def test_paper_scenario_is_on_the_edge_of_eq25():
+    sc = paper_scenario()
+    R = np.diag([1 / 10**2, 1 / 4**2, 1 / 4**2, 1 / (math.pi / 4) ** 2])
+    c = sc.targets[0]
+    assert c @ R @ c == pytest.approx(1.0, abs=1e-12)
+    assert np.all(sc.target_at(0.5) == 0.0) and np.all(sc.target_at(1.0) == c)
+
+
+@pytest.mark.parametrize(
+    ("data", "needle"),
+    [
+        ([1, 2], "a mapping"),
+        ({"duration": -1, "steps": [{"t": 0, "target": [0, 0, 0, 0]}]}, "'duration' must be a number in (0, 3600]"),
+        ({"duration": 5, "steps": []}, "'steps' must be a non-empty list"),
+        ({"duration": 5, "steps": [{"t": 9, "target": [0, 0, 0, 0]}]}, "steps[0].t must be in [0, duration=5]"),
+        (
+            {"duration": 5, "steps": [{"t": 1, "target": [0, 0, 0]}]},
+            "steps[0].target must be a list of 4 finite numbers",
+        ),
+        ({"duration": 5, "steps": [{"t": 1, "target": [0, 0, 0, float("nan")]}]}, "steps[0].target"),
+        (
+            {"duration": 5, "steps": [{"t": 2, "target": [0] * 4}, {"t": 1, "target": [0] * 4}]},
+            "before the previous step",
+        ),
+        ({"duration": 5, "steps": [{"t": 1, "target": [0] * 4, "x": 1}]}, "exactly 't' and 'target'"),
+    ],
+)
+def test_bad_scenarios(data, needle):
+    with pytest.raises(ConfigError) as exc:
+        parse_scenario(data, 4, "sc.yaml")
+    assert needle in str(exc.value) and "sc.yaml" in str(exc.value)
+
+
+def test_bad_bandwidths():
+    with pytest.raises(ConfigError, match="reference_omega"):
+        omega_vector([2.0, -1.0], 2)
+    with pytest.raises(ConfigError, match="reference_omega"):
+        omega_vector([2.0], 3)
+    with pytest.raises(ConfigError, match="'dt' must be > 0"):
+        ReferenceModel(np.ones(2), 0.0)

@@ -1,0 +1,119 @@
+"""The SDPs: an analytic optimum, the default model in both modes, failures told apart, determinism."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from heli_lmi_ros.certify import closed_loop, hinf_norm
+from heli_lmi_ros.errors import ConfigError
+from heli_lmi_ros.model import parse_model
+from heli_lmi_ros.paths import config_file
+from heli_lmi_ros.synthesis import SynthesisConfig, synthesize
+from heli_lmi_ros.tracking import TrackingSystem, augment
+
+
+def integrator_system(b: float = 2.0) -> TrackingSystem:
+    """x' = b u tracking r, z = r - x (no integral weight): inf ||T_rz|| = 1, reached by u = k (r - x)."""
+    A_a = np.array([[0.0, 0.0], [-1.0, 0.0]])
+    return TrackingSystem(
+        A_a=A_a,
+        B1=np.array([[0.0], [1.0]]),
+        B2=np.array([[b], [0.0]]),
+        C=np.array([[-1.0, 0.0], [0.0, 0.0]]),
+        D1=np.array([[1.0], [0.0]]),
+        D2=np.zeros((2, 1)),
+        C_t=np.array([[1.0]]),
+        tracked=("x",),
+        state_names=("x", "int_x"),
+        input_names=("u",),
+    )
+
+
+@pytest.mark.parametrize("mode", ["certified", "paper"])
+def test_integrator_reaches_the_analytic_optimum(mode):
+    sys = integrator_system()
+    cfg = SynthesisConfig(mode=mode, R=np.eye(1), tau1=0.5 if mode == "paper" else None, invariant_scale=1.0)
+    g = synthesize(sys, cfg)
+    assert g.ok, g.reason
+    h, _ = hinf_norm(closed_loop(sys, g.K, g.L))
+    # D1 = 1 and D2 = 0 give ||T_rz||_inf >= 1 for any K, L; the optimum 1 is approached.
+    assert h >= 1.0 - 1e-9
+    assert g.gamma < 1.01
+    if mode == "certified":
+        assert g.gamma >= h * (1 - 1e-6)
+
+
+def test_certified_default_model(certified):
+    design, gains, c = certified
+    assert gains.mode == "certified" and gains.ok
+    assert c["hurwitz"] and c["gamma_is_upper_bound"]
+    assert gains.gamma >= c["hinf_norm"] * (1 - 1e-6)
+    assert abs(c["hinf_norm"] - c["hinf_sweep"]) <= 1e-4 * c["hinf_norm"]
+    assert c["step_set_saturation_free"] and max(c["step_set_bound"]) <= 1.0
+    # The SDP's own ellipsoid is invariant for its (scaled) reference set, re-checked from scratch.
+    assert c["ellipsoid_invariant"] and max(c["ellipsoid_bound"]) <= 1.0 + 1e-6
+    assert gains.tau1 is not None and design.config.tau1_range[0] <= gains.tau1 <= design.config.tau1_range[1]
+
+
+def test_paper_mode_solves_and_its_gamma_bounds_only_a_looser_gain(paper_tau1):
+    design, gains, c = paper_tau1
+    assert c["hurwitz"]
+    # Eq. 23 gives V' + z^T z < (gamma^2 + tau2 lambda_max(R)) r^T r: that, not gamma, bounds the gain.
+    loose = math.sqrt(gains.gamma**2 + gains.tau2 * np.linalg.eigvalsh(design.R).max())
+    assert c["hinf_norm"] <= loose * (1 + 1e-6)
+    # Eq. 24 covers x^T P x + r^T R r <= 1, not the product of both sets: the sqrt(2) flaw.
+    assert max(c["ellipsoid_bound"]) > 1.0 and max(c["ellipsoid_bound"]) <= math.sqrt(2) * (1 + 1e-6)
+
+
+def test_paper_mode_at_tau1_14_fails_with_a_reason():
+    from heli_lmi_ros.design import build_design
+    from heli_lmi_ros.settings import validate
+
+    design = build_design(validate({"mode": "paper", "tau1": 14.0}))
+    g = synthesize(design.system, design.config)
+    assert g.status in ("infeasible", "numerical_failure") and g.K is None
+    assert "tau1=14" in g.reason and g.solver_status
+
+
+def test_unstabilisable_plant_is_infeasible():
+    import yaml
+
+    data = yaml.safe_load(config_file("raptor90se_hover.yaml").read_text())
+    for key in ("Alon", "Blat", "Zcol", "Ncol", "Nped"):
+        data["parameters"][key]["value"] = 0.0
+    sys = augment(parse_model(data, "no_controls.yaml"))
+    g = synthesize(sys, SynthesisConfig(mode="certified", tau1=1.0))
+    assert g.status == "infeasible" and g.K is None and "not stabilisable" in g.reason
+
+
+def test_deterministic(certified):
+    design, gains, _ = certified
+    again = synthesize(design.system, design.config)
+    assert np.array_equal(again.K, gains.K) and np.array_equal(again.L, gains.L) and again.gamma == gains.gamma
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "needle"),
+    [
+        ({"mode": "robust"}, "'mode' must be one of"),
+        ({"R": np.eye(3)}, "'R' must be a 4x4 matrix"),
+        ({"R": -np.eye(4)}, "'R' must be positive definite"),
+        ({"R": np.array([[1, 2, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1.0]])}, "symmetric"),
+        ({"tau1": -1.0}, "'tau1' must be a finite number > 0"),
+        ({"mode": "paper"}, "'tau1' is required in paper mode"),
+        ({"invariant_scale": 0.0}, "'invariant_scale' must be in (0, 1]"),
+        ({"lambda_split": 1.0}, "'lambda_split' must be in (0, 1)"),
+        ({"solver": "NOPE"}, "'solver' 'NOPE' is not installed"),
+    ],
+)
+def test_bad_synthesis_config(kwargs, needle):
+    sys = integrator_system()
+    R = kwargs.pop("R", None)
+    cfg = SynthesisConfig(**kwargs) if R is None else SynthesisConfig(R=R, **kwargs)
+    with pytest.raises(ConfigError) as exc:
+        cfg.validated(4)
+    assert needle in str(exc.value)
+    _ = sys
