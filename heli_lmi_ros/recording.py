@@ -76,7 +76,6 @@ class BagWriter:
         self._last_flush_ns: int | None = None
         self.count = 0
         self.flushed_count = 0  # messages certainly on disk
-        self.flush()  # schemas and channels reach the disk before the first message
 
     def write(self, topic: str, msg: Any, t_ns: int) -> None:
         """Serialise a rosbags message to CDR and write it at receive time ``t_ns``."""
@@ -102,7 +101,7 @@ class BagWriter:
     def flush(self) -> None:
         """Close the open chunk (if any) and push the file to disk."""
         storage = self.writer.storage  # rosbags' McapWriter: chunk API used for durability
-        if storage.chunk.bio.tell():
+        if storage.chunk.msgs:  # a chunk without messages has no message index: Jazzy's player refuses it
             storage.close_chunk()
         storage.bio.flush()
         os.fsync(storage.bio.fileno())

@@ -62,7 +62,11 @@ class ParamSpec:
         if self.choices:
             parts.append(f"one of {list(self.choices)}")
         if self.length:
-            parts.append(f"length {' or '.join(map(str, self.length))}")
+            lo, hi = min(self.length), max(self.length)
+            contiguous = len(self.length) == hi - lo + 1
+            parts.append(
+                f"length {lo}-{hi}" if contiguous and hi > lo else f"length {' or '.join(map(str, self.length))}"
+            )
         return ", ".join(parts) or "any"
 
     def check(self, value: Any) -> Any:
