@@ -5,7 +5,7 @@ Run: python benchmarks/bench_controller.py            (core only, no ROS needed)
 
 The node benchmark starts controller_node in its own process with gains whose only non-zero
 entry is K[lon, u] = 1, so every command names the state sample it was computed from
-(u_k = k * 1e-4).  Latency = command arrival - publish time of that state; it includes the wait
+(u_k = k * 1e-7, far from the +-1 clip).  Latency = command arrival - publish time of that state; it includes the wait
 for the next control tick (up to one period) and the DDS transport both ways.
 """
 
@@ -80,7 +80,7 @@ def node(rate: float, seconds: float = 5.0) -> tuple[float, float, float, float]
     n.create_subscription(
         Float64MultiArray,
         topics.CMD.name,
-        lambda m: arrivals.append((time.perf_counter(), round(m.data[0] * 1e4))),
+        lambda m: arrivals.append((time.perf_counter(), round(m.data[0] * 1e7))),
         qos(topics.CMD),
     )
     x = np.zeros(11)
@@ -89,7 +89,7 @@ def node(rate: float, seconds: float = 5.0) -> tuple[float, float, float, float]
     def publish_state() -> None:
         nonlocal k
         k += 1
-        x[0] = k * 1e-4
+        x[0] = k * 1e-7
         sent[k] = time.perf_counter()
         odom_pub.publish(FACTORY.odometry(x, n.get_clock().now().nanoseconds))
 

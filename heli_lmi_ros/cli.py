@@ -104,7 +104,7 @@ def _print_summary(rep: dict[str, Any]) -> None:
     )
     if "ellipsoid_bound" in c:
         print(
-            "  eq. 24 ellipsoid bound on |u_i|:           "
+            "  |u_i| bound on E(P) x its reference set:   "
             + ", ".join(f"{n} {v:.4f}" for n, v in zip(names, c["ellipsoid_bound"], strict=False))
         )
         print(

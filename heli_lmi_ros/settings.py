@@ -13,7 +13,7 @@ message wherever it comes from.  Config files use the ``ros__parameters`` format
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Collection, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -227,21 +227,29 @@ def validate(values: Mapping[str, Any], source: str = "<parameters>") -> dict[st
     return out
 
 
-def check_consistency(p: Mapping[str, Any]) -> None:
-    """Cross-field rules that single-parameter ranges cannot express."""
+def check_consistency(p: Mapping[str, Any], present: Collection[str] | None = None) -> None:
+    """Cross-field rules that single-parameter ranges cannot express.
+
+    ``present`` limits the rules to those whose parameters are all in it (a node checks only
+    what it declares); None checks every rule.
+    """
+
+    def has(*names: str) -> bool:
+        return present is None or all(n in present for n in names)
+
     n_ref = len(p["tracked_states"])
-    if len(set(p["tracked_states"])) != n_ref:
+    if has("tracked_states") and len(set(p["tracked_states"])) != n_ref:
         raise ConfigError(f"'tracked_states' has duplicates: {p['tracked_states']}")
     for name in ("reference_bounds", "error_weight", "integral_weight", "reference_omega"):
-        if len(p[name]) not in (1, n_ref):
+        if has(name, "tracked_states") and len(p[name]) not in (1, n_ref):
             raise ConfigError(f"'{name}' must have 1 or {n_ref} (= len(tracked_states)) entries, got {len(p[name])}")
-    if len(p["control_weight"]) not in (1, len(INPUT_NAMES)):
+    if has("control_weight") and len(p["control_weight"]) not in (1, len(INPUT_NAMES)):
         raise ConfigError(f"'control_weight' must have 1 or {len(INPUT_NAMES)} entries, got {len(p['control_weight'])}")
-    if p["tau1_min"] >= p["tau1_max"]:
+    if has("tau1_min", "tau1_max") and p["tau1_min"] >= p["tau1_max"]:
         raise ConfigError(f"'tau1_min' ({p['tau1_min']}) must be < 'tau1_max' ({p['tau1_max']})")
-    if p["mode"] == "paper" and p["tau1"] <= 0.0:
+    if has("mode", "tau1") and p["mode"] == "paper" and p["tau1"] <= 0.0:
         raise ConfigError("'tau1' must be > 0 in paper mode (the paper uses 14)")
-    if p["sim_rate"] < p["control_rate"]:
+    if has("sim_rate", "control_rate") and p["sim_rate"] < p["control_rate"]:
         raise ConfigError(f"'sim_rate' ({p['sim_rate']} Hz) must be >= 'control_rate' ({p['control_rate']} Hz)")
 
 

@@ -68,3 +68,12 @@ def test_node_sections_override_the_wildcard(tmp_path):
         "/**:\n  ros__parameters:\n    control_rate: 100.0\n"
     )
     assert load_config(path)["control_rate"] == 50.0
+
+
+def test_a_node_checks_only_the_rules_of_its_own_parameters():
+    from heli_lmi_ros.settings import check_consistency
+
+    values = {**defaults(), "control_rate": 1000.0}  # above the default sim_rate of 500 Hz
+    with pytest.raises(ConfigError, match="'sim_rate'"):
+        check_consistency(values)
+    check_consistency(values, ["control_rate", "state_timeout"])  # the controller node does not own sim_rate

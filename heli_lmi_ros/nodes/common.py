@@ -62,7 +62,7 @@ class HeliNode(Node):
         for p in self._param_names:
             self.declare_parameter(p, SPEC_BY_NAME[p].default, descriptor(p, read_only=p in read_only))
         self._declared = True
-        check_consistency(self._values)
+        check_consistency(self._values, self._param_names)
 
     @property
     def params(self) -> dict[str, Any]:
@@ -76,7 +76,7 @@ class HeliNode(Node):
                 if p.name in SPEC_BY_NAME:
                     candidate[p.name] = SPEC_BY_NAME[p.name].check(p.value)
             if self._declared:
-                check_consistency(candidate)
+                check_consistency(candidate, self._param_names)
         except ConfigError as exc:
             self.get_logger().error(f"parameter refused: {exc}")
             return SetParametersResult(successful=False, reason=str(exc))
