@@ -121,12 +121,12 @@ class Controller:
         self.K: np.ndarray | None = None
         self.L: np.ndarray | None = None
         self.C_t: np.ndarray | None = None
+        self.tracked: list[str] = []  # reference channels of the installed gains
         self.xi = np.zeros(0)
         self.r = np.zeros(0)
         self.x: np.ndarray | None = None
         self.t_state = -np.inf
         self.t_flap = -np.inf
-        self.u_last = np.zeros(self.m)
         self.counters = Counters(saturated_per_channel=np.zeros(self.m, dtype=int), peak_abs_raw=np.zeros(self.m))
 
     @property
@@ -152,7 +152,7 @@ class Controller:
         C_t[np.arange(p), [self.state_names.index(t) for t in tracked]] = 1.0
         if self.C_t is None or self.C_t.shape != C_t.shape or self.r.size != p:
             self.r = np.zeros(p)
-        self.K, self.L, self.C_t = K, L, C_t
+        self.K, self.L, self.C_t, self.tracked = K, L, C_t, list(tracked)
         self.xi = np.zeros(p)
         return True
 
@@ -198,7 +198,6 @@ class Controller:
             return Command(None, NO_GAINS, none)
         if self.x is None or t - self.t_state > self.state_timeout:
             self.counters.failsafe_commands += 1
-            self.u_last = self.failsafe.copy()
             return Command(self.failsafe.copy(), NO_STATE if self.x is None else STALE, none)
         x = self.x.copy()
         estimated = t - self.t_flap > self.flapping_timeout
@@ -215,5 +214,4 @@ class Controller:
         else:  # conditional integration: no wind-up while a channel is clipped
             self.xi = self.xi + self.dt * (self.r - self.C_t @ x)  # xi' = r - x_t (eq. 3)
         self.estimator.step(x, u)
-        self.u_last = u
         return Command(u, OK, saturated, raw, estimated)

@@ -100,7 +100,7 @@ def replay(
             elif topic == topics.REFERENCE.name:
                 if not ctrl.has_gains:
                     continue  # as the controller node: the layout is checked against the gains
-                ctrl.update_reference(vector_from_msg(msg, "reference", _tracked(ctrl)))
+                ctrl.update_reference(vector_from_msg(msg, "reference", ctrl.tracked))
             else:
                 recorded = vector_from_msg(msg, "cmd", INPUT_NAMES)
                 cmd = ctrl.step(t_ns / NS)
@@ -116,9 +116,3 @@ def replay(
     if compared == 0:
         raise BagError(f"{bag}: no command could be recomputed (no valid /heli/gains before the commands)")
     return ReplayReport(compared, worst, worst_t, skipped, dict(ctrl.counters.rejected))
-
-
-def _tracked(ctrl: Controller) -> list[str]:
-    if ctrl.C_t is None:
-        return []
-    return [STATE_NAMES[int(np.argmax(row))] for row in ctrl.C_t]

@@ -37,7 +37,6 @@ class ControllerNode(HeliNode):
             p["flapping_timeout"],
             np.array(p["failsafe_command"]),
         )
-        self.tracked: list[str] = []
         self.cmd_pub = self.create_publisher(Float64MultiArray, topics.CMD.name, qos(topics.CMD))
         self.diag_pub = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS.name, qos(topics.DIAGNOSTICS))
         self.create_subscription(Odometry, topics.ODOM.name, self._on_odom, qos(topics.ODOM))
@@ -74,10 +73,10 @@ class ControllerNode(HeliNode):
         self.ctrl.update_flapping(ab, self._t())
 
     def _on_reference(self, msg: Float64MultiArray) -> None:
-        if not self.tracked:
+        if not self.ctrl.has_gains:
             return  # the layout is checked against the gains' tracked states
         try:
-            self.ctrl.update_reference(vector_from_msg(msg, "reference", self.tracked))
+            self.ctrl.update_reference(vector_from_msg(msg, "reference", self.ctrl.tracked))
         except MessageError as exc:
             self.ctrl.reject(str(exc))
 
@@ -89,7 +88,6 @@ class ControllerNode(HeliNode):
             self.get_logger().error(f"gains dropped: {exc}")
             return
         if self.ctrl.set_gains(K, L, tracked):
-            self.tracked = tracked
             self.get_logger().info(f"gains received for tracked states {tracked}")
 
     def _on_timer(self) -> None:
