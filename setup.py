@@ -30,7 +30,8 @@ setup(
         "matplotlib>=3.8",
         "pyyaml>=6.0",
     ],
-    extras_require={"test": ["pytest>=8", "mcap-ros2-support>=0.5", "ruff>=0.6"]},
+    # pytest < 8: Jazzy's launch_testing pytest plugin does not load under pytest 8+.
+    extras_require={"test": ["pytest>=7.4,<8", "mcap-ros2-support>=0.5", "ruff>=0.6"]},
     zip_safe=True,
     maintainer="heli_lmi_ros developers",
     maintainer_email="heli-lmi-ros@users.noreply.github.com",
