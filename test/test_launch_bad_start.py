@@ -17,6 +17,7 @@ require_ros()
 
 import launch_testing  # noqa: E402
 import launch_testing.asserts  # noqa: E402
+import launch_testing.util  # noqa: E402
 from launch import LaunchDescription  # noqa: E402
 from launch_ros.actions import Node  # noqa: E402
 
@@ -44,7 +45,10 @@ def generate_test_description():
         package="heli_lmi_ros", executable="controller_node", output="screen", parameters=[{"state_timeout": -1.0}]
     )
     return (
-        LaunchDescription([synthesis, controller, launch_testing.actions.ReadyToTest()]),
+        # KeepAliveProc: both nodes exit on their own; the launch must outlive them for the active tests.
+        LaunchDescription(
+            [synthesis, controller, launch_testing.util.KeepAliveProc(), launch_testing.actions.ReadyToTest()]
+        ),
         {"synthesis": synthesis, "controller": controller},
     )
 
