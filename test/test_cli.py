@@ -9,9 +9,9 @@ import sys
 
 import pytest
 import yaml
+from models import write_no_controls
 
 from heli_lmi_ros.cli import main
-from heli_lmi_ros.paths import config_file
 
 CONTRACT = {
     "status",
@@ -66,11 +66,8 @@ def test_bad_input_exits_2_with_the_field(tmp_path, capsys):
 
 
 def test_infeasible_exits_1_with_a_reason(tmp_path, capsys):
-    model = yaml.safe_load(config_file("raptor90se_hover.yaml").read_text())
-    for key in ("Alon", "Blat", "Zcol", "Ncol", "Nped"):
-        model["parameters"][key]["value"] = 0.0
-    (tmp_path / "m.yaml").write_text(yaml.safe_dump(model))
-    assert main(["synth", "--json", "--config", _config(tmp_path, model_file=str(tmp_path / "m.yaml"))]) == 1
+    model = write_no_controls(tmp_path)
+    assert main(["synth", "--json", "--config", _config(tmp_path, model_file=str(model))]) == 1
     captured = capsys.readouterr()
     assert json.loads(captured.out)["status"] == "infeasible"
     assert "not stabilisable" in captured.err and captured.err.strip().count("\n") == 0

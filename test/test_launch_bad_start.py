@@ -10,7 +10,7 @@ import unittest
 from pathlib import Path
 
 import pytest
-import yaml
+from models import write_no_controls
 from ros_env import require_ros
 
 require_ros()
@@ -21,16 +21,9 @@ import launch_testing.util  # noqa: E402
 from launch import LaunchDescription  # noqa: E402
 from launch_ros.actions import Node  # noqa: E402
 
-from heli_lmi_ros.paths import config_file  # noqa: E402
-
 
 def _unstabilisable_model() -> str:
-    data = yaml.safe_load(config_file("raptor90se_hover.yaml").read_text())
-    for key in ("Alon", "Blat", "Zcol", "Ncol", "Nped"):
-        data["parameters"][key]["value"] = 0.0
-    path = Path(tempfile.mkdtemp()) / "no_controls.yaml"
-    path.write_text(yaml.safe_dump(data))
-    return str(path)
+    return str(write_no_controls(Path(tempfile.mkdtemp())))
 
 
 @pytest.mark.launch_test

@@ -6,11 +6,11 @@ import math
 
 import numpy as np
 import pytest
+from models import no_controls
 
 from heli_lmi_ros.certify import closed_loop, hinf_norm
 from heli_lmi_ros.errors import ConfigError
 from heli_lmi_ros.model import parse_model
-from heli_lmi_ros.paths import config_file
 from heli_lmi_ros.synthesis import SynthesisConfig, synthesize
 from heli_lmi_ros.tracking import TrackingSystem, augment
 
@@ -79,12 +79,7 @@ def test_paper_mode_at_tau1_14_fails_with_a_reason():
 
 
 def test_unstabilisable_plant_is_infeasible():
-    import yaml
-
-    data = yaml.safe_load(config_file("raptor90se_hover.yaml").read_text())
-    for key in ("Alon", "Blat", "Zcol", "Ncol", "Nped"):
-        data["parameters"][key]["value"] = 0.0
-    sys = augment(parse_model(data, "no_controls.yaml"))
+    sys = augment(parse_model(no_controls(), "no_controls.yaml"))
     g = synthesize(sys, SynthesisConfig(mode="certified", tau1=1.0))
     assert g.status == "infeasible" and g.K is None and "not stabilisable" in g.reason
 
