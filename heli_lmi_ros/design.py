@@ -41,13 +41,14 @@ class Design:
 def build_design(p: Mapping[str, Any]) -> Design:
     """Build the design problem from parameters already checked by :func:`settings.validate`."""
     model = load_model(p["model_file"] or None)
-    n_ref = len(p["tracked_states"])
+    n_ref, m = len(p["tracked_states"]), model.B.shape[1]
+    # settings allow one value or one per channel; per_reference broadcasts, the cores check sizes
     system = augment(
         model,
         p["tracked_states"],
         per_reference(p["error_weight"], n_ref),
         per_reference(p["integral_weight"], n_ref),
-        p["control_weight"] if len(p["control_weight"]) > 1 else p["control_weight"][0],
+        per_reference(p["control_weight"], m),
     )
     R = reference_R(p)
     config = SynthesisConfig(
@@ -58,15 +59,9 @@ def build_design(p: Mapping[str, Any]) -> Design:
         invariant_scale=p["invariant_scale"],
         lambda_split=p["lambda_split"],
         solver=p["solver"],
-        fallback_solvers=tuple(s for s in ("SCS", "CLARABEL") if s != p["solver"])[:1],
+        fallback_solvers=("CLARABEL",) if p["solver"] == "SCS" else ("SCS",),
     )
-    return Design(
-        model,
-        system,
-        config,
-        R,
-        omega_vector(p["reference_omega"] if len(p["reference_omega"]) > 1 else p["reference_omega"][0], n_ref),
-    )
+    return Design(model, system, config, R, omega_vector(per_reference(p["reference_omega"], n_ref), n_ref))
 
 
 def run_synthesis(design: Design, arbitrary_references: bool = True) -> tuple[Gains, dict[str, Any] | None]:

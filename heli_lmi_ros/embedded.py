@@ -27,7 +27,7 @@ from heli_lmi_ros.errors import ConfigError, SynthesisError
 from heli_lmi_ros.messages import MsgFactory, measured_state
 from heli_lmi_ros.plant import Plant
 from heli_lmi_ros.recording import BagWriter
-from heli_lmi_ros.reference import ReferenceModel, Scenario, load_scenario, paper_scenario
+from heli_lmi_ros.reference import ReferenceModel, Scenario, scenario_from
 from heli_lmi_ros.synthesis import Gains
 
 NS = 1_000_000_000
@@ -115,13 +115,6 @@ def summarise(
         "clipped_samples": int(sat.any(axis=1).sum()),
         "duration_s": float(res.t[-1]),
     }
-
-
-def scenario_from(params: Mapping[str, Any], p: int) -> Scenario | None:
-    """The ``scenario`` parameter: 'paper', a YAML path, or '' (None: no scenario)."""
-    if params["scenario"] == "paper":
-        return paper_scenario(p, params["duration"])
-    return load_scenario(params["scenario"], p) if params["scenario"] else None
 
 
 def run_closed_loop(

@@ -10,8 +10,9 @@ whose step response ``1 - (1 + omega t) e^{-omega t}`` has no overshoot.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import yaml
@@ -160,3 +161,10 @@ def load_scenario(path: str, p: int) -> Scenario:
     except yaml.YAMLError as exc:
         raise ConfigError(f"{path}: not valid YAML ({exc})") from None
     return parse_scenario(data, p, path)
+
+
+def scenario_from(params: Mapping[str, Any], p: int) -> Scenario | None:
+    """The ``scenario`` parameter: 'paper', a YAML path, or '' (None: no scenario)."""
+    if params["scenario"] == "paper":
+        return paper_scenario(p, params["duration"])
+    return load_scenario(params["scenario"], p) if params["scenario"] else None

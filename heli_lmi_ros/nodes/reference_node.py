@@ -17,10 +17,10 @@ from std_msgs.msg import Float64MultiArray
 
 from heli_lmi_ros import topics
 from heli_lmi_ros.diagnostics import REFERENCE
-from heli_lmi_ros.embedded import scenario_from
 from heli_lmi_ros.messages import OK, WARN, MessageError, vector_from_msg
 from heli_lmi_ros.nodes.common import FACTORY, HeliNode, main_for, qos
-from heli_lmi_ros.reference import ReferenceModel, omega_vector
+from heli_lmi_ros.reference import ReferenceModel, omega_vector, scenario_from
+from heli_lmi_ros.settings import per_reference
 
 PARAMS = ("tracked_states", "reference_omega", "control_rate", "scenario", "duration")
 
@@ -30,10 +30,8 @@ class ReferenceNode(HeliNode):
         super().__init__("reference_node", PARAMS, read_only=PARAMS)
         p = self.params
         self.tracked = list(p["tracked_states"])
-        omega = p["reference_omega"]
-        self.refm = ReferenceModel(
-            omega_vector(omega[0] if len(omega) == 1 else omega, len(self.tracked)), 1.0 / p["control_rate"]
-        )
+        omega = omega_vector(per_reference(p["reference_omega"], len(self.tracked)), len(self.tracked))
+        self.refm = ReferenceModel(omega, 1.0 / p["control_rate"])
         self.scenario = scenario_from(p, len(self.tracked))
         self.target = np.zeros(len(self.tracked))
         self.from_setpoint = False
