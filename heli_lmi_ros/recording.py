@@ -142,7 +142,6 @@ def read_bag(
         Unreadable, truncated (use :func:`recover`) or missing a requested topic.
     """
     from rosbags.highlevel import AnyReader
-    from rosbags.rosbag2 import ReaderError
 
     path = Path(path)
     if not path.exists():
@@ -161,7 +160,7 @@ def read_bag(
                 out[conn.topic].append((t_ns, reader.deserialize(raw, conn.msgtype)))
     except BagError:
         raise
-    except (ReaderError, Exception) as exc:  # noqa: BLE001 - every reader failure becomes one clear error
+    except Exception as exc:  # noqa: BLE001 - every reader failure becomes one clear error
         raise BagError(
             f"{path}: cannot read bag ({type(exc).__name__}: {exc}); if the recording was killed, "
             f"run 'heli-lmi recover {path}'"

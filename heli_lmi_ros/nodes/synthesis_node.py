@@ -60,7 +60,8 @@ class SynthesisNode(HeliNode):
             self.status = (2, "heli_lmi_ros: synthesis", "invalid configuration", {"reason": str(exc)})
             self._publish_diagnostics()
             return False, f"invalid configuration: {exc}"
-        gains, certs = run_synthesis(design)
+        # The arbitrary-reference analysis SDP (seconds) feeds no diagnostic: not run at start-up.
+        gains, certs = run_synthesis(design, arbitrary_references=False)
         self.status = synthesis_status(gains, certs)
         self._publish_diagnostics()
         if not gains.ok:
