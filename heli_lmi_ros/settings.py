@@ -24,6 +24,7 @@ import yaml
 from heli_lmi_ros.errors import ConfigError
 from heli_lmi_ros.model import INPUT_NAMES, STATE_NAMES
 from heli_lmi_ros.synthesis import MODES
+from heli_lmi_ros.uncertainty import DEFAULT_GROUPS, parse_groups
 
 
 @dataclass(frozen=True)
@@ -201,6 +202,28 @@ SPECS: tuple[ParamSpec, ...] = (
     ParamSpec("publish_clock", False, "plant_sim: publish /clock from its own simulated time (for use_sim_time)"),
     ParamSpec("bag_path", "", "recorder: new bag directory; empty: heli_lmi_bag_<UTC time> in the working directory"),
     ParamSpec("flush_period", 1.0, "recorder: close the MCAP chunk and fsync this often, s", low=0.01, high=60.0),
+    # uncertainty set and Monte-Carlo campaign (heli_lmi_ros.uncertainty, heli_lmi_ros.campaign)
+    ParamSpec(
+        "uncertainty_groups",
+        list(DEFAULT_GROUPS),
+        "groups 'name:Key1,Key2,...' of model parameters sharing one relative scale factor (tau_f via 1/tau_f)",
+    ),
+    ParamSpec(
+        "uncertainty_bounds",
+        [0.0],
+        "relative bound of each group's factor, in [0, 1) (one value or one per group; 0 = exact)",
+        low=0.0,
+        high=1.0,
+    ),
+    ParamSpec(
+        "uncertainty_model_files",
+        [""],
+        "further model YAML files whose (A, B) span the polytope with model_file; '' entries are ignored",
+    ),
+    ParamSpec("campaign_samples", 1000, "campaign: number of models drawn inside the set", low=1, high=10_000_000),
+    ParamSpec(
+        "campaign_batch", 250, "campaign: samples per batch (one batched loop or dask task)", low=1, high=100_000
+    ),
 )
 SPEC_BY_NAME: dict[str, ParamSpec] = {s.name: s for s in SPECS}
 
@@ -251,6 +274,8 @@ def check_consistency(p: Mapping[str, Any], present: Collection[str] | None = No
         raise ConfigError("'tau1' must be > 0 in paper mode (the paper uses 14)")
     if has("sim_rate", "control_rate") and p["sim_rate"] < p["control_rate"]:
         raise ConfigError(f"'sim_rate' ({p['sim_rate']} Hz) must be >= 'control_rate' ({p['control_rate']} Hz)")
+    if has("uncertainty_groups", "uncertainty_bounds"):
+        parse_groups(p["uncertainty_groups"], p["uncertainty_bounds"])
 
 
 def per_reference(values: list[float], p: int) -> np.ndarray:

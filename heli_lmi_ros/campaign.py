@@ -1,0 +1,279 @@
+"""Batched Monte-Carlo campaign: the embedded closed loop on N models drawn inside an uncertainty set.
+
+Every model runs the controller semantics of :func:`heli_lmi_ros.embedded.run_closed_loop`
+(gains synthesised once on the nominal design), vectorised over the sample axis:
+
+* control rate ``1/dt_c``; the plant advances ``sim_rate/control_rate`` exact-ZOH sub-steps
+  per period holding the command, with ``Phi`` (N, n, n) and ``Gamma`` (N, n, m) per model;
+* the controller sees the state after the Odometry round trip
+  (:func:`heli_lmi_ros.messages.measured_state`: a = b = 0, attitude through a quaternion),
+  then the measured flapping;
+* ``u = clip(K x_a + L r, -1, 1)`` (eq. 4); the integrators advance only while no channel is
+  clipped (conditional integration); a non-finite command is refused and the last one held;
+* the references come from the same reference models and scenario.
+
+The sample axis is split into batches; sample ``i`` is seeded by ``(seed, i)`` only, so the
+result does not depend on the batch size or on where a batch runs (in process, or on a
+dask.distributed cluster with ``scheduler``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from scipy.linalg import expm
+
+from heli_lmi_ros.design import Design
+from heli_lmi_ros.embedded import rate_ratio
+from heli_lmi_ros.errors import ConfigError
+from heli_lmi_ros.model import STATE_NAMES
+from heli_lmi_ros.reference import ReferenceModel, Scenario
+from heli_lmi_ros.robust_certify import augmented
+from heli_lmi_ros.uncertainty import UncertaintySet
+
+_I = {name: k for k, name in enumerate(STATE_NAMES)}
+_BODY = [_I["u"], _I["v"], _I["w"], _I["p"], _I["q"], _I["r"]]
+_EULER = [_I["phi"], _I["theta"], _I["psi"]]
+_FLAP = [_I["a"], _I["b"]]
+
+
+@dataclass(frozen=True)
+class LoopSpec:
+    """What every sample shares: gains, rates, the reference sequence (picklable for dask).
+
+    Attributes
+    ----------
+    K : ndarray, shape (m, n+p)
+    L : ndarray, shape (m, p)
+    tracked_index : ndarray of int, shape (p,)
+        Columns of x tracked by r.
+    dt_c : float
+        Control period, s.
+    n_sub : int
+        Plant sub-steps per control period.
+    r : ndarray, shape (k, p)
+        Shaped reference at each control instant.
+    target : ndarray, shape (k, p)
+        Step targets in force.
+    c : ndarray, shape (p,)
+        Error normalisation: the largest |target| of each channel (1 where it is 0).
+    """
+
+    K: np.ndarray
+    L: np.ndarray
+    tracked_index: np.ndarray
+    dt_c: float
+    n_sub: int
+    r: np.ndarray
+    target: np.ndarray
+    c: np.ndarray
+
+
+def loop_spec(params: Mapping[str, Any], design: Design, K: np.ndarray, L: np.ndarray, scenario: Scenario) -> LoopSpec:
+    """The shared part of a campaign from validated parameters, the nominal design and its gains."""
+    if params["disturbance_std"] > 0.0:
+        raise ConfigError("'disturbance_std' must be 0 for a campaign (it varies the model, not input noise)")
+    n_sub = rate_ratio(params["sim_rate"], params["control_rate"])
+    dt_c = 1.0 / params["control_rate"]
+    refm = ReferenceModel(design.omega, dt_c)
+    steps = round(scenario.duration / dt_c) + 1
+    r, target = np.empty((steps, design.system.p)), np.empty((steps, design.system.p))
+    for k in range(steps):  # the reference sequence of run_closed_loop, step for step
+        target[k] = scenario.target_at(k * dt_c)
+        r[k] = refm.r
+        refm.step(target[k])
+    c = np.abs(target).max(axis=0)
+    idx = np.array([STATE_NAMES.index(s) for s in design.system.tracked])
+    return LoopSpec(K, L, idx, dt_c, n_sub, r, target, np.where(c > 0.0, c, 1.0))
+
+
+def zoh_batch(A: np.ndarray, B: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """Exact ZOH of a stack of models: A (N, n, n), B (N, n, m) -> Phi (N, n, n), Gamma (N, n, m)."""
+    N, n, m = B.shape
+    M = np.zeros((N, n + m, n + m))
+    M[:, :n, :n], M[:, :n, n:] = A, B
+    E = expm(M * dt)
+    return E[:, :n, :n], E[:, :n, n:]
+
+
+def measured_states(x: np.ndarray) -> np.ndarray:
+    """:func:`heli_lmi_ros.messages.measured_state` of every row of x (N, n), vectorised (equal to round-off)."""
+    phi, theta, psi = (x[:, k] / 2 for k in _EULER)
+    cr, sr, cp, sp, cy, sy = np.cos(phi), np.sin(phi), np.cos(theta), np.sin(theta), np.cos(psi), np.sin(psi)
+    qx = sr * cp * cy - cr * sp * sy
+    qy = cr * sp * cy + sr * cp * sy
+    qz = cr * cp * sy - sr * sp * cy
+    qw = cr * cp * cy + sr * sp * sy
+    out = np.zeros_like(x)
+    out[:, _BODY] = x[:, _BODY]
+    out[:, _I["phi"]] = np.arctan2(2 * (qw * qx + qy * qz), 1 - 2 * (qx * qx + qy * qy))
+    out[:, _I["theta"]] = np.arcsin(np.clip(2 * (qw * qy - qz * qx), -1.0, 1.0))
+    out[:, _I["psi"]] = np.arctan2(2 * (qw * qz + qx * qy), 1 - 2 * (qy * qy + qz * qz))
+    return out
+
+
+@dataclass
+class BatchRun:
+    """Histories of a batch at the control instants.
+
+    Attributes
+    ----------
+    x : ndarray, shape (N, k, n)
+        True plant state.
+    raw : ndarray, shape (N, k, m)
+        Unclipped ``K x_a + L r``.
+    u : ndarray, shape (N, k, m)
+        Commands held by the plant.
+    """
+
+    x: np.ndarray
+    raw: np.ndarray
+    u: np.ndarray
+
+
+def simulate_batch(A: np.ndarray, B: np.ndarray, spec: LoopSpec) -> BatchRun:
+    """The closed loop of ``spec`` on N models at once.
+
+    Parameters
+    ----------
+    A : ndarray, shape (N, n, n)
+    B : ndarray, shape (N, n, m)
+    """
+    N, n, m = B.shape
+    Phi, Gamma = zoh_batch(A, B, spec.dt_c / spec.n_sub)
+    steps, p = spec.r.shape
+    KT, LT = spec.K.T, spec.L.T
+    x = np.zeros((N, n))
+    xi = np.zeros((N, p))
+    u_held = np.zeros((N, m))
+    hist_x = np.empty((N, steps, n))
+    hist_raw = np.empty((N, steps, m))
+    hist_u = np.empty((N, steps, m))
+    for k in range(steps):
+        r = spec.r[k]
+        xm = measured_states(x)
+        xm[:, _FLAP] = x[:, _FLAP]  # the flapping measurement of the same instant
+        raw = np.hstack([xm, xi]) @ KT + r @ LT  # eq. 4
+        free = ~(np.abs(raw) > 1.0).any(axis=1)
+        u = np.clip(raw, -1.0, 1.0)
+        # conditional integration, xi' = r - x_t (eq. 3), only while no channel is clipped
+        xi[free] += spec.dt_c * (r - xm[free][:, spec.tracked_index])
+        ok = np.isfinite(u).all(axis=1)  # the plant refuses a non-finite command and holds the last one
+        u_held[ok] = u[ok]
+        hist_x[:, k], hist_raw[:, k], hist_u[:, k] = x, raw, u_held
+        ug = (Gamma @ np.clip(u_held, -1.0, 1.0)[:, :, None])[:, :, 0]
+        for _ in range(spec.n_sub):
+            x = (Phi @ x[:, :, None])[:, :, 0] + ug
+    return BatchRun(hist_x, hist_raw, hist_u)
+
+
+def batch_metrics(run: BatchRun, spec: LoopSpec) -> dict[str, np.ndarray]:
+    """Per-sample figures of a batch.
+
+    Returns
+    -------
+    dict with
+        ``ise`` (N, p): ``int (e_j / c_j)^2 dt`` with ``e = r - x_t`` (rectangle rule at the control rate), s;
+        ``peak_error`` (N, p): ``max |e_j| / c_j``;
+        ``peak_u`` (N, m): ``max |K x_a + L r|`` (unclipped);
+        ``saturated_fraction`` (N,): share of control instants with a clipped channel.
+    """
+    e = (spec.r[None] - run.x[:, :, spec.tracked_index]) / spec.c
+    sat = np.abs(run.raw) > 1.0
+    return {
+        "ise": (e * e).sum(axis=1) * spec.dt_c,
+        "peak_error": np.abs(e).max(axis=1),
+        "peak_u": np.abs(run.raw).max(axis=1),
+        "saturated_fraction": sat.any(axis=2).mean(axis=1),
+    }
+
+
+def closed_loop_eigenvalues(design: Design, A: np.ndarray, B: np.ndarray, K: np.ndarray) -> np.ndarray:
+    """Eigenvalues of ``A_a + B2 K`` (eq. 5) of every model, shape (N, n+p)."""
+    A_a, B2 = augmented(design.system, A, B)
+    return np.linalg.eigvals(A_a + B2 @ K)
+
+
+@dataclass(frozen=True)
+class CampaignTask:
+    """Everything a batch needs, shipped once to every dask worker."""
+
+    design: Design
+    uset: UncertaintySet
+    spec: LoopSpec
+    seed: int
+
+
+def run_batch(task: CampaignTask, start: int, stop: int) -> dict[str, Any]:
+    """Samples ``start .. stop-1``: per-sample figures and the envelope partials of the tracked states."""
+    AB = [task.uset.sample(i, task.seed) for i in range(start, stop)]
+    A, B = np.stack([a for a, _ in AB]), np.stack([b for _, b in AB])
+    run = simulate_batch(A, B, task.spec)
+    out = batch_metrics(run, task.spec)
+    ev = closed_loop_eigenvalues(task.design, A, B, task.spec.K)
+    out["max_real_eig"] = ev.real.max(axis=1)
+    xt = run.x[:, :, task.spec.tracked_index]
+    out["envelope_min"], out["envelope_max"], out["envelope_sum"] = xt.min(axis=0), xt.max(axis=0), xt.sum(axis=0)
+    return out
+
+
+def _merge(parts: Sequence[dict[str, Any]]) -> dict[str, Any]:
+    out = {k: np.concatenate([q[k] for q in parts]) for k in parts[0] if not k.startswith("envelope")}
+    out["envelope_min"] = np.min([q["envelope_min"] for q in parts], axis=0)
+    out["envelope_max"] = np.max([q["envelope_max"] for q in parts], axis=0)
+    out["envelope_sum"] = np.sum([q["envelope_sum"] for q in parts], axis=0)
+    return out
+
+
+def batches(samples: int, batch: int) -> list[tuple[int, int]]:
+    """``[start, stop)`` ranges covering ``range(samples)`` in order."""
+    return [(i, min(i + batch, samples)) for i in range(0, samples, batch)]
+
+
+def run_campaign(task: CampaignTask, samples: int, batch: int, scheduler: str | None = None) -> dict[str, Any]:
+    """All batches, in process or on the dask.distributed scheduler at ``scheduler``; merged per-sample arrays.
+
+    Raises
+    ------
+    ConfigError
+        ``scheduler`` given but dask.distributed is not installed or not reachable.
+    """
+    ranges = batches(samples, batch)
+    if scheduler is None:
+        return _merge([run_batch(task, a, b) for a, b in ranges])
+    try:
+        from distributed import Client
+    except ImportError:
+        raise ConfigError("'--scheduler' needs dask.distributed: pip install 'heli_lmi_ros[distributed]'") from None
+    try:
+        client = Client(scheduler, timeout=10)
+    except OSError as exc:
+        raise ConfigError(f"'--scheduler' {scheduler}: cannot connect ({exc})") from None
+    with client:
+        shared = client.scatter(task, broadcast=True)
+        futures = client.map(run_batch, [shared] * len(ranges), [a for a, _ in ranges], [b for _, b in ranges])
+        return _merge(client.gather(futures))
+
+
+def _quantiles(v: np.ndarray) -> dict[str, float]:
+    q = np.quantile(v, [0.0, 0.5, 0.95, 1.0])
+    return {"min": float(q[0]), "median": float(q[1]), "p95": float(q[2]), "max": float(q[3])}
+
+
+def summarise(result: Mapping[str, Any], design: Design, nominal: Mapping[str, Any]) -> dict[str, Any]:
+    """Distribution of each figure (min / median / 95th percentile / max per channel) and the counts."""
+    s = design.system
+    per = {"ise": s.tracked, "peak_error": s.tracked, "peak_u": s.input_names}
+    out: dict[str, Any] = {"samples": int(result["max_real_eig"].size)}
+    for key, names in per.items():
+        out[key] = {
+            nm: {**_quantiles(result[key][:, j]), "nominal": float(nominal[key][0, j])} for j, nm in enumerate(names)
+        }
+    for key in ("saturated_fraction", "max_real_eig"):
+        out[key] = {**_quantiles(result[key]), "nominal": float(nominal[key][0])}
+    out["unstable"] = int((result["max_real_eig"] >= 0.0).sum())
+    out["saturated"] = int((result["saturated_fraction"] > 0.0).sum())
+    return out
