@@ -31,7 +31,11 @@ setup(
         "pyyaml>=6.0",
     ],
     # pytest < 8: Jazzy's launch_testing pytest plugin does not load under pytest 8+.
-    extras_require={"test": ["pytest>=7.4,<8", "mcap-ros2-support>=0.5", "ruff>=0.6"]},
+    # distributed: `heli-lmi campaign --scheduler` (dask.distributed); test includes it so the cluster test runs in CI.
+    extras_require={
+        "test": ["pytest>=7.4,<8", "mcap-ros2-support>=0.5", "ruff>=0.6", "dask[distributed]>=2024.1"],
+        "distributed": ["dask[distributed]>=2024.1"],
+    },
     zip_safe=True,
     maintainer="heli_lmi_ros developers",
     maintainer_email="heli-lmi-ros@users.noreply.github.com",

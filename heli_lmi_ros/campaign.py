@@ -30,9 +30,9 @@ from heli_lmi_ros.design import Design
 from heli_lmi_ros.embedded import rate_ratio
 from heli_lmi_ros.errors import ConfigError
 from heli_lmi_ros.model import STATE_NAMES
-from heli_lmi_ros.reference import ReferenceModel, Scenario
+from heli_lmi_ros.reference import ReferenceModel, Scenario, scenario_from
 from heli_lmi_ros.robust_certify import augmented
-from heli_lmi_ros.uncertainty import UncertaintySet
+from heli_lmi_ros.uncertainty import UncertaintySet, from_params
 
 _I = {name: k for k, name in enumerate(STATE_NAMES)}
 _BODY = [_I["u"], _I["v"], _I["w"], _I["p"], _I["q"], _I["r"]]
@@ -207,17 +207,20 @@ class CampaignTask:
     seed: int
 
 
-def run_batch(task: CampaignTask, start: int, stop: int) -> dict[str, Any]:
-    """Samples ``start .. stop-1``: per-sample figures and the envelope partials of the tracked states."""
-    AB = [task.uset.sample(i, task.seed) for i in range(start, stop)]
-    A, B = np.stack([a for a, _ in AB]), np.stack([b for _, b in AB])
+def evaluate(task: CampaignTask, A: np.ndarray, B: np.ndarray) -> dict[str, Any]:
+    """Closed loop of N models (A (N, n, n), B (N, n, m)): per-sample figures and tracked-state envelope partials."""
     run = simulate_batch(A, B, task.spec)
     out = batch_metrics(run, task.spec)
-    ev = closed_loop_eigenvalues(task.design, A, B, task.spec.K)
-    out["max_real_eig"] = ev.real.max(axis=1)
+    out["max_real_eig"] = closed_loop_eigenvalues(task.design, A, B, task.spec.K).real.max(axis=1)
     xt = run.x[:, :, task.spec.tracked_index]
     out["envelope_min"], out["envelope_max"], out["envelope_sum"] = xt.min(axis=0), xt.max(axis=0), xt.sum(axis=0)
     return out
+
+
+def run_batch(task: CampaignTask, start: int, stop: int) -> dict[str, Any]:
+    """Samples ``start .. stop-1`` of the seeded campaign (see :func:`evaluate`)."""
+    AB = [task.uset.sample(i, task.seed) for i in range(start, stop)]
+    return evaluate(task, np.stack([a for a, _ in AB]), np.stack([b for _, b in AB]))
 
 
 def _merge(parts: Sequence[dict[str, Any]]) -> dict[str, Any]:
@@ -277,3 +280,11 @@ def summarise(result: Mapping[str, Any], design: Design, nominal: Mapping[str, A
     out["unstable"] = int((result["max_real_eig"] >= 0.0).sum())
     out["saturated"] = int((result["saturated_fraction"] > 0.0).sum())
     return out
+
+
+def prepare(params: Mapping[str, Any], design: Design, K: np.ndarray, L: np.ndarray, seed: int) -> CampaignTask:
+    """The task of a campaign: the uncertainty set and scenario of ``params`` around the nominal ``design``."""
+    scenario = scenario_from(params, design.system.p)
+    if scenario is None:
+        raise ConfigError("'scenario' must be 'paper' or a scenario file for a campaign, got ''")
+    return CampaignTask(design, from_params(params, design.model), loop_spec(params, design, K, L, scenario), seed)

@@ -1,4 +1,4 @@
-"""The ``heli-lmi`` command: synth, simulate, replay, recover.
+"""The ``heli-lmi`` command: synth, simulate, replay, recover, campaign.
 
 Exit status: 0 success; 1 synthesis gave no gains, a certificate or the replay check failed;
 2 bad input (the one-line reason names the field or file).
@@ -222,6 +222,92 @@ def cmd_recover(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_campaign(args: argparse.Namespace) -> int:
+    from heli_lmi_ros.campaign import evaluate, prepare, run_campaign, summarise
+    from heli_lmi_ros.design import build_design, run_synthesis
+    from heli_lmi_ros.figures_campaign import write_campaign_figure
+    from heli_lmi_ros.robust_certify import certify_vertices
+
+    params = _params(args)
+    samples = params["campaign_samples"] if args.samples is None else args.samples
+    seed = params["seed"] if args.seed is None else args.seed
+    batch = params["campaign_batch"] if args.batch is None else args.batch
+    for name, value, low in (("--samples", samples, 1), ("--seed", seed, 0), ("--batch", batch, 1)):
+        if value < low:
+            raise ConfigError(f"{name} must be an integer >= {low}, got {value}")
+    design = build_design(params)
+    gains, _ = run_synthesis(design, arbitrary_references=False)
+    if not gains.ok:
+        raise SynthesisError(gains.reason, gains)
+    task = prepare(params, design, gains.K, gains.L, seed)
+    t0 = time.perf_counter()
+    result = run_campaign(task, samples, batch, args.scheduler)
+    wall = time.perf_counter() - t0
+    m = design.model
+    nominal = evaluate(task, m.A[None], m.B[None])
+    s = design.system
+    report: dict[str, Any] = {
+        "samples": samples,
+        "seed": seed,
+        "vertex_count": task.uset.vertex_count,
+        "groups": {g.name: {"keys": list(g.keys), "delta": g.delta} for g in task.uset.groups},
+        "model_files": [nom.name for nom in task.uset.nominals],
+        "gamma": gains.gamma,
+        "campaign_wall_time_s": wall,
+        "summary": summarise(result, design, nominal),
+    }
+    if args.vertices:
+        report["vertex_certificates"] = certify_vertices(
+            s, gains.K, gains.L, design.R, design.omega, task.uset.vertices()
+        )
+    if args.out:
+        out = Path(args.out)
+        out.mkdir(parents=True, exist_ok=True)
+        per_sample = {k: v for k, v in result.items() if not k.startswith("envelope")}
+        (out / "campaign.json").write_text(json.dumps(_jsonable({**report, "per_sample": per_sample})))
+        if not args.no_figures:
+            report["figure"] = str(write_campaign_figure(result, nominal, task.spec, s, out / "campaign.png"))
+    report = _jsonable(report)
+    if args.json:
+        print(json.dumps(report))
+    else:
+        _print_campaign(report, s.tracked, s.input_names)
+    vc = report.get("vertex_certificates")
+    return EXIT_FAILED if report["summary"]["unstable"] or (vc is not None and not vc["all_passed"]) else 0
+
+
+def _print_campaign(rep: dict[str, Any], tracked: Sequence[str], inputs: Sequence[str]) -> None:
+    s = rep["summary"]
+    print(
+        f"campaign: {rep['samples']} models (seed {rep['seed']}, {len(rep['groups'])} uncertain group(s), "
+        f"{rep['vertex_count']} vertices) in {rep['campaign_wall_time_s']:.2f} s: "
+        f"{s['unstable']} unstable, {s['saturated']} saturated"
+    )
+    for key, names, label in (("ise", tracked, "int (e/c)^2 dt"), ("peak_error", tracked, "peak |e|/c")):
+        for nm in names:
+            q = s[key][nm]
+            print(
+                f"  {label:15s} {nm:4s} median {q['median']:.4g}  p95 {q['p95']:.4g}  max {q['max']:.4g}  "
+                f"(nominal {q['nominal']:.4g})"
+            )
+    for nm in inputs:
+        q = s["peak_u"][nm]
+        print(f"  peak |u_{nm}|{'':6s} median {q['median']:.4f}  p95 {q['p95']:.4f}  max {q['max']:.4f}")
+    q = s["max_real_eig"]
+    print(f"  max Re(eig) of the closed loop: worst {q['max']:.4g} 1/s (nominal {q['nominal']:.4g})")
+    vc = rep.get("vertex_certificates")
+    if vc:
+        w = vc["worst"]
+        qs = vc["quadratic_stability"]
+        print(
+            f"  vertices: worst max Re(eig) {w['max_real_eig']['value']:.4g}, worst ||T_rz||_inf "
+            f"{w['hinf_norm']['value']:.5g} (nominal gamma {rep['gamma']:.5g}), worst step-set |u_i| "
+            f"{w['step_set_bound']['value']:.4f}; common Lyapunov P: {qs['holds']} "
+            f"(decay rate {qs['decay_rate'] if qs['decay_rate'] is None else format(qs['decay_rate'], '.4g')} 1/s); "
+            f"all vertices passed: {vc['all_passed']}"
+        )
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="heli-lmi", description="LMI H-infinity tracking control of a small helicopter"
@@ -251,6 +337,18 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("bag")
     s.add_argument("--tolerance", type=float, default=1e-6, help="largest allowed difference (default 1e-6)")
     s.set_defaults(func=cmd_replay)
+
+    s = sub.add_parser("campaign", help="Monte-Carlo closed loop on models drawn inside the uncertainty set")
+    add_config(s)
+    s.add_argument("--samples", type=int, help="number of models (default: campaign_samples)")
+    s.add_argument("--seed", type=int, help="campaign seed (default: seed)")
+    s.add_argument("--batch", type=int, help="samples per batch (default: campaign_batch)")
+    s.add_argument("--scheduler", help="dask.distributed scheduler address; default: in process")
+    s.add_argument("--vertices", action="store_true", help="also certify the gains at every vertex of the set")
+    s.add_argument("--json", action="store_true", help="print one JSON object")
+    s.add_argument("--out", help="directory for campaign.json (with per-sample figures) and campaign.png")
+    s.add_argument("--no-figures", action="store_true", help="do not write campaign.png")
+    s.set_defaults(func=cmd_campaign)
 
     s = sub.add_parser("recover", help="rebuild a complete bag from a killed recording")
     s.add_argument("bag")

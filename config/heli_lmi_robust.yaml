@@ -1,0 +1,17 @@
+# Robust set for `heli-lmi --config` (ros__parameters format): +-20 % on every stability and control derivative of the
+# default model (config/raptor90se_hover.yaml), one relative scale factor per group. tau_f is scaled through 1/tau_f
+# (tau_f in [0.0833, 0.125] s) and has its own group, so (A, B) stays multi-affine in the 6 factors: 2^6 = 64 vertices,
+# whose convex hull contains every model of the set. Derivatives that are 0 in the default model stay 0.
+/**:
+  ros__parameters:
+    uncertainty_groups:
+      - "force:Xu,Xa,Yv,Yb,Za,Zb,Zw,Zr"                 # force derivatives (Xa = -g, Yb = g: thrust-tilt, +-20 % too)
+      - "moment:Lu,Lv,Lb,Lw,Mu,Mv,Ma,Mw,Nv,Np,Nw,Nr"    # moment derivatives (hub stiffness Lb, Ma; yaw Nv..Nr)
+      - "rotor_lag:tau_f"                               # lumped rotor + flybar time constant, via 1/tau_f
+      - "rotor_coupling:Ab,Ba"                          # flapping cross-coupling
+      - "cyclic:Alon,Alat,Blon,Blat"                    # cyclic control derivatives
+      - "collective_pedal:Zcol,Ncol,Nped"               # collective and pedal control derivatives
+    uncertainty_bounds: [0.2]                           # relative bound per group (one value: all groups), in [0, 1)
+    uncertainty_model_files: [""]                       # further model files spanning the polytope ('' = none)
+    campaign_samples: 1000
+    campaign_batch: 250
