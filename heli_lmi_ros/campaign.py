@@ -145,7 +145,6 @@ def simulate_batch(A: np.ndarray, B: np.ndarray, spec: LoopSpec) -> BatchRun:
     N, n, m = B.shape
     Phi, Gamma = zoh_batch(A, B, spec.dt_c / spec.n_sub)
     steps, p = spec.r.shape
-    KT, LT = spec.K.T, spec.L.T
     x = np.zeros((N, n))
     xi = np.zeros((N, p))
     u_held = np.zeros((N, m))
@@ -156,7 +155,8 @@ def simulate_batch(A: np.ndarray, B: np.ndarray, spec: LoopSpec) -> BatchRun:
         r = spec.r[k]
         xm = measured_states(x)
         xm[:, _FLAP] = x[:, _FLAP]  # the flapping measurement of the same instant
-        raw = np.hstack([xm, xi]) @ KT + r @ LT  # eq. 4
+        # eq. 4; stacked matrix-vector products, so each sample's sums run in the single-run loop's order
+        raw = (spec.K @ np.hstack([xm, xi])[:, :, None])[:, :, 0] + spec.L @ r
         free = ~(np.abs(raw) > 1.0).any(axis=1)
         u = np.clip(raw, -1.0, 1.0)
         # conditional integration, xi' = r - x_t (eq. 3), only while no channel is clipped

@@ -111,7 +111,8 @@ class ParamSpec:
     def _kind_text(self) -> str:
         kind = type(self.default)
         if kind is list:
-            return "a list of strings" if self.choices else "a list of numbers"
+            strings = self.choices or (self.default and isinstance(self.default[0], str))
+            return "a list of strings" if strings else "a list of numbers"
         return {bool: "true or false", str: "a string", int: "an integer", float: "a number"}[kind]
 
 

@@ -1,0 +1,144 @@
+"""Batched Monte-Carlo loop: equal to the single-run loop, independent of batching and of where batches run."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+import yaml
+
+from heli_lmi_ros import campaign
+from heli_lmi_ros.campaign import BatchRun, batch_metrics, batches, evaluate, prepare, run_campaign, simulate_batch
+from heli_lmi_ros.design import build_design
+from heli_lmi_ros.embedded import run_closed_loop
+from heli_lmi_ros.errors import ConfigError
+from heli_lmi_ros.messages import measured_state
+from heli_lmi_ros.paths import config_file
+from heli_lmi_ros.settings import load_config, validate
+
+ROBUST = config_file("heli_lmi_robust.yaml")
+
+
+@pytest.fixture(scope="module")
+def task(certified):
+    design, gains, _ = certified
+    return prepare(load_config(ROBUST), design, gains.K, gains.L, seed=11)
+
+
+def _model_file(params: dict[str, float], path) -> str:
+    data = yaml.safe_load(config_file("raptor90se_hover.yaml").read_text())
+    for key, value in params.items():
+        data["parameters"][key]["value"] = value
+    path.write_text(yaml.safe_dump(data))
+    return str(path)
+
+
+@pytest.fixture(scope="module")
+def singles(task, certified, tmp_path_factory):
+    """Three samples of the set run one by one through embedded.run_closed_loop, from model files."""
+    _, gains, certs = certified
+    models = [task.uset.sample_model(i, task.seed) for i in range(3)]
+    out = []
+    for i, m in enumerate(models):
+        params = validate({"model_file": _model_file(m.params, tmp_path_factory.mktemp("m") / f"s{i}.yaml")})
+        sample_design = build_design(params)
+        assert np.array_equal(sample_design.model.A, m.A) and np.array_equal(sample_design.model.B, m.B)
+        out.append(run_closed_loop(params, None, sample_design, (gains, certs)))
+    return np.stack([m.A for m in models]), np.stack([m.B for m in models]), out
+
+
+def test_batched_loop_equals_the_single_run_loop_on_each_sample(task, singles):
+    A, B, single = singles
+    run = simulate_batch(A, B, task.spec)
+    for i, res in enumerate(single):
+        # numpy's vectorised sin/cos/atan2 differ from libm's in the last bit: over 2000 steps the
+        # round-off measured 1.4e-14 on states of order 5 (the scalar round trip is bit-identical, below).
+        np.testing.assert_allclose(run.x[i], res.x, rtol=0, atol=1e-11)
+        np.testing.assert_allclose(run.raw[i], res.raw, rtol=0, atol=1e-11)
+        np.testing.assert_allclose(run.u[i], res.u, rtol=0, atol=1e-11)
+    assert not np.allclose(run.x[0], run.x[1], atol=1e-6)  # the samples do differ
+
+
+def test_with_the_scalar_attitude_round_trip_the_batch_is_bit_identical(task, singles, monkeypatch):
+    A, B, single = singles
+    monkeypatch.setattr(campaign, "measured_states", lambda x: np.array([measured_state(row) for row in x]))
+    run = simulate_batch(A, B, task.spec)
+    for i, res in enumerate(single):
+        np.testing.assert_array_equal(run.x[i], res.x)
+        np.testing.assert_array_equal(run.raw[i], res.raw)
+
+
+def test_saturation_clips_and_freezes_the_integrators_as_the_single_run(certified, tmp_path):
+    design, gains, certs = certified
+    scenario = tmp_path / "big.yaml"  # ten times the paper's step: far outside the certified set
+    scenario.write_text(yaml.safe_dump({"duration": 10.0, "steps": [{"t": 1.0, "target": [50.0, 20.0, 20.0, 3.9]}]}))
+    params = validate({"scenario": str(scenario)})
+    m = design.model
+    run = simulate_batch(m.A[None], m.B[None], prepare(params, design, gains.K, gains.L, 0).spec)
+    single = run_closed_loop(params, None, design, (gains, certs))
+    assert (np.abs(single.raw) > 1.0).any(axis=1).sum() > 10  # the scenario does clip
+    np.testing.assert_allclose(run.raw[0], single.raw, rtol=0, atol=1e-11)
+    np.testing.assert_allclose(run.u[0], single.u, rtol=0, atol=1e-11)
+    np.testing.assert_allclose(run.x[0], single.x, rtol=0, atol=1e-10)
+
+
+def test_result_does_not_depend_on_the_batch_size(task):
+    one = run_campaign(task, 5, batch=5)
+    split = run_campaign(task, 5, batch=2)
+    for key in ("ise", "peak_error", "peak_u", "saturated_fraction", "max_real_eig", "envelope_min", "envelope_max"):
+        np.testing.assert_array_equal(one[key], split[key], err_msg=key)
+    # the envelope sum adds the batches' partial sums in another order
+    np.testing.assert_allclose(one["envelope_sum"], split["envelope_sum"], rtol=1e-14, atol=1e-14)
+    assert batches(5, 2) == [(0, 2), (2, 4), (4, 5)]
+
+
+def test_dask_cluster_gives_the_local_result(task):
+    distributed = pytest.importorskip("distributed", reason="dask.distributed not installed (extra 'distributed')")
+    local = run_campaign(task, 6, batch=2)
+    # two workers talking TCP on the loopback interface only
+    with distributed.LocalCluster(
+        n_workers=2, threads_per_worker=1, processes=False, protocol="tcp", host="127.0.0.1", dashboard_address=None
+    ) as cluster:
+        assert cluster.scheduler_address.startswith("tcp://127.0.0.1:")
+        assert len(cluster.scheduler_info["workers"]) == 2
+        assert all(w.startswith("tcp://127.0.0.1:") for w in cluster.scheduler_info["workers"])
+        remote = run_campaign(task, 6, batch=2, scheduler=cluster.scheduler_address)
+    for key in local:
+        np.testing.assert_array_equal(local[key], remote[key], err_msg=key)
+
+
+def test_unreachable_scheduler_is_a_config_error(task):
+    pytest.importorskip("distributed", reason="dask.distributed not installed (extra 'distributed')")
+    with pytest.raises(ConfigError, match=r"'--scheduler' tcp://127\.0\.0\.1:9: cannot connect"):
+        run_campaign(task, 2, batch=1, scheduler="tcp://127.0.0.1:9")
+
+
+def test_metrics_of_a_known_history(task):
+    spec = task.spec
+    k, p = spec.r.shape
+    x = np.zeros((2, k, 11))
+    x[1][:, spec.tracked_index] = spec.r  # sample 1 tracks perfectly
+    raw = np.zeros((2, k, 4))
+    raw[0, :10, 2] = 1.5  # sample 0: 10 clipped instants on col
+    out = batch_metrics(BatchRun(x, raw, np.clip(raw, -1, 1)), spec)
+    e = spec.r / spec.c
+    np.testing.assert_allclose(out["ise"][0], (e * e).sum(axis=0) * spec.dt_c)
+    np.testing.assert_array_equal(out["ise"][1], np.zeros(p))
+    np.testing.assert_allclose(out["peak_error"][0], np.abs(e).max(axis=0))
+    assert out["peak_error"][0] == pytest.approx(np.ones(p), abs=1e-3)  # r reaches its step c
+    assert out["saturated_fraction"].tolist() == [10 / k, 0.0]
+    assert out["peak_u"][0].tolist() == [0.0, 0.0, 1.5, 0.0]
+
+
+def test_zero_gains_leave_the_integrators_marginal(task, model):
+    spec0 = replace(task.spec, K=np.zeros_like(task.spec.K), L=np.zeros_like(task.spec.L))
+    out = evaluate(replace(task, spec=spec0), model.A[None], model.B[None])
+    assert out["max_real_eig"][0] >= -1e-12  # open-loop integrators and heading: not asymptotically stable
+    assert evaluate(task, model.A[None], model.B[None])["max_real_eig"][0] < -0.5
+
+
+def test_input_disturbance_is_refused(certified):
+    design, gains, _ = certified
+    with pytest.raises(ConfigError, match="'disturbance_std' must be 0 for a campaign"):
+        prepare(validate({"disturbance_std": 0.1}), design, gains.K, gains.L, 0)
