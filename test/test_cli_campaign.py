@@ -1,0 +1,42 @@
+"""heli-lmi campaign: JSON and files, exit codes and one-line reasons."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import yaml
+
+from heli_lmi_ros.cli import main
+from heli_lmi_ros.paths import config_file
+
+ROBUST = str(config_file("heli_lmi_robust.yaml"))
+
+
+def test_campaign_json_files_and_exit_status(tmp_path, capsys):
+    out = tmp_path / "camp"
+    rc = main(
+        ["campaign", "--config", ROBUST, "--samples", "7", "--seed", "3", "--batch", "3", "--json", "--out", str(out)]
+    )
+    rep = json.loads(capsys.readouterr().out)
+    assert rc == 0
+    s = rep["summary"]
+    assert rep["samples"] == s["samples"] == 7 and rep["seed"] == 3 and rep["vertex_count"] == 64
+    assert set(rep["groups"]) == {"force", "moment", "rotor_lag", "rotor_coupling", "cyclic", "collective_pedal"}
+    assert s["unstable"] == 0 and s["saturated"] == 0
+    saved = json.loads((out / "campaign.json").read_text())
+    per = saved["per_sample"]
+    assert len(per["max_real_eig"]) == 7
+    ise_u = np.array(per["ise"])[:, 0]
+    assert s["ise"]["u"]["max"] == ise_u.max() and s["ise"]["u"]["median"] == np.median(ise_u)
+    assert (out / "campaign.png").stat().st_size > 10_000
+
+
+def test_bad_campaign_input_exits_2_with_the_reason(tmp_path, capsys):
+    assert main(["campaign", "--samples", "0"]) == 2
+    assert "--samples must be an integer >= 1, got 0" in capsys.readouterr().err
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(yaml.safe_dump({"/**": {"ros__parameters": {"uncertainty_groups": ["rotor:tau_f,Ab"]}}}))
+    assert main(["campaign", "--config", str(bad)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "tau_f may not share a factor with ['Ab']" in err and str(bad) in err
