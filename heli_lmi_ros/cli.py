@@ -302,9 +302,9 @@ def _print_campaign(rep: dict[str, Any], tracked: Sequence[str], inputs: Sequenc
         print(
             f"  vertices: worst max Re(eig) {w['max_real_eig']['value']:.4g}, worst ||T_rz||_inf "
             f"{w['hinf_norm']['value']:.5g} (nominal gamma {rep['gamma']:.5g}), worst step-set |u_i| "
-            f"{w['step_set_bound']['value']:.4f}; common Lyapunov P: {qs['holds']} "
-            f"(decay rate {qs['decay_rate'] if qs['decay_rate'] is None else format(qs['decay_rate'], '.4g')} 1/s); "
-            f"all vertices passed: {vc['all_passed']}"
+            f"{w['step_set_bound']['value']:.4f}; common Lyapunov P: {qs['holds']}"
+            + (f" (hull decay rate >= {qs['decay_rate']:.4g} 1/s)" if qs["holds"] else f" ({qs['reason']})")
+            + f"; all vertices passed: {vc['all_passed']}"
         )
 
 

@@ -57,52 +57,83 @@ def vertex_system(system: TrackingSystem, model: HeliModel) -> TrackingSystem:
     return replace(system, A_a=A_a, B2=B2)
 
 
-def common_lyapunov(A_cl: Sequence[np.ndarray], solver: str = "CLARABEL") -> dict[str, Any]:
-    """Quadratic stability of the convex hull of ``A_cl`` (closed-loop matrices, each (N, N)).
+def _decay_rate(P: np.ndarray, A_cl: Sequence[np.ndarray]) -> float | None:
+    """Decay rate of ``V = x^T P x`` proven on the hull: ``min_v -lambda_max(P^-1/2 He(P A_v) P^-1/2) / 2``, 1/s.
 
-    Solves ``min t  s.t.  I <= P <= t I,  A_v^T P + P A_v <= -I`` for every vertex, then
-    re-checks P: the guaranteed decay rate of ``V = x^T P x`` on the whole hull is
-    ``alpha = min_v -lambda_max(P^-1/2 (A_v^T P + P A_v) P^-1/2) / 2``, 1/s.
+    None when P (symmetrised) is not positive definite.
+    """
+    P = (P + P.T) / 2.0
+    try:
+        Li = np.linalg.inv(np.linalg.cholesky(P))  # P^-1/2 up to an orthogonal factor
+    except np.linalg.LinAlgError:
+        return None
+    return -max(float(np.linalg.eigvalsh(Li @ (A.T @ P + P @ A) @ Li.T).max()) for A in A_cl) / 2.0
+
+
+def common_lyapunov(A_cl: Sequence[np.ndarray], solver: str = "CLARABEL", iterations: int = 6) -> dict[str, Any]:
+    """Quadratic stability of the convex hull of ``A_cl`` (closed-loop matrices, each (N, N)), and its decay rate.
+
+    First ``min t  s.t.  I <= P <= t I,  A_v^T P + P A_v <= -I`` at every vertex; then
+    ``iterations`` bisection steps on ``alpha`` of ``P >= I, A_v^T P + P A_v + 2 alpha P <= 0``.
+    Every returned P is re-checked with numpy (:func:`_decay_rate`); only re-checked values count.
+    A common P cannot prove more than the slowest vertex's own decay, ``decay_rate_upper``.
 
     Returns
     -------
     dict
-        ``holds`` (the re-check passed), ``decay_rate`` (alpha, 1/s), ``cond_P``, ``solver_status``, ``reason``.
+        ``holds`` (a re-checked P with decay rate > 0 exists), ``decay_rate`` (the best re-checked
+        rate, 1/s), ``decay_rate_upper`` (1/s), ``cond_P``, ``solver_status``, ``reason``.
     """
     import cvxpy as cp
 
     N = A_cl[0].shape[0]
+    eye = np.eye(N)
     P = cp.Variable((N, N), symmetric=True)
     t = cp.Variable()
-    eye = np.eye(N)
-    cons = [P >> eye, P << t * eye]
-    cons += [A.T @ P + P @ A << -eye for A in A_cl]
-    prob = cp.Problem(cp.Minimize(t), cons)
+    alpha = cp.Parameter(nonneg=True)
+    first = cp.Problem(cp.Minimize(t), [P >> eye, P << t * eye] + [A.T @ P + P @ A << -eye for A in A_cl])
+    decay = cp.Problem(cp.Minimize(0), [P >> eye] + [A.T @ P + P @ A + 2 * alpha * P << 0 for A in A_cl])
+    upper = min(float(-np.linalg.eigvals(A).real.max()) for A in A_cl)
+    best: dict[str, Any] = {"rate": None, "P": None}
 
-    def fail(reason: str, status: str) -> dict[str, Any]:
-        return {"holds": False, "reason": reason, "decay_rate": None, "cond_P": None, "solver_status": status}
+    def solve(prob: cp.Problem) -> str:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            try:
+                prob.solve(solver=solver)
+            except cp.error.SolverError:
+                return "solver_error"
+        if P.value is not None:
+            rate = _decay_rate(P.value, A_cl)
+            if rate is not None and rate > LYAPUNOV_MARGIN and (best["rate"] is None or rate > best["rate"]):
+                best.update(rate=rate, P=(P.value + P.value.T) / 2.0)
+        return prob.status
 
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        try:
-            prob.solve(solver=solver)
-        except cp.error.SolverError as exc:
-            return fail(f"solver error: {exc}", "error")
-    if P.value is None:
-        return fail(f"no common P ({prob.status})", prob.status)
-    Pv = (P.value + P.value.T) / 2.0
-    lam_P = np.linalg.eigvalsh(Pv)
-    if lam_P.min() <= 0.0:
-        return fail("returned P is not positive definite", prob.status)
-    Li = np.linalg.inv(np.linalg.cholesky(Pv))  # P^-1/2 up to an orthogonal factor
-    worst = max(float(np.linalg.eigvalsh(Li @ (A.T @ Pv + Pv @ A) @ Li.T).max()) for A in A_cl)
-    holds = worst < -LYAPUNOV_MARGIN
+    status = solve(first)
+    if best["rate"] is None:
+        return {
+            "holds": False,
+            "reason": f"no re-checked common P ({status})",
+            "decay_rate": None,
+            "decay_rate_upper": upper,
+            "cond_P": None,
+            "solver_status": status,
+        }
+    lo, hi = best["rate"], upper
+    for _ in range(iterations):
+        alpha.value = (lo + hi) / 2.0
+        if solve(decay) in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE):
+            lo = alpha.value
+        else:
+            hi = alpha.value
+    lam = np.linalg.eigvalsh(best["P"])
     return {
-        "holds": bool(holds),
-        "reason": "" if holds else "re-checked Lyapunov inequality fails at a vertex",
-        "decay_rate": -worst / 2.0,
-        "cond_P": float(lam_P.max() / lam_P.min()),
-        "solver_status": prob.status,
+        "holds": True,
+        "reason": "",
+        "decay_rate": best["rate"],
+        "decay_rate_upper": upper,
+        "cond_P": float(lam.max() / lam.min()),
+        "solver_status": status,
     }
 
 

@@ -35,8 +35,9 @@ def test_a_single_vertex_reproduces_the_nominal_certificates(certified):
     assert row["hinf_norm"] == pytest.approx(certs["hinf_norm"], rel=1e-12)
     assert row["step_set_bound"] == pytest.approx(certs["step_set_bound"], rel=1e-12)
     assert rep["quadratic_stability"]["holds"] and rep["all_passed"]
-    # the common-Lyapunov decay rate cannot exceed the true one (it bounds every trajectory's decay)
-    assert 0.0 < rep["quadratic_stability"]["decay_rate"] <= -certs["max_real_eig"] * (1 + 1e-9)
+    # one vertex: bisection approaches the vertex's own decay rate from below
+    qs = rep["quadratic_stability"]
+    assert 0.9 * -certs["max_real_eig"] < qs["decay_rate"] <= -certs["max_real_eig"] * (1 + 1e-9)
 
 
 def test_the_worst_vertex_decides_and_one_failing_vertex_fails_all(certified):
@@ -69,7 +70,7 @@ def test_hurwitz_vertices_without_a_common_lyapunov_matrix():
     assert np.linalg.eigvals((A1 + A2) / 2).real.max() > 0
     assert not common_lyapunov([A1, A2])["holds"]
     # normal vertices with A + A^T = -2 eps I: P = 5 I is the solution, decay rate exactly eps
-    ok = common_lyapunov([np.array([[-eps, 1.0], [-1.0, -eps]]), np.array([[-eps, -2.0], [2.0, -eps]])])
+    ok = common_lyapunov([np.array([[-eps, 1.0], [-1.0, -eps]]), np.array([[-eps, -2.0], [2.0, -eps]])], iterations=0)
     assert ok["holds"] and ok["decay_rate"] == pytest.approx(eps, rel=1e-5)
 
 
@@ -77,6 +78,10 @@ def test_common_lyapunov_of_the_robust_set(certified):
     design, gains, _ = certified
     uset = from_params(validate({"uncertainty_bounds": [0.2]}), design.model)
     A_cl = [closed_loop(vertex_system(design.system, v), gains.K, gains.L).A for v in uset.vertices()]
-    qs = common_lyapunov(A_cl)
-    assert qs["holds"], qs["reason"]
-    assert qs["decay_rate"] <= -max(np.linalg.eigvals(A).real.max() for A in A_cl) * (1 + 1e-9)
+    first = common_lyapunov(A_cl, iterations=0)
+    qs = common_lyapunov(A_cl, iterations=3)
+    assert first["holds"] and qs["holds"], qs["reason"]
+    slowest = -max(np.linalg.eigvals(A).real.max() for A in A_cl)
+    assert qs["decay_rate_upper"] == pytest.approx(slowest, rel=1e-12)
+    # bisection only keeps a better re-checked P, never more than the slowest vertex allows
+    assert first["decay_rate"] <= qs["decay_rate"] <= slowest * (1 + 1e-9)
