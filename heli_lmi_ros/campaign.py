@@ -56,8 +56,6 @@ class LoopSpec:
         Plant sub-steps per control period.
     r : ndarray, shape (k, p)
         Shaped reference at each control instant.
-    target : ndarray, shape (k, p)
-        Step targets in force.
     c : ndarray, shape (p,)
         Error normalisation: the largest |target| of each channel (1 where it is 0).
     """
@@ -68,7 +66,6 @@ class LoopSpec:
     dt_c: float
     n_sub: int
     r: np.ndarray
-    target: np.ndarray
     c: np.ndarray
 
 
@@ -87,7 +84,7 @@ def loop_spec(params: Mapping[str, Any], design: Design, K: np.ndarray, L: np.nd
         refm.step(target[k])
     c = np.abs(target).max(axis=0)
     idx = np.array([STATE_NAMES.index(s) for s in design.system.tracked])
-    return LoopSpec(K, L, idx, dt_c, n_sub, r, target, np.where(c > 0.0, c, 1.0))
+    return LoopSpec(K, L, idx, dt_c, n_sub, r, np.where(c > 0.0, c, 1.0))
 
 
 def zoh_batch(A: np.ndarray, B: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
@@ -100,7 +97,12 @@ def zoh_batch(A: np.ndarray, B: np.ndarray, dt: float) -> tuple[np.ndarray, np.n
 
 
 def measured_states(x: np.ndarray) -> np.ndarray:
-    """:func:`heli_lmi_ros.messages.measured_state` of every row of x (N, n), vectorised (equal to round-off)."""
+    """:func:`heli_lmi_ros.messages.measured_state` of every row of x (N, n), equal to round-off.
+
+    The array form of the closed forms of :func:`~heli_lmi_ros.messages.euler_to_quaternion` and
+    :func:`~heli_lmi_ros.messages.quaternion_to_euler` (scalar there for the 500 Hz loop); scipy's
+    Rotation does the same round trip 7x slower, which would double the campaign's time.
+    """
     phi, theta, psi = (x[:, k] / 2 for k in _EULER)
     cr, sr, cp, sp, cy, sy = np.cos(phi), np.sin(phi), np.cos(theta), np.sin(theta), np.cos(psi), np.sin(psi)
     qx = sr * cp * cy - cr * sp * sy

@@ -142,3 +142,13 @@ def test_input_disturbance_is_refused(certified):
     design, gains, _ = certified
     with pytest.raises(ConfigError, match="'disturbance_std' must be 0 for a campaign"):
         prepare(validate({"disturbance_std": 0.1}), design, gains.K, gains.L, 0)
+
+
+def test_vectorised_attitude_round_trip_equals_the_message_one():
+    rng = np.random.default_rng(4)
+    x = rng.normal(size=(300, 11))
+    x[:, 2] = rng.uniform(-1.5, 1.5, 300)  # theta inside (-pi/2, pi/2)
+    x[:, [3, 10]] = rng.uniform(-7.0, 7.0, (300, 2))  # phi, psi beyond +-pi: wrapped like the message
+    ref = np.array([measured_state(row) for row in x])
+    np.testing.assert_allclose(campaign.measured_states(x), ref, rtol=0, atol=1e-14)
+    assert np.abs(ref[:, 10]).max() <= np.pi and np.abs(x[:, 10]).max() > np.pi
