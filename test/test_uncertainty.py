@@ -5,10 +5,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import yaml
+from hypothesis import given
+from hypothesis import strategies as st
 from scipy.optimize import linprog
 
 from heli_lmi_ros.errors import ConfigError
-from heli_lmi_ros.model import parse_model
+from heli_lmi_ros.model import PARAMETER_KEYS, parse_model
 from heli_lmi_ros.paths import config_file
 from heli_lmi_ros.settings import load_config, validate
 from heli_lmi_ros.uncertainty import DEFAULT_GROUPS, MAX_VERTICES, Group, from_params, parse_groups, uncertainty_set
@@ -139,3 +141,28 @@ def test_samples_depend_on_seed_and_index_only(model):
 def test_parse_groups_broadcasts_one_bound_and_keeps_exact_groups():
     groups = parse_groups(["a:Xu", "b:Yv,Yb", " "], [0.3])
     assert [(g.name, g.keys, g.delta) for g in groups] == [("a", ("Xu",), 0.3), ("b", ("Yv", "Yb"), 0.3)]
+
+
+@given(
+    st.lists(st.sampled_from(PARAMETER_KEYS), min_size=1, max_size=12, unique=True),
+    st.integers(min_value=1, max_value=4),
+    st.floats(min_value=0.0, max_value=1.0, exclude_max=True),
+)
+def test_any_partition_of_keys_parses_unless_tau_f_shares_a_divided_key(keys, parts, delta):
+    chunks = [keys[i::parts] for i in range(parts) if keys[i::parts]]
+    entries = [f"g{i}:" + ",".join(chunk) for i, chunk in enumerate(chunks)]
+    clash = any("tau_f" in c and {"Ab", "Ba", "Alon", "Alat", "Blon", "Blat"} & set(c) for c in chunks)
+    if clash:
+        with pytest.raises(ConfigError, match="tau_f may not share a factor"):
+            parse_groups(entries, [delta])
+        return
+    groups = parse_groups(entries, [delta])
+    assert [list(g.keys) for g in groups] == chunks and all(g.delta == delta for g in groups)
+
+
+@given(st.text(alphabet="abcdefghijklmnopqrstuvwxyzXYZ_", min_size=1, max_size=8))
+def test_any_unknown_key_is_refused(key):
+    if key in PARAMETER_KEYS:
+        return
+    with pytest.raises(ConfigError, match=f"unknown parameter '{key}'"):
+        parse_groups([f"g:Xu,{key}"], [0.1])
