@@ -1,0 +1,386 @@
+"""Tracking design: certified gains ``u = K x_a + L r`` (eq. 4) judged by how closely they follow the reference.
+
+Three stages, all in the paper's LMI framework and controller structure:
+
+1. **K by an LMI.**  H2 state feedback on the augmented plant (eq. 2-3) with a pole-region
+   (D-stability) constraint, in the congruence variables ``X = P^-1``, ``W = K X`` of eq. 20-22:
+
+       min trace(Y)  s.t.  He(A_a X + B2 W) + B_w B_w^T < 0,
+                           He(A_a X + B2 W) + 2 alpha X < 0                     (decay rate >= alpha)
+                           [[sin t He(M), cos t (M - M^T)], [., sin t He(M)]] < 0  (damping >= cos t)
+                           [[Y, C_z X + D_z W], [., X]] > 0,                    M = A_a X + B2 W
+
+   with ``B_w = B1 R^-1/2`` (an error integral seeded along each axis of E(R)) and
+   ``z = [R^1/2 x_t; q R^1/2 xi; w_u u]``.
+2. **L by a convex program for that K.**  From trim, a step target c through the reference
+   models gives ``x_a(t) = sum_j c_j (P_j(t) + Q_j(t) L[:, j])``: affine in L.  Hence the tracking
+   error ``e(t) = r(t) - x_t(t) = E(t; L) c`` and the command ``u(t) = H(t; L) c`` are affine in L,
+   and over the step set ``c^T R c <= 1`` the exact worst ``|u_i(t)|`` is ``||h_i(t; L) R^-1/2||``
+   (the certificate of :func:`certify.step_set_worst_case`).  The program is
+
+       min_L  int_0^T ||R^1/2 E(t; L) R^-1/2||_F^2 dt   s.t.  ||h_i(t_k; L) R^-1/2|| <= u_max
+
+   a convex quadratic (the ellipsoid average of ``int ||e||^2`` in R-normalised units, the trace
+   of a Gramian) under second-order-cone constraints on a time grid, solved by Clarabel.
+3. **A 1-D search** on the integral weight q of stage 1 (bounded scalar minimisation of the
+   stage-2 cost on log q), so the final gains use the authority they are allowed.
+
+The grid constraint is checked against the rigorous bound of :func:`certify.step_set_worst_case`;
+``u_max`` is lowered by the observed grid-to-rigorous ratio until the bound is <= ``authority_margin``.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+import warnings
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from scipy.linalg import cholesky, expm
+from scipy.optimize import brentq
+
+from heli_lmi_ros.certify import closed_loop, hinf_norm, step_set_worst_case
+from heli_lmi_ros.reference import state_space
+from heli_lmi_ros.synthesis import LMI_MARGIN, Gains, _spd_inverse
+from heli_lmi_ros.tracking import TrackingSystem
+
+
+@dataclass(frozen=True)
+class TrackingConfig:
+    """Settings of the tracking design.
+
+    Attributes
+    ----------
+    authority_margin : float
+        Target of the exact step-set worst ``|u_i|`` (in (0, 1]).
+    decay_rate : float
+        alpha of the pole-region LMI, 1/s: every closed-loop pole has ``Re <= -alpha``.
+    min_damping : float
+        cos t of the conic sector: every pole has damping ratio >= this.
+    control_weight : float
+        w_u in z of stage 1.
+    integral_range : (float, float)
+        Search interval of the integral weight q of stage 1.
+    horizon : float
+        Length of the stage-2 response grid, s.
+    dt : float
+        Stage-2 grid step, s.
+    initial_weight : float
+        Start of the stage-3 search.
+    search_xtol : float
+        Tolerance of the stage-3 root search on log q.
+    solver : str
+        cvxpy solver of both convex stages.
+    """
+
+    authority_margin: float = 0.8
+    decay_rate: float = 1.0
+    min_damping: float = 0.0
+    control_weight: float = 1.0
+    integral_range: tuple[float, float] = (1.0, 1000.0)
+    horizon: float = 12.0
+    dt: float = 0.02
+    initial_weight: float = 50.0
+    search_xtol: float = 0.1
+    solver: str = "CLARABEL"
+
+
+def _sym(M: Any) -> Any:
+    return (M + M.T) / 2
+
+
+class StateFeedbackLMI:
+    """Stage 1, built once with the integral weight q as a cvxpy Parameter (the search only re-solves).
+
+    ``He((A_a + alpha I) X + B2 W) + B_w B_w^T < 0`` and ``[[Y, C_z X + D_z W], [., X]] > 0``:
+    the H2 cost of the alpha-shifted loop (a bound on ``int e^{2 alpha t} ||z||^2`` for the axis
+    impulses), which also proves the decay rate alpha (Anderson-Moore prescribed degree of
+    stability).  A conic-sector LMI (Chilali-Gahinet) adds damping >= ``min_damping`` if > 0.
+    """
+
+    def __init__(self, sys: TrackingSystem, R: np.ndarray, cfg: TrackingConfig) -> None:
+        import cvxpy as cp
+
+        N, n, p, m = sys.A_a.shape[0], sys.n, sys.p, sys.m
+        self.cfg = cfg
+        Rh = cholesky(R, lower=False)  # R^1/2 up to an orthogonal factor
+        Bw = sys.B1 @ np.linalg.inv(Rh)
+        self.q2 = cp.Parameter(nonneg=True)  # q^2
+        self.X = X = cp.Variable((N, N), symmetric=True)
+        self.W = W = cp.Variable((m, N))
+        Y = cp.Variable((m, m), symmetric=True)
+        # trace(C_z X C_z^T) + trace(Y), Y >= w_u^2 W X^-1 W^T: z = [R^1/2 x_t; q R^1/2 xi; w_u u]
+        Ct = Rh @ np.hstack([sys.C_t, np.zeros((p, p))])
+        Ci = Rh @ np.hstack([np.zeros((p, n)), np.eye(p)])
+        Zu = cfg.control_weight * W
+        M = (sys.A_a + cfg.decay_rate * np.eye(N)) @ X + sys.B2 @ W
+        He = M + M.T
+        eps = LMI_MARGIN
+        cons = [
+            X >> eps * np.eye(N),
+            _sym(He + Bw @ Bw.T) << -eps * np.eye(N),
+            _sym(cp.bmat([[Y, Zu], [Zu.T, X]])) >> 0,
+        ]
+        if cfg.min_damping > 0.0:
+            M0 = sys.A_a @ X + sys.B2 @ W
+            s, c = math.sqrt(1.0 - cfg.min_damping**2), cfg.min_damping
+            sector = cp.bmat([[s * (M0 + M0.T), c * (M0 - M0.T)], [c * (M0.T - M0), s * (M0 + M0.T)]])
+            cons.append(_sym(sector) << -eps * np.eye(2 * N))
+        cost = cp.trace(Ct @ X @ Ct.T) + self.q2 * cp.trace(Ci @ X @ Ci.T) + cp.trace(Y)
+        self.problem = cp.Problem(cp.Minimize(cost), cons)
+
+    def solve(self, q: float) -> tuple[np.ndarray | None, np.ndarray | None, str]:
+        """K (m, n+p) and X (n+p, n+p) at integral weight q, or (None, None, solver status)."""
+        import cvxpy as cp
+
+        self.q2.value = q * q
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            try:
+                self.problem.solve(solver=self.cfg.solver)
+            except cp.error.SolverError as exc:
+                return None, None, f"solver_error: {str(exc).splitlines()[0]}"
+        status = str(self.problem.status)
+        if self.X.value is None or status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE):
+            return None, None, status
+        X = (self.X.value + self.X.value.T) / 2.0
+        if np.linalg.eigvalsh(X).min() <= 0.0:
+            return None, None, f"{status} but X is not positive definite"
+        return self.W.value @ _spd_inverse(X), X, status
+
+
+@dataclass(frozen=True)
+class StepBasis:
+    """Responses from trim to a unit step target on each channel, for a fixed K, on a time grid.
+
+    With ``x_a(t) = sum_j c_j (P[:, :, j] + Q[:, :, :, j] L[:, j])`` (affine in L).
+
+    Attributes
+    ----------
+    t : ndarray, shape (T,)
+        Grid, s (t[0] = dt).
+    g : ndarray, shape (T, p)
+        Unit step responses of the reference models.
+    P : ndarray, shape (T, N, p)
+        ``x_a`` for a unit step on channel j with L = 0.
+    Q : ndarray, shape (T, N, m, p)
+        ``d x_a / d L[i, j]`` for a unit step on channel j.
+    """
+
+    t: np.ndarray
+    g: np.ndarray
+    P: np.ndarray
+    Q: np.ndarray
+
+
+def step_basis(sys: TrackingSystem, K: np.ndarray, omega: np.ndarray, horizon: float, dt: float) -> StepBasis:
+    """Exact (ZOH of the joint plant + reference-model system) responses of :class:`StepBasis`."""
+    F = sys.A_a + sys.B2 @ K  # eq. 5
+    N, m, p = F.shape[0], sys.m, sys.p
+    A_r, B_r, C_r = state_space(omega)
+    steps = round(horizon / dt)
+    P = np.empty((steps, N, p))
+    Q = np.empty((steps, N, m, p))
+    g = np.empty((steps, p))
+    # Per channel j: state [vec(x_a columns); r_j state], the columns driven by b_k r_j(t), b in [B1 e_j, B2].
+    for j in range(p):
+        b = np.hstack([sys.B1[:, j : j + 1], sys.B2])  # (N, 1+m)
+        k = b.shape[1]
+        Arj, Brj, Crj = A_r[2 * j : 2 * j + 2, 2 * j : 2 * j + 2], B_r[2 * j : 2 * j + 2, j], C_r[j, 2 * j : 2 * j + 2]
+        big = np.zeros((N * k + 3, N * k + 3))
+        big[: N * k, : N * k] = np.kron(np.eye(k), F)
+        big[: N * k, N * k : N * k + 2] = np.outer(b.T.reshape(-1), Crj)
+        big[N * k : N * k + 2, N * k : N * k + 2] = Arj
+        big[N * k : N * k + 2, -1] = Brj  # constant unit input carried as a state
+        Phi = expm(big * dt)
+        z = np.zeros(N * k + 3)
+        z[-1] = 1.0
+        traj = np.empty((steps, N * k + 3))
+        for s in range(steps):
+            z = Phi @ z
+            traj[s] = z
+        cols = traj[:, : N * k].reshape(steps, k, N)
+        P[:, :, j] = cols[:, 0, :]
+        Q[:, :, :, j] = cols[:, 1:, :].transpose(0, 2, 1)
+        g[:, j] = traj[:, N * k : N * k + 2] @ Crj
+    return StepBasis(t=dt * np.arange(1, steps + 1), g=g, P=P, Q=Q)
+
+
+def affine_maps(sys: TrackingSystem, K: np.ndarray, basis: StepBasis, R: np.ndarray) -> dict[str, np.ndarray]:
+    """The step responses as affine maps of ``l = vec(L)`` (column-major, length m p).
+
+    Returns
+    -------
+    dict with
+        ``Ge, he`` : shapes (T p p, m p), (T p p): ``dt^1/2 vec(R^1/2 E(t) R^-1/2)`` stacked over t,
+        so the stage-2 cost is ``||Ge l + he||^2``;
+        ``Gh, hh`` : shapes (T m p, m p), (T m p): rows ``h_i(t) R^-1/2`` of ``H(t) R^-1/2`` (t, i major),
+        whose norms are the exact step-set worst ``|u_i(t)|``.
+    """
+    T, N, p = basis.P.shape
+    m = sys.m
+    dt = float(basis.t[1] - basis.t[0])
+    Cx = np.hstack([sys.C_t, np.zeros((p, p))])
+    Rh = cholesky(R, lower=False)
+    Rm12 = np.linalg.inv(Rh)
+    # E(t)[:, j] = e_j g_j - Cx (P_j + Q_j L[:, j]);  H(t)[:, j] = K P_j + (K Q_j + g_j I) L[:, j]
+    E0 = np.einsum("tj,kj->tkj", basis.g, np.eye(p)) - np.einsum("kn,tnj->tkj", Cx, basis.P)  # (T, p, p)
+    H0 = np.einsum("in,tnj->tij", K, basis.P)  # (T, m, p)
+    dE = -np.einsum("kn,tnij->tkij", Cx, basis.Q)  # (T, p, m, p): d E[:, j] / d L[i, j]
+    dH = np.einsum("kn,tnij->tkij", K, basis.Q) + np.einsum("tj,ki->tkij", basis.g, np.eye(m))
+    # d E / d l with l[j m + i] = L[i, j]: block-diagonal over the columns j.
+    dE_full = np.zeros((T, p, p, m * p))
+    dH_full = np.zeros((T, m, p, m * p))
+    for j in range(p):
+        dE_full[:, :, j, j * m : (j + 1) * m] = dE[:, :, :, j]
+        dH_full[:, :, j, j * m : (j + 1) * m] = dH[:, :, :, j]
+    s = math.sqrt(dt)
+    Ge = s * np.einsum("ak,tkjl,jb->tabl", Rh, dE_full, Rm12).reshape(T * p * p, m * p)
+    he = s * np.einsum("ak,tkj,jb->tab", Rh, E0, Rm12).reshape(-1)
+    Gh = np.einsum("tijl,jb->tibl", dH_full, Rm12).reshape(T * m * p, m * p)
+    hh = np.einsum("tij,jb->tib", H0, Rm12).reshape(-1)
+    return {"Ge": Ge, "he": he, "Gh": Gh, "hh": hh}
+
+
+def vec(L: np.ndarray) -> np.ndarray:
+    """Column-major ``vec(L)``, shape (m p,)."""
+    return L.reshape(-1, order="F")
+
+
+def unvec(l: np.ndarray, m: int) -> np.ndarray:
+    """Inverse of :func:`vec`: shape (m, p)."""
+    return l.reshape(m, -1, order="F")
+
+
+def least_squares_L(maps: dict[str, np.ndarray], m: int) -> np.ndarray:
+    """The L minimising the stage-2 cost without the authority constraint, shape (m, p)."""
+    G = maps["Ge"]
+    return unvec(np.linalg.solve(G.T @ G, -G.T @ maps["he"]), m)  # normal equations: m p unknowns only
+
+
+def grid_peak(maps: dict[str, np.ndarray], L: np.ndarray, m: int) -> np.ndarray:
+    """``max_k ||h_i(t_k) R^-1/2||`` per input on the grid, shape (m,)."""
+    p = L.shape[1]
+    v = (maps["Gh"] @ vec(L) + maps["hh"]).reshape(-1, m, p)
+    return np.linalg.norm(v, axis=2).max(axis=0)
+
+
+def feedforward(
+    maps: dict[str, np.ndarray], m: int, u_max: float, solver: str = "CLARABEL"
+) -> tuple[np.ndarray | None, float, str]:
+    """Stage 2: min ``||Ge l + he||^2`` s.t. ``||h_i(t_k) R^-1/2|| <= u_max``; returns (L, cost, solver status)."""
+    import cvxpy as cp
+
+    mp = maps["Ge"].shape[1]
+    p = mp // m
+    lv = cp.Variable(mp)
+    rows = cp.reshape(maps["Gh"] @ lv + maps["hh"], (maps["Gh"].shape[0] // p, p), order="C")
+    prob = cp.Problem(cp.Minimize(cp.sum_squares(maps["Ge"] @ lv + maps["he"])), [cp.norm(rows, 2, axis=1) <= u_max])
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        try:
+            prob.solve(solver=solver)
+        except cp.error.SolverError as exc:
+            return None, math.inf, f"solver_error: {str(exc).splitlines()[0]}"
+    if lv.value is None or prob.status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE):
+        return None, math.inf, str(prob.status)
+    return unvec(np.asarray(lv.value), m), float(prob.value), str(prob.status)
+
+
+#: Fraction of the authority kept back on the grid for the inter-sample difference to the rigorous bound.
+GRID_MARGIN = 0.02
+
+
+def synthesize_tracking(sys: TrackingSystem, R: np.ndarray, omega: np.ndarray, cfg: TrackingConfig) -> Gains:
+    """Run the three stages (module docstring).
+
+    Parameters
+    ----------
+    sys : TrackingSystem
+        Augmented plant (eq. 2-3).
+    R : ndarray, shape (p, p)
+        Step set ``c^T R c <= 1`` (eq. 7).
+    omega : ndarray, shape (p,)
+        Reference-model bandwidths, rad/s.
+    cfg : TrackingConfig
+
+    Returns
+    -------
+    Gains
+        ``mode`` "certified", ``extra["design"]`` "tracking"; ``gamma`` is the computed
+        ``||T_rz||_inf`` of the final gains (this design has no SDP gamma), ``X`` None.
+    """
+    t0 = time.perf_counter()
+    lmi = StateFeedbackLMI(sys, R, cfg)
+    target = cfg.authority_margin * (1.0 - GRID_MARGIN)
+    tried: dict[float, tuple[Any, ...]] = {}
+
+    def excess(log_q: float) -> float:
+        K, _, status = lmi.solve(math.exp(log_q))
+        if K is None:
+            tried[log_q] = (None, None, status, math.inf)
+            return math.inf
+        maps = affine_maps(sys, K, step_basis(sys, K, omega, cfg.horizon, cfg.dt), R)
+        peak = float(grid_peak(maps, least_squares_L(maps, sys.m), sys.m).max())
+        tried[log_q] = (K, maps, status, peak)
+        return peak - target
+
+    lo, hi = (math.log(v) for v in cfg.integral_range)
+    # Bracket the root from the initial weight outwards in steps of log 3, then Brent's method.
+    a = math.log(cfg.initial_weight)
+    fa = excess(a)
+    step = math.log(3.0) if fa < 0.0 else -math.log(3.0)
+    while math.isfinite(fa):
+        b = min(max(a + step, lo), hi)
+        fb = excess(b)
+        if b == a or not math.isfinite(fb) or (fa < 0.0) != (fb < 0.0):
+            break
+        a, fa = b, fb
+    if not any(v[0] is not None for v in tried.values()):
+        first = next(iter(tried.values()))
+        return _failed(f"tracking design: the state-feedback LMI failed at q={cfg.initial_weight:g} ({first[2]})")
+    if math.isfinite(fb) and (fa < 0.0) != (fb < 0.0):
+        brentq(excess, min(a, b), max(a, b), xtol=cfg.search_xtol)
+    # Every evaluated K is usable: take the one whose least-squares L comes nearest to the target
+    # (stage 2 then enforces u_max whichever side it is on).
+    log_q = min((x for x, v in tried.items() if v[0] is not None), key=lambda x: abs(tried[x][3] - target))
+    K, maps, status, _ = tried[log_q]
+    u_max = target
+    for _ in range(4):
+        L, cost, fstatus = feedforward(maps, sys.m, u_max, cfg.solver)
+        if L is None:
+            return _failed(f"tracking design: the feedforward program failed at q={math.exp(log_q):.4g} ({fstatus})")
+        bound = float(step_set_worst_case(sys, K, L, R, omega).bound.max())
+        if bound <= cfg.authority_margin:
+            break
+        u_max *= cfg.authority_margin / bound * (1.0 - 1e-3)
+    else:
+        return _failed(f"tracking design: rigorous step-set bound {bound:.4g} > authority_margin after 4 tightenings")
+    hinf, _ = hinf_norm(closed_loop(sys, K, L))
+    return Gains(
+        status="optimal",
+        reason="",
+        mode="certified",
+        K=K,
+        L=L,
+        gamma=hinf,
+        solver=cfg.solver,
+        solver_status=f"stage 1: {status}; stage 2: {fstatus}",
+        solve_time_s=time.perf_counter() - t0,
+        solves=len(tried) + 1,
+        extra={
+            "design": "tracking",
+            "gamma_source": "computed ||T_rz||_inf of the final gains (no SDP gamma in this design)",
+            "integral_weight_q": math.exp(log_q),
+            "q_search": sorted((math.exp(x), v[3]) for x, v in tried.items()),
+            "tracking_cost": cost,
+            "grid_u_max": u_max,
+            "authority_margin": cfg.authority_margin,
+        },
+    )
+
+
+def _failed(reason: str) -> Gains:
+    return Gains(status="numerical_failure", reason=reason, mode="certified", extra={"design": "tracking"})
