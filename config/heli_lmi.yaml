@@ -16,6 +16,8 @@
     integral_weight: [1.0]
     control_weight: [0.0]
     solver: CLARABEL
+    design: tracking               # certified mode: tracking (H2 + decay LMI, convex L program) | hinf (L2-gain SDP)
+    authority_margin: 0.8          # tracking design: exact worst |u_i| over step targets c^T R c <= 1 from trim
     reference_omega: [2.0]         # rad/s (reference_node; certificates)
     # loop
     control_rate: 100.0            # Hz (controller_node, reference_node)

@@ -174,7 +174,8 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     for name, m in res.summary["tracking"].items():
         print(
             f"  {name:4s} overshoot {m['overshoot_pct']:6.3f} %   settling {m['settling_time_s']:6.2f} s   "
-            f"final error {m['final_error']:+.2e}"
+            f"final error {m['final_error']:+.2e}   int e^2/c^2 {m['ise_norm_s']:.2e} s   "
+            f"peak |e|/c {m['peak_error_norm']:.3f}   lag {m['lag_s']:.3f} s"
         )
     for name in design.system.input_names:
         print(
@@ -185,6 +186,39 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         f"  outputs in {out}: "
         + ", ".join(["run/ (rosbag2 MCAP)"] * (not args.no_record) + [p.name for p in figures] + ["summary.json"])
     )
+    return 0
+
+
+def cmd_compare(args: argparse.Namespace) -> int:
+    from heli_lmi_ros.compare import overlay_figure, report, run_scenarios, synthesise_all, table
+    from heli_lmi_ros.design import build_design
+    from heli_lmi_ros.settings import validate
+
+    params = _params(args)
+    scenarios = args.scenario or ["paper"]
+    for s in scenarios:  # bad scenario files are refused before the minutes of synthesis
+        validate({**params, "scenario": s})
+        if s != "paper":
+            from heli_lmi_ros.reference import load_scenario
+
+            load_scenario(s, len(params["tracked_states"]))
+    entries = synthesise_all(params)
+    run_scenarios(params, entries, scenarios)
+    sys_ = build_design(params).system
+    rep = report(entries, sys_.input_names)
+    if args.out:
+        out = Path(args.out)
+        out.mkdir(parents=True, exist_ok=True)
+        rep["figures"] = [
+            str(overlay_figure(entries, s, sys_.tracked, sys_.input_names, out / f"compare_{k}.png"))
+            for k, s in enumerate(scenarios)
+        ]
+    rep = _jsonable(rep)
+    print(json.dumps(rep) if args.json else table(rep))
+    if rep["status"] != "ok":
+        failed = [n for n, d in rep["designs"].items() if d["status"] != "optimal"]
+        print(f"heli-lmi: compare: no gains from {', '.join(failed)}", file=sys.stderr)
+        return EXIT_FAILED
     return 0
 
 
@@ -245,6 +279,13 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--no-record", action="store_true", help="do not write the bag")
     s.add_argument("--no-figures", action="store_true", help="do not write the PNG figures")
     s.set_defaults(func=cmd_simulate)
+
+    s = sub.add_parser("compare", help="paper, H-inf, tracking and LQI designs side by side on the same scenarios")
+    add_config(s, design=False)
+    s.add_argument("--scenario", action="append", help="'paper' or a scenario YAML; repeatable (default: paper)")
+    s.add_argument("--json", action="store_true", help="print one JSON object")
+    s.add_argument("--out", help="directory for the overlay figure(s) compare_<k>.png")
+    s.set_defaults(func=cmd_compare)
 
     s = sub.add_parser("replay", help="re-run the controller core over a bag and compare commands")
     add_config(s, design=False)

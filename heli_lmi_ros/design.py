@@ -14,6 +14,7 @@ from heli_lmi_ros.reference import omega_vector
 from heli_lmi_ros.settings import per_reference, reference_R
 from heli_lmi_ros.synthesis import Gains, SynthesisConfig, synthesize
 from heli_lmi_ros.tracking import TrackingSystem, augment
+from heli_lmi_ros.tracking_design import TrackingConfig, synthesize_tracking
 
 
 @dataclass(frozen=True)
@@ -29,6 +30,8 @@ class Design:
         Reference set of eq. 7.
     omega : ndarray, shape (p,)
         Reference-model bandwidths, rad/s.
+    tracking : TrackingConfig or None
+        Certified mode with ``design: tracking``: the tracking design's settings (None: the H-inf SDP).
     """
 
     model: HeliModel
@@ -36,6 +39,7 @@ class Design:
     config: SynthesisConfig
     R: np.ndarray
     omega: np.ndarray
+    tracking: TrackingConfig | None = None
 
 
 def build_design(p: Mapping[str, Any]) -> Design:
@@ -61,7 +65,12 @@ def build_design(p: Mapping[str, Any]) -> Design:
         solver=p["solver"],
         fallback_solvers=("CLARABEL",) if p["solver"] == "SCS" else ("SCS",),
     )
-    return Design(model, system, config, R, omega_vector(per_reference(p["reference_omega"], n_ref), n_ref))
+    tracking = (
+        TrackingConfig(authority_margin=p["authority_margin"], solver=config.solver)
+        if p["mode"] == "certified" and p["design"] == "tracking"
+        else None
+    )
+    return Design(model, system, config, R, omega_vector(per_reference(p["reference_omega"], n_ref), n_ref), tracking)
 
 
 def run_synthesis(design: Design, arbitrary_references: bool = True) -> tuple[Gains, dict[str, Any] | None]:
@@ -73,7 +82,10 @@ def run_synthesis(design: Design, arbitrary_references: bool = True) -> tuple[Ga
     certificates : dict or None
         None when synthesis failed.
     """
-    gains = synthesize(design.system, design.config)
+    if design.tracking is not None:
+        gains = synthesize_tracking(design.system, design.R, design.omega, design.tracking)
+    else:
+        gains = synthesize(design.system, design.config)
     if not gains.ok:
         return gains, None
     R_inv = design.R / design.config.invariant_scale**2 if design.config.mode == "certified" else design.R

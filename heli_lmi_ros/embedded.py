@@ -11,7 +11,6 @@ so the recorded bag is what ``ros2 bag record`` would see and replays exactly.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -25,6 +24,7 @@ from heli_lmi_ros.design import Design, build_design, run_synthesis
 from heli_lmi_ros.diagnostics import controller_status, synthesis_status
 from heli_lmi_ros.errors import ConfigError, SynthesisError
 from heli_lmi_ros.messages import MsgFactory, measured_state
+from heli_lmi_ros.metrics import channel_metrics
 from heli_lmi_ros.plant import Plant
 from heli_lmi_ros.recording import BagWriter
 from heli_lmi_ros.reference import ReferenceModel, Scenario, scenario_from
@@ -80,33 +80,14 @@ def rate_ratio(sim_rate: float, control_rate: float) -> int:
     return round(ratio)
 
 
-def step_metrics(
-    t: np.ndarray, y: np.ndarray, target: np.ndarray, t_step: float, band: float = 0.02
-) -> dict[str, float]:
-    """Overshoot (% of the step), 2 % settling time after the step (s) and final error of one channel."""
-    after = t >= t_step
-    step = target[-1] - y[after][0]
-    final_err = float(target[-1] - y[-1])
-    if abs(step) < 1e-12:
-        return {"overshoot_pct": 0.0, "settling_time_s": 0.0, "final_error": final_err}
-    e = (y[after] - target[-1]) / step
-    overshoot = max(0.0, float(np.max(e)) * 100.0)
-    outside = np.nonzero(np.abs(e) > band)[0]
-    ta = t[after]
-    settle = (
-        0.0 if outside.size == 0 else (float(ta[outside[-1] + 1] - t_step) if outside[-1] + 1 < ta.size else math.inf)
-    )
-    return {"overshoot_pct": overshoot, "settling_time_s": settle, "final_error": final_err}
-
-
 def summarise(
     res: RunResult, scenario: Scenario, names: tuple[str, ...], input_names: tuple[str, ...]
 ) -> dict[str, Any]:
-    """Per-channel tracking and actuator figures of a run."""
+    """Per-channel tracking (:func:`metrics.channel_metrics`, last step) and actuator figures of a run."""
     t_step = float(scenario.times[-1])
     channels = {}
     for j, name in enumerate(names):
-        channels[name] = step_metrics(res.t, res.x[:, res.tracked_index[j]], res.target[:, j], t_step)
+        channels[name] = channel_metrics(res.t, res.x[:, res.tracked_index[j]], res.r[:, j], res.target[:, j], t_step)
     sat = np.abs(res.raw) > 1.0
     return {
         "tracking": channels,

@@ -34,11 +34,16 @@ def write_figures(res: RunResult, tracked: tuple[str, ...], input_names: tuple[s
     ax[0].legend(loc="lower right")
     paths.append(_save(plt, fig, ax, out / "fig3_references.png"))
 
-    plt, fig, ax = _axes(len(tracked), "Fig. 4 - reference tracking")
+    plt, fig, ax = _axes(len(tracked), "Fig. 4 - reference tracking and error e = r - x_t (right axis)")
     for j, name in enumerate(tracked):
+        y = res.x[:, res.tracked_index[j]]
         ax[j].plot(res.t, res.r[:, j], "k--", lw=1, label="reference r")
-        ax[j].plot(res.t, res.x[:, res.tracked_index[j]], "C1", label="helicopter")
+        ax[j].plot(res.t, y, "C1", label="helicopter")
         ax[j].set_ylabel(f"{name} [{_UNITS.get(name, '')}]")
+        err = ax[j].twinx()
+        err.plot(res.t, res.r[:, j] - y, "C3", lw=0.8, label="error e")
+        err.set_ylabel("e", color="C3")
+        err.tick_params(axis="y", colors="C3")
     ax[0].legend(loc="lower right")
     paths.append(_save(plt, fig, ax, out / "fig4_tracking.png"))
 

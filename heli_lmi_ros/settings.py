@@ -164,6 +164,19 @@ SPECS: tuple[ParamSpec, ...] = (
     ParamSpec("control_weight", [0.0], "weight W_u on u in z (one value or one per input; 0 omits)", low=0.0, high=1e6),
     ParamSpec("solver", "CLARABEL", "cvxpy SDP solver", choices=("CLARABEL", "SCS", "MOSEK", "CVXOPT", "COPT", "SDPA")),
     ParamSpec(
+        "design",
+        "tracking",
+        "certified mode: 'tracking' (K by H2 + decay LMI, L by a convex tracking program) or 'hinf' (the L2-gain SDP)",
+        choices=("tracking", "hinf"),
+    ),
+    ParamSpec(
+        "authority_margin",
+        0.8,
+        "tracking design: exact worst |u_i| over the step set c^T R c <= 1 from trim (normalised command)",
+        low=1e-3,
+        high=1.0,
+    ),
+    ParamSpec(
         "reference_omega",
         [2.0],
         "reference-model bandwidth, rad/s (one value or one per reference)",

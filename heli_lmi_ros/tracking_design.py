@@ -43,7 +43,7 @@ from scipy.optimize import brentq
 
 from heli_lmi_ros.certify import closed_loop, hinf_norm, step_set_worst_case
 from heli_lmi_ros.reference import state_space
-from heli_lmi_ros.synthesis import LMI_MARGIN, Gains, _spd_inverse
+from heli_lmi_ros.synthesis import LMI_MARGIN, Gains, _spd_inverse, unstabilisable_modes
 from heli_lmi_ros.tracking import TrackingSystem
 
 
@@ -219,7 +219,7 @@ def affine_maps(sys: TrackingSystem, K: np.ndarray, basis: StepBasis, R: np.ndar
         ``Gh, hh`` : shapes (T m p, m p), (T m p): rows ``h_i(t) R^-1/2`` of ``H(t) R^-1/2`` (t, i major),
         whose norms are the exact step-set worst ``|u_i(t)|``.
     """
-    T, N, p = basis.P.shape
+    T, _, p = basis.P.shape
     m = sys.m
     dt = float(basis.t[1] - basis.t[0])
     Cx = np.hstack([sys.C_t, np.zeros((p, p))])
@@ -312,6 +312,17 @@ def synthesize_tracking(sys: TrackingSystem, R: np.ndarray, omega: np.ndarray, c
         ``mode`` "certified", ``extra["design"]`` "tracking"; ``gamma`` is the computed
         ``||T_rz||_inf`` of the final gains (this design has no SDP gamma), ``X`` None.
     """
+    bad = unstabilisable_modes(sys)
+    if bad:
+        modes = ", ".join(f"{z.real:.3g}{z.imag:+.3g}j" for z in bad)
+        return Gains(
+            status="infeasible",
+            mode="certified",
+            solver="PBH test",
+            reason=f"(A_a, B2) is not stabilisable: no input moves the eigenvalue(s) {modes}; "
+            "check the model's control derivatives and the tracked states",
+            extra={"design": "tracking"},
+        )
     t0 = time.perf_counter()
     lmi = StateFeedbackLMI(sys, R, cfg)
     target = cfg.authority_margin * (1.0 - GRID_MARGIN)

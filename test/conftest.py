@@ -17,8 +17,17 @@ def model() -> HeliModel:
 
 @pytest.fixture(scope="session")
 def certified() -> tuple[Design, object, dict]:
-    design = build_design(validate({}))
+    design = build_design(validate({"design": "hinf"}))
     gains, certs = run_synthesis(design)
+    assert gains.ok, gains.reason
+    return design, gains, certs
+
+
+@pytest.fixture(scope="session")
+def tracking() -> tuple[Design, object, dict]:
+    """The default design (certified mode, ``design: tracking``)."""
+    design = build_design(validate({}))
+    gains, certs = run_synthesis(design, arbitrary_references=False)
     assert gains.ok, gains.reason
     return design, gains, certs
 

@@ -6,9 +6,10 @@ import numpy as np
 import pytest
 
 from heli_lmi_ros import topics
-from heli_lmi_ros.embedded import rate_ratio, run_closed_loop, step_metrics
+from heli_lmi_ros.embedded import rate_ratio, run_closed_loop
 from heli_lmi_ros.errors import ConfigError
 from heli_lmi_ros.messages import MsgFactory
+from heli_lmi_ros.metrics import step_metrics
 from heli_lmi_ros.recording import BagError, BagWriter, read_bag
 from heli_lmi_ros.replay import replay
 from heli_lmi_ros.settings import validate
