@@ -204,8 +204,9 @@ def cmd_compare(args: argparse.Namespace) -> int:
             load_scenario(s, len(params["tracked_states"]))
     entries = synthesise_all(params)
     run_scenarios(params, entries, scenarios)
-    sys_ = build_design(params).system
-    rep = report(entries, sys_.input_names)
+    design = build_design(params)
+    sys_ = design.system
+    rep = report(entries, design)
     if args.out:
         out = Path(args.out)
         out.mkdir(parents=True, exist_ok=True)

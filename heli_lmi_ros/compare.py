@@ -14,12 +14,19 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from heli_lmi_ros.certify import certify
 from heli_lmi_ros.design import Design, build_design, run_synthesis
 from heli_lmi_ros.embedded import RunResult, run_closed_loop
 from heli_lmi_ros.lqi import tuned_lqi
+from heli_lmi_ros.model import HeliModel
 from heli_lmi_ros.settings import validate
 from heli_lmi_ros.synthesis import Gains
+from heli_lmi_ros.tracking import TrackingSystem
+
+#: Seeded model scatter of the robustness check: every A and B entry times an independent U[1 - s, 1 + s].
+SCATTER_SAMPLES, SCATTER_SPREAD, SCATTER_SEED = 500, 0.2, 0
 
 #: tau1 values (1/s) scanned for the paper design; the paper's own 14 is infeasible (README).
 PAPER_TAU1_SCAN: tuple[float, ...] = (0.3, 1.0, 3.0)
@@ -36,6 +43,31 @@ class Entry:
     synthesis_time_s: float
     note: str = ""
     runs: dict[str, RunResult] | None = None
+
+
+def scatter_max_real_eig(
+    model: HeliModel,
+    sys: TrackingSystem,
+    K: np.ndarray,
+    samples: int = SCATTER_SAMPLES,
+    spread: float = SCATTER_SPREAD,
+    seed: int = SCATTER_SEED,
+) -> np.ndarray:
+    """Largest real part of the closed-loop poles ``A_a' + B2' K`` for each scattered model, shape (samples,).
+
+    ``A' = A * F_A``, ``B' = B * F_B`` (elementwise) with independent factors uniform in
+    ``[1 - spread, 1 + spread]``; the augmentation (eq. 3) is rebuilt around each.
+    """
+    rng = np.random.default_rng(seed)
+    n, p = sys.n, sys.p
+    out = np.empty(samples)
+    for k in range(samples):
+        A = model.A * rng.uniform(1 - spread, 1 + spread, model.A.shape)
+        B = model.B * rng.uniform(1 - spread, 1 + spread, model.B.shape)
+        A_a = np.block([[A, np.zeros((n, p))], [-sys.C_t, np.zeros((p, p))]])  # eq. 3
+        B2 = np.vstack([B, np.zeros((p, sys.m))])
+        out[k] = np.linalg.eigvals(A_a + B2 @ K).real.max()
+    return out
 
 
 def _timed(design: Design) -> tuple[Gains, dict[str, Any] | None, float]:
@@ -91,11 +123,12 @@ def run_scenarios(params: Mapping[str, Any], entries: dict[str, Entry], scenario
             e.runs[s] = run_closed_loop(p, None, design, (e.gains, e.certificates or {}))
 
 
-def report(entries: dict[str, Entry], input_names: Sequence[str]) -> dict[str, Any]:
+def report(entries: dict[str, Entry], design: Design) -> dict[str, Any]:
     """The JSON object of ``heli-lmi compare --json``."""
     designs = {}
     for name, e in entries.items():
         c = e.certificates or {}
+        scatter = scatter_max_real_eig(design.model, design.system, e.gains.K) if e.gains.ok else None
         item: dict[str, Any] = {
             "status": e.gains.status,
             "reason": e.gains.reason,
@@ -105,7 +138,9 @@ def report(entries: dict[str, Entry], input_names: Sequence[str]) -> dict[str, A
             "tau1": e.gains.tau1,
             "hinf_norm": c.get("hinf_norm"),
             "decay_rate": c.get("decay_rate"),
-            "step_set_bound": dict(zip(input_names, c["step_set_bound"], strict=True)) if c else None,
+            "step_set_bound": dict(zip(design.system.input_names, c["step_set_bound"], strict=True)) if c else None,
+            "scatter_stable_fraction": None if scatter is None else float(np.mean(scatter < 0.0)),
+            "scatter_max_real_eig": None if scatter is None else float(scatter.max()),
             "scenarios": {},
         }
         for s, res in (e.runs or {}).items():
@@ -130,6 +165,12 @@ def table(rep: dict[str, Any]) -> str:
             f"{name:8s} {d['status']:9s} synth {d['synthesis_time_s']:6.2f} s  gamma {gam}  ||T_rz||inf {hin}  "
             f"decay {dec} 1/s  step-set worst |u| {worst}" + (f"  ({d['note']})" if d["note"] else "")
         )
+        if d["scatter_stable_fraction"] is not None:
+            lines.append(
+                f"         stable on {100 * d['scatter_stable_fraction']:.1f} % of {SCATTER_SAMPLES} models with A, B "
+                f"entries scaled in [{1 - SCATTER_SPREAD:g}, {1 + SCATTER_SPREAD:g}] "
+                f"(largest real pole {d['scatter_max_real_eig']:.3g} 1/s)"
+            )
         if d["status"] != "optimal":
             lines.append(f"         reason: {d['reason']}")
     scenarios = next((list(d["scenarios"]) for d in rep["designs"].values() if d["scenarios"]), [])

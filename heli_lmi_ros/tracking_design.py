@@ -250,8 +250,9 @@ def vec(L: np.ndarray) -> np.ndarray:
 
 
 def unvec(l: np.ndarray, m: int) -> np.ndarray:
-    """Inverse of :func:`vec`: shape (m, p)."""
-    return l.reshape(m, -1, order="F")
+    """Inverse of :func:`vec`: shape (m, p), C-contiguous (a Fortran-ordered L changes the BLAS summation
+    order of ``L @ r``, so a replay from the recorded gains would differ in the last bits)."""
+    return np.ascontiguousarray(l.reshape(m, -1, order="F"))
 
 
 def least_squares_L(maps: dict[str, np.ndarray], m: int) -> np.ndarray:

@@ -16,8 +16,8 @@ from heli_lmi_ros.settings import validate
 
 
 @pytest.fixture(scope="module")
-def run(certified, tmp_path_factory):
-    design, gains, certs = certified
+def run(tracking, tmp_path_factory):
+    design, gains, certs = tracking
     bag = tmp_path_factory.mktemp("sim") / "run"
     res = run_closed_loop(validate({}), bag, design, (gains, certs))
     return res, bag, design, certs
@@ -29,6 +29,9 @@ def test_paper_scenario_tracks_and_never_saturates(run):
         # The loop has integral action on every tracked state: the error decays to the rounding level.
         assert abs(m["final_error"]) < 1e-4, name
         assert m["overshoot_pct"] < 1.0 and m["settling_time_s"] < 10.0, name
+        # issue 8 goals for the default (tracking) design on the paper scenario
+        assert m["peak_error_norm"] <= (0.05 if name == "w" else 0.10), name
+        assert m["ise_norm_s"] <= 0.005 and 0.0 <= m["lag_s"] < 0.2, name
     assert res.summary["clipped_samples"] == 0
     peak = np.abs(res.raw).max(axis=0)
     # The scenario's step is on the edge of E(R): the certificate bounds its peak (up to the 100 Hz sampling).

@@ -1,0 +1,123 @@
+"""The tracking design: authority by the rigorous certificate, affinity of the step response in L, robustness."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.linalg import cholesky, expm
+
+from heli_lmi_ros.compare import scatter_max_real_eig
+from heli_lmi_ros.design import build_design, run_synthesis
+from heli_lmi_ros.reference import state_space
+from heli_lmi_ros.settings import validate
+from heli_lmi_ros.tracking_design import (
+    GRID_MARGIN,
+    TrackingConfig,
+    affine_maps,
+    feedforward,
+    grid_peak,
+    least_squares_L,
+    step_basis,
+    unvec,
+    vec,
+)
+
+
+def test_default_is_the_tracking_design_and_uses_its_authority(tracking):
+    design, gains, c = tracking
+    assert gains.extra["design"] == "tracking" and design.tracking.authority_margin == 0.8
+    bound = np.array(c["step_set_bound"])
+    # The rigorous bound (grid peak + inter-sample + tail) meets the margin, and the margin is used.
+    assert bound.max() <= 0.8 and bound.max() >= 0.8 * (1 - 2 * GRID_MARGIN)
+    assert c["hurwitz"] and c["decay_rate"] >= design.tracking.decay_rate
+    # gamma is the computed norm of the final loop, never a claim beyond it.
+    assert gains.gamma == pytest.approx(c["hinf_norm"], rel=1e-6)
+
+
+def test_a_smaller_margin_is_met_too():
+    design = build_design(validate({"authority_margin": 0.4}))
+    gains, c = run_synthesis(design, arbitrary_references=False)
+    assert gains.ok, gains.reason
+    assert 0.4 * (1 - 2 * GRID_MARGIN) <= max(c["step_set_bound"]) <= 0.4
+
+
+def _simulate(sys, K, L, omega, c, t):
+    """u(t) and e(t) = r - x_t from trim for the step target c: exact ZOH of the loop + reference models."""
+    A_r, B_r, C_r = state_space(omega)
+    N, p = sys.A_a.shape[0], sys.p
+    F = np.block([[sys.A_a + sys.B2 @ K, (sys.B1 + sys.B2 @ L) @ C_r], [np.zeros((2 * p, N)), A_r]])
+    G = np.concatenate([np.zeros(N), B_r @ c])
+    dt = t[1] - t[0]
+    E = expm(np.block([[F, G[:, None]], [np.zeros((1, F.shape[0] + 1))]]) * dt)
+    z = np.zeros(F.shape[0] + 1)
+    z[-1] = 1.0
+    us, es = [], []
+    for _ in t:
+        z = E @ z
+        x_a, s = z[:N], z[N:-1]
+        us.append(K @ x_a + L @ C_r @ s)
+        es.append(C_r @ s - sys.C_t @ x_a[: sys.n])
+    return np.array(us), np.array(es)
+
+
+def test_step_response_is_affine_in_L_and_matches_simulation(tracking, rng):
+    design, gains, _ = tracking
+    sys, K = design.system, gains.K
+    basis = step_basis(sys, K, design.omega, 3.0, 0.01)
+    maps = affine_maps(sys, K, basis, design.R)
+    T, m, p = basis.t.size, sys.m, sys.p
+    Rh = cholesky(design.R, lower=False)
+    Rm12 = np.linalg.inv(Rh)
+    L1, L2 = rng.normal(size=(m, p)), rng.normal(size=(m, p))
+
+    def H(L):  # H(t) R^-1/2, (T, m, p)
+        return (maps["Gh"] @ vec(L) + maps["hh"]).reshape(T, m, p)
+
+    def E(L):  # R^1/2 E(t) R^-1/2, (T, p, p)
+        return (maps["Ge"] @ vec(L) + maps["he"]).reshape(T, p, p) / np.sqrt(0.01)
+
+    # affine: the map of a combination is the combination of the maps
+    a = 0.3
+    assert np.allclose(H(a * L1 + (1 - a) * L2), a * H(L1) + (1 - a) * H(L2), atol=1e-12)
+    # against an independent simulation for a step target on the boundary of E(R)
+    k = 2
+    c = Rm12[:, k]
+    u_sim, e_sim = _simulate(sys, K, L1, design.omega, c, basis.t)
+    assert np.allclose(H(L1)[:, :, k], u_sim, atol=1e-9 * np.abs(u_sim).max())
+    assert np.allclose(np.linalg.solve(Rh, E(L1)[:, :, k].T).T, e_sim, atol=1e-9 * np.abs(e_sim).max())
+
+
+def test_feedforward_program_is_the_least_squares_fit_when_the_authority_is_loose(tracking):
+    design, gains, _ = tracking
+    sys = design.system
+    maps = affine_maps(sys, gains.K, step_basis(sys, gains.K, design.omega, 12.0, 0.02), design.R)
+    L_ls = least_squares_L(maps, sys.m)
+    L_free, cost_free, _ = feedforward(maps, sys.m, 100.0)
+    cost_ls = float(np.sum((maps["Ge"] @ vec(L_ls) + maps["he"]) ** 2))
+    # The same convex quadratic: Clarabel's optimum and the normal equations agree.
+    assert cost_free == pytest.approx(cost_ls, rel=1e-6)
+    assert np.allclose(L_free, L_ls, atol=1e-4 * np.abs(L_ls).max())
+    # A tight authority is met on the grid and costs tracking.
+    tight = 0.9 * grid_peak(maps, L_ls, sys.m).max()  # above the L-independent steady state
+    L_t, cost_t, _ = feedforward(maps, sys.m, tight)
+    assert grid_peak(maps, L_t, sys.m).max() <= tight * (1 + 1e-6) and cost_t > cost_ls
+    assert np.array_equal(unvec(vec(L_t), sys.m), L_t)
+
+
+def test_stable_for_500_scattered_models(tracking):
+    design, gains, _ = tracking
+    worst = scatter_max_real_eig(design.model, design.system, gains.K)
+    assert worst.size == 500 and worst.max() < 0.0
+
+
+def test_unstabilisable_plant_is_infeasible_with_the_reason():
+    from models import no_controls
+
+    from heli_lmi_ros.model import parse_model
+    from heli_lmi_ros.tracking import augment
+    from heli_lmi_ros.tracking_design import synthesize_tracking
+
+    sys = augment(parse_model(no_controls(), "no_controls.yaml"))
+    design = build_design(validate({}))
+    g = synthesize_tracking(sys, design.R, design.omega, TrackingConfig())
+    assert g.status == "infeasible" and g.K is None and "not stabilisable" in g.reason
