@@ -91,7 +91,10 @@ def _print_summary(rep: dict[str, Any]) -> None:
         print(f"  reason: {rep['reason']}")
         return
     c = rep["certificates"]
-    print(f"  gamma = {rep['gamma']:.6g}   tau1 = {rep['tau1']:.4g}   tau2 = {rep['tau2']:.4g}")
+    if rep["tau1"] is None:  # the tracking design has no S-procedure multipliers; its gamma is the computed norm
+        print(f"  tracking design: gamma = computed ||T_rz||_inf = {rep['gamma']:.6g}")
+    else:
+        print(f"  gamma = {rep['gamma']:.6g}   tau1 = {rep['tau1']:.4g}   tau2 = {rep['tau2']:.4g}")
     print(f"  closed loop Hurwitz: {c['hurwitz']}  (decay rate {c['decay_rate']:.4g} 1/s)")
     print(
         f"  ||T_rz||_inf = {c['hinf_norm']:.6g} at {c['hinf_omega']:.4g} rad/s (sweep {c['hinf_sweep']:.6g});"

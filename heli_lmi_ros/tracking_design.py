@@ -71,6 +71,8 @@ class TrackingConfig:
         Start of the stage-3 search.
     search_xtol : float
         Tolerance of the stage-3 root search on log q.
+    search_ftol : float
+        The search stops once the least-squares peak is within this fraction of its target.
     solver : str
         cvxpy solver of both convex stages.
     """
@@ -84,6 +86,7 @@ class TrackingConfig:
     dt: float = 0.02
     initial_weight: float = 50.0
     search_xtol: float = 0.1
+    search_ftol: float = 0.01
     solver: str = "CLARABEL"
 
 
@@ -330,6 +333,8 @@ def synthesize_tracking(sys: TrackingSystem, R: np.ndarray, omega: np.ndarray, c
     tried: dict[float, tuple[Any, ...]] = {}
 
     def excess(log_q: float) -> float:
+        if log_q in tried:  # brentq re-evaluates the bracket's ends
+            return tried[log_q][3] - target
         K, _, status = lmi.solve(math.exp(log_q))
         if K is None:
             tried[log_q] = (None, None, status, math.inf)
@@ -337,24 +342,30 @@ def synthesize_tracking(sys: TrackingSystem, R: np.ndarray, omega: np.ndarray, c
         maps = affine_maps(sys, K, step_basis(sys, K, omega, cfg.horizon, cfg.dt), R)
         peak = float(grid_peak(maps, least_squares_L(maps, sys.m), sys.m).max())
         tried[log_q] = (K, maps, status, peak)
+        if abs(peak - target) <= cfg.search_ftol * target:
+            raise _CloseEnough
         return peak - target
 
     lo, hi = (math.log(v) for v in cfg.integral_range)
-    # Bracket the root from the initial weight outwards in steps of log 3, then Brent's method.
-    a = math.log(cfg.initial_weight)
-    fa = excess(a)
-    step = math.log(3.0) if fa < 0.0 else -math.log(3.0)
-    while math.isfinite(fa):
-        b = min(max(a + step, lo), hi)
-        fb = excess(b)
-        if b == a or not math.isfinite(fb) or (fa < 0.0) != (fb < 0.0):
-            break
-        a, fa = b, fb
+    # Bracket the root from the initial weight outwards in steps of log 3, then Brent's method; stop as
+    # soon as the least-squares peak is within search_ftol of the target (stage 2 enforces it exactly).
+    a = b = math.log(cfg.initial_weight)
+    try:
+        fa = fb = excess(a)
+        step = math.log(3.0) if fa < 0.0 else -math.log(3.0)
+        while math.isfinite(fa):
+            b = min(max(a + step, lo), hi)
+            fb = excess(b)
+            if b == a or not math.isfinite(fb) or (fa < 0.0) != (fb < 0.0):
+                break
+            a, fa = b, fb
+        if math.isfinite(fa) and math.isfinite(fb) and (fa < 0.0) != (fb < 0.0):
+            brentq(excess, min(a, b), max(a, b), xtol=cfg.search_xtol)
+    except _CloseEnough:
+        pass
     if not any(v[0] is not None for v in tried.values()):
         first = next(iter(tried.values()))
         return _failed(f"tracking design: the state-feedback LMI failed at q={cfg.initial_weight:g} ({first[2]})")
-    if math.isfinite(fb) and (fa < 0.0) != (fb < 0.0):
-        brentq(excess, min(a, b), max(a, b), xtol=cfg.search_xtol)
     # Every evaluated K is usable: take the one whose least-squares L comes nearest to the target
     # (stage 2 then enforces u_max whichever side it is on).
     log_q = min((x for x, v in tried.items() if v[0] is not None), key=lambda x: abs(tried[x][3] - target))
@@ -392,6 +403,10 @@ def synthesize_tracking(sys: TrackingSystem, R: np.ndarray, omega: np.ndarray, c
             "authority_margin": cfg.authority_margin,
         },
     )
+
+
+class _CloseEnough(Exception):
+    """Ends the stage-3 root search early."""
 
 
 def _failed(reason: str) -> Gains:
