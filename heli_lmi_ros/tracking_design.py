@@ -240,9 +240,9 @@ def affine_maps(sys: TrackingSystem, K: np.ndarray, basis: StepBasis, R: np.ndar
         dE_full[:, :, j, j * m : (j + 1) * m] = dE[:, :, :, j]
         dH_full[:, :, j, j * m : (j + 1) * m] = dH[:, :, :, j]
     s = math.sqrt(dt)
-    Ge = s * np.einsum("ak,tkjl,jb->tabl", Rh, dE_full, Rm12).reshape(T * p * p, m * p)
-    he = s * np.einsum("ak,tkj,jb->tab", Rh, E0, Rm12).reshape(-1)
-    Gh = np.einsum("tijl,jb->tibl", dH_full, Rm12).reshape(T * m * p, m * p)
+    Ge = s * np.einsum("ak,tkjl,jb->tabl", Rh, dE_full, Rm12, optimize=True).reshape(T * p * p, m * p)
+    he = s * np.einsum("ak,tkj,jb->tab", Rh, E0, Rm12, optimize=True).reshape(-1)
+    Gh = np.einsum("tijl,jb->tibl", dH_full, Rm12, optimize=True).reshape(T * m * p, m * p)
     hh = np.einsum("tij,jb->tib", H0, Rm12).reshape(-1)
     return {"Ge": Ge, "he": he, "Gh": Gh, "hh": hh}
 
@@ -274,23 +274,48 @@ def grid_peak(maps: dict[str, np.ndarray], L: np.ndarray, m: int) -> np.ndarray:
 def feedforward(
     maps: dict[str, np.ndarray], m: int, u_max: float, solver: str = "CLARABEL"
 ) -> tuple[np.ndarray | None, float, str]:
-    """Stage 2: min ``||Ge l + he||^2`` s.t. ``||h_i(t_k) R^-1/2|| <= u_max``; returns (L, cost, solver status)."""
+    """Stage 2: min ``||Ge l + he||^2`` s.t. ``||h_i(t_k) R^-1/2|| <= u_max``; returns (L, cost, solver status).
+
+    The cost enters through the Cholesky factor of ``Ge^T Ge`` (m p columns instead of T p p rows).  The cone
+    constraints are generated as needed: rows whose least-squares value exceeds half of u_max
+    first, then every row the last solution violates, until none is (at most 10 rounds).
+    """
     import cvxpy as cp
 
     mp = maps["Ge"].shape[1]
     p = mp // m
+    Ge, he = maps["Ge"], maps["he"]
+    Rf = cholesky(Ge.T @ Ge, lower=False)  # ||Ge l + he||^2 = ||Rf l + b||^2 + const
+    b = np.linalg.solve(Rf.T, Ge.T @ he)
+    const = float(he @ he - b @ b)
+    Gh, hh = maps["Gh"].reshape(-1, p, mp), maps["hh"].reshape(-1, p)
+
+    def row_norms(l: np.ndarray) -> np.ndarray:
+        return np.linalg.norm(np.einsum("rkl,l->rk", Gh, l) + hh, axis=1)
+
+    l_ls = np.linalg.solve(Rf, -b)
+    active = np.nonzero(row_norms(l_ls) > 0.5 * u_max)[0]
     lv = cp.Variable(mp)
-    rows = cp.reshape(maps["Gh"] @ lv + maps["hh"], (maps["Gh"].shape[0] // p, p), order="C")
-    prob = cp.Problem(cp.Minimize(cp.sum_squares(maps["Ge"] @ lv + maps["he"])), [cp.norm(rows, 2, axis=1) <= u_max])
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        try:
-            prob.solve(solver=solver)
-        except cp.error.SolverError as exc:
-            return None, math.inf, f"solver_error: {str(exc).splitlines()[0]}"
-    if lv.value is None or prob.status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE):
-        return None, math.inf, str(prob.status)
-    return unvec(np.asarray(lv.value), m), float(prob.value), str(prob.status)
+    status = "optimal"
+    for _ in range(10):
+        rows = cp.reshape(Gh[active].reshape(-1, mp) @ lv + hh[active].reshape(-1), (active.size, p), order="C")
+        cons = [cp.norm(rows, 2, axis=1) <= u_max] if active.size else []
+        prob = cp.Problem(cp.Minimize(cp.sum_squares(Rf @ lv + b)), cons)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            try:
+                prob.solve(solver=solver)
+            except cp.error.SolverError as exc:
+                return None, math.inf, f"solver_error: {str(exc).splitlines()[0]}"
+        status = str(prob.status)
+        if lv.value is None or status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE):
+            return None, math.inf, status
+        l = np.asarray(lv.value)
+        violated = np.setdiff1d(np.nonzero(row_norms(l) > u_max * (1.0 + 1e-7))[0], active)
+        if violated.size == 0:
+            return unvec(l, m), float(prob.value) + const, status
+        active = np.union1d(active, violated)
+    return None, math.inf, f"{status} but the grid constraint is still violated after 10 rounds"
 
 
 #: Fraction of the authority kept back on the grid for the inter-sample difference to the rigorous bound.
@@ -343,7 +368,7 @@ def synthesize_tracking(sys: TrackingSystem, R: np.ndarray, omega: np.ndarray, c
         peak = float(grid_peak(maps, least_squares_L(maps, sys.m), sys.m).max())
         tried[log_q] = (K, maps, status, peak)
         if abs(peak - target) <= cfg.search_ftol * target:
-            raise _CloseEnough
+            raise _TargetReachedError
         return peak - target
 
     lo, hi = (math.log(v) for v in cfg.integral_range)
@@ -361,7 +386,7 @@ def synthesize_tracking(sys: TrackingSystem, R: np.ndarray, omega: np.ndarray, c
             a, fa = b, fb
         if math.isfinite(fa) and math.isfinite(fb) and (fa < 0.0) != (fb < 0.0):
             brentq(excess, min(a, b), max(a, b), xtol=cfg.search_xtol)
-    except _CloseEnough:
+    except _TargetReachedError:
         pass
     if not any(v[0] is not None for v in tried.values()):
         first = next(iter(tried.values()))
@@ -405,7 +430,7 @@ def synthesize_tracking(sys: TrackingSystem, R: np.ndarray, omega: np.ndarray, c
     )
 
 
-class _CloseEnough(Exception):
+class _TargetReachedError(Exception):
     """Ends the stage-3 root search early."""
 
 
