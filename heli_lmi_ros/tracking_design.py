@@ -396,7 +396,9 @@ def synthesize_tracking(sys: TrackingSystem, R: np.ndarray, omega: np.ndarray, c
     log_q = min((x for x, v in tried.items() if v[0] is not None), key=lambda x: abs(tried[x][3] - target))
     K, maps, status, _ = tried[log_q]
     u_max = target
+    programs = 0
     for _ in range(4):
+        programs += 1
         L, cost, fstatus = feedforward(maps, sys.m, u_max, cfg.solver)
         if L is None:
             return _failed(f"tracking design: the feedforward program failed at q={math.exp(log_q):.4g} ({fstatus})")
@@ -417,7 +419,7 @@ def synthesize_tracking(sys: TrackingSystem, R: np.ndarray, omega: np.ndarray, c
         solver=cfg.solver,
         solver_status=f"stage 1: {status}; stage 2: {fstatus}",
         solve_time_s=time.perf_counter() - t0,
-        solves=len(tried) + 1,
+        solves=len(tried),  # the stage-1 SDPs; the stage-2 cone programs are counted in extra
         extra={
             "design": "tracking",
             "gamma_source": "computed ||T_rz||_inf of the final gains (no SDP gamma in this design)",
@@ -425,6 +427,7 @@ def synthesize_tracking(sys: TrackingSystem, R: np.ndarray, omega: np.ndarray, c
             "q_search": sorted((math.exp(x), v[3]) for x, v in tried.items()),
             "tracking_cost": cost,
             "grid_u_max": u_max,
+            "feedforward_programs": programs,
             "authority_margin": cfg.authority_margin,
         },
     )

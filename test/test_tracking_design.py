@@ -121,3 +121,19 @@ def test_unstabilisable_plant_is_infeasible_with_the_reason():
     design = build_design(validate({}))
     g = synthesize_tracking(sys, design.R, design.omega, TrackingConfig())
     assert g.status == "infeasible" and g.K is None and "not stabilisable" in g.reason
+
+
+def test_sector_lmi_gives_the_damping(tracking):
+    design = tracking[0]
+    from heli_lmi_ros.tracking_design import StateFeedbackLMI
+
+    cfg = TrackingConfig(min_damping=0.5)
+    K, _, status = StateFeedbackLMI(design.system, design.R, cfg).solve(10.0)
+    assert K is not None, status
+    ev = np.linalg.eigvals(design.system.A_a + design.system.B2 @ K)
+    # every pole in the sector: damping -Re/|lambda| >= 0.5, and Re <= -alpha
+    assert np.all(-ev.real / np.abs(ev) >= 0.5 - 1e-6) and ev.real.max() <= -cfg.decay_rate
+    # without the sector the open loop's lightly damped flapping modes stay below 0.5
+    K0, _, _ = StateFeedbackLMI(design.system, design.R, TrackingConfig()).solve(10.0)
+    ev0 = np.linalg.eigvals(design.system.A_a + design.system.B2 @ K0)
+    assert np.min(-ev0.real / np.abs(ev0)) < 0.5
