@@ -2,16 +2,17 @@
 
 Three stages, all in the paper's LMI framework and controller structure:
 
-1. **K by an LMI.**  H2 state feedback on the augmented plant (eq. 2-3) with a pole-region
-   (D-stability) constraint, in the congruence variables ``X = P^-1``, ``W = K X`` of eq. 20-22:
+1. **K by an LMI.**  H2 state feedback with a prescribed decay rate on the augmented plant
+   (eq. 2-3), in the congruence variables ``X = P^-1``, ``W = K X`` of eq. 20-22:
 
-       min trace(Y)  s.t.  He(A_a X + B2 W) + B_w B_w^T < 0,
-                           He(A_a X + B2 W) + 2 alpha X < 0                     (decay rate >= alpha)
-                           [[sin t He(M), cos t (M - M^T)], [., sin t He(M)]] < 0  (damping >= cos t)
-                           [[Y, C_z X + D_z W], [., X]] > 0,                    M = A_a X + B2 W
+       min trace(C_t' X C_t'^T) + q^2 trace(C_xi X C_xi^T) + trace(Y)
+       s.t. He((A_a + alpha I) X + B2 W) + B_w B_w^T < 0      (decay rate >= alpha, D-stability)
+            [[Y, w_u W], [w_u W^T, X]] >= 0,  X > 0,  K = W X^-1
 
-   with ``B_w = B1 R^-1/2`` (an error integral seeded along each axis of E(R)) and
-   ``z = [R^1/2 x_t; q R^1/2 xi; w_u u]``.
+   with ``B_w = B1 R^-1/2`` (an error integral seeded along each axis of E(R)),
+   ``C_t' = R^1/2 [C_t 0]``, ``C_xi = R^1/2 [0 I]``: the H2 cost of
+   ``z = [R^1/2 x_t; q R^1/2 xi; w_u u]`` weighted by ``e^{2 alpha t}``.  An optional conic-sector
+   LMI adds a damping bound.
 2. **L by a convex program for that K.**  From trim, a step target c through the reference
    models gives ``x_a(t) = sum_j c_j (P_j(t) + Q_j(t) L[:, j])``: affine in L.  Hence the tracking
    error ``e(t) = r(t) - x_t(t) = E(t; L) c`` and the command ``u(t) = H(t; L) c`` are affine in L,
@@ -22,8 +23,9 @@ Three stages, all in the paper's LMI framework and controller structure:
 
    a convex quadratic (the ellipsoid average of ``int ||e||^2`` in R-normalised units, the trace
    of a Gramian) under second-order-cone constraints on a time grid, solved by Clarabel.
-3. **A 1-D search** on the integral weight q of stage 1 (bounded scalar minimisation of the
-   stage-2 cost on log q), so the final gains use the authority they are allowed.
+3. **A 1-D search** on the integral weight q of stage 1: the tracking cost falls and the worst
+   command rises with q, so Brent's method on log q finds the q whose least-squares L just
+   reaches u_max; stage 2 then enforces u_max, and the gains use the authority they are allowed.
 
 The grid constraint is checked against the rigorous bound of :func:`certify.step_set_worst_case`;
 ``u_max`` is lowered by the observed grid-to-rigorous ratio until the bound is <= ``authority_margin``.
