@@ -55,7 +55,7 @@ def main() -> None:
         f"{joined('total_s', '.2f')} | {joined('load', '.1f')} |"
     )
     print(
-        f"| tracking design stages alone ({runs[0]['solves']} convex programs) | {design:.2f} | "
+        f"| tracking design stages alone ({runs[0]['solves']} SDPs + the stage-2 cone program) | {design:.2f} | "
         f"{joined('design_s', '.2f')} | |"
     )
     print(f"status {runs[0]['status']}, step-set worst |u| {runs[0]['worst']:.4f}; machine: {os.cpu_count()} cores")
