@@ -1,8 +1,9 @@
 """Controller core: integrator, ``u = K x_a + L r`` (eq. 4), saturation check, staleness, input hygiene.
 
 It never emits a non-finite value: every input is checked before it can reach the state,
-rejected inputs are counted by reason, and a state older than ``state_timeout`` gives the
-documented failsafe command (default zero = hover trim of the linear model).
+rejected inputs are counted by reason, a state older than ``state_timeout`` gives the
+documented failsafe command (default zero = hover trim of the linear model), and so does a
+computed command that is not finite (finite inputs can still overflow, e.g. a state of 1e308).
 """
 
 from __future__ import annotations
@@ -19,7 +20,10 @@ from heli_lmi_ros.reference import zoh
 NO_GAINS = "no_gains"
 NO_STATE = "no_state"
 STALE = "stale_state"
+COMMAND_NON_FINITE = "command_non_finite"
 OK = "ok"
+#: Statuses whose command is the failsafe one (diagnostics ERROR).
+FAILSAFE_STATUSES: tuple[str, ...] = (NO_STATE, STALE, COMMAND_NON_FINITE)
 
 
 @dataclass
@@ -31,11 +35,11 @@ class Command:
     u : ndarray, shape (m,) or None
         Command in [-1, 1]; None when nothing may be published (no gains yet).
     status : str
-        ``ok``, ``stale_state``, ``no_state`` or ``no_gains``.
+        ``ok``, ``stale_state``, ``no_state``, ``command_non_finite`` or ``no_gains``.
     saturated : ndarray of bool, shape (m,)
         Channels whose unclipped value exceeded +-1.
     raw : ndarray, shape (m,) or None
-        The unclipped ``K x_a + L r``.
+        The unclipped ``K x_a + L r`` (possibly non-finite when the status is ``command_non_finite``).
     flapping_estimated : bool
         The flapping states came from the model estimate, not from a measurement.
     """
@@ -56,6 +60,7 @@ class Counters:
     saturated_commands: int = 0
     saturated_per_channel: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=int))
     failsafe_commands: int = 0
+    non_finite_commands: int = 0
     peak_abs_raw: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
 
@@ -202,10 +207,15 @@ class Controller:
         x = self.x.copy()
         estimated = t - self.t_flap > self.flapping_timeout
         x[self.estimator.idx] = self.estimator.ab  # the last measurement, or the running estimate
-        raw = self.K @ np.concatenate([x, self.xi]) + self.L @ self.r  # eq. 4
+        with np.errstate(over="ignore", invalid="ignore"):
+            raw = self.K @ np.concatenate([x, self.xi]) + self.L @ self.r  # eq. 4
+        c = self.counters
+        if not np.all(np.isfinite(raw)):  # overflow: failsafe, and neither integrators nor estimate advance
+            c.non_finite_commands += 1
+            c.failsafe_commands += 1
+            return Command(self.failsafe.copy(), COMMAND_NON_FINITE, none, raw, estimated)
         saturated = np.abs(raw) > 1.0
         u = np.clip(raw, -1.0, 1.0)
-        c = self.counters
         c.commands += 1
         c.peak_abs_raw = np.maximum(c.peak_abs_raw, np.abs(raw))
         if saturated.any():

@@ -4,8 +4,19 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from scipy.integrate import solve_ivp
+from scipy.linalg import expm
 
-from heli_lmi_ros.control import NO_GAINS, NO_STATE, OK, STALE, Controller, FlappingEstimator
+from heli_lmi_ros.control import (
+    COMMAND_NON_FINITE,
+    FAILSAFE_STATUSES,
+    NO_GAINS,
+    NO_STATE,
+    OK,
+    STALE,
+    Controller,
+    FlappingEstimator,
+)
 from heli_lmi_ros.reference import zoh
 
 TRACKED = ["u", "v", "w", "psi"]
@@ -132,3 +143,197 @@ def test_flapping_estimate_converges_to_the_true_flapping(model):
     c = _ctrl(model)
     c.update_state(np.zeros(11), 0.0)
     assert c.step(0.0).flapping_estimated
+
+
+def test_overflowing_command_falls_to_the_failsafe_and_leaves_the_integrators(model):
+    """A finite state of +-1e308 overflows K x to inf - inf = NaN: failsafe, counted, integrators untouched."""
+    K = np.zeros((4, 15))
+    K[2, [0, 1]] = 10.0  # col = 10 u + 10 v
+    c = _ctrl(model, K)
+    x = np.zeros(11)
+    x[[0, 1]] = [1e308, -1e308]
+    c.update_state(np.zeros(11), 0.0)
+    c.update_reference(np.array([0.1, 0.0, 0.0, 0.0]))
+    c.step(0.0)  # one good step so xi and the estimate are non-zero
+    xi, ab, peak = c.xi.copy(), c.estimator.ab.copy(), c.counters.peak_abs_raw.copy()
+    assert c.update_state(x, 0.01)  # finite, so accepted as input
+    cmd = c.step(0.01)
+    assert cmd.status == COMMAND_NON_FINITE and COMMAND_NON_FINITE in FAILSAFE_STATUSES
+    assert cmd.u.tolist() == [0.0, 0.0, 0.1, 0.0] and not cmd.saturated.any()
+    assert not np.all(np.isfinite(cmd.raw))
+    assert c.counters.non_finite_commands == 1 and c.counters.failsafe_commands == 1 and c.counters.commands == 1
+    assert np.array_equal(c.xi, xi) and np.array_equal(c.estimator.ab, ab)
+    assert np.array_equal(c.counters.peak_abs_raw, peak)
+    # A sane state afterwards gives the ordinary law again.
+    c.update_state(np.zeros(11), 0.02)
+    assert c.step(0.02).status == OK
+
+
+def test_single_overflowing_channel_is_caught(model):
+    K = np.zeros((4, 15))
+    K[3, 0] = 10.0  # 10 * 1e308 = inf on the pedal only
+    c = _ctrl(model, K)
+    x = np.zeros(11)
+    x[0] = 1e308
+    c.update_state(x, 0.0)
+    assert c.step(0.0).status == COMMAND_NON_FINITE
+
+
+@pytest.mark.parametrize("channel", range(4))
+@pytest.mark.parametrize("sign", [1.0, -1.0])
+def test_saturation_on_each_side_of_each_channel(model, channel, sign):
+    K = np.zeros((4, 15))
+    K[channel, 0] = 10.0
+    c = _ctrl(model, K)
+    x = np.zeros(11)
+    x[0] = sign * 0.5  # raw = +-5 on `channel`
+    c.update_state(x, 0.0)
+    c.update_reference(np.array([1.0, 0.0, 0.0, 0.0]))
+    cmd = c.step(0.0)
+    expected = np.zeros(4)
+    expected[channel] = sign
+    assert cmd.u.tolist() == expected.tolist() and cmd.raw[channel] == pytest.approx(sign * 5.0)
+    assert cmd.saturated.tolist() == [k == channel for k in range(4)]
+    assert c.counters.saturated_per_channel.tolist() == [int(k == channel) for k in range(4)]
+    assert c.counters.peak_abs_raw[channel] == pytest.approx(5.0)
+    assert np.all(c.xi == 0.0)  # no wind-up while clipped, on either side
+
+
+def test_exactly_one_is_not_saturated_and_integrates(model):
+    K = np.zeros((4, 15))
+    K[1, 0] = -2.0
+    c = _ctrl(model, K)
+    x = np.zeros(11)
+    x[0] = 0.5  # raw lat = -1 exactly
+    c.update_state(x, 0.0)
+    c.update_reference(np.array([1.0, 0.0, 0.0, 0.0]))
+    cmd = c.step(0.0)
+    assert cmd.u[1] == -1.0 and not cmd.saturated.any() and c.counters.saturated_commands == 0
+    np.testing.assert_allclose(c.xi, [0.01 * 0.5, 0.0, 0.0, 0.0], rtol=0, atol=1e-17)
+
+
+def test_integration_resumes_after_the_clip_ends(model):
+    K = np.zeros((4, 15))
+    K[0, 0] = 10.0
+    c = _ctrl(model, K)
+    r = np.array([1.0, -0.5, 0.2, 0.1])
+    c.update_reference(r)
+    x = np.zeros(11)
+    x[0] = -0.5  # raw -5: clipped
+    c.update_state(x, 0.0)
+    c.step(0.0)
+    assert np.all(c.xi == 0.0)
+    x[0] = 0.05  # raw 0.5: inside
+    c.update_state(x, 0.01)
+    c.step(0.01)
+    np.testing.assert_allclose(c.xi, 0.01 * (r - x[[0, 1, 8, 10]]), rtol=0, atol=1e-17)
+
+
+@pytest.mark.parametrize("index", range(11))
+@pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
+def test_one_non_finite_state_entry_is_dropped(model, index, bad):
+    c = _ctrl(model)
+    x = np.zeros(11)
+    x[index] = bad
+    assert not c.update_state(x, 0.0)
+    assert c.counters.rejected["state_non_finite"] == 1 and c.x is None
+
+
+@pytest.mark.parametrize("index", range(2))
+def test_one_non_finite_flapping_entry_is_dropped(model, index):
+    c = _ctrl(model)
+    ab = np.zeros(2)
+    ab[index] = np.nan
+    assert not c.update_flapping(ab, 0.0)
+    assert not c.update_flapping(np.zeros(2), np.nan)
+    assert c.counters.rejected["flapping_non_finite"] == 2 and c.t_flap == -np.inf
+
+
+@pytest.mark.parametrize("index", range(4))
+def test_one_non_finite_reference_entry_is_dropped(model, index):
+    c = _ctrl(model)
+    r = np.full(4, 0.5)
+    r[index] = np.nan
+    assert not c.update_reference(r)
+    assert c.counters.rejected["reference_non_finite"] == 1 and np.all(c.r == 0.0)
+
+
+@pytest.mark.parametrize(("which", "row", "col"), [("K", 0, 0), ("K", 3, 14), ("K", 2, 7), ("L", 0, 0), ("L", 3, 3)])
+def test_one_non_finite_gain_is_dropped(model, which, row, col):
+    c = _ctrl(model)
+    K, L = np.full((4, 15), 0.01), np.full((4, 4), 0.02)
+    (K if which == "K" else L)[row, col] = np.nan
+    assert not c.set_gains(K, L, TRACKED)
+    assert c.counters.rejected["gains_non_finite"] == 1 and np.all(c.K == 0.0) and np.all(c.L == 0.0)
+
+
+def test_gains_with_duplicate_or_resized_tracking(model):
+    c = _ctrl(model)
+    assert not c.set_gains(np.zeros((4, 15)), np.zeros((4, 4)), ["u", "u", "w", "psi"])
+    assert c.counters.rejected["gains_bad_tracked_states"] == 1
+    assert not c.set_gains(np.zeros((4, 15)), np.zeros((4, 3)), TRACKED)
+    assert c.counters.rejected["gains_wrong_shape"] == 1
+    c.update_reference(np.ones(4))
+    c.update_state(np.zeros(11), 0.0)
+    c.step(0.0)
+    assert np.any(c.xi != 0.0)
+    # Same channels again: the reference is kept, the integrators restart.
+    assert c.set_gains(np.zeros((4, 15)), np.zeros((4, 4)), TRACKED)
+    assert c.r.tolist() == [1.0] * 4 and np.all(c.xi == 0.0)
+    # Fewer channels: the old reference no longer fits and is cleared.
+    assert c.set_gains(np.zeros((4, 13)), np.zeros((4, 2)), ["w", "psi"])
+    assert c.r.tolist() == [0.0, 0.0] and c.xi.shape == (2,) and c.C_t.shape == (2, 11)
+    assert c.C_t[0, 8] == 1.0 and c.C_t[1, 10] == 1.0 and c.C_t.sum() == 2.0
+    assert not c.update_reference(np.ones(4)) and c.counters.rejected["reference_wrong_size"] == 1
+
+
+def test_reference_must_be_a_vector(model):
+    c = Controller(model, 0.01)
+    assert not c.update_reference(np.ones((2, 2)))  # before gains, only the rank is known
+    assert c.update_reference(np.ones(3))
+
+
+def test_out_of_order_times_are_dropped_equal_ones_kept(model):
+    c = _ctrl(model)
+    assert c.update_state(np.zeros(11), 1.0) and c.update_state(np.full(11, 0.1), 1.0)
+    assert not c.update_state(np.ones(11), 0.999)
+    assert c.counters.rejected["state_out_of_order"] == 1 and np.all(c.x == 0.1) and c.t_state == 1.0
+    ab = np.array([0.01, 0.02])
+    assert c.update_flapping(ab, 1.0) and c.update_flapping(ab, 1.0)
+    assert not c.update_flapping(np.array([0.5, 0.5]), 0.5)
+    assert c.counters.rejected["flapping_out_of_order"] == 1 and c.estimator.ab.tolist() == [0.01, 0.02]
+    assert not c.update_flapping(np.zeros(3), 2.0) and c.counters.rejected["flapping_wrong_size"] == 1
+
+
+def test_timeouts_are_strict(model):
+    """A state exactly state_timeout old is still used; a flapping measurement exactly flapping_timeout old too."""
+    c = _ctrl(model)
+    c.update_state(np.zeros(11), 0.0)
+    c.update_flapping(np.zeros(2), 0.0)
+    cmd = c.step(0.05)
+    assert cmd.status == OK and not cmd.flapping_estimated
+    cmd = c.step(0.0500001)
+    assert cmd.status == STALE
+
+
+def test_flapping_estimator_is_the_exact_zoh_of_the_flapping_rows(model, rng):
+    """Phi, Gamma are e^{A_ff dt} and its input integral; one step equals the ODE with the rest held."""
+    dt = 0.01
+    est = FlappingEstimator(model, dt)
+    assert est.idx.tolist() == [6, 7] and est.rest.tolist() == [0, 1, 2, 3, 4, 5, 8, 9, 10]
+    A_ff = model.A[6:8, 6:8]
+    np.testing.assert_allclose(est.Phi, expm(A_ff * dt), rtol=1e-13, atol=0)
+    x = rng.normal(0.0, 0.2, 11)
+    u = rng.uniform(-1.0, 1.0, 4)
+    ab0 = np.array([0.03, -0.01])
+    est.reset(ab0)
+    got = est.step(x, u)
+
+    def rhs(_t, ab):
+        y = x.copy()
+        y[6:8] = ab
+        return (model.A @ y + model.B @ u)[6:8]
+
+    sol = solve_ivp(rhs, (0.0, dt), ab0, method="DOP853", rtol=1e-13, atol=1e-15)
+    np.testing.assert_allclose(got, sol.y[:, -1], rtol=0, atol=1e-13)
+    assert np.array_equal(est.ab, got)

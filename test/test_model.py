@@ -9,7 +9,7 @@ import pytest
 import yaml
 
 from heli_lmi_ros.errors import ConfigError
-from heli_lmi_ros.model import INPUT_NAMES, PARAMETER_KEYS, STATE_NAMES, load_model, parse_model
+from heli_lmi_ros.model import INPUT_NAMES, PARAMETER_KEYS, STATE_NAMES, build_matrices, load_model, parse_model
 from heli_lmi_ros.paths import config_file
 
 
@@ -85,3 +85,70 @@ def test_every_parameter_has_a_source():
     params = _data()["parameters"]
     assert set(params) == set(PARAMETER_KEYS)
     assert all(isinstance(v, dict) and v.get("source") for v in params.values())
+
+
+@pytest.mark.parametrize(
+    ("mutate", "needle"),
+    [
+        (lambda d: d.update(parameters=[1, 2]), "missing mapping 'parameters'"),
+        (lambda d: d.pop("parameters"), "missing mapping 'parameters'"),
+        (lambda d: d.update(g="9.81"), "'g' must be a finite number, got '9.81'"),
+        (lambda d: d.update(g=True), "'g' must be a finite number, got True"),
+        (lambda d: d.update(g=0.0), "'g' must be > 0 m/s^2, got 0.0"),
+        (lambda d: d["parameters"]["Zw"].update(value=True), "'parameters.Zw' must be a finite number, got True"),
+        (lambda d: d["parameters"]["Zw"].pop("value"), "'parameters.Zw' must be a finite number, got None"),
+        (lambda d: d["parameters"]["tau_f"].update(value=-0.1), "parameters.'tau_f' must be > 0 s, got -0.1"),
+    ],
+)
+def test_more_bad_models(mutate, needle):
+    data = _data()
+    mutate(data)
+    with pytest.raises(ConfigError) as exc:
+        parse_model(data, "my_model.yaml")
+    assert str(exc.value).startswith("my_model.yaml: ") and needle in str(exc.value)
+
+
+def test_plain_numbers_name_and_default_gravity():
+    data = _data()
+    data["parameters"] = {k: v["value"] for k, v in data["parameters"].items()}  # bare numbers are accepted
+    data["parameters"]["Xu"] = -1  # an int too
+    data.pop("g")
+    data.pop("model")
+    m = parse_model(data, "/tmp/some_heli.yaml")
+    assert m.name == "some_heli" and m.g == 9.81 and m.params["Xu"] == -1.0 and isinstance(m.params["Xu"], float)
+    assert m.A[0, 2] == -9.81
+    data["model"] = "named"
+    assert parse_model(data).name == "named"
+
+
+def test_every_matrix_entry(rng):
+    """Each entry of A, B (paper eq. 27-28, flapping rows / tau_f) from random derivatives; all others zero."""
+    p = {k: float(v) for k, v in zip(PARAMETER_KEYS, rng.uniform(0.5, 2.0, len(PARAMETER_KEYS)), strict=True)}
+    g, tf = 9.7, p["tau_f"]
+    A, B = build_matrices(p, g)
+    i = {n: k for k, n in enumerate(STATE_NAMES)}
+    j = {n: k for k, n in enumerate(INPUT_NAMES)}
+    a_entries = {
+        ("u", "u"): p["Xu"], ("u", "theta"): -g, ("u", "a"): p["Xa"],
+        ("v", "v"): p["Yv"], ("v", "phi"): g, ("v", "b"): p["Yb"],
+        ("theta", "q"): 1.0, ("phi", "p"): 1.0,
+        ("q", "u"): p["Mu"], ("q", "v"): p["Mv"], ("q", "a"): p["Ma"], ("q", "w"): p["Mw"],
+        ("p", "u"): p["Lu"], ("p", "v"): p["Lv"], ("p", "b"): p["Lb"], ("p", "w"): p["Lw"],
+        ("a", "q"): -1.0, ("a", "a"): -1.0 / tf, ("a", "b"): p["Ab"] / tf,
+        ("b", "p"): -1.0, ("b", "a"): p["Ba"] / tf, ("b", "b"): -1.0 / tf,
+        ("w", "a"): p["Za"], ("w", "b"): p["Zb"], ("w", "w"): p["Zw"], ("w", "r"): p["Zr"],
+        ("r", "v"): p["Nv"], ("r", "p"): p["Np"], ("r", "w"): p["Nw"], ("r", "r"): p["Nr"],
+        ("psi", "r"): 1.0,
+    }  # fmt: skip
+    b_entries = {
+        ("a", "lon"): p["Alon"] / tf, ("a", "lat"): p["Alat"] / tf,
+        ("b", "lon"): p["Blon"] / tf, ("b", "lat"): p["Blat"] / tf,
+        ("w", "col"): p["Zcol"], ("r", "col"): p["Ncol"], ("r", "ped"): p["Nped"],
+    }  # fmt: skip
+    A_ref, B_ref = np.zeros((11, 11)), np.zeros((11, 4))
+    for (row, col), v in a_entries.items():
+        A_ref[i[row], i[col]] = v
+    for (row, col), v in b_entries.items():
+        B_ref[i[row], j[col]] = v
+    np.testing.assert_array_equal(A, A_ref)
+    np.testing.assert_array_equal(B, B_ref)

@@ -43,3 +43,36 @@ def test_disturbance_is_seeded(model):
 def test_bad_step():
     with pytest.raises(ConfigError, match="'dt' must be > 0"):
         Plant(None, -1.0)  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize("channel", range(4))
+@pytest.mark.parametrize("command", [5.0, -5.0, 1.0, -1.0, 0.5, -0.5])
+def test_step_clips_each_channel_on_each_side(model, channel, command):
+    """step() from rest moves the state by Gamma sat(u): a command beyond +-1 acts as +-1."""
+    plant = Plant(model, 0.01)
+    u = np.zeros(4)
+    u[channel] = command
+    assert plant.set_command(u)
+    x = plant.step()
+    np.testing.assert_array_equal(x, plant.Gamma[:, channel] * np.clip(command, -1.0, 1.0))
+    assert plant.t == pytest.approx(0.01)
+    np.testing.assert_array_equal(plant.step(), plant.Phi @ x + plant.Gamma[:, channel] * np.clip(command, -1, 1))
+    assert plant.t == pytest.approx(0.02)
+
+
+def test_disturbance_is_added_before_the_limits(model):
+    plant = Plant(model, 0.01, disturbance_std=5.0, seed=3)
+    plant.set_command(np.array([1.0, -1.0, 0.0, 0.0]))
+    applied = np.array([plant.applied_input() for _ in range(200)])
+    assert applied.min() == -1.0 and applied.max() == 1.0  # a std of 5 reaches both limits
+    assert np.all(applied[:, 0] >= -1.0) and np.all(applied[:, 1] <= 1.0)
+    # Inside the limits, the disturbance is exactly the seeded normal draw.
+    quiet = Plant(model, 0.01, disturbance_std=1e-3, seed=3)
+    draw = np.random.default_rng(3).normal(0.0, 1e-3, 4)
+    np.testing.assert_array_equal(quiet.applied_input(), draw)
+
+
+@pytest.mark.parametrize("dt", [0.0, np.nan, np.inf, -0.01])
+def test_bad_steps(model, dt):
+    with pytest.raises(ConfigError, match="'dt' must be > 0"):
+        Plant(model, dt)
