@@ -83,6 +83,7 @@ class FlappingEstimator:
         self.ab = np.zeros(2)
 
     def reset(self, ab: np.ndarray) -> None:
+        """Restart the estimate from a measured (a, b), rad."""
         self.ab = np.array(ab, dtype=float)
 
     def step(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
@@ -136,6 +137,7 @@ class Controller:
 
     @property
     def has_gains(self) -> bool:
+        """Whether gains are installed (no command is computed before)."""
         return self.K is not None
 
     def reject(self, reason: str) -> bool:

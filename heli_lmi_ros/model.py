@@ -90,10 +90,12 @@ class HeliModel:
 
     @property
     def state_names(self) -> tuple[str, ...]:
+        """Names of the 11 states, in matrix order (eq. 27)."""
         return STATE_NAMES
 
     @property
     def input_names(self) -> tuple[str, ...]:
+        """Names of the 4 inputs, in matrix order (eq. 28)."""
         return INPUT_NAMES
 
 

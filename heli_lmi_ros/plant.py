@@ -45,7 +45,7 @@ class Plant:
         return True
 
     def applied_input(self) -> np.ndarray:
-        """The input the rotor sees: command plus disturbance, clipped to the actuator limits +-1."""
+        """Return the input the rotor sees: command plus disturbance, clipped to the actuator limits +-1."""
         u = self.u
         if self.disturbance_std > 0.0:
             u = u + self.rng.normal(0.0, self.disturbance_std, u.shape)

@@ -22,15 +22,23 @@ def test_ruff(args):
 
 
 def test_ament_flake8():
+    """The whole package directory, as a Jazzy package's ``main_with_errors(argv=[])`` checks it, with our config.
+
+    test/flake8.cfg tunes the standard Jazzy plugin set (quotes, import order, docstrings, builtins, comprehensions,
+    blind except, class newline, deprecated) to ruff's choices.  Without ament_flake8, which only wraps flake8,
+    flake8 itself runs with the same configuration and paths.
+    """
+    if importlib.util.find_spec("flake8") is None:
+        pytest.skip("flake8 is not installed")
+    argv = ["--config", str(ROOT / "test" / "flake8.cfg"), str(ROOT)]
     try:
         from ament_flake8.main import main_with_errors
     except ImportError:
-        pytest.skip("ament_flake8 is not installed (ROS 2 ament_lint)")
-    try:
-        import flake8  # noqa: F401
-    except ImportError:
-        pytest.skip("flake8 is not installed")
-    rc, errors = main_with_errors(argv=["--config", str(ROOT / "test" / "flake8.cfg"), str(ROOT / "heli_lmi_ros")])
+        proc = subprocess.run([sys.executable, "-m", "flake8", *argv], capture_output=True, text=True, check=False)
+        errors = proc.stdout.splitlines()
+        assert proc.returncode == 0, f"{len(errors)} flake8 error(s): {errors[:10]} {proc.stderr[-500:]}"
+        return
+    rc, errors = main_with_errors(argv=argv)
     assert rc == 0, f"{len(errors)} flake8 error(s): {errors[:10]}"
 
 
