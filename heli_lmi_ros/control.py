@@ -157,7 +157,7 @@ class Controller:
             return self.reject("gains_non_finite")
         C_t = np.zeros((p, self.n))
         C_t[np.arange(p), [self.state_names.index(t) for t in tracked]] = 1.0
-        if self.C_t is None or self.C_t.shape != C_t.shape or self.r.size != p:
+        if self.C_t is None or self.r.size != p:  # keep a reference only for the same channel count
             self.r = np.zeros(p)
         self.K, self.L, self.C_t, self.tracked = K, L, C_t, list(tracked)
         self.xi = np.zeros(p)

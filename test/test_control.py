@@ -337,3 +337,83 @@ def test_flapping_estimator_is_the_exact_zoh_of_the_flapping_rows(model, rng):
     sol = solve_ivp(rhs, (0.0, dt), ab0, method="DOP853", rtol=1e-13, atol=1e-15)
     np.testing.assert_allclose(got, sol.y[:, -1], rtol=0, atol=1e-13)
     assert np.array_equal(est.ab, got)
+
+
+def test_defaults_before_any_input(model):
+    """Zero failsafe (hover trim), 0.1 s timeouts, no tracked channels, boolean saturation flags."""
+    c = Controller(model, 0.01)
+    assert c.tracked == [] and c.failsafe.tolist() == [0.0] * 4
+    assert c.step(0.0).saturated.tolist() == [False] * 4  # no gains
+    assert c.set_gains(np.zeros((4, 15)), np.zeros((4, 4)), TRACKED)
+    none = c.step(0.0)
+    assert none.status == NO_STATE and none.u.tolist() == [0.0] * 4 and none.saturated.dtype == bool
+    assert none.saturated.tolist() == [False] * 4
+    c.update_state(np.zeros(11), 1.0)
+    c.update_flapping(np.zeros(2), 1.0)
+    fresh = c.step(1.09)
+    assert fresh.status == OK and not fresh.flapping_estimated
+    later = c.step(1.11)
+    assert later.status == STALE and later.saturated.tolist() == [False] * 4 and later.saturated.dtype == bool
+    c.update_state(np.zeros(11), 1.11)
+    assert c.step(1.11).flapping_estimated  # the flapping measurement is 0.11 s old
+    assert c.counters.saturated_per_channel.dtype.kind == "i"
+
+
+def test_staleness_is_measured_from_the_last_state(model):
+    c = _ctrl(model)
+    c.update_state(np.zeros(11), 10.0)
+    assert c.step(10.04).status == OK
+    assert c.step(10.06).status == STALE
+
+
+def test_counters_accumulate(model):
+    K = np.zeros((4, 15))
+    K[0, 0] = 1.5
+    K[2, [0, 1]] = 10.0
+    c = _ctrl(model, K)
+    x = np.zeros(11)
+    x[0] = 1.0  # lon raw 1.5: saturated, even if less than 2
+    for t in (0.0, 0.01):
+        c.update_state(x, t)
+        cmd = c.step(t)
+        assert cmd.status == OK and cmd.saturated.tolist() == [True, False, True, False]
+    assert c.counters.commands == 2 and c.counters.saturated_commands == 2
+    assert c.counters.saturated_per_channel.tolist() == [2, 0, 2, 0]
+    x[[0, 1]] = [1e308, -1e308]
+    for t in (0.02, 0.03):
+        c.update_state(x, t)
+        assert c.step(t).status == COMMAND_NON_FINITE
+    assert c.counters.non_finite_commands == 2 and c.counters.failsafe_commands == 2 and c.counters.commands == 2
+
+
+def test_overflow_raises_no_floating_point_warning(model):
+    """The overflow is handled, not reported as a RuntimeWarning at 500 Hz."""
+    K = np.zeros((4, 15))
+    K[2, [0, 1]] = 10.0
+    c = _ctrl(model, K)
+    x = np.zeros(11)
+    x[[0, 1]] = [1e308, -1e308]
+    c.update_state(x, 0.0)
+    c.update_flapping(np.zeros(2), 0.0)
+    with np.errstate(all="raise"):
+        cmd = c.step(0.0)
+    assert cmd.status == COMMAND_NON_FINITE and cmd.flapping_estimated is False
+    assert c.step(0.07).status == STALE
+    c.update_state(x, 0.08)
+    assert c.step(0.08).flapping_estimated is True
+
+
+def test_integer_inputs_are_floats(model):
+    """A state given as integers still takes the fractional flapping estimate (no integer truncation)."""
+    K = np.zeros((4, 15))
+    K[0, 6] = 1.0  # lon = a
+    c = _ctrl(model, K)
+    c.update_flapping(np.array([0.25, 0.0]), 0.0)
+    assert c.update_state([1, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0], 0.0)
+    assert c.step(0.0).u[0] == 0.25
+
+
+def test_every_state_may_be_tracked(model):
+    c = Controller(model, 0.01)
+    assert c.set_gains(np.zeros((4, 22)), np.zeros((4, 11)), model.state_names)
+    assert c.C_t.shape == (11, 11) and np.array_equal(c.C_t, np.eye(11))

@@ -77,8 +77,11 @@ def test_bad_model_files(tmp_path):
     with pytest.raises(ConfigError, match=r"bad\.yaml: not valid YAML"):
         load_model(bad)
     bad.write_text("- a list")
-    with pytest.raises(ConfigError, match="must be a mapping"):
+    with pytest.raises(ConfigError) as exc:
         load_model(bad)
+    assert str(exc.value) == f"{bad}: a model file must be a mapping, got list"
+    with pytest.raises(ConfigError, match=r"^<model>: a model file must be a mapping, got str$"):
+        parse_model("text")
 
 
 def test_every_parameter_has_a_source():
@@ -119,6 +122,8 @@ def test_plain_numbers_name_and_default_gravity():
     assert m.A[0, 2] == -9.81
     data["model"] = "named"
     assert parse_model(data).name == "named"
+    data["g"] = 0.5  # any positive gravity
+    assert parse_model(data).g == 0.5
 
 
 def test_every_matrix_entry(rng):

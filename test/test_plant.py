@@ -25,6 +25,7 @@ def test_zoh_matches_solve_ivp(model, rng):
 
 def test_actuator_limits_and_refused_commands(model):
     plant = Plant(model, 0.01)
+    assert plant.model is model and plant.x.shape == (11,)
     assert plant.set_command(np.array([5.0, -3.0, 0.5, 1.0]))
     assert np.array_equal(plant.applied_input(), [1.0, -1.0, 0.5, 1.0])
     assert not plant.set_command(np.array([np.nan, 0, 0, 0]))
@@ -33,11 +34,13 @@ def test_actuator_limits_and_refused_commands(model):
 
 
 def test_disturbance_is_seeded(model):
-    a, b, c = (Plant(model, 0.01, 0.05, seed=s) for s in (7, 7, 8))
-    for p in (a, b, c):
+    a, b, c, default = (*(Plant(model, 0.01, 0.05, seed=s) for s in (7, 7, 8)), Plant(model, 0.01, 0.05))
+    d = Plant(model, 0.01, 0.05, seed=0)
+    for p in (a, b, c, d, default):
         for _ in range(10):
             p.step()
     assert np.array_equal(a.x, b.x) and not np.allclose(a.x, c.x)
+    assert np.array_equal(default.x, d.x)  # the default seed is 0
 
 
 def test_bad_step():

@@ -69,3 +69,11 @@ def test_bad_tracking_settings(model, kwargs, needle):
     with pytest.raises(ConfigError) as exc:
         augment(model, **kwargs)
     assert needle in str(exc.value)
+
+
+def test_default_weights_are_one(model):
+    sys = augment(model)
+    p = len(DEFAULT_TRACKED)
+    assert sys.tracked == DEFAULT_TRACKED and sys.C.shape == (2 * p, 11 + p)
+    np.testing.assert_array_equal(sys.D1, np.vstack([np.eye(p), np.zeros((p, p))]))
+    np.testing.assert_array_equal(sys.C[p:, 11:], np.eye(p))
