@@ -211,8 +211,11 @@ class Controller:
         x[self.estimator.idx] = self.estimator.ab  # the last measurement, or the running estimate
         with np.errstate(over="ignore", invalid="ignore"):
             raw = self.K @ np.concatenate([x, self.xi]) + self.L @ self.r  # eq. 4
+            xi = self.xi + self.dt * (self.r - self.C_t @ x)  # xi' = r - x_t (eq. 3)
         c = self.counters
-        if not np.all(np.isfinite(raw)):  # overflow: failsafe, and neither integrators nor estimate advance
+        # Overflow (of the command, or of the integrators, which would poison every later command):
+        # failsafe, and neither the integrators nor the estimate advance.
+        if not (np.all(np.isfinite(raw)) and np.all(np.isfinite(xi))):
             c.non_finite_commands += 1
             c.failsafe_commands += 1
             return Command(self.failsafe.copy(), COMMAND_NON_FINITE, none, raw, estimated)
@@ -224,6 +227,6 @@ class Controller:
             c.saturated_commands += 1
             c.saturated_per_channel += saturated
         else:  # conditional integration: no wind-up while a channel is clipped
-            self.xi = self.xi + self.dt * (self.r - self.C_t @ x)  # xi' = r - x_t (eq. 3)
+            self.xi = xi
         self.estimator.step(x, u)
         return Command(u, OK, saturated, raw, estimated)

@@ -417,3 +417,19 @@ def test_every_state_may_be_tracked(model):
     c = Controller(model, 0.01)
     assert c.set_gains(np.zeros((4, 22)), np.zeros((4, 11)), model.state_names)
     assert c.C_t.shape == (11, 11) and np.array_equal(c.C_t, np.eye(11))
+
+
+def test_integrator_overflow_falls_to_the_failsafe(model):
+    """r - x_t = 1e308 + 1e308 overflows the integrator although the command is finite: nothing is integrated."""
+    K = np.zeros((4, 15))
+    K[0, 11] = 0.1  # lon acts on int_u only
+    c = _ctrl(model, K)
+    assert c.update_reference(np.array([1e308, 0.0, 0.0, 0.0]))
+    x = np.zeros(11)
+    x[0] = -1e308
+    c.update_state(x, 0.0)
+    cmd = c.step(0.0)
+    assert cmd.status == COMMAND_NON_FINITE and np.all(np.isfinite(cmd.raw)) and np.all(c.xi == 0.0)
+    c.update_reference(np.zeros(4))
+    c.update_state(np.zeros(11), 0.01)
+    assert c.step(0.01).status == OK and np.all(np.isfinite(c.xi))
