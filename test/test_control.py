@@ -420,7 +420,7 @@ def test_every_state_may_be_tracked(model):
 
 
 def test_integrator_overflow_falls_to_the_failsafe(model):
-    """r - x_t = 1e308 + 1e308 overflows the integrator although the command is finite: nothing is integrated."""
+    """An integrator that overflows (r - x_t = 1e308 + 1e308) with a finite command: nothing is integrated."""
     K = np.zeros((4, 15))
     K[0, 11] = 0.1  # lon acts on int_u only
     c = _ctrl(model, K)
