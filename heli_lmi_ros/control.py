@@ -1,8 +1,9 @@
 """Controller core: integrator, ``u = K x_a + L r`` (eq. 4), saturation check, staleness, input hygiene.
 
 It never emits a non-finite value: every input is checked before it can reach the state,
-rejected inputs are counted by reason, and a state older than ``state_timeout`` gives the
-documented failsafe command (default zero = hover trim of the linear model).
+rejected inputs are counted by reason, a state older than ``state_timeout`` gives the
+documented failsafe command (default zero = hover trim of the linear model), and so does a
+computed command that is not finite (finite inputs can still overflow, e.g. a state of 1e308).
 """
 
 from __future__ import annotations
@@ -19,7 +20,10 @@ from heli_lmi_ros.reference import zoh
 NO_GAINS = "no_gains"
 NO_STATE = "no_state"
 STALE = "stale_state"
+COMMAND_NON_FINITE = "command_non_finite"
 OK = "ok"
+#: Statuses whose command is the failsafe one (diagnostics ERROR).
+FAILSAFE_STATUSES: tuple[str, ...] = (NO_STATE, STALE, COMMAND_NON_FINITE)
 
 
 @dataclass
@@ -31,11 +35,11 @@ class Command:
     u : ndarray, shape (m,) or None
         Command in [-1, 1]; None when nothing may be published (no gains yet).
     status : str
-        ``ok``, ``stale_state``, ``no_state`` or ``no_gains``.
+        ``ok``, ``stale_state``, ``no_state``, ``command_non_finite`` or ``no_gains``.
     saturated : ndarray of bool, shape (m,)
         Channels whose unclipped value exceeded +-1.
     raw : ndarray, shape (m,) or None
-        The unclipped ``K x_a + L r``.
+        The unclipped ``K x_a + L r`` (possibly non-finite when the status is ``command_non_finite``).
     flapping_estimated : bool
         The flapping states came from the model estimate, not from a measurement.
     """
@@ -56,6 +60,7 @@ class Counters:
     saturated_commands: int = 0
     saturated_per_channel: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=int))
     failsafe_commands: int = 0
+    non_finite_commands: int = 0
     peak_abs_raw: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
 
@@ -78,6 +83,7 @@ class FlappingEstimator:
         self.ab = np.zeros(2)
 
     def reset(self, ab: np.ndarray) -> None:
+        """Restart the estimate from a measured (a, b), rad."""
         self.ab = np.array(ab, dtype=float)
 
     def step(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
@@ -131,6 +137,7 @@ class Controller:
 
     @property
     def has_gains(self) -> bool:
+        """Whether gains are installed (no command is computed before)."""
         return self.K is not None
 
     def reject(self, reason: str) -> bool:
@@ -150,7 +157,7 @@ class Controller:
             return self.reject("gains_non_finite")
         C_t = np.zeros((p, self.n))
         C_t[np.arange(p), [self.state_names.index(t) for t in tracked]] = 1.0
-        if self.C_t is None or self.C_t.shape != C_t.shape or self.r.size != p:
+        if self.C_t is None or self.r.size != p:  # keep a reference only for the same channel count
             self.r = np.zeros(p)
         self.K, self.L, self.C_t, self.tracked = K, L, C_t, list(tracked)
         self.xi = np.zeros(p)
@@ -202,16 +209,24 @@ class Controller:
         x = self.x.copy()
         estimated = t - self.t_flap > self.flapping_timeout
         x[self.estimator.idx] = self.estimator.ab  # the last measurement, or the running estimate
-        raw = self.K @ np.concatenate([x, self.xi]) + self.L @ self.r  # eq. 4
+        with np.errstate(over="ignore", invalid="ignore"):
+            raw = self.K @ np.concatenate([x, self.xi]) + self.L @ self.r  # eq. 4
+            xi = self.xi + self.dt * (self.r - self.C_t @ x)  # xi' = r - x_t (eq. 3)
+        c = self.counters
+        # Overflow (of the command, or of the integrators, which would poison every later command):
+        # failsafe, and neither the integrators nor the estimate advance.
+        if not (np.all(np.isfinite(raw)) and np.all(np.isfinite(xi))):
+            c.non_finite_commands += 1
+            c.failsafe_commands += 1
+            return Command(self.failsafe.copy(), COMMAND_NON_FINITE, none, raw, estimated)
         saturated = np.abs(raw) > 1.0
         u = np.clip(raw, -1.0, 1.0)
-        c = self.counters
         c.commands += 1
         c.peak_abs_raw = np.maximum(c.peak_abs_raw, np.abs(raw))
         if saturated.any():
             c.saturated_commands += 1
             c.saturated_per_channel += saturated
         else:  # conditional integration: no wind-up while a channel is clipped
-            self.xi = self.xi + self.dt * (self.r - self.C_t @ x)  # xi' = r - x_t (eq. 3)
+            self.xi = xi
         self.estimator.step(x, u)
         return Command(u, OK, saturated, raw, estimated)
