@@ -47,11 +47,12 @@ def main() -> None:
         w_ours = n / (time.perf_counter() - t0)
 
         schemas = {}
+        specs = {t.name: t for t in (topics.ODOM, topics.CMD)}
         t0 = time.perf_counter()
         with open(d / "ref.mcap", "wb") as fh:
             w = Ros2Writer(fh)
             for topic, m, t in msgs:
-                spec = topics.BY_NAME[topic]
+                spec = specs[topic]
                 if spec.msgtype not in schemas:
                     text, _ = TYPESTORE.generate_msgdef(spec.msgtype, ros_version=2)
                     schemas[spec.msgtype] = w.register_msgdef(spec.msgtype, text)

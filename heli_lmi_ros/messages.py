@@ -4,6 +4,9 @@ A :class:`MsgFactory` hides the two differences between them: where the classes 
 and how a ``float64[]`` sequence is built (numpy for rosbags, ``array.array`` for rclpy).
 Everything else is written once.
 
+Odometry and flapping are accepted in either axis convention, told apart by the frame ids
+(:func:`world_convention`, :func:`body_convention`) and converted exactly to the model's NED/FRD.
+
 Float64MultiArray topics carry a self-describing layout: one dimension per axis whose label
 is ``<kind>:<comma-separated names>``, for example ``reference:u,v,w,psi``.  A message with
 an empty layout is accepted by size (``ros2 topic pub`` users); a labelled one must match.
@@ -51,6 +54,77 @@ def quaternion_to_euler(x: float, y: float, z: float, w: float) -> tuple[float, 
     theta = math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x))))
     psi = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
     return phi, theta, psi
+
+
+# -- axis conventions (REP-103, REP-105) ----------------------------------------------------
+#: Frame ids the plant publishes per convention: the model's NED/FRD, or REP-103's ENU/FLU.
+FRAMES = {"ned": (WORLD_FRAME, BODY_FRAME), "enu": ("odom", "base_link")}
+_ENU_WORLD_NAMES = ("map", "odom", "earth", "world")  # REP-105 frames: no suffix means ENU
+_ENU_BODY_NAMES = ("base_link",)  # REP-105 body frame: no suffix means FLU
+_S = math.sqrt(0.5)
+_Q_NED_ENU = (_S, _S, 0.0, 0.0)  # pi about (x+y)/sqrt(2): (E, N, U) -> (N, E, D); its own inverse
+_Q_FLU_FRD = (1.0, 0.0, 0.0, 0.0)  # pi about x: (F, L, U) -> (F, R, D); its own inverse
+
+
+def _leaf(frame_id: str) -> str:
+    return frame_id.rsplit("/", 1)[-1]  # a tf prefix ("heli2/odom") does not change the convention
+
+
+def world_convention(frame_id: str) -> str | None:
+    """``"ned"``, ``"enu"`` or None (unknown) for an Odometry ``header.frame_id``.
+
+    Rule (on the last ``/``-separated component): suffix ``_ned`` is NED, suffix ``_enu`` or one of
+    REP-105's unsuffixed ``map``, ``odom``, ``earth``, ``world`` is ENU (REP-103: no suffix = ENU).
+    """
+    leaf = _leaf(frame_id)
+    if leaf.endswith("_ned"):
+        return "ned"
+    if leaf.endswith("_enu") or leaf in _ENU_WORLD_NAMES:
+        return "enu"
+    return None
+
+
+def body_convention(frame_id: str) -> str | None:
+    """``"frd"``, ``"flu"`` or None for a body frame id (``child_frame_id``, flapping ``frame_id``).
+
+    Rule: suffix ``_frd`` is FRD; suffix ``_flu`` or REP-105's unsuffixed ``base_link`` is FLU.
+    """
+    leaf = _leaf(frame_id)
+    if leaf.endswith("_frd"):
+        return "frd"
+    if leaf.endswith("_flu") or leaf in _ENU_BODY_NAMES:
+        return "flu"
+    return None
+
+
+def _qmul(a: Sequence[float], b: Sequence[float]) -> tuple[float, float, float, float]:
+    """Hamilton product a * b of (x, y, z, w) quaternions."""
+    ax, ay, az, aw = a
+    bx, by, bz, bw = b
+    return (
+        aw * bx + ax * bw + ay * bz - az * by,
+        aw * by - ax * bz + ay * bw + az * bx,
+        aw * bz + ax * by - ay * bx + az * bw,
+        aw * bw - ax * bx - ay * by - az * bz,
+    )
+
+
+def convert_attitude(q: Sequence[float], world_enu: bool, body_flu: bool) -> tuple[float, float, float, float]:
+    """Attitude between conventions: q_NED_FRD = q_NED_ENU * q_ENU_FLU * q_FLU_FRD (either factor optional).
+
+    Both fixed rotations are half turns, so the same call converts back (NED/FRD -> ENU/FLU).
+    """
+    out = (q[0], q[1], q[2], q[3])
+    if world_enu:
+        out = _qmul(_Q_NED_ENU, out)
+    if body_flu:
+        out = _qmul(out, _Q_FLU_FRD)
+    return out
+
+
+def convert_body(v: Sequence[float], body_flu: bool) -> tuple[float, float, float]:
+    """A body-axis vector (velocity, angular velocity) FLU <-> FRD: y and z change sign."""
+    return (v[0], -v[1], -v[2]) if body_flu else (v[0], v[1], v[2])
 
 
 def measured_state(x: np.ndarray) -> np.ndarray:
@@ -129,31 +203,47 @@ class MsgFactory:
         return self.cls("geometry_msgs/msg/Vector3")(x=float(v[0]), y=float(v[1]), z=float(v[2]))
 
     # -- topics ---------------------------------------------------------------------------
-    def odometry(self, x: np.ndarray, t_ns: int, position: np.ndarray | None = None) -> Any:
-        """Odometry from the model state (n,): body (FRD) twist, NED attitude (ZYX Euler psi, theta, phi)."""
-        qx, qy, qz, qw = euler_to_quaternion(x[_IDX["phi"]], x[_IDX["theta"]], x[_IDX["psi"]])
+    def odometry(self, x: np.ndarray, t_ns: int, position: np.ndarray | None = None, convention: str = "ned") -> Any:
+        """Odometry from the model state (n,) and the NED position (3,), m.
+
+        ``convention`` ``"ned"``: frames ``odom_ned``/``base_link_frd``, body (FRD) twist, NED attitude
+        (ZYX Euler psi, theta, phi); ``"enu"``: ``odom``/``base_link``, the same physical state in
+        REP-103 ENU/FLU axes.
+        """
+        enu = convention == "enu"
+        q = euler_to_quaternion(x[_IDX["phi"]], x[_IDX["theta"]], x[_IDX["psi"]])
+        qx, qy, qz, qw = convert_attitude(q, enu, enu)
         pos = np.zeros(3) if position is None else position
+        if enu:
+            pos = np.array([pos[1], pos[0], -pos[2]])  # (N, E, D) -> (E, N, U)
         c = self.cls
         pose = c("geometry_msgs/msg/Pose")(
             position=c("geometry_msgs/msg/Point")(x=float(pos[0]), y=float(pos[1]), z=float(pos[2])),
             orientation=c("geometry_msgs/msg/Quaternion")(x=float(qx), y=float(qy), z=float(qz), w=float(qw)),
         )
         twist = c("geometry_msgs/msg/Twist")(
-            linear=self.vector3(x[[_IDX["u"], _IDX["v"], _IDX["w"]]]),
-            angular=self.vector3(x[[_IDX["p"], _IDX["q"], _IDX["r"]]]),
+            linear=self.vector3(convert_body(x[[_IDX["u"], _IDX["v"], _IDX["w"]]], enu)),
+            angular=self.vector3(convert_body(x[[_IDX["p"], _IDX["q"], _IDX["r"]]], enu)),
         )
         zeros36 = np.zeros(36)
+        world, body = FRAMES[convention]
         return c("nav_msgs/msg/Odometry")(
-            header=self.header(t_ns, WORLD_FRAME),
-            child_frame_id=BODY_FRAME,
+            header=self.header(t_ns, world),
+            child_frame_id=body,
             pose=c("geometry_msgs/msg/PoseWithCovariance")(pose=pose, covariance=zeros36),
             twist=c("geometry_msgs/msg/TwistWithCovariance")(twist=twist, covariance=zeros36.copy()),
         )
 
-    def flapping(self, ab: np.ndarray, t_ns: int) -> Any:
-        """Vector3Stamped with x = a (longitudinal), y = b (lateral), rad."""
+    def flapping(self, ab: np.ndarray, t_ns: int, convention: str = "ned") -> Any:
+        """Vector3Stamped with x = a (longitudinal), y = b (lateral), rad, in the body frame of ``convention``.
+
+        a and b are the rotor tip-path-plane tilts about the body y and x axes, signed like the
+        angular velocity q and p: in a FLU frame a changes sign, b does not (see :func:`flapping_to_ab`).
+        """
+        flu = convention == "enu"
+        a, b = (-ab[0], ab[1]) if flu else (ab[0], ab[1])
         return self.cls("geometry_msgs/msg/Vector3Stamped")(
-            header=self.header(t_ns, BODY_FRAME), vector=self.vector3([ab[0], ab[1], 0.0])
+            header=self.header(t_ns, FRAMES[convention][1]), vector=self.vector3([a, b, 0.0])
         )
 
     def float_array(self, values: np.ndarray, labels: Sequence[str]) -> Any:
@@ -216,7 +306,16 @@ def _finite(values: Sequence[float], what: str) -> None:
 
 
 def odometry_to_state(msg: Any) -> tuple[np.ndarray, int]:
-    """Model state (n,) with a = b = 0, and the stamp in ns; raises MessageError if malformed."""
+    """Model (NED/FRD) state (n,) with a = b = 0, and the stamp in ns; raises MessageError if malformed.
+
+    The world frame (``header.frame_id``) and the body frame (``child_frame_id``, in which the twist
+    is expressed) may each be aerospace (NED, FRD) or REP-103 (ENU, FLU), by the rules of
+    :func:`world_convention` and :func:`body_convention`; any other frame id is refused
+    (``odom_unknown_frame``).
+    """
+    world, body = world_convention(str(msg.header.frame_id)), body_convention(str(msg.child_frame_id))
+    if world is None or body is None:
+        raise MessageError("odom_unknown_frame")
     q = msg.pose.pose.orientation
     lin, ang = msg.twist.twist.linear, msg.twist.twist.angular
     quat = [q.x, q.y, q.z, q.w]
@@ -224,19 +323,29 @@ def odometry_to_state(msg: Any) -> tuple[np.ndarray, int]:
     norm = math.sqrt(sum(v * v for v in quat))
     if abs(norm - 1.0) > 1e-3:
         raise MessageError("odom_quaternion_not_unit")
-    phi, theta, psi = quaternion_to_euler(*quat)
+    flu = body == "flu"
+    phi, theta, psi = quaternion_to_euler(*convert_attitude(quat, world == "enu", flu))
     x = np.zeros(len(STATE_NAMES))
-    x[[_IDX["u"], _IDX["v"], _IDX["w"]]] = [lin.x, lin.y, lin.z]
-    x[[_IDX["p"], _IDX["q"], _IDX["r"]]] = [ang.x, ang.y, ang.z]
+    x[[_IDX["u"], _IDX["v"], _IDX["w"]]] = convert_body((lin.x, lin.y, lin.z), flu)
+    x[[_IDX["p"], _IDX["q"], _IDX["r"]]] = convert_body((ang.x, ang.y, ang.z), flu)
     x[[_IDX["phi"], _IDX["theta"], _IDX["psi"]]] = [phi, theta, psi]
     return x, stamp_ns(msg.header)
 
 
 def flapping_to_ab(msg: Any) -> tuple[np.ndarray, int]:
-    """(a, b) in rad and the stamp in ns."""
+    """Model (FRD) flapping (a, b) in rad and the stamp in ns.
+
+    ``header.frame_id`` names the body frame (:func:`body_convention`); in a FLU frame x = a is
+    the tilt about the FLU y axis (= -a of FRD, as q_FLU = -q_FRD) and y = b is unchanged.
+    Another frame id is refused (``flapping_unknown_frame``).
+    """
+    body = body_convention(str(msg.header.frame_id))
+    if body is None:
+        raise MessageError("flapping_unknown_frame")
     v = msg.vector
     _finite([v.x, v.y], "flapping")
-    return np.array([v.x, v.y]), stamp_ns(msg.header)
+    a = -v.x if body == "flu" else v.x
+    return np.array([a, v.y]), stamp_ns(msg.header)
 
 
 def _labels(msg: Any) -> list[tuple[str, list[str], int]]:

@@ -1,13 +1,18 @@
 """The topic table: names, stock Jazzy types and QoS, shared by the nodes, the embedded run and recording.
 
+Names are relative to the vehicle's namespace (default :data:`DEFAULT_NAMESPACE` ``heli``, so
+``odom`` is ``/heli/odom``); ``/diagnostics`` and ``/clock`` are global by ROS convention.
+``TopicSpec.name`` is the name in the default namespace (the embedded run and bags use it);
+:meth:`TopicSpec.in_namespace` gives the same topic of another vehicle.
+
 QoS choices:
 
-* state (``/heli/odom``, ``/heli/flapping``): best effort, depth 5; only the newest sample
+* state (``odom``, ``flapping``): best effort, depth 5; only the newest sample
   matters and a best-effort subscription also matches reliable publishers (``ros2 bag play``).
-* ``/heli/cmd`` and ``/heli/reference``: reliable, depth 10: every value arrives (the callbacks
+* ``cmd`` and ``reference``: reliable, depth 10: every value arrives (the callbacks
   only store it, so the newest wins at once) and a recorder loses none, which replay needs.
-* ``/heli/setpoint``: reliable, depth 10: user commands must not be lost.
-* ``/heli/gains``: reliable, transient local, depth 1: latched, so a controller started late
+* ``setpoint``: reliable, depth 10: user commands must not be lost.
+* ``gains``: reliable, transient local, depth 1: latched, so a controller started late
   (or ``ros2 bag play`` of a recording) still gets the gains.
 * ``/diagnostics``: reliable, depth 10 (the diagnostic_aggregator convention).
 * ``/clock``: best effort, depth 1, as rclpy's time source subscribes.
@@ -15,26 +20,56 @@ QoS choices:
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
+
+#: Namespace of a vehicle when none is given (launch ``namespace`` argument, ``__ns`` remapping).
+DEFAULT_NAMESPACE = "heli"
+
+
+def qualify(relative: str, namespace: str) -> str:
+    """Fully qualified name of a relative topic in ``namespace`` ("odom", "heli2" -> "/heli2/odom").
+
+    ``namespace`` may be given with or without the leading slash, as rclpy's ``get_namespace()``
+    returns it ("/" for the root).
+    """
+    ns = namespace.strip("/")
+    return f"/{ns}/{relative}" if ns else f"/{relative}"
 
 
 @dataclass(frozen=True)
 class TopicSpec:
-    """One topic: name, message type (``pkg/msg/Type``) and QoS."""
+    """One topic: relative name (``/``-prefixed when global), message type (``pkg/msg/Type``) and QoS."""
 
-    name: str
+    relative: str
     msgtype: str
     reliable: bool
     depth: int
     transient_local: bool = False
 
+    @property
+    def is_global(self) -> bool:
+        return self.relative.startswith("/")
 
-ODOM = TopicSpec("/heli/odom", "nav_msgs/msg/Odometry", reliable=False, depth=5)
-FLAPPING = TopicSpec("/heli/flapping", "geometry_msgs/msg/Vector3Stamped", reliable=False, depth=5)
-SETPOINT = TopicSpec("/heli/setpoint", "std_msgs/msg/Float64MultiArray", reliable=True, depth=10)
-REFERENCE = TopicSpec("/heli/reference", "std_msgs/msg/Float64MultiArray", reliable=True, depth=10)
-GAINS = TopicSpec("/heli/gains", "std_msgs/msg/Float64MultiArray", reliable=True, depth=1, transient_local=True)
-CMD = TopicSpec("/heli/cmd", "std_msgs/msg/Float64MultiArray", reliable=True, depth=10)
+    @property
+    def name(self) -> str:
+        """Fully qualified name in the default namespace, e.g. ``/heli/odom``."""
+        return self.name_in(DEFAULT_NAMESPACE)
+
+    def name_in(self, namespace: str) -> str:
+        """Fully qualified name in ``namespace`` (global topics are unchanged)."""
+        return self.relative if self.is_global else qualify(self.relative, namespace)
+
+    def in_namespace(self, namespace: str) -> TopicSpec:
+        """The same topic of the vehicle in ``namespace``, as an absolute spec (for recording)."""
+        return replace(self, relative=self.name_in(namespace))
+
+
+ODOM = TopicSpec("odom", "nav_msgs/msg/Odometry", reliable=False, depth=5)
+FLAPPING = TopicSpec("flapping", "geometry_msgs/msg/Vector3Stamped", reliable=False, depth=5)
+SETPOINT = TopicSpec("setpoint", "std_msgs/msg/Float64MultiArray", reliable=True, depth=10)
+REFERENCE = TopicSpec("reference", "std_msgs/msg/Float64MultiArray", reliable=True, depth=10)
+GAINS = TopicSpec("gains", "std_msgs/msg/Float64MultiArray", reliable=True, depth=1, transient_local=True)
+CMD = TopicSpec("cmd", "std_msgs/msg/Float64MultiArray", reliable=True, depth=10)
 DIAGNOSTICS = TopicSpec("/diagnostics", "diagnostic_msgs/msg/DiagnosticArray", reliable=True, depth=10)
 CLOCK = TopicSpec("/clock", "rosgraph_msgs/msg/Clock", reliable=False, depth=1)
 
@@ -43,8 +78,8 @@ RECORD_DEPTH = 1000
 
 #: Topics of a closed-loop run, in recording order.
 RUN_TOPICS: tuple[TopicSpec, ...] = (GAINS, SETPOINT, REFERENCE, ODOM, FLAPPING, CMD, DIAGNOSTICS)
-BY_NAME: dict[str, TopicSpec] = {t.name: t for t in (*RUN_TOPICS, CLOCK)}
 
-# Frames of /heli/odom: the model's aerospace axes, named by the REP-103 suffix convention.
+# Frames of the odometry the plant publishes and the embedded run records: the model's aerospace
+# axes, named by the REP-103 suffix convention (messages.py reads REP-103 ENU/FLU frames too).
 WORLD_FRAME = "odom_ned"
 BODY_FRAME = "base_link_frd"

@@ -6,11 +6,16 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
+from heli_lmi_ros.control import Controller
 from heli_lmi_ros.messages import (
     MessageError,
     MsgFactory,
+    body_convention,
+    convert_attitude,
     euler_to_quaternion,
     flapping_to_ab,
     gains_from_msg,
@@ -18,8 +23,9 @@ from heli_lmi_ros.messages import (
     odometry_to_state,
     quaternion_to_euler,
     vector_from_msg,
+    world_convention,
 )
-from heli_lmi_ros.model import INPUT_NAMES, STATE_NAMES
+from heli_lmi_ros.model import INPUT_NAMES, STATE_NAMES, load_model
 from heli_lmi_ros.recording import TYPESTORE
 
 F = MsgFactory.rosbags()
@@ -112,3 +118,108 @@ def test_diagnostics_serialise():
     assert (
         msg.status[0].level == 2 and msg.status[0].values[0].key == "commands" and msg.status[0].values[0].value == "3"
     )
+
+
+# -- axis conventions ----------------------------------------------------------------------------
+_BODY = [STATE_NAMES.index(n) for n in ("u", "v", "w", "p", "q", "r")]
+_EULER = [STATE_NAMES.index(n) for n in ("phi", "theta", "psi")]
+_states = st.lists(st.floats(-2.0, 2.0), min_size=11, max_size=11).map(np.array)
+_attitudes = st.tuples(st.floats(-3.1, 3.1), st.floats(-1.5, 1.5), st.floats(-3.1, 3.1))
+
+
+def _angle_diff(a, b):
+    return np.abs((np.asarray(a) - np.asarray(b) + np.pi) % (2 * np.pi) - np.pi)
+
+
+@given(_states, _attitudes)
+def test_both_conventions_give_the_same_state(x, att):
+    x[_EULER] = att
+    ned, enu = _cdr(F.odometry(x, 5)), _cdr(F.odometry(x, 5, convention="enu"))
+    assert (enu.header.frame_id, enu.child_frame_id) == ("odom", "base_link")
+    y_ned, _ = odometry_to_state(ned)
+    y_enu, _ = odometry_to_state(enu)
+    # Body vectors: sign flips only, so bit-identical; angles: two exact half-turn products, a few ulps.
+    assert np.array_equal(y_ned[_BODY], y_enu[_BODY])
+    assert _angle_diff(y_ned[_EULER], y_enu[_EULER]).max() < 1e-12
+    # Mixed conventions (ENU world with an FRD body, NED world with a FLU body) read the same state too.
+    q = ned.pose.pose.orientation
+    for world, body in (("odom_enu", "base_link_frd"), ("map_ned", "heli2/base_link_flu")):
+        m = _cdr(F.odometry(x, 5))
+        qq = convert_attitude([q.x, q.y, q.z, q.w], world.endswith("enu"), body.endswith("flu"))
+        m.pose.pose.orientation.x, m.pose.pose.orientation.y, m.pose.pose.orientation.z = qq[:3]
+        m.pose.pose.orientation.w = qq[3]
+        if body.endswith("flu"):
+            t = m.twist.twist
+            t.linear.y, t.linear.z, t.angular.y, t.angular.z = -t.linear.y, -t.linear.z, -t.angular.y, -t.angular.z
+        m.header.frame_id, m.child_frame_id = world, body
+        y, _ = odometry_to_state(m)
+        assert np.array_equal(y[_BODY], y_ned[_BODY]) and _angle_diff(y[_EULER], y_ned[_EULER]).max() < 1e-12
+
+
+_MODEL = load_model()
+
+
+@settings(deadline=None, max_examples=50)
+@given(_states, _attitudes)
+def test_both_conventions_give_the_same_command(x, att):
+    x[_EULER] = att
+    K = np.random.default_rng(1).normal(size=(4, 15))
+    cmds = []
+    for convention in ("ned", "enu"):
+        ctrl = Controller(_MODEL, 0.01)
+        ctrl.set_gains(K, np.zeros((4, 4)), ["u", "v", "w", "psi"])
+        ctrl.update_state(odometry_to_state(_cdr(F.odometry(x, 0, convention=convention)))[0], 0.0)
+        ctrl.update_flapping(flapping_to_ab(_cdr(F.flapping(x[6:8], 0, convention=convention)))[0], 0.0)
+        cmds.append(ctrl.step(0.0).raw)
+    # psi may come back shifted by 2 pi; the integrators are zero, so K's psi column scales a 1e-12 error
+    psi = STATE_NAMES.index("psi")
+    shift = np.round((cmds[1] - cmds[0]) / (2 * np.pi * K[:, psi]))
+    assert np.abs(cmds[1] - cmds[0] - shift * 2 * np.pi * K[:, psi]).max() < 1e-11 * np.abs(K).sum()
+
+
+def test_rep103_frames_mean_what_they_say():
+    # Level, nose East in ENU/FLU (identity quaternion), flying forward, left and up at 1 m/s:
+    # in NED/FRD that is psi = +90 deg, u = 1, v = -1 (right is negative), w = -1 (down is negative).
+    m = _cdr(F.odometry(np.zeros(11), 0, convention="enu"))
+    m.pose.pose.orientation.x = m.pose.pose.orientation.y = m.pose.pose.orientation.z = 0.0
+    m.pose.pose.orientation.w = 1.0
+    m.twist.twist.linear.x = m.twist.twist.linear.y = m.twist.twist.linear.z = 1.0
+    m.twist.twist.angular.y = 0.5  # pitch rate about the left axis: nose down, q = -0.5 in FRD
+    y, _ = odometry_to_state(m)
+    assert y[STATE_NAMES.index("psi")] == pytest.approx(math.pi / 2, abs=1e-15)
+    assert y[STATE_NAMES.index("phi")] == pytest.approx(0.0, abs=1e-15)
+    assert y[STATE_NAMES.index("theta")] == pytest.approx(0.0, abs=1e-15)
+    assert [y[STATE_NAMES.index(n)] for n in ("u", "v", "w", "q")] == [1.0, -1.0, -1.0, -0.5]
+    ab, _ = flapping_to_ab(_cdr(F.flapping(np.array([0.01, -0.02]), 0, convention="enu")))
+    assert ab.tolist() == [0.01, -0.02]
+    assert F.flapping(np.array([0.01, -0.02]), 0, convention="enu").vector.x == -0.01
+
+
+@pytest.mark.parametrize(
+    ("world", "body"),
+    [("", "base_link_frd"), ("odom_ned", ""), ("odom_xyz", "base_link"), ("odom", "base_footprint"), ("NED", "FRD")],
+)
+def test_unknown_frames_are_refused(world, body):
+    msg = F.odometry(np.zeros(11), 0)
+    msg.header.frame_id, msg.child_frame_id = world, body
+    with pytest.raises(MessageError, match="odom_unknown_frame"):
+        odometry_to_state(msg)
+    flap = F.flapping(np.zeros(2), 0)
+    flap.header.frame_id = "imu_link"
+    with pytest.raises(MessageError, match="flapping_unknown_frame"):
+        flapping_to_ab(flap)
+
+
+@given(st.text(max_size=20))
+def test_frame_rule(frame):
+    leaf = frame.rsplit("/", 1)[-1]
+    w = world_convention(frame)
+    assert w == (
+        "ned"
+        if leaf.endswith("_ned")
+        else "enu"
+        if leaf.endswith("_enu") or leaf in ("map", "odom", "earth", "world")
+        else None
+    )
+    b = body_convention(frame)
+    assert b == ("frd" if leaf.endswith("_frd") else "flu" if leaf.endswith("_flu") or leaf == "base_link" else None)
