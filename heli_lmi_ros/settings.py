@@ -201,6 +201,26 @@ SPECS: tuple[ParamSpec, ...] = (
     ParamSpec("publish_clock", False, "plant_sim: publish /clock from its own simulated time (for use_sim_time)"),
     ParamSpec("bag_path", "", "recorder: new bag directory; empty: heli_lmi_bag_<UTC time> in the working directory"),
     ParamSpec("flush_period", 1.0, "recorder: close the MCAP chunk and fsync this often, s", low=0.01, high=60.0),
+    # ROS integration: trigger, executor, odometry axes (issue 10)
+    ParamSpec(
+        "control_trigger",
+        "timer",
+        "controller: 'timer' (a command each 1/control_rate) or 'state' (a command on each state arrival; "
+        "the timer then only watches for stale state)",
+        choices=("timer", "state"),
+    ),
+    ParamSpec(
+        "executor",
+        "single_threaded",
+        "controller: rclpy executor; 'multi_threaded' runs diagnostics and parameters beside the control callbacks",
+        choices=("single_threaded", "multi_threaded"),
+    ),
+    ParamSpec(
+        "odom_frame_convention",
+        "ned",
+        "plant_sim: axes of the published odometry, 'ned' (odom_ned/base_link_frd) or 'enu' (REP-103 odom/base_link)",
+        choices=("ned", "enu"),
+    ),
 )
 SPEC_BY_NAME: dict[str, ParamSpec] = {s.name: s for s in SPECS}
 

@@ -3,7 +3,7 @@
 Names are relative to the vehicle's namespace (default :data:`DEFAULT_NAMESPACE` ``heli``, so
 ``odom`` is ``/heli/odom``); ``/diagnostics`` and ``/clock`` are global by ROS convention.
 ``TopicSpec.name`` is the name in the default namespace (the embedded run and bags use it);
-:meth:`TopicSpec.in_namespace` gives the same topic of another vehicle.
+:meth:`TopicSpec.name_in` gives the same topic of another vehicle.
 
 QoS choices:
 
@@ -20,7 +20,7 @@ QoS choices:
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 #: Namespace of a vehicle when none is given (launch ``namespace`` argument, ``__ns`` remapping).
 DEFAULT_NAMESPACE = "heli"
@@ -58,10 +58,6 @@ class TopicSpec:
     def name_in(self, namespace: str) -> str:
         """Fully qualified name in ``namespace`` (global topics are unchanged)."""
         return self.relative if self.is_global else qualify(self.relative, namespace)
-
-    def in_namespace(self, namespace: str) -> TopicSpec:
-        """The same topic of the vehicle in ``namespace``, as an absolute spec (for recording)."""
-        return replace(self, relative=self.name_in(namespace))
 
 
 ODOM = TopicSpec("odom", "nav_msgs/msg/Odometry", reliable=False, depth=5)

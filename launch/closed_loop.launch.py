@@ -1,56 +1,20 @@
-"""The paper's closed loop over topics: synthesis, controller, plant-sim, reference, recorder."""
+"""The paper's closed loop in one vehicle namespace: synthesis, controller, plant-sim, reference, recorder."""
 
 from launch import LaunchDescription
-from launch.actions import DeclareLaunchArgument
-from launch.conditions import IfCondition
-from launch.substitutions import LaunchConfiguration, PathJoinSubstitution
-from launch_ros.actions import Node
-from launch_ros.substitutions import FindPackageShare
+from launch.substitutions import LaunchConfiguration
+
+from heli_lmi_ros.nodes.launching import common_arguments, heli_node, recorder
 
 
 def generate_launch_description() -> LaunchDescription:
-    config = LaunchConfiguration("config")
-    use_sim_time = LaunchConfiguration("use_sim_time")
-    args = [
-        DeclareLaunchArgument(
-            "config",
-            default_value=PathJoinSubstitution([FindPackageShare("heli_lmi_ros"), "config", "heli_lmi.yaml"]),
-            description="ros__parameters file for every node",
-        ),
-        DeclareLaunchArgument("record", default_value="true", description="record all topics to MCAP"),
-        DeclareLaunchArgument("bag_path", default_value="", description="bag directory (empty: heli_lmi_bag_<time>)"),
-        DeclareLaunchArgument("use_sim_time", default_value="false", description="plant_sim publishes /clock"),
-    ]
-    common = [config, {"use_sim_time": use_sim_time}]
-
-    def node(executable: str, extra: dict | None = None, **kwargs: object) -> Node:
-        return Node(
-            package="heli_lmi_ros",
-            executable=executable,
-            name=executable,
-            parameters=[*common, *([extra] if extra else [])],
-            output="screen",
-            **kwargs,
-        )
-
     return LaunchDescription(
         [
-            *args,
-            node("synthesis_node"),
-            node("controller_node"),
-            # The plant owns simulated time, so it runs on the wall clock itself.
-            Node(
-                package="heli_lmi_ros",
-                executable="plant_sim_node",
-                name="plant_sim_node",
-                parameters=[config, {"publish_clock": use_sim_time}],
-                output="screen",
-            ),
-            node("reference_node"),
-            node(
-                "recorder_node",
-                {"bag_path": LaunchConfiguration("bag_path")},
-                condition=IfCondition(LaunchConfiguration("record")),
-            ),
+            *common_arguments(record_default="true"),
+            heli_node("synthesis_node"),
+            heli_node("controller_node"),
+            # The plant owns simulated time (use_sim_time: it publishes /clock), so it runs on the wall clock.
+            heli_node("plant_sim_node", {"publish_clock": LaunchConfiguration("use_sim_time")}, sim_time=False),
+            heli_node("reference_node"),
+            recorder(),
         ]
     )

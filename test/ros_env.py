@@ -1,8 +1,28 @@
-"""Skip ROS tests, with the reason, unless rclpy, launch_testing and a colcon-installed heli_lmi_ros exist."""
+"""Skip ROS tests, with the reason, unless rclpy, launch_testing and a colcon-installed heli_lmi_ros exist.
+
+Also keeps DDS on the loopback interface (the nodes a launch test starts inherit the environment)
+wherever the caller has not chosen otherwise.
+"""
 
 from __future__ import annotations
 
+import os
+
 import pytest
+
+#: Cyclone DDS on ``lo`` only, multicast off, the local host as the only peer.
+LOOPBACK_CYCLONEDDS_URI = (
+    '<CycloneDDS><Domain><General><Interfaces><NetworkInterface name="lo"/></Interfaces>'
+    '<AllowMulticast>false</AllowMulticast></General><Discovery><Peers><Peer address="127.0.0.1"/></Peers>'
+    "</Discovery></Domain></CycloneDDS>"
+)
+
+
+def loopback_dds() -> None:
+    """Set the loopback-only DDS environment where it is unset."""
+    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    os.environ.setdefault("RMW_IMPLEMENTATION", "rmw_cyclonedds_cpp")
+    os.environ.setdefault("CYCLONEDDS_URI", LOOPBACK_CYCLONEDDS_URI)
 
 
 def require_ros() -> None:
@@ -21,3 +41,4 @@ def require_ros() -> None:
             "heli_lmi_ros is not in the ament index: colcon build it and source install/setup.bash",
             allow_module_level=True,
         )
+    loopback_dds()

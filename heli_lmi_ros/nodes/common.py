@@ -1,7 +1,13 @@
-"""rclpy plumbing shared by the nodes: parameters from the spec table, QoS from the topic table, main()."""
+"""rclpy plumbing shared by the nodes: parameters from the spec table, topics and QoS from the topic table, main().
+
+Every node lives in a vehicle namespace (default ``heli``; launch ``namespace=``,
+``PushRosNamespace`` or ``--ros-args -r __ns:=/other`` override it, as rcl's node-namespace
+remapping takes precedence over the constructor's) and names its topics relatively.
+"""
 
 from __future__ import annotations
 
+import array
 import sys
 import traceback
 from collections.abc import Callable, Sequence
@@ -9,16 +15,19 @@ from typing import Any
 
 import rclpy
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
+from rclpy.callback_groups import CallbackGroup
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
-from rclpy.executors import ExternalShutdownException
+from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from rclpy.publisher import Publisher
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.subscription import Subscription
 
 from heli_lmi_ros.errors import ConfigError
 from heli_lmi_ros.messages import MsgFactory
 from heli_lmi_ros.settings import SPEC_BY_NAME, check_consistency, defaults
-from heli_lmi_ros.topics import TopicSpec
+from heli_lmi_ros.topics import DEFAULT_NAMESPACE, DIAGNOSTICS, TopicSpec
 
 FACTORY = MsgFactory.rclpy()
 
@@ -53,8 +62,11 @@ class HeliNode(Node):
     leaves the node unchanged.  ``read_only`` names are fixed after start-up.
     """
 
-    def __init__(self, name: str, params: Sequence[str], read_only: Sequence[str] = ()) -> None:
-        super().__init__(name)
+    def __init__(
+        self, name: str, params: Sequence[str], read_only: Sequence[str] = (), namespace: str = DEFAULT_NAMESPACE
+    ) -> None:
+        super().__init__(name, namespace=namespace)
+        self._diag_pub: Publisher | None = None
         self._param_names = tuple(params)
         self._values: dict[str, Any] = defaults()
         self._declared = False
@@ -74,7 +86,9 @@ class HeliNode(Node):
         try:
             for p in parameters:
                 if p.name in SPEC_BY_NAME:
-                    candidate[p.name] = SPEC_BY_NAME[p.name].check(p.value)
+                    # rclpy hands array parameters over as array.array
+                    value = list(p.value) if isinstance(p.value, array.array) else p.value
+                    candidate[p.name] = SPEC_BY_NAME[p.name].check(value)
             if self._declared:
                 check_consistency(candidate, self._param_names)
         except ConfigError as exc:
@@ -92,15 +106,46 @@ class HeliNode(Node):
     def now_ns(self) -> int:
         return self.get_clock().now().nanoseconds
 
+    # -- topics of the table, relative to this node's namespace ----------------------------------
+    def publisher(self, spec: TopicSpec) -> Publisher:
+        """Publisher on ``spec`` (relative name, so in this node's namespace) with the table's QoS."""
+        return self.create_publisher(FACTORY.cls(spec.msgtype), spec.relative, qos(spec))
 
-def main_for(make_node: Callable[[], Node], args: Sequence[str] | None = None) -> int:
-    """Init, build the node, spin until shutdown; exit codes: 0 clean, 1 runtime failure, 2 bad parameter."""
+    def subscription(
+        self, spec: TopicSpec, callback: Callable[[Any], None], group: CallbackGroup | None = None
+    ) -> Subscription:
+        """Subscription on ``spec`` in this node's namespace with the table's QoS."""
+        return self.create_subscription(
+            FACTORY.cls(spec.msgtype), spec.relative, callback, qos(spec), callback_group=group
+        )
+
+    def status_name(self, name: str) -> str:
+        """A /diagnostics status name carrying the vehicle: ``heli_lmi_ros: controller (/heli)``."""
+        return f"{name} ({self.get_namespace()})"
+
+    def publish_statuses(self, statuses: Sequence[tuple[int, str, str, dict[str, Any]]]) -> None:
+        """Publish ``(level, name, message, values)`` tuples on the global /diagnostics, names tagged."""
+        if self._diag_pub is None:
+            self._diag_pub = self.publisher(DIAGNOSTICS)
+        tagged = [(level, self.status_name(name), message, values) for level, name, message, values in statuses]
+        self._diag_pub.publish(FACTORY.diagnostics(self.now_ns(), tagged))
+
+
+def main_for(make_node: Callable[[], HeliNode], args: Sequence[str] | None = None) -> int:
+    """Init, build the node, spin until shutdown; exit codes: 0 clean, 1 runtime failure, 2 bad parameter.
+
+    The executor is the node's ``executor`` parameter (single-threaded where not declared).
+    """
     rclpy.init(args=args)
     node = None
+    executor = None
     code = 0
     try:
         node = make_node()
-        rclpy.spin(node)
+        multi = node.params["executor"] == "multi_threaded"
+        executor = MultiThreadedExecutor() if multi else SingleThreadedExecutor()
+        executor.add_node(node)
+        executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except SystemExit as exc:
@@ -112,6 +157,8 @@ def main_for(make_node: Callable[[], Node], args: Sequence[str] | None = None) -
         traceback.print_exc()
         code = 1
     finally:
+        if executor is not None:
+            executor.shutdown()
         if node is not None:
             try:
                 node.destroy_node()

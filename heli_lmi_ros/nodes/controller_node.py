@@ -1,34 +1,59 @@
-"""controller_node: /heli/odom, /heli/flapping (optional), /heli/reference, /heli/gains -> /heli/cmd.
+"""controller_node: odom, flapping (optional), reference, gains -> cmd, in the vehicle's namespace.
 
-A timer at ``control_rate`` runs the controller core.  Before gains arrive it publishes nothing
-(WARN); a state older than ``state_timeout`` (by this node's clock, at arrival) gives the
-failsafe command (ERROR); malformed messages are dropped and counted on /diagnostics.
+``control_trigger: timer`` runs the controller core on a timer at ``control_rate``;
+``control_trigger: state`` runs it on each valid state arrival (the lowest latency; the state
+must then come at ``control_rate``, the rate the integrators and the flapping estimator are
+discretised at), the timer only sending the failsafe once the state is stale.  Before gains
+arrive it publishes nothing (WARN); a state older than ``state_timeout`` (by this node's clock,
+at arrival) gives the failsafe command (ERROR).  A watchdog on the steady clock does the same
+when the node's own clock stops (``use_sim_time`` with a paused or dead /clock source).
+Malformed messages, and odometry in a frame of neither convention, are dropped and counted on
+/diagnostics.
 """
 
 from __future__ import annotations
 
+import math
 import sys
 
 import numpy as np
-from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import Vector3Stamped
 from nav_msgs.msg import Odometry
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
+from rclpy.clock import Clock, ClockType
 from std_msgs.msg import Float64MultiArray
 
 from heli_lmi_ros import topics
 from heli_lmi_ros.control import Controller
 from heli_lmi_ros.diagnostics import controller_status
-from heli_lmi_ros.messages import MessageError, flapping_to_ab, gains_from_msg, odometry_to_state, vector_from_msg
+from heli_lmi_ros.messages import (
+    MessageError,
+    flapping_to_ab,
+    gains_from_msg,
+    odometry_to_state,
+    vector_from_msg,
+)
 from heli_lmi_ros.model import INPUT_NAMES, STATE_NAMES, load_model
-from heli_lmi_ros.nodes.common import FACTORY, HeliNode, main_for, qos
+from heli_lmi_ros.nodes.common import FACTORY, HeliNode, main_for
 
-PARAMS = ("model_file", "control_rate", "state_timeout", "flapping_timeout", "failsafe_command")
+PARAMS = (
+    "model_file",
+    "control_rate",
+    "state_timeout",
+    "flapping_timeout",
+    "failsafe_command",
+    "control_trigger",
+    "executor",
+)
 NS = 1e9
+FRAME_RULE = "world frame *_ned | *_enu | map | odom | earth | world, body frame *_frd | *_flu | base_link"
 
 
 class ControllerNode(HeliNode):
     def __init__(self) -> None:
-        super().__init__("controller_node", PARAMS, read_only=("model_file", "control_rate"))
+        super().__init__(
+            "controller_node", PARAMS, read_only=("model_file", "control_rate", "control_trigger", "executor")
+        )
         p = self.params
         self.ctrl = Controller(
             load_model(p["model_file"] or None),
@@ -37,14 +62,23 @@ class ControllerNode(HeliNode):
             p["flapping_timeout"],
             np.array(p["failsafe_command"]),
         )
-        self.cmd_pub = self.create_publisher(Float64MultiArray, topics.CMD.name, qos(topics.CMD))
-        self.diag_pub = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS.name, qos(topics.DIAGNOSTICS))
-        self.create_subscription(Odometry, topics.ODOM.name, self._on_odom, qos(topics.ODOM))
-        self.create_subscription(Vector3Stamped, topics.FLAPPING.name, self._on_flapping, qos(topics.FLAPPING))
-        self.create_subscription(Float64MultiArray, topics.REFERENCE.name, self._on_reference, qos(topics.REFERENCE))
-        self.create_subscription(Float64MultiArray, topics.GAINS.name, self._on_gains, qos(topics.GAINS))
-        self.create_timer(1.0 / p["control_rate"], self._on_timer)
-        self.create_timer(1.0, self._publish_diagnostics)
+        self.on_state = p["control_trigger"] == "state"
+        # Everything touching the core runs in one mutually exclusive group; diagnostics beside it.
+        control, report = MutuallyExclusiveCallbackGroup(), MutuallyExclusiveCallbackGroup()
+        self.cmd_pub = self.publisher(topics.CMD)
+        self.subscription(topics.ODOM, self._on_odom, control)
+        self.subscription(topics.FLAPPING, self._on_flapping, control)
+        self.subscription(topics.REFERENCE, self._on_reference, control)
+        self.subscription(topics.GAINS, self._on_gains, control)
+        period = 1.0 / p["control_rate"]
+        self.create_timer(period, self._on_timer, callback_group=control)
+        self.steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self.create_timer(period, self._on_watchdog, callback_group=control, clock=self.steady)
+        # Diagnostics on the steady clock too: the status keeps coming when sim time stops.
+        self.create_timer(1.0, self._publish_diagnostics, callback_group=report, clock=self.steady)
+        self.state_steady_ns = self.regular_steady_ns = self.steady.now().nanoseconds
+        self.watchdog_active = False
+        self.unknown_frames: set[tuple[str, str]] = set()
         self.last_cmd = None
         self.last_status = ""
 
@@ -61,8 +95,16 @@ class ControllerNode(HeliNode):
             x, _ = odometry_to_state(msg)
         except MessageError as exc:
             self.ctrl.reject(str(exc))
+            frames = (str(msg.header.frame_id), str(msg.child_frame_id))
+            if str(exc) == "odom_unknown_frame" and frames not in self.unknown_frames:
+                self.unknown_frames.add(frames)
+                self.get_logger().error(f"odometry in unknown frames {frames} refused; known: {FRAME_RULE}")
             return
-        self.ctrl.update_state(x, self._t())
+        t = self._t()
+        if self.ctrl.update_state(x, t):
+            self.state_steady_ns = self.steady.now().nanoseconds
+            if self.on_state:
+                self._control(t)
 
     def _on_flapping(self, msg: Vector3Stamped) -> None:
         try:
@@ -91,8 +133,24 @@ class ControllerNode(HeliNode):
             self.get_logger().info(f"gains received for tracked states {tracked}")
 
     def _on_timer(self) -> None:
-        cmd = self.ctrl.step(self._t())
+        t = self._t()
+        # In state mode a fresh state has already produced its command; the timer covers a stale one.
+        if not self.on_state or self.ctrl.x is None or t - self.ctrl.t_state > self.ctrl.state_timeout:
+            self._control(t)
+
+    def _on_watchdog(self) -> None:
+        """Steady-clock staleness: the node's clock (sim time) may have stopped with the state."""
+        now = self.steady.now().nanoseconds
+        timeout_ns = self.ctrl.state_timeout * NS
+        self.watchdog_active = now - self.state_steady_ns > timeout_ns and now - self.regular_steady_ns > timeout_ns
+        if self.watchdog_active:
+            self._control(math.inf, regular=False)  # an infinitely old state: the core's failsafe path
+
+    def _control(self, t: float, regular: bool = True) -> None:
+        cmd = self.ctrl.step(t)
         self.last_cmd = cmd
+        if regular:
+            self.regular_steady_ns = self.steady.now().nanoseconds
         if cmd.u is not None:
             self.cmd_pub.publish(FACTORY.vector_msg(cmd.u, "cmd", INPUT_NAMES))
         if cmd.status != self.last_status:  # report a change of state at once, not at the next 1 Hz tick
@@ -100,8 +158,13 @@ class ControllerNode(HeliNode):
             self._publish_diagnostics()
 
     def _publish_diagnostics(self) -> None:
-        if self.last_cmd is not None:
-            self.diag_pub.publish(FACTORY.diagnostics(self.now_ns(), [controller_status(self.ctrl, self.last_cmd)]))
+        if self.last_cmd is None:
+            return
+        level, name, message, values = controller_status(self.ctrl, self.last_cmd)
+        values["control_trigger"] = "state" if self.on_state else "timer"
+        if self.watchdog_active:
+            values["stale_on"] = "steady clock (the node's clock has stopped)"
+        self.publish_statuses([(level, name, message, values)])
 
 
 def main(args: list[str] | None = None) -> int:

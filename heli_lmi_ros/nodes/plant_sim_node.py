@@ -1,4 +1,7 @@
-"""plant_sim_node: integrates the linear model at ``sim_rate``; /heli/cmd in, /heli/odom + /heli/flapping out.
+"""plant_sim_node: integrates the linear model at ``sim_rate``; cmd in, odom + flapping out (vehicle namespace).
+
+``odom_frame_convention`` picks the axes of the published odometry and flapping: the model's
+NED/FRD (``odom_ned``/``base_link_frd``) or REP-103 ENU/FLU (``odom``/``base_link``).
 
 With ``publish_clock`` it owns simulated time: each step advances it by 1/sim_rate and publishes
 /clock, so the other nodes run on it with ``use_sim_time``.  ``~/set_paused`` (std_srvs/SetBool)
@@ -10,10 +13,6 @@ from __future__ import annotations
 import sys
 from collections import Counter
 
-from diagnostic_msgs.msg import DiagnosticArray
-from geometry_msgs.msg import Vector3Stamped
-from nav_msgs.msg import Odometry
-from rosgraph_msgs.msg import Clock
 from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import SetBool
 
@@ -21,10 +20,10 @@ from heli_lmi_ros import topics
 from heli_lmi_ros.diagnostics import PLANT
 from heli_lmi_ros.messages import OK, WARN, MessageError, vector_from_msg
 from heli_lmi_ros.model import INPUT_NAMES, load_model
-from heli_lmi_ros.nodes.common import FACTORY, HeliNode, main_for, qos
+from heli_lmi_ros.nodes.common import FACTORY, HeliNode, main_for
 from heli_lmi_ros.plant import Plant
 
-PARAMS = ("model_file", "sim_rate", "disturbance_std", "seed", "publish_clock")
+PARAMS = ("model_file", "sim_rate", "disturbance_std", "seed", "publish_clock", "odom_frame_convention")
 
 
 class PlantSimNode(HeliNode):
@@ -36,13 +35,11 @@ class PlantSimNode(HeliNode):
         self.paused = False
         self.rejected: Counter = Counter()
         self.sim_ns = 0
-        self.odom_pub = self.create_publisher(Odometry, topics.ODOM.name, qos(topics.ODOM))
-        self.flap_pub = self.create_publisher(Vector3Stamped, topics.FLAPPING.name, qos(topics.FLAPPING))
-        self.diag_pub = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS.name, qos(topics.DIAGNOSTICS))
-        self.clock_pub = (
-            self.create_publisher(Clock, topics.CLOCK.name, qos(topics.CLOCK)) if p["publish_clock"] else None
-        )
-        self.create_subscription(Float64MultiArray, topics.CMD.name, self._on_cmd, qos(topics.CMD))
+        self.convention = p["odom_frame_convention"]
+        self.odom_pub = self.publisher(topics.ODOM)
+        self.flap_pub = self.publisher(topics.FLAPPING)
+        self.clock_pub = self.publisher(topics.CLOCK) if p["publish_clock"] else None
+        self.subscription(topics.CMD, self._on_cmd)
         self.create_service(SetBool, "~/set_paused", self._on_pause)
         self.create_timer(1.0 / p["sim_rate"], self._on_timer)
         self.create_timer(1.0, self._publish_diagnostics)
@@ -70,8 +67,8 @@ class PlantSimNode(HeliNode):
             t_ns = self.sim_ns
         else:
             t_ns = self.now_ns()
-        self.odom_pub.publish(FACTORY.odometry(x, t_ns))
-        self.flap_pub.publish(FACTORY.flapping(x[self.flap_idx], t_ns))
+        self.odom_pub.publish(FACTORY.odometry(x, t_ns, convention=self.convention))
+        self.flap_pub.publish(FACTORY.flapping(x[self.flap_idx], t_ns, convention=self.convention))
 
     def _publish_diagnostics(self) -> None:
         level = WARN if self.rejected or self.paused else OK
@@ -79,9 +76,10 @@ class PlantSimNode(HeliNode):
         values = {
             "sim_time_s": f"{self.plant.t:.3f}",
             "command": self.plant.u.tolist(),
+            "odom_frame_convention": self.convention,
             **{f"rejected_{k}": v for k, v in self.rejected.items()},
         }
-        self.diag_pub.publish(FACTORY.diagnostics(self.now_ns(), [(level, PLANT, message, values)]))
+        self.publish_statuses([(level, PLANT, message, values)])
 
 
 def main(args: list[str] | None = None) -> int:

@@ -1,32 +1,27 @@
-"""recorder_node: records the graph's topics to a rosbag2 MCAP bag through heli_lmi_ros.recording.
+"""recorder_node: records a vehicle's topics to a rosbag2 MCAP bag through heli_lmi_ros.recording.
 
-Subscriptions are raw (serialised CDR, as ``ros2 bag record`` stores it) with each topic's own
-QoS, so /heli/gains is received even if latched before the recorder started.  Works where
-rosbag2 is not installed; the equivalent is ``ros2 bag record -s mcap <topics>``.
+The topics are those of the node's namespace (``/<namespace>/odom``, ...) plus the global
+/diagnostics, subscribed by their relative names (so launch remappings apply) and stored under
+the names they resolve to.  Subscriptions are raw (serialised CDR,
+as ``ros2 bag record`` stores it) with each topic's own QoS, so ``gains`` is received even if
+latched before the recorder started.  Each message is stamped with the node's clock: the
+graph's clock, i.e. simulated time under ``use_sim_time``.  Works where rosbag2 is not
+installed; the equivalent is ``ros2 bag record -s mcap <topics>``.
 """
 
 from __future__ import annotations
 
 import sys
 import time
+from collections.abc import Callable
+from dataclasses import replace
 from pathlib import Path
 
-from diagnostic_msgs.msg import DiagnosticArray
-from geometry_msgs.msg import Vector3Stamped
-from nav_msgs.msg import Odometry
-from std_msgs.msg import Float64MultiArray
-
 from heli_lmi_ros import topics
-from heli_lmi_ros.nodes.common import HeliNode, main_for, qos
+from heli_lmi_ros.nodes.common import FACTORY, HeliNode, main_for, qos
 from heli_lmi_ros.recording import BagWriter
 
 PARAMS = ("bag_path", "flush_period")
-CLASSES = {
-    "nav_msgs/msg/Odometry": Odometry,
-    "geometry_msgs/msg/Vector3Stamped": Vector3Stamped,
-    "std_msgs/msg/Float64MultiArray": Float64MultiArray,
-    "diagnostic_msgs/msg/DiagnosticArray": DiagnosticArray,
-}
 
 
 class RecorderNode(HeliNode):
@@ -34,13 +29,14 @@ class RecorderNode(HeliNode):
         super().__init__("recorder_node", PARAMS, read_only=PARAMS)
         p = self.params
         path = Path(p["bag_path"] or time.strftime("heli_lmi_bag_%Y%m%d_%H%M%S", time.gmtime()))
-        self.bag = BagWriter(path, topics.RUN_TOPICS, flush_period_s=p["flush_period"])
-        for spec in topics.RUN_TOPICS:
+        specs = [replace(spec, relative=self.resolve_topic_name(spec.relative)) for spec in topics.RUN_TOPICS]
+        self.bag = BagWriter(path, specs, flush_period_s=p["flush_period"])
+        for spec in specs:
             sub_qos = qos(spec, depth=topics.RECORD_DEPTH)
-            self.create_subscription(CLASSES[spec.msgtype], spec.name, self._writer(spec.name), sub_qos, raw=True)
-        self.get_logger().info(f"recording {len(topics.RUN_TOPICS)} topics to {path}")
+            self.create_subscription(FACTORY.cls(spec.msgtype), spec.name, self._writer(spec.name), sub_qos, raw=True)
+        self.get_logger().info(f"recording {[s.name for s in specs]} to {path}")
 
-    def _writer(self, topic: str):
+    def _writer(self, topic: str) -> Callable[[bytes], None]:
         def write(data: bytes) -> None:
             self.bag.write_raw(topic, data, self.now_ns())
 

@@ -1,8 +1,8 @@
-"""reference_node: shapes step targets into r(t) on /heli/reference at ``control_rate``.
+"""reference_node: shapes step targets into r(t) on ``reference`` at ``control_rate`` (vehicle namespace).
 
-Targets come from the ``scenario`` parameter until the first valid message on /heli/setpoint;
+Targets come from the ``scenario`` parameter until the first valid message on ``setpoint``;
 from then on the newest setpoint holds.  Scenario time starts when the first gains appear on
-/heli/gains (latched), so the loop meets the steps with its controller running; until then the
+``gains`` (latched), so the loop meets the steps with its controller running; until then the
 target is hover (zero).
 """
 
@@ -12,13 +12,12 @@ import sys
 from collections import Counter
 
 import numpy as np
-from diagnostic_msgs.msg import DiagnosticArray
 from std_msgs.msg import Float64MultiArray
 
 from heli_lmi_ros import topics
 from heli_lmi_ros.diagnostics import REFERENCE
 from heli_lmi_ros.messages import OK, WARN, MessageError, vector_from_msg
-from heli_lmi_ros.nodes.common import FACTORY, HeliNode, main_for, qos
+from heli_lmi_ros.nodes.common import FACTORY, HeliNode, main_for
 from heli_lmi_ros.reference import ReferenceModel, omega_vector, scenario_from
 from heli_lmi_ros.settings import per_reference
 
@@ -37,10 +36,9 @@ class ReferenceNode(HeliNode):
         self.from_setpoint = False
         self.rejected: Counter = Counter()
         self.t0_ns: int | None = None
-        self.ref_pub = self.create_publisher(Float64MultiArray, topics.REFERENCE.name, qos(topics.REFERENCE))
-        self.diag_pub = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS.name, qos(topics.DIAGNOSTICS))
-        self.create_subscription(Float64MultiArray, topics.SETPOINT.name, self._on_setpoint, qos(topics.SETPOINT))
-        self.create_subscription(Float64MultiArray, topics.GAINS.name, self._on_gains, qos(topics.GAINS))
+        self.ref_pub = self.publisher(topics.REFERENCE)
+        self.subscription(topics.SETPOINT, self._on_setpoint)
+        self.subscription(topics.GAINS, self._on_gains)
         self.create_timer(1.0 / p["control_rate"], self._on_timer)
         self.create_timer(1.0, self._publish_diagnostics)
 
@@ -71,9 +69,7 @@ class ReferenceNode(HeliNode):
             **{f"rejected_{k}": v for k, v in self.rejected.items()},
         }
         level = WARN if self.rejected else OK
-        self.diag_pub.publish(
-            FACTORY.diagnostics(self.now_ns(), [(level, REFERENCE, f"targets from {source}", values)])
-        )
+        self.publish_statuses([(level, REFERENCE, f"targets from {source}", values)])
 
 
 def main(args: list[str] | None = None) -> int:

@@ -10,15 +10,13 @@ import sys
 import time
 from typing import Any
 
-from diagnostic_msgs.msg import DiagnosticArray
-from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import Trigger
 
 from heli_lmi_ros import topics
 from heli_lmi_ros.design import build_design, run_synthesis
 from heli_lmi_ros.diagnostics import synthesis_status
 from heli_lmi_ros.errors import ConfigError
-from heli_lmi_ros.nodes.common import FACTORY, HeliNode, main_for, qos
+from heli_lmi_ros.nodes.common import FACTORY, HeliNode, main_for
 
 PARAMS = (
     "model_file",
@@ -41,8 +39,7 @@ PARAMS = (
 class SynthesisNode(HeliNode):
     def __init__(self) -> None:
         super().__init__("synthesis_node", PARAMS)
-        self.gains_pub = self.create_publisher(Float64MultiArray, topics.GAINS.name, qos(topics.GAINS))
-        self.diag_pub = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS.name, qos(topics.DIAGNOSTICS))
+        self.gains_pub = self.publisher(topics.GAINS)  # in the vehicle's namespace
         self.status: tuple[int, str, str, dict[str, Any]] | None = None
         self.create_service(Trigger, "~/synthesize", self._on_synthesize)
         self.create_timer(1.0, self._publish_diagnostics)
@@ -80,7 +77,7 @@ class SynthesisNode(HeliNode):
 
     def _publish_diagnostics(self) -> None:
         if self.status is not None:
-            self.diag_pub.publish(FACTORY.diagnostics(self.now_ns(), [self.status]))
+            self.publish_statuses([self.status])
 
 
 def main(args: list[str] | None = None) -> int:

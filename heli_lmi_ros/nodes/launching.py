@@ -1,0 +1,71 @@
+"""Pieces the launch files share: the common launch arguments and a heli_lmi_ros node in the vehicle namespace."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+from launch.actions import DeclareLaunchArgument
+from launch.conditions import IfCondition
+from launch.substitutions import LaunchConfiguration, PathJoinSubstitution
+from launch_ros.actions import Node
+from launch_ros.substitutions import FindPackageShare
+
+from heli_lmi_ros.topics import DEFAULT_NAMESPACE
+
+
+def common_arguments(record_default: str) -> list[DeclareLaunchArgument]:
+    """``config``, ``namespace``, ``use_sim_time``, ``record``, ``bag_path``."""
+    return [
+        DeclareLaunchArgument(
+            "config",
+            default_value=PathJoinSubstitution([FindPackageShare("heli_lmi_ros"), "config", "heli_lmi.yaml"]),
+            description="ros__parameters file for every node",
+        ),
+        DeclareLaunchArgument(
+            "namespace",
+            default_value=DEFAULT_NAMESPACE,
+            description="vehicle namespace of every node and topic (relative: under a PushRosNamespace)",
+        ),
+        DeclareLaunchArgument("use_sim_time", default_value="false", description="run the nodes on /clock"),
+        DeclareLaunchArgument("record", default_value=record_default, description="record the vehicle's topics"),
+        DeclareLaunchArgument("bag_path", default_value="", description="bag directory (empty: heli_lmi_bag_<time>)"),
+    ]
+
+
+def heli_node(
+    executable: str,
+    extra: dict[str, Any] | None = None,
+    sim_time: bool = True,
+    remappings: Sequence[tuple[Any, Any]] = (),
+    **kwargs: Any,
+) -> Node:
+    """A node of this package in the ``namespace`` argument with the ``config`` file (+ ``extra``).
+
+    ``sim_time``: pass the ``use_sim_time`` argument (the plant, which owns simulated time, does not).
+    """
+    params: list[Any] = [LaunchConfiguration("config")]
+    if sim_time:
+        params.append({"use_sim_time": LaunchConfiguration("use_sim_time")})
+    if extra:
+        params.append(extra)
+    return Node(
+        package="heli_lmi_ros",
+        executable=executable,
+        name=executable,
+        namespace=LaunchConfiguration("namespace"),
+        parameters=params,
+        remappings=list(remappings),
+        output="screen",
+        **kwargs,
+    )
+
+
+def recorder(remappings: Sequence[tuple[Any, Any]] = ()) -> Node:
+    """recorder_node when ``record`` is true, writing to ``bag_path``."""
+    return heli_node(
+        "recorder_node",
+        {"bag_path": LaunchConfiguration("bag_path")},
+        remappings=remappings,
+        condition=IfCondition(LaunchConfiguration("record")),
+    )

@@ -1,0 +1,78 @@
+"""A test-side rclpy node for the launch tests: subscribe, spin until, call services, set parameters.
+
+Import only after :func:`ros_env.require_ros`.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from typing import Any
+
+import rclpy
+from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
+from rcl_interfaces.srv import SetParameters
+from std_srvs.srv import SetBool
+
+from heli_lmi_ros.nodes.common import FACTORY, qos
+from heli_lmi_ros.topics import TopicSpec
+
+
+class Graph:
+    """One rclpy node that collects messages and talks to the launched nodes."""
+
+    def __init__(self, name: str) -> None:
+        rclpy.init()
+        self.node = rclpy.create_node(name)
+
+    def close(self) -> None:
+        self.node.destroy_node()
+        rclpy.shutdown()
+
+    def collect(self, spec: TopicSpec, name: str | None = None, convert: Callable[[Any], Any] = lambda m: m) -> list:
+        """Append every message of ``spec`` (on ``name``, default its default-namespace name) to a list."""
+        out: list = []
+        self.node.create_subscription(
+            FACTORY.cls(spec.msgtype), name or spec.name, lambda m: out.append(convert(m)), qos(spec)
+        )
+        return out
+
+    def spin_until(self, predicate: Callable[[], bool], timeout: float) -> bool:
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            rclpy.spin_once(self.node, timeout_sec=0.05)
+            if predicate():
+                return True
+        return False
+
+    def call(self, srv_type: Any, name: str, request: Any, timeout: float = 10.0) -> Any:
+        client = self.node.create_client(srv_type, name)
+        try:
+            if not client.wait_for_service(timeout_sec=timeout):
+                raise AssertionError(f"{name} not available")
+            future = client.call_async(request)
+            rclpy.spin_until_future_complete(self.node, future, timeout_sec=timeout)
+            if future.result() is None:
+                raise AssertionError(f"{name} did not answer")
+            return future.result()
+        finally:
+            self.node.destroy_client(client)
+
+    def pause(self, plant: str, paused: bool) -> None:
+        """``<plant>/set_paused`` (plant: the node's fully qualified name)."""
+        if not self.call(SetBool, f"{plant}/set_paused", SetBool.Request(data=paused)).success:
+            raise AssertionError(f"{plant}/set_paused refused")
+
+    def set_double_array(self, node: str, name: str, values: list[float]) -> Any:
+        """``ros2 param set`` of a double array; returns the SetParametersResult."""
+        value = ParameterValue(type=ParameterType.PARAMETER_DOUBLE_ARRAY, double_array_value=values)
+        req = SetParameters.Request(parameters=[Parameter(name=name, value=value)])
+        return self.call(SetParameters, f"{node}/set_parameters", req).results[0]
+
+    def set_double(self, node: str, name: str, value: float) -> Any:
+        req = SetParameters.Request(
+            parameters=[
+                Parameter(name=name, value=ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=value))
+            ]
+        )
+        return self.call(SetParameters, f"{node}/set_parameters", req).results[0]
