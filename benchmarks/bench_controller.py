@@ -5,16 +5,20 @@ Run: python benchmarks/bench_controller.py            (core only, no ROS needed)
 
 The node benchmark starts controller_node in its own process with gains whose only non-zero
 entry is K[lon, u] = 1, so every command names the state sample it was computed from
-(u_k = k * 1e-7, far from the +-1 clip).  Latency = command arrival - publish time of that state; it includes the wait
-for the next control tick (up to one period) and the DDS transport both ways.
+(u_k = k * 1e-7, far from the +-1 clip), and publishes the state at the control rate from a
+thread of its own.  Latency = command arrival - publish time of that state: the DDS transport
+both ways, the executors, and in ``timer`` mode the wait for the next control tick (up to one
+period); in ``state`` mode the command is computed on the state's arrival.
 """
 
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import statistics
 import subprocess
 import sys
+import threading
 import time
 
 import numpy as np
@@ -22,7 +26,7 @@ import numpy as np
 from heli_lmi_ros.control import Controller
 from heli_lmi_ros.design import build_design, run_synthesis
 from heli_lmi_ros.model import INPUT_NAMES, STATE_NAMES
-from heli_lmi_ros.settings import validate
+from heli_lmi_ros.settings import SPEC_BY_NAME, validate
 
 
 def core(n: int = 20000) -> None:
@@ -40,91 +44,104 @@ def core(n: int = 20000) -> None:
         ctrl.step(k * 0.01)
         lat[k] = time.perf_counter_ns() - t0
     print(
-        f"| controller core: state + reference in, command out | {np.median(lat) / 1e3:.1f} µs | "
+        f"| controller core: state + reference in, command out | - | - | {np.median(lat) / 1e3:.1f} µs | "
         f"{np.percentile(lat, 99) / 1e3:.1f} µs | - |"
     )
 
 
-def node(rate: float, seconds: float = 5.0) -> tuple[float, float, float, float]:
+def node(rate: float, trigger: str, executor: str, seconds: float = 10.0) -> tuple[float, float, float, float]:
+    """(median s, p99 s, achieved command rate Hz, fraction of command gaps > 1.5 periods)."""
     import rclpy
-    from nav_msgs.msg import Odometry
-    from std_msgs.msg import Float64MultiArray
+    from rclpy.executors import SingleThreadedExecutor
 
     from heli_lmi_ros import topics
     from heli_lmi_ros.nodes.common import FACTORY, qos
 
-    proc = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "heli_lmi_ros.nodes.controller_node",
-            "--ros-args",
-            "-p",
-            f"control_rate:={rate}",
-            "-p",
-            "state_timeout:=1.0",
-        ],
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL,
-    )
+    args = {"control_rate": rate, "state_timeout": 1.0, "control_trigger": trigger, "executor": executor}
+    cmd = [sys.executable, "-m", "heli_lmi_ros.nodes.controller_node", "--ros-args"]
+    for k, v in args.items():
+        cmd += ["-p", f"{k}:={v}"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     rclpy.init()
     n = rclpy.create_node("bench_controller")
     K = np.zeros((4, 15))
     K[0, 0] = 1.0
     names = [*STATE_NAMES, "int_u", "int_v", "int_w", "int_psi"]
-    gains_pub = n.create_publisher(Float64MultiArray, topics.GAINS.name, qos(topics.GAINS))
+    gains_pub = n.create_publisher(FACTORY.cls(topics.GAINS.msgtype), topics.GAINS.name, qos(topics.GAINS))
     gains_pub.publish(FACTORY.gains(K, np.zeros((4, 4)), INPUT_NAMES, names, ["u", "v", "w", "psi"]))
-    odom_pub = n.create_publisher(Odometry, topics.ODOM.name, qos(topics.ODOM))
+    odom_pub = n.create_publisher(FACTORY.cls(topics.ODOM.msgtype), topics.ODOM.name, qos(topics.ODOM))
     sent: dict[int, float] = {}
     arrivals: list[tuple[float, int]] = []
     n.create_subscription(
-        Float64MultiArray,
+        FACTORY.cls(topics.CMD.msgtype),
         topics.CMD.name,
         lambda m: arrivals.append((time.perf_counter(), round(m.data[0] * 1e7))),
         qos(topics.CMD),
     )
-    x = np.zeros(11)
-    k = 0
+    stop = threading.Event()
 
-    def publish_state() -> None:
-        nonlocal k
-        k += 1
-        x[0] = k * 1e-7
-        sent[k] = time.perf_counter()
-        odom_pub.publish(FACTORY.odometry(x, n.get_clock().now().nanoseconds))
+    def publish_states() -> None:  # paced on perf_counter, not on an executor timer
+        x, k, period = np.zeros(11), 0, 1.0 / rate
+        due = time.perf_counter()
+        while not stop.is_set():
+            k += 1
+            x[0] = k * 1e-7
+            msg = FACTORY.odometry(x, time.time_ns())
+            sent[k] = time.perf_counter()
+            odom_pub.publish(msg)
+            due += period
+            time.sleep(max(0.0, due - time.perf_counter()))
 
-    n.create_timer(1.0 / 2000.0, publish_state)  # state at 2 kHz, faster than any control rate tried
-    end = time.perf_counter() + 20.0
-    while time.perf_counter() < end and len(arrivals) < 50:  # discovery, gains, the first commands
-        rclpy.spin_once(n, timeout_sec=0.01)
+    ex = SingleThreadedExecutor()
+    ex.add_node(n)
+    pub = threading.Thread(target=publish_states, daemon=True)
+    pub.start()
+    end = time.perf_counter() + 30.0
+    while time.perf_counter() < end and len(arrivals) < 100:  # discovery, gains, the first commands
+        ex.spin_once(timeout_sec=0.01)
     arrivals.clear()
     t_start = time.perf_counter()
     while time.perf_counter() < t_start + seconds:
-        rclpy.spin_once(n, timeout_sec=0.001)
+        ex.spin_once(timeout_sec=0.01)
+    got = list(arrivals)
+    stop.set()
+    pub.join()
     proc.terminate()
     proc.wait(timeout=10)
+    ex.shutdown()
     n.destroy_node()
     rclpy.shutdown()
-    lat = [t - sent[j] for t, j in arrivals if j in sent]
-    gaps = np.diff([t for t, _ in arrivals])
+    lat = [t - sent[j] for t, j in got if j in sent]
+    if not lat:
+        raise RuntimeError(f"no commands from controller_node ({trigger}, {executor}, {rate} Hz)")
+    gaps = np.diff([t for t, _ in got])
     late = float(np.mean(gaps > 1.5 / rate)) if gaps.size else 1.0
-    return statistics.median(lat), float(np.percentile(lat, 99)), len(arrivals) / seconds, late
+    return statistics.median(lat), float(np.percentile(lat, 99)), len(got) / seconds, late
 
 
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--ros", action="store_true")
+    ap.add_argument("--rates", type=float, nargs="+", default=[100.0, 250.0, 500.0, 1000.0])
+    ap.add_argument("--seconds", type=float, default=10.0)
     args = ap.parse_args()
-    print("| measurement | median | p99 | achieved rate / late ticks |")
-    print("|---|---|---|---|")
+    print("| measurement | control_trigger | executor | median | p99 | achieved rate, late periods |")
+    print("|---|---|---|---|---|---|")
     core()
-    if args.ros:
-        for rate in (100.0, 250.0, 500.0, 1000.0):
-            med, p99, achieved, late = node(rate)
-            print(
-                f"| controller_node at {rate:.0f} Hz: state published -> command received | {med * 1e3:.2f} ms | "
-                f"{p99 * 1e3:.2f} ms | {achieved:.0f} Hz, {100 * late:.1f} % of periods > 1.5 T |"
-            )
+    if not args.ros:
+        return
+    for rate in args.rates:
+        for trigger in SPEC_BY_NAME["control_trigger"].choices:
+            for executor in SPEC_BY_NAME["executor"].choices:
+                med, p99, achieved, late = node(rate, trigger, executor, args.seconds)
+                print(
+                    f"| controller_node at {rate:.0f} Hz: state published -> command received | {trigger} | "
+                    f"{executor} | {med * 1e3:.2f} ms | {p99 * 1e3:.2f} ms | "
+                    f"{achieved:.0f} Hz, {100 * late:.1f} % of periods > 1.5 T |",
+                    flush=True,
+                )
+    if importlib.util.find_spec("rclpy.experimental") is None:
+        print("\nrclpy.experimental (EventsExecutor) is not in this rclpy; not measured.")
 
 
 if __name__ == "__main__":

@@ -2,7 +2,7 @@
 
 ``ros2 bag play`` publishes the bag's gains (latched), odom, flapping and reference of the
 ``namespace`` (default ``heli``) after ``play_delay`` s; the recorder writes them with the new
-``cmd`` to ``bag_path``; the launch ends when the bag has played.  Then
+``cmd`` to ``bag_path``; the launch ends when the bag has played (``shutdown_when_played``).  Then
 ``heli-lmi replay <bag_path>`` recomputes every new command from the new bag.
 """
 
@@ -15,6 +15,7 @@ from launch.actions import (
     RegisterEventHandler,
     TimerAction,
 )
+from launch.conditions import IfCondition
 from launch.event_handlers import OnProcessExit
 from launch.events import Shutdown
 from launch.substitutions import LaunchConfiguration
@@ -31,7 +32,10 @@ def _play(context: LaunchContext) -> list:
         cmd=["ros2", "bag", "play", LaunchConfiguration("bag"), "--topics", *(t.name_in(ns) for t in INPUTS)],
         output="screen",
     )
-    done = RegisterEventHandler(OnProcessExit(target_action=play, on_exit=[EmitEvent(event=Shutdown(reason="played"))]))
+    end = EmitEvent(
+        event=Shutdown(reason="bag played"), condition=IfCondition(LaunchConfiguration("shutdown_when_played"))
+    )
+    done = RegisterEventHandler(OnProcessExit(target_action=play, on_exit=[end]))
     return [done, TimerAction(period=LaunchConfiguration("play_delay"), actions=[play])]
 
 
@@ -41,6 +45,9 @@ def generate_launch_description() -> LaunchDescription:
             *common_arguments(record_default="true"),
             DeclareLaunchArgument("bag", description="rosbag2 MCAP bag directory to play"),
             DeclareLaunchArgument("play_delay", default_value="3.0", description="s before playing (discovery)"),
+            DeclareLaunchArgument(
+                "shutdown_when_played", default_value="true", description="end the launch when the bag has played"
+            ),
             heli_node("controller_node"),
             recorder(),
             OpaqueFunction(function=_play),
