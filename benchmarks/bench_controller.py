@@ -130,9 +130,13 @@ def main() -> None:
     core()
     if not args.ros:
         return
+    executors = list(SPEC_BY_NAME["executor"].choices)
+    if importlib.util.find_spec("rclpy.experimental") is None:
+        executors.remove("events")
+        print("\nrclpy.experimental (EventsExecutor) is not in this rclpy: the events executor is not measured.\n")
     for rate in args.rates:
         for trigger in SPEC_BY_NAME["control_trigger"].choices:
-            for executor in SPEC_BY_NAME["executor"].choices:
+            for executor in executors:
                 med, p99, achieved, late = node(rate, trigger, executor, args.seconds)
                 print(
                     f"| controller_node at {rate:.0f} Hz: state published -> command received | {trigger} | "
@@ -140,8 +144,6 @@ def main() -> None:
                     f"{achieved:.0f} Hz, {100 * late:.1f} % of periods > 1.5 T |",
                     flush=True,
                 )
-    if importlib.util.find_spec("rclpy.experimental") is None:
-        print("\nrclpy.experimental (EventsExecutor) is not in this rclpy; not measured.")
 
 
 if __name__ == "__main__":

@@ -32,5 +32,5 @@
     bag_path: ""                   # recorder_node; empty: heli_lmi_bag_<UTC time>
     flush_period: 1.0              # s, recorder_node chunk flush + fsync
     control_trigger: timer         # controller_node: timer | state (a command on each state arrival)
-    executor: single_threaded      # controller_node: single_threaded | multi_threaded
+    executor: single_threaded      # controller_node: single_threaded | multi_threaded | events (rclpy.experimental)
     odom_frame_convention: ned     # plant_sim_node: ned (odom_ned/base_link_frd) | enu (REP-103 odom/base_link)

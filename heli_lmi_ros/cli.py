@@ -19,6 +19,7 @@ import numpy as np
 
 from heli_lmi_ros.errors import ConfigError, SynthesisError
 from heli_lmi_ros.recording import BagError
+from heli_lmi_ros.topics import DEFAULT_NAMESPACE
 
 EXIT_FAILED, EXIT_BAD_INPUT = 1, 2
 
@@ -200,6 +201,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
         p["state_timeout"],
         p["flapping_timeout"],
         np.array(p["failsafe_command"]),
+        args.namespace,
     )
     print(
         f"replayed {rep.commands} commands ({rep.skipped} before gains): largest |recorded - recomputed| = "
@@ -250,6 +252,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_config(s, design=False)
     s.add_argument("bag")
     s.add_argument("--tolerance", type=float, default=1e-6, help="largest allowed difference (default 1e-6)")
+    s.add_argument("--namespace", default=DEFAULT_NAMESPACE, help=f"vehicle namespace (default {DEFAULT_NAMESPACE})")
     s.set_defaults(func=cmd_replay)
 
     s = sub.add_parser("recover", help="rebuild a complete bag from a killed recording")

@@ -72,15 +72,22 @@ def replay(
     state_timeout: float,
     flapping_timeout: float,
     failsafe: np.ndarray,
+    namespace: str = topics.DEFAULT_NAMESPACE,
 ) -> ReplayReport:
-    """Replay ``bag`` through a fresh :class:`~heli_lmi_ros.control.Controller`.
+    """Replay ``bag`` (the topics of vehicle ``namespace``) through a fresh :class:`~heli_lmi_ros.control.Controller`.
 
     Raises
     ------
     BagError
         The bag is unreadable, lacks a required topic or has no gains to replay.
     """
-    data = read_bag(bag, REQUIRED, optional=[topics.FLAPPING.name])
+    # Read the vehicle's topics under their default-namespace names.
+    names = {
+        t.name_in(namespace): t.name for t in (topics.GAINS, topics.ODOM, topics.FLAPPING, topics.REFERENCE, topics.CMD)
+    }
+    inv = {default: actual for actual, default in names.items()}
+    data = read_bag(bag, [inv[n] for n in REQUIRED], optional=[inv[topics.FLAPPING.name]])
+    data = {names[topic]: msgs for topic, msgs in data.items()}
     events = sorted(
         ((t, _ORDER[topic], k, topic, msg) for topic, msgs in data.items() for k, (t, msg) in enumerate(msgs)),
         key=lambda e: e[:3],

@@ -212,8 +212,9 @@ SPECS: tuple[ParamSpec, ...] = (
     ParamSpec(
         "executor",
         "single_threaded",
-        "controller: rclpy executor; 'multi_threaded' runs diagnostics and parameters beside the control callbacks",
-        choices=("single_threaded", "multi_threaded"),
+        "controller: rclpy executor; 'multi_threaded' runs diagnostics and parameters beside the control "
+        "callbacks; 'events' is rclpy.experimental.EventsExecutor (where the installed rclpy has it)",
+        choices=("single_threaded", "multi_threaded", "events"),
     ),
     ParamSpec(
         "odom_frame_convention",

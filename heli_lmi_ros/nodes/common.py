@@ -17,7 +17,7 @@ import rclpy
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
 from rclpy.callback_groups import CallbackGroup
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
-from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor, SingleThreadedExecutor
+from rclpy.executors import Executor, ExternalShutdownException, MultiThreadedExecutor, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.publisher import Publisher
@@ -131,6 +131,20 @@ class HeliNode(Node):
         self._diag_pub.publish(FACTORY.diagnostics(self.now_ns(), tagged))
 
 
+def make_executor(kind: str) -> Executor:
+    """The executor named by the ``executor`` parameter; ConfigError if this rclpy lacks it."""
+    if kind == "events":
+        try:
+            from rclpy.experimental import EventsExecutor
+        except ImportError:
+            raise ConfigError(
+                "'executor' events needs rclpy.experimental.EventsExecutor, which this rclpy does not have; "
+                "use single_threaded or multi_threaded"
+            ) from None
+        return EventsExecutor()
+    return MultiThreadedExecutor() if kind == "multi_threaded" else SingleThreadedExecutor()
+
+
 def main_for(make_node: Callable[[], HeliNode], args: Sequence[str] | None = None) -> int:
     """Init, build the node, spin until shutdown; exit codes: 0 clean, 1 runtime failure, 2 bad parameter.
 
@@ -142,8 +156,7 @@ def main_for(make_node: Callable[[], HeliNode], args: Sequence[str] | None = Non
     code = 0
     try:
         node = make_node()
-        multi = node.params["executor"] == "multi_threaded"
-        executor = MultiThreadedExecutor() if multi else SingleThreadedExecutor()
+        executor = make_executor(node.params["executor"])
         executor.add_node(node)
         executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
