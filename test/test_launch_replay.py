@@ -8,7 +8,7 @@ Skipped, with the reason, where rclpy / launch_testing or the colcon-installed p
 
 from __future__ import annotations
 
-import shutil
+import importlib.util
 import tempfile
 import unittest
 from pathlib import Path
@@ -18,6 +18,8 @@ import pytest
 from ros_env import require_ros
 
 require_ros()
+if importlib.util.find_spec("ros2bag") is None:
+    pytest.skip("rosbag2's ros2 bag verb (ros2bag) is not installed", allow_module_level=True)
 
 import launch_testing  # noqa: E402
 import launch_testing.asserts  # noqa: E402
@@ -36,8 +38,6 @@ from heli_lmi_ros.settings import validate  # noqa: E402
 TMP = Path(tempfile.mkdtemp())
 SOURCE, REPLAYED = TMP / "source", TMP / "replayed"
 TOLERANCE = 0.05  # README: ROS recordings replay within 0.05
-
-pytestmark = pytest.mark.skipif(shutil.which("ros2") is None, reason="the ros2 CLI (ros2 bag play) is not on PATH")
 
 
 @pytest.mark.launch_test

@@ -93,7 +93,9 @@ class TestBag(unittest.TestCase):
     def test_recorded_times_are_the_simulated_clock(self):
         odom = read_bag(BAG, [topics.ODOM.name])[topics.ODOM.name]
         self.assertGreater(len(odom), 500)
-        # Receive time (node clock) vs the plant's stamp (its simulated time): a few sim steps apart at
-        # most, while a wall-clock stamp would be decades away.
-        worst = max(abs(t - stamp_ns(m.header)) for t, m in odom)
-        self.assertLess(worst, 100_000_000, f"largest |receive - stamp| {worst} ns")
+        # Receive time (the node clock when the recorder's callback ran) vs the plant's stamp (its
+        # simulated time): apart by the recorder's processing lag (up to a few 100 ms seen on 2 busy
+        # cores), while a wall-clock receive time would be decades away.
+        lags = sorted(abs(t - stamp_ns(m.header)) for t, m in odom)
+        self.assertLess(lags[-1], 1_000_000_000, f"largest |receive - stamp| {lags[-1]} ns")
+        self.assertLess(lags[len(lags) // 2], 50_000_000, f"median |receive - stamp| {lags[len(lags) // 2]} ns")
