@@ -1,7 +1,9 @@
 """Controller latency: the core alone, and the controller node under rclpy (state -> command).
 
-Run: python benchmarks/bench_controller.py            (core only, no ROS needed)
-     python benchmarks/bench_controller.py --ros      (also the node; needs a sourced ROS 2 Jazzy)
+Run: python benchmarks/bench_controller.py                 (core only, no ROS needed)
+     python benchmarks/bench_controller.py --ros           (also the node; needs a sourced ROS 2 Jazzy)
+     python benchmarks/bench_controller.py --ros --fifo 50 (both processes SCHED_FIFO 50, as root; how a
+                                                            vehicle computer would run its control loop)
 
 The node benchmark starts controller_node in its own process with gains whose only non-zero
 entry is K[lon, u] = 1, so every command names the state sample it was computed from
@@ -15,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import importlib.util
+import os
 import statistics
 import subprocess
 import sys
@@ -49,7 +52,9 @@ def core(n: int = 20000) -> None:
     )
 
 
-def node(rate: float, trigger: str, executor: str, seconds: float = 10.0) -> tuple[float, float, float, float]:
+def node(
+    rate: float, trigger: str, executor: str, seconds: float = 10.0, fifo: int = 0
+) -> tuple[float, float, float, float]:
     """(median s, p99 s, achieved command rate Hz, fraction of command gaps > 1.5 periods)."""
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
@@ -58,7 +63,8 @@ def node(rate: float, trigger: str, executor: str, seconds: float = 10.0) -> tup
     from heli_lmi_ros.nodes.common import FACTORY, qos
 
     args = {"control_rate": rate, "state_timeout": 1.0, "control_trigger": trigger, "executor": executor}
-    cmd = [sys.executable, "-m", "heli_lmi_ros.nodes.controller_node", "--ros-args"]
+    cmd = [*(["chrt", "-f", str(fifo)] if fifo else []), sys.executable, "-m", "heli_lmi_ros.nodes.controller_node"]
+    cmd.append("--ros-args")
     for k, v in args.items():
         cmd += ["-p", f"{k}:={v}"]
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
@@ -124,7 +130,13 @@ def main() -> None:
     ap.add_argument("--ros", action="store_true")
     ap.add_argument("--rates", type=float, nargs="+", default=[100.0, 250.0, 500.0, 1000.0])
     ap.add_argument("--seconds", type=float, default=10.0)
+    ap.add_argument("--fifo", type=int, default=0, help="SCHED_FIFO priority of both processes (0: normal)")
     args = ap.parse_args()
+    if args.fifo:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(args.fifo))  # inherited by the DDS threads
+    load = ", ".join(f"{v:.1f}" for v in os.getloadavg())
+    sched = f"SCHED_FIFO {args.fifo}" if args.fifo else "normal"
+    print(f"load average at start: {load} on {os.cpu_count()} CPUs; scheduling: {sched}")
     print("| measurement | control_trigger | executor | median | p99 | achieved rate, late periods |")
     print("|---|---|---|---|---|---|")
     core()
@@ -137,7 +149,7 @@ def main() -> None:
     for rate in args.rates:
         for trigger in SPEC_BY_NAME["control_trigger"].choices:
             for executor in executors:
-                med, p99, achieved, late = node(rate, trigger, executor, args.seconds)
+                med, p99, achieved, late = node(rate, trigger, executor, args.seconds, args.fifo)
                 print(
                     f"| controller_node at {rate:.0f} Hz: state published -> command received | {trigger} | "
                     f"{executor} | {med * 1e3:.2f} ms | {p99 * 1e3:.2f} ms | "
