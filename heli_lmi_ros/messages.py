@@ -26,6 +26,10 @@ from heli_lmi_ros.model import STATE_NAMES
 from heli_lmi_ros.topics import BODY_FRAME, WORLD_FRAME
 
 _IDX = {name: k for k, name in enumerate(STATE_NAMES)}
+# Index arrays of the Odometry fields in the state, made once (the decoder runs at the control rate).
+_LIN = np.array([_IDX["u"], _IDX["v"], _IDX["w"]])
+_ANG = np.array([_IDX["p"], _IDX["q"], _IDX["r"]])
+_ATT = np.array([_IDX["phi"], _IDX["theta"], _IDX["psi"]])
 
 #: Diagnostic levels (diagnostic_msgs/msg/DiagnosticStatus).
 OK, WARN, ERROR, STALE = 0, 1, 2, 3
@@ -130,10 +134,10 @@ def convert_body(v: Sequence[float], body_flu: bool) -> tuple[float, float, floa
 def measured_state(x: np.ndarray) -> np.ndarray:
     """The state as a controller sees it after an Odometry round trip (a = b = 0), without building messages."""
     out = np.zeros_like(x)
-    body = [_IDX["u"], _IDX["v"], _IDX["w"], _IDX["p"], _IDX["q"], _IDX["r"]]
+    body = np.concatenate([_LIN, _ANG])
     out[body] = x[body]
     q = euler_to_quaternion(x[_IDX["phi"]], x[_IDX["theta"]], x[_IDX["psi"]])
-    out[[_IDX["phi"], _IDX["theta"], _IDX["psi"]]] = quaternion_to_euler(*q)
+    out[_ATT] = quaternion_to_euler(*q)
     return out
 
 
@@ -222,8 +226,8 @@ class MsgFactory:
             orientation=c("geometry_msgs/msg/Quaternion")(x=float(qx), y=float(qy), z=float(qz), w=float(qw)),
         )
         twist = c("geometry_msgs/msg/Twist")(
-            linear=self.vector3(convert_body(x[[_IDX["u"], _IDX["v"], _IDX["w"]]], enu)),
-            angular=self.vector3(convert_body(x[[_IDX["p"], _IDX["q"], _IDX["r"]]], enu)),
+            linear=self.vector3(convert_body(x[_LIN], enu)),
+            angular=self.vector3(convert_body(x[_ANG], enu)),
         )
         zeros36 = np.zeros(36)
         world, body = FRAMES[convention]
@@ -260,6 +264,14 @@ class MsgFactory:
     def vector_msg(self, values: np.ndarray, kind: str, names: Sequence[str]) -> Any:
         """1-D labelled array ``kind:name1,name2,...``."""
         return self.float_array(values, [f"{kind}:{','.join(names)}"])
+
+    def set_data(self, msg: Any, values: np.ndarray) -> Any:
+        """Replace the data of a Float64MultiArray built here (its layout kept); returns ``msg``.
+
+        Cheaper than a new message at the control rate; the publisher serialises at publish time.
+        """
+        msg.data = self._array(np.ravel(values))
+        return msg
 
     def gains(
         self,
@@ -326,9 +338,9 @@ def odometry_to_state(msg: Any) -> tuple[np.ndarray, int]:
     flu = body == "flu"
     phi, theta, psi = quaternion_to_euler(*convert_attitude(quat, world == "enu", flu))
     x = np.zeros(len(STATE_NAMES))
-    x[[_IDX["u"], _IDX["v"], _IDX["w"]]] = convert_body((lin.x, lin.y, lin.z), flu)
-    x[[_IDX["p"], _IDX["q"], _IDX["r"]]] = convert_body((ang.x, ang.y, ang.z), flu)
-    x[[_IDX["phi"], _IDX["theta"], _IDX["psi"]]] = [phi, theta, psi]
+    x[_LIN] = convert_body((lin.x, lin.y, lin.z), flu)
+    x[_ANG] = convert_body((ang.x, ang.y, ang.z), flu)
+    x[_ATT] = phi, theta, psi
     return x, stamp_ns(msg.header)
 
 

@@ -223,3 +223,9 @@ def test_frame_rule(frame):
     )
     b = body_convention(frame)
     assert b == ("frd" if leaf.endswith("_frd") else "flu" if leaf.endswith("_flu") or leaf == "base_link" else None)
+
+
+def test_set_data_keeps_the_layout():
+    msg = F.vector_msg(np.zeros(4), "cmd", INPUT_NAMES)
+    out = _cdr(F.set_data(msg, np.array([0.1, -0.2, 0.3, -0.4])))
+    assert vector_from_msg(out, "cmd", INPUT_NAMES).tolist() == [0.1, -0.2, 0.3, -0.4]

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import math
 import sys
+import time
 
 import numpy as np
 from geometry_msgs.msg import Vector3Stamped
@@ -72,11 +73,14 @@ class ControllerNode(HeliNode):
         self.subscription(topics.GAINS, self._on_gains, control)
         period = 1.0 / p["control_rate"]
         self.create_timer(period, self._on_timer, callback_group=control)
+        # The watchdog's timer runs on the steady clock; its times are time.monotonic_ns(), the same
+        # CLOCK_MONOTONIC as rcutils' steady time, at a tenth of the cost of Clock.now().
         self.steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.create_timer(period, self._on_watchdog, callback_group=control, clock=self.steady)
         # Diagnostics on the steady clock too: the status keeps coming when sim time stops.
         self.create_timer(1.0, self._publish_diagnostics, callback_group=report, clock=self.steady)
-        self.state_steady_ns = self.regular_steady_ns = self.steady.now().nanoseconds
+        self.state_steady_ns = self.regular_steady_ns = time.monotonic_ns()
+        self.cmd_msg = FACTORY.vector_msg(np.zeros(len(INPUT_NAMES)), "cmd", INPUT_NAMES)
         self.watchdog_active = False
         self.unknown_frames: set[tuple[str, str]] = set()
         self.last_cmd = None
@@ -102,7 +106,7 @@ class ControllerNode(HeliNode):
             return
         t = self._t()
         if self.ctrl.update_state(x, t):
-            self.state_steady_ns = self.steady.now().nanoseconds
+            self.state_steady_ns = time.monotonic_ns()
             if self.on_state:
                 self._control(t)
 
@@ -140,7 +144,7 @@ class ControllerNode(HeliNode):
 
     def _on_watchdog(self) -> None:
         """Steady-clock staleness: the node's clock (sim time) may have stopped with the state."""
-        now = self.steady.now().nanoseconds
+        now = time.monotonic_ns()
         timeout_ns = self.ctrl.state_timeout * NS
         self.watchdog_active = now - self.state_steady_ns > timeout_ns and now - self.regular_steady_ns > timeout_ns
         if self.watchdog_active:
@@ -150,9 +154,9 @@ class ControllerNode(HeliNode):
         cmd = self.ctrl.step(t)
         self.last_cmd = cmd
         if regular:
-            self.regular_steady_ns = self.steady.now().nanoseconds
+            self.regular_steady_ns = time.monotonic_ns()
         if cmd.u is not None:
-            self.cmd_pub.publish(FACTORY.vector_msg(cmd.u, "cmd", INPUT_NAMES))
+            self.cmd_pub.publish(FACTORY.set_data(self.cmd_msg, cmd.u))
         if cmd.status != self.last_status:  # report a change of state at once, not at the next 1 Hz tick
             self.last_status = cmd.status
             self._publish_diagnostics()
