@@ -52,10 +52,30 @@ def core(n: int = 20000) -> None:
     )
 
 
+#: The floor: an rclpy node that only copies odom's u into a cmd message (no controller, no checks).
+ECHO = """
+import array, rclpy
+from nav_msgs.msg import Odometry
+from std_msgs.msg import Float64MultiArray
+from heli_lmi_ros import topics
+from heli_lmi_ros.nodes.common import qos
+rclpy.init()
+n = rclpy.create_node("echo", namespace=topics.DEFAULT_NAMESPACE)
+pub = n.create_publisher(Float64MultiArray, topics.CMD.relative, qos(topics.CMD))
+def cb(m):
+    pub.publish(Float64MultiArray(data=array.array("d", [m.twist.twist.linear.x, 0.0, 0.0, 0.0])))
+n.create_subscription(Odometry, topics.ODOM.relative, cb, qos(topics.ODOM))
+rclpy.spin(n)
+"""
+
+
 def node(
     rate: float, trigger: str, executor: str, seconds: float = 10.0, fifo: int = 0
 ) -> tuple[float, float, float, float]:
-    """(median s, p99 s, achieved command rate Hz, fraction of command gaps > 1.5 periods)."""
+    """(median s, p99 s, achieved command rate Hz, fraction of command gaps > 1.5 periods).
+
+    ``trigger`` ``echo`` runs :data:`ECHO` instead of controller_node.
+    """
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
 
@@ -63,10 +83,13 @@ def node(
     from heli_lmi_ros.nodes.common import FACTORY, qos
 
     args = {"control_rate": rate, "state_timeout": 1.0, "control_trigger": trigger, "executor": executor}
-    cmd = [*(["chrt", "-f", str(fifo)] if fifo else []), sys.executable, "-m", "heli_lmi_ros.nodes.controller_node"]
-    cmd.append("--ros-args")
-    for k, v in args.items():
-        cmd += ["-p", f"{k}:={v}"]
+    cmd = [*(["chrt", "-f", str(fifo)] if fifo else []), sys.executable]
+    if trigger == "echo":
+        cmd += ["-c", ECHO]
+    else:
+        cmd += ["-m", "heli_lmi_ros.nodes.controller_node", "--ros-args"]
+        for k, v in args.items():
+            cmd += ["-p", f"{k}:={v}"]
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     rclpy.init()
     n = rclpy.create_node("bench_controller")
@@ -147,6 +170,12 @@ def main() -> None:
         executors.remove("events")
         print("\nrclpy.experimental (EventsExecutor) is not in this rclpy: the events executor is not measured.\n")
     for rate in args.rates:
+        med, p99, achieved, late = node(rate, "echo", "single_threaded", args.seconds, args.fifo)
+        print(
+            f"| echo node at {rate:.0f} Hz (odom u -> cmd, nothing else): the rclpy + DDS floor | - | "
+            f"single_threaded | {med * 1e3:.2f} ms | {p99 * 1e3:.2f} ms | {achieved:.0f} Hz, {100 * late:.1f} % |",
+            flush=True,
+        )
         for trigger in SPEC_BY_NAME["control_trigger"].choices:
             for executor in executors:
                 med, p99, achieved, late = node(rate, trigger, executor, args.seconds, args.fifo)
