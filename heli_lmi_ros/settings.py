@@ -238,6 +238,27 @@ SPECS: tuple[ParamSpec, ...] = (
     ParamSpec(
         "campaign_batch", 250, "campaign: samples per batch (one batched loop or dask task)", low=1, high=100_000
     ),
+    # ROS integration: trigger, executor, odometry axes (issue 10)
+    ParamSpec(
+        "control_trigger",
+        "timer",
+        "controller: 'timer' (a command each 1/control_rate) or 'state' (a command on each state arrival; "
+        "the timer then only watches for stale state)",
+        choices=("timer", "state"),
+    ),
+    ParamSpec(
+        "executor",
+        "single_threaded",
+        "controller: rclpy executor; 'multi_threaded' runs diagnostics and parameters beside the control "
+        "callbacks; 'events' is rclpy.experimental.EventsExecutor (where the installed rclpy has it)",
+        choices=("single_threaded", "multi_threaded", "events"),
+    ),
+    ParamSpec(
+        "odom_frame_convention",
+        "ned",
+        "plant_sim: axes of the published odometry, 'ned' (odom_ned/base_link_frd) or 'enu' (REP-103 odom/base_link)",
+        choices=("ned", "enu"),
+    ),
 )
 SPEC_BY_NAME: dict[str, ParamSpec] = {s.name: s for s in SPECS}
 
