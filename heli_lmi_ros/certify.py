@@ -27,6 +27,12 @@ from scipy.optimize import minimize_scalar
 from heli_lmi_ros.reference import state_space, zoh
 from heli_lmi_ros.tracking import TrackingSystem
 
+#: Strictness margin of the analysis SDP's invariance LMI (its point is re-checked by ellipsoid_invariance).
+INVARIANCE_MARGIN = 1e-9
+#: Relative accuracy of :func:`hinf_norm` (the BBBS iteration stops within 2 rtol): gamma must exceed
+#: the computed norm by this factor before it is called an upper bound.
+HINF_RTOL = 1e-8
+
 
 @dataclass(frozen=True)
 class ClosedLoop:
@@ -115,8 +121,9 @@ class StepWorstCase:
     peak : ndarray, shape (m,)
         ``max_t ||R^-1/2 h_i(t)||`` on the grid (attained by ``c_worst[i]``).
     bound : ndarray, shape (m,)
-        Rigorous upper bound for all t >= 0: grid peak + inter-sample bound, or the tail bound
-        past the horizon if larger.
+        Rigorous upper bound for all t >= 0: grid peak + ``dt^2/8`` times a matrix-exponential
+        bound of ``sup ||h_i''||`` over each interval (not a grid estimate), or the tail bound past
+        the horizon if larger.
     t_peak : ndarray, shape (m,)
         Time of the grid peak after the step, s.
     c_worst : ndarray, shape (m, p)
@@ -133,6 +140,7 @@ class StepWorstCase:
     c_worst: np.ndarray
     horizon: float
     dt: float
+    inter_sample: str = "rigorous"
 
 
 def step_set_worst_case(
@@ -183,6 +191,13 @@ def step_set_worst_case(
         Phi_j[j] = Phi @ Phi_j[j - 1]
         S_j[j] = Phi @ S_j[j - 1] + Gam
     CuF = Cu @ F
+    CuF2 = CuF @ F
+    # Inter-sample growth over one interval: ||e^{F s} - I|| <= e^{||F|| s} - 1 and
+    # ||int_0^s e^{F v} dv G|| <= (e^{||F|| s} - 1) / ||F|| ||G||, for 0 <= s <= dt.
+    nF = float(np.linalg.norm(F, 2))
+    grow = math.expm1(nF * dt)
+    g_term = grow / nF * float(np.linalg.norm(G @ Rm12, 2))
+    n_cuf2 = np.linalg.norm(CuF2, axis=1)
     Z = np.zeros((F.shape[0], p))
     k = 0
     tol = 1e-6 * max(1.0, float(np.abs(Cu @ Z_inf @ Rm12).max()))
@@ -195,17 +210,22 @@ def step_set_worst_case(
         peak[better] = val[j[better], better]
         t_peak[better] = (k + j[better] + 1) * dt
         arg_c[better] = H[j[better], better]
-        dd = np.einsum("ij,bjp->bip", CuF, np.einsum("ij,bjp->bip", F, Zs) + G) @ Rm12
-        curv = np.maximum(curv, np.linalg.norm(dd, axis=2).max(axis=0))
+        # sup ||h_i''|| over [t_k, t_k + dt] from the left end Z_k: h'' = Cu F (F Z + G) and
+        # Z(t_k + s) = e^{F s} Z_k + int_0^s e^{F v} dv G.
+        Zl = np.concatenate([Z[None], Zs[:-1]])
+        dd = np.einsum("ij,bjp->bip", CuF, np.einsum("ij,bjp->bip", F, Zl) + G) @ Rm12
+        zl = np.linalg.norm(Zl @ Rm12, ord=2, axis=(1, 2))  # (block,)
+        sup2 = np.linalg.norm(dd, axis=2) + n_cuf2[None, :] * (grow * zl[:, None] + g_term)
+        curv = np.maximum(curv, sup2.max(axis=0))
         Z = Zs[-1]
         k += block
         E_T = (Z - Z_inf) @ Rm12
         tail = u_inf + gain_tail * np.linalg.norm(PL.T @ E_T, 2)
         if np.all(tail <= peak + tol) or k * dt >= max_horizon:
             break
-    # Inter-sample: at an interior maximum f' = 0, so f(t*) <= f(t_k) + (dt/2)^2 / 2 * max|f''|;
-    # max|f''| is taken from the grid with a factor 2 of headroom.
-    bound = np.maximum(peak + dt * dt / 8.0 * 2.0 * curv, tail)
+    # Inter-sample, rigorous: ||h(t) - linear interpolation|| <= dt^2 / 8 sup||h''|| on each interval,
+    # and the norm of the interpolation is at most the larger end value (<= the grid peak).
+    bound = np.maximum(peak + dt * dt / 8.0 * curv, tail)
     c_worst = (Rm12 @ (arg_c / np.linalg.norm(arg_c, axis=1, keepdims=True)).T).T
     return StepWorstCase(peak=peak, bound=bound, t_peak=t_peak, c_worst=c_worst, horizon=k * dt, dt=dt)
 
@@ -231,7 +251,8 @@ def ellipsoid_invariance(cl: ClosedLoop, P: np.ndarray, R: np.ndarray) -> float:
     def lam(log_alpha: float) -> float:
         a = math.exp(log_alpha)
         M = np.block([[cl.A.T @ Pn + Pn @ cl.A + a * Pn, Pn @ cl.B], [cl.B.T @ Pn, -a * Rn / scale]])
-        return float(np.linalg.eigvalsh((M + M.T) / 2.0).max())
+        M = (M + M.T) / 2.0
+        return float(np.linalg.eigvalsh(M).max()) + M.shape[0] * np.finfo(float).eps * float(np.linalg.norm(M))
 
     res = minimize_scalar(lam, bounds=(math.log(1e-4), math.log(1e3)), method="bounded", options={"xatol": 1e-6})
     return float(res.fun)
@@ -243,14 +264,12 @@ def invariant_set_guarantee(
     """Invariant-ellipsoid bound on ``|u_i|`` for *arbitrary* ``r(t)`` with ``r^T R r <= 1``, from trim.
 
     Analysis SDP in ``Q = P^-1`` for fixed alpha: ``[[He(A Q) + alpha Q, B], [B^T, -alpha R]] <= 0``,
-    minimise ``max_i k_i Q k_i^T``; golden-section on ``log(alpha)``.  Then every trajectory
+    minimise ``max_i k_i Q k_i^T``; scipy's bounded Brent search on ``log(alpha)``.  Then every trajectory
     from trim stays in E(Q^-1) and ``|u_i| <= sqrt(k_i Q k_i^T) + ||l_i R^-1/2||``.  The system is
     linear, so for references in ``rho E(R)`` the bound scales by rho: ``reference_scale`` is
     the largest rho for which the bound is <= 1.
     """
     import cvxpy as cp
-
-    from heli_lmi_ros.synthesis import golden_section
 
     N = cl.A.shape[0]
     Q = cp.Variable((N, N), symmetric=True)
@@ -258,7 +277,7 @@ def invariant_set_guarantee(
     alpha = cp.Parameter(nonneg=True)
     AQ = cl.A @ Q
     M = cp.bmat([[AQ + AQ.T + alpha * Q, cl.B], [cl.B.T, -alpha * R]])
-    cons = [(M + M.T) / 2 << 0, Q >> 1e-9 * np.eye(N)]
+    cons = [(M + M.T) / 2 << -INVARIANCE_MARGIN * np.eye(M.shape[0]), Q >> INVARIANCE_MARGIN * np.eye(N)]
     cons += [K[i : i + 1, :] @ Q @ K[i : i + 1, :].T <= mu for i in range(K.shape[0])]
     prob = cp.Problem(cp.Minimize(mu), cons)
     best: dict[str, Any] = {"Q": None}
@@ -278,12 +297,17 @@ def invariant_set_guarantee(
             best.update(Q=(Q.value + Q.value.T) / 2.0, mu=val, alpha=alpha.value)
         return val
 
-    golden_section(f, math.log(1e-3), math.log(1e2), iterations)
+    minimize_scalar(
+        lambda x: min(f(x), 1e30),
+        bounds=(math.log(1e-3), math.log(1e2)),
+        method="bounded",
+        options={"maxiter": iterations, "xatol": 0.05},
+    )
     if best["Q"] is None:
         return {"holds": False, "reason": "no invariant ellipsoid found", "bound": None, "reference_scale": 0.0}
     # Re-check the ellipsoid found, independently of the solver's tolerance.
     P = np.linalg.inv(best["Q"])
-    if ellipsoid_invariance(cl, P, R) > 1e-7:
+    if not ellipsoid_invariance(cl, P, R) < 0.0:
         return {
             "holds": False,
             "reason": "solver ellipsoid fails the invariance re-check",
@@ -330,7 +354,7 @@ def certify(
     """
     cl = closed_loop(sys, K, L)
     ev = np.linalg.eigvals(cl.A)
-    hinf, w_h = hinf_norm(cl)
+    hinf, w_h = hinf_norm(cl, HINF_RTOL)
     sweep, w_s = sweep_norm(cl)
     step = step_set_worst_case(sys, K, L, R, omega)
     out: dict[str, Any] = {
@@ -342,12 +366,13 @@ def certify(
         "hinf_omega": w_h,
         "hinf_sweep": sweep,
         "hinf_sweep_omega": w_s,
-        "gamma_is_upper_bound": None if gamma is None else bool(hinf <= gamma * (1.0 + 1e-6)),
+        "gamma_is_upper_bound": None if gamma is None else bool(hinf * (1.0 + 2.0 * HINF_RTOL) <= gamma),
         "step_set_peak": step.peak.tolist(),
         "step_set_bound": step.bound.tolist(),
         "step_set_t_peak": step.t_peak.tolist(),
         "step_set_worst_target": step.c_worst.tolist(),
         "step_set_horizon_s": step.horizon,
+        "step_set_inter_sample": step.inter_sample,
         "step_set_saturation_free": bool(step.bound.max() <= 1.0),
     }
     if P is not None:
@@ -359,7 +384,7 @@ def certify(
             + np.linalg.norm(L @ np.linalg.inv(cholesky(Ri, lower=False)), 2)
         )
         out["ellipsoid_invariance_margin"] = ellipsoid_invariance(cl, P, Ri)
-        out["ellipsoid_invariant"] = bool(out["ellipsoid_invariance_margin"] <= 1e-7)
+        out["ellipsoid_invariant"] = bool(out["ellipsoid_invariance_margin"] < 0.0)
     if arbitrary_references:
         out["arbitrary_reference"] = invariant_set_guarantee(cl, K, L, R)
     return out

@@ -87,10 +87,11 @@ def _print_summary(rep: dict[str, Any]) -> None:
         f"mode {rep['mode']}: {rep['status']}  "
         f"(solver {rep['solver']}, {rep['solves']} SDP(s), {rep['solve_time_s']:.2f} s)"
     )
-    if rep["status"] != "optimal":
+    if rep["reason"]:
         print(f"  reason: {rep['reason']}")
-        return
     c = rep["certificates"]
+    if c is None:
+        return
     print(f"  gamma = {rep['gamma']:.6g}   tau1 = {rep['tau1']:.4g}   tau2 = {rep['tau2']:.4g}")
     print(f"  closed loop Hurwitz: {c['hurwitz']}  (decay rate {c['decay_rate']:.4g} 1/s)")
     print(
@@ -101,6 +102,7 @@ def _print_summary(rep: dict[str, Any]) -> None:
     print(
         "  worst |u_i| over step targets c^T R c <= 1: "
         + ", ".join(f"{n} {v:.4f}" for n, v in zip(names, c["step_set_bound"], strict=False))
+        + f"  ({c['step_set_inter_sample']} inter-sample bound)"
     )
     if "ellipsoid_bound" in c:
         print(
@@ -117,6 +119,7 @@ def _print_summary(rep: dict[str, Any]) -> None:
             f"  arbitrary r(t) in E(R): |u_i| <= {max(ar['bound']):.4f}; saturation-free for r(t) in "
             f"{ar['reference_scale']:.4f} x E(R)"
         )
+    print("  checks: " + ", ".join(f"{k} {'passed' if v['passed'] else 'FAILED'}" for k, v in c["checks"].items()))
 
 
 def cmd_synth(args: argparse.Namespace) -> int:
@@ -130,7 +133,7 @@ def cmd_synth(args: argparse.Namespace) -> int:
     else:
         _print_summary(rep)
     if not gains.ok:
-        print(f"heli-lmi: synthesis failed: {gains.reason}", file=sys.stderr)
+        print(f"heli-lmi: synthesis {gains.status}: {gains.reason}", file=sys.stderr)
         return EXIT_FAILED
     return 0
 

@@ -8,7 +8,7 @@ from typing import Any
 
 import numpy as np
 
-from heli_lmi_ros.certify import certify
+from heli_lmi_ros.certify import HINF_RTOL, certify
 from heli_lmi_ros.model import HeliModel, load_model
 from heli_lmi_ros.reference import omega_vector
 from heli_lmi_ros.settings import per_reference, reference_R
@@ -64,14 +64,49 @@ def build_design(p: Mapping[str, Any]) -> Design:
     return Design(model, system, config, R, omega_vector(per_reference(p["reference_omega"], n_ref), n_ref))
 
 
+def assess(gains: Gains, certificates: dict[str, Any]) -> dict[str, dict[str, Any]]:
+    """Each guarantee the mode states, re-computed by :mod:`heli_lmi_ros.certify`: ``{name: {passed, value, limit}}``.
+
+    ``gamma_upper_bound`` compares gamma with ``||T_rz||inf (1 + 2 HINF_RTOL)``, the largest value
+    the true norm can take given the Hamiltonian iteration's relative accuracy.
+    """
+    c = certificates
+
+    def check(value: float, limit: float, strict: bool = False) -> dict[str, Any]:
+        passed = value < limit if strict else value <= limit
+        return {"passed": bool(passed), "value": float(value), "limit": float(limit)}
+
+    checks = {
+        "hurwitz": check(c["max_real_eig"], 0.0, strict=True),
+        "gamma_upper_bound": check(c["hinf_norm"] * (1.0 + 2.0 * HINF_RTOL), float(gains.gamma)),
+        "step_set_saturation_free": check(max(c["step_set_bound"]), 1.0),
+    }
+    if "ellipsoid_invariance_margin" in c:
+        checks["ellipsoid_invariant"] = check(c["ellipsoid_invariance_margin"], 0.0, strict=True)
+        checks["ellipsoid_saturation_free"] = check(max(c["ellipsoid_bound"]), 1.0)
+    return checks
+
+
+def failed_checks(checks: dict[str, dict[str, Any]]) -> str:
+    """One line naming the failed checks with their values, "" if none failed."""
+    return ", ".join(
+        f"{name} ({v['value']:.6g} vs limit {v['limit']:.6g})" for name, v in checks.items() if not v["passed"]
+    )
+
+
 def run_synthesis(design: Design, arbitrary_references: bool = True) -> tuple[Gains, dict[str, Any] | None]:
-    """Solve the SDP and, when it succeeds, compute every certificate from K and L.
+    """Solve the SDP, verify its point, compute every certificate from K and L, and decide the status.
+
+    Certified mode: "certified" only when every check of :func:`assess` passed, otherwise
+    "uncertified" with the failed checks in ``reason`` (``Gains.ok`` is then False: nothing to
+    publish).  Paper mode: "optimal" (verified point, Hurwitz); the paper claims that fail are
+    named in ``reason``.  The checks are in ``certificates["checks"]``.
 
     Returns
     -------
     gains : Gains
     certificates : dict or None
-        None when synthesis failed.
+        None when synthesis gave no point.
     """
     gains = synthesize(design.system, design.config)
     if not gains.ok:
@@ -80,4 +115,12 @@ def run_synthesis(design: Design, arbitrary_references: bool = True) -> tuple[Ga
     certificates = certify(
         design.system, gains.K, gains.L, design.R, design.omega, gains.gamma, gains.P, R_inv, arbitrary_references
     )
+    certificates["checks"] = checks = assess(gains, certificates)
+    certificates["lmi_checks"] = gains.extra.get("lmi_checks")
+    failed = failed_checks(checks)
+    if design.config.mode == "certified":
+        gains.status = "uncertified" if failed else "certified"
+        gains.reason = f"certificate(s) failed: {failed}" if failed else ""
+    elif failed:
+        gains.reason = f"paper claim(s) not confirmed by the certificates: {failed}"
     return gains, certificates

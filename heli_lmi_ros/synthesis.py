@@ -17,7 +17,7 @@ Both modes use the congruence variables of eq. 20-22: ``X = P^-1``, ``W = K X``,
     * per-channel ``|u_i| <= 1`` on ``lambda x^T P x + (1 - lambda) r^T R r / rho^2 <= 1``,
       which contains the product of both ellipsoids (fix of the ``sqrt(2)`` of eq. 18).
 
-    ``tau1`` enters bilinearly; it is searched by golden section on ``log(tau1)``.  The
+    ``tau1`` enters bilinearly; it is searched on ``log(tau1)`` (scan + scipy bounded Brent).  The
     saturation claim for the paper's reference set itself (steps with ``c^T R c <= 1``
     through the reference models) is then certified exactly by :mod:`heli_lmi_ros.certify`.
 """
@@ -37,9 +37,15 @@ from heli_lmi_ros.errors import ConfigError
 from heli_lmi_ros.tracking import TrackingSystem
 
 MODES = ("paper", "certified")
-#: Strictness margin of every "< 0" / "> 0": well above Clarabel's default 1e-8 feasibility
-#: tolerance, so a returned point satisfies the strict inequality, not only its closure.
+#: Status words whose gains may be published.
+USABLE = ("optimal", "certified")
+#: Strictness margin of every "< 0" / "> 0" (``M <= -LMI_MARGIN I``): well above Clarabel's default
+#: 1e-8 feasibility tolerance, so a returned point satisfies the strict inequality, not only its closure.
 LMI_MARGIN = 1e-6
+#: A returned point is accepted when each LMI holds with ACCEPT_FRACTION * LMI_MARGIN (see verify_point).
+ACCEPT_FRACTION = 0.5
+#: Bound on gamma^2 in the phase-1 problem (keeps it bounded; far above any useful gamma).
+G2_MAX = 1e8
 #: Per-solver options: SCS is only the fallback, so its iteration budget is bounded (about 10 s here).
 SOLVER_OPTIONS: dict[str, dict[str, Any]] = {"SCS": {"max_iters": 20000}}
 #: A returned X with a larger condition number is treated as a numerical failure.
@@ -76,7 +82,9 @@ class SynthesisConfig:
     lambda_split: float = 0.5
     solver: str = "CLARABEL"
     fallback_solvers: tuple[str, ...] = ("SCS",)
-    golden_iterations: int = 8
+    tau1_scan_points: int = 5
+    search_iterations: int = 8
+    time_budget_s: float = 15.0
 
     def validated(self, p: int) -> SynthesisConfig:
         """Return a copy with ``R`` as a float array, raising ConfigError on any bad field."""
@@ -101,8 +109,12 @@ class SynthesisConfig:
             raise ConfigError(f"'invariant_scale' must be in (0, 1], got {self.invariant_scale!r}")
         if not (0.0 < self.lambda_split < 1.0):
             raise ConfigError(f"'lambda_split' must be in (0, 1), got {self.lambda_split!r}")
-        if not 1 <= self.golden_iterations <= 50:
-            raise ConfigError(f"'golden_iterations' must be in [1, 50], got {self.golden_iterations!r}")
+        if not 2 <= self.tau1_scan_points <= 50:
+            raise ConfigError(f"'tau1_scan_points' must be in [2, 50], got {self.tau1_scan_points!r}")
+        if not 1 <= self.search_iterations <= 50:
+            raise ConfigError(f"'search_iterations' must be in [1, 50], got {self.search_iterations!r}")
+        if not (math.isfinite(self.time_budget_s) and self.time_budget_s > 0.0):
+            raise ConfigError(f"'time_budget_s' must be a number > 0 (s), got {self.time_budget_s!r}")
         installed = _installed_solvers()
         for name in (self.solver, *self.fallback_solvers):
             if name.upper() not in installed:
@@ -158,7 +170,8 @@ class Gains:
 
     @property
     def ok(self) -> bool:
-        return self.status == "optimal"
+        """True when the gains may be used: a verified point, and in certified mode every certificate held."""
+        return self.status in USABLE
 
     @property
     def P(self) -> np.ndarray | None:
@@ -190,78 +203,152 @@ def _sym(M: Any) -> Any:
     return (M + M.T) / 2
 
 
+def lmi_terms(
+    sys: TrackingSystem, cfg: SynthesisConfig, X: Any, W: Any, L: Any, g2: Any, tau1: Any, tau2: Any, bmat: Callable
+) -> list[tuple[str, int, Any]]:
+    """The LMIs of ``cfg.mode`` as ``(name, sign, M)``: sign -1 states ``M < 0``, +1 states ``M > 0``.
+
+    Written once for cvxpy expressions (``bmat=cp.bmat``) and for numbers (``bmat=np.block``), so
+    the verification of a returned point evaluates exactly the matrices the SDP constrains.
+    Shapes: X (N, N), W (m, N), L (m, p), g2 = gamma^2, tau1, tau2 scalars (1/s).
+    """
+    N, p, m, nz = sys.A_a.shape[0], sys.p, sys.m, sys.C.shape[0]
+    AX = sys.A_a @ X + sys.B2 @ W
+    Bc = sys.B1 + sys.B2 @ L  # eq. 5
+    Cz = sys.C @ X + sys.D2 @ W
+    Dz = sys.D1 + sys.D2 @ L
+    R = cfg.R
+    terms: list[tuple[str, int, Any]] = [("X > 0", 1, X)]
+    if cfg.mode == "paper":
+        M23 = bmat(
+            [
+                [AX + AX.T + tau1 * X, Bc, Cz.T],
+                [Bc.T, -g2 * np.eye(p) - tau2 * R, Dz.T],
+                [Cz, Dz, -np.eye(nz)],
+            ]
+        )  # eq. 23
+        M24 = bmat([[X, np.zeros((N, p)), W.T], [np.zeros((p, N)), R, L.T], [W, L, np.eye(m)]])  # eq. 24
+        terms += [("eq. 23", -1, M23), ("eq. 24", 1, M24), ("tau2 < tau1 (eq. 11)", 1, (tau1 - tau2) * np.ones((1, 1)))]
+        return terms
+    brl = bmat([[AX + AX.T, Bc, Cz.T], [Bc.T, -g2 * np.eye(p), Dz.T], [Cz, Dz, -np.eye(nz)]])
+    R_inv = R / cfg.invariant_scale**2
+    inv = bmat([[AX + AX.T + tau1 * X, Bc], [Bc.T, -tau1 * R_inv]])
+    terms += [("bounded-real lemma", -1, brl), ("invariance of E(P)", -1, inv)]
+    lam = cfg.lambda_split
+    for i in range(m):
+        w_i, l_i = W[i : i + 1, :], L[i : i + 1, :]
+        sat = bmat(
+            [
+                [lam * X, np.zeros((N, p)), w_i.T],
+                [np.zeros((p, N)), (1 - lam) * R_inv, l_i.T],
+                [w_i, l_i, np.ones((1, 1))],
+            ]
+        )
+        terms.append((f"saturation |u_{i}| <= 1", 1, sat))
+    return terms
+
+
+def verify_point(sys: TrackingSystem, cfg: SynthesisConfig, point: dict[str, Any]) -> dict[str, dict[str, Any]]:
+    """Evaluate every LMI of the mode at a returned point, independently of the solver's status.
+
+    ``M < 0`` is accepted when ``lambda_max(M) + e <= -LMI_MARGIN / 2`` and ``M > 0`` when
+    ``lambda_min(M) - e >= LMI_MARGIN / 2``, with ``e = k eps ||M||_F`` (k the size of M) bounding
+    the error of ``eigvalsh``.  The SDP imposes the margin LMI_MARGIN; a solver meets it up to its
+    feasibility tolerance (1e-8), so half the margin is a strict inequality with room to spare.
+
+    Returns
+    -------
+    dict
+        ``{name: {"passed": bool, "value": worst eigenvalue (widened by e), "limit": float}}``.
+    """
+    terms = lmi_terms(sys, cfg, point["X"], point["W"], point["L"], point["g2"], point["tau1"], point["tau2"], np.block)
+    checks: dict[str, dict[str, Any]] = {}
+    for name, sign, M in terms:
+        M = _sym(np.atleast_2d(np.asarray(M, dtype=float)))
+        ev = np.linalg.eigvalsh(M)
+        err = M.shape[0] * np.finfo(float).eps * float(np.linalg.norm(M))
+        if sign < 0:
+            value, limit = float(ev.max()) + err, -ACCEPT_FRACTION * LMI_MARGIN
+            passed = value <= limit
+        else:
+            value, limit = float(ev.min()) - err, ACCEPT_FRACTION * LMI_MARGIN
+            passed = value >= limit
+        checks[name] = {"passed": bool(passed and np.isfinite(value)), "value": value, "limit": limit}
+    return checks
+
+
 class _Problem:
-    """One SDP built once with cvxpy Parameters, so the tau1 search only re-solves."""
+    """The SDP (minimise gamma^2) and its phase-1 twin (maximise the common strictness margin t).
+
+    Both are built once with a cvxpy Parameter for tau1, so the tau1 search only re-solves.  The
+    phase-1 problem is always feasible and bounded (the constant blocks cap t), so an interior-point
+    solver answers it reliably: ``t* < LMI_MARGIN`` means the SDP at this tau1 has no point with
+    the required margin, which tells infeasibility from a numerical failure of the SDP.
+    """
 
     def __init__(self, sys: TrackingSystem, cfg: SynthesisConfig) -> None:
         import cvxpy as cp
 
-        N, p, m, nz = sys.A_a.shape[0], sys.p, sys.m, sys.C.shape[0]
-        eps = LMI_MARGIN
-        self.X = X = cp.Variable((N, N), symmetric=True)
-        self.W = W = cp.Variable((m, N))
-        self.L = L = cp.Variable((m, p))
-        self.g2 = g2 = cp.Variable(nonneg=True)
-        self.tau1 = tau1 = cp.Parameter(nonneg=True)
-        self.tau2 = None
-        AX = sys.A_a @ X + sys.B2 @ W
-        Bc = sys.B1 + sys.B2 @ L  # eq. 5
-        Cz = sys.C @ X + sys.D2 @ W
-        Dz = sys.D1 + sys.D2 @ L
-        R = cfg.R
-        cons = [X >> eps * np.eye(N)]
-        if cfg.mode == "paper":
-            self.tau2 = tau2 = cp.Variable(nonneg=True)
-            M23 = cp.bmat(
-                [
-                    [AX + AX.T + tau1 * X, Bc, Cz.T],
-                    [Bc.T, -g2 * np.eye(p) - tau2 * R, Dz.T],
-                    [Cz, Dz, -np.eye(nz)],
-                ]
-            )  # eq. 23
-            M24 = cp.bmat([[X, np.zeros((N, p)), W.T], [np.zeros((p, N)), R, L.T], [W, L, np.eye(m)]])  # eq. 24
-            cons += [_sym(M23) << -eps * np.eye(N + p + nz), _sym(M24) >> eps * np.eye(N + p + m)]
-            cons += [tau2 <= tau1 - eps]  # eq. 11
-        else:
-            brl = cp.bmat([[AX + AX.T, Bc, Cz.T], [Bc.T, -g2 * np.eye(p), Dz.T], [Cz, Dz, -np.eye(nz)]])
-            R_inv = R / cfg.invariant_scale**2
-            inv = cp.bmat([[AX + AX.T + tau1 * X, Bc], [Bc.T, -tau1 * R_inv]])
-            cons += [_sym(brl) << -eps * np.eye(N + p + nz), _sym(inv) << 0]
-            lam = cfg.lambda_split
-            for i in range(m):
-                w_i, l_i = W[i : i + 1, :], L[i : i + 1, :]
-                sat = cp.bmat(
-                    [
-                        [lam * X, np.zeros((N, p)), w_i.T],
-                        [np.zeros((p, N)), (1 - lam) * R_inv, l_i.T],
-                        [w_i, l_i, np.ones((1, 1))],
-                    ]
-                )
-                cons.append(_sym(sat) >> 0)
-        self.problem = cp.Problem(cp.Minimize(g2), cons)
+        N, p, m = sys.A_a.shape[0], sys.p, sys.m
+        self.X = cp.Variable((N, N), symmetric=True)
+        self.W = cp.Variable((m, N))
+        self.L = cp.Variable((m, p))
+        self.g2 = cp.Variable(nonneg=True)
+        self.tau1 = cp.Parameter(nonneg=True)
+        self.tau2 = cp.Variable(nonneg=True) if cfg.mode == "paper" else None
+        self.t = cp.Variable()
+        tau2 = self.tau1 if self.tau2 is None else self.tau2
+        terms = lmi_terms(sys, cfg, self.X, self.W, self.L, self.g2, self.tau1, tau2, cp.bmat)
 
-    def solve(self, tau1: float, solver: str) -> tuple[str, dict[str, Any] | None]:
-        """Solve at ``tau1``; returns (solver status, point or None)."""
+        def constraints(margin: Any) -> list[Any]:
+            out = []
+            for _, sign, M in terms:
+                eye = np.eye(M.shape[0])
+                out.append(_sym(M) << -margin * eye if sign < 0 else _sym(M) >> margin * eye)
+            return out
+
+        self.problem = cp.Problem(cp.Minimize(self.g2), constraints(LMI_MARGIN))
+        self.phase1 = cp.Problem(cp.Maximize(self.t), [*constraints(self.t), self.g2 <= G2_MAX])
+
+    def _run(self, problem: Any, tau1: float, solver: str) -> str:
         import cvxpy as cp
 
         self.tau1.value = tau1
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             try:
-                self.problem.solve(solver=solver, **SOLVER_OPTIONS.get(solver, {}))
+                problem.solve(solver=solver, **SOLVER_OPTIONS.get(solver, {}))
             except cp.error.SolverError as exc:
-                return f"solver_error: {str(exc).splitlines()[0]}", None
-        status = str(self.problem.status)
-        if self.X.value is None or status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE):
-            return status, None
-        point = {
+                return f"solver_error: {str(exc).splitlines()[0]}"
+        return str(problem.status)
+
+    def _point(self, tau1: float) -> dict[str, Any]:
+        return {
             "X": self.X.value.copy(),
             "W": self.W.value.copy(),
             "L": self.L.value.copy(),
             "g2": float(self.g2.value),
+            "tau1": tau1,
+            "tau2": float(self.tau2.value) if self.tau2 is not None else tau1,
         }
-        point["tau2"] = float(self.tau2.value) if self.tau2 is not None else tau1
-        return status, point
+
+    def solve(self, tau1: float, solver: str) -> tuple[str, dict[str, Any] | None]:
+        """Solve the SDP at ``tau1``; returns (solver status, point or None).  The point is unverified."""
+        import cvxpy as cp
+
+        status = self._run(self.problem, tau1, solver)
+        if self.X.value is None or status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE):
+            return status, None
+        return status, self._point(tau1)
+
+    def margin(self, tau1: float, solver: str) -> tuple[str, float | None]:
+        """Phase 1 at ``tau1``: (solver status, the largest common strictness margin t*, or None)."""
+        import cvxpy as cp
+
+        status = self._run(self.phase1, tau1, solver)
+        if self.t.value is None or status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE):
+            return status, None
+        return status, float(self.t.value)
 
 
 def unstabilisable_modes(sys: TrackingSystem, tol: float = 1e-9) -> list[complex]:
@@ -277,89 +364,201 @@ def unstabilisable_modes(sys: TrackingSystem, tol: float = 1e-9) -> list[complex
     return bad
 
 
-def _check_point(sys: TrackingSystem, point: dict[str, Any]) -> str:
-    """Reason the point is unusable, or "" (Hurwitz closed loop, well-conditioned X)."""
-    X = (point["X"] + point["X"].T) / 2.0
+def _check_point(sys: TrackingSystem, cfg: SynthesisConfig, point: dict[str, Any]) -> tuple[str, dict[str, Any]]:
+    """(reason the point is unusable or "", LMI checks): every LMI verified, well-conditioned X, Hurwitz loop."""
+    checks = verify_point(sys, cfg, point)
+    failed = [
+        f"{k} (worst eigenvalue {v['value']:.3g}, limit {v['limit']:.3g})" for k, v in checks.items() if not v["passed"]
+    ]
+    if failed:
+        return "LMI residuals fail at the returned point: " + "; ".join(failed), checks
+    X = _sym(point["X"])
     ev = np.linalg.eigvalsh(X)
-    if ev.min() <= 0.0:
-        return f"X is not positive definite (min eigenvalue {ev.min():.3g})"
     if ev.max() / ev.min() > MAX_COND_X:
-        return f"X is ill-conditioned (cond {ev.max() / ev.min():.3g} > {MAX_COND_X:.0e})"
+        return f"X is ill-conditioned (cond {ev.max() / ev.min():.3g} > {MAX_COND_X:.0e})", checks
     K = point["W"] @ _spd_inverse(X)
     a = np.linalg.eigvals(sys.A_a + sys.B2 @ K).real.max()
     if not a < 0.0:
-        return f"closed loop A_a + B2 K is not Hurwitz (max real part {a:.3g})"
-    return ""
+        return f"closed loop A_a + B2 K is not Hurwitz (max real part {a:.3g})", checks
+    return "", checks
 
 
-def _solve_at(prob: _Problem, sys: TrackingSystem, cfg: SynthesisConfig, tau1: float) -> tuple[Gains, int]:
-    """Solve at one tau1 with the primary solver, then the fallbacks if it failed numerically."""
-    statuses: list[str] = []
-    solves = 0
-    last_solver = cfg.solver
-    infeasible_votes = 0
-    for solver in (cfg.solver, *cfg.fallback_solvers):
-        last_solver = solver
-        solves += 1
-        status, point = prob.solve(tau1, solver)
-        if point is not None:
-            problem = _check_point(sys, point)
-            if not problem:
-                K = point["W"] @ _spd_inverse(point["X"])
-                gains = Gains(
-                    status="optimal",
-                    reason="",
-                    mode=cfg.mode,
-                    K=K,
-                    L=point["L"],
-                    gamma=math.sqrt(point["g2"]),
-                    tau1=tau1,
-                    tau2=point["tau2"],
-                    X=(point["X"] + point["X"].T) / 2.0,
-                    solver=solver,
-                    solver_status="; ".join([*statuses, f"{solver}: {status}"]),
-                )
-                return gains, solves
-            status = f"{status} but rejected: {problem}"
-        if status.startswith("infeasible"):
-            infeasible_votes += 1
+class _OutOfTimeError(Exception):
+    """The search's time budget ran out before the next solve."""
+
+
+@dataclass
+class _Search:
+    """Book-keeping shared by the solves of one synthesis run."""
+
+    prob: _Problem
+    sys: TrackingSystem
+    cfg: SynthesisConfig
+    deadline: float
+    solves: int = 0
+
+    def check_time(self) -> None:
+        if time.perf_counter() > self.deadline:
+            raise _OutOfTimeError
+
+    def solve_at(self, tau1: float, fallbacks: bool = True) -> Gains:
+        """Solve at one tau1 with the primary solver, then (if allowed) the fallbacks; verify the point."""
+        cfg = self.cfg
+        statuses: list[str] = []
+        solvers = (cfg.solver, *cfg.fallback_solvers) if fallbacks else (cfg.solver,)
+        for solver in solvers:
+            self.check_time()
+            self.solves += 1
+            status, point = self.prob.solve(tau1, solver)
+            if point is not None:
+                problem, checks = _check_point(self.sys, cfg, point)
+                if not problem:
+                    return Gains(
+                        status="optimal",
+                        reason="",
+                        mode=cfg.mode,
+                        K=point["W"] @ _spd_inverse(point["X"]),
+                        L=point["L"],
+                        gamma=math.sqrt(point["g2"]),
+                        tau1=tau1,
+                        tau2=point["tau2"],
+                        X=_sym(point["X"]),
+                        solver=solver,
+                        solver_status="; ".join([*statuses, f"{solver}: {status}"]),
+                        extra={"lmi_checks": checks},
+                    )
+                status = f"{status} but rejected: {problem}"
+            statuses.append(f"{solver}: {status}")
             if status == "infeasible":  # a certificate of infeasibility: no fallback needed
-                statuses.append(f"{solver}: {status}")
                 break
-        statuses.append(f"{solver}: {status}")
-    if infeasible_votes:
-        outcome, why = "infeasible", "the LMIs have no solution"
-    else:
-        outcome, why = "numerical_failure", "every solver failed or returned an unusable point"
-    reason = f"{cfg.mode} synthesis at tau1={tau1:.4g}: {why} ({'; '.join(statuses)})"
-    return Gains(
-        status=outcome, reason=reason, mode=cfg.mode, tau1=tau1, solver=last_solver, solver_status="; ".join(statuses)
-    ), solves
+        return Gains(
+            status="numerical_failure",
+            reason=f"{cfg.mode} synthesis at tau1={tau1:.4g}: no verified point ({'; '.join(statuses)})",
+            mode=cfg.mode,
+            tau1=tau1,
+            solver=solvers[-1],
+            solver_status="; ".join(statuses),
+        )
+
+    def margin(self, tau1: float) -> float:
+        """Phase-1 margin t* at tau1 (-inf if the phase-1 solve itself failed)."""
+        self.check_time()
+        self.solves += 1
+        _, t = self.prob.margin(tau1, self.cfg.solver)
+        return -math.inf if t is None else t
+
+    def classify(self, failed: Gains, tau1: float) -> Gains:
+        """Tell infeasible from numerical failure at one tau1 by the phase-1 margin."""
+        t = self.margin(tau1)
+        if math.isfinite(t) and t < LMI_MARGIN:
+            return replace(
+                failed,
+                status="infeasible",
+                reason=f"{self.cfg.mode} synthesis at tau1={tau1:.4g}: infeasible, the largest strictness margin "
+                f"of the LMIs is {t:.3g} < {LMI_MARGIN:g} (phase 1); {_ADVICE['infeasible']} ({failed.solver_status})",
+            )
+        what = f"strictly feasible (phase-1 margin {t:.3g})" if math.isfinite(t) else "phase 1 failed too"
+        return replace(
+            failed,
+            reason=f"{self.cfg.mode} synthesis at tau1={tau1:.4g}: numerical failure, {what}; "
+            f"{_ADVICE['numerical_failure']} ({failed.solver_status})",
+        )
 
 
-def golden_section(f: Callable[[float], float], lo: float, hi: float, iterations: int) -> list[tuple[float, float]]:
-    """Golden-section search of ``f`` on ``[lo, hi]``; returns every (x, f(x)) evaluated."""
-    inv_phi = (math.sqrt(5.0) - 1.0) / 2.0
-    a, b = lo, hi
-    c, d = b - inv_phi * (b - a), a + inv_phi * (b - a)
-    evals = [(c, f(c)), (d, f(d))]
-    fc, fd = evals[0][1], evals[1][1]
-    for _ in range(iterations):
-        if fc <= fd:
-            b, d, fd = d, c, fc
-            c = b - inv_phi * (b - a)
-            fc = f(c)
-            evals.append((c, fc))
+_ADVICE = {
+    "infeasible": "smaller references (smaller reference_bounds), a smaller invariant_scale or lighter "
+    "error/integral weights make it feasible",
+    "numerical_failure": "the solver fails on this problem: try solver SCS, a fixed tau1 where phase 1 "
+    "reports a positive margin, or weights closer to 1",
+}
+
+
+def _search_tau1(s: _Search) -> Gains:
+    """Certified mode: the tau1 minimising gamma, by a log-spaced scan and scipy's bounded Brent search.
+
+    The scan brackets the feasible region; ``minimize_scalar`` then refines on log(tau1) between
+    the neighbours of the best scan point.  With no feasible scan point the phase-1 margin is
+    maximised over tau1 instead, which decides infeasible against numerical failure.
+    """
+    from scipy.optimize import minimize_scalar
+
+    cfg = s.cfg
+    lo, hi = (math.log(v) for v in cfg.tau1_range)
+    grid = np.linspace(lo, hi, cfg.tau1_scan_points)
+    results: dict[float, Gains] = {}
+    evals: list[tuple[float, float]] = []
+
+    def gamma_at(x: float) -> float:
+        g = s.solve_at(math.exp(x), fallbacks=False)
+        results[x] = g
+        evals.append((math.exp(x), g.gamma if g.ok else math.inf))
+        return g.gamma if g.ok else math.inf
+
+    def bracket(values: list[float], best: int) -> tuple[float, float]:
+        return float(grid[max(best - 1, 0)]), float(grid[min(best + 1, len(values) - 1)])
+
+    try:
+        scan = [gamma_at(float(x)) for x in grid]
+        if any(math.isfinite(v) for v in scan):
+            best = int(np.argmin(scan))
+            penalty = 10.0 * max(v for v in scan if math.isfinite(v))
+            minimize_scalar(
+                lambda x: min(gamma_at(x), penalty),
+                bounds=bracket(scan, best),
+                method="bounded",
+                options={"xatol": 0.01, "maxiter": cfg.search_iterations},
+            )
         else:
-            a, c, fc = c, d, fd
-            d = a + inv_phi * (b - a)
-            fd = f(d)
-            evals.append((d, fd))
-    return evals
+            margins = [s.margin(math.exp(float(x))) for x in grid]
+            best = int(np.argmax(margins))
+            res = minimize_scalar(
+                lambda x: -max(s.margin(math.exp(x)), -1e3),
+                bounds=bracket(margins, best),
+                method="bounded",
+                options={"xatol": 0.05, "maxiter": cfg.search_iterations},
+            )
+            t_best, x_best = (
+                (-float(res.fun), float(res.x)) if -res.fun > margins[best] else (margins[best], grid[best])
+            )
+            tau_best = math.exp(x_best)
+            if t_best < LMI_MARGIN:
+                g = results[float(grid[0])]
+                return replace(
+                    g,
+                    status="infeasible",
+                    tau1=tau_best,
+                    reason=f"certified synthesis: infeasible for every tau1 in [{cfg.tau1_range[0]:g}, "
+                    f"{cfg.tau1_range[1]:g}]: the largest strictness margin of the LMIs is {t_best:.3g} < "
+                    f"{LMI_MARGIN:g} (phase 1, at tau1={tau_best:.4g}); {_ADVICE['infeasible']}",
+                    extra={
+                        "tau1_search": evals,
+                        "phase1_margins": [(math.exp(x), t) for x, t in zip(grid, margins, strict=True)],
+                    },
+                )
+            g = s.solve_at(tau_best, fallbacks=True)
+            results[x_best] = g
+            evals.append((tau_best, g.gamma if g.ok else math.inf))
+            if not g.ok:
+                return replace(s.classify(g, tau_best), extra={"tau1_search": evals})
+    except _OutOfTimeError:
+        pass
+    ok = [x for x, g in results.items() if g.ok]
+    if ok:
+        gains = results[min(ok, key=lambda x: results[x].gamma)]
+    else:
+        first = results[float(grid[0])] if float(grid[0]) in results else Gains("numerical_failure", "", cfg.mode)
+        gains = replace(
+            first,
+            status="numerical_failure",
+            reason=f"certified synthesis: gave up after the {cfg.time_budget_s:g} s budget with no verified point "
+            f"for tau1 in [{cfg.tau1_range[0]:g}, {cfg.tau1_range[1]:g}]; {_ADVICE['numerical_failure']}",
+        )
+    gains.extra["tau1_search"] = evals
+    return gains
 
 
 def synthesize(sys: TrackingSystem, cfg: SynthesisConfig) -> Gains:
-    """Run the SDP of ``cfg.mode`` on the augmented system.
+    """Run the SDP of ``cfg.mode`` on the augmented system and verify the point it returns.
 
     Parameters
     ----------
@@ -371,8 +570,11 @@ def synthesize(sys: TrackingSystem, cfg: SynthesisConfig) -> Gains:
     Returns
     -------
     Gains
-        ``status`` tells optimal, infeasible and numerical failure apart; ``reason`` is one
-        line.  Deterministic: the same input gives the same gains.
+        ``status`` "optimal" (a point whose every LMI was re-evaluated and holds with the margin,
+        Hurwitz closed loop), "infeasible" (the phase-1 margin is below LMI_MARGIN, or PBH) or
+        "numerical_failure"; ``reason`` is one line.  Deterministic: the same input gives the same
+        gains.  :func:`heli_lmi_ros.design.run_synthesis` turns "optimal" into "certified" or
+        "uncertified" from the independent certificates.
     """
     cfg = cfg.validated(sys.p)
     bad = unstabilisable_modes(sys)
@@ -388,39 +590,22 @@ def synthesize(sys: TrackingSystem, cfg: SynthesisConfig) -> Gains:
     t0 = time.perf_counter()
     prob = _Problem(sys, cfg)
     build_time = time.perf_counter() - t0
-    total_solves = 0
+    s = _Search(prob, sys, cfg, deadline=t0 + cfg.time_budget_s)
     if cfg.tau1 is not None:
-        gains, total_solves = _solve_at(prob, sys, cfg, cfg.tau1)
-    else:
-        results: dict[float, Gains] = {}
-
-        def objective(log_tau: float) -> float:
-            nonlocal total_solves
-            g, n = _solve_at(prob, sys, cfg, math.exp(log_tau))
-            total_solves += n
-            results[log_tau] = g
-            return g.gamma if g.ok else math.inf
-
-        lo, hi = (math.log(v) for v in cfg.tau1_range)
-        evals = golden_section(objective, lo, hi, cfg.golden_iterations)
-        ok = [x for x, v in evals if math.isfinite(v)]
-        if ok:
-            gains = results[min(ok, key=lambda x: results[x].gamma)]
-        else:
-            failed = [results[x] for x, _ in evals]
-            statuses = {g.status for g in failed}
-            outcome = "infeasible" if statuses == {"infeasible"} else "numerical_failure"
-            gains = replace(
-                failed[0],
-                status=outcome,
-                reason=(
-                    f"certified synthesis: no tau1 in [{cfg.tau1_range[0]:g}, {cfg.tau1_range[1]:g}] gave usable gains "
-                    f"({outcome}); try a smaller invariant_scale or larger R entries (smaller references). "
-                    f"First attempt: {failed[0].reason}"
-                ),
+        try:
+            gains = s.solve_at(cfg.tau1)
+            if not gains.ok:
+                gains = s.classify(gains, cfg.tau1)
+        except _OutOfTimeError:
+            gains = Gains(
+                "numerical_failure",
+                f"{cfg.mode} synthesis at tau1={cfg.tau1:.4g}: gave up after the {cfg.time_budget_s:g} s budget",
+                cfg.mode,
+                tau1=cfg.tau1,
             )
-        gains.extra["tau1_search"] = [(math.exp(x), v) for x, v in evals]
-    gains.solves = total_solves
+    else:
+        gains = _search_tau1(s)
+    gains.solves = s.solves
     gains.solve_time_s = time.perf_counter() - t0
     gains.extra["build_time_s"] = build_time
     gains.extra["invariant_scale"] = cfg.invariant_scale if cfg.mode == "certified" else None
