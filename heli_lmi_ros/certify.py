@@ -27,8 +27,9 @@ from scipy.optimize import minimize_scalar
 from heli_lmi_ros.reference import state_space, zoh
 from heli_lmi_ros.tracking import TrackingSystem
 
-#: Strictness margin of the analysis SDP's invariance LMI (its point is re-checked by ellipsoid_invariance).
-INVARIANCE_MARGIN = 1e-9
+#: Strictness margin of the analysis SDP's invariance LMI, above Clarabel's 1e-8 feasibility tolerance
+#: (its point is re-checked by ellipsoid_invariance, which must come out < 0).
+INVARIANCE_MARGIN = 1e-6
 #: Relative accuracy of :func:`hinf_norm` (the BBBS iteration stops within 2 rtol): gamma must exceed
 #: the computed norm by this factor before it is called an upper bound.
 HINF_RTOL = 1e-8
@@ -354,9 +355,15 @@ def certify(
     """
     cl = closed_loop(sys, K, L)
     ev = np.linalg.eigvals(cl.A)
-    hinf, w_h = hinf_norm(cl, HINF_RTOL)
-    sweep, w_s = sweep_norm(cl)
-    step = step_set_worst_case(sys, K, L, R, omega)
+    m = K.shape[0]
+    if ev.real.max() < 0.0:
+        hinf, w_h = hinf_norm(cl, HINF_RTOL)
+        sweep, w_s = sweep_norm(cl)
+        step = step_set_worst_case(sys, K, L, R, omega)
+    else:  # no finite norm, no bounded response: every bound is infinite
+        hinf, w_h, sweep, w_s = math.inf, math.nan, math.inf, math.nan
+        inf, nan = np.full(m, math.inf), np.full(m, math.nan)
+        step = StepWorstCase(inf, inf, nan, np.full((m, omega.size), math.nan), 0.0, 0.0, "none: unstable loop")
     out: dict[str, Any] = {
         "hurwitz": bool(ev.real.max() < 0.0),
         "max_real_eig": float(ev.real.max()),

@@ -77,6 +77,7 @@ def synth_report(design: Any, gains: Any, certs: dict[str, Any] | None) -> dict[
             "solve_time_s": gains.solve_time_s,
             "solves": gains.solves,
             "tau1_search": gains.extra.get("tau1_search"),
+            "phase1_margins": gains.extra.get("phase1_margins"),
             "certificates": certs,
         }
     )
@@ -114,7 +115,9 @@ def _print_summary(rep: dict[str, Any]) -> None:
             f"(margin {c['ellipsoid_invariance_margin']:.3g})"
         )
     ar = c.get("arbitrary_reference")
-    if ar and ar.get("bound"):
+    if ar and not ar.get("bound"):
+        print(f"  arbitrary r(t) in E(R): no bound ({ar['reason']})")
+    elif ar:
         print(
             f"  arbitrary r(t) in E(R): |u_i| <= {max(ar['bound']):.4f}; saturation-free for r(t) in "
             f"{ar['reference_scale']:.4f} x E(R)"

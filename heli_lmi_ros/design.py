@@ -115,12 +115,17 @@ def run_synthesis(design: Design, arbitrary_references: bool = True) -> tuple[Ga
     certificates = certify(
         design.system, gains.K, gains.L, design.R, design.omega, gains.gamma, gains.P, R_inv, arbitrary_references
     )
+    decide_status(gains, certificates)
+    return gains, certificates
+
+
+def decide_status(gains: Gains, certificates: dict[str, Any]) -> None:
+    """Set ``gains.status``/``reason`` and ``certificates["checks"]`` from :func:`assess` (see run_synthesis)."""
     certificates["checks"] = checks = assess(gains, certificates)
     certificates["lmi_checks"] = gains.extra.get("lmi_checks")
     failed = failed_checks(checks)
-    if design.config.mode == "certified":
+    if gains.mode == "certified":
         gains.status = "uncertified" if failed else "certified"
         gains.reason = f"certificate(s) failed: {failed}" if failed else ""
     elif failed:
         gains.reason = f"paper claim(s) not confirmed by the certificates: {failed}"
-    return gains, certificates

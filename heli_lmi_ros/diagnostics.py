@@ -18,33 +18,34 @@ SYNTHESIS = "heli_lmi_ros: synthesis"
 CONTROLLER = "heli_lmi_ros: controller"
 PLANT = "heli_lmi_ros: plant_sim"
 REFERENCE = "heli_lmi_ros: reference"
-RECORDER = "heli_lmi_ros: recorder"
 
 
-def synthesis_status(gains: Gains, certificates: dict[str, Any] | None) -> Status:
-    """OK with gamma and the certificates; WARN if a certificate fails; ERROR when there are no gains."""
+def synthesis_status(gains: Gains, certificates: dict[str, Any] | None, previous_kept: bool = False) -> Status:
+    """OK when the gains were published; ERROR when there are none; WARN when previous gains are kept.
+
+    ``previous_kept``: an earlier synthesis's gains are still in use (a failed re-synthesis).
+    Paper-mode gains are published with WARN when a paper claim failed (``gains.reason``).
+    """
     values: dict[str, Any] = {
         "mode": gains.mode,
         "status": gains.status,
         "solver": gains.solver,
         "solve_time_s": f"{gains.solve_time_s:.3f}",
     }
-    if not gains.ok:
+    if gains.reason:
         values["reason"] = gains.reason
-        return ERROR, SYNTHESIS, f"synthesis failed: {gains.status}", values
-    values.update(gamma=repr(gains.gamma), tau1=repr(gains.tau1), tau2=repr(gains.tau2))
-    level, message = OK, f"gains published, gamma={gains.gamma:.4g}"
     if certificates:
-        for key in ("hurwitz", "hinf_norm", "gamma_is_upper_bound", "step_set_saturation_free", "ellipsoid_invariant"):
-            if key in certificates:
-                values[key] = repr(certificates[key])
+        values.update({k: repr(v["passed"]) for k, v in certificates.get("checks", {}).items()})
+        values["hinf_norm"] = repr(certificates["hinf_norm"])
         values["step_set_bound"] = repr([round(v, 6) for v in certificates["step_set_bound"]])
-        failed = [k for k in ("hurwitz", "step_set_saturation_free") if not certificates.get(k, True)]
-        if gains.mode == "certified" and not certificates.get("gamma_is_upper_bound", True):
-            failed.append("gamma_is_upper_bound")
-        if failed:
-            level, message = WARN, f"gains published, certificate(s) failed: {', '.join(failed)}"
-    return level, SYNTHESIS, message, values
+    if not gains.ok:
+        if previous_kept:
+            return WARN, SYNTHESIS, f"re-synthesis failed, previous gains kept: {gains.reason}", values
+        return ERROR, SYNTHESIS, f"synthesis {gains.status}, no gains published: {gains.reason}", values
+    values.update(gamma=repr(gains.gamma), tau1=repr(gains.tau1), tau2=repr(gains.tau2))
+    if gains.reason:
+        return WARN, SYNTHESIS, f"{gains.mode} gains published, gamma={gains.gamma:.4g}; {gains.reason}", values
+    return OK, SYNTHESIS, f"{gains.status} gains published, gamma={gains.gamma:.4g}", values
 
 
 def controller_status(ctrl: Controller, cmd: Command) -> Status:

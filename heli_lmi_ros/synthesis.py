@@ -48,6 +48,8 @@ ACCEPT_FRACTION = 0.5
 G2_MAX = 1e8
 #: Per-solver options: SCS is only the fallback, so its iteration budget is bounded (about 10 s here).
 SOLVER_OPTIONS: dict[str, dict[str, Any]] = {"SCS": {"max_iters": 20000}}
+#: Each solver's own wall-time limit option, set to what is left of the synthesis budget.
+TIME_LIMIT_OPTION = {"CLARABEL": "time_limit", "SCS": "time_limit_secs"}
 #: A returned X with a larger condition number is treated as a numerical failure.
 MAX_COND_X = 1e12
 
@@ -83,7 +85,7 @@ class SynthesisConfig:
     solver: str = "CLARABEL"
     fallback_solvers: tuple[str, ...] = ("SCS",)
     tau1_scan_points: int = 5
-    search_iterations: int = 8
+    search_iterations: int = 6
     time_budget_s: float = 15.0
 
     def validated(self, p: int) -> SynthesisConfig:
@@ -310,14 +312,17 @@ class _Problem:
         self.problem = cp.Problem(cp.Minimize(self.g2), constraints(LMI_MARGIN))
         self.phase1 = cp.Problem(cp.Maximize(self.t), [*constraints(self.t), self.g2 <= G2_MAX])
 
-    def _run(self, problem: Any, tau1: float, solver: str) -> str:
+    def _run(self, problem: Any, tau1: float, solver: str, time_limit: float | None) -> str:
         import cvxpy as cp
 
         self.tau1.value = tau1
+        options = dict(SOLVER_OPTIONS.get(solver, {}))
+        if time_limit is not None and solver in TIME_LIMIT_OPTION:
+            options[TIME_LIMIT_OPTION[solver]] = max(time_limit, 0.1)
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             try:
-                problem.solve(solver=solver, **SOLVER_OPTIONS.get(solver, {}))
+                problem.solve(solver=solver, **options)
             except cp.error.SolverError as exc:
                 return f"solver_error: {str(exc).splitlines()[0]}"
         return str(problem.status)
@@ -332,20 +337,20 @@ class _Problem:
             "tau2": float(self.tau2.value) if self.tau2 is not None else tau1,
         }
 
-    def solve(self, tau1: float, solver: str) -> tuple[str, dict[str, Any] | None]:
-        """Solve the SDP at ``tau1``; returns (solver status, point or None).  The point is unverified."""
+    def solve(self, tau1: float, solver: str, time_limit: float | None = None) -> tuple[str, dict[str, Any] | None]:
+        """Solve the SDP at ``tau1`` (within ``time_limit`` s); returns (solver status, unverified point or None)."""
         import cvxpy as cp
 
-        status = self._run(self.problem, tau1, solver)
+        status = self._run(self.problem, tau1, solver, time_limit)
         if self.X.value is None or status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE):
             return status, None
         return status, self._point(tau1)
 
-    def margin(self, tau1: float, solver: str) -> tuple[str, float | None]:
+    def margin(self, tau1: float, solver: str, time_limit: float | None = None) -> tuple[str, float | None]:
         """Phase 1 at ``tau1``: (solver status, the largest common strictness margin t*, or None)."""
         import cvxpy as cp
 
-        status = self._run(self.phase1, tau1, solver)
+        status = self._run(self.phase1, tau1, solver, time_limit)
         if self.t.value is None or status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE):
             return status, None
         return status, float(self.t.value)
@@ -396,10 +401,17 @@ class _Search:
     cfg: SynthesisConfig
     deadline: float
     solves: int = 0
+    last_solve_s: float = 0.0
+    _started: float = 0.0
 
     def check_time(self) -> None:
-        if time.perf_counter() > self.deadline:
+        """Raise before a solve that would (judging by the last one) end past the deadline."""
+        now = time.perf_counter()
+        if self._started:
+            self.last_solve_s = now - self._started
+        if now + self.last_solve_s > self.deadline:
             raise _OutOfTimeError
+        self._started = now
 
     def solve_at(self, tau1: float, fallbacks: bool = True) -> Gains:
         """Solve at one tau1 with the primary solver, then (if allowed) the fallbacks; verify the point."""
@@ -409,7 +421,7 @@ class _Search:
         for solver in solvers:
             self.check_time()
             self.solves += 1
-            status, point = self.prob.solve(tau1, solver)
+            status, point = self.prob.solve(tau1, solver, self.deadline - time.perf_counter())
             if point is not None:
                 problem, checks = _check_point(self.sys, cfg, point)
                 if not problem:
@@ -444,7 +456,7 @@ class _Search:
         """Phase-1 margin t* at tau1 (-inf if the phase-1 solve itself failed)."""
         self.check_time()
         self.solves += 1
-        _, t = self.prob.margin(tau1, self.cfg.solver)
+        _, t = self.prob.margin(tau1, self.cfg.solver, self.deadline - time.perf_counter())
         return -math.inf if t is None else t
 
     def classify(self, failed: Gains, tau1: float) -> Gains:
@@ -476,9 +488,11 @@ _ADVICE = {
 def _search_tau1(s: _Search) -> Gains:
     """Certified mode: the tau1 minimising gamma, by a log-spaced scan and scipy's bounded Brent search.
 
-    The scan brackets the feasible region; ``minimize_scalar`` then refines on log(tau1) between
-    the neighbours of the best scan point.  With no feasible scan point the phase-1 margin is
-    maximised over tau1 instead, which decides infeasible against numerical failure.
+    The scan (primary solver, verified points) brackets the best feasible tau1; ``minimize_scalar``
+    then minimises gamma on log(tau1) between its neighbours.  With no verified scan point the
+    phase-1 margin t*(tau1) is scanned and maximised instead: below LMI_MARGIN everywhere tried
+    means infeasible; above it with no verified SDP point (fallback solvers included) means
+    numerical failure.  Every solve respects the time budget.
     """
     from scipy.optimize import minimize_scalar
 
@@ -487,74 +501,83 @@ def _search_tau1(s: _Search) -> Gains:
     grid = np.linspace(lo, hi, cfg.tau1_scan_points)
     results: dict[float, Gains] = {}
     evals: list[tuple[float, float]] = []
+    margins: list[tuple[float, float]] = []
 
     def gamma_at(x: float) -> float:
         g = s.solve_at(math.exp(x), fallbacks=False)
         results[x] = g
         evals.append((math.exp(x), g.gamma if g.ok else math.inf))
-        return g.gamma if g.ok else math.inf
+        return g.gamma if g.ok else math.sqrt(G2_MAX)  # finite penalty: Brent needs comparable numbers
 
-    def bracket(values: list[float], best: int) -> tuple[float, float]:
-        return float(grid[max(best - 1, 0)]), float(grid[min(best + 1, len(values) - 1)])
+    def margin_at(x: float) -> float:
+        t = s.margin(math.exp(x))
+        margins.append((math.exp(x), t))
+        return t
 
+    def span(idx: list[int]) -> tuple[float, float]:
+        return float(grid[max(min(idx) - 1, 0)]), float(grid[min(max(idx) + 1, grid.size - 1)])
+
+    outcome = ""
     try:
         scan = [gamma_at(float(x)) for x in grid]
-        if any(math.isfinite(v) for v in scan):
-            best = int(np.argmin(scan))
-            penalty = 10.0 * max(v for v in scan if math.isfinite(v))
+        feasible = [i for i, x in enumerate(grid) if results[float(x)].ok]
+        if feasible:
             minimize_scalar(
-                lambda x: min(gamma_at(x), penalty),
-                bounds=bracket(scan, best),
+                gamma_at,
+                bounds=span([int(np.argmin(scan))]),
                 method="bounded",
-                options={"xatol": 0.01, "maxiter": cfg.search_iterations},
+                options={"xatol": 0.1, "maxiter": cfg.search_iterations},  # gamma is flat near its minimum
             )
         else:
-            margins = [s.margin(math.exp(float(x))) for x in grid]
-            best = int(np.argmax(margins))
+            margin_scan = [margin_at(float(x)) for x in grid]
+            outcome = "infeasible"  # on the scan; the refinement below may still find a margin
             res = minimize_scalar(
-                lambda x: -max(s.margin(math.exp(x)), -1e3),
-                bounds=bracket(margins, best),
+                lambda x: -max(margin_at(x), -1e3),
+                bounds=span([int(np.argmax(margin_scan))]),
                 method="bounded",
                 options={"xatol": 0.05, "maxiter": cfg.search_iterations},
             )
-            t_best, x_best = (
-                (-float(res.fun), float(res.x)) if -res.fun > margins[best] else (margins[best], grid[best])
-            )
-            tau_best = math.exp(x_best)
-            if t_best < LMI_MARGIN:
-                g = results[float(grid[0])]
-                return replace(
-                    g,
-                    status="infeasible",
-                    tau1=tau_best,
-                    reason=f"certified synthesis: infeasible for every tau1 in [{cfg.tau1_range[0]:g}, "
-                    f"{cfg.tau1_range[1]:g}]: the largest strictness margin of the LMIs is {t_best:.3g} < "
-                    f"{LMI_MARGIN:g} (phase 1, at tau1={tau_best:.4g}); {_ADVICE['infeasible']}",
-                    extra={
-                        "tau1_search": evals,
-                        "phase1_margins": [(math.exp(x), t) for x, t in zip(grid, margins, strict=True)],
-                    },
-                )
-            g = s.solve_at(tau_best, fallbacks=True)
-            results[x_best] = g
-            evals.append((tau_best, g.gamma if g.ok else math.inf))
-            if not g.ok:
-                return replace(s.classify(g, tau_best), extra={"tau1_search": evals})
+            if -float(res.fun) >= LMI_MARGIN:
+                outcome = "numerical_failure"
+                gamma_at(float(res.x))
+                if not results[float(res.x)].ok:  # the fallbacks, at the best-margin tau1 only
+                    results[float(res.x)] = s.solve_at(math.exp(float(res.x)), fallbacks=True)
     except _OutOfTimeError:
-        pass
+        outcome = outcome or "out_of_time"
+    extra = {"tau1_search": evals, "phase1_margins": margins}
     ok = [x for x, g in results.items() if g.ok]
     if ok:
         gains = results[min(ok, key=lambda x: results[x].gamma)]
-    else:
-        first = results[float(grid[0])] if float(grid[0]) in results else Gains("numerical_failure", "", cfg.mode)
-        gains = replace(
-            first,
-            status="numerical_failure",
-            reason=f"certified synthesis: gave up after the {cfg.time_budget_s:g} s budget with no verified point "
-            f"for tau1 in [{cfg.tau1_range[0]:g}, {cfg.tau1_range[1]:g}]; {_ADVICE['numerical_failure']}",
+        gains.extra.update(extra)
+        return gains
+    rng = f"tau1 in [{cfg.tau1_range[0]:g}, {cfg.tau1_range[1]:g}]"
+    t_best, tau_best = max(((t, tau) for tau, t in margins), default=(-math.inf, math.nan))
+    if outcome == "infeasible" and t_best >= LMI_MARGIN:
+        outcome = "numerical_failure"
+    if outcome == "infeasible":
+        why = (
+            f"infeasible at each of the {len(margins)} tau1 tried in [{cfg.tau1_range[0]:g}, {cfg.tau1_range[1]:g}]: "
+            f"the largest strictness margin of the LMIs is {t_best:.3g} < {LMI_MARGIN:g} (phase 1, at tau1="
+            f"{tau_best:.4g}); {_ADVICE['infeasible']}"
         )
-    gains.extra["tau1_search"] = evals
-    return gains
+    elif outcome == "out_of_time":
+        why = f"gave up after the {cfg.time_budget_s:g} s budget with no verified point for {rng}"
+    else:
+        why = (
+            f"numerical failure: the LMIs are strictly feasible (phase-1 margin {t_best:.3g} at tau1="
+            f"{tau_best:.4g}) but no solver returned a verified point; {_ADVICE['numerical_failure']}"
+        )
+    status = "infeasible" if outcome == "infeasible" else "numerical_failure"
+    last = list(results.values())
+    return Gains(
+        status=status,
+        reason=f"certified synthesis: {why}",
+        mode=cfg.mode,
+        tau1=tau_best if math.isfinite(t_best) else None,
+        solver=cfg.solver,
+        solver_status="; ".join(g.solver_status for g in last[-3:]),
+        extra=extra,
+    )
 
 
 def synthesize(sys: TrackingSystem, cfg: SynthesisConfig) -> Gains:

@@ -9,8 +9,10 @@ import pytest
 from models import no_controls
 
 from heli_lmi_ros.certify import closed_loop, hinf_norm
+from heli_lmi_ros.design import build_design, run_synthesis
 from heli_lmi_ros.errors import ConfigError
 from heli_lmi_ros.model import parse_model
+from heli_lmi_ros.settings import validate
 from heli_lmi_ros.synthesis import SynthesisConfig, synthesize
 from heli_lmi_ros.tracking import TrackingSystem, augment
 
@@ -48,7 +50,15 @@ def test_integrator_reaches_the_analytic_optimum(mode):
 
 def test_certified_default_model(certified):
     design, gains, c = certified
-    assert gains.mode == "certified" and gains.ok
+    assert gains.mode == "certified" and gains.ok and gains.status == "certified"
+    assert all(v["passed"] for v in c["checks"].values()) and all(v["passed"] for v in c["lmi_checks"].values())
+    assert set(c["checks"]) == {
+        "hurwitz",
+        "gamma_upper_bound",
+        "step_set_saturation_free",
+        "ellipsoid_invariant",
+        "ellipsoid_saturation_free",
+    }
     assert c["hurwitz"] and c["gamma_is_upper_bound"]
     assert gains.gamma >= c["hinf_norm"] * (1 - 1e-6)
     assert abs(c["hinf_norm"] - c["hinf_sweep"]) <= 1e-4 * c["hinf_norm"]
@@ -66,12 +76,39 @@ def test_paper_mode_solves_and_its_gamma_bounds_only_a_looser_gain(paper_tau1):
     assert c["hinf_norm"] <= loose * (1 + 1e-6)
     # Eq. 24 covers x^T P x + r^T R r <= 1, not the product of both sets: the sqrt(2) flaw.
     assert max(c["ellipsoid_bound"]) > 1.0 and max(c["ellipsoid_bound"]) <= math.sqrt(2) * (1 + 1e-6)
+    # Paper mode stays "optimal" (verified point, Hurwitz) and names the paper claim that fails.
+    assert gains.status == "optimal" and not c["checks"]["ellipsoid_saturation_free"]["passed"]
+    assert "ellipsoid_saturation_free" in gains.reason
+
+
+def test_huge_reference_set_is_not_passed_off_as_a_result():
+    """Issue 7 section 1: these bounds gave status optimal with gamma = 0 while ||T_rz|| = 1.26."""
+    design = build_design(validate({"reference_bounds": [1000.0, 1000.0, 1000.0, 100.0], "invariant_scale": 1.0}))
+    g, c = run_synthesis(design, arbitrary_references=False)
+    assert not g.ok and g.status in ("infeasible", "numerical_failure", "uncertified") and g.reason
+    if c is not None:  # gains came back: then the certificates must have named what failed
+        assert any(not v["passed"] for v in c["checks"].values())
+
+
+def test_tau1_search_from_1e_6_brackets_the_feasible_region():
+    """Issue 7 section 6: the old golden section slid to the infeasible low end and gave up after 96 s."""
+    design = build_design(validate({"tau1_min": 1e-6, "tau1_max": 1.0}))
+    g = synthesize(design.system, design.config)
+    assert g.ok, g.reason
+    assert 0.1 < g.tau1 < 1.0 and g.gamma < 1.2
+    assert g.solve_time_s <= design.config.time_budget_s * 1.2  # the budget is respected (one solve of slack)
+
+
+def test_integral_weight_10_gets_a_verified_answer():
+    """Issue 8 item 4: W_i = 10 failed at every tau1 after about 110 s."""
+    design = build_design(validate({"integral_weight": [10.0]}))
+    g, c = run_synthesis(design, arbitrary_references=False)
+    assert g.status in ("certified", "infeasible"), g.reason
+    if g.ok:
+        assert all(v["passed"] for v in c["checks"].values())
 
 
 def test_paper_mode_at_tau1_14_fails_with_a_reason():
-    from heli_lmi_ros.design import build_design
-    from heli_lmi_ros.settings import validate
-
     design = build_design(validate({"mode": "paper", "tau1": 14.0}))
     g = synthesize(design.system, design.config)
     assert g.status in ("infeasible", "numerical_failure") and g.K is None

@@ -1,13 +1,19 @@
 """synthesis_node: computes K, L at start-up, latches them on /heli/gains, reports on /diagnostics.
 
-Infeasible or invalid: logs the one-line reason, publishes an ERROR diagnostic, no gains, and
-exits with status 1.  ``~/synthesize`` (std_srvs/Trigger) re-runs with the current parameters.
+Gains are published only when usable (``Gains.ok``: certified mode "certified", paper mode
+"optimal").  At start-up a failure logs the one-line reason, publishes an ERROR diagnostic and
+exits with status 1.  ``~/synthesize`` (std_srvs/Trigger) re-runs with the current parameters on
+a worker thread, so the executor keeps serving diagnostics and the parameter services during the
+solve; the response says the run started, the result comes on /diagnostics.  A failed re-synthesis
+keeps the previous gains latched and says so (WARN "re-synthesis failed, previous gains kept").
 """
 
 from __future__ import annotations
 
 import sys
+import threading
 import time
+from collections.abc import Mapping
 from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticArray
@@ -16,8 +22,9 @@ from std_srvs.srv import Trigger
 
 from heli_lmi_ros import topics
 from heli_lmi_ros.design import build_design, run_synthesis
-from heli_lmi_ros.diagnostics import synthesis_status
+from heli_lmi_ros.diagnostics import SYNTHESIS, synthesis_status
 from heli_lmi_ros.errors import ConfigError
+from heli_lmi_ros.messages import ERROR, WARN
 from heli_lmi_ros.nodes.common import FACTORY, HeliNode, main_for, qos
 
 PARAMS = (
@@ -44,43 +51,72 @@ class SynthesisNode(HeliNode):
         self.gains_pub = self.create_publisher(Float64MultiArray, topics.GAINS.name, qos(topics.GAINS))
         self.diag_pub = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS.name, qos(topics.DIAGNOSTICS))
         self.status: tuple[int, str, str, dict[str, Any]] | None = None
+        self.published = False  # gains are latched on /heli/gains
+        self._worker: threading.Thread | None = None
+        self._worker_lock = threading.Lock()
         self.create_service(Trigger, "~/synthesize", self._on_synthesize)
         self.create_timer(1.0, self._publish_diagnostics)
-        ok, reason = self.synthesize()
+        ok, reason = self.synthesize(self.params)
         if not ok:
             self.get_logger().fatal(reason)
             time.sleep(0.5)  # let DDS deliver the ERROR diagnostic before the process ends
             raise SystemExit(1)
 
-    def synthesize(self) -> tuple[bool, str]:
-        """Solve with the current parameters; publish gains only if synthesis succeeded."""
+    def synthesize(self, params: Mapping[str, Any]) -> tuple[bool, str]:
+        """Solve with ``params``; publish gains only if they are usable, else keep the previous ones."""
         try:
-            design = build_design(self.params)
+            design = build_design(params)
         except ConfigError as exc:
-            self.status = (2, "heli_lmi_ros: synthesis", "invalid configuration", {"reason": str(exc)})
-            self._publish_diagnostics()
-            return False, f"invalid configuration: {exc}"
-        # The arbitrary-reference analysis SDP (seconds) feeds no diagnostic: not run at start-up.
+            reason = f"invalid configuration: {exc}"
+            if self.published:
+                self._set_status((WARN, SYNTHESIS, f"re-synthesis failed, previous gains kept: {reason}", {}))
+            else:
+                self._set_status((ERROR, SYNTHESIS, reason, {"reason": str(exc)}))
+            return False, reason
+        # The arbitrary-reference analysis SDP (seconds) feeds no diagnostic: not run here.
         gains, certs = run_synthesis(design, arbitrary_references=False)
-        self.status = synthesis_status(gains, certs)
-        self._publish_diagnostics()
+        self._set_status(synthesis_status(gains, certs, previous_kept=self.published))
         if not gains.ok:
-            return False, f"synthesis failed ({gains.status}): {gains.reason}"
+            return False, self.status[2]
         s = design.system
         self.gains_pub.publish(FACTORY.gains(gains.K, gains.L, s.input_names, s.state_names, s.tracked))
+        self.published = True
         self.get_logger().info(
-            f"{gains.mode} gains published: gamma={gains.gamma:.6g}, ||T_rz||inf={certs['hinf_norm']:.6g}, "
-            f"worst step-set |u|={max(certs['step_set_bound']):.4f}, {gains.solve_time_s:.2f} s"
+            f"{gains.mode} gains ({gains.status}) published: gamma={gains.gamma:.6g}, "
+            f"||T_rz||inf={certs['hinf_norm']:.6g}, worst step-set |u|={max(certs['step_set_bound']):.4f}, "
+            f"{gains.solve_time_s:.2f} s"
         )
         return True, self.status[2]
 
+    def _resynthesize(self, params: Mapping[str, Any]) -> None:
+        try:
+            ok, message = self.synthesize(params)
+        except Exception as exc:  # noqa: BLE001 - a worker thread must report, not die silently
+            ok, message = False, f"re-synthesis crashed: {type(exc).__name__}: {exc}"
+            self._set_status((WARN if self.published else ERROR, SYNTHESIS, message, {}))
+        (self.get_logger().info if ok else self.get_logger().error)(message)
+
     def _on_synthesize(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
-        response.success, response.message = self.synthesize()
+        with self._worker_lock:
+            if self._worker is not None and self._worker.is_alive():
+                response.success, response.message = False, "a re-synthesis is already running"
+                return response
+            self._worker = threading.Thread(
+                target=self._resynthesize, args=(self.params,), name="synthesis", daemon=True
+            )
+            self._worker.start()
+        response.success = True
+        response.message = "re-synthesis started; the result comes on /diagnostics (and /heli/gains if usable)"
         return response
 
+    def _set_status(self, status: tuple[int, str, str, dict[str, Any]]) -> None:
+        self.status = status
+        self._publish_diagnostics()
+
     def _publish_diagnostics(self) -> None:
-        if self.status is not None:
-            self.diag_pub.publish(FACTORY.diagnostics(self.now_ns(), [self.status]))
+        status = self.status
+        if status is not None:
+            self.diag_pub.publish(FACTORY.diagnostics(self.now_ns(), [status]))
 
 
 def main(args: list[str] | None = None) -> int:

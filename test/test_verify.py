@@ -1,0 +1,187 @@
+"""The guards between a solver's answer and a status word: LMI residuals, certificates, status decision.
+
+Tiny systems keep these fast; each test feeds a point or a controller that is wrong in one way.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from scipy.linalg import expm
+from test_synthesis import integrator_system
+
+from heli_lmi_ros.certify import (
+    ClosedLoop,
+    certify,
+    closed_loop,
+    ellipsoid_invariance,
+    hinf_norm,
+    step_set_worst_case,
+)
+from heli_lmi_ros.design import assess, decide_status
+from heli_lmi_ros.reference import state_space
+from heli_lmi_ros.synthesis import (
+    ACCEPT_FRACTION,
+    LMI_MARGIN,
+    Gains,
+    SynthesisConfig,
+    _check_point,
+    _Problem,
+    synthesize,
+    verify_point,
+)
+from heli_lmi_ros.tracking import TrackingSystem
+
+CFG = SynthesisConfig(mode="certified", R=np.eye(1), tau1=0.5, invariant_scale=1.0).validated(1)
+
+
+@pytest.fixture(scope="module")
+def good_point():
+    """A verified point of the certified SDP on the integrator at tau1 = 0.5."""
+    sys = integrator_system()
+    status, point = _Problem(sys, CFG).solve(0.5, "CLARABEL")
+    assert point is not None, status
+    return sys, point
+
+
+def test_returned_point_passes_every_lmi(good_point):
+    sys, point = good_point
+    checks = verify_point(sys, CFG, point)
+    assert set(checks) == {"X > 0", "bounded-real lemma", "invariance of E(P)", "saturation |u_0| <= 1"}
+    assert all(c["passed"] for c in checks.values()), checks
+    assert _check_point(sys, CFG, point)[0] == ""
+
+
+@pytest.mark.parametrize(
+    ("broken", "name"),
+    [
+        (lambda p: {**p, "X": -p["X"]}, "X > 0"),
+        (lambda p: {**p, "g2": 0.0}, "bounded-real lemma"),  # D1 = 1: the gain is >= 1 whatever K, L
+        (lambda p: {**p, "tau1": 1e3, "tau2": 1e3}, "invariance of E(P)"),  # tau1 X dominates He(A X)
+        (lambda p: {**p, "L": 10.0 * p["L"] + 10.0}, "saturation |u_0| <= 1"),
+    ],
+)
+def test_each_violated_lmi_is_named(good_point, broken, name):
+    sys, point = good_point
+    bad = broken(point)
+    checks = verify_point(sys, CFG, bad)
+    assert not checks[name]["passed"]
+    reason, _ = _check_point(sys, CFG, bad)
+    assert name in reason
+
+
+def test_a_point_meeting_only_the_closure_is_rejected(good_point):
+    """gamma^2 lowered until the BRL holds with less than half the margin: rejected, though negative."""
+    sys, point = good_point
+    lo, hi = 0.0, point["g2"]
+    for _ in range(60):  # bisect g2 to where lambda_max(BRL) sits just below 0
+        mid = (lo + hi) / 2
+        v = verify_point(sys, CFG, {**point, "g2": mid})["bounded-real lemma"]["value"]
+        lo, hi = (mid, hi) if v > -0.25 * LMI_MARGIN else (lo, mid)
+    v = verify_point(sys, CFG, {**point, "g2": hi})["bounded-real lemma"]
+    assert -ACCEPT_FRACTION * LMI_MARGIN < v["value"] < 0.0
+    assert not v["passed"]
+
+
+def test_unstable_closed_loop_is_rejected_by_the_certificates():
+    sys = integrator_system()
+    K, L = np.array([[0.5, 0.5]]), np.array([[1.0]])  # A_a + B2 K has eigenvalues 0.5 +- 0.87j
+    gains = Gains(status="optimal", reason="", mode="certified", K=K, L=L, gamma=10.0)
+    certs = certify(sys, K, L, np.eye(1), np.array([2.0]), gamma=10.0, arbitrary_references=False)
+    decide_status(gains, certs)
+    assert not certs["checks"]["hurwitz"]["passed"] and gains.status == "uncertified" and not gains.ok
+    assert "hurwitz" in gains.reason
+
+
+def test_gamma_below_the_norm_is_detected():
+    sys = integrator_system()
+    K, L = np.array([[-1.0, 0.5]]), np.array([[0.5]])
+    h, _ = hinf_norm(closed_loop(sys, K, L))
+    certs = certify(sys, K, L, np.eye(1), np.array([2.0]), gamma=h * (1 - 1e-6), arbitrary_references=False)
+    checks = assess(Gains("optimal", "", "certified", K=K, L=L, gamma=h * (1 - 1e-6)), certs)
+    assert not checks["gamma_upper_bound"]["passed"]
+    certs_ok = certify(sys, K, L, np.eye(1), np.array([2.0]), gamma=h * (1 + 1e-6), arbitrary_references=False)
+    assert assess(Gains("optimal", "", "certified", K=K, L=L, gamma=h * (1 + 1e-6)), certs_ok)["gamma_upper_bound"][
+        "passed"
+    ]
+
+
+@pytest.mark.parametrize(("R", "invariant"), [(4.0, True), (0.25, False)])
+def test_ellipsoid_invariance_of_a_first_order_loop(R, invariant):
+    """x' = -x + r, E = {x^2 <= 1}: invariant for |r| <= 1/2 (R = 4), not for |r| <= 2 (R = 1/4)."""
+    cl = ClosedLoop(np.array([[-1.0]]), np.array([[1.0]]), np.zeros((1, 1)), np.zeros((1, 1)))
+    margin = ellipsoid_invariance(cl, np.eye(1), np.array([[R]]))
+    assert (margin < 0.0) is invariant
+
+
+def two_channel_system() -> tuple[TrackingSystem, np.ndarray, np.ndarray]:
+    """A coupled 2-state plant tracking both states, with a stabilising K and L = I."""
+    A = np.array([[-1.0, 0.5], [0.0, -2.0]])
+    n = p = m = 2
+    sys = TrackingSystem(
+        A_a=np.block([[A, np.zeros((n, p))], [-np.eye(p), np.zeros((p, p))]]),
+        B1=np.vstack([np.zeros((n, p)), np.eye(p)]),
+        B2=np.vstack([np.eye(n), np.zeros((p, m))]),
+        C=np.hstack([-np.eye(p), np.zeros((p, p))]),
+        D1=np.eye(p),
+        D2=np.zeros((p, m)),
+        C_t=np.eye(p),
+        tracked=("x1", "x2"),
+        state_names=("x1", "x2", "int_x1", "int_x2"),
+        input_names=("u1", "u2"),
+    )
+    K = np.array([[-3.0, 0.2, 4.0, 0.0], [0.1, -2.0, 0.0, 3.0]])
+    return sys, K, np.eye(2)
+
+
+def _response_matrices(sys, K, L, omega, t):
+    """H(t) with u(t) = H(t) c for step target c, by the matrix exponential of the extended system."""
+    cl = closed_loop(sys, K, L)
+    A_r, B_r, C_r = state_space(omega)
+    N, p = cl.A.shape[0], sys.p
+    F = np.block([[cl.A, cl.B @ C_r], [np.zeros((2 * p, N)), A_r]])
+    G = np.vstack([np.zeros((N, p)), B_r])
+    M = np.block([[F, G], [np.zeros((p, F.shape[0] + p))]])
+    Cu = np.hstack([K, L @ C_r])
+    Phi = expm(M * (t[1] - t[0]))
+    E = np.vstack([np.zeros((F.shape[0], p)), np.eye(p)])
+    out = []
+    for _ in t:
+        out.append(Cu @ E[: F.shape[0]])
+        E = Phi @ E
+    return np.array(out)  # (len(t), m, p)
+
+
+def test_step_set_with_non_diagonal_R_matches_brute_force():
+    sys, K, L = two_channel_system()
+    R = np.array([[2.0, 0.9], [0.9, 1.0]])  # tilted ellipse
+    omega = np.array([3.0, 1.5])
+    wc = step_set_worst_case(sys, K, L, R, omega, dt=1e-3)
+    H = _response_matrices(sys, K, L, omega, np.linspace(0.0, 40.0, 8001))
+    a = np.linspace(0.0, 2 * math.pi, 721)
+    c = np.vstack([np.cos(a), np.sin(a)])
+    c /= np.sqrt(np.einsum("ik,ij,jk->k", c, R, c))  # samples of the boundary of E(R)
+    brute = np.abs(H @ c).max(axis=(0, 2))
+    assert np.all(brute <= wc.bound)
+    # The sampled boundary gets within the angular and time resolution of the exact peak.
+    assert np.all(brute >= wc.peak * (1 - 1e-4))
+    for i in range(2):
+        assert wc.c_worst[i] @ R @ wc.c_worst[i] == pytest.approx(1.0, rel=1e-9)
+
+
+def test_inter_sample_bound_covers_a_ten_times_finer_grid():
+    """On a coarse grid the peak falls between samples; the rigorous bound still covers the fine grid."""
+    sys, K, L = two_channel_system()
+    R, omega = np.eye(2), np.array([10.0, 10.0])
+    coarse = step_set_worst_case(sys, K, L, R, omega, dt=0.02)
+    fine = step_set_worst_case(sys, K, L, R, omega, dt=0.002)
+    assert coarse.inter_sample == "rigorous"
+    assert np.any(coarse.peak < fine.peak)  # the coarse grid alone would understate the peak
+    assert np.all(fine.peak <= coarse.bound)
+
+
+def test_integrator_synthesis_reports_verified_lmis():
+    g = synthesize(integrator_system(), SynthesisConfig(mode="certified", R=np.eye(1), tau1=0.5, invariant_scale=1.0))
+    assert g.ok and all(c["passed"] for c in g.extra["lmi_checks"].values())
