@@ -413,11 +413,11 @@ class _Search:
             raise _OutOfTimeError
         self._started = now
 
-    def solve_at(self, tau1: float, fallbacks: bool = True) -> Gains:
-        """Solve at one tau1 with the primary solver, then (if allowed) the fallbacks; verify the point."""
+    def solve_at(self, tau1: float, solvers: tuple[str, ...] | None = None) -> Gains:
+        """Solve at one tau1 with each of ``solvers`` (default: the primary) until a point is verified."""
         cfg = self.cfg
         statuses: list[str] = []
-        solvers = (cfg.solver, *cfg.fallback_solvers) if fallbacks else (cfg.solver,)
+        solvers = solvers or (cfg.solver,)
         for solver in solvers:
             self.check_time()
             self.solves += 1
@@ -504,7 +504,7 @@ def _search_tau1(s: _Search) -> Gains:
     margins: list[tuple[float, float]] = []
 
     def gamma_at(x: float) -> float:
-        g = s.solve_at(math.exp(x), fallbacks=False)
+        g = s.solve_at(math.exp(x))
         results[x] = g
         evals.append((math.exp(x), g.gamma if g.ok else math.inf))
         return g.gamma if g.ok else math.sqrt(G2_MAX)  # finite penalty: Brent needs comparable numbers
@@ -541,7 +541,7 @@ def _search_tau1(s: _Search) -> Gains:
                 outcome = "numerical_failure"
                 gamma_at(float(res.x))
                 if not results[float(res.x)].ok:  # the fallbacks, at the best-margin tau1 only
-                    results[float(res.x)] = s.solve_at(math.exp(float(res.x)), fallbacks=True)
+                    results[float(res.x)] = s.solve_at(math.exp(float(res.x)), cfg.fallback_solvers)
     except _OutOfTimeError:
         outcome = outcome or "out_of_time"
     extra = {"tau1_search": evals, "phase1_margins": margins}
@@ -615,17 +615,19 @@ def synthesize(sys: TrackingSystem, cfg: SynthesisConfig) -> Gains:
     build_time = time.perf_counter() - t0
     s = _Search(prob, sys, cfg, deadline=t0 + cfg.time_budget_s)
     if cfg.tau1 is not None:
+        gains = s.solve_at(cfg.tau1)
         try:
-            gains = s.solve_at(cfg.tau1)
-            if not gains.ok:
+            if not gains.ok:  # classify first: an infeasible problem needs no fallback solver
                 gains = s.classify(gains, cfg.tau1)
+                if gains.status != "infeasible" and cfg.fallback_solvers:
+                    retry = s.solve_at(cfg.tau1, cfg.fallback_solvers)
+                    gains = (
+                        retry
+                        if retry.ok
+                        else replace(gains, solver_status=f"{gains.solver_status}; {retry.solver_status}")
+                    )
         except _OutOfTimeError:
-            gains = Gains(
-                "numerical_failure",
-                f"{cfg.mode} synthesis at tau1={cfg.tau1:.4g}: gave up after the {cfg.time_budget_s:g} s budget",
-                cfg.mode,
-                tau1=cfg.tau1,
-            )
+            gains = replace(gains, reason=f"{gains.reason}; gave up after the {cfg.time_budget_s:g} s budget")
     else:
         gains = _search_tau1(s)
     gains.solves = s.solves

@@ -75,8 +75,10 @@ def test_step_set_worst_case_matches_brute_force(paper_tau1, rng):
         assert c @ design.R @ c == pytest.approx(1.0, rel=1e-9)  # on the boundary of E(R)
         t = wc.t_peak[i] + np.linspace(-0.002, 0.002, 9)
         u = _continuous_u(design, gains, c, t[t > 0])
-        # The extreme step reaches the certified peak (same value by an independent computation).
-        assert np.abs(u[:, i]).max() == pytest.approx(wc.peak[i], rel=1e-6)
+        # The extreme step reaches the grid peak (an independent computation) and stays under the bound
+        # between samples too (these samples are twice as fine as the certificate's grid).
+        dense = np.abs(u[:, i]).max()
+        assert wc.peak[i] * (1 - 1e-9) <= dense <= wc.bound[i]
     # Random steps inside E(R) never exceed the bound, sampled densely over the whole response.
     t = np.linspace(0.0, 40.0, 801)
     for _ in range(5):
