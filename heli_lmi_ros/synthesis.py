@@ -20,6 +20,10 @@ Both modes use the congruence variables of eq. 20-22: ``X = P^-1``, ``W = K X``,
     ``tau1`` enters bilinearly; it is searched on ``log(tau1)`` (scan + scipy bounded Brent).  The
     saturation claim for the paper's reference set itself (steps with ``c^T R c <= 1``
     through the reference models) is then certified exactly by :mod:`heli_lmi_ros.certify`.
+
+Every point a solver returns is re-evaluated (:func:`verify_point`) before it counts, and a
+failed solve is told infeasible or numerical by a phase-1 problem (largest common strictness
+margin of the LMIs).
 """
 
 from __future__ import annotations
