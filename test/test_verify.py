@@ -185,3 +185,15 @@ def test_inter_sample_bound_covers_a_ten_times_finer_grid():
 def test_integrator_synthesis_reports_verified_lmis():
     g = synthesize(integrator_system(), SynthesisConfig(mode="certified", R=np.eye(1), tau1=0.5, invariant_scale=1.0))
     assert g.ok and all(c["passed"] for c in g.extra["lmi_checks"].values())
+
+
+def test_failed_resynthesis_keeps_previous_gains_with_a_warning():
+    from heli_lmi_ros.diagnostics import synthesis_status
+    from heli_lmi_ros.messages import ERROR, OK, WARN
+
+    failed = Gains("uncertified", "certificate(s) failed: hurwitz (0.5 vs limit 0)", "certified")
+    level, _, message, _ = synthesis_status(failed, None, previous_kept=True)
+    assert level == WARN and message == f"re-synthesis failed, previous gains kept: {failed.reason}"
+    assert synthesis_status(failed, None)[0] == ERROR  # nothing was ever published
+    good = Gains("certified", "", "certified", gamma=1.2, tau1=0.3, tau2=0.3)
+    assert synthesis_status(good, None)[0] == OK
