@@ -197,3 +197,61 @@ def test_failed_resynthesis_keeps_previous_gains_with_a_warning():
     assert synthesis_status(failed, None)[0] == ERROR  # nothing was ever published
     good = Gains("certified", "", "certified", gamma=1.2, tau1=0.3, tau2=0.3)
     assert synthesis_status(good, None)[0] == OK
+
+
+def test_check_point_names_every_failed_lmi_in_one_line(good_point):
+    sys, point = good_point
+    reason, checks = _check_point(sys, CFG, {**point, "X": -point["X"]})
+    failed = [k for k, v in checks.items() if not v["passed"]]
+    assert len(failed) >= 2
+    assert reason == "LMI residuals fail at the returned point: " + "; ".join(
+        f"{k} (worst eigenvalue {checks[k]['value']:.3g}, limit {checks[k]['limit']:.3g})" for k in failed
+    )
+
+
+def test_guards_behind_the_lmis_reject_unstable_and_ill_conditioned_points(good_point, monkeypatch):
+    """Defence in depth: with the LMI verification forced to pass, X conditioning and Hurwitz still guard."""
+    import heli_lmi_ros.synthesis as synthesis
+
+    sys, point = good_point
+    monkeypatch.setattr(synthesis, "verify_point", lambda *a: {"X > 0": {"passed": True, "value": 1.0, "limit": 0}})
+    X = np.diag([1.0, 1.0])
+    unstable = {**point, "X": X, "W": np.array([[0.5, 0.5]])}  # K = W X^-1 = [0.5, 0.5]: eigenvalues 0.5 +- 0.87j
+    assert "not Hurwitz (max real part 0.5)" in synthesis._check_point(sys, CFG, unstable)[0]
+    ill = {**point, "X": np.diag([1.0, 1e-13]), "W": np.array([[-1.0, 0.0]])}
+    assert "ill-conditioned (cond 1e+13 > 1e+12)" in synthesis._check_point(sys, CFG, ill)[0]
+    fine = {**point, "X": np.diag([1.0, 1e-11]), "W": np.array([[-1.0, 1e-11]])}
+    assert synthesis._check_point(sys, CFG, fine)[0] == ""
+
+
+def test_paper_mode_point_is_verified_with_eq_11():
+    sys = integrator_system()
+    cfg = SynthesisConfig(mode="paper", R=np.eye(1), tau1=0.5).validated(1)
+    status, point = _Problem(sys, cfg).solve(0.5, "CLARABEL")
+    assert point is not None, status
+    checks = verify_point(sys, cfg, point)
+    assert set(checks) == {"X > 0", "eq. 23", "eq. 24", "tau2 < tau1 (eq. 11)"}
+    assert all(c["passed"] for c in checks.values())
+    assert checks["tau2 < tau1 (eq. 11)"]["value"] == pytest.approx(0.5 - point["tau2"], abs=1e-12)
+    assert not verify_point(sys, cfg, {**point, "tau2": 0.6})["tau2 < tau1 (eq. 11)"]["passed"]
+
+
+def test_ellipsoid_invariance_value_is_the_minimum_over_the_multiplier():
+    """Against a dense grid of alpha, on a slow loop whose best multiplier is well below 1."""
+    A = np.array([[-0.05, 0.02], [0.0, -0.08]])
+    B = np.array([[0.3], [0.1]])
+    cl = ClosedLoop(A, B, np.zeros((1, 2)), np.zeros((1, 1)))
+    P, R = np.array([[7.0, 1.0], [1.0, 3.0]]), np.array([[900.0]])
+    scale = np.linalg.norm(P, 2)
+    alphas = np.logspace(-4, 3, 20001)
+    lam = np.array(
+        [
+            np.linalg.eigvalsh(np.block([[A.T @ P + P @ A + a * P, P @ B], [B.T @ P, -a * R]]) / scale).max()
+            for a in alphas
+        ]
+    )
+    k = int(np.argmin(lam))
+    assert 1e-3 < alphas[k] < 1.0 and lam[k] < 0.0  # an interior optimum below 1, and invariant
+    value = ellipsoid_invariance(cl, P, R)
+    # value = min + an eigvalsh error bound of about 1e-15; the grid brackets the minimum to 1e-9.
+    assert lam[k] - 1e-9 <= value <= lam[k] + 1e-12
