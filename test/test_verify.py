@@ -165,8 +165,10 @@ def test_step_set_with_non_diagonal_R_matches_brute_force():
     c /= np.sqrt(np.einsum("ik,ij,jk->k", c, R, c))  # samples of the boundary of E(R)
     brute = np.abs(H @ c).max(axis=(0, 2))
     assert np.all(brute <= wc.bound)
-    # The sampled boundary gets within the angular and time resolution of the exact peak.
+    # The sampled boundary gets within the angular and time resolution of the exact peak, and the
+    # bound (inter-sample and tail terms included) is tight to the same resolution.
     assert np.all(brute >= wc.peak * (1 - 1e-4))
+    assert np.all(wc.bound <= brute * (1 + 1e-3))
     for i in range(2):
         assert wc.c_worst[i] @ R @ wc.c_worst[i] == pytest.approx(1.0, rel=1e-9)
 
