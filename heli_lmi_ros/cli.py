@@ -78,6 +78,7 @@ def synth_report(design: Any, gains: Any, certs: dict[str, Any] | None) -> dict[
             "solve_time_s": gains.solve_time_s,
             "solves": gains.solves,
             "tau1_search": gains.extra.get("tau1_search"),
+            "phase1_margins": gains.extra.get("phase1_margins"),
             "certificates": certs,
         }
     )
@@ -88,10 +89,11 @@ def _print_summary(rep: dict[str, Any]) -> None:
         f"mode {rep['mode']}: {rep['status']}  "
         f"(solver {rep['solver']}, {rep['solves']} SDP(s), {rep['solve_time_s']:.2f} s)"
     )
-    if rep["status"] != "optimal":
+    if rep["reason"]:
         print(f"  reason: {rep['reason']}")
-        return
     c = rep["certificates"]
+    if c is None:
+        return
     if rep["tau1"] is None:  # the tracking design has no S-procedure multipliers; its gamma is the computed norm
         print(f"  tracking design: gamma = computed ||T_rz||_inf = {rep['gamma']:.6g}")
     else:
@@ -105,6 +107,7 @@ def _print_summary(rep: dict[str, Any]) -> None:
     print(
         "  worst |u_i| over step targets c^T R c <= 1: "
         + ", ".join(f"{n} {v:.4f}" for n, v in zip(names, c["step_set_bound"], strict=False))
+        + f"  ({c['step_set_inter_sample']} inter-sample bound)"
     )
     if "ellipsoid_bound" in c:
         print(
@@ -116,11 +119,14 @@ def _print_summary(rep: dict[str, Any]) -> None:
             f"(margin {c['ellipsoid_invariance_margin']:.3g})"
         )
     ar = c.get("arbitrary_reference")
-    if ar and ar.get("bound"):
+    if ar and not ar.get("bound"):
+        print(f"  arbitrary r(t) in E(R): no bound ({ar['reason']})")
+    elif ar:
         print(
             f"  arbitrary r(t) in E(R): |u_i| <= {max(ar['bound']):.4f}; saturation-free for r(t) in "
             f"{ar['reference_scale']:.4f} x E(R)"
         )
+    print("  checks: " + ", ".join(f"{k} {'passed' if v['passed'] else 'FAILED'}" for k, v in c["checks"].items()))
 
 
 def cmd_synth(args: argparse.Namespace) -> int:
@@ -134,7 +140,7 @@ def cmd_synth(args: argparse.Namespace) -> int:
     else:
         _print_summary(rep)
     if not gains.ok:
-        print(f"heli-lmi: synthesis failed: {gains.reason}", file=sys.stderr)
+        print(f"heli-lmi: synthesis {gains.status}: {gains.reason}", file=sys.stderr)
         return EXIT_FAILED
     return 0
 
