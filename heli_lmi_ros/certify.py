@@ -144,6 +144,30 @@ class StepWorstCase:
     inter_sample: str = "rigorous"
 
 
+def _interval_growth(CuF: np.ndarray, F: np.ndarray, dt: float, step_norm: float = 0.01) -> np.ndarray:
+    """Rigorous ``sup_{0 <= s <= dt} ||(Cu F)_i (e^{F s} - I)||`` per row i, shape (m,).
+
+    On a sub-grid ``s_j = j delta`` with ``||F|| delta <= step_norm``: for s in [s_j, s_j + delta],
+    ``e^{F s} - I = (e^{F s_j} - I) + e^{F s_j} (e^{F (s - s_j)} - I)`` and
+    ``||e^{F v} - I|| <= e^{||F|| v} - 1``, so the row norm is at most
+    ``||(Cu F)_i (e^{F s_j} - I)|| + ||(Cu F)_i e^{F s_j}|| (e^{||F|| delta} - 1)``.
+    """
+    from scipy.linalg import expm
+
+    nF = float(np.linalg.norm(F, 2))
+    n_sub = max(1, math.ceil(nF * dt / step_norm))
+    delta = dt / n_sub
+    E_step = expm(F * delta)
+    grow = math.expm1(nF * delta)
+    E = np.eye(F.shape[0])
+    sup = np.zeros(CuF.shape[0])
+    for _ in range(n_sub):  # the last sub-interval ends at s = dt
+        rows = CuF @ E
+        sup = np.maximum(sup, np.linalg.norm(rows - CuF, axis=1) + np.linalg.norm(rows, axis=1) * grow)
+        E = E @ E_step
+    return sup
+
+
 def step_set_worst_case(
     sys: TrackingSystem,
     K: np.ndarray,
@@ -192,13 +216,7 @@ def step_set_worst_case(
         Phi_j[j] = Phi @ Phi_j[j - 1]
         S_j[j] = Phi @ S_j[j - 1] + Gam
     CuF = Cu @ F
-    CuF2 = CuF @ F
-    # Inter-sample growth over one interval: ||e^{F s} - I|| <= e^{||F|| s} - 1 and
-    # ||int_0^s e^{F v} dv G|| <= (e^{||F|| s} - 1) / ||F|| ||G||, for 0 <= s <= dt.
-    nF = float(np.linalg.norm(F, 2))
-    grow = math.expm1(nF * dt)
-    g_term = grow / nF * float(np.linalg.norm(G @ Rm12, 2))
-    n_cuf2 = np.linalg.norm(CuF2, axis=1)
+    E_sup = _interval_growth(CuF, F, dt)
     Z = np.zeros((F.shape[0], p))
     k = 0
     tol = 1e-6 * max(1.0, float(np.abs(Cu @ Z_inf @ Rm12).max()))
@@ -211,12 +229,12 @@ def step_set_worst_case(
         peak[better] = val[j[better], better]
         t_peak[better] = (k + j[better] + 1) * dt
         arg_c[better] = H[j[better], better]
-        # sup ||h_i''|| over [t_k, t_k + dt] from the left end Z_k: h'' = Cu F (F Z + G) and
-        # Z(t_k + s) = e^{F s} Z_k + int_0^s e^{F v} dv G.
-        Zl = np.concatenate([Z[None], Zs[:-1]])
-        dd = np.einsum("ij,bjp->bip", CuF, np.einsum("ij,bjp->bip", F, Zl) + G) @ Rm12
-        zl = np.linalg.norm(Zl @ Rm12, ord=2, axis=(1, 2))  # (block,)
-        sup2 = np.linalg.norm(dd, axis=2) + n_cuf2[None, :] * (grow * zl[:, None] + g_term)
+        # sup ||h_i''|| over [t_k, t_k + dt]: Z' = F Z + G gives Z'(t_k + s) = e^{F s} Z'_k, hence
+        # h_i''(t_k + s) = Cu_i F Z'_k R^-1/2 + Cu_i F (e^{F s} - I) Z'_k R^-1/2.
+        Zd = np.einsum("ij,bjp->bip", F, np.concatenate([Z[None], Zs[:-1]])) + G  # Z' at each left end
+        dd = np.einsum("ij,bjp->bip", CuF, Zd) @ Rm12
+        zd = np.linalg.norm(Zd @ Rm12, ord=2, axis=(1, 2))  # (block,)
+        sup2 = np.linalg.norm(dd, axis=2) + E_sup[None, :] * zd[:, None]
         curv = np.maximum(curv, sup2.max(axis=0))
         Z = Zs[-1]
         k += block

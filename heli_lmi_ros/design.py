@@ -74,10 +74,13 @@ def build_design(p: Mapping[str, Any]) -> Design:
 
 
 def assess(gains: Gains, certificates: dict[str, Any]) -> dict[str, dict[str, Any]]:
-    """Each guarantee the mode states, re-computed by :mod:`heli_lmi_ros.certify`: ``{name: {passed, value, limit}}``.
+    """Each guarantee the design states, re-computed by :mod:`heli_lmi_ros.certify`: ``{name: {passed, value, limit}}``.
 
-    ``gamma_upper_bound`` compares gamma with ``||T_rz||inf (1 + 2 HINF_RTOL)``, the largest value
-    the true norm can take given the Hamiltonian iteration's relative accuracy.
+    The H-inf and paper SDPs state an L2-gain level and saturation-free steps: ``gamma_upper_bound``
+    compares gamma with ``||T_rz||inf (1 + 2 HINF_RTOL)``, the largest value the true norm can take
+    given the Hamiltonian iteration's relative accuracy.  The tracking design states no gamma (its
+    ``gamma`` is the computed norm) but a decay rate and the step-set worst case within
+    ``authority_margin``.
     """
     c = certificates
 
@@ -85,11 +88,15 @@ def assess(gains: Gains, certificates: dict[str, Any]) -> dict[str, dict[str, An
         passed = value < limit if strict else value <= limit
         return {"passed": bool(passed), "value": float(value), "limit": float(limit)}
 
-    checks = {
-        "hurwitz": check(c["max_real_eig"], 0.0, strict=True),
-        "gamma_upper_bound": check(c["hinf_norm"] * (1.0 + 2.0 * HINF_RTOL), float(gains.gamma)),
-        "step_set_saturation_free": check(max(c["step_set_bound"]), 1.0),
-    }
+    checks = {"hurwitz": check(c["max_real_eig"], 0.0, strict=True)}
+    claims = gains.extra
+    if claims.get("design") == "tracking":
+        # max Re(eig) <= -alpha is the decay-rate claim of the stage-1 LMI
+        checks["decay_rate"] = check(c["max_real_eig"], -claims["decay_rate"])
+        checks["step_set_within_authority"] = check(max(c["step_set_bound"]), claims["authority_margin"])
+    else:
+        checks["gamma_upper_bound"] = check(c["hinf_norm"] * (1.0 + 2.0 * HINF_RTOL), float(gains.gamma))
+        checks["step_set_saturation_free"] = check(max(c["step_set_bound"]), 1.0)
     if "ellipsoid_invariance_margin" in c:
         checks["ellipsoid_invariant"] = check(c["ellipsoid_invariance_margin"], 0.0, strict=True)
         checks["ellipsoid_saturation_free"] = check(max(c["ellipsoid_bound"]), 1.0)

@@ -431,6 +431,7 @@ def synthesize_tracking(sys: TrackingSystem, R: np.ndarray, omega: np.ndarray, c
             "grid_u_max": u_max,
             "feedforward_programs": programs,
             "authority_margin": cfg.authority_margin,
+            "decay_rate": cfg.decay_rate,
         },
     )
 
