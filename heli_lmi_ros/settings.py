@@ -12,7 +12,9 @@ message wherever it comes from.  Config files use the ``ros__parameters`` format
 
 from __future__ import annotations
 
+import array
 import math
+import re
 from collections.abc import Collection, Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -70,7 +72,13 @@ class ParamSpec:
         return ", ".join(parts) or "any"
 
     def check(self, value: Any) -> Any:
-        """Return ``value`` converted to the spec's type, or raise ConfigError naming the field."""
+        """Return ``value`` converted to the spec's type, or raise ConfigError naming the field.
+
+        The rules are ROS 2's parameter types: a double takes a float only (an int is refused, as
+        rclpy refuses INTEGER for a DOUBLE parameter), an integer an int, a bool a bool, and a
+        list one element type throughout.  Arrays may come as list, tuple or ``array.array``
+        (how rclpy hands over array parameters).
+        """
         kind = type(self.default)
         fail = f"'{self.name}' must be {self._kind_text()} in {self.range_text()}, got {value!r}"
         if kind is bool:
@@ -82,39 +90,56 @@ class ParamSpec:
                 raise ConfigError(fail)
             return value
         if kind in (int, float):
-            if (
-                isinstance(value, bool)
-                or not isinstance(value, (int, float))
-                or (kind is int and not isinstance(value, int))
-            ):
-                raise ConfigError(fail)
+            if not _is_a(value, kind):
+                raise ConfigError(fail + _type_hint(value, kind))
             self._check_range(float(value), fail)
             return kind(value)
         # lists
-        if not isinstance(value, (list, tuple)) or (self.length and len(value) not in self.length):
+        if not isinstance(value, (list, tuple, array.array)) or (self.length and len(value) not in self.length):
             raise ConfigError(fail)
-        if (self.default and isinstance(self.default[0], str)) or self.choices:
+        if self._string_list():
             if not all(isinstance(v, str) for v in value) or (self.choices and not set(value) <= set(self.choices)):
                 raise ConfigError(fail)
             return list(value)
-        if not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value):
-            raise ConfigError(fail)
+        bad = next((v for v in value if not _is_a(v, float)), None)
+        if bad is not None:
+            raise ConfigError(fail + _type_hint(bad, float))
         for v in value:
-            self._check_range(float(v), fail)
+            self._check_range(v, fail)
         return [float(v) for v in value]
 
     def _check_range(self, v: float, fail: str) -> None:
         if not math.isfinite(v) or (self.low is not None and v < self.low) or (self.high is not None and v > self.high):
             raise ConfigError(fail)
 
+    def _string_list(self) -> bool:
+        return bool(self.choices) or (bool(self.default) and isinstance(self.default[0], str))
+
     def _kind_text(self) -> str:
         kind = type(self.default)
         if kind is list:
-            return "a list of strings" if self.choices else "a list of numbers"
+            return "a list of strings" if self._string_list() else "a list of numbers"
         return {bool: "true or false", str: "a string", int: "an integer", float: "a number"}[kind]
 
 
-_P = len(("u", "v", "w", "psi"))
+def _is_a(value: Any, kind: type) -> bool:
+    """``value`` has ROS parameter type ``kind`` (bool is not an integer; an int is not a double)."""
+    return isinstance(value, kind) and not isinstance(value, bool)
+
+
+def _type_hint(value: Any, kind: type) -> str:
+    """Why a value of the wrong type was refused, and what to write instead."""
+    if kind is float and _is_a(value, int):
+        return f" (write {value}.0: ROS 2 parameters are typed and an integer is not a double)"
+    if isinstance(value, str):
+        try:
+            float(value)
+        except ValueError:
+            return ""
+        return " (a quoted number is a string: write it without quotes)"
+    return ""
+
+
 SPECS: tuple[ParamSpec, ...] = (
     # model and synthesis
     ParamSpec("model_file", "", "model YAML file; empty: the packaged Raptor 90 SE-class model"),
@@ -264,17 +289,50 @@ def reference_R(p_values: Mapping[str, Any]) -> np.ndarray:
     return np.diag(1.0 / b**2)
 
 
+class RosYamlLoader(yaml.SafeLoader):
+    """PyYAML's safe loader with YAML 1.2 floats, as ROS 2's parameter file parser reads them.
+
+    YAML 1.1 (PyYAML's default) needs a dot in a float, so ``1e-3`` would be the string
+    '1e-3'; rcl_yaml_param_parser reads every plain scalar that ``strtod`` accepts as a double.
+    Integers stay integers (``100`` is an INTEGER parameter in ROS too).
+    """
+
+
+# Copy the resolver lists before adding to them: add_implicit_resolver copies the dict shallowly,
+# so appending would change yaml.SafeLoader itself.
+RosYamlLoader.yaml_implicit_resolvers = {k: list(v) for k, v in yaml.SafeLoader.yaml_implicit_resolvers.items()}
+RosYamlLoader.add_implicit_resolver(
+    "tag:yaml.org,2002:float",
+    re.compile(r"^[-+]?[0-9]+(?:\.[0-9]*)?[eE][-+]?[0-9]+$"),
+    list("-+0123456789"),
+)
+
+
+def yaml_error_line(path: Path, exc: yaml.YAMLError) -> str:
+    """One line for a YAML syntax error: ``file:line:column: problem``."""
+    mark = getattr(exc, "problem_mark", None)
+    problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
+    where = f"{path}:{mark.line + 1}:{mark.column + 1}" if mark is not None else str(path)
+    return f"{where}: not valid YAML: {' '.join(problem.split())}"
+
+
 def load_config(path: str | Path | None) -> dict[str, Any]:
-    """Read a ``ros__parameters`` YAML file (all node sections merged, ``/**`` first) and validate it."""
+    """Read a ``ros__parameters`` YAML file (all node sections merged, ``/**`` first) and validate it.
+
+    Scalars are typed as ROS 2 types them (:class:`RosYamlLoader`), so a file accepted here is
+    accepted by the nodes and a file refused here is refused by them.
+    """
     if path is None:
         return validate({})
     path = Path(path)
     try:
-        data = yaml.safe_load(path.read_text(encoding="utf-8"))
+        data = yaml.load(path.read_text(encoding="utf-8"), Loader=RosYamlLoader)  # a SafeLoader subclass
     except OSError as exc:
         raise ConfigError(f"{path}: cannot read config ({exc.strerror})") from None
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"{path}: not a UTF-8 text file ({exc.reason} at byte {exc.start})") from None
     except yaml.YAMLError as exc:
-        raise ConfigError(f"{path}: not valid YAML ({exc})") from None
+        raise ConfigError(yaml_error_line(path, exc)) from None
     if data is None:
         return validate({}, str(path))
     if not isinstance(data, dict):

@@ -2,11 +2,17 @@
 
 from __future__ import annotations
 
+import array
+import math
+
 import pytest
+import yaml
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from heli_lmi_ros.errors import ConfigError
 from heli_lmi_ros.paths import config_file
-from heli_lmi_ros.settings import SPECS, defaults, load_config, validate
+from heli_lmi_ros.settings import SPEC_BY_NAME, SPECS, ParamSpec, defaults, load_config, validate
 
 
 def test_packaged_config_equals_the_defaults():
@@ -20,11 +26,14 @@ def test_packaged_config_equals_the_defaults():
         ({"control_rate": "fast"}, "'control_rate' must be a number"),
         ({"seed": 1.5}, "'seed' must be an integer"),
         ({"mode": "robust"}, "'mode' must be a string in one of ['paper', 'certified']"),
-        ({"reference_bounds": [10, 4, -4, 1]}, "'reference_bounds' must be a list of numbers in [1e-06, 1000000.0]"),
-        ({"reference_bounds": [10, 4, 4]}, "'reference_bounds' must have 1 or 4"),
+        (
+            {"reference_bounds": [10.0, 4.0, -4.0, 1.0]},
+            "'reference_bounds' must be a list of numbers in [1e-06, 1000000.0]",
+        ),
+        ({"reference_bounds": [10.0, 4.0, 4.0]}, "'reference_bounds' must have 1 or 4"),
         ({"tracked_states": ["u", "q", "u"]}, "duplicates"),
         ({"tracked_states": ["u", "zz"]}, "'tracked_states' must be a list of strings"),
-        ({"failsafe_command": [0, 0, 2, 0]}, "'failsafe_command' must be a list of numbers in [-1.0, 1.0]"),
+        ({"failsafe_command": [0.0, 0.0, 2.0, 0.0]}, "'failsafe_command' must be a list of numbers in [-1.0, 1.0]"),
         ({"mode": "paper"}, "'tau1' must be > 0 in paper mode"),
         ({"tau1_min": 5.0, "tau1_max": 1.0}, "'tau1_min' (5.0) must be < 'tau1_max'"),
         ({"sim_rate": 50.0}, "'sim_rate' (50.0 Hz) must be >= 'control_rate'"),
@@ -47,7 +56,7 @@ def test_every_spec_default_is_valid_and_described():
 @pytest.mark.parametrize(
     ("text", "needle"),
     [
-        ("[1, 2", "not valid YAML"),
+        ("[1, 2", "c.yaml:1:6: not valid YAML: expected ',' or ']', but got '<stream end>'"),
         ("- 1", "must be a mapping of node names"),
         ("node:\n  parameters: {}", "section 'node' must contain only a 'ros__parameters' mapping"),
         ("/**:\n  ros__parameters:\n    sim_rate: -1", "'sim_rate' must be a number"),
@@ -77,3 +86,147 @@ def test_a_node_checks_only_the_rules_of_its_own_parameters():
     with pytest.raises(ConfigError, match="'sim_rate'"):
         check_consistency(values)
     check_consistency(values, ["control_rate", "state_timeout"])  # the controller node does not own sim_rate
+
+
+# --- ROS 2 parameter typing: the CLI file path refuses exactly what a Jazzy node refuses ---------------------------
+
+
+def test_array_parameters_arrive_as_array_array():
+    """rclpy hands DOUBLE_ARRAY parameters over as array('d'): valid ones are taken, invalid ones refused alike."""
+    spec = SPEC_BY_NAME["failsafe_command"]
+    assert spec.check(array.array("d", [0.0, 0.5, -1.0, 1.0])) == [0.0, 0.5, -1.0, 1.0]
+    assert spec.check((0.0, 0.0, 0.0, 0.0)) == [0.0] * 4
+    for bad in (array.array("d", [0.0, 0.0, 2.0, 0.0]), [0.0, 0.0, 2.0, 0.0], (0.0, 0.0, 2.0, 0.0)):
+        with pytest.raises(ConfigError, match=r"^'failsafe_command' must be a list of numbers in \[-1.0, 1.0\]"):
+            spec.check(bad)
+    with pytest.raises(ConfigError, match="length 4"):
+        spec.check(array.array("d", [0.0, 0.0, 0.0]))
+    with pytest.raises(ConfigError, match="ROS 2 parameters are typed"):  # INTEGER_ARRAY for a DOUBLE_ARRAY
+        spec.check(array.array("q", [0, 0, 0, 0]))
+
+
+@pytest.mark.parametrize(
+    ("line", "needle"),
+    [
+        ("control_rate: 100", "got 100 (write 100.0: ROS 2 parameters are typed"),
+        ("failsafe_command: [0, 0, 0, 0]", "(write 0.0: ROS 2 parameters are typed"),
+        ("reference_bounds: [10.0, 4, 4.0, 1.0]", "(write 4.0: ROS 2 parameters are typed"),
+        ("state_timeout: '1e-3'", "a quoted number is a string: write it without quotes"),
+        ("seed: 1.0", "'seed' must be an integer"),
+        ("publish_clock: 1", "'publish_clock' must be true or false"),
+        ("mode: 1.5", "'mode' must be a string"),
+    ],
+)
+def test_config_file_refuses_what_ros_refuses(tmp_path, line, needle):
+    path = tmp_path / "c.yaml"
+    path.write_text(f"/**:\n  ros__parameters:\n    {line}\n")
+    with pytest.raises(ConfigError) as exc:
+        load_config(path)
+    assert needle in str(exc.value) and str(exc.value).startswith(f"{path}: '{line.split(':')[0]}'")
+
+
+@pytest.mark.parametrize(
+    ("text", "value"),
+    [("1e-3", 1e-3), ("2E-2", 2e-2), ("5.0e-3", 5e-3), ("1.e-2", 1e-2), ("0.01", 0.01)],
+)
+def test_exponent_floats_are_doubles_as_in_ros(tmp_path, text, value):
+    """rcl_yaml_param_parser reads '1e-3' as a double (strtod); PyYAML's YAML 1.1 would give the string '1e-3'."""
+    path = tmp_path / "c.yaml"
+    path.write_text(f"/**:\n  ros__parameters:\n    state_timeout: {text}\n")
+    assert load_config(path)["state_timeout"] == value
+    assert yaml.safe_load(text) == value or text in ("1e-3", "2E-2", "1.e-2")  # PyYAML alone differs here
+    assert isinstance(yaml.safe_load("x: 1e-3")["x"], str)  # the loader does not change PyYAML's own SafeLoader
+
+
+def test_malformed_yaml_is_one_line_with_its_place(tmp_path):
+    path = tmp_path / "c.yaml"
+    path.write_text("/**:\n  ros__parameters:\n    mode: [certified\n    tau1: 1.0\n")
+    with pytest.raises(ConfigError) as exc:
+        load_config(path)
+    msg = str(exc.value)
+    assert "\n" not in msg and msg == f"{path}:4:9: not valid YAML: expected ',' or ']', but got ':'"
+    path.write_bytes(b"\xff\xfe\x00")
+    with pytest.raises(ConfigError, match="not a UTF-8 text file"):
+        load_config(path)
+
+
+# --- properties --------------------------------------------------------------------------------------------------
+
+
+def _valid(spec: ParamSpec) -> st.SearchStrategy:
+    kind = type(spec.default)
+    lo = -1e300 if spec.low is None else spec.low
+    hi = 1e300 if spec.high is None else spec.high
+    if kind is bool:
+        return st.booleans()
+    if kind is str:
+        return st.sampled_from(spec.choices) if spec.choices else st.text(st.characters(codec="ascii"), max_size=20)
+    if kind is int:
+        return st.integers(int(lo), int(hi))
+    number = st.floats(lo, hi, allow_nan=False, allow_infinity=False)
+    if kind is float:
+        return number
+    sizes = spec.length or (1, 2, 3, 4, 5)
+    n = st.sampled_from(sizes)
+    if spec.choices:
+        return n.flatmap(lambda k: st.lists(st.sampled_from(spec.choices), min_size=k, max_size=k))
+    return n.flatmap(lambda k: st.lists(number, min_size=k, max_size=k))
+
+
+SPEC_STRATEGY = st.sampled_from(SPECS).flatmap(lambda s: st.tuples(st.just(s), _valid(s)))
+
+
+@given(SPEC_STRATEGY)
+def test_valid_values_pass_unchanged(spec_value):
+    spec, value = spec_value
+    assert spec.check(value) == value
+    if isinstance(value, list) and not spec.choices:
+        assert spec.check(array.array("d", value)) == value and spec.check(tuple(value)) == value
+
+
+def _outside(spec: ParamSpec) -> st.SearchStrategy:
+    bad = [st.just(math.nan), st.just(math.inf), st.just(-math.inf)]
+    if spec.low is not None:
+        bad.append(st.floats(max_value=spec.low, exclude_max=True, allow_nan=False))
+    if spec.high is not None:
+        bad.append(st.floats(min_value=spec.high, exclude_min=True, allow_nan=False))
+    return st.one_of(bad)
+
+
+NUMERIC = [s for s in SPECS if isinstance(s.default, float) or (isinstance(s.default, list) and not s.choices)]
+
+
+@given(st.sampled_from(NUMERIC).flatmap(lambda s: st.tuples(st.just(s), _outside(s), st.integers(0, 10))))
+def test_out_of_range_numbers_are_refused_naming_the_field(case):
+    spec, bad, pos = case
+    value = bad if isinstance(spec.default, float) else [*spec.default[:pos], bad, *spec.default[pos + 1 :]]
+    if isinstance(value, list) and spec.length and len(value) not in spec.length:
+        value = value[: max(spec.length)]
+        value[-1] = bad
+    with pytest.raises(ConfigError) as exc:
+        spec.check(value)
+    assert str(exc.value).startswith(f"'{spec.name}' must be") and spec.range_text() in str(exc.value)
+
+
+@given(st.sampled_from(NUMERIC), st.integers(-1000, 1000))
+def test_integers_for_doubles_are_refused_as_ros_refuses_them(spec, k):
+    value = k if isinstance(spec.default, float) else [float(k)] * (len(spec.default) - 1) + [k]
+    with pytest.raises(ConfigError, match=rf"^'{spec.name}' must be .* \(write {k}\.0: ROS 2 parameters are typed"):
+        spec.check(value)
+
+
+@settings(max_examples=60, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(SPEC_STRATEGY)
+def test_config_file_round_trip_equals_the_direct_check(tmp_path, spec_value):
+    """A value written to a ros__parameters file loads as the same value, or fails with the same reason."""
+    spec, value = spec_value
+    path = tmp_path / "c.yaml"
+    path.write_text(yaml.safe_dump({"/**": {"ros__parameters": {spec.name: value}}}))
+    try:
+        direct = validate({spec.name: value}, str(path))
+    except ConfigError as exc:  # a cross-field rule (e.g. sim_rate >= control_rate): the file gives the same reason
+        with pytest.raises(ConfigError) as from_file:
+            load_config(path)
+        assert str(from_file.value) == str(exc)
+    else:
+        assert load_config(path) == direct and direct[spec.name] == value
