@@ -26,7 +26,9 @@ setup(
         "clarabel>=0.9",
         "scs>=3.2",
         "mcap>=1.2",
-        "rosbags>=0.10.11",
+        # recording.py uses rosbags internals (Writer.storage .chunk/.close_chunk/.bio for the durable flush,
+        # rosbag2.metadata.parse_qos in recover): tested on 0.11, checked by test_recording.
+        "rosbags>=0.11,<0.12",
         "matplotlib>=3.8",
         "pyyaml>=6.0",
     ],

@@ -13,7 +13,7 @@ import sys
 import time
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, NoReturn
 
 import numpy as np
 
@@ -139,34 +139,34 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     from heli_lmi_ros.design import build_design, run_synthesis
     from heli_lmi_ros.embedded import run_closed_loop
     from heli_lmi_ros.figures import write_figures
+    from heli_lmi_ros.paths import staged_output
 
     params = _params(args)
     out = Path(args.out)
-    bag = out / "run"
-    if bag.exists():
-        raise ConfigError(f"--out {out}: {bag} already exists; choose a new directory")
-    out.mkdir(parents=True, exist_ok=True)
-    design = build_design(params)
-    gains, certs = run_synthesis(design)
-    if not gains.ok:
-        raise SynthesisError(gains.reason, gains)
-    t0 = time.perf_counter()
-    res = run_closed_loop(params, None if args.no_record else bag, design, (gains, certs))
-    wall = time.perf_counter() - t0
-    figures = [] if args.no_figures else write_figures(res, design.system.tracked, design.system.input_names, out)
-    summary = _jsonable(
-        {
-            **res.summary,
-            "mode": gains.mode,
-            "gamma": gains.gamma,
-            "certificates": certs,
-            "loop_wall_time_s": wall,
-            "real_time_factor": res.summary["duration_s"] / wall,
-            "bag": None if args.no_record else str(bag),
-            "figures": [str(p) for p in figures],
-        }
-    )
-    (out / "summary.json").write_text(json.dumps(summary, indent=2))
+    # Everything is written into a staging directory that becomes --out only when the run completed.
+    with staged_output(out, "--out", args.force) as stage:
+        design = build_design(params)
+        gains, certs = run_synthesis(design)
+        if not gains.ok:
+            raise SynthesisError(gains.reason)
+        t0 = time.perf_counter()
+        res = run_closed_loop(params, None if args.no_record else stage / "run", design, (gains, certs))
+        wall = time.perf_counter() - t0
+        figures = [] if args.no_figures else write_figures(res, design.system.tracked, design.system.input_names, stage)
+        figures = [out / p.name for p in figures]
+        summary = _jsonable(
+            {
+                **res.summary,
+                "mode": gains.mode,
+                "gamma": gains.gamma,
+                "certificates": certs,
+                "loop_wall_time_s": wall,
+                "real_time_factor": res.summary["duration_s"] / wall,
+                "bag": None if args.no_record else str(out / "run"),
+                "figures": [str(p) for p in figures],
+            }
+        )
+        (stage / "summary.json").write_text(json.dumps(summary, indent=2))
     print(
         f"{gains.mode} gains: gamma = {gains.gamma:.6g}; closed loop {res.summary['duration_s']:.1f} s simulated "
         f"in {wall:.2f} s ({summary['real_time_factor']:.0f}x real time)"
@@ -192,6 +192,9 @@ def cmd_replay(args: argparse.Namespace) -> int:
     from heli_lmi_ros.model import load_model
     from heli_lmi_ros.replay import replay
 
+    tol = args.tolerance
+    if not (math.isfinite(tol) and tol >= 0.0):
+        raise ConfigError(f"--tolerance must be a finite number >= 0, got {tol!r}")
     p = _params(args)
     rep = replay(
         args.bag,
@@ -201,12 +204,16 @@ def cmd_replay(args: argparse.Namespace) -> int:
         p["flapping_timeout"],
         np.array(p["failsafe_command"]),
     )
+    not_compared = ", ".join(f"{n} {k}" for k, n in sorted(rep.not_compared.items())) or "none"
     print(
-        f"replayed {rep.commands} commands ({rep.skipped} before gains): largest |recorded - recomputed| = "
+        f"replayed {rep.commands} commands (not compared: {not_compared}): largest |recorded - recomputed| = "
         f"{rep.max_abs_diff:.3g} at t = {rep.worst_time_s:.3f} s; dropped inputs: {rep.rejected or 'none'}"
     )
-    if rep.max_abs_diff > args.tolerance:
-        print(f"heli-lmi: replay differs by {rep.max_abs_diff:.3g} > tolerance {args.tolerance:g}", file=sys.stderr)
+    if rep.skipped:
+        print(f"heli-lmi: replay failed: {rep.skipped} recorded command(s) could not be compared", file=sys.stderr)
+        return EXIT_FAILED
+    if not rep.passes(tol):
+        print(f"heli-lmi: replay differs by {rep.max_abs_diff:.3g} > tolerance {tol:g}", file=sys.stderr)
         return EXIT_FAILED
     return 0
 
@@ -214,18 +221,31 @@ def cmd_replay(args: argparse.Namespace) -> int:
 def cmd_recover(args: argparse.Namespace) -> int:
     from heli_lmi_ros.recording import recover
 
-    counts = recover(args.bag, args.out)
+    rep = recover(args.bag, args.out)
+    last = "-" if rep.last_time_ns is None else f"{rep.last_time_ns / 1e9:.3f} s"
     print(
-        f"recovered {sum(counts.values())} messages into {args.out}: "
-        + ", ".join(f"{t} {n}" for t, n in sorted(counts.items()))
+        f"recovered {rep.messages} messages into {args.out} (last time stamp {last}): "
+        + ", ".join(f"{t} {n}" for t, n in sorted(rep.counts.items()))
     )
+    if rep.complete:
+        print(f"  {args.bag} was complete: nothing lost")
+    else:
+        print(
+            f"  lost: the last {rep.bytes_lost} of {rep.bytes_total} bytes of {rep.source} "
+            "(an unfinished chunk: the messages after the last time stamp above)"
+        )
     return 0
 
 
+class _Parser(argparse.ArgumentParser):
+    """Usage errors in one line (exit 2), like every other bad input."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(EXIT_BAD_INPUT, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
-        prog="heli-lmi", description="LMI H-infinity tracking control of a small helicopter"
-    )
+    parser = _Parser(prog="heli-lmi", description="LMI H-infinity tracking control of a small helicopter")
     sub = parser.add_subparsers(dest="command", required=True)
 
     def add_config(p: argparse.ArgumentParser, design: bool = True) -> None:
@@ -244,6 +264,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--out", default="heli_lmi_run", help="output directory (default: heli_lmi_run)")
     s.add_argument("--no-record", action="store_true", help="do not write the bag")
     s.add_argument("--no-figures", action="store_true", help="do not write the PNG figures")
+    s.add_argument("--force", action="store_true", help="replace a non-empty --out directory (at the end of the run)")
     s.set_defaults(func=cmd_simulate)
 
     s = sub.add_parser("replay", help="re-run the controller core over a bag and compare commands")

@@ -142,7 +142,7 @@ def run_closed_loop(
     design = design or build_design(params)
     gains, certs = precomputed or run_synthesis(design, arbitrary_references=False)
     if not gains.ok:
-        raise SynthesisError(gains.reason, gains)
+        raise SynthesisError(gains.reason)
     sys, model = design.system, design.model
     p = sys.p
     scenario = scenario_from(params, p)

@@ -6,8 +6,4 @@ class ConfigError(ValueError):
 
 
 class SynthesisError(RuntimeError):
-    """Synthesis did not return usable gains; ``result`` carries the diagnostic."""
-
-    def __init__(self, message: str, result: object | None = None) -> None:
-        super().__init__(message)
-        self.result = result
+    """Synthesis did not return usable gains; the message is its one-line reason."""

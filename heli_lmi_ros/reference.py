@@ -16,11 +16,9 @@ from typing import Any
 
 import numpy as np
 import yaml
-from scipy.linalg import expm
+from scipy.signal import cont2discrete
 
 from heli_lmi_ros.errors import ConfigError
-
-DEFAULT_OMEGA = 2.0  # rad/s, the paper's bandwidth
 
 
 def omega_vector(omega: float | Sequence[float], p: int) -> np.ndarray:
@@ -55,9 +53,8 @@ def state_space(omega: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 def zoh(A: np.ndarray, B: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
     """Exact zero-order-hold discretisation ``(e^{A dt}, int_0^dt e^{A s} ds B)``."""
-    n, m = B.shape
-    E = expm(np.block([[A, B], [np.zeros((m, n + m))]]) * dt)
-    return E[:n, :n], E[:n, n:]
+    Phi, Gamma, *_ = cont2discrete((A, B, np.eye(A.shape[0]), np.zeros(B.shape)), dt, method="zoh")
+    return Phi, Gamma
 
 
 class ReferenceModel:

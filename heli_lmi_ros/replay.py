@@ -12,6 +12,7 @@ recorder's reception of the command is seen one period early, so use a looser to
 
 from __future__ import annotations
 
+from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -47,13 +48,15 @@ class ReplayReport:
     Attributes
     ----------
     commands : int
-        Recorded commands compared.
+        Recorded commands compared with a recomputed one.
     max_abs_diff : float
-        Largest ``|u_recorded - u_recomputed|`` over all commands and channels.
+        Largest ``|u_recorded - u_recomputed|`` over all compared commands and channels.
     worst_time_s : float
         Receive time of that command, s.
-    skipped : int
-        Recorded commands before the first gains (nothing to compare with).
+    not_compared : dict[str, int]
+        Recorded commands that could not be compared, by reason: ``no_gains`` (recorded before
+        the first gains), a message fault of the recorded command (e.g. ``cmd_non_finite``), or
+        ``recomputed_non_finite``.
     rejected : dict[str, int]
         Inputs the core dropped, by reason.
     """
@@ -61,8 +64,17 @@ class ReplayReport:
     commands: int
     max_abs_diff: float
     worst_time_s: float
-    skipped: int
+    not_compared: dict[str, int]
     rejected: dict[str, int]
+
+    @property
+    def skipped(self) -> int:
+        """Recorded commands not compared."""
+        return sum(self.not_compared.values())
+
+    def passes(self, tolerance: float) -> bool:
+        """Every recorded command was compared and none differs by more than ``tolerance``."""
+        return self.skipped == 0 and self.max_abs_diff <= tolerance
 
 
 def replay(
@@ -86,7 +98,8 @@ def replay(
         key=lambda e: e[:3],
     )
     ctrl = Controller(model, 1.0 / control_rate, state_timeout, flapping_timeout, failsafe)
-    worst, worst_t, compared, skipped = 0.0, 0.0, 0, 0
+    worst, worst_t, compared = 0.0, 0.0, 0
+    not_compared: Counter[str] = Counter()
     for t_ns, _, _, topic, msg in events:
         try:
             if topic == topics.GAINS.name:
@@ -101,18 +114,28 @@ def replay(
                 if not ctrl.has_gains:
                     continue  # as the controller node: the layout is checked against the gains
                 ctrl.update_reference(vector_from_msg(msg, "reference", ctrl.tracked))
-            else:
-                recorded = vector_from_msg(msg, "cmd", INPUT_NAMES)
-                cmd = ctrl.step(t_ns / NS)
-                if cmd.u is None:
-                    skipped += 1
-                    continue
-                diff = float(np.abs(cmd.u - recorded).max())
-                compared += 1
-                if diff > worst:
-                    worst, worst_t = diff, t_ns / NS
         except MessageError as exc:
             ctrl.reject(str(exc))
+        if topic != topics.CMD.name:
+            continue
+        # The recorded command was computed and sent whatever it holds: step first (the integrators advance), then
+        # compare; a command that cannot be compared is counted, and fails the verdict.
+        cmd = ctrl.step(t_ns / NS)
+        try:
+            recorded = vector_from_msg(msg, "cmd", INPUT_NAMES)
+        except MessageError as exc:
+            not_compared[str(exc)] += 1
+            continue
+        if cmd.u is None:
+            not_compared["no_gains"] += 1
+            continue
+        if not np.all(np.isfinite(cmd.u)):
+            not_compared["recomputed_non_finite"] += 1
+            continue
+        diff = float(np.abs(cmd.u - recorded).max())
+        compared += 1
+        if diff > worst:
+            worst, worst_t = diff, t_ns / NS
     if compared == 0:
         raise BagError(f"{bag}: no command could be recomputed (no valid /heli/gains before the commands)")
-    return ReplayReport(compared, worst, worst_t, skipped, dict(ctrl.counters.rejected))
+    return ReplayReport(compared, worst, worst_t, dict(not_compared), dict(ctrl.counters.rejected))

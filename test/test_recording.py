@@ -2,19 +2,24 @@
 
 from __future__ import annotations
 
+import errno
 import os
+import re
+import shlex
 import signal
 import subprocess
 import sys
 import textwrap
+from pathlib import Path
 
 import numpy as np
 import pytest
 import yaml
+from rosbags.rosbag2 import StoragePlugin
 
 from heli_lmi_ros import topics
 from heli_lmi_ros.messages import MsgFactory
-from heli_lmi_ros.recording import BagError, BagWriter, mcap_file, read_bag, recover
+from heli_lmi_ros.recording import TYPESTORE, BagError, BagWriter, mcap_file, qos_of, read_bag, recover
 
 F = MsgFactory.rosbags()
 
@@ -51,7 +56,10 @@ def test_round_trip_rosbags(tmp_path):
 
 def test_round_trip_independent_mcap_reader_and_metadata(tmp_path):
     from mcap.reader import make_reader
-    from mcap_ros2.decoder import DecoderFactory
+
+    DecoderFactory = pytest.importorskip(
+        "mcap_ros2.decoder", reason="mcap-ros2-support is a test-only dependency (pip install .[test])"
+    ).DecoderFactory
 
     path = _write(tmp_path / "bag")
     with open(mcap_file(path), "rb") as fh:
@@ -70,6 +78,7 @@ def test_round_trip_independent_mcap_reader_and_metadata(tmp_path):
         cmds = [list(m.data) for _, ch, _, m in reader.iter_decoded_messages() if ch.topic == topics.CMD.name]
     assert cmds[10] == [0.01] * 4 and len(cmds) == 50
     meta = yaml.safe_load((path / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    assert meta["ros_distro"] == "jazzy"
     assert meta["version"] == 9 and meta["storage_identifier"] == "mcap" and meta["message_count"] == 101
     types = {t["topic_metadata"]["name"]: t["topic_metadata"]["type"] for t in meta["topics_with_message_count"]}
     assert types[topics.ODOM.name] == "nav_msgs/msg/Odometry" and types[topics.DIAGNOSTICS.name].startswith(
@@ -114,11 +123,13 @@ def test_sigkill_keeps_every_flushed_message(tmp_path):
     assert not (bag / "metadata.yaml").exists()  # really killed before closing
     with pytest.raises(BagError, match="heli-lmi recover"):
         read_bag(bag)
-    counts = recover(bag, tmp_path / "recovered")
-    assert counts[topics.CMD.name] >= flushed
+    rep = recover(bag, tmp_path / "recovered")
+    assert rep.counts[topics.CMD.name] >= flushed and not rep.complete
     data = read_bag(tmp_path / "recovered")
     values = [m.data[0] for _, m in data[topics.CMD.name]]
     assert values == [float(k) for k in range(len(values))]  # in order, none lost or corrupted
+    assert rep.last_time_ns == (len(values) - 1) * 10_000_000
+    assert 0 <= rep.bytes_lost < rep.bytes_total == mcap_file(bag).stat().st_size
 
 
 def test_bad_bags(tmp_path):
@@ -137,3 +148,116 @@ def test_bad_bags(tmp_path):
     mcap_file(path).write_bytes(raw[: len(raw) // 2])
     with pytest.raises(BagError, match="recover"):
         read_bag(path)
+
+
+def test_the_recover_hint_is_a_command_that_works(tmp_path, capsys):
+    from heli_lmi_ros.cli import main
+
+    path = _write(tmp_path / "bag", n=2000)
+    raw = mcap_file(path).read_bytes()
+    mcap_file(path).write_bytes(raw[: len(raw) * 3 // 4])
+    with pytest.raises(BagError) as exc:
+        read_bag(path)
+    hint = re.search(r"run '(heli-lmi recover [^']+)'", str(exc.value)).group(1)
+    assert main(shlex.split(hint)[1:]) == 0
+    out = capsys.readouterr().out
+    assert "lost: the last" in out and "recovered" in out
+    assert len(read_bag(tmp_path / "bag_recovered")[topics.CMD.name]) > 0
+
+
+def test_a_recovered_bag_keeps_every_message_qos_and_time(tmp_path):
+    src = _write(tmp_path / "bag", n=30)
+    rep = recover(src, tmp_path / "rec")
+    assert rep.complete and rep.bytes_lost == 0 and rep.bytes_read == rep.bytes_total
+    assert rep.counts == {topics.GAINS.name: 1, topics.ODOM.name: 30, topics.CMD.name: 30}
+    assert rep.last_time_ns == 29 * 10_000_000 + 1
+
+    def qos_and_meta(bag):
+        meta = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+        return meta["ros_distro"], {
+            t["topic_metadata"]["name"]: (t["topic_metadata"]["offered_qos_profiles"], t["message_count"])
+            for t in meta["topics_with_message_count"]
+            if t["message_count"]
+        }
+
+    assert qos_and_meta(tmp_path / "rec") == qos_and_meta(src)  # QoS (latched gains, best-effort odom) kept
+    a, b = read_bag(src), read_bag(tmp_path / "rec")
+    for topic in b:
+        assert [t for t, _ in a[topic]] == [t for t, _ in b[topic]]
+    assert [m.data.tolist() for _, m in a[topics.CMD.name]] == [m.data.tolist() for _, m in b[topics.CMD.name]]
+
+
+@pytest.mark.parametrize(
+    ("content", "needle"),
+    [
+        (b"", "not an MCAP file (empty;"),
+        (b"hello, not a bag\n", "not an MCAP file (starts with b'hello, n'"),
+        (bytes(range(256)) * 8, "not an MCAP file (starts with b'\\x00\\x01"),
+        (b"\x89MCAP0\r\n", "no complete message to recover (8 bytes)"),
+    ],
+)
+def test_recover_refuses_what_is_not_a_recording(tmp_path, content, needle):
+    src = tmp_path / "x.mcap"
+    src.write_bytes(content)
+    with pytest.raises(BagError) as exc:
+        recover(src, tmp_path / "out")
+    assert needle in str(exc.value) and "\n" not in str(exc.value)
+    assert not (tmp_path / "out").exists()  # nothing partial
+
+
+def test_recover_into_an_unwritable_place_leaves_nothing(tmp_path):
+    src = _write(tmp_path / "bag", n=3)
+    (tmp_path / "file").write_text("x")
+    for dst in (tmp_path / "file" / "rec", Path("/proc/heli_lmi_rec")):
+        with pytest.raises(BagError, match=rf"^{re.escape(str(dst))}: cannot create the bag \("):
+            recover(src, dst)
+        assert not dst.exists()
+    with pytest.raises(BagError, match="already exists"):
+        recover(src, src)
+
+
+def test_a_write_failure_after_the_start_leaves_nothing(tmp_path, monkeypatch):
+    """A disk that fills up mid-recovery: one-line error, no half bag."""
+    src = _write(tmp_path / "bag", n=3)
+    from rosbags.rosbag2 import Writer
+
+    def full(*_args):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(Writer, "write", full)
+    with pytest.raises(BagError, match=r"cannot write the recovered bag \(No space left on device\); nothing was kept"):
+        recover(src, tmp_path / "rec")
+    assert not (tmp_path / "rec").exists()
+
+
+def test_bag_writer_refuses_an_existing_path_as_bad_input(tmp_path):
+    """The recorder node exits 2 with one line (ConfigError) rather than a traceback when bag_path exists."""
+    from heli_lmi_ros.errors import ConfigError
+
+    (tmp_path / "b").mkdir()
+    with pytest.raises(ConfigError, match=r"already exists \(a bag is never overwritten\)"):
+        BagWriter(tmp_path / "b", topics.RUN_TOPICS)
+    (tmp_path / "f").write_text("x")
+    with pytest.raises(ConfigError, match="cannot create the bag"):
+        BagWriter(tmp_path / "f" / "b", topics.RUN_TOPICS)
+
+
+def test_the_private_rosbags_api_the_writer_relies_on_is_there(tmp_path):
+    """Fails loudly when a rosbags release drops the internals recording.py uses (setup.py pins the range)."""
+    from rosbags.rosbag2 import Writer
+    from rosbags.rosbag2.metadata import parse_qos
+
+    w = Writer(tmp_path / "b", version=9, storage_plugin=StoragePlugin.MCAP)
+    w.open()
+    w.add_connection(
+        topics.GAINS.name, topics.GAINS.msgtype, typestore=TYPESTORE, offered_qos_profiles=[qos_of(topics.GAINS)]
+    )
+    storage = w.storage
+    assert hasattr(storage.chunk, "msgs") and callable(storage.close_chunk) and storage.bio.fileno() >= 0
+    w.close()
+    assert "ros_distro: rosbags" in (tmp_path / "b" / "metadata.yaml").read_text()  # what _close_writer replaces
+    from mcap.reader import make_reader
+
+    with open(tmp_path / "b" / "b.mcap", "rb") as fh:
+        (channel,) = make_reader(fh).get_summary().channels.values()
+    assert parse_qos(channel.metadata["offered_qos_profiles"]) == [qos_of(topics.GAINS)]

@@ -6,9 +6,10 @@ import math
 
 import numpy as np
 import pytest
+from scipy.linalg import expm
 
 from heli_lmi_ros.errors import ConfigError
-from heli_lmi_ros.reference import ReferenceModel, omega_vector, paper_scenario, parse_scenario
+from heli_lmi_ros.reference import ReferenceModel, omega_vector, paper_scenario, parse_scenario, state_space, zoh
 
 
 def test_exact_step_response_and_no_overshoot():
@@ -65,3 +66,26 @@ def test_bad_bandwidths():
         omega_vector([2.0], 3)
     with pytest.raises(ConfigError, match="'dt' must be > 0"):
         ReferenceModel(np.ones(2), 0.0)
+
+
+def test_zoh_matches_the_closed_form_of_a_critically_damped_channel():
+    """Phi = e^{-w dt} [[1 + w dt, dt], [-w^2 dt, 1 - w dt]], Gamma = [1 - (1 + w dt) e^{-w dt}, w^2 dt e^{-w dt}]."""
+    omega, dt = np.array([2.0, 0.37, 15.0]), 0.013
+    A_r, B_r, _ = state_space(omega)
+    Phi, Gamma = zoh(A_r, B_r, dt)
+    for j, w in enumerate(omega):
+        e = math.exp(-w * dt)
+        blk = np.s_[2 * j : 2 * j + 2]
+        np.testing.assert_allclose(
+            Phi[blk, blk], e * np.array([[1 + w * dt, dt], [-w * w * dt, 1 - w * dt]]), rtol=0, atol=1e-15
+        )
+        np.testing.assert_allclose(Gamma[blk, j], [1 - (1 + w * dt) * e, w * w * dt * e], rtol=0, atol=1e-15)
+    off = np.ones_like(Phi, dtype=bool)
+    for j in range(omega.size):
+        off[2 * j : 2 * j + 2, 2 * j : 2 * j + 2] = False
+    assert np.all(Phi[off] == 0.0)  # channels stay decoupled
+    # Same numbers as the block-matrix exponential it replaced (scipy computes the same expm).
+    n, m = B_r.shape
+    E = expm(np.block([[A_r, B_r], [np.zeros((m, n + m))]]) * dt)
+    np.testing.assert_allclose(Phi, E[:n, :n], rtol=0, atol=1e-16)
+    np.testing.assert_allclose(Gamma, E[:n, n:], rtol=0, atol=1e-16)
