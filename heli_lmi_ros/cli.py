@@ -204,7 +204,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
         p["flapping_timeout"],
         np.array(p["failsafe_command"]),
     )
-    not_compared = ", ".join(f"{n} {k}" for k, n in sorted(rep.not_compared.items())) or "none"
+    not_compared = ", ".join(f"{k} {n}" for k, n in sorted(rep.not_compared.items())) or "none"
     print(
         f"replayed {rep.commands} commands (not compared: {not_compared}): largest |recorded - recomputed| = "
         f"{rep.max_abs_diff:.3g} at t = {rep.worst_time_s:.3f} s; dropped inputs: {rep.rejected or 'none'}"
@@ -281,7 +281,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    try:
+        args = build_parser().parse_args(argv)
+    except SystemExit as exc:  # --help (0) or a usage error (2, one line): a status, as every other outcome
+        return int(exc.code or 0)
     try:
         return args.func(args)
     except (ConfigError, BagError, FileNotFoundError) as exc:

@@ -2,11 +2,16 @@
 
 from __future__ import annotations
 
+import errno
 import json
+import math
+import os
 import shutil
 import subprocess
 import sys
+from pathlib import Path
 
+import numpy as np
 import pytest
 import yaml
 from models import write_no_controls
@@ -101,3 +106,161 @@ def test_module_entry():
         [sys.executable, "-m", "heli_lmi_ros.cli", "--help"], capture_output=True, text=True, check=False
     )
     assert proc.returncode == 0 and "synth" in proc.stdout
+
+
+# --- bad outputs: one line, exit 2, nothing partial ----------------------------------------------------------------
+
+
+@pytest.fixture
+def fast_synthesis(monkeypatch, certified):
+    """simulate with the session's certified gains instead of a fresh SDP (the output handling is under test)."""
+    import heli_lmi_ros.design
+
+    monkeypatch.setattr(heli_lmi_ros.design, "run_synthesis", lambda design, **_: certified[1:])
+
+
+def _one_line_error(capsys, *needles):
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith("heli-lmi: error: ") and "Traceback" not in err, err
+    for needle in needles:
+        assert needle in err, err
+
+
+def _short(tmp_path):
+    return _config(tmp_path, duration=1.5)
+
+
+def test_simulate_refuses_outputs_it_cannot_own(tmp_path, capsys, fast_synthesis):
+    cfg = _short(tmp_path)
+    (tmp_path / "file").write_text("keep me")
+    cases = [
+        (tmp_path / "file", "exists and is not a directory"),
+        (tmp_path / "file" / "out", "cannot create it (Not a directory)"),
+        (Path("/proc/heli_lmi_out"), "cannot create it"),
+    ]
+    for out, needle in cases:
+        assert main(["simulate", "--no-figures", "--config", cfg, "--out", str(out)]) == 2
+        _one_line_error(capsys, f"--out {out}: {needle}")
+    assert (tmp_path / "file").read_text() == "keep me"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["c.yaml", "file"]  # no staging directory left
+
+
+@pytest.mark.skipif(os.geteuid() == 0, reason="root writes into a read-only directory; the /proc case covers it")
+def test_simulate_into_a_read_only_directory(tmp_path, capsys, fast_synthesis):
+    ro = tmp_path / "ro"
+    ro.mkdir()
+    ro.chmod(0o500)
+    try:
+        assert main(["simulate", "--no-figures", "--config", _short(tmp_path), "--out", str(ro / "out")]) == 2
+        _one_line_error(capsys, "Permission denied")
+        assert list(ro.iterdir()) == []
+    finally:
+        ro.chmod(0o700)
+
+
+def test_simulate_never_overwrites_unless_forced(tmp_path, capsys, fast_synthesis):
+    cfg, out = _short(tmp_path), tmp_path / "out"
+    out.mkdir()
+    assert main(["simulate", "--no-figures", "--config", cfg, "--out", str(out)]) == 0  # an empty directory is new
+    first = (out / "summary.json").read_text()
+    assert main(["simulate", "--no-figures", "--config", cfg, "--out", str(out)]) == 2
+    _one_line_error(capsys, "directory exists and is not empty; choose a new one or pass --force")
+    assert (out / "summary.json").read_text() == first
+    (out / "extra").write_text("old")
+    assert main(["simulate", "--no-figures", "--force", "--config", cfg, "--out", str(out)]) == 0
+    assert not (out / "extra").exists() and (out / "run" / "metadata.yaml").exists()
+    assert json.loads((out / "summary.json").read_text())["bag"] == str(out / "run")  # the final path, not staging
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["c.yaml", "out"]
+
+
+@pytest.mark.parametrize("where", ["bag", "summary"])
+def test_a_write_failure_after_the_synthesis_leaves_nothing(tmp_path, capsys, monkeypatch, fast_synthesis, where):
+    """A disk that fills up during the run or at summary.json: one line, exit 2, no --out directory."""
+
+    def full(*_args, **_kw):
+        raise OSError(errno.ENOSPC, "No space left on device", "summary.json")
+
+    cfg = _short(tmp_path)
+    if where == "bag":
+        from rosbags.rosbag2 import Writer
+
+        monkeypatch.setattr(Writer, "write", full)
+    else:
+        monkeypatch.setattr(Path, "write_text", full)
+    out = tmp_path / "new" / "out"
+    assert main(["simulate", "--no-figures", "--config", cfg, "--out", str(out)]) == 2
+    _one_line_error(capsys, f"--out {out}: cannot write", "No space left on device", "nothing was kept")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["c.yaml"]  # not even the parent it created
+
+
+def test_recover_bad_inputs_and_outputs(tmp_path, capsys):
+    (tmp_path / "text.mcap").write_text("not a bag\n")
+    assert main(["recover", str(tmp_path / "text.mcap"), str(tmp_path / "o")]) == 2
+    _one_line_error(capsys, "not an MCAP file")
+    (tmp_path / "empty.mcap").write_bytes(b"")
+    assert main(["recover", str(tmp_path / "empty.mcap"), str(tmp_path / "o")]) == 2
+    _one_line_error(capsys, "not an MCAP file (empty")
+    assert main(["recover", str(tmp_path / "missing"), str(tmp_path / "o")]) == 2
+    _one_line_error(capsys, "no such bag")
+    assert not (tmp_path / "o").exists()
+
+
+# --- replay verdicts -----------------------------------------------------------------------------------------------
+
+
+@pytest.fixture
+def short_run(tmp_path, fast_synthesis, capsys):
+    out = tmp_path / "run_out"
+    assert main(["simulate", "--no-figures", "--config", _short(tmp_path), "--out", str(out)]) == 0
+    capsys.readouterr()
+    return out / "run"
+
+
+def _rewrite_commands(src, dst, change):
+    """Copy a bag, passing each recorded command's values (k, data) through ``change``."""
+    from heli_lmi_ros import topics
+    from heli_lmi_ros.recording import BagWriter, read_bag
+
+    data = read_bag(src)
+    with BagWriter(dst, topics.RUN_TOPICS) as bag:
+        for topic, msgs in data.items():
+            for k, (t, msg) in enumerate(msgs):
+                if topic == topics.CMD.name:
+                    msg.data = np.asarray(change(k, msg.data.copy()), dtype=np.float64)
+                bag.write(topic, msg, t)
+    return dst
+
+
+@pytest.mark.parametrize("tol", ["nan", "-1", "inf", "abc"])
+def test_replay_tolerance_is_validated(short_run, capsys, tol):
+    assert main(["replay", str(short_run), f"--tolerance={tol}"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "--tolerance" in err
+
+
+def test_replay_fails_when_a_recorded_command_differs(short_run, tmp_path, capsys):
+    def nudge(k, u):
+        if k == 77:
+            u[2] -= 2e-6
+        return u
+
+    bag = _rewrite_commands(short_run, tmp_path / "nudged", nudge)
+    assert main(["replay", str(bag)]) == 1
+    assert "replay differs by 2e-06 > tolerance 1e-06" in capsys.readouterr().err
+    assert main(["replay", str(bag), "--tolerance", "3e-6"]) == 0
+    assert "at t = 0.770 s" in capsys.readouterr().out
+
+
+def test_replay_fails_when_recorded_commands_cannot_be_compared(short_run, tmp_path, capsys):
+    def poison(k, u):
+        if k % 10 == 3:
+            u[0] = math.nan
+        return u
+
+    bag = _rewrite_commands(short_run, tmp_path / "nan", poison)
+    assert main(["replay", str(bag), "--tolerance", "1e9"]) == 1
+    captured = capsys.readouterr()
+    assert "not compared: cmd_non_finite 15" in captured.out
+    # The controller stepped at every recorded command, readable or not: the others still agree exactly.
+    assert "replayed 136 commands" in captured.out and "largest |recorded - recomputed| = 0 at" in captured.out
+    assert "15 recorded command(s) could not be compared" in captured.err
