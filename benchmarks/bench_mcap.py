@@ -36,6 +36,7 @@ def main() -> None:
     from mcap_ros2.decoder import DecoderFactory
     from mcap_ros2.writer import Writer as Ros2Writer
 
+    msgtypes = {t.name: t.msgtype for t in (topics.ODOM, topics.CMD)}
     msgs = _messages(args.messages)
     n = len(msgs)
     with tempfile.TemporaryDirectory() as d:
@@ -51,11 +52,11 @@ def main() -> None:
         with open(d / "ref.mcap", "wb") as fh:
             w = Ros2Writer(fh)
             for topic, m, t in msgs:
-                spec = topics.BY_NAME[topic]
-                if spec.msgtype not in schemas:
-                    text, _ = TYPESTORE.generate_msgdef(spec.msgtype, ros_version=2)
-                    schemas[spec.msgtype] = w.register_msgdef(spec.msgtype, text)
-                w.write_message(topic, schemas[spec.msgtype], _as_dict(m), log_time=t, publish_time=t)
+                msgtype = msgtypes[topic]
+                if msgtype not in schemas:
+                    text, _ = TYPESTORE.generate_msgdef(msgtype, ros_version=2)
+                    schemas[msgtype] = w.register_msgdef(msgtype, text)
+                w.write_message(topic, schemas[msgtype], _as_dict(m), log_time=t, publish_time=t)
             w.finish()
         w_ref = n / (time.perf_counter() - t0)
 
