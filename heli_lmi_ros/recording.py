@@ -185,6 +185,9 @@ def read_bag(
     path = Path(path)
     if not path.exists():
         raise BagError(f"{path}: no such bag")
+    mcaps = [path] if path.is_file() else sorted(path.glob("*.mcap"))
+    if mcaps:
+        check_mcap(mcaps[0])  # not a recording at all: say so rather than suggest recovering it
     required = None if topics is None else set(topics)
     out: dict[str, list[tuple[int, Any]]] = defaultdict(list)
     try:
@@ -210,8 +213,9 @@ def read_bag(
 def recovered_name(path: Path) -> Path:
     """A default destination for :func:`recover`: ``<bag>_recovered`` beside the bag."""
     path = Path(path)
-    bag = path.parent if path.is_file() else path
-    return bag.with_name(bag.name + "_recovered")
+    if not (path.name if path.is_dir() else path.stem):  # '.', '..': name it after the resolved directory
+        path = path.resolve()
+    return path.with_name((path.name if path.is_dir() else path.stem) + "_recovered")
 
 
 @dataclass(frozen=True)

@@ -19,7 +19,16 @@ from rosbags.rosbag2 import StoragePlugin
 
 from heli_lmi_ros import topics
 from heli_lmi_ros.messages import MsgFactory
-from heli_lmi_ros.recording import TYPESTORE, BagError, BagWriter, mcap_file, qos_of, read_bag, recover
+from heli_lmi_ros.recording import (
+    TYPESTORE,
+    BagError,
+    BagWriter,
+    mcap_file,
+    qos_of,
+    read_bag,
+    recover,
+    recovered_name,
+)
 
 F = MsgFactory.rosbags()
 
@@ -261,3 +270,21 @@ def test_the_private_rosbags_api_the_writer_relies_on_is_there(tmp_path):
     with open(tmp_path / "b" / "b.mcap", "rb") as fh:
         (channel,) = make_reader(fh).get_summary().channels.values()
     assert parse_qos(channel.metadata["offered_qos_profiles"]) == [qos_of(topics.GAINS)]
+
+
+def test_reading_a_file_that_is_no_mcap_says_so(tmp_path):
+    (tmp_path / "notes.mcap").write_text("hello\n")
+    with pytest.raises(BagError, match=r"notes.mcap: not an MCAP file \(starts with b'hello\\n'"):
+        read_bag(tmp_path / "notes.mcap")
+    with pytest.raises(BagError, match="not an MCAP file"):
+        read_bag(tmp_path)  # a directory holding it
+
+
+@pytest.mark.parametrize(
+    ("given", "expected"), [("bag", "bag_recovered"), ("bag/bag.mcap", "bag/bag_recovered"), (".", "../w_recovered")]
+)
+def test_recovered_name_is_beside_the_bag(tmp_path, monkeypatch, given, expected):
+    (tmp_path / "w" / "bag").mkdir(parents=True)
+    (tmp_path / "w" / "bag" / "bag.mcap").write_bytes(b"")
+    monkeypatch.chdir(tmp_path / "w")
+    assert recovered_name(Path(given)).resolve() == (tmp_path / "w" / expected).resolve()
