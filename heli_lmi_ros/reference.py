@@ -12,13 +12,14 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 import yaml
 from scipy.signal import cont2discrete
 
-from heli_lmi_ros.errors import ConfigError
+from heli_lmi_ros.errors import ConfigError, yaml_error_line
 
 
 def omega_vector(omega: float | Sequence[float], p: int) -> np.ndarray:
@@ -156,7 +157,7 @@ def load_scenario(path: str, p: int) -> Scenario:
     except OSError as exc:
         raise ConfigError(f"{path}: cannot read scenario ({exc.strerror})") from None
     except yaml.YAMLError as exc:
-        raise ConfigError(f"{path}: not valid YAML ({exc})") from None
+        raise ConfigError(yaml_error_line(Path(path), exc)) from None
     return parse_scenario(data, p, path)
 
 

@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 import yaml
 
-from heli_lmi_ros.errors import ConfigError
+from heli_lmi_ros.errors import ConfigError, yaml_error_line
 from heli_lmi_ros.model import INPUT_NAMES, STATE_NAMES
 from heli_lmi_ros.synthesis import MODES
 
@@ -306,14 +306,6 @@ RosYamlLoader.add_implicit_resolver(
     re.compile(r"^[-+]?[0-9]+(?:\.[0-9]*)?[eE][-+]?[0-9]+$"),
     list("-+0123456789"),
 )
-
-
-def yaml_error_line(path: Path, exc: yaml.YAMLError) -> str:
-    """One line for a YAML syntax error: ``file:line:column: problem``."""
-    mark = getattr(exc, "problem_mark", None)
-    problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
-    where = f"{path}:{mark.line + 1}:{mark.column + 1}" if mark is not None else str(path)
-    return f"{where}: not valid YAML: {' '.join(problem.split())}"
 
 
 def load_config(path: str | Path | None) -> dict[str, Any]:

@@ -89,3 +89,76 @@ def test_zoh_matches_the_closed_form_of_a_critically_damped_channel():
     E = expm(np.block([[A_r, B_r], [np.zeros((m, n + m))]]) * dt)
     np.testing.assert_allclose(Phi, E[:n, :n], rtol=0, atol=1e-16)
     np.testing.assert_allclose(Gamma, E[:n, n:], rtol=0, atol=1e-16)
+
+
+def test_bandwidths_broadcast_and_their_limits():
+    w = omega_vector(2.0, 3)
+    assert w.tolist() == [2.0, 2.0, 2.0] and w.dtype == np.float64
+    w = omega_vector([1, 3], 2)
+    assert w.tolist() == [1.0, 3.0] and w.dtype == np.float64
+    assert omega_vector([0.5], 1).tolist() == [0.5]
+    for bad in ([2.0, math.inf], [0.0, 1.0], [2.0, math.nan]):
+        with pytest.raises(ConfigError, match="reference_omega"):
+            omega_vector(bad, 2)
+    ref = ReferenceModel(np.array([2, 1]), 0.02)
+    assert ref.omega.dtype == np.float64 and ref.dt == 0.02
+
+
+def test_paper_scenario_defaults():
+    sc = paper_scenario()
+    assert sc.duration == 20.0 and sc.targets.shape == (1, 4) and sc.times.tolist() == [1.0]
+
+
+def test_a_valid_scenario_parses_to_its_values_and_boundaries_hold():
+    sc = parse_scenario(
+        {
+            "duration": 3600,
+            "steps": [{"t": 0, "target": [1, 2]}, {"t": 0, "target": [3, 4]}, {"t": 3600, "target": [5, 6]}],
+        },
+        2,
+    )
+    assert sc.times.tolist() == [0.0, 0.0, 3600.0] and sc.duration == 3600.0
+    assert sc.targets.tolist() == [[1.0, 2.0], [3.0, 4.0], [5.0, 6.0]] and sc.targets.dtype == np.float64
+    assert parse_scenario({"duration": 0.5, "steps": [{"t": 0.5, "target": [1.0]}]}, 1).duration == 0.5
+    with pytest.raises(ConfigError, match=r"^<scenario>: 'duration'"):
+        parse_scenario({"duration": 0, "steps": [{"t": 0, "target": [1.0]}]}, 1)
+
+
+@pytest.mark.parametrize(
+    ("data", "needle"),
+    [
+        ({"steps": [{"t": 0, "target": [0.0]}]}, "'duration' must be a number"),  # no duration
+        ({"duration": 1.0}, "a mapping with keys"),  # no steps
+        ({"duration": 1.0, "steps": [{"t": 0, "target": [0.0]}], "x": 1}, "a mapping with keys"),
+        ({"duration": True, "steps": [{"t": 0, "target": [0.0]}]}, "'duration' must be a number"),
+        ({"duration": 3600.5, "steps": [{"t": 0, "target": [0.0]}]}, "'duration' must be a number"),
+        ({"duration": 5, "steps": [{"t": True, "target": [0.0]}]}, "steps[0].t must be in"),
+        ({"duration": 5, "steps": [{"t": -0.1, "target": [0.0]}]}, "steps[0].t must be in"),
+    ],
+)
+def test_more_bad_scenarios(data, needle):
+    with pytest.raises(ConfigError) as exc:
+        parse_scenario(data, 1, "sc.yaml")
+    assert needle in str(exc.value)
+
+
+def test_scenario_files_and_the_scenario_parameter(tmp_path):
+    from heli_lmi_ros.paths import config_file
+    from heli_lmi_ros.reference import load_scenario, scenario_from
+
+    sc = load_scenario(str(config_file("scenario_paper.yaml")), 4)
+    paper = scenario_from({"scenario": "paper", "duration": 20.0}, 4)
+    assert np.array_equal(sc.targets, paper.targets) and np.array_equal(sc.times, paper.times)
+    assert scenario_from({"scenario": "paper", "duration": 7.0}, 2).duration == 7.0
+    assert scenario_from({"scenario": "paper", "duration": 7.0}, 2).targets.shape == (1, 2)
+    assert scenario_from({"scenario": "", "duration": 7.0}, 4) is None
+    path = tmp_path / "s.yaml"
+    path.write_text("duration: 2.0\nsteps:\n  - {t: 0.5, target: [1.0]}\n")
+    assert scenario_from({"scenario": str(path), "duration": 9.0}, 1).times.tolist() == [0.5]
+    path.write_text("duration: [2.0\n")
+    with pytest.raises(ConfigError) as exc:
+        load_scenario(str(path), 1)
+    assert str(exc.value) == f"{path}:2:1: not valid YAML: expected ',' or ']', but got '<stream end>'"
+    with pytest.raises(ConfigError) as exc:
+        load_scenario(str(tmp_path / "none.yaml"), 1)
+    assert str(exc.value) == f"{tmp_path / 'none.yaml'}: cannot read scenario (No such file or directory)"

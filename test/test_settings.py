@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import array
 import math
+from pathlib import Path
 
 import pytest
 import yaml
@@ -230,3 +231,92 @@ def test_config_file_round_trip_equals_the_direct_check(tmp_path, spec_value):
         assert str(from_file.value) == str(exc)
     else:
         assert load_config(path) == direct and direct[spec.name] == value
+
+
+# --- exact texts and boundaries (mutation study) -----------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("spec", "text"),
+    [
+        (ParamSpec("a", 1.0, "d", low=1.0), "[1.0, inf]"),
+        (ParamSpec("a", 1.0, "d", high=2.0), "[-inf, 2.0]"),
+        (ParamSpec("a", [1.0], "d", length=(4,)), "length 4"),
+        (ParamSpec("a", [1.0], "d", length=(1, 2, 3)), "length 1-3"),
+        (ParamSpec("a", [1.0], "d", length=(2, 3, 5)), "length 2 or 3 or 5"),
+        (ParamSpec("a", [1.0], "d", length=(3, 4)), "length 3-4"),
+        (ParamSpec("a", ["x"], "d", choices=("x", "y"), length=(1, 2)), "one of ['x', 'y'], length 1-2"),
+        (ParamSpec("a", "", "d"), "any"),
+    ],
+)
+def test_range_text(spec, text):
+    assert spec.range_text() == text
+
+
+def test_string_lists_with_and_without_choices():
+    free = ParamSpec("names", ["a"], "names")
+    assert free.check(["x", "y"]) == ["x", "y"]
+    with pytest.raises(ConfigError, match=r"^'names' must be a list of strings in any, got"):
+        free.check([1.0])
+    every_state = list(SPEC_BY_NAME["tracked_states"].choices)
+    assert SPEC_BY_NAME["tracked_states"].check(every_state) == every_state  # the whole set is a subset too
+
+
+def test_non_numeric_strings_get_no_number_hint():
+    with pytest.raises(ConfigError) as exc:
+        SPEC_BY_NAME["control_rate"].check("fast")
+    assert str(exc.value) == "'control_rate' must be a number in [1.0, 2000.0], got 'fast'"
+
+
+def test_messages_without_a_source_and_of_the_rules():
+    with pytest.raises(ConfigError, match=r"^<parameters>: unknown parameter 'colour'"):
+        validate({"colour": 1.0})
+    with pytest.raises(ConfigError) as exc:
+        validate({"control_weight": [1.0, 1.0]})
+    assert str(exc.value) == "<parameters>: 'control_weight' must have 1 or 4 entries, got 2"
+    with pytest.raises(ConfigError) as exc:
+        validate({"mode": "paper"})
+    assert str(exc.value) == "<parameters>: 'tau1' must be > 0 in paper mode (the paper uses 14)"
+
+
+def test_rule_boundaries():
+    with pytest.raises(ConfigError, match=r"'tau1_min' \(1.0\) must be < 'tau1_max'"):
+        validate({"tau1_min": 1.0, "tau1_max": 1.0})
+    assert validate({"sim_rate": 100.0, "control_rate": 100.0})["sim_rate"] == 100.0  # equal rates are fine
+    assert validate({"mode": "paper", "tau1": 0.5})["tau1"] == 0.5
+
+
+RULES = [
+    ({"tracked_states": ["u", "u"]}, {"tracked_states"}, "duplicates"),
+    ({"reference_bounds": [1.0, 1.0]}, {"reference_bounds", "tracked_states"}, "'reference_bounds' must have"),
+    ({"reference_omega": [1.0, 1.0]}, {"reference_omega", "tracked_states"}, "'reference_omega' must have"),
+    ({"control_weight": [1.0, 1.0]}, {"control_weight"}, "'control_weight' must have"),
+    ({"tau1_min": 2.0, "tau1_max": 1.0}, {"tau1_min", "tau1_max"}, "'tau1_min'"),
+    ({"mode": "paper", "tau1": 0.0}, {"mode", "tau1"}, "'tau1' must be > 0"),
+    ({"sim_rate": 10.0, "control_rate": 100.0}, {"sim_rate", "control_rate"}, "'sim_rate'"),
+]
+
+
+@pytest.mark.parametrize(("values", "names", "needle"), RULES)
+def test_a_rule_applies_exactly_when_all_its_parameters_are_present(values, names, needle):
+    from heli_lmi_ros.settings import check_consistency
+
+    p = {**defaults(), **values}
+    with pytest.raises(ConfigError, match=needle):
+        check_consistency(p, names | {"seed"})
+    for missing in names:
+        check_consistency(p, (names - {missing}) | {"seed"})  # a node without that parameter does not check the rule
+
+
+def test_yaml_errors_without_a_place_and_empty_or_absent_files(tmp_path):
+    from heli_lmi_ros.errors import yaml_error_line
+
+    assert yaml_error_line(Path("c.yaml"), yaml.YAMLError("bad thing\nsecond line")) == (
+        "c.yaml: not valid YAML: bad thing"
+    )
+    assert load_config(None) == defaults()
+    (tmp_path / "empty.yaml").write_text("# nothing\n")
+    assert load_config(tmp_path / "empty.yaml") == defaults()
+    with pytest.raises(ConfigError) as exc:
+        load_config(tmp_path / "missing.yaml")
+    assert str(exc.value) == f"{tmp_path / 'missing.yaml'}: cannot read config (No such file or directory)"
