@@ -162,3 +162,13 @@ def test_scenario_files_and_the_scenario_parameter(tmp_path):
     with pytest.raises(ConfigError) as exc:
         load_scenario(str(tmp_path / "none.yaml"), 1)
     assert str(exc.value) == f"{tmp_path / 'none.yaml'}: cannot read scenario (No such file or directory)"
+
+
+def test_a_bad_scenario_file_names_itself(tmp_path):
+    from heli_lmi_ros.reference import load_scenario
+
+    path = tmp_path / "s.yaml"
+    path.write_text("duration: -1.0\nsteps: []\n")
+    with pytest.raises(ConfigError) as exc:
+        load_scenario(str(path), 1)
+    assert str(exc.value).startswith(f"{path}: 'duration'")

@@ -320,3 +320,23 @@ def test_yaml_errors_without_a_place_and_empty_or_absent_files(tmp_path):
     with pytest.raises(ConfigError) as exc:
         load_config(tmp_path / "missing.yaml")
     assert str(exc.value) == f"{tmp_path / 'missing.yaml'}: cannot read config (No such file or directory)"
+
+
+def test_hints_exactly(tmp_path):
+    with pytest.raises(ConfigError) as exc:
+        SPEC_BY_NAME["state_timeout"].check("1e-3")
+    assert str(exc.value) == (
+        "'state_timeout' must be a number in [0.001, 10.0], got '1e-3'"
+        " (a quoted number is a string: write it without quotes)"
+    )
+    with pytest.raises(ConfigError) as exc:
+        SPEC_BY_NAME["control_rate"].check([100.0])
+    assert str(exc.value) == "'control_rate' must be a number in [1.0, 2000.0], got [100.0]"
+
+
+def test_the_double_wildcard_section_comes_first_whatever_the_sort_order(tmp_path):
+    path = tmp_path / "c.yaml"
+    path.write_text(
+        "/*:\n  ros__parameters:\n    control_rate: 50.0\n/**:\n  ros__parameters:\n    control_rate: 100.0\n"
+    )
+    assert load_config(path)["control_rate"] == 50.0  # '/*' sorts before '/**' by name; '/**' is still the base
