@@ -6,6 +6,7 @@ import array
 import math
 from pathlib import Path
 
+import numpy as np
 import pytest
 import yaml
 from hypothesis import HealthCheck, given, settings
@@ -340,3 +341,13 @@ def test_the_double_wildcard_section_comes_first_whatever_the_sort_order(tmp_pat
         "/*:\n  ros__parameters:\n    control_rate: 50.0\n/**:\n  ros__parameters:\n    control_rate: 100.0\n"
     )
     assert load_config(path)["control_rate"] == 50.0  # '/*' sorts before '/**' by name; '/**' is still the base
+
+
+def test_per_reference_lists_and_R():
+    from heli_lmi_ros.settings import per_reference, reference_R
+
+    assert per_reference([2.0], 3).tolist() == [2.0, 2.0, 2.0]
+    assert per_reference([1.0, 2.0], 2).tolist() == [1.0, 2.0] and per_reference([1, 2], 2).dtype == np.float64
+    R = reference_R({"reference_bounds": [10.0, 4.0, 0.5], "tracked_states": ["u", "v", "psi"]})
+    np.testing.assert_array_equal(R, np.diag([1 / 100, 1 / 16, 4.0]))  # R = diag(1/b^2), eq. 25
+    np.testing.assert_array_equal(reference_R({"reference_bounds": [2.0], "tracked_states": ["u", "w"]}), np.eye(2) / 4)
