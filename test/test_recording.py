@@ -288,3 +288,61 @@ def test_recovered_name_is_beside_the_bag(tmp_path, monkeypatch, given, expected
     (tmp_path / "w" / "bag" / "bag.mcap").write_bytes(b"")
     monkeypatch.chdir(tmp_path / "w")
     assert recovered_name(Path(given)).resolve() == (tmp_path / "w" / expected).resolve()
+
+
+def test_writer_counts_and_flushes_on_the_message_clock(tmp_path):
+    """A flush (chunk closed, file synced) each time flush_period of message time has passed since the last one."""
+    msg = F.vector_msg(np.zeros(4), "cmd", ["lon", "lat", "col", "ped"])
+    bag = BagWriter(tmp_path / "b", [topics.CMD], flush_period_s=0.1)
+    flushed = []
+    for t in (0.0, 0.05, 0.1, 0.15, 0.199, 0.2, 0.35):
+        bag.write(topics.CMD.name, msg, round(t * 1e9))
+        flushed.append(bag.flushed_count)
+    assert bag.count == 7
+    assert flushed == [0, 0, 3, 3, 3, 6, 7]  # at exactly one period: flushed; in between: not
+    bag.close()
+    assert len(read_bag(tmp_path / "b")[topics.CMD.name]) == 7
+
+
+def test_mcap_file_messages(tmp_path):
+    with pytest.raises(BagError) as exc:
+        mcap_file(tmp_path / "none")
+    assert str(exc.value) == f"{tmp_path / 'none'}: no such bag"
+    with pytest.raises(BagError) as exc:
+        mcap_file(tmp_path)
+    assert str(exc.value) == f"{tmp_path}: no .mcap file (is it a bag directory?)"
+
+
+def test_recovered_name_of_a_directory_with_a_dot(tmp_path):
+    (tmp_path / "run.v2").mkdir()
+    assert recovered_name(tmp_path / "run.v2") == tmp_path / "run.v2_recovered"
+
+
+def test_recover_reports_the_largest_time_stamp_and_its_source(tmp_path):
+    msg = F.vector_msg(np.zeros(4), "cmd", ["lon", "lat", "col", "ped"])
+    with BagWriter(tmp_path / "b", [topics.CMD]) as bag:
+        for t in (2_000_000_000, 1_000_000_000, 1_500_000_000):  # receive order is not time order
+            bag.write(topics.CMD.name, msg, t)
+    rep = recover(tmp_path / "b", tmp_path / "r")
+    assert rep.last_time_ns == 2_000_000_000 and rep.source == mcap_file(tmp_path / "b") and rep.messages == 3
+
+
+def test_recover_a_foreign_mcap_whose_channel_has_no_qos(tmp_path):
+    """An MCAP from another writer (no offered_qos_profiles metadata) is recovered with an empty QoS list."""
+    from mcap.writer import Writer as McapWriter
+
+    text, _ = TYPESTORE.generate_msgdef(topics.CMD.msgtype, ros_version=2)
+    raw = TYPESTORE.serialize_cdr(F.vector_msg(np.ones(4), "cmd", ["lon", "lat", "col", "ped"]), topics.CMD.msgtype)
+    with open(tmp_path / "f.mcap", "wb") as fh:
+        w = McapWriter(fh)
+        w.start(profile="ros2")
+        schema = w.register_schema(topics.CMD.msgtype, "ros2msg", text.encode())
+        channel = w.register_channel(topics.CMD.name, "cdr", schema)
+        for k in range(3):
+            w.add_message(channel, log_time=k, data=raw, publish_time=k)
+        w.finish()
+    rep = recover(tmp_path / "f.mcap", tmp_path / "r")
+    assert rep.counts == {topics.CMD.name: 3} and rep.complete
+    meta = yaml.safe_load((tmp_path / "r" / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    assert meta["topics_with_message_count"][0]["topic_metadata"]["offered_qos_profiles"] == []
+    assert read_bag(tmp_path / "r")[topics.CMD.name][2][1].data.tolist() == [1.0] * 4
