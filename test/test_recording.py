@@ -346,3 +346,27 @@ def test_recover_a_foreign_mcap_whose_channel_has_no_qos(tmp_path):
     meta = yaml.safe_load((tmp_path / "r" / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
     assert meta["topics_with_message_count"][0]["topic_metadata"]["offered_qos_profiles"] == []
     assert read_bag(tmp_path / "r")[topics.CMD.name][2][1].data.tolist() == [1.0] * 4
+
+
+def test_offered_qos_per_topic_as_rosbag2_records_it():
+    from rosbags.interfaces import QosDurability, QosHistory, QosReliability
+
+    for spec in topics.RUN_TOPICS:
+        q = qos_of(spec)
+        assert (
+            q.history == QosHistory.KEEP_LAST and q.depth == spec.depth and q.avoid_ros_namespace_conventions is False
+        )
+        assert q.reliability == (QosReliability.RELIABLE if spec.reliable else QosReliability.BEST_EFFORT)
+        assert q.durability == (QosDurability.TRANSIENT_LOCAL if spec.transient_local else QosDurability.VOLATILE)
+
+
+def test_read_bag_returns_the_required_and_the_present_optional_topics(tmp_path):
+    path = _write(tmp_path / "bag", n=4)
+    data = read_bag(path, [topics.CMD.name], optional=[topics.ODOM.name, topics.FLAPPING.name])
+    assert set(data) == {topics.CMD.name, topics.ODOM.name} and len(data[topics.CMD.name]) == 4
+    assert set(read_bag(path, [topics.GAINS.name])) == {topics.GAINS.name}
+
+
+def test_the_default_flush_period_is_one_second(tmp_path):
+    with BagWriter(tmp_path / "b", [topics.CMD]) as bag:
+        assert bag.flush_period_ns == 1_000_000_000 and bag.count == 0 and bag.flushed_count == 0
