@@ -370,3 +370,32 @@ def test_read_bag_returns_the_required_and_the_present_optional_topics(tmp_path)
 def test_the_default_flush_period_is_one_second(tmp_path):
     with BagWriter(tmp_path / "b", [topics.CMD]) as bag:
         assert bag.flush_period_ns == 1_000_000_000 and bag.count == 0 and bag.flushed_count == 0
+
+
+def test_unreadable_bag_message_names_the_reader_error(tmp_path):
+    path = _write(tmp_path / "bag", n=50)
+    raw = mcap_file(path).read_bytes()
+    mcap_file(path).write_bytes(raw[: len(raw) // 2])
+    (path / "metadata.yaml").unlink()
+    with pytest.raises(BagError) as exc:
+        read_bag(path)
+    assert re.search(r"cannot read bag \([A-Z]\w+: ", str(exc.value)) and "NoneType" not in str(exc.value)
+
+
+def test_a_rosbags_metadata_layout_change_fails_loudly(tmp_path, monkeypatch):
+    from rosbags.rosbag2 import Writer
+
+    close = Writer.close
+
+    def other_layout(self):
+        close(self)
+        self.metapath.write_text(self.metapath.read_text().replace("ros_distro: rosbags", "distro: rosbags"))
+
+    monkeypatch.setattr(Writer, "close", other_layout)
+    bag = BagWriter(tmp_path / "b", [topics.CMD])
+    with pytest.raises(BagError) as exc:
+        bag.close()
+    assert str(exc.value) == (
+        f"{tmp_path / 'b' / 'metadata.yaml'}: no 'ros_distro: rosbags' line to set"
+        " (rosbags changed its metadata layout)"
+    )
