@@ -12,15 +12,14 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 import yaml
-from scipy.linalg import expm
+from scipy.signal import cont2discrete
 
-from heli_lmi_ros.errors import ConfigError
-
-DEFAULT_OMEGA = 2.0  # rad/s, the paper's bandwidth
+from heli_lmi_ros.errors import ConfigError, yaml_error_line
 
 
 def omega_vector(omega: float | Sequence[float], p: int) -> np.ndarray:
@@ -55,9 +54,8 @@ def state_space(omega: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 def zoh(A: np.ndarray, B: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
     """Exact zero-order-hold discretisation ``(e^{A dt}, int_0^dt e^{A s} ds B)``."""
-    n, m = B.shape
-    E = expm(np.block([[A, B], [np.zeros((m, n + m))]]) * dt)
-    return E[:n, :n], E[:n, n:]
+    Phi, Gamma, *_ = cont2discrete((A, B, np.eye(A.shape[0]), np.zeros(B.shape)), dt, method="zoh")
+    return Phi, Gamma
 
 
 class ReferenceModel:
@@ -159,7 +157,7 @@ def load_scenario(path: str, p: int) -> Scenario:
     except OSError as exc:
         raise ConfigError(f"{path}: cannot read scenario ({exc.strerror})") from None
     except yaml.YAMLError as exc:
-        raise ConfigError(f"{path}: not valid YAML ({exc})") from None
+        raise ConfigError(yaml_error_line(Path(path), exc)) from None
     return parse_scenario(data, p, path)
 
 
