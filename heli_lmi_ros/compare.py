@@ -171,7 +171,7 @@ def table(rep: dict[str, Any]) -> str:
                 f"entries scaled in [{1 - SCATTER_SPREAD:g}, {1 + SCATTER_SPREAD:g}] "
                 f"(largest real pole {d['scatter_max_real_eig']:.3g} 1/s)"
             )
-        if d["status"] != "optimal":
+        if d["reason"]:
             lines.append(f"         reason: {d['reason']}")
     scenarios = next((list(d["scenarios"]) for d in rep["designs"].values() if d["scenarios"]), [])
     for s in scenarios:

@@ -45,7 +45,9 @@ def test_json_contract(compared):
     assert code == 0 and rep["status"] == "ok" and list(rep["designs"]) == list(DESIGNS)
     for name, d in rep["designs"].items():
         assert FIELDS <= set(d), name
-        assert d["status"] == "optimal" and list(d["scenarios"]) == ["paper"], name
+        # the certified designs are certified; paper mode's point and the Riccati baseline are only verified
+        expected = "certified" if name in ("hinf", "tracking") else "optimal"
+        assert d["status"] == expected and list(d["scenarios"]) == ["paper"], name
         sc = d["scenarios"]["paper"]
         assert set(sc["tracking"]) == {"u", "v", "w", "psi"} and all(CHANNEL <= set(m) for m in sc["tracking"].values())
         assert set(sc["peak_abs_command"]) == set(d["step_set_bound"]) == {"lon", "lat", "col", "ped"}

@@ -172,7 +172,16 @@ def _valid(spec: ParamSpec) -> st.SearchStrategy:
     n = st.sampled_from(sizes)
     if spec.choices:
         return n.flatmap(lambda k: st.lists(st.sampled_from(spec.choices), min_size=k, max_size=k))
+    if _free_strings(spec):
+        return n.flatmap(lambda k: st.lists(st.text(st.characters(codec="ascii"), max_size=20), min_size=k, max_size=k))
     return n.flatmap(lambda k: st.lists(number, min_size=k, max_size=k))
+
+
+def _free_strings(spec: ParamSpec) -> bool:
+    """A list of strings without choices (its default's elements are strings)."""
+    return (
+        isinstance(spec.default, list) and not spec.choices and bool(spec.default) and isinstance(spec.default[0], str)
+    )
 
 
 SPEC_STRATEGY = st.sampled_from(SPECS).flatmap(lambda s: st.tuples(st.just(s), _valid(s)))
@@ -182,7 +191,7 @@ SPEC_STRATEGY = st.sampled_from(SPECS).flatmap(lambda s: st.tuples(st.just(s), _
 def test_valid_values_pass_unchanged(spec_value):
     spec, value = spec_value
     assert spec.check(value) == value
-    if isinstance(value, list) and not spec.choices:
+    if isinstance(value, list) and not spec.choices and not _free_strings(spec):
         assert spec.check(array.array("d", value)) == value and spec.check(tuple(value)) == value
 
 
@@ -195,7 +204,11 @@ def _outside(spec: ParamSpec) -> st.SearchStrategy:
     return st.one_of(bad)
 
 
-NUMERIC = [s for s in SPECS if isinstance(s.default, float) or (isinstance(s.default, list) and not s.choices)]
+NUMERIC = [
+    s
+    for s in SPECS
+    if isinstance(s.default, float) or (isinstance(s.default, list) and not s.choices and not _free_strings(s))
+]
 
 
 @given(st.sampled_from(NUMERIC).flatmap(lambda s: st.tuples(st.just(s), _outside(s), st.integers(0, 10))))
