@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from heli_lmi_ros.control import NO_GAINS, NO_STATE, STALE, Command, Controller
+from heli_lmi_ros.control import FAILSAFE_STATUSES, NO_GAINS, Command, Controller
 from heli_lmi_ros.messages import ERROR, OK, WARN
 from heli_lmi_ros.synthesis import Gains
 
@@ -49,12 +49,13 @@ def synthesis_status(gains: Gains, certificates: dict[str, Any] | None, previous
 
 
 def controller_status(ctrl: Controller, cmd: Command) -> Status:
-    """WARN without gains or on saturation, ERROR on stale/missing state; counts of dropped input."""
+    """WARN without gains or on saturation, ERROR on a failsafe command (stale/missing state, non-finite command)."""
     c = ctrl.counters
     values: dict[str, Any] = {
         "status": cmd.status,
         "commands": c.commands,
         "failsafe_commands": c.failsafe_commands,
+        "non_finite_commands": c.non_finite_commands,
         "saturated_commands": c.saturated_commands,
         "saturated_per_channel": list(map(int, c.saturated_per_channel)),
         "peak_abs_raw_command": [round(float(v), 6) for v in c.peak_abs_raw],
@@ -64,7 +65,7 @@ def controller_status(ctrl: Controller, cmd: Command) -> Status:
     values.update({f"rejected_{k}": v for k, v in sorted(c.rejected.items())})
     if cmd.status == NO_GAINS:
         return WARN, CONTROLLER, "waiting for gains on /heli/gains; publishing nothing", values
-    if cmd.status in (STALE, NO_STATE):
+    if cmd.status in FAILSAFE_STATUSES:
         return ERROR, CONTROLLER, f"{cmd.status}: failsafe command {ctrl.failsafe.tolist()}", values
     if cmd.saturated.any():
         return WARN, CONTROLLER, "command saturated (clipped to +-1)", values

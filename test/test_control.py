@@ -17,6 +17,8 @@ from heli_lmi_ros.control import (
     Controller,
     FlappingEstimator,
 )
+from heli_lmi_ros.diagnostics import controller_status
+from heli_lmi_ros.messages import ERROR
 from heli_lmi_ros.reference import zoh
 
 TRACKED = ["u", "v", "w", "psi"]
@@ -164,6 +166,8 @@ def test_overflowing_command_falls_to_the_failsafe_and_leaves_the_integrators(mo
     assert c.counters.non_finite_commands == 1 and c.counters.failsafe_commands == 1 and c.counters.commands == 1
     assert np.array_equal(c.xi, xi) and np.array_equal(c.estimator.ab, ab)
     assert np.array_equal(c.counters.peak_abs_raw, peak)
+    level, _, message, values = controller_status(c, cmd)  # reported as what it is: an ERROR, not "running"
+    assert level == ERROR and message.startswith(COMMAND_NON_FINITE) and values["non_finite_commands"] == 1
     # A sane state afterwards gives the ordinary law again.
     c.update_state(np.zeros(11), 0.02)
     assert c.step(0.02).status == OK

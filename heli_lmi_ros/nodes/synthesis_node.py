@@ -39,7 +39,12 @@ PARAMS = (
     "integral_weight",
     "control_weight",
     "solver",
+    "design",
+    "authority_margin",
     "reference_omega",
+    "uncertainty_groups",
+    "uncertainty_bounds",
+    "uncertainty_model_files",
 )
 
 
