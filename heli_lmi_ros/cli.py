@@ -99,9 +99,10 @@ def _print_summary(rep: dict[str, Any]) -> None:
     else:
         print(f"  gamma = {rep['gamma']:.6g}   tau1 = {rep['tau1']:.4g}   tau2 = {rep['tau2']:.4g}")
     print(f"  closed loop Hurwitz: {c['hurwitz']}  (decay rate {c['decay_rate']:.4g} 1/s)")
+    claim = c["gamma_is_upper_bound"]
     print(
-        f"  ||T_rz||_inf = {c['hinf_norm']:.6g} at {c['hinf_omega']:.4g} rad/s (sweep {c['hinf_sweep']:.6g});"
-        f" gamma is an upper bound: {c['gamma_is_upper_bound']}"
+        f"  ||T_rz||_inf = {c['hinf_norm']:.6g} at {c['hinf_omega']:.4g} rad/s (sweep {c['hinf_sweep']:.6g})"
+        + ("" if claim is None else f"; gamma is an upper bound: {claim}")
     )
     names = rep["input_names"]
     print(

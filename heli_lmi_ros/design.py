@@ -131,8 +131,9 @@ def run_synthesis(design: Design, arbitrary_references: bool = True) -> tuple[Ga
     if not gains.ok:
         return gains, None
     R_inv = design.R / design.config.invariant_scale**2 if design.config.mode == "certified" else design.R
+    claimed_gamma = None if design.tracking is not None else gains.gamma  # the tracking design's gamma is computed
     certificates = certify(
-        design.system, gains.K, gains.L, design.R, design.omega, gains.gamma, gains.P, R_inv, arbitrary_references
+        design.system, gains.K, gains.L, design.R, design.omega, claimed_gamma, gains.P, R_inv, arbitrary_references
     )
     decide_status(gains, certificates)
     return gains, certificates
