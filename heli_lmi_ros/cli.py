@@ -54,6 +54,7 @@ def synth_report(design: Any, gains: Any, certs: dict[str, Any] | None) -> dict[
             "status": gains.status,
             "reason": gains.reason,
             "mode": gains.mode,
+            "design": gains.extra.get("design", "hinf" if gains.mode == "certified" else None),
             "gamma": gains.gamma,
             "tau1": gains.tau1,
             "tau2": gains.tau2,
