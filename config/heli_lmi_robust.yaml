@@ -2,8 +2,10 @@
 # default model (config/raptor90se_hover.yaml), one relative scale factor per group. tau_f is scaled through 1/tau_f
 # (tau_f in [0.0833, 0.125] s) and has its own group, so (A, B) stays multi-affine in the 6 factors: 2^6 = 64 vertices,
 # whose convex hull contains every model of the set. Derivatives that are 0 in the default model stay 0.
+# `design: robust` synthesises one K, L for all 64 vertices (heli_lmi_ros/robust_design.py).
 /**:
   ros__parameters:
+    design: robust                                      # certified mode; 'tracking' = nominal design
     uncertainty_groups:
       - "force:Xu,Xa,Yv,Yb,Za,Zb,Zw,Zr"                 # force derivatives (Xa = -g, Yb = g: thrust-tilt, +-20 % too)
       - "moment:Lu,Lv,Lb,Lw,Mu,Mv,Ma,Mw,Nv,Np,Nw,Nr"    # moment derivatives (hub stiffness Lb, Ma; yaw Nv..Nr)

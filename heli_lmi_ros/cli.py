@@ -274,7 +274,7 @@ def cmd_campaign(args: argparse.Namespace) -> int:
         if value < low:
             raise ConfigError(f"{name} must be an integer >= {low}, got {value}")
     design = build_design(params)
-    gains, _ = run_synthesis(design, arbitrary_references=False)
+    gains, certs = run_synthesis(design, arbitrary_references=False)
     if not gains.ok:
         raise SynthesisError(gains.reason, gains)
     task = prepare(params, design, gains.K, gains.L, seed)
@@ -295,9 +295,9 @@ def cmd_campaign(args: argparse.Namespace) -> int:
         "summary": summarise(result, design, nominal),
     }
     if args.vertices:
-        report["vertex_certificates"] = certify_vertices(
+        report["vertex_certificates"] = certs.get("vertex_certificates") or certify_vertices(
             s, gains.K, gains.L, design.R, design.omega, task.uset.vertices()
-        )
+        )  # a robust design's run_synthesis has them already
     if args.out:
         out = Path(args.out)
         out.mkdir(parents=True, exist_ok=True)

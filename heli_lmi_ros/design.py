@@ -8,9 +8,11 @@ from typing import Any
 
 import numpy as np
 
+from heli_lmi_ros import uncertainty
 from heli_lmi_ros.certify import certify
 from heli_lmi_ros.model import HeliModel, load_model
 from heli_lmi_ros.reference import omega_vector
+from heli_lmi_ros.robust_design import robust_certificates, vertex_systems
 from heli_lmi_ros.settings import per_reference, reference_R
 from heli_lmi_ros.synthesis import Gains, SynthesisConfig, synthesize
 from heli_lmi_ros.tracking import TrackingSystem, augment
@@ -31,7 +33,9 @@ class Design:
     omega : ndarray, shape (p,)
         Reference-model bandwidths, rad/s.
     tracking : TrackingConfig or None
-        Certified mode with ``design: tracking``: the tracking design's settings (None: the H-inf SDP).
+        Certified mode with ``design: tracking`` or ``robust``: the tracking design's settings (None: the H-inf SDP).
+    vertices : tuple of HeliModel
+        ``design: robust``: the vertex models of the uncertainty set (empty: nominal design).
     """
 
     model: HeliModel
@@ -40,6 +44,7 @@ class Design:
     R: np.ndarray
     omega: np.ndarray
     tracking: TrackingConfig | None = None
+    vertices: tuple[HeliModel, ...] = ()
 
 
 def build_design(p: Mapping[str, Any]) -> Design:
@@ -67,10 +72,13 @@ def build_design(p: Mapping[str, Any]) -> Design:
     )
     tracking = (
         TrackingConfig(authority_margin=p["authority_margin"], solver=config.solver)
-        if p["mode"] == "certified" and p["design"] == "tracking"
+        if p["mode"] == "certified" and p["design"] in ("tracking", "robust")
         else None
     )
-    return Design(model, system, config, R, omega_vector(per_reference(p["reference_omega"], n_ref), n_ref), tracking)
+    robust = p["mode"] == "certified" and p["design"] == "robust"
+    vertices = tuple(uncertainty.from_params(p, model).vertices()) if robust else ()
+    omega = omega_vector(per_reference(p["reference_omega"], n_ref), n_ref)
+    return Design(model, system, config, R, omega, tracking, vertices)
 
 
 def run_synthesis(design: Design, arbitrary_references: bool = True) -> tuple[Gains, dict[str, Any] | None]:
@@ -83,7 +91,8 @@ def run_synthesis(design: Design, arbitrary_references: bool = True) -> tuple[Ga
         None when synthesis failed.
     """
     if design.tracking is not None:
-        gains = synthesize_tracking(design.system, design.R, design.omega, design.tracking)
+        vertices = vertex_systems(design.system, design.vertices)
+        gains = synthesize_tracking(design.system, design.R, design.omega, design.tracking, vertices)
     else:
         gains = synthesize(design.system, design.config)
     if not gains.ok:
@@ -92,4 +101,10 @@ def run_synthesis(design: Design, arbitrary_references: bool = True) -> tuple[Ga
     certificates = certify(
         design.system, gains.K, gains.L, design.R, design.omega, gains.gamma, gains.P, R_inv, arbitrary_references
     )
+    if design.vertices:  # design: robust; the status decision takes the failed vertex checks too
+        certificates["vertex_certificates"], failed = robust_certificates(
+            design.system, gains.K, gains.L, design.R, design.omega, design.vertices, design.tracking
+        )
+        if failed:
+            gains.status, gains.reason = "uncertified", "vertex certificate(s) failed: " + "; ".join(failed)
     return gains, certificates

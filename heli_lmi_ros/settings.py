@@ -168,8 +168,9 @@ SPECS: tuple[ParamSpec, ...] = (
     ParamSpec(
         "design",
         "tracking",
-        "certified mode: 'tracking' (K by H2 + decay LMI, L by a convex tracking program) or 'hinf' (the L2-gain SDP)",
-        choices=("tracking", "hinf"),
+        "certified mode: 'tracking' (K by H2 + decay LMI, L by a convex tracking program), 'robust' (the same "
+        "for every vertex of the uncertainty set) or 'hinf' (the L2-gain SDP)",
+        choices=("tracking", "robust", "hinf"),
     ),
     ParamSpec(
         "authority_margin",

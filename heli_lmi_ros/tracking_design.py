@@ -36,6 +36,7 @@ from __future__ import annotations
 import math
 import time
 import warnings
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -96,16 +97,38 @@ def _sym(M: Any) -> Any:
     return (M + M.T) / 2
 
 
+def vertex_lmis(v: TrackingSystem, X: Any, W: Any, Bw: np.ndarray, cfg: TrackingConfig, block: Any) -> list[Any]:
+    """Left-hand sides of the stage-1 LMIs at system ``v`` (each must be < 0); X, W cvxpy or numpy.
+
+    ``He((A_a + alpha I) X + B2 W) + B_w B_w^T`` (decay rate alpha) and, with ``min_damping`` > 0, the
+    conic sector ``[[s He(M), c (M - M^T)], [c (M^T - M), s He(M)]]``, ``M = A_a X + B2 W``;
+    ``block`` is ``cvxpy.bmat`` or ``numpy.block``.
+    """
+    M = (v.A_a + cfg.decay_rate * np.eye(v.A_a.shape[0])) @ X + v.B2 @ W
+    out = [M + M.T + Bw @ Bw.T]
+    if cfg.min_damping > 0.0:
+        M0 = v.A_a @ X + v.B2 @ W
+        s, c = math.sqrt(1.0 - cfg.min_damping**2), cfg.min_damping
+        out.append(block([[s * (M0 + M0.T), c * (M0 - M0.T)], [c * (M0.T - M0), s * (M0 + M0.T)]]))
+    return out
+
+
 class StateFeedbackLMI:
-    """Stage 1, built once with the integral weight q as a cvxpy Parameter (the search only re-solves).
+    """Stage 1, with the integral weight q as a cvxpy Parameter (the search only re-solves).
 
     ``He((A_a + alpha I) X + B2 W) + B_w B_w^T < 0`` and ``[[Y, C_z X + D_z W], [., X]] > 0``:
     the H2 cost of the alpha-shifted loop (a bound on ``int e^{2 alpha t} ||z||^2`` for the axis
     impulses), which also proves the decay rate alpha (Anderson-Moore prescribed degree of
     stability).  A conic-sector LMI (Chilali-Gahinet) adds damping >= ``min_damping`` if > 0.
+
+    With ``vertices`` the LMIs hold at every vertex system for one common X, W.  They are affine in
+    (A_a, B2), so they then hold on the vertices' convex hull (quadratic stability with rate alpha),
+    and the cost bounds the H2 cost at every vertex (a guaranteed cost over the polytope).
     """
 
-    def __init__(self, sys: TrackingSystem, R: np.ndarray, cfg: TrackingConfig) -> None:
+    def __init__(
+        self, sys: TrackingSystem, R: np.ndarray, cfg: TrackingConfig, vertices: Sequence[TrackingSystem] = ()
+    ) -> None:
         import cvxpy as cp
 
         N, n, p, m = sys.A_a.shape[0], sys.n, sys.p, sys.m
@@ -120,19 +143,9 @@ class StateFeedbackLMI:
         Ct = Rh @ np.hstack([sys.C_t, np.zeros((p, p))])
         Ci = Rh @ np.hstack([np.zeros((p, n)), np.eye(p)])
         Zu = cfg.control_weight * W
-        M = (sys.A_a + cfg.decay_rate * np.eye(N)) @ X + sys.B2 @ W
-        He = M + M.T
-        eps = LMI_MARGIN
-        cons = [
-            X >> eps * np.eye(N),
-            _sym(He + Bw @ Bw.T) << -eps * np.eye(N),
-            _sym(cp.bmat([[Y, Zu], [Zu.T, X]])) >> 0,
-        ]
-        if cfg.min_damping > 0.0:
-            M0 = sys.A_a @ X + sys.B2 @ W
-            s, c = math.sqrt(1.0 - cfg.min_damping**2), cfg.min_damping
-            sector = cp.bmat([[s * (M0 + M0.T), c * (M0 - M0.T)], [c * (M0.T - M0), s * (M0 + M0.T)]])
-            cons.append(_sym(sector) << -eps * np.eye(2 * N))
+        cons = [X >> LMI_MARGIN * np.eye(N), _sym(cp.bmat([[Y, Zu], [Zu.T, X]])) >> 0]
+        for v in vertices or (sys,):  # B1 and C_t do not depend on the plant: one Bw for all
+            cons += [_sym(M) << -LMI_MARGIN * np.eye(M.shape[0]) for M in vertex_lmis(v, X, W, Bw, cfg, cp.bmat)]
         cost = cp.trace(Ct @ X @ Ct.T) + self.q2 * cp.trace(Ci @ X @ Ci.T) + cp.trace(Y)
         self.problem = cp.Problem(cp.Minimize(cost), cons)
 
@@ -249,6 +262,18 @@ def affine_maps(sys: TrackingSystem, K: np.ndarray, basis: StepBasis, R: np.ndar
     return {"Ge": Ge, "he": he, "Gh": Gh, "hh": hh}
 
 
+def stacked_maps(
+    systems: Sequence[TrackingSystem], K: np.ndarray, R: np.ndarray, omega: np.ndarray, cfg: TrackingConfig
+) -> dict[str, np.ndarray]:
+    """:func:`affine_maps` for stage 2 over several systems: the cost of ``systems[0]``, the cone rows of all.
+
+    ``Gh``, ``hh`` stack every system's rows (shape (S T m p, m p), (S T m p)), so the authority constraint
+    holds for each system's own response to the same (K, L).
+    """
+    maps = [affine_maps(s, K, step_basis(s, K, omega, cfg.horizon, cfg.dt), R) for s in systems]
+    return {**maps[0], "Gh": np.concatenate([a["Gh"] for a in maps]), "hh": np.concatenate([a["hh"] for a in maps])}
+
+
 def vec(L: np.ndarray) -> np.ndarray:
     """Column-major ``vec(L)``, shape (m p,)."""
     return L.reshape(-1, order="F")
@@ -324,8 +349,14 @@ def feedforward(
 GRID_MARGIN = 0.02
 
 
-def synthesize_tracking(sys: TrackingSystem, R: np.ndarray, omega: np.ndarray, cfg: TrackingConfig) -> Gains:
-    """Run the three stages (module docstring).
+def synthesize_tracking(
+    sys: TrackingSystem,
+    R: np.ndarray,
+    omega: np.ndarray,
+    cfg: TrackingConfig,
+    vertices: Sequence[TrackingSystem] = (),
+) -> Gains:
+    """Run the three stages (module docstring); with ``vertices``, robustly over their polytope.
 
     Parameters
     ----------
@@ -336,13 +367,21 @@ def synthesize_tracking(sys: TrackingSystem, R: np.ndarray, omega: np.ndarray, c
     omega : ndarray, shape (p,)
         Reference-model bandwidths, rad/s.
     cfg : TrackingConfig
+    vertices : sequence of TrackingSystem
+        Vertex systems of an uncertainty polytope (:func:`robust_certify.vertex_system`).  Stage 1
+        then uses one X, W for all of them; stage 2 keeps the cost of ``sys`` (nominal tracking) and
+        imposes the authority cones of ``sys`` and of every vertex; the search and the rigorous bound
+        take the worst of them.  Empty: the nominal design.
 
     Returns
     -------
     Gains
-        ``mode`` "certified", ``extra["design"]`` "tracking"; ``gamma`` is the computed
-        ``||T_rz||_inf`` of the final gains (this design has no SDP gamma), ``X`` None.
+        ``mode`` "certified", ``extra["design"]`` "tracking" ("robust" with vertices); ``gamma`` is
+        the computed ``||T_rz||_inf`` of the final gains on ``sys`` (no SDP gamma), ``X`` None.
     """
+    name = "robust" if vertices else "tracking"
+    # the nominal system first (its cost), then every vertex that differs from it
+    systems = [sys] + [v for v in vertices if not (np.array_equal(v.A_a, sys.A_a) and np.array_equal(v.B2, sys.B2))]
     bad = unstabilisable_modes(sys)
     if bad:
         modes = ", ".join(f"{z.real:.3g}{z.imag:+.3g}j" for z in bad)
@@ -352,23 +391,23 @@ def synthesize_tracking(sys: TrackingSystem, R: np.ndarray, omega: np.ndarray, c
             solver="PBH test",
             reason=f"(A_a, B2) is not stabilisable: no input moves the eigenvalue(s) {modes}; "
             "check the model's control derivatives and the tracked states",
-            extra={"design": "tracking"},
+            extra={"design": name},
         )
     t0 = time.perf_counter()
-    lmi = StateFeedbackLMI(sys, R, cfg)
+    lmi = StateFeedbackLMI(sys, R, cfg, vertices)
     target = cfg.authority_margin * (1.0 - GRID_MARGIN)
     tried: dict[float, tuple[Any, ...]] = {}
 
     def excess(log_q: float) -> float:
         if log_q in tried:  # brentq re-evaluates the bracket's ends
             return tried[log_q][3] - target
-        K, _, status = lmi.solve(math.exp(log_q))
+        K, X, status = lmi.solve(math.exp(log_q))
         if K is None:
             tried[log_q] = (None, None, status, math.inf)
             return math.inf
-        maps = affine_maps(sys, K, step_basis(sys, K, omega, cfg.horizon, cfg.dt), R)
+        maps = stacked_maps(systems, K, R, omega, cfg)
         peak = float(grid_peak(maps, least_squares_L(maps, sys.m), sys.m).max())
-        tried[log_q] = (K, maps, status, peak)
+        tried[log_q] = (K, X, status, peak)  # maps are rebuilt for the chosen q (64 vertices: ~80 MB each)
         if abs(peak - target) <= cfg.search_ftol * target:
             raise _TargetReachedError
         return peak - target
@@ -392,24 +431,29 @@ def synthesize_tracking(sys: TrackingSystem, R: np.ndarray, omega: np.ndarray, c
         pass
     if not any(v[0] is not None for v in tried.values()):
         first = next(iter(tried.values()))
-        return _failed(f"tracking design: the state-feedback LMI failed at q={cfg.initial_weight:g} ({first[2]})")
+        return _failed(name, f"{name} design: the state-feedback LMI failed at q={cfg.initial_weight:g} ({first[2]})")
     # Every evaluated K is usable: take the one whose least-squares L comes nearest to the target
     # (stage 2 then enforces u_max whichever side it is on).
     log_q = min((x for x, v in tried.items() if v[0] is not None), key=lambda x: abs(tried[x][3] - target))
-    K, maps, status, _ = tried[log_q]
+    K, X, status, _ = tried[log_q]
+    maps = stacked_maps(systems, K, R, omega, cfg)
     u_max = target
     programs = 0
     for _ in range(4):
         programs += 1
         L, cost, fstatus = feedforward(maps, sys.m, u_max, cfg.solver)
         if L is None:
-            return _failed(f"tracking design: the feedforward program failed at q={math.exp(log_q):.4g} ({fstatus})")
-        bound = float(step_set_worst_case(sys, K, L, R, omega).bound.max())
+            return _failed(
+                name, f"{name} design: the feedforward program failed at q={math.exp(log_q):.4g} ({fstatus})"
+            )
+        bound = max(float(step_set_worst_case(s, K, L, R, omega).bound.max()) for s in systems)
         if bound <= cfg.authority_margin:
             break
         u_max *= cfg.authority_margin / bound * (1.0 - 1e-3)
     else:
-        return _failed(f"tracking design: rigorous step-set bound {bound:.4g} > authority_margin after 4 tightenings")
+        return _failed(
+            name, f"{name} design: rigorous step-set bound {bound:.4g} > authority_margin after 4 tightenings"
+        )
     hinf, _ = hinf_norm(closed_loop(sys, K, L))
     return Gains(
         status="optimal",
@@ -423,7 +467,7 @@ def synthesize_tracking(sys: TrackingSystem, R: np.ndarray, omega: np.ndarray, c
         solve_time_s=time.perf_counter() - t0,
         solves=len(tried),  # the stage-1 SDPs; the stage-2 cone programs are counted in extra
         extra={
-            "design": "tracking",
+            "design": name,
             "gamma_source": "computed ||T_rz||_inf of the final gains (no SDP gamma in this design)",
             "integral_weight_q": math.exp(log_q),
             "q_search": sorted((math.exp(x), v[3]) for x, v in tried.items()),
@@ -431,6 +475,9 @@ def synthesize_tracking(sys: TrackingSystem, R: np.ndarray, omega: np.ndarray, c
             "grid_u_max": u_max,
             "feedforward_programs": programs,
             "authority_margin": cfg.authority_margin,
+            "authority_systems": len(systems),
+            "step_set_bound": bound,
+            "stage1_X": X,  # the LMI's X = P^-1 (K = W X^-1): re-checkable decay-rate certificate, no E(P) claim
         },
     )
 
@@ -439,5 +486,5 @@ class _TargetReachedError(Exception):
     """Ends the stage-3 root search early."""
 
 
-def _failed(reason: str) -> Gains:
-    return Gains(status="numerical_failure", reason=reason, mode="certified", extra={"design": "tracking"})
+def _failed(name: str, reason: str) -> Gains:
+    return Gains(status="numerical_failure", reason=reason, mode="certified", extra={"design": name})
