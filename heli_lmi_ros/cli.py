@@ -114,6 +114,15 @@ def _print_summary(rep: dict[str, Any]) -> None:
             f"  E(P) invariant for its reference set: {c['ellipsoid_invariant']} "
             f"(margin {c['ellipsoid_invariance_margin']:.3g})"
         )
+    vc = c.get("vertex_certificates")
+    if vc:  # design: robust
+        print(f"  {vc['vertex_count']} vertices, all passed: {vc['all_passed']}; worst vertex of each check:")
+        for name, chk in vc["checks"].items():
+            ok, lim = "passed" if chk["passed"] else "FAILED", chk["limit"]  # JSON-ready: inf is a string
+            lim = f"{lim:.6g}" if isinstance(lim, (int, float)) else lim
+            print(f"    {name:34s} {chk['value']:.6g} (limit {lim}) {ok} at {chk['vertex']}")
+        tc = vc["tracking_cost"]
+        print(f"    tracking cost nominal {tc['nominal']:.4g} s, worst vertex {tc['worst_vertex']:.4g} s")
     ar = c.get("arbitrary_reference")
     if ar and ar.get("bound"):
         print(

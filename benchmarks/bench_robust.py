@@ -1,0 +1,84 @@
+"""Wall time of the robust design (``design: robust``, config/heli_lmi_robust.yaml: 64 vertices) by stage.
+
+Each run is a fresh interpreter: imports first (not timed), then build_design + run_synthesis
+(arbitrary_references=False, as synthesis_node and ``heli-lmi campaign``) timed as a whole, with the
+stage-1 SDPs, the stage-2 response maps and cone programs, and the certificates timed by wrapping
+their functions.  The nominal design (``design: tracking``) on the same config is run the same way.
+
+Run: python benchmarks/bench_robust.py [--repeat N]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import subprocess
+import sys
+
+SNIPPET = """
+import json, os, sys, time
+import cvxpy  # noqa: F401
+from heli_lmi_ros import design as dm, robust_design as rd, tracking_design as td
+from heli_lmi_ros.settings import load_config, validate
+spent = {}
+def timed(owner, name, key):
+    f = getattr(owner, name)
+    def wrapper(*a, **k):
+        t = time.perf_counter()
+        try:
+            return f(*a, **k)
+        finally:
+            spent[key] = spent.get(key, 0.0) + time.perf_counter() - t
+    setattr(owner, name, wrapper)
+timed(td.StateFeedbackLMI, "solve", "stage1_sdps_s")
+timed(td, "stacked_maps", "stage2_maps_s")
+timed(td, "feedforward", "stage2_cone_programs_s")
+timed(td, "step_set_worst_case", "rigorous_step_bound_s")
+timed(dm, "certify", "nominal_certificates_s")
+timed(dm, "robust_certificates", "vertex_certificates_s")
+params = validate({**load_config("config/heli_lmi_robust.yaml"), "design": sys.argv[1]})
+t0 = time.perf_counter()
+design = dm.build_design(params)
+gains, certs = dm.run_synthesis(design, arbitrary_references=False)
+total = time.perf_counter() - t0
+vc = certs.get("vertex_certificates") or {}
+print(json.dumps({"total_s": total, "status": gains.status, "solves": gains.solves, "vertices": len(design.vertices),
+                  "worst_vertex_step": (vc.get("worst") or {}).get("step_set_bound", {}).get("value"),
+                  "load": os.getloadavg()[0], **spent}))
+"""
+
+KEYS = (
+    "stage1_sdps_s",
+    "stage2_maps_s",
+    "stage2_cone_programs_s",
+    "rigorous_step_bound_s",
+    "nominal_certificates_s",
+    "vertex_certificates_s",
+)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--repeat", type=int, default=1)
+    args = ap.parse_args()
+    env = {**os.environ, "PYTHONPATH": os.getcwd()}
+    print("| design | vertices | SDPs | total s (median) | " + " | ".join(KEYS) + " | status | 1-min load |")
+    print("|---" * (len(KEYS) + 6) + "|")
+    for name in ("tracking", "robust"):
+        runs = []
+        for _ in range(args.repeat):
+            cmd = [sys.executable, "-c", SNIPPET, name]
+            out = subprocess.run(cmd, capture_output=True, text=True, check=True, env=env)
+            runs.append(json.loads(out.stdout.strip().splitlines()[-1]))
+        med = {k: statistics.median(r.get(k, 0.0) for r in runs) for k in ("total_s", *KEYS)}
+        print(
+            f"| {name} | {runs[0]['vertices']} | {runs[0]['solves']} | {med['total_s']:.1f} | "
+            + " | ".join(f"{med[k]:.1f}" for k in KEYS)
+            + f" | {runs[0]['status']} | {', '.join(format(r['load'], '.1f') for r in runs)} |"
+        )
+
+
+if __name__ == "__main__":
+    main()
