@@ -9,6 +9,7 @@ from heli_lmi_ros import design as design_mod
 from heli_lmi_ros.design import build_design, run_synthesis
 from heli_lmi_ros.robust_design import decay_lmi_eigs, robust_certificates, vertex_systems
 from heli_lmi_ros.settings import validate
+from heli_lmi_ros.tracking_design import feedforward, grid_peak, stacked_maps
 from heli_lmi_ros.uncertainty import from_params
 
 #: +-40 % on the cyclic control derivatives: 2 vertices; the nominal default gains saturate at cyclic = 0.6.
@@ -35,6 +36,21 @@ def test_robust_gains_pass_at_every_vertex_where_the_nominal_gains_saturate(robu
     _, failed = robust_certificates(d0.system, g0.K, g0.L, d0.R, d0.omega, design.vertices, d0.tracking)
     assert [f.split(" ")[0] for f in failed] == ["vertices_step_set_saturation_free"]
     assert "cyclic=0.6" in failed[0]
+
+
+def test_stage2_imposes_the_cones_of_every_vertex(robust):
+    design, gains, _ = robust
+    systems = [design.system, *vertex_systems(design.system, design.vertices)]
+    own = [stacked_maps([s], gains.K, design.R, design.omega, design.tracking) for s in systems]
+    m, u_max = design.system.m, 0.6
+
+    def peaks(L):
+        return np.array([grid_peak(maps, L, m).max() for maps in own])
+
+    L, _, status = feedforward(stacked_maps(systems, gains.K, design.R, design.omega, design.tracking), m, u_max)
+    assert status == "optimal" and peaks(L).max() <= u_max * (1 + 1e-6)
+    L0, _, _ = feedforward(own[0], m, u_max)  # the nominal model's cones only
+    assert peaks(L0)[0] <= u_max * (1 + 1e-6) and peaks(L0).max() > 1.1 * u_max
 
 
 def test_the_common_X_satisfies_every_vertex_lmi(robust):
