@@ -84,6 +84,9 @@ def build_design(p: Mapping[str, Any]) -> Design:
 def run_synthesis(design: Design, arbitrary_references: bool = True) -> tuple[Gains, dict[str, Any] | None]:
     """Solve the SDP and, when it succeeds, compute every certificate from K and L.
 
+    ``design: robust``: also every certificate at every vertex (``certificates["vertex_certificates"]``,
+    :func:`robust_design.robust_certificates`); a failed vertex check makes the status "uncertified".
+
     Returns
     -------
     gains : Gains
