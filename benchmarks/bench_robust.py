@@ -5,7 +5,10 @@ Each run is a fresh interpreter: imports first (not timed), then build_design + 
 stage-1 SDPs, the stage-2 response maps and cone programs, and the certificates timed by wrapping
 their functions.  The nominal design (``design: tracking``) on the same config is run the same way.
 
-Run: python benchmarks/bench_robust.py [--repeat N]
+Also the exact step-set worst |u_i| of the nominal model, the worst vertex and the worst of ``--interior``
+seeded samples inside the set (outside the timing).
+
+Run: python benchmarks/bench_robust.py [--repeat N] [--interior N]
 """
 
 from __future__ import annotations
@@ -44,8 +47,16 @@ design = dm.build_design(params)
 gains, certs = dm.run_synthesis(design, arbitrary_references=False)
 total = time.perf_counter() - t0
 vc = certs.get("vertex_certificates") or {}
+# interior models: the step-set bound is shown at the vertices only (not affine in (A, B)); sample the hull
+from heli_lmi_ros.certify import step_set_worst_case
+from heli_lmi_ros.robust_certify import vertex_system
+from heli_lmi_ros.uncertainty import from_params
+uset = from_params(params, design.model)
+inner = [float(step_set_worst_case(vertex_system(design.system, uset.sample_model(i, 0)), gains.K, gains.L,
+                                   design.R, design.omega).bound.max()) for i in range(int(sys.argv[2]))]
 print(json.dumps({"total_s": total, "status": gains.status, "solves": gains.solves, "vertices": len(design.vertices),
                   "worst_vertex_step": (vc.get("worst") or {}).get("step_set_bound", {}).get("value"),
+                  "nominal_step": max(certs["step_set_bound"]), "interior_step_max": max(inner),
                   "load": os.getloadavg()[0], **spent}))
 """
 
@@ -62,21 +73,26 @@ KEYS = (
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--repeat", type=int, default=1)
+    ap.add_argument("--interior", type=int, default=200, help="interior samples (seed 0) for the step-set bound")
     args = ap.parse_args()
     env = {**os.environ, "PYTHONPATH": os.getcwd()}
-    print("| design | vertices | SDPs | total s (median) | " + " | ".join(KEYS) + " | status | 1-min load |")
-    print("|---" * (len(KEYS) + 6) + "|")
+    head = " | ".join(KEYS) + " | step-set max |u_i|: nominal, worst vertex, worst interior sample"
+    print(f"| design | vertices | SDPs | total s (median) | {head} | status | 1-min load |")
+    print("|---" * (len(KEYS) + 7) + "|")
     for name in ("tracking", "robust"):
         runs = []
         for _ in range(args.repeat):
-            cmd = [sys.executable, "-c", SNIPPET, name]
+            cmd = [sys.executable, "-c", SNIPPET, name, str(args.interior)]
             out = subprocess.run(cmd, capture_output=True, text=True, check=True, env=env)
             runs.append(json.loads(out.stdout.strip().splitlines()[-1]))
         med = {k: statistics.median(r.get(k, 0.0) for r in runs) for k in ("total_s", *KEYS)}
         print(
             f"| {name} | {runs[0]['vertices']} | {runs[0]['solves']} | {med['total_s']:.1f} | "
             + " | ".join(f"{med[k]:.1f}" for k in KEYS)
-            + f" | {runs[0]['status']} | {', '.join(format(r['load'], '.1f') for r in runs)} |"
+            + f" | {runs[0]['nominal_step']:.4f}, {runs[0]['worst_vertex_step'] or float('nan'):.4f}, "
+            + f"{runs[0]['interior_step_max']:.4f} | {runs[0]['status']} | "
+            + ", ".join(format(r["load"], ".1f") for r in runs)
+            + " |"
         )
 
 
