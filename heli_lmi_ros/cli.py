@@ -120,6 +120,15 @@ def _print_summary(rep: dict[str, Any]) -> None:
             f"  E(P) invariant for its reference set: {c['ellipsoid_invariant']} "
             f"(margin {c['ellipsoid_invariance_margin']:.3g})"
         )
+    vc = c.get("vertex_certificates")
+    if vc:  # design: robust
+        print(f"  {vc['vertex_count']} vertices, all passed: {vc['all_passed']}; worst vertex of each check:")
+        for name, chk in vc["checks"].items():
+            ok, lim = "passed" if chk["passed"] else "FAILED", chk["limit"]  # JSON-ready: inf is a string
+            lim = f"{lim:.6g}" if isinstance(lim, (int, float)) else lim
+            print(f"    {name:34s} {chk['value']:.6g} (limit {lim}) {ok} at {chk['vertex']}")
+        tc = vc["tracking_cost"]
+        print(f"    tracking cost nominal {tc['nominal']:.4g} s, worst vertex {tc['worst_vertex']:.4g} s")
     ar = c.get("arbitrary_reference")
     if ar and not ar.get("bound"):
         print(f"  arbitrary r(t) in E(R): no bound ({ar['reason']})")
@@ -299,7 +308,7 @@ def cmd_campaign(args: argparse.Namespace) -> int:
         if value < low:
             raise ConfigError(f"{name} must be an integer >= {low}, got {value}")
     design = build_design(params)
-    gains, _ = run_synthesis(design, arbitrary_references=False)
+    gains, certs = run_synthesis(design, arbitrary_references=False)
     if not gains.ok:
         raise SynthesisError(gains.reason, gains)
     task = prepare(params, design, gains.K, gains.L, seed)
@@ -320,9 +329,9 @@ def cmd_campaign(args: argparse.Namespace) -> int:
         "summary": summarise(result, design, nominal),
     }
     if args.vertices:
-        report["vertex_certificates"] = certify_vertices(
+        report["vertex_certificates"] = certs.get("vertex_certificates") or certify_vertices(
             s, gains.K, gains.L, design.R, design.omega, task.uset.vertices()
-        )
+        )  # a robust design's run_synthesis has them already
     if args.out:
         out = Path(args.out)
         out.mkdir(parents=True, exist_ok=True)

@@ -2,15 +2,17 @@
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
+from heli_lmi_ros import uncertainty
 from heli_lmi_ros.certify import HINF_RTOL, certify
 from heli_lmi_ros.model import HeliModel, load_model
 from heli_lmi_ros.reference import omega_vector
+from heli_lmi_ros.robust_design import robust_certificates, vertex_systems
 from heli_lmi_ros.settings import per_reference, reference_R
 from heli_lmi_ros.synthesis import Gains, SynthesisConfig, synthesize
 from heli_lmi_ros.tracking import TrackingSystem, augment
@@ -31,7 +33,9 @@ class Design:
     omega : ndarray, shape (p,)
         Reference-model bandwidths, rad/s.
     tracking : TrackingConfig or None
-        Certified mode with ``design: tracking``: the tracking design's settings (None: the H-inf SDP).
+        Certified mode with ``design: tracking`` or ``robust``: the tracking design's settings (None: the H-inf SDP).
+    vertices : tuple of HeliModel
+        ``design: robust``: the vertex models of the uncertainty set (empty: nominal design).
     """
 
     model: HeliModel
@@ -40,6 +44,7 @@ class Design:
     R: np.ndarray
     omega: np.ndarray
     tracking: TrackingConfig | None = None
+    vertices: tuple[HeliModel, ...] = ()
 
 
 def build_design(p: Mapping[str, Any]) -> Design:
@@ -67,10 +72,13 @@ def build_design(p: Mapping[str, Any]) -> Design:
     )
     tracking = (
         TrackingConfig(authority_margin=p["authority_margin"], solver=config.solver)
-        if p["mode"] == "certified" and p["design"] == "tracking"
+        if p["mode"] == "certified" and p["design"] in ("tracking", "robust")
         else None
     )
-    return Design(model, system, config, R, omega_vector(per_reference(p["reference_omega"], n_ref), n_ref), tracking)
+    robust = p["mode"] == "certified" and p["design"] == "robust"
+    vertices = tuple(uncertainty.from_params(p, model).vertices()) if robust else ()
+    omega = omega_vector(per_reference(p["reference_omega"], n_ref), n_ref)
+    return Design(model, system, config, R, omega, tracking, vertices)
 
 
 def assess(gains: Gains, certificates: dict[str, Any]) -> dict[str, dict[str, Any]]:
@@ -90,7 +98,7 @@ def assess(gains: Gains, certificates: dict[str, Any]) -> dict[str, dict[str, An
 
     checks = {"hurwitz": check(c["max_real_eig"], 0.0, strict=True)}
     claims = gains.extra
-    if claims.get("design") == "tracking":
+    if claims.get("design") in ("tracking", "robust"):
         # max Re(eig) <= -alpha is the decay-rate claim of the stage-1 LMI
         checks["decay_rate"] = check(c["max_real_eig"], -claims["decay_rate"])
         checks["step_set_within_authority"] = check(max(c["step_set_bound"]), claims["authority_margin"])
@@ -118,6 +126,9 @@ def run_synthesis(design: Design, arbitrary_references: bool = True) -> tuple[Ga
     publish).  Paper mode: "optimal" (verified point, Hurwitz); the paper claims that fail are
     named in ``reason``.  The checks are in ``certificates["checks"]``.
 
+    ``design: robust``: also every certificate at every vertex (``certificates["vertex_certificates"]``,
+    :func:`robust_design.robust_certificates`); a failed vertex check makes the status "uncertified".
+
     Returns
     -------
     gains : Gains
@@ -125,7 +136,8 @@ def run_synthesis(design: Design, arbitrary_references: bool = True) -> tuple[Ga
         None when synthesis gave no point.
     """
     if design.tracking is not None:
-        gains = synthesize_tracking(design.system, design.R, design.omega, design.tracking)
+        vertices = vertex_systems(design.system, design.vertices)
+        gains = synthesize_tracking(design.system, design.R, design.omega, design.tracking, vertices)
     else:
         gains = synthesize(design.system, design.config)
     if not gains.ok:
@@ -135,15 +147,23 @@ def run_synthesis(design: Design, arbitrary_references: bool = True) -> tuple[Ga
     certificates = certify(
         design.system, gains.K, gains.L, design.R, design.omega, claimed_gamma, gains.P, R_inv, arbitrary_references
     )
-    decide_status(gains, certificates)
+    failed_vertices: list[str] = []
+    if design.vertices:  # design: robust; the status decision takes the failed vertex checks too
+        certificates["vertex_certificates"], failed_vertices = robust_certificates(
+            design.system, gains.K, gains.L, design.R, design.omega, design.vertices, design.tracking
+        )
+    decide_status(gains, certificates, failed_vertices)
     return gains, certificates
 
 
-def decide_status(gains: Gains, certificates: dict[str, Any]) -> None:
-    """Set ``gains.status``/``reason`` and ``certificates["checks"]`` from :func:`assess` (see run_synthesis)."""
+def decide_status(gains: Gains, certificates: dict[str, Any], failed_vertices: Sequence[str] = ()) -> None:
+    """Set ``gains.status``/``reason`` and ``certificates["checks"]`` from :func:`assess` (see run_synthesis).
+
+    ``failed_vertices`` names the vertex checks that failed (robust design), each with its vertex.
+    """
     certificates["checks"] = checks = assess(gains, certificates)
     certificates["lmi_checks"] = gains.extra.get("lmi_checks")
-    failed = failed_checks(checks)
+    failed = ", ".join(filter(None, [failed_checks(checks), *(f"vertex {v}" for v in failed_vertices)]))
     if gains.mode == "certified":
         gains.status = "uncertified" if failed else "certified"
         gains.reason = f"certificate(s) failed: {failed}" if failed else ""
