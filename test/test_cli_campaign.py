@@ -14,10 +14,15 @@ ROBUST = str(config_file("heli_lmi_robust.yaml"))
 
 
 def test_campaign_json_files_and_exit_status(tmp_path, capsys):
+    # The robust set with the nominal design's gains: the 64-vertex robust synthesis takes minutes
+    # (benchmarks/bench_robust.py), test_robust_design covers it on small sets.
+    config = yaml.safe_load(open(ROBUST, encoding="utf-8"))
+    config["/**"]["ros__parameters"]["design"] = "tracking"
+    nominal_gains = tmp_path / "robust_set_nominal_gains.yaml"
+    nominal_gains.write_text(yaml.safe_dump(config))
     out = tmp_path / "camp"
-    rc = main(
-        ["campaign", "--config", ROBUST, "--samples", "7", "--seed", "3", "--batch", "3", "--json", "--out", str(out)]
-    )
+    args = ["--samples", "7", "--seed", "3", "--batch", "3", "--json", "--out", str(out)]
+    rc = main(["campaign", "--config", str(nominal_gains), *args])
     rep = json.loads(capsys.readouterr().out)
     assert rc == 0
     s = rep["summary"]
