@@ -38,6 +38,15 @@ def synthesis_status(gains: Gains, certificates: dict[str, Any] | None, previous
         values.update({k: repr(v["passed"]) for k, v in certificates.get("checks", {}).items()})
         values["hinf_norm"] = repr(certificates["hinf_norm"])
         values["step_set_bound"] = repr([round(v, 6) for v in certificates["step_set_bound"]])
+        vc = certificates.get("vertex_certificates")
+        if vc:  # robust design: every check at its worst vertex
+            values["vertices"] = len(vc["vertices"])
+            values.update(
+                {
+                    f"vertex_{k}": f"{v['passed']} ({v['value']:.6g} vs {v['limit']:.6g} at {v['vertex']})"
+                    for k, v in vc["checks"].items()
+                }
+            )
     if not gains.ok:
         if previous_kept:
             return WARN, SYNTHESIS, f"re-synthesis failed, previous gains kept: {gains.reason}", values

@@ -257,3 +257,23 @@ def test_ellipsoid_invariance_value_is_the_minimum_over_the_multiplier():
     value = ellipsoid_invariance(cl, P, R)
     # value = min + an eigvalsh error bound of about 1e-15; the grid brackets the minimum to 1e-9.
     assert lam[k] - 1e-9 <= value <= lam[k] + 1e-12
+
+
+def test_robust_status_reports_every_vertex_check_with_its_worst_vertex():
+    from heli_lmi_ros.diagnostics import synthesis_status
+
+    checks = {
+        "hurwitz": {"passed": True, "value": -0.9, "limit": 0.0, "vertex": "m@force=0.8"},
+        "step_set_saturation_free": {"passed": False, "value": 1.3, "limit": 1.0, "vertex": "m@force=1.2"},
+    }
+    certificates = {
+        "hinf_norm": 2.0,
+        "step_set_bound": [0.5, 0.1, 0.1, 0.1],
+        "checks": {},
+        "vertex_certificates": {"vertices": [{}, {}], "checks": checks},
+    }
+    gains = Gains("certified", "", "certified", gamma=2.0)
+    _, _, _, values = synthesis_status(gains, certificates)
+    assert values["vertices"] == 2
+    assert values["vertex_hurwitz"] == "True (-0.9 vs 0 at m@force=0.8)"
+    assert values["vertex_step_set_saturation_free"] == "False (1.3 vs 1 at m@force=1.2)"
