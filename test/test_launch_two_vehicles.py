@@ -1,7 +1,8 @@
 """Two helicopters side by side in one graph (namespaces heli1, heli2): each tracks its own reference.
 
-heli1 runs the default configuration; heli2 the event-driven controller (``control_trigger: state``,
-multi-threaded executor, state and control at 100 Hz) on a plant publishing REP-103 ENU/FLU
+heli1 runs the default configuration on rclpy's EventsExecutor (``executor: events``); heli2 the
+event-driven controller (``control_trigger: state``, multi-threaded executor, state and control at
+100 Hz) on a plant publishing REP-103 ENU/FLU
 odometry.  No cross-talk: each plant settles at its own vehicle's step, the default namespace is
 empty, and each vehicle's topics have exactly its own publishers.
 Skipped, with the reason, where rclpy / launch_testing or the colcon-installed package are missing.
@@ -34,7 +35,7 @@ from heli_lmi_ros.messages import odometry_to_state  # noqa: E402
 SHARE = get_package_share_directory("heli_lmi_ros")
 #: Each vehicle's u step (m/s) and its own settings over config/heli_lmi.yaml.
 VEHICLES = {
-    "heli1": (3.0, {}),
+    "heli1": (3.0, {"executor": "events"}),
     "heli2": (
         -2.0,
         {
