@@ -4,6 +4,8 @@ Run: python benchmarks/bench_controller.py                 (core only, no ROS ne
      python benchmarks/bench_controller.py --ros           (also the node; needs a sourced ROS 2 Jazzy)
      python benchmarks/bench_controller.py --ros --fifo 50 (both processes SCHED_FIFO 50, as root; how a
                                                             vehicle computer would run its control loop)
+     python benchmarks/bench_controller.py --ros --rates 500 --triggers state --executors single_threaded events
+                                                           (a subset of the modes)
 
 The node benchmark starts controller_node in its own process with gains whose only non-zero
 entry is K[lon, u] = 1, so every command names the state sample it was computed from
@@ -16,13 +18,13 @@ period); in ``state`` mode the command is computed on the state's arrival.
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import os
 import statistics
 import subprocess
 import sys
 import threading
 import time
+from importlib.util import find_spec
 
 import numpy as np
 
@@ -48,24 +50,27 @@ def core(n: int = 20000) -> None:
         lat[k] = time.perf_counter_ns() - t0
     print(
         f"| controller core: state + reference in, command out | - | - | {np.median(lat) / 1e3:.1f} µs | "
-        f"{np.percentile(lat, 99) / 1e3:.1f} µs | - |"
+        f"{np.percentile(lat, 99) / 1e3:.1f} µs | - | {os.getloadavg()[0]:.1f} |"
     )
 
 
-#: The floor: an rclpy node that only copies odom's u into a cmd message (no controller, no checks).
+#: The floor: an rclpy node that only copies odom's u into a cmd message (no controller, no checks),
+#: spun by the executor named by its first argument.
 ECHO = """
-import array, rclpy
+import array, sys, rclpy
 from nav_msgs.msg import Odometry
 from std_msgs.msg import Float64MultiArray
 from heli_lmi_ros import topics
-from heli_lmi_ros.nodes.common import qos
+from heli_lmi_ros.nodes.common import make_executor, qos
 rclpy.init()
 n = rclpy.create_node("echo", namespace=topics.DEFAULT_NAMESPACE)
 pub = n.create_publisher(Float64MultiArray, topics.CMD.relative, qos(topics.CMD))
 def cb(m):
     pub.publish(Float64MultiArray(data=array.array("d", [m.twist.twist.linear.x, 0.0, 0.0, 0.0])))
 n.create_subscription(Odometry, topics.ODOM.relative, cb, qos(topics.ODOM))
-rclpy.spin(n)
+ex = make_executor(sys.argv[1])
+ex.add_node(n)
+ex.spin()
 """
 
 
@@ -85,7 +90,7 @@ def node(
     args = {"control_rate": rate, "state_timeout": 1.0, "control_trigger": trigger, "executor": executor}
     cmd = [*(["chrt", "-f", str(fifo)] if fifo else []), sys.executable]
     if trigger == "echo":
-        cmd += ["-c", ECHO]
+        cmd += ["-c", ECHO, executor]
     else:
         cmd += ["-m", "heli_lmi_ros.nodes.controller_node", "--ros-args"]
         for k, v in args.items():
@@ -154,35 +159,42 @@ def main() -> None:
     ap.add_argument("--rates", type=float, nargs="+", default=[100.0, 250.0, 500.0, 1000.0])
     ap.add_argument("--seconds", type=float, default=10.0)
     ap.add_argument("--fifo", type=int, default=0, help="SCHED_FIFO priority of both processes (0: normal)")
+    triggers, executors = SPEC_BY_NAME["control_trigger"].choices, SPEC_BY_NAME["executor"].choices
+    ap.add_argument("--triggers", nargs="+", choices=triggers, default=list(triggers))
+    ap.add_argument("--executors", nargs="+", choices=executors, help="default: every one this rclpy has")
     args = ap.parse_args()
+    if args.ros and args.executors and "events" in args.executors and find_spec("rclpy.experimental") is None:
+        ap.error("--executors events: rclpy.experimental (EventsExecutor) is not in this rclpy")
     if args.fifo:
         os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(args.fifo))  # inherited by the DDS threads
     load = ", ".join(f"{v:.1f}" for v in os.getloadavg())
     sched = f"SCHED_FIFO {args.fifo}" if args.fifo else "normal"
     print(f"load average at start: {load} on {os.cpu_count()} CPUs; scheduling: {sched}")
-    print("| measurement | control_trigger | executor | median | p99 | achieved rate, late periods |")
-    print("|---|---|---|---|---|---|")
+    print("| measurement | control_trigger | executor | median | p99 | achieved rate, late periods | load (1 min) |")
+    print("|---|---|---|---|---|---|---|")
     core()
     if not args.ros:
         return
-    executors = list(SPEC_BY_NAME["executor"].choices)
-    if importlib.util.find_spec("rclpy.experimental") is None:
+    executors = list(args.executors or executors)
+    if not args.executors and find_spec("rclpy.experimental") is None:
         executors.remove("events")
         print("\nrclpy.experimental (EventsExecutor) is not in this rclpy: the events executor is not measured.\n")
     for rate in args.rates:
-        med, p99, achieved, late = node(rate, "echo", "single_threaded", args.seconds, args.fifo)
-        print(
-            f"| echo node at {rate:.0f} Hz (odom u -> cmd, nothing else): the rclpy + DDS floor | - | "
-            f"single_threaded | {med * 1e3:.2f} ms | {p99 * 1e3:.2f} ms | {achieved:.0f} Hz, {100 * late:.1f} % |",
-            flush=True,
-        )
-        for trigger in SPEC_BY_NAME["control_trigger"].choices:
+        for executor in executors:
+            med, p99, achieved, late = node(rate, "echo", executor, args.seconds, args.fifo)
+            print(
+                f"| echo node at {rate:.0f} Hz (odom u -> cmd, nothing else): the rclpy + DDS floor | - | "
+                f"{executor} | {med * 1e3:.2f} ms | {p99 * 1e3:.2f} ms | {achieved:.0f} Hz, {100 * late:.1f} % | "
+                f"{os.getloadavg()[0]:.1f} |",
+                flush=True,
+            )
+        for trigger in args.triggers:
             for executor in executors:
                 med, p99, achieved, late = node(rate, trigger, executor, args.seconds, args.fifo)
                 print(
                     f"| controller_node at {rate:.0f} Hz: state published -> command received | {trigger} | "
                     f"{executor} | {med * 1e3:.2f} ms | {p99 * 1e3:.2f} ms | "
-                    f"{achieved:.0f} Hz, {100 * late:.1f} % of periods > 1.5 T |",
+                    f"{achieved:.0f} Hz, {100 * late:.1f} % of periods > 1.5 T | {os.getloadavg()[0]:.1f} |",
                     flush=True,
                 )
 
