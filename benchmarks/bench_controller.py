@@ -5,14 +5,16 @@ Run: python benchmarks/bench_controller.py                 (core only, no ROS ne
      python benchmarks/bench_controller.py --ros --fifo 50 (both processes SCHED_FIFO 50, as root; how a
                                                             vehicle computer would run its control loop)
      python benchmarks/bench_controller.py --ros --rates 500 --triggers state --executors single_threaded events
-                                                           (a subset of the modes)
+                                                           (a subset of the modes; --receiver events: the
+                                                            commands received on the EventsExecutor)
 
 The node benchmark starts controller_node in its own process with gains whose only non-zero
 entry is K[lon, u] = 1, so every command names the state sample it was computed from
 (u_k = k * 1e-7, far from the +-1 clip), and publishes the state at the control rate from a
 thread of its own.  Latency = command arrival - publish time of that state: the DDS transport
 both ways, the executors, and in ``timer`` mode the wait for the next control tick (up to one
-period); in ``state`` mode the command is computed on the state's arrival.
+period, at a phase between state and tick that is fixed for a run, so a timer row's median moves
+by up to a period from run to run); in ``state`` mode the command is computed on the state's arrival.
 """
 
 from __future__ import annotations
@@ -75,17 +77,17 @@ ex.spin()
 
 
 def node(
-    rate: float, trigger: str, executor: str, seconds: float = 10.0, fifo: int = 0
+    rate: float, trigger: str, executor: str, seconds: float = 10.0, fifo: int = 0, receiver: str = "single_threaded"
 ) -> tuple[float, float, float, float]:
     """(median s, p99 s, achieved command rate Hz, fraction of command gaps > 1.5 periods).
 
-    ``trigger`` ``echo`` runs :data:`ECHO` instead of controller_node.
+    ``trigger`` ``echo`` runs :data:`ECHO` instead of controller_node; ``receiver`` is the executor
+    of this process, which receives the commands (its delay is part of the latency).
     """
     import rclpy
-    from rclpy.executors import SingleThreadedExecutor
 
     from heli_lmi_ros import topics
-    from heli_lmi_ros.nodes.common import FACTORY, qos
+    from heli_lmi_ros.nodes.common import FACTORY, make_executor, qos
 
     args = {"control_rate": rate, "state_timeout": 1.0, "control_trigger": trigger, "executor": executor}
     cmd = [*(["chrt", "-f", str(fifo)] if fifo else []), sys.executable]
@@ -126,7 +128,7 @@ def node(
             due += period
             time.sleep(max(0.0, due - time.perf_counter()))
 
-    ex = SingleThreadedExecutor()
+    ex = make_executor(receiver)
     ex.add_node(n)
     pub = threading.Thread(target=publish_states, daemon=True)
     pub.start()
@@ -162,14 +164,16 @@ def main() -> None:
     triggers, executors = SPEC_BY_NAME["control_trigger"].choices, SPEC_BY_NAME["executor"].choices
     ap.add_argument("--triggers", nargs="+", choices=triggers, default=list(triggers))
     ap.add_argument("--executors", nargs="+", choices=executors, help="default: every one this rclpy has")
+    ap.add_argument("--receiver", choices=executors, default="single_threaded", help="this process's executor")
     args = ap.parse_args()
-    if args.ros and args.executors and "events" in args.executors and find_spec("rclpy.experimental") is None:
-        ap.error("--executors events: rclpy.experimental (EventsExecutor) is not in this rclpy")
+    wanted = {*(args.executors or ()), args.receiver}
+    if args.ros and "events" in wanted and find_spec("rclpy.experimental") is None:
+        ap.error("events executor: rclpy.experimental (EventsExecutor) is not in this rclpy")
     if args.fifo:
         os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(args.fifo))  # inherited by the DDS threads
     load = ", ".join(f"{v:.1f}" for v in os.getloadavg())
     sched = f"SCHED_FIFO {args.fifo}" if args.fifo else "normal"
-    print(f"load average at start: {load} on {os.cpu_count()} CPUs; scheduling: {sched}")
+    print(f"load average at start: {load} on {os.cpu_count()} CPUs; scheduling: {sched}; receiver: {args.receiver}")
     print("| measurement | control_trigger | executor | median | p99 | achieved rate, late periods | load (1 min) |")
     print("|---|---|---|---|---|---|---|")
     core()
@@ -181,7 +185,7 @@ def main() -> None:
         print("\nrclpy.experimental (EventsExecutor) is not in this rclpy: the events executor is not measured.\n")
     for rate in args.rates:
         for executor in executors:
-            med, p99, achieved, late = node(rate, "echo", executor, args.seconds, args.fifo)
+            med, p99, achieved, late = node(rate, "echo", executor, args.seconds, args.fifo, args.receiver)
             print(
                 f"| echo node at {rate:.0f} Hz (odom u -> cmd, nothing else): the rclpy + DDS floor | - | "
                 f"{executor} | {med * 1e3:.2f} ms | {p99 * 1e3:.2f} ms | {achieved:.0f} Hz, {100 * late:.1f} % | "
@@ -190,7 +194,7 @@ def main() -> None:
             )
         for trigger in args.triggers:
             for executor in executors:
-                med, p99, achieved, late = node(rate, trigger, executor, args.seconds, args.fifo)
+                med, p99, achieved, late = node(rate, trigger, executor, args.seconds, args.fifo, args.receiver)
                 print(
                     f"| controller_node at {rate:.0f} Hz: state published -> command received | {trigger} | "
                     f"{executor} | {med * 1e3:.2f} ms | {p99 * 1e3:.2f} ms | "
