@@ -25,6 +25,7 @@ from heli_lmi_ros.settings import load_config, validate
 
 
 def main() -> None:
+    """Run the benchmark with the command-line options and print its figures."""
     ap = argparse.ArgumentParser()
     ap.add_argument("--samples", type=int, default=1000)
     ap.add_argument("--singles", type=int, default=5)

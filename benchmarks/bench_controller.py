@@ -33,6 +33,7 @@ from heli_lmi_ros.settings import SPEC_BY_NAME, validate
 
 
 def core(n: int = 20000) -> None:
+    """Time ``n`` steps of the controller core and print the figures."""
     design = build_design(validate({}))
     gains, _ = run_synthesis(design, arbitrary_references=False)
     ctrl = Controller(design.model, 0.01)
@@ -149,6 +150,7 @@ def node(
 
 
 def main() -> None:
+    """Run the benchmark with the command-line options and print its figures."""
     ap = argparse.ArgumentParser()
     ap.add_argument("--ros", action="store_true")
     ap.add_argument("--rates", type=float, nargs="+", default=[100.0, 250.0, 500.0, 1000.0])

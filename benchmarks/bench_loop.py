@@ -17,6 +17,7 @@ from heli_lmi_ros.settings import validate
 
 
 def main() -> None:
+    """Run the benchmark with the command-line options and print its figures."""
     ap = argparse.ArgumentParser()
     ap.add_argument("--repeat", type=int, default=5)
     args = ap.parse_args()

@@ -29,6 +29,7 @@ def _messages(n: int) -> list[tuple[str, object, int]]:
 
 
 def main() -> None:
+    """Run the benchmark with the command-line options and print its figures."""
     ap = argparse.ArgumentParser()
     ap.add_argument("--messages", type=int, default=40000)
     args = ap.parse_args()
@@ -77,7 +78,7 @@ def main() -> None:
 
 
 def _as_dict(m: object) -> object:
-    """rosbags message -> the nested dicts mcap-ros2-support serialises."""
+    """Convert a rosbags message to the nested dicts mcap-ros2-support serialises."""
     if hasattr(m, "__dataclass_fields__"):
         return {k: _as_dict(getattr(m, k)) for k in m.__dataclass_fields__ if k != "__msgtype__"}
     if isinstance(m, np.ndarray):

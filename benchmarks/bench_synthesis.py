@@ -41,6 +41,7 @@ CASES = {
 
 
 def main() -> None:
+    """Run the benchmark with the command-line options and print its figures."""
     ap = argparse.ArgumentParser()
     ap.add_argument("--repeat", type=int, default=3)
     args = ap.parse_args()

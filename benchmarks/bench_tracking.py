@@ -34,6 +34,7 @@ print(json.dumps({"total_s": t_total, "design_s": t_design, "status": gains.stat
 
 
 def main() -> None:
+    """Run the benchmark with the command-line options and print its figures."""
     ap = argparse.ArgumentParser()
     ap.add_argument("--repeat", type=int, default=3)
     args = ap.parse_args()

@@ -23,6 +23,7 @@ AXES = {
 
 
 def cases(full: bool) -> list[dict[str, float]]:
+    """List the weight cases: the full grid of ``AXES``, or one axis at a time varied around a base case."""
     if full:
         return [dict(zip(AXES, v, strict=True)) for v in itertools.product(*AXES.values())]
     base = {"error_weight": 1.0, "integral_weight": 1.0, "control_weight": 0.0, "reference_omega": 2.0}
@@ -30,6 +31,7 @@ def cases(full: bool) -> list[dict[str, float]]:
 
 
 def main() -> None:
+    """Run the benchmark with the command-line options and print its figures."""
     ap = argparse.ArgumentParser()
     ap.add_argument("--full", action="store_true")
     args = ap.parse_args()

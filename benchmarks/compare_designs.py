@@ -26,6 +26,7 @@ SCENARIOS = ["paper"] + [
 
 
 def main() -> None:
+    """Compare the designs with the command-line options and print the report."""
     ap = argparse.ArgumentParser()
     ap.add_argument("--json", help="also write the full report here")
     args = ap.parse_args()

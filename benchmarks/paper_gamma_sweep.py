@@ -14,6 +14,7 @@ from heli_lmi_ros.settings import validate
 
 
 def main() -> None:
+    """Print the README table: paper-mode gamma over tau1, with each point's independent certificates."""
     print(
         "| tau1 | status | gamma (SDP) | sqrt(gamma^2 + tau2 lmax(R)) | ||T_rz||inf | eq. 24 bound max|u_i| | "
         "step-set max|u_i| | E(P) invariant |"

@@ -70,7 +70,7 @@ class LoopSpec:
 
 
 def loop_spec(params: Mapping[str, Any], design: Design, K: np.ndarray, L: np.ndarray, scenario: Scenario) -> LoopSpec:
-    """The shared part of a campaign from validated parameters, the nominal design and its gains."""
+    """Build the shared part of a campaign from validated parameters, the nominal design and its gains."""
     if params["disturbance_std"] > 0.0:
         raise ConfigError("'disturbance_std' must be 0 for a campaign (it varies the model, not input noise)")
     n_sub = rate_ratio(params["sim_rate"], params["control_rate"])
@@ -137,7 +137,7 @@ class BatchRun:
 
 
 def simulate_batch(A: np.ndarray, B: np.ndarray, spec: LoopSpec) -> BatchRun:
-    """The closed loop of ``spec`` on N models at once.
+    """Simulate the closed loop of ``spec`` on N models at once.
 
     Parameters
     ----------
@@ -210,7 +210,7 @@ class CampaignTask:
 
 
 def evaluate(task: CampaignTask, A: np.ndarray, B: np.ndarray) -> dict[str, Any]:
-    """Closed loop of N models (A (N, n, n), B (N, n, m)): per-sample figures and tracked-state envelope partials."""
+    """Run the closed loop of N models (A (N, n, n), B (N, n, m)): per-sample figures, state envelope partials."""
     run = simulate_batch(A, B, task.spec)
     out = batch_metrics(run, task.spec)
     out["max_real_eig"] = closed_loop_eigenvalues(task.design, A, B, task.spec.K).real.max(axis=1)
@@ -220,7 +220,7 @@ def evaluate(task: CampaignTask, A: np.ndarray, B: np.ndarray) -> dict[str, Any]
 
 
 def run_batch(task: CampaignTask, start: int, stop: int) -> dict[str, Any]:
-    """Samples ``start .. stop-1`` of the seeded campaign (see :func:`evaluate`)."""
+    """Evaluate samples ``start .. stop-1`` of the seeded campaign (see :func:`evaluate`)."""
     AB = [task.uset.sample(i, task.seed) for i in range(start, stop)]
     return evaluate(task, np.stack([a for a, _ in AB]), np.stack([b for _, b in AB]))
 
@@ -285,7 +285,7 @@ def summarise(result: Mapping[str, Any], design: Design, nominal: Mapping[str, A
 
 
 def prepare(params: Mapping[str, Any], design: Design, K: np.ndarray, L: np.ndarray, seed: int) -> CampaignTask:
-    """The task of a campaign: the uncertainty set and scenario of ``params`` around the nominal ``design``."""
+    """Build a campaign's task: the uncertainty set and scenario of ``params`` around the nominal ``design``."""
     scenario = scenario_from(params, design.system.p)
     if scenario is None:
         raise ConfigError("'scenario' must be 'paper' or a scenario file for a campaign, got ''")

@@ -124,7 +124,7 @@ def run_scenarios(params: Mapping[str, Any], entries: dict[str, Entry], scenario
 
 
 def report(entries: dict[str, Entry], design: Design) -> dict[str, Any]:
-    """The JSON object of ``heli-lmi compare --json``."""
+    """Build the JSON object of ``heli-lmi compare --json``."""
     designs = {}
     for name, e in entries.items():
         c = e.certificates or {}

@@ -127,12 +127,12 @@ def convert_attitude(q: Sequence[float], world_enu: bool, body_flu: bool) -> tup
 
 
 def convert_body(v: Sequence[float], body_flu: bool) -> tuple[float, float, float]:
-    """A body-axis vector (velocity, angular velocity) FLU <-> FRD: y and z change sign."""
+    """Convert a body-axis vector (velocity, angular velocity) FLU <-> FRD: y and z change sign."""
     return (v[0], -v[1], -v[2]) if body_flu else (v[0], v[1], v[2])
 
 
 def measured_state(x: np.ndarray) -> np.ndarray:
-    """The state as a controller sees it after an Odometry round trip (a = b = 0), without building messages."""
+    """Return the state as a controller sees it after an Odometry round trip (a = b = 0), without messages."""
     out = np.zeros_like(x)
     body = np.concatenate([_LIN, _ANG])
     out[body] = x[body]
@@ -168,7 +168,7 @@ class MsgFactory:
 
     @classmethod
     def rosbags(cls) -> MsgFactory:
-        """Factory for rosbags' ROS2_JAZZY typestore classes."""
+        """Make a factory of rosbags' ROS2_JAZZY typestore classes."""
         from rosbags.typesys import Stores, get_typestore
 
         store = get_typestore(Stores.ROS2_JAZZY)
@@ -176,7 +176,7 @@ class MsgFactory:
 
     @classmethod
     def rclpy(cls) -> MsgFactory:
-        """Factory for the rclpy (rosidl_generator_py) classes."""
+        """Make a factory of the rclpy (rosidl_generator_py) classes."""
 
         def get(name: str) -> type:
             pkg, _, typ = name.split("/")
@@ -190,20 +190,24 @@ class MsgFactory:
         return cls(get, make, byte_level=True)
 
     def cls(self, name: str) -> type:
+        """Return the message class of ``name`` (``pkg/msg/Type``), cached."""
         if name not in self._cache:
             self._cache[name] = self._get(name)
         return self._cache[name]
 
     # -- building blocks ------------------------------------------------------------------
     def time(self, t_ns: int) -> Any:
+        """Build a builtin_interfaces Time of ``t_ns`` nanoseconds."""
         return self.cls("builtin_interfaces/msg/Time")(
             sec=int(t_ns // 1_000_000_000), nanosec=int(t_ns % 1_000_000_000)
         )
 
     def header(self, t_ns: int, frame_id: str) -> Any:
+        """Build a std_msgs Header stamped ``t_ns`` nanoseconds in ``frame_id``."""
         return self.cls("std_msgs/msg/Header")(stamp=self.time(t_ns), frame_id=frame_id)
 
     def vector3(self, v: Sequence[float]) -> Any:
+        """Build a geometry_msgs Vector3 from the three components of ``v``."""
         return self.cls("geometry_msgs/msg/Vector3")(x=float(v[0]), y=float(v[1]), z=float(v[2]))
 
     # -- topics ---------------------------------------------------------------------------
@@ -286,7 +290,7 @@ class MsgFactory:
         return self.float_array(np.hstack([K, L]), [f"input:{','.join(input_names)}", f"gain:{','.join(cols)}"])
 
     def diagnostics(self, t_ns: int, statuses: Sequence[tuple[int, str, str, dict[str, Any]]]) -> Any:
-        """DiagnosticArray from ``(level, name, message, values)`` tuples."""
+        """Build a DiagnosticArray from ``(level, name, message, values)`` tuples."""
         c = self.cls
         items = []
         for level, name, message, values in statuses:
@@ -303,6 +307,7 @@ class MsgFactory:
         return c("diagnostic_msgs/msg/DiagnosticArray")(header=self.header(t_ns, ""), status=items)
 
     def clock(self, t_ns: int) -> Any:
+        """Build a rosgraph_msgs Clock at ``t_ns`` nanoseconds."""
         return self.cls("rosgraph_msgs/msg/Clock")(clock=self.time(t_ns))
 
 

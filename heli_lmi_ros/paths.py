@@ -15,7 +15,7 @@ PACKAGE = "heli_lmi_ros"
 
 
 def share_dir() -> Path:
-    """The package's share directory: ament index, then ``sys.prefix/share``, then the source tree.
+    """Find the package's share directory: ament index, then ``sys.prefix/share``, then the source tree.
 
     ``colcon build`` and ``pip install .`` both install ``config/`` and ``launch/`` under
     ``<prefix>/share/heli_lmi_ros``; an editable or in-tree run uses the repository itself.
@@ -54,7 +54,7 @@ def check_new_output(path: Path, what: str, force: bool = False) -> None:
 
 @contextmanager
 def staged_output(path: str | Path, what: str, force: bool = False) -> Iterator[Path]:
-    """A directory to write ``path``'s contents into; it becomes ``path`` only if the block succeeds.
+    """Yield a directory to write ``path``'s contents into; it becomes ``path`` only if the block succeeds.
 
     The staging directory sits beside ``path`` (same file system, so the final rename is atomic)
     and is created before the block runs, so an unwritable place is refused before any work.  On
@@ -84,7 +84,7 @@ def staged_output(path: str | Path, what: str, force: bool = False) -> Iterator[
             shutil.rmtree(old)
         else:
             stage.rename(path)
-    except BaseException as exc:
+    except BaseException as exc:  # noqa: B902  (any failure, Ctrl-C too, removes the stage; re-raised below)
         shutil.rmtree(stage, ignore_errors=True)
         _remove_created(created)
         if isinstance(exc, OSError):

@@ -51,7 +51,7 @@ class BagError(ConfigError):
 
 
 def _open_writer(path: Path) -> Writer:
-    """A new rosbags MCAP writer at ``path`` (a new directory), or BagError in one line."""
+    """Open a new rosbags MCAP writer at ``path`` (a new directory), or BagError in one line."""
     if path.exists() or path.is_symlink():
         raise BagError(f"{path}: already exists (a bag is never overwritten); choose a new path")
     writer = Writer(path, version=9, storage_plugin=StoragePlugin.MCAP)
@@ -76,7 +76,7 @@ def _close_writer(writer: Writer) -> None:
 
 
 def qos_of(spec: TopicSpec) -> Qos:
-    """The offered QoS of a topic, as rosbag2 records it."""
+    """Return the offered QoS of a topic, as rosbag2 records it."""
     return Qos(
         history=QosHistory.KEEP_LAST,
         depth=spec.depth,
@@ -156,7 +156,7 @@ class BagWriter:
 
 
 def mcap_file(path: str | Path) -> Path:
-    """The .mcap file of a bag directory (or the file itself)."""
+    """Find the .mcap file of a bag directory (or the file itself)."""
     path = Path(path)
     if path.is_file():
         return path
@@ -211,7 +211,7 @@ def read_bag(
 
 
 def recovered_name(path: Path) -> Path:
-    """A default destination for :func:`recover`: ``<bag>_recovered`` beside the bag."""
+    """Name a default destination for :func:`recover`: ``<bag>_recovered`` beside the bag."""
     path = Path(path)
     if not (path.name if path.is_dir() else path.stem):  # '.', '..': name it after the resolved directory
         path = path.resolve()
@@ -245,10 +245,12 @@ class Recovery:
 
     @property
     def messages(self) -> int:
+        """Number of messages recovered, all topics."""
         return sum(self.counts.values())
 
     @property
     def bytes_lost(self) -> int:
+        """Bytes of the input not read into complete records."""
         return self.bytes_total - self.bytes_read
 
 
@@ -338,7 +340,7 @@ def recover(src: str | Path, dst: str | Path) -> Recovery:
         if not counts:
             raise BagError(f"{source}: no complete message to recover ({source.stat().st_size} bytes)")
         _close_writer(writer)
-    except BaseException as exc:
+    except BaseException as exc:  # noqa: B902  (any failure, Ctrl-C too, removes dst; re-raised below)
         writer.abort()
         shutil.rmtree(dst, ignore_errors=True)
         if isinstance(exc, OSError):

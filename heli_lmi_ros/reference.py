@@ -114,7 +114,7 @@ class Scenario:
 
 
 def paper_scenario(p: int = 4, duration: float = 20.0) -> Scenario:
-    """The paper's test: steps on u, v, w and psi at t = 1 s, on the boundary of E(R) of eq. 25 (c^T R c = 1)."""
+    """Return the paper's test: steps on u, v, w and psi at t = 1 s, on the boundary of E(R) of eq. 25 (c^T R c = 1)."""
     target = np.array([5.0, 2.0, 2.0, math.pi / 8])[:p]
     return Scenario(times=np.array([1.0]), targets=target[None, :], duration=duration)
 
@@ -162,7 +162,7 @@ def load_scenario(path: str, p: int) -> Scenario:
 
 
 def scenario_from(params: Mapping[str, Any], p: int) -> Scenario | None:
-    """The ``scenario`` parameter: 'paper', a YAML path, or '' (None: no scenario)."""
+    """Read the ``scenario`` parameter: 'paper', a YAML path, or '' (None: no scenario)."""
     if params["scenario"] == "paper":
         return paper_scenario(p, params["duration"])
     return load_scenario(params["scenario"], p) if params["scenario"] else None

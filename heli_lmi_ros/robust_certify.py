@@ -52,7 +52,7 @@ def augmented(system: TrackingSystem, A: np.ndarray, B: np.ndarray) -> tuple[np.
 
 
 def vertex_system(system: TrackingSystem, model: HeliModel) -> TrackingSystem:
-    """The tracking system of ``model`` with the weights and tracked states of ``system``."""
+    """Build the tracking system of ``model`` with the weights and tracked states of ``system``."""
     A_a, B2 = augmented(system, model.A, model.B)
     return replace(system, A_a=A_a, B2=B2)
 

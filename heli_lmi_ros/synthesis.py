@@ -212,7 +212,7 @@ def _sym(M: Any) -> Any:
 def lmi_terms(
     sys: TrackingSystem, cfg: SynthesisConfig, X: Any, W: Any, L: Any, g2: Any, tau1: Any, tau2: Any, bmat: Callable
 ) -> list[tuple[str, int, Any]]:
-    """The LMIs of ``cfg.mode`` as ``(name, sign, M)``: sign -1 states ``M < 0``, +1 states ``M > 0``.
+    """List the LMIs of ``cfg.mode`` as ``(name, sign, M)``: sign -1 states ``M < 0``, +1 states ``M > 0``.
 
     Written once for cvxpy expressions (``bmat=cp.bmat``) and for numbers (``bmat=np.block``), so
     the verification of a returned point evaluates exactly the matrices the SDP constrains.

@@ -48,6 +48,7 @@ class TopicSpec:
 
     @property
     def is_global(self) -> bool:
+        """Whether the name is absolute (``/diagnostics``), not in the vehicle's namespace."""
         return self.relative.startswith("/")
 
     @property

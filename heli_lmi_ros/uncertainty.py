@@ -77,6 +77,7 @@ class UncertaintySet:
 
     @property
     def vertex_count(self) -> int:
+        """Number of vertex models: every nominal model at each of the 2^k corners."""
         return len(self.nominals) * 2 ** len(self.groups)
 
     def scaled_params(self, nominal: HeliModel, factors: np.ndarray) -> dict[str, float]:
@@ -88,13 +89,13 @@ class UncertaintySet:
         return params
 
     def model_at(self, nominal: HeliModel, factors: np.ndarray, name: str) -> HeliModel:
-        """The model of ``nominal`` at group factors ``factors`` (k,)."""
+        """Build the model of ``nominal`` at group factors ``factors`` (k,)."""
         params = self.scaled_params(nominal, factors)
         A, B = build_matrices(params, nominal.g)
         return HeliModel(name=name, A=A, B=B, params=params, g=nominal.g)
 
     def vertices(self) -> list[HeliModel]:
-        """The ``vertex_count`` vertex models: every file at every corner of the factor box."""
+        """Build the ``vertex_count`` vertex models: every file at every corner of the factor box."""
         corners = [np.array(c) for c in itertools.product(*[(1.0 - g.delta, 1.0 + g.delta) for g in self.groups])]
         out = []
         for nom in self.nominals:
@@ -111,7 +112,7 @@ class UncertaintySet:
         return weights, rng.uniform(lo, hi)
 
     def sample(self, index: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
-        """(A, B) of sample ``index`` of the seeded campaign, shapes (n, n), (n, m).
+        """Draw (A, B) of sample ``index`` of the seeded campaign, shapes (n, n), (n, m).
 
         The generator of a sample is seeded by ``(seed, index)`` alone, so a sample does
         not depend on how the sample axis is split into batches.
@@ -131,7 +132,7 @@ class UncertaintySet:
 
 
 def sample_rng(seed: int, index: int) -> np.random.Generator:
-    """The generator of campaign sample ``index`` (independent streams by SeedSequence entropy)."""
+    """Make the generator of campaign sample ``index`` (independent streams by SeedSequence entropy)."""
     return np.random.default_rng(np.random.SeedSequence([seed, index]))
 
 
@@ -186,7 +187,7 @@ def parse_groups(entries: Sequence[str], bounds: Sequence[float]) -> list[Group]
 def uncertainty_set(
     nominal: HeliModel, groups: Sequence[Group], extra_models: Sequence[HeliModel] = ()
 ) -> UncertaintySet:
-    """The set around ``nominal`` (and ``extra_models``); refuses more than :data:`MAX_VERTICES` vertices."""
+    """Build the set around ``nominal`` (and ``extra_models``); refuses more than :data:`MAX_VERTICES` vertices."""
     active = tuple(g for g in groups if g.delta > 0.0)
     uset = UncertaintySet(nominals=(nominal, *extra_models), groups=active)
     if uset.vertex_count > MAX_VERTICES:
@@ -198,7 +199,7 @@ def uncertainty_set(
 
 
 def from_params(params: Mapping[str, Any], nominal: HeliModel | None = None) -> UncertaintySet:
-    """The set of validated parameters (``uncertainty_groups``, ``uncertainty_bounds``, ``uncertainty_model_files``)."""
+    """Build the set of ``uncertainty_groups``, ``uncertainty_bounds``, ``uncertainty_model_files`` (validated)."""
     nominal = nominal or load_model(params["model_file"] or None)
     groups = parse_groups(params["uncertainty_groups"], params["uncertainty_bounds"])
     extra = [load_model(f) for f in params["uncertainty_model_files"] if f]

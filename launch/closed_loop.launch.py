@@ -7,6 +7,7 @@ from heli_lmi_ros.nodes.launching import common_arguments, heli_node, recorder
 
 
 def generate_launch_description() -> LaunchDescription:
+    """Describe the closed loop: synthesis, controller, plant-sim (owner of /clock), reference, recorder."""
     return LaunchDescription(
         [
             *common_arguments(record_default="true"),

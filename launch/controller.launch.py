@@ -13,6 +13,7 @@ from heli_lmi_ros.nodes.launching import common_arguments, heli_node, recorder
 
 
 def generate_launch_description() -> LaunchDescription:
+    """Describe synthesis, controller, reference and recorder, with the odom, flapping and cmd topics remappable."""
     remap = [(name, LaunchConfiguration(f"{name}_topic")) for name in ("odom", "flapping", "cmd")]
     return LaunchDescription(
         [

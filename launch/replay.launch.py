@@ -40,6 +40,7 @@ def _play(context: LaunchContext) -> list:
 
 
 def generate_launch_description() -> LaunchDescription:
+    """Describe the replay: the bag's inputs played into a new controller_node, recorded with its new commands."""
     return LaunchDescription(
         [
             *common_arguments(record_default="true"),

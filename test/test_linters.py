@@ -21,15 +21,18 @@ def test_ruff(args):
     assert proc.returncode == 0, proc.stdout + proc.stderr
 
 
-def test_ament_flake8():
+def test_ament_flake8(monkeypatch):
     """The whole package directory, as a Jazzy package's ``main_with_errors(argv=[])`` checks it, with our config.
 
     test/flake8.cfg tunes the standard Jazzy plugin set (quotes, import order, docstrings, builtins, comprehensions,
     blind except, class newline, deprecated) to ruff's choices.  Without ament_flake8, which only wraps flake8,
-    flake8 itself runs with the same configuration and paths.
+    flake8 itself runs with the same configuration and paths.  flake8 resolves the config's per-file-ignores
+    patterns (``test/*``) against the working directory, so the check runs from the package root (``colcon test``
+    starts elsewhere).
     """
     if importlib.util.find_spec("flake8") is None:
         pytest.skip("flake8 is not installed")
+    monkeypatch.chdir(ROOT)
     argv = ["--config", str(ROOT / "test" / "flake8.cfg"), str(ROOT)]
     try:
         from ament_flake8.main import main_with_errors

@@ -1,0 +1,1 @@
+"""The ROS 2 nodes; with launch/, the only code that imports rclpy."""

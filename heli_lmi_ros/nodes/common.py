@@ -33,7 +33,7 @@ FACTORY = MsgFactory.rclpy()
 
 
 def qos(spec: TopicSpec, depth: int | None = None) -> QoSProfile:
-    """The QoS of a topic in the topic table (``depth`` overrides the history depth)."""
+    """Return the QoS of a topic in the topic table (``depth`` overrides the history depth)."""
     return QoSProfile(
         history=HistoryPolicy.KEEP_LAST,
         depth=spec.depth if depth is None else depth,
@@ -43,7 +43,7 @@ def qos(spec: TopicSpec, depth: int | None = None) -> QoSProfile:
 
 
 def descriptor(name: str, read_only: bool = False) -> ParameterDescriptor:
-    """ParameterDescriptor with the spec's description and, for scalars, its range."""
+    """Describe parameter ``name``: its spec's description and, for scalars, its range."""
     spec = SPEC_BY_NAME[name]
     d = ParameterDescriptor(description=spec.description, read_only=read_only)
     d.additional_constraints = spec.range_text()
@@ -101,14 +101,15 @@ class HeliNode(Node):
         return SetParametersResult(successful=True)
 
     def on_parameters_changed(self, names: set[str]) -> None:
-        """Hook for nodes that apply changes at run time."""
+        """Apply changed parameters ``names`` at run time (a hook; the base node does nothing)."""
 
     def now_ns(self) -> int:
+        """Return the node clock's time in nanoseconds (simulated time under ``use_sim_time``)."""
         return self.get_clock().now().nanoseconds
 
     # -- topics of the table, relative to this node's namespace ----------------------------------
     def publisher(self, spec: TopicSpec) -> Publisher:
-        """Publisher on ``spec`` (relative name, so in this node's namespace) with the table's QoS."""
+        """Create a publisher on ``spec`` (relative name, so in this node's namespace) with the table's QoS."""
         return self.create_publisher(FACTORY.cls(spec.msgtype), spec.relative, qos(spec))
 
     def subscription(
@@ -120,7 +121,7 @@ class HeliNode(Node):
         )
 
     def status_name(self, name: str) -> str:
-        """A /diagnostics status name carrying the vehicle: ``heli_lmi_ros: controller (/heli)``."""
+        """Name a /diagnostics status with the vehicle: ``heli_lmi_ros: controller (/heli)``."""
         return f"{name} ({self.get_namespace()})"
 
     def publish_statuses(self, statuses: Sequence[tuple[int, str, str, dict[str, Any]]]) -> None:
@@ -132,7 +133,7 @@ class HeliNode(Node):
 
 
 def make_executor(kind: str) -> Executor:
-    """The executor named by the ``executor`` parameter; ConfigError if this rclpy lacks it."""
+    """Make the executor named by the ``executor`` parameter; ConfigError if this rclpy lacks it."""
     if kind == "events":
         try:
             from rclpy.experimental import EventsExecutor

@@ -51,6 +51,8 @@ FRAME_RULE = "world frame *_ned | *_enu | map | odom | earth | world, body frame
 
 
 class ControllerNode(HeliNode):
+    """The controller of the module docstring: u = K x_a + L r on cmd, failsafe on stale or bad input."""
+
     def __init__(self) -> None:
         super().__init__(
             "controller_node", PARAMS, read_only=("model_file", "control_rate", "control_trigger", "executor")
@@ -87,6 +89,7 @@ class ControllerNode(HeliNode):
         self.last_status = ""
 
     def on_parameters_changed(self, names: set[str]) -> None:
+        """Apply the run-time parameters: timeouts and failsafe command."""
         p = self.params
         self.ctrl.state_timeout, self.ctrl.flapping_timeout = p["state_timeout"], p["flapping_timeout"]
         self.ctrl.failsafe = np.array(p["failsafe_command"])
@@ -172,6 +175,7 @@ class ControllerNode(HeliNode):
 
 
 def main(args: list[str] | None = None) -> int:
+    """Run the controller node; return the exit code of :func:`main_for`."""
     return main_for(ControllerNode, args)
 
 

@@ -40,7 +40,7 @@ def heli_node(
     remappings: Sequence[tuple[Any, Any]] = (),
     **kwargs: Any,
 ) -> Node:
-    """A node of this package in the ``namespace`` argument with the ``config`` file (+ ``extra``).
+    """Describe a node of this package in the ``namespace`` argument with the ``config`` file (+ ``extra``).
 
     ``sim_time``: pass the ``use_sim_time`` argument (the plant, which owns simulated time, does not).
     """

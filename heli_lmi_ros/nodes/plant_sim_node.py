@@ -27,6 +27,8 @@ PARAMS = ("model_file", "sim_rate", "disturbance_std", "seed", "publish_clock", 
 
 
 class PlantSimNode(HeliNode):
+    """The simulated plant of the module docstring."""
+
     def __init__(self) -> None:
         super().__init__("plant_sim_node", PARAMS, read_only=PARAMS)
         p = self.params
@@ -83,6 +85,7 @@ class PlantSimNode(HeliNode):
 
 
 def main(args: list[str] | None = None) -> int:
+    """Run the plant simulation node; return the exit code of :func:`main_for`."""
     return main_for(PlantSimNode, args)
 
 

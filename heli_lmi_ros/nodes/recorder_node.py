@@ -25,6 +25,8 @@ PARAMS = ("bag_path", "flush_period")
 
 
 class RecorderNode(HeliNode):
+    """The bag recorder of the module docstring."""
+
     def __init__(self) -> None:
         super().__init__("recorder_node", PARAMS, read_only=PARAMS)
         p = self.params
@@ -43,12 +45,14 @@ class RecorderNode(HeliNode):
         return write
 
     def destroy_node(self) -> None:
+        """Close the bag, log what it holds, then destroy the node."""
         self.bag.close()
         self.get_logger().info(f"bag closed: {self.bag.count} messages in {self.bag.path}")
         super().destroy_node()
 
 
 def main(args: list[str] | None = None) -> int:
+    """Run the recorder node; return the exit code of :func:`main_for`."""
     return main_for(RecorderNode, args)
 
 

@@ -25,6 +25,8 @@ PARAMS = ("tracked_states", "reference_omega", "control_rate", "scenario", "dura
 
 
 class ReferenceNode(HeliNode):
+    """The reference generator of the module docstring."""
+
     def __init__(self) -> None:
         super().__init__("reference_node", PARAMS, read_only=PARAMS)
         p = self.params
@@ -73,6 +75,7 @@ class ReferenceNode(HeliNode):
 
 
 def main(args: list[str] | None = None) -> int:
+    """Run the reference node; return the exit code of :func:`main_for`."""
     return main_for(ReferenceNode, args)
 
 

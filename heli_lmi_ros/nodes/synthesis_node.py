@@ -49,6 +49,8 @@ PARAMS = (
 
 
 class SynthesisNode(HeliNode):
+    """The gain synthesis of the module docstring."""
+
     def __init__(self) -> None:
         super().__init__("synthesis_node", PARAMS)
         self.gains_pub = self.publisher(topics.GAINS)  # in the vehicle's namespace
@@ -122,6 +124,7 @@ class SynthesisNode(HeliNode):
 
 
 def main(args: list[str] | None = None) -> int:
+    """Run the synthesis node; return the exit code of :func:`main_for`."""
     return main_for(SynthesisNode, args)
 
 
