@@ -28,7 +28,7 @@ def test_ament_flake8(monkeypatch):
     blind except, class newline, deprecated) to ruff's choices.  Without ament_flake8, which only wraps flake8,
     flake8 itself runs with the same configuration and paths.  flake8 resolves the config's per-file-ignores
     patterns (``test/*``) against the working directory, so the check runs from the package root wherever pytest
-    was started (from a workspace root, 303 errors instead of 0).
+    was started (started elsewhere, the test/ ignores are lost: 285 more errors).
     """
     if importlib.util.find_spec("flake8") is None:
         pytest.skip("flake8 is not installed")
