@@ -71,6 +71,7 @@ KEYS = (
 
 
 def main() -> None:
+    """Time the robust and nominal designs on the robust config and print the table."""
     ap = argparse.ArgumentParser()
     ap.add_argument("--repeat", type=int, default=1)
     ap.add_argument("--interior", type=int, default=200, help="interior samples (seed 0) for the step-set bound")

@@ -47,7 +47,7 @@ def _params(args: argparse.Namespace) -> dict[str, Any]:
 
 
 def synth_report(design: Any, gains: Any, certs: dict[str, Any] | None) -> dict[str, Any]:
-    """The JSON object of ``heli-lmi synth --json`` (field names are the DESIGN.md contract)."""
+    """Build the JSON object of ``heli-lmi synth --json`` (field names are the DESIGN.md contract)."""
     s = design.system
     return _jsonable(
         {
@@ -141,6 +141,7 @@ def _print_summary(rep: dict[str, Any]) -> None:
 
 
 def cmd_synth(args: argparse.Namespace) -> int:
+    """Run ``heli-lmi synth``: the gains, their certificates and status; exit 1 unless usable."""
     from heli_lmi_ros.design import build_design, run_synthesis
 
     design = build_design(_params(args))
@@ -157,6 +158,7 @@ def cmd_synth(args: argparse.Namespace) -> int:
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
+    """Run ``heli-lmi simulate``: synthesis, the embedded closed loop, bag, figures and summary."""
     from heli_lmi_ros.design import build_design, run_synthesis
     from heli_lmi_ros.embedded import run_closed_loop
     from heli_lmi_ros.figures import write_figures
@@ -211,6 +213,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 
 
 def cmd_compare(args: argparse.Namespace) -> int:
+    """Run ``heli-lmi compare``: paper, H-inf, tracking and LQI designs on the same scenarios."""
     from heli_lmi_ros.compare import overlay_figure, report, run_scenarios, synthesise_all, table
     from heli_lmi_ros.design import build_design
     from heli_lmi_ros.settings import validate
@@ -245,6 +248,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
 
 
 def cmd_replay(args: argparse.Namespace) -> int:
+    """Run ``heli-lmi replay``: recompute every recorded command; exit 1 unless all compared and within tolerance."""
     from heli_lmi_ros.model import load_model
     from heli_lmi_ros.replay import replay
 
@@ -276,6 +280,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
 
 
 def cmd_recover(args: argparse.Namespace) -> int:
+    """Run ``heli-lmi recover``: copy every complete record of a killed recording into a new bag."""
     from heli_lmi_ros.recording import recover
 
     rep = recover(args.bag, args.out)
@@ -295,6 +300,7 @@ def cmd_recover(args: argparse.Namespace) -> int:
 
 
 def cmd_campaign(args: argparse.Namespace) -> int:
+    """Run ``heli-lmi campaign``: the closed loop on models drawn inside the uncertainty set."""
     from heli_lmi_ros.campaign import evaluate, prepare, run_campaign, summarise
     from heli_lmi_ros.design import build_design, run_synthesis
     from heli_lmi_ros.figures_campaign import write_campaign_figure
@@ -388,6 +394,7 @@ class _Parser(argparse.ArgumentParser):
 
 
 def build_parser() -> argparse.ArgumentParser:
+    """Build the argument parser of every subcommand (usage errors in one line, exit 2)."""
     parser = _Parser(prog="heli-lmi", description="LMI H-infinity tracking control of a small helicopter")
     sub = parser.add_subparsers(dest="command", required=True)
 
@@ -444,6 +451,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    """Run ``heli-lmi``; return the exit status (0 ok, 1 failed, 2 bad input)."""
     try:
         args = build_parser().parse_args(argv)
     except SystemExit as exc:  # --help (0) or a usage error (2, one line): a status, as every other outcome

@@ -32,7 +32,7 @@ from heli_lmi_ros.tracking_design import TrackingConfig, stacked_maps, vec, vert
 
 
 def vertex_systems(system: TrackingSystem, vertices: Sequence[HeliModel]) -> list[TrackingSystem]:
-    """The tracking system of each vertex model (weights and tracked states of ``system``)."""
+    """Return the tracking system of each vertex model (weights and tracked states of ``system``)."""
     return [vertex_system(system, v) for v in vertices]
 
 
@@ -67,7 +67,7 @@ def tracking_costs(
 
 
 def vertex_checks(vc: dict[str, Any]) -> dict[str, dict[str, Any]]:
-    """The per-vertex guarantees of :func:`robust_certify.certify_vertices` as checks at their worst vertex.
+    """Return the per-vertex guarantees of :func:`robust_certify.certify_vertices` as checks at their worst vertex.
 
     Returns
     -------

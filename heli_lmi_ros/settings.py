@@ -57,6 +57,7 @@ class ParamSpec:
     length: tuple[int, ...] | None = None
 
     def range_text(self) -> str:
+        """Describe the allowed values (range, choices, lengths) for messages and descriptors."""
         parts = []
         if self.low is not None or self.high is not None:
             parts.append(

@@ -227,7 +227,7 @@ def step_basis(sys: TrackingSystem, K: np.ndarray, omega: np.ndarray, horizon: f
 
 
 def affine_maps(sys: TrackingSystem, K: np.ndarray, basis: StepBasis, R: np.ndarray) -> dict[str, np.ndarray]:
-    """The step responses as affine maps of ``l = vec(L)`` (column-major, length m p).
+    """Return the step responses as affine maps of ``l = vec(L)`` (column-major, length m p).
 
     Returns
     -------
@@ -280,13 +280,16 @@ def vec(L: np.ndarray) -> np.ndarray:
 
 
 def unvec(l: np.ndarray, m: int) -> np.ndarray:
-    """Inverse of :func:`vec`: shape (m, p), C-contiguous (a Fortran-ordered L changes the BLAS summation
-    order of ``L @ r``, so a replay from the recorded gains would differ in the last bits)."""
+    """Invert :func:`vec`: shape (m, p), C-contiguous.
+
+    A Fortran-ordered L changes the BLAS summation order of ``L @ r``, so a replay from the recorded
+    gains would differ in the last bits.
+    """
     return np.ascontiguousarray(l.reshape(m, -1, order="F"))
 
 
 def least_squares_L(maps: dict[str, np.ndarray], m: int) -> np.ndarray:
-    """The L minimising the stage-2 cost without the authority constraint, shape (m, p)."""
+    """Return the L minimising the stage-2 cost without the authority constraint, shape (m, p)."""
     G = maps["Ge"]
     return unvec(np.linalg.solve(G.T @ G, -G.T @ maps["he"]), m)  # normal equations: m p unknowns only
 
