@@ -36,3 +36,9 @@
     control_trigger: timer         # controller_node: timer | state (a command on each state arrival)
     executor: single_threaded      # controller_node: single_threaded | multi_threaded | events (rclpy.experimental)
     odom_frame_convention: ned     # plant_sim_node: ned (odom_ned/base_link_frd) | enu (REP-103 odom/base_link)
+    # uncertainty set (design: robust, heli-lmi campaign; the +-20 % set: config/heli_lmi_robust.yaml)
+    uncertainty_groups: ["force:Xu,Xa,Yv,Yb,Za,Zb,Zw,Zr", "moment:Lu,Lv,Lb,Lw,Mu,Mv,Ma,Mw,Nv,Np,Nw,Nr", "rotor_lag:tau_f", "rotor_coupling:Ab,Ba", "cyclic:Alon,Alat,Blon,Blat", "collective_pedal:Zcol,Ncol,Nped"]
+    uncertainty_bounds: [0.0]      # relative bound per group in [0, 1); 0 = the nominal model only
+    uncertainty_model_files: [""]  # further model files spanning the polytope ('' = none)
+    campaign_samples: 1000         # heli-lmi campaign
+    campaign_batch: 250

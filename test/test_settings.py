@@ -19,6 +19,9 @@ from heli_lmi_ros.settings import SPEC_BY_NAME, SPECS, ParamSpec, defaults, load
 
 def test_packaged_config_equals_the_defaults():
     assert load_config(config_file("heli_lmi.yaml")) == defaults()
+    # ... and lists every parameter, as the README says (a user edits it to change one)
+    listed = yaml.safe_load(config_file("heli_lmi.yaml").read_text(encoding="utf-8"))["/**"]["ros__parameters"]
+    assert sorted(listed) == sorted(defaults())
 
 
 @pytest.mark.parametrize(
