@@ -4,9 +4,19 @@ The input bag is an embedded run (6 s); the launch records the new commands, the
 replay recomputes every one of them from the new bag.  The live controller and the recorder see
 the played states at different moments (executor delays; the controller's depth-5 best-effort
 state queue drops samples the recorder keeps), so the two differ by far more than one period's
-command change (0.0025 here): 0.015 on a quiet machine, 0.074 measured at load 12 on 2 cores.
+command change (0.0025 here); figures below.
 The bound below is a tenth of the command range: it catches a replay that is not the same
 controller (wrong gains or rate give differences of order 1), not executor timing.
+Both run with ``state_timeout`` and ``flapping_timeout`` of ``TIMEOUT`` s instead of 0.1 s: the
+node measures staleness at its own arrival times, the replay at the recorder's, and under load
+the gaps between played states reached 0.119 s, so a 0.1 s timeout sends the failsafe in one and
+not the other (a difference of timing, not of the control law this test compares).  The node
+runs on rclpy's EventsExecutor, which takes its events in arrival order, as the recorder lays them
+down: after a stall the single-threaded executor runs the overdue timer before the states queued
+meanwhile, so its command uses a state the replay sees as superseded.  Measured at load 1.3-3
+(2 cores), max_abs_diff over three runs each: single-threaded 1.34, 0.21, 0.14; events 0.19,
+0.08, 0.45, 0.11, 0.08, 0.09.  The remaining excess is in the step transient (t 1-2.5 s): a
+command the recorder receives late is replayed with the states that came meanwhile.
 Skipped, with the reason, where rclpy / launch_testing or the colcon-installed package are missing.
 """
 
@@ -19,6 +29,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import yaml
 from ros_env import require_ros
 
 require_ros()
@@ -42,15 +53,26 @@ from heli_lmi_ros.settings import validate  # noqa: E402
 TMP = Path(tempfile.mkdtemp())
 SOURCE, REPLAYED = TMP / "source", TMP / "replayed"
 TOLERANCE = 0.1
+TIMEOUT = 0.5  # s, over four times the largest gap between played states seen under load
+CONFIG = TMP / "heli_lmi.yaml"
 
 
 @pytest.mark.launch_test
 def generate_test_description():
     run_closed_loop(validate({"duration": 6.0}), SOURCE)
+    share = get_package_share_directory("heli_lmi_ros")
+    config = yaml.safe_load(Path(f"{share}/config/heli_lmi.yaml").read_text())
+    config["/**"]["ros__parameters"].update(state_timeout=TIMEOUT, flapping_timeout=TIMEOUT, executor="events")
+    CONFIG.write_text(yaml.safe_dump(config))
     launch = IncludeLaunchDescription(
-        PythonLaunchDescriptionSource(f"{get_package_share_directory('heli_lmi_ros')}/launch/replay.launch.py"),
+        PythonLaunchDescriptionSource(f"{share}/launch/replay.launch.py"),
         # The test ends the launch itself once the bag has played (launch_testing needs its tests to end first).
-        launch_arguments={"bag": str(SOURCE), "bag_path": str(REPLAYED), "shutdown_when_played": "false"}.items(),
+        launch_arguments={
+            "bag": str(SOURCE),
+            "bag_path": str(REPLAYED),
+            "config": str(CONFIG),
+            "shutdown_when_played": "false",
+        }.items(),
     )
     return LaunchDescription([launch, launch_testing.actions.ReadyToTest()])
 
@@ -73,14 +95,7 @@ class TestReplayed(unittest.TestCase):
         self.assertLessEqual(len(new[topics.ODOM.name]), len(played))
         self.assertGreater(len(new[topics.CMD.name]), 300)  # 6 s at 100 Hz, minus start and end
         p = validate({})
-        rep = replay(
-            REPLAYED,
-            load_model(),
-            p["control_rate"],
-            p["state_timeout"],
-            p["flapping_timeout"],
-            np.array(p["failsafe_command"]),
-        )
+        rep = replay(REPLAYED, load_model(), p["control_rate"], TIMEOUT, TIMEOUT, np.array(p["failsafe_command"]))
         self.assertEqual(rep.commands + rep.skipped, len(new[topics.CMD.name]))  # every new command compared
         self.assertGreater(rep.commands, 300)
         self.assertLessEqual(rep.max_abs_diff, TOLERANCE, rep)
