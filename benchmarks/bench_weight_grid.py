@@ -1,4 +1,4 @@
-"""Certified synthesis over a grid of weights and reference bandwidths: status, gamma, tau1, solves, time.
+"""Certified H-inf synthesis (design: hinf) over a grid of weights and reference bandwidths: status, gamma, tau1, time.
 
 Run: python benchmarks/bench_weight_grid.py [--full]
 Default: the corners and centre of W_e, W_i in [0, 100], W_u in [0, 10], omega in [0.5, 10] rad/s
@@ -39,7 +39,7 @@ def main() -> None:
     print("|---|---|---|---|---|---|---|---|---|---|---|")
     for c in cases(args.full):
         t0 = time.perf_counter()
-        design = build_design(validate({k: [v] for k, v in c.items()}))
+        design = build_design(validate({"design": "hinf", **{k: [v] for k, v in c.items()}}))
         g, _ = run_synthesis(design, arbitrary_references=False)
         wall = time.perf_counter() - t0
         gamma = f"{g.gamma:.4f}" if g.gamma is not None else "-"

@@ -584,6 +584,17 @@ def _search_tau1(s: _Search) -> Gains:
     )
 
 
+def output_scale(sys: TrackingSystem) -> float:
+    """Divisor s of the performance output z solved for in certified mode: max(1, largest |entry| of [C D1 D2]).
+
+    The certified SDP is solved for ``z / s`` (C, D1, D2 divided by s), whose L2 gain is ``gamma / s``
+    for the same K, L, X; the invariance and saturation LMIs do not contain z.  With weights up to
+    100 this keeps the bounded-real block near unit size, so the absolute LMI_MARGIN and the solver's
+    tolerances mean the same as at unit weights.  Unit weights give s = 1: the SDP is unchanged.
+    """
+    return max(1.0, float(np.abs(np.hstack([sys.C, sys.D1, sys.D2])).max()))
+
+
 def synthesize(sys: TrackingSystem, cfg: SynthesisConfig) -> Gains:
     """Run the SDP of ``cfg.mode`` on the augmented system and verify the point it returns.
 
@@ -615,9 +626,11 @@ def synthesize(sys: TrackingSystem, cfg: SynthesisConfig) -> Gains:
             "check the model's control derivatives and the tracked states",
         )
     t0 = time.perf_counter()
-    prob = _Problem(sys, cfg)
+    scale = output_scale(sys) if cfg.mode == "certified" else 1.0
+    solved = sys if scale == 1.0 else replace(sys, C=sys.C / scale, D1=sys.D1 / scale, D2=sys.D2 / scale)
+    prob = _Problem(solved, cfg)
     build_time = time.perf_counter() - t0
-    s = _Search(prob, sys, cfg, deadline=t0 + cfg.time_budget_s)
+    s = _Search(prob, solved, cfg, deadline=t0 + cfg.time_budget_s)
     if cfg.tau1 is not None:
         gains = s.solve_at(cfg.tau1)
         try:
@@ -634,6 +647,11 @@ def synthesize(sys: TrackingSystem, cfg: SynthesisConfig) -> Gains:
             gains = replace(gains, reason=f"{gains.reason}; gave up after the {cfg.time_budget_s:g} s budget")
     else:
         gains = _search_tau1(s)
+    if gains.gamma is not None:
+        gains.gamma *= scale  # the L2 gain of z is scale times that of z / scale (same K, L)
+    if scale != 1.0 and "tau1_search" in gains.extra:
+        gains.extra["tau1_search"] = [(tau1, g * scale) for tau1, g in gains.extra["tau1_search"]]
+    gains.extra["output_scale"] = scale
     gains.solves = s.solves
     gains.solve_time_s = time.perf_counter() - t0
     gains.extra["build_time_s"] = build_time

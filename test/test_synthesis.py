@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -13,7 +14,7 @@ from heli_lmi_ros.design import build_design, run_synthesis
 from heli_lmi_ros.errors import ConfigError
 from heli_lmi_ros.model import parse_model
 from heli_lmi_ros.settings import validate
-from heli_lmi_ros.synthesis import SynthesisConfig, synthesize
+from heli_lmi_ros.synthesis import SynthesisConfig, output_scale, synthesize
 from heli_lmi_ros.tracking import TrackingSystem, augment
 
 
@@ -106,6 +107,32 @@ def test_integral_weight_10_gets_a_verified_answer():
     assert g.status in ("certified", "infeasible"), g.reason
     if g.ok:
         assert all(v["passed"] for v in c["checks"].values())
+
+
+def test_scaled_output_keeps_the_analytic_optimum():
+    """z scaled by 100: the SDP is solved for z / 100 and gamma reported for z, optimum 100 (from 1)."""
+    sys = integrator_system()
+    big = replace(sys, C=100.0 * sys.C, D1=100.0 * sys.D1)
+    g = synthesize(big, SynthesisConfig(mode="certified", R=np.eye(1), invariant_scale=1.0))
+    assert g.ok, g.reason
+    assert g.extra["output_scale"] == 100.0
+    h, _ = hinf_norm(closed_loop(big, g.K, g.L))
+    assert h >= 100.0 * (1 - 1e-9) and h * (1 - 1e-6) <= g.gamma < 101.0
+
+
+def test_unit_weights_are_solved_unscaled(certified):
+    design, gains, _ = certified
+    assert output_scale(design.system) == 1.0 and gains.extra["output_scale"] == 1.0
+
+
+@pytest.mark.parametrize("weight", ["error_weight", "integral_weight"])
+def test_weight_100_is_certified(weight):
+    """Issue 8 item 4: W_e = 100 was reported infeasible, W_i = 100 infeasible or a numerical failure."""
+    design = build_design(validate({"design": "hinf", weight: [100.0]}))
+    g, c = run_synthesis(design, arbitrary_references=False)
+    assert g.status == "certified", g.reason
+    assert all(v["passed"] for v in c["checks"].values())
+    assert g.extra["output_scale"] == 100.0 and g.gamma >= c["hinf_norm"] * (1 - 1e-6)
 
 
 def test_paper_mode_at_tau1_14_fails_with_a_reason():
