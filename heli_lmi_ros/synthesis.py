@@ -21,6 +21,9 @@ Both modes use the congruence variables of eq. 20-22: ``X = P^-1``, ``W = K X``,
     saturation claim for the paper's reference set itself (steps with ``c^T R c <= 1``
     through the reference models) is then certified exactly by :mod:`heli_lmi_ros.certify`.
 
+Certified mode solves for the performance output ``z / s`` (:func:`output_scale`, s = 1 at unit
+weights) and reports ``gamma = s gamma~``, so weights up to 100 keep the bounded-real block near unit size.
+
 Every point a solver returns is re-evaluated (:func:`verify_point`) before it counts, and a
 failed solve is told infeasible or numerical by a phase-1 problem (largest common strictness
 margin of the LMIs).
@@ -588,9 +591,11 @@ def output_scale(sys: TrackingSystem) -> float:
     """Divisor s of the performance output z solved for in certified mode: max(1, largest |entry| of [C D1 D2]).
 
     The certified SDP is solved for ``z / s`` (C, D1, D2 divided by s), whose L2 gain is ``gamma / s``
-    for the same K, L, X; the invariance and saturation LMIs do not contain z.  With weights up to
-    100 this keeps the bounded-real block near unit size, so the absolute LMI_MARGIN and the solver's
-    tolerances mean the same as at unit weights.  Unit weights give s = 1: the SDP is unchanged.
+    for the same K, L; the invariance and saturation LMIs do not contain z.  This is not only a
+    preconditioning: the bounded-real storage function becomes ``s^2 x^T P x`` while ``P = X^-1``
+    still defines the invariant ellipsoid, an equally sound common-X condition that decouples the
+    gain level from the ellipsoid (at W_e = 100 the s = 1 problem has a negative phase-1 margin with
+    both Clarabel and SCS).  Unit weights give s = 1: the SDP is unchanged.
     """
     return max(1.0, float(np.abs(np.hstack([sys.C, sys.D1, sys.D2])).max()))
 
