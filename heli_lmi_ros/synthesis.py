@@ -21,6 +21,9 @@ Both modes use the congruence variables of eq. 20-22: ``X = P^-1``, ``W = K X``,
     saturation claim for the paper's reference set itself (steps with ``c^T R c <= 1``
     through the reference models) is then certified exactly by :mod:`heli_lmi_ros.certify`.
 
+Certified mode solves for the performance output ``z / s`` (:func:`output_scale`, s = 1 at unit
+weights) and reports ``gamma = s gamma~``, so weights up to 100 keep the bounded-real block near unit size.
+
 Every point a solver returns is re-evaluated (:func:`verify_point`) before it counts, and a
 failed solve is told infeasible or numerical by a phase-1 problem (largest common strictness
 margin of the LMIs).
@@ -584,6 +587,19 @@ def _search_tau1(s: _Search) -> Gains:
     )
 
 
+def output_scale(sys: TrackingSystem) -> float:
+    """Divisor s of the performance output z solved for in certified mode: max(1, largest |entry| of [C D1 D2]).
+
+    The certified SDP is solved for ``z / s`` (C, D1, D2 divided by s), whose L2 gain is ``gamma / s``
+    for the same K, L; the invariance and saturation LMIs do not contain z.  This is not only a
+    preconditioning: the bounded-real storage function becomes ``s^2 x^T P x`` while ``P = X^-1``
+    still defines the invariant ellipsoid, an equally sound common-X condition that decouples the
+    gain level from the ellipsoid (at W_e = 100 the s = 1 problem has a negative phase-1 margin with
+    both Clarabel and SCS).  Unit weights give s = 1: the SDP is unchanged.
+    """
+    return max(1.0, float(np.abs(np.hstack([sys.C, sys.D1, sys.D2])).max()))
+
+
 def synthesize(sys: TrackingSystem, cfg: SynthesisConfig) -> Gains:
     """Run the SDP of ``cfg.mode`` on the augmented system and verify the point it returns.
 
@@ -615,9 +631,11 @@ def synthesize(sys: TrackingSystem, cfg: SynthesisConfig) -> Gains:
             "check the model's control derivatives and the tracked states",
         )
     t0 = time.perf_counter()
-    prob = _Problem(sys, cfg)
+    scale = output_scale(sys) if cfg.mode == "certified" else 1.0
+    solved = sys if scale == 1.0 else replace(sys, C=sys.C / scale, D1=sys.D1 / scale, D2=sys.D2 / scale)
+    prob = _Problem(solved, cfg)
     build_time = time.perf_counter() - t0
-    s = _Search(prob, sys, cfg, deadline=t0 + cfg.time_budget_s)
+    s = _Search(prob, solved, cfg, deadline=t0 + cfg.time_budget_s)
     if cfg.tau1 is not None:
         gains = s.solve_at(cfg.tau1)
         try:
@@ -634,6 +652,11 @@ def synthesize(sys: TrackingSystem, cfg: SynthesisConfig) -> Gains:
             gains = replace(gains, reason=f"{gains.reason}; gave up after the {cfg.time_budget_s:g} s budget")
     else:
         gains = _search_tau1(s)
+    if gains.gamma is not None:
+        gains.gamma *= scale  # the L2 gain of z is scale times that of z / scale (same K, L)
+    if scale != 1.0 and "tau1_search" in gains.extra:
+        gains.extra["tau1_search"] = [(tau1, g * scale) for tau1, g in gains.extra["tau1_search"]]
+    gains.extra["output_scale"] = scale
     gains.solves = s.solves
     gains.solve_time_s = time.perf_counter() - t0
     gains.extra["build_time_s"] = build_time
