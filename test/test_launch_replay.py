@@ -5,8 +5,9 @@ replay recomputes every one of them from the new bag.  The live controller and t
 the played states at different moments (executor delays; the controller's depth-5 best-effort
 state queue drops samples the recorder keeps), so the two differ by far more than one period's
 command change (0.0025 here); figures below.
-The bound below is a tenth of the command range: it catches a replay that is not the same
-controller (wrong gains or rate give differences of order 1), not executor timing.
+The bound below separates the two: on the EventsExecutor, timing gave at most 0.45 over seven runs (figures
+below and 0.19 in a colcon run), while the same bag replayed by a controller at a wrong rate (twice the control rate)
+differs by about 1 (0.92-1.15 measured offline; the test replays it too, as a negative control).
 Both run with ``state_timeout`` and ``flapping_timeout`` of ``TIMEOUT`` s instead of 0.1 s: the
 node measures staleness at its own arrival times, the replay at the recorder's, and under load
 the gaps between played states reached 0.119 s, so a 0.1 s timeout sends the failsafe in one and
@@ -52,7 +53,7 @@ from heli_lmi_ros.settings import validate  # noqa: E402
 
 TMP = Path(tempfile.mkdtemp())
 SOURCE, REPLAYED = TMP / "source", TMP / "replayed"
-TOLERANCE = 0.1
+TOLERANCE = 0.6
 TIMEOUT = 0.5  # s, over four times the largest gap between played states seen under load
 CONFIG = TMP / "heli_lmi.yaml"
 
@@ -99,3 +100,7 @@ class TestReplayed(unittest.TestCase):
         self.assertEqual(rep.commands + rep.skipped, len(new[topics.CMD.name]))  # every new command compared
         self.assertGreater(rep.commands, 300)
         self.assertLessEqual(rep.max_abs_diff, TOLERANCE, rep)
+        # Negative control: the comparison can fail. The same bag replayed at twice the rate (wrong integrator
+        # step and flapping estimator) differs by more than the tolerance.
+        wrong = replay(REPLAYED, load_model(), 2 * p["control_rate"], TIMEOUT, TIMEOUT, np.array(p["failsafe_command"]))
+        self.assertGreater(wrong.max_abs_diff, TOLERANCE, wrong)
