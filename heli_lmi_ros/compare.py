@@ -206,6 +206,8 @@ def overlay_figure(
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from heli_lmi_ros.figures import save_figure
+
     rows = len(tracked) + len(inputs)
     fig, ax = plt.subplots(rows, 1, figsize=(8, 1.6 * rows + 0.8), sharex=True, squeeze=False)
     ax = ax[:, 0]
@@ -225,10 +227,4 @@ def overlay_figure(
             ax[len(tracked) + i].set_ylabel(f"u_{u}")
         drawn_ref = True
     ax[0].legend(loc="lower right", fontsize=7, ncol=3)
-    ax[-1].set_xlabel("t [s]")
-    for a in ax:
-        a.grid(True, alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-    return path
+    return save_figure(plt, fig, ax, path)

@@ -32,7 +32,7 @@ def write_figures(res: RunResult, tracked: tuple[str, ...], input_names: tuple[s
         ax[j].plot(res.t, res.r[:, j], "C0", label="reference r")
         ax[j].set_ylabel(f"{name} [{_UNITS.get(name, '')}]")
     ax[0].legend(loc="lower right")
-    paths.append(_save(plt, fig, ax, out / "fig3_references.png"))
+    paths.append(save_figure(plt, fig, ax, out / "fig3_references.png"))
 
     plt, fig, ax = _axes(len(tracked), "Fig. 4 - reference tracking and error e = r - x_t (right axis)")
     for j, name in enumerate(tracked):
@@ -45,7 +45,7 @@ def write_figures(res: RunResult, tracked: tuple[str, ...], input_names: tuple[s
         err.set_ylabel("e", color="C3")
         err.tick_params(axis="y", colors="C3")
     ax[0].legend(loc="lower right")
-    paths.append(_save(plt, fig, ax, out / "fig4_tracking.png"))
+    paths.append(save_figure(plt, fig, ax, out / "fig4_tracking.png"))
 
     plt, fig, ax = _axes(len(input_names), "Fig. 5 - control inputs (limits +-1)")
     for i, name in enumerate(input_names):
@@ -55,17 +55,18 @@ def write_figures(res: RunResult, tracked: tuple[str, ...], input_names: tuple[s
         peak = float(np.abs(res.raw[:, i]).max())
         ax[i].set_ylabel(f"u_{name}")
         ax[i].set_title(f"peak |u| = {peak:.3f}", fontsize=8, loc="right")
-    paths.append(_save(plt, fig, ax, out / "fig5_commands.png"))
+    paths.append(save_figure(plt, fig, ax, out / "fig5_commands.png"))
 
     plt, fig, ax = _axes(2, "Fig. 6 - roll and pitch angles")
     for k, (state, name) in enumerate((("phi", "phi (roll)"), ("theta", "theta (pitch)"))):
         ax[k].plot(res.t, np.degrees(res.x[:, STATE_NAMES.index(state)]), "C3")
         ax[k].set_ylabel(f"{name} [deg]")
-    paths.append(_save(plt, fig, ax, out / "fig6_attitude.png"))
+    paths.append(save_figure(plt, fig, ax, out / "fig6_attitude.png"))
     return paths
 
 
-def _save(plt, fig, ax, path: Path) -> Path:  # noqa: ANN001 - matplotlib types
+def save_figure(plt, fig, ax, path: Path) -> Path:  # noqa: ANN001 - matplotlib types
+    """Label the time axis, grid every axis, write the PNG at ``path`` and close the figure."""
     ax[-1].set_xlabel("t [s]")
     for a in ax:
         a.grid(True, alpha=0.3)
