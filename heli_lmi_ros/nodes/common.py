@@ -7,7 +7,6 @@ remapping takes precedence over the constructor's) and names its topics relative
 
 from __future__ import annotations
 
-import array
 import sys
 import traceback
 from collections.abc import Callable, Sequence
@@ -86,9 +85,8 @@ class HeliNode(Node):
         try:
             for p in parameters:
                 if p.name in SPEC_BY_NAME:
-                    # rclpy hands array parameters over as array.array
-                    value = list(p.value) if isinstance(p.value, array.array) else p.value
-                    candidate[p.name] = SPEC_BY_NAME[p.name].check(value)
+                    # rclpy hands array parameters over as array.array, which ParamSpec.check accepts
+                    candidate[p.name] = SPEC_BY_NAME[p.name].check(p.value)
             if self._declared:
                 check_consistency(candidate, self._param_names)
         except ConfigError as exc:
