@@ -343,6 +343,15 @@ def invariant_set_guarantee(
     }
 
 
+def failed_checks(checks: dict[str, dict[str, Any]]) -> list[str]:
+    """Name each failed check ``{passed, value, limit[, vertex]}`` with its value, limit and (robust) worst vertex."""
+    return [
+        f"{name} ({v['value']:.6g} vs limit {v['limit']:.6g}" + (f" at {v['vertex']})" if "vertex" in v else ")")
+        for name, v in checks.items()
+        if not v["passed"]
+    ]
+
+
 def certify(
     sys: TrackingSystem,
     K: np.ndarray,

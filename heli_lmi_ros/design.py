@@ -9,7 +9,7 @@ from typing import Any
 import numpy as np
 
 from heli_lmi_ros import uncertainty
-from heli_lmi_ros.certify import HINF_RTOL, certify
+from heli_lmi_ros.certify import HINF_RTOL, certify, failed_checks
 from heli_lmi_ros.model import HeliModel, load_model
 from heli_lmi_ros.reference import omega_vector
 from heli_lmi_ros.robust_design import robust_certificates, vertex_systems
@@ -111,13 +111,6 @@ def assess(gains: Gains, certificates: dict[str, Any]) -> dict[str, dict[str, An
     return checks
 
 
-def failed_checks(checks: dict[str, dict[str, Any]]) -> str:
-    """One line naming the failed checks with their values, "" if none failed."""
-    return ", ".join(
-        f"{name} ({v['value']:.6g} vs limit {v['limit']:.6g})" for name, v in checks.items() if not v["passed"]
-    )
-
-
 def run_synthesis(design: Design, arbitrary_references: bool = True) -> tuple[Gains, dict[str, Any] | None]:
     """Solve the SDP, verify its point, compute every certificate from K and L, and decide the status.
 
@@ -163,7 +156,7 @@ def decide_status(gains: Gains, certificates: dict[str, Any], failed_vertices: S
     """
     certificates["checks"] = checks = assess(gains, certificates)
     certificates["lmi_checks"] = gains.extra.get("lmi_checks")
-    failed = ", ".join(filter(None, [failed_checks(checks), *(f"vertex {v}" for v in failed_vertices)]))
+    failed = ", ".join([*failed_checks(checks), *(f"vertex {v}" for v in failed_vertices)])
     if gains.mode == "certified":
         gains.status = "uncertified" if failed else "certified"
         gains.reason = f"certificate(s) failed: {failed}" if failed else ""

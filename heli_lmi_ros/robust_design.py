@@ -25,6 +25,7 @@ from typing import Any
 import numpy as np
 from scipy.linalg import cholesky
 
+from heli_lmi_ros.certify import failed_checks
 from heli_lmi_ros.model import HeliModel
 from heli_lmi_ros.robust_certify import certify_vertices, vertex_system
 from heli_lmi_ros.tracking import TrackingSystem
@@ -95,15 +96,6 @@ def vertex_checks(vc: dict[str, Any]) -> dict[str, dict[str, Any]]:
     }
 
 
-def failed_vertex_checks(checks: dict[str, dict[str, Any]]) -> list[str]:
-    """One entry per failed check of :func:`vertex_checks`, naming its worst vertex and value."""
-    return [
-        f"{name} ({c['value']:.6g} vs limit {c['limit']:.6g} at {c['vertex']})"
-        for name, c in checks.items()
-        if not c["passed"]
-    ]
-
-
 def robust_certificates(
     system: TrackingSystem,
     K: np.ndarray,
@@ -128,4 +120,4 @@ def robust_certificates(
     costs = tracking_costs([system, *vertex_systems(system, vertices)], K, L, R, omega, cfg)
     k = int(np.argmax(costs[1:]))
     vc["tracking_cost"] = {"nominal": costs[0], "worst_vertex": costs[1 + k], "worst_vertex_name": vertices[k].name}
-    return vc, failed_vertex_checks(checks)
+    return vc, failed_checks(checks)
