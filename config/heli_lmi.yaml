@@ -18,6 +18,7 @@
     solver: CLARABEL
     design: tracking               # certified mode: tracking (H2 + decay LMI, convex L program) | hinf (L2-gain SDP)
     authority_margin: 0.8          # tracking design: exact worst |u_i| over step targets c^T R c <= 1 from trim
+    integral_weight_search: scalar # tracking/robust: one integral weight q ('scalar') or one per channel ('per_channel')
     reference_omega: [2.0]         # rad/s (reference_node; certificates)
     # loop
     control_rate: 100.0            # Hz (controller_node, reference_node)

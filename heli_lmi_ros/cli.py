@@ -345,10 +345,9 @@ def cmd_campaign(args: argparse.Namespace) -> int:
         (out / "campaign.json").write_text(json.dumps(_jsonable({**report, "per_sample": per_sample})))
         if not args.no_figures:
             report["figure"] = str(write_campaign_figure(result, nominal, task.spec, s, out / "campaign.png"))
-    report = _jsonable(report)
     if args.json:
-        print(json.dumps(report))
-    else:
+        print(json.dumps(_jsonable(report)))
+    else:  # from the floats: an unstable vertex's inf norms print as inf
         _print_campaign(report, s.tracked, s.input_names)
     vc = report.get("vertex_certificates")
     return EXIT_FAILED if report["summary"]["unstable"] or (vc is not None and not vc["all_passed"]) else 0

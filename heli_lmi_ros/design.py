@@ -71,7 +71,9 @@ def build_design(p: Mapping[str, Any]) -> Design:
         fallback_solvers=("CLARABEL",) if p["solver"] == "SCS" else ("SCS",),
     )
     tracking = (
-        TrackingConfig(authority_margin=p["authority_margin"], solver=config.solver)
+        TrackingConfig(
+            authority_margin=p["authority_margin"], weight_search=p["integral_weight_search"], solver=config.solver
+        )
         if p["mode"] == "certified" and p["design"] in ("tracking", "robust")
         else None
     )

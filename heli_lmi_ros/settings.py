@@ -205,6 +205,13 @@ SPECS: tuple[ParamSpec, ...] = (
         high=1.0,
     ),
     ParamSpec(
+        "integral_weight_search",
+        "scalar",
+        "tracking design: one stage-1 integral weight q for all channels ('scalar'; the robust design needs "
+        "it) or one per channel by coordinate search ('per_channel'; tighter tracking, start-up ~15 s)",
+        choices=("scalar", "per_channel"),
+    ),
+    ParamSpec(
         "reference_omega",
         [2.0],
         "reference-model bandwidth, rad/s (one value or one per reference)",
@@ -335,6 +342,12 @@ def check_consistency(p: Mapping[str, Any], present: Collection[str] | None = No
         raise ConfigError("'tau1' must be > 0 in paper mode (the paper uses 14)")
     if has("sim_rate", "control_rate") and p["sim_rate"] < p["control_rate"]:
         raise ConfigError(f"'sim_rate' ({p['sim_rate']} Hz) must be >= 'control_rate' ({p['control_rate']} Hz)")
+    if has("design", "integral_weight_search") and p["design"] == "robust" and p["integral_weight_search"] != "scalar":
+        # per channel, stage 1 would hold on the nominal model only: no common Lyapunov matrix by construction
+        raise ConfigError(
+            "'integral_weight_search' must be 'scalar' with design 'robust' (its stage 1 holds at every vertex "
+            f"for one q), got '{p['integral_weight_search']}'"
+        )
     if has("uncertainty_groups", "uncertainty_bounds"):
         parse_groups(p["uncertainty_groups"], p["uncertainty_bounds"])
 

@@ -26,6 +26,8 @@ Three stages, all in the paper's LMI framework and controller structure:
 3. **A 1-D search** on the integral weight q of stage 1: the tracking cost falls and the worst
    command rises with q, so Brent's method on log q finds the q whose least-squares L just
    reaches u_max; stage 2 then enforces u_max, and the gains use the authority they are allowed.
+   With ``weight_search: per_channel`` each channel's q_j is then searched in turn (one integral weight
+   per tracked channel: ``diag(q) R^1/2 xi`` in z), each minimising the stage-2 cost.
 
 The grid constraint is checked against the rigorous bound of :func:`certify.step_set_worst_case`;
 ``u_max`` is lowered by the observed grid-to-rigorous ratio until the bound is <= ``authority_margin``.
@@ -42,7 +44,7 @@ from typing import Any
 
 import numpy as np
 from scipy.linalg import cholesky, expm
-from scipy.optimize import brentq
+from scipy.optimize import brentq, minimize_scalar
 
 from heli_lmi_ros.certify import closed_loop, hinf_norm, step_set_worst_case
 from heli_lmi_ros.reference import state_space
@@ -76,6 +78,11 @@ class TrackingConfig:
         Tolerance of the stage-3 root search on log q.
     search_ftol : float
         The search stops once the least-squares peak is within this fraction of its target.
+    weight_search : str
+        ``"scalar"``: one q for every channel (stage 3 as above).  ``"per_channel"``: then one bounded
+        1-D minimisation of the stage-2 cost on each log q_j in turn.  Nominal design only (settings
+        refuse it with ``design: robust``): with the vertices' common X a stage-1 solve takes 25 s, and
+        with a nominal stage 1 the +-20 % set's vertex loops had no common Lyapunov matrix.
     solver : str
         cvxpy solver of both convex stages.
     """
@@ -90,6 +97,7 @@ class TrackingConfig:
     initial_weight: float = 50.0
     search_xtol: float = 0.1
     search_ftol: float = 0.01
+    weight_search: str = "scalar"
     solver: str = "CLARABEL"
 
 
@@ -135,25 +143,28 @@ class StateFeedbackLMI:
         self.cfg = cfg
         Rh = cholesky(R, lower=False)  # R^1/2 up to an orthogonal factor
         Bw = sys.B1 @ np.linalg.inv(Rh)
-        self.q2 = cp.Parameter(nonneg=True)  # q^2
+        self.q2 = cp.Parameter(p, nonneg=True)  # q_j^2 per tracked channel
         self.X = X = cp.Variable((N, N), symmetric=True)
         self.W = W = cp.Variable((m, N))
         Y = cp.Variable((m, m), symmetric=True)
-        # trace(C_z X C_z^T) + trace(Y), Y >= w_u^2 W X^-1 W^T: z = [R^1/2 x_t; q R^1/2 xi; w_u u]
+        # trace(C_z X C_z^T) + trace(Y), Y >= w_u^2 W X^-1 W^T: z = [R^1/2 x_t; diag(q) R^1/2 xi; w_u u]
         Ct = Rh @ np.hstack([sys.C_t, np.zeros((p, p))])
         Ci = Rh @ np.hstack([np.zeros((p, n)), np.eye(p)])
         Zu = cfg.control_weight * W
         cons = [X >> LMI_MARGIN * np.eye(N), _sym(cp.bmat([[Y, Zu], [Zu.T, X]])) >> 0]
         for v in vertices or (sys,):  # B1 and C_t do not depend on the plant: one Bw for all
             cons += [_sym(M) << -LMI_MARGIN * np.eye(M.shape[0]) for M in vertex_lmis(v, X, W, Bw, cfg, cp.bmat)]
-        cost = cp.trace(Ct @ X @ Ct.T) + self.q2 * cp.trace(Ci @ X @ Ci.T) + cp.trace(Y)
+        cost = cp.trace(Ct @ X @ Ct.T) + self.q2 @ cp.diag(Ci @ X @ Ci.T) + cp.trace(Y)
         self.problem = cp.Problem(cp.Minimize(cost), cons)
 
-    def solve(self, q: float) -> tuple[np.ndarray | None, np.ndarray | None, str]:
-        """K (m, n+p) and X (n+p, n+p) at integral weight q, or (None, None, solver status)."""
+    def solve(self, q: float | np.ndarray) -> tuple[np.ndarray | None, np.ndarray | None, str]:
+        """K (m, n+p) and X (n+p, n+p) at integral weight q (one, or one per channel: shape (p,)).
+
+        Returns (None, None, solver status) when the SDP gives no usable point.
+        """
         import cvxpy as cp
 
-        self.q2.value = q * q
+        self.q2.value = np.broadcast_to(np.square(q), self.q2.shape).copy()
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             try:
@@ -439,6 +450,15 @@ def synthesize_tracking(
     # (stage 2 then enforces u_max whichever side it is on).
     log_q = min((x for x, v in tried.items() if v[0] is not None), key=lambda x: abs(tried[x][3] - target))
     K, X, status, _ = tried[log_q]
+    q: float | np.ndarray = math.exp(log_q)
+    solves = len(tried)
+    if cfg.weight_search == "per_channel":
+        found = per_channel_weights(lmi, systems, R, omega, cfg, q, target)
+        if found is None:
+            return _failed(name, f"{name} design: stage 2 failed at every integral weight of the per-channel search")
+        q, K, X, status, n = found
+        solves += n
+    q_text = ", ".join(f"{v:.4g}" for v in np.atleast_1d(q))
     maps = stacked_maps(systems, K, R, omega, cfg)
     u_max = target
     programs = 0
@@ -446,9 +466,7 @@ def synthesize_tracking(
         programs += 1
         L, cost, fstatus = feedforward(maps, sys.m, u_max, cfg.solver)
         if L is None:
-            return _failed(
-                name, f"{name} design: the feedforward program failed at q={math.exp(log_q):.4g} ({fstatus})"
-            )
+            return _failed(name, f"{name} design: the feedforward program failed at q=({q_text}) ({fstatus})")
         bound = max(float(step_set_worst_case(s, K, L, R, omega).bound.max()) for s in systems)
         if bound <= cfg.authority_margin:
             break
@@ -468,11 +486,12 @@ def synthesize_tracking(
         solver=cfg.solver,
         solver_status=f"stage 1: {status}; stage 2: {fstatus}",
         solve_time_s=time.perf_counter() - t0,
-        solves=len(tried),  # the stage-1 SDPs; the stage-2 cone programs are counted in extra
+        solves=solves,  # the stage-1 SDPs; the stage-2 cone programs are counted in extra
         extra={
             "design": name,
             "gamma_source": "computed ||T_rz||_inf of the final gains (no SDP gamma in this design)",
-            "integral_weight_q": math.exp(log_q),
+            "integral_weight_q": q if isinstance(q, float) else [float(v) for v in q],
+            "weight_search": cfg.weight_search,
             "q_search": sorted((math.exp(x), v[3]) for x, v in tried.items()),
             "tracking_cost": cost,
             "grid_u_max": u_max,
@@ -484,6 +503,56 @@ def synthesize_tracking(
             "stage1_X": X,  # the LMI's X = P^-1 (K = W X^-1): re-checkable decay-rate certificate, no E(P) claim
         },
     )
+
+
+def per_channel_weights(
+    lmi: StateFeedbackLMI,
+    systems: Sequence[TrackingSystem],
+    R: np.ndarray,
+    omega: np.ndarray,
+    cfg: TrackingConfig,
+    q0: float,
+    u_max: float,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, str, int] | None:
+    """Coordinate search of ``weight_search: per_channel``: each log q_j in turn minimises the stage-2 cost.
+
+    From q_j = q0 for all j.  The cost of a trial q is the least nominal tracking cost under every
+    system's cones at ``u_max`` (:func:`feedforward`); a channel keeps its old q unless the bounded 1-D
+    search found a lower one.
+
+    Returns
+    -------
+    (q, K, X, stage-1 status, stage-1 solves), q of shape (p,); None if stage 2 failed at every trial.
+    """
+    m, p = systems[0].m, systems[0].p
+
+    def stage2_cost(q: np.ndarray) -> tuple[float, tuple[Any, ...] | None]:
+        K, X, status = lmi.solve(q)
+        if K is None:
+            return math.inf, None
+        L, cost, _ = feedforward(stacked_maps(systems, K, R, omega, cfg), m, u_max, cfg.solver)
+        return (cost, (K, X, status)) if L is not None else (math.inf, None)
+
+    q = np.full(p, q0)
+    best, point = stage2_cost(q)
+    solves = 1
+    bounds = tuple(math.log(v) for v in cfg.integral_range)
+    for j in range(p):
+        seen: dict[float, tuple[float, tuple[Any, ...] | None]] = {}
+
+        def trial(log_qj: float, j: int = j, seen: dict = seen) -> float:
+            q_trial = q.copy()
+            q_trial[j] = math.exp(log_qj)
+            seen[log_qj] = stage2_cost(q_trial)
+            return seen[log_qj][0]
+
+        minimize_scalar(trial, bounds=bounds, method="bounded", options={"xatol": cfg.search_xtol})
+        solves += len(seen)
+        x = min(seen, key=lambda v: seen[v][0])
+        if seen[x][0] < best:
+            q[j] = math.exp(x)
+            best, point = seen[x]
+    return None if point is None else (q, *point, solves)
 
 
 class _TargetReachedError(Exception):

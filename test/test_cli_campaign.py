@@ -45,3 +45,17 @@ def test_bad_campaign_input_exits_2_with_the_reason(tmp_path, capsys):
     assert main(["campaign", "--config", str(bad)]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "tau_f may not share a factor with ['Ab']" in err and str(bad) in err
+
+
+def test_campaign_text_report_names_an_unstable_vertex(tmp_path, capsys):
+    # +-95 % on the cyclic gains: the nominal default gains are unstable at cyclic = 0.05 (max Re 0.87 1/s),
+    # whose ||T_rz||_inf and step-set bound are then infinite; the text report prints them (it once crashed)
+    wide = tmp_path / "wide_cyclic.yaml"
+    groups = {"uncertainty_groups": ["cyclic:Alon,Alat,Blon,Blat"], "uncertainty_bounds": [0.95]}
+    wide.write_text(yaml.safe_dump({"/**": {"ros__parameters": groups}}))
+    rc = main(["campaign", "--config", str(wide), "--samples", "5", "--seed", "1", "--vertices", "--no-figures"])
+    out = capsys.readouterr().out
+    assert rc == 1  # a failed vertex
+    line = next(row for row in out.splitlines() if row.strip().startswith("vertices:"))
+    assert "worst ||T_rz||_inf inf" in line and "worst step-set |u_i| inf" in line
+    assert "all vertices passed: False" in line

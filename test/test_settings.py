@@ -367,3 +367,9 @@ def test_per_reference_lists_and_R():
     R = reference_R({"reference_bounds": [10.0, 4.0, 0.5], "tracked_states": ["u", "v", "psi"]})
     np.testing.assert_array_equal(R, np.diag([1 / 100, 1 / 16, 4.0]))  # R = diag(1/b^2), eq. 25
     np.testing.assert_array_equal(reference_R({"reference_bounds": [2.0], "tracked_states": ["u", "w"]}), np.eye(2) / 4)
+
+
+def test_per_channel_weights_are_refused_with_the_robust_design():
+    assert validate({"integral_weight_search": "per_channel"})["integral_weight_search"] == "per_channel"
+    with pytest.raises(ConfigError, match=r"'integral_weight_search' must be 'scalar' with design 'robust'"):
+        validate({"design": "robust", "integral_weight_search": "per_channel"})

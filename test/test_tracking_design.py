@@ -137,3 +137,36 @@ def test_sector_lmi_gives_the_damping(tracking):
     K0, _, _ = StateFeedbackLMI(design.system, design.R, TrackingConfig()).solve(10.0)
     ev0 = np.linalg.eigvals(design.system.A_a + design.system.B2 @ K0)
     assert np.min(-ev0.real / np.abs(ev0)) < 0.5
+
+
+def test_one_integral_weight_per_channel_weights_each_integral_alone(tracking):
+    design = tracking[0]
+    from heli_lmi_ros.tracking_design import StateFeedbackLMI
+
+    lmi = StateFeedbackLMI(design.system, design.R, TrackingConfig())
+    K_scalar, _, _ = lmi.solve(10.0)
+    K_equal, _, _ = lmi.solve(np.full(design.system.p, 10.0))
+    # a scalar q is the vector of equal q_j (two solves of one SDP agree to Clarabel's accuracy, ~1e-6 of |K|)
+    assert np.allclose(K_scalar, K_equal, rtol=0.0, atol=1e-5 * np.abs(K_scalar).max())
+    K_psi, _, _ = lmi.solve(np.array([10.0, 10.0, 10.0, 100.0]))
+    j = design.system.n + design.system.tracked.index("psi")  # column of the psi error integral in x_a
+    others = [k for k in range(design.system.n, design.system.n + design.system.p) if k != j]
+    # a heavier psi integral weight raises the feedback on that integral far more than on the others
+    rise = np.abs(K_psi).sum(axis=0) / np.abs(K_scalar).sum(axis=0)
+    assert rise[j] > 2.0 * rise[others].max()
+
+
+def test_per_channel_search_tracks_better_within_the_same_authority(tracking):
+    design, g0, _ = tracking
+    params = validate({"integral_weight_search": "per_channel"})
+    d = build_design(params)
+    gains, certs = run_synthesis(d, arbitrary_references=False)
+    assert gains.status == "certified", gains.reason
+    q = np.array(gains.extra["integral_weight_q"])
+    assert q.shape == (d.system.p,) and gains.extra["weight_search"] == "per_channel"
+    lo, hi = d.tracking.integral_range
+    assert np.all((q >= lo) & (q <= hi)) and np.ptp(np.log(q)) > 0.5  # the channels did get weights of their own
+    # the search starts from the scalar design's q and keeps only improvements: a lower stage-2 cost
+    # under the same rigorous authority bound
+    assert gains.extra["tracking_cost"] < 0.9 * g0.extra["tracking_cost"]
+    assert max(certs["step_set_bound"]) <= d.tracking.authority_margin

@@ -41,6 +41,7 @@ PARAMS = (
     "solver",
     "design",
     "authority_margin",
+    "integral_weight_search",
     "reference_omega",
     "uncertainty_groups",
     "uncertainty_bounds",
