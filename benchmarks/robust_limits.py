@@ -75,7 +75,7 @@ def row(label: str, ise: np.ndarray, ref: np.ndarray, extra: str = "") -> str:
 
 
 def best_scalar(cones: Cones, qs: Sequence[float]) -> tuple[float, Any, Any]:
-    """The q of ``qs`` with the least stage-2 cost, and its gains."""
+    """Return the q of ``qs`` with the least stage-2 cost, and its gains."""
     results = [(q, *cones.gains(q)) for q in qs]
     q, K, L, _ = min(results, key=lambda r: r[3])
     return q, K, L

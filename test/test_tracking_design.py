@@ -157,7 +157,7 @@ def test_one_integral_weight_per_channel_weights_each_integral_alone(tracking):
 
 
 def test_per_channel_search_tracks_better_within_the_same_authority(tracking):
-    design, g0, _ = tracking
+    _, g0, _ = tracking
     params = validate({"integral_weight_search": "per_channel"})
     d = build_design(params)
     gains, certs = run_synthesis(d, arbitrary_references=False)
