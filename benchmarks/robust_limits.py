@@ -12,7 +12,8 @@ ratio to the nominal default design (``design: tracking``, packaged defaults):
 3. the best of the q sweep with one group's bound set to 0, and with that group alone.
 
 K comes from the nominal stage-1 LMI here (one SDP of 0.1 s instead of 25 s with the 64 vertices'
-common X); ``--robust`` adds the shipped robust design (``design: robust``, 2-4 min).
+common X); ``--robust`` adds the certified robust design (``design: robust``) on the set and on the
+set without the group whose removal helps most in section 3 (2-4 min each).
 
 Run: python benchmarks/robust_limits.py [--config config/heli_lmi_robust.yaml] [--robust]
 """
@@ -126,6 +127,7 @@ def main() -> None:
     print(head)
     groups = params["uncertainty_groups"]
     bounds = list(params["uncertainty_bounds"]) * (len(groups) if len(params["uncertainty_bounds"]) == 1 else 1)
+    costliest: tuple[float, str, list[float]] = (math.inf, "", bounds)  # (largest ratio without it, group, bounds)
     for i, g in enumerate(groups):
         for label, b in (
             ("without", [0.0 if j == i else v for j, v in enumerate(bounds)]),
@@ -134,22 +136,21 @@ def main() -> None:
             p = validate({**base, "uncertainty_bounds": b})
             d = build_design(p)
             qb, K, L = best_scalar(Cones(d), (25.0, 41.0, 65.0))
-            print(
-                row(f"{label} {g.split(':')[0]}", paper_ise(p, d, K, L), ref, f"q = {qb:g}, {len(d.vertices)} vertices")
-            )
+            ise = paper_ise(p, d, K, L)
+            print(row(f"{label} {g.split(':')[0]}", ise, ref, f"q = {qb:g}, {len(d.vertices)} vertices"))
+            if label == "without" and (ise / ref).max() < costliest[0]:
+                costliest = ((ise / ref).max(), g.split(":")[0], b)
     print(f"\nsweeps: {time.perf_counter() - t0:.0f} s")
-    if args.robust:
-        t = time.perf_counter()
-        gains, _ = run_synthesis(design, arbitrary_references=False)
+    if args.robust:  # the certified design on the set, and on the set without its costliest group
         print(head)
-        print(
-            row(
-                f"shipped robust design ({gains.status})",
-                paper_ise(params, design, gains.K, gains.L),
-                ref,
-                f"{time.perf_counter() - t:.0f} s",
-            )
-        )
+        for label, b in (("shipped set", bounds), (f"the set without {costliest[1]}", costliest[2])):
+            p = validate({**base, "uncertainty_bounds": b})
+            d = build_design(p)
+            t = time.perf_counter()
+            gains, certs = run_synthesis(d, arbitrary_references=False)
+            worst = certs["vertex_certificates"]["worst"]["step_set_bound"]["value"] if certs else math.nan
+            note = f"{len(d.vertices)} vertices, worst-vertex step set {worst:.3f}, {time.perf_counter() - t:.0f} s"
+            print(row(f"robust design ({gains.status}), {label}", paper_ise(p, d, gains.K, gains.L), ref, note))
 
 
 if __name__ == "__main__":
