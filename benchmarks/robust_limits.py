@@ -15,7 +15,7 @@ K comes from the nominal stage-1 LMI here (one SDP of 0.1 s instead of 25 s with
 common X); ``--robust`` adds the certified robust design (``design: robust``) on the set and on the
 set without the group whose removal helps most in section 3 (2-4 min each).
 
-Run: python benchmarks/robust_limits.py [--config config/heli_lmi_robust.yaml] [--robust]
+Run: python benchmarks/robust_limits.py [--config config/heli_lmi_robust.yaml] [--bounds 0.2] [--robust]
 """
 
 from __future__ import annotations
@@ -86,9 +86,12 @@ def main() -> None:
     """Run the three sweeps and print their tables."""
     ap = argparse.ArgumentParser()
     ap.add_argument("--config", default="config/heli_lmi_robust.yaml")
-    ap.add_argument("--robust", action="store_true", help="also the shipped robust design (2-4 min)")
+    ap.add_argument(
+        "--bounds", type=float, nargs="+", help="uncertainty_bounds instead of the config's (0.2: all +-20 %%)"
+    )
+    ap.add_argument("--robust", action="store_true", help="also the certified robust designs (2-4 min each)")
     args = ap.parse_args()
-    base = load_config(args.config)
+    base = {**load_config(args.config), **({"uncertainty_bounds": args.bounds} if args.bounds else {})}
     params = validate(base)
     design = build_design(params)
     nominal_params = validate({})

@@ -1,6 +1,8 @@
 # Robust set for `heli-lmi --config` (ros__parameters format): +-20 % on every stability and control derivative of the
-# default model (config/raptor90se_hover.yaml), one relative scale factor per group. tau_f is scaled through 1/tau_f
-# (tau_f in [0.0833, 0.125] s) and has its own group, so (A, B) stays multi-affine in the 6 factors: 2^6 = 64 vertices,
+# default model (config/raptor90se_hover.yaml) but the cyclic gains, +-10 %, one relative scale factor per group. With
+# the cyclic gains at +-20 % too no K, L of this structure tracks within 1.5x of the nominal design (README, "How far
+# any (K, L) of this structure gets"; benchmarks/robust_limits.py); set uncertainty_bounds: [0.2] for that set.
+# tau_f is scaled through 1/tau_f (tau_f in [0.0833, 0.125] s) and has its own group, so (A, B) stays multi-affine in the 6 factors: 2^6 = 64 vertices,
 # whose convex hull contains every model of the set. Derivatives that are 0 in the default model stay 0.
 # `design: robust` synthesises one K, L for all 64 vertices (heli_lmi_ros/robust_design.py).
 /**:
@@ -14,7 +16,7 @@
       - "rotor_coupling:Ab,Ba"                          # flapping cross-coupling
       - "cyclic:Alon,Alat,Blon,Blat"                    # cyclic control derivatives
       - "collective_pedal:Zcol,Ncol,Nped"               # collective and pedal control derivatives
-    uncertainty_bounds: [0.2]                           # relative bound per group (one value: all groups), in [0, 1)
+    uncertainty_bounds: [0.2, 0.2, 0.2, 0.2, 0.1, 0.2]  # relative bound per group (one value: all groups), in [0, 1)
     uncertainty_model_files: [""]                       # further model files spanning the polytope ('' = none)
     campaign_samples: 1000
     campaign_batch: 250

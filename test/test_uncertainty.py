@@ -51,16 +51,19 @@ def test_too_many_vertices_are_refused_with_the_count(model):
 def test_robust_config_spans_64_distinct_vertices_around_the_default(model):
     uset = from_params(load_config(ROBUST), model)
     assert [g.name for g in uset.groups] == [e.split(":")[0] for e in DEFAULT_GROUPS]
-    assert all(g.delta == 0.2 for g in uset.groups)
+    delta = {g.name: g.delta for g in uset.groups}
+    assert delta == {**{g.name: 0.2 for g in uset.groups}, "cyclic": 0.1}  # the stated set
+    cyclic = {k for g in uset.groups if g.name == "cyclic" for k in g.keys}
     verts = uset.vertices()
     assert len(verts) == 64
     flat = np.array([np.concatenate([v.A.ravel(), v.B.ravel()]) for v in verts])
     assert len(np.unique(flat, axis=0)) == 64
-    # every non-zero derivative moves by exactly +-20 %, tau_f through 1/tau_f
+    # every non-zero derivative moves by exactly its group's bound (cyclic +-10 %, the rest +-20 %), tau_f via 1/tau_f
     for v in verts:
         for key, p0 in model.params.items():
+            d = 0.1 if key in cyclic else 0.2
             ratio = 1.0 / (v.params[key] / p0) if key == "tau_f" else v.params[key] / p0 if p0 else 1.0
-            assert ratio == pytest.approx(0.8) or ratio == pytest.approx(1.2) or p0 == 0.0, key
+            assert ratio == pytest.approx(1.0 - d) or ratio == pytest.approx(1.0 + d) or p0 == 0.0, key
     a = model.state_names.index("a")
     assert sorted({v.A[a, a] for v in verts}) == pytest.approx([-12.0, -8.0])  # -1/tau_f = -(1 +- 0.2) / 0.1
 
