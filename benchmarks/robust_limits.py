@@ -146,7 +146,7 @@ def main() -> None:
     print(f"\nsweeps: {time.perf_counter() - t0:.0f} s")
     if args.robust:  # the certified design on the set, and on the set without its costliest group
         print(head)
-        for label, b in (("shipped set", bounds), (f"the set without {costliest[1]}", costliest[2])):
+        for label, b in (("the set", bounds), (f"the set without {costliest[1]}", costliest[2])):
             p = validate({**base, "uncertainty_bounds": b})
             d = build_design(p)
             t = time.perf_counter()
