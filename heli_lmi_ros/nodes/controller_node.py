@@ -7,6 +7,10 @@ discretised at), the timer only sending the failsafe once the state is stale.  B
 arrive it publishes nothing (WARN); a state older than ``state_timeout`` (by this node's clock,
 at arrival) gives the failsafe command (ERROR).  A watchdog on the steady clock does the same
 when the node's own clock stops (``use_sim_time`` with a paused or dead /clock source).
+In state mode both timers sleep while states come: each wakes when the last state would go
+stale (``state_timeout`` after it, on its clock) and only then ticks at ``control_rate``, so
+the odom callback competes with about 2 / ``state_timeout`` timer callbacks a second instead of
+2 ``control_rate``; the first failsafe goes out ``state_timeout`` after the last state.
 Malformed messages, and odometry in a frame of neither convention, are dropped and counted on
 /diagnostics.
 """
@@ -22,6 +26,7 @@ from geometry_msgs.msg import Vector3Stamped
 from nav_msgs.msg import Odometry
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.clock import Clock, ClockType
+from rclpy.timer import Timer
 from std_msgs.msg import Float64MultiArray
 
 from heli_lmi_ros import topics
@@ -74,11 +79,12 @@ class ControllerNode(HeliNode):
         self.subscription(topics.REFERENCE, self._on_reference, control)
         self.subscription(topics.GAINS, self._on_gains, control)
         period = 1.0 / p["control_rate"]
-        self.create_timer(period, self._on_timer, callback_group=control)
+        self.period_ns = round(period * NS)
+        self.timer = self.create_timer(period, self._on_timer, callback_group=control)
         # The watchdog's timer runs on the steady clock; its times are time.monotonic_ns(), the same
         # CLOCK_MONOTONIC as rcutils' steady time, at a tenth of the cost of Clock.now().
         self.steady = Clock(clock_type=ClockType.STEADY_TIME)
-        self.create_timer(period, self._on_watchdog, callback_group=control, clock=self.steady)
+        self.watchdog = self.create_timer(period, self._on_watchdog, callback_group=control, clock=self.steady)
         # Diagnostics on the steady clock too: the status keeps coming when sim time stops.
         self.create_timer(1.0, self._publish_diagnostics, callback_group=report, clock=self.steady)
         self.state_steady_ns = self.regular_steady_ns = time.monotonic_ns()
@@ -93,6 +99,9 @@ class ControllerNode(HeliNode):
         p = self.params
         self.ctrl.state_timeout, self.ctrl.flapping_timeout = p["state_timeout"], p["flapping_timeout"]
         self.ctrl.failsafe = np.array(p["failsafe_command"])
+        if self.on_state:  # a sleeping timer may wait for the old timeout: both re-check at once
+            for timer in (self.timer, self.watchdog):
+                self._wake_in(timer, self.period_ns)
 
     def _t(self) -> float:
         return self.now_ns() / NS
@@ -141,17 +150,37 @@ class ControllerNode(HeliNode):
 
     def _on_timer(self) -> None:
         t = self._t()
-        # In state mode a fresh state has already produced its command; the timer covers a stale one.
-        if not self.on_state or self.ctrl.x is None or t - self.ctrl.t_state > self.ctrl.state_timeout:
+        if not self.on_state:
             self._control(t)
+            return
+        # In state mode a fresh state has already produced its command; the timer covers a stale one.
+        age = math.inf if self.ctrl.x is None else t - self.ctrl.t_state
+        if age > self.ctrl.state_timeout:
+            self._control(t)
+        self._sleep_until_stale(self.timer, age)
 
     def _on_watchdog(self) -> None:
         """Steady-clock staleness: the node's clock (sim time) may have stopped with the state."""
-        now = time.monotonic_ns()
-        timeout_ns = self.ctrl.state_timeout * NS
-        self.watchdog_active = now - self.state_steady_ns > timeout_ns and now - self.regular_steady_ns > timeout_ns
+        # The later of the last state and the last regular command: the watchdog only speaks once
+        # both are older than the timeout (else the node-clock timer has it covered).
+        age = (time.monotonic_ns() - max(self.state_steady_ns, self.regular_steady_ns)) / NS
+        self.watchdog_active = age > self.ctrl.state_timeout
         if self.watchdog_active:
             self._control(math.inf, regular=False)  # an infinitely old state: the core's failsafe path
+        if self.on_state:
+            self._sleep_until_stale(self.watchdog, age)
+
+    def _sleep_until_stale(self, timer: Timer, age: float) -> None:
+        """State mode: tick at the control rate while stale, else wake when ``age`` (s) passes the timeout."""
+        left = self.ctrl.state_timeout - age
+        # 1 µs past the deadline, so that the check then finds the state stale (the test is age > timeout).
+        self._wake_in(timer, self.period_ns if left < 0 else round(left * NS) + 1000)
+
+    @staticmethod
+    def _wake_in(timer: Timer, ns: int) -> None:
+        if timer.timer_period_ns != ns:
+            timer.timer_period_ns = ns
+            timer.reset()  # the next call now + ns (a new period alone applies after the next call)
 
     def _control(self, t: float, regular: bool = True) -> None:
         cmd = self.ctrl.step(t)
