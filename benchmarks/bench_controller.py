@@ -15,11 +15,23 @@ thread of its own.  Latency = command arrival - publish time of that state: the 
 both ways, the executors, and in ``timer`` mode the wait for the next control tick (up to one
 period, at a phase between state and tick that is fixed for a run, so a timer row's median moves
 by up to a period from run to run); in ``state`` mode the command is computed on the state's arrival.
+
+``--publisher process`` (the default) publishes the states from a process of their own, which
+hands its send times back when the run ends; ``--publisher thread`` publishes them from a thread
+of the measuring process, as the first version of this benchmark did (the publisher and the
+receiving executor then share one GIL, which adds to every row, the echo floor included).  Send
+and arrival times are time.monotonic(), CLOCK_MONOTONIC on Linux: one clock for every process.
+The measuring process freezes its start-up heap and runs no garbage collection while it measures
+(a collection there, 0.4-3 ms with the synthesis modules loaded, was seen every second or so).
+``--repeat N`` runs every row N times, interleaved (a drift of the machine's load hits every row
+alike), and ends with the min / median / max of the per-run p99 of each row; ``--node-files``
+adds rows for other versions of controller_node.py (an A/B of two versions on the same machine).
 """
 
 from __future__ import annotations
 
 import argparse
+import gc
 import os
 import statistics
 import subprocess
@@ -76,14 +88,51 @@ ex.add_node(n)
 ex.spin()
 """
 
+#: The state publisher of ``--publisher process``: odometry with u = k * 1e-7 at the rate of its
+#: first argument, paced on CLOCK_MONOTONIC, until its standard input closes; then the send
+#: times of k = 1, 2, ... go to its standard output as float64.
+PUBLISHER = """
+import array, sys, threading, time, numpy as np, rclpy
+from heli_lmi_ros import topics
+from heli_lmi_ros.nodes.common import FACTORY, qos
+rclpy.init()
+n = rclpy.create_node("bench_state_publisher")
+pub = n.create_publisher(FACTORY.cls(topics.ODOM.msgtype), topics.ODOM.name, qos(topics.ODOM))
+stop = threading.Event()
+threading.Thread(target=lambda: (sys.stdin.read(), stop.set()), daemon=True).start()
+sent = array.array("d")
+x, period = np.zeros(11), 1.0 / float(sys.argv[1])
+due = time.monotonic()
+while not stop.is_set():
+    x[0] = (len(sent) + 1) * 1e-7
+    msg = FACTORY.odometry(x, time.time_ns())
+    sent.append(time.monotonic())
+    pub.publish(msg)
+    due += period
+    time.sleep(max(0.0, due - time.monotonic()))
+sys.stdout.buffer.write(sent.tobytes())
+sys.stdout.flush()
+n.destroy_node()
+rclpy.shutdown()
+"""
+
 
 def node(
-    rate: float, trigger: str, executor: str, seconds: float = 10.0, fifo: int = 0, receiver: str = "single_threaded"
+    rate: float,
+    trigger: str,
+    executor: str,
+    seconds: float = 10.0,
+    fifo: int = 0,
+    receiver: str = "single_threaded",
+    publisher: str = "process",
+    node_file: str | None = None,
 ) -> tuple[float, float, float, float]:
     """(median s, p99 s, achieved command rate Hz, fraction of command gaps > 1.5 periods).
 
-    ``trigger`` ``echo`` runs :data:`ECHO` instead of controller_node; ``receiver`` is the executor
-    of this process, which receives the commands (its delay is part of the latency).
+    ``trigger`` ``echo`` runs :data:`ECHO` instead of controller_node (``node_file``: that
+    controller_node.py instead of the package's); ``receiver`` is the executor of this process,
+    which receives the commands (its delay is part of the latency); ``publisher`` ``process`` or
+    ``thread``: where the states are published from (module docstring).
     """
     import rclpy
 
@@ -91,11 +140,13 @@ def node(
     from heli_lmi_ros.nodes.common import FACTORY, make_executor, qos
 
     args = {"control_rate": rate, "state_timeout": 1.0, "control_trigger": trigger, "executor": executor}
-    cmd = [*(["chrt", "-f", str(fifo)] if fifo else []), sys.executable]
+    chrt = ["chrt", "-f", str(fifo)] if fifo else []
+    cmd = [*chrt, sys.executable]
     if trigger == "echo":
         cmd += ["-c", ECHO, executor]
     else:
-        cmd += ["-m", "heli_lmi_ros.nodes.controller_node", "--ros-args"]
+        cmd += [node_file] if node_file else ["-m", "heli_lmi_ros.nodes.controller_node"]
+        cmd += ["--ros-args"]
         for k, v in args.items():
             cmd += ["-p", f"{k}:={v}"]
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
@@ -106,43 +157,55 @@ def node(
     names = [*STATE_NAMES, "int_u", "int_v", "int_w", "int_psi"]
     gains_pub = n.create_publisher(FACTORY.cls(topics.GAINS.msgtype), topics.GAINS.name, qos(topics.GAINS))
     gains_pub.publish(FACTORY.gains(K, np.zeros((4, 4)), INPUT_NAMES, names, ["u", "v", "w", "psi"]))
-    odom_pub = n.create_publisher(FACTORY.cls(topics.ODOM.msgtype), topics.ODOM.name, qos(topics.ODOM))
-    sent: dict[int, float] = {}
     arrivals: list[tuple[float, int]] = []
     n.create_subscription(
         FACTORY.cls(topics.CMD.msgtype),
         topics.CMD.name,
-        lambda m: arrivals.append((time.perf_counter(), round(m.data[0] * 1e7))),
+        lambda m: arrivals.append((time.monotonic(), round(m.data[0] * 1e7))),
         qos(topics.CMD),
     )
+    sent: dict[int, float] = {}
     stop = threading.Event()
+    if publisher == "process":
+        pub_proc = subprocess.Popen(
+            [*chrt, sys.executable, "-c", PUBLISHER, str(rate)], stdin=subprocess.PIPE, stdout=subprocess.PIPE
+        )
+    else:
+        odom_pub = n.create_publisher(FACTORY.cls(topics.ODOM.msgtype), topics.ODOM.name, qos(topics.ODOM))
 
-    def publish_states() -> None:  # paced on perf_counter, not on an executor timer
-        x, k, period = np.zeros(11), 0, 1.0 / rate
-        due = time.perf_counter()
-        while not stop.is_set():
-            k += 1
-            x[0] = k * 1e-7
-            msg = FACTORY.odometry(x, time.time_ns())
-            sent[k] = time.perf_counter()
-            odom_pub.publish(msg)
-            due += period
-            time.sleep(max(0.0, due - time.perf_counter()))
+        def publish_states() -> None:  # paced on CLOCK_MONOTONIC, not on an executor timer
+            x, k, period = np.zeros(11), 0, 1.0 / rate
+            due = time.monotonic()
+            while not stop.is_set():
+                k += 1
+                x[0] = k * 1e-7
+                msg = FACTORY.odometry(x, time.time_ns())
+                sent[k] = time.monotonic()
+                odom_pub.publish(msg)
+                due += period
+                time.sleep(max(0.0, due - time.monotonic()))
 
+        pub_thread = threading.Thread(target=publish_states, daemon=True)
+        pub_thread.start()
     ex = make_executor(receiver)
     ex.add_node(n)
-    pub = threading.Thread(target=publish_states, daemon=True)
-    pub.start()
-    end = time.perf_counter() + 30.0
-    while time.perf_counter() < end and len(arrivals) < 100:  # discovery, gains, the first commands
+    end = time.monotonic() + 30.0
+    while time.monotonic() < end and len(arrivals) < 100:  # discovery, gains, the first commands
         ex.spin_once(timeout_sec=0.01)
     arrivals.clear()
-    t_start = time.perf_counter()
-    while time.perf_counter() < t_start + seconds:
+    gc.freeze()  # the start-up heap (numpy, rclpy, the synthesis modules) is never scanned again
+    gc.disable()  # and nothing is collected while measuring: the arrivals list is the only growth
+    t_start = time.monotonic()
+    while time.monotonic() < t_start + seconds:
         ex.spin_once(timeout_sec=0.01)
     got = list(arrivals)
+    gc.enable()
     stop.set()
-    pub.join()
+    if publisher == "process":
+        out, _ = pub_proc.communicate(timeout=30)
+        sent = dict(enumerate(np.frombuffer(out, dtype=np.float64).tolist(), start=1))
+    else:
+        pub_thread.join()
     proc.terminate()
     proc.wait(timeout=10)
     ex.shutdown()
@@ -162,11 +225,15 @@ def main() -> None:
     ap.add_argument("--ros", action="store_true")
     ap.add_argument("--rates", type=float, nargs="+", default=[100.0, 250.0, 500.0, 1000.0])
     ap.add_argument("--seconds", type=float, default=10.0)
-    ap.add_argument("--fifo", type=int, default=0, help="SCHED_FIFO priority of both processes (0: normal)")
+    ap.add_argument("--fifo", type=int, default=0, help="SCHED_FIFO priority of every process (0: normal)")
     triggers, executors = SPEC_BY_NAME["control_trigger"].choices, SPEC_BY_NAME["executor"].choices
     ap.add_argument("--triggers", nargs="+", choices=triggers, default=list(triggers))
     ap.add_argument("--executors", nargs="+", choices=executors, help="default: every one this rclpy has")
     ap.add_argument("--receiver", choices=executors, default="single_threaded", help="this process's executor")
+    ap.add_argument("--publisher", choices=("process", "thread"), default="process", help="where states come from")
+    ap.add_argument("--repeat", type=int, default=1, help="runs of every row, interleaved")
+    ap.add_argument("--node-files", nargs="+", default=[], help="other controller_node.py versions to measure too")
+    ap.add_argument("--no-echo", action="store_true", help="skip the echo rows")
     args = ap.parse_args()
     wanted = {*(args.executors or ()), args.receiver}
     if args.ros and "events" in wanted and find_spec("rclpy.experimental") is None:
@@ -175,7 +242,10 @@ def main() -> None:
         os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(args.fifo))  # inherited by the DDS threads
     load = ", ".join(f"{v:.1f}" for v in os.getloadavg())
     sched = f"SCHED_FIFO {args.fifo}" if args.fifo else "normal"
-    print(f"load average at start: {load} on {os.cpu_count()} CPUs; scheduling: {sched}; receiver: {args.receiver}")
+    print(
+        f"load average at start: {load} on {os.cpu_count()} CPUs; scheduling: {sched}; receiver: {args.receiver}; "
+        f"states published from: {'a process of their own' if args.publisher == 'process' else 'a thread'}"
+    )
     print("| measurement | control_trigger | executor | median | p99 | achieved rate, late periods | load (1 min) |")
     print("|---|---|---|---|---|---|---|")
     core()
@@ -186,23 +256,43 @@ def main() -> None:
         executors.remove("events")
         print("\nrclpy.experimental (EventsExecutor) is not in this rclpy: the events executor is not measured.\n")
     for rate in args.rates:
-        for executor in executors:
-            med, p99, achieved, late = node(rate, "echo", executor, args.seconds, args.fifo, args.receiver)
-            print(
-                f"| echo node at {rate:.0f} Hz (odom u -> cmd, nothing else): the rclpy + DDS floor | - | "
-                f"{executor} | {med * 1e3:.2f} ms | {p99 * 1e3:.2f} ms | {achieved:.0f} Hz, {100 * late:.1f} % | "
-                f"{os.getloadavg()[0]:.1f} |",
-                flush=True,
-            )
-        for trigger in args.triggers:
-            for executor in executors:
-                med, p99, achieved, late = node(rate, trigger, executor, args.seconds, args.fifo, args.receiver)
+        rows = [] if args.no_echo else [("echo", executor, None) for executor in executors]
+        rows += [(t, e, f) for t in args.triggers for e in executors for f in [None, *args.node_files]]
+        runs: dict[tuple[str, str, str | None], list[tuple[float, float, float, float]]] = {r: [] for r in rows}
+        for _ in range(args.repeat):
+            for trigger, executor, node_file in rows:
+                fig = node(rate, trigger, executor, args.seconds, args.fifo, args.receiver, args.publisher, node_file)
+                runs[trigger, executor, node_file].append(fig)
+                med, p99, achieved, late = fig
                 print(
-                    f"| controller_node at {rate:.0f} Hz: state published -> command received | {trigger} | "
-                    f"{executor} | {med * 1e3:.2f} ms | {p99 * 1e3:.2f} ms | "
-                    f"{achieved:.0f} Hz, {100 * late:.1f} % of periods > 1.5 T | {os.getloadavg()[0]:.1f} |",
+                    f"| {_label(rate, trigger, node_file)} | {'-' if trigger == 'echo' else trigger} | {executor} | "
+                    f"{med * 1e3:.2f} ms | {p99 * 1e3:.2f} ms | {achieved:.0f} Hz, {100 * late:.1f} % of periods > "
+                    f"1.5 T | {os.getloadavg()[0]:.1f} |",
                     flush=True,
                 )
+        if args.repeat > 1:
+            print(f"\n{args.repeat} runs of each row at {rate:.0f} Hz (min / median / max over the runs):\n")
+            print("| measurement | control_trigger | executor | p99, ms | median, ms | rate, Hz | late periods, % |")
+            print("|---|---|---|---|---|---|---|")
+            for (trigger, executor, node_file), figs in runs.items():
+                med, p99, achieved, late = (np.array(c) for c in zip(*figs, strict=True))
+                print(
+                    f"| {_label(rate, trigger, node_file)} | {'-' if trigger == 'echo' else trigger} | {executor} | "
+                    f"{_spread(p99 * 1e3, 2)} | {_spread(med * 1e3, 2)} | {_spread(achieved, 0)} | "
+                    f"{_spread(late * 100, 1)} |"
+                )
+
+
+def _spread(values: np.ndarray, digits: int) -> str:
+    """``min / median / max`` of ``values`` with ``digits`` decimals."""
+    return " / ".join(f"{v:.{digits}f}" for v in (values.min(), np.median(values), values.max()))
+
+
+def _label(rate: float, trigger: str, node_file: str | None) -> str:
+    if trigger == "echo":
+        return f"echo node at {rate:.0f} Hz (odom u -> cmd, nothing else): the rclpy + DDS floor"
+    version = f" ({node_file})" if node_file else ""
+    return f"controller_node{version} at {rate:.0f} Hz: state published -> command received"
 
 
 if __name__ == "__main__":
