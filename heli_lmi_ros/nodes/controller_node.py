@@ -8,9 +8,11 @@ arrive it publishes nothing (WARN); a state older than ``state_timeout`` (by thi
 at arrival) gives the failsafe command (ERROR).  A watchdog on the steady clock does the same
 when the node's own clock stops (``use_sim_time`` with a paused or dead /clock source).
 In state mode both timers sleep while states come: each wakes when the last state would go
-stale (``state_timeout`` after it, on its clock) and only then ticks at ``control_rate``, so
-the odom callback competes with about 2 / ``state_timeout`` timer callbacks a second instead of
-2 ``control_rate``; the first failsafe goes out ``state_timeout`` after the last state.
+stale (``state_timeout`` after it, on its clock; the steady one a control period later, so it
+stays silent while the node's clock runs) and only then ticks at ``control_rate``, so the odom
+callback competes with about 2 / ``state_timeout`` timer callbacks a second instead of
+2 ``control_rate``; the first failsafe goes out ``state_timeout`` after the last state (a
+period later when the node's clock has stopped).
 Malformed messages, and odometry in a frame of neither convention, are dropped and counted on
 /diagnostics.
 """
@@ -157,23 +159,25 @@ class ControllerNode(HeliNode):
         age = math.inf if self.ctrl.x is None else t - self.ctrl.t_state
         if age > self.ctrl.state_timeout:
             self._control(t)
-        self._sleep_until_stale(self.timer, age)
+        self._sleep_until_stale(self.timer, self.ctrl.state_timeout - age)
 
     def _on_watchdog(self) -> None:
         """Steady-clock staleness: the node's clock (sim time) may have stopped with the state."""
         # The later of the last state and the last regular command: the watchdog only speaks once
         # both are older than the timeout (else the node-clock timer has it covered).
         age = (time.monotonic_ns() - max(self.state_steady_ns, self.regular_steady_ns)) / NS
-        self.watchdog_active = age > self.ctrl.state_timeout
+        # In state mode both timers fall due at the same moment; a period's grace lets the node-clock
+        # one send its (regular) failsafe first, so the watchdog speaks only when that clock stopped.
+        limit = self.ctrl.state_timeout + (self.period_ns / NS if self.on_state else 0.0)
+        self.watchdog_active = age > limit
         if self.watchdog_active:
             self._control(math.inf, regular=False)  # an infinitely old state: the core's failsafe path
         if self.on_state:
-            self._sleep_until_stale(self.watchdog, age)
+            self._sleep_until_stale(self.watchdog, limit - age)
 
-    def _sleep_until_stale(self, timer: Timer, age: float) -> None:
-        """State mode: tick at the control rate while stale, else wake when ``age`` (s) passes the timeout."""
-        left = self.ctrl.state_timeout - age
-        # 1 µs past the deadline, so that the check then finds the state stale (the test is age > timeout).
+    def _sleep_until_stale(self, timer: Timer, left: float) -> None:
+        """State mode: tick at the control rate while stale (``left`` < 0), else wake in ``left`` s."""
+        # 1 µs past the deadline, so that the check then finds the state stale (the test is age > limit).
         self._wake_in(timer, self.period_ns if left < 0 else round(left * NS) + 1000)
 
     @staticmethod

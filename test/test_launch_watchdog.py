@@ -1,0 +1,212 @@
+"""The stale-state failsafe of controller_node on a real ROS 2 graph, on the node's clock and on the steady clock.
+
+Controller nodes are launched without a plant: this test publishes their gains and states (and,
+for the ``use_sim_time`` ones, /clock), then stops.  Both triggers are covered; ``state`` on both
+executors, since there the staleness timers sleep until a state would go stale and re-arm
+themselves (timer period changes, which each executor schedules in its own way).  Asserted: the
+first failsafe comes at most ``TIMEOUT`` + ``LATE`` after the last state, then at the control
+rate, with the ERROR on /diagnostics (``stale_on`` when the node's clock has stopped with
+/clock); fresh states end it; a shortened ``state_timeout`` applies to a watchdog already
+asleep on the old one.
+Skipped, with the reason, where rclpy / launch_testing or the colcon-installed package are missing.
+"""
+
+from __future__ import annotations
+
+import time
+import unittest
+
+import numpy as np
+import pytest
+from ros_env import require_ros
+
+require_ros()
+
+import launch_testing  # noqa: E402
+import launch_testing.asserts  # noqa: E402
+import rclpy  # noqa: E402
+from ament_index_python.packages import get_package_share_directory  # noqa: E402
+from builtin_interfaces.msg import Time  # noqa: E402
+from diagnostic_msgs.msg import DiagnosticStatus  # noqa: E402
+from launch import LaunchDescription  # noqa: E402
+from launch_ros.actions import Node  # noqa: E402
+from ros_graph import Graph  # noqa: E402
+
+from heli_lmi_ros import topics  # noqa: E402
+from heli_lmi_ros.diagnostics import CONTROLLER  # noqa: E402
+from heli_lmi_ros.model import INPUT_NAMES, STATE_NAMES  # noqa: E402
+from heli_lmi_ros.nodes.common import FACTORY, qos  # noqa: E402
+
+RATE = 100.0  # Hz, control_rate of config/heli_lmi.yaml
+TIMEOUT = 0.2  # s, state_timeout of every launched controller
+LATE = 0.3  # s, allowance for the executors of two processes on 2 shared cores (0.36 s seen at load 4)
+U = 0.5  # the state's u; with K[lon, u] = 1 the command's first entry (the failsafe's is 0)
+#: namespace -> (control_trigger, executor, use_sim_time)
+NODES = {
+    f"{clock}_{trigger}_{executor}": (trigger, executor, clock == "sim")
+    for clock in ("wall", "sim")
+    for trigger, executor in (("timer", "single_threaded"), ("state", "single_threaded"), ("state", "events"))
+}
+
+
+@pytest.mark.launch_test
+def generate_test_description():
+    config = f"{get_package_share_directory('heli_lmi_ros')}/config/heli_lmi.yaml"
+    nodes = [
+        Node(
+            package="heli_lmi_ros",
+            executable="controller_node",
+            namespace=ns,
+            parameters=[
+                config,
+                {"control_trigger": trigger, "executor": executor, "use_sim_time": sim, "state_timeout": TIMEOUT},
+            ],
+            output="screen",
+        )
+        for ns, (trigger, executor, sim) in NODES.items()
+    ]
+    return LaunchDescription([*nodes, launch_testing.actions.ReadyToTest()])
+
+
+class TestWatchdog(unittest.TestCase):
+    @classmethod
+    def setUpClass(cls):
+        cls.g = Graph("watchdog_test")
+        node = cls.g.node
+        cls.cmds, cls.odom_pubs = {}, {}
+        K = np.zeros((len(INPUT_NAMES), len(STATE_NAMES) + 4))
+        K[0, STATE_NAMES.index("u")] = 1.0
+        gains = FACTORY.gains(
+            K,
+            np.zeros((4, 4)),
+            INPUT_NAMES,
+            [*STATE_NAMES, "int_u", "int_v", "int_w", "int_psi"],
+            ["u", "v", "w", "psi"],
+        )
+        cls.gains_pubs = []
+        for ns in NODES:
+            cls.cmds[ns] = cls.g.collect(topics.CMD, f"/{ns}/cmd", convert=lambda m: (time.monotonic(), m.data[0]))
+            pub = node.create_publisher(FACTORY.cls(topics.GAINS.msgtype), f"/{ns}/gains", qos(topics.GAINS))
+            pub.publish(gains)
+            cls.gains_pubs.append(pub)
+            cls.odom_pubs[ns] = node.create_publisher(FACTORY.cls(topics.ODOM.msgtype), f"/{ns}/odom", qos(topics.ODOM))
+        cls.clock_pub = node.create_publisher(FACTORY.cls(topics.CLOCK.msgtype), topics.CLOCK.name, qos(topics.CLOCK))
+        cls.sim_ns = 1_000_000_000_000  # simulated time, advanced with the states
+        cls.diags = cls.g.collect(topics.DIAGNOSTICS)
+
+    @classmethod
+    def tearDownClass(cls):
+        cls.g.close()
+
+    def states(self, seconds: float, clock: bool = True, odom: bool = True) -> float:
+        """Publish a state to every node (and /clock) at RATE for ``seconds``; monotonic time of the last."""
+        x = np.zeros(len(STATE_NAMES))
+        x[STATE_NAMES.index("u")] = U
+        due = end = last = time.monotonic()
+        end += seconds
+        while due < end:
+            if clock:
+                self.tick_clock()
+            if odom:
+                for pub in self.odom_pubs.values():
+                    pub.publish(FACTORY.odometry(x, self.sim_ns))
+                last = time.monotonic()
+            due += 1.0 / RATE
+            while time.monotonic() < due:
+                rclpy.spin_once(self.g.node, timeout_sec=max(0.0, due - time.monotonic()))
+        return last
+
+    def tick_clock(self) -> None:
+        """Advance simulated time by one control period and publish it on /clock."""
+        type(self).sim_ns += round(1e9 / RATE)  # on the class: every test method has an instance of its own
+        sec, nanosec = divmod(self.sim_ns, 10**9)
+        self.clock_pub.publish(FACTORY.cls(topics.CLOCK.msgtype)(clock=Time(sec=sec, nanosec=nanosec)))
+
+    def idle(self, seconds: float) -> None:
+        self.g.spin_until(lambda: False, seconds)
+
+    def check_failsafe(self, ns: str, last: float) -> None:
+        """The first failsafe TIMEOUT after ``last``, then at the control rate."""
+        failsafe = [t for t, u in self.cmds[ns] if t > last and u == 0.0]
+        self.assertTrue(failsafe, f"{ns}: no failsafe command")
+        # Not bounded below: a node starved of CPU (load 10 on the 2 cores) may see a state this test
+        # sent before the last as its last one.
+        delay = failsafe[0] - last
+        self.assertLessEqual(delay, TIMEOUT + LATE, f"{ns}: failsafe {delay:.3f} s after the last state")
+        # At the control rate: 50 in 0.5 s; under load (a single-threaded sim-time timer) 14 were seen,
+        # while a watchdog left asleep would send one per TIMEOUT (2 or 3).
+        window = [t for t in failsafe if t <= failsafe[0] + 0.5]
+        self.assertGreater(len(window), 0.2 * RATE * 0.5, f"{ns}: {len(window)} failsafe commands in 0.5 s")
+
+    def stale_errors(self, with_stale_on: bool) -> set[str]:
+        """Namespaces with an ERROR stale_state status, with (or without) the steady clock's ``stale_on``."""
+        return {
+            s.name.split("(/")[-1].rstrip(")")
+            for d in self.diags
+            for s in d.status
+            if s.name.startswith(CONTROLLER)
+            and s.level == DiagnosticStatus.ERROR
+            and "stale_state" in s.message
+            and any(kv.key == "stale_on" for kv in s.values) == with_stale_on
+        }
+
+    def test_1_commands_flow(self):
+        end = time.monotonic() + 60.0  # the nodes' start-up, discovery, the gains
+        self.states(2.0, odom=False)  # /clock first: a state before it would be stamped with the wall clock
+        while time.monotonic() < end and not all(c and c[-1][1] == U for c in self.cmds.values()):
+            self.states(0.2)
+        self.assertEqual({ns for ns, c in self.cmds.items() if c and c[-1][1] == U}, set(NODES), "no commands")
+        for cmds in self.cmds.values():
+            cmds.clear()
+        self.states(2.0)
+        for ns, cmds in self.cmds.items():  # RATE commands a second (under load 139 in 2 s seen), none a failsafe
+            self.assertGreater(len(cmds), RATE, ns)
+            self.assertTrue(all(u == U for _, u in cmds), ns)
+
+    def test_2_stale_state_on_the_nodes_clock(self):
+        """/clock keeps running: the node-clock timer sends the failsafe (no ``stale_on``)."""
+        self.diags.clear()
+        last = self.states(1.0)
+        self.states(1.0, odom=False)
+        for ns in NODES:
+            self.check_failsafe(ns, last)
+        self.assertEqual(self.stale_errors(with_stale_on=False), set(NODES))
+        self.check_recovery()
+
+    def check_recovery(self) -> None:
+        """Fresh states: every node back to the state's command, no failsafe LATE after the first state."""
+        first = time.monotonic()
+        self.states(1.0)
+        for ns, cmds in self.cmds.items():
+            late_failsafe = [t - first for t, u in cmds if t > first + LATE and u == 0.0]
+            self.assertEqual(late_failsafe, [], f"{ns}: failsafe after fresh states")
+            self.assertEqual(cmds[-1][1], U, ns)
+
+    def test_3_stopped_clock_gives_the_failsafe_on_the_steady_clock(self):
+        self.diags.clear()
+        last = self.states(1.0)
+        self.idle(1.0)  # states and /clock off
+        for ns in NODES:
+            self.check_failsafe(ns, last)
+        sims = {ns for ns, (_, _, sim) in NODES.items() if sim}
+        self.assertEqual(self.stale_errors(with_stale_on=True), sims)
+        self.assertEqual(self.stale_errors(with_stale_on=False), set(NODES) - sims)
+        self.check_recovery()
+
+    def test_4_a_shorter_timeout_applies_to_a_sleeping_watchdog(self):
+        for ns in NODES:
+            self.assertTrue(self.g.set_double(f"/{ns}/controller_node", "state_timeout", 5.0).successful)
+        self.states(1.0)  # the state-mode timers now sleep until 5 s after a state
+        for ns in NODES:
+            self.assertTrue(self.g.set_double(f"/{ns}/controller_node", "state_timeout", TIMEOUT).successful)
+        last = self.states(0.05)
+        self.idle(1.0)
+        for ns in NODES:
+            self.check_failsafe(ns, last)
+        self.check_recovery()
+
+
+@launch_testing.post_shutdown_test()
+class TestShutdown(unittest.TestCase):
+    def test_every_node_exits_cleanly(self, proc_info):
+        launch_testing.asserts.assertExitCodes(proc_info)
