@@ -10,22 +10,23 @@ Run: python benchmarks/bench_controller.py                 (core only, no ROS ne
 
 The node benchmark starts controller_node in its own process with gains whose only non-zero
 entry is K[lon, u] = 1, so every command names the state sample it was computed from
-(u_k = k * 1e-7, far from the +-1 clip), and publishes the state at the control rate from a
-thread of its own.  Latency = command arrival - publish time of that state: the DDS transport
+(u_k = k * 1e-7, far from the +-1 clip), and publishes the state at the control rate, paced
+on the clock (not on an executor timer).  Latency = command arrival - publish time of that state: the DDS transport
 both ways, the executors, and in ``timer`` mode the wait for the next control tick (up to one
 period, at a phase between state and tick that is fixed for a run, so a timer row's median moves
 by up to a period from run to run); in ``state`` mode the command is computed on the state's arrival.
 
 ``--publisher process`` (the default) publishes the states from a process of their own, which
 hands its send times back when the run ends; ``--publisher thread`` publishes them from a thread
-of the measuring process, as the first version of this benchmark did (the publisher and the
-receiving executor then share one GIL, which adds to every row, the echo floor included).  Send
-and arrival times are time.monotonic(), CLOCK_MONOTONIC on Linux: one clock for every process.
-The measuring process freezes its start-up heap and runs no garbage collection while it measures
-(a collection there, 0.4-3 ms with the synthesis modules loaded, was seen every second or so).
-``--repeat N`` runs every row N times, interleaved (a drift of the machine's load hits every row
-alike), and ends with the min / median / max of the per-run p99 of each row; ``--node-files``
-adds rows for other versions of controller_node.py (an A/B of two versions on the same machine).
+of the measuring process, as the first version of this benchmark did (publisher and receiving
+executor then share one GIL; the own process avoids that but puts a third busy process on the
+cores); ``--publisher process thread`` measures both.  Send and arrival times are
+time.monotonic(), CLOCK_MONOTONIC on Linux: one clock for every process.  The measuring process
+freezes its start-up heap and collects no garbage while it measures (a collection there, 0.4-3 ms
+with the synthesis modules loaded, was seen every second or so).  ``--repeat N`` runs every row
+N times, interleaved (a drift of the machine's load hits every row alike), and ends with the
+min / median / max over the runs of each row's figures; ``--node-files`` adds rows for other
+versions of controller_node.py (an A/B of two versions on the same machine).
 """
 
 from __future__ import annotations
@@ -87,6 +88,8 @@ ex = make_executor(sys.argv[1])
 ex.add_node(n)
 ex.spin()
 """
+
+PUBLISHED_FROM = {"process": "a process of their own", "thread": "a thread of the measuring process"}
 
 #: The state publisher of ``--publisher process``: odometry with u = k * 1e-7 at the rate of its
 #: first argument, paced on CLOCK_MONOTONIC, until its standard input closes; then the send
@@ -230,7 +233,9 @@ def main() -> None:
     ap.add_argument("--triggers", nargs="+", choices=triggers, default=list(triggers))
     ap.add_argument("--executors", nargs="+", choices=executors, help="default: every one this rclpy has")
     ap.add_argument("--receiver", choices=executors, default="single_threaded", help="this process's executor")
-    ap.add_argument("--publisher", choices=("process", "thread"), default="process", help="where states come from")
+    ap.add_argument(
+        "--publisher", nargs="+", choices=("process", "thread"), default=["process"], help="where states come from"
+    )
     ap.add_argument("--repeat", type=int, default=1, help="runs of every row, interleaved")
     ap.add_argument("--node-files", nargs="+", default=[], help="other controller_node.py versions to measure too")
     ap.add_argument("--no-echo", action="store_true", help="skip the echo rows")
@@ -244,7 +249,7 @@ def main() -> None:
     sched = f"SCHED_FIFO {args.fifo}" if args.fifo else "normal"
     print(
         f"load average at start: {load} on {os.cpu_count()} CPUs; scheduling: {sched}; receiver: {args.receiver}; "
-        f"states published from: {'a process of their own' if args.publisher == 'process' else 'a thread'}"
+        f"states published from: {' and '.join(PUBLISHED_FROM[p] for p in args.publisher)}"
     )
     print("| measurement | control_trigger | executor | median | p99 | achieved rate, late periods | load (1 min) |")
     print("|---|---|---|---|---|---|---|")
@@ -256,16 +261,18 @@ def main() -> None:
         executors.remove("events")
         print("\nrclpy.experimental (EventsExecutor) is not in this rclpy: the events executor is not measured.\n")
     for rate in args.rates:
-        rows = [] if args.no_echo else [("echo", executor, None) for executor in executors]
-        rows += [(t, e, f) for t in args.triggers for e in executors for f in [None, *args.node_files]]
-        runs: dict[tuple[str, str, str | None], list[tuple[float, float, float, float]]] = {r: [] for r in rows}
+        kinds = [] if args.no_echo else [("echo", executor, None) for executor in executors]
+        kinds += [(t, e, f) for t in args.triggers for e in executors for f in [None, *args.node_files]]
+        rows = [(*kind, publisher) for publisher in args.publisher for kind in kinds]
+        runs: dict[tuple[str, str, str | None, str], list[tuple[float, float, float, float]]] = {r: [] for r in rows}
         for _ in range(args.repeat):
-            for trigger, executor, node_file in rows:
-                fig = node(rate, trigger, executor, args.seconds, args.fifo, args.receiver, args.publisher, node_file)
-                runs[trigger, executor, node_file].append(fig)
+            for row in rows:
+                trigger, executor, node_file, publisher = row
+                fig = node(rate, trigger, executor, args.seconds, args.fifo, args.receiver, publisher, node_file)
+                runs[row].append(fig)
                 med, p99, achieved, late = fig
                 print(
-                    f"| {_label(rate, trigger, node_file)} | {'-' if trigger == 'echo' else trigger} | {executor} | "
+                    f"| {_label(rate, row)} | {'-' if trigger == 'echo' else trigger} | {executor} | "
                     f"{med * 1e3:.2f} ms | {p99 * 1e3:.2f} ms | {achieved:.0f} Hz, {100 * late:.1f} % of periods > "
                     f"1.5 T | {os.getloadavg()[0]:.1f} |",
                     flush=True,
@@ -274,10 +281,11 @@ def main() -> None:
             print(f"\n{args.repeat} runs of each row at {rate:.0f} Hz (min / median / max over the runs):\n")
             print("| measurement | control_trigger | executor | p99, ms | median, ms | rate, Hz | late periods, % |")
             print("|---|---|---|---|---|---|---|")
-            for (trigger, executor, node_file), figs in runs.items():
+            for row, figs in runs.items():
+                trigger, executor = row[:2]
                 med, p99, achieved, late = (np.array(c) for c in zip(*figs, strict=True))
                 print(
-                    f"| {_label(rate, trigger, node_file)} | {'-' if trigger == 'echo' else trigger} | {executor} | "
+                    f"| {_label(rate, row)} | {'-' if trigger == 'echo' else trigger} | {executor} | "
                     f"{_spread(p99 * 1e3, 2)} | {_spread(med * 1e3, 2)} | {_spread(achieved, 0)} | "
                     f"{_spread(late * 100, 1)} |"
                 )
@@ -288,11 +296,13 @@ def _spread(values: np.ndarray, digits: int) -> str:
     return " / ".join(f"{v:.{digits}f}" for v in (values.min(), np.median(values), values.max()))
 
 
-def _label(rate: float, trigger: str, node_file: str | None) -> str:
+def _label(rate: float, row: tuple[str, str, str | None, str]) -> str:
+    trigger, _, node_file, publisher = row
+    source = f"states from {PUBLISHED_FROM[publisher]}"
     if trigger == "echo":
-        return f"echo node at {rate:.0f} Hz (odom u -> cmd, nothing else): the rclpy + DDS floor"
+        return f"echo node at {rate:.0f} Hz (odom u -> cmd, nothing else): the rclpy + DDS floor; {source}"
     version = f" ({node_file})" if node_file else ""
-    return f"controller_node{version} at {rate:.0f} Hz: state published -> command received"
+    return f"controller_node{version} at {rate:.0f} Hz: state published -> command received; {source}"
 
 
 if __name__ == "__main__":
