@@ -8,6 +8,7 @@ computed command that is not finite (finite inputs can still overflow, e.g. a st
 
 from __future__ import annotations
 
+import math
 from collections import Counter
 from dataclasses import dataclass, field
 
@@ -168,7 +169,7 @@ class Controller:
         x = np.asarray(x, dtype=float)
         if x.shape != (self.n,):
             return self.reject("state_wrong_size")
-        if not np.all(np.isfinite(x)) or not np.isfinite(t):
+        if not (np.isfinite(x).all() and math.isfinite(t)):  # per state: the methods cost half of np.all
             return self.reject("state_non_finite")
         if t < self.t_state:
             return self.reject("state_out_of_order")
@@ -215,12 +216,12 @@ class Controller:
         c = self.counters
         # Overflow (of the command, or of the integrators, which would poison every later command):
         # failsafe, and neither the integrators nor the estimate advance.
-        if not (np.all(np.isfinite(raw)) and np.all(np.isfinite(xi))):
+        if not (np.isfinite(raw).all() and np.isfinite(xi).all()):
             c.non_finite_commands += 1
             c.failsafe_commands += 1
             return Command(self.failsafe.copy(), COMMAND_NON_FINITE, none, raw, estimated)
         saturated = np.abs(raw) > 1.0
-        u = np.clip(raw, -1.0, 1.0)
+        u = raw.clip(-1.0, 1.0)
         c.commands += 1
         c.peak_abs_raw = np.maximum(c.peak_abs_raw, np.abs(raw))
         if saturated.any():
