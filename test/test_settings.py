@@ -311,6 +311,11 @@ RULES = [
     ({"tau1_min": 2.0, "tau1_max": 1.0}, {"tau1_min", "tau1_max"}, "'tau1_min'"),
     ({"mode": "paper", "tau1": 0.0}, {"mode", "tau1"}, "'tau1' must be > 0"),
     ({"sim_rate": 10.0, "control_rate": 100.0}, {"sim_rate", "control_rate"}, "'sim_rate'"),
+    (
+        {"design": "robust", "integral_weight_search": "per_channel"},
+        {"design", "integral_weight_search"},
+        "'integral_weight_search' must be 'scalar'",
+    ),
 ]
 
 
@@ -371,5 +376,7 @@ def test_per_reference_lists_and_R():
 
 def test_per_channel_weights_are_refused_with_the_robust_design():
     assert validate({"integral_weight_search": "per_channel"})["integral_weight_search"] == "per_channel"
-    with pytest.raises(ConfigError, match=r"'integral_weight_search' must be 'scalar' with design 'robust'"):
+    assert validate({"design": "robust"})["integral_weight_search"] == "scalar"  # the default passes the rule
+    refused = r"^<parameters>: 'integral_weight_search' must be 'scalar' with design 'robust' .*, got 'per_channel'$"
+    with pytest.raises(ConfigError, match=refused):
         validate({"design": "robust", "integral_weight_search": "per_channel"})

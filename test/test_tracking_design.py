@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import dataclasses
+import math
+
 import numpy as np
 import pytest
 from scipy.linalg import cholesky, expm
@@ -32,6 +35,8 @@ def test_default_is_the_tracking_design_and_uses_its_authority(tracking):
     assert c["hurwitz"] and c["decay_rate"] >= design.tracking.decay_rate
     # gamma is the computed norm of the final loop, never a claim beyond it.
     assert gains.gamma == pytest.approx(c["hinf_norm"], rel=1e-6)
+    # one stage-1 SDP per weight the scalar search tried, and the scalar search reports one q
+    assert gains.solves == len(gains.extra["q_search"]) and isinstance(gains.extra["integral_weight_q"], float)
 
 
 def test_a_smaller_margin_is_met_too():
@@ -156,12 +161,26 @@ def test_one_integral_weight_per_channel_weights_each_integral_alone(tracking):
     assert rise[j] > 2.0 * rise[others].max()
 
 
-def test_per_channel_search_tracks_better_within_the_same_authority(tracking):
-    design, g0, _ = tracking
+def test_per_channel_search_tracks_better_within_the_same_authority(tracking, monkeypatch):
+    from heli_lmi_ros import tracking_design as td
+
+    g0 = tracking[1]
+    solve, stage1 = td.StateFeedbackLMI.solve, []
+
+    def counted(self, q):
+        stage1.append(q)
+        return solve(self, q)
+
+    monkeypatch.setattr(td.StateFeedbackLMI, "solve", counted)
     params = validate({"integral_weight_search": "per_channel"})
     d = build_design(params)
     gains, certs = run_synthesis(d, arbitrary_references=False)
     assert gains.status == "certified", gains.reason
+    # every stage-1 SDP is counted: the scalar search's and the per-channel search's
+    assert gains.solves == len(stage1) > len(gains.extra["q_search"])
+    assert isinstance(gains.extra["integral_weight_q"], list) and all(
+        type(v) is float for v in gains.extra["integral_weight_q"]
+    )
     q = np.array(gains.extra["integral_weight_q"])
     assert q.shape == (d.system.p,) and gains.extra["weight_search"] == "per_channel"
     lo, hi = d.tracking.integral_range
@@ -170,3 +189,82 @@ def test_per_channel_search_tracks_better_within_the_same_authority(tracking):
     # under the same rigorous authority bound
     assert gains.extra["tracking_cost"] < 0.9 * g0.extra["tracking_cost"]
     assert max(certs["step_set_bound"]) <= d.tracking.authority_margin
+
+
+def _search(design, q0, cfg, u_max, monkeypatch, stage1_fails=lambda q: False):
+    """per_channel_weights on the nominal system, recording each stage-1 point, its K and its stage-2 cost."""
+    from heli_lmi_ros import tracking_design as td
+
+    lmi = td.StateFeedbackLMI(design.system, design.R, cfg)
+    solve, stage2, calls = lmi.solve, td.feedforward, []
+
+    def spy_solve(q):
+        out = (None, None, "injected stage-1 failure") if stage1_fails(q) else solve(q)
+        calls.append({"q": np.array(q, dtype=float), "K": out[0], "cost": math.inf})
+        return out
+
+    def spy_feedforward(maps, m, u_max, solver):
+        assert solver == cfg.solver
+        L, cost, status = stage2(maps, m, u_max, solver)
+        calls[-1]["cost"] = cost  # inf when stage 2 failed
+        return L, cost, status
+
+    monkeypatch.setattr(lmi, "solve", spy_solve)
+    monkeypatch.setattr(td, "feedforward", spy_feedforward)
+    return td.per_channel_weights(lmi, [design.system], design.R, design.omega, cfg, q0, u_max), calls
+
+
+def _returns_its_best_point(found, calls):
+    best = min(range(len(calls)), key=lambda i: calls[i]["cost"])
+    q, K, _, _, solves = found
+    assert solves == len(calls) and np.array_equal(q, calls[best]["q"]) and K is calls[best]["K"]
+    return best
+
+
+def test_per_channel_search_returns_the_best_point_it_evaluated(tracking, monkeypatch):
+    design, gains, _ = tracking
+    q0, p = gains.extra["integral_weight_q"], design.system.p
+    # log q_j within log 2 of the scalar design's q; xatol 1.0 leaves two or three trials per channel
+    cfg = dataclasses.replace(design.tracking, integral_range=(q0 / 2, 2 * q0), search_xtol=1.0)
+    found, calls = _search(design, q0, cfg, design.tracking.authority_margin * (1 - GRID_MARGIN), monkeypatch)
+    assert np.array_equal(calls[0]["q"], np.full(p, q0)) and len(calls) > 1 + p
+    assert all(np.all((c["q"] >= q0 / 2) & (c["q"] <= 2 * q0)) for c in calls)
+    best = _returns_its_best_point(found, calls)
+    assert calls[best]["cost"] < calls[0]["cost"]  # a per-channel weight tracks better than the common one
+
+
+def test_per_channel_search_keeps_a_weight_that_found_nothing_lower(tracking, monkeypatch):
+    design, gains, _ = tracking
+    q0, p = gains.extra["integral_weight_q"], design.system.p
+    cfg = dataclasses.replace(design.tracking, integral_range=(q0 / 2, 2 * q0), search_xtol=1.5)
+    # bounded Brent stops at its first golden-section point when xatol >= 0.93 (b - a) (here b - a = 2 log 2)
+    q_trial = q0 * 2.0 ** (3.0 - math.sqrt(5.0) - 1.0)
+    u_max = design.tracking.authority_margin * (1 - GRID_MARGIN)
+    # stage 1 fails (injected) while q_1 = q0: at the start point and at channel 0's only trial
+    found, calls = _search(design, q0, cfg, u_max, monkeypatch, stage1_fails=lambda q: q[1] == q0)
+    assert len(calls) == 1 + p
+    assert all(c["q"][j] == pytest.approx(q_trial, rel=1e-12) for j, c in enumerate(calls[1:]))
+    _returns_its_best_point(found, calls)
+    q = found[0]
+    assert q[0] == q0 and q[1] == calls[2]["q"][1]  # channel 0 keeps q0; channel 1's feasible trial is taken
+    # no weight passes stage 2 when the authority is far below the steady-state commands: no point at all
+    found, calls = _search(design, q0, cfg, 1e-3, monkeypatch)
+    assert found is None and len(calls) == 1 + p and all(c["K"] is not None and c["cost"] == math.inf for c in calls)
+
+
+def test_failed_stage_2_names_the_integral_weights(tracking, monkeypatch):
+    from heli_lmi_ros import tracking_design as td
+
+    design = tracking[0]
+    cfg = dataclasses.replace(design.tracking, weight_search="per_channel")
+    args = (design.system, design.R, design.omega, cfg)
+    monkeypatch.setattr(td, "per_channel_weights", lambda *a: None)  # no trial passed stage 2
+    g = td.synthesize_tracking(*args)
+    assert g.status == "numerical_failure" and g.K is None and g.extra == {"design": "tracking"}
+    assert g.reason == "tracking design: stage 2 failed at every integral weight of the per-channel search"
+    q = np.array([10.0, 20.0, 30.0, 40.0])
+    monkeypatch.setattr(td, "per_channel_weights", lambda lmi, *a: (q, *lmi.solve(q), 1))
+    monkeypatch.setattr(td, "feedforward", lambda *a: (None, math.inf, "injected"))  # the final stage 2 fails
+    g = td.synthesize_tracking(*args)
+    assert g.status == "numerical_failure" and g.extra == {"design": "tracking"}
+    assert g.reason == "tracking design: the feedforward program failed at q=(10, 20, 30, 40) (injected)"
