@@ -79,6 +79,7 @@ def synth_report(design: Any, gains: Any, certs: dict[str, Any] | None) -> dict[
             "solve_time_s": gains.solve_time_s,
             "solves": gains.solves,
             "tau1_search": gains.extra.get("tau1_search"),
+            "tau1_search_cut_by_budget": gains.extra.get("tau1_search_cut_by_budget"),
             "phase1_margins": gains.extra.get("phase1_margins"),
             "certificates": certs,
         }
@@ -99,6 +100,8 @@ def _print_summary(rep: dict[str, Any]) -> None:
         print(f"  tracking design: gamma = computed ||T_rz||_inf = {rep['gamma']:.6g}")
     else:
         print(f"  gamma = {rep['gamma']:.6g}   tau1 = {rep['tau1']:.4g}   tau2 = {rep['tau2']:.4g}")
+        if rep["tau1_search_cut_by_budget"]:
+            print("  the tau1 search stopped at its time budget: gamma is the best verified point, maybe not the least")
     print(f"  closed loop Hurwitz: {c['hurwitz']}  (decay rate {c['decay_rate']:.4g} 1/s)")
     claim = c["gamma_is_upper_bound"]
     print(

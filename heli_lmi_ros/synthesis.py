@@ -551,7 +551,8 @@ def _search_tau1(s: _Search) -> Gains:
                     results[float(res.x)] = s.solve_at(math.exp(float(res.x)), cfg.fallback_solvers)
     except _OutOfTimeError:
         outcome = outcome or "out_of_time"
-    extra = {"tau1_search": evals, "phase1_margins": margins}
+    # a search the budget cut short still returns its best verified point, but says that gamma may not be minimal
+    extra = {"tau1_search": evals, "phase1_margins": margins, "tau1_search_cut_by_budget": outcome == "out_of_time"}
     ok = [x for x, g in results.items() if g.ok]
     if ok:
         gains = results[min(ok, key=lambda x: results[x].gamma)]

@@ -149,9 +149,29 @@ def test_unstabilisable_plant_is_infeasible():
 
 
 def test_deterministic(certified):
-    design, gains, _ = certified
-    again = synthesize(design.system, design.config)
-    assert np.array_equal(again.K, gains.K) and np.array_equal(again.L, gains.L) and again.gamma == gains.gamma
+    # with a budget no machine reaches, the search is a function of its inputs alone (under load the 15 s
+    # default can stop it at another tau1: tau1_search_cut_by_budget says so)
+    cfg = replace(certified[0].config, time_budget_s=1e4)
+    a, b = (synthesize(certified[0].system, cfg) for _ in range(2))
+    assert a.ok and not a.extra["tau1_search_cut_by_budget"]
+    assert np.array_equal(a.K, b.K) and np.array_equal(a.L, b.L) and a.gamma == b.gamma
+
+
+def test_a_search_cut_by_the_budget_keeps_its_best_point_and_says_so(certified, monkeypatch):
+    from heli_lmi_ros import synthesis
+
+    check_time = synthesis._Search.check_time
+
+    def out_after_four(self):  # the budget, deterministically: four solves, then out of time
+        if self.solves >= 4:
+            raise synthesis._OutOfTimeError
+        check_time(self)
+
+    monkeypatch.setattr(synthesis._Search, "check_time", out_after_four)
+    g = synthesize(certified[0].system, certified[0].config)
+    tried = [gamma for _, gamma in g.extra["tau1_search"]]
+    assert g.ok and g.extra["tau1_search_cut_by_budget"] and len(tried) == 4
+    assert g.gamma == min(tried)  # the best of the four
 
 
 @pytest.mark.parametrize(
