@@ -59,13 +59,10 @@ class Cones:
         """(K, L, stage-2 cost) at integral weight(s) q; (None, None, inf) when a stage fails."""
         d = self.design
         cfg = dataclasses.replace(d.tracking, control_weight=w_u, decay_rate=alpha)
-        lmi = self.lmis.setdefault((w_u, alpha), td.StateFeedbackLMI(d.system, d.R, cfg))
-        K, _, _ = lmi.solve(q)
-        if K is None:
-            return None, None, math.inf
-        maps = td.stacked_maps(self.systems, K, d.R, d.omega, cfg)
-        L, cost, _ = td.feedforward(maps, d.system.m, self.u_max, cfg.solver)
-        return (K, L, cost) if L is not None else (None, None, math.inf)
+        if (w_u, alpha) not in self.lmis:  # one cvxpy problem per stage-1 setting, re-solved for each q
+            self.lmis[w_u, alpha] = td.StateFeedbackLMI(d.system, d.R, cfg)
+        cost, K, _, _, L = td.cone_limited_gains(self.lmis[w_u, alpha], q, self.systems, d.R, d.omega, cfg, self.u_max)
+        return K, L, cost
 
 
 def row(label: str, ise: np.ndarray, ref: np.ndarray, extra: str = "") -> str:

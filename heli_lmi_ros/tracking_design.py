@@ -505,6 +505,29 @@ def synthesize_tracking(
     )
 
 
+def cone_limited_gains(
+    lmi: StateFeedbackLMI,
+    q: float | np.ndarray,
+    systems: Sequence[TrackingSystem],
+    R: np.ndarray,
+    omega: np.ndarray,
+    cfg: TrackingConfig,
+    u_max: float,
+) -> tuple[float, np.ndarray | None, np.ndarray | None, str, np.ndarray | None]:
+    """Stage 1 at integral weight(s) q, then stage 2 for that K under every system's cones at ``u_max``.
+
+    Returns
+    -------
+    (stage-2 cost, K, X, stage-1 status, L); the cost is inf and K, X, L are None when either stage
+    gave no point.
+    """
+    K, X, status = lmi.solve(q)
+    if K is None:
+        return math.inf, None, None, status, None
+    L, cost, _ = feedforward(stacked_maps(systems, K, R, omega, cfg), systems[0].m, u_max, cfg.solver)
+    return (cost, K, X, status, L) if L is not None else (math.inf, None, None, status, None)
+
+
 def per_channel_weights(
     lmi: StateFeedbackLMI,
     systems: Sequence[TrackingSystem],
@@ -516,28 +539,24 @@ def per_channel_weights(
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, str, int] | None:
     """Coordinate search of ``weight_search: per_channel``: each log q_j in turn minimises the stage-2 cost.
 
-    From q_j = q0 for all j.  The cost of a trial q is the least nominal tracking cost under every
-    system's cones at ``u_max`` (:func:`feedforward`); a channel keeps its old q unless the bounded 1-D
-    search found a lower one.
+    From q_j = q0 for all j.  The cost of a trial q is that of :func:`cone_limited_gains`: the least
+    nominal tracking cost under every system's cones at ``u_max``; a channel keeps its old q unless the
+    bounded 1-D search found a lower one.
 
     Returns
     -------
     (q, K, X, stage-1 status, stage-1 solves), q of shape (p,); None if stage 2 failed at every trial.
     """
-    m, p = systems[0].m, systems[0].p
 
     def stage2_cost(q: np.ndarray) -> tuple[float, tuple[Any, ...] | None]:
-        K, X, status = lmi.solve(q)
-        if K is None:
-            return math.inf, None
-        L, cost, _ = feedforward(stacked_maps(systems, K, R, omega, cfg), m, u_max, cfg.solver)
-        return (cost, (K, X, status)) if L is not None else (math.inf, None)
+        cost, K, X, status, _ = cone_limited_gains(lmi, q, systems, R, omega, cfg, u_max)
+        return cost, None if K is None else (K, X, status)
 
-    q = np.full(p, q0)
+    q = np.full(systems[0].p, q0)
     best, point = stage2_cost(q)
     solves = 1
     bounds = tuple(math.log(v) for v in cfg.integral_range)
-    for j in range(p):
+    for j in range(q.size):
         seen: dict[float, tuple[float, tuple[Any, ...] | None]] = {}
 
         def trial(log_qj: float, j: int = j, seen: dict = seen) -> float:
