@@ -74,18 +74,23 @@ def _leaf(frame_id: str) -> str:
     return frame_id.rsplit("/", 1)[-1]  # a tf prefix ("heli2/odom") does not change the convention
 
 
+def _convention(frame_id: str, model: str, rep103: str, rep103_names: tuple[str, ...]) -> str | None:
+    """``model`` for the suffix ``_model``, ``rep103`` for ``_rep103`` or a name of ``rep103_names``, else None."""
+    leaf = _leaf(frame_id)
+    if leaf.endswith(f"_{model}"):
+        return model
+    if leaf.endswith(f"_{rep103}") or leaf in rep103_names:
+        return rep103
+    return None
+
+
 def world_convention(frame_id: str) -> str | None:
     """``"ned"``, ``"enu"`` or None (unknown) for an Odometry ``header.frame_id``.
 
     Rule (on the last ``/``-separated component): suffix ``_ned`` is NED, suffix ``_enu`` or one of
     REP-105's unsuffixed ``map``, ``odom``, ``earth``, ``world`` is ENU (REP-103: no suffix = ENU).
     """
-    leaf = _leaf(frame_id)
-    if leaf.endswith("_ned"):
-        return "ned"
-    if leaf.endswith("_enu") or leaf in _ENU_WORLD_NAMES:
-        return "enu"
-    return None
+    return _convention(frame_id, "ned", "enu", _ENU_WORLD_NAMES)
 
 
 def body_convention(frame_id: str) -> str | None:
@@ -93,12 +98,7 @@ def body_convention(frame_id: str) -> str | None:
 
     Rule: suffix ``_frd`` is FRD; suffix ``_flu`` or REP-105's unsuffixed ``base_link`` is FLU.
     """
-    leaf = _leaf(frame_id)
-    if leaf.endswith("_frd"):
-        return "frd"
-    if leaf.endswith("_flu") or leaf in _ENU_BODY_NAMES:
-        return "flu"
-    return None
+    return _convention(frame_id, "frd", "flu", _ENU_BODY_NAMES)
 
 
 def _qmul(a: Sequence[float], b: Sequence[float]) -> tuple[float, float, float, float]:
