@@ -34,8 +34,24 @@ setup(
     ],
     # pytest < 8: Jazzy's launch_testing pytest plugin does not load under pytest 8+.
     # distributed: `heli-lmi campaign --scheduler` (dask.distributed); test includes it so the cluster test runs in CI.
+    # flake8 and its plugins: the standard Jazzy set, so test_linters runs the ament_flake8 check in CI too.
     extras_require={
-        "test": ["pytest>=7.4,<8", "mcap-ros2-support>=0.5", "ruff>=0.6", "dask[distributed]>=2024.1"],
+        "test": [
+            "pytest>=7.4,<8",
+            "hypothesis>=6.100",
+            "mcap-ros2-support>=0.5",
+            "ruff>=0.6",
+            "dask[distributed]>=2024.1",
+            "flake8>=6.1",
+            "flake8-builtins",
+            "flake8-comprehensions",
+            "flake8-docstrings",
+            "flake8-import-order",
+            "flake8-quotes",
+            "flake8-blind-except",
+            "flake8-class-newline",
+            "flake8-deprecated",
+        ],
         "distributed": ["dask[distributed]>=2024.1"],
     },
     zip_safe=True,
