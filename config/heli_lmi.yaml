@@ -20,6 +20,16 @@
     authority_margin: 0.8          # tracking design: exact worst |u_i| over step targets c^T R c <= 1 from trim
     integral_weight_search: scalar # tracking/robust: one integral weight q ('scalar') or one per channel ('per_channel')
     reference_omega: [2.0]         # rad/s (reference_node; certificates)
+    # actuators of the loop that flies (design, certificates, plant_sim_node, embedded run, campaign)
+    servo_omega: [36.0, 36.0, 36.0, 44.0]   # rad/s per input [lon lat col ped]; 0 = no servo (X-Cell .60 servos)
+    servo_damping: [0.5, 0.5, 0.5, 0.6]
+    servo_rate_limit: [0.0]        # normalised command per s per input; 0 = none
+    actuator_delay: 0.03           # s, transport delay controller output -> servos
+    computation_delay: -1.0        # s; negative: one control period (timer trigger) or 0.0025 s (state trigger)
+    margin_gain_db: 6.0            # required loop-at-a-time GM, both ways (MIL-F-9490D)
+    margin_phase_deg: 45.0         # required loop-at-a-time PM
+    margin_disk_gain_db: 6.0       # required multiloop disk gain margin
+    margin_delay: 0.02             # s, required extra common input delay
     # loop
     control_rate: 100.0            # Hz (controller_node, reference_node)
     sim_rate: 500.0                # Hz (plant_sim_node)

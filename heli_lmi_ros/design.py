@@ -137,6 +137,16 @@ def run_synthesis(design: Design, arbitrary_references: bool = True) -> tuple[Ga
         gains = synthesize(design.system, design.config)
     if not gains.ok:
         return gains, None
+    return gains, certify_gains(design, gains, arbitrary_references)
+
+
+def certify_gains(design: Design, gains: Gains, arbitrary_references: bool = True) -> dict[str, Any]:
+    """Every certificate of ``gains.K``, ``gains.L`` on the design's loop; sets the status (see run_synthesis).
+
+    Also the entry point for gains made elsewhere (a gains file): ``gains`` then carries the design's
+    claims in ``extra`` (``design``, ``decay_rate``, ``authority_margin``) and, for the H-inf and paper
+    designs, its ``gamma`` and ``X``.
+    """
     R_inv = design.R / design.config.invariant_scale**2 if design.config.mode == "certified" else design.R
     claimed_gamma = None if design.tracking is not None else gains.gamma  # the tracking design's gamma is computed
     certificates = certify(
@@ -148,7 +158,7 @@ def run_synthesis(design: Design, arbitrary_references: bool = True) -> tuple[Ga
             design.system, gains.K, gains.L, design.R, design.omega, design.vertices, design.tracking
         )
     decide_status(gains, certificates, failed_vertices)
-    return gains, certificates
+    return certificates
 
 
 def decide_status(gains: Gains, certificates: dict[str, Any], failed_vertices: Sequence[str] = ()) -> None:

@@ -218,6 +218,60 @@ SPECS: tuple[ParamSpec, ...] = (
         low=0.01,
         high=100.0,
     ),
+    # actuators and delays of the loop that flies (heli_lmi_ros.actuators)
+    ParamSpec(
+        "servo_omega",
+        [36.0, 36.0, 36.0, 44.0],
+        "servo natural frequency per input [lon lat col ped], rad/s (one value or one per input; 0 = no servo)",
+        low=0.0,
+        high=1e4,
+        length=(1, len(INPUT_NAMES)),
+    ),
+    ParamSpec(
+        "servo_damping",
+        [0.5, 0.5, 0.5, 0.6],
+        "servo damping ratio per input (one value or one per input)",
+        low=0.05,
+        high=10.0,
+        length=(1, len(INPUT_NAMES)),
+    ),
+    ParamSpec(
+        "servo_rate_limit",
+        [0.0],
+        "servo rate limit per input, normalised command per second (one value or one per input; 0 = none)",
+        low=0.0,
+        high=1e4,
+        length=(1, len(INPUT_NAMES)),
+    ),
+    ParamSpec(
+        "actuator_delay", 0.03, "transport delay from the controller's output to the servos, s", low=0.0, high=0.5
+    ),
+    ParamSpec(
+        "computation_delay",
+        -1.0,
+        "the controller's own delay, s; negative: one control period with the timer trigger, "
+        "0.0025 s with the state trigger",
+        low=-1.0,
+        high=0.5,
+    ),
+    ParamSpec(
+        "margin_gain_db",
+        6.0,
+        "required loop-at-a-time gain margin at each actuator input, both ways, dB (MIL-F-9490D)",
+        low=0.0,
+        high=40.0,
+    ),
+    ParamSpec(
+        "margin_phase_deg",
+        45.0,
+        "required loop-at-a-time phase margin at each actuator input, deg (MIL-F-9490D)",
+        low=0.0,
+        high=90.0,
+    ),
+    ParamSpec(
+        "margin_disk_gain_db", 6.0, "required multiloop disk gain margin at the actuator inputs, dB", low=0.0, high=40.0
+    ),
+    ParamSpec("margin_delay", 0.02, "required extra common input delay beyond the modelled one, s", low=0.0, high=1.0),
     # loop
     ParamSpec("control_rate", 100.0, "controller rate, Hz", low=1.0, high=2000.0),
     ParamSpec("sim_rate", 500.0, "plant integration rate, Hz", low=1.0, high=20000.0),
