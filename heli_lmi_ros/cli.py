@@ -252,6 +252,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
 
 def cmd_replay(args: argparse.Namespace) -> int:
     """Run ``heli-lmi replay``: recompute every recorded command; exit 1 unless all compared and within tolerance."""
+    from heli_lmi_ros.actuators import from_params as actuator_from_params
     from heli_lmi_ros.model import load_model
     from heli_lmi_ros.replay import replay
 
@@ -259,14 +260,16 @@ def cmd_replay(args: argparse.Namespace) -> int:
     if not (math.isfinite(tol) and tol >= 0.0):
         raise ConfigError(f"--tolerance must be a finite number >= 0, got {tol!r}")
     p = _params(args)
+    model = load_model(p["model_file"] or None)
     rep = replay(
         args.bag,
-        load_model(p["model_file"] or None),
+        model,
         p["control_rate"],
         p["state_timeout"],
         p["flapping_timeout"],
         np.array(p["failsafe_command"]),
         args.namespace,
+        actuator_from_params(p, model.B.shape[1]),
     )
     not_compared = ", ".join(f"{k} {n}" for k, n in sorted(rep.not_compared.items())) or "none"
     print(

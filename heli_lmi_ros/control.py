@@ -1,5 +1,9 @@
 """Controller core: integrator, ``u = K x_a + L r`` (eq. 4), saturation check, staleness, input hygiene.
 
+Gains of a sampled design (the loop that flies, :func:`heli_lmi_ros.sampled.design_system`) also weigh the
+servo and delay states; the controller holds an exact replica of them (:class:`ActuatorReplica`), driven by
+the commands it sends, so ``x_a = [x; eta; xi]`` is complete without any new measurement.
+
 It never emits a non-finite value: every input is checked before it can reach the state,
 rejected inputs are counted by reason, a state older than ``state_timeout`` gives the
 documented failsafe command (default zero = hover trim of the linear model), and so does a
@@ -14,8 +18,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from heli_lmi_ros.actuators import ActuatorModel
 from heli_lmi_ros.model import HeliModel
 from heli_lmi_ros.reference import zoh
+from heli_lmi_ros.sampled import actuator_state_names, sampled_plant
 
 # Status words of a command, also the diagnostics' vocabulary.
 NO_GAINS = "no_gains"
@@ -93,6 +99,37 @@ class FlappingEstimator:
         return self.ab
 
 
+class ActuatorReplica:
+    """The servo and delay states eta of the sampled design model, advanced by the commands sent.
+
+    ``eta_{k+1} = A_e eta_k + B_e u_k``: the servo and past-command rows of
+    :func:`heli_lmi_ros.sampled.sampled_plant`, which do not depend on the airframe, so the replica equals
+    the design model's states whenever the actuator model is right.
+    """
+
+    def __init__(self, model: HeliModel, actuator: ActuatorModel, dt: float) -> None:
+        sp, A_w, B_w = sampled_plant(model, actuator, dt)
+        n = model.A.shape[0]
+        self.A, self.B = A_w[n:, n:], B_w[n:]
+        self.names = actuator_state_names(actuator, model.input_names, sp.nb)
+        _, _, C_s, D_s = actuator.servo_bank()
+        m, k2 = model.B.shape[1], C_s.shape[1]
+        # servo output estimate: C_s s + D_s u_in, with u_in the command now reaching the servos
+        self.C_y = np.hstack([C_s, np.zeros((m, self.A.shape[0] - k2))])
+        if sp.d >= 1:
+            self.C_y[:, k2 + m * (sp.d - 1) : k2 + m * sp.d] += D_s
+        self.D_y = D_s if sp.d == 0 else np.zeros((m, m))
+        self.eta = np.zeros(self.A.shape[0])
+
+    def output(self, u: np.ndarray) -> np.ndarray:
+        """Estimate of the servo outputs (m,) while command u is sent (the flapping estimator's input)."""
+        return self.C_y @ self.eta + self.D_y @ u
+
+    def step(self, u: np.ndarray) -> None:
+        """Advance one period with the command sent, u (m,)."""
+        self.eta = self.A @ self.eta + self.B @ u
+
+
 class Controller:
     """Discrete state-feedback + feedforward tracking controller.
 
@@ -108,6 +145,8 @@ class Controller:
         A flapping measurement older than this is replaced by the estimate, s.
     failsafe : ndarray, shape (m,)
         Command on stale state, inside [-1, 1].
+    actuator : ActuatorModel, optional
+        The loop's actuator model: gains of a sampled design for it carry its servo and delay states.
     """
 
     def __init__(
@@ -117,6 +156,7 @@ class Controller:
         state_timeout: float = 0.1,
         flapping_timeout: float = 0.1,
         failsafe: np.ndarray | None = None,
+        actuator: ActuatorModel | None = None,
     ) -> None:
         self.n, self.m = model.A.shape[0], model.B.shape[1]
         self.dt = dt
@@ -125,6 +165,8 @@ class Controller:
         self.failsafe = np.zeros(self.m) if failsafe is None else np.asarray(failsafe, dtype=float)
         self.estimator = FlappingEstimator(model, dt)
         self.state_names = model.state_names
+        self._replica = None if actuator is None or actuator.is_ideal else ActuatorReplica(model, actuator, dt)
+        self.replica: ActuatorReplica | None = None  # in use: the installed gains weigh the actuator states
         self.K: np.ndarray | None = None
         self.L: np.ndarray | None = None
         self.C_t: np.ndarray | None = None
@@ -146,13 +188,23 @@ class Controller:
         self.counters.rejected[reason] += 1
         return False
 
+    @property
+    def replica_names(self) -> tuple[str, ...]:
+        """Names of the actuator states gains for this controller's loop may weigh (empty: an ideal loop)."""
+        return () if self._replica is None else self._replica.names
+
     def set_gains(self, K: np.ndarray, L: np.ndarray, tracked: list[str] | tuple[str, ...]) -> bool:
-        """Install gains K (m, n+p), L (m, p) for the tracked states; resets the integrators."""
+        """Install gains for the tracked states; resets the integrators and the actuator replica.
+
+        K is (m, n+p) on ``[x; xi]`` (a design of the ideal loop) or (m, n+n_eta+p) on ``[x; eta; xi]``
+        (a sampled design of this controller's actuator model); L is (m, p).
+        """
         K, L = np.asarray(K, dtype=float), np.asarray(L, dtype=float)
         p = len(tracked)
         if not set(tracked) <= set(self.state_names) or len(set(tracked)) != p:
             return self.reject("gains_bad_tracked_states")
-        if K.shape != (self.m, self.n + p) or L.shape != (self.m, p):
+        n_eta = len(self.replica_names)
+        if K.shape not in ((self.m, self.n + p), (self.m, self.n + n_eta + p)) or L.shape != (self.m, p):
             return self.reject("gains_wrong_shape")
         if not (np.all(np.isfinite(K)) and np.all(np.isfinite(L))):
             return self.reject("gains_non_finite")
@@ -162,6 +214,9 @@ class Controller:
             self.r = np.zeros(p)
         self.K, self.L, self.C_t, self.tracked = K, L, C_t, list(tracked)
         self.xi = np.zeros(p)
+        self.replica = self._replica if n_eta and K.shape[1] == self.n + n_eta + p else None
+        if self.replica is not None:
+            self.replica.eta = np.zeros_like(self.replica.eta)  # from trim, as the design's responses
         return True
 
     def update_state(self, x: np.ndarray, t: float) -> bool:
@@ -206,12 +261,13 @@ class Controller:
             return Command(None, NO_GAINS, none)
         if self.x is None or t - self.t_state > self.state_timeout:
             self.counters.failsafe_commands += 1
-            return Command(self.failsafe.copy(), NO_STATE if self.x is None else STALE, none)
+            return self._failsafe(NO_STATE if self.x is None else STALE, none)
         x = self.x.copy()
         estimated = t - self.t_flap > self.flapping_timeout
         x[self.estimator.idx] = self.estimator.ab  # the last measurement, or the running estimate
+        x_a = (x, self.xi) if self.replica is None else (x, self.replica.eta, self.xi)
         with np.errstate(over="ignore", invalid="ignore"):
-            raw = self.K @ np.concatenate([x, self.xi]) + self.L @ self.r  # eq. 4
+            raw = self.K @ np.concatenate(x_a) + self.L @ self.r  # eq. 4
             xi = self.xi + self.dt * (self.r - self.C_t @ x)  # xi' = r - x_t (eq. 3)
         c = self.counters
         # Overflow (of the command, or of the integrators, which would poison every later command):
@@ -219,7 +275,7 @@ class Controller:
         if not (np.isfinite(raw).all() and np.isfinite(xi).all()):
             c.non_finite_commands += 1
             c.failsafe_commands += 1
-            return Command(self.failsafe.copy(), COMMAND_NON_FINITE, none, raw, estimated)
+            return self._failsafe(COMMAND_NON_FINITE, none, raw, estimated)
         saturated = np.abs(raw) > 1.0
         u = raw.clip(-1.0, 1.0)
         c.commands += 1
@@ -229,5 +285,18 @@ class Controller:
             c.saturated_per_channel += saturated
         else:  # conditional integration: no wind-up while a channel is clipped
             self.xi = xi
-        self.estimator.step(x, u)
+        if self.replica is None:
+            self.estimator.step(x, u)
+        else:  # the rotor sees the servo outputs, not the command
+            self.estimator.step(x, self.replica.output(u))
+            self.replica.step(u)
         return Command(u, OK, saturated, raw, estimated)
+
+    def _failsafe(
+        self, status: str, none: np.ndarray, raw: np.ndarray | None = None, estimated: bool = False
+    ) -> Command:
+        """The failsafe command; the actuator replica follows it, since it is what the actuators get."""
+        u = self.failsafe.copy()
+        if self.replica is not None:
+            self.replica.step(u)
+        return Command(u, status, none, raw, estimated)

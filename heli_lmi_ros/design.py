@@ -1,15 +1,24 @@
-"""From validated parameters to a certified controller: model, augmentation, SDP, certificates."""
+"""From validated parameters to a certified controller: model, augmentation, SDP, certificates.
+
+Every design is certified on the loop that flies (:mod:`heli_lmi_ros.flying`: servos, delays, the sampled
+rate, margins) besides its own claims.  With a non-ideal actuator model the tracking design itself is made on
+that loop (:func:`heli_lmi_ros.sampled.design_system`); with ideal actuators and no delay the continuous
+design of eq. 2-5 is unchanged.
+"""
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
 
-from heli_lmi_ros import uncertainty
-from heli_lmi_ros.certify import HINF_RTOL, certify, failed_checks
+from heli_lmi_ros import flying, sampled, uncertainty
+from heli_lmi_ros.actuators import from_params as actuator_from_params
+from heli_lmi_ros.certify import HINF_RTOL, certify, closed_loop, failed_checks
+from heli_lmi_ros.errors import ConfigError
 from heli_lmi_ros.model import HeliModel, load_model
 from heli_lmi_ros.reference import omega_vector
 from heli_lmi_ros.robust_design import robust_certificates, vertex_systems
@@ -36,6 +45,8 @@ class Design:
         Certified mode with ``design: tracking`` or ``robust``: the tracking design's settings (None: the H-inf SDP).
     vertices : tuple of HeliModel
         ``design: robust``: the vertex models of the uncertainty set (empty: nominal design).
+    loop : FlyingSpec or None
+        The loop that flies (actuators, rate, margin requirements); None: the design model's loop only.
     """
 
     model: HeliModel
@@ -45,6 +56,12 @@ class Design:
     omega: np.ndarray
     tracking: TrackingConfig | None = None
     vertices: tuple[HeliModel, ...] = ()
+    loop: flying.FlyingSpec | None = None
+
+    @property
+    def sampled(self) -> bool:
+        """The design model is the sampled loop that flies (the gains weigh its servo and delay states)."""
+        return self.system.Ts > 0.0
 
 
 def build_design(p: Mapping[str, Any]) -> Design:
@@ -52,13 +69,27 @@ def build_design(p: Mapping[str, Any]) -> Design:
     model = load_model(p["model_file"] or None)
     n_ref, m = len(p["tracked_states"]), model.B.shape[1]
     # settings allow one value or one per channel; per_reference broadcasts, the cores check sizes
-    system = augment(
-        model,
-        p["tracked_states"],
+    weights = (
         per_reference(p["error_weight"], n_ref),
         per_reference(p["integral_weight"], n_ref),
         per_reference(p["control_weight"], m),
     )
+    actuator = actuator_from_params(p, m)
+    Ts = 1.0 / p["control_rate"]
+    on_flying_loop = p["mode"] == "certified" and p["design"] == "tracking" and not actuator.is_ideal
+    if p["mode"] == "certified" and p["design"] == "robust" and not actuator.is_ideal:
+        raise ConfigError(
+            "design 'robust' is made on the ideal loop only: set servo_omega: [0.0], actuator_delay: 0.0 and "
+            "computation_delay: 0.0 (its certificates then still cover the sampled loop at control_rate)"
+        )
+    if on_flying_loop:
+        system = sampled.design_system(model, actuator, Ts, tuple(p["tracked_states"]), *weights)
+    else:
+        system = augment(model, p["tracked_states"], *weights)
+    requirements = flying.MarginRequirements(
+        p["margin_gain_db"], p["margin_phase_deg"], p["margin_disk_gain_db"], p["margin_delay"]
+    )
+    spec = flying.FlyingSpec(model, actuator, Ts, requirements, replica=on_flying_loop)
     R = reference_R(p)
     config = SynthesisConfig(
         mode=p["mode"],
@@ -80,7 +111,7 @@ def build_design(p: Mapping[str, Any]) -> Design:
     robust = p["mode"] == "certified" and p["design"] == "robust"
     vertices = tuple(uncertainty.from_params(p, model).vertices()) if robust else ()
     omega = omega_vector(per_reference(p["reference_omega"], n_ref), n_ref)
-    return Design(model, system, config, R, omega, tracking, vertices)
+    return Design(model, system, config, R, omega, tracking, vertices, spec)
 
 
 def assess(gains: Gains, certificates: dict[str, Any]) -> dict[str, dict[str, Any]]:
@@ -130,7 +161,9 @@ def run_synthesis(design: Design, arbitrary_references: bool = True) -> tuple[Ga
     certificates : dict or None
         None when synthesis gave no point.
     """
-    if design.tracking is not None:
+    if design.tracking is not None and design.sampled:
+        gains = flying_tracking(design)
+    elif design.tracking is not None:
         vertices = vertex_systems(design.system, design.vertices)
         gains = synthesize_tracking(design.system, design.R, design.omega, design.tracking, vertices)
     else:
@@ -140,37 +173,150 @@ def run_synthesis(design: Design, arbitrary_references: bool = True) -> tuple[Ga
     return gains, certify_gains(design, gains, arbitrary_references)
 
 
+#: Rounds of the margin-driven control-weight adjustment of :func:`flying_tracking`, and its factor.
+WEIGHT_ROUNDS, WEIGHT_FACTOR = 6, 1.5
+#: Where the control-weight search starts on the loop that flies (per input lon, lat, col, ped): the
+#: cyclic channels closer to their authority, collective and pedal, with authority to spare, softer.
+INITIAL_CONTROL_WEIGHT = (1.0, 2.0, 4.0, 4.0)
+
+
+def _margin_failures(spec: flying.FlyingSpec, K: np.ndarray, L: np.ndarray, C_t: np.ndarray) -> tuple[list[int], bool]:
+    """Channels failing a loop-at-a-time requirement, and whether a multiloop one (disk, delay) fails."""
+    req = spec.requirements
+    loop = spec.loop(K, L, C_t)
+    A, B, C, D = loop.A, loop.B, -loop.C, np.zeros((loop.C.shape[0],) * 2)
+    lat = flying.loop_at_a_time(A, B, C, D, spec.Ts)
+    bad = [
+        i
+        for i, v in enumerate(lat)
+        if v["gain_margin_up_db"] < req.gain_db
+        or v["gain_margin_down_db"] > -req.gain_db
+        or v["phase_margin_deg"] < req.phase_deg
+    ]
+    multi = flying.disk_margin(A, B, C, D, spec.Ts)["gain_margin_db"] < req.disk_gain_db
+    for extra in (req.delay / 2.0, req.delay):  # a cheap look; the certificate scans the whole range
+        multi = multi or sampled.spectral_radius(spec.loop(K, L, C_t, extra).closed) >= 1.0
+    return bad, multi
+
+
+def flying_tracking(design: Design) -> Gains:
+    """The tracking design on the sampled loop that flies, with control weights that meet the margins.
+
+    Stage 1's per-input control weight w_u trades tracking for margin at that actuator input.  Each round
+    runs the whole design (:func:`tracking_design.synthesize_tracking`, its stage 3 holding the flying
+    loop's rigorous step-set bound, servo outputs between samples included, to ``authority_margin``),
+    then raises w_u by WEIGHT_FACTOR on every input whose loop-at-a-time margin falls short (on every
+    input when only the disk or delay margin does), until the requirements hold or WEIGHT_ROUNDS pass.
+    The certificates then decide, as for any design.
+    """
+    spec, sys = design.loop, design.system
+    C_t = sys.C_t[:, : spec.model.A.shape[0]]
+
+    def bound(s: TrackingSystem, K: np.ndarray, L: np.ndarray) -> float:
+        return float(sampled.step_set(spec.loop(K, L, C_t), design.R, design.omega, C_t).bound.max())
+
+    w = np.asarray(INITIAL_CONTROL_WEIGHT, dtype=float) * design.tracking.control_weight
+    cfg = design.tracking
+    history = []
+    for _ in range(WEIGHT_ROUNDS):
+        gains = synthesize_tracking(sys, design.R, design.omega, replace(cfg, control_weight=w), step_bound=bound)
+        if not gains.ok:
+            return gains
+        bad, multi = _margin_failures(spec, gains.K, gains.L, C_t)
+        history.append({"control_weight": w.tolist(), "failing_inputs": [sys.input_names[i] for i in bad]})
+        if not bad and not multi:
+            break
+        w = w * np.where(np.isin(np.arange(w.size), bad) | (multi and not bad), WEIGHT_FACTOR, 1.0)
+        cfg = replace(cfg, initial_weight=gains.extra["integral_weight_q"])  # the next search starts there
+    gains.extra.update(control_weight=history[-1]["control_weight"], control_weight_search=history)
+    return gains
+
+
 def certify_gains(design: Design, gains: Gains, arbitrary_references: bool = True) -> dict[str, Any]:
-    """Every certificate of ``gains.K``, ``gains.L`` on the design's loop; sets the status (see run_synthesis).
+    """Every certificate of ``gains.K``, ``gains.L`` on the design's loop and on the loop that flies; sets the status.
 
     Also the entry point for gains made elsewhere (a gains file): ``gains`` then carries the design's
     claims in ``extra`` (``design``, ``decay_rate``, ``authority_margin``) and, for the H-inf and paper
-    designs, its ``gamma`` and ``X``.
+    designs, its ``gamma`` and ``X``.  A sampled design's own certificates are those of the loop that
+    flies (:func:`sampled_certificates`); any other design keeps its continuous ones (:func:`certify.certify`).
     """
-    R_inv = design.R / design.config.invariant_scale**2 if design.config.mode == "certified" else design.R
-    claimed_gamma = None if design.tracking is not None else gains.gamma  # the tracking design's gamma is computed
-    certificates = certify(
-        design.system, gains.K, gains.L, design.R, design.omega, claimed_gamma, gains.P, R_inv, arbitrary_references
-    )
+    sys = design.system
+    C_t = sys.C_t[:, : design.model.A.shape[0]]
+    flown = flying.certificates(design.loop, gains.K, gains.L, C_t, design.R, design.omega)
+    if design.sampled:
+        certificates = sampled_certificates(design, gains, flown)
+    else:
+        R_inv = design.R / design.config.invariant_scale**2 if design.config.mode == "certified" else design.R
+        claimed_gamma = None if design.tracking is not None else gains.gamma  # the tracking design's is computed
+        certificates = certify(
+            sys, gains.K, gains.L, design.R, design.omega, claimed_gamma, gains.P, R_inv, arbitrary_references
+        )
+    certificates["flying_loop"] = flown
     failed_vertices: list[str] = []
     if design.vertices:  # design: robust; the status decision takes the failed vertex checks too
         certificates["vertex_certificates"], failed_vertices = robust_certificates(
-            design.system, gains.K, gains.L, design.R, design.omega, design.vertices, design.tracking
+            sys, gains.K, gains.L, design.R, design.omega, design.vertices, design.tracking
         )
-    decide_status(gains, certificates, failed_vertices)
+    decide_status(gains, certificates, failed_vertices, design)
     return certificates
 
 
-def decide_status(gains: Gains, certificates: dict[str, Any], failed_vertices: Sequence[str] = ()) -> None:
+def sampled_certificates(design: Design, gains: Gains, flown: dict[str, Any]) -> dict[str, Any]:
+    """The certificate fields of :func:`certify.certify`, for a sampled design, from its loop that flies.
+
+    ``max_real_eig`` is the continuous-time equivalent ``ln(rho) / Ts`` of the spectral radius rho, so the
+    decay-rate claim reads the same; the H-inf norm is the sampled design model's (:func:`sampled.sampled_hinf_norm`).
+    """
+    Ts = design.system.Ts
+    cl = closed_loop(design.system, gains.K, gains.L)
+    ev = np.linalg.eigvals(cl.A)
+    stable = flown["stable"]
+    hinf, w_h = sampled.sampled_hinf_norm(cl, Ts)
+    m = gains.K.shape[0]
+    return {
+        "hurwitz": stable,
+        "max_real_eig": -flown["decay_rate"] if stable else math.log(max(flown["spectral_radius"], 1.0)) / Ts,
+        "decay_rate": flown["decay_rate"],
+        "spectral_radius": flown["spectral_radius"],
+        "eigenvalues_z": [[float(e.real), float(e.imag)] for e in sorted(ev, key=lambda e: (abs(e), e.imag))],
+        "hinf_norm": hinf,
+        "hinf_omega": w_h,
+        "gamma_is_upper_bound": None,
+        "step_set_bound": flown.get("step_set_bound", [math.inf] * m),
+        "step_set_inter_sample": "rigorous (servo outputs between samples)",
+        "step_set_saturation_free": bool(stable and max(flown["step_set_bound"]) <= 1.0),
+    }
+
+
+def decide_status(
+    gains: Gains, certificates: dict[str, Any], failed_vertices: Sequence[str] = (), design: Design | None = None
+) -> None:
     """Set ``gains.status``/``reason`` and ``certificates["checks"]`` from :func:`assess` (see run_synthesis).
 
-    ``failed_vertices`` names the vertex checks that failed (robust design), each with its vertex.
+    ``failed_vertices`` names the vertex checks that failed (robust design), each with its vertex.  With
+    ``design``, the checks of the loop that flies (:func:`flying.checks`) count too, and a reason names the
+    rate and the delay they failed at.
     """
     certificates["checks"] = checks = assess(gains, certificates)
     certificates["lmi_checks"] = gains.extra.get("lmi_checks")
+    flown: dict[str, dict[str, Any]] = {}
+    if design is not None and "flying_loop" in certificates:
+        claims = gains.extra
+        authority = claims["authority_margin"] if claims.get("design") in ("tracking", "robust") else 1.0
+        flown = flying.checks(design.loop, certificates["flying_loop"], authority)
+        certificates["flying_checks"] = flown
     failed = ", ".join([*failed_checks(checks), *(f"vertex {v}" for v in failed_vertices)])
+    failed_flying = ", ".join(failed_checks(flown))
+    where = ""
+    if failed_flying:
+        spec = design.loop
+        where = (
+            f"not certified on the loop that flies at {1.0 / spec.Ts:g} Hz with {spec.actuator.delay * 1e3:.4g} ms "
+            f"of delay: {failed_flying}"
+        )
     if gains.mode == "certified":
-        gains.status = "uncertified" if failed else "certified"
-        gains.reason = f"certificate(s) failed: {failed}" if failed else ""
-    elif failed:
-        gains.reason = f"paper claim(s) not confirmed by the certificates: {failed}"
+        gains.status = "uncertified" if failed or failed_flying else "certified"
+        gains.reason = "; ".join(t for t in (f"certificate(s) failed: {failed}" if failed else "", where) if t)
+    elif failed or failed_flying:
+        reason = f"paper claim(s) not confirmed by the certificates: {failed}" if failed else ""
+        gains.reason = "; ".join(t for t in (reason, where) if t)

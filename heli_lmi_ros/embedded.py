@@ -131,9 +131,11 @@ def run_closed_loop(
         raise ConfigError("'scenario' must be 'paper' or a scenario file for an embedded run, got ''")
     n_sub = rate_ratio(params["sim_rate"], params["control_rate"])
     dt_c = 1.0 / params["control_rate"]
-    plant = Plant(model, dt_c / n_sub, params["disturbance_std"], params["seed"])
+    # one process: the computation delay of the loop that flies is the plant's to model (in design.loop.actuator)
+    actuator = design.loop.actuator
+    plant = Plant(model, dt_c / n_sub, params["disturbance_std"], params["seed"], actuator)
     ctrl = Controller(
-        model, dt_c, params["state_timeout"], params["flapping_timeout"], np.array(params["failsafe_command"])
+        model, dt_c, params["state_timeout"], params["flapping_timeout"], np.array(params["failsafe_command"]), actuator
     )
     refm = ReferenceModel(design.omega, dt_c)
     f = MsgFactory.rosbags()

@@ -387,9 +387,13 @@ def vector_from_msg(msg: Any, kind: str, names: Sequence[str]) -> np.ndarray:
 
 
 def gains_from_msg(
-    msg: Any, input_names: Sequence[str], state_names: Sequence[str]
+    msg: Any, input_names: Sequence[str], state_names: Sequence[str], replica_names: Sequence[str] = ()
 ) -> tuple[np.ndarray, np.ndarray, list[str]]:
-    """(K, L, tracked) from a gains message; the tracked states come from the ``ref_`` column labels."""
+    """(K, L, tracked) from a gains message; the tracked states come from the ``ref_`` column labels.
+
+    The state columns are ``state_names`` then, for gains of a sampled design of this loop, the actuator
+    states ``replica_names`` (:attr:`heli_lmi_ros.control.Controller.replica_names`), then the integrals.
+    """
     dims = _labels(msg)
     if len(dims) != 2 or dims[0][0] != "input" or dims[1][0] != "gain":
         raise MessageError("gains_layout_mismatch")
@@ -397,8 +401,8 @@ def gains_from_msg(
     if rows != list(input_names) or len(cols) != ncol:
         raise MessageError("gains_layout_mismatch")
     tracked = [c[4:] for c in cols if c.startswith("ref_")]
-    expected = [*state_names, *(f"int_{t}" for t in tracked), *(f"ref_{t}" for t in tracked)]
-    if cols != expected:
+    tail = [*(f"int_{t}" for t in tracked), *(f"ref_{t}" for t in tracked)]
+    if cols not in ([*state_names, *tail], [*state_names, *replica_names, *tail]):
         raise MessageError("gains_layout_mismatch")
     data = np.asarray(msg.data, dtype=np.float64)
     if data.size != m * ncol:

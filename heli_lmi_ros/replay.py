@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from heli_lmi_ros import topics
+from heli_lmi_ros.actuators import ActuatorModel
 from heli_lmi_ros.control import Controller
 from heli_lmi_ros.messages import (
     MessageError,
@@ -85,8 +86,11 @@ def replay(
     flapping_timeout: float,
     failsafe: np.ndarray,
     namespace: str = topics.DEFAULT_NAMESPACE,
+    actuator: ActuatorModel | None = None,
 ) -> ReplayReport:
     """Replay ``bag`` (the topics of vehicle ``namespace``) through a fresh :class:`~heli_lmi_ros.control.Controller`.
+
+    ``actuator`` is the loop's actuator model, for gains that weigh its servo and delay states.
 
     Raises
     ------
@@ -104,13 +108,13 @@ def replay(
         ((t, _ORDER[topic], k, topic, msg) for topic, msgs in data.items() for k, (t, msg) in enumerate(msgs)),
         key=lambda e: e[:3],
     )
-    ctrl = Controller(model, 1.0 / control_rate, state_timeout, flapping_timeout, failsafe)
+    ctrl = Controller(model, 1.0 / control_rate, state_timeout, flapping_timeout, failsafe, actuator)
     worst, worst_t, compared = 0.0, 0.0, 0
     not_compared: Counter[str] = Counter()
     for t_ns, _, _, topic, msg in events:
         try:
             if topic == topics.GAINS.name:
-                ctrl.set_gains(*gains_from_msg(msg, INPUT_NAMES, STATE_NAMES))
+                ctrl.set_gains(*gains_from_msg(msg, INPUT_NAMES, STATE_NAMES, ctrl.replica_names))
             elif topic == topics.ODOM.name:
                 x, _ = odometry_to_state(msg)
                 ctrl.update_state(x, t_ns / NS)  # arrival time, as the controller node measures staleness

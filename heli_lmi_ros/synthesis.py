@@ -364,12 +364,15 @@ class _Problem:
 
 
 def unstabilisable_modes(sys: TrackingSystem, tol: float = 1e-9) -> list[complex]:
-    """Eigenvalues of A_a with Re >= 0 that B2 cannot move (PBH test); empty if (A_a, B2) is stabilisable."""
+    """Eigenvalues of A_a with Re >= 0 (|z| >= 1 for a sampled model) that B2 cannot move (PBH test).
+
+    Empty if (A_a, B2) is stabilisable.
+    """
     N = sys.A_a.shape[0]
     scale = max(1.0, np.linalg.norm(np.hstack([sys.A_a, sys.B2]), 2))
     bad = []
     for lam in np.linalg.eigvals(sys.A_a):
-        if lam.real >= -tol * scale:
+        if (abs(lam) >= 1.0 - tol * scale) if sys.Ts > 0.0 else (lam.real >= -tol * scale):
             smin = np.linalg.svd(np.hstack([sys.A_a - lam * np.eye(N), sys.B2]), compute_uv=False)[-1]
             if smin <= 1e-8 * scale:
                 bad.append(complex(lam))

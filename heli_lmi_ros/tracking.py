@@ -44,6 +44,9 @@ class TrackingSystem:
     state_names : tuple[str, ...]
         Names of the n + p augmented states (integrals are ``int_<name>``).
     input_names : tuple[str, ...]
+    Ts : float
+        0 for the continuous model of eq. 2-3; the sampling period, s, of a sampled design model
+        (:func:`heli_lmi_ros.sampled.design_system`), whose A_a, B1, B2 then map one period.
     """
 
     A_a: np.ndarray
@@ -56,6 +59,7 @@ class TrackingSystem:
     tracked: tuple[str, ...]
     state_names: tuple[str, ...]
     input_names: tuple[str, ...]
+    Ts: float = 0.0
 
     @property
     def n(self) -> int:

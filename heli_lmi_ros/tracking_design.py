@@ -38,16 +38,17 @@ from __future__ import annotations
 import math
 import time
 import warnings
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from scipy.linalg import cholesky, expm
+from scipy.linalg import cholesky, expm, solve_discrete_are
 from scipy.optimize import brentq, minimize_scalar
 
 from heli_lmi_ros.certify import closed_loop, hinf_norm, step_set_worst_case
-from heli_lmi_ros.reference import state_space
+from heli_lmi_ros.reference import state_space, zoh
+from heli_lmi_ros.sampled import sampled_hinf_norm
 from heli_lmi_ros.synthesis import LMI_MARGIN, Gains, _spd_inverse, unstabilisable_modes
 from heli_lmi_ros.tracking import TrackingSystem
 
@@ -85,6 +86,9 @@ class TrackingConfig:
         with a nominal stage 1 the +-20 % set's vertex loops had no common Lyapunov matrix.
     solver : str
         cvxpy solver of both convex stages.
+    lags : tuple of int
+        Feedforward taps of a sampled design, samples: ``u = K x_a + sum_j L_j r_{k - lags[j]}``
+        (``(0,)``: the paper's ``L r``).
     """
 
     authority_margin: float = 0.8
@@ -99,6 +103,7 @@ class TrackingConfig:
     search_ftol: float = 0.01
     weight_search: str = "scalar"
     solver: str = "CLARABEL"
+    lags: tuple[int, ...] = (0,)
 
 
 def _sym(M: Any) -> Any:
@@ -180,6 +185,36 @@ class StateFeedbackLMI:
         return self.W.value @ _spd_inverse(X), X, status
 
 
+class SampledStateFeedback:
+    """Stage 1 on a sampled design model (``sys.Ts > 0``): the same cost and decay rate, by its Riccati equation.
+
+    ``sum_k Ts rho^-2k ||z_k||^2`` with ``z = [R^1/2 x_t; diag(q) R^1/2 xi; w_u u]`` and ``rho = e^{-alpha Ts}``
+    (the sampled counterpart of the e^{2 alpha t}-weighted energy of stage 1) is minimised over every
+    initial state by the LQR of ``(A_a / rho, B2 / rho)`` (scipy's discrete ARE), which is also the optimum of
+    the H2 LMI for one model; the closed loop then has spectral radius < rho.  Servo and delay states carry no
+    weight: they are stable (detectable) and the controller knows them.
+    """
+
+    def __init__(self, sys: TrackingSystem, R: np.ndarray, cfg: TrackingConfig) -> None:
+        n, p = sys.n, sys.p
+        rho = math.exp(-cfg.decay_rate * sys.Ts)
+        Rh = cholesky(R, lower=False)
+        self.Ct = Rh @ np.hstack([sys.C_t, np.zeros((p, p))])
+        self.Ci = Rh @ np.hstack([np.zeros((p, n)), np.eye(p)])
+        self.A, self.B, self.Ts = sys.A_a / rho, sys.B2 / rho, sys.Ts
+        self.Ru = sys.Ts * np.diag(np.broadcast_to(np.square(cfg.control_weight), (sys.m,)))
+
+    def solve(self, q: float | np.ndarray) -> tuple[np.ndarray | None, np.ndarray | None, str]:
+        """K (m, N) and the Riccati solution P (N, N) at integral weight(s) q; (None, None, reason) on failure."""
+        Cz = np.vstack([self.Ct, np.broadcast_to(q, (self.Ci.shape[0],))[:, None] * self.Ci])
+        try:
+            P = solve_discrete_are(self.A, self.B, self.Ts * Cz.T @ Cz, self.Ru)
+        except (np.linalg.LinAlgError, ValueError) as exc:
+            return None, None, f"riccati_failed: {exc}"
+        K = -np.linalg.solve(self.Ru + self.B.T @ P @ self.B, self.B.T @ P @ self.A)
+        return K, P, "riccati"
+
+
 @dataclass(frozen=True)
 class StepBasis:
     """Responses from trim to a unit step target on each channel, for a fixed K, on a time grid.
@@ -205,7 +240,12 @@ class StepBasis:
 
 
 def step_basis(sys: TrackingSystem, K: np.ndarray, omega: np.ndarray, horizon: float, dt: float) -> StepBasis:
-    """Exact (ZOH of the joint plant + reference-model system) responses of :class:`StepBasis`."""
+    """Exact (ZOH of the joint plant + reference-model system) responses of :class:`StepBasis`.
+
+    A sampled model (``sys.Ts > 0``) gives its responses at its own samples (``dt`` is then unused).
+    """
+    if sys.Ts > 0.0:
+        return _sampled_step_basis(sys, K, omega, horizon)
     F = sys.A_a + sys.B2 @ K  # eq. 5
     N, m, p = F.shape[0], sys.m, sys.p
     A_r, B_r, C_r = state_space(omega)
@@ -237,19 +277,54 @@ def step_basis(sys: TrackingSystem, K: np.ndarray, omega: np.ndarray, horizon: f
     return StepBasis(t=dt * np.arange(1, steps + 1), g=g, P=P, Q=Q)
 
 
-def affine_maps(sys: TrackingSystem, K: np.ndarray, basis: StepBasis, R: np.ndarray) -> dict[str, np.ndarray]:
-    """Return the step responses as affine maps of ``l = vec(L)`` (column-major, length m p).
+def _sampled_step_basis(sys: TrackingSystem, K: np.ndarray, omega: np.ndarray, horizon: float) -> StepBasis:
+    """:class:`StepBasis` of a sampled model at its samples k = 1 .. T, as the controller runs.
+
+    The reference model is sampled exactly (as :class:`heli_lmi_ros.reference.ReferenceModel`), ``r_k`` is its
+    output before the step at k, and ``x_a,k+1 = (A_a + B2 K) x_a,k + (B1 + B2 L) r_k``.
+    """
+    F = sys.A_a + sys.B2 @ K
+    N, m, p = F.shape[0], sys.m, sys.p
+    A_r, B_r, C_r = state_space(omega)
+    Phi_r, Gam_r = zoh(A_r, B_r, sys.Ts)
+    steps = round(horizon / sys.Ts)
+    g = np.empty((steps + 1, p))
+    xr = np.zeros_like(Gam_r)  # column j: the reference state of a unit step on channel j
+    for k in range(steps + 1):
+        g[k] = np.diag(C_r @ xr)
+        xr = Phi_r @ xr + Gam_r
+    # columns (j, c): channel j's reference through B1 e_j (c = 0) or through B2 (c = 1..m)
+    b = np.concatenate([sys.B1[:, :, None], np.repeat(sys.B2[:, None, :], p, axis=1)], axis=2).reshape(N, -1)
+    Z = np.zeros_like(b)
+    traj = np.empty((steps, N, p, 1 + m))
+    for k in range(steps):
+        Z = F @ Z + b * np.repeat(g[k], 1 + m)
+        traj[k] = Z.reshape(N, p, 1 + m)
+    P = traj[..., 0]
+    Q = traj[..., 1:].transpose(0, 1, 3, 2)
+    return StepBasis(t=sys.Ts * np.arange(1, steps + 1), g=g[1:], P=P, Q=Q)
+
+
+def affine_maps(
+    sys: TrackingSystem, K: np.ndarray, basis: StepBasis, R: np.ndarray, lags: Sequence[int] = (0,)
+) -> dict[str, np.ndarray]:
+    """Return the step responses as affine maps of ``l = vec(L)`` (column-major, length m p J).
+
+    ``L = [L_0 L_1 ... L_J-1]`` (m, p J): the feedforward ``sum_j L_j r_{k - lags[j]}`` of a sampled design
+    (``lags`` in samples; the paper's ``L r`` is ``lags = (0,)``).  A tap's responses are those of the first
+    tap delayed by its lag, since the reference history is zero before the step.
 
     Returns
     -------
     dict with
-        ``Ge, he`` : shapes (T p p, m p), (T p p): ``dt^1/2 vec(R^1/2 E(t) R^-1/2)`` stacked over t,
+        ``Ge, he`` : shapes (T p p, m p J), (T p p): ``dt^1/2 vec(R^1/2 E(t) R^-1/2)`` stacked over t,
         so the stage-2 cost is ``||Ge l + he||^2``;
-        ``Gh, hh`` : shapes (T m p, m p), (T m p): rows ``h_i(t) R^-1/2`` of ``H(t) R^-1/2`` (t, i major),
-        whose norms are the exact step-set worst ``|u_i(t)|``.
+        ``Gh, hh`` : shapes (T m p, m p J), (T m p): rows ``h_i(t) R^-1/2`` of ``H(t) R^-1/2`` (t, i major),
+        whose norms are the exact step-set worst ``|u_i(t)|``;
+        ``p`` : the number of references.
     """
     T, _, p = basis.P.shape
-    m = sys.m
+    m, J = sys.m, len(lags)
     dt = float(basis.t[1] - basis.t[0])
     Cx = np.hstack([sys.C_t, np.zeros((p, p))])
     Rh = cholesky(R, lower=False)
@@ -257,20 +332,24 @@ def affine_maps(sys: TrackingSystem, K: np.ndarray, basis: StepBasis, R: np.ndar
     # E(t)[:, j] = e_j g_j - Cx (P_j + Q_j L[:, j]);  H(t)[:, j] = K P_j + (K Q_j + g_j I) L[:, j]
     E0 = np.einsum("tj,kj->tkj", basis.g, np.eye(p)) - np.einsum("kn,tnj->tkj", Cx, basis.P)  # (T, p, p)
     H0 = np.einsum("in,tnj->tij", K, basis.P)  # (T, m, p)
-    dE = -np.einsum("kn,tnij->tkij", Cx, basis.Q)  # (T, p, m, p): d E[:, j] / d L[i, j]
-    dH = np.einsum("kn,tnij->tkij", K, basis.Q) + np.einsum("tj,ki->tkij", basis.g, np.eye(m))
-    # d E / d l with l[j m + i] = L[i, j]: block-diagonal over the columns j.
-    dE_full = np.zeros((T, p, p, m * p))
-    dH_full = np.zeros((T, m, p, m * p))
-    for j in range(p):
-        dE_full[:, :, j, j * m : (j + 1) * m] = dE[:, :, :, j]
-        dH_full[:, :, j, j * m : (j + 1) * m] = dH[:, :, :, j]
+    # d E / d l with l[(c p + j) m + i] = L_c[i, j]: block-diagonal over the columns j of each tap c.
+    dE_full = np.zeros((T, p, p, m * p * J))
+    dH_full = np.zeros((T, m, p, m * p * J))
+    for c, lag in enumerate(lags):
+        Q, g = np.zeros_like(basis.Q), np.zeros_like(basis.g)
+        Q[lag:], g[lag:] = basis.Q[: T - lag], basis.g[: T - lag]
+        dE = -np.einsum("kn,tnij->tkij", Cx, Q)  # (T, p, m, p): d E[:, j] / d L_c[i, j]
+        dH = np.einsum("kn,tnij->tkij", K, Q) + np.einsum("tj,ki->tkij", g, np.eye(m))
+        for j in range(p):
+            cols = slice((c * p + j) * m, (c * p + j + 1) * m)
+            dE_full[:, :, j, cols] = dE[:, :, :, j]
+            dH_full[:, :, j, cols] = dH[:, :, :, j]
     s = math.sqrt(dt)
-    Ge = s * np.einsum("ak,tkjl,jb->tabl", Rh, dE_full, Rm12, optimize=True).reshape(T * p * p, m * p)
+    Ge = s * np.einsum("ak,tkjl,jb->tabl", Rh, dE_full, Rm12, optimize=True).reshape(T * p * p, m * p * J)
     he = s * np.einsum("ak,tkj,jb->tab", Rh, E0, Rm12, optimize=True).reshape(-1)
-    Gh = np.einsum("tijl,jb->tibl", dH_full, Rm12, optimize=True).reshape(T * m * p, m * p)
+    Gh = np.einsum("tijl,jb->tibl", dH_full, Rm12, optimize=True).reshape(T * m * p, m * p * J)
     hh = np.einsum("tij,jb->tib", H0, Rm12).reshape(-1)
-    return {"Ge": Ge, "he": he, "Gh": Gh, "hh": hh}
+    return {"Ge": Ge, "he": he, "Gh": Gh, "hh": hh, "p": p}
 
 
 def stacked_maps(
@@ -281,7 +360,7 @@ def stacked_maps(
     ``Gh``, ``hh`` stack every system's rows (shape (S T m p, m p), (S T m p)), so the authority constraint
     holds for each system's own response to the same (K, L).
     """
-    maps = [affine_maps(s, K, step_basis(s, K, omega, cfg.horizon, cfg.dt), R) for s in systems]
+    maps = [affine_maps(s, K, step_basis(s, K, omega, cfg.horizon, cfg.dt), R, cfg.lags) for s in systems]
     return {**maps[0], "Gh": np.concatenate([a["Gh"] for a in maps]), "hh": np.concatenate([a["hh"] for a in maps])}
 
 
@@ -307,8 +386,7 @@ def least_squares_L(maps: dict[str, np.ndarray], m: int) -> np.ndarray:
 
 def grid_peak(maps: dict[str, np.ndarray], L: np.ndarray, m: int) -> np.ndarray:
     """``max_k ||h_i(t_k) R^-1/2||`` per input on the grid, shape (m,)."""
-    p = L.shape[1]
-    v = (maps["Gh"] @ vec(L) + maps["hh"]).reshape(-1, m, p)
+    v = (maps["Gh"] @ vec(L) + maps["hh"]).reshape(-1, m, maps["p"])
     return np.linalg.norm(v, axis=2).max(axis=0)
 
 
@@ -324,7 +402,7 @@ def feedforward(
     import cvxpy as cp
 
     mp = maps["Ge"].shape[1]
-    p = mp // m
+    p = maps["p"]
     Ge, he = maps["Ge"], maps["he"]
     Rf = cholesky(Ge.T @ Ge, lower=False)  # ||Ge l + he||^2 = ||Rf l + b||^2 + const
     b = np.linalg.solve(Rf.T, Ge.T @ he)
@@ -369,6 +447,7 @@ def synthesize_tracking(
     omega: np.ndarray,
     cfg: TrackingConfig,
     vertices: Sequence[TrackingSystem] = (),
+    step_bound: Callable[[TrackingSystem, np.ndarray, np.ndarray], float] | None = None,
 ) -> Gains:
     """Run the three stages (module docstring); with ``vertices``, robustly over their polytope.
 
@@ -386,6 +465,10 @@ def synthesize_tracking(
         then uses one X, W for all of them; stage 2 keeps the cost of ``sys`` (nominal tracking) and
         imposes the authority cones of ``sys`` and of every vertex; the search and the rigorous bound
         take the worst of them.  Empty: the nominal design.
+    step_bound : callable, optional
+        ``(system, K, L) -> float``: the rigorous worst ``|u_i|`` (or servo output) over the step set that
+        stage 3 holds to ``authority_margin``; default :func:`certify.step_set_worst_case` on the system's own
+        continuous loop.  A sampled design passes its flying loop's (:func:`heli_lmi_ros.sampled.step_set`).
 
     Returns
     -------
@@ -394,6 +477,11 @@ def synthesize_tracking(
         the computed ``||T_rz||_inf`` of the final gains on ``sys`` (no SDP gamma), ``X`` None.
     """
     name = "robust" if vertices else "tracking"
+    if step_bound is None:
+
+        def step_bound(s: TrackingSystem, K: np.ndarray, L: np.ndarray) -> float:
+            return float(step_set_worst_case(s, K, L, R, omega).bound.max())
+
     # the nominal system first (its cost), then every vertex that differs from it
     systems = [sys] + [v for v in vertices if not (np.array_equal(v.A_a, sys.A_a) and np.array_equal(v.B2, sys.B2))]
     bad = unstabilisable_modes(sys)
@@ -408,7 +496,9 @@ def synthesize_tracking(
             extra={"design": name},
         )
     t0 = time.perf_counter()
-    lmi = StateFeedbackLMI(sys, R, cfg, vertices)
+    if sys.Ts > 0.0 and vertices:
+        return _failed(name, f"{name} design: a model set is not supported on a sampled design model yet")
+    lmi = SampledStateFeedback(sys, R, cfg) if sys.Ts > 0.0 else StateFeedbackLMI(sys, R, cfg, vertices)
     target = cfg.authority_margin * (1.0 - GRID_MARGIN)
     tried: dict[float, tuple[Any, ...]] = {}
 
@@ -467,7 +557,7 @@ def synthesize_tracking(
         L, cost, fstatus = feedforward(maps, sys.m, u_max, cfg.solver)
         if L is None:
             return _failed(name, f"{name} design: the feedforward program failed at q=({q_text}) ({fstatus})")
-        bound = max(float(step_set_worst_case(s, K, L, R, omega).bound.max()) for s in systems)
+        bound = max(step_bound(s, K, L) for s in systems)
         if bound <= cfg.authority_margin:
             break
         u_max *= cfg.authority_margin / bound * (1.0 - 1e-3)
@@ -475,7 +565,7 @@ def synthesize_tracking(
         return _failed(
             name, f"{name} design: rigorous step-set bound {bound:.4g} > authority_margin after 4 tightenings"
         )
-    hinf, _ = hinf_norm(closed_loop(sys, K, L))
+    hinf, _ = hinf_norm(closed_loop(sys, K, L)) if sys.Ts == 0.0 else sampled_hinf_norm(closed_loop(sys, K, L), sys.Ts)
     return Gains(
         status="optimal",
         reason="",
