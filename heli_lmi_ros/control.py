@@ -4,6 +4,18 @@ It never emits a non-finite value: every input is checked before it can reach th
 rejected inputs are counted by reason, a state older than ``state_timeout`` gives the
 documented failsafe command (default zero = hover trim of the linear model), and so does a
 computed command that is not finite (finite inputs can still overflow, e.g. a state of 1e308).
+
+The command ``u`` is the model's input: an offset from the hover trim (0 = trim, not "servo
+centred"), each channel normalised so that +-1 is the model's full throw about trim
+(``delta_cyc_max``, ``delta_col_max``, ``delta_ped_max`` in the model file); the vehicle's
+actuator interface adds its own trim and scales.
+
+Heading: a tracked ``psi`` enters the law as a deviation of the linear model, like every other
+state.  The measured heading is unwrapped to within pi of the reference (``r_psi - psi`` in
+(-pi, pi], :func:`wrap_angle`), and both are taken from the heading origin, the reference
+heading of the first command after :meth:`Controller.set_gains` (the heading the loop started
+from: trim).  Without the origin, ``(K_psi + L_psi) psi`` would add an absolute-heading term
+(0.054 pedal per rad with the default gains) that the integrators need seconds to remove.
 """
 
 from __future__ import annotations
@@ -63,6 +75,12 @@ class Counters:
     failsafe_commands: int = 0
     non_finite_commands: int = 0
     peak_abs_raw: np.ndarray = field(default_factory=lambda: np.zeros(0))
+
+
+def wrap_angle(a: float) -> float:
+    """Return angle ``a`` (rad) wrapped to (-pi, pi]."""
+    w = math.remainder(a, math.tau)  # exact, in [-pi, pi]
+    return math.pi if w <= -math.pi else w
 
 
 class FlappingEstimator:
@@ -129,6 +147,8 @@ class Controller:
         self.L: np.ndarray | None = None
         self.C_t: np.ndarray | None = None
         self.tracked: list[str] = []  # reference channels of the installed gains
+        self._psi: tuple[int, int] | None = None  # (reference, state) index of a tracked heading
+        self.heading_origin: float | None = None  # r_psi of the first command after the gains
         self.xi = np.zeros(0)
         self.r = np.zeros(0)
         self.x: np.ndarray | None = None
@@ -162,6 +182,8 @@ class Controller:
             self.r = np.zeros(p)
         self.K, self.L, self.C_t, self.tracked = K, L, C_t, list(tracked)
         self.xi = np.zeros(p)
+        self._psi = (tracked.index("psi"), self.state_names.index("psi")) if "psi" in tracked else None
+        self.heading_origin = None
         return True
 
     def update_state(self, x: np.ndarray, t: float) -> bool:
@@ -210,9 +232,21 @@ class Controller:
         x = self.x.copy()
         estimated = t - self.t_flap > self.flapping_timeout
         x[self.estimator.idx] = self.estimator.ab  # the last measurement, or the running estimate
+        r = self.r
+        if self._psi is not None:  # heading within pi of r_psi, both from the origin (module docstring)
+            j, k = self._psi
+            r_psi, psi = float(r[j]), float(x[k])  # Python floats: an overflow is inf, never a warning
+            if self.heading_origin is None:
+                self.heading_origin = r_psi
+            e = r_psi - psi
+            if math.isfinite(e) and not -math.pi < e <= math.pi:  # only then: the usual case stays bit for bit
+                psi = r_psi - wrap_angle(e)
+            x[k] = psi - self.heading_origin
+            r = r.copy()
+            r[j] = r_psi - self.heading_origin
         with np.errstate(over="ignore", invalid="ignore"):
-            raw = self.K @ np.concatenate([x, self.xi]) + self.L @ self.r  # eq. 4
-            xi = self.xi + self.dt * (self.r - self.C_t @ x)  # xi' = r - x_t (eq. 3)
+            raw = self.K @ np.concatenate([x, self.xi]) + self.L @ r  # eq. 4
+            xi = self.xi + self.dt * (r - self.C_t @ x)  # xi' = r - x_t (eq. 3)
         c = self.counters
         # Overflow (of the command, or of the integrators, which would poison every later command):
         # failsafe, and neither the integrators nor the estimate advance.

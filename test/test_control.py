@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
@@ -16,10 +18,12 @@ from heli_lmi_ros.control import (
     STALE,
     Controller,
     FlappingEstimator,
+    wrap_angle,
 )
 from heli_lmi_ros.diagnostics import controller_status
 from heli_lmi_ros.messages import ERROR
-from heli_lmi_ros.reference import zoh
+from heli_lmi_ros.plant import Plant
+from heli_lmi_ros.reference import ReferenceModel, zoh
 
 TRACKED = ["u", "v", "w", "psi"]
 
@@ -43,14 +47,17 @@ def test_hand_computed_command_and_integrator(model, rng):
     cmd = c.step(0.0)
     xm = x.copy()
     xm[[6, 7]] = ab  # measured flapping replaces the a, b entries
-    assert cmd.status == OK and not cmd.flapping_estimated
-    np.testing.assert_allclose(cmd.u, K @ np.concatenate([xm, np.zeros(4)]) + L @ r, rtol=0, atol=1e-15)
+    # psi and r_psi enter from the heading origin, the first command's r_psi (here 0.1)
+    xm[10] -= r[3]
+    ro = r - np.array([0.0, 0.0, 0.0, r[3]])
+    assert cmd.status == OK and not cmd.flapping_estimated and c.heading_origin == r[3]
+    np.testing.assert_allclose(cmd.u, K @ np.concatenate([xm, np.zeros(4)]) + L @ ro, rtol=0, atol=1e-15)
     # xi_1 = dt (r - x_t): the next command includes it.
-    xi = 0.01 * (r - xm[[0, 1, 8, 10]])
+    xi = 0.01 * (ro - xm[[0, 1, 8, 10]])
     c.update_state(x, 0.01)
     c.update_flapping(ab, 0.01)
     cmd2 = c.step(0.01)
-    np.testing.assert_allclose(cmd2.u, K @ np.concatenate([xm, xi]) + L @ r, rtol=0, atol=1e-15)
+    np.testing.assert_allclose(cmd2.u, K @ np.concatenate([xm, xi]) + L @ ro, rtol=0, atol=1e-15)
 
 
 def test_saturation_is_clipped_flagged_counted_and_stops_integration(model):
@@ -437,3 +444,131 @@ def test_integrator_overflow_falls_to_the_failsafe(model):
     c.update_reference(np.zeros(4))
     c.update_state(np.zeros(11), 0.01)
     assert c.step(0.01).status == OK and np.all(np.isfinite(c.xi))
+
+
+# -- heading: wrapped error, origin --------------------------------------------------------------
+@pytest.mark.parametrize(
+    ("a", "wrapped"),
+    [
+        (0.0, 0.0),
+        (np.pi, np.pi),
+        (-np.pi, np.pi),  # the half-open interval (-pi, pi]
+        (3 * np.pi, np.pi),
+        (-3 * np.pi, np.pi),
+        (2 * np.pi, 0.0),
+        (np.pi + 0.25, -np.pi + 0.25),
+        (-np.pi - 0.25, np.pi - 0.25),
+        (100.0, 100.0 - 32 * np.pi),
+    ],
+)
+def test_wrap_angle(a, wrapped):
+    assert wrap_angle(a) == pytest.approx(wrapped, abs=1e-12)
+
+
+def test_wrap_angle_stays_in_the_half_open_interval(rng):
+    for a in rng.uniform(-50.0, 50.0, 2000):
+        w = wrap_angle(float(a))
+        assert -np.pi < w <= np.pi
+        assert abs(math.remainder(a - w, 2 * np.pi)) < 1e-12  # a multiple of 2 pi away
+
+
+def _gains_ctrl(model, tracking):
+    _, gains, _ = tracking
+    c = Controller(model, 0.01)
+    assert c.set_gains(np.asarray(gains.K), np.asarray(gains.L), TRACKED)
+    return c, np.asarray(gains.K), np.asarray(gains.L)
+
+
+def _command(c, psi, r_psi, t=0.0):
+    x = np.zeros(11)
+    x[10] = psi
+    assert c.update_state(x, t) and c.update_flapping(np.zeros(2), t)
+    assert c.update_reference(np.array([0.0, 0.0, 0.0, r_psi]))
+    return c.step(t)
+
+
+def test_a_vehicle_at_psi_3_holding_psi_3_commands_no_pedal(model, tracking):
+    """Engaged at psi = 3.0 rad (the heading origin), holding 3.0: trim, not a yaw toward 0."""
+    c, K, L = _gains_ctrl(model, tracking)
+    cmd = _command(c, 3.0, 3.0)
+    assert cmd.status == OK and c.heading_origin == 3.0
+    np.testing.assert_allclose(cmd.u, 0.0, atol=1e-12)
+    # What the origin removes: the absolute-heading term of u = K x + L r at psi = r_psi = 3.0.
+    assert abs(3.0 * (K[3, 10] + L[3, 3])) > 0.1
+
+
+def test_the_heading_error_is_wrapped_across_pi(model, tracking):
+    """r_psi = 3.1, the odometry says -3.1 (= 3.1832 unwrapped): a -0.083 rad error, not 6.2 rad."""
+    c, K, _ = _gains_ctrl(model, tracking)
+    c_unwrapped, *_ = _gains_ctrl(model, tracking)
+    cmd = _command(c, -3.1, 3.1)
+    ref = _command(c_unwrapped, -3.1 + 2 * np.pi, 3.1)
+    assert cmd.status == OK and not cmd.saturated.any()
+    np.testing.assert_allclose(cmd.u, ref.u, rtol=0, atol=1e-12)
+    assert abs(cmd.u[3]) < 1.0
+    # the integrator takes the wrapped error too: xi_psi = dt (r - psi_used)
+    assert c.xi[3] == pytest.approx(0.01 * (6.2 - 2 * np.pi), abs=1e-12)
+    # without the wrap the pedal would see K_psi * 6.2 rad
+    assert abs(K[3, 10] * 6.2) > 10.0
+
+
+@pytest.mark.parametrize("r_psi", [np.pi, -np.pi + 1e-9, 2.5, -2.5, 7.0])
+def test_the_wrapped_error_is_in_the_half_open_interval(model, r_psi):
+    K = np.zeros((4, 15))
+    K[3, 10] = 1.0  # ped = psi used (from the origin)
+    c = _ctrl(model, K)
+    for psi in np.linspace(-np.pi, np.pi, 41):
+        cmd = _command(c, float(psi), r_psi)
+        err = r_psi - (cmd.raw[3] + c.heading_origin)
+        assert -np.pi - 1e-12 < err <= np.pi + 1e-12
+
+
+def test_a_yaw_step_through_pi_is_tracked_with_wrapped_odometry(model, tracking):
+    """Closed loop from psi = 3.0, the paper's +pi/8 step (to 3.39 = -2.89 wrapped), heading measured in (-pi, pi]."""
+    design, *_ = tracking
+    runs = {}
+    for measured in ("wrapped", "unwrapped"):
+        c, *_ = _gains_ctrl(model, tracking)
+        plant = Plant(model, 0.002)
+        plant.x[10] = 3.0
+        refm = ReferenceModel(design.omega, 0.01)
+        peak_err, peds = 0.0, []
+        for k in range(800):
+            t = 0.01 * k
+            x = plant.x.copy()
+            if measured == "wrapped":
+                x[10] = wrap_angle(x[10])  # as an Odometry quaternion gives it
+            c.update_state(x, t)
+            r = refm.r.copy()
+            r[3] += 3.0  # the reference is relative to the heading at engagement
+            c.update_reference(r)
+            cmd = c.step(t)
+            assert cmd.status == OK and not cmd.saturated.any()
+            peds.append(cmd.u[3])
+            plant.set_command(cmd.u)
+            for _ in range(5):
+                plant.step()
+            refm.step(np.array([0.0, 0.0, 0.0, np.pi / 8]) if t >= 1.0 else np.zeros(4))
+            peak_err = max(peak_err, abs(wrap_angle(r[3] - plant.x[10])))
+        runs[measured] = np.array(peds)
+        assert plant.x[10] == pytest.approx(3.0 + np.pi / 8, abs=2e-3)
+        assert peak_err < 0.05
+    np.testing.assert_allclose(runs["wrapped"], runs["unwrapped"], rtol=0, atol=1e-9)
+
+
+def test_new_gains_take_a_new_heading_origin_and_untracked_psi_is_left_alone(model):
+    c = _ctrl(model)
+    _command(c, 1.0, 1.0)
+    assert c.heading_origin == 1.0
+    assert c.set_gains(np.zeros((4, 15)), np.zeros((4, 4)), TRACKED)
+    assert c.heading_origin is None
+    _command(c, -2.0, -2.0, 0.01)
+    assert c.heading_origin == -2.0
+    K = np.zeros((4, 14))
+    K[3, 10] = 1.0
+    assert c.set_gains(K, np.zeros((4, 3)), ["u", "v", "w"])
+    x = np.zeros(11)
+    x[10] = 5.0
+    c.update_state(x, 0.02)
+    assert c.update_reference(np.zeros(3))
+    assert c.step(0.02).raw[3] == 5.0 and c.heading_origin is None
