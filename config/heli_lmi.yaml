@@ -40,6 +40,8 @@
     seed: 0
     duration: 20.0                 # s (embedded run, reference_node scenario)
     scenario: paper                # paper | path to a scenario YAML (config/scenario_*.yaml) | "" (setpoints only)
+    engage_on_start: false         # reference_node: false = hold until ~/engage; true = engage at once (simulation)
+    initial_heading: 0.0           # rad, plant_sim_node: the simulated vehicle's heading at start
     # ROS only
     publish_clock: false           # plant_sim_node publishes /clock (launch argument use_sim_time)
     bag_path: ""                   # recorder_node; empty: heli_lmi_bag_<UTC time>

@@ -299,6 +299,19 @@ SPECS: tuple[ParamSpec, ...] = (
     ParamSpec(
         "scenario", "paper", "step scenario: 'paper' (the paper's steps), a scenario YAML path, or '' (setpoints only)"
     ),
+    ParamSpec(
+        "engage_on_start",
+        False,
+        "reference: engage as soon as the gains and a valid odometry are in (simulation); false: hold (zero "
+        "velocity, heading held) until the ~/engage service is called",
+    ),
+    ParamSpec(
+        "initial_heading",
+        0.0,
+        "plant_sim: heading psi of the simulated vehicle at start, rad (NED: from north, clockwise)",
+        low=-math.pi,
+        high=math.pi,
+    ),
     # ROS-only
     ParamSpec("publish_clock", False, "plant_sim: publish /clock from its own simulated time (for use_sim_time)"),
     ParamSpec("bag_path", "", "recorder: new bag directory; empty: heli_lmi_bag_<UTC time> in the working directory"),

@@ -6,6 +6,8 @@ NED/FRD (``odom_ned``/``base_link_frd``) or REP-103 ENU/FLU (``odom``/``base_lin
 With ``publish_clock`` it owns simulated time: each step advances it by 1/sim_rate and publishes
 /clock, so the other nodes run on it with ``use_sim_time``.  ``~/set_paused`` (std_srvs/SetBool)
 stops and resumes the plant (publishing stops too: how the controller's failsafe is exercised).
+``initial_heading`` starts the vehicle at another heading than north (the dynamics do not depend
+on it; the odometry's quaternion carries it, wrapped to (-pi, pi]).
 """
 
 from __future__ import annotations
@@ -23,7 +25,15 @@ from heli_lmi_ros.model import INPUT_NAMES, load_model
 from heli_lmi_ros.nodes.common import FACTORY, HeliNode, main_for
 from heli_lmi_ros.plant import Plant
 
-PARAMS = ("model_file", "sim_rate", "disturbance_std", "seed", "publish_clock", "odom_frame_convention")
+PARAMS = (
+    "model_file",
+    "sim_rate",
+    "disturbance_std",
+    "seed",
+    "publish_clock",
+    "odom_frame_convention",
+    "initial_heading",
+)
 
 
 class PlantSimNode(HeliNode):
@@ -34,6 +44,7 @@ class PlantSimNode(HeliNode):
         p = self.params
         self.plant = Plant(load_model(p["model_file"] or None), 1.0 / p["sim_rate"], p["disturbance_std"], p["seed"])
         self.flap_idx = [self.plant.model.state_names.index(s) for s in ("a", "b")]
+        self.plant.x[self.plant.model.state_names.index("psi")] = p["initial_heading"]  # heading-invariant dynamics
         self.paused = False
         self.rejected: Counter = Counter()
         self.sim_ns = 0
