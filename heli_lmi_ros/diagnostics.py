@@ -14,6 +14,9 @@ from heli_lmi_ros.synthesis import Gains
 
 Status = tuple[int, str, str, dict[str, Any]]
 
+#: controller_node's status while it has gains but no reference for them yet (it publishes nothing).
+NO_REFERENCE = "no_reference"
+
 SYNTHESIS = "heli_lmi_ros: synthesis"
 CONTROLLER = "heli_lmi_ros: controller"
 PLANT = "heli_lmi_ros: plant_sim"
@@ -58,7 +61,7 @@ def synthesis_status(gains: Gains, certificates: dict[str, Any] | None, previous
 
 
 def controller_status(ctrl: Controller, cmd: Command) -> Status:
-    """WARN without gains or on saturation, ERROR on a failsafe command (stale/missing state, non-finite command)."""
+    """WARN without gains or reference, or on saturation; ERROR on a failsafe command (stale/no state, overflow)."""
     c = ctrl.counters
     values: dict[str, Any] = {
         "status": cmd.status,
@@ -74,6 +77,8 @@ def controller_status(ctrl: Controller, cmd: Command) -> Status:
     values.update({f"rejected_{k}": v for k, v in sorted(c.rejected.items())})
     if cmd.status == NO_GAINS:
         return WARN, CONTROLLER, "waiting for gains on /heli/gains; publishing nothing", values
+    if cmd.status == NO_REFERENCE:
+        return WARN, CONTROLLER, "gains in, waiting for a reference on the reference topic; publishing nothing", values
     if cmd.status in FAILSAFE_STATUSES:
         return ERROR, CONTROLLER, f"{cmd.status}: failsafe command {ctrl.failsafe.tolist()}", values
     if cmd.saturated.any():

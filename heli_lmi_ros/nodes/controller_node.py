@@ -15,6 +15,16 @@ callback competes with about 2 / ``state_timeout`` timer callbacks a second inst
 period later when the node's clock has stopped).
 Malformed messages, and odometry in a frame of neither convention, are dropped and counted on
 /diagnostics.
+
+After the gains it also waits for a first reference for them (WARN, nothing published): the
+law's heading origin is the reference heading of its first command (heli_lmi_ros.control), so
+the loop starts at trim at whatever heading the reference generator holds.
+
+``cmd`` is ``[lon lat col ped]``, each an offset from the model's hover trim (0 = trim, the
+failsafe default) normalised to +-1 of the model's full throw about trim (``delta_cyc_max``,
+``delta_col_max``, ``delta_ped_max`` of the model file); the vehicle's actuator interface adds
+its own trim and scales.  Signs: +lon tilts the rotor aft, +lat right, +col more thrust, +ped
+nose right.
 """
 
 from __future__ import annotations
@@ -32,8 +42,8 @@ from rclpy.timer import Timer
 from std_msgs.msg import Float64MultiArray
 
 from heli_lmi_ros import topics
-from heli_lmi_ros.control import Controller
-from heli_lmi_ros.diagnostics import controller_status
+from heli_lmi_ros.control import Command, Controller
+from heli_lmi_ros.diagnostics import NO_REFERENCE, controller_status
 from heli_lmi_ros.messages import (
     MessageError,
     flapping_to_ab,
@@ -95,6 +105,7 @@ class ControllerNode(HeliNode):
         self.unknown_frames: set[tuple[str, str]] = set()
         self.last_cmd = None
         self.last_status = ""
+        self.reference_for: list[str] | None = None  # tracked states of the last accepted reference
 
     def on_parameters_changed(self, names: set[str]) -> None:
         """Apply the run-time parameters: timeouts and failsafe command."""
@@ -136,7 +147,8 @@ class ControllerNode(HeliNode):
         if not self.ctrl.has_gains:
             return  # the layout is checked against the gains' tracked states
         try:
-            self.ctrl.update_reference(vector_from_msg(msg, "reference", self.ctrl.tracked))
+            if self.ctrl.update_reference(vector_from_msg(msg, "reference", self.ctrl.tracked)):
+                self.reference_for = self.ctrl.tracked
         except MessageError as exc:
             self.ctrl.reject(str(exc))
 
@@ -187,7 +199,10 @@ class ControllerNode(HeliNode):
             timer.reset()  # the next call now + ns (a new period alone applies after the next call)
 
     def _control(self, t: float, regular: bool = True) -> None:
-        cmd = self.ctrl.step(t)
+        if self.ctrl.has_gains and self.reference_for != self.ctrl.tracked:
+            cmd = Command(None, NO_REFERENCE, np.zeros(len(INPUT_NAMES), dtype=bool))  # core not stepped
+        else:
+            cmd = self.ctrl.step(t)
         self.last_cmd = cmd
         if regular:
             self.regular_steady_ns = time.monotonic_ns()
