@@ -1,9 +1,20 @@
-"""The paper's closed loop in one vehicle namespace: synthesis, controller, plant-sim, reference, recorder."""
+"""The paper's closed loop in one vehicle namespace: synthesis, controller, plant-sim, reference, recorder.
+
+Simulation defaults: ``engage_on_start:=true`` (engaged when the gains arrive) and
+``scenario:=config`` (the config file's ``scenario``, the paper's steps by default).
+"""
 
 from launch import LaunchDescription
 from launch.substitutions import LaunchConfiguration
 
-from heli_lmi_ros.nodes.launching import common_arguments, heli_node, recorder
+from heli_lmi_ros.nodes.launching import (
+    FROM_CONFIG,
+    common_arguments,
+    engagement_arguments,
+    heli_node,
+    recorder,
+    reference,
+)
 
 
 def generate_launch_description() -> LaunchDescription:
@@ -11,11 +22,12 @@ def generate_launch_description() -> LaunchDescription:
     return LaunchDescription(
         [
             *common_arguments(record_default="true"),
+            *engagement_arguments(scenario=FROM_CONFIG, engage_on_start="true"),
             heli_node("synthesis_node"),
             heli_node("controller_node"),
             # The plant owns simulated time (use_sim_time: it publishes /clock), so it runs on the wall clock.
             heli_node("plant_sim_node", {"publish_clock": LaunchConfiguration("use_sim_time")}, sim_time=False),
-            heli_node("reference_node"),
+            reference(),
             recorder(),
         ]
     )

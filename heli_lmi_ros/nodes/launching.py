@@ -5,13 +5,18 @@ from __future__ import annotations
 from collections.abc import Sequence
 from typing import Any
 
-from launch.actions import DeclareLaunchArgument
+from launch import LaunchContext
+from launch.actions import DeclareLaunchArgument, OpaqueFunction
 from launch.conditions import IfCondition
 from launch.substitutions import LaunchConfiguration, PathJoinSubstitution
 from launch_ros.actions import Node
+from launch_ros.parameter_descriptions import ParameterValue
 from launch_ros.substitutions import FindPackageShare
 
 from heli_lmi_ros.topics import DEFAULT_NAMESPACE
+
+#: Value of the ``scenario`` / ``engage_on_start`` launch arguments that leaves the config file's value.
+FROM_CONFIG = "config"
 
 
 def common_arguments(record_default: str) -> list[DeclareLaunchArgument]:
@@ -69,3 +74,41 @@ def recorder(remappings: Sequence[tuple[Any, Any]] = ()) -> Node:
         remappings=remappings,
         condition=IfCondition(LaunchConfiguration("record")),
     )
+
+
+def engagement_arguments(scenario: str, engage_on_start: str) -> list[DeclareLaunchArgument]:
+    """Declare reference_node's ``scenario`` and ``engage_on_start`` with these defaults (``config``: the file's)."""
+    return [
+        DeclareLaunchArgument(
+            "scenario",
+            default_value=scenario,
+            description="steps run once engaged: 'paper', a scenario YAML path, '' (none: hover, setpoints) "
+            f"or '{FROM_CONFIG}' (the config file's 'scenario'); heading targets relative to the engagement heading",
+        ),
+        DeclareLaunchArgument(
+            "engage_on_start",
+            default_value=engage_on_start,
+            description="true: engage when the gains and odometry are in; false: hold until "
+            f"<namespace>/reference_node/engage is called; '{FROM_CONFIG}': the config file's value",
+        ),
+    ]
+
+
+def reference(remappings: Sequence[tuple[Any, Any]] = ()) -> OpaqueFunction:
+    """Describe reference_node with the ``scenario`` and ``engage_on_start`` arguments over the config file."""
+
+    def describe(context: LaunchContext) -> list[Node]:
+        extra: dict[str, Any] = {}
+        scenario = LaunchConfiguration("scenario").perform(context)
+        if scenario != FROM_CONFIG:
+            extra["scenario"] = ParameterValue(scenario, value_type=str)  # never YAML-typed ('' stays a string)
+        engage = LaunchConfiguration("engage_on_start").perform(context).strip().lower()
+        if engage != FROM_CONFIG:
+            if engage not in ("true", "false"):
+                raise ValueError(
+                    f"launch argument 'engage_on_start' must be true, false or {FROM_CONFIG}, got {engage!r}"
+                )
+            extra["engage_on_start"] = engage == "true"
+        return [heli_node("reference_node", extra, remappings=remappings)]
+
+    return OpaqueFunction(function=describe)
