@@ -12,7 +12,7 @@ from typing import Any
 import rclpy
 from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
 from rcl_interfaces.srv import SetParameters
-from std_srvs.srv import SetBool
+from std_srvs.srv import SetBool, Trigger
 
 from heli_lmi_ros.nodes.common import FACTORY, qos
 from heli_lmi_ros.topics import TopicSpec
@@ -62,6 +62,10 @@ class Graph:
         """``<plant>/set_paused`` (plant: the node's fully qualified name)."""
         if not self.call(SetBool, f"{plant}/set_paused", SetBool.Request(data=paused)).success:
             raise AssertionError(f"{plant}/set_paused refused")
+
+    def trigger(self, name: str) -> Any:
+        """Call the std_srvs/Trigger service ``name``; returns its response (success, message)."""
+        return self.call(Trigger, name, Trigger.Request())
 
     def set_double_array(self, node: str, name: str, values: list[float]) -> Any:
         """``ros2 param set`` of a double array; returns the SetParametersResult."""

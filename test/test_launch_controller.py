@@ -1,14 +1,19 @@
-"""controller.launch.py for a vehicle with its own estimator: state and command topics remapped, REP-103 odometry.
+"""controller.launch.py on a vehicle with its own estimator: holds until engaged, then steps relative to its heading.
 
-The "vehicle" is plant_sim_node outside the heli namespace, publishing ENU/FLU odometry on
-/ext/odom and taking commands on /ext/cmd; the launch file's remapping arguments connect it.
-The recorder records the remapped topics under their real names.
+The "vehicle" is plant_sim_node outside the heli namespace, starting at heading psi = 3.0 rad
+(NED), publishing REP-103 ENU/FLU odometry on /ext/odom and taking commands on /ext/cmd; the
+launch file's remapping arguments connect it.  With ``scenario:=paper`` (and ``engage_on_start``
+at its default, false) the controller flies from the gains on but holds: zero velocity and
+psi = 3.0, no step and no yaw toward 0.  After ``/heli/reference_node/engage`` it follows the
+paper's steps, the heading to 3.0 + pi/8 (= -2.89 in the odometry: across +-pi).  Calls in the
+wrong mode are refused with their reason.  The recorder records the remapped topics.
 Skipped, with the reason, where rclpy / launch_testing or the colcon-installed package are missing.
 """
 
 from __future__ import annotations
 
 import tempfile
+import time
 import unittest
 from pathlib import Path
 
@@ -27,6 +32,7 @@ from launch_ros.actions import Node  # noqa: E402
 from ros_graph import Graph  # noqa: E402
 
 from heli_lmi_ros import topics  # noqa: E402
+from heli_lmi_ros.control import wrap_angle  # noqa: E402
 from heli_lmi_ros.messages import odometry_to_state  # noqa: E402
 from heli_lmi_ros.recording import read_bag  # noqa: E402
 from heli_lmi_ros.reference import paper_scenario  # noqa: E402
@@ -34,6 +40,9 @@ from heli_lmi_ros.reference import paper_scenario  # noqa: E402
 SHARE = get_package_share_directory("heli_lmi_ros")
 BAG = Path(tempfile.mkdtemp()) / "controller_bag"
 EXT = {"odom": "/ext/odom", "flapping": "/ext/flapping", "cmd": "/ext/cmd"}
+PSI0 = 3.0  # rad, the vehicle's heading at start (NED)
+STEP = paper_scenario().targets[0]
+REF_NODE = f"/{topics.DEFAULT_NAMESPACE}/reference_node"
 
 
 @pytest.mark.launch_test
@@ -44,6 +53,7 @@ def generate_test_description():
             "odom_topic": EXT["odom"],
             "flapping_topic": EXT["flapping"],
             "cmd_topic": EXT["cmd"],
+            "scenario": "paper",
             "record": "true",
             "bag_path": str(BAG),
         }.items(),
@@ -52,7 +62,7 @@ def generate_test_description():
         package="heli_lmi_ros",
         executable="plant_sim_node",
         namespace="vehicle",
-        parameters=[{"odom_frame_convention": "enu"}],
+        parameters=[{"odom_frame_convention": "enu", "initial_heading": PSI0}],
         remappings=list(EXT.items()),
         output="screen",
     )
@@ -63,23 +73,61 @@ class TestController(unittest.TestCase):
     @classmethod
     def setUpClass(cls):
         cls.g = Graph("controller_launch_test")
-        cls.odom = cls.g.collect(topics.ODOM, EXT["odom"])
-        cls.cmds = cls.g.collect(topics.CMD, EXT["cmd"])
+        cls.odom = cls.g.collect(
+            topics.ODOM, EXT["odom"], convert=lambda m: (m.header.frame_id, odometry_to_state(m)[0])
+        )
+        cls.cmds = cls.g.collect(topics.CMD, EXT["cmd"], convert=lambda m: list(m.data))
+        cls.refs = cls.g.collect(topics.REFERENCE, convert=lambda m: list(m.data))
         cls.default_cmds = cls.g.collect(topics.CMD)
 
     @classmethod
     def tearDownClass(cls):
         cls.g.close()
 
-    def test_the_vehicle_tracks_the_step_through_the_remapped_topics(self):
-        self.assertTrue(self.g.spin_until(lambda: self.cmds, 90.0), f"no command on {EXT['cmd']}")
-        self.assertEqual(self.odom[-1].header.frame_id, "odom")  # the vehicle speaks REP-103
-        target = paper_scenario().targets[0]
+    def _wait(self, seconds: float) -> None:
+        end = time.monotonic() + seconds
+        self.g.spin_until(lambda: time.monotonic() > end, seconds + 1.0)
+
+    def test_it_holds_until_engaged_then_follows_the_steps_relative_to_its_heading(self):
+        self.assertTrue(self.g.spin_until(lambda: self.cmds and self.refs, 90.0), f"no command on {EXT['cmd']}")
+        self.assertEqual(self.odom[-1][0], "odom")  # the vehicle speaks REP-103
+        # Holding: longer than the scenario's 1 s offset, and nothing moves.
+        self._wait(4.0)
+        x = self.odom[-1][1]
+        self.assertLess(max(abs(x[0]), abs(x[1]), abs(x[8])), 0.01, f"moved while holding: u v w = {x[[0, 1, 8]]}")
+        self.assertLess(abs(wrap_angle(x[10] - PSI0)), 0.01, f"psi = {x[10]} while holding {PSI0}")
+        for r in self.refs:
+            self.assertAlmostEqual(r[3], PSI0, delta=1e-6)  # the heading of the vehicle, not 0
+            self.assertLess(max(map(abs, r[:3])), 1e-6)
+        self.assertLess(max(abs(c[3]) for c in self.cmds), 0.05, "pedal while holding")
+        # Wrong mode: refused with the reason.
+        res = self.g.trigger(f"{REF_NODE}/hold")
+        self.assertFalse(res.success)
+        self.assertIn("already holding", res.message)
+        # Engage: the paper's steps relative to psi = 3.0.
+        res = self.g.trigger(f"{REF_NODE}/engage")
+        self.assertTrue(res.success, res.message)
+        self.assertIn("engaged at heading 3.0", res.message)
+        res = self.g.trigger(f"{REF_NODE}/engage")
+        self.assertFalse(res.success)
+        self.assertIn("already engaged", res.message)
 
         def tracked():
-            return self.odom and abs(odometry_to_state(self.odom[-1])[0][0] - target[0]) < 0.02 * target[0]
+            x = self.odom[-1][1]
+            return abs(x[0] - STEP[0]) < 0.02 * STEP[0] and abs(wrap_angle(x[10] - PSI0 - STEP[3])) < 0.01
 
-        self.assertTrue(self.g.spin_until(tracked, 60.0), f"u = {odometry_to_state(self.odom[-1])[0][0]}")
+        ok = self.g.spin_until(tracked, 60.0)
+        x = self.odom[-1][1]
+        self.assertTrue(ok, f"u = {x[0]}, psi = {x[10]} (target {STEP[0]}, {wrap_angle(PSI0 + STEP[3])})")
+        self.assertLess(x[10], 0.0)  # the odometry's heading went through +-pi ...
+        self.assertAlmostEqual(self.refs[-1][3], PSI0 + STEP[3], delta=0.01)  # ... the reference did not
+        self.assertLess(max(abs(c[3]) for c in self.cmds), 0.5, "the pedal saturated: yaw the long way round?")
+        self.assertTrue(all(abs(v) <= 1.0 for c in self.cmds for v in c))
+        # Hold back: zero velocity at the heading of that moment.
+        res = self.g.trigger(f"{REF_NODE}/hold")
+        self.assertTrue(res.success, res.message)
+        self.assertTrue(self.g.spin_until(lambda: abs(self.odom[-1][1][0]) < 0.1, 30.0), "no hover after hold")
+        self.assertLess(abs(wrap_angle(self.odom[-1][1][10] - PSI0 - STEP[3])), 0.02)
         self.assertEqual(self.default_cmds, [], "commands also went to the unmapped topic")
 
 
