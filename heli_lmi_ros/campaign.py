@@ -10,6 +10,8 @@ Every model runs the controller semantics of :func:`heli_lmi_ros.embedded.run_cl
   then the measured flapping;
 * ``u = clip(K x_a + L r, -1, 1)`` (eq. 4); the integrators advance only while no channel is
   clipped (conditional integration); a non-finite command is refused and the last one held;
+* a tracked heading is unwrapped to within pi of r_psi (:func:`heli_lmi_ros.control.wrap_angle`);
+  the core's heading origin is 0 here (every run starts from trim with r = 0);
 * the references come from the same reference models and scenario.
 
 The sample axis is split into batches; sample ``i`` is seeded by ``(seed, i)`` only, so the
@@ -26,6 +28,7 @@ from typing import Any
 import numpy as np
 from scipy.linalg import expm
 
+from heli_lmi_ros.control import wrap_angle
 from heli_lmi_ros.design import Design
 from heli_lmi_ros.embedded import rate_ratio
 from heli_lmi_ros.errors import ConfigError
@@ -153,10 +156,15 @@ def simulate_batch(A: np.ndarray, B: np.ndarray, spec: LoopSpec) -> BatchRun:
     hist_x = np.empty((N, steps, n))
     hist_raw = np.empty((N, steps, m))
     hist_u = np.empty((N, steps, m))
+    psi = [(j, col) for j, col in enumerate(spec.tracked_index) if col == _I["psi"]]
     for k in range(steps):
         r = spec.r[k]
         xm = measured_states(x)
         xm[:, _FLAP] = x[:, _FLAP]  # the flapping measurement of the same instant
+        for j, col in psi:  # the core's wrapped heading error, with its float operations (rarely needed)
+            e = r[j] - xm[:, col]
+            for i in np.flatnonzero(np.isfinite(e) & ~((e > -np.pi) & (e <= np.pi))):
+                xm[i, col] = r[j] - wrap_angle(float(e[i]))
         # eq. 4; stacked matrix-vector products, so each sample's sums run in the single-run loop's order
         raw = (spec.K @ np.hstack([xm, xi])[:, :, None])[:, :, 0] + spec.L @ r
         free = ~(np.abs(raw) > 1.0).any(axis=1)
