@@ -73,6 +73,7 @@ def synth_report(design: Any, gains: Any, certs: dict[str, Any] | None) -> dict[
             "input_names": s.input_names,
             "reference_names": s.tracked,
             "reference_omega": design.omega,
+            "feedforward_lags": list(gains.lags),
             "invariant_scale": gains.extra.get("invariant_scale"),
             "solver": gains.solver,
             "solver_status": gains.solver_status,
@@ -105,7 +106,8 @@ def _print_summary(rep: dict[str, Any]) -> None:
     print(f"  closed loop Hurwitz: {c['hurwitz']}  (decay rate {c['decay_rate']:.4g} 1/s)")
     claim = c["gamma_is_upper_bound"]
     print(
-        f"  ||T_rz||_inf = {c['hinf_norm']:.6g} at {c['hinf_omega']:.4g} rad/s (sweep {c['hinf_sweep']:.6g})"
+        f"  ||T_rz||_inf = {c['hinf_norm']:.6g} at {c['hinf_omega']:.4g} rad/s"
+        + (f" (sweep {c['hinf_sweep']:.6g})" if "hinf_sweep" in c else " (sampled design model)")
         + ("" if claim is None else f"; gamma is an upper bound: {claim}")
     )
     names = rep["input_names"]
@@ -141,6 +143,50 @@ def _print_summary(rep: dict[str, Any]) -> None:
             f"{ar['reference_scale']:.4f} x E(R)"
         )
     print("  checks: " + ", ".join(f"{k} {'passed' if v['passed'] else 'FAILED'}" for k, v in c["checks"].items()))
+    if "flying_loop" in c:
+        _print_flying(c["flying_loop"], c.get("flying_checks", {}), names, rep["reference_names"])
+
+
+def _num(v: float | str, spec: str) -> str:
+    """A JSON-ready number (inf and nan are strings there) in the format ``spec``."""
+    return format(v, spec) if isinstance(v, (int, float)) else str(v)
+
+
+def _print_flying(f: dict[str, Any], checks: dict[str, Any], names: list[str], refs: list[str]) -> None:
+    """The loop-that-flies block of the text summary: stability, authority, tracking and margins."""
+    print(
+        f"  loop that flies: {f['control_rate_hz']:g} Hz, {f['delay_s'] * 1e3:.4g} ms delay; "
+        f"spectral radius {f['spectral_radius']:.5f} (stable: {f['stable']})"
+    )
+    if not f["stable"]:
+        return
+    print(
+        "    worst step-set |u_i| (command; servo output between samples): "
+        + ", ".join(
+            f"{n} {a:.4f}; {b:.4f}" for n, a, b in zip(names, f["step_set_command"], f["step_set_servo"], strict=True)
+        )
+    )
+    print(
+        "    step-set tracking, ellipsoid average int e^2 / c^2 and worst peak |e|/c: "
+        + ", ".join(
+            f"{n} {a:.4g}, {b:.3f}" for n, a, b in zip(refs, f["tracking_ise"], f["tracking_peak_error"], strict=True)
+        )
+    )
+    mg = f["margins"]
+    print(f"    margins at the {mg['break_point']}, loop at a time (other loops closed):")
+    for n, v in mg["loop_at_a_time"].items():
+        print(
+            f"      {n:4s} GM {_num(v['gain_margin_up_db'], '+.2f')} / {_num(v['gain_margin_down_db'], '+.2f')} dB, "
+            f"PM {_num(v['phase_margin_deg'], '.1f')} deg at {_num(v['crossover_rad_s'], '.3g')} rad/s"
+        )
+    d = mg["disk"]
+    print(
+        f"      multiloop disk margin: +-{_num(d['gain_margin_db'], '.2f')} dB, {_num(d['phase_margin_deg'], '.1f')} "
+        f"deg (alpha {_num(d['alpha'], '.4f')} at {_num(d['omega_rad_s'], '.3g')} rad/s); extra common delay "
+        f"{_num(mg['extra_delay_s'] * 1e3, '.1f')} ms"
+    )
+    failed = [k for k, v in checks.items() if not v["passed"]]
+    print("    flying-loop checks: " + ("all passed" if not failed else "FAILED " + ", ".join(failed)))
 
 
 def cmd_synth(args: argparse.Namespace) -> int:

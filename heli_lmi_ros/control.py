@@ -8,12 +8,26 @@ It never emits a non-finite value: every input is checked before it can reach th
 rejected inputs are counted by reason, a state older than ``state_timeout`` gives the
 documented failsafe command (default zero = hover trim of the linear model), and so does a
 computed command that is not finite (finite inputs can still overflow, e.g. a state of 1e308).
+
+The command ``u`` is the model's input: an offset from the hover trim (0 = trim, not "servo
+centred"), each channel normalised so that +-1 is the model's full throw about trim
+(``delta_cyc_max``, ``delta_col_max``, ``delta_ped_max`` in the model file); the vehicle's
+actuator interface adds its own trim and scales.
+
+Heading: a tracked ``psi`` enters the law as a deviation of the linear model, like every other
+state.  The measured heading is unwrapped to within pi of the reference (``r_psi - psi`` in
+(-pi, pi], :func:`wrap_angle`), and both are taken from the heading origin, the reference
+heading of the first command after :meth:`Controller.set_gains` (the heading the loop started
+from: trim).  Without the origin, ``(K_psi + L_psi) psi`` would add an absolute-heading term
+(0.054 pedal per rad with the default gains) that the integrators need seconds to remove.
 """
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections import Counter
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -69,6 +83,12 @@ class Counters:
     failsafe_commands: int = 0
     non_finite_commands: int = 0
     peak_abs_raw: np.ndarray = field(default_factory=lambda: np.zeros(0))
+
+
+def wrap_angle(a: float) -> float:
+    """Return angle ``a`` (rad) wrapped to (-pi, pi]."""
+    w = math.remainder(a, math.tau)  # exact, in [-pi, pi]
+    return math.pi if w <= -math.pi else w
 
 
 class FlappingEstimator:
@@ -171,6 +191,8 @@ class Controller:
         self.L: np.ndarray | None = None
         self.C_t: np.ndarray | None = None
         self.tracked: list[str] = []  # reference channels of the installed gains
+        self._psi: tuple[int, int] | None = None  # (reference, state) index of a tracked heading
+        self.heading_origin: float | None = None  # r_psi of the first command after the gains
         self.xi = np.zeros(0)
         self.r = np.zeros(0)
         self.x: np.ndarray | None = None
@@ -193,18 +215,23 @@ class Controller:
         """Names of the actuator states gains for this controller's loop may weigh (empty: an ideal loop)."""
         return () if self._replica is None else self._replica.names
 
-    def set_gains(self, K: np.ndarray, L: np.ndarray, tracked: list[str] | tuple[str, ...]) -> bool:
-        """Install gains for the tracked states; resets the integrators and the actuator replica.
+    def set_gains(
+        self, K: np.ndarray, L: np.ndarray, tracked: list[str] | tuple[str, ...], lags: Sequence[int] = (0,)
+    ) -> bool:
+        """Install gains for the tracked states; resets the integrators, the actuator replica and the taps.
 
         K is (m, n+p) on ``[x; xi]`` (a design of the ideal loop) or (m, n+n_eta+p) on ``[x; eta; xi]``
-        (a sampled design of this controller's actuator model); L is (m, p).
+        (a sampled design of this controller's actuator model); L is (m, p len(lags)), ``[L_0 L_1 ...]``:
+        the feedforward ``sum_j L_j r_{k - lags[j]}`` (lags in control periods, increasing from 0).
         """
         K, L = np.asarray(K, dtype=float), np.asarray(L, dtype=float)
-        p = len(tracked)
+        p, lags = len(tracked), tuple(int(v) for v in lags)
         if not set(tracked) <= set(self.state_names) or len(set(tracked)) != p:
             return self.reject("gains_bad_tracked_states")
+        if not lags or lags[0] != 0 or any(b <= a for a, b in itertools.pairwise(lags)):
+            return self.reject("gains_bad_lags")
         n_eta = len(self.replica_names)
-        if K.shape not in ((self.m, self.n + p), (self.m, self.n + n_eta + p)) or L.shape != (self.m, p):
+        if K.shape not in ((self.m, self.n + p), (self.m, self.n + n_eta + p)) or L.shape != (self.m, p * len(lags)):
             return self.reject("gains_wrong_shape")
         if not (np.all(np.isfinite(K)) and np.all(np.isfinite(L))):
             return self.reject("gains_non_finite")
@@ -217,6 +244,9 @@ class Controller:
         self.replica = self._replica if n_eta and K.shape[1] == self.n + n_eta + p else None
         if self.replica is not None:
             self.replica.eta = np.zeros_like(self.replica.eta)  # from trim, as the design's responses
+        self._psi = (tracked.index("psi"), self.state_names.index("psi")) if "psi" in tracked else None
+        self.heading_origin = None
+        self.lags, self.history = lags, None
         return True
 
     def update_state(self, x: np.ndarray, t: float) -> bool:
@@ -265,10 +295,25 @@ class Controller:
         x = self.x.copy()
         estimated = t - self.t_flap > self.flapping_timeout
         x[self.estimator.idx] = self.estimator.ab  # the last measurement, or the running estimate
+        r = self.r
+        if self._psi is not None:  # heading within pi of r_psi, both from the origin (module docstring)
+            j, k = self._psi
+            r_psi, psi = float(r[j]), float(x[k])  # Python floats: an overflow is inf, never a warning
+            if self.heading_origin is None:
+                self.heading_origin = r_psi
+            e = r_psi - psi
+            if math.isfinite(e) and not -math.pi < e <= math.pi:  # only then: the usual case stays bit for bit
+                psi = r_psi - wrap_angle(e)
+            x[k] = psi - self.heading_origin
+            r = r.copy()
+            r[j] = r_psi - self.heading_origin
+        if self.history is None and self.lags[-1]:  # a reference held since before the gains
+            self.history = np.tile(r, (self.lags[-1], 1))
+        taps = r if self.history is None else np.concatenate([r, *(self.history[lag - 1] for lag in self.lags[1:])])
         x_a = (x, self.xi) if self.replica is None else (x, self.replica.eta, self.xi)
         with np.errstate(over="ignore", invalid="ignore"):
-            raw = self.K @ np.concatenate(x_a) + self.L @ self.r  # eq. 4
-            xi = self.xi + self.dt * (self.r - self.C_t @ x)  # xi' = r - x_t (eq. 3)
+            raw = self.K @ np.concatenate(x_a) + self.L @ taps  # eq. 4, with the FIR taps of a sampled design
+            xi = self.xi + self.dt * (r - self.C_t @ x)  # xi' = r - x_t (eq. 3)
         c = self.counters
         # Overflow (of the command, or of the integrators, which would poison every later command):
         # failsafe, and neither the integrators nor the estimate advance.
@@ -290,6 +335,9 @@ class Controller:
         else:  # the rotor sees the servo outputs, not the command
             self.estimator.step(x, self.replica.output(u))
             self.replica.step(u)
+        if self.history is not None:
+            self.history = np.roll(self.history, 1, axis=0)
+            self.history[0] = r
         return Command(u, OK, saturated, raw, estimated)
 
     def _failsafe(

@@ -9,7 +9,7 @@ design of eq. 2-5 is unchanged.
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, replace
 from typing import Any
 
@@ -25,7 +25,7 @@ from heli_lmi_ros.robust_design import robust_certificates, vertex_systems
 from heli_lmi_ros.settings import per_reference, reference_R
 from heli_lmi_ros.synthesis import Gains, SynthesisConfig, synthesize
 from heli_lmi_ros.tracking import TrackingSystem, augment
-from heli_lmi_ros.tracking_design import TrackingConfig, synthesize_tracking
+from heli_lmi_ros.tracking_design import SampledStateFeedback, TrackingConfig, synthesize_tracking
 
 
 @dataclass(frozen=True)
@@ -62,6 +62,10 @@ class Design:
     def sampled(self) -> bool:
         """The design model is the sampled loop that flies (the gains weigh its servo and delay states)."""
         return self.system.Ts > 0.0
+
+
+#: Search range and start of the sampled design's integral weight q (:func:`margin_weight`).
+SAMPLED_INTEGRAL_RANGE, SAMPLED_INITIAL_WEIGHT = (0.01, 100.0), 3.0
 
 
 def build_design(p: Mapping[str, Any]) -> Design:
@@ -108,6 +112,14 @@ def build_design(p: Mapping[str, Any]) -> Design:
         if p["mode"] == "certified" and p["design"] in ("tracking", "robust")
         else None
     )
+    if on_flying_loop:
+        tracking = replace(
+            tracking,
+            control_weight=per_reference(p["sampled_control_weight"], m),
+            integral_range=SAMPLED_INTEGRAL_RANGE,
+            initial_weight=SAMPLED_INITIAL_WEIGHT,
+            lags=tuple(round(t / Ts) for t in p["feedforward_lags"]),
+        )
     robust = p["mode"] == "certified" and p["design"] == "robust"
     vertices = tuple(uncertainty.from_params(p, model).vertices()) if robust else ()
     omega = omega_vector(per_reference(p["reference_omega"], n_ref), n_ref)
@@ -173,62 +185,102 @@ def run_synthesis(design: Design, arbitrary_references: bool = True) -> tuple[Ga
     return gains, certify_gains(design, gains, arbitrary_references)
 
 
-#: Rounds of the margin-driven control-weight adjustment of :func:`flying_tracking`, and its factor.
-WEIGHT_ROUNDS, WEIGHT_FACTOR = 6, 1.5
-#: Where the control-weight search starts on the loop that flies (per input lon, lat, col, ped): the
-#: cyclic channels closer to their authority, collective and pedal, with authority to spare, softer.
-INITIAL_CONTROL_WEIGHT = (1.0, 2.0, 4.0, 4.0)
+#: Rounds of :func:`flying_tracking`: each scales the stage-1 control weights by WEIGHT_FACTOR.
+WEIGHT_ROUNDS, WEIGHT_FACTOR = 4, 1.5
+#: What the estimates of the margin search must clear beyond the requirements (gain dB, phase deg,
+#: disk dB): the grid estimates are not the certificates, which decide afterwards.
+SEARCH_BUFFER = (1.0, 3.0, 0.5)
+#: Bisection steps on log q of the margin search, and its bracket's step.
+SEARCH_BISECTIONS, SEARCH_STEP = 4, math.log(3.0)
 
 
-def _margin_failures(spec: flying.FlyingSpec, K: np.ndarray, L: np.ndarray, C_t: np.ndarray) -> tuple[list[int], bool]:
-    """Channels failing a loop-at-a-time requirement, and whether a multiloop one (disk, delay) fails."""
-    req = spec.requirements
-    loop = spec.loop(K, L, C_t)
-    A, B, C, D = loop.A, loop.B, -loop.C, np.zeros((loop.C.shape[0],) * 2)
-    lat = flying.loop_at_a_time(A, B, C, D, spec.Ts)
-    bad = [
-        i
-        for i, v in enumerate(lat)
-        if v["gain_margin_up_db"] < req.gain_db
-        or v["gain_margin_down_db"] > -req.gain_db
-        or v["phase_margin_deg"] < req.phase_deg
-    ]
-    multi = flying.disk_margin(A, B, C, D, spec.Ts)["gain_margin_db"] < req.disk_gain_db
-    for extra in (req.delay / 2.0, req.delay):  # a cheap look; the certificate scans the whole range
-        multi = multi or sampled.spectral_radius(spec.loop(K, L, C_t, extra).closed) >= 1.0
-    return bad, multi
+def meets_margins(spec: flying.FlyingSpec, K: np.ndarray, C_t: np.ndarray) -> bool:
+    """Whether the margin estimates of K (:func:`flying.margin_estimates`) clear the requirements with SEARCH_BUFFER."""
+    req, (b_g, b_p, b_d) = spec.requirements, SEARCH_BUFFER
+    e = flying.margin_estimates(spec, K, C_t)
+    return (
+        e["gain_up_db"] >= req.gain_db + b_g
+        and e["gain_down_db"] <= -req.gain_db - b_g
+        and e["phase_deg"] >= req.phase_deg + b_p
+        and e["disk_gain_db"] >= req.disk_gain_db + b_d
+        and e["rho_at_delay"] < 1.0
+    )
+
+
+def margin_weight(
+    lmi: SampledStateFeedback, ok: Callable[[np.ndarray], bool], q0: float, q_range: tuple[float, float]
+) -> tuple[float, np.ndarray, Any, str, int] | None:
+    """The largest stage-1 integral weight q in ``q_range`` (to a bisection's resolution) whose K is ``ok``.
+
+    The integral weight is the loop gain the margins pay for; the FIR feedforward then does the tracking,
+    nearly independently of q.  Brackets from ``q0`` in steps of SEARCH_STEP on log q, then bisects.
+
+    Returns
+    -------
+    (q, K, P, stage-1 status, solves), or None if no q in range gives an acceptable K.
+    """
+    seen: dict[float, tuple[np.ndarray | None, Any, str, bool]] = {}
+
+    def good(log_q: float) -> bool:
+        if log_q not in seen:
+            K, P, status = lmi.solve(math.exp(log_q))
+            seen[log_q] = (K, P, status, K is not None and ok(K))
+        return seen[log_q][3]
+
+    lo, hi = (math.log(v) for v in q_range)
+    a = min(max(math.log(q0), lo), hi)
+    up = good(a)
+    b = a
+    while lo < b < hi or b == a:  # walk until the verdict changes or the range ends
+        b = min(max(b + (SEARCH_STEP if up else -SEARCH_STEP), lo), hi)
+        if good(b) != up or b in (lo, hi):
+            break
+    if good(b) == up:  # no change in range: all good (take the top) or none
+        best = hi if up else None
+    else:
+        g, f = (a, b) if up else (b, a)  # good, failing ends
+        for _ in range(SEARCH_BISECTIONS):
+            mid = 0.5 * (g + f)
+            g, f = (mid, f) if good(mid) else (g, mid)
+        best = g
+    if best is None:
+        return None
+    K, P, status, _ = seen[best]
+    return math.exp(best), K, P, status, len(seen)
 
 
 def flying_tracking(design: Design) -> Gains:
-    """The tracking design on the sampled loop that flies, with control weights that meet the margins.
+    """The tracking design on the sampled loop that flies: margins first, then the tracking.
 
-    Stage 1's per-input control weight w_u trades tracking for margin at that actuator input.  Each round
-    runs the whole design (:func:`tracking_design.synthesize_tracking`, its stage 3 holding the flying
-    loop's rigorous step-set bound, servo outputs between samples included, to ``authority_margin``),
-    then raises w_u by WEIGHT_FACTOR on every input whose loop-at-a-time margin falls short (on every
-    input when only the disk or delay margin does), until the requirements hold or WEIGHT_ROUNDS pass.
+    Stage 1 (:class:`tracking_design.SampledStateFeedback`, the Riccati optimum of the stage-1 cost on the
+    sampled design model, servo and delay states included) takes the largest integral weight whose
+    gains meet the margin requirements (:func:`margin_weight`, judged by :func:`meets_margins`); stage 2
+    is the FIR feedforward under the authority cones, stage 3 holds the loop's rigorous step-set bound
+    (servo outputs between samples included) to ``authority_margin``.  Where no integral weight meets the
+    margins, the control weights rise by WEIGHT_FACTOR and the search runs again (at most WEIGHT_ROUNDS).
     The certificates then decide, as for any design.
     """
-    spec, sys = design.loop, design.system
+    spec, sys, cfg = design.loop, design.system, design.tracking
     C_t = sys.C_t[:, : spec.model.A.shape[0]]
 
     def bound(s: TrackingSystem, K: np.ndarray, L: np.ndarray) -> float:
-        return float(sampled.step_set(spec.loop(K, L, C_t), design.R, design.omega, C_t).bound.max())
+        return float(sampled.step_set(spec.loop(K, L, C_t, lags=cfg.lags), design.R, design.omega, C_t).bound.max())
 
-    w = np.asarray(INITIAL_CONTROL_WEIGHT, dtype=float) * design.tracking.control_weight
-    cfg = design.tracking
+    def stage1(lmi: SampledStateFeedback) -> tuple[float, np.ndarray, Any, str, int] | None:
+        return margin_weight(lmi, lambda K: meets_margins(spec, K, C_t), cfg.initial_weight, cfg.integral_range)
+
+    w = np.asarray(cfg.control_weight, dtype=float)
     history = []
     for _ in range(WEIGHT_ROUNDS):
-        gains = synthesize_tracking(sys, design.R, design.omega, replace(cfg, control_weight=w), step_bound=bound)
-        if not gains.ok:
-            return gains
-        bad, multi = _margin_failures(spec, gains.K, gains.L, C_t)
-        history.append({"control_weight": w.tolist(), "failing_inputs": [sys.input_names[i] for i in bad]})
-        if not bad and not multi:
+        gains = synthesize_tracking(
+            sys, design.R, design.omega, replace(cfg, control_weight=w), step_bound=bound, stage1=stage1
+        )
+        history.append({"control_weight": w.tolist(), "found": gains.ok})
+        if gains.ok or gains.extra.get("stage1_failed") is None:
             break
-        w = w * np.where(np.isin(np.arange(w.size), bad) | (multi and not bad), WEIGHT_FACTOR, 1.0)
-        cfg = replace(cfg, initial_weight=gains.extra["integral_weight_q"])  # the next search starts there
+        w = w * WEIGHT_FACTOR
     gains.extra.update(control_weight=history[-1]["control_weight"], control_weight_search=history)
+    gains.extra["feedforward_lags"] = list(cfg.lags)
     return gains
 
 
@@ -242,7 +294,7 @@ def certify_gains(design: Design, gains: Gains, arbitrary_references: bool = Tru
     """
     sys = design.system
     C_t = sys.C_t[:, : design.model.A.shape[0]]
-    flown = flying.certificates(design.loop, gains.K, gains.L, C_t, design.R, design.omega)
+    flown = flying.certificates(design.loop, gains.K, gains.L, C_t, design.R, design.omega, gains.lags)
     if design.sampled:
         certificates = sampled_certificates(design, gains, flown)
     else:
@@ -268,10 +320,12 @@ def sampled_certificates(design: Design, gains: Gains, flown: dict[str, Any]) ->
     decay-rate claim reads the same; the H-inf norm is the sampled design model's (:func:`sampled.sampled_hinf_norm`).
     """
     Ts = design.system.Ts
-    cl = closed_loop(design.system, gains.K, gains.L)
-    ev = np.linalg.eigvals(cl.A)
+    cl = sampled.fir_closed_loop(design.system, gains.K, gains.L, gains.lags)
+    ev = np.linalg.eigvals(closed_loop(design.system, gains.K, gains.L[:, : design.system.p]).A)
     stable = flown["stable"]
     hinf, w_h = sampled.sampled_hinf_norm(cl, Ts)
+    if gains.gamma is None:  # the tracking design's gamma is this computed norm
+        gains.gamma = hinf
     m = gains.K.shape[0]
     return {
         "hurwitz": stable,

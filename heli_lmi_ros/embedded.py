@@ -148,9 +148,13 @@ def run_closed_loop(
     steps = round(scenario.duration / dt_c) + 1
     hist = {k: [] for k in ("t", "x", "target", "r", "u", "raw")}
     try:
-        ctrl.set_gains(gains.K, gains.L, sys.tracked)
+        ctrl.set_gains(gains.K, gains.L, sys.tracked, gains.lags)
         if bag is not None:
-            publish(topics.GAINS.name, f.gains(gains.K, gains.L, sys.input_names, sys.state_names, sys.tracked), 0)
+            publish(
+                topics.GAINS.name,
+                f.gains(gains.K, gains.L, sys.input_names, sys.state_names, sys.tracked, gains.lags),
+                0,
+            )
             publish(topics.DIAGNOSTICS.name, f.diagnostics(0, [synthesis_status(gains, certs)]), 0)
             publish(topics.ODOM.name, f.odometry(plant.x, 0), 0)
             publish(topics.FLAPPING.name, f.flapping(plant.x[flap_idx], 0), 0)

@@ -14,14 +14,17 @@ from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
+from scipy.linalg import schur, solve_triangular
 
 from heli_lmi_ros.actuators import ActuatorModel
 from heli_lmi_ros.margins import disk_margin, first_instability, loop_at_a_time
 from heli_lmi_ros.model import HeliModel
 from heli_lmi_ros.sampled import FlyingLoop, flying_loop, spectral_radius, step_set
 
-#: Extra delay searched for the delay margin, s, and the scan step.
-DELAY_SEARCH = (0.0, 0.25, 0.002)
+#: Extra delay searched for the delay margin, s, and the scan step (bisected below it).
+DELAY_SEARCH = (0.0, 0.25, 0.005)
+#: Frequencies of :func:`margin_estimates`: log-spaced from this, rad/s, to the Nyquist frequency.
+ESTIMATE_GRID = (1e-2, 600)
 
 
 @dataclass(frozen=True)
@@ -56,33 +59,87 @@ class FlyingSpec:
     requirements: MarginRequirements
     replica: bool  # the controller holds servo and delay states (a sampled design); False: K on [x; xi]
 
-    def loop(self, K: np.ndarray, L: np.ndarray, C_t: np.ndarray, extra_delay: float = 0.0) -> FlyingLoop:
+    def loop(
+        self, K: np.ndarray, L: np.ndarray, C_t: np.ndarray, extra_delay: float = 0.0, lags: tuple[int, ...] = (0,)
+    ) -> FlyingLoop:
         """:func:`sampled.flying_loop` with ``extra_delay`` added to the true plant's delay, s."""
         plant = replace(self.actuator, actuator_delay=self.actuator.actuator_delay + extra_delay)
-        return flying_loop(self.model, plant, self.actuator if self.replica else None, self.Ts, C_t, K, L)
+        return flying_loop(self.model, plant, self.actuator if self.replica else None, self.Ts, C_t, K, L, lags)
+
+    def feedback(self, K: np.ndarray, C_t: np.ndarray, extra_delay: float = 0.0) -> FlyingLoop:
+        """The loop of K alone (no reference): what the margins see, since L acts outside the loop."""
+        return self.loop(K, np.zeros((K.shape[0], C_t.shape[0])), C_t, extra_delay)
 
 
-def margins(spec: FlyingSpec, K: np.ndarray, L: np.ndarray, C_t: np.ndarray) -> dict[str, Any]:
-    """Loop-at-a-time and disk margins at the actuator inputs, and the extra delay tolerated.
+def _return_ratio(loop: FlyingLoop) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """``(A, B, C, D)`` of the return ratio ``-C (zI - A)^-1 B`` at the actuator inputs (:mod:`margins`' sign)."""
+    return loop.A, loop.B, -loop.C, np.zeros((loop.C.shape[0],) * 2)
 
-    The return ratio at the actuator inputs is ``L(z) = -C (zI - A)^-1 B`` of the open :class:`FlyingLoop`
-    (negative-feedback convention of :mod:`heli_lmi_ros.margins`).
-    """
-    loop = spec.loop(K, L, C_t)
-    A, B, C, D = loop.A, loop.B, -loop.C, np.zeros((loop.C.shape[0],) * 2)
+
+def margins(spec: FlyingSpec, K: np.ndarray, C_t: np.ndarray) -> dict[str, Any]:
+    """Loop-at-a-time and disk margins at the actuator inputs, and the extra common delay tolerated, s."""
+    A, B, C, D = _return_ratio(spec.feedback(K, C_t))
     names = spec.model.input_names
     per_input = dict(zip(names, loop_at_a_time(A, B, C, D, spec.Ts), strict=True))
     disk = disk_margin(A, B, C, D, spec.Ts)
     lo, hi, step = DELAY_SEARCH
-    extra = first_instability(lambda d: spectral_radius(spec.loop(K, L, C_t, d).closed), lo, hi, step, spec.Ts * 1e-3)
+    extra = first_instability(lambda d: spectral_radius(spec.feedback(K, C_t, d).closed), lo, hi, step, spec.Ts * 1e-3)
     return {"loop_at_a_time": per_input, "disk": disk, "extra_delay_s": extra, "break_point": "actuator inputs"}
 
 
+def frequency_response(A: np.ndarray, B: np.ndarray, C: np.ndarray, z: np.ndarray) -> np.ndarray:
+    """``C (zI - A)^-1 B`` at the points z, shape (nz, m, m), through one complex Schur form of A.
+
+    Triangular solves per point: O(N^2) each, and no eigenvector basis, which the delay line's
+    nilpotent shift (a Jordan block at 0) would make ill-conditioned.
+    """
+    T, Z = schur(A.astype(complex), output="complex")
+    Bz, Cz = Z.conj().T @ B, C @ Z
+    eye = np.eye(A.shape[0])
+    return np.stack([Cz @ solve_triangular(zk * eye - T, Bz) for zk in z])
+
+
+def margin_estimates(spec: FlyingSpec, K: np.ndarray, C_t: np.ndarray) -> dict[str, float]:
+    """Grid estimates of the margins of :func:`margins` (min over inputs), cheap enough for a design search.
+
+    From the response on ESTIMATE_GRID: with ``S = (I + L)^-1``, channel i's return ratio with the other
+    loops closed is ``1 / S_ii - 1``; its phase margin at the |.| = 1 crossings and gain margins at the
+    real-axis crossings; the disk margin from the unstructured bound ``alpha = 1 / max sigma(S - I/2)``
+    (a lower bound of the mu-based one); the delay requirement by the spectral radius at it.  Not a
+    certificate: the design's certificates are :func:`margins`.
+    """
+    A, B, C, _ = _return_ratio(spec.feedback(K, C_t))
+    m = B.shape[1]
+    w = np.geomspace(ESTIMATE_GRID[0], math.pi / spec.Ts, ESTIMATE_GRID[1])
+    S = np.linalg.inv(np.eye(m) + frequency_response(A, B, C, np.exp(1j * w * spec.Ts)))
+    Li = 1.0 / np.diagonal(S, axis1=1, axis2=2) - 1.0  # (nw, m)
+    pm, up, down = math.inf, math.inf, -math.inf
+    for i in range(m):
+        li = Li[:, i]
+        cross = np.flatnonzero(np.diff(np.sign(np.abs(li) - 1.0)))
+        if cross.size:
+            pm = min(pm, float(np.degrees(np.abs(np.angle(-li[cross]))).min()))
+        real = np.flatnonzero((np.diff(np.sign(li.imag)) != 0) & (li.real[:-1] < 0.0))
+        k = -1.0 / li.real[real]
+        up = min(up, *(20 * math.log10(v) for v in k if v > 1.0), math.inf)
+        down = max(down, *(20 * math.log10(v) for v in k if 0.0 < v < 1.0), -math.inf)
+    alpha = 1.0 / float(np.linalg.norm(S - 0.5 * np.eye(m), ord=2, axis=(1, 2)).max())
+    disk = 20 * math.log10((2.0 + alpha) / (2.0 - alpha)) if alpha < 2.0 else math.inf
+    rho_delay = spectral_radius(spec.feedback(K, C_t, spec.requirements.delay).closed)
+    return {"gain_up_db": up, "gain_down_db": down, "phase_deg": pm, "disk_gain_db": disk, "rho_at_delay": rho_delay}
+
+
 def certificates(
-    spec: FlyingSpec, K: np.ndarray, L: np.ndarray, C_t: np.ndarray, R: np.ndarray, omega: np.ndarray
+    spec: FlyingSpec,
+    K: np.ndarray,
+    L: np.ndarray,
+    C_t: np.ndarray,
+    R: np.ndarray,
+    omega: np.ndarray,
+    lags: tuple[int, ...] = (0,),
 ) -> dict[str, Any]:
     """Every certificate of the loop that flies, JSON-ready (``margins`` only on a stable loop)."""
-    loop = spec.loop(K, L, C_t)
+    loop = spec.loop(K, L, C_t, lags=lags)
     rho = spectral_radius(loop.closed)
     out: dict[str, Any] = {
         "control_rate_hz": 1.0 / spec.Ts,
@@ -105,7 +162,7 @@ def certificates(
         step_set_horizon_s=ss.horizon,
         tracking_ise=ss.ise.tolist(),
         tracking_peak_error=ss.peak_error.tolist(),
-        margins=margins(spec, K, L, C_t),
+        margins=margins(spec, K, C_t),
     )
     return out
 

@@ -53,7 +53,7 @@ def _real_matrix(x: Any, name: str) -> np.ndarray:
     """``x`` as a finite real 2-D float array, or ValueError naming ``name``."""
     try:
         a = np.asarray(x)
-    except Exception as exc:  # noqa: BLE001, B902 - any failure to convert is a bad argument
+    except Exception as exc:  # noqa: B902 - any failure to convert is a bad argument
         raise ValueError(f"{name}: not an array ({exc})") from exc
     if a.ndim != 2:
         raise ValueError(f"{name}: expected a 2-D array, got shape {a.shape}")

@@ -17,6 +17,7 @@ from __future__ import annotations
 import array
 import importlib
 import math
+import re
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -284,9 +285,13 @@ class MsgFactory:
         input_names: Sequence[str],
         state_names: Sequence[str],
         tracked: Sequence[str],
+        lags: Sequence[int] = (0,),
     ) -> Any:
-        """[K L] as a 2-D array: rows ``input:...``, columns ``gain:<x_a names>,ref_<tracked>``."""
-        cols = [*state_names, *(f"ref_{t}" for t in tracked)]
+        """[K L] as a 2-D array: rows ``input:...``, columns ``gain:<x_a names>,<reference columns>``.
+
+        The reference columns are :func:`reference_columns` of ``tracked`` and the feedforward ``lags``.
+        """
+        cols = [*state_names, *reference_columns(tracked, lags)]
         return self.float_array(np.hstack([K, L]), [f"input:{','.join(input_names)}", f"gain:{','.join(cols)}"])
 
     def diagnostics(self, t_ns: int, statuses: Sequence[tuple[int, str, str, dict[str, Any]]]) -> Any:
@@ -386,13 +391,22 @@ def vector_from_msg(msg: Any, kind: str, names: Sequence[str]) -> np.ndarray:
     return data
 
 
+def reference_columns(tracked: Sequence[str], lags: Sequence[int] = (0,)) -> list[str]:
+    """Column labels of L: ``ref_<t>`` for ``r_k``, then ``ref_<t>_k-<lag>`` per older tap (lag in periods)."""
+    return [f"ref_{t}" if lag == 0 else f"ref_{t}_k-{lag}" for lag in lags for t in tracked]
+
+
+_TAP = re.compile(r"ref_(.+)_k-([1-9][0-9]*)")
+
+
 def gains_from_msg(
     msg: Any, input_names: Sequence[str], state_names: Sequence[str], replica_names: Sequence[str] = ()
-) -> tuple[np.ndarray, np.ndarray, list[str]]:
-    """(K, L, tracked) from a gains message; the tracked states come from the ``ref_`` column labels.
+) -> tuple[np.ndarray, np.ndarray, list[str], tuple[int, ...]]:
+    """(K, L, tracked, lags) from a gains message; tracked states and lags come from the reference labels.
 
     The state columns are ``state_names`` then, for gains of a sampled design of this loop, the actuator
-    states ``replica_names`` (:attr:`heli_lmi_ros.control.Controller.replica_names`), then the integrals.
+    states ``replica_names`` (:attr:`heli_lmi_ros.control.Controller.replica_names`), then the integrals,
+    then :func:`reference_columns`.
     """
     dims = _labels(msg)
     if len(dims) != 2 or dims[0][0] != "input" or dims[1][0] != "gain":
@@ -400,8 +414,9 @@ def gains_from_msg(
     (_, rows, m), (_, cols, ncol) = dims
     if rows != list(input_names) or len(cols) != ncol:
         raise MessageError("gains_layout_mismatch")
-    tracked = [c[4:] for c in cols if c.startswith("ref_")]
-    tail = [*(f"int_{t}" for t in tracked), *(f"ref_{t}" for t in tracked)]
+    tracked = [c[4:] for c in cols if c.startswith("ref_") and not _TAP.fullmatch(c)]
+    lags = (0, *dict.fromkeys(int(t[2]) for c in cols if (t := _TAP.fullmatch(c))))
+    tail = [*(f"int_{t}" for t in tracked), *reference_columns(tracked, lags)]
     if cols not in ([*state_names, *tail], [*state_names, *replica_names, *tail]):
         raise MessageError("gains_layout_mismatch")
     data = np.asarray(msg.data, dtype=np.float64)
@@ -409,5 +424,5 @@ def gains_from_msg(
         raise MessageError("gains_wrong_size")
     _finite(data.tolist(), "gains")
     G = data.reshape(m, ncol)
-    p = len(tracked)
-    return G[:, : ncol - p], G[:, ncol - p :], tracked
+    nr = len(tracked) * len(lags)
+    return G[:, : ncol - nr], G[:, ncol - nr :], tracked, lags

@@ -27,7 +27,7 @@ import numpy as np
 from scipy.linalg import cholesky, expm, solve_discrete_lyapunov, solve_triangular
 
 from heli_lmi_ros.actuators import ActuatorModel
-from heli_lmi_ros.certify import ClosedLoop, _interval_growth, hinf_norm
+from heli_lmi_ros.certify import ClosedLoop, _interval_growth, closed_loop, hinf_norm
 from heli_lmi_ros.model import HeliModel
 from heli_lmi_ros.reference import state_space, zoh
 from heli_lmi_ros.tracking import TrackingSystem, augment
@@ -463,6 +463,26 @@ def step_set(
         slack = delta * delta / 8.0 * np.maximum(curv[i], curv_tail)
         servo_out[i], rate_out[i] = np.maximum(sv[i], level.max(axis=0)) + slack
     return SampledStepSet(command, servo_out, rate_out, t_peak, k * Ts, ise, peak_e)
+
+
+def fir_closed_loop(sys: TrackingSystem, K: np.ndarray, L: np.ndarray, lags: tuple[int, ...]) -> ClosedLoop:
+    """The closed loop of eq. 5 on a sampled design model with the FIR feedforward ``sum_j L_j r_{k-lags[j]}``.
+
+    State ``[x_a; r_{k-1}; ...; r_{k-max(lags)}]``; with ``lags == (0,)`` it is :func:`certify.closed_loop`.
+    """
+    cl = closed_loop(sys, K, L[:, : sys.p])
+    nh, p = max(lags), sys.p
+    if nh == 0:
+        return cl
+    N = cl.A.shape[0]
+    Lh = np.zeros((sys.m, p * nh))  # the taps' gains on the history states
+    for j, lag in enumerate(lags[1:], start=1):
+        Lh[:, p * (lag - 1) : p * lag] += L[:, j * p : (j + 1) * p]
+    shift = np.eye(p * nh, k=-p)  # r_{k-i} <- r_{k-i+1}
+    A = np.block([[cl.A, sys.B2 @ Lh], [np.zeros((p * nh, N)), shift]])
+    B = np.vstack([cl.B, np.eye(p * nh, p)])
+    C = np.hstack([cl.C, sys.D2 @ Lh])
+    return ClosedLoop(A=A, B=B, C=C, D=cl.D)
 
 
 def sampled_hinf_norm(cl: ClosedLoop, Ts: float) -> tuple[float, float]:

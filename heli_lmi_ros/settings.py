@@ -13,6 +13,7 @@ message wherever it comes from.  Config files use the ``ros__parameters`` format
 from __future__ import annotations
 
 import array
+import itertools
 import math
 import re
 from collections.abc import Collection, Mapping
@@ -218,6 +219,24 @@ SPECS: tuple[ParamSpec, ...] = (
         low=0.01,
         high=100.0,
     ),
+    ParamSpec(
+        "feedforward_lags",
+        [0.0, 0.1, 0.2, 0.4],
+        "sampled tracking design: the reference feedforward's taps sum_j L_j r(t - lag_j), s, increasing from 0 "
+        "(rounded to control periods; [0.0]: the paper's L r)",
+        low=0.0,
+        high=2.0,
+        length=tuple(range(1, 9)),
+    ),
+    ParamSpec(
+        "sampled_control_weight",
+        [6.0, 8.0, 6.0, 10.0],
+        "sampled tracking design: stage-1 weight w_u per input [lon lat col ped] where the margin search starts "
+        "(one value or one per input)",
+        low=1e-3,
+        high=1e6,
+        length=(1, len(INPUT_NAMES)),
+    ),
     # actuators and delays of the loop that flies (heli_lmi_ros.actuators)
     ParamSpec(
         "servo_omega",
@@ -298,6 +317,19 @@ SPECS: tuple[ParamSpec, ...] = (
     ParamSpec("duration", 20.0, "length of an embedded run or a scenario, s", low=0.01, high=3600.0),
     ParamSpec(
         "scenario", "paper", "step scenario: 'paper' (the paper's steps), a scenario YAML path, or '' (setpoints only)"
+    ),
+    ParamSpec(
+        "engage_on_start",
+        False,
+        "reference: engage as soon as the gains and a valid odometry are in (simulation); false: hold (zero "
+        "velocity, heading held) until the ~/engage service is called",
+    ),
+    ParamSpec(
+        "initial_heading",
+        0.0,
+        "plant_sim: heading psi of the simulated vehicle at start, rad (NED: from north, clockwise)",
+        low=-math.pi,
+        high=math.pi,
     ),
     # ROS-only
     ParamSpec("publish_clock", False, "plant_sim: publish /clock from its own simulated time (for use_sim_time)"),
@@ -390,6 +422,13 @@ def check_consistency(p: Mapping[str, Any], present: Collection[str] | None = No
             raise ConfigError(f"'{name}' must have 1 or {n_ref} (= len(tracked_states)) entries, got {len(p[name])}")
     if has("control_weight") and len(p["control_weight"]) not in (1, len(INPUT_NAMES)):
         raise ConfigError(f"'control_weight' must have 1 or {len(INPUT_NAMES)} entries, got {len(p['control_weight'])}")
+    if has("feedforward_lags", "control_rate"):
+        lags = [round(t * p["control_rate"]) for t in p["feedforward_lags"]]
+        if lags[0] != 0 or any(b <= a for a, b in itertools.pairwise(lags)):
+            raise ConfigError(
+                f"'feedforward_lags' must start at 0.0 and increase by at least one control period "
+                f"(1/{p['control_rate']:g} s), got {p['feedforward_lags']}"
+            )
     if has("tau1_min", "tau1_max") and p["tau1_min"] >= p["tau1_max"]:
         raise ConfigError(f"'tau1_min' ({p['tau1_min']}) must be < 'tau1_max' ({p['tau1_max']})")
     if has("mode", "tau1") and p["mode"] == "paper" and p["tau1"] <= 0.0:
@@ -404,6 +443,22 @@ def check_consistency(p: Mapping[str, Any], present: Collection[str] | None = No
         )
     if has("uncertainty_groups", "uncertainty_bounds"):
         parse_groups(p["uncertainty_groups"], p["uncertainty_bounds"])
+
+
+#: The parameters of the actuator model (heli_lmi_ros.actuators.from_params), with the control rate it needs.
+ACTUATOR_PARAMS = ("servo_omega", "servo_damping", "servo_rate_limit", "actuator_delay", "computation_delay")
+#: What the loop-that-flies certificates need beyond the design: the actuators and the margin requirements.
+FLYING_PARAMS = (
+    *ACTUATOR_PARAMS,
+    "control_rate",
+    "control_trigger",
+    "margin_gain_db",
+    "margin_phase_deg",
+    "margin_disk_gain_db",
+    "margin_delay",
+    "feedforward_lags",
+    "sampled_control_weight",
+)
 
 
 def per_reference(values: list[float], p: int) -> np.ndarray:

@@ -183,6 +183,11 @@ class Gains:
         return self.status in USABLE
 
     @property
+    def lags(self) -> tuple[int, ...]:
+        """The feedforward taps of L in control periods (``extra["feedforward_lags"]``; ``(0,)``: ``L r``)."""
+        return tuple(int(v) for v in self.extra.get("feedforward_lags", (0,)))
+
+    @property
     def P(self) -> np.ndarray | None:
         """The Lyapunov matrix ``P = X^-1`` (eq. 8), computed from a Cholesky factor."""
         return None if self.X is None else _spd_inverse(self.X)

@@ -48,7 +48,6 @@ from scipy.optimize import brentq, minimize_scalar
 
 from heli_lmi_ros.certify import closed_loop, hinf_norm, step_set_worst_case
 from heli_lmi_ros.reference import state_space, zoh
-from heli_lmi_ros.sampled import sampled_hinf_norm
 from heli_lmi_ros.synthesis import LMI_MARGIN, Gains, _spd_inverse, unstabilisable_modes
 from heli_lmi_ros.tracking import TrackingSystem
 
@@ -448,6 +447,7 @@ def synthesize_tracking(
     cfg: TrackingConfig,
     vertices: Sequence[TrackingSystem] = (),
     step_bound: Callable[[TrackingSystem, np.ndarray, np.ndarray], float] | None = None,
+    stage1: Callable[[Any], tuple[float, np.ndarray, Any, str, int] | None] | None = None,
 ) -> Gains:
     """Run the three stages (module docstring); with ``vertices``, robustly over their polytope.
 
@@ -469,6 +469,10 @@ def synthesize_tracking(
         ``(system, K, L) -> float``: the rigorous worst ``|u_i|`` (or servo output) over the step set that
         stage 3 holds to ``authority_margin``; default :func:`certify.step_set_worst_case` on the system's own
         continuous loop.  A sampled design passes its flying loop's (:func:`heli_lmi_ros.sampled.step_set`).
+    stage1 : callable, optional
+        ``(stage-1 solver) -> (q, K, X, status, solves)`` or None: chooses the integral weight instead of
+        the authority-driven search of stage 3 (a sampled design chooses it by its margins); None from it
+        fails the design with ``extra["stage1_failed"]``.
 
     Returns
     -------
@@ -500,6 +504,81 @@ def synthesize_tracking(
         return _failed(name, f"{name} design: a model set is not supported on a sampled design model yet")
     lmi = SampledStateFeedback(sys, R, cfg) if sys.Ts > 0.0 else StateFeedbackLMI(sys, R, cfg, vertices)
     target = cfg.authority_margin * (1.0 - GRID_MARGIN)
+    tried: dict[float, tuple[Any, ...]] = {}
+    if stage1 is not None:
+        chosen = stage1(lmi)
+        if chosen is None:
+            failed = _failed(name, f"{name} design: no integral weight in {cfg.integral_range} meets the stage-1 goals")
+            failed.extra["stage1_failed"] = True
+            return failed
+        q, K, X, status, solves = chosen
+    else:
+        found = _authority_weight(lmi, systems, R, omega, cfg, target, name)
+        if isinstance(found, Gains):
+            return found
+        q, K, X, status, solves, tried = found
+    q_text = ", ".join(f"{v:.4g}" for v in np.atleast_1d(q))
+    maps = stacked_maps(systems, K, R, omega, cfg)
+    u_max = target
+    programs = 0
+    for _ in range(4):
+        programs += 1
+        L, cost, fstatus = feedforward(maps, sys.m, u_max, cfg.solver)
+        if L is None:
+            return _failed(name, f"{name} design: the feedforward program failed at q=({q_text}) ({fstatus})")
+        bound = max(step_bound(s, K, L) for s in systems)
+        if bound <= cfg.authority_margin:
+            break
+        u_max *= cfg.authority_margin / bound * (1.0 - 1e-3)
+    else:
+        return _failed(
+            name, f"{name} design: rigorous step-set bound {bound:.4g} > authority_margin after 4 tightenings"
+        )
+    # a sampled design's norm (FIR taps: a larger state) is computed once, by its certificates
+    hinf = hinf_norm(closed_loop(sys, K, L))[0] if sys.Ts == 0.0 else None
+    return Gains(
+        status="optimal",
+        reason="",
+        mode="certified",
+        K=K,
+        L=L,
+        gamma=hinf,
+        solver=cfg.solver,
+        solver_status=f"stage 1: {status}; stage 2: {fstatus}",
+        solve_time_s=time.perf_counter() - t0,
+        solves=solves,  # the stage-1 SDPs; the stage-2 cone programs are counted in extra
+        extra={
+            "design": name,
+            "gamma_source": "computed ||T_rz||_inf of the final gains (no SDP gamma in this design)",
+            "integral_weight_q": q if isinstance(q, float) else [float(v) for v in q],
+            "weight_search": cfg.weight_search,
+            "q_search": sorted((math.exp(x), v[3]) for x, v in tried.items()),
+            "tracking_cost": cost,
+            "grid_u_max": u_max,
+            "feedforward_programs": programs,
+            "authority_margin": cfg.authority_margin,
+            "decay_rate": cfg.decay_rate,
+            "authority_systems": len(systems),
+            "step_set_bound": bound,
+            "stage1_X": X,  # the LMI's X = P^-1 (K = W X^-1): re-checkable decay-rate certificate, no E(P) claim
+        },
+    )
+
+
+def _authority_weight(
+    lmi: StateFeedbackLMI,
+    systems: Sequence[TrackingSystem],
+    R: np.ndarray,
+    omega: np.ndarray,
+    cfg: TrackingConfig,
+    target: float,
+    name: str,
+) -> tuple[Any, ...] | Gains:
+    """Stage 3's search: the q whose least-squares L just reaches ``target`` (module docstring).
+
+    Returns ``(q, K, X, status, solves, tried)`` or the failed :class:`Gains`.
+    """
+    sys = systems[0]
     tried: dict[float, tuple[Any, ...]] = {}
 
     def excess(log_q: float) -> float:
@@ -548,51 +627,7 @@ def synthesize_tracking(
             return _failed(name, f"{name} design: stage 2 failed at every integral weight of the per-channel search")
         q, K, X, status, n = found
         solves += n
-    q_text = ", ".join(f"{v:.4g}" for v in np.atleast_1d(q))
-    maps = stacked_maps(systems, K, R, omega, cfg)
-    u_max = target
-    programs = 0
-    for _ in range(4):
-        programs += 1
-        L, cost, fstatus = feedforward(maps, sys.m, u_max, cfg.solver)
-        if L is None:
-            return _failed(name, f"{name} design: the feedforward program failed at q=({q_text}) ({fstatus})")
-        bound = max(step_bound(s, K, L) for s in systems)
-        if bound <= cfg.authority_margin:
-            break
-        u_max *= cfg.authority_margin / bound * (1.0 - 1e-3)
-    else:
-        return _failed(
-            name, f"{name} design: rigorous step-set bound {bound:.4g} > authority_margin after 4 tightenings"
-        )
-    hinf, _ = hinf_norm(closed_loop(sys, K, L)) if sys.Ts == 0.0 else sampled_hinf_norm(closed_loop(sys, K, L), sys.Ts)
-    return Gains(
-        status="optimal",
-        reason="",
-        mode="certified",
-        K=K,
-        L=L,
-        gamma=hinf,
-        solver=cfg.solver,
-        solver_status=f"stage 1: {status}; stage 2: {fstatus}",
-        solve_time_s=time.perf_counter() - t0,
-        solves=solves,  # the stage-1 SDPs; the stage-2 cone programs are counted in extra
-        extra={
-            "design": name,
-            "gamma_source": "computed ||T_rz||_inf of the final gains (no SDP gamma in this design)",
-            "integral_weight_q": q if isinstance(q, float) else [float(v) for v in q],
-            "weight_search": cfg.weight_search,
-            "q_search": sorted((math.exp(x), v[3]) for x, v in tried.items()),
-            "tracking_cost": cost,
-            "grid_u_max": u_max,
-            "feedforward_programs": programs,
-            "authority_margin": cfg.authority_margin,
-            "decay_rate": cfg.decay_rate,
-            "authority_systems": len(systems),
-            "step_set_bound": bound,
-            "stage1_X": X,  # the LMI's X = P^-1 (K = W X^-1): re-checkable decay-rate certificate, no E(P) claim
-        },
-    )
+    return q, K, X, status, solves, tried
 
 
 def cone_limited_gains(

@@ -6,6 +6,8 @@ NED/FRD (``odom_ned``/``base_link_frd``) or REP-103 ENU/FLU (``odom``/``base_lin
 With ``publish_clock`` it owns simulated time: each step advances it by 1/sim_rate and publishes
 /clock, so the other nodes run on it with ``use_sim_time``.  ``~/set_paused`` (std_srvs/SetBool)
 stops and resumes the plant (publishing stops too: how the controller's failsafe is exercised).
+``initial_heading`` starts the vehicle at another heading than north (the dynamics do not depend
+on it; the odometry's quaternion carries it, wrapped to (-pi, pi]).
 """
 
 from __future__ import annotations
@@ -17,13 +19,26 @@ from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import SetBool
 
 from heli_lmi_ros import topics
+from heli_lmi_ros.actuators import from_params as actuator_from_params
 from heli_lmi_ros.diagnostics import PLANT
 from heli_lmi_ros.messages import OK, WARN, MessageError, vector_from_msg
 from heli_lmi_ros.model import INPUT_NAMES, load_model
 from heli_lmi_ros.nodes.common import FACTORY, HeliNode, main_for
 from heli_lmi_ros.plant import Plant
 
-PARAMS = ("model_file", "sim_rate", "disturbance_std", "seed", "publish_clock", "odom_frame_convention")
+PARAMS = (
+    "model_file",
+    "sim_rate",
+    "disturbance_std",
+    "seed",
+    "publish_clock",
+    "odom_frame_convention",
+    "initial_heading",
+    "servo_omega",
+    "servo_damping",
+    "servo_rate_limit",
+    "actuator_delay",
+)
 
 
 class PlantSimNode(HeliNode):
@@ -32,8 +47,12 @@ class PlantSimNode(HeliNode):
     def __init__(self) -> None:
         super().__init__("plant_sim_node", PARAMS, read_only=PARAMS)
         p = self.params
-        self.plant = Plant(load_model(p["model_file"] or None), 1.0 / p["sim_rate"], p["disturbance_std"], p["seed"])
+        model = load_model(p["model_file"] or None)
+        # the controller's computation delay is the graph's own here, not modelled a second time
+        actuator = actuator_from_params(p, model.B.shape[1], with_computation=False)
+        self.plant = Plant(model, 1.0 / p["sim_rate"], p["disturbance_std"], p["seed"], actuator)
         self.flap_idx = [self.plant.model.state_names.index(s) for s in ("a", "b")]
+        self.plant.x[self.plant.model.state_names.index("psi")] = p["initial_heading"]  # heading-invariant dynamics
         self.paused = False
         self.rejected: Counter = Counter()
         self.sim_ns = 0

@@ -24,6 +24,7 @@ from heli_lmi_ros.diagnostics import SYNTHESIS, synthesis_status
 from heli_lmi_ros.errors import ConfigError
 from heli_lmi_ros.messages import ERROR, WARN
 from heli_lmi_ros.nodes.common import FACTORY, HeliNode, main_for
+from heli_lmi_ros.settings import FLYING_PARAMS
 
 PARAMS = (
     "model_file",
@@ -46,6 +47,7 @@ PARAMS = (
     "uncertainty_groups",
     "uncertainty_bounds",
     "uncertainty_model_files",
+    *FLYING_PARAMS,
 )
 
 
@@ -84,7 +86,7 @@ class SynthesisNode(HeliNode):
         if not gains.ok:
             return False, self.status[2]
         s = design.system
-        self.gains_pub.publish(FACTORY.gains(gains.K, gains.L, s.input_names, s.state_names, s.tracked))
+        self.gains_pub.publish(FACTORY.gains(gains.K, gains.L, s.input_names, s.state_names, s.tracked, gains.lags))
         self.published = True
         self.get_logger().info(
             f"{gains.mode} gains ({gains.status}) published: gamma={gains.gamma:.6g}, "
