@@ -125,7 +125,7 @@ class ActuatorModel:
         return A_s, B_s, C_s, D_s
 
     def plant(self, A: np.ndarray, B: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """The airframe ``x' = A x + B y`` in series with the servos: state ``[x; s]``, input u_in.
+        """Put the airframe ``x' = A x + B y`` in series with the servos: state ``[x; s]``, input u_in.
 
         Returns
         -------
@@ -154,14 +154,14 @@ class ActuatorModel:
 
 
 def computation_delay(p: Mapping[str, Any]) -> float:
-    """The computation delay in force: ``computation_delay`` if >= 0, else the trigger's own, s."""
+    """Return the computation delay in force: ``computation_delay`` if >= 0, else the trigger's own, s."""
     if p["computation_delay"] >= 0.0:
         return float(p["computation_delay"])
     return 1.0 / p["control_rate"] if p["control_trigger"] == "timer" else STATE_TRIGGER_DELAY
 
 
 def from_params(p: Mapping[str, Any], m: int, with_computation: bool = True) -> ActuatorModel:
-    """The actuator model of validated parameters, for m command channels.
+    """Build the actuator model of validated parameters, for m command channels.
 
     ``with_computation`` False leaves the computation delay out: a plant on a real ROS graph gets the
     controller's real one from the graph itself.
