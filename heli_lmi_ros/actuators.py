@@ -153,6 +153,10 @@ class ActuatorModel:
         return hashlib.sha256(json.dumps(self.describe(), sort_keys=True).encode()).hexdigest()
 
 
+#: The parameters of the ideal loop: no servos, no delay (the continuous design of eq. 2-5, as the paper's).
+IDEAL_PARAMS: dict[str, Any] = {"servo_omega": [0.0], "actuator_delay": 0.0, "computation_delay": 0.0}
+
+
 def computation_delay(p: Mapping[str, Any]) -> float:
     """Return the computation delay in force: ``computation_delay`` if >= 0, else the trigger's own, s."""
     if p["computation_delay"] >= 0.0:

@@ -183,7 +183,7 @@ def _print_flying(f: dict[str, Any], checks: dict[str, Any], names: list[str], r
     print(
         f"      multiloop disk margin: +-{_num(d['gain_margin_db'], '.2f')} dB, {_num(d['phase_margin_deg'], '.1f')} "
         f"deg (alpha {_num(d['alpha'], '.4f')} at {_num(d['omega_rad_s'], '.3g')} rad/s); extra common delay "
-        f"{_num(mg['extra_delay_s'] * 1e3, '.1f')} ms"
+        f"{'>= ' if mg['extra_delay_is_lower_bound'] else ''}{_num(mg['extra_delay_s'] * 1e3, '.1f')} ms"
     )
     failed = [k for k, v in checks.items() if not v["passed"]]
     print("    flying-loop checks: " + ("all passed" if not failed else "FAILED " + ", ".join(failed)))

@@ -8,6 +8,7 @@ through the same embedded loop and the same independent certificates.
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, replace
@@ -17,13 +18,12 @@ from typing import Any
 import numpy as np
 
 from heli_lmi_ros.certify import certify
-from heli_lmi_ros.design import Design, build_design, run_synthesis
+from heli_lmi_ros.design import Design, build_design, certify_gains, run_synthesis
 from heli_lmi_ros.embedded import RunResult, run_closed_loop
-from heli_lmi_ros.lqi import tuned_lqi
-from heli_lmi_ros.model import HeliModel
+from heli_lmi_ros.lqi import flying_lqi, tuned_lqi
+from heli_lmi_ros.sampled import spectral_radius
 from heli_lmi_ros.settings import validate
 from heli_lmi_ros.synthesis import Gains
-from heli_lmi_ros.tracking import TrackingSystem
 
 #: Seeded model scatter of the robustness check: every A and B entry times an independent U[1 - s, 1 + s].
 SCATTER_SAMPLES, SCATTER_SPREAD, SCATTER_SEED = 500, 0.2, 0
@@ -46,25 +46,34 @@ class Entry:
 
 
 def scatter_max_real_eig(
-    model: HeliModel,
-    sys: TrackingSystem,
+    design: Design,
     K: np.ndarray,
     samples: int = SCATTER_SAMPLES,
     spread: float = SCATTER_SPREAD,
     seed: int = SCATTER_SEED,
 ) -> np.ndarray:
-    """Largest real part of the closed-loop poles ``A_a' + B2' K`` for each scattered model, shape (samples,).
+    """Largest real part of the closed-loop poles for each scattered model, shape (samples,).
 
     ``A' = A * F_A``, ``B' = B * F_B`` (elementwise) with independent factors uniform in
-    ``[1 - spread, 1 + spread]``; the augmentation (eq. 3) is rebuilt around each.
+    ``[1 - spread, 1 + spread]``.  With ideal actuators, the poles of ``A_a' + B2' K`` (eq. 3 rebuilt around
+    each model); otherwise those of the loop that flies around each, as ``ln(rho) / Ts`` (its spectral
+    radius rho as a continuous-time rate).
     """
     rng = np.random.default_rng(seed)
-    n, p = sys.n, sys.p
+    model, sys, spec = design.model, design.system, design.loop
+    n, p = model.A.shape[0], sys.p
+    C_t = sys.C_t[:, :n]
+    flying = not spec.actuator.is_ideal
+    spec = replace(spec, replica=K.shape[1] > n + p)  # a design of the ideal loop holds no actuator states
     out = np.empty(samples)
     for k in range(samples):
         A = model.A * rng.uniform(1 - spread, 1 + spread, model.A.shape)
         B = model.B * rng.uniform(1 - spread, 1 + spread, model.B.shape)
-        A_a = np.block([[A, np.zeros((n, p))], [-sys.C_t, np.zeros((p, p))]])  # eq. 3
+        if flying:
+            rho = spectral_radius(replace(spec, model=replace(model, A=A, B=B)).feedback(K, C_t).closed)
+            out[k] = math.log(rho) / spec.Ts if rho > 0.0 else -math.inf
+            continue
+        A_a = np.block([[A, np.zeros((n, p))], [-C_t, np.zeros((p, p))]])  # eq. 3
         B2 = np.vstack([B, np.zeros((p, sys.m))])
         out[k] = np.linalg.eigvals(A_a + B2 @ K).real.max()
     return out
@@ -101,11 +110,17 @@ def synthesise_all(params: Mapping[str, Any]) -> dict[str, Entry]:
     if tr.gains.ok:
         d = build_design(validate({**base, "mode": "certified", "design": "tracking"}))
         t0 = time.perf_counter()
-        lqi = tuned_lqi(d.system, d.R, d.omega, float(max(tr.certificates["step_set_bound"])))
-        hinf_free = certify(d.system, lqi.K, lqi.L, d.R, d.omega, None, None, None, False)
-        g = Gains(status="optimal", reason="", mode="lqi", K=lqi.K, L=lqi.L, solver="scipy ARE")
-        g.extra["integral_weight"] = lqi.weight
-        out["lqi"] = Entry("lqi", g, hinf_free, time.perf_counter() - t0, f"integral weight {lqi.weight:.4g}")
+        if d.sampled:  # on the loop that flies: the same margins and authority as the tracking design
+            g = flying_lqi(d)
+            c = certify_gains(d, g, arbitrary_references=False) if g.K is not None else None
+            note = f"integral weight {g.extra['integral_weight']:.4g}, the largest meeting the margins and authority"
+        else:
+            lqi = tuned_lqi(d.system, d.R, d.omega, float(max(tr.certificates["step_set_bound"])))
+            c = certify(d.system, lqi.K, lqi.L, d.R, d.omega, None, None, None, False)
+            g = Gains(status="optimal", reason="", mode="lqi", K=lqi.K, L=lqi.L, solver="scipy ARE")
+            g.extra["integral_weight"] = lqi.weight
+            note = f"integral weight {lqi.weight:.4g}"
+        out["lqi"] = Entry("lqi", g, c, time.perf_counter() - t0, note)
     else:
         out["lqi"] = Entry("lqi", Gains(status="not_run", reason="the tracking design failed", mode="lqi"), None, 0.0)
     return out
@@ -128,7 +143,7 @@ def report(entries: dict[str, Entry], design: Design) -> dict[str, Any]:
     designs = {}
     for name, e in entries.items():
         c = e.certificates or {}
-        scatter = scatter_max_real_eig(design.model, design.system, e.gains.K) if e.gains.ok else None
+        scatter = scatter_max_real_eig(design, e.gains.K) if e.gains.ok else None
         item: dict[str, Any] = {
             "status": e.gains.status,
             "reason": e.gains.reason,
@@ -141,6 +156,7 @@ def report(entries: dict[str, Entry], design: Design) -> dict[str, Any]:
             "step_set_bound": dict(zip(design.system.input_names, c["step_set_bound"], strict=True)) if c else None,
             "scatter_stable_fraction": None if scatter is None else float(np.mean(scatter < 0.0)),
             "scatter_max_real_eig": None if scatter is None else float(scatter.max()),
+            "flying_loop": flying_summary(c.get("flying_loop"), c.get("flying_checks")),
             "scenarios": {},
         }
         for s, res in (e.runs or {}).items():
@@ -151,6 +167,26 @@ def report(entries: dict[str, Entry], design: Design) -> dict[str, Any]:
             }
         designs[name] = item
     return {"status": "ok" if all(e.gains.ok for e in entries.values()) else "failed", "designs": designs}
+
+
+def flying_summary(f: dict[str, Any] | None, checks: dict[str, Any] | None) -> dict[str, Any] | None:
+    """Stability, worst margins and step-set figures of the loop that flies, for the comparison."""
+    if f is None:
+        return None
+    out: dict[str, Any] = {"spectral_radius": f["spectral_radius"], "stable": f["stable"]}
+    if f["stable"]:
+        mg = f["margins"]
+        lat = list(mg["loop_at_a_time"].values())
+        out.update(
+            gain_margin_up_db=min(float(v["gain_margin_up_db"]) for v in lat),
+            gain_margin_down_db=max(float(v["gain_margin_down_db"]) for v in lat),
+            phase_margin_deg=min(float(v["phase_margin_deg"]) for v in lat),
+            disk_gain_margin_db=float(mg["disk"]["gain_margin_db"]),
+            extra_delay_s=mg["extra_delay_s"],
+            step_set_bound=max(f["step_set_bound"]),
+        )
+    out["failed_checks"] = [k for k, v in (checks or {}).items() if not v["passed"]]
+    return out
 
 
 def table(rep: dict[str, Any]) -> str:
@@ -171,6 +207,16 @@ def table(rep: dict[str, Any]) -> str:
                 f"entries scaled in [{1 - SCATTER_SPREAD:g}, {1 + SCATTER_SPREAD:g}] "
                 f"(largest real pole {d['scatter_max_real_eig']:.3g} 1/s)"
             )
+        f = d["flying_loop"]
+        if f is not None and f["stable"]:
+            lines.append(
+                f"         loop that flies: rho {f['spectral_radius']:.4f}, GM {f['gain_margin_up_db']:+.1f} / "
+                f"{f['gain_margin_down_db']:+.1f} dB, PM {f['phase_margin_deg']:.1f} deg, disk "
+                f"+-{f['disk_gain_margin_db']:.2f} dB, extra delay {1e3 * f['extra_delay_s']:.0f} ms, "
+                f"step-set |u| {f['step_set_bound']:.3f}; failed: {', '.join(f['failed_checks']) or 'none'}"
+            )
+        elif f is not None:
+            lines.append(f"         loop that flies: UNSTABLE (spectral radius {f['spectral_radius']:.4f})")
         if d["reason"]:
             lines.append(f"         reason: {d['reason']}")
     scenarios = next((list(d["scenarios"]) for d in rep["designs"].values() if d["scenarios"]), [])

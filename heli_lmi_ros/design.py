@@ -118,7 +118,7 @@ def build_design(p: Mapping[str, Any]) -> Design:
             control_weight=per_reference(p["sampled_control_weight"], m),
             integral_range=SAMPLED_INTEGRAL_RANGE,
             initial_weight=SAMPLED_INITIAL_WEIGHT,
-            lags=tuple(round(t / Ts) for t in p["feedforward_lags"]),
+            lags=tuple(dict.fromkeys(round(t / Ts) for t in p["feedforward_lags"])),  # in periods, merged
         )
     robust = p["mode"] == "certified" and p["design"] == "robust"
     vertices = tuple(uncertainty.from_params(p, model).vertices()) if robust else ()
@@ -143,8 +143,8 @@ def assess(gains: Gains, certificates: dict[str, Any]) -> dict[str, dict[str, An
 
     checks = {"hurwitz": check(c["max_real_eig"], 0.0, strict=True)}
     claims = gains.extra
-    if claims.get("design") in ("tracking", "robust"):
-        # max Re(eig) <= -alpha is the decay-rate claim of the stage-1 LMI
+    if claims.get("design") in ("tracking", "robust", "lqi"):
+        # max Re(eig) <= -alpha is the decay-rate claim of the stage-1 LMI (the LQI claims alpha = 0)
         checks["decay_rate"] = check(c["max_real_eig"], -claims["decay_rate"])
         checks["step_set_within_authority"] = check(max(c["step_set_bound"]), claims["authority_margin"])
     else:
@@ -257,8 +257,9 @@ def flying_tracking(design: Design) -> Gains:
     gains meet the margin requirements (:func:`margin_weight`, judged by :func:`meets_margins`); stage 2
     is the FIR feedforward under the authority cones, stage 3 holds the loop's rigorous step-set bound
     (servo outputs between samples included) to ``authority_margin``.  Where no integral weight meets the
-    margins, the control weights rise by WEIGHT_FACTOR and the search runs again (at most WEIGHT_ROUNDS).
-    The certificates then decide, as for any design.
+    margins, the control weights rise by WEIGHT_FACTOR and the search runs again (at most WEIGHT_ROUNDS);
+    after the last round the smallest integral weight is taken.  The certificates then decide, as for any
+    design, and name the margins that fail.
     """
     spec, sys, cfg = design.loop, design.system, design.tracking
     C_t = sys.C_t[:, : spec.model.A.shape[0]]
@@ -268,6 +269,11 @@ def flying_tracking(design: Design) -> Gains:
 
     def stage1(lmi: SampledStateFeedback) -> tuple[float, np.ndarray, Any, str, int] | None:
         return margin_weight(lmi, lambda K: meets_margins(spec, K, C_t), cfg.initial_weight, cfg.integral_range)
+
+    def smallest(lmi: SampledStateFeedback) -> tuple[float, np.ndarray, Any, str, int] | None:
+        q = cfg.integral_range[0]
+        K, P, status = lmi.solve(q)
+        return None if K is None else (q, K, P, status, 1)
 
     w = np.asarray(cfg.control_weight, dtype=float)
     history = []
@@ -279,6 +285,12 @@ def flying_tracking(design: Design) -> Gains:
         if gains.ok or gains.extra.get("stage1_failed") is None:
             break
         w = w * WEIGHT_FACTOR
+    else:  # no weight met the margins: the gentlest gains, for the certificates to report how far they fall short
+        w = w / WEIGHT_FACTOR
+        gains = synthesize_tracking(
+            sys, design.R, design.omega, replace(cfg, control_weight=w), step_bound=bound, stage1=smallest
+        )
+        gains.extra["margin_search"] = "no integral weight met the margin estimates: the smallest in range is used"
     gains.extra.update(control_weight=history[-1]["control_weight"], control_weight_search=history)
     gains.extra["feedforward_lags"] = list(cfg.lags)
     return gains
@@ -356,7 +368,7 @@ def decide_status(
     flown: dict[str, dict[str, Any]] = {}
     if design is not None and "flying_loop" in certificates:
         claims = gains.extra
-        authority = claims["authority_margin"] if claims.get("design") in ("tracking", "robust") else 1.0
+        authority = claims["authority_margin"] if claims.get("design") in ("tracking", "robust", "lqi") else 1.0
         flown = flying.checks(design.loop, certificates["flying_loop"], authority)
         certificates["flying_checks"] = flown
     failed = ", ".join([*failed_checks(checks), *(f"vertex {v}" for v in failed_vertices)])

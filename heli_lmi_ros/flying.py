@@ -14,15 +14,16 @@ from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
-from scipy.linalg import schur, solve_triangular
+from scipy.linalg import schur
 
 from heli_lmi_ros.actuators import ActuatorModel
 from heli_lmi_ros.margins import disk_margin, first_instability, loop_at_a_time
 from heli_lmi_ros.model import HeliModel
 from heli_lmi_ros.sampled import FlyingLoop, flying_loop, spectral_radius, step_set
 
-#: Extra delay searched for the delay margin, s, and the scan step (bisected below it).
-DELAY_SEARCH = (0.0, 0.25, 0.005)
+#: Extra delay searched for the delay margin, s, and the scan step (bisected below it): 5 times the default
+#: requirement; a loop stable over it all reports the end of the range as a lower bound.
+DELAY_SEARCH = (0.0, 0.1, 0.005)
 #: Frequencies of :func:`margin_estimates`: log-spaced from this, rad/s, to the Nyquist frequency.
 ESTIMATE_GRID = (1e-2, 600)
 
@@ -84,19 +85,28 @@ def margins(spec: FlyingSpec, K: np.ndarray, C_t: np.ndarray) -> dict[str, Any]:
     disk = disk_margin(A, B, C, D, spec.Ts)
     lo, hi, step = DELAY_SEARCH
     extra = first_instability(lambda d: spectral_radius(spec.feedback(K, C_t, d).closed), lo, hi, step, spec.Ts * 1e-3)
-    return {"loop_at_a_time": per_input, "disk": disk, "extra_delay_s": extra, "break_point": "actuator inputs"}
+    return {
+        "loop_at_a_time": per_input,
+        "disk": disk,
+        "extra_delay_s": min(extra, hi),
+        "extra_delay_is_lower_bound": math.isinf(extra),  # stable over the whole searched range
+        "break_point": "actuator inputs",
+    }
 
 
 def frequency_response(A: np.ndarray, B: np.ndarray, C: np.ndarray, z: np.ndarray) -> np.ndarray:
-    """``C (zI - A)^-1 B`` at the points z, shape (nz, m, m), through one complex Schur form of A.
+    """``C (zI - A)^-1 B`` at the points z, shape (nz, m_out, m_in), through one complex Schur form of A.
 
-    Triangular solves per point: O(N^2) each, and no eigenvector basis, which the delay line's
-    nilpotent shift (a Jordan block at 0) would make ill-conditioned.
+    Back substitution on the triangular factor, row by row for all points at once: O(N^2) per point and
+    no eigenvector basis, which the delay line's nilpotent shift (a Jordan block at 0) makes ill-conditioned.
     """
     T, Z = schur(A.astype(complex), output="complex")
     Bz, Cz = Z.conj().T @ B, C @ Z
-    eye = np.eye(A.shape[0])
-    return np.stack([Cz @ solve_triangular(zk * eye - T, Bz) for zk in z])
+    N = A.shape[0]
+    X = np.zeros((z.size, N, B.shape[1]), dtype=complex)  # (zI - T) X = Bz at every point
+    for i in range(N - 1, -1, -1):
+        X[:, i] = (Bz[i] + np.einsum("j,kjb->kb", T[i, i + 1 :], X[:, i + 1 :])) / (z - T[i, i])[:, None]
+    return Cz @ X
 
 
 def margin_estimates(spec: FlyingSpec, K: np.ndarray, C_t: np.ndarray) -> dict[str, float]:

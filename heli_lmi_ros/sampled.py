@@ -310,7 +310,8 @@ class SampledStepSet:
     horizon : float
         Simulated horizon, s.
     ise : ndarray, shape (p,)
-        ``sum_k Ts e_j,k^2 / c_j^2`` of a step on channel j alone (the integral of e^2 / c^2), s.
+        ``sum_k Ts e_j,k^2 / c_j^2`` of a step on channel j alone (the integral of e^2 / c^2), s: summed to
+        the horizon, plus a Lyapunov bound of the rest (an upper bound).
     peak_error : ndarray, shape (p,)
         ``max_k |e_j,k| / c_j`` of that step.
     """
@@ -398,12 +399,7 @@ def step_set(
         return np.linalg.norm(solve_triangular(PL, rows.T, lower=True), axis=0)
 
     block = max(1, round(1.0 / Ts))
-    Phi_j = np.empty((block, NW, NW))
-    S_j = np.empty((block, NW, p))
-    Phi_j[0], S_j[0] = FF, GG
-    for j in range(1, block):
-        Phi_j[j] = FF @ Phi_j[j - 1]
-        S_j[j] = FF @ S_j[j - 1] + GG
+    Zs = np.empty((block, NW, p))  # W at samples k .. k+block-1 (stepped: NW p per sample, not NW^2 powers)
     cmd = np.zeros(m)
     t_peak = np.zeros(m)
     sv = {i: np.zeros(2) for i, *_ in servos}  # peak |y|, |y'| on the sub-grid
@@ -417,7 +413,9 @@ def step_set(
     Z = np.zeros((NW, p))
     k = 0
     while True:
-        Zs = np.concatenate([Z[None], Phi_j[:-1] @ Z + S_j[:-1]])  # W at samples k .. k+block-1
+        Zs[0] = Z
+        for j in range(1, block):
+            Zs[j] = FF @ Zs[j - 1] + GG
         H = Cy @ Zs @ Rm12
         val = np.linalg.norm(H, axis=2)
         jmax = np.argmax(val, axis=0)
@@ -435,7 +433,7 @@ def step_set(
             second = np.linalg.norm((rows2 @ Ws), axis=3)  # |y''|, |y'''| at the points
             size = np.sqrt((Ws**2).sum(axis=(2, 3)))  # Frobenius >= spectral norm of w_s's map
             curv[i] = np.maximum(curv[i], (second + gsup[None, None, :] * size[:, :, None]).max(axis=(0, 1)))
-        Z = Phi_j[-1] @ Z + S_j[-1]
+        Z = FF @ Zs[-1] + GG
         k += block
         e_T = np.linalg.norm(PL.T @ (Z - Z_inf) @ Rm12, 2)
         tail_cmd = np.linalg.norm(Cy @ Z_inf @ Rm12, axis=1) + tail_gain(Cy) * e_T
@@ -453,16 +451,16 @@ def step_set(
         rows2, gsup = growth[i]
         level = tail(maps[:, :2].reshape(-1, NW)).reshape(pts, 2)
         second = tail(np.einsum("rs,gsn->grn", rows2, maps).reshape(-1, NW)).reshape(pts, 2)
-        sizes = np.array(  # Frobenius: ||M P^-1/2 X||_F <= ||M P^-1/2||_F ||X||_2
-            [
-                np.linalg.norm(M @ Z_inf @ Rm12) + np.linalg.norm(solve_triangular(PL, M.T, lower=True)) * e_T
-                for M in maps
-            ]
-        )
+        # Frobenius: ||M P^-1/2 X||_F <= ||M P^-1/2||_F ||X||_2, for every point's map M at once
+        scaled = solve_triangular(PL, maps.reshape(-1, NW).T, lower=True).reshape(NW, pts, -1)
+        sizes = np.linalg.norm(maps @ Z_inf @ Rm12, axis=(1, 2)) + np.sqrt((scaled**2).sum(axis=(0, 2))) * e_T
         curv_tail = (second + gsup[None, :] * sizes[:, None]).max(axis=0)
         slack = delta * delta / 8.0 * np.maximum(curv[i], curv_tail)
         servo_out[i], rate_out[i] = np.maximum(sv[i], level.max(axis=0)) + slack
-    return SampledStepSet(command, servo_out, rate_out, t_peak, k * Ts, ise, peak_e)
+    # the rest of the error energy: sum_k |d_k|^2 <= d_T^T P d_T for d_k = W_k - W_inf (e_inf = 0 with the integrators)
+    delta = PL.T @ (Z - Z_inf)  # (NW, p): column j, a unit step on channel j
+    ise_tail = Ts * np.einsum("jn,jn->j", Ce, Ce) * np.einsum("nj,nj->j", delta, delta)
+    return SampledStepSet(command, servo_out, rate_out, t_peak, k * Ts, ise + ise_tail, peak_e)
 
 
 def fir_closed_loop(sys: TrackingSystem, K: np.ndarray, L: np.ndarray, lags: tuple[int, ...]) -> ClosedLoop:

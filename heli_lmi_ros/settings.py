@@ -221,9 +221,9 @@ SPECS: tuple[ParamSpec, ...] = (
     ),
     ParamSpec(
         "feedforward_lags",
-        [0.0, 0.1, 0.2, 0.4],
+        [0.0, 0.05, 0.1, 0.2, 0.4],
         "sampled tracking design: the reference feedforward's taps sum_j L_j r(t - lag_j), s, increasing from 0 "
-        "(rounded to control periods; [0.0]: the paper's L r)",
+        "(rounded to whole control periods, taps that coincide merged; [0.0]: the paper's L r)",
         low=0.0,
         high=2.0,
         length=tuple(range(1, 9)),
@@ -422,13 +422,10 @@ def check_consistency(p: Mapping[str, Any], present: Collection[str] | None = No
             raise ConfigError(f"'{name}' must have 1 or {n_ref} (= len(tracked_states)) entries, got {len(p[name])}")
     if has("control_weight") and len(p["control_weight"]) not in (1, len(INPUT_NAMES)):
         raise ConfigError(f"'control_weight' must have 1 or {len(INPUT_NAMES)} entries, got {len(p['control_weight'])}")
-    if has("feedforward_lags", "control_rate"):
-        lags = [round(t * p["control_rate"]) for t in p["feedforward_lags"]]
-        if lags[0] != 0 or any(b <= a for a, b in itertools.pairwise(lags)):
-            raise ConfigError(
-                f"'feedforward_lags' must start at 0.0 and increase by at least one control period "
-                f"(1/{p['control_rate']:g} s), got {p['feedforward_lags']}"
-            )
+    if has("feedforward_lags"):
+        lags = p["feedforward_lags"]
+        if lags[0] != 0.0 or any(b <= a for a, b in itertools.pairwise(lags)):
+            raise ConfigError(f"'feedforward_lags' must start at 0.0 and increase, got {lags}")
     if has("tau1_min", "tau1_max") and p["tau1_min"] >= p["tau1_max"]:
         raise ConfigError(f"'tau1_min' ({p['tau1_min']}) must be < 'tau1_max' ({p['tau1_max']})")
     if has("mode", "tau1") and p["mode"] == "paper" and p["tau1"] <= 0.0:

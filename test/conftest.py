@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from heli_lmi_ros.actuators import IDEAL_PARAMS
 from heli_lmi_ros.design import Design, build_design, run_synthesis
 from heli_lmi_ros.model import HeliModel, load_model
 from heli_lmi_ros.settings import validate
@@ -17,7 +18,8 @@ def model() -> HeliModel:
 
 @pytest.fixture(scope="session")
 def certified() -> tuple[Design, object, dict]:
-    design = build_design(validate({"design": "hinf"}))
+    """The H-inf SDP design on the ideal loop (no servos, no delay)."""
+    design = build_design(validate({"design": "hinf", **IDEAL_PARAMS}))
     gains, certs = run_synthesis(design)
     assert gains.ok, gains.reason
     return design, gains, certs
@@ -25,7 +27,16 @@ def certified() -> tuple[Design, object, dict]:
 
 @pytest.fixture(scope="session")
 def tracking() -> tuple[Design, object, dict]:
-    """The default design (certified mode, ``design: tracking``)."""
+    """The continuous tracking design (certified mode, ``design: tracking``) on the ideal loop."""
+    design = build_design(validate(IDEAL_PARAMS))
+    gains, certs = run_synthesis(design, arbitrary_references=False)
+    assert gains.ok, gains.reason
+    return design, gains, certs
+
+
+@pytest.fixture(scope="session")
+def flying() -> tuple[Design, object, dict]:
+    """The default design: the sampled tracking design on the loop that flies (servos, 40 ms, 100 Hz)."""
     design = build_design(validate({}))
     gains, certs = run_synthesis(design, arbitrary_references=False)
     assert gains.ok, gains.reason
@@ -34,7 +45,7 @@ def tracking() -> tuple[Design, object, dict]:
 
 @pytest.fixture(scope="session")
 def paper_tau1() -> tuple[Design, object, dict]:
-    design = build_design(validate({"mode": "paper", "tau1": 1.0}))
+    design = build_design(validate({"mode": "paper", "tau1": 1.0, **IDEAL_PARAMS}))
     gains, certs = run_synthesis(design, arbitrary_references=False)
     assert gains.ok, gains.reason
     return design, gains, certs

@@ -1,0 +1,239 @@
+"""The loop that flies (issue 14): servos, delays and sampling in the design and in every certificate."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from heli_lmi_ros import cli
+from heli_lmi_ros.actuators import IDEAL_PARAMS, ActuatorModel
+from heli_lmi_ros.control import Controller
+from heli_lmi_ros.design import build_design, certify_gains, run_synthesis
+from heli_lmi_ros.embedded import run_closed_loop
+from heli_lmi_ros.flying import FlyingSpec
+from heli_lmi_ros.lqi import flying_lqi
+from heli_lmi_ros.messages import MsgFactory, gains_from_msg
+from heli_lmi_ros.plant import Plant
+from heli_lmi_ros.reference import ReferenceModel, zoh
+from heli_lmi_ros.sampled import fir_closed_loop, spectral_radius, step_set
+from heli_lmi_ros.settings import validate
+from heli_lmi_ros.synthesis import Gains
+
+
+def _C_t(design) -> np.ndarray:
+    return design.system.C_t[:, : design.model.A.shape[0]]
+
+
+def test_ideal_loop_gains_are_unstable_with_the_servos(tracking):
+    """Today's gains (the continuous design of the ideal loop) with the X-Cell servos: unstable, reported."""
+    design, gains, _ = tracking
+    servos = ActuatorModel(
+        omega=np.array([36.0, 36.0, 36.0, 44.0]),
+        damping=np.array([0.5, 0.5, 0.5, 0.6]),
+        actuator_delay=0.0,
+        computation_delay=0.0,
+        rate_limit=np.zeros(4),
+    )
+    # continuous time, no delay: [x; s; xi] closed by u = K [x; xi] + L r
+    A_p, B_p = servos.plant(design.model.A, design.model.B)
+    n, ns, p = design.model.A.shape[0], A_p.shape[0], design.system.p
+    C_t = _C_t(design)
+    A_cl = np.zeros((ns + p, ns + p))
+    A_cl[:ns, :ns] = A_p
+    A_cl[:ns, :n] += B_p @ gains.K[:, :n]
+    A_cl[:ns, ns:] = B_p @ gains.K[:, n:]
+    A_cl[ns:, :n] = -C_t
+    assert np.linalg.eigvals(A_cl).real.max() > 1.0  # the issue measured +4.97 1/s
+    # the certificates of the loop that flies say so, and the status names the rate and the delay
+    flying = build_design(validate({"actuator_delay": 0.0, "computation_delay": 0.0}))
+    assert not flying.loop.actuator.is_ideal
+    g = Gains(status="optimal", reason="", mode="certified", K=gains.K, L=gains.L, extra=dict(gains.extra))
+    flying = replace(flying, system=design.system, loop=replace(flying.loop, replica=False))
+    certs = certify_gains(flying, g, arbitrary_references=False)
+    assert certs["flying_loop"]["spectral_radius"] > 1.0
+    assert g.status == "uncertified"
+    assert "not certified on the loop that flies at 100 Hz with 0 ms of delay: flying_stable" in g.reason
+
+
+def test_the_ideal_loop_is_todays_loop(tracking):
+    """Ideal actuators, no delay: the continuous design, and a flying loop that is its exact ZOH sample."""
+    design, gains, _ = tracking
+    assert design.system.Ts == 0.0 and not design.sampled and design.loop.actuator.is_ideal
+    loop = design.loop.loop(gains.K, gains.L, _C_t(design))
+    n = design.model.A.shape[0]
+    Phi, Gamma = zoh(design.model.A, design.model.B, design.loop.Ts)
+    np.testing.assert_array_equal(loop.A[:n, :n], Phi)
+    np.testing.assert_array_equal(loop.B[:n], Gamma)
+    assert loop.A.shape[0] == n + design.system.p  # no servo, buffer or replica states
+
+
+def test_10_hz_is_not_certified_and_says_where(tmp_path, capsys):
+    cfg = tmp_path / "slow.yaml"
+    cfg.write_text("/**:\n  ros__parameters:\n    control_rate: 10.0\n    sim_rate: 1000.0\n")
+    assert cli.main(["synth", "--config", str(cfg)]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1
+    assert "uncertified" in err[0] and "at 10 Hz with 130 ms of delay" in err[0]
+
+
+def test_50_hz_with_a_period_of_computation_delay(tracking):
+    """Ideal-loop gains at 50 Hz with one period of computation delay: spectral radius > 1 (issue: 1.05).
+
+    The design made on that loop is certified there, every margin included.
+    """
+    design, gains, _ = tracking
+    timer = ActuatorModel.ideal(4)
+    timer = replace(timer, computation_delay=0.02)
+    spec = FlyingSpec(design.model, timer, 0.02, design.loop.requirements, replica=False)
+    assert spectral_radius(spec.loop(gains.K, gains.L, _C_t(design)).closed) > 1.0
+    d50 = build_design(validate({"control_rate": 50.0, "servo_omega": [0.0], "actuator_delay": 0.0}))
+    assert d50.sampled and d50.loop.actuator.delay == pytest.approx(0.02)
+    g50, c50 = run_synthesis(d50, arbitrary_references=False)
+    assert g50.status == "certified", g50.reason
+    assert c50["flying_loop"]["spectral_radius"] < 1.0
+    assert all(v["passed"] for v in c50["flying_checks"].values())
+
+
+def test_default_design_meets_the_requirements_on_the_loop_that_flies(flying):
+    design, gains, certs = flying
+    f, req = certs["flying_loop"], design.loop.requirements
+    assert gains.status == "certified"
+    assert design.sampled and gains.lags[0] == 0 and len(gains.lags) > 1
+    lat = f["margins"]["loop_at_a_time"].values()
+    assert min(v["gain_margin_up_db"] for v in lat) >= req.gain_db
+    assert max(v["gain_margin_down_db"] for v in lat) <= -req.gain_db
+    assert min(v["phase_margin_deg"] for v in lat) >= req.phase_deg
+    assert f["margins"]["disk"]["gain_margin_db"] >= req.disk_gain_db
+    assert f["margins"]["extra_delay_s"] >= req.delay
+    assert max(f["step_set_bound"]) <= gains.extra["authority_margin"]
+    # the certificates are the design's own at 100 Hz with 30 ms + one period of delay
+    assert f["control_rate_hz"] == 100.0 and f["delay_s"] == pytest.approx(0.04)
+
+
+def test_paper_scenario_on_the_loop_that_flies_meets_the_tracking_goals(flying):
+    """Issue 14's goals, simulated with servos and delays; at most half the integral of e^2 of the LQI."""
+    design, gains, certs = flying
+    params = validate({})
+    ours = run_closed_loop(params, None, design, (gains, certs)).summary["tracking"]
+    lqi = flying_lqi(design)
+    assert lqi.ok
+    theirs = run_closed_loop(params, None, design, (lqi, {})).summary["tracking"]
+    for ch, limit in (("u", 0.15), ("v", 0.15), ("w", 0.08), ("psi", 0.08)):
+        assert ours[ch]["peak_error_norm"] <= limit, ch
+        assert ours[ch]["ise_norm_s"] <= 0.01, ch
+        assert ours[ch]["ise_norm_s"] <= 0.5 * theirs[ch]["ise_norm_s"], ch
+
+
+def test_lqi_is_tuned_to_the_same_margins_and_authority(flying):
+    design, _, _ = flying
+    lqi = flying_lqi(design)
+    certs = certify_gains(design, lqi, arbitrary_references=False)
+    failed = [k for k, v in certs["flying_checks"].items() if not v["passed"]]
+    assert failed == []
+    assert max(certs["flying_loop"]["step_set_bound"]) <= design.tracking.authority_margin
+
+
+def test_sampled_step_set_is_the_command_of_the_simulated_loop(flying):
+    """Plant (exact ZOH, delay line, servos) + Controller (replica, FIR taps) = the sampled loop, at every sample."""
+    design, gains, _ = flying
+    C_t, Ts = _C_t(design), design.loop.Ts
+    ss = step_set(design.loop.loop(gains.K, gains.L, C_t, lags=gains.lags), design.R, design.omega, C_t)
+    steps = round(ss.horizon / Ts)
+    p, m = C_t.shape[0], 4
+    H = np.zeros((steps, m, p))  # command per unit step on each channel
+    for j in range(p):
+        plant = Plant(design.model, Ts / 4, actuator=design.loop.actuator)
+        ctrl = Controller(design.model, Ts, actuator=design.loop.actuator)
+        assert ctrl.set_gains(gains.K, gains.L, design.system.tracked, gains.lags)
+        refm = ReferenceModel(design.omega, Ts)
+        target = np.eye(p)[j]
+        for k in range(steps):
+            r = refm.r
+            refm.step(target)
+            ctrl.update_state(plant.x.copy(), k * Ts)
+            ctrl.update_flapping(plant.x[[6, 7]], k * Ts)
+            ctrl.update_reference(r)
+            cmd = ctrl.step(k * Ts)
+            H[k, :, j] = cmd.u
+            plant.set_command(cmd.u)
+            for _ in range(4):
+                plant.step()
+    Rm12 = np.linalg.inv(np.linalg.cholesky(design.R).T)
+    simulated = np.linalg.norm(H @ Rm12, axis=2).max(axis=0)
+    # the step set is exact at the samples (its tail bound can only be larger)
+    assert np.all(simulated <= ss.command * (1 + 1e-9))
+    peak_inside = ss.t_peak < ss.horizon
+    np.testing.assert_allclose(simulated[peak_inside], ss.command[peak_inside], rtol=1e-8)
+
+
+def test_fir_closed_loop_is_the_flying_loop_on_the_design_model(flying):
+    """The FIR design closed loop and the flying loop (true plant = replica) move the airframe alike."""
+    design, gains, _ = flying
+    cl = fir_closed_loop(design.system, gains.K, gains.L, gains.lags)
+    loop = design.loop.loop(gains.K, gains.L, _C_t(design), lags=gains.lags)
+    n, p = design.model.A.shape[0], design.system.p
+    x1, x2 = np.zeros(cl.A.shape[0]), np.zeros(loop.A.shape[0])
+    rng = np.random.default_rng(3)
+    for _ in range(80):
+        r = rng.normal(size=p)
+        x1 = cl.A @ x1 + cl.B @ r
+        x2 = loop.closed @ x2 + (loop.Br + loop.B @ loop.L) @ r
+        np.testing.assert_allclose(x1[:n], x2[:n], rtol=1e-9, atol=1e-12)
+
+
+def test_gains_message_carries_the_taps():
+    f = MsgFactory.rosbags()
+    K, L = np.arange(6.0).reshape(2, 3), np.arange(6.0).reshape(2, 3)
+    msg = f.gains(K, L, ["a", "b"], ["x", "y", "int_x"], ["x"], (0, 5, 9))
+    K2, L2, tracked, lags = gains_from_msg(msg, ["a", "b"], ["x", "y"])
+    np.testing.assert_array_equal(K2, K)
+    np.testing.assert_array_equal(L2, L)
+    assert tracked == ["x"] and lags == (0, 5, 9)
+
+
+def test_controller_taps_use_the_reference_history():
+    """u = sum_j L_j r_{k - lag_j}: a reference step shows in the command lag_j periods later, once per tap."""
+    from heli_lmi_ros.model import load_model
+
+    model = load_model()
+    ctrl = Controller(model, 0.01)
+    n, m = model.A.shape[0], model.B.shape[1]
+    L = np.zeros((m, 3))
+    L[0] = [1.0, 10.0, 100.0]  # lon: taps at lags 0, 2, 5 on one tracked state (u)
+    assert ctrl.set_gains(np.zeros((m, n + 1)), L, ["u"], (0, 2, 5))
+    assert not ctrl.set_gains(np.zeros((m, n + 1)), L, ["u"], (0, 5, 2))  # lags must increase
+    assert ctrl.set_gains(np.zeros((m, n + 1)), L, ["u"], (0, 2, 5))
+    out = []
+    for k in range(8):
+        ctrl.update_state(np.zeros(n), k * 0.01)
+        ctrl.update_reference(np.array([0.0 if k < 1 else 0.001]))
+        out.append(ctrl.step(k * 0.01).u[0])
+    # the history starts as the first reference (held since before the gains)
+    expected = [0.0, 0.001, 0.001, 0.011, 0.011, 0.011, 0.111, 0.111]
+    np.testing.assert_allclose(out, expected, rtol=1e-12)
+
+
+def test_delay_margin_is_where_the_loop_goes_unstable():
+    """The extra common delay reported is the first one (to the bisection's tolerance) that destabilises."""
+    design = build_design(validate({"control_rate": 50.0, "feedforward_lags": [0.0]}))
+    gains, certs = run_synthesis(design, arbitrary_references=False)
+    mg = certs["flying_loop"]["margins"]
+    C_t, spec = _C_t(design), design.loop
+    if mg["extra_delay_is_lower_bound"]:  # stable over the whole range searched
+        assert spectral_radius(spec.feedback(gains.K, C_t, mg["extra_delay_s"]).closed) < 1.0
+    else:
+        d, tol = mg["extra_delay_s"], spec.Ts * 1e-3
+        assert spectral_radius(spec.feedback(gains.K, C_t, d).closed) >= 1.0
+        assert spectral_radius(spec.feedback(gains.K, C_t, d - 2 * tol).closed) < 1.0
+    assert gains.lags == (0,)
+
+
+@pytest.mark.parametrize("params", [{"design": "robust"}])
+def test_robust_design_needs_the_ideal_loop(params):
+    from heli_lmi_ros.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="servo_omega"):
+        build_design(validate(params))
+    assert build_design(validate({**params, **IDEAL_PARAMS})).loop.actuator.is_ideal
