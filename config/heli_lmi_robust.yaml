@@ -18,5 +18,10 @@
       - "collective_pedal:Zcol,Ncol,Nped"               # collective and pedal control derivatives
     uncertainty_bounds: [0.2, 0.2, 0.2, 0.2, 0.1, 0.2]  # relative bound per group (one value: all groups), in [0, 1)
     uncertainty_model_files: [""]                       # further model files spanning the polytope ('' = none)
+    # the robust design and the campaign are made on the ideal loop (no servos, no delay); their certificates
+    # still cover the sampled loop at control_rate
+    servo_omega: [0.0]
+    actuator_delay: 0.0
+    computation_delay: 0.0
     campaign_samples: 1000
     campaign_batch: 250

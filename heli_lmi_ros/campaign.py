@@ -292,8 +292,19 @@ def summarise(result: Mapping[str, Any], design: Design, nominal: Mapping[str, A
     return out
 
 
+def require_ideal_loop(design: Design) -> None:
+    """Refuse a loop with servos or delay: the batched loop of this module integrates the ideal loop only."""
+    if not design.loop.actuator.is_ideal:
+        raise ConfigError(
+            "campaign: the batched Monte Carlo loop has no servos or delays yet; run it on the ideal loop "
+            "(servo_omega: [0.0], actuator_delay: 0.0, computation_delay: 0.0) or simulate the loop that flies "
+            "with 'heli-lmi simulate'"
+        )
+
+
 def prepare(params: Mapping[str, Any], design: Design, K: np.ndarray, L: np.ndarray, seed: int) -> CampaignTask:
     """Build a campaign's task: the uncertainty set and scenario of ``params`` around the nominal ``design``."""
+    require_ideal_loop(design)
     scenario = scenario_from(params, design.system.p)
     if scenario is None:
         raise ConfigError("'scenario' must be 'paper' or a scenario file for a campaign, got ''")

@@ -18,6 +18,7 @@ from typing import Any, NoReturn
 import numpy as np
 
 from heli_lmi_ros.errors import ConfigError, SynthesisError
+from heli_lmi_ros.metrics import number_text
 from heli_lmi_ros.recording import BagError
 from heli_lmi_ros.topics import DEFAULT_NAMESPACE
 
@@ -147,11 +148,6 @@ def _print_summary(rep: dict[str, Any]) -> None:
         _print_flying(c["flying_loop"], c.get("flying_checks", {}), names, rep["reference_names"])
 
 
-def _num(v: float | str, spec: str) -> str:
-    """A JSON-ready number (inf and nan are strings there) in the format ``spec``."""
-    return format(v, spec) if isinstance(v, (int, float)) else str(v)
-
-
 def _print_flying(f: dict[str, Any], checks: dict[str, Any], names: list[str], refs: list[str]) -> None:
     """The loop-that-flies block of the text summary: stability, authority, tracking and margins."""
     print(
@@ -174,16 +170,17 @@ def _print_flying(f: dict[str, Any], checks: dict[str, Any], names: list[str], r
     )
     mg = f["margins"]
     print(f"    margins at the {mg['break_point']}, loop at a time (other loops closed):")
+    t = number_text
     for n, v in mg["loop_at_a_time"].items():
         print(
-            f"      {n:4s} GM {_num(v['gain_margin_up_db'], '+.2f')} / {_num(v['gain_margin_down_db'], '+.2f')} dB, "
-            f"PM {_num(v['phase_margin_deg'], '.1f')} deg at {_num(v['crossover_rad_s'], '.3g')} rad/s"
+            f"      {n:4s} GM {t(v['gain_margin_up_db'], '+.2f')} / {t(v['gain_margin_down_db'], '+.2f')} dB, "
+            f"PM {t(v['phase_margin_deg'], '.1f')} deg at {t(v['crossover_rad_s'], '.3g')} rad/s"
         )
     d = mg["disk"]
     print(
-        f"      multiloop disk margin: +-{_num(d['gain_margin_db'], '.2f')} dB, {_num(d['phase_margin_deg'], '.1f')} "
-        f"deg (alpha {_num(d['alpha'], '.4f')} at {_num(d['omega_rad_s'], '.3g')} rad/s); extra common delay "
-        f"{'>= ' if mg['extra_delay_is_lower_bound'] else ''}{_num(mg['extra_delay_s'] * 1e3, '.1f')} ms"
+        f"      multiloop disk margin: +-{t(d['gain_margin_db'], '.2f')} dB, {t(d['phase_margin_deg'], '.1f')} "
+        f"deg (alpha {t(d['alpha'], '.4f')} at {t(d['omega_rad_s'], '.3g')} rad/s); extra common delay "
+        f"{'>= ' if mg['extra_delay_is_lower_bound'] else ''}{t(mg['extra_delay_s'] * 1e3, '.1f')} ms"
     )
     failed = [k for k, v in checks.items() if not v["passed"]]
     print("    flying-loop checks: " + ("all passed" if not failed else "FAILED " + ", ".join(failed)))
@@ -290,7 +287,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
     rep = _jsonable(rep)
     print(json.dumps(rep) if args.json else table(rep))
     if rep["status"] != "ok":
-        failed = [n for n, d in rep["designs"].items() if d["status"] != "optimal"]
+        failed = [n for n, e in entries.items() if e.gains.K is None]
         print(f"heli-lmi: compare: no gains from {', '.join(failed)}", file=sys.stderr)
         return EXIT_FAILED
     return 0
@@ -353,7 +350,7 @@ def cmd_recover(args: argparse.Namespace) -> int:
 
 def cmd_campaign(args: argparse.Namespace) -> int:
     """Run ``heli-lmi campaign``: the closed loop on models drawn inside the uncertainty set."""
-    from heli_lmi_ros.campaign import evaluate, prepare, run_campaign, summarise
+    from heli_lmi_ros.campaign import evaluate, prepare, require_ideal_loop, run_campaign, summarise
     from heli_lmi_ros.design import build_design, run_synthesis
     from heli_lmi_ros.figures_campaign import write_campaign_figure
     from heli_lmi_ros.robust_certify import certify_vertices
@@ -366,9 +363,10 @@ def cmd_campaign(args: argparse.Namespace) -> int:
         if value < low:
             raise ConfigError(f"{name} must be an integer >= {low}, got {value}")
     design = build_design(params)
+    require_ideal_loop(design)  # before the synthesis: say it at once
     gains, certs = run_synthesis(design, arbitrary_references=False)
     if not gains.ok:
-        raise SynthesisError(gains.reason, gains)
+        raise SynthesisError(f"{gains.status}: {gains.reason}")
     task = prepare(params, design, gains.K, gains.L, seed)
     t0 = time.perf_counter()
     result = run_campaign(task, samples, batch, args.scheduler)

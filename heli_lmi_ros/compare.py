@@ -21,6 +21,7 @@ from heli_lmi_ros.certify import certify
 from heli_lmi_ros.design import Design, build_design, certify_gains, run_synthesis
 from heli_lmi_ros.embedded import RunResult, run_closed_loop
 from heli_lmi_ros.lqi import flying_lqi, tuned_lqi
+from heli_lmi_ros.metrics import number_text
 from heli_lmi_ros.sampled import spectral_radius
 from heli_lmi_ros.settings import validate
 from heli_lmi_ros.synthesis import Gains
@@ -166,7 +167,9 @@ def report(entries: dict[str, Entry], design: Design) -> dict[str, Any]:
                 "clipped_samples": res.summary["clipped_samples"],
             }
         designs[name] = item
-    return {"status": "ok" if all(e.gains.ok for e in entries.values()) else "failed", "designs": designs}
+    # a design whose gains fail certification is a finding of the comparison; one that gave no gains is a failure
+    produced = all(e.gains.K is not None for e in entries.values())
+    return {"status": "ok" if produced else "failed", "designs": designs}
 
 
 def flying_summary(f: dict[str, Any] | None, checks: dict[str, Any] | None) -> dict[str, Any] | None:
@@ -232,8 +235,9 @@ def table(rep: dict[str, Any]) -> str:
             sc = d["scenarios"][s]
             for ch, m in sc["tracking"].items():
                 lines.append(
-                    f"  {name:8s} {ch:4s} {m['ise_norm_s']:13.3e} {m['peak_error_norm']:9.4f} {m['lag_s']:6.3f} "
-                    f"{m['settling_time_s']:8.2f} {m['overshoot_pct']:11.3f}"
+                    f"  {name:8s} {ch:4s} {number_text(m['ise_norm_s'], '13.3e')} "
+                    f"{number_text(m['peak_error_norm'], '9.4f')} {number_text(m['lag_s'], '6.3f')} "
+                    f"{number_text(m['settling_time_s'], '8.2f')} {number_text(m['overshoot_pct'], '11.3f')}"
                 )
             lines.append(
                 f"  {name:8s} peak |u| "

@@ -21,9 +21,9 @@ from scipy.optimize import brentq
 
 from heli_lmi_ros.certify import step_set_worst_case
 from heli_lmi_ros.design import Design, margin_weight, meets_margins
+from heli_lmi_ros.errors import SynthesisError
 from heli_lmi_ros.sampled import step_set
 from heli_lmi_ros.synthesis import Gains
-from heli_lmi_ros.errors import SynthesisError
 from heli_lmi_ros.tracking import TrackingSystem
 
 #: State weight on x (the issue's baseline: 1e-3 I).

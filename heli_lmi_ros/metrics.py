@@ -64,3 +64,8 @@ def error_metrics(t: np.ndarray, y: np.ndarray, r: np.ndarray, target: np.ndarra
 def channel_metrics(t: np.ndarray, y: np.ndarray, r: np.ndarray, target: np.ndarray, t_step: float) -> dict[str, float]:
     """:func:`step_metrics` of the step at ``t_step`` and :func:`error_metrics` over the run, one mapping."""
     return {**step_metrics(t, y, target, t_step), **error_metrics(t, y, r, target)}
+
+
+def number_text(v: float | str, spec: str) -> str:
+    """Format a JSON-ready number (where inf and nan are strings) with the format ``spec``."""
+    return format(v, spec) if isinstance(v, (int, float)) else str(v)

@@ -72,6 +72,10 @@ class Plant:
         """Airframe state (n,), the model's order."""
         return self.xs[: self.n]
 
+    @x.setter
+    def x(self, value: np.ndarray) -> None:
+        self.xs[: self.n] = value
+
     @property
     def t(self) -> float:
         """Simulated time, s."""

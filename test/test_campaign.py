@@ -9,6 +9,7 @@ import pytest
 import yaml
 
 from heli_lmi_ros import campaign
+from heli_lmi_ros.actuators import IDEAL_PARAMS
 from heli_lmi_ros.campaign import BatchRun, batch_metrics, batches, evaluate, prepare, run_campaign, simulate_batch
 from heli_lmi_ros.design import build_design
 from heli_lmi_ros.embedded import run_closed_loop
@@ -41,7 +42,9 @@ def singles(task, certified, tmp_path_factory):
     models = [task.uset.sample_model(i, task.seed) for i in range(3)]
     out = []
     for i, m in enumerate(models):
-        params = validate({"model_file": _model_file(m.params, tmp_path_factory.mktemp("m") / f"s{i}.yaml")})
+        params = validate(
+            {**IDEAL_PARAMS, "model_file": _model_file(m.params, tmp_path_factory.mktemp("m") / f"s{i}.yaml")}
+        )
         sample_design = build_design(params)
         assert np.array_equal(sample_design.model.A, m.A) and np.array_equal(sample_design.model.B, m.B)
         out.append(run_closed_loop(params, None, sample_design, (gains, certs)))
@@ -73,7 +76,7 @@ def test_saturation_clips_and_freezes_the_integrators_as_the_single_run(certifie
     design, gains, certs = certified
     scenario = tmp_path / "big.yaml"  # ten times the paper's step: far outside the certified set
     scenario.write_text(yaml.safe_dump({"duration": 10.0, "steps": [{"t": 1.0, "target": [50.0, 20.0, 20.0, 3.9]}]}))
-    params = validate({"scenario": str(scenario)})
+    params = validate({**IDEAL_PARAMS, "scenario": str(scenario)})
     m = design.model
     run = simulate_batch(m.A[None], m.B[None], prepare(params, design, gains.K, gains.L, 0).spec)
     single = run_closed_loop(params, None, design, (gains, certs))
@@ -141,7 +144,7 @@ def test_zero_gains_leave_the_integrators_marginal(task, model):
 def test_input_disturbance_is_refused(certified):
     design, gains, _ = certified
     with pytest.raises(ConfigError, match="'disturbance_std' must be 0 for a campaign"):
-        prepare(validate({"disturbance_std": 0.1}), design, gains.K, gains.L, 0)
+        prepare(validate({**IDEAL_PARAMS, "disturbance_std": 0.1}), design, gains.K, gains.L, 0)
 
 
 def test_vectorised_attitude_round_trip_equals_the_message_one():

@@ -88,7 +88,9 @@ def test_simulate_replay_recover(tmp_path, capsys):
     assert (out / "run" / "metadata.yaml").exists()
     assert main(["replay", str(out / "run")]) == 0
     assert "largest |recorded - recomputed| = 0" in capsys.readouterr().out
-    assert main(["replay", str(out / "run"), "--config", _config(tmp_path, control_rate=50.0, sim_rate=500.0)]) == 1
+    # gains of the 100 Hz loop's sampled design are refused by a 50 Hz controller: nothing to recompute
+    assert main(["replay", str(out / "run"), "--config", _config(tmp_path, control_rate=50.0, sim_rate=500.0)]) == 2
+    assert "no command could be recomputed (no valid /heli/gains" in capsys.readouterr().err
     assert main(["simulate", "--out", str(out)]) == 2  # never overwrites a recording
     assert main(["recover", str(out / "run"), str(tmp_path / "rec")]) == 0
     assert main(["replay", str(tmp_path / "rec")]) == 0
@@ -112,11 +114,11 @@ def test_module_entry():
 
 
 @pytest.fixture
-def fast_synthesis(monkeypatch, certified):
-    """simulate with the session's certified gains instead of a fresh SDP (the output handling is under test)."""
+def fast_synthesis(monkeypatch, flying):
+    """simulate with the session's default gains instead of a fresh design (the output handling is under test)."""
     import heli_lmi_ros.design
 
-    monkeypatch.setattr(heli_lmi_ros.design, "run_synthesis", lambda design, **_: certified[1:])
+    monkeypatch.setattr(heli_lmi_ros.design, "run_synthesis", lambda design, **_: flying[1:])
 
 
 def _one_line_error(capsys, *needles):

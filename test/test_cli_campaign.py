@@ -7,6 +7,7 @@ import json
 import numpy as np
 import yaml
 
+from heli_lmi_ros.actuators import IDEAL_PARAMS
 from heli_lmi_ros.cli import main
 from heli_lmi_ros.paths import config_file
 
@@ -18,6 +19,8 @@ def test_campaign_json_files_and_exit_status(tmp_path, capsys):
     # (benchmarks/bench_robust.py), test_robust_design covers it on small sets.
     config = yaml.safe_load(open(ROBUST, encoding="utf-8"))
     config["/**"]["ros__parameters"]["design"] = "tracking"
+    # at authority 0.97 the nominal design of the ideal loop tolerates 14.9 ms of extra delay, not 20
+    config["/**"]["ros__parameters"]["margin_delay"] = 0.01
     nominal_gains = tmp_path / "robust_set_nominal_gains.yaml"
     nominal_gains.write_text(yaml.safe_dump(config))
     out = tmp_path / "camp"
@@ -37,9 +40,24 @@ def test_campaign_json_files_and_exit_status(tmp_path, capsys):
     assert (out / "campaign.png").stat().st_size > 10_000
 
 
+def test_uncertified_gains_fly_no_campaign(tmp_path, capsys):
+    config = yaml.safe_load(open(ROBUST, encoding="utf-8"))
+    config["/**"]["ros__parameters"]["design"] = "tracking"
+    path = tmp_path / "strict.yaml"
+    path.write_text(yaml.safe_dump(config))
+    assert main(["campaign", "--config", str(path), "--samples", "3", "--no-figures"]) == 1
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1
+    assert "synthesis failed: uncertified: not certified on the loop that flies at 100 Hz with 0 ms of delay" in err
+    assert "extra_delay_margin" in err
+
+
 def test_bad_campaign_input_exits_2_with_the_reason(tmp_path, capsys):
     assert main(["campaign", "--samples", "0"]) == 2
     assert "--samples must be an integer >= 1, got 0" in capsys.readouterr().err
+    assert main(["campaign", "--samples", "3"]) == 2  # the default loop has servos and delays
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "campaign: the batched Monte Carlo loop has no servos or delays yet" in err
     bad = tmp_path / "bad.yaml"
     bad.write_text(yaml.safe_dump({"/**": {"ros__parameters": {"uncertainty_groups": ["rotor:tau_f,Ab"]}}}))
     assert main(["campaign", "--config", str(bad)]) == 2
@@ -51,7 +69,7 @@ def test_campaign_text_report_names_an_unstable_vertex(tmp_path, capsys):
     # +-95 % on the cyclic gains: the nominal default gains are unstable at cyclic = 0.05 (max Re 0.87 1/s),
     # whose ||T_rz||_inf and step-set bound are then infinite; the text report prints them (it once crashed)
     wide = tmp_path / "wide_cyclic.yaml"
-    groups = {"uncertainty_groups": ["cyclic:Alon,Alat,Blon,Blat"], "uncertainty_bounds": [0.95]}
+    groups = {"uncertainty_groups": ["cyclic:Alon,Alat,Blon,Blat"], "uncertainty_bounds": [0.95], **IDEAL_PARAMS}
     wide.write_text(yaml.safe_dump({"/**": {"ros__parameters": groups}}))
     rc = main(["campaign", "--config", str(wide), "--samples", "5", "--seed", "1", "--vertices", "--no-figures"])
     out = capsys.readouterr().out

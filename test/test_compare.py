@@ -21,6 +21,7 @@ FIELDS = {
     "step_set_bound",
     "scatter_stable_fraction",
     "scatter_max_real_eig",
+    "flying_loop",
     "scenarios",
 }
 CHANNEL = {"overshoot_pct", "settling_time_s", "final_error", "ise_norm_s", "peak_error_norm", "lag_s"}
@@ -45,26 +46,36 @@ def test_json_contract(compared):
     assert code == 0 and rep["status"] == "ok" and list(rep["designs"]) == list(DESIGNS)
     for name, d in rep["designs"].items():
         assert FIELDS <= set(d), name
-        # the certified designs are certified; paper mode's point and the Riccati baseline are only verified
-        expected = "certified" if name in ("hinf", "tracking") else "optimal"
-        assert d["status"] == expected and list(d["scenarios"]) == ["paper"], name
+        assert d["flying_loop"]["spectral_radius"] > 0.0
+        if name in ("paper", "hinf"):  # designs of the ideal loop, on the loop that flies
+            assert "not certified on the loop that flies at 100 Hz with 40 ms of delay" in d["reason"], name
+        if d["status"] not in ("certified", "optimal"):
+            assert d["scenarios"] == {}  # gains that are not usable are not flown
+            continue
+        assert list(d["scenarios"]) == ["paper"], name
         sc = d["scenarios"]["paper"]
+        if not d["flying_loop"]["stable"]:  # paper mode's verified point is flown, and diverges into the limits
+            assert d["flying_loop"]["spectral_radius"] > 1.0 and sc["clipped_samples"] > 0
+            continue
         assert set(sc["tracking"]) == {"u", "v", "w", "psi"} and all(CHANNEL <= set(m) for m in sc["tracking"].values())
         assert set(sc["peak_abs_command"]) == set(d["step_set_bound"]) == {"lon", "lat", "col", "ped"}
         # every run stays inside its own rigorous step-set bound (the paper step is on the edge of E(R))
         assert all(sc["peak_abs_command"][k] <= d["step_set_bound"][k] * 1.02 for k in d["step_set_bound"])
         assert 0.0 <= d["scatter_stable_fraction"] <= 1.0
+    assert rep["designs"]["tracking"]["status"] == "certified"
+    assert rep["designs"]["tracking"]["flying_loop"]["failed_checks"] == []
     assert [p.endswith("compare_0.png") for p in rep["figures"]] == [True] and (out / "compare_0.png").exists()
 
 
-def test_lqi_is_tuned_to_the_tracking_worst_case_and_tracks_worse(compared):
+def test_lqi_is_tuned_to_the_same_loop_and_tracks_worse(compared):
     _, rep, _ = compared
     tr, lqi = rep["designs"]["tracking"], rep["designs"]["lqi"]
-    assert max(lqi["step_set_bound"].values()) == pytest.approx(max(tr["step_set_bound"].values()), rel=1e-3)
-    assert lqi["gamma"] is None and "integral weight" in lqi["note"]
+    assert lqi["flying_loop"]["failed_checks"] == []  # the same margins, the same authority
+    assert max(lqi["step_set_bound"].values()) <= 0.8
+    assert lqi["gamma"] == lqi["hinf_norm"] and "the largest meeting the margins and authority" in lqi["note"]
     for ch, m in tr["scenarios"]["paper"]["tracking"].items():
         assert m["ise_norm_s"] <= 0.5 * lqi["scenarios"]["paper"]["tracking"][ch]["ise_norm_s"], ch
-    assert tr["scatter_stable_fraction"] == 1.0 and SCATTER_SAMPLES == 500
+    assert SCATTER_SAMPLES == 500
 
 
 def test_bad_scenario_is_refused_before_synthesis(tmp_path, capsys):

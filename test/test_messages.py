@@ -67,7 +67,8 @@ def test_gains_round_trip(rng):
     names = [*STATE_NAMES, "int_u", "int_v", "int_w", "int_psi"]
     msg = _cdr(F.gains(K, L, INPUT_NAMES, names, ["u", "v", "w", "psi"]))
     assert [d.size for d in msg.layout.dim] == [4, 19] and [d.stride for d in msg.layout.dim] == [76, 19]
-    K2, L2, tracked = gains_from_msg(msg, INPUT_NAMES, STATE_NAMES)
+    K2, L2, tracked, lags = gains_from_msg(msg, INPUT_NAMES, STATE_NAMES)
+    assert lags == (0,)
     assert np.array_equal(K2, K) and np.array_equal(L2, L) and tracked == ["u", "v", "w", "psi"]
 
 

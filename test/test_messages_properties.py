@@ -92,18 +92,26 @@ def test_vector_with_any_non_finite_entry_is_refused(names, data, bad):
         vector_from_msg(F.vector_msg(values, "reference", names), "reference", names)
 
 
-def _gains_msg(K, L, inputs, states, int_tracked, ref_tracked):
+def _gains_msg(K, L, inputs, states, int_tracked, ref_tracked, lags=(0,)):
     cols = [*states, *(f"int_{t}" for t in int_tracked)]
-    return F.gains(K, L, inputs, cols, ref_tracked)
+    return F.gains(K, L, inputs, cols, ref_tracked, lags)
 
 
-@given(names_list, st.data())
-def test_gains_round_trip_for_any_tracked_set(tracked, data):
-    p = len(tracked)
-    K = np.array(data.draw(st.lists(finite, min_size=4 * (11 + p), max_size=4 * (11 + p)))).reshape(4, 11 + p)
-    L = np.array(data.draw(st.lists(finite, min_size=4 * p, max_size=4 * p))).reshape(4, p)
-    K2, L2, got = gains_from_msg(_gains_msg(K, L, INPUT_NAMES, STATE_NAMES, tracked, tracked), INPUT_NAMES, STATE_NAMES)
-    assert np.array_equal(K2, K) and np.array_equal(L2, L) and got == tracked
+taps = st.lists(st.integers(1, 400), unique=True, max_size=4).map(lambda v: (0, *sorted(v)))
+replicas = st.sampled_from([(), ("s_lon", "s_lon_rate", "u_lon_k-1")])
+
+
+@given(names_list, taps, replicas, st.data())
+def test_gains_round_trip_for_any_tracked_set_taps_and_replica(tracked, lags, replica, data):
+    p, J, nk = len(tracked), len(lags), 11 + len(replica) + len(tracked)
+    K = np.array(data.draw(st.lists(finite, min_size=4 * nk, max_size=4 * nk))).reshape(4, nk)
+    L = np.array(data.draw(st.lists(finite, min_size=4 * p * J, max_size=4 * p * J))).reshape(4, p * J)
+    msg = _gains_msg(K, L, INPUT_NAMES, [*STATE_NAMES, *replica], tracked, tracked, lags)
+    K2, L2, got, got_lags = gains_from_msg(msg, INPUT_NAMES, STATE_NAMES, replica)
+    assert np.array_equal(K2, K) and np.array_equal(L2, L) and got == tracked and got_lags == lags
+    if replica:  # the replica's columns are accepted only for the loop whose controller holds them
+        with pytest.raises(MessageError, match="gains_layout_mismatch"):
+            gains_from_msg(msg, INPUT_NAMES, STATE_NAMES)
 
 
 def _assert_gains_refused(tracked, inputs=INPUT_NAMES, states=STATE_NAMES, int_tracked=None):

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from heli_lmi_ros import design as design_mod
+from heli_lmi_ros.actuators import IDEAL_PARAMS
 from heli_lmi_ros.design import build_design, run_synthesis
 from heli_lmi_ros.robust_design import decay_lmi_eigs, robust_certificates, vertex_systems
 from heli_lmi_ros.settings import validate
@@ -18,7 +19,7 @@ CYCLIC = {"uncertainty_groups": ["cyclic:Alon,Alat,Blon,Blat"], "uncertainty_bou
 
 @pytest.fixture(scope="module")
 def robust():
-    design = build_design(validate({"design": "robust", **CYCLIC}))
+    design = build_design(validate({**IDEAL_PARAMS, "design": "robust", **CYCLIC}))
     gains, certs = run_synthesis(design, arbitrary_references=False)
     assert gains.ok, gains.reason
     return design, gains, certs
@@ -77,7 +78,9 @@ def test_the_lmi_recheck_detects_a_vertex_the_X_was_not_designed_for(robust, tra
 
 
 def test_one_vertex_reduces_to_the_nominal_design(tracking):
-    design = build_design(validate({"design": "robust"}))  # bounds 0: the only vertex is the nominal model
+    design = build_design(
+        validate({**IDEAL_PARAMS, "design": "robust"})
+    )  # bounds 0: the only vertex is the nominal model
     assert len(design.vertices) == 1
     gains, certs = run_synthesis(design, arbitrary_references=False)
     _, g0, c0 = tracking
@@ -90,7 +93,7 @@ def test_one_vertex_reduces_to_the_nominal_design(tracking):
 
 def test_a_failed_vertex_check_makes_the_design_uncertified(monkeypatch, tracking):
     _, g0, _ = tracking
-    design = build_design(validate({"design": "robust", **CYCLIC}))
+    design = build_design(validate({**IDEAL_PARAMS, "design": "robust", **CYCLIC}))
     # the nominal gains in place of the robust synthesis: they saturate at the cyclic = 0.6 vertex
     monkeypatch.setattr(design_mod, "synthesize_tracking", lambda *a, **k: type(g0)(**vars(g0)))
     gains, certs = run_synthesis(design, arbitrary_references=False)
@@ -100,8 +103,10 @@ def test_a_failed_vertex_check_makes_the_design_uncertified(monkeypatch, trackin
 
 
 def test_design_robust_uses_the_configured_set(model):
-    params = validate({"design": "robust", "uncertainty_bounds": [0.2]})
+    params = validate({**IDEAL_PARAMS, "design": "robust", "uncertainty_bounds": [0.2]})
     design = build_design(params)
     assert [v.name for v in design.vertices] == [v.name for v in from_params(params, model).vertices()]
     assert len(design.vertices) == 64
-    assert build_design(validate({"uncertainty_bounds": [0.2]})).vertices == ()  # design: tracking stays nominal
+    assert (
+        build_design(validate({**IDEAL_PARAMS, "uncertainty_bounds": [0.2]})).vertices == ()
+    )  # design: tracking stays nominal

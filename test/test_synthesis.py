@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 from models import no_controls
 
+from heli_lmi_ros.actuators import IDEAL_PARAMS
 from heli_lmi_ros.certify import closed_loop, hinf_norm
 from heli_lmi_ros.design import build_design, run_synthesis
 from heli_lmi_ros.errors import ConfigError
@@ -84,7 +85,9 @@ def test_paper_mode_solves_and_its_gamma_bounds_only_a_looser_gain(paper_tau1):
 
 def test_huge_reference_set_is_not_passed_off_as_a_result():
     """Issue 7 section 1: these bounds gave status optimal with gamma = 0 while ||T_rz|| = 1.26."""
-    design = build_design(validate({"reference_bounds": [1000.0, 1000.0, 1000.0, 100.0], "invariant_scale": 1.0}))
+    design = build_design(
+        validate({**IDEAL_PARAMS, "reference_bounds": [1000.0, 1000.0, 1000.0, 100.0], "invariant_scale": 1.0})
+    )
     g, c = run_synthesis(design, arbitrary_references=False)
     assert not g.ok and g.status in ("infeasible", "numerical_failure", "uncertified") and g.reason
     if c is not None:  # gains came back: then the certificates must have named what failed
@@ -93,7 +96,7 @@ def test_huge_reference_set_is_not_passed_off_as_a_result():
 
 def test_tau1_search_from_1e_6_brackets_the_feasible_region():
     """Issue 7 section 6: the old golden section slid to the infeasible low end and gave up after 96 s."""
-    design = build_design(validate({"tau1_min": 1e-6, "tau1_max": 1.0}))
+    design = build_design(validate({**IDEAL_PARAMS, "tau1_min": 1e-6, "tau1_max": 1.0}))
     g = synthesize(design.system, design.config)
     assert g.ok, g.reason
     assert 0.1 < g.tau1 <= 1.0 and g.gamma < 1.2  # under heavy load the budget may stop the refinement early
@@ -102,7 +105,7 @@ def test_tau1_search_from_1e_6_brackets_the_feasible_region():
 
 def test_integral_weight_10_gets_a_verified_answer():
     """Issue 8 item 4: W_i = 10 failed at every tau1 after about 110 s."""
-    design = build_design(validate({"integral_weight": [10.0]}))
+    design = build_design(validate({**IDEAL_PARAMS, "integral_weight": [10.0]}))
     g, c = run_synthesis(design, arbitrary_references=False)
     assert g.status in ("certified", "infeasible"), g.reason
     if g.ok:
@@ -128,7 +131,7 @@ def test_unit_weights_are_solved_unscaled(certified):
 @pytest.mark.parametrize("weight", ["error_weight", "integral_weight"])
 def test_weight_100_is_certified(weight):
     """Issue 8 item 4: W_e = 100 was reported infeasible, W_i = 100 infeasible or a numerical failure."""
-    design = build_design(validate({"design": "hinf", weight: [100.0]}))
+    design = build_design(validate({**IDEAL_PARAMS, "design": "hinf", weight: [100.0]}))
     g, c = run_synthesis(design, arbitrary_references=False)
     assert g.status == "certified", g.reason
     assert all(v["passed"] for v in c["checks"].values())
@@ -136,7 +139,7 @@ def test_weight_100_is_certified(weight):
 
 
 def test_paper_mode_at_tau1_14_fails_with_a_reason():
-    design = build_design(validate({"mode": "paper", "tau1": 14.0}))
+    design = build_design(validate({**IDEAL_PARAMS, "mode": "paper", "tau1": 14.0}))
     g = synthesize(design.system, design.config)
     assert g.status in ("infeasible", "numerical_failure") and g.K is None
     assert "tau1=14" in g.reason and g.solver_status

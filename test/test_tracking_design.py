@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 from scipy.linalg import cholesky, expm
 
+from heli_lmi_ros.actuators import IDEAL_PARAMS
 from heli_lmi_ros.compare import scatter_max_real_eig
 from heli_lmi_ros.design import build_design, run_synthesis
 from heli_lmi_ros.reference import state_space
@@ -40,7 +41,7 @@ def test_default_is_the_tracking_design_and_uses_its_authority(tracking):
 
 
 def test_a_smaller_margin_is_met_too():
-    design = build_design(validate({"authority_margin": 0.4}))
+    design = build_design(validate({**IDEAL_PARAMS, "authority_margin": 0.4}))
     gains, c = run_synthesis(design, arbitrary_references=False)
     assert gains.ok, gains.reason
     assert 0.4 * (1 - 2 * GRID_MARGIN) <= max(c["step_set_bound"]) <= 0.4
@@ -111,7 +112,7 @@ def test_feedforward_program_is_the_least_squares_fit_when_the_authority_is_loos
 
 def test_stable_for_500_scattered_models(tracking):
     design, gains, _ = tracking
-    worst = scatter_max_real_eig(design.model, design.system, gains.K)
+    worst = scatter_max_real_eig(design, gains.K)
     assert worst.size == 500 and worst.max() < 0.0
 
 
@@ -123,7 +124,7 @@ def test_unstabilisable_plant_is_infeasible_with_the_reason():
     from heli_lmi_ros.tracking_design import synthesize_tracking
 
     sys = augment(parse_model(no_controls(), "no_controls.yaml"))
-    design = build_design(validate({}))
+    design = build_design(validate(IDEAL_PARAMS))
     g = synthesize_tracking(sys, design.R, design.omega, TrackingConfig())
     assert g.status == "infeasible" and g.K is None and "not stabilisable" in g.reason
 
@@ -172,7 +173,7 @@ def test_per_channel_search_tracks_better_within_the_same_authority(tracking, mo
         return solve(self, q)
 
     monkeypatch.setattr(td.StateFeedbackLMI, "solve", counted)
-    params = validate({"integral_weight_search": "per_channel"})
+    params = validate({**IDEAL_PARAMS, "integral_weight_search": "per_channel"})
     d = build_design(params)
     gains, certs = run_synthesis(d, arbitrary_references=False)
     assert gains.status == "certified", gains.reason
