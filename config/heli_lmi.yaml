@@ -20,6 +20,7 @@
     authority_margin: 0.8          # tracking design: exact worst |u_i| over step targets c^T R c <= 1 from trim
     integral_weight_search: scalar # tracking/robust: one integral weight q ('scalar') or one per channel ('per_channel')
     reference_omega: [2.0]         # rad/s (reference_node; certificates)
+    gains_file: ""                 # synthesis_node: a gains file (heli-lmi synth --out) re-certified instead of solving
     # actuators of the loop that flies (design, certificates, plant_sim_node, embedded run, campaign)
     servo_omega: [36.0, 36.0, 36.0, 44.0]   # rad/s per input [lon lat col ped]; 0 = no servo (X-Cell .60 servos)
     servo_damping: [0.5, 0.5, 0.5, 0.6]

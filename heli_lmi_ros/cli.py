@@ -144,20 +144,45 @@ def _print_summary(rep: dict[str, Any]) -> None:
 
 
 def cmd_synth(args: argparse.Namespace) -> int:
-    """Run ``heli-lmi synth``: the gains, their certificates and status; exit 1 unless usable."""
+    """Run ``heli-lmi synth``: the gains (solved, or ``--gains-file``), certificates and status; exit 1 unless usable.
+
+    ``--out FILE`` then writes usable gains as a gains file (:mod:`heli_lmi_ros.gains_file`).
+    """
     from heli_lmi_ros.design import build_design, run_synthesis
 
-    design = build_design(_params(args))
-    gains, certs = run_synthesis(design)
+    params = _params(args)
+    design = build_design(params)
+    if args.out:  # refused before the synthesis, not after it
+        from heli_lmi_ros.paths import check_new_file
+
+        check_new_file(Path(args.out), "--out", args.force)
+    gains, certs = _gains_from_file(args.gains_file, params, design) if args.gains_file else run_synthesis(design)
     rep = synth_report(design, gains, certs)
     if args.json:
         print(json.dumps(rep))
     else:
         _print_summary(rep)
     if not gains.ok:
-        print(f"heli-lmi: synthesis {gains.status}: {gains.reason}", file=sys.stderr)
+        not_written = f"; --out {args.out} not written" if args.out else ""
+        what = "gains" if args.gains_file else "synthesis"
+        print(f"heli-lmi: {what} {gains.status}: {gains.reason}{not_written}", file=sys.stderr)
         return EXIT_FAILED
+    if args.out:
+        from heli_lmi_ros.gains_file import write_gains_file
+
+        write_gains_file(args.out, design, gains, certs, params, force=args.force, what="--out")
+        if not args.json:  # --json prints one object and nothing else
+            print(f"  gains file: {args.out}")
     return 0
+
+
+def _gains_from_file(path: str, params: dict[str, Any], design: Any) -> tuple[Any, dict[str, Any]]:
+    """Load a gains file and re-certify it on the configured model and loop, as synthesis_node does (no SDP)."""
+    from heli_lmi_ros.actuators import from_params
+    from heli_lmi_ros.gains_file import load_gains_file
+
+    actuator = from_params(params, len(design.system.input_names))
+    return load_gains_file(path, design, actuator)
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
@@ -409,6 +434,9 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("synth", help="compute K, L and their certificates")
     add_config(s)
     s.add_argument("--json", action="store_true", help="print one JSON object")
+    s.add_argument("--out", metavar="FILE", help="write usable gains and their certificates as a gains file (YAML)")
+    s.add_argument("--force", action="store_true", help="replace an existing --out file")
+    s.add_argument("--gains-file", metavar="FILE", help="re-certify a gains file's gains here instead of solving")
     s.set_defaults(func=cmd_synth)
 
     s = sub.add_parser("simulate", help="embedded closed loop of the paper's scenario, recorded to MCAP")

@@ -1,4 +1,4 @@
-"""Where the package's shared files (``config/``) live once installed; output directories that appear whole."""
+"""Where the package's shared files (``config/``) live once installed; outputs that appear whole or not at all."""
 
 from __future__ import annotations
 
@@ -91,6 +91,70 @@ def staged_output(path: str | Path, what: str, force: bool = False) -> Iterator[
             where = f" {Path(exc.filename).name}" if exc.filename else ""
             raise ConfigError(f"{what} {path}: cannot write{where} ({exc.strerror or exc}); nothing was kept") from None
         raise
+
+
+def check_new_file(path: Path, what: str, force: bool = False) -> None:
+    """Refuse an output file path that is a directory or a symbolic link, or an existing file unless ``force``.
+
+    Raises
+    ------
+    ConfigError
+        One line naming ``what`` (e.g. ``--out``) and the path.
+    """
+    if path.is_symlink():
+        raise ConfigError(f"{what} {path}: exists and is a symbolic link")
+    if path.is_dir():
+        raise ConfigError(f"{what} {path}: exists and is a directory")
+    if path.exists() and not force:
+        raise ConfigError(f"{what} {path}: file exists; choose a new name or pass --force")
+
+
+def write_new_file(path: str | Path, text: str, what: str, force: bool = False) -> Path:
+    """Write ``text`` to ``path`` so that the file appears whole or not at all (the file's :func:`staged_output`).
+
+    The text goes to a temporary file beside ``path`` (same file system), is flushed to disk and then
+    linked (new file) or renamed (``force``) onto ``path``; missing parents are created, and removed
+    again on failure.  Without ``force`` an existing ``path`` is refused, also one created meanwhile.
+
+    Raises
+    ------
+    ConfigError
+        ``path`` refused (see :func:`check_new_file`) or not writable (one line; nothing is left behind).
+    """
+    path = Path(path)
+    check_new_file(path, what, force)
+    created = [p for p in (path.parent, *path.parent.parents) if not p.exists()]
+    tmp = path.parent / f".{path.name}.partial-{os.getpid()}"
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with open(tmp, "w", encoding="utf-8") as f:
+            f.write(text)
+            f.flush()
+            os.fsync(f.fileno())
+        if force:
+            os.replace(tmp, path)
+        else:
+            try:
+                os.link(tmp, path)  # unlike a rename, fails if the path appeared since the check
+            except FileExistsError:
+                raise ConfigError(f"{what} {path}: file exists; choose a new name or pass --force") from None
+            tmp.unlink()
+        _fsync_dir(path.parent)
+    except BaseException as exc:  # noqa: B902  (any failure, Ctrl-C too, removes the temporary file; re-raised)
+        tmp.unlink(missing_ok=True)
+        _remove_created(created)
+        if isinstance(exc, OSError):
+            raise ConfigError(f"{what} {path}: cannot write ({exc.strerror or exc}); nothing was kept") from None
+        raise
+    return path
+
+
+def _fsync_dir(directory: Path) -> None:
+    fd = os.open(directory, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
 
 
 def _remove_created(created: list[Path]) -> None:

@@ -218,6 +218,12 @@ SPECS: tuple[ParamSpec, ...] = (
         low=0.01,
         high=100.0,
     ),
+    ParamSpec(
+        "gains_file",
+        "",
+        "synthesis: gains file (heli-lmi synth --out) to load and re-certify on this model and loop instead of "
+        "solving; empty: synthesise",
+    ),
     # actuators and delays of the loop that flies (heli_lmi_ros.actuators)
     ParamSpec(
         "servo_omega",

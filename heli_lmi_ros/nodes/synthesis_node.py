@@ -1,10 +1,16 @@
 """synthesis_node: computes K, L at start-up, latches them on /heli/gains, reports on /diagnostics.
 
+With ``gains_file`` set it solves nothing: it loads that gains file (``heli-lmi synth --out``),
+refuses it if it was made for another model or actuator model, has the wrong shapes or edited
+numbers, and computes every certificate again on the configured model and loop
+(:func:`heli_lmi_ros.gains_file.load_gains_file`).
+
 Gains are published only when usable (``Gains.ok``: certified mode "certified", paper mode
-"optimal").  At start-up a failure logs the one-line reason, publishes an ERROR diagnostic and
-exits with status 1.  ``~/synthesize`` (std_srvs/Trigger) re-runs with the current parameters on
+"optimal").  At start-up a failure (a refused gains file too) logs the one-line reason, publishes
+an ERROR diagnostic and exits with status 1.  ``~/synthesize`` (std_srvs/Trigger) re-runs with the current parameters on
 a worker thread, so the executor keeps serving diagnostics and the parameter services during the
-solve; the response says the run started, the result comes on /diagnostics.  A failed re-synthesis
+solve (with ``gains_file``: reloads and re-certifies the file); the response says the run started, the
+result comes on /diagnostics.  A failed re-synthesis
 keeps the previous gains latched and says so (WARN "re-synthesis failed, previous gains kept").
 """
 
@@ -18,10 +24,11 @@ from typing import Any
 
 from std_srvs.srv import Trigger
 
-from heli_lmi_ros import topics
+from heli_lmi_ros import actuators, topics
 from heli_lmi_ros.design import build_design, run_synthesis
 from heli_lmi_ros.diagnostics import SYNTHESIS, synthesis_status
 from heli_lmi_ros.errors import ConfigError
+from heli_lmi_ros.gains_file import load_gains_file
 from heli_lmi_ros.messages import ERROR, WARN
 from heli_lmi_ros.nodes.common import FACTORY, HeliNode, main_for
 
@@ -46,6 +53,16 @@ PARAMS = (
     "uncertainty_groups",
     "uncertainty_bounds",
     "uncertainty_model_files",
+    "gains_file",
+    # the loop a gains file must have been made for (its actuator digest; control rate and trigger set
+    # the computation delay)
+    "servo_omega",
+    "servo_damping",
+    "servo_rate_limit",
+    "actuator_delay",
+    "computation_delay",
+    "control_rate",
+    "control_trigger",
 )
 
 
@@ -68,28 +85,34 @@ class SynthesisNode(HeliNode):
             raise SystemExit(1)
 
     def synthesize(self, params: Mapping[str, Any]) -> tuple[bool, str]:
-        """Solve with ``params``; publish gains only if they are usable, else keep the previous ones."""
+        """Solve with ``params`` (or load ``gains_file``); publish gains only if usable, else keep the previous ones."""
+        path = params["gains_file"]
+        t0 = time.perf_counter()
         try:
             design = build_design(params)
+            if path:  # no SDP: the file's K, L, re-certified on this model and loop
+                actuator = actuators.from_params(params, len(design.system.input_names))
+                gains, certs = load_gains_file(path, design, actuator)
         except ConfigError as exc:
-            reason = f"invalid configuration: {exc}"
+            reason = f"{'gains file refused' if path else 'invalid configuration'}: {exc}"
             if self.published:
                 self._set_status((WARN, SYNTHESIS, f"re-synthesis failed, previous gains kept: {reason}", {}))
             else:
                 self._set_status((ERROR, SYNTHESIS, reason, {"reason": str(exc)}))
             return False, reason
-        # The arbitrary-reference analysis SDP (seconds) feeds no diagnostic: not run here.
-        gains, certs = run_synthesis(design, arbitrary_references=False)
+        if not path:  # the arbitrary-reference analysis SDP (seconds) feeds no diagnostic: not run here
+            gains, certs = run_synthesis(design, arbitrary_references=False)
         self._set_status(synthesis_status(gains, certs, previous_kept=self.published))
         if not gains.ok:
             return False, self.status[2]
         s = design.system
         self.gains_pub.publish(FACTORY.gains(gains.K, gains.L, s.input_names, s.state_names, s.tracked))
         self.published = True
+        source = f"from {path}, re-certified" if path else f"{gains.solve_time_s:.2f} s of solves"
         self.get_logger().info(
             f"{gains.mode} gains ({gains.status}) published: gamma={gains.gamma:.6g}, "
-            f"||T_rz||inf={certs['hinf_norm']:.6g}, worst step-set |u|={max(certs['step_set_bound']):.4f}, "
-            f"{gains.solve_time_s:.2f} s"
+            f"||T_rz||inf={certs['hinf_norm']:.6g}, worst step-set |u|={max(certs['step_set_bound']):.4f}; "
+            f"{source}, {time.perf_counter() - t0:.2f} s"
         )
         return True, self.status[2]
 

@@ -1,0 +1,406 @@
+"""Gains files: the YAML a reviewer reads, the bit-exact round trip, each refusal in one line, synth --out.
+
+Every test reuses the session's syntheses (conftest.py); loading never solves, so only the tests that
+re-certify take about a second each.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import errno
+import json
+import math
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+from hypothesis import given
+from hypothesis import strategies as st
+from hypothesis.extra.numpy import arrays
+from models import write_no_controls
+
+from heli_lmi_ros import actuators
+from heli_lmi_ros.cli import main
+from heli_lmi_ros.design import build_design
+from heli_lmi_ros.errors import ConfigError
+from heli_lmi_ros.gains_file import (
+    KEYS,
+    dump_yaml,
+    gains_digest,
+    load_gains_file,
+    matrix_from_rows,
+    matrix_rows,
+    parse_yaml,
+    read_gains_file,
+    write_gains_file,
+)
+from heli_lmi_ros.paths import config_file, write_new_file
+from heli_lmi_ros.settings import validate
+
+#: The overrides conftest.py's session syntheses were built from.
+OVERRIDES = {"tracking": {}, "paper_tau1": {"mode": "paper", "tau1": 1.0}, "certified": {"design": "hinf"}}
+DEFAULTS = validate({})
+
+
+def _actuator(params):
+    return actuators.from_params(params, 4)
+
+
+@pytest.fixture(scope="module")
+def written(tmp_path_factory, tracking):
+    """The default (tracking) design's gains file."""
+    design, gains, certs = tracking
+    return write_gains_file(tmp_path_factory.mktemp("gains") / "tracking.yaml", design, gains, certs, DEFAULTS)
+
+
+@pytest.fixture(scope="module")
+def written_paper(tmp_path_factory, paper_tau1):
+    design, gains, certs = paper_tau1
+    params = validate(OVERRIDES["paper_tau1"])
+    return write_gains_file(tmp_path_factory.mktemp("gains") / "paper.yaml", design, gains, certs, params)
+
+
+def _doc(path):
+    return yaml.safe_load(Path(path).read_text())
+
+
+def _reseal(doc, design):
+    """What someone who edits the numbers and recomputes the digest by hand would write."""
+    s = design.system
+    K = np.array([doc["K"][r] for r in s.input_names])
+    L = np.array([doc["L"][r] for r in s.input_names])
+    X = None if doc["X"] is None else np.array([doc["X"][r] for r in s.state_names])
+    doc["gains_sha256"] = gains_digest(doc["mode"], K, L, X, doc["gamma"], doc["tau1"], doc["tau2"], doc["claims"])
+    return doc
+
+
+def _edited(src, dst, change):
+    doc = copy.deepcopy(_doc(src))
+    change(doc)
+    dst.write_text(dump_yaml(doc))
+    return dst
+
+
+def _refused(path, design, actuator, *needles):
+    with pytest.raises(ConfigError) as exc:
+        load_gains_file(path, design, actuator)
+    msg = str(exc.value)
+    assert "\n" not in msg and f"gains file {path}" in msg, msg
+    for needle in needles:
+        assert needle in msg, msg
+    return msg
+
+
+# --- round trip ----------------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("case", list(OVERRIDES))
+def test_round_trip_gives_the_same_gains_and_certificates(case, request, tmp_path):
+    design, gains, certs = request.getfixturevalue(case)
+    params = validate(OVERRIDES[case])
+    path = write_gains_file(tmp_path / "g.yaml", design, gains, certs, params)
+    loaded, recomputed = load_gains_file(path, design, _actuator(params))
+    assert loaded.K.tobytes() == gains.K.tobytes() and loaded.L.tobytes() == gains.L.tobytes()
+    assert (loaded.X is None and gains.X is None) or loaded.X.tobytes() == gains.X.tobytes()
+    assert loaded.gamma == gains.gamma and loaded.mode == gains.mode
+    assert loaded.ok and loaded.status == gains.status == ("optimal" if case == "paper_tau1" else "certified")
+    # every certificate was computed again, and agrees with the one recorded when the file was written
+    assert recomputed["checks"] == certs["checks"]
+    assert recomputed["hinf_norm"] == certs["hinf_norm"]
+    assert recomputed["step_set_bound"] == certs["step_set_bound"]
+    assert (gains.reason == "") == (loaded.reason == "")  # the paper design's unconfirmed claims stay named
+
+
+def test_the_file_reads_well_in_a_diff(written, tracking, tmp_path):
+    design, gains, certs = tracking
+    text = written.read_text()
+    assert "!!" not in text and "&id" not in text and "*id" not in text  # plain YAML: no tags, no aliases
+    doc = yaml.safe_load(text)
+    assert tuple(doc) == KEYS and doc["status"] == "certified" and doc["design"] == "tracking"
+    lines = text.splitlines()
+    for name in ("K", "L"):  # one row per line, keyed by input, as many entries as named columns
+        start = lines.index(f"{name}:")
+        columns = doc["state_names"] if name == "K" else doc["reference_names"]
+        for k, inp in enumerate(doc["input_names"]):
+            key, row = lines[start + 1 + k].split(": ", 1)
+            assert key == f"  {inp}" and len(yaml.safe_load(row)) == len(columns)
+    assert doc["model"]["sha256"] and doc["actuators"]["sha256"] == _actuator(DEFAULTS).digest()
+    assert doc["design_parameters"]["authority_margin"] == 0.8 and "certificates" in doc
+    assert doc["claims"]["authority_margin"] == 0.8 and doc["claims"]["decay_rate"] == 1.0
+    json.dumps(doc["certificates"])  # JSON-ready
+    again = write_gains_file(tmp_path / "again.yaml", design, gains, certs, DEFAULTS)
+    assert again.read_bytes() == written.read_bytes()  # nothing in it changes from run to run
+
+
+@given(
+    arrays(
+        np.float64,
+        st.tuples(st.integers(1, 6), st.integers(1, 9)),
+        elements=st.floats(allow_nan=False, allow_infinity=False, allow_subnormal=True),
+    )
+)
+def test_yaml_matrix_rows_round_trip_bit_for_bit(M):
+    rows, cols = [f"r{i}" for i in range(M.shape[0])], [f"c{j}" for j in range(M.shape[1])]
+    text = dump_yaml({"M": matrix_rows(M, rows)})
+    assert text.count("\n") == 1 + M.shape[0]  # the key, then one line per row
+    assert parse_yaml(text) == yaml.safe_load(text)  # libyaml's parser and PyYAML's agree
+    back = matrix_from_rows(parse_yaml(text)["M"], "M", rows, cols, "cols", "test")
+    assert back.tobytes() == M.tobytes()  # -0.0, subnormals and the largest floats included
+    assert gains_digest("paper", back, back, None, 1.0, None, None, {}) == gains_digest(
+        "paper", M, M, None, 1.0, None, None, {}
+    )
+
+
+# --- refusals: one line naming the file and the field; no gains -------------------------------------------------
+
+
+def _pop_last(row):
+    row.pop()
+
+
+REFUSALS = {
+    "missing key": (lambda d: d.pop("L"), "missing key(s) ['L']"),
+    "unknown key": (lambda d: d.update(note="ok"), "unknown key(s) ['note']"),
+    "wrong shape": (
+        lambda d: _pop_last(d["K"]["lon"]),
+        "'K' must be 4 x 15 (rows lon, lat, col, ped; columns state_names); row 'lon' has 14 entries",
+    ),
+    "missing row": (lambda d: d["L"].pop("ped"), "'L' must be 4 x 4", "missing rows ['ped']"),
+    "not a matrix": (lambda d: d.update(K=[[0.0] * 15] * 4), "'K' must be a 4 x 15", "got a list"),
+    "NaN": (
+        lambda d: d["K"]["lat"].__setitem__(3, math.nan),
+        "'K.lat[3]' (column phi) must be a finite number, got nan",
+    ),
+    "inf": (
+        lambda d: d["L"]["col"].__setitem__(0, -math.inf),
+        "'L.col[0]' (column u) must be a finite number, got -inf",
+    ),
+    "text for a number": (lambda d: d.update(gamma="small"), "'gamma' must be a finite number, got 'small'"),
+    "edited number": (
+        lambda d: d["K"]["lon"].__setitem__(0, d["K"]["lon"][0] * (1 + 1e-12)),
+        "'gains_sha256' does not match K, L, X, gamma, tau1, tau2, mode and claims",
+    ),
+    "edited claim": (lambda d: d["claims"].update(step_set_bound=0.5), "'gains_sha256' does not match"),
+    "names": (lambda d: d.update(input_names=["a", "b", "c", "d"]), "'input_names' is ['a', 'b', 'c', 'd']"),
+    "mode": (lambda d: d.update(mode="paper"), "'mode' is 'paper', the configured mode is 'certified'"),
+    "design": (lambda d: d.update(design="hinf"), "'design' is 'hinf', the configured design is 'tracking'"),
+    "X for the tracking design": (
+        lambda d: d.update(X={n: [0.0] * 15 for n in d["state_names"]}),
+        "'X' must be null for design 'tracking'",
+    ),
+    "model digest": (lambda d: d["model"].update(sha256="0" * 64), "'model.sha256' is 000000000000..."),
+    "not a gains file": (lambda d: d.update(format="something else"), "not a gains file: 'format' must be"),
+}
+
+
+@pytest.mark.parametrize("case", list(REFUSALS))
+def test_each_bad_file_is_refused_in_one_line(case, written, tracking, tmp_path):
+    change, *needles = REFUSALS[case]
+    _refused(_edited(written, tmp_path / "bad.yaml", change), tracking[0], _actuator(DEFAULTS), *needles)
+
+
+def test_bad_yaml_and_unreadable_files(tracking, tmp_path):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("format: heli_lmi_ros gains file 1\nK: [1.0, 2.0\n")
+    _refused(bad, tracking[0], _actuator(DEFAULTS), f"gains file {bad}:3:1: not valid YAML")
+    _refused(tmp_path / "missing.yaml", tracking[0], _actuator(DEFAULTS), "cannot read it (No such file or directory)")
+    _refused(config_file("raptor90se_hover.yaml"), tracking[0], _actuator(DEFAULTS), "not a gains file")
+
+
+def test_a_file_made_for_another_model_is_refused(written, tmp_path):
+    data = yaml.safe_load(config_file("raptor90se_hover.yaml").read_text())
+    data["parameters"]["Xu"]["value"] *= 1.01  # one derivative, 1 %
+    (tmp_path / "m.yaml").write_text(yaml.safe_dump(data))
+    params = validate({"model_file": str(tmp_path / "m.yaml")})
+    other = build_design(params)  # builds the problem; solves nothing
+    _refused(written, other, _actuator(params), "'model.sha256' is d", "the file was made for another one")
+
+
+@pytest.mark.parametrize(
+    ("overrides", "needle"),
+    [
+        ({"servo_omega": [30.0, 36.0, 36.0, 44.0]}, "servo_omega [36.0, 36.0, 36.0, 44.0] in the file, [30.0, 36.0"),
+        ({"actuator_delay": 0.05}, "actuator_delay 0.03 in the file, 0.05 configured"),
+        ({"control_rate": 50.0}, "computation_delay 0.01 in the file, 0.02 configured"),  # one control period
+        ({"control_trigger": "state"}, "computation_delay 0.01 in the file, 0.0025 configured"),
+    ],
+)
+def test_a_file_made_for_another_actuator_model_or_rate_is_refused(written, tracking, overrides, needle):
+    params = validate(overrides)
+    _refused(written, tracking[0], _actuator(params), "'actuators.sha256' is ", needle)
+
+
+@pytest.mark.parametrize(
+    ("overrides", "needle"),
+    [
+        ({"authority_margin": 0.7}, "'claims.authority_margin' is 0.8, the configured design states 0.7"),
+        ({"design": "hinf"}, "'design' is 'tracking', the configured design is 'hinf'"),
+        ({"tracked_states": ["u", "v", "w"], "reference_bounds": [10.0]}, "'state_names' is ['u', 'v', 'theta'"),
+    ],
+)
+def test_a_file_made_for_another_design_is_refused(written, overrides, needle):
+    params = validate(overrides)
+    _refused(written, build_design(params), _actuator(params), needle)
+
+
+# --- sealed again by hand: the certificates, computed anew, still refuse --------------------------------------------
+
+
+def test_resealed_gains_that_break_a_certificate_are_not_usable(written, tracking, tmp_path):
+    design = tracking[0]
+
+    def double_l(doc):
+        doc["L"] = {k: [2.0 * v for v in row] for k, row in doc["L"].items()}
+        _reseal(doc, design)
+
+    gains, certs = load_gains_file(_edited(written, tmp_path / "l2.yaml", double_l), design, _actuator(DEFAULTS))
+    assert not gains.ok and gains.status == "uncertified"
+    assert gains.reason.startswith(f"gains file {tmp_path / 'l2.yaml'}: certificate(s) failed: step_set_within")
+    assert not certs["checks"]["step_set_within_authority"]["passed"]
+
+
+def test_resealed_paper_gains_must_still_stabilise(written_paper, paper_tau1, tmp_path):
+    design = paper_tau1[0]
+
+    def zero_k(doc):
+        doc["K"] = {k: [0.0] * len(row) for k, row in doc["K"].items()}
+        _reseal(doc, design)
+
+    params = validate(OVERRIDES["paper_tau1"])
+    gains, _ = load_gains_file(_edited(written_paper, tmp_path / "k0.yaml", zero_k), design, _actuator(params))
+    assert not gains.ok and "closed loop not Hurwitz" in gains.reason  # paper mode alone would keep "optimal"
+
+
+def test_loading_solves_no_sdp(written, tracking, monkeypatch):
+    import cvxpy
+
+    def no_sdp(*_args, **_kw):
+        raise AssertionError("an SDP was solved while loading a gains file")
+
+    monkeypatch.setattr(cvxpy.Problem, "solve", no_sdp)
+    gains, _ = load_gains_file(written, tracking[0], _actuator(DEFAULTS))
+    assert gains.ok
+
+
+def test_reading_alone_checks_without_certifying(written, tracking):
+    f = read_gains_file(written, tracking[0], _actuator(DEFAULTS))
+    assert f.gains().status == "optimal" and f.claims["authority_margin"] == 0.8 and f.certificates["hurwitz"]
+
+
+def test_unusable_gains_are_not_written(tracking, tmp_path):
+    design, gains, certs = tracking
+    with pytest.raises(ValueError, match="only usable gains"):
+        write_gains_file(tmp_path / "g.yaml", design, dataclasses.replace(gains, status="uncertified"), certs, DEFAULTS)
+    assert not (tmp_path / "g.yaml").exists()
+
+
+# --- writing a file atomically ---------------------------------------------------------------------------------
+
+
+def test_write_new_file_refuses_and_leaves_nothing(tmp_path, monkeypatch):
+    target = tmp_path / "a" / "b" / "g.yaml"
+    assert write_new_file(target, "one", "--out") == target and target.read_text() == "one"
+    with pytest.raises(ConfigError, match="file exists; choose a new name or pass --force"):
+        write_new_file(target, "two", "--out")
+    assert write_new_file(target, "two", "--out", force=True) and target.read_text() == "two"
+    with pytest.raises(ConfigError, match="exists and is a directory"):
+        write_new_file(tmp_path / "a", "x", "--out", force=True)
+    # a file that appears between the check and the write is not overwritten either
+    import heli_lmi_ros.paths
+
+    monkeypatch.setattr(heli_lmi_ros.paths, "check_new_file", lambda *a, **k: None)
+    with pytest.raises(ConfigError, match="file exists"):
+        write_new_file(target, "three", "--out")
+    assert target.read_text() == "two" and sorted(p.name for p in target.parent.iterdir()) == ["g.yaml"]
+
+
+def test_a_failed_write_leaves_no_file_and_no_new_directory(tmp_path, monkeypatch):
+    def full(_fd):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(os, "fsync", full)
+    with pytest.raises(ConfigError, match=r"--out .*g.yaml: cannot write \(No space left on device\); nothing was"):
+        write_new_file(tmp_path / "new" / "g.yaml", "text", "--out")
+    assert list(tmp_path.iterdir()) == []
+
+
+# --- heli-lmi synth --out / --gains-file: exit 0 ok, 1 certificate failed, 2 bad input ------------------------------
+
+
+@pytest.fixture
+def fast_synthesis(monkeypatch, tracking):
+    """synth with the session's tracking gains instead of a fresh solve (the file handling is under test)."""
+    import heli_lmi_ros.design
+
+    monkeypatch.setattr(heli_lmi_ros.design, "run_synthesis", lambda design, **_: tracking[1:])
+
+
+def _one_line_error(capsys, *needles):
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "Traceback" not in err, err
+    for needle in needles:
+        assert needle in err, err
+
+
+def test_synth_out_writes_a_file_that_loads(tmp_path, capsys, fast_synthesis, tracking):
+    out = tmp_path / "gains.yaml"
+    assert main(["synth", "--out", str(out)]) == 0
+    assert f"gains file: {out}" in capsys.readouterr().out
+    gains, _ = load_gains_file(out, tracking[0], _actuator(DEFAULTS))
+    assert gains.ok and gains.K.tobytes() == tracking[1].K.tobytes()
+    first = out.read_bytes()
+    assert main(["synth", "--out", str(out)]) == 2  # never overwrites unless forced
+    _one_line_error(capsys, f"heli-lmi: error: --out {out}: file exists; choose a new name or pass --force")
+    assert main(["synth", "--out", str(out), "--force"]) == 0 and out.read_bytes() == first
+    capsys.readouterr()
+    assert main(["synth", "--json", "--gains-file", str(out)]) == 0  # re-certified, nothing solved
+    rep = json.loads(capsys.readouterr().out)  # --json: one object, nothing else on stdout
+    assert rep["status"] == "certified" and rep["K"] == tracking[1].K.tolist() and rep["solves"] == 0
+
+
+@pytest.mark.parametrize(
+    ("where", "needle"),
+    [("dir", "exists and is a directory"), ("/proc/heli_lmi_gains.yaml", "cannot write")],
+)
+def test_synth_out_refuses_outputs_it_cannot_own(tmp_path, capsys, fast_synthesis, where, needle):
+    out = tmp_path if where == "dir" else Path(where)
+    assert main(["synth", "--out", str(out)]) == 2
+    _one_line_error(capsys, f"heli-lmi: error: --out {out}: {needle}")
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_synth_out_with_failed_certificates_exits_1_and_writes_nothing(tmp_path, capsys, monkeypatch, tracking):
+    import heli_lmi_ros.design
+
+    bad = dataclasses.replace(tracking[1], status="uncertified", reason="certificate(s) failed: decay_rate")
+    monkeypatch.setattr(heli_lmi_ros.design, "run_synthesis", lambda design, **_: (bad, tracking[2]))
+    out = tmp_path / "gains.yaml"
+    assert main(["synth", "--out", str(out)]) == 1
+    _one_line_error(capsys, "heli-lmi: synthesis uncertified: certificate(s) failed", f"--out {out} not written")
+    assert not out.exists()
+
+
+def test_synth_gains_file_exit_codes(written, tracking, tmp_path, capsys):
+    bad = _edited(written, tmp_path / "edited.yaml", lambda d: d["K"]["col"].__setitem__(2, 0.0))
+    assert main(["synth", "--gains-file", str(bad)]) == 2
+    _one_line_error(capsys, f"heli-lmi: error: gains file {bad}: 'gains_sha256' does not match")
+
+    def double_l(doc):
+        doc["L"] = {k: [2.0 * v for v in row] for k, row in doc["L"].items()}
+        _reseal(doc, tracking[0])
+
+    forged = _edited(written, tmp_path / "forged.yaml", double_l)
+    assert main(["synth", "--gains-file", str(forged), "--out", str(tmp_path / "copy.yaml")]) == 1
+    _one_line_error(capsys, f"heli-lmi: gains uncertified: gains file {forged}: certificate(s) failed")
+    assert not (tmp_path / "copy.yaml").exists()
+
+
+def test_synth_gains_file_for_another_model_exits_2(written, tmp_path, capsys):
+    model = write_no_controls(tmp_path)
+    cfg = tmp_path / "c.yaml"
+    cfg.write_text(yaml.safe_dump({"/**": {"ros__parameters": {"model_file": str(model)}}}))
+    assert main(["synth", "--config", str(cfg), "--gains-file", str(written)]) == 2
+    _one_line_error(capsys, "'model.sha256'", "the file was made for another one")
