@@ -177,12 +177,14 @@ def cmd_synth(args: argparse.Namespace) -> int:
 
 
 def _gains_from_file(path: str, params: dict[str, Any], design: Any) -> tuple[Any, dict[str, Any]]:
-    """Load a gains file and re-certify it on the configured model and loop, as synthesis_node does (no SDP)."""
-    from heli_lmi_ros.actuators import from_params
+    """Load a gains file and re-certify it on the configured model and loop, as synthesis_node does.
+
+    Unlike the node, it also runs the arbitrary-reference analysis SDP, so that the report (and a file
+    written again with ``--out``) carries every certificate ``heli-lmi synth`` gives.
+    """
     from heli_lmi_ros.gains_file import load_gains_file
 
-    actuator = from_params(params, len(design.system.input_names))
-    return load_gains_file(path, design, actuator)
+    return load_gains_file(path, design, params, arbitrary_references=True)
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
