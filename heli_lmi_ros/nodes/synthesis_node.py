@@ -1,17 +1,18 @@
 """synthesis_node: computes K, L at start-up, latches them on /heli/gains, reports on /diagnostics.
 
 With ``gains_file`` set it solves nothing: it loads that gains file (``heli-lmi synth --out``),
-refuses it if it was made for another model or actuator model, has the wrong shapes or edited
-numbers, and computes every certificate again on the configured model and loop
-(:func:`heli_lmi_ros.gains_file.load_gains_file`).
+refuses it if it was made for another model, actuator model or control rate, has the wrong names or
+shapes, a non-finite number or numbers edited under its digest, and computes every certificate again
+on the configured model and loop (:func:`heli_lmi_ros.gains_file.load_gains_file`); it publishes the
+file's gains only if they hold.
 
 Gains are published only when usable (``Gains.ok``: certified mode "certified", paper mode
 "optimal").  At start-up a failure (a refused gains file too) logs the one-line reason, publishes
-an ERROR diagnostic and exits with status 1.  ``~/synthesize`` (std_srvs/Trigger) re-runs with the current parameters on
-a worker thread, so the executor keeps serving diagnostics and the parameter services during the
-solve (with ``gains_file``: reloads and re-certifies the file); the response says the run started, the
-result comes on /diagnostics.  A failed re-synthesis
-keeps the previous gains latched and says so (WARN "re-synthesis failed, previous gains kept").
+an ERROR diagnostic and exits with status 1.  ``~/synthesize`` (std_srvs/Trigger) re-runs with the
+current parameters on a worker thread, so the executor keeps serving diagnostics and the parameter
+services during the solve (with ``gains_file``: reloads and re-certifies the file); the response says
+the run started, the result comes on /diagnostics.  A failed re-synthesis keeps the previous gains
+latched and says so (WARN "re-synthesis failed, previous gains kept").
 """
 
 from __future__ import annotations
@@ -24,7 +25,7 @@ from typing import Any
 
 from std_srvs.srv import Trigger
 
-from heli_lmi_ros import actuators, topics
+from heli_lmi_ros import topics
 from heli_lmi_ros.design import build_design, run_synthesis
 from heli_lmi_ros.diagnostics import SYNTHESIS, synthesis_status
 from heli_lmi_ros.errors import ConfigError
@@ -54,8 +55,8 @@ PARAMS = (
     "uncertainty_bounds",
     "uncertainty_model_files",
     "gains_file",
-    # the loop a gains file must have been made for (its actuator digest; control rate and trigger set
-    # the computation delay)
+    # the loop a gains file must have been made for (its actuator digest and control rate; the trigger
+    # sets the computation delay) and whose margin requirements its certificates are checked against
     "servo_omega",
     "servo_damping",
     "servo_rate_limit",
@@ -63,6 +64,10 @@ PARAMS = (
     "computation_delay",
     "control_rate",
     "control_trigger",
+    "margin_gain_db",
+    "margin_phase_deg",
+    "margin_disk_gain_db",
+    "margin_delay",
 )
 
 
@@ -81,20 +86,32 @@ class SynthesisNode(HeliNode):
         ok, reason = self.synthesize(self.params)
         if not ok:
             self.get_logger().fatal(reason)
-            time.sleep(0.5)  # let DDS deliver the ERROR diagnostic before the process ends
+            # let DDS deliver the ERROR diagnostic before the process ends: the publisher was created for it
+            # and matches its subscribers asynchronously, so the first copy can go to nobody
+            for _ in range(5):
+                time.sleep(0.1)
+                self._publish_diagnostics()
             raise SystemExit(1)
 
     def synthesize(self, params: Mapping[str, Any]) -> tuple[bool, str]:
-        """Solve with ``params`` (or load ``gains_file``); publish gains only if usable, else keep the previous ones."""
+        """Solve with ``params`` (or load ``gains_file``); publish gains only if usable, else keep the previous ones.
+
+        Returns
+        -------
+        ok : bool
+            Gains were published.
+        message : str
+            The synthesis status message (one line; the reason of a failure).
+        """
         path = params["gains_file"]
         t0 = time.perf_counter()
         try:
             design = build_design(params)
             if path:  # no SDP: the file's K, L, re-certified on this model and loop
-                actuator = actuators.from_params(params, len(design.system.input_names))
-                gains, certs = load_gains_file(path, design, actuator)
+                gains, certs = load_gains_file(path, design, params)
         except ConfigError as exc:
-            reason = f"{'gains file refused' if path else 'invalid configuration'}: {exc}"
+            # a refused file's reason already names it: "gains file F: <field> ..."
+            reason = f"no gains published: {exc}" if path else f"invalid configuration: {exc}"
             if self.published:
                 self._set_status((WARN, SYNTHESIS, f"re-synthesis failed, previous gains kept: {reason}", {}))
             else:
