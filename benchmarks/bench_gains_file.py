@@ -5,7 +5,7 @@ interpreters do what synthesis_node does at start-up with ``gains_file``: import
 ``load_gains_file`` (checks, then :func:`heli_lmi_ros.design.certify_gains`).  Import time is given
 apart; the target is start-up from a file <= 2 s after import.
 
-Run: python benchmarks/bench_gains_file.py [--repeat N]
+Run: python benchmarks/bench_gains_file.py [--repeat N]  (measures the package of this repository)
 """
 
 from __future__ import annotations
@@ -41,7 +41,6 @@ print(json.dumps({{"import_s": t_import, "synth_s": t_synth, "write_s": time.per
 LOAD = """
 import json, time
 t0 = time.perf_counter()
-from heli_lmi_ros import actuators
 from heli_lmi_ros.design import build_design
 from heli_lmi_ros.gains_file import read_gains_file, load_gains_file
 from heli_lmi_ros.settings import validate
@@ -49,13 +48,12 @@ t_import = time.perf_counter() - t0
 t1 = time.perf_counter()
 params = validate({overrides})
 design = build_design(params)
-actuator = actuators.from_params(params, len(design.system.input_names))
 t_build = time.perf_counter() - t1
 t2 = time.perf_counter()
-read_gains_file({path!r}, design, actuator)
+read_gains_file({path!r}, design, params)
 t_read = time.perf_counter() - t2
 t3 = time.perf_counter()
-gains, certs = load_gains_file({path!r}, design, actuator)
+gains, certs = load_gains_file({path!r}, design, params)
 t_load = time.perf_counter() - t3
 print(json.dumps({{"import_s": t_import, "build_s": t_build, "read_s": t_read, "load_s": t_load,
                   "startup_s": t_build + t_load, "status": gains.status}}))
@@ -68,9 +66,24 @@ CASES = {
 }
 
 
+#: The repository whose package is measured (not an installed copy).
+ROOT = Path(__file__).resolve().parents[1]
+
+
 def _run(code: str) -> dict:
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, env=env).stdout
     return json.loads(out.splitlines()[-1])
+
+
+def _cpu_model() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown CPU"
 
 
 def main() -> None:
@@ -80,15 +93,20 @@ def main() -> None:
     args = ap.parse_args()
     affinity = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else None
     load = os.getloadavg() if hasattr(os, "getloadavg") else None
+    import cvxpy
+    import numpy
+    import scipy
+
     print(
-        f"machine: {platform.platform()}, {platform.machine()}, Python {platform.python_version()}, "
-        f"{os.cpu_count()} CPU(s) ({affinity} usable), load average {load}"
+        f"machine: {_cpu_model()}, {os.cpu_count()} CPU(s) ({affinity} usable), {platform.platform()}, "
+        f"Python {platform.python_version()}, numpy {numpy.__version__}, scipy {scipy.__version__}, "
+        f"cvxpy {cvxpy.__version__}; load average before {load}"
     )
     print(
         "| case | fresh synthesis, s | start-up from file, median s (build + read + certify) | of it: read + checks, s "
-        "| certify, s | import, median s | status |"
+        "| certify, s | import, median s | status | 1-min load after |"
     )
-    print("|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|")
     with tempfile.TemporaryDirectory() as tmp:
         for name, overrides in CASES.items():
             path = str(Path(tmp) / "gains.yaml")
@@ -98,9 +116,10 @@ def main() -> None:
             read = statistics.median(r["read_s"] for r in runs)
             certify = statistics.median(r["load_s"] - r["read_s"] for r in runs)
             imp = statistics.median(r["import_s"] for r in runs)
-            print(
+            after = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+            print(  # the load tells how far the figures are from an idle machine's (2 shared cores here)
                 f"| {name} | {synth['synth_s']:.2f} | {start:.2f} (max {max(r['startup_s'] for r in runs):.2f}) "
-                f"| {read:.3f} | {certify:.2f} | {imp:.2f} | {synth['status']} -> {runs[0]['status']} |"
+                f"| {read:.3f} | {certify:.2f} | {imp:.2f} | {synth['status']} -> {runs[0]['status']} | {after:.1f} |"
             )
 
 
