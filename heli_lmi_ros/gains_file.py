@@ -45,12 +45,12 @@ the quadratic-stability analysis SDP).
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import itertools
 import json
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -134,6 +134,9 @@ LAGS_KEY = "feedforward_lags"
 
 #: libyaml's parser where PyYAML has it (a tenth of the pure-Python one's time), with the same safe constructor.
 _LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
+
+#: The ``Gains.extra`` value types that can be claims (scalars, lists of numbers once plain).
+_CLAIM_TYPES = (type(None), bool, int, float, str, np.generic, list, tuple, np.ndarray)
 
 #: ``Gains.extra`` entries that are timings: left out so that the same synthesis writes the same file.
 _VOLATILE = frozenset({"build_time_s"})
@@ -237,14 +240,20 @@ def claims_of(gains: Gains) -> dict[str, Any]:
     """
     out = {}
     for key in sorted(gains.extra):
-        value = plain(gains.extra[key])
-        if key not in _VOLATILE and key != LAGS_KEY and (_is_scalar(value) or _is_number_list(value)):
+        raw = gains.extra[key]
+        if key in _VOLATILE or key == LAGS_KEY or not isinstance(raw, _CLAIM_TYPES):
+            continue  # an object (a result record, ...) is no claim, even though plain() gives its text
+        value = plain(raw)
+        if _is_scalar(value) or _is_number_list(value):
             out[key] = value
     return out
 
 
 def plain(value: Any, sort_keys: bool = False) -> Any:
-    """Convert numpy types, tuples and complex numbers in ``value`` to plain Python (YAML- and JSON-ready)."""
+    """Convert numpy types, tuples, complex numbers and dataclasses in ``value`` to plain Python (YAML-, JSON-ready).
+
+    Mapping keys become strings (``sort_keys``: sorted); any other object becomes its ``str``.
+    """
     if isinstance(value, np.ndarray):
         return plain(value.tolist(), sort_keys)
     if isinstance(value, Mapping):
@@ -255,7 +264,12 @@ def plain(value: Any, sort_keys: bool = False) -> Any:
     if isinstance(value, (np.generic, complex)):
         value = value.item() if isinstance(value, np.generic) else value
         return [value.real, value.imag] if isinstance(value, complex) else value
-    return value
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        return plain({f.name: getattr(value, f.name) for f in dataclasses.fields(value)}, sort_keys)
+    if value is None or isinstance(value, (bool, int, float, str)):
+        return value
+    # anything else a certificate may carry (sets, paths, enums, ...) is a record only: its text
+    return str(value)
 
 
 def _is_scalar(v: Any) -> bool:
@@ -493,7 +507,7 @@ def write_gains_file(
 # -- reading ----------------------------------------------------------------------------------------------------------
 
 
-@dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True)
 class GainsFile:
     """A gains file whose content passed every check of :func:`read_gains_file` (not yet re-certified).
 

@@ -30,6 +30,7 @@ from heli_lmi_ros.gains_file import (
     KEYS,
     LAGS_KEY,
     check_document,
+    claims_of,
     dump_yaml,
     gains_digest,
     load_gains_file,
@@ -38,12 +39,14 @@ from heli_lmi_ros.gains_file import (
     matrix_from_rows,
     matrix_rows,
     parse_yaml,
+    plain,
     read_gains_file,
     reference_columns,
     write_gains_file,
 )
 from heli_lmi_ros.paths import config_file, write_new_file
 from heli_lmi_ros.settings import validate
+from heli_lmi_ros.synthesis import Gains
 from heli_lmi_ros.tracking_design import TrackingConfig
 
 #: The overrides conftest.py's session syntheses were built from.
@@ -176,6 +179,22 @@ def test_yaml_matrices_round_trip_bit_for_bit(M):
     assert gains_digest("paper", back, back, None, 1.0, None, None, {}) == gains_digest(
         "paper", M, M, None, 1.0, None, None, {}
     )
+
+
+def test_records_become_plain_yaml_and_objects_are_no_claims():
+    @dataclasses.dataclass
+    class Result:
+        margin: np.float64
+        roots: np.ndarray
+
+    value = {"r": Result(np.float64(6.5), np.array([1 + 2j])), 2: (np.bool_(True), Path("/x")), "n": None}
+    assert plain(value, sort_keys=True) == {"2": [True, "/x"], "n": None, "r": {"margin": 6.5, "roots": [[1.0, 2.0]]}}
+    assert yaml.safe_load(dump_yaml(plain(value))) == plain(value)
+    gains = dataclasses.replace(
+        Gains("optimal", "", "certified"),
+        extra={"design": "tracking", "q": np.float64(2.0), "w": (1.0, 2), "obj": Path("/x"), "M": np.eye(2)},
+    )
+    assert claims_of(gains) == {"design": "tracking", "q": 2.0, "w": [1.0, 2]}
 
 
 # --- refusals: one line naming the file and the field; no gains -------------------------------------------------
