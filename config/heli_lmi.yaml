@@ -22,6 +22,7 @@
     reference_omega: [2.0]         # rad/s (reference_node; certificates)
     feedforward_lags: [0.0, 0.05, 0.1, 0.2, 0.4]   # s, sampled tracking design: taps sum_j L_j r(t - lag_j)
     sampled_control_weight: [6.0, 8.0, 6.0, 10.0]  # sampled tracking design: stage-1 w_u per input, margin search start
+    gains_file: ""                 # synthesis_node: a gains file (heli-lmi synth --out) re-certified instead of solving
     # actuators of the loop that flies (design, certificates, plant_sim_node, embedded run, campaign)
     servo_omega: [36.0, 36.0, 36.0, 44.0]   # rad/s per input [lon lat col ped]; 0 = no servo (X-Cell .60 servos)
     servo_damping: [0.5, 0.5, 0.5, 0.6]

@@ -237,6 +237,12 @@ SPECS: tuple[ParamSpec, ...] = (
         high=1e6,
         length=(1, len(INPUT_NAMES)),
     ),
+    ParamSpec(
+        "gains_file",
+        "",
+        "synthesis: gains file (heli-lmi synth --out) to load and re-certify on this model and loop instead of "
+        "solving; empty: synthesise",
+    ),
     # actuators and delays of the loop that flies (heli_lmi_ros.actuators)
     ParamSpec(
         "servo_omega",

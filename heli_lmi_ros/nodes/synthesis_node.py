@@ -1,11 +1,18 @@
 """synthesis_node: computes K, L at start-up, latches them on /heli/gains, reports on /diagnostics.
 
+With ``gains_file`` set it solves nothing: it loads that gains file (``heli-lmi synth --out``),
+refuses it if it was made for another model, actuator model or control rate, has the wrong names or
+shapes, a non-finite number or numbers edited under its digest, and computes every certificate again
+on the configured model and loop (:func:`heli_lmi_ros.gains_file.load_gains_file`); it publishes the
+file's gains only if they hold.
+
 Gains are published only when usable (``Gains.ok``: certified mode "certified", paper mode
-"optimal").  At start-up a failure logs the one-line reason, publishes an ERROR diagnostic and
-exits with status 1.  ``~/synthesize`` (std_srvs/Trigger) re-runs with the current parameters on
-a worker thread, so the executor keeps serving diagnostics and the parameter services during the
-solve; the response says the run started, the result comes on /diagnostics.  A failed re-synthesis
-keeps the previous gains latched and says so (WARN "re-synthesis failed, previous gains kept").
+"optimal").  At start-up a failure (a refused gains file too) logs the one-line reason, publishes
+an ERROR diagnostic and exits with status 1.  ``~/synthesize`` (std_srvs/Trigger) re-runs with the
+current parameters on a worker thread, so the executor keeps serving diagnostics and the parameter
+services during the solve (with ``gains_file``: reloads and re-certifies the file); the response says
+the run started, the result comes on /diagnostics.  A failed re-synthesis keeps the previous gains
+latched and says so (WARN "re-synthesis failed, previous gains kept").
 """
 
 from __future__ import annotations
@@ -22,6 +29,7 @@ from heli_lmi_ros import topics
 from heli_lmi_ros.design import build_design, run_synthesis
 from heli_lmi_ros.diagnostics import SYNTHESIS, synthesis_status
 from heli_lmi_ros.errors import ConfigError
+from heli_lmi_ros.gains_file import load_gains_file
 from heli_lmi_ros.messages import ERROR, WARN
 from heli_lmi_ros.nodes.common import FACTORY, HeliNode, main_for
 from heli_lmi_ros.settings import FLYING_PARAMS
@@ -47,6 +55,9 @@ PARAMS = (
     "uncertainty_groups",
     "uncertainty_bounds",
     "uncertainty_model_files",
+    "gains_file",
+    # the loop a gains file must have been made for and whose margin requirements its certificates are checked
+    # against; the sampled design's own settings
     *FLYING_PARAMS,
 )
 
@@ -66,32 +77,50 @@ class SynthesisNode(HeliNode):
         ok, reason = self.synthesize(self.params)
         if not ok:
             self.get_logger().fatal(reason)
-            time.sleep(0.5)  # let DDS deliver the ERROR diagnostic before the process ends
+            # let DDS deliver the ERROR diagnostic before the process ends: the publisher was created for it
+            # and matches its subscribers asynchronously, so the first copy can go to nobody
+            for _ in range(5):
+                time.sleep(0.1)
+                self._publish_diagnostics()
             raise SystemExit(1)
 
     def synthesize(self, params: Mapping[str, Any]) -> tuple[bool, str]:
-        """Solve with ``params``; publish gains only if they are usable, else keep the previous ones."""
+        """Solve with ``params`` (or load ``gains_file``); publish gains only if usable, else keep the previous ones.
+
+        Returns
+        -------
+        ok : bool
+            Gains were published.
+        message : str
+            The synthesis status message (one line; the reason of a failure).
+        """
+        path = params["gains_file"]
+        t0 = time.perf_counter()
         try:
             design = build_design(params)
+            if path:  # no SDP: the file's K, L, re-certified on this model and loop
+                gains, certs = load_gains_file(path, design, params)
         except ConfigError as exc:
-            reason = f"invalid configuration: {exc}"
+            # a refused file's reason already names it: "gains file F: <field> ..."
+            reason = f"no gains published: {exc}" if path else f"invalid configuration: {exc}"
             if self.published:
                 self._set_status((WARN, SYNTHESIS, f"re-synthesis failed, previous gains kept: {reason}", {}))
             else:
                 self._set_status((ERROR, SYNTHESIS, reason, {"reason": str(exc)}))
             return False, reason
-        # The arbitrary-reference analysis SDP (seconds) feeds no diagnostic: not run here.
-        gains, certs = run_synthesis(design, arbitrary_references=False)
+        if not path:  # the arbitrary-reference analysis SDP (seconds) feeds no diagnostic: not run here
+            gains, certs = run_synthesis(design, arbitrary_references=False)
         self._set_status(synthesis_status(gains, certs, previous_kept=self.published))
         if not gains.ok:
             return False, self.status[2]
         s = design.system
         self.gains_pub.publish(FACTORY.gains(gains.K, gains.L, s.input_names, s.state_names, s.tracked, gains.lags))
         self.published = True
+        source = f"from {path}, re-certified" if path else f"{gains.solve_time_s:.2f} s of solves"
         self.get_logger().info(
             f"{gains.mode} gains ({gains.status}) published: gamma={gains.gamma:.6g}, "
-            f"||T_rz||inf={certs['hinf_norm']:.6g}, worst step-set |u|={max(certs['step_set_bound']):.4f}, "
-            f"{gains.solve_time_s:.2f} s"
+            f"||T_rz||inf={certs['hinf_norm']:.6g}, worst step-set |u|={max(certs['step_set_bound']):.4f}; "
+            f"{source}, {time.perf_counter() - t0:.2f} s"
         )
         return True, self.status[2]
 
