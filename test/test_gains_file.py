@@ -23,6 +23,7 @@ from hypothesis.extra.numpy import arrays
 from models import write_no_controls
 
 from heli_lmi_ros import actuators
+from heli_lmi_ros.actuators import IDEAL_PARAMS
 from heli_lmi_ros.cli import main
 from heli_lmi_ros.design import build_design
 from heli_lmi_ros.errors import ConfigError
@@ -47,11 +48,15 @@ from heli_lmi_ros.gains_file import (
 from heli_lmi_ros.paths import config_file, write_new_file
 from heli_lmi_ros.settings import validate
 from heli_lmi_ros.synthesis import Gains
-from heli_lmi_ros.tracking_design import TrackingConfig
 
 #: The overrides conftest.py's session syntheses were built from.
-OVERRIDES = {"tracking": {}, "paper_tau1": {"mode": "paper", "tau1": 1.0}, "certified": {"design": "hinf"}}
-DEFAULTS = validate({})
+OVERRIDES = {
+    "tracking": IDEAL_PARAMS,
+    "flying": {},
+    "paper_tau1": {"mode": "paper", "tau1": 1.0, **IDEAL_PARAMS},
+    "certified": {"design": "hinf", **IDEAL_PARAMS},
+}
+DEFAULTS = validate(IDEAL_PARAMS)  # the session's designs of the ideal loop (conftest.py)
 
 
 @pytest.fixture(scope="module")
@@ -59,6 +64,13 @@ def written(tmp_path_factory, tracking):
     """The default (tracking) design's gains file."""
     design, gains, certs = tracking
     return write_gains_file(tmp_path_factory.mktemp("gains") / "tracking.yaml", design, gains, certs, DEFAULTS)
+
+
+@pytest.fixture(scope="module")
+def written_flying(tmp_path_factory, flying):
+    """The default design's gains file: the sampled design of the loop that flies."""
+    design, gains, certs = flying
+    return write_gains_file(tmp_path_factory.mktemp("gains") / "flying.yaml", design, gains, certs, validate({}))
 
 
 @pytest.fixture(scope="module")
@@ -122,7 +134,7 @@ def test_round_trip_gives_the_same_gains_and_certificates(case, request, tmp_pat
     assert (loaded.X is None and gains.X is None) or loaded.X.tobytes() == gains.X.tobytes()
     assert loaded.gamma == gains.gamma and loaded.mode == gains.mode
     assert loaded.ok and loaded.status == gains.status == ("optimal" if case == "paper_tau1" else "certified")
-    assert loaded.extra[LAGS_KEY] == [0]  # today's u = K x_a + L r
+    assert loaded.extra[LAGS_KEY] == list(gains.lags)  # [0]: u = K x_a + L r; the sampled design's FIR taps
     # every certificate was computed again, and agrees with the one recorded when the file was written
     assert recomputed["checks"] == certs["checks"]
     assert recomputed["hinf_norm"] == certs["hinf_norm"]
@@ -274,7 +286,7 @@ def test_a_file_made_for_another_model_is_refused(written, tmp_path):
     data = yaml.safe_load(config_file("raptor90se_hover.yaml").read_text())
     data["parameters"]["Xu"]["value"] *= 1.01  # one derivative, 1 %
     (tmp_path / "m.yaml").write_text(yaml.safe_dump(data))
-    params = validate({"model_file": str(tmp_path / "m.yaml")})
+    params = validate({**IDEAL_PARAMS, "model_file": str(tmp_path / "m.yaml")})
     other = build_design(params)  # builds the problem; solves nothing
     _refused(written, other, params, "'model.sha256' is d", "the file was made for another one")
 
@@ -290,14 +302,14 @@ def test_a_file_made_for_another_model_is_refused(written, tmp_path):
         ({"control_trigger": "state"}, "computation_delay 0.01 in the file, 0.0025 configured"),
     ],
 )
-def test_a_file_made_for_another_actuator_model_is_refused(written, tracking, overrides, needle):
-    _refused(written, tracking[0], validate(overrides), "'actuators.sha256' is ", needle)
+def test_a_file_made_for_another_actuator_model_is_refused(written_flying, flying, overrides, needle):
+    _refused(written_flying, flying[0], validate(overrides), "'actuators.sha256' is ", needle)
 
 
-def test_a_file_made_at_another_control_rate_is_refused(written, tracking):
+def test_a_file_made_at_another_control_rate_is_refused(written_flying, flying):
     # a fixed computation delay keeps the actuator model the same; the rate still differs
     params = validate({"computation_delay": 0.01, "control_rate": 50.0})
-    _refused(written, tracking[0], params, "'control_rate' is 100.0 Hz, the configured loop runs at 50.0 Hz")
+    _refused(written_flying, flying[0], params, "'control_rate' is 100.0 Hz, the configured loop runs at 50.0 Hz")
 
 
 @pytest.mark.parametrize(
@@ -309,7 +321,7 @@ def test_a_file_made_at_another_control_rate_is_refused(written, tracking):
     ],
 )
 def test_a_file_made_for_another_design_is_refused(written, overrides, needle):
-    params = validate(overrides)
+    params = validate({**IDEAL_PARAMS, **overrides})
     _refused(written, build_design(params), params, needle)
 
 
@@ -406,16 +418,9 @@ def test_any_corrupted_text_is_refused_in_one_line_or_gives_exactly_the_sealed_g
 # --- the FIR reference feedforward of a sampled design: u = K x_a + sum_j L_j r_{k-lag_j} ------------------------
 
 
-@dataclasses.dataclass(frozen=True)
-class _LaggedTracking(TrackingConfig):
-    """A tracking configuration that states feedforward lags (as the sampled design's will)."""
-
-    lags: tuple[int, ...] = (0,)
-
-
 def _lagged(tracking, lags):
     design, gains, certs = tracking
-    lagged = dataclasses.replace(design, tracking=_LaggedTracking(**vars(design.tracking), lags=lags))
+    lagged = dataclasses.replace(design, tracking=dataclasses.replace(design.tracking, lags=lags))
     p = design.system.p
     blocks = [gains.L * (0.5**j) for j in range(len(lags))]  # any numbers: only the reading is under test
     fir = dataclasses.replace(gains, L=np.hstack(blocks), extra={**gains.extra, LAGS_KEY: list(lags)})
@@ -554,11 +559,11 @@ def test_a_failed_write_leaves_no_file_and_no_new_directory(tmp_path, monkeypatc
 
 
 @pytest.fixture
-def fast_synthesis(monkeypatch, tracking):
-    """synth with the session's tracking gains instead of a fresh solve (the file handling is under test)."""
+def fast_synthesis(monkeypatch, flying):
+    """synth with the session's default gains instead of a fresh solve (the file handling is under test)."""
     import heli_lmi_ros.design
 
-    monkeypatch.setattr(heli_lmi_ros.design, "run_synthesis", lambda design, **_: tracking[1:])
+    monkeypatch.setattr(heli_lmi_ros.design, "run_synthesis", lambda design, **_: flying[1:])
 
 
 def _one_line_error(capsys, *needles):
@@ -568,12 +573,12 @@ def _one_line_error(capsys, *needles):
         assert needle in err, err
 
 
-def test_synth_out_writes_a_file_that_loads(tmp_path, capsys, fast_synthesis, tracking):
+def test_synth_out_writes_a_file_that_loads(tmp_path, capsys, fast_synthesis, flying):
     out = tmp_path / "gains.yaml"
     assert main(["synth", "--out", str(out)]) == 0
     assert f"gains file: {out}" in capsys.readouterr().out
-    gains, _ = load_gains_file(out, tracking[0], DEFAULTS)
-    assert gains.ok and gains.K.tobytes() == tracking[1].K.tobytes()
+    gains, _ = load_gains_file(out, flying[0], validate({}))
+    assert gains.ok and gains.K.tobytes() == flying[1].K.tobytes() and gains.lags == flying[1].lags
     first = out.read_bytes()
     assert main(["synth", "--out", str(out)]) == 2  # never overwrites unless forced
     _one_line_error(capsys, f"heli-lmi: error: --out {out}: file exists; choose a new name or pass --force")
@@ -581,8 +586,8 @@ def test_synth_out_writes_a_file_that_loads(tmp_path, capsys, fast_synthesis, tr
     capsys.readouterr()
     assert main(["synth", "--json", "--gains-file", str(out)]) == 0  # re-certified, nothing solved
     rep = json.loads(capsys.readouterr().out)  # --json: one object, nothing else on stdout
-    assert rep["status"] == "certified" and rep["K"] == tracking[1].K.tolist() and rep["solves"] == 0
-    assert rep["certificates"]["arbitrary_reference"]  # every certificate synth gives, this one too
+    assert rep["status"] == "certified" and rep["K"] == flying[1].K.tolist() and rep["solves"] == 0
+    assert rep["certificates"]["flying_loop"]["margins"]  # every certificate synth gives, the margins too
 
 
 @pytest.mark.parametrize(
@@ -596,25 +601,26 @@ def test_synth_out_refuses_outputs_it_cannot_own(tmp_path, capsys, fast_synthesi
     assert list(tmp_path.iterdir()) == []
 
 
-def test_synth_out_with_failed_certificates_exits_1_and_writes_nothing(tmp_path, capsys, monkeypatch, tracking):
+def test_synth_out_with_failed_certificates_exits_1_and_writes_nothing(tmp_path, capsys, monkeypatch, flying):
     import heli_lmi_ros.design
 
-    bad = dataclasses.replace(tracking[1], status="uncertified", reason="certificate(s) failed: decay_rate")
-    monkeypatch.setattr(heli_lmi_ros.design, "run_synthesis", lambda design, **_: (bad, tracking[2]))
+    bad = dataclasses.replace(flying[1], status="uncertified", reason="certificate(s) failed: decay_rate")
+    monkeypatch.setattr(heli_lmi_ros.design, "run_synthesis", lambda design, **_: (bad, flying[2]))
     out = tmp_path / "gains.yaml"
     assert main(["synth", "--out", str(out)]) == 1
     _one_line_error(capsys, "heli-lmi: synthesis uncertified: certificate(s) failed", f"--out {out} not written")
     assert not out.exists()
 
 
-def test_synth_gains_file_exit_codes(written, tracking, tmp_path, capsys):
+def test_synth_gains_file_exit_codes(written_flying, flying, tmp_path, capsys):
+    written = written_flying
     bad = _edited(written, tmp_path / "edited.yaml", lambda d: d["K"]["col"].__setitem__("theta", 0.0))
     assert main(["synth", "--gains-file", str(bad)]) == 2
     _one_line_error(capsys, f"heli-lmi: error: gains file {bad}: 'gains_sha256' does not match")
 
     def double_l(doc):
         doc["L"] = {k: {c: 2.0 * v for c, v in row.items()} for k, row in doc["L"].items()}
-        _reseal(doc, tracking[0])
+        _reseal(doc, flying[0])
 
     forged = _edited(written, tmp_path / "forged.yaml", double_l)
     assert main(["synth", "--gains-file", str(forged), "--out", str(tmp_path / "copy.yaml")]) == 1
@@ -622,7 +628,8 @@ def test_synth_gains_file_exit_codes(written, tracking, tmp_path, capsys):
     assert not (tmp_path / "copy.yaml").exists()
 
 
-def test_synth_gains_file_for_another_model_exits_2(written, tmp_path, capsys):
+def test_synth_gains_file_for_another_model_exits_2(written_flying, tmp_path, capsys):
+    written = written_flying
     model = write_no_controls(tmp_path)
     cfg = tmp_path / "c.yaml"
     cfg.write_text(yaml.safe_dump({"/**": {"ros__parameters": {"model_file": str(model)}}}))
