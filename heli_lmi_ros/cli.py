@@ -149,7 +149,7 @@ def _print_summary(rep: dict[str, Any]) -> None:
 
 
 def _print_flying(f: dict[str, Any], checks: dict[str, Any], names: list[str], refs: list[str]) -> None:
-    """The loop-that-flies block of the text summary: stability, authority, tracking and margins."""
+    """Print the loop-that-flies block of the text summary: stability, authority, tracking and margins."""
     print(
         f"  loop that flies: {f['control_rate_hz']:g} Hz, {f['delay_s'] * 1e3:.4g} ms delay; "
         f"spectral radius {f['spectral_radius']:.5f} (stable: {f['stable']})"

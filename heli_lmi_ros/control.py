@@ -343,7 +343,7 @@ class Controller:
     def _failsafe(
         self, status: str, none: np.ndarray, raw: np.ndarray | None = None, estimated: bool = False
     ) -> Command:
-        """The failsafe command; the actuator replica follows it, since it is what the actuators get."""
+        """Return the failsafe command; the actuator replica follows it, since it is what the actuators get."""
         u = self.failsafe.copy()
         if self.replica is not None:
             self.replica.step(u)

@@ -210,7 +210,7 @@ def meets_margins(spec: flying.FlyingSpec, K: np.ndarray, C_t: np.ndarray) -> bo
 def margin_weight(
     lmi: SampledStateFeedback, ok: Callable[[np.ndarray], bool], q0: float, q_range: tuple[float, float]
 ) -> tuple[float, np.ndarray, Any, str, int] | None:
-    """The largest stage-1 integral weight q in ``q_range`` (to a bisection's resolution) whose K is ``ok``.
+    """Find the largest stage-1 integral weight q in ``q_range`` (to a bisection's resolution) whose K is ``ok``.
 
     The integral weight is the loop gain the margins pay for; the FIR feedforward then does the tracking,
     nearly independently of q.  Brackets from ``q0`` in steps of SEARCH_STEP on log q, then bisects.
@@ -250,7 +250,7 @@ def margin_weight(
 
 
 def flying_tracking(design: Design) -> Gains:
-    """The tracking design on the sampled loop that flies: margins first, then the tracking.
+    """Run the tracking design on the sampled loop that flies: margins first, then the tracking.
 
     Stage 1 (:class:`tracking_design.SampledStateFeedback`, the Riccati optimum of the stage-1 cost on the
     sampled design model, servo and delay states included) takes the largest integral weight whose
@@ -326,7 +326,7 @@ def certify_gains(design: Design, gains: Gains, arbitrary_references: bool = Tru
 
 
 def sampled_certificates(design: Design, gains: Gains, flown: dict[str, Any]) -> dict[str, Any]:
-    """The certificate fields of :func:`certify.certify`, for a sampled design, from its loop that flies.
+    """Compute the certificate fields of :func:`certify.certify` for a sampled design from its loop that flies.
 
     ``max_real_eig`` is the continuous-time equivalent ``ln(rho) / Ts`` of the spectral radius rho, so the
     decay-rate claim reads the same; the H-inf norm is the sampled design model's (:func:`sampled.sampled_hinf_norm`).

@@ -68,12 +68,12 @@ class FlyingSpec:
         return flying_loop(self.model, plant, self.actuator if self.replica else None, self.Ts, C_t, K, L, lags)
 
     def feedback(self, K: np.ndarray, C_t: np.ndarray, extra_delay: float = 0.0) -> FlyingLoop:
-        """The loop of K alone (no reference): what the margins see, since L acts outside the loop."""
+        """Close the loop with K alone (no reference): what the margins see, since L acts outside the loop."""
         return self.loop(K, np.zeros((K.shape[0], C_t.shape[0])), C_t, extra_delay)
 
 
 def _return_ratio(loop: FlyingLoop) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """``(A, B, C, D)`` of the return ratio ``-C (zI - A)^-1 B`` at the actuator inputs (:mod:`margins`' sign)."""
+    """Return ``(A, B, C, D)`` of the return ratio ``-C (zI - A)^-1 B`` at the actuator inputs (margins' sign)."""
     return loop.A, loop.B, -loop.C, np.zeros((loop.C.shape[0],) * 2)
 
 
@@ -178,7 +178,7 @@ def certificates(
 
 
 def checks(spec: FlyingSpec, c: dict[str, Any], authority: float) -> dict[str, dict[str, Any]]:
-    """The flying-loop checks ``{name: {passed, value, limit}}`` that ``certified`` requires.
+    """Compare the flying-loop certificates with what ``certified`` requires: ``{name: {passed, value, limit}}``.
 
     ``authority``: the limit of the step-set worst command and servo output (the tracking design's
     ``authority_margin``; 1 for the designs that claim saturation-free steps).

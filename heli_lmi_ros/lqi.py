@@ -121,7 +121,7 @@ class SampledLQI:
 
 
 def flying_lqi(design: Design) -> Gains:
-    """The LQI of the loop that flies, tuned as the sampled tracking design is: the same margins, the same authority.
+    """Tune the LQI of the loop that flies as the sampled tracking design is: the same margins, the same authority.
 
     Its integral weight is the largest (:func:`design.margin_weight`, from 1) whose gains pass
     :func:`design.meets_margins` and whose rigorous step-set worst command or servo output on the loop that

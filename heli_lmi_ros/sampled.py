@@ -84,7 +84,7 @@ def discretise(A: np.ndarray, B: np.ndarray, Ts: float, delay: float) -> Sampled
 
 
 def with_buffer(sp: SampledPlant) -> tuple[np.ndarray, np.ndarray]:
-    """The sampled plant with its past commands as states: ``w = [x; u_{k-1}; ...; u_{k-nb}]``.
+    """Append the past commands to the sampled plant as states: ``w = [x; u_{k-1}; ...; u_{k-nb}]``.
 
     Returns
     -------
@@ -125,7 +125,7 @@ class _Plant:
 
 
 def sampled_plant(model: HeliModel, actuator: ActuatorModel, Ts: float) -> tuple[SampledPlant, np.ndarray, np.ndarray]:
-    """The airframe with its servos and delay, sampled: (SampledPlant, A_w, B_w) of :func:`with_buffer`."""
+    """Sample the airframe with its servos and delay: (SampledPlant, A_w, B_w) of :func:`with_buffer`."""
     A_p, B_p = actuator.plant(model.A, model.B)
     sp = discretise(A_p, B_p, Ts, actuator.delay)
     return (sp, *with_buffer(sp))
@@ -146,7 +146,7 @@ def design_system(
     integral_weight: np.ndarray,
     control_weight: np.ndarray,
 ) -> TrackingSystem:
-    """The sampled design model of eq. 2-3: state ``[x; s; b; xi]``, ``xi_{k+1} = xi_k + Ts (r_k - x_t,k)``.
+    """Build the sampled design model of eq. 2-3: state ``[x; s; b; xi]``, ``xi_{k+1} = xi_k + Ts (r_k - x_t,k)``.
 
     The integrator is the controller's own (forward Euler at its period), so the design state is
     exactly what the controller holds.  The controlled output z is that of :func:`tracking.augment`.
@@ -464,7 +464,7 @@ def step_set(
 
 
 def fir_closed_loop(sys: TrackingSystem, K: np.ndarray, L: np.ndarray, lags: tuple[int, ...]) -> ClosedLoop:
-    """The closed loop of eq. 5 on a sampled design model with the FIR feedforward ``sum_j L_j r_{k-lags[j]}``.
+    """Close eq. 5 on a sampled design model with the FIR feedforward ``sum_j L_j r_{k-lags[j]}``.
 
     State ``[x_a; r_{k-1}; ...; r_{k-max(lags)}]``; with ``lags == (0,)`` it is :func:`certify.closed_loop`.
     """
