@@ -21,7 +21,8 @@ from heli_lmi_ros.actuators import IDEAL_PARAMS
 from heli_lmi_ros.design import Design, build_design, certify_gains, run_synthesis
 from heli_lmi_ros.embedded import run_closed_loop
 from heli_lmi_ros.lqi import flying_lqi
-from heli_lmi_ros.settings import validate
+from heli_lmi_ros.paths import config_file
+from heli_lmi_ros.settings import load_config, validate
 from heli_lmi_ros.synthesis import Gains
 
 
@@ -66,11 +67,11 @@ def main() -> None:
         "hinf": {"design": "hinf"},
         "tracking, ideal-loop design": {},
     }
-    if args.robust:
-        cases["robust"] = {"design": "robust", "authority_margin": 0.97}
+    if args.robust:  # the 64-vertex set of config/heli_lmi_robust.yaml (ideal loop)
+        cases["robust (config/heli_lmi_robust.yaml)"] = load_config(config_file("heli_lmi_robust.yaml"))
     rows = []
     for name, overrides in cases.items():
-        made = build_design(validate({**overrides, **IDEAL_PARAMS}))
+        made = build_design(validate({**overrides, **IDEAL_PARAMS}))  # load_config's values are validated
         t0 = time.perf_counter()
         gains, _ = run_synthesis(made, arbitrary_references=False)
         dt = time.perf_counter() - t0

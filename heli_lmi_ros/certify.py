@@ -21,7 +21,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from scipy.linalg import cho_factor, cholesky, solve_continuous_lyapunov, solve_triangular
+from scipy.linalg import cho_factor, cholesky, schur, solve_continuous_lyapunov, solve_triangular
 from scipy.optimize import minimize_scalar
 
 from heli_lmi_ros.reference import state_space, zoh
@@ -55,14 +55,26 @@ def closed_loop(sys: TrackingSystem, K: np.ndarray, L: np.ndarray) -> ClosedLoop
     )
 
 
+def frequency_response(A: np.ndarray, B: np.ndarray, C: np.ndarray, z: np.ndarray) -> np.ndarray:
+    """Return ``C (zI - A)^-1 B`` at the points z, shape (nz, p, m), through one complex Schur form of A.
+
+    Back substitution on the triangular factor, row by row for all points at once: O(N^2) per point
+    (a dense solve is O(N^3)) and no eigenvector basis, which a delay line's nilpotent shift (a Jordan
+    block at 0) makes ill-conditioned.  z is ``j w`` for a continuous system, ``e^{j w Ts}`` for a sampled one.
+    """
+    T, Z = schur(A.astype(complex), output="complex")
+    Bz, Cz = Z.conj().T @ B, C @ Z
+    N = A.shape[0]
+    X = np.zeros((z.size, N, B.shape[1]), dtype=complex)  # (zI - T) X = Bz at every point
+    for i in range(N - 1, -1, -1):
+        X[:, i] = (Bz[i] + np.einsum("j,kjb->kb", T[i, i + 1 :], X[:, i + 1 :])) / (z - T[i, i])[:, None]
+    return Cz @ X
+
+
 def sigma_max(cl: ClosedLoop, omega: np.ndarray) -> np.ndarray:
     """Largest singular value of ``G(j w) = C (j w I - A)^-1 B + D`` at each w (rad/s)."""
-    n = cl.A.shape[0]
-    out = np.empty(np.size(omega))
-    for k, w in enumerate(np.atleast_1d(omega)):
-        G = cl.C @ np.linalg.solve(1j * w * np.eye(n) - cl.A, cl.B) + cl.D
-        out[k] = np.linalg.norm(G, 2)
-    return out
+    G = frequency_response(cl.A, cl.B, cl.C, 1j * np.atleast_1d(np.asarray(omega, dtype=float))) + cl.D
+    return np.linalg.norm(G, ord=2, axis=(1, 2))
 
 
 def hinf_norm(cl: ClosedLoop, rtol: float = 1e-8) -> tuple[float, float]:

@@ -329,13 +329,12 @@ def sampled_certificates(design: Design, gains: Gains, flown: dict[str, Any]) ->
     """Compute the certificate fields of :func:`certify.certify` for a sampled design from its loop that flies.
 
     ``max_real_eig`` is the continuous-time equivalent ``ln(rho) / Ts`` of the spectral radius rho, so the
-    decay-rate claim reads the same; the H-inf norm is the sampled design model's (:func:`sampled.sampled_hinf_norm`).
+    decay-rate claim reads the same; the H-inf norm is the sampled design model's (:func:`sampled.fir_hinf_norm`).
     """
     Ts = design.system.Ts
-    cl = sampled.fir_closed_loop(design.system, gains.K, gains.L, gains.lags)
     ev = np.linalg.eigvals(closed_loop(design.system, gains.K, gains.L[:, : design.system.p]).A)
     stable = flown["stable"]
-    hinf, w_h = sampled.sampled_hinf_norm(cl, Ts)
+    hinf, w_h, method = sampled.fir_hinf_norm(design.system, gains.K, gains.L, gains.lags)
     if gains.gamma is None:  # the tracking design's gamma is this computed norm
         gains.gamma = hinf
     m = gains.K.shape[0]
@@ -347,6 +346,7 @@ def sampled_certificates(design: Design, gains: Gains, flown: dict[str, Any]) ->
         "eigenvalues_z": [[float(e.real), float(e.imag)] for e in sorted(ev, key=lambda e: (abs(e), e.imag))],
         "hinf_norm": hinf,
         "hinf_omega": w_h,
+        "hinf_method": method,
         "gamma_is_upper_bound": None,
         "step_set_bound": flown.get("step_set_bound", [math.inf] * m),
         "step_set_inter_sample": "rigorous (servo outputs between samples)",

@@ -14,9 +14,9 @@ from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
-from scipy.linalg import schur
 
 from heli_lmi_ros.actuators import ActuatorModel
+from heli_lmi_ros.certify import frequency_response
 from heli_lmi_ros.margins import disk_margin, first_instability, loop_at_a_time
 from heli_lmi_ros.model import HeliModel
 from heli_lmi_ros.sampled import FlyingLoop, flying_loop, spectral_radius, step_set
@@ -92,21 +92,6 @@ def margins(spec: FlyingSpec, K: np.ndarray, C_t: np.ndarray) -> dict[str, Any]:
         "extra_delay_is_lower_bound": math.isinf(extra),  # stable over the whole searched range
         "break_point": "actuator inputs",
     }
-
-
-def frequency_response(A: np.ndarray, B: np.ndarray, C: np.ndarray, z: np.ndarray) -> np.ndarray:
-    """``C (zI - A)^-1 B`` at the points z, shape (nz, m_out, m_in), through one complex Schur form of A.
-
-    Back substitution on the triangular factor, row by row for all points at once: O(N^2) per point and
-    no eigenvector basis, which the delay line's nilpotent shift (a Jordan block at 0) makes ill-conditioned.
-    """
-    T, Z = schur(A.astype(complex), output="complex")
-    Bz, Cz = Z.conj().T @ B, C @ Z
-    N = A.shape[0]
-    X = np.zeros((z.size, N, B.shape[1]), dtype=complex)  # (zI - T) X = Bz at every point
-    for i in range(N - 1, -1, -1):
-        X[:, i] = (Bz[i] + np.einsum("j,kjb->kb", T[i, i + 1 :], X[:, i + 1 :])) / (z - T[i, i])[:, None]
-    return Cz @ X
 
 
 def margin_estimates(spec: FlyingSpec, K: np.ndarray, C_t: np.ndarray) -> dict[str, float]:

@@ -25,9 +25,10 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 from scipy.linalg import cholesky, expm, solve_discrete_lyapunov, solve_triangular
+from scipy.optimize import minimize_scalar
 
 from heli_lmi_ros.actuators import ActuatorModel
-from heli_lmi_ros.certify import ClosedLoop, _interval_growth, closed_loop, hinf_norm
+from heli_lmi_ros.certify import ClosedLoop, _interval_growth, closed_loop, frequency_response, hinf_norm
 from heli_lmi_ros.model import HeliModel
 from heli_lmi_ros.reference import state_space, zoh
 from heli_lmi_ros.tracking import TrackingSystem, augment
@@ -498,3 +499,52 @@ def sampled_hinf_norm(cl: ClosedLoop, Ts: float) -> tuple[float, float]:
     cc = ClosedLoop(A=(cl.A - np.eye(N)) @ Mi, B=s2 * Mi @ cl.B, C=s2 * cl.C @ Mi, D=cl.D - cl.C @ Mi @ cl.B)
     norm, w_c = hinf_norm(cc)
     return norm, 2.0 * math.atan(w_c) / Ts
+
+
+#: Sweep of :func:`fir_hinf_norm`: log-spaced points from this fraction of the Nyquist frequency up to it,
+#: and the number of local peaks refined.
+FIR_SWEEP, FIR_PEAKS = (1e-5, 4000), 3
+
+
+def fir_hinf_norm(sys: TrackingSystem, K: np.ndarray, L: np.ndarray, lags: tuple[int, ...]) -> tuple[float, float, str]:
+    """``||T_rz||_inf`` of the sampled design model with FIR feedforward, its frequency (rad/s), the method.
+
+    Without taps (``lags == (0,)``) :func:`sampled_hinf_norm` (the bilinear map and the Hamiltonian
+    iteration).  With taps the reference history adds ``p max(lags)`` states, which makes the Hamiltonian
+    eigenproblem the cost of the whole design; instead ``T(z) = G_1(z) + G_2(z) sum_j L_j z^-lag_j`` with
+    ``G_1, G_2`` the responses from r and from u of the closed loop of K (:func:`certify.frequency_response`),
+    the delays exact, on a log sweep to the Nyquist frequency with the FIR_PEAKS highest local peaks refined
+    by a bounded scalar search: a lower bound of the norm, converged at the peaks it refines.
+    """
+    cl = closed_loop(sys, K, L[:, : sys.p])
+    if max(lags) == 0:
+        norm, w = sampled_hinf_norm(cl, sys.Ts)
+        return norm, w, "bilinear map + Hamiltonian iteration"
+    if spectral_radius(cl.A) >= 1.0:
+        return math.inf, math.nan, "unstable"
+    p, Ts = sys.p, sys.Ts
+    Lj = np.stack([L[:, j * p : (j + 1) * p] for j in range(len(lags))])  # (J, m, p)
+    lag = np.asarray(lags, dtype=float)
+    Bu = np.hstack([sys.B1, sys.B2])
+
+    def sigma(w: np.ndarray) -> np.ndarray:
+        z = np.exp(1j * w * Ts)
+        M = frequency_response(cl.A, Bu, cl.C, z)  # (nw, nz, p + m)
+        taps = np.einsum("wj,jmp->wmp", z[:, None] ** -lag[None, :], Lj)  # sum_j L_j z^-lag_j
+        G = M[:, :, :p] + sys.D1 + (M[:, :, p:] + sys.D2) @ taps
+        return np.linalg.norm(G, ord=2, axis=(1, 2))
+
+    nyquist = math.pi / Ts
+    w = np.concatenate([[0.0], np.geomspace(FIR_SWEEP[0] * nyquist, nyquist, FIR_SWEEP[1])])
+    s = sigma(w)
+    peaks = [k for k in range(w.size) if s[k] >= s[max(k - 1, 0)] and s[k] >= s[min(k + 1, w.size - 1)]]
+    best, w_best = float(s.max()), float(w[int(np.argmax(s))])
+    for k in sorted(peaks, key=lambda i: -s[i])[:FIR_PEAKS]:
+        lo, hi = w[max(k - 1, 0)], w[min(k + 1, w.size - 1)]
+        if hi > lo:
+            res = minimize_scalar(
+                lambda x: -sigma(np.array([x]))[0], bounds=(lo, hi), method="bounded", options={"xatol": 1e-10 * hi}
+            )
+            if -res.fun > best:
+                best, w_best = float(-res.fun), float(res.x)
+    return best, w_best, f"{FIR_SWEEP[1]}-point sweep with its {FIR_PEAKS} highest peaks refined (a lower bound)"

@@ -17,7 +17,7 @@ from heli_lmi_ros.lqi import flying_lqi
 from heli_lmi_ros.messages import MsgFactory, gains_from_msg
 from heli_lmi_ros.plant import Plant
 from heli_lmi_ros.reference import ReferenceModel, zoh
-from heli_lmi_ros.sampled import fir_closed_loop, spectral_radius, step_set
+from heli_lmi_ros.sampled import fir_closed_loop, fir_hinf_norm, sampled_hinf_norm, spectral_radius, step_set
 from heli_lmi_ros.settings import validate
 from heli_lmi_ros.synthesis import Gains
 
@@ -237,3 +237,13 @@ def test_robust_design_needs_the_ideal_loop(params):
     with pytest.raises(ConfigError, match="servo_omega"):
         build_design(validate(params))
     assert build_design(validate({**params, **IDEAL_PARAMS})).loop.actuator.is_ideal
+
+
+def test_fir_norm_sweep_agrees_with_the_hamiltonian_iteration_on_the_whole_state(flying):
+    """The sweep of the FIR design's ||T_rz||inf equals BBBS on the closed loop with its history states."""
+    design, gains, certs = flying
+    norm, w, method = fir_hinf_norm(design.system, gains.K, gains.L, gains.lags)
+    ref, w_ref = sampled_hinf_norm(fir_closed_loop(design.system, gains.K, gains.L, gains.lags), design.loop.Ts)
+    assert "sweep" in method and certs["hinf_norm"] == norm
+    assert norm <= ref * (1 + 1e-9) and norm == pytest.approx(ref, rel=1e-8)
+    assert w == pytest.approx(w_ref, rel=1e-4)
