@@ -57,6 +57,7 @@ def row(name: str, design: Design, gains: Gains, params: dict[str, Any]) -> dict
 
 
 def main() -> None:
+    """Print every design's row as JSON, then as text."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--robust", action="store_true", help="include the robust design (minutes)")
     args = ap.parse_args()
