@@ -316,6 +316,7 @@ def certify_gains(design: Design, gains: Gains, arbitrary_references: bool = Tru
             sys, gains.K, gains.L, design.R, design.omega, claimed_gamma, gains.P, R_inv, arbitrary_references
         )
     certificates["flying_loop"] = flown
+    certificates["margins"] = flown.get("margins")  # at the top too, where a reviewer looks first (None: unstable)
     failed_vertices: list[str] = []
     if design.vertices:  # design: robust; the status decision takes the failed vertex checks too
         certificates["vertex_certificates"], failed_vertices = robust_certificates(

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from dataclasses import replace
 
 import numpy as np
@@ -247,3 +248,16 @@ def test_fir_norm_sweep_agrees_with_the_hamiltonian_iteration_on_the_whole_state
     assert "sweep" in method and certs["hinf_norm"] == norm
     assert norm <= ref * (1 + 1e-9) and norm == pytest.approx(ref, rel=1e-8)
     assert w == pytest.approx(w_ref, rel=1e-4)
+
+
+def test_synth_json_reports_the_margins_and_the_loop(capsys):
+    assert cli.main(["synth", "--json"]) == 0
+    rep = json.loads(capsys.readouterr().out)
+    c = rep["certificates"]
+    assert c["margins"] == c["flying_loop"]["margins"]
+    assert set(c["margins"]["loop_at_a_time"]) == {"lon", "lat", "col", "ped"}
+    for v in c["margins"]["loop_at_a_time"].values():
+        assert {"gain_margin_up_db", "gain_margin_down_db", "phase_margin_deg", "crossover_rad_s"} <= set(v)
+    assert {"gain_margin_db", "phase_margin_deg", "alpha"} <= set(c["margins"]["disk"])
+    assert c["flying_loop"]["control_rate_hz"] == 100.0 and rep["feedforward_lags"] == [0, 5, 10, 20, 40]
+    assert all(v["passed"] for v in c["flying_checks"].values())
