@@ -24,6 +24,8 @@ from heli_lmi_ros.sampled import FlyingLoop, flying_loop, spectral_radius, step_
 #: Extra delay searched for the delay margin, s, and the scan step (bisected below it): 5 times the default
 #: requirement; a loop stable over it all reports the end of the range as a lower bound.
 DELAY_SEARCH = (0.0, 0.1, 0.005)
+#: Resolution of the delay margin, s.
+DELAY_TOL = 1e-4
 #: Frequencies of :func:`margin_estimates`: log-spaced from this, rad/s, to the Nyquist frequency.
 ESTIMATE_GRID = (1e-2, 600)
 
@@ -84,7 +86,7 @@ def margins(spec: FlyingSpec, K: np.ndarray, C_t: np.ndarray) -> dict[str, Any]:
     per_input = dict(zip(names, loop_at_a_time(A, B, C, D, spec.Ts), strict=True))
     disk = disk_margin(A, B, C, D, spec.Ts)
     lo, hi, step = DELAY_SEARCH
-    extra = first_instability(lambda d: spectral_radius(spec.feedback(K, C_t, d).closed), lo, hi, step, spec.Ts * 1e-3)
+    extra = first_instability(lambda d: spectral_radius(spec.feedback(K, C_t, d).closed), lo, hi, step, DELAY_TOL)
     return {
         "loop_at_a_time": per_input,
         "disk": disk,

@@ -125,11 +125,27 @@ class _Plant:
     input_names: tuple[str, ...]
 
 
+#: Sampled plants already computed (the margin and delay searches rebuild the same loops), at most this many.
+_CACHE: dict[tuple[bytes, bytes, str, float], tuple[SampledPlant, np.ndarray, np.ndarray]] = {}
+CACHE_SIZE = 64
+
+
 def sampled_plant(model: HeliModel, actuator: ActuatorModel, Ts: float) -> tuple[SampledPlant, np.ndarray, np.ndarray]:
-    """Sample the airframe with its servos and delay: (SampledPlant, A_w, B_w) of :func:`with_buffer`."""
-    A_p, B_p = actuator.plant(model.A, model.B)
-    sp = discretise(A_p, B_p, Ts, actuator.delay)
-    return (sp, *with_buffer(sp))
+    """Sample the airframe with its servos and delay: (SampledPlant, A_w, B_w) of :func:`with_buffer`.
+
+    The arrays are read-only: they are shared by every caller asking for the same model, actuators and period.
+    """
+    key = (model.A.tobytes(), model.B.tobytes(), actuator.digest(), float(Ts))
+    if key not in _CACHE:
+        A_p, B_p = actuator.plant(model.A, model.B)
+        sp = discretise(A_p, B_p, Ts, actuator.delay)
+        A_w, B_w = with_buffer(sp)
+        for a in (A_w, B_w):
+            a.setflags(write=False)
+        if len(_CACHE) >= CACHE_SIZE:
+            _CACHE.pop(next(iter(_CACHE)))
+        _CACHE[key] = (sp, A_w, B_w)
+    return _CACHE[key]
 
 
 def actuator_state_names(actuator: ActuatorModel, input_names: tuple[str, ...], nb: int) -> tuple[str, ...]:

@@ -10,10 +10,11 @@ import pytest
 
 from heli_lmi_ros import cli
 from heli_lmi_ros.actuators import IDEAL_PARAMS, ActuatorModel
+from heli_lmi_ros.certify import HINF_RTOL
 from heli_lmi_ros.control import Controller
 from heli_lmi_ros.design import build_design, certify_gains, run_synthesis
 from heli_lmi_ros.embedded import run_closed_loop
-from heli_lmi_ros.flying import FlyingSpec
+from heli_lmi_ros.flying import DELAY_TOL, FlyingSpec
 from heli_lmi_ros.lqi import flying_lqi
 from heli_lmi_ros.messages import MsgFactory, gains_from_msg
 from heli_lmi_ros.plant import Plant
@@ -225,7 +226,7 @@ def test_delay_margin_is_where_the_loop_goes_unstable():
     if mg["extra_delay_is_lower_bound"]:  # stable over the whole range searched
         assert spectral_radius(spec.feedback(gains.K, C_t, mg["extra_delay_s"]).closed) < 1.0
     else:
-        d, tol = mg["extra_delay_s"], spec.Ts * 1e-3
+        d, tol = mg["extra_delay_s"], DELAY_TOL
         assert spectral_radius(spec.feedback(gains.K, C_t, d).closed) >= 1.0
         assert spectral_radius(spec.feedback(gains.K, C_t, d - 2 * tol).closed) < 1.0
     assert gains.lags == (0,)
@@ -246,7 +247,8 @@ def test_fir_norm_sweep_agrees_with_the_hamiltonian_iteration_on_the_whole_state
     norm, w, method = fir_hinf_norm(design.system, gains.K, gains.L, gains.lags)
     ref, w_ref = sampled_hinf_norm(fir_closed_loop(design.system, gains.K, gains.L, gains.lags), design.loop.Ts)
     assert "sweep" in method and certs["hinf_norm"] == norm
-    assert norm <= ref * (1 + 1e-9) and norm == pytest.approx(ref, rel=1e-8)
+    # BBBS is accurate to 2 HINF_RTOL (relative); the sweep is a lower bound of the true norm
+    assert ref <= norm * (1 + 2 * HINF_RTOL) and norm <= ref * (1 + 2 * HINF_RTOL)
     assert w == pytest.approx(w_ref, rel=1e-4)
 
 
