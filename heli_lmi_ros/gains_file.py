@@ -62,46 +62,13 @@ from heli_lmi_ros.design import Design, certify_gains
 from heli_lmi_ros.errors import ConfigError, yaml_error_line
 from heli_lmi_ros.model import HeliModel
 from heli_lmi_ros.paths import write_new_file
+from heli_lmi_ros.settings import DESIGN_PARAMS
 from heli_lmi_ros.synthesis import MODES, Gains
 
 FORMAT = "heli_lmi_ros gains file 1"
 
 #: The parameters a file records as ``design_parameters`` (those of the design, its loop and its checks).
-DESIGN_PARAMETERS: tuple[str, ...] = (
-    "model_file",
-    "mode",
-    "tau1",
-    "tau1_min",
-    "tau1_max",
-    "invariant_scale",
-    "lambda_split",
-    "reference_bounds",
-    "tracked_states",
-    "error_weight",
-    "integral_weight",
-    "control_weight",
-    "solver",
-    "design",
-    "authority_margin",
-    "integral_weight_search",
-    "reference_omega",
-    "feedforward_lags",
-    "sampled_control_weight",
-    "servo_omega",
-    "servo_damping",
-    "servo_rate_limit",
-    "actuator_delay",
-    "computation_delay",
-    "control_rate",
-    "control_trigger",
-    "margin_gain_db",
-    "margin_phase_deg",
-    "margin_disk_gain_db",
-    "margin_delay",
-    "uncertainty_groups",
-    "uncertainty_bounds",
-    "uncertainty_model_files",
-)
+DESIGN_PARAMETERS: tuple[str, ...] = DESIGN_PARAMS
 
 #: Top-level keys, in file order.  Every one is required; ``gains_sha256`` seals the gains before it.
 KEYS: tuple[str, ...] = (

@@ -448,10 +448,30 @@ def check_consistency(p: Mapping[str, Any], present: Collection[str] | None = No
         parse_groups(p["uncertainty_groups"], p["uncertainty_bounds"])
 
 
-#: The parameters of the actuator model (heli_lmi_ros.actuators.from_params), with the control rate it needs.
+#: The parameters of the actuator model (heli_lmi_ros.actuators.from_params).
 ACTUATOR_PARAMS = ("servo_omega", "servo_damping", "servo_rate_limit", "actuator_delay", "computation_delay")
-#: What the loop-that-flies certificates need beyond the design: the actuators and the margin requirements.
-FLYING_PARAMS = (
+#: Every parameter a synthesis reads: the design, its loop that flies (actuators, rate, trigger) and the
+#: margin requirements its certificates are checked against (synthesis_node's, a gains file's record).
+DESIGN_PARAMS = (
+    "model_file",
+    "mode",
+    "tau1",
+    "tau1_min",
+    "tau1_max",
+    "invariant_scale",
+    "lambda_split",
+    "reference_bounds",
+    "tracked_states",
+    "error_weight",
+    "integral_weight",
+    "control_weight",
+    "solver",
+    "design",
+    "authority_margin",
+    "integral_weight_search",
+    "reference_omega",
+    "feedforward_lags",
+    "sampled_control_weight",
     *ACTUATOR_PARAMS,
     "control_rate",
     "control_trigger",
@@ -459,8 +479,9 @@ FLYING_PARAMS = (
     "margin_phase_deg",
     "margin_disk_gain_db",
     "margin_delay",
-    "feedforward_lags",
-    "sampled_control_weight",
+    "uncertainty_groups",
+    "uncertainty_bounds",
+    "uncertainty_model_files",
 )
 
 

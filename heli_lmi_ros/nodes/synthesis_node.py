@@ -32,34 +32,9 @@ from heli_lmi_ros.errors import ConfigError
 from heli_lmi_ros.gains_file import load_gains_file
 from heli_lmi_ros.messages import ERROR, WARN
 from heli_lmi_ros.nodes.common import FACTORY, HeliNode, main_for
-from heli_lmi_ros.settings import FLYING_PARAMS
+from heli_lmi_ros.settings import DESIGN_PARAMS
 
-PARAMS = (
-    "model_file",
-    "mode",
-    "tau1",
-    "tau1_min",
-    "tau1_max",
-    "invariant_scale",
-    "lambda_split",
-    "reference_bounds",
-    "tracked_states",
-    "error_weight",
-    "integral_weight",
-    "control_weight",
-    "solver",
-    "design",
-    "authority_margin",
-    "integral_weight_search",
-    "reference_omega",
-    "uncertainty_groups",
-    "uncertainty_bounds",
-    "uncertainty_model_files",
-    "gains_file",
-    # the loop a gains file must have been made for and whose margin requirements its certificates are checked
-    # against; the sampled design's own settings
-    *FLYING_PARAMS,
-)
+PARAMS = (*DESIGN_PARAMS, "gains_file")
 
 
 class SynthesisNode(HeliNode):
