@@ -42,6 +42,9 @@ setup(
             "mcap-ros2-support>=0.5",
             "ruff>=0.6",
             "dask[distributed]>=2024.1",
+            # python-control's disk_margins (with slycot) referees margins.disk_margin in test_margins.py
+            "control>=0.10",
+            "slycot>=0.6",
             "flake8>=6.1",
             "flake8-builtins",
             "flake8-comprehensions",
