@@ -43,7 +43,7 @@ setup(
             "ruff>=0.6",
             "dask[distributed]>=2024.1",
             # python-control's disk_margins (with slycot) referees margins.disk_margin in test_margins.py
-            "control>=0.10",
+            "control>=0.10.2",
             "slycot>=0.6",
             "flake8>=6.1",
             "flake8-builtins",
