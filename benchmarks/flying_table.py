@@ -37,6 +37,7 @@ def row(name: str, design: Design, gains: Gains, params: dict[str, Any]) -> dict
     certs = certify_gains(design, g, arbitrary_references=False)
     f = certs["flying_loop"]
     out: dict[str, Any] = {"design": name, "status": g.status, "spectral_radius": f["spectral_radius"]}
+    out["failed"] = [k for k, v in {**certs["checks"], **certs.get("flying_checks", {})}.items() if not v["passed"]]
     if f["stable"]:
         lat = f["margins"]["loop_at_a_time"].values()
         out.update(
@@ -101,7 +102,8 @@ def main() -> None:
         pk = " ".join(f"{v:.3f}" for v in r["peak_error"].values())
         print(
             f"{r['design']:30s} {r['loop']:6s} {r['status']:12s} rho {r['spectral_radius']:.4f}  {m}  ise [{ise}]  "
-            f"peak [{pk}]  clipped {r['clipped_samples']}  ({r['synthesis_s']:.1f} s)"
+            f"peak [{pk}]  clipped {r['clipped_samples']}  ({r['synthesis_s']:.1f} s)  "
+            f"failed: {', '.join(r['failed']) or '-'}"
         )
 
 
