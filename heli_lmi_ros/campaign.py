@@ -4,12 +4,17 @@ Every model runs the controller semantics of :func:`heli_lmi_ros.embedded.run_cl
 (gains synthesised once on the nominal design), vectorised over the sample axis:
 
 * control rate ``1/dt_c``; the plant advances ``sim_rate/control_rate`` exact-ZOH sub-steps
-  per period holding the command, with ``Phi`` (N, n, n) and ``Gamma`` (N, n, m) per model;
+  per period holding the command, with ``Phi`` (N, n, n) and ``Gamma`` (N, n, m) per model; with the
+  actuator model of the loop that flies, as :class:`heli_lmi_ros.plant.Plant`: the servos in series
+  (state ``[x; s]``), the delay line on an integer-nanosecond clock with every sub-step cut where a
+  delayed command reaches the servos, the servos' travel and rate limits;
 * the controller sees the state after the Odometry round trip
   (:func:`heli_lmi_ros.messages.measured_state`: a = b = 0, attitude through a quaternion),
   then the measured flapping;
-* ``u = clip(K x_a + L r, -1, 1)`` (eq. 4); the integrators advance only while no channel is
-  clipped (conditional integration); a non-finite command is refused and the last one held;
+* ``u = clip(K x_a + L r, -1, 1)`` (eq. 4), with the controller's replica of the servo and delay
+  states in x_a and its FIR reference taps for gains of a sampled design; the integrators advance only
+  while no channel is clipped (conditional integration); a non-finite command is refused and the last
+  one held;
 * a tracked heading is unwrapped to within pi of r_psi (:func:`heli_lmi_ros.control.wrap_angle`);
   the core's heading origin is 0 here (every run starts from trim with r = 0);
 * the references come from the same reference models and scenario.
@@ -21,20 +26,24 @@ dask.distributed cluster with ``scheduler``).
 
 from __future__ import annotations
 
+from collections import deque
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
 from scipy.linalg import expm
 
-from heli_lmi_ros.control import wrap_angle
+from heli_lmi_ros.actuators import ActuatorModel
+from heli_lmi_ros.control import ActuatorReplica, wrap_angle
 from heli_lmi_ros.design import Design
 from heli_lmi_ros.embedded import rate_ratio
 from heli_lmi_ros.errors import ConfigError
 from heli_lmi_ros.model import STATE_NAMES
+from heli_lmi_ros.plant import NS
 from heli_lmi_ros.reference import ReferenceModel, Scenario, scenario_from
 from heli_lmi_ros.robust_certify import augmented
+from heli_lmi_ros.sampled import spectral_radius
 from heli_lmi_ros.uncertainty import UncertaintySet, from_params
 
 _I = {name: k for k, name in enumerate(STATE_NAMES)}
@@ -70,9 +79,19 @@ class LoopSpec:
     n_sub: int
     r: np.ndarray
     c: np.ndarray
+    actuator: ActuatorModel | None = None  # the plant's servos and delay (None: ideal)
+    replica: tuple[np.ndarray, np.ndarray] | None = None  # (A_e, B_e) of the controller's actuator states
+    lags: tuple[int, ...] = (0,)  # FIR taps of L, control periods
 
 
-def loop_spec(params: Mapping[str, Any], design: Design, K: np.ndarray, L: np.ndarray, scenario: Scenario) -> LoopSpec:
+def loop_spec(
+    params: Mapping[str, Any],
+    design: Design,
+    K: np.ndarray,
+    L: np.ndarray,
+    scenario: Scenario,
+    lags: tuple[int, ...] = (0,),
+) -> LoopSpec:
     """Build the shared part of a campaign from validated parameters, the nominal design and its gains."""
     if params["disturbance_std"] > 0.0:
         raise ConfigError("'disturbance_std' must be 0 for a campaign (it varies the model, not input noise)")
@@ -87,7 +106,14 @@ def loop_spec(params: Mapping[str, Any], design: Design, K: np.ndarray, L: np.nd
         refm.step(target[k])
     c = np.abs(target).max(axis=0)
     idx = np.array([STATE_NAMES.index(s) for s in design.system.tracked])
-    return LoopSpec(K, L, idx, dt_c, n_sub, r, np.where(c > 0.0, c, 1.0))
+    actuator = design.loop.actuator
+    replica = None
+    if K.shape[1] > design.model.A.shape[0] + design.system.p:  # gains of a sampled design: its replica
+        rep = ActuatorReplica(design.model, actuator, dt_c)
+        replica = (rep.A, rep.B)
+    return LoopSpec(
+        K, L, idx, dt_c, n_sub, r, np.where(c > 0.0, c, 1.0), None if actuator.is_ideal else actuator, replica, lags
+    )
 
 
 def zoh_batch(A: np.ndarray, B: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
@@ -139,6 +165,61 @@ class BatchRun:
     u: np.ndarray
 
 
+class _BatchPlant:
+    """:class:`heli_lmi_ros.plant.Plant` for N models at once (the same pieces, cuts and limits)."""
+
+    def __init__(self, A: np.ndarray, B: np.ndarray, actuator: ActuatorModel | None, dt: float) -> None:
+        N, n, m = B.shape
+        self.n, self.actuator = n, actuator
+        if actuator is None:
+            self.A_p, self.B_p = A, B
+        else:
+            pairs = [actuator.plant(a, b) for a, b in zip(A, B, strict=True)]
+            self.A_p, self.B_p = np.stack([a for a, _ in pairs]), np.stack([b for _, b in pairs])
+        self.h_ns = round(dt * NS)
+        self.delay_ns = 0 if actuator is None else round(actuator.delay * NS)
+        self.xs = np.zeros((N, self.A_p.shape[1]))
+        self.u_in = np.zeros((N, m))
+        self.queue: deque[tuple[int, np.ndarray]] = deque()
+        self.t_ns = 0
+        self.pieces: dict[int, tuple[np.ndarray, np.ndarray]] = {self.h_ns: zoh_batch(self.A_p, self.B_p, dt)}
+        ch = np.zeros(0, dtype=int) if actuator is None else actuator.servo_channels
+        self.pos = n + 2 * np.arange(ch.size)
+        self.rate_limit = np.zeros(0) if actuator is None else actuator.rate_limit[ch]
+
+    def set_command(self, u: np.ndarray) -> None:
+        """Hold the commands (N, m) from now (they reach the servos ``delay`` later)."""
+        if self.delay_ns == 0:
+            self.u_in = u.copy()
+        else:
+            self.queue.append((self.t_ns + self.delay_ns, u.copy()))
+
+    def _piece(self, h_ns: int) -> tuple[np.ndarray, np.ndarray]:
+        if h_ns not in self.pieces:
+            self.pieces[h_ns] = zoh_batch(self.A_p, self.B_p, h_ns / NS)
+        return self.pieces[h_ns]
+
+    def step(self) -> None:
+        """Advance one sub-step, cut where a delayed command arrives (Plant.step)."""
+        t, end = self.t_ns, self.t_ns + self.h_ns
+        while True:
+            while self.queue and self.queue[0][0] <= t:
+                self.u_in = self.queue.popleft()[1]
+            stop = min(end, self.queue[0][0]) if self.queue else end
+            Phi, Gamma = self._piece(stop - t)
+            u = np.clip(self.u_in, -1.0, 1.0)
+            self.xs = (Phi @ self.xs[:, :, None])[:, :, 0] + (Gamma @ u[:, :, None])[:, :, 0]
+            t = stop
+            if t >= end:
+                break
+        self.t_ns = end
+        if self.pos.size:  # the servos' travel and rate limits
+            self.xs[:, self.pos] = np.clip(self.xs[:, self.pos], -1.0, 1.0)
+            limited = self.rate_limit > 0.0
+            rate = self.pos[limited] + 1
+            self.xs[:, rate] = np.clip(self.xs[:, rate], -self.rate_limit[limited], self.rate_limit[limited])
+
+
 def simulate_batch(A: np.ndarray, B: np.ndarray, spec: LoopSpec) -> BatchRun:
     """Simulate the closed loop of ``spec`` on N models at once.
 
@@ -148,10 +229,11 @@ def simulate_batch(A: np.ndarray, B: np.ndarray, spec: LoopSpec) -> BatchRun:
     B : ndarray, shape (N, n, m)
     """
     N, n, m = B.shape
-    Phi, Gamma = zoh_batch(A, B, spec.dt_c / spec.n_sub)
+    plant = _BatchPlant(A, B, spec.actuator, spec.dt_c / spec.n_sub)
     steps, p = spec.r.shape
-    x = np.zeros((N, n))
     xi = np.zeros((N, p))
+    eta = None if spec.replica is None else np.zeros((N, spec.replica[0].shape[0]))
+    history = np.tile(spec.r[0], (max(spec.lags), 1)) if max(spec.lags) else None  # r held before the gains
     u_held = np.zeros((N, m))
     hist_x = np.empty((N, steps, n))
     hist_raw = np.empty((N, steps, m))
@@ -159,24 +241,33 @@ def simulate_batch(A: np.ndarray, B: np.ndarray, spec: LoopSpec) -> BatchRun:
     psi = [(j, col) for j, col in enumerate(spec.tracked_index) if col == _I["psi"]]
     for k in range(steps):
         r = spec.r[k]
+        x = plant.xs[:, :n]
         xm = measured_states(x)
         xm[:, _FLAP] = x[:, _FLAP]  # the flapping measurement of the same instant
         for j, col in psi:  # the core's wrapped heading error, with its float operations (rarely needed)
             e = r[j] - xm[:, col]
             for i in np.flatnonzero(np.isfinite(e) & ~((e > -np.pi) & (e <= np.pi))):
                 xm[i, col] = r[j] - wrap_angle(float(e[i]))
+        taps = r if history is None else np.concatenate([r, *(history[lag - 1] for lag in spec.lags[1:])])
+        x_a = np.hstack([xm, xi] if eta is None else [xm, eta, xi])
         # eq. 4; stacked matrix-vector products, so each sample's sums run in the single-run loop's order
-        raw = (spec.K @ np.hstack([xm, xi])[:, :, None])[:, :, 0] + spec.L @ r
+        raw = (spec.K @ x_a[:, :, None])[:, :, 0] + spec.L @ taps
         free = ~(np.abs(raw) > 1.0).any(axis=1)
         u = np.clip(raw, -1.0, 1.0)
         # conditional integration, xi' = r - x_t (eq. 3), only while no channel is clipped
         xi[free] += spec.dt_c * (r - xm[free][:, spec.tracked_index])
         ok = np.isfinite(u).all(axis=1)  # the plant refuses a non-finite command and holds the last one
         u_held[ok] = u[ok]
+        if eta is not None:  # the replica follows the commands sent
+            A_e, B_e = spec.replica
+            eta = (A_e @ eta[:, :, None])[:, :, 0] + (B_e @ u_held[:, :, None])[:, :, 0]
+        if history is not None:
+            history = np.roll(history, 1, axis=0)
+            history[0] = r
         hist_x[:, k], hist_raw[:, k], hist_u[:, k] = x, raw, u_held
-        ug = (Gamma @ np.clip(u_held, -1.0, 1.0)[:, :, None])[:, :, 0]
+        plant.set_command(u_held)
         for _ in range(spec.n_sub):
-            x = (Phi @ x[:, :, None])[:, :, 0] + ug
+            plant.step()
     return BatchRun(hist_x, hist_raw, hist_u)
 
 
@@ -207,6 +298,28 @@ def closed_loop_eigenvalues(design: Design, A: np.ndarray, B: np.ndarray, K: np.
     return np.linalg.eigvals(A_a + B2 @ K)
 
 
+def max_real_eig(design: Design, A: np.ndarray, B: np.ndarray, K: np.ndarray) -> np.ndarray:
+    """Largest closed-loop real part of every model (N,), 1/s.
+
+    The ideal loop's :func:`closed_loop_eigenvalues`; the loop that flies around each model otherwise,
+    as ``ln(rho) / Ts`` of its spectral radius rho (:meth:`heli_lmi_ros.flying.FlyingSpec.feedback`).
+    """
+    spec = design.loop
+    if spec.actuator.is_ideal and K.shape[1] == design.system.n + design.system.p:
+        return closed_loop_eigenvalues(design, A, B, K).real.max(axis=1)
+    n = design.model.A.shape[0]
+    spec = replace(spec, replica=K.shape[1] > n + design.system.p)
+    C_t = design.system.C_t[:, :n]
+    rho = np.array(
+        [
+            spectral_radius(replace(spec, model=replace(design.model, A=a, B=b)).feedback(K, C_t).closed)
+            for a, b in zip(A, B, strict=True)
+        ]
+    )
+    with np.errstate(divide="ignore"):
+        return np.log(rho) / spec.Ts
+
+
 @dataclass(frozen=True)
 class CampaignTask:
     """Everything a batch needs, shipped once to every dask worker."""
@@ -221,7 +334,7 @@ def evaluate(task: CampaignTask, A: np.ndarray, B: np.ndarray) -> dict[str, Any]
     """Run the closed loop of N models (A (N, n, n), B (N, n, m)): per-sample figures, state envelope partials."""
     run = simulate_batch(A, B, task.spec)
     out = batch_metrics(run, task.spec)
-    out["max_real_eig"] = closed_loop_eigenvalues(task.design, A, B, task.spec.K).real.max(axis=1)
+    out["max_real_eig"] = max_real_eig(task.design, A, B, task.spec.K)
     xt = run.x[:, :, task.spec.tracked_index]
     out["envelope_min"], out["envelope_max"], out["envelope_sum"] = xt.min(axis=0), xt.max(axis=0), xt.sum(axis=0)
     return out
@@ -292,20 +405,12 @@ def summarise(result: Mapping[str, Any], design: Design, nominal: Mapping[str, A
     return out
 
 
-def require_ideal_loop(design: Design) -> None:
-    """Refuse a loop with servos or delay: the batched loop of this module integrates the ideal loop only."""
-    if not design.loop.actuator.is_ideal:
-        raise ConfigError(
-            "campaign: the batched Monte Carlo loop has no servos or delays yet; run it on the ideal loop "
-            "(servo_omega: [0.0], actuator_delay: 0.0, computation_delay: 0.0) or simulate the loop that flies "
-            "with 'heli-lmi simulate'"
-        )
-
-
-def prepare(params: Mapping[str, Any], design: Design, K: np.ndarray, L: np.ndarray, seed: int) -> CampaignTask:
+def prepare(
+    params: Mapping[str, Any], design: Design, K: np.ndarray, L: np.ndarray, seed: int, lags: tuple[int, ...] = (0,)
+) -> CampaignTask:
     """Build a campaign's task: the uncertainty set and scenario of ``params`` around the nominal ``design``."""
-    require_ideal_loop(design)
     scenario = scenario_from(params, design.system.p)
     if scenario is None:
         raise ConfigError("'scenario' must be 'paper' or a scenario file for a campaign, got ''")
-    return CampaignTask(design, from_params(params, design.model), loop_spec(params, design, K, L, scenario), seed)
+    spec = loop_spec(params, design, K, L, scenario, lags)
+    return CampaignTask(design, from_params(params, design.model), spec, seed)

@@ -377,7 +377,7 @@ def cmd_recover(args: argparse.Namespace) -> int:
 
 def cmd_campaign(args: argparse.Namespace) -> int:
     """Run ``heli-lmi campaign``: the closed loop on models drawn inside the uncertainty set."""
-    from heli_lmi_ros.campaign import evaluate, prepare, require_ideal_loop, run_campaign, summarise
+    from heli_lmi_ros.campaign import evaluate, prepare, run_campaign, summarise
     from heli_lmi_ros.design import build_design, run_synthesis
     from heli_lmi_ros.figures_campaign import write_campaign_figure
     from heli_lmi_ros.robust_certify import certify_vertices
@@ -390,11 +390,12 @@ def cmd_campaign(args: argparse.Namespace) -> int:
         if value < low:
             raise ConfigError(f"{name} must be an integer >= {low}, got {value}")
     design = build_design(params)
-    require_ideal_loop(design)  # before the synthesis: say it at once
+    if args.vertices and design.sampled:  # before the synthesis: say it at once
+        raise ConfigError("campaign --vertices: the vertex certificates are those of the ideal loop's designs")
     gains, certs = run_synthesis(design, arbitrary_references=False)
     if not gains.ok:
         raise SynthesisError(f"{gains.status}: {gains.reason}")
-    task = prepare(params, design, gains.K, gains.L, seed)
+    task = prepare(params, design, gains.K, gains.L, seed, gains.lags)
     t0 = time.perf_counter()
     result = run_campaign(task, samples, batch, args.scheduler)
     wall = time.perf_counter() - t0

@@ -155,3 +155,23 @@ def test_vectorised_attitude_round_trip_equals_the_message_one():
     ref = np.array([measured_state(row) for row in x])
     np.testing.assert_allclose(campaign.measured_states(x), ref, rtol=0, atol=1e-14)
     assert np.abs(ref[:, 10]).max() <= np.pi and np.abs(x[:, 10]).max() > np.pi
+
+
+def test_batched_loop_that_flies_equals_the_single_runs(flying, tmp_path):
+    """Servos, delay line, replica and FIR taps in the batch: each sample is its embedded run (Plant + Controller)."""
+    design, gains, certs = flying
+    params = validate({"uncertainty_bounds": [0.2, 0.2, 0.2, 0.2, 0.1, 0.2], "duration": 6.0})
+    task = prepare(params, design, gains.K, gains.L, seed=5, lags=gains.lags)
+    assert task.spec.actuator is not None and task.spec.replica is not None and task.spec.lags == gains.lags
+    models = [task.uset.sample_model(i, task.seed) for i in range(2)]
+    run = simulate_batch(np.stack([m.A for m in models]), np.stack([m.B for m in models]), task.spec)
+    for i, m in enumerate(models):
+        p_i = validate({**params, "model_file": _model_file(m.params, tmp_path / f"s{i}.yaml")})
+        single = run_closed_loop(p_i, None, build_design(p_i), (gains, certs))
+        np.testing.assert_allclose(run.x[i], single.x, rtol=0, atol=1e-11)
+        np.testing.assert_allclose(run.u[i], single.u, rtol=0, atol=1e-12)
+    assert not np.allclose(run.x[0], run.x[1])  # two different models
+    # the loop that flies around each model: its spectral radius as a rate
+    eig = campaign.max_real_eig(design, np.stack([m.A for m in models]), np.stack([m.B for m in models]), gains.K)
+    assert np.all(eig < 0.0)
+    assert eig[0] != eig[1]

@@ -55,9 +55,9 @@ def test_uncertified_gains_fly_no_campaign(tmp_path, capsys):
 def test_bad_campaign_input_exits_2_with_the_reason(tmp_path, capsys):
     assert main(["campaign", "--samples", "0"]) == 2
     assert "--samples must be an integer >= 1, got 0" in capsys.readouterr().err
-    assert main(["campaign", "--samples", "3"]) == 2  # the default loop has servos and delays
+    assert main(["campaign", "--samples", "3", "--vertices"]) == 2  # the sampled design has no vertex certificates
     err = capsys.readouterr().err
-    assert err.count("\n") == 1 and "campaign: the batched Monte Carlo loop has no servos or delays yet" in err
+    assert err.count("\n") == 1 and "the vertex certificates are those of the ideal loop's designs" in err
     bad = tmp_path / "bad.yaml"
     bad.write_text(yaml.safe_dump({"/**": {"ros__parameters": {"uncertainty_groups": ["rotor:tau_f,Ab"]}}}))
     assert main(["campaign", "--config", str(bad)]) == 2
