@@ -59,10 +59,12 @@ print(json.dumps({{"import_s": t_import, "build_s": t_build, "read_s": t_read, "
                   "startup_s": t_build + t_load, "status": gains.status}}))
 """
 
+#: The ideal loop's parameters (actuators.IDEAL_PARAMS), for the designs formulated on it.
+IDEAL = {"servo_omega": [0.0], "actuator_delay": 0.0, "computation_delay": 0.0}
 CASES = {
-    "tracking (default)": {},
-    "hinf": {"design": "hinf"},
-    "paper, tau1 = 1": {"mode": "paper", "tau1": 1.0},
+    "tracking (default: the sampled design of the loop that flies)": {},
+    "hinf (ideal loop)": {"design": "hinf", **IDEAL},
+    "paper, tau1 = 1 (ideal loop)": {"mode": "paper", "tau1": 1.0, **IDEAL},
 }
 
 

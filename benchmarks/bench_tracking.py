@@ -17,16 +17,16 @@ import sys
 
 SNIPPET = """
 import json, time
+import heli_lmi_ros  # first, as synthesis_node imports it: it pins the BLAS threads before numpy loads
 import cvxpy  # noqa: F401
-from heli_lmi_ros.design import build_design, run_synthesis
+from heli_lmi_ros.design import build_design, flying_tracking, run_synthesis
 from heli_lmi_ros.settings import validate
-from heli_lmi_ros.tracking_design import synthesize_tracking
 t0 = time.perf_counter()
 design = build_design(validate({}))
 gains, certs = run_synthesis(design, arbitrary_references=False)
 t_total = time.perf_counter() - t0
 t1 = time.perf_counter()
-synthesize_tracking(design.system, design.R, design.omega, design.tracking)
+flying_tracking(design)  # the default is the sampled design of the loop that flies
 t_design = time.perf_counter() - t1
 print(json.dumps({"total_s": t_total, "design_s": t_design, "status": gains.status, "solves": gains.solves,
                   "worst": max(certs["step_set_bound"]), "load": __import__("os").getloadavg()[0]}))
