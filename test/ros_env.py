@@ -42,3 +42,12 @@ def require_ros() -> None:
             allow_module_level=True,
         )
     loopback_dds()
+
+
+def has_events_executor() -> bool:
+    """Whether this rclpy has rclpy.experimental.EventsExecutor (rclpy >= 7.1.4; Jazzy's 7.1.3 has not)."""
+    try:
+        from rclpy.experimental import EventsExecutor  # noqa: F401
+    except ImportError:
+        return False
+    return True

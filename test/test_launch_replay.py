@@ -31,11 +31,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
-from ros_env import require_ros
+from ros_env import has_events_executor, require_ros
 
 require_ros()
 if importlib.util.find_spec("ros2bag") is None:
     pytest.skip("rosbag2's ros2 bag verb (ros2bag) is not installed", allow_module_level=True)
+if not has_events_executor():  # the single-threaded executor's stall order breaks the comparison (docstring)
+    pytest.skip(
+        "the live-vs-replay comparison needs rclpy's EventsExecutor (rclpy >= 7.1.4; this one has none)",
+        allow_module_level=True,
+    )
 
 import launch_testing  # noqa: E402
 import launch_testing.asserts  # noqa: E402

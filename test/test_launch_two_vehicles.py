@@ -1,6 +1,7 @@
 """Two helicopters side by side in one graph (namespaces heli1, heli2): each tracks its own reference.
 
-heli1 runs the default configuration on rclpy's EventsExecutor (``executor: events``); heli2 the
+heli1 runs the default configuration on rclpy's EventsExecutor (``executor: events``; single-threaded where
+rclpy has none); heli2 the
 event-driven controller (``control_trigger: state``, multi-threaded executor, state and control at
 100 Hz) on a plant publishing REP-103 ENU/FLU
 odometry.  No cross-talk: each plant settles at its own vehicle's step, the default namespace is
@@ -16,7 +17,7 @@ from pathlib import Path
 
 import pytest
 import yaml
-from ros_env import require_ros
+from ros_env import has_events_executor, require_ros
 
 require_ros()
 
@@ -35,7 +36,8 @@ from heli_lmi_ros.messages import odometry_to_state  # noqa: E402
 SHARE = get_package_share_directory("heli_lmi_ros")
 #: Each vehicle's u step (m/s) and its own settings over config/heli_lmi.yaml.
 VEHICLES = {
-    "heli1": (3.0, {"executor": "events"}),
+    # the EventsExecutor where this rclpy has it (not Jazzy's rclpy 7.1.3, which gets the single-threaded one)
+    "heli1": (3.0, {"executor": "events" if has_events_executor() else "single_threaded"}),
     "heli2": (
         -2.0,
         {

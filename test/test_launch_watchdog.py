@@ -18,7 +18,7 @@ import unittest
 
 import numpy as np
 import pytest
-from ros_env import require_ros
+from ros_env import has_events_executor, require_ros
 
 require_ros()
 
@@ -42,10 +42,14 @@ TIMEOUT = 0.2  # s, state_timeout of every launched controller
 LATE = 0.3  # s, allowance for the executors of two processes on 2 shared cores (0.36 s seen at load 4)
 U = 0.5  # the state's u; with K[lon, u] = 1 the command's first entry (the failsafe's is 0)
 #: namespace -> (control_trigger, executor, use_sim_time)
+#: the events variant only where this rclpy has the EventsExecutor (not Jazzy's rclpy 7.1.3)
+VARIANTS = [("timer", "single_threaded"), ("state", "single_threaded")]
+if has_events_executor():
+    VARIANTS.append(("state", "events"))
 NODES = {
     f"{clock}_{trigger}_{executor}": (trigger, executor, clock == "sim")
     for clock in ("wall", "sim")
-    for trigger, executor in (("timer", "single_threaded"), ("state", "single_threaded"), ("state", "events"))
+    for trigger, executor in VARIANTS
 }
 
 
