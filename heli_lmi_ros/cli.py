@@ -75,6 +75,9 @@ def synth_report(design: Any, gains: Any, certs: dict[str, Any] | None) -> dict[
             "reference_names": s.tracked,
             "reference_omega": design.omega,
             "feedforward_lags": list(gains.lags),
+            # 0: A_a, B1, B2 are eq. 3's continuous model; > 0: the sampled design model of the loop that flies
+            # (x_{k+1} = A_a x_k + B1 r_k + B2 u_k, state_names with the servo and past-command states)
+            "sampling_period_s": s.Ts,
             "invariant_scale": gains.extra.get("invariant_scale"),
             "solver": gains.solver,
             "solver_status": gains.solver_status,
