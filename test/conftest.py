@@ -54,3 +54,32 @@ def paper_tau1() -> tuple[Design, object, dict]:
 @pytest.fixture
 def rng() -> np.random.Generator:
     return np.random.default_rng(12345)
+
+
+#: The session syntheses above: a test that uses one waits for SDP solves.
+SYNTHESIS_FIXTURES = frozenset({"certified", "tracking", "flying", "paper_tau1"})
+#: Modules whose tests solve SDPs, run whole syntheses through the CLI, or launch ROS.
+SLOW_MODULES = (
+    "test_synthesis",
+    "test_robust_design",
+    "test_robust_certify",
+    "test_tracking_design",
+    "test_compare",
+    "test_cli",
+    "test_flying",
+    "test_gains_file",
+    "test_lqi",
+    "test_verify",
+    "test_launch_",
+)
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    config.addinivalue_line("markers", "slow: solves SDPs or launches ROS; the quick tier is -m 'not slow'")
+
+
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    for item in items:
+        module = item.module.__name__ if item.module is not None else ""
+        if SYNTHESIS_FIXTURES & set(getattr(item, "fixturenames", ())) or module.startswith(SLOW_MODULES):
+            item.add_marker(pytest.mark.slow)
