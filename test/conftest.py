@@ -80,6 +80,6 @@ def pytest_configure(config: pytest.Config) -> None:
 
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
     for item in items:
-        module = item.module.__name__ if item.module is not None else ""
+        module = getattr(getattr(item, "module", None), "__name__", "")  # launch_testing's items have none
         if SYNTHESIS_FIXTURES & set(getattr(item, "fixturenames", ())) or module.startswith(SLOW_MODULES):
             item.add_marker(pytest.mark.slow)
