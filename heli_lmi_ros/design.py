@@ -256,7 +256,7 @@ def flying_tracking(design: Design) -> Gains:
     sampled design model, servo and delay states included) takes the largest integral weight whose
     gains meet the margin requirements (:func:`margin_weight`, judged by :func:`meets_margins`); stage 2
     is the FIR feedforward under the authority cones, stage 3 holds the loop's rigorous step-set bound
-    (servo outputs between samples included) to ``authority_margin``.  Where no integral weight meets the
+    (servo outputs between samples included) to ``authority_margin``, and the servo rates to their limits.  Where no integral weight meets the
     margins, the control weights rise by WEIGHT_FACTOR and the search runs again (at most WEIGHT_ROUNDS);
     after the last round the smallest integral weight is taken.  The certificates then decide, as for any
     design, and name the margins that fail.
@@ -264,8 +264,15 @@ def flying_tracking(design: Design) -> Gains:
     spec, sys, cfg = design.loop, design.system, design.tracking
     C_t = sys.C_t[:, : spec.model.A.shape[0]]
 
+    limited = spec.actuator.rate_limit > 0.0
+
     def bound(s: TrackingSystem, K: np.ndarray, L: np.ndarray) -> float:
-        return float(sampled.step_set(spec.loop(K, L, C_t, lags=cfg.lags), design.R, design.omega, C_t).bound.max())
+        ss = sampled.step_set(spec.loop(K, L, C_t, lags=cfg.lags), design.R, design.omega, C_t)
+        used = float(ss.bound.max())
+        if limited.any():  # a servo rate limit, as a share of the authority: stage 3 tightens for both
+            rate = float((ss.servo_rate[limited] / spec.actuator.rate_limit[limited]).max())
+            used = max(used, cfg.authority_margin * rate)
+        return used
 
     def stage1(lmi: SampledStateFeedback) -> tuple[float, np.ndarray, Any, str, int] | None:
         return margin_weight(lmi, lambda K: meets_margins(spec, K, C_t), cfg.initial_weight, cfg.integral_range)

@@ -263,3 +263,13 @@ def test_synth_json_reports_the_margins_and_the_loop(capsys):
     assert {"gain_margin_db", "phase_margin_deg", "alpha"} <= set(c["margins"]["disk"])
     assert c["flying_loop"]["control_rate_hz"] == 100.0 and rep["feedforward_lags"] == [0, 5, 10, 20, 40]
     assert all(v["passed"] for v in c["flying_checks"].values())
+
+
+def test_a_servo_rate_limit_is_designed_for_and_certified():
+    """With 3 /s of servo rate the design tightens its authority until the rigorous rate bound holds."""
+    design = build_design(validate({"servo_rate_limit": [3.0]}))
+    gains, certs = run_synthesis(design, arbitrary_references=False)
+    f = certs["flying_loop"]
+    assert gains.status == "certified", gains.reason
+    assert max(f["step_set_servo_rate"]) <= 3.0
+    assert certs["flying_checks"]["flying_servo_rate_within_limit"]["passed"]
