@@ -488,7 +488,8 @@ def sampled_hinf_norm(cl: ClosedLoop, Ts: float) -> tuple[float, float]:
 
     The bilinear map ``z = (1 + s) / (1 - s)`` takes the unit circle onto the imaginary axis and keeps the
     norm, so :func:`certify.hinf_norm` (BBBS) computes it on ``A_c = (A - I)(A + I)^-1``,
-    ``B_c = sqrt2 (A + I)^-1 B``, ``C_c = sqrt2 C (A + I)^-1``, ``D_c = D - C (A + I)^-1 B``.
+    ``B_c = sqrt2 (A + I)^-1 B``, ``C_c = sqrt2 C (A + I)^-1``, ``D_c = D - C (A + I)^-1 B``.  A peak at
+    ``s = inf`` (``||D_c||``, where :func:`certify.hinf_norm` names no frequency) is at z = -1: w = pi / Ts.
     """
     if spectral_radius(cl.A) >= 1.0:
         return math.inf, math.nan
@@ -497,4 +498,6 @@ def sampled_hinf_norm(cl: ClosedLoop, Ts: float) -> tuple[float, float]:
     s2 = math.sqrt(2.0)
     cc = ClosedLoop(A=(cl.A - np.eye(N)) @ Mi, B=s2 * Mi @ cl.B, C=s2 * cl.C @ Mi, D=cl.D - cl.C @ Mi @ cl.B)
     norm, w_c = hinf_norm(cc)
+    if norm <= np.linalg.norm(cc.D, 2):  # the peak is D_c = G(-1), at s = inf: the Nyquist frequency
+        return norm, math.pi / Ts
     return norm, 2.0 * math.atan(w_c) / Ts
