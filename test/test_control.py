@@ -7,8 +7,9 @@ import math
 import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
-from scipy.linalg import expm
+from scipy.linalg import expm, solve_discrete_are
 
+from heli_lmi_ros.actuators import ActuatorModel
 from heli_lmi_ros.control import (
     COMMAND_NON_FINITE,
     FAILSAFE_STATUSES,
@@ -16,6 +17,7 @@ from heli_lmi_ros.control import (
     NO_STATE,
     OK,
     STALE,
+    ActuatorReplica,
     Controller,
     FlappingEstimator,
     wrap_angle,
@@ -24,6 +26,7 @@ from heli_lmi_ros.diagnostics import controller_status
 from heli_lmi_ros.messages import ERROR
 from heli_lmi_ros.plant import Plant
 from heli_lmi_ros.reference import ReferenceModel, zoh
+from heli_lmi_ros.sampled import actuator_state_names, design_system, flying_loop, sampled_plant, spectral_radius
 
 TRACKED = ["u", "v", "w", "psi"]
 
@@ -572,3 +575,218 @@ def test_new_gains_take_a_new_heading_origin_and_untracked_psi_is_left_alone(mod
     c.update_state(x, 0.02)
     assert c.update_reference(np.zeros(3))
     assert c.step(0.02).raw[3] == 5.0 and c.heading_origin is None
+
+
+# ---------------------------------------------------------------- the loop that flies: replica, taps
+
+
+def _flying_actuator(delay=0.03, omega=(36.0, 36.0, 36.0, 44.0)):
+    return ActuatorModel(np.array(omega), np.array([0.5, 0.5, 0.5, 0.6]), actuator_delay=delay, computation_delay=0.01)
+
+
+def test_replica_equals_the_true_servo_and_delay_states(model):
+    """Driven by the commands the Plant gets, the replica holds the Plant's servo states and the past commands."""
+    act = _flying_actuator(delay=0.025)  # 3.5 periods: a fraction too
+    rep = ActuatorReplica(model, act, 0.01)
+    sp, _, _ = sampled_plant(model, act, 0.01)
+    assert sp.nb == 4 and rep.eta.shape == (8 + 16,) and rep.names == actuator_state_names(act, model.input_names, 4)
+    plant = Plant(model, 0.0025, actuator=act)
+    U = np.random.default_rng(3).uniform(-0.3, 0.3, (30, 4))
+    for k, u in enumerate(U):
+        rep.step(u)
+        plant.set_command(u)
+        for _ in range(4):
+            plant.step()
+        np.testing.assert_allclose(rep.eta[:8], plant.xs[11:], rtol=1e-9, atol=1e-12)
+        for j in range(1, 5):
+            np.testing.assert_array_equal(rep.eta[8 + 4 * (j - 1) : 8 + 4 * j], U[k + 1 - j] if k + 1 >= j else 0.0)
+
+
+def test_replica_output_is_the_servo_input_or_position(model):
+    """Servo channels: the position; the others: the command reaching them (delayed, or the one sent)."""
+    act = ActuatorModel(np.array([36.0, 0.0, 0.0, 44.0]), np.full(4, 0.5), actuator_delay=0.02)
+    rep = ActuatorReplica(model, act, 0.01)  # d = 2
+    u1, u2, u3 = np.full(4, 0.1), np.full(4, 0.2), np.full(4, 0.3)
+    for u in (u1, u2):
+        rep.step(u)
+    out = rep.output(u3)
+    assert out[1] == out[2] == 0.1  # u_{k-2}, not the command sent now
+    assert out[0] == rep.eta[0] and out[3] == rep.eta[2]  # servo positions
+    direct = ActuatorReplica(model, ActuatorModel(np.array([36.0, 0.0, 0.0, 0.0]), np.full(4, 0.5)), 0.01)
+    direct.step(u1)
+    out = direct.output(u3)
+    assert out[0] == direct.eta[0] and out[1:].tolist() == [0.3, 0.3, 0.3]  # no delay: the command sent
+
+
+def _replica_gains(model, rng, n_eta, p=4):
+    K = rng.normal(0, 0.01, (4, 11 + n_eta + p))
+    L = rng.normal(0, 0.01, (4, p))
+    return K, L
+
+
+def test_controller_weighs_the_replica_states(model, rng):
+    """``u = K [x; eta; xi] + L r`` with eta the replica driven by the commands sent."""
+    act = _flying_actuator()
+    c = Controller(model, 0.01, state_timeout=1.0, flapping_timeout=1.0, actuator=act)
+    assert c.replica_names == actuator_state_names(act, model.input_names, 4) and len(c.replica_names) == 24
+    K, L = _replica_gains(model, rng, 24)
+    assert c.set_gains(K, L, TRACKED)
+    assert c.replica is not None
+    shadow = ActuatorReplica(model, act, 0.01)
+    xi = np.zeros(4)
+    for k in range(5):
+        x = rng.normal(0, 0.1, 11)
+        x[10] = 0.0
+        r = np.array([0.5, 0.0, -0.2, 0.0])
+        c.update_state(x, 0.01 * k)
+        c.update_flapping(x[[6, 7]], 0.01 * k)
+        c.update_reference(r)
+        cmd = c.step(0.01 * k)
+        expected = K @ np.concatenate([x, shadow.eta, xi]) + L @ r
+        np.testing.assert_allclose(cmd.raw, expected, rtol=0, atol=1e-15)
+        shadow.step(cmd.u)
+        xi = xi + 0.01 * (r - x[[0, 1, 8, 10]])
+        np.testing.assert_allclose(c.replica.eta, shadow.eta, rtol=0, atol=1e-15)
+    assert np.any(shadow.eta != 0.0)
+    # new gains restart the replica from trim
+    assert c.set_gains(K, L, TRACKED) and np.all(c.replica.eta == 0.0)
+
+
+def test_ideal_loop_gains_leave_the_replica_out(model):
+    """K on [x; xi] with an actuator model: no replica states in the law, none advanced."""
+    c = Controller(model, 0.01, actuator=_flying_actuator())
+    K = np.zeros((4, 15))
+    K[0, 0] = 0.1
+    assert c.set_gains(K, np.zeros((4, 4)), TRACKED) and c.replica is None
+    c.update_state(np.full(11, 0.5), 0.0)
+    c.update_reference(np.zeros(4))
+    assert c.step(0.0).raw[0] == pytest.approx(0.05)
+    assert np.all(c._replica.eta == 0.0)
+    assert not c.set_gains(np.zeros((4, 11 + 23 + 4)), np.zeros((4, 4)), TRACKED)  # neither size
+    assert c.counters.rejected["gains_wrong_shape"] == 1
+
+
+def test_an_ideal_actuator_model_has_no_replica(model):
+    for act in (None, ActuatorModel.ideal(4)):
+        c = Controller(model, 0.01, actuator=act)
+        assert c.replica_names == () and c._replica is None
+    # a delay alone needs one: the past commands
+    c = Controller(model, 0.01, actuator=ActuatorModel(np.zeros(4), np.ones(4), actuator_delay=0.01))
+    assert c.replica_names == ("cmd_lon_k-1", "cmd_lat_k-1", "cmd_col_k-1", "cmd_ped_k-1")
+
+
+def test_failsafe_commands_drive_the_replica(model, rng):
+    """What the actuators get is the failsafe command: the replica follows it (no state, stale, overflow)."""
+    act = _flying_actuator()
+    c = Controller(model, 0.01, state_timeout=0.05, failsafe=np.array([0.0, 0.0, 0.1, 0.0]), actuator=act)
+    K, L = _replica_gains(model, rng, 24)
+    K[2, [0, 1]] = 10.0  # col = 10 u + 10 v + ...: overflows at 1e308
+    assert c.set_gains(K, L, TRACKED)
+    shadow = ActuatorReplica(model, act, 0.01)
+    assert c.step(0.0).status == NO_STATE
+    shadow.step(np.array([0.0, 0.0, 0.1, 0.0]))
+    np.testing.assert_array_equal(c.replica.eta, shadow.eta)
+    c.update_state(np.zeros(11), 0.0)
+    assert c.step(0.2).status == STALE
+    shadow.step(np.array([0.0, 0.0, 0.1, 0.0]))
+    np.testing.assert_array_equal(c.replica.eta, shadow.eta)
+    c.update_state(np.full(11, 1e308), 0.2)
+    assert c.step(0.2).status == COMMAND_NON_FINITE
+    shadow.step(np.array([0.0, 0.0, 0.1, 0.0]))
+    np.testing.assert_array_equal(c.replica.eta, shadow.eta)
+
+
+def test_flapping_estimate_sees_the_servo_outputs(model):
+    """With a replica, the estimator's input is its servo-output estimate, not the command sent."""
+    act = _flying_actuator()
+    c = Controller(model, 0.01, flapping_timeout=0.0, actuator=act)
+    K = np.zeros((4, 11 + 24 + 4))
+    K[0, 11 + 8 + 4 * 3] = 1.0  # lon = the lon command of 4 periods ago: moves only late
+    L = np.zeros((4, 4))
+    L[0, 0] = 0.5
+    assert c.set_gains(K, L, TRACKED)
+    est = FlappingEstimator(model, 0.01)
+    shadow = ActuatorReplica(model, act, 0.01)
+    for k in range(6):
+        c.update_state(np.zeros(11), 0.01 * k)
+        c.update_reference(np.array([0.2, 0.0, 0.0, 0.0]))
+        cmd = c.step(0.01 * k)
+        assert cmd.flapping_estimated
+        est.step(np.zeros(11), shadow.output(cmd.u))
+        shadow.step(cmd.u)
+        np.testing.assert_allclose(c.estimator.ab, est.ab, rtol=0, atol=1e-15)
+    plain = FlappingEstimator(model, 0.01)
+    for _ in range(6):
+        plain.step(np.zeros(11), cmd.u)
+    assert not np.allclose(plain.ab, est.ab)  # the command itself would give another estimate
+
+
+@pytest.mark.parametrize("lags", [(), (1,), (0, 0), (0, 3, 2), (0, -1)])
+def test_bad_lags_are_refused(model, lags):
+    c = Controller(model, 0.01)
+    L = np.zeros((4, 4 * max(1, len(lags))))
+    assert not c.set_gains(np.zeros((4, 15)), L, TRACKED, lags)
+    assert c.counters.rejected["gains_bad_lags"] == 1 and not c.has_gains
+
+
+def test_taps_need_one_l_block_per_lag(model):
+    c = Controller(model, 0.01)
+    assert not c.set_gains(np.zeros((4, 15)), np.zeros((4, 4)), TRACKED, (0, 2))
+    assert c.counters.rejected["gains_wrong_shape"] == 1
+    assert c.set_gains(np.zeros((4, 15)), np.zeros((4, 8)), TRACKED, [0.0, 2.0])  # integral floats are lags
+    assert c.lags == (0, 2)
+
+
+def test_reference_history_restarts_with_new_gains(model):
+    """Each set_gains starts the taps' history as the reference then held; each command shifts it by one."""
+    c = Controller(model, 0.01, state_timeout=1.0)
+    L = np.zeros((4, 12))
+    L[0, 4], L[1, 8] = 1.0, 1.0  # lon = u_ref of 1 period ago, lat = u_ref of 3 periods ago
+    assert c.set_gains(np.zeros((4, 15)), L, TRACKED, (0, 1, 3))
+    seq = [0.1, 0.2, 0.3, 0.4, 0.5]
+    out = []
+    for k, v in enumerate(seq):
+        c.update_state(np.zeros(11), 0.01 * k)
+        c.update_reference(np.array([v, 0.0, 0.0, 0.0]))
+        out.append(c.step(0.01 * k).u[:2].tolist())
+    np.testing.assert_allclose(out, [[0.1, 0.1], [0.1, 0.1], [0.2, 0.1], [0.3, 0.1], [0.4, 0.2]], rtol=1e-12)
+    assert c.set_gains(np.zeros((4, 15)), L, TRACKED, (0, 1, 3)) and c.history is None
+    c.update_state(np.zeros(11), 0.05)
+    c.update_reference(np.array([0.9, 0.0, 0.0, 0.0]))
+    assert c.step(0.05).u[:2].tolist() == [0.9, 0.9]
+    assert c.history.shape == (3, 4) and c.history[0, 0] == 0.9
+
+
+def test_controller_and_plant_fly_the_sampled_loop(model):
+    """Plant (servos, 40 ms) + Controller (replica) with discrete LQR gains = flying_loop, at every sample."""
+    act = _flying_actuator()
+    Ts = 0.01
+    sys = design_system(model, act, Ts, tuple(TRACKED), np.ones(4), np.ones(4), np.zeros(4))
+    N = sys.A_a.shape[0]
+    Q = np.eye(N) * 1e-3
+    Q[-4:, -4:] = np.eye(4)
+    P = solve_discrete_are(sys.A_a, sys.B2, Q, np.eye(4) * 10.0)
+    K = -np.linalg.solve(np.eye(4) * 10.0 + sys.B2.T @ P @ sys.B2, sys.B2.T @ P @ sys.A_a)
+    L = np.zeros((4, 8))
+    L[:, 4:] = np.random.default_rng(0).normal(0, 0.01, (4, 4))  # one tap, 2 periods back
+    C_t = sys.C_t[:, :11]
+    loop = flying_loop(model, act, act, Ts, C_t, K, L, lags=(0, 2))
+    assert spectral_radius(loop.closed) < 1.0
+    plant = Plant(model, Ts / 2, actuator=act)
+    c = Controller(model, Ts, actuator=act)
+    assert c.set_gains(K, L, TRACKED, (0, 2))
+    w = np.zeros(loop.A.shape[0])
+    for k in range(80):
+        r = np.array([0.3, -0.2, 0.1, 0.0]) if k >= 3 else np.zeros(4)
+        c.update_state(plant.x.copy(), k * Ts)
+        c.update_flapping(plant.x[[6, 7]], k * Ts)
+        c.update_reference(r)
+        cmd = c.step(k * Ts)
+        assert cmd.status == OK and not cmd.saturated.any()
+        np.testing.assert_allclose(cmd.u, loop.C @ w + loop.L @ r, rtol=1e-8, atol=1e-12)
+        plant.set_command(cmd.u)
+        for _ in range(2):
+            plant.step()
+        w = loop.closed @ w + (loop.Br + loop.B @ loop.L) @ r
+        np.testing.assert_allclose(c.replica.eta, w[loop.n_true : loop.n_true + 24], rtol=1e-8, atol=1e-12)
+        np.testing.assert_allclose(plant.x, w[:11], rtol=1e-8, atol=1e-12)
