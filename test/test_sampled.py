@@ -552,26 +552,29 @@ def _worst(sims, index, Rm12, scale):
     return np.linalg.norm(H @ Rm12, axis=2)
 
 
-STEP_SETS: dict[str, tuple] = {}
+@pytest.fixture(scope="module")
+def step_sets():
+    """A cache of :func:`_step_set_case` for one test session (never a module global: mutmut reruns in-process)."""
+    return {}
 
 
-def _step_set_case(case):
+def _step_set_case(step_sets, case):
     """The loop, its step set, and the Plant simulations of a 0.1 step on each channel (cached: they take 0.2 s)."""
-    if case not in STEP_SETS:
+    if case not in step_sets:
         act, K, loop = _loop(case)
         ss = step_set(loop, R_SET, OMEGA, C_T)
         sims = [_simulate(act, K, L_FF, round(ss.horizon / TS), 0.1 * np.eye(2)[j], 10) for j in range(2)]
-        STEP_SETS[case] = (act, K, loop, ss, sims)
-    return STEP_SETS[case]
+        step_sets[case] = (act, K, loop, ss, sims)
+    return step_sets[case]
 
 
 RM12 = np.linalg.inv(np.linalg.cholesky(R_SET).T)
 
 
 @pytest.mark.parametrize("case", list(CASES))
-def test_step_set_command_is_exact_at_the_samples(case):
+def test_step_set_command_is_exact_at_the_samples(step_sets, case):
     """The worst command over c^T R c <= 1 is that of the Plant + controller simulation, and found where it is."""
-    act, K, _, ss, sims = _step_set_case(case)
+    act, K, _, ss, sims = _step_set_case(step_sets, case)
     assert isinstance(ss, SampledStepSet) and ss.command.shape == (2,) and ss.t_peak.shape == (2,)
     worst = _worst(sims, 0, RM12, 0.1)
     assert np.all(ss.t_peak < ss.horizon)  # the peaks are inside the horizon: the tail does not count
@@ -593,9 +596,9 @@ def test_step_set_command_is_exact_at_the_samples(case):
 
 
 @pytest.mark.parametrize("case", list(CASES))
-def test_step_set_servo_bounds_hold_between_samples_and_are_tight(case):
+def test_step_set_servo_bounds_hold_between_samples_and_are_tight(step_sets, case):
     """The servo output and rate bounds are above the densely simulated worst case, by at most the chord term."""
-    act, _, _, ss, sims = _step_set_case(case)
+    act, _, _, ss, sims = _step_set_case(step_sets, case)
     assert ss.servo.shape == (2,) and ss.servo_rate.shape == (2,)
     y = _worst(sims, 1, RM12, 0.1).max(axis=0)  # over Ts/10 points, servo channels only
     yd = _worst(sims, 2, RM12, 0.1).max(axis=0)
@@ -614,9 +617,9 @@ def test_step_set_servo_bounds_hold_between_samples_and_are_tight(case):
 
 
 @pytest.mark.parametrize("case", list(CASES))
-def test_step_set_tracking_error(case):
+def test_step_set_tracking_error(step_sets, case):
     """ISE: the simulated sum to the horizon, plus a rigorous tail; peak error: the simulated one."""
-    act, K, _, ss, sims = _step_set_case(case)
+    act, K, _, ss, sims = _step_set_case(step_sets, case)
     steps = round(ss.horizon / TS)
     for j in range(2):
         e = sims[j][3][:, j] / 0.1
@@ -628,9 +631,9 @@ def test_step_set_tracking_error(case):
         assert simulated <= ss.ise[j] <= simulated * 1.05
 
 
-def test_step_set_tail_bounds_past_a_short_horizon():
+def test_step_set_tail_bounds_past_a_short_horizon(step_sets):
     """Stopped at 1 s, before the peaks and the settling: every bound still holds for all time, and is larger."""
-    _, _, loop, full, sims = _step_set_case("fraction")
+    _, _, loop, full, sims = _step_set_case(step_sets, "fraction")
     short = step_set(loop, R_SET, OMEGA, C_T, max_horizon=0.5)
     assert short.horizon == 1.0  # one block: the horizon grows in whole seconds
     assert np.all(short.command >= full.command * (1 - 1e-12))
@@ -649,8 +652,8 @@ def test_step_set_tail_bounds_past_a_short_horizon():
         assert TS * (e**2).sum() <= short.ise[j]
 
 
-def test_step_set_horizon_grows_in_whole_seconds_until_the_tail_is_below_the_peaks():
-    _, _, loop, ss, _ = _step_set_case("whole")
+def test_step_set_horizon_grows_in_whole_seconds_until_the_tail_is_below_the_peaks(step_sets):
+    _, _, loop, ss, _ = _step_set_case(step_sets, "whole")
     assert ss.horizon == round(ss.horizon) and ss.horizon >= 1.0
     assert step_set(loop, R_SET, OMEGA, C_T, max_horizon=ss.horizon + 5.0).horizon == ss.horizon
 
