@@ -367,7 +367,7 @@ def test_fir_taps_delay_the_reference_by_their_lags():
     np.testing.assert_array_equal(np.array(out)[:, 1], [-1, 0, -10, 0, 0, -100, 0, 0])
 
 
-@pytest.mark.parametrize("lags", [(0, 1), (0, 3), (0, 1, 4)])
+@pytest.mark.parametrize("lags", [(0, 1), (0, 3), (0, 1, 4), (0, 2, 2)])  # a repeated lag: its taps add
 def test_fir_closed_loop_is_the_flying_loop_on_the_design_model(lags):
     """Design model = true plant = replica: the FIR closed loop and the flying loop move the airframe alike."""
     act = _act("both")
@@ -469,6 +469,13 @@ def test_hinf_norm_with_feedthrough():
     assert norm == pytest.approx(2.5, rel=1e-7) and w == pytest.approx(0.0, abs=1e-6)
 
 
+def test_hinf_norm_of_a_mimo_feedthrough_peaks_where_it_does():
+    """``G = diag(1.05 + 0.075 / (z - 0.5), 1)``: 1.2 at w = 0; at Nyquist ``G(-1) = I`` (Frobenius norm 1.41)."""
+    cl = ClosedLoop(np.array([[0.5]]), np.array([[0.075, 0.0]]), np.array([[1.0], [0.0]]), np.diag([1.05, 1.0]))
+    norm, w = sampled_hinf_norm(cl, 0.01)
+    assert norm == pytest.approx(1.2, rel=1e-7) and w == pytest.approx(0.0, abs=1e-6)
+
+
 def _discrete_sigma(cl, w, Ts):
     """``sigma_max(C (z - A)^-1 B + D)`` at ``z = e^{j w Ts}``, all w at once."""
     z = np.exp(1j * np.asarray(w, dtype=float) * Ts)
@@ -552,29 +559,23 @@ def _worst(sims, index, Rm12, scale):
     return np.linalg.norm(H @ Rm12, axis=2)
 
 
-@pytest.fixture(scope="module")
-def step_sets():
-    """A cache of :func:`_step_set_case` for one test session (never a module global: mutmut reruns in-process)."""
-    return {}
+def _step_set_case(case):
+    """The loop, its step set, and the Plant simulations of a 0.1 step on each channel, Ts / 10 apart.
 
-
-def _step_set_case(step_sets, case):
-    """The loop, its step set, and the Plant simulations of a 0.1 step on each channel (cached: they take 0.2 s)."""
-    if case not in step_sets:
-        act, K, loop = _loop(case)
-        ss = step_set(loop, R_SET, OMEGA, C_T)
-        sims = [_simulate(act, K, L_FF, round(ss.horizon / TS), 0.1 * np.eye(2)[j], 10) for j in range(2)]
-        step_sets[case] = (act, K, loop, ss, sims)
-    return step_sets[case]
+    Computed by each test itself, never cached across tests: mutmut maps each mutated function to the tests
+    that call it, and a cached result would hide a mutant from every test but the first.
+    """
+    act, K, loop = _loop(case)
+    ss = step_set(loop, R_SET, OMEGA, C_T)
+    sims = [_simulate(act, K, L_FF, round(ss.horizon / TS), 0.1 * np.eye(2)[j], 10) for j in range(2)]
+    return act, K, loop, ss, sims
 
 
 RM12 = np.linalg.inv(np.linalg.cholesky(R_SET).T)
 
 
-@pytest.mark.parametrize("case", list(CASES))
-def test_step_set_command_is_exact_at_the_samples(step_sets, case):
+def _check_command(act, K, ss, sims):
     """The worst command over c^T R c <= 1 is that of the Plant + controller simulation, and found where it is."""
-    act, K, _, ss, sims = _step_set_case(step_sets, case)
     assert isinstance(ss, SampledStepSet) and ss.command.shape == (2,) and ss.t_peak.shape == (2,)
     worst = _worst(sims, 0, RM12, 0.1)
     assert np.all(ss.t_peak < ss.horizon)  # the peaks are inside the horizon: the tail does not count
@@ -595,10 +596,8 @@ def test_step_set_command_is_exact_at_the_samples(step_sets, case):
     assert np.abs(U[:, 0]).max() / 0.1 == pytest.approx(ss.command[0], rel=1e-9)
 
 
-@pytest.mark.parametrize("case", list(CASES))
-def test_step_set_servo_bounds_hold_between_samples_and_are_tight(step_sets, case):
+def _check_servo(act, ss, sims):
     """The servo output and rate bounds are above the densely simulated worst case, by at most the chord term."""
-    act, _, _, ss, sims = _step_set_case(step_sets, case)
     assert ss.servo.shape == (2,) and ss.servo_rate.shape == (2,)
     y = _worst(sims, 1, RM12, 0.1).max(axis=0)  # over Ts/10 points, servo channels only
     yd = _worst(sims, 2, RM12, 0.1).max(axis=0)
@@ -616,10 +615,8 @@ def test_step_set_servo_bounds_hold_between_samples_and_are_tight(step_sets, cas
     np.testing.assert_array_equal(ss.bound, np.maximum(ss.command, ss.servo))
 
 
-@pytest.mark.parametrize("case", list(CASES))
-def test_step_set_tracking_error(step_sets, case):
+def _check_tracking(act, K, ss, sims):
     """ISE: the simulated sum to the horizon, plus a rigorous tail; peak error: the simulated one."""
-    act, K, _, ss, sims = _step_set_case(step_sets, case)
     steps = round(ss.horizon / TS)
     for j in range(2):
         e = sims[j][3][:, j] / 0.1
@@ -631,9 +628,19 @@ def test_step_set_tracking_error(step_sets, case):
         assert simulated <= ss.ise[j] <= simulated * 1.05
 
 
-def test_step_set_tail_bounds_past_a_short_horizon(step_sets):
+@pytest.mark.parametrize("case", list(CASES))
+def test_step_set_is_the_worst_case_of_the_simulated_loop(case):
+    """Command (exact at the samples), servo output and rate (between samples too), tracking error."""
+    act, K, _, ss, sims = _step_set_case(case)
+    _check_command(act, K, ss, sims)
+    _check_servo(act, ss, sims)
+    _check_tracking(act, K, ss, sims)
+
+
+def test_step_set_tail_bounds_past_a_short_horizon():
     """Stopped at 1 s, before the peaks and the settling: every bound still holds for all time, and is larger."""
-    _, _, loop, full, sims = _step_set_case(step_sets, "fraction")
+    act, K, loop = _loop("fraction")
+    full = step_set(loop, R_SET, OMEGA, C_T)
     short = step_set(loop, R_SET, OMEGA, C_T, max_horizon=0.5)
     assert short.horizon == 1.0  # one block: the horizon grows in whole seconds
     assert np.all(short.command >= full.command * (1 - 1e-12))
@@ -643,17 +650,18 @@ def test_step_set_tail_bounds_past_a_short_horizon(step_sets):
     assert np.all(short.command < 10 * full.command) and np.all(short.ise < 50 * full.ise)  # and not absurd
     # a horizon just below the full one stops there, with the tail above some peak
     h = full.horizon - 1.0
-    if h >= 1.0:
-        shorter = step_set(loop, R_SET, OMEGA, C_T, max_horizon=h)
-        assert shorter.horizon == h and np.any(shorter.command > full.command)
+    assert h >= 1.0
+    shorter = step_set(loop, R_SET, OMEGA, C_T, max_horizon=h)
+    assert shorter.horizon == h and np.any(shorter.command > full.command)
     # the ISE to a short horizon plus its tail is still above the whole simulated ISE
     for j in range(2):
-        e = sims[j][3][:, j] / 0.1
+        e = _simulate(act, K, L_FF, round(3 * full.horizon / TS), 0.1 * np.eye(2)[j], 1)[3][:, j] / 0.1
         assert TS * (e**2).sum() <= short.ise[j]
 
 
-def test_step_set_horizon_grows_in_whole_seconds_until_the_tail_is_below_the_peaks(step_sets):
-    _, _, loop, ss, _ = _step_set_case(step_sets, "whole")
+def test_step_set_horizon_grows_in_whole_seconds_until_the_tail_is_below_the_peaks():
+    _, _, loop = _loop("whole")
+    ss = step_set(loop, R_SET, OMEGA, C_T)
     assert ss.horizon == round(ss.horizon) and ss.horizon >= 1.0
     assert step_set(loop, R_SET, OMEGA, C_T, max_horizon=ss.horizon + 5.0).horizon == ss.horizon
 
