@@ -91,7 +91,10 @@ def test_fields_are_float_vectors_of_m_entries():
     b = ActuatorModel(np.array([[5.0]]), [0.7], rate_limit=2.5)
     assert b.m == 1 and b.omega.shape == (1,) and b.damping.shape == (1,) and b.rate_limit.tolist() == [2.5]
     c = ActuatorModel([1.0, 2.0], [1.0, 1.0], rate_limit=3)
-    assert c.rate_limit.tolist() == [3.0, 3.0]  # one value for every channel
+    assert c.rate_limit.tolist() == [3.0, 3.0] and c.rate_limit.dtype == float  # one value for every channel
+    # integers name the same model as floats (the digest is of the JSON text: 3 and 3.0 differ there)
+    assert c.digest() == ActuatorModel([1.0, 2.0], [1.0, 1.0], rate_limit=[3.0, 3.0]).digest()
+    assert ActuatorModel([1, 2], [1, 1]).digest() == ActuatorModel([1.0, 2.0], [1.0, 1.0]).digest()
     c.rate_limit[0] = 9.0  # a copy of its own, writable
     assert c.rate_limit.tolist() == [9.0, 3.0]
 

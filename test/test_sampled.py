@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import itertools
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import pytest
@@ -727,3 +727,29 @@ def test_step_set_ringing_servo_bound_needs_its_chord_term():
     y, yd = worst.max(axis=0)
     assert grid[0] < y <= ss.servo[0] <= y * 1.01
     assert grid[1] < yd <= ss.servo_rate[0] <= yd * 1.5
+
+
+def test_step_set_at_1_hz_grows_one_sample_at_a_time():
+    """At the slowest control rate (1 Hz) a block is one sample: any whole-second horizon can be the last."""
+    act, Ts, omega = ActuatorModel.ideal(2), 1.0, np.array([0.3, 0.5])
+    sys = design_system(TINY, act, Ts, ("x1", "x2"), np.ones(2), np.ones(2), np.zeros(2))
+    loop = flying_loop(TINY, act, None, Ts, C_T, _dlqr(sys, q_int=30.0), L_FF)
+    ss = step_set(loop, R_SET, omega, C_T)
+    assert ss.horizon > 5.0
+    assert step_set(loop, R_SET, omega, C_T, max_horizon=ss.horizon - 1.0).horizon == ss.horizon - 1.0
+
+
+def test_step_set_of_an_unused_input():
+    """An input the controller never moves: zero command, servo output and rate, its peak time 0."""
+    act = _act("fraction")
+    sys = design_system(Tiny(TINY.A, TINY.B[:, :1] @ np.ones((1, 2))), act, TS, ("x1",), [1.0], [1.0], [0.0, 0.0])
+    K = np.zeros((2, sys.A_a.shape[0]))
+    K[:1] = _dlqr(replace(sys, B2=sys.B2[:, :1], D2=sys.D2[:, :1]), q_int=10.0)
+    L = np.array([[0.5], [0.0]])
+    C_t = np.array([[1.0, 0.0]])
+    loop = flying_loop(Tiny(TINY.A, TINY.B[:, :1] @ np.ones((1, 2))), act, act, TS, C_t, K, L)
+    assert spectral_radius(loop.closed) < 1.0
+    ss = step_set(loop, np.eye(1), OMEGA[:1], C_t)
+    assert ss.command[0] > 0.1 and ss.t_peak[0] > 0.0
+    assert ss.command[1] == 0.0 and ss.t_peak[1] == 0.0  # never larger than at k = 0
+    assert ss.servo[1] < 1e-8 and ss.servo_rate[1] < 1e-6  # the bounds' own tail margin only
