@@ -88,8 +88,11 @@ def test_fields_are_float_vectors_of_m_entries():
     for v in (a.omega, a.damping, a.rate_limit):
         assert v.dtype == float and v.shape == (3,)
     np.testing.assert_array_equal(a.rate_limit, np.zeros(3))  # None: no limit
-    b = ActuatorModel(np.array([[5.0]]), [0.7], rate_limit=2.5)
+    b = ActuatorModel(np.array([[5.0]]), 0.7, rate_limit=2.5)
     assert b.m == 1 and b.omega.shape == (1,) and b.damping.shape == (1,) and b.rate_limit.tolist() == [2.5]
+    row = ActuatorModel(np.array([[36.0, 44.0]]), np.array([[0.5, 0.6]]))  # any shape of m entries
+    assert row.omega.shape == row.damping.shape == (2,)
+    assert row.servo_bank()[0][3, 3] == -2 * 0.6 * 44.0
     c = ActuatorModel([1.0, 2.0], [1.0, 1.0], rate_limit=3)
     assert c.rate_limit.tolist() == [3.0, 3.0] and c.rate_limit.dtype == float  # one value for every channel
     # integers name the same model as floats (the digest is of the JSON text: 3 and 3.0 differ there)

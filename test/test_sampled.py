@@ -64,6 +64,7 @@ CASES = {
     "fraction": ([20.0, 30.0], [0.5, 0.3], 0.007),  # u_{k-1}, then y_k
     "whole": ([20.0, 30.0], [0.5, 0.3], 0.04),  # u_{k-2} all period
     "both": ([0.0, 30.0], [0.5, 0.3], 0.047),  # u_{k-3}, then u_{k-2}
+    "one": ([20.0, 30.0], [0.5, 0.3], 0.027),  # u_{k-2}, then u_{k-1}
 }
 
 
@@ -138,6 +139,7 @@ def test_scalar_delay_is_the_closed_form(a, d, f):
         (0.01 * 3 * (1 - 1e-12), 3, 0.0),
         (0.01 * 3 * (1 + 1e-12), 3, 0.0),
         (1e-13, 0, 0.0),  # below 1e-9 Ts: no fraction
+        (0.01 * 1e-9, 0, 0.0),  # at it: none either
         (0.01 * 2e-8, 0, 2e-10),  # above it: kept
         (0.025, 2, 0.005),
         (0.0099, 0, 0.0099),
@@ -333,6 +335,7 @@ def test_replica_of_another_delay_is_not_the_truth():
         ("fraction", (6, None), 0.007),
         ("whole", (None, 8), 0.0),
         ("both", (8, 6), 0.007),
+        ("one", (8, 6), 0.007),
     ],
 )
 def test_flying_loop_fields(case, seg, frac):
@@ -751,5 +754,6 @@ def test_step_set_of_an_unused_input():
     assert spectral_radius(loop.closed) < 1.0
     ss = step_set(loop, np.eye(1), OMEGA[:1], C_t)
     assert ss.command[0] > 0.1 and ss.t_peak[0] > 0.0
+    assert ss.horizon < 60.0  # the zero command, its tail bound zero, never holds the horizon up (600 s)
     assert ss.command[1] == 0.0 and ss.t_peak[1] == 0.0  # never larger than at k = 0
     assert ss.servo[1] < 1e-8 and ss.servo_rate[1] < 1e-6  # the bounds' own tail margin only
