@@ -790,3 +790,67 @@ def test_controller_and_plant_fly_the_sampled_loop(model):
         w = loop.closed @ w + (loop.Br + loop.B @ loop.L) @ r
         np.testing.assert_allclose(c.replica.eta, w[loop.n_true : loop.n_true + 24], rtol=1e-8, atol=1e-12)
         np.testing.assert_allclose(plant.x, w[:11], rtol=1e-8, atol=1e-12)
+
+
+def _psi_command(c, r_psi, psi, t):
+    """One command with only the heading tracked in the law (``ped = psi - origin``, unwrapped)."""
+    x = np.zeros(11)
+    x[10] = psi
+    c.update_state(x, t)
+    c.update_reference(np.array([0.0, 0.0, 0.0, r_psi]))
+    return c.step(t)
+
+
+def _psi_ctrl(model):
+    K = np.zeros((4, 15))
+    K[3, 10] = 1.0
+    c = Controller(model, 0.01, state_timeout=1.0)
+    assert c.set_gains(K, np.zeros((4, 4)), TRACKED)
+    return c
+
+
+def test_heading_unwrap_without_gains_of_a_design(model):
+    """The heading rules on a hand-made law (no synthesis): within pi untouched bit for bit, else unwrapped."""
+    c = _psi_ctrl(model)
+    assert _psi_command(c, -0.72, -0.72, 0.0).raw[3] == 0.0  # the origin: the first command's r_psi
+    # e = r - psi in (-pi, pi]: psi itself (r - (r - psi) would be 2.3500000000000005)
+    assert _psi_command(c, -0.72, 2.35, 0.01).raw[3] == 2.35 - -0.72
+    # e = 6 - 2 pi away: psi = 3 - (6 - 2 pi), the heading within pi of the reference
+    c = _psi_ctrl(model)
+    _psi_command(c, 3.0, 3.0, 0.0)
+    assert _psi_command(c, 3.0, -3.0, 0.01).raw[3] == pytest.approx(2 * math.pi - 6.0, abs=1e-15)
+    # e = -pi exactly is outside (-pi, pi]: psi - 2 pi
+    c = _psi_ctrl(model)
+    _psi_command(c, 0.0, 0.0, 0.0)
+    assert _psi_command(c, 0.0, math.pi, 0.01).raw[3] == -math.pi
+    # an infinite error is left alone (no wrap of inf): the failsafe, never an exception
+    c = _psi_ctrl(model)
+    _psi_command(c, 1e308, 1e308, 0.0)
+    assert _psi_command(c, 1e308, -1e308, 0.01).status == COMMAND_NON_FINITE
+
+
+def test_replica_output_with_one_whole_period_of_delay(model):
+    """d = 1: a channel without a servo gets u_{k-1}, not the command sent now."""
+    act = ActuatorModel(np.array([36.0, 0.0, 0.0, 0.0]), np.full(4, 0.5), actuator_delay=0.01)
+    rep = ActuatorReplica(model, act, 0.01)
+    rep.step(np.full(4, 0.1))
+    out = rep.output(np.full(4, 0.7))
+    assert out[1:].tolist() == [0.1, 0.1, 0.1] and out[0] == rep.eta[0]
+
+
+def test_state_before_any_gains(model):
+    c = Controller(model, 0.01, actuator=_flying_actuator())
+    assert c.K is None and c.L is None and c.C_t is None and c.replica is None and c.heading_origin is None
+    assert c._psi is None and c.xi.shape == (0,) and c.r.shape == (0,) and c.x is None
+
+
+def test_failsafe_commands_are_float_and_not_estimated(model):
+    """Integer failsafe values still give float commands; a failsafe without a state claims no estimate."""
+    c = Controller(model, 0.01, state_timeout=0.05, failsafe=[0, 0, 1, 0])
+    assert c.set_gains(np.zeros((4, 15)), np.zeros((4, 4)), TRACKED)
+    none = c.step(0.0)
+    assert none.status == NO_STATE and none.u.dtype == float and none.u.tolist() == [0.0, 0.0, 1.0, 0.0]
+    assert not none.flapping_estimated
+    c.update_state(np.zeros(11), 0.0)
+    stale = c.step(0.1)
+    assert stale.status == STALE and not stale.flapping_estimated
