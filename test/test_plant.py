@@ -189,7 +189,25 @@ def test_servo_rate_limit_applies_only_where_set():
     assert rates[:, 0].max() == 2.0  # clipped at the limit
     assert rates[:, 1].max() > 5.0  # no limit: 0.8 wn e^{-...} peak
     plant.set_command(np.array([-0.8, -0.8]))
+    back = []
     for _ in range(100):
         plant.step()
-        assert plant.xs[3] >= -2.0
-    assert plant.xs[5] != 0.0
+        back.append(plant.xs[[3, 5]].copy())
+    back = np.array(back)
+    assert back[:, 0].min() == -2.0 and back[:, 0].max() < 2.0  # clipped on the way back too
+    assert back[:, 1].min() < -5.0
+
+
+def test_a_rate_limit_below_one_is_a_limit_too():
+    act = ActuatorModel(np.array([30.0, 30.0]), np.array([0.7, 0.7]), rate_limit=np.array([0.5, 0.0]))
+    plant = Plant(_Tiny, 0.002, actuator=act)
+    free = Plant(_Tiny, 0.002, actuator=ActuatorModel(act.omega, act.damping))
+    for p in (plant, free):
+        p.set_command(np.array([0.8, 0.0]))
+    rates = []
+    for _ in range(100):
+        plant.step()
+        free.step()
+        rates.append(plant.xs[3])
+    assert max(rates) == 0.5 and min(rates) >= 0.0
+    assert plant.xs[2] < 0.5 * free.xs[2]  # slowed to about a ramp
