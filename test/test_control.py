@@ -812,9 +812,9 @@ def _psi_ctrl(model):
 def test_heading_unwrap_without_gains_of_a_design(model):
     """The heading rules on a hand-made law (no synthesis): within pi untouched bit for bit, else unwrapped."""
     c = _psi_ctrl(model)
-    assert _psi_command(c, -0.72, -0.72, 0.0).raw[3] == 0.0  # the origin: the first command's r_psi
+    assert _psi_command(c, 0.0, 0.0, 0.0).raw[3] == 0.0  # the origin: the first command's r_psi
     # e = r - psi in (-pi, pi]: psi itself (r - (r - psi) would be 2.3500000000000005)
-    assert _psi_command(c, -0.72, 2.35, 0.01).raw[3] == 2.35 - -0.72
+    assert _psi_command(c, -0.72, 2.35, 0.01).raw[3] == 2.35
     # e = 6 - 2 pi away: psi = 3 - (6 - 2 pi), the heading within pi of the reference
     c = _psi_ctrl(model)
     _psi_command(c, 3.0, 3.0, 0.0)
@@ -854,3 +854,24 @@ def test_failsafe_commands_are_float_and_not_estimated(model):
     c.update_state(np.zeros(11), 0.0)
     stale = c.step(0.1)
     assert stale.status == STALE and not stale.flapping_estimated
+
+
+def test_integer_references_are_floats(model):
+    """An integer reference first, fractional ones after: neither the heading nor the taps' history truncates."""
+    c = _psi_ctrl(model)
+    assert c.update_reference(np.array([0.0, 0.0, 0.0, 0.5]))
+    _psi_command(c, 0.5, 0.5, 0.0)  # the origin: 0.5
+    x = np.zeros(11)
+    x[10] = 2.0
+    c.update_state(x, 0.01)
+    assert c.update_reference([0, 0, 0, 2])  # integers, 1.5 from the origin
+    L = np.zeros((4, 8))
+    L[0, 4] = 1.0  # lon = u_ref one period ago
+    assert c.step(0.01).raw[3] == 1.5
+    c = Controller(model, 0.01, state_timeout=1.0)
+    assert c.set_gains(np.zeros((4, 15)), L, TRACKED, (0, 1))
+    for k, r in enumerate(([1, 0, 0, 0], [0.25, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 0.0])):
+        c.update_state(np.zeros(11), 0.01 * k)
+        c.update_reference(r)
+        out = c.step(0.01 * k).raw[0]
+    assert out == 0.25
