@@ -256,8 +256,9 @@ def flying_tracking(design: Design) -> Gains:
     sampled design model, servo and delay states included) takes the largest integral weight whose
     gains meet the margin requirements (:func:`margin_weight`, judged by :func:`meets_margins`); stage 2
     is the FIR feedforward under the authority cones, stage 3 holds the loop's rigorous step-set bound
-    (servo outputs between samples included) to ``authority_margin``, and the servo rates to their limits.  Where no integral weight meets the
-    margins, the control weights rise by WEIGHT_FACTOR and the search runs again (at most WEIGHT_ROUNDS);
+    (servo outputs between samples included) to ``authority_margin`` and the servo rates to their limits.
+    Where no integral weight meets the margins, the control weights rise by WEIGHT_FACTOR and the search
+    runs again (at most WEIGHT_ROUNDS);
     after the last round the smallest integral weight is taken.  The certificates then decide, as for any
     design, and name the margins that fail.
     """
