@@ -43,6 +43,7 @@ from heli_lmi_ros.settings import validate  # noqa: E402
 
 FILES: dict[str, Path] = {}
 GAINS: dict[str, np.ndarray] = {}
+REPLICA: list[str] = []
 #: namespace -> (file, extra parameters, what its ERROR diagnostic says); /heli is the good one
 REFUSED = {
     "heli2": ("edited", {}, "'gains_sha256' does not match"),
@@ -59,6 +60,8 @@ def _files() -> None:
     assert gains.ok, gains.reason
     FILES["good"] = write_gains_file(tmp / "good.yaml", design, gains, certs, params)
     GAINS["K"], GAINS["L"] = gains.K, gains.L
+    # the sampled design's actuator columns, between the airframe's states and the integrals
+    REPLICA.extend(design.system.state_names[len(STATE_NAMES) : design.system.n])
 
     doc = yaml.safe_load(FILES["good"].read_text())
     doc["K"]["lon"]["u"] += 1e-9  # edited by hand under the old digest
@@ -114,10 +117,11 @@ class TestGainsFile(unittest.TestCase):
 
     def test_1_the_good_file_is_published_bit_for_bit(self):
         self.assertTrue(self.g.spin_until(lambda: self.gains["heli"] and self._status("heli"), 60.0))
-        K, L, tracked = gains_from_msg(self.gains["heli"][-1], INPUT_NAMES, STATE_NAMES)
+        K, L, tracked, lags = gains_from_msg(self.gains["heli"][-1], INPUT_NAMES, STATE_NAMES, REPLICA)
         self.assertEqual(K.tobytes(), GAINS["K"].tobytes())
         self.assertEqual(L.tobytes(), GAINS["L"].tobytes())
         self.assertEqual(tracked, ["u", "v", "w", "psi"])
+        self.assertEqual(lags, (0, 5, 10, 20, 40))
         self.assertEqual(self._status("heli")[-1].level, DiagnosticStatus.OK)
 
     def test_2_each_bad_file_is_refused_with_an_error_and_no_gains(self, proc_info, proc_output, nodes):

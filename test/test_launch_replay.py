@@ -26,6 +26,7 @@ from __future__ import annotations
 import importlib.util
 import tempfile
 import unittest
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -36,11 +37,9 @@ from ros_env import has_events_executor, require_ros
 require_ros()
 if importlib.util.find_spec("ros2bag") is None:
     pytest.skip("rosbag2's ros2 bag verb (ros2bag) is not installed", allow_module_level=True)
-if not has_events_executor():  # the single-threaded executor's stall order breaks the comparison (docstring)
-    pytest.skip(
-        "the live-vs-replay comparison needs rclpy's EventsExecutor (rclpy >= 7.1.4; this one has none)",
-        allow_module_level=True,
-    )
+#: The comparison needs the EventsExecutor's arrival order (docstring).  Not a module-level skip: launch_testing's
+#: plugin imports every test module while it collects, so such a skip would skip every launch test in the folder.
+NO_EVENTS = "the live-vs-replay comparison needs rclpy's EventsExecutor (rclpy >= 7.1.4; this one has none)"
 
 import launch_testing  # noqa: E402
 import launch_testing.asserts  # noqa: E402
@@ -50,8 +49,9 @@ from launch.actions import IncludeLaunchDescription  # noqa: E402
 from launch.launch_description_sources import PythonLaunchDescriptionSource  # noqa: E402
 
 from heli_lmi_ros import topics  # noqa: E402
+from heli_lmi_ros.actuators import from_params as actuator_from_params  # noqa: E402
 from heli_lmi_ros.embedded import run_closed_loop  # noqa: E402
-from heli_lmi_ros.model import load_model  # noqa: E402
+from heli_lmi_ros.model import INPUT_NAMES, load_model  # noqa: E402
 from heli_lmi_ros.recording import read_bag  # noqa: E402
 from heli_lmi_ros.replay import replay  # noqa: E402
 from heli_lmi_ros.settings import validate  # noqa: E402
@@ -68,7 +68,8 @@ def generate_test_description():
     run_closed_loop(validate({"duration": 6.0}), SOURCE)
     share = get_package_share_directory("heli_lmi_ros")
     config = yaml.safe_load(Path(f"{share}/config/heli_lmi.yaml").read_text())
-    config["/**"]["ros__parameters"].update(state_timeout=TIMEOUT, flapping_timeout=TIMEOUT, executor="events")
+    executor = "events" if has_events_executor() else "single_threaded"
+    config["/**"]["ros__parameters"].update(state_timeout=TIMEOUT, flapping_timeout=TIMEOUT, executor=executor)
     CONFIG.write_text(yaml.safe_dump(config))
     launch = IncludeLaunchDescription(
         PythonLaunchDescriptionSource(f"{share}/launch/replay.launch.py"),
@@ -93,6 +94,7 @@ class TestReplayed(unittest.TestCase):
     def test_every_process_exits_cleanly(self, proc_info):
         launch_testing.asserts.assertExitCodes(proc_info)
 
+    @unittest.skipUnless(has_events_executor(), NO_EVENTS)
     def test_the_new_commands_replay(self):
         played = read_bag(SOURCE, [topics.ODOM.name])[topics.ODOM.name]
         new = read_bag(REPLAYED, [topics.ODOM.name, topics.CMD.name, topics.GAINS.name])
@@ -101,11 +103,14 @@ class TestReplayed(unittest.TestCase):
         self.assertLessEqual(len(new[topics.ODOM.name]), len(played))
         self.assertGreater(len(new[topics.CMD.name]), 300)  # 6 s at 100 Hz, minus start and end
         p = validate({})
-        rep = replay(REPLAYED, load_model(), p["control_rate"], TIMEOUT, TIMEOUT, np.array(p["failsafe_command"]))
+        actuator = actuator_from_params(p, len(INPUT_NAMES))  # the loop's: its gains weigh the servo states
+        failsafe = np.array(p["failsafe_command"])
+        rep = replay(REPLAYED, load_model(), p["control_rate"], TIMEOUT, TIMEOUT, failsafe, actuator=actuator)
         self.assertEqual(rep.commands + rep.skipped, len(new[topics.CMD.name]))  # every new command compared
         self.assertGreater(rep.commands, 300)
         self.assertLessEqual(rep.max_abs_diff, TOLERANCE, rep)
-        # Negative control: the comparison can fail. The same bag replayed at twice the rate (wrong integrator
-        # step and flapping estimator) differs by more than the tolerance.
-        wrong = replay(REPLAYED, load_model(), 2 * p["control_rate"], TIMEOUT, TIMEOUT, np.array(p["failsafe_command"]))
+        # Negative control: the comparison can fail.  The same bag replayed with servos of half the bandwidth
+        # (the same replica states, other dynamics) differs by more than the tolerance.
+        slow = replace(actuator, omega=0.5 * actuator.omega)
+        wrong = replay(REPLAYED, load_model(), p["control_rate"], TIMEOUT, TIMEOUT, failsafe, actuator=slow)
         self.assertGreater(wrong.max_abs_diff, TOLERANCE, wrong)

@@ -77,7 +77,7 @@ class TestWatchdog(unittest.TestCase):
     def setUpClass(cls):
         cls.g = Graph("watchdog_test")
         node = cls.g.node
-        cls.cmds, cls.odom_pubs = {}, {}
+        cls.cmds, cls.odom_pubs, cls.ref_pubs = {}, {}, {}
         K = np.zeros((len(INPUT_NAMES), len(STATE_NAMES) + 4))
         K[0, STATE_NAMES.index("u")] = 1.0
         gains = FACTORY.gains(
@@ -94,6 +94,10 @@ class TestWatchdog(unittest.TestCase):
             pub.publish(gains)
             cls.gains_pubs.append(pub)
             cls.odom_pubs[ns] = node.create_publisher(FACTORY.cls(topics.ODOM.msgtype), f"/{ns}/odom", qos(topics.ODOM))
+            # the controller commands only once a reference for its gains has come (the heading origin)
+            cls.ref_pubs[ns] = node.create_publisher(
+                FACTORY.cls(topics.REFERENCE.msgtype), f"/{ns}/reference", qos(topics.REFERENCE)
+            )
         cls.clock_pub = node.create_publisher(FACTORY.cls(topics.CLOCK.msgtype), topics.CLOCK.name, qos(topics.CLOCK))
         cls.sim_ns = 1_000_000_000_000  # simulated time, advanced with the states
         cls.diags = cls.g.collect(topics.DIAGNOSTICS)
@@ -114,6 +118,8 @@ class TestWatchdog(unittest.TestCase):
             if odom:
                 for pub in self.odom_pubs.values():
                     pub.publish(FACTORY.odometry(x, self.sim_ns))
+                for pub in self.ref_pubs.values():
+                    pub.publish(FACTORY.vector_msg(np.zeros(4), "reference", ["u", "v", "w", "psi"]))
                 last = time.monotonic()
             due += 1.0 / RATE
             while time.monotonic() < due:

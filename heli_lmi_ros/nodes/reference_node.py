@@ -104,7 +104,11 @@ class ReferenceNode(HeliNode):
         return self._answer(response, *self.engagement.hold(self._t()))
 
     def _answer(self, response: Trigger.Response, success: bool, message: str) -> Trigger.Response:
-        (self.get_logger().info if success else self.get_logger().warning)(message)
+        # one severity per call site: rclpy refuses a logging call whose severity changes between calls
+        if success:
+            self.get_logger().info(message)
+        else:
+            self.get_logger().warning(message)
         response.success, response.message = success, message
         self._mode_changed()
         return response

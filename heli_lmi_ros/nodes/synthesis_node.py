@@ -105,7 +105,10 @@ class SynthesisNode(HeliNode):
         except Exception as exc:  # noqa: BLE001 - a worker thread must report, not die silently
             ok, message = False, f"re-synthesis crashed: {type(exc).__name__}: {exc}"
             self._set_status((WARN if self.published else ERROR, SYNTHESIS, message, {}))
-        (self.get_logger().info if ok else self.get_logger().error)(message)
+        if ok:  # one severity per call site (rclpy refuses a call whose severity changes)
+            self.get_logger().info(message)
+        else:
+            self.get_logger().error(message)
 
     def _on_synthesize(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
         with self._worker_lock:
