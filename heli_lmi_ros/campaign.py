@@ -248,7 +248,13 @@ def simulate_batch(A: np.ndarray, B: np.ndarray, spec: LoopSpec) -> BatchRun:
             e = r[j] - xm[:, col]
             for i in np.flatnonzero(np.isfinite(e) & ~((e > -np.pi) & (e <= np.pi))):
                 xm[i, col] = r[j] - wrap_angle(float(e[i]))
-        taps = r if history is None else np.concatenate([r, *(history[lag - 1] for lag in spec.lags[1:])])
+        past = [history[lag - 1].copy() for lag in spec.lags[1:]] if history is not None else []
+        for j, _ in psi:  # the core's tracked heading of the past within pi of today's (Controller._past)
+            for h in past:
+                e = float(r[j]) - float(h[j])
+                if np.isfinite(e) and not -np.pi < e <= np.pi:
+                    h[j] = float(r[j]) - wrap_angle(e)
+        taps = r if history is None else np.concatenate([r, *past])
         x_a = np.hstack([xm, xi] if eta is None else [xm, eta, xi])
         # eq. 4; stacked matrix-vector products, so each sample's sums run in the single-run loop's order
         raw = (spec.K @ x_a[:, :, None])[:, :, 0] + spec.L @ taps

@@ -309,7 +309,7 @@ class Controller:
             r[j] = r_psi - self.heading_origin
         if self.history is None and self.lags[-1]:  # a reference held since before the gains
             self.history = np.tile(r, (self.lags[-1], 1))
-        taps = r if self.history is None else np.concatenate([r, *(self.history[lag - 1] for lag in self.lags[1:])])
+        taps = r if self.history is None else np.concatenate([r, *(self._past(r, lag) for lag in self.lags[1:])])
         x_a = (x, self.xi) if self.replica is None else (x, self.replica.eta, self.xi)
         with np.errstate(over="ignore", invalid="ignore"):
             raw = self.K @ np.concatenate(x_a) + self.L @ taps  # eq. 4, with the FIR taps of a sampled design
@@ -339,6 +339,17 @@ class Controller:
             self.history = np.roll(self.history, 1, axis=0)
             self.history[0] = r
         return Command(u, OK, saturated, raw, estimated)
+
+    def _past(self, r: np.ndarray, lag: int) -> np.ndarray:
+        """Return the reference ``lag`` periods ago, a tracked heading within pi of today's (a wrap is no step)."""
+        past = self.history[lag - 1]
+        if self._psi is not None:
+            j = self._psi[0]
+            e = float(r[j]) - float(past[j])
+            if math.isfinite(e) and not -math.pi < e <= math.pi:
+                past = past.copy()
+                past[j] = float(r[j]) - wrap_angle(e)
+        return past
 
     def _failsafe(
         self, status: str, none: np.ndarray, raw: np.ndarray | None = None, estimated: bool = False

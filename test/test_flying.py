@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import replace
 
 import numpy as np
@@ -273,3 +274,27 @@ def test_a_servo_rate_limit_is_designed_for_and_certified():
     assert gains.status == "certified", gains.reason
     assert max(f["step_set_servo_rate"]) <= 3.0
     assert certs["flying_checks"]["flying_servo_rate_within_limit"]["passed"]
+
+
+def test_a_heading_reference_across_pi_is_no_step_for_the_taps():
+    """A reference heading wrapped from +pi to -pi moves the FIR taps as the continuous heading does."""
+    from heli_lmi_ros.model import load_model
+
+    model = load_model()
+    n, m = model.A.shape[0], model.B.shape[1]
+    out = {}
+    for wrapped in (False, True):
+        ctrl = Controller(model, 0.01)
+        L = np.zeros((m, 2))
+        L[3] = [1.0, -1.0]  # pedal: r_psi now minus r_psi 2 periods ago
+        assert ctrl.set_gains(np.zeros((m, n + 1)), L, ["psi"], (0, 2))
+        cmds = []
+        for k in range(6):
+            psi = 3.1 + 0.02 * k  # crosses pi at k = 3
+            r = math.remainder(psi, math.tau) if wrapped else psi
+            ctrl.update_state(np.zeros(n), k * 0.01)
+            ctrl.update_reference(np.array([r]))
+            cmds.append(ctrl.step(k * 0.01).u[3])
+        out[wrapped] = np.array(cmds)
+    np.testing.assert_allclose(out[True], out[False], atol=1e-12)
+    assert np.abs(out[True]).max() < 0.05  # 0.04 rad over two periods, not 2 pi
