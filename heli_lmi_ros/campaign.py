@@ -11,12 +11,10 @@ Every model runs the controller semantics of :func:`heli_lmi_ros.embedded.run_cl
 * the controller sees the state after the Odometry round trip
   (:func:`heli_lmi_ros.messages.measured_state`: a = b = 0, attitude through a quaternion),
   then the measured flapping;
-* ``u = clip(K x_a + L r, -1, 1)`` (eq. 4), with the controller's replica of the servo and delay
-  states in x_a and its FIR reference taps for gains of a sampled design; the integrators advance only
-  while no channel is clipped (conditional integration); a non-finite command is refused and the last
-  one held;
-* a tracked heading is unwrapped to within pi of r_psi (:func:`heli_lmi_ros.control.wrap_angle`);
-  the core's heading origin is 0 here (every run starts from trim with r = 0);
+* the controller core's law, :class:`heli_lmi_ros.law.ControlLaw`, stepped for all N at once:
+  ``u = clip(K x_a + L r, -1, 1)`` (eq. 4) with the replica of the servo and delay states and the FIR
+  reference taps of a sampled design, conditional integration, the failsafe command and frozen
+  integrators where a command overflows, the heading unwrapped and taken from its origin;
 * the references come from the same reference models and scenario.
 
 The sample axis is split into batches; sample ``i`` is seeded by ``(seed, i)`` only, so the
@@ -35,10 +33,10 @@ import numpy as np
 from scipy.linalg import expm
 
 from heli_lmi_ros.actuators import ActuatorModel
-from heli_lmi_ros.control import ActuatorReplica, wrap_angle
 from heli_lmi_ros.design import Design
 from heli_lmi_ros.embedded import rate_ratio
 from heli_lmi_ros.errors import ConfigError
+from heli_lmi_ros.law import ActuatorReplica, ControlLaw
 from heli_lmi_ros.model import STATE_NAMES
 from heli_lmi_ros.plant import NS
 from heli_lmi_ros.reference import ReferenceModel, Scenario, scenario_from
@@ -54,14 +52,12 @@ _FLAP = [_I["a"], _I["b"]]
 
 @dataclass(frozen=True)
 class LoopSpec:
-    """What every sample shares: gains, rates, the reference sequence (picklable for dask).
+    """What every sample shares: the control law, rates, the reference sequence (picklable for dask).
 
     Attributes
     ----------
-    K : ndarray, shape (m, n+p)
-    L : ndarray, shape (m, p)
-    tracked_index : ndarray of int, shape (p,)
-        Columns of x tracked by r.
+    law : ControlLaw
+        The gains and the controller core's rules.
     dt_c : float
         Control period, s.
     n_sub : int
@@ -72,16 +68,17 @@ class LoopSpec:
         Error normalisation: the largest |target| of each channel (1 where it is 0).
     """
 
-    K: np.ndarray
-    L: np.ndarray
-    tracked_index: np.ndarray
+    law: ControlLaw
     dt_c: float
     n_sub: int
     r: np.ndarray
     c: np.ndarray
     actuator: ActuatorModel | None = None  # the plant's servos and delay (None: ideal)
-    replica: tuple[np.ndarray, np.ndarray] | None = None  # (A_e, B_e) of the controller's actuator states
-    lags: tuple[int, ...] = (0,)  # FIR taps of L, control periods
+
+    @property
+    def tracked_index(self) -> np.ndarray:
+        """Columns of x tracked by r, (p,)."""
+        return self.law.tracked
 
 
 def loop_spec(
@@ -105,15 +102,15 @@ def loop_spec(
         r[k] = refm.r
         refm.step(target[k])
     c = np.abs(target).max(axis=0)
-    idx = np.array([STATE_NAMES.index(s) for s in design.system.tracked])
+    tracked = list(design.system.tracked)
+    idx = np.array([STATE_NAMES.index(s) for s in tracked])
     actuator = design.loop.actuator
     replica = None
     if K.shape[1] > design.model.A.shape[0] + design.system.p:  # gains of a sampled design: its replica
-        rep = ActuatorReplica(design.model, actuator, dt_c)
-        replica = (rep.A, rep.B)
-    return LoopSpec(
-        K, L, idx, dt_c, n_sub, r, np.where(c > 0.0, c, 1.0), None if actuator.is_ideal else actuator, replica, lags
-    )
+        replica = ActuatorReplica(design.model, actuator, dt_c)
+    psi = (tracked.index("psi"), _I["psi"]) if "psi" in tracked else None
+    law = ControlLaw(K, L, idx, dt_c, np.array(params["failsafe_command"], dtype=float), lags, replica, psi)
+    return LoopSpec(law, dt_c, n_sub, r, np.where(c > 0.0, c, 1.0), None if actuator.is_ideal else actuator)
 
 
 def zoh_batch(A: np.ndarray, B: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
@@ -230,48 +227,18 @@ def simulate_batch(A: np.ndarray, B: np.ndarray, spec: LoopSpec) -> BatchRun:
     """
     N, n, m = B.shape
     plant = _BatchPlant(A, B, spec.actuator, spec.dt_c / spec.n_sub)
-    steps, p = spec.r.shape
-    xi = np.zeros((N, p))
-    eta = None if spec.replica is None else np.zeros((N, spec.replica[0].shape[0]))
-    history = np.tile(spec.r[0], (max(spec.lags), 1)) if max(spec.lags) else None  # r held before the gains
-    u_held = np.zeros((N, m))
+    steps = spec.r.shape[0]
+    state = spec.law.start(N)
     hist_x = np.empty((N, steps, n))
     hist_raw = np.empty((N, steps, m))
     hist_u = np.empty((N, steps, m))
-    psi = [(j, col) for j, col in enumerate(spec.tracked_index) if col == _I["psi"]]
     for k in range(steps):
-        r = spec.r[k]
         x = plant.xs[:, :n]
         xm = measured_states(x)
         xm[:, _FLAP] = x[:, _FLAP]  # the flapping measurement of the same instant
-        for j, col in psi:  # the core's wrapped heading error, with its float operations (rarely needed)
-            e = r[j] - xm[:, col]
-            for i in np.flatnonzero(np.isfinite(e) & ~((e > -np.pi) & (e <= np.pi))):
-                xm[i, col] = r[j] - wrap_angle(float(e[i]))
-        past = [history[lag - 1].copy() for lag in spec.lags[1:]] if history is not None else []
-        for j, _ in psi:  # the core's tracked heading of the past within pi of today's (Controller._past)
-            for h in past:
-                e = float(r[j]) - float(h[j])
-                if np.isfinite(e) and not -np.pi < e <= np.pi:
-                    h[j] = float(r[j]) - wrap_angle(e)
-        taps = r if history is None else np.concatenate([r, *past])
-        x_a = np.hstack([xm, xi] if eta is None else [xm, eta, xi])
-        # eq. 4; stacked matrix-vector products, so each sample's sums run in the single-run loop's order
-        raw = (spec.K @ x_a[:, :, None])[:, :, 0] + spec.L @ taps
-        free = ~(np.abs(raw) > 1.0).any(axis=1)
-        u = np.clip(raw, -1.0, 1.0)
-        # conditional integration, xi' = r - x_t (eq. 3), only while no channel is clipped
-        xi[free] += spec.dt_c * (r - xm[free][:, spec.tracked_index])
-        ok = np.isfinite(u).all(axis=1)  # the plant refuses a non-finite command and holds the last one
-        u_held[ok] = u[ok]
-        if eta is not None:  # the replica follows the commands sent
-            A_e, B_e = spec.replica
-            eta = (A_e @ eta[:, :, None])[:, :, 0] + (B_e @ u_held[:, :, None])[:, :, 0]
-        if history is not None:
-            history = np.roll(history, 1, axis=0)
-            history[0] = r
-        hist_x[:, k], hist_raw[:, k], hist_u[:, k] = x, raw, u_held
-        plant.set_command(u_held)
+        out = spec.law.step(state, xm, np.broadcast_to(spec.r[k], (N, spec.r.shape[1])))
+        hist_x[:, k], hist_raw[:, k], hist_u[:, k] = x, out.raw, out.u
+        plant.set_command(out.u)
         for _ in range(spec.n_sub):
             plant.step()
     return BatchRun(hist_x, hist_raw, hist_u)
@@ -340,7 +307,7 @@ def evaluate(task: CampaignTask, A: np.ndarray, B: np.ndarray) -> dict[str, Any]
     """Run the closed loop of N models (A (N, n, n), B (N, n, m)): per-sample figures, state envelope partials."""
     run = simulate_batch(A, B, task.spec)
     out = batch_metrics(run, task.spec)
-    out["max_real_eig"] = max_real_eig(task.design, A, B, task.spec.K)
+    out["max_real_eig"] = max_real_eig(task.design, A, B, task.spec.law.K)
     xt = run.x[:, :, task.spec.tracked_index]
     out["envelope_min"], out["envelope_max"], out["envelope_sum"] = xt.min(axis=0), xt.max(axis=0), xt.sum(axis=0)
     return out

@@ -1,8 +1,10 @@
 """Controller core: integrator, ``u = K x_a + L r`` (eq. 4), saturation check, staleness, input hygiene.
 
 Gains of a sampled design (the loop that flies, :func:`heli_lmi_ros.sampled.design_system`) also weigh the
-servo and delay states; the controller holds an exact replica of them (:class:`ActuatorReplica`), driven by
-the commands it sends, so ``x_a = [x; eta; xi]`` is complete without any new measurement.
+servo and delay states; the controller holds an exact replica of them
+(:class:`heli_lmi_ros.law.ActuatorReplica`), driven by the commands it sends, so ``x_a = [x; eta; xi]`` is
+complete without any new measurement.  The law itself, with its failsafe and integrator freeze, is
+:class:`heli_lmi_ros.law.ControlLaw`, which the campaign steps too; this class adds the input hygiene.
 
 It never emits a non-finite value: every input is checked before it can reach the state,
 rejected inputs are counted by reason, a state older than ``state_timeout`` gives the
@@ -16,7 +18,7 @@ actuator interface adds its own trim and scales.
 
 Heading: a tracked ``psi`` enters the law as a deviation of the linear model, like every other
 state.  The measured heading is unwrapped to within pi of the reference (``r_psi - psi`` in
-(-pi, pi], :func:`wrap_angle`), and both are taken from the heading origin, the reference
+(-pi, pi], :func:`heli_lmi_ros.law.wrap_angle`), and both are taken from the heading origin, the reference
 heading of the first command after :meth:`Controller.set_gains` (the heading the loop started
 from: trim).  Without the origin, ``(K_psi + L_psi) psi`` would add an absolute-heading term
 (0.054 pedal per rad with the default gains) that the integrators need seconds to remove.
@@ -28,14 +30,14 @@ import itertools
 import math
 from collections import Counter
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
 from heli_lmi_ros.actuators import ActuatorModel
+from heli_lmi_ros.law import ActuatorReplica, ControlLaw, LawState
 from heli_lmi_ros.model import HeliModel
 from heli_lmi_ros.reference import zoh
-from heli_lmi_ros.sampled import actuator_state_names, sampled_plant
 
 # Status words of a command, also the diagnostics' vocabulary.
 NO_GAINS = "no_gains"
@@ -85,12 +87,6 @@ class Counters:
     peak_abs_raw: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
 
-def wrap_angle(a: float) -> float:
-    """Return angle ``a`` (rad) wrapped to (-pi, pi]."""
-    w = math.remainder(a, math.tau)  # exact, in [-pi, pi]
-    return math.pi if w <= -math.pi else w
-
-
 class FlappingEstimator:
     """Open-loop estimate of the flapping states (a, b) from the model's flapping rows.
 
@@ -119,39 +115,8 @@ class FlappingEstimator:
         return self.ab
 
 
-class ActuatorReplica:
-    """The servo and delay states eta of the sampled design model, advanced by the commands sent.
-
-    ``eta_{k+1} = A_e eta_k + B_e u_k``: the servo and past-command rows of
-    :func:`heli_lmi_ros.sampled.sampled_plant`, which do not depend on the airframe, so the replica equals
-    the design model's states whenever the actuator model is right.
-    """
-
-    def __init__(self, model: HeliModel, actuator: ActuatorModel, dt: float) -> None:
-        sp, A_w, B_w = sampled_plant(model, actuator, dt)
-        n = model.A.shape[0]
-        self.A, self.B = A_w[n:, n:], B_w[n:]
-        self.names = actuator_state_names(actuator, model.input_names, sp.nb)
-        _, _, C_s, D_s = actuator.servo_bank()
-        m, k2 = model.B.shape[1], C_s.shape[1]
-        # servo output estimate: C_s s + D_s u_in, with u_in the command now reaching the servos
-        self.C_y = np.hstack([C_s, np.zeros((m, self.A.shape[0] - k2))])
-        if sp.d >= 1:
-            self.C_y[:, k2 + m * (sp.d - 1) : k2 + m * sp.d] += D_s
-        self.D_y = D_s if sp.d == 0 else np.zeros((m, m))
-        self.eta = np.zeros(self.A.shape[0])
-
-    def output(self, u: np.ndarray) -> np.ndarray:
-        """Estimate of the servo outputs (m,) while command u is sent (the flapping estimator's input)."""
-        return self.C_y @ self.eta + self.D_y @ u
-
-    def step(self, u: np.ndarray) -> None:
-        """Advance one period with the command sent, u (m,)."""
-        self.eta = self.A @ self.eta + self.B @ u
-
-
 class Controller:
-    """Discrete state-feedback + feedforward tracking controller.
+    """Discrete state-feedback + feedforward tracking controller: input hygiene around :class:`ControlLaw`.
 
     Parameters
     ----------
@@ -182,18 +147,14 @@ class Controller:
         self.dt = dt
         self.state_timeout = state_timeout
         self.flapping_timeout = flapping_timeout
-        self.failsafe = np.zeros(self.m) if failsafe is None else np.asarray(failsafe, dtype=float)
+        self._failsafe = np.zeros(self.m) if failsafe is None else np.asarray(failsafe, dtype=float)
         self.estimator = FlappingEstimator(model, dt)
         self.state_names = model.state_names
         self._replica = None if actuator is None or actuator.is_ideal else ActuatorReplica(model, actuator, dt)
-        self.replica: ActuatorReplica | None = None  # in use: the installed gains weigh the actuator states
-        self.K: np.ndarray | None = None
-        self.L: np.ndarray | None = None
+        self.law: ControlLaw | None = None
+        self._s = LawState(np.zeros((1, 0)), np.zeros((1, 0)))
         self.C_t: np.ndarray | None = None
         self.tracked: list[str] = []  # reference channels of the installed gains
-        self._psi: tuple[int, int] | None = None  # (reference, state) index of a tracked heading
-        self.heading_origin: float | None = None  # r_psi of the first command after the gains
-        self.xi = np.zeros(0)
         self.r = np.zeros(0)
         self.x: np.ndarray | None = None
         self.t_state = -np.inf
@@ -203,7 +164,58 @@ class Controller:
     @property
     def has_gains(self) -> bool:
         """Whether gains are installed (no command is computed before)."""
-        return self.K is not None
+        return self.law is not None
+
+    @property
+    def K(self) -> np.ndarray | None:
+        """The installed state feedback, (m, n [+ n_eta] + p)."""
+        return None if self.law is None else self.law.K
+
+    @property
+    def L(self) -> np.ndarray | None:
+        """The installed feedforward, (m, p len(lags))."""
+        return None if self.law is None else self.law.L
+
+    @property
+    def lags(self) -> tuple[int, ...]:
+        """The installed taps' lags, control periods."""
+        return (0,) if self.law is None else self.law.lags
+
+    @property
+    def replica(self) -> ActuatorReplica | None:
+        """The actuator replica in use: the installed gains weigh its states."""
+        return None if self.law is None else self.law.replica
+
+    @property
+    def failsafe(self) -> np.ndarray:
+        """The failsafe command, (m,)."""
+        return self._failsafe
+
+    @failsafe.setter
+    def failsafe(self, u: np.ndarray) -> None:
+        self._failsafe = np.asarray(u, dtype=float)
+        if self.law is not None:
+            self.law = replace(self.law, failsafe=self._failsafe)
+
+    @property
+    def xi(self) -> np.ndarray:
+        """The integrators, (p,)."""
+        return self._s.xi[0]
+
+    @property
+    def eta(self) -> np.ndarray:
+        """The replica's servo and delay states, (n_eta,) (empty without a replica in use)."""
+        return self._s.eta[0]
+
+    @property
+    def history(self) -> np.ndarray | None:
+        """The references of the last ``lags[-1]`` periods, newest first, (lags[-1], p); None before a command."""
+        return None if self._s.history is None else self._s.history[:, 0]
+
+    @property
+    def heading_origin(self) -> float | None:
+        """r_psi of the first command after the gains (a tracked heading only)."""
+        return None if self._s.origin is None else float(self._s.origin[0])
 
     def reject(self, reason: str) -> bool:
         """Count a dropped input; always returns False so callers can ``return self.reject(...)``."""
@@ -235,18 +247,16 @@ class Controller:
             return self.reject("gains_wrong_shape")
         if not (np.all(np.isfinite(K)) and np.all(np.isfinite(L))):
             return self.reject("gains_non_finite")
+        idx = np.array([self.state_names.index(t) for t in tracked], dtype=int)
         C_t = np.zeros((p, self.n))
-        C_t[np.arange(p), [self.state_names.index(t) for t in tracked]] = 1.0
+        C_t[np.arange(p), idx] = 1.0
         if self.C_t is None or self.r.size != p:  # keep a reference only for the same channel count
             self.r = np.zeros(p)
-        self.K, self.L, self.C_t, self.tracked = K, L, C_t, list(tracked)
-        self.xi = np.zeros(p)
-        self.replica = self._replica if n_eta and K.shape[1] == self.n + n_eta + p else None
-        if self.replica is not None:
-            self.replica.eta = np.zeros_like(self.replica.eta)  # from trim, as the design's responses
-        self._psi = (tracked.index("psi"), self.state_names.index("psi")) if "psi" in tracked else None
-        self.heading_origin = None
-        self.lags, self.history = lags, None
+        self.C_t, self.tracked = C_t, list(tracked)
+        replica = self._replica if n_eta and K.shape[1] == self.n + n_eta + p else None
+        psi = (tracked.index("psi"), self.state_names.index("psi")) if "psi" in tracked else None
+        self.law = ControlLaw(K, L, idx, self.dt, self._failsafe, lags, replica, psi)
+        self._s = self.law.start(1)  # from trim, as the design's responses
         return True
 
     def update_state(self, x: np.ndarray, t: float) -> bool:
@@ -285,77 +295,31 @@ class Controller:
         return True
 
     def step(self, t: float) -> Command:
-        """Compute the command at time t (s) and advance the integrators by one period."""
+        """Compute the command at time t (s) and advance the law's state by one period."""
         none = np.zeros(self.m, dtype=bool)
-        if not self.has_gains:
+        if self.law is None:
             return Command(None, NO_GAINS, none)
+        c = self.counters
         if self.x is None or t - self.t_state > self.state_timeout:
-            self.counters.failsafe_commands += 1
-            return self._failsafe(NO_STATE if self.x is None else STALE, none)
+            c.failsafe_commands += 1
+            u = self.law.coast(self._s, self.r[None])[0]
+            return Command(u, NO_STATE if self.x is None else STALE, none)
         x = self.x.copy()
         estimated = t - self.t_flap > self.flapping_timeout
         x[self.estimator.idx] = self.estimator.ab  # the last measurement, or the running estimate
-        r = self.r
-        if self._psi is not None:  # heading within pi of r_psi, both from the origin (module docstring)
-            j, k = self._psi
-            r_psi, psi = float(r[j]), float(x[k])  # Python floats: an overflow is inf, never a warning
-            if self.heading_origin is None:
-                self.heading_origin = r_psi
-            e = r_psi - psi
-            if math.isfinite(e) and not -math.pi < e <= math.pi:  # only then: the usual case stays bit for bit
-                psi = r_psi - wrap_angle(e)
-            x[k] = psi - self.heading_origin
-            r = r.copy()
-            r[j] = r_psi - self.heading_origin
-        if self.history is None and self.lags[-1]:  # a reference held since before the gains
-            self.history = np.tile(r, (self.lags[-1], 1))
-        taps = r if self.history is None else np.concatenate([r, *(self._past(r, lag) for lag in self.lags[1:])])
-        x_a = (x, self.xi) if self.replica is None else (x, self.replica.eta, self.xi)
-        with np.errstate(over="ignore", invalid="ignore"):
-            raw = self.K @ np.concatenate(x_a) + self.L @ taps  # eq. 4, with the FIR taps of a sampled design
-            xi = self.xi + self.dt * (r - self.C_t @ x)  # xi' = r - x_t (eq. 3)
-        c = self.counters
-        # Overflow (of the command, or of the integrators, which would poison every later command):
-        # failsafe, and neither the integrators nor the estimate advance.
-        if not (np.isfinite(raw).all() and np.isfinite(xi).all()):
+        out = self.law.step(self._s, x[None], self.r[None])
+        u, raw = out.u[0], out.raw[0]
+        if not out.finite[0]:  # the failsafe went out, and neither the integrators nor the estimate advance
             c.non_finite_commands += 1
             c.failsafe_commands += 1
-            return self._failsafe(COMMAND_NON_FINITE, none, raw, estimated)
-        saturated = np.abs(raw) > 1.0
-        u = raw.clip(-1.0, 1.0)
+            return Command(u, COMMAND_NON_FINITE, none, raw, estimated)
+        saturated = out.saturated[0]
         c.commands += 1
         c.peak_abs_raw = np.maximum(c.peak_abs_raw, np.abs(raw))
         if saturated.any():
             c.saturated_commands += 1
             c.saturated_per_channel += saturated
-        else:  # conditional integration: no wind-up while a channel is clipped
-            self.xi = xi
-        if self.replica is None:
-            self.estimator.step(x, u)
-        else:  # the rotor sees the servo outputs, not the command
-            self.estimator.step(x, self.replica.output(u))
-            self.replica.step(u)
-        if self.history is not None:
-            self.history = np.roll(self.history, 1, axis=0)
-            self.history[0] = r
+        # the rotor sees the servo outputs, not the command
+        servo = u if self.replica is None else self.replica.output(out.eta[0], u)
+        self.estimator.step(out.x[0], servo)
         return Command(u, OK, saturated, raw, estimated)
-
-    def _past(self, r: np.ndarray, lag: int) -> np.ndarray:
-        """Return the reference ``lag`` periods ago, a tracked heading within pi of today's (a wrap is no step)."""
-        past = self.history[lag - 1]
-        if self._psi is not None:
-            j = self._psi[0]
-            e = float(r[j]) - float(past[j])
-            if math.isfinite(e) and not -math.pi < e <= math.pi:
-                past = past.copy()
-                past[j] = float(r[j]) - wrap_angle(e)
-        return past
-
-    def _failsafe(
-        self, status: str, none: np.ndarray, raw: np.ndarray | None = None, estimated: bool = False
-    ) -> Command:
-        """Return the failsafe command; the actuator replica follows it, since it is what the actuators get."""
-        u = self.failsafe.copy()
-        if self.replica is not None:
-            self.replica.step(u)
-        return Command(u, status, none, raw, estimated)

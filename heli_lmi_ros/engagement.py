@@ -25,7 +25,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from heli_lmi_ros.control import wrap_angle
+from heli_lmi_ros.law import wrap_angle
 from heli_lmi_ros.reference import ReferenceModel, Scenario
 
 WAITING = "waiting"

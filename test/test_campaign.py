@@ -135,7 +135,8 @@ def test_metrics_of_a_known_history(task):
 
 
 def test_zero_gains_leave_the_integrators_marginal(task, model):
-    spec0 = replace(task.spec, K=np.zeros_like(task.spec.K), L=np.zeros_like(task.spec.L))
+    law = task.spec.law
+    spec0 = replace(task.spec, law=replace(law, K=np.zeros_like(law.K), L=np.zeros_like(law.L)))
     out = evaluate(replace(task, spec=spec0), model.A[None], model.B[None])
     assert out["max_real_eig"][0] >= -1e-12  # open-loop integrators and heading: not asymptotically stable
     assert evaluate(task, model.A[None], model.B[None])["max_real_eig"][0] < -0.5
@@ -162,7 +163,7 @@ def test_batched_loop_that_flies_equals_the_single_runs(flying, tmp_path):
     design, gains, certs = flying
     params = validate({"uncertainty_bounds": [0.2, 0.2, 0.2, 0.2, 0.1, 0.2], "duration": 6.0})
     task = prepare(params, design, gains.K, gains.L, seed=5, lags=gains.lags)
-    assert task.spec.actuator is not None and task.spec.replica is not None and task.spec.lags == gains.lags
+    assert task.spec.actuator is not None and task.spec.law.replica is not None and task.spec.law.lags == gains.lags
     models = [task.uset.sample_model(i, task.seed) for i in range(2)]
     run = simulate_batch(np.stack([m.A for m in models]), np.stack([m.B for m in models]), task.spec)
     for i, m in enumerate(models):

@@ -17,12 +17,11 @@ from heli_lmi_ros.control import (
     NO_STATE,
     OK,
     STALE,
-    ActuatorReplica,
     Controller,
     FlappingEstimator,
-    wrap_angle,
 )
 from heli_lmi_ros.diagnostics import controller_status
+from heli_lmi_ros.law import ActuatorReplica, wrap_angle
 from heli_lmi_ros.messages import ERROR
 from heli_lmi_ros.plant import Plant
 from heli_lmi_ros.reference import ReferenceModel, zoh
@@ -589,17 +588,18 @@ def test_replica_equals_the_true_servo_and_delay_states(model):
     act = _flying_actuator(delay=0.025)  # 3.5 periods: a fraction too
     rep = ActuatorReplica(model, act, 0.01)
     sp, _, _ = sampled_plant(model, act, 0.01)
-    assert sp.nb == 4 and rep.eta.shape == (8 + 16,) and rep.names == actuator_state_names(act, model.input_names, 4)
+    assert sp.nb == 4 and rep.A.shape == (8 + 16,) * 2 and rep.names == actuator_state_names(act, model.input_names, 4)
     plant = Plant(model, 0.0025, actuator=act)
     U = np.random.default_rng(3).uniform(-0.3, 0.3, (30, 4))
+    eta = np.zeros(24)
     for k, u in enumerate(U):
-        rep.step(u)
+        eta = rep.step(eta, u)
         plant.set_command(u)
         for _ in range(4):
             plant.step()
-        np.testing.assert_allclose(rep.eta[:8], plant.xs[11:], rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(eta[:8], plant.xs[11:], rtol=1e-9, atol=1e-12)
         for j in range(1, 5):
-            np.testing.assert_array_equal(rep.eta[8 + 4 * (j - 1) : 8 + 4 * j], U[k + 1 - j] if k + 1 >= j else 0.0)
+            np.testing.assert_array_equal(eta[8 + 4 * (j - 1) : 8 + 4 * j], U[k + 1 - j] if k + 1 >= j else 0.0)
 
 
 def test_replica_output_is_the_servo_input_or_position(model):
@@ -607,15 +607,19 @@ def test_replica_output_is_the_servo_input_or_position(model):
     act = ActuatorModel(np.array([36.0, 0.0, 0.0, 44.0]), np.full(4, 0.5), actuator_delay=0.02)
     rep = ActuatorReplica(model, act, 0.01)  # d = 2
     u1, u2, u3 = np.full(4, 0.1), np.full(4, 0.2), np.full(4, 0.3)
+    eta = np.zeros(rep.A.shape[0])
     for u in (u1, u2):
-        rep.step(u)
-    out = rep.output(u3)
+        eta = rep.step(eta, u)
+    out = rep.output(eta, u3)
     assert out[1] == out[2] == 0.1  # u_{k-2}, not the command sent now
-    assert out[0] == rep.eta[0] and out[3] == rep.eta[2]  # servo positions
+    assert out[0] == eta[0] and out[3] == eta[2]  # servo positions
     direct = ActuatorReplica(model, ActuatorModel(np.array([36.0, 0.0, 0.0, 0.0]), np.full(4, 0.5)), 0.01)
-    direct.step(u1)
-    out = direct.output(u3)
-    assert out[0] == direct.eta[0] and out[1:].tolist() == [0.3, 0.3, 0.3]  # no delay: the command sent
+    eta = direct.step(np.zeros(direct.A.shape[0]), u1)
+    out = direct.output(eta, u3)
+    assert out[0] == eta[0] and out[1:].tolist() == [0.3, 0.3, 0.3]  # no delay: the command sent
+    # a batch of loops: row by row the same numbers
+    etas = np.stack([eta, 2.0 * eta])
+    np.testing.assert_array_equal(direct.output(etas, np.stack([u3, u1]))[1], direct.output(2.0 * eta, u1))
 
 
 def _replica_gains(model, rng, n_eta, p=4):
@@ -633,6 +637,7 @@ def test_controller_weighs_the_replica_states(model, rng):
     assert c.set_gains(K, L, TRACKED)
     assert c.replica is not None
     shadow = ActuatorReplica(model, act, 0.01)
+    eta = np.zeros(24)
     xi = np.zeros(4)
     for k in range(5):
         x = rng.normal(0, 0.1, 11)
@@ -642,14 +647,14 @@ def test_controller_weighs_the_replica_states(model, rng):
         c.update_flapping(x[[6, 7]], 0.01 * k)
         c.update_reference(r)
         cmd = c.step(0.01 * k)
-        expected = K @ np.concatenate([x, shadow.eta, xi]) + L @ r
+        expected = K @ np.concatenate([x, eta, xi]) + L @ r
         np.testing.assert_allclose(cmd.raw, expected, rtol=0, atol=1e-15)
-        shadow.step(cmd.u)
+        eta = shadow.step(eta, cmd.u)
         xi = xi + 0.01 * (r - x[[0, 1, 8, 10]])
-        np.testing.assert_allclose(c.replica.eta, shadow.eta, rtol=0, atol=1e-15)
-    assert np.any(shadow.eta != 0.0)
+        np.testing.assert_allclose(c.eta, eta, rtol=0, atol=1e-15)
+    assert np.any(eta != 0.0)
     # new gains restart the replica from trim
-    assert c.set_gains(K, L, TRACKED) and np.all(c.replica.eta == 0.0)
+    assert c.set_gains(K, L, TRACKED) and c.eta.shape == (24,) and np.all(c.eta == 0.0)
 
 
 def test_ideal_loop_gains_leave_the_replica_out(model):
@@ -661,7 +666,7 @@ def test_ideal_loop_gains_leave_the_replica_out(model):
     c.update_state(np.full(11, 0.5), 0.0)
     c.update_reference(np.zeros(4))
     assert c.step(0.0).raw[0] == pytest.approx(0.05)
-    assert np.all(c._replica.eta == 0.0)
+    assert c.eta.shape == (0,)  # no replica states advanced
     assert not c.set_gains(np.zeros((4, 11 + 23 + 4)), np.zeros((4, 4)), TRACKED)  # neither size
     assert c.counters.rejected["gains_wrong_shape"] == 1
 
@@ -683,17 +688,18 @@ def test_failsafe_commands_drive_the_replica(model, rng):
     K[2, [0, 1]] = 10.0  # col = 10 u + 10 v + ...: overflows at 1e308
     assert c.set_gains(K, L, TRACKED)
     shadow = ActuatorReplica(model, act, 0.01)
+    fs = np.array([0.0, 0.0, 0.1, 0.0])
     assert c.step(0.0).status == NO_STATE
-    shadow.step(np.array([0.0, 0.0, 0.1, 0.0]))
-    np.testing.assert_array_equal(c.replica.eta, shadow.eta)
+    eta = shadow.step(np.zeros(24), fs)
+    np.testing.assert_array_equal(c.eta, eta)
     c.update_state(np.zeros(11), 0.0)
     assert c.step(0.2).status == STALE
-    shadow.step(np.array([0.0, 0.0, 0.1, 0.0]))
-    np.testing.assert_array_equal(c.replica.eta, shadow.eta)
+    eta = shadow.step(eta, fs)
+    np.testing.assert_array_equal(c.eta, eta)
     c.update_state(np.full(11, 1e308), 0.2)
     assert c.step(0.2).status == COMMAND_NON_FINITE
-    shadow.step(np.array([0.0, 0.0, 0.1, 0.0]))
-    np.testing.assert_array_equal(c.replica.eta, shadow.eta)
+    eta = shadow.step(eta, fs)
+    np.testing.assert_array_equal(c.eta, eta)
 
 
 def test_flapping_estimate_sees_the_servo_outputs(model):
@@ -707,13 +713,14 @@ def test_flapping_estimate_sees_the_servo_outputs(model):
     assert c.set_gains(K, L, TRACKED)
     est = FlappingEstimator(model, 0.01)
     shadow = ActuatorReplica(model, act, 0.01)
+    eta = np.zeros(24)
     for k in range(6):
         c.update_state(np.zeros(11), 0.01 * k)
         c.update_reference(np.array([0.2, 0.0, 0.0, 0.0]))
         cmd = c.step(0.01 * k)
         assert cmd.flapping_estimated
-        est.step(np.zeros(11), shadow.output(cmd.u))
-        shadow.step(cmd.u)
+        est.step(np.zeros(11), shadow.output(eta, cmd.u))
+        eta = shadow.step(eta, cmd.u)
         np.testing.assert_allclose(c.estimator.ab, est.ab, rtol=0, atol=1e-15)
     plain = FlappingEstimator(model, 0.01)
     for _ in range(6):
@@ -788,7 +795,7 @@ def test_controller_and_plant_fly_the_sampled_loop(model):
         for _ in range(2):
             plant.step()
         w = loop.closed @ w + (loop.Br + loop.B @ loop.L) @ r
-        np.testing.assert_allclose(c.replica.eta, w[loop.n_true : loop.n_true + 24], rtol=1e-8, atol=1e-12)
+        np.testing.assert_allclose(c.eta, w[loop.n_true : loop.n_true + 24], rtol=1e-8, atol=1e-12)
         np.testing.assert_allclose(plant.x, w[:11], rtol=1e-8, atol=1e-12)
 
 
@@ -833,15 +840,15 @@ def test_replica_output_with_one_whole_period_of_delay(model):
     """d = 1: a channel without a servo gets u_{k-1}, not the command sent now."""
     act = ActuatorModel(np.array([36.0, 0.0, 0.0, 0.0]), np.full(4, 0.5), actuator_delay=0.01)
     rep = ActuatorReplica(model, act, 0.01)
-    rep.step(np.full(4, 0.1))
-    out = rep.output(np.full(4, 0.7))
-    assert out[1:].tolist() == [0.1, 0.1, 0.1] and out[0] == rep.eta[0]
+    eta = rep.step(np.zeros(rep.A.shape[0]), np.full(4, 0.1))
+    out = rep.output(eta, np.full(4, 0.7))
+    assert out[1:].tolist() == [0.1, 0.1, 0.1] and out[0] == eta[0]
 
 
 def test_state_before_any_gains(model):
     c = Controller(model, 0.01, actuator=_flying_actuator())
     assert c.K is None and c.L is None and c.C_t is None and c.replica is None and c.heading_origin is None
-    assert c._psi is None and c.xi.shape == (0,) and c.r.shape == (0,) and c.x is None
+    assert c.law is None and c.xi.shape == (0,) and c.r.shape == (0,) and c.x is None
 
 
 def test_failsafe_commands_are_float_and_not_estimated(model):

@@ -5,8 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from heli_lmi_ros.control import OK, Controller, wrap_angle
+from heli_lmi_ros.control import OK, Controller
 from heli_lmi_ros.engagement import ENGAGED, HOLDING, WAITING, Engagement
+from heli_lmi_ros.law import wrap_angle
 from heli_lmi_ros.plant import Plant
 from heli_lmi_ros.reference import ReferenceModel, Scenario, paper_scenario
 
