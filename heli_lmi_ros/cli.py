@@ -222,15 +222,17 @@ def cmd_synth(args: argparse.Namespace) -> int:
     return 0
 
 
-def _gains_from_file(path: str, params: dict[str, Any], design: Any) -> tuple[Any, dict[str, Any]]:
+def _gains_from_file(
+    path: str, params: dict[str, Any], design: Any, arbitrary_references: bool = True
+) -> tuple[Any, dict[str, Any]]:
     """Load a gains file and re-certify it on the configured model and loop, as synthesis_node does.
 
-    Unlike the node, it also runs the arbitrary-reference analysis SDP, so that the report (and a file
-    written again with ``--out``) carries every certificate ``heli-lmi synth`` gives.
+    ``synth`` also runs the arbitrary-reference analysis SDP, so that its report (and a file written again
+    with ``--out``) carries every certificate ``heli-lmi synth`` gives; ``campaign`` needs none of it.
     """
     from heli_lmi_ros.gains_file import load_gains_file
 
-    return load_gains_file(path, design, params, arbitrary_references=True)
+    return load_gains_file(path, design, params, arbitrary_references=arbitrary_references)
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
@@ -384,6 +386,7 @@ def cmd_campaign(args: argparse.Namespace) -> int:
     from heli_lmi_ros.design import build_design, run_synthesis
     from heli_lmi_ros.figures_campaign import write_campaign_figure
     from heli_lmi_ros.robust_certify import certify_vertices
+    from heli_lmi_ros.uncertainty import from_params
 
     params = _params(args)
     samples = params["campaign_samples"] if args.samples is None else args.samples
@@ -395,7 +398,16 @@ def cmd_campaign(args: argparse.Namespace) -> int:
     design = build_design(params)
     if args.vertices and design.sampled:  # before the synthesis: say it at once
         raise ConfigError("campaign --vertices: the vertex certificates are those of the ideal loop's designs")
-    gains, certs = run_synthesis(design, arbitrary_references=False)
+    if from_params(params, design.model).vertex_count == 1:
+        raise ConfigError(
+            "campaign: the uncertainty set is the nominal model alone (every 'uncertainty_bounds' 0, no further "
+            "'uncertainty_model_files'), so every sample would be the same model; set uncertainty_bounds, e.g. "
+            "[0.2], or --config config/heli_lmi_robust.yaml"
+        )
+    if args.gains_file:  # saved gains, re-certified on this design: the campaign costs only simulation
+        gains, certs = _gains_from_file(args.gains_file, params, design, arbitrary_references=False)
+    else:
+        gains, certs = run_synthesis(design, arbitrary_references=False)
     if not gains.ok:
         raise SynthesisError(f"{gains.status}: {gains.reason}")
     task = prepare(params, design, gains.K, gains.L, seed, gains.lags)
@@ -412,6 +424,7 @@ def cmd_campaign(args: argparse.Namespace) -> int:
         "groups": {g.name: {"keys": list(g.keys), "delta": g.delta} for g in task.uset.groups},
         "model_files": [nom.name for nom in task.uset.nominals],
         "gamma": gains.gamma,
+        "gains": args.gains_file or "synthesised",
         "campaign_wall_time_s": wall,
         "summary": summarise(result, design, nominal),
     }
@@ -439,7 +452,7 @@ def _print_campaign(rep: dict[str, Any], tracked: Sequence[str], inputs: Sequenc
     print(
         f"campaign: {rep['samples']} models (seed {rep['seed']}, {len(rep['groups'])} uncertain group(s), "
         f"{rep['vertex_count']} vertices) in {rep['campaign_wall_time_s']:.2f} s: "
-        f"{s['unstable']} unstable, {s['saturated']} saturated"
+        f"{s['unstable']} unstable, {s['saturated']} saturated; gains {rep['gains']}"
     )
     for key, names, label in (("ise", tracked, "int (e/c)^2 dt"), ("peak_error", tracked, "peak |e|/c")):
         for nm in names:
@@ -521,6 +534,13 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--batch", type=int, help="samples per batch (default: campaign_batch)")
     s.add_argument("--scheduler", help="dask.distributed scheduler address; default: in process")
     s.add_argument("--vertices", action="store_true", help="also certify the gains at every vertex of the set")
+    s.add_argument(
+        "--gains",
+        "--gains-file",
+        dest="gains_file",
+        metavar="FILE",
+        help="fly a gains file's gains (heli-lmi synth --out), re-certified here, instead of solving",
+    )
     s.add_argument("--json", action="store_true", help="print one JSON object")
     s.add_argument("--out", help="directory for campaign.json (with per-sample figures) and campaign.png")
     s.add_argument("--no-figures", action="store_true", help="do not write campaign.png")

@@ -4,12 +4,16 @@ from __future__ import annotations
 
 import json
 
+import cvxpy as cp
 import numpy as np
 import yaml
 
 from heli_lmi_ros.actuators import IDEAL_PARAMS
+from heli_lmi_ros.campaign import evaluate, prepare, run_campaign, summarise
 from heli_lmi_ros.cli import main
+from heli_lmi_ros.design import build_design
 from heli_lmi_ros.paths import config_file
+from heli_lmi_ros.settings import load_config
 
 ROBUST = str(config_file("heli_lmi_robust.yaml"))
 
@@ -77,3 +81,47 @@ def test_campaign_text_report_names_an_unstable_vertex(tmp_path, capsys):
     line = next(row for row in out.splitlines() if row.strip().startswith("vertices:"))
     assert "worst ||T_rz||_inf inf" in line and "worst step-set |u_i| inf" in line
     assert "all vertices passed: False" in line
+
+
+def test_a_campaign_of_the_nominal_model_alone_is_refused(capsys):
+    """The packaged defaults have no uncertainty: 200 copies of one model would say nothing, so none is run."""
+    assert main(["campaign", "--samples", "200"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "the uncertainty set is the nominal model alone" in err
+    assert "set uncertainty_bounds, e.g. [0.2]" in err
+
+
+def test_a_campaign_of_a_gains_file_flies_its_gains_without_solving(tmp_path, capsys, monkeypatch):
+    """synth --out F, then campaign --gains F: no SDP is solved, and the samples fly exactly F's gains."""
+    config = yaml.safe_load(open(ROBUST, encoding="utf-8"))
+    config["/**"]["ros__parameters"].update({"design": "tracking", "margin_delay": 0.01})
+    cfg = tmp_path / "nominal_gains.yaml"
+    cfg.write_text(yaml.safe_dump(config))
+    gains_file = tmp_path / "gains.yaml"
+    assert main(["synth", "--config", str(cfg), "--json", "--out", str(gains_file)]) == 0
+    rep = json.loads(capsys.readouterr().out)
+    K, L = np.array(rep["K"]), np.array(rep["L"])
+
+    def no_solve(*args, **kwargs):
+        raise AssertionError("campaign --gains solved an SDP")
+
+    monkeypatch.setattr(cp.Problem, "solve", no_solve)
+    args = ["campaign", "--config", str(cfg), "--samples", "4", "--seed", "2", "--json", "--no-figures"]
+    assert main([*args, "--gains", str(gains_file)]) == 0
+    got = json.loads(capsys.readouterr().out)
+    assert got["gains"] == str(gains_file) and got["summary"]["samples"] == 4
+    # the referee: the same samples flown with the synthesis's own K and L, through the library
+    params = load_config(cfg)
+    design = build_design(params)
+    task = prepare(params, design, K, L, seed=2)
+    nominal = evaluate(task, design.model.A[None], design.model.B[None])
+    ref = json.loads(json.dumps(summarise(run_campaign(task, 4, 4), design, nominal)))
+    assert got["summary"]["ise"] == ref["ise"] and got["summary"]["peak_u"] == ref["peak_u"]
+    # an edited gain is refused in one line, and no sample flies
+    doc = yaml.safe_load(gains_file.read_text())
+    doc["K"]["lat"]["phi"] += 0.01
+    edited = tmp_path / "edited.yaml"
+    edited.write_text(yaml.safe_dump(doc))
+    assert main([*args, "--gains", str(edited)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "'gains_sha256' does not match" in err
