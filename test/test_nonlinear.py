@@ -1,0 +1,281 @@
+"""Nonlinear helicopter: trim, linearisation against the packaged model, and physics with closed-form referees."""
+
+from __future__ import annotations
+
+import io
+import json
+import math
+from contextlib import redirect_stdout
+from dataclasses import replace
+
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+from scipy.optimize import brentq
+
+from heli_lmi_ros.cli import EXIT_BAD_INPUT, main
+from heli_lmi_ros.errors import ConfigError
+from heli_lmi_ros.model import STATE_NAMES as LINEAR_NAMES
+from heli_lmi_ros.nonlinear import (
+    INFLOW_NEWTON_STEPS,
+    _inflow,
+    f,
+    from_linear_state,
+    quaternion_from_euler,
+    rk4_step,
+    to_linear_state,
+)
+from heli_lmi_ros.trim import (
+    DOMINANT,
+    FD_STEP,
+    MU_MAX,
+    TRIM_XTOL,
+    compare_with_linear,
+    derivative,
+    linearise,
+    load_nonlinear,
+    trim,
+)
+
+RTOL = 1e-11  # solve_ivp's relative tolerance in the integration tests
+K = {n: i for i, n in enumerate(LINEAR_NAMES)}
+
+
+@pytest.fixture(scope="module")
+def heli():
+    return load_nonlinear()
+
+
+@pytest.fixture(scope="module")
+def hover(heli):
+    point = trim(heli, 0.0)
+    A, B = linearise(heli, point)
+    return point, A, B
+
+
+def _vacuum(heli):
+    """No rotor, no aerodynamics: a rigid body under gravity alone."""
+    return replace(heli, rotor=False, airframe=False)
+
+
+def _state(quat, rates, velocity=(0.0, 0.0, 0.0)):
+    s = np.zeros(15)
+    s[3:6], s[6:10], s[10:13] = velocity, quat, rates
+    return s
+
+
+def _integrate(model, s0, t_end):
+    sol = solve_ivp(lambda t, s: f(model, s, np.zeros(4)), (0.0, t_end), s0, method="DOP853", rtol=RTOL, atol=1e-13)
+    assert sol.success
+    return sol
+
+
+def _tolerance(sol, scale):
+    """Global error allowed after ``sol``: one ``RTOL * scale`` per accepted step (errors add, at worst)."""
+    return RTOL * scale * sol.t.size
+
+
+@pytest.mark.parametrize("speed", [0.0, 5.0, 10.0, 15.0, -10.0])
+def test_trim_residual_is_zero_within_the_solver_tolerance(heli, speed):
+    point = trim(heli, speed)
+    # hybrd stops when the step is below xtol * |z|: the residual is then at most |J| * xtol * |z|
+    bound = point.jacobian_norm * TRIM_XTOL * max(1.0, float(np.linalg.norm(point.unknowns)))
+    assert np.abs(point.residual).max() <= bound
+    # the trimmed state really is an equilibrium of the full 15-state model (positions aside)
+    sd = f(heli, point.state, point.inputs)
+    assert np.abs(sd[3:]).max() <= bound
+    assert sd[0] == pytest.approx(speed, abs=1e-9) and abs(sd[1]) < 1e-9 and abs(sd[2]) < 1e-9
+
+
+def test_hover_commands_are_zero_collective_and_pedal(hover, heli):
+    point, _, _ = hover
+    # load_nonlinear puts the collective and pedal offsets at the hover trim: its commands are 0 there
+    assert np.abs(point.inputs[2:]).max() <= point.jacobian_norm * TRIM_XTOL * 10.0
+    assert heli.col_trim == pytest.approx(0.0973, abs=1e-3)  # 6 C_T / (a sigma) + 3/2 lambda, data README 4.1
+
+
+def test_forward_flight_tilts_nose_down_more_with_speed(heli):
+    pitch = [trim(heli, s).x[K["theta"]] for s in (0.0, 5.0, 10.0, 15.0)]
+    assert np.all(np.diff(pitch) < 0.0)
+
+
+@pytest.mark.parametrize("speed", [20.0, -25.0])
+def test_trim_outside_the_model_range_names_speed_and_limit(heli, speed):
+    with pytest.raises(ConfigError, match=rf"speed {speed:g} m/s .* mu <= {MU_MAX}"):
+        trim(heli, speed)
+
+
+def test_rotor_off_free_fall_accelerates_at_g(heli):
+    quat = quaternion_from_euler(0.3, -0.2, 1.0)
+    # with drag but at rest: the acceleration is exactly g down, whatever the attitude
+    sd = f(replace(heli, rotor=False), _state(quat, (0.0, 0.0, 0.0)), np.zeros(4))
+    rot = to_body_to_ned(quat)
+    assert rot @ sd[3:6] == pytest.approx([0.0, 0.0, heli.g], abs=1e-12)
+    # in vacuum: d(t) = g t^2 / 2 (closed form)
+    sol = _integrate(_vacuum(heli), _state(quat, (0.0, 0.0, 0.0)), 3.0)
+    expected = 0.5 * heli.g * sol.t**2
+    assert np.abs(sol.y[2] - expected).max() <= _tolerance(sol, expected.max())
+    assert np.abs(sol.y[0:2]).max() <= _tolerance(sol, expected.max())
+
+
+def to_body_to_ned(quat):
+    """Rotation matrix of a quaternion, from scipy (an independent referee of the model's own formulas)."""
+    from scipy.spatial.transform import Rotation
+
+    return Rotation.from_quat(np.roll(quat, -1)).as_matrix()  # scipy: scalar last
+
+
+def test_pure_yaw_rotation_keeps_a_unit_quaternion_and_turns_at_r(heli):
+    r = 2.0
+    sol = _integrate(_vacuum(heli), _state(quaternion_from_euler(0.0, 0.0, 0.5), (0.0, 0.0, r)), 10.0)
+    norm = np.linalg.norm(sol.y[6:10], axis=0)
+    assert np.abs(norm - 1.0).max() <= _tolerance(sol, 1.0)
+    psi = to_linear_state(sol.y.T)[:, K["psi"]]
+    wrapped = (psi - (0.5 + r * sol.t) + math.pi) % (2 * math.pi) - math.pi
+    assert np.abs(wrapped).max() <= _tolerance(sol, r * 10.0)
+
+
+def test_torque_free_rotation_conserves_inertial_momentum_and_energy(heli):
+    inertia = np.diag([heli.phys["Ixx"], heli.phys["Iyy"], heli.phys["Izz"]])
+    sol = _integrate(_vacuum(heli), _state(quaternion_from_euler(0.1, 0.2, 0.3), (1.0, -2.0, 0.5)), 10.0)
+    omega = sol.y[10:13].T
+    h_body = omega @ inertia
+    h_inertial = np.stack(
+        [to_body_to_ned(q / np.linalg.norm(q)) @ h for q, h in zip(sol.y[6:10].T, h_body, strict=True)]
+    )
+    energy = 0.5 * np.einsum("ij,ij->i", omega, h_body)
+    scale = float(np.linalg.norm(h_inertial[0]))
+    assert np.abs(h_inertial - h_inertial[0]).max() <= _tolerance(sol, scale)
+    assert np.abs(energy - energy[0]).max() <= _tolerance(sol, energy[0])
+    # a non-trivial motion: the body-axis momentum does change (the test would pass on a frozen body otherwise)
+    assert np.ptp(h_body, axis=0).max() > 0.1 * scale
+
+
+def test_linearisation_agrees_with_the_packaged_model_within_15_percent(hover, model):
+    _, A, B = hover
+    table = compare_with_linear(A, B, model)
+    assert set(DOMINANT) < set(table)
+    for name, row in table.items():  # the dominant 13 of issue 15 and every other non-zero Mettler entry
+        assert abs(row["rel_diff"]) <= 0.15, (name, row)
+
+
+def _hover_rotor(theta0, a_sigma):
+    """Hover blade-element / momentum rotor by bracketing (independent of the model's Newton steps): lambda, C_T."""
+    lam = brentq(lambda x: 0.5 * a_sigma * (theta0 / 3.0 - x / 2.0) / 2.0 - x * x, 1e-6, 0.5, xtol=1e-16)
+    return lam, 2.0 * lam * lam
+
+
+def test_derivatives_of_the_same_formula_agree_tightly(hover, heli):
+    """Data README 4.2, 4.4, 4.5 evaluated at the trim's own thrust and inflow (rotor-only model for Z and N)."""
+    point, A, B = hover
+    P = heli.phys
+    rho, m, omega = P["rho"], P["mass"], P["Omega"]
+    area, tip = math.pi * P["R"] ** 2, heli.tip_speed
+    sigma = P["n_blades"] * P["chord"] / (math.pi * P["R"])
+    a_sigma = P["lift_slope"] * sigma
+    theta0 = heli.col_trim + point.inputs[2] * P["delta_col_max"]
+    lam, ct = _hover_rotor(theta0, a_sigma)
+    thrust = ct * rho * area * tip**2
+    a, b = point.x[K["a"]], point.x[K["b"]]
+    tilt = math.cos(a) * math.cos(b)
+    stiffness = P["K_beta"] + thrust * P["h_mr"]
+    # tail rotor at its trim pitch, fin blockage on its thrust
+    area_tr, tip_tr = math.pi * P["R_tr"] ** 2, P["n_tr"] * omega * P["R_tr"]
+    a_sigma_tr = P["lift_slope_tr"] * P["n_blades_tr"] * P["chord_tr"] / (math.pi * P["R_tr"])
+    lam_tr, _ = _hover_rotor(heli.ped_trim - P["rotation"] * point.inputs[3] * P["delta_ped_max"], a_sigma_tr)
+    blockage = 1.0 - 3.0 * P["S_vf"] / (4.0 * area_tr)
+    tv = 2 * a_sigma_tr * lam_tr / (16 * lam_tr + a_sigma_tr) * rho * area_tr * tip_tr * blockage
+    t_theta = 8 / 3 * a_sigma_tr * lam_tr / (16 * lam_tr + a_sigma_tr) * rho * area_tr * tip_tr**2 * blockage
+    torque = (ct * P["kappa"] * lam + sigma * P["Cd0"] / 8.0) * rho * area * tip**2 * P["R"]
+    expected = {
+        "1/tau_f": 1.0 / P["tau_e_analog"],
+        "Alon/tau_f": P["K_cyc"] * P["delta_cyc_max"] / P["tau_e_analog"],
+        "Blat/tau_f": P["K_cyc"] * P["delta_cyc_max"] / P["tau_e_analog"],
+        "Ma": (P["K_beta"] + thrust * P["h_mr"] * math.cos(a)) / P["Iyy"],
+        "Lb": (P["K_beta"] + thrust * P["h_mr"] * tilt) / P["Ixx"],
+        "Xa": -thrust * math.cos(a) / m,
+        "Yb": thrust * tilt / m,
+        "Ab/tau_f": P["rotation"] * 8 * P["K_beta"] / (P["I_beta"] * omega**2) * (1 + a_sigma / (16 * lam))
+        / (rho * P["chord"] * P["lift_slope"] * P["R"] ** 4 / P["I_beta"]) / P["tau_e_analog"],
+    }  # fmt: skip
+    assert stiffness > 0.0
+    rotor_only = replace(heli, airframe=False)
+    Ar, Br = linearise(rotor_only, point)
+    expected_rotor = {
+        "Zw": -2 * a_sigma * lam / (16 * lam + a_sigma) * rho * area * tip * tilt / m,
+        "Zcol": -8 / 3 * a_sigma * lam / (16 * lam + a_sigma) * rho * area * tip**2 * P["delta_col_max"] * tilt / m,
+        "Zr": -2 * thrust * tilt / (m * omega),
+        "Nped": P["l_tr"] * t_theta * P["delta_ped_max"] / P["Izz"],
+        "Nr": -(P["l_tr"] ** 2) * tv / P["Izz"] - 2 * torque / (omega * P["Izz"]),
+    }
+    # central differences with step h: rounding eps |terms| / h, the terms of f up to ~100 x the derivative
+    # (thrust / m ~ 10 m/s^2 against Zr ~ 0.1); truncation h^2 f''' / 6 is far below it
+    tol = 100 * np.finfo(float).eps / FD_STEP
+    for name, value in expected.items():
+        assert derivative(A, B, name) == pytest.approx(value, rel=tol), name
+    for name, value in expected_rotor.items():
+        assert derivative(Ar, Br, name) == pytest.approx(value, rel=tol), name
+
+
+def test_inflow_solves_the_momentum_equation_across_the_envelope():
+    a_sigma = 5.5 * 2 * 0.058 / (math.pi * 0.775)
+    rng = np.random.default_rng(7)
+    theta0, mu, mu_z = rng.uniform(0.02, 0.25, 200), rng.uniform(0.0, MU_MAX, 200), rng.uniform(-0.03, 0.02, 200)
+    lam = _inflow(np, 0.5 * a_sigma * (theta0 * (1 / 3 + mu**2 / 2) + mu_z / 2), a_sigma / 4, mu**2, mu_z)
+    for k in range(0, 200, 20):  # referee: bracketing root of the same equation
+        alpha = 0.5 * a_sigma * (theta0[k] * (1 / 3 + mu[k] ** 2 / 2) + mu_z[k] / 2)
+
+        def residual(x, k=k, alpha=alpha):
+            return x - (alpha - a_sigma / 4 * x) / (2 * math.hypot(mu[k], x - mu_z[k]))
+
+        assert lam[k] == pytest.approx(brentq(residual, 1e-6, 0.3, xtol=1e-16), rel=1e-13), (k, INFLOW_NEWTON_STEPS)
+
+
+def test_a_batch_evaluates_as_its_rows(heli, hover):
+    point, _, _ = hover
+    rng = np.random.default_rng(3)
+    x = point.x + rng.normal(0.0, 0.2, (8, 11))
+    states, controls = from_linear_state(x), point.inputs + rng.normal(0.0, 0.2, (8, 4))
+    batch = f(heli, states, controls)
+    rows = np.stack([f(heli, s, c) for s, c in zip(states, controls, strict=True)])
+    assert batch == pytest.approx(rows, rel=1e-12, abs=1e-12)
+    assert rk4_step(heli, states, controls, 1e-3) == pytest.approx(
+        np.stack([rk4_step(heli, s, c, 1e-3) for s, c in zip(states, controls, strict=True)]), rel=1e-12, abs=1e-12
+    )
+
+
+def test_rk4_is_fourth_order_against_a_tight_reference(heli, hover):
+    point, _, _ = hover
+    s0 = point.state + np.r_[np.zeros(10), 0.3, -0.2, 0.1, 0.01, -0.01]
+    ref = solve_ivp(lambda t, s: f(heli, s, point.inputs), (0, 0.2), s0, method="DOP853", rtol=1e-12, atol=1e-12)
+    errors = []
+    for dt in (0.01, 0.005):
+        s = s0.copy()
+        for _ in range(round(0.2 / dt)):
+            s = rk4_step(heli, s, point.inputs, dt)
+        errors.append(np.abs(s - ref.y[:, -1]).max())
+    assert 10.0 < errors[0] / errors[1] < 24.0  # 2^4 = 16 for a fourth-order method
+
+
+def test_linear_state_round_trip_and_heading_wrap(hover):
+    point, _, _ = hover
+    rng = np.random.default_rng(5)
+    x = point.x + rng.normal(0.0, 0.3, (20, 11))
+    assert to_linear_state(from_linear_state(x)) == pytest.approx(x, abs=1e-12)
+    x_ref = point.x.copy()
+    x_ref[K["psi"]] = math.pi - 0.01
+    s = point.state.copy()
+    s[6:10] = quaternion_from_euler(point.x[K["phi"]], point.x[K["theta"]], -math.pi + 0.01)
+    assert to_linear_state(s, x_ref)[K["psi"]] == pytest.approx(0.02, abs=1e-12)
+
+
+def test_cli_trim_prints_state_inputs_matrices_and_the_comparison():
+    out = io.StringIO()
+    with redirect_stdout(out):
+        assert main(["trim", "--speed", "10", "--json"]) == 0
+    rep = json.loads(out.getvalue())
+    assert len(rep["state"]) == 11 and len(rep["inputs"]) == 4
+    assert np.array(rep["A"]).shape == (11, 11) and np.array(rep["B"]).shape == (11, 4)
+    assert rep["state"][K["u"]] == pytest.approx(10.0 * math.cos(rep["state"][K["theta"]]))
+    assert set(rep["dominant"]) <= set(rep["comparison"])
+    assert main(["trim", "--speed", "30"]) == EXIT_BAD_INPUT
