@@ -25,6 +25,7 @@ from heli_lmi_ros.nonlinear import (
     rk4_step,
     to_linear_state,
 )
+from heli_lmi_ros.nonlinear import STATE_NAMES as FULL_NAMES
 from heli_lmi_ros.trim import (
     DOMINANT,
     FD_STEP,
@@ -215,6 +216,35 @@ def test_derivatives_of_the_same_formula_agree_tightly(hover, heli):
         assert derivative(A, B, name) == pytest.approx(value, rel=tol), name
     for name, value in expected_rotor.items():
         assert derivative(Ar, Br, name) == pytest.approx(value, rel=tol), name
+
+
+def test_airframe_loads_at_hover_are_the_rotor_wash_on_fuselage_fin_and_stabilizer(hover, heli):
+    """Airframe on minus off at the hover trim: Gavrilets' flat-plate loads in the wash (no lift: u = 0)."""
+    point, _, _ = hover
+    P = heli.phys
+    half_rho = 0.5 * P["rho"]
+    sigma = P["n_blades"] * P["chord"] / (math.pi * P["R"])
+    lam, _ = _hover_rotor(heli.col_trim + point.inputs[2] * P["delta_col_max"], P["lift_slope"] * sigma)
+    v_i = lam * heli.tip_speed
+    tip_tr = P["n_tr"] * P["Omega"] * P["R_tr"]
+    sigma_tr = P["n_blades_tr"] * P["chord_tr"] / (math.pi * P["R_tr"])
+    pitch_tr = heli.ped_trim - P["rotation"] * point.inputs[3] * P["delta_ped_max"]
+    lam_tr, _ = _hover_rotor(pitch_tr, P["lift_slope_tr"] * sigma_tr)
+    # the tail wake blows along -rotation * y and drags the fin with it
+    y_fin = -P["rotation"] * half_rho * P["S_vf"] * (P["eps_vf"] * lam_tr * tip_tr) ** 2
+    z_ht = half_rho * P["S_ht"] * (P["K_lambda_ht"] * v_i) ** 2  # download on the stabilizer...
+    z_fus = half_rho * P["S_z"] * v_i**2  # ... and on the fuselage
+    delta = f(heli, point.state, point.inputs) - f(replace(heli, airframe=False), point.state, point.inputs)
+    expected = {
+        "u": 0.0,
+        "v": y_fin / P["mass"],
+        "w": (z_ht + z_fus) / P["mass"],
+        "p": P["h_tr"] * y_fin / P["Ixx"],
+        "q": P["l_ht"] * z_ht / P["Iyy"],  # download behind the CG pitches the nose up
+        "r": -P["l_tr"] * y_fin / P["Izz"],
+    }
+    for name, value in expected.items():
+        assert delta[FULL_NAMES.index(name)] == pytest.approx(value, rel=1e-12, abs=1e-15), name
 
 
 def test_inflow_solves_the_momentum_equation_across_the_envelope():
