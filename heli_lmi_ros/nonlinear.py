@@ -55,6 +55,9 @@ STATE_NAMES: tuple[str, ...] = ("n", "e", "d", "u", "v", "w", "q0", "q1", "q2", 
 #: Newton steps of the momentum-inflow solution. From the axial-flight root they reach 4e-15 relative on a
 #: grid of theta0 in [-0.05, 0.3] rad, mu <= 0.16, mu_z in [-0.06, 0.03] (positive thrust), for both rotors.
 INFLOW_NEWTON_STEPS = 6
+#: Newton steps from a warm start (the inflow of the step's first RK4 stage, within ~1e-2 relative for dt <= 0.01 s):
+#: quadratic convergence takes 1e-2 to below 1e-16 in 3.
+INFLOW_WARM_STEPS = 3
 
 #: Physical keys the nonlinear model reads from the model file's ``physical:`` section.
 PHYSICAL_KEYS: tuple[str, ...] = (
@@ -141,33 +144,37 @@ def load_physical(path: str | Path) -> tuple[dict[str, float], float]:
     return phys, float(data.get("g", 9.81))
 
 
-def _inflow(xp: ModuleType, alpha: Any, beta: float, mu2: Any, mu_z: Any) -> Any:
+def _inflow(xp: ModuleType, alpha: Any, beta: float, mu2: Any, mu_z: Any, start: Any = None) -> Any:
     """Induced inflow ratio of uniform momentum theory with blade-element thrust ``C_T = alpha - beta lambda``.
 
     Solves ``lambda = C_T / (2 sqrt(mu^2 + (lambda - mu_z)^2))`` (Gavrilets' lambda_0 equation) by
     :data:`INFLOW_NEWTON_STEPS` Newton steps from its exact solution at ``mu = 0`` (axial flight), the root of
-    ``lambda^2 + (beta / 2 - mu_z) lambda - alpha / 2 = 0``.
+    ``lambda^2 + (beta / 2 - mu_z) lambda - alpha / 2 = 0``; or by :data:`INFLOW_WARM_STEPS` from ``start``.
     """
-    half_b = mu_z - 0.5 * beta
-    disc = half_b * half_b + 2.0 * alpha
-    lam = 0.5 * (half_b + xp.sqrt(0.5 * (disc + abs(disc))))  # max(disc, 0) for floats and arrays alike
-    for _ in range(INFLOW_NEWTON_STEPS):
+    if start is None:
+        half_b = mu_z - 0.5 * beta
+        disc = half_b * half_b + 2.0 * alpha
+        lam = 0.5 * (half_b + xp.sqrt(0.5 * (disc + abs(disc))))  # max(disc, 0) for floats and arrays alike
+        steps = INFLOW_NEWTON_STEPS
+    else:
+        lam, steps = start, INFLOW_WARM_STEPS
+    for _ in range(steps):
         ct = alpha - beta * lam
         d = lam - mu_z
         s2 = mu2 + d * d + _TINY
-        s = xp.sqrt(s2)
-        lam = lam - (lam - ct / (2.0 * s)) / (1.0 + beta / (2.0 * s) + ct * d / (2.0 * s * s2))
+        half_inv = 0.5 / xp.sqrt(s2)
+        lam = lam - (lam - ct * half_inv) / (1.0 + (beta + ct * d / s2) * half_inv)
     return lam
 
 
-def _rotor(xp: ModuleType, a_sigma: float, theta0: Any, mu2: Any, mu_z: Any) -> tuple[Any, Any]:
+def _rotor(xp: ModuleType, a_sigma: float, theta0: Any, mu2: Any, mu_z: Any, start: Any) -> tuple[Any, Any]:
     """Blade-element thrust with momentum inflow (Gavrilets): ``(lambda_i, C_T)``.
 
     ``C_T = (a sigma / 2) [theta0 (1/3 + mu^2 / 2) + (mu_z - lambda_i) / 2]``; ``mu_z`` is the shaft-axis
-    advance ratio, positive against the thrust (descent).
+    advance ratio, positive against the thrust (descent); ``start``: a warm start of the inflow, or None.
     """
     alpha = 0.5 * a_sigma * (theta0 * (1.0 / 3.0 + 0.5 * mu2) + 0.5 * mu_z)
-    lam = _inflow(xp, alpha, 0.25 * a_sigma, mu2, mu_z)
+    lam = _inflow(xp, alpha, 0.25 * a_sigma, mu2, mu_z, start)
     return lam, alpha - 0.25 * a_sigma * lam
 
 
@@ -242,7 +249,7 @@ def f(model: NonlinearHeli, state: np.ndarray, controls: np.ndarray) -> np.ndarr
         d(state)/dt in SI units.
     """
     xp, single, s, c = _columns(state, controls)
-    return _assemble(single, _derivative(model, xp, s, c))
+    return _assemble(single, _derivative(model, xp, s, c)[0])
 
 
 def rk4_step(model: NonlinearHeli, state: np.ndarray, controls: np.ndarray, dt: float) -> np.ndarray:
@@ -260,17 +267,23 @@ def rk4_step(model: NonlinearHeli, state: np.ndarray, controls: np.ndarray, dt: 
     ndarray, same shape as ``state``
     """
     xp, single, s, c = _columns(state, controls)
-    k1 = _derivative(model, xp, s, c)
-    k2 = _derivative(model, xp, [x + 0.5 * dt * k for x, k in zip(s, k1, strict=True)], c)
-    k3 = _derivative(model, xp, [x + 0.5 * dt * k for x, k in zip(s, k2, strict=True)], c)
-    k4 = _derivative(model, xp, [x + dt * k for x, k in zip(s, k3, strict=True)], c)
+    k1, inflow = _derivative(model, xp, s, c)  # the later stages start their inflow from the first's
+    k2 = _derivative(model, xp, [x + 0.5 * dt * k for x, k in zip(s, k1, strict=True)], c, inflow)[0]
+    k3 = _derivative(model, xp, [x + 0.5 * dt * k for x, k in zip(s, k2, strict=True)], c, inflow)[0]
+    k4 = _derivative(model, xp, [x + dt * k for x, k in zip(s, k3, strict=True)], c, inflow)[0]
     new = [x + dt / 6.0 * (a + 2.0 * (b + d) + e) for x, a, b, d, e in zip(s, k1, k2, k3, k4, strict=True)]
     norm = xp.sqrt(new[6] ** 2 + new[7] ** 2 + new[8] ** 2 + new[9] ** 2)
     new[6:10] = [x / norm for x in new[6:10]]
     return _assemble(single, new)
 
 
-def _derivative(model: NonlinearHeli, xp: ModuleType, s: list[Any], c: list[Any]) -> list[Any]:
+def _derivative(
+    model: NonlinearHeli, xp: ModuleType, s: list[Any], c: list[Any], start: tuple[Any, Any] = (None, None)
+) -> tuple[list[Any], tuple[Any, Any]]:
+    """State derivative of columns ``s`` under commands ``c``, and the main and tail inflow ratios it solved.
+
+    ``start``: warm starts of the two inflows (see :func:`_inflow`); None entries start cold.
+    """
     K = model.constants
     rho, m, g, rot = K["rho"], K["mass"], K["g"], K["rotation"]
     _, _, _, u, v, w, q0, q1, q2, q3, p, q, r, a, b = s
@@ -279,6 +292,7 @@ def _derivative(model: NonlinearHeli, xp: ModuleType, s: list[Any], c: list[Any]
     r31, r32, r33 = 2.0 * (q1 * q3 - q0 * q2), 2.0 * (q2 * q3 + q0 * q1), 1.0 - 2.0 * (q1 * q1 + q2 * q2)
     fx = fy = fz = ml = mm = mn = 0.0
     v_i = v_itr = 0.0
+    lam = lam_tr = None
     flap_a = flap_b = 0.0  # TPP tilt the rotor drives a, b towards (Mettler form, data README 2)
     lt, ht = K["l_tr"], K["h_tr"]
     if model.rotor:
@@ -287,7 +301,7 @@ def _derivative(model: NonlinearHeli, xp: ModuleType, s: list[Any], c: list[Any]
         h = K["h_mr"]
         uh, vh = u - h * q, v + h * p  # hub velocity, hub h_mr above the CG
         mu2, mu_z = (uh * uh + vh * vh) / (tip * tip), w / tip
-        lam, ct = _rotor(xp, K["a_sigma"], theta0, mu2, mu_z)
+        lam, ct = _rotor(xp, K["a_sigma"], theta0, mu2, mu_z, start[0])
         dyn = K["rho_area"] * tip * tip
         thrust = ct * dyn
         # C_Q = C_T (kappa lambda_i - mu_z) + sigma C_d0 (1 + 7/3 mu^2) / 8 (Gavrilets; kappa: data README 4.5)
@@ -313,7 +327,7 @@ def _derivative(model: NonlinearHeli, xp: ModuleType, s: list[Any], c: list[Any]
         tip_tr = K["tip_tr"]
         theta_tr = model.ped_trim - rot * ped * K["delta_ped_max"]
         lam_tr, ct_tr = _rotor(
-            xp, K["a_sigma_tr"], theta_tr, (ut * ut + wt * wt) / (tip_tr * tip_tr), -rot * vt / tip_tr
+            xp, K["a_sigma_tr"], theta_tr, (ut * ut + wt * wt) / (tip_tr * tip_tr), -rot * vt / tip_tr, start[1]
         )
         ty = rot * ct_tr * K["thrust_tr"]
         v_itr = lam_tr * tip_tr
@@ -355,7 +369,7 @@ def _derivative(model: NonlinearHeli, xp: ModuleType, s: list[Any], c: list[Any]
         ((ixx - iyy) * p * q + mn) / izz,
         -q + (flap_a - a) / tau,
         -p + (flap_b - b) / tau,
-    ]
+    ], (lam, lam_tr)
 
 
 def quaternion_from_euler(phi: Any, theta: Any, psi: Any) -> np.ndarray:

@@ -287,6 +287,20 @@ def test_rk4_is_fourth_order_against_a_tight_reference(heli, hover):
     assert 10.0 < errors[0] / errors[1] < 24.0  # 2^4 = 16 for a fourth-order method
 
 
+def test_rk4_warm_inflow_equals_a_cold_rk4_from_f(heli, hover):
+    """The warm-started inflow of the later RK4 stages changes nothing beyond rounding (dt = 0.01 s, as Gavrilets)."""
+    point, _, _ = hover
+    s0 = from_linear_state(point.x + np.r_[2.0, -1.0, 0.1, -0.1, 0.5, -0.5, 0.02, -0.02, 1.5, 0.8, 0.0])
+    u, dt = point.inputs + np.array([0.3, -0.3, 0.4, -0.4]), 0.01
+    k1 = f(heli, s0, u)
+    k2 = f(heli, s0 + dt / 2 * k1, u)
+    k3 = f(heli, s0 + dt / 2 * k2, u)
+    k4 = f(heli, s0 + dt * k3, u)
+    cold = s0 + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    cold[6:10] /= np.linalg.norm(cold[6:10])
+    assert rk4_step(heli, s0, u, dt) == pytest.approx(cold, rel=1e-13, abs=1e-13)
+
+
 def test_linear_state_round_trip_and_heading_wrap(hover):
     point, _, _ = hover
     rng = np.random.default_rng(5)
