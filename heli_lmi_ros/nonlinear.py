@@ -10,12 +10,15 @@ normalised commands ``[lon lat col ped]``: cyclic in units of ``delta_cyc_max`` 
 swashplate, collective and pedal in units of ``delta_col_max`` / ``delta_ped_max`` about
 ``col_trim`` / ``ped_trim`` (the hover trim pitches, set by :func:`heli_lmi_ros.trim.load_nonlinear`).
 
-Components (each cites the equation it follows):
+Components (each cites the equation it follows). "Gavrilets" is Gavrilets, Mettler & Feron as transcribed
+in ``shared/data/flight-references.md`` (secondary, the HELI-01 record [H] of the data README); the primary
+paper was not read here.
 
-- rigid body, quaternion kinematics (Gavrilets eq. 1-2);
-- first-order TPP flapping with the lumped rotor + flybar lag ``tau_f`` (Gavrilets' a1/b1 equations in
-  the Mettler form of the data README section 2), flap-back and dihedral ``2 K_mu (4/3 theta0 - lambda) mu``
-  (Gavrilets; data README 4.3), hub-spring cross-coupling ``A_b = -B_a`` (data README 4.2);
+- rigid body with quaternion attitude (Newton-Euler in body axes, principal inertia);
+- first-order TPP flapping with the lumped rotor + flybar lag ``tau_f`` (physical ``tau_e_analog``;
+  Gavrilets' a1/b1 equations in the Mettler form of the data README section 2), flap-back and dihedral
+  ``2 K_mu (4/3 theta0 - lambda) mu`` (Gavrilets; data README 4.3), hub-spring cross-coupling
+  ``A_b = -B_a`` (data README 4.2);
 - main-rotor thrust from blade-element theory with uniform momentum inflow, solved by a fixed number
   of Newton steps (Gavrilets' C_T and lambda_0 equations), torque ``C_Q = C_T (kappa lambda_i - mu_z)
   + sigma C_d0 (1 + 7/3 mu^2) / 8`` (Gavrilets with the induced-power factor of data README 4.5),
