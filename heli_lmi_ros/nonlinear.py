@@ -148,7 +148,7 @@ def load_physical(path: str | Path) -> tuple[dict[str, float], float]:
 
 
 def _inflow(xp: ModuleType, alpha: Any, beta: float, mu2: Any, mu_z: Any, start: Any = None) -> Any:
-    """Induced inflow ratio of uniform momentum theory with blade-element thrust ``C_T = alpha - beta lambda``.
+    """Solve for the induced inflow ratio of momentum theory with blade-element thrust ``C_T = alpha - beta lambda``.
 
     Solves ``lambda = C_T / (2 sqrt(mu^2 + (lambda - mu_z)^2))`` (Gavrilets' lambda_0 equation) by
     :data:`INFLOW_NEWTON_STEPS` Newton steps from its exact solution at ``mu = 0`` (axial flight), the root of
@@ -171,7 +171,7 @@ def _inflow(xp: ModuleType, alpha: Any, beta: float, mu2: Any, mu_z: Any, start:
 
 
 def _rotor(xp: ModuleType, a_sigma: float, theta0: Any, mu2: Any, mu_z: Any, start: Any) -> tuple[Any, Any]:
-    """Blade-element thrust with momentum inflow (Gavrilets): ``(lambda_i, C_T)``.
+    """Compute blade-element thrust with momentum inflow (Gavrilets): ``(lambda_i, C_T)``.
 
     ``C_T = (a sigma / 2) [theta0 (1/3 + mu^2 / 2) + (mu_z - lambda_i) / 2]``; ``mu_z`` is the shaft-axis
     advance ratio, positive against the thrust (descent); ``start``: a warm start of the inflow, or None.
@@ -182,7 +182,7 @@ def _rotor(xp: ModuleType, a_sigma: float, theta0: Any, mu2: Any, mu_z: Any, sta
 
 
 def _surface(xp: ModuleType, half_rho_s: float, lift_slope: float, stall2: float, along: Any, normal: Any) -> Any:
-    """Normal force of a fin or stabilizer moving at ``along`` (chordwise) and ``normal`` through the air, N.
+    """Compute the normal force on a fin or stabilizer moving at ``along`` (chordwise) and ``normal``, N.
 
     ``-rho S (C_La |along| normal * fade + |normal| normal) / 2`` (Gavrilets' fin / stabilizer force);
     the lift-slope term fades as ``exp(-(normal / (stall along))^4)`` past the stall ratio.
@@ -192,7 +192,7 @@ def _surface(xp: ModuleType, half_rho_s: float, lift_slope: float, stall2: float
 
 
 def _constants(model: NonlinearHeli) -> dict[str, float]:
-    """Derived constants of the components (data README 4.1-4.5 notation), computed once per model."""
+    """Compute the derived constants of the components (data README 4.1-4.5 notation), computed once per model."""
     P = model.phys
     area, area_tr = math.pi * P["R"] ** 2, math.pi * P["R_tr"] ** 2
     sigma = P["n_blades"] * P["chord"] / (math.pi * P["R"])
@@ -236,7 +236,7 @@ def _assemble(single: bool, cols: list[Any]) -> np.ndarray:
 
 
 def f(model: NonlinearHeli, state: np.ndarray, controls: np.ndarray) -> np.ndarray:
-    """Time derivative of the state.
+    """Compute the time derivative of the state.
 
     Parameters
     ----------
@@ -256,7 +256,7 @@ def f(model: NonlinearHeli, state: np.ndarray, controls: np.ndarray) -> np.ndarr
 
 
 def rk4_step(model: NonlinearHeli, state: np.ndarray, controls: np.ndarray, dt: float) -> np.ndarray:
-    """One classical Runge-Kutta step with controls held over ``dt``; the quaternion is renormalised after it.
+    """Take one classical Runge-Kutta step with controls held over ``dt``; the quaternion is renormalised after it.
 
     Parameters
     ----------
@@ -283,7 +283,7 @@ def rk4_step(model: NonlinearHeli, state: np.ndarray, controls: np.ndarray, dt: 
 def _derivative(
     model: NonlinearHeli, xp: ModuleType, s: list[Any], c: list[Any], start: tuple[Any, Any] = (None, None)
 ) -> tuple[list[Any], tuple[Any, Any]]:
-    """State derivative of columns ``s`` under commands ``c``, and the main and tail inflow ratios it solved.
+    """Compute the state derivative of columns ``s`` under commands ``c``, and the main and tail inflows.
 
     ``start``: warm starts of the two inflows (see :func:`_inflow`); None entries start cold.
     """
@@ -376,7 +376,7 @@ def _derivative(
 
 
 def quaternion_from_euler(phi: Any, theta: Any, psi: Any) -> np.ndarray:
-    """Unit quaternion ``[q0 q1 q2 q3]`` (body -> NED) of ZYX Euler angles, rad; shape ``(..., 4)``."""
+    """Return the unit quaternion ``[q0 q1 q2 q3]`` (body -> NED) of ZYX Euler angles, rad; shape ``(..., 4)``."""
     cf, sf = np.cos(np.multiply(phi, 0.5)), np.sin(np.multiply(phi, 0.5))
     ct, st = np.cos(np.multiply(theta, 0.5)), np.sin(np.multiply(theta, 0.5))
     cp, sp = np.cos(np.multiply(psi, 0.5)), np.sin(np.multiply(psi, 0.5))
@@ -392,7 +392,7 @@ def quaternion_from_euler(phi: Any, theta: Any, psi: Any) -> np.ndarray:
 
 
 def euler_from_quaternion(quat: np.ndarray) -> np.ndarray:
-    """ZYX Euler angles ``[phi theta psi]`` (rad) of quaternions ``(..., 4)`` (normalised first)."""
+    """Return the ZYX Euler angles ``[phi theta psi]`` (rad) of quaternions ``(..., 4)`` (normalised first)."""
     q = np.asarray(quat, dtype=float)
     q0, q1, q2, q3 = np.moveaxis(q / np.linalg.norm(q, axis=-1, keepdims=True), -1, 0)
     phi = np.arctan2(2.0 * (q0 * q1 + q2 * q3), 1.0 - 2.0 * (q1 * q1 + q2 * q2))
@@ -406,7 +406,7 @@ _LINEAR_FROM_FULL = {"u": "u", "v": "v", "q": "q", "p": "p", "a": "a", "b": "b",
 
 
 def to_linear_state(state: np.ndarray, reference: np.ndarray | None = None) -> np.ndarray:
-    """The linear model's state ``[u v theta phi q p a b w r psi]`` of full states.
+    """Return the linear model's state ``[u v theta phi q p a b w r psi]`` of full states.
 
     Parameters
     ----------
@@ -434,7 +434,7 @@ def to_linear_state(state: np.ndarray, reference: np.ndarray | None = None) -> n
 
 
 def from_linear_state(x: np.ndarray, position: np.ndarray | None = None) -> np.ndarray:
-    """Full states of linear-model states ``[u v theta phi q p a b w r psi]`` (inverse of :func:`to_linear_state`).
+    """Build full states of linear-model states ``[u v theta phi q p a b w r psi]`` (see :func:`to_linear_state`).
 
     Parameters
     ----------
@@ -460,7 +460,7 @@ def from_linear_state(x: np.ndarray, position: np.ndarray | None = None) -> np.n
 
 
 def linear_derivative(model: NonlinearHeli, x: np.ndarray, controls: np.ndarray) -> np.ndarray:
-    """d/dt of the linear model's state vector under the nonlinear dynamics (exact Euler-angle kinematics).
+    """Compute d/dt of the linear model's state vector under the nonlinear dynamics (exact Euler-angle kinematics).
 
     Parameters
     ----------

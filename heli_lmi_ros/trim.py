@@ -64,7 +64,7 @@ class Trim:
 
 
 def _trim_point(speed: float, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Linear-model state and commands of the trim unknowns ``z = [theta phi a b lon lat col ped]``."""
+    """Return the linear-model state and commands of the trim unknowns ``z = [theta phi a b lon lat col ped]``."""
     theta, phi = z[:2]
     x = np.zeros(11)
     x[[_K[n] for n in _UNKNOWN_STATES]] = z[:4]
@@ -129,7 +129,7 @@ def trim(model: NonlinearHeli, speed: float = 0.0, start: np.ndarray | None = No
 
 
 def _hover_start(model: NonlinearHeli) -> np.ndarray:
-    """Start for the hover trim: level, collective and pedal of the closed-form hover rotor (data README 4.1, 4.5).
+    """Return a hover-trim start: level, the pitches of the closed-form hover rotors (data README 4.1, 4.5).
 
     Blade-element / momentum hover: ``theta0 = 6 C_T / (a sigma) + 3/2 lambda``, ``lambda = sqrt(C_T / 2)``.
     """
@@ -177,7 +177,7 @@ def load_nonlinear(path: str | Path | None = None) -> NonlinearHeli:
 
 
 def linearise(model: NonlinearHeli, point: Trim, step: float = FD_STEP) -> tuple[np.ndarray, np.ndarray]:
-    """A (11 x 11) and B (11 x 4) of the linear model's state order about a trim, by central differences.
+    """Compute A (11 x 11) and B (11 x 4) in the linear model's state order about a trim, by central differences.
 
     Returns
     -------
@@ -226,7 +226,7 @@ _FOLDED = {"Xu": ("u", "a"), "Yv": ("v", "b"), "Mu": ("u", "a"), "Lv": ("v", "b"
 
 
 def derivative(A: np.ndarray, B: np.ndarray, name: str) -> float:
-    """One named derivative of (A, B) in the packaged model's convention.
+    """Return one named derivative of (A, B) in the packaged model's convention.
 
     ``1/tau_f`` is ``-A[a, a]``. ``Xu``, ``Yv``, ``Mu``, ``Lv`` add the steady speed-induced flapping
     ``tau_f A[a, u]`` times the tilt's force or moment (data README 4.3 builds them so: the packaged
@@ -244,7 +244,7 @@ def derivative(A: np.ndarray, B: np.ndarray, name: str) -> float:
 
 
 def compare_with_linear(A: np.ndarray, B: np.ndarray, linear: HeliModel) -> dict[str, dict[str, float]]:
-    """Every derivative of :data:`DERIVATIVES`, nonlinear vs the packaged linear model.
+    """Compare every derivative of :data:`DERIVATIVES`, nonlinear vs the packaged linear model.
 
     Returns
     -------
