@@ -16,6 +16,7 @@ from scipy.optimize import brentq
 from heli_lmi_ros.cli import EXIT_BAD_INPUT, main
 from heli_lmi_ros.errors import ConfigError
 from heli_lmi_ros.model import STATE_NAMES as LINEAR_NAMES
+from heli_lmi_ros.model import default_model_path
 from heli_lmi_ros.nonlinear import (
     INFLOW_NEWTON_STEPS,
     _inflow,
@@ -323,3 +324,11 @@ def test_cli_trim_prints_state_inputs_matrices_and_the_comparison():
     assert rep["state"][K["u"]] == pytest.approx(10.0 * math.cos(rep["state"][K["theta"]]))
     assert set(rep["dominant"]) <= set(rep["comparison"])
     assert main(["trim", "--speed", "30"]) == EXIT_BAD_INPUT
+
+
+def test_a_model_file_without_a_physical_key_is_refused_naming_it(tmp_path):
+    src = default_model_path().read_text(encoding="utf-8")
+    bad = tmp_path / "model.yaml"
+    bad.write_text(src.replace("  S_ht:", "  S_ht_typo:"), encoding="utf-8")
+    with pytest.raises(ConfigError, match=r"missing physical parameter\(s\) \['S_ht'\]"):
+        load_nonlinear(bad)
