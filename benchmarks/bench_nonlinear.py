@@ -6,7 +6,8 @@ The single run integrates the plant alone (no controller, no actuators) from a p
 commands held at the trim, 20 000 RK4 steps of 1 ms through :func:`heli_lmi_ros.nonlinear.rk4_step`
 (4 model evaluations each). The batch row steps N states at once for 2 s and reports the cost per sample
 scaled to 20 s. Trim and linearisation are timed once each. The machine and its load are printed: the
-figures are wall-clock times on a shared machine.
+figures are wall-clock times on a shared machine, and the 20 s run also in the process's CPU time (what
+it costs when it has a core to itself).
 """
 
 from __future__ import annotations
@@ -37,11 +38,12 @@ def _cpu_model() -> str:
     return platform.processor() or "unknown CPU"
 
 
-def _run(model, state: np.ndarray, controls: np.ndarray, steps: int) -> tuple[float, np.ndarray]:
-    t0 = time.perf_counter()
+def _run(model, state: np.ndarray, controls: np.ndarray, steps: int) -> tuple[float, float]:
+    """Step ``steps`` times; return the wall time and this process's CPU time, s."""
+    t0, c0 = time.perf_counter(), time.process_time()
     for _ in range(steps):
         state = rk4_step(model, state, controls, DT)
-    return time.perf_counter() - t0, state
+    return time.perf_counter() - t0, time.process_time() - c0
 
 
 def main() -> None:
@@ -79,8 +81,9 @@ def main() -> None:
         f(model, s0, hover.inputs)
     t_f = (time.perf_counter() - t0) / n_calls
     steps = round(DURATION / DT)
-    walls = [_run(model, s0, hover.inputs, steps)[0] for _ in range(args.repeat)]
-    wall = statistics.median(walls)
+    runs = [_run(model, s0, hover.inputs, steps) for _ in range(args.repeat)]
+    walls, cpus = [r[0] for r in runs], [r[1] for r in runs]
+    wall, cpu = statistics.median(walls), statistics.median(cpus)
     n = args.batch
     rng = np.random.default_rng(0)
     batch = from_linear_state(hover.x + rng.normal(0.0, 0.05, (n, 11)))
@@ -93,6 +96,7 @@ def main() -> None:
     print(f"| one RK4 step (single state) | {wall / steps * 1e6:.1f} µs |")
     print(f"| 20 s at 1 kHz RK4, wall time, median of {args.repeat} (min) | {wall:.2f} s ({min(walls):.2f} s) |")
     print(f"| real-time factor, median (best) | {DURATION / wall:.1f}x ({DURATION / min(walls):.1f}x) |")
+    print(f"| the same in CPU time of this process (load-independent), median | {cpu:.2f} s: {DURATION / cpu:.1f}x |")
     print(f"| batch of {n}, one RK4 step | {t_batch / batch_steps * 1e3:.2f} ms |")
     print(
         f"| batch of {n}, 20 s at 1 kHz per sample (from 2 s) | {per_sample_20s:.3f} s "
