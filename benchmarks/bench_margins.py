@@ -2,10 +2,11 @@
 
 The loop is built here, not loaded: a continuous 4-axis plant (flapping, attitude, velocity, heave and yaw, a
 lightly damped airframe mode, weak cross-coupling) behind second-order servos, discretised with a zero-order
-hold (scipy.signal.cont2discrete), behind a transport-plus-computation delay of whole samples on every channel
-(shift registers: Jordan blocks at z = 0), with integrators of four outputs, closed by a discrete LQR state
-feedback ``u = -K x``.  The return ratio at the actuator inputs is ``L(z) = K (zI - A)^-1 B`` (D = 0), the
-module's negative-feedback convention.  ``--loop FILE.npz`` (keys A, B, C, Ts) times a given loop instead.
+hold behind a transport-plus-computation delay of whole samples on every channel (heli_lmi_ros.sampled's
+discretise and with_buffer: the past commands as states, Jordan blocks at z = 0), with integrators of four
+outputs, closed by a discrete LQR state feedback ``u = -K x``.  The return ratio at the actuator inputs is
+``L(z) = K (zI - A)^-1 B`` (D = 0), the module's negative-feedback convention.  ``--loop FILE.npz`` (keys A,
+B, C, Ts) times a given loop instead.
 
 Prints the median wall time (time.perf_counter) of ``--repeat`` runs of loop_at_a_time and disk_margin, the
 margins, and the machine (platform, CPU count, load average).
@@ -24,9 +25,9 @@ from collections.abc import Callable
 
 import numpy as np
 from scipy.linalg import block_diag, solve_discrete_are
-from scipy.signal import cont2discrete
 
 from heli_lmi_ros.margins import disk_margin, loop_at_a_time
+from heli_lmi_ros.sampled import discretise, with_buffer
 
 
 def heli_like_loop(delay: int = 6, Ts: float = 0.01, seed: int = 0) -> tuple[np.ndarray, ...]:
@@ -59,19 +60,12 @@ def heli_like_loop(delay: int = 6, Ts: float = 0.01, seed: int = 0) -> tuple[np.
     n_p, n_s = Ap.shape[0], As.shape[0]
     Ac = np.block([[Ap, Bp @ Cs], [np.zeros((n_s, n_p)), As]])
     Bc = np.vstack([np.zeros((n_p, 4)), Bs])
-    Ad, Bd, *_ = cont2discrete((Ac, Bc, np.eye(Ac.shape[0]), np.zeros((Ac.shape[0], 4))), Ts, method="zoh")
-    # Delay lines: u enters a `delay`-sample shift register per channel; its last stage drives the servos.
-    nd = 4 * delay
-    n = Ad.shape[0]
+    # The exact ZOH with `delay` whole samples of delay, the past commands as states (Jordan blocks at z = 0).
+    A_w, B_w = with_buffer(discretise(Ac, Bc, Ts, delay * Ts))
+    n, nd = Ac.shape[0], 4 * delay
     A = np.zeros((n + nd + 4, n + nd + 4))
     B = np.zeros((n + nd + 4, 4))
-    A[:n, :n] = Ad
-    for ch in range(4):
-        first = n + ch * delay
-        B[first, ch] = 1.0
-        for j in range(delay - 1):
-            A[first + j + 1, first + j] = 1.0
-        A[:n, first + delay - 1] = Bd[:, ch]
+    A[: n + nd, : n + nd], B[: n + nd] = A_w, B_w
     # Integrators of the velocities, height and heading (the tracked outputs).
     for j, s in enumerate((3, 7, 9, 11)):
         A[n + nd + j, n + nd + j] = 1.0
