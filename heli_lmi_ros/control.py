@@ -152,7 +152,7 @@ class Controller:
         self.state_names = model.state_names
         self._replica = None if actuator is None or actuator.is_ideal else ActuatorReplica(model, actuator, dt)
         self.law: ControlLaw | None = None
-        self._s = LawState(np.zeros((1, 0)), np.zeros((1, 0)))
+        self._s: LawState | None = None  # the law's state, N = 1
         self.C_t: np.ndarray | None = None
         self.tracked: list[str] = []  # reference channels of the installed gains
         self.r = np.zeros(0)
@@ -199,23 +199,23 @@ class Controller:
 
     @property
     def xi(self) -> np.ndarray:
-        """The integrators, (p,)."""
-        return self._s.xi[0]
+        """The integrators, (p,) (empty before gains)."""
+        return np.zeros(0) if self._s is None else self._s.xi[0]
 
     @property
     def eta(self) -> np.ndarray:
         """The replica's servo and delay states, (n_eta,) (empty without a replica in use)."""
-        return self._s.eta[0]
+        return np.zeros(0) if self._s is None else self._s.eta[0]
 
     @property
     def history(self) -> np.ndarray | None:
         """The references of the last ``lags[-1]`` periods, newest first, (lags[-1], p); None before a command."""
-        return None if self._s.history is None else self._s.history[:, 0]
+        return None if self._s is None or self._s.history is None else self._s.history[:, 0]
 
     @property
     def heading_origin(self) -> float | None:
         """r_psi of the first command after the gains (a tracked heading only)."""
-        return None if self._s.origin is None else float(self._s.origin[0])
+        return None if self._s is None or self._s.origin is None else float(self._s.origin[0])
 
     def reject(self, reason: str) -> bool:
         """Count a dropped input; always returns False so callers can ``return self.reject(...)``."""

@@ -173,7 +173,7 @@ class ControlLaw:
     def _heading(self, s: LawState, x: np.ndarray | None, r: np.ndarray) -> None:
         """Unwrap x's heading to within pi of r's and take both from the origin, in place (x may be None)."""
         j, k = self.psi
-        with np.errstate(over="ignore", invalid="ignore"):
+        with np.errstate(over="ignore"):  # r is finite, so an overflow is all there can be
             if x is not None:
                 if s.origin is None:
                     s.origin = r[:, j].copy()

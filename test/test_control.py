@@ -849,6 +849,7 @@ def test_state_before_any_gains(model):
     c = Controller(model, 0.01, actuator=_flying_actuator())
     assert c.K is None and c.L is None and c.C_t is None and c.replica is None and c.heading_origin is None
     assert c.law is None and c.xi.shape == (0,) and c.r.shape == (0,) and c.x is None
+    assert c.eta.shape == (0,) and c.history is None and c.lags == (0,)
 
 
 def test_failsafe_commands_are_float_and_not_estimated(model):

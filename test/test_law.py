@@ -3,17 +3,26 @@
 from __future__ import annotations
 
 import math
+import warnings
 from dataclasses import replace
 
 import numpy as np
 import pytest
+import yaml
+from scipy.linalg import solve_continuous_are, solve_discrete_are
 
-from heli_lmi_ros.actuators import ActuatorModel
+from heli_lmi_ros import campaign
+from heli_lmi_ros.actuators import IDEAL_PARAMS, ActuatorModel
 from heli_lmi_ros.campaign import prepare, simulate_batch
 from heli_lmi_ros.control import COMMAND_NON_FINITE, OK, STALE, Controller
+from heli_lmi_ros.design import build_design
+from heli_lmi_ros.embedded import run_closed_loop
+from heli_lmi_ros.errors import ConfigError
 from heli_lmi_ros.law import ActuatorReplica, ControlLaw, wrap_angle
+from heli_lmi_ros.messages import measured_state
 from heli_lmi_ros.paths import config_file
-from heli_lmi_ros.settings import load_config
+from heli_lmi_ros.settings import load_config, validate
+from heli_lmi_ros.synthesis import Gains
 
 TRACKED = ["u", "v", "w", "psi"]
 IDX = np.array([0, 1, 8, 10])
@@ -179,3 +188,224 @@ def test_wrap_angle_of_an_array_is_the_scalar_one_element_wise(rng):
     for ai, wi in zip(a, w, strict=True):
         r = math.remainder(float(ai), math.tau)
         assert wi == (math.pi if r <= -math.pi else r)
+
+
+def _dare_gains(design):
+    """Discrete LQR gains on the default design's sampled model (39 states): a stable law without an SDP."""
+    sys = design.system
+    N = sys.A_a.shape[0]
+    Q = np.eye(N) * 1e-3
+    Q[-4:, -4:] = np.eye(4)
+    R = np.eye(4) * 10.0
+    P = solve_discrete_are(sys.A_a, sys.B2, Q, R)
+    return -np.linalg.solve(R + sys.B2.T @ P @ sys.B2, sys.B2.T @ P @ sys.A_a)
+
+
+@pytest.mark.parametrize("lags", [(0,), (0, 5, 20)])
+def test_the_campaign_batch_is_the_embedded_loop_of_the_flying_design(monkeypatch, rng, lags):
+    """No synthesis: DARE gains with FIR taps on the default loop (servos, 40 ms, replica); batch == embedded run.
+
+    With the scalar attitude round trip the two share every float operation, so they agree bit for bit; a
+    second sample with another model runs beside it untouched.
+    """
+    params = validate({"sim_rate": 400.0, "scenario": "paper"})
+    design = build_design(params)
+    assert design.sampled and design.loop.replica
+    K = _dare_gains(design)
+    L = rng.normal(0.0, 0.02, (4, 4 * len(lags)))
+    gains = Gains(status="optimal", reason="", mode="certified", K=K, L=L, extra={"feedforward_lags": list(lags)})
+    single = run_closed_loop(params, None, design, (gains, {}))
+    spec = prepare(params, design, K, L, seed=0, lags=lags).spec
+    assert spec.law.replica is not None and spec.law.lags == lags and spec.actuator is not None
+    monkeypatch.setattr(campaign, "measured_states", lambda x: np.array([measured_state(row) for row in x]))
+    m = design.model
+    run = simulate_batch(np.stack([m.A, 1.1 * m.A]), np.stack([m.B, m.B]), spec)
+    np.testing.assert_array_equal(run.x[0], single.x)
+    np.testing.assert_array_equal(run.raw[0], single.raw)
+    np.testing.assert_array_equal(run.u[0], single.u)
+    assert np.abs(single.x[:, 0]).max() > 0.5  # it flew the steps
+    assert not np.allclose(run.x[1], run.x[0], atol=1e-3)
+
+
+# A heading error of exactly pi whose r - pi is not x (1 ulp off): found by search, fl(r - x) == pi.
+R_PI, X_PI = 2.739233746429086, -0.4023589071607071
+
+
+def _heading_law(lags=(0,)):
+    """Ped = psi (state) + psi taps of every lag, on a law with only the heading in it."""
+    K = np.zeros((4, 15))
+    K[3, 10] = 1.0
+    L = np.zeros((4, 4 * len(lags)))
+    L[3, 3::4] = 1.0
+    return ControlLaw(K, L, IDX, 0.01, FAILSAFE, lags, None, (3, 10))
+
+
+def _r_psi(v):
+    return np.array([[0.0, 0.0, 0.0, v]])
+
+
+def _x_psi(v):
+    x = np.zeros((1, 11))
+    x[0, 10] = v
+    return x
+
+
+def test_a_heading_error_of_exactly_pi_is_inside_the_interval():
+    """e = r - psi = pi is in (-pi, pi]: psi is used as measured, not r - pi (which is 1 ulp off here)."""
+    assert R_PI - X_PI == math.pi and R_PI - math.pi != X_PI
+    law = _heading_law()
+    s = law.start(1)
+    law.step(s, _x_psi(0.0), _r_psi(0.0))  # origin 0: the shift is exact
+    out = law.step(s, _x_psi(X_PI), _r_psi(R_PI))
+    assert out.x[0, 10] == X_PI
+
+
+def _past_tap(*refs):
+    """Ped = the heading tap of one period ago alone, after the references ``refs`` (origin 0 first)."""
+    L = np.zeros((4, 8))
+    L[3, 7] = 1.0
+    law = ControlLaw(np.zeros((4, 15)), L, IDX, 0.01, FAILSAFE, (0, 1), None, (3, 10))
+    s = law.start(1)
+    for r in (0.0, *refs):
+        out = law.step(s, _x_psi(r), _r_psi(r))
+    return out
+
+
+def test_a_tap_within_pi_of_today_is_the_history_bit_for_bit():
+    """Taps inside (-pi, pi] of today's heading are used as they are, not as today - (today - tap)."""
+    today, past = 0.9475606623645962, -1.4917844994895557  # found by search: today - (today - past) != past
+    assert today - (today - past) != past
+    assert _past_tap(past, today).raw[0, 3] == past
+    # exactly pi behind today: inside the interval, kept (today - pi would be 1 ulp off)
+    assert _past_tap(X_PI, R_PI).raw[0, 3] == X_PI
+    # exactly pi ahead of today (-pi): outside, moved a whole turn to today - pi
+    assert _past_tap(math.pi, 0.0).raw[0, 3] == -math.pi
+
+
+def test_a_tap_of_the_past_heading_is_taken_within_pi_of_today():
+    """References 3.0, 3.1, then -3.1 (wrapped): each past tap is moved a whole turn to within pi of today's.
+
+    From the origin 3.0 the references are 0, 0.1 and -6.1: today -6.1, the taps 0.1 - 2 pi and 0 - 2 pi
+    (a raw history would give 0.1 and 0, a heading step of 6 rad that is not there).
+    """
+    law = _heading_law((0, 1, 2))
+    s = law.start(1)
+    for r in (3.0, 3.1):
+        law.step(s, _x_psi(r), _r_psi(r))
+    out = law.step(s, _x_psi(-3.1), _r_psi(-3.1))
+    today = -3.1 - 3.0
+    assert out.x[0, 10] == today
+    expected = today + today + (0.1 - 2 * math.pi) + (0.0 - 2 * math.pi)
+    assert out.raw[0, 3] == pytest.approx(expected, abs=1e-12)
+    # a row that needs no wrap beside it: each row as alone
+    s2 = law.start(2)
+    for r in (3.0, 3.1):
+        law.step(s2, np.vstack([_x_psi(r), _x_psi(r / 2)]), np.vstack([_r_psi(r), _r_psi(r / 2)]))
+    both = law.step(s2, np.vstack([_x_psi(-3.1), _x_psi(1.6)]), np.vstack([_r_psi(-3.1), _r_psi(1.6)]))
+    assert both.raw[0, 3] == out.raw[0, 3]
+    assert both.raw[1, 3] == pytest.approx(0.1 + 0.1 + 0.05 + 0.0, abs=1e-12)  # origin 1.5
+
+
+def test_integer_inputs_are_taken_as_floats():
+    """Integer states and references (a direct caller's) give the float inputs' commands, wraps and taps included."""
+    law = _heading_law((0, 2))
+    si, sf = law.start(1), law.start(1)
+    for x, r in ((0, 0), (3, 3), (-3, 3), (-3, -3)):
+        a = law.step(si, _x_psi(x).astype(int), _r_psi(r).astype(int))
+        b = law.step(sf, _x_psi(float(x)), _r_psi(float(r)))
+        np.testing.assert_array_equal(a.raw, b.raw)
+        np.testing.assert_array_equal(a.x, b.x)
+    law.coast(si, _r_psi(2).astype(int))
+    law.coast(sf, _r_psi(2.0))
+    np.testing.assert_array_equal(si.history, sf.history)
+
+
+def test_one_row_whose_integrators_overflow_leaves_the_others_integrating():
+    law = ControlLaw(np.zeros((4, 15)), np.zeros((4, 4)), IDX, 0.01, FAILSAFE)
+    s = law.start(2)
+    s.xi[1] = 1.79e308
+    x = np.zeros((2, 11))
+    x[:, 0] = [0.5, -1e308]
+    out = law.step(s, x, np.ones((2, 4)))
+    assert out.finite.tolist() == [True, False]
+    np.testing.assert_array_equal(s.xi[0], 0.01 * (1.0 - x[0, IDX]))
+    assert np.all(s.xi[1] == 1.79e308)
+
+
+def test_an_overflow_is_never_a_warning():
+    """The failsafe path is silent: a node logs its diagnostics, not a RuntimeWarning per period."""
+    law = _heading_law((0, 1))
+    s = law.start(1)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        law.step(s, _x_psi(0.0), _r_psi(1e308))
+        out = law.step(s, _x_psi(-1e308), _r_psi(1e308))
+        law.coast(s, _r_psi(-1e308))
+        assert not out.finite[0]
+        # a tap 2e308 behind today's heading (an infinite difference) is used as it is: a finite command
+        out = _past_tap(1e308, -1e308)
+        assert out.finite[0] and out.raw[0, 3] == 1e308
+
+
+def test_gains_without_tracked_states_are_pure_state_feedback(model):
+    """p = 0: u = K x, no integrators, no reference (the index array of no columns is still an index)."""
+    c = Controller(model, 0.01, state_timeout=1.0)
+    K = np.zeros((4, 11))
+    K[0, 0] = 0.5
+    assert c.set_gains(K, np.zeros((4, 0)), [])
+    c.update_state(np.full(11, 0.2), 0.0)
+    c.update_reference(np.zeros(0))
+    cmd = c.step(0.0)
+    assert cmd.status == OK and cmd.raw.tolist() == [0.1, 0.0, 0.0, 0.0] and c.xi.shape == (0,)
+
+
+def _lqr_ideal(design):
+    """Continuous LQR on the ideal loop's eq. 3 augmentation, (4, 15): a stable law without an SDP."""
+    sys = design.system
+    Q = np.eye(15) * 1e-2
+    Q[-4:, -4:] = np.eye(4)
+    P = solve_continuous_are(sys.A_a, sys.B2, Q, np.eye(4) * 10.0)
+    return -(sys.B2.T @ P) / 10.0
+
+
+def test_the_campaign_batch_is_the_embedded_loop_of_an_ideal_design(monkeypatch):
+    """Ideal loop, K on [x; xi]: no replica in the campaign's law, the heading tracked, the params' failsafe."""
+    params = validate({**IDEAL_PARAMS, "sim_rate": 400.0, "failsafe_command": [0.0, 0.0, 0.25, 0.0]})
+    design = build_design(params)
+    K = _lqr_ideal(design)
+    L = -K[:, [0, 1, 8, 10]]
+    gains = Gains(status="optimal", reason="", mode="certified", K=K, L=L)
+    single = run_closed_loop(params, None, design, (gains, {}))
+    spec = prepare(params, design, K, L, seed=0).spec
+    law = spec.law
+    assert law.replica is None and spec.actuator is None and law.psi == (3, 10) and law.lags == (0,)
+    assert law.failsafe.dtype == float and law.failsafe.tolist() == [0.0, 0.0, 0.25, 0.0]
+    assert law.tracked.tolist() == [0, 1, 8, 10] and law.dt == 0.01
+    monkeypatch.setattr(campaign, "measured_states", lambda x: np.array([measured_state(row) for row in x]))
+    m = design.model
+    run = simulate_batch(m.A[None], m.B[None], spec)
+    np.testing.assert_array_equal(run.x[0], single.x)
+    np.testing.assert_array_equal(run.u[0], single.u)
+
+
+def test_the_campaign_normalises_each_channel_by_its_largest_target(tmp_path):
+    """c_j = max |target_j| over the scenario, 1 for a channel whose target stays 0; input noise is refused."""
+    scenario = tmp_path / "s.yaml"
+    steps = [{"t": 0.2, "target": [2.0, 0.0, -3.0, 0.5]}, {"t": 0.5, "target": [-4.0, 0.0, 1.0, 0.5]}]
+    scenario.write_text(yaml.safe_dump({"duration": 1.0, "steps": steps}))
+    params = validate({**IDEAL_PARAMS, "scenario": str(scenario)})
+    design = build_design(params)
+    K = np.zeros((4, 15))
+    spec = prepare(params, design, K, np.zeros((4, 4)), seed=0).spec
+    assert spec.c.tolist() == [4.0, 1.0, 3.0, 0.5] and spec.r.shape == (101, 4)
+    # no heading tracked: no heading rule in the law
+    three = tmp_path / "three.yaml"
+    three.write_text(yaml.safe_dump({"duration": 1.0, "steps": [{"t": 0.2, "target": [1.0, 0.0, 0.5]}]}))
+    uvw = validate(
+        {**params, "tracked_states": ["u", "v", "w"], "reference_bounds": [5.0, 2.0, 2.0], "scenario": str(three)}
+    )
+    law = prepare(uvw, build_design(uvw), np.zeros((4, 14)), np.zeros((4, 3)), seed=0).spec.law
+    assert law.psi is None and law.tracked.tolist() == [0, 1, 8]
+    noisy = validate({**params, "disturbance_std": 0.5})
+    with pytest.raises(ConfigError, match=r"^'disturbance_std' must be 0 for a campaign \(it varies the model"):
+        prepare(noisy, design, K, np.zeros((4, 4)), seed=0)
