@@ -56,6 +56,8 @@ setup(
             "flake8-deprecated",
         ],
         "distributed": ["dask[distributed]>=2024.1"],
+        # the manual in doc/ (sphinx-build -W -b html doc doc/_build/html)
+        "doc": ["sphinx>=7.2", "myst-parser>=2.0", "numpydoc>=1.6"],
     },
     zip_safe=True,
     maintainer="heli_lmi_ros developers",

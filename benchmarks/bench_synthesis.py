@@ -31,12 +31,12 @@ CASES = {
     "paper, tau1 = 14 (fails, with SCS fallback)": {"mode": "paper", "tau1": 14.0},
     "certified, tau1 searched": {},
     "certified, tau1 = 0.34 fixed": {"tau1": 0.34},
-    "certified, tau1 in [1e-6, 1] (issue 7 section 6)": {"tau1_min": 1e-6, "tau1_max": 1.0},
-    "certified, reference_bounds 1000 x3 / 100, invariant_scale 1 (issue 7 section 1)": {
+    "certified, tau1 in [1e-6, 1]": {"tau1_min": 1e-6, "tau1_max": 1.0},
+    "certified, reference_bounds 1000 x3 / 100, invariant_scale 1": {
         "reference_bounds": [1000.0, 1000.0, 1000.0, 100.0],
         "invariant_scale": 1.0,
     },
-    "certified, integral_weight 10 (issue 8 item 4)": {"integral_weight": [10.0]},
+    "certified, integral_weight 10": {"integral_weight": [10.0]},
 }
 
 

@@ -65,7 +65,7 @@ class LoopSpec:
     r : ndarray, shape (k, p)
         Shaped reference at each control instant.
     c : ndarray, shape (p,)
-        Error normalisation: the largest |target| of each channel (1 where it is 0).
+        Error normalisation: the largest ``|target|`` of each channel (1 where it is 0).
     """
 
     law: ControlLaw

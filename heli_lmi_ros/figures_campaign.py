@@ -15,7 +15,7 @@ from heli_lmi_ros.tracking import TrackingSystem
 def write_campaign_figure(
     result: Mapping[str, Any], nominal: Mapping[str, Any], spec: LoopSpec, system: TrackingSystem, path: Path
 ) -> Path:
-    """Histograms of int e^2/c^2, peak |e|/c, peak |u| and max Re(eig) (top), min-max envelope of x_t (bottom)."""
+    """Histograms of ``int e^2/c^2``, ``peak |e|/c``, ``peak |u|``, ``max Re(eig)`` (top); x_t's envelope (bottom)."""
     import matplotlib
 
     matplotlib.use("Agg")

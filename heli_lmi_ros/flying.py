@@ -100,7 +100,7 @@ def margin_estimates(spec: FlyingSpec, K: np.ndarray, C_t: np.ndarray) -> dict[s
     """Grid estimates of the margins of :func:`margins` (min over inputs), cheap enough for a design search.
 
     From the response on ESTIMATE_GRID: with ``S = (I + L)^-1``, channel i's return ratio with the other
-    loops closed is ``1 / S_ii - 1``; its phase margin at the |.| = 1 crossings and gain margins at the
+    loops closed is ``1 / S_ii - 1``; its phase margin at the ``|.| = 1`` crossings and gain margins at the
     real-axis crossings; the disk margin from the unstructured bound ``alpha = 1 / max sigma(S - I/2)``
     (a lower bound of the mu-based one); the delay requirement by the spectral radius at it.  Not a
     certificate: the design's certificates are :func:`margins`.

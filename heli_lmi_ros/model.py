@@ -7,7 +7,7 @@ State and input order follow the paper (eq. 27-28)::
 
 The flapping rows are stored in Mettler form (``tau_f * a_dot = -a - tau_f q + ...``),
 so the matrix entries are the stored derivatives divided by ``tau_f``
-(``shared/data/README.md`` section 2).
+(``doc/model/derivation.md`` section 2).
 """
 
 from __future__ import annotations

@@ -5,13 +5,13 @@ State (15), body axes x forward, y right, z down; NED position; quaternion body 
     s = [n e d  u v w  q0 q1 q2 q3  p q r  a b]
 
 ``a``, ``b``: tip-path-plane (TPP) tilt, +a aft, +b right (rad), as in the linear model
-(``shared/data/README.md`` section 2, "data README" below). Controls are the linear model's
+(``doc/model/derivation.md`` section 2, "data README" below). Controls are the linear model's
 normalised commands ``[lon lat col ped]``: cyclic in units of ``delta_cyc_max`` about the centred
 swashplate, collective and pedal in units of ``delta_col_max`` / ``delta_ped_max`` about
 ``col_trim`` / ``ped_trim`` (the hover trim pitches, set by :func:`heli_lmi_ros.trim.load_nonlinear`).
 
 Components (each cites the equation it follows). "Gavrilets" is Gavrilets, Mettler & Feron as transcribed
-in ``shared/data/flight-references.md`` (secondary, the HELI-01 record [H] of the data README); the primary
+in ``doc/model/flight_references.md`` (secondary, the HELI-01 record [H] of the data README); the primary
 paper was not read here.
 
 - rigid body with quaternion attitude (Newton-Euler in body axes, principal inertia);

@@ -363,7 +363,7 @@ SPECS: tuple[ParamSpec, ...] = (
     ParamSpec(
         "campaign_batch", 250, "campaign: samples per batch (one batched loop or dask task)", low=1, high=100_000
     ),
-    # ROS integration: trigger, executor, odometry axes (issue 10)
+    # ROS integration: trigger, executor, odometry axes
     ParamSpec(
         "control_trigger",
         "timer",

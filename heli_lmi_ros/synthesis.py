@@ -369,7 +369,7 @@ class _Problem:
 
 
 def unstabilisable_modes(sys: TrackingSystem, tol: float = 1e-9) -> list[complex]:
-    """Eigenvalues of A_a with Re >= 0 (|z| >= 1 for a sampled model) that B2 cannot move (PBH test).
+    """Eigenvalues of A_a with Re >= 0 (``|z| >= 1`` for a sampled model) that B2 cannot move (PBH test).
 
     Empty if (A_a, B2) is stabilisable.
     """
@@ -597,7 +597,7 @@ def _search_tau1(s: _Search) -> Gains:
 
 
 def output_scale(sys: TrackingSystem) -> float:
-    """Divisor s of the performance output z solved for in certified mode: max(1, largest |entry| of [C D1 D2]).
+    """Divisor s of the performance output z solved for in certified mode: ``max(1, largest |entry| of [C D1 D2])``.
 
     The certified SDP is solved for ``z / s`` (C, D1, D2 divided by s), whose L2 gain is ``gamma / s``
     for the same K, L; the invariance and saturation LMIs do not contain z.  This is not only a

@@ -3,7 +3,7 @@
 Three stages, all in the paper's LMI framework and controller structure:
 
 1. **K by an LMI.**  H2 state feedback with a prescribed decay rate on the augmented plant
-   (eq. 2-3), in the congruence variables ``X = P^-1``, ``W = K X`` of eq. 20-22:
+   (eq. 2-3), in the congruence variables ``X = P^-1``, ``W = K X`` of eq. 20-22::
 
        min trace(C_t' X C_t'^T) + q^2 trace(C_xi X C_xi^T) + trace(Y)
        s.t. He((A_a + alpha I) X + B2 W) + B_w B_w^T < 0      (decay rate >= alpha, D-stability)

@@ -25,7 +25,7 @@ MU_MAX = 0.15
 #: Relative step tolerance of the trim's root finder (MINPACK hybrd ``xtol``).
 TRIM_XTOL = 1e-12
 #: Central-difference steps: 1e-6 in units of each state / command (m/s, rad, rad/s, full throw); the
-#: truncation error h^2 f''' / 6 and the rounding error eps |f| / h then both sit near 1e-9 relative.
+#: truncation error h^2 f''' / 6 and the rounding error ``eps |f| / h`` then both sit near 1e-9 relative.
 FD_STEP = 1e-6
 _K = {n: i for i, n in enumerate(STATE_NAMES)}
 _UNKNOWN_STATES = ("theta", "phi", "a", "b")
@@ -195,7 +195,7 @@ def linearise(model: NonlinearHeli, point: Trim, step: float = FD_STEP) -> tuple
     return A, B
 
 
-#: The dominant derivatives of issue 15 and the rest of the Mettler structure: name -> (matrix, row, column).
+#: The dominant hover derivatives and the rest of the Mettler structure: name -> (matrix, row, column).
 #: Xu, Yv, Mu, Lv fold in the steady flap-back (see :func:`compare_with_linear`).
 DERIVATIVES: dict[str, tuple[str, str, str]] = {
     "Xu": ("A", "u", "u"),

@@ -29,7 +29,7 @@ def test_paper_scenario_tracks_and_never_saturates(run):
         # The loop has integral action on every tracked state: the error decays to the rounding level.
         assert abs(m["final_error"]) < 1e-4, name
         assert m["overshoot_pct"] < 1.0 and m["settling_time_s"] < 10.0, name
-        # issue 8 goals for the default (tracking) design on the paper scenario
+        # the tracking goals of the default design on the paper scenario
         assert m["peak_error_norm"] <= (0.05 if name == "w" else 0.10), name
         assert m["ise_norm_s"] <= 0.005 and 0.0 <= m["lag_s"] < 0.2, name
     assert res.summary["clipped_samples"] == 0

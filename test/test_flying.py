@@ -1,4 +1,4 @@
-"""The loop that flies (issue 14): servos, delays and sampling in the design and in every certificate."""
+"""The loop that flies: servos, delays and sampling in the design and in every certificate."""
 
 from __future__ import annotations
 

@@ -157,7 +157,7 @@ def test_linearisation_agrees_with_the_packaged_model_within_15_percent(hover, m
     _, A, B = hover
     table = compare_with_linear(A, B, model)
     assert set(DOMINANT) < set(table)
-    for name, row in table.items():  # the dominant 13 of issue 15 and every other non-zero Mettler entry
+    for name, row in table.items():  # the dominant 13 and every other non-zero Mettler entry
         assert abs(row["rel_diff"]) <= 0.15, (name, row)
 
 
