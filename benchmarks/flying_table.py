@@ -22,8 +22,8 @@ from heli_lmi_ros.design import Design, build_design, certify_gains, run_synthes
 from heli_lmi_ros.embedded import run_closed_loop
 from heli_lmi_ros.lqi import flying_lqi
 from heli_lmi_ros.paths import config_file
+from heli_lmi_ros.result import SynthesisResult
 from heli_lmi_ros.settings import load_config, validate
-from heli_lmi_ros.synthesis import Gains
 
 
 def on_loop(made: Design, loop: Design) -> Design:
@@ -31,10 +31,9 @@ def on_loop(made: Design, loop: Design) -> Design:
     return replace(loop, system=made.system, loop=replace(loop.loop, replica=made.sampled), tracking=made.tracking)
 
 
-def row(name: str, design: Design, gains: Gains, params: dict[str, Any]) -> dict[str, Any]:
+def row(name: str, design: Design, gains: SynthesisResult, params: dict[str, Any]) -> dict[str, Any]:
     """Certificates and the paper scenario of ``gains`` on ``design``'s loop."""
-    g = replace(gains, extra=dict(gains.extra))
-    certs = certify_gains(design, g, arbitrary_references=False)
+    g, certs = certify_gains(design, gains, arbitrary_references=False)
     f = certs["flying_loop"]
     out: dict[str, Any] = {"design": name, "status": g.status, "spectral_radius": f["spectral_radius"]}
     out["failed"] = [k for k, v in {**certs["checks"], **certs.get("flying_checks", {})}.items() if not v["passed"]]

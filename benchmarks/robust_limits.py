@@ -97,7 +97,7 @@ def main() -> None:
     ref = paper_ise(nominal_params, nominal, g0.K, g0.L)
     names = design.system.tracked
     print(f"load average at start: {os.getloadavg()[0]:.1f}; {len(design.vertices)} vertices; nominal default")
-    q0 = g0.extra["integral_weight_q"]
+    q0 = g0.report["integral_weight_q"]
     print(f"int e^2/c^2 ({', '.join(names)}): {', '.join(f'{v:.3g}' for v in ref)} s (q = {q0:.3g})")
     head = f"| K | {' | '.join(names)} | largest | total | note |\n|---|{'---|' * len(names)}---|---|---|"
     cones = Cones(design)

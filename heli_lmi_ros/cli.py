@@ -52,10 +52,10 @@ def synth_report(design: Any, gains: Any, certs: dict[str, Any] | None) -> dict[
     s = design.system
     return _jsonable(
         {
-            "status": gains.status,
+            "status": gains.status.value,
             "reason": gains.reason,
             "mode": gains.mode,
-            "design": gains.extra.get("design", "hinf" if gains.mode == "certified" else None),
+            "design": gains.design or ("hinf" if gains.mode == "certified" else None),
             "gamma": gains.gamma,
             "tau1": gains.tau1,
             "tau2": gains.tau2,
@@ -78,14 +78,14 @@ def synth_report(design: Any, gains: Any, certs: dict[str, Any] | None) -> dict[
             # 0: A_a, B1, B2 are eq. 3's continuous model; > 0: the sampled design model of the loop that flies
             # (x_{k+1} = A_a x_k + B1 r_k + B2 u_k, state_names with the servo and past-command states)
             "sampling_period_s": s.Ts,
-            "invariant_scale": gains.extra.get("invariant_scale"),
+            "invariant_scale": gains.report.get("invariant_scale"),
             "solver": gains.solver,
             "solver_status": gains.solver_status,
             "solve_time_s": gains.solve_time_s,
             "solves": gains.solves,
-            "tau1_search": gains.extra.get("tau1_search"),
-            "tau1_search_cut_by_budget": gains.extra.get("tau1_search_cut_by_budget"),
-            "phase1_margins": gains.extra.get("phase1_margins"),
+            "tau1_search": gains.report.get("tau1_search"),
+            "tau1_search_cut_by_budget": gains.report.get("tau1_search_cut_by_budget"),
+            "phase1_margins": gains.report.get("phase1_margins"),
             "certificates": certs,
         }
     )

@@ -22,9 +22,9 @@ from heli_lmi_ros.design import Design, build_design, certify_gains, run_synthes
 from heli_lmi_ros.embedded import RunResult, run_closed_loop
 from heli_lmi_ros.lqi import flying_lqi, tuned_lqi
 from heli_lmi_ros.metrics import number_text
+from heli_lmi_ros.result import Status, SynthesisResult
 from heli_lmi_ros.sampled import spectral_radius
 from heli_lmi_ros.settings import validate
-from heli_lmi_ros.synthesis import Gains
 
 #: Seeded model scatter of the robustness check: every A and B entry times an independent U[1 - s, 1 + s].
 SCATTER_SAMPLES, SCATTER_SPREAD, SCATTER_SEED = 500, 0.2, 0
@@ -39,7 +39,7 @@ class Entry:
     """One design: gains, certificates, wall time, and its runs per scenario."""
 
     name: str
-    gains: Gains
+    gains: SynthesisResult
     certificates: dict[str, Any] | None
     synthesis_time_s: float
     note: str = ""
@@ -80,7 +80,7 @@ def scatter_max_real_eig(
     return out
 
 
-def _timed(design: Design) -> tuple[Gains, dict[str, Any] | None, float]:
+def _timed(design: Design) -> tuple[SynthesisResult, dict[str, Any] | None, float]:
     t0 = time.perf_counter()
     gains, certs = run_synthesis(design, arbitrary_references=False)
     return gains, certs, time.perf_counter() - t0
@@ -92,8 +92,8 @@ def synthesise_all(params: Mapping[str, Any]) -> dict[str, Entry]:
     out: dict[str, Entry] = {}
     # paper: the best (smallest gamma) of the feasible scanned tau1, without the slow fallback solver
     t0 = time.perf_counter()
-    best: tuple[Gains, dict[str, Any] | None] | None = None
-    last: tuple[Gains, dict[str, Any] | None] | None = None
+    best: tuple[SynthesisResult, dict[str, Any] | None] | None = None
+    last: tuple[SynthesisResult, dict[str, Any] | None] | None = None
     for tau1 in PAPER_TAU1_SCAN:
         d = build_design(validate({**base, "mode": "paper", "tau1": tau1}))
         d = replace(d, config=replace(d.config, fallback_solvers=()))
@@ -113,17 +113,25 @@ def synthesise_all(params: Mapping[str, Any]) -> dict[str, Entry]:
         t0 = time.perf_counter()
         if d.sampled:  # on the loop that flies: the same margins and authority as the tracking design
             g = flying_lqi(d)
-            c = certify_gains(d, g, arbitrary_references=False) if g.K is not None else None
-            note = f"integral weight {g.extra['integral_weight']:.4g}, the largest meeting the margins and authority"
+            g, c = certify_gains(d, g, arbitrary_references=False) if g.K is not None else (g, None)
+            note = f"integral weight {g.report['integral_weight']:.4g}, the largest meeting the margins and authority"
         else:
             lqi = tuned_lqi(d.system, d.R, d.omega, float(max(tr.certificates["step_set_bound"])))
             c = certify(d.system, lqi.K, lqi.L, d.R, d.omega, None, None, None, False)
-            g = Gains(status="optimal", reason="", mode="lqi", K=lqi.K, L=lqi.L, solver="scipy ARE")
-            g.extra["integral_weight"] = lqi.weight
+            g = SynthesisResult(
+                status=Status.OPTIMAL,
+                reason="",
+                mode="lqi",
+                K=lqi.K,
+                L=lqi.L,
+                solver="scipy ARE",
+                report={"integral_weight": lqi.weight},
+            )
             note = f"integral weight {lqi.weight:.4g}"
         out["lqi"] = Entry("lqi", g, c, time.perf_counter() - t0, note)
     else:
-        out["lqi"] = Entry("lqi", Gains(status="not_run", reason="the tracking design failed", mode="lqi"), None, 0.0)
+        failed = SynthesisResult(status=Status.NOT_RUN, reason="the tracking design failed", mode="lqi")
+        out["lqi"] = Entry("lqi", failed, None, 0.0)
     return out
 
 

@@ -21,9 +21,10 @@ from heli_lmi_ros.certify import HINF_RTOL, certify, closed_loop, failed_checks
 from heli_lmi_ros.errors import ConfigError
 from heli_lmi_ros.model import HeliModel, load_model
 from heli_lmi_ros.reference import omega_vector
+from heli_lmi_ros.result import Status, SynthesisResult
 from heli_lmi_ros.robust_design import robust_certificates, vertex_systems
 from heli_lmi_ros.settings import per_reference, reference_R
-from heli_lmi_ros.synthesis import Gains, SynthesisConfig, synthesize
+from heli_lmi_ros.synthesis import SynthesisConfig, synthesize
 from heli_lmi_ros.tracking import TrackingSystem, augment
 from heli_lmi_ros.tracking_design import SampledStateFeedback, TrackingConfig, synthesize_tracking
 
@@ -126,7 +127,7 @@ def build_design(p: Mapping[str, Any]) -> Design:
     return Design(model, system, config, R, omega, tracking, vertices, spec)
 
 
-def assess(gains: Gains, certificates: dict[str, Any]) -> dict[str, dict[str, Any]]:
+def assess(gains: SynthesisResult, certificates: dict[str, Any]) -> dict[str, dict[str, Any]]:
     """Each guarantee the design states, re-computed by :mod:`heli_lmi_ros.certify`: ``{name: {passed, value, limit}}``.
 
     The H-inf and paper SDPs state an L2-gain level and saturation-free steps: ``gamma_upper_bound``
@@ -142,11 +143,10 @@ def assess(gains: Gains, certificates: dict[str, Any]) -> dict[str, dict[str, An
         return {"passed": bool(passed), "value": float(value), "limit": float(limit)}
 
     checks = {"hurwitz": check(c["max_real_eig"], 0.0, strict=True)}
-    claims = gains.extra
-    if claims.get("design") in ("tracking", "robust", "lqi"):
+    if gains.design in ("tracking", "robust", "lqi"):
         # max Re(eig) <= -alpha is the decay-rate claim of the stage-1 LMI (the LQI claims alpha = 0)
-        checks["decay_rate"] = check(c["max_real_eig"], -claims["decay_rate"])
-        checks["step_set_within_authority"] = check(max(c["step_set_bound"]), claims["authority_margin"])
+        checks["decay_rate"] = check(c["max_real_eig"], -gains.decay_rate)
+        checks["step_set_within_authority"] = check(max(c["step_set_bound"]), gains.authority_margin)
     else:
         checks["gamma_upper_bound"] = check(c["hinf_norm"] * (1.0 + 2.0 * HINF_RTOL), float(gains.gamma))
         checks["step_set_saturation_free"] = check(max(c["step_set_bound"]), 1.0)
@@ -156,11 +156,11 @@ def assess(gains: Gains, certificates: dict[str, Any]) -> dict[str, dict[str, An
     return checks
 
 
-def run_synthesis(design: Design, arbitrary_references: bool = True) -> tuple[Gains, dict[str, Any] | None]:
+def run_synthesis(design: Design, arbitrary_references: bool = True) -> tuple[SynthesisResult, dict[str, Any] | None]:
     """Solve the SDP, verify its point, compute every certificate from K and L, and decide the status.
 
     Certified mode: "certified" only when every check of :func:`assess` passed, otherwise
-    "uncertified" with the failed checks in ``reason`` (``Gains.ok`` is then False: nothing to
+    "uncertified" with the failed checks in ``reason`` (``SynthesisResult.ok`` is then False: nothing to
     publish).  Paper mode: "optimal" (verified point, Hurwitz); the paper claims that fail are
     named in ``reason``.  The checks are in ``certificates["checks"]``.
 
@@ -169,7 +169,7 @@ def run_synthesis(design: Design, arbitrary_references: bool = True) -> tuple[Ga
 
     Returns
     -------
-    gains : Gains
+    gains : SynthesisResult
     certificates : dict or None
         None when synthesis gave no point.
     """
@@ -182,7 +182,7 @@ def run_synthesis(design: Design, arbitrary_references: bool = True) -> tuple[Ga
         gains = synthesize(design.system, design.config)
     if not gains.ok:
         return gains, None
-    return gains, certify_gains(design, gains, arbitrary_references)
+    return certify_gains(design, gains, arbitrary_references)
 
 
 #: Rounds of :func:`flying_tracking`: each scales the stage-1 control weights by WEIGHT_FACTOR.
@@ -249,7 +249,7 @@ def margin_weight(
     return math.exp(best), K, P, status, len(seen)
 
 
-def flying_tracking(design: Design) -> Gains:
+def flying_tracking(design: Design) -> SynthesisResult:
     """Run the tracking design on the sampled loop that flies: margins first, then the tracking.
 
     Stage 1 (:class:`tracking_design.SampledStateFeedback`, the Riccati optimum of the stage-1 cost on the
@@ -290,7 +290,7 @@ def flying_tracking(design: Design) -> Gains:
             sys, design.R, design.omega, replace(cfg, control_weight=w), step_bound=bound, stage1=stage1
         )
         history.append({"control_weight": w.tolist(), "found": gains.ok})
-        if gains.ok or gains.extra.get("stage1_failed") is None:
+        if gains.ok or not gains.stage1_failed:
             break
         w = w * WEIGHT_FACTOR
     else:  # no weight met the margins: the gentlest gains, for the certificates to report how far they fall short
@@ -298,18 +298,22 @@ def flying_tracking(design: Design) -> Gains:
         gains = synthesize_tracking(
             sys, design.R, design.omega, replace(cfg, control_weight=w), step_bound=bound, stage1=smallest
         )
-        gains.extra["margin_search"] = "no integral weight met the margin estimates: the smallest in range is used"
-    gains.extra.update(control_weight=history[-1]["control_weight"], control_weight_search=history)
-    gains.extra["feedforward_lags"] = list(cfg.lags)
-    return gains
+        gains = gains.reported(
+            margin_search="no integral weight met the margin estimates: the smallest in range is used"
+        )
+    gains = gains.reported(control_weight=history[-1]["control_weight"], control_weight_search=history)
+    return replace(gains, lags=cfg.lags)
 
 
-def certify_gains(design: Design, gains: Gains, arbitrary_references: bool = True) -> dict[str, Any]:
-    """Every certificate of ``gains.K``, ``gains.L`` on the design's loop and on the loop that flies; sets the status.
+def certify_gains(
+    design: Design, gains: SynthesisResult, arbitrary_references: bool = True
+) -> tuple[SynthesisResult, dict[str, Any]]:
+    """Every certificate of ``gains.K``, ``gains.L`` on the design's loop and on the loop that flies, and the status.
 
-    Also the entry point for gains made elsewhere (a gains file): ``gains`` then carries the design's
-    claims in ``extra`` (``design``, ``decay_rate``, ``authority_margin``) and, for the H-inf and paper
-    designs, its ``gamma`` and ``X``.  A sampled design's own certificates are those of the loop that
+    Returns the result with its status decided (:func:`decide_status`) and the certificates.  Also the
+    entry point for gains made elsewhere (a gains file): ``gains`` then carries the design's claims
+    (``design``, ``decay_rate``, ``authority_margin``) and, for the H-inf and paper designs, its ``gamma``
+    and ``X``.  A sampled design's own certificates are those of the loop that
     flies (:func:`sampled_certificates`); any other design keeps its continuous ones (:func:`certify.certify`).
     """
     sys = design.system
@@ -317,6 +321,8 @@ def certify_gains(design: Design, gains: Gains, arbitrary_references: bool = Tru
     flown = flying.certificates(design.loop, gains.K, gains.L, C_t, design.R, design.omega, gains.lags)
     if design.sampled:
         certificates = sampled_certificates(design, gains, flown)
+        if gains.gamma is None:  # the tracking design's gamma is the computed norm
+            gains = replace(gains, gamma=certificates["hinf_norm"])
     else:
         R_inv = design.R / design.config.invariant_scale**2 if design.config.mode == "certified" else design.R
         claimed_gamma = None if design.tracking is not None else gains.gamma  # the tracking design's is computed
@@ -330,11 +336,10 @@ def certify_gains(design: Design, gains: Gains, arbitrary_references: bool = Tru
         certificates["vertex_certificates"], failed_vertices = robust_certificates(
             sys, gains.K, gains.L, design.R, design.omega, design.vertices, design.tracking
         )
-    decide_status(gains, certificates, failed_vertices, design)
-    return certificates
+    return decide_status(gains, certificates, failed_vertices, design), certificates
 
 
-def sampled_certificates(design: Design, gains: Gains, flown: dict[str, Any]) -> dict[str, Any]:
+def sampled_certificates(design: Design, gains: SynthesisResult, flown: dict[str, Any]) -> dict[str, Any]:
     """Compute the certificate fields of :func:`certify.certify` for a sampled design from its loop that flies.
 
     ``max_real_eig`` is the continuous-time equivalent ``ln(rho) / Ts`` of the spectral radius rho, so the
@@ -344,8 +349,6 @@ def sampled_certificates(design: Design, gains: Gains, flown: dict[str, Any]) ->
     ev = np.linalg.eigvals(closed_loop(design.system, gains.K, gains.L[:, : design.system.p]).A)
     stable = flown["stable"]
     hinf, w_h, method = sampled.fir_hinf_norm(design.system, gains.K, gains.L, gains.lags)
-    if gains.gamma is None:  # the tracking design's gamma is this computed norm
-        gains.gamma = hinf
     m = gains.K.shape[0]
     return {
         "hurwitz": stable,
@@ -364,20 +367,22 @@ def sampled_certificates(design: Design, gains: Gains, flown: dict[str, Any]) ->
 
 
 def decide_status(
-    gains: Gains, certificates: dict[str, Any], failed_vertices: Sequence[str] = (), design: Design | None = None
-) -> None:
-    """Set ``gains.status``/``reason`` and ``certificates["checks"]`` from :func:`assess` (see run_synthesis).
+    gains: SynthesisResult,
+    certificates: dict[str, Any],
+    failed_vertices: Sequence[str] = (),
+    design: Design | None = None,
+) -> SynthesisResult:
+    """Return ``gains`` with the status and reason :func:`assess` decides; adds the checks to ``certificates``.
 
     ``failed_vertices`` names the vertex checks that failed (robust design), each with its vertex.  With
     ``design``, the checks of the loop that flies (:func:`flying.checks`) count too, and a reason names the
     rate and the delay they failed at.
     """
     certificates["checks"] = checks = assess(gains, certificates)
-    certificates["lmi_checks"] = gains.extra.get("lmi_checks")
+    certificates["lmi_checks"] = None if gains.lmi_checks is None else dict(gains.lmi_checks)
     flown: dict[str, dict[str, Any]] = {}
     if design is not None and "flying_loop" in certificates:
-        claims = gains.extra
-        authority = claims["authority_margin"] if claims.get("design") in ("tracking", "robust", "lqi") else 1.0
+        authority = gains.authority_margin if gains.design in ("tracking", "robust", "lqi") else 1.0
         flown = flying.checks(design.loop, certificates["flying_loop"], authority)
         certificates["flying_checks"] = flown
     failed = ", ".join([*failed_checks(checks), *(f"vertex {v}" for v in failed_vertices)])
@@ -390,8 +395,10 @@ def decide_status(
             f"of delay: {failed_flying}"
         )
     if gains.mode == "certified":
-        gains.status = "uncertified" if failed or failed_flying else "certified"
-        gains.reason = "; ".join(t for t in (f"certificate(s) failed: {failed}" if failed else "", where) if t)
-    elif failed or failed_flying:
+        status = Status.UNCERTIFIED if failed or failed_flying else Status.CERTIFIED
+        reason = "; ".join(t for t in (f"certificate(s) failed: {failed}" if failed else "", where) if t)
+        return replace(gains, status=status, reason=reason)
+    if failed or failed_flying:
         reason = f"paper claim(s) not confirmed by the certificates: {failed}" if failed else ""
-        gains.reason = "; ".join(t for t in (reason, where) if t)
+        return replace(gains, reason="; ".join(t for t in (reason, where) if t))
+    return gains

@@ -10,7 +10,7 @@ from typing import Any
 
 from heli_lmi_ros.control import FAILSAFE_STATUSES, NO_GAINS, Command, Controller
 from heli_lmi_ros.messages import ERROR, OK, WARN
-from heli_lmi_ros.synthesis import Gains
+from heli_lmi_ros.result import SynthesisResult
 
 Status = tuple[int, str, str, dict[str, Any]]
 
@@ -23,7 +23,9 @@ PLANT = "heli_lmi_ros: plant_sim"
 REFERENCE = "heli_lmi_ros: reference"
 
 
-def synthesis_status(gains: Gains, certificates: dict[str, Any] | None, previous_kept: bool = False) -> Status:
+def synthesis_status(
+    gains: SynthesisResult, certificates: dict[str, Any] | None, previous_kept: bool = False
+) -> Status:
     """OK when the gains were published; ERROR when there are none; WARN when previous gains are kept.
 
     ``previous_kept``: an earlier synthesis's gains are still in use (a failed re-synthesis).

@@ -28,7 +28,7 @@ from heli_lmi_ros.metrics import channel_metrics
 from heli_lmi_ros.plant import Plant
 from heli_lmi_ros.recording import BagWriter
 from heli_lmi_ros.reference import ReferenceModel, Scenario, scenario_from
-from heli_lmi_ros.synthesis import Gains
+from heli_lmi_ros.result import SynthesisResult
 
 NS = 1_000_000_000
 
@@ -53,7 +53,7 @@ class RunResult:
         Unclipped ``K x_a + L r``.
     tracked_index : list[int]
         Columns of x that track r.
-    gains : Gains
+    gains : SynthesisResult
     certificates : dict
     summary : dict
     """
@@ -65,7 +65,7 @@ class RunResult:
     u: np.ndarray
     raw: np.ndarray
     tracked_index: list[int]
-    gains: Gains
+    gains: SynthesisResult
     certificates: dict[str, Any]
     summary: dict[str, Any]
 
@@ -102,7 +102,7 @@ def run_closed_loop(
     params: Mapping[str, Any],
     bag_path: str | Path | None = None,
     design: Design | None = None,
-    precomputed: tuple[Gains, dict[str, Any]] | None = None,
+    precomputed: tuple[SynthesisResult, dict[str, Any]] | None = None,
 ) -> RunResult:
     """Synthesis, then the closed loop of the scenario, optionally recorded.
 

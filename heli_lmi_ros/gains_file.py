@@ -1,4 +1,4 @@
-"""Gains files: K, L and their certificates as YAML a person can review, and loading them under checks.
+"""SynthesisResult files: K, L and their certificates as YAML a person can review, and loading them under checks.
 
 ``heli-lmi synth --out FILE`` writes one (:func:`write_gains_file`); ``synthesis_node`` with
 ``gains_file: FILE`` and ``heli-lmi synth --gains-file FILE`` load one (:func:`load_gains_file`)
@@ -46,6 +46,7 @@ the quadratic-stability analysis SDP).
 from __future__ import annotations
 
 import dataclasses
+import enum
 import hashlib
 import itertools
 import json
@@ -62,8 +63,8 @@ from heli_lmi_ros.design import Design, certify_gains
 from heli_lmi_ros.errors import ConfigError, yaml_error_line
 from heli_lmi_ros.model import HeliModel
 from heli_lmi_ros.paths import write_new_file
+from heli_lmi_ros.result import MODES, Status, SynthesisResult
 from heli_lmi_ros.settings import DESIGN_PARAMS
-from heli_lmi_ros.synthesis import MODES, Gains
 
 FORMAT = "heli_lmi_ros gains file 1"
 
@@ -98,16 +99,16 @@ KEYS: tuple[str, ...] = (
     "certificates",
 )
 
-#: The ``Gains.extra`` key of the feedforward lags (samples; absent means [0], the paper's L r).
+#: The file's key of the feedforward lags (samples; absent means [0], the paper's L r).
 LAGS_KEY = "feedforward_lags"
 
 #: libyaml's parser where PyYAML has it (a tenth of the pure-Python one's time), with the same safe constructor.
 _LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
 
-#: The ``Gains.extra`` value types that can be claims (scalars, lists of numbers once plain).
+#: The value types of a result's claims and report that can be claims (scalars, lists of numbers once plain).
 _CLAIM_TYPES = (type(None), bool, int, float, str, np.generic, list, tuple, np.ndarray)
 
-#: ``Gains.extra`` entries that are timings: left out so that the same synthesis writes the same file.
+#: Report entries that are timings: left out so that the same synthesis writes the same file.
 _VOLATILE = frozenset({"build_time_s"})
 
 _HEADER = """\
@@ -188,7 +189,7 @@ def configured_lags(design: Design) -> tuple[int, ...]:
 
 
 def configured_claims(design: Design) -> dict[str, Any]:
-    """Return the claims :func:`heli_lmi_ros.design.assess` reads from ``Gains.extra`` that the configuration fixes.
+    """Return the claims :func:`heli_lmi_ros.design.assess` reads from a result that the configuration fixes.
 
     A file must state the same (or none): its gains are checked against what this design claims.
     """
@@ -201,15 +202,16 @@ def configured_claims(design: Design) -> dict[str, Any]:
     }
 
 
-def claims_of(gains: Gains) -> dict[str, Any]:
-    """Return the design's stated claims and scalar facts in ``gains.extra`` (sorted): scalars, lists of numbers.
+def claims_of(gains: SynthesisResult) -> dict[str, Any]:
+    """Return the design's stated claims and the scalar facts of its report (sorted): scalars, lists of numbers.
 
-    Matrices, search traces and timings stay out, and so do the lags (a key of their own); what stays is
-    given back as ``Gains.extra`` on loading.
+    Matrices, search traces and timings stay out, and so do the lags (a key of their own); loading gives
+    the claims back as the result's claim fields and the facts as its report.
     """
     out = {}
-    for key in sorted(gains.extra):
-        raw = gains.extra[key]
+    entries = {**gains.report, **gains.claims}
+    for key in sorted(entries):
+        raw = entries[key]
         if key in _VOLATILE or key == LAGS_KEY or not isinstance(raw, _CLAIM_TYPES):
             continue  # an object (a result record, ...) is no claim, even though plain() gives its text
         value = plain(raw)
@@ -233,6 +235,8 @@ def plain(value: Any, sort_keys: bool = False) -> Any:
     if isinstance(value, (np.generic, complex)):
         value = value.item() if isinstance(value, np.generic) else value
         return [value.real, value.imag] if isinstance(value, complex) else value
+    if isinstance(value, enum.Enum):  # a status word: its value, not the str subclass YAML cannot represent
+        return plain(value.value, sort_keys)
     if dataclasses.is_dataclass(value) and not isinstance(value, type):
         return plain({f.name: getattr(value, f.name) for f in dataclasses.fields(value)}, sort_keys)
     if value is None or isinstance(value, (bool, int, float, str)):
@@ -386,7 +390,7 @@ def parse_yaml(text: str) -> Any:
 
 
 def gains_document(
-    design: Design, gains: Gains, certificates: Mapping[str, Any] | None, params: Mapping[str, Any]
+    design: Design, gains: SynthesisResult, certificates: Mapping[str, Any] | None, params: Mapping[str, Any]
 ) -> dict[str, Any]:
     """Build the gains file's content (plain Python, file order) for ``gains`` of ``design`` built from ``params``.
 
@@ -397,14 +401,14 @@ def gains_document(
     """
     s = design.system
     columns = state_columns(design)
-    lags = check_lags(plain(list(gains.extra.get(LAGS_KEY, [0]))), f"extra['{LAGS_KEY}']", "gains")
+    lags = check_lags(plain(list(gains.lags)), "lags", "gains")
     claims = claims_of(gains)
     K, L, X = np.asarray(gains.K, dtype=float), np.asarray(gains.L, dtype=float), gains.X
     gamma, tau1, tau2 = (None if v is None else float(v) for v in (gains.gamma, gains.tau1, gains.tau2))
     actuator = actuators.from_params(params, len(s.input_names))
     return {
         "format": FORMAT,
-        "status": gains.status,
+        "status": gains.status.value,
         "reason": gains.reason,
         "mode": gains.mode,
         "design": design_name(design),
@@ -433,7 +437,7 @@ def gains_document(
 def write_gains_file(
     path: str | Path,
     design: Design,
-    gains: Gains,
+    gains: SynthesisResult,
     certificates: Mapping[str, Any] | None,
     params: Mapping[str, Any],
     force: bool = False,
@@ -455,7 +459,7 @@ def write_gains_file(
     Raises
     ------
     ValueError
-        ``gains`` are not usable (``Gains.ok``) or have the wrong shapes: such gains are not written.
+        ``gains`` are not usable (``SynthesisResult.ok``) or have the wrong shapes: such gains are not written.
     ConfigError
         The path is refused or cannot be written (one line).
     """
@@ -512,10 +516,11 @@ class GainsFile:
     solver: str
     certificates: dict[str, Any] | None
 
-    def gains(self) -> Gains:
-        """Return the file's gains as a :class:`Gains` with status "optimal", for :func:`certify_gains` to decide."""
-        return Gains(
-            status="optimal",
+    def gains(self) -> SynthesisResult:
+        """Return the file's gains as a result with status "optimal", for :func:`certify_gains` to decide."""
+        claims = dict(self.claims)
+        return SynthesisResult(
+            status=Status.OPTIMAL,
             reason="",
             mode=self.mode,
             K=self.K.copy(),
@@ -526,7 +531,11 @@ class GainsFile:
             X=None if self.X is None else self.X.copy(),
             solver=self.solver,
             solver_status=f"from gains file {self.path}",
-            extra={**self.claims, LAGS_KEY: list(self.lags)},
+            design=claims.pop("design", None),
+            lags=self.lags,
+            decay_rate=claims.pop("decay_rate", None),
+            authority_margin=claims.pop("authority_margin", None),
+            report=claims,
         )
 
 
@@ -673,7 +682,7 @@ def _positive_definite(X: np.ndarray) -> bool:
 
 def load_gains_file(
     path: str | Path, design: Design, params: Mapping[str, Any], arbitrary_references: bool = False
-) -> tuple[Gains, dict[str, Any]]:
+) -> tuple[SynthesisResult, dict[str, Any]]:
     """Read a gains file (:func:`read_gains_file`), then compute every certificate again on ``design``.
 
     Parameters
@@ -687,8 +696,8 @@ def load_gains_file(
 
     Returns
     -------
-    gains : Gains
-        Status as :func:`heli_lmi_ros.design.certify_gains` decides it; usable (``Gains.ok``) only if
+    gains : SynthesisResult
+        Status as :func:`heli_lmi_ros.design.certify_gains` decides it; usable (``SynthesisResult.ok``) only if
         every certificate held (paper mode: the loop must also be Hurwitz, since no SDP point is
         re-verified).  ``reason`` names the file.
     certificates : dict
@@ -701,9 +710,8 @@ def load_gains_file(
         gains at all.
     """
     loaded = read_gains_file(path, design, params)
-    gains = loaded.gains()
     try:
-        certificates = certify_gains(design, gains, arbitrary_references)
+        gains, certificates = certify_gains(design, loaded.gains(), arbitrary_references)
     except (ValueError, np.linalg.LinAlgError) as exc:
         # the shapes were checked against this design, so this is a design that cannot take such gains
         # (e.g. feedforward lags its certificates do not model); refused like any other bad file
@@ -714,8 +722,11 @@ def load_gains_file(
     hurwitz = certificates.get("checks", {}).get("hurwitz", {}).get("passed", False)
     if gains.mode == "paper" and not hurwitz:
         # paper mode keeps "optimal" on a failed check; a file's gains have no verified SDP point behind them
-        gains.status = "uncertified"
-        gains.reason = "; ".join(filter(None, ["closed loop not Hurwitz", gains.reason]))
+        gains = dataclasses.replace(
+            gains,
+            status=Status.UNCERTIFIED,
+            reason="; ".join(filter(None, ["closed loop not Hurwitz", gains.reason])),
+        )
     if gains.reason:
-        gains.reason = f"gains file {loaded.path}: {gains.reason}"
+        gains = dataclasses.replace(gains, reason=f"gains file {loaded.path}: {gains.reason}")
     return gains, certificates

@@ -22,11 +22,11 @@ from scipy.optimize import brentq
 from heli_lmi_ros.certify import step_set_worst_case
 from heli_lmi_ros.design import Design, margin_weight, meets_margins
 from heli_lmi_ros.errors import SynthesisError
+from heli_lmi_ros.result import Status, SynthesisResult
 from heli_lmi_ros.sampled import step_set
-from heli_lmi_ros.synthesis import Gains
 from heli_lmi_ros.tracking import TrackingSystem
 
-#: State weight on x (the issue's baseline: 1e-3 I).
+#: State weight on x (the baseline: 1e-3 I).
 STATE_WEIGHT = 1e-3
 #: Integral weights searched by :func:`flying_lqi`.
 LQI_WEIGHT_RANGE = (1e-4, 1e6)
@@ -120,7 +120,7 @@ class SampledLQI:
         return K, P, "riccati"
 
 
-def flying_lqi(design: Design) -> Gains:
+def flying_lqi(design: Design) -> SynthesisResult:
     """Tune the LQI of the loop that flies as the sampled tracking design is: the same margins, the same authority.
 
     Its integral weight is the largest (:func:`design.margin_weight`, from 1) whose gains pass
@@ -140,15 +140,15 @@ def flying_lqi(design: Design) -> Gains:
     t0 = time.perf_counter()
     found = margin_weight(SampledLQI(sys, spec.model.A.shape[0]), ok, 1.0, LQI_WEIGHT_RANGE)
     if found is None:
-        return Gains(
-            status="infeasible",
+        return SynthesisResult(
+            status=Status.INFEASIBLE,
             reason=f"no LQI integral weight in {LQI_WEIGHT_RANGE} meets the margins and the authority",
             mode="lqi",
-            extra={"design": "lqi"},
+            design="lqi",
         )
     w, K, _, status, solves = found
-    return Gains(
-        status="optimal",
+    return SynthesisResult(
+        status=Status.OPTIMAL,
         reason="",
         mode="lqi",
         K=K,
@@ -157,5 +157,8 @@ def flying_lqi(design: Design) -> Gains:
         solver_status=status,
         solve_time_s=time.perf_counter() - t0,
         solves=solves,
-        extra={"design": "lqi", "integral_weight": w, "authority_margin": authority, "decay_rate": 0.0},
+        design="lqi",
+        decay_rate=0.0,
+        authority_margin=authority,
+        report={"integral_weight": w},
     )

@@ -26,7 +26,7 @@ import yaml
 
 from heli_lmi_ros.errors import ConfigError, yaml_error_line
 from heli_lmi_ros.model import INPUT_NAMES, STATE_NAMES
-from heli_lmi_ros.synthesis import MODES
+from heli_lmi_ros.result import MODES
 from heli_lmi_ros.uncertainty import DEFAULT_GROUPS, parse_groups
 
 

@@ -41,11 +41,10 @@ from typing import Any
 import numpy as np
 
 from heli_lmi_ros.errors import ConfigError
+from heli_lmi_ros.linalg import spd_inverse, sym
+from heli_lmi_ros.result import MODES, Status, SynthesisResult
 from heli_lmi_ros.tracking import TrackingSystem
 
-MODES = ("paper", "certified")
-#: Status words whose gains may be published.
-USABLE = ("optimal", "certified")
 #: Strictness margin of every "< 0" / "> 0" (``M <= -LMI_MARGIN I``): well above Clarabel's default
 #: 1e-8 feasibility tolerance, so a returned point satisfies the strict inequality, not only its closure.
 LMI_MARGIN = 1e-6
@@ -133,66 +132,6 @@ class SynthesisConfig:
         )
 
 
-@dataclass
-class Gains:
-    """Result of a synthesis run.
-
-    Attributes
-    ----------
-    status : {"optimal", "infeasible", "numerical_failure"}
-    reason : str
-        One line a user can act on ("" when optimal).
-    mode : str
-    K : ndarray, shape (m, n+p) or None
-        State feedback on ``x_a`` (eq. 4).
-    L : ndarray, shape (m, p) or None
-        Reference feedforward (eq. 4).
-    gamma : float or None
-        The SDP's L2-gain level.
-    tau1, tau2 : float or None
-    X : ndarray, shape (n+p, n+p) or None
-        ``P^-1``; the Lyapunov matrix is ``P = X^-1``.
-    solver : str
-        Solver that produced the point (or the last one tried).
-    solver_status : str
-        The solver's own status word(s).
-    solve_time_s : float
-        Wall time of all SDP solves, s.
-    solves : int
-        Number of SDPs solved (the tau1 search counts each).
-    """
-
-    status: str
-    reason: str
-    mode: str
-    K: np.ndarray | None = None
-    L: np.ndarray | None = None
-    gamma: float | None = None
-    tau1: float | None = None
-    tau2: float | None = None
-    X: np.ndarray | None = None
-    solver: str = ""
-    solver_status: str = ""
-    solve_time_s: float = 0.0
-    solves: int = 0
-    extra: dict[str, Any] = field(default_factory=dict)
-
-    @property
-    def ok(self) -> bool:
-        """True when the gains may be used: a verified point, and in certified mode every certificate held."""
-        return self.status in USABLE
-
-    @property
-    def lags(self) -> tuple[int, ...]:
-        """The feedforward taps of L in control periods (``extra["feedforward_lags"]``; ``(0,)``: ``L r``)."""
-        return tuple(int(v) for v in self.extra.get("feedforward_lags", (0,)))
-
-    @property
-    def P(self) -> np.ndarray | None:
-        """The Lyapunov matrix ``P = X^-1`` (eq. 8), computed from a Cholesky factor."""
-        return None if self.X is None else _spd_inverse(self.X)
-
-
 def paper_R() -> np.ndarray:
     """R of eq. 25: ``|u| <= 10 m/s, |v| <= 4 m/s, |w| <= 4 m/s, |psi| <= pi/4 rad``."""
     return np.diag([1 / 10**2, 1 / 4**2, 1 / 4**2, 1 / (math.pi / 4) ** 2])
@@ -202,19 +141,6 @@ def _installed_solvers() -> set[str]:
     import cvxpy as cp
 
     return {s.upper() for s in cp.installed_solvers()}
-
-
-def _spd_inverse(X: np.ndarray) -> np.ndarray:
-    """Inverse of a symmetric positive definite matrix via Cholesky (stable, exactly symmetric)."""
-    from scipy.linalg import cho_factor, cho_solve
-
-    c = cho_factor((X + X.T) / 2.0)
-    Xi = cho_solve(c, np.eye(X.shape[0]))
-    return (Xi + Xi.T) / 2.0
-
-
-def _sym(M: Any) -> Any:
-    return (M + M.T) / 2
 
 
 def lmi_terms(
@@ -278,7 +204,7 @@ def verify_point(sys: TrackingSystem, cfg: SynthesisConfig, point: dict[str, Any
     terms = lmi_terms(sys, cfg, point["X"], point["W"], point["L"], point["g2"], point["tau1"], point["tau2"], np.block)
     checks: dict[str, dict[str, Any]] = {}
     for name, sign, M in terms:
-        M = _sym(np.atleast_2d(np.asarray(M, dtype=float)))
+        M = sym(np.atleast_2d(np.asarray(M, dtype=float)))
         ev = np.linalg.eigvalsh(M)
         err = M.shape[0] * np.finfo(float).eps * float(np.linalg.norm(M))
         if sign < 0:
@@ -318,7 +244,7 @@ class _Problem:
             out = []
             for _, sign, M in terms:
                 eye = np.eye(M.shape[0])
-                out.append(_sym(M) << -margin * eye if sign < 0 else _sym(M) >> margin * eye)
+                out.append(sym(M) << -margin * eye if sign < 0 else sym(M) >> margin * eye)
             return out
 
         self.problem = cp.Problem(cp.Minimize(self.g2), constraints(LMI_MARGIN))
@@ -392,11 +318,11 @@ def _check_point(sys: TrackingSystem, cfg: SynthesisConfig, point: dict[str, Any
     ]
     if failed:
         return "LMI residuals fail at the returned point: " + "; ".join(failed), checks
-    X = _sym(point["X"])
+    X = sym(point["X"])
     ev = np.linalg.eigvalsh(X)
     if ev.max() / ev.min() > MAX_COND_X:
         return f"X is ill-conditioned (cond {ev.max() / ev.min():.3g} > {MAX_COND_X:.0e})", checks
-    K = point["W"] @ _spd_inverse(X)
+    K = point["W"] @ spd_inverse(X)
     a = np.linalg.eigvals(sys.A_a + sys.B2 @ K).real.max()
     if not a < 0.0:
         return f"closed loop A_a + B2 K is not Hurwitz (max real part {a:.3g})", checks
@@ -428,7 +354,7 @@ class _Search:
             raise _OutOfTimeError
         self._started = now
 
-    def solve_at(self, tau1: float, solvers: tuple[str, ...] | None = None) -> Gains:
+    def solve_at(self, tau1: float, solvers: tuple[str, ...] | None = None) -> SynthesisResult:
         """Solve at one tau1 with each of ``solvers`` (default: the primary) until a point is verified."""
         cfg = self.cfg
         statuses: list[str] = []
@@ -440,26 +366,26 @@ class _Search:
             if point is not None:
                 problem, checks = _check_point(self.sys, cfg, point)
                 if not problem:
-                    return Gains(
-                        status="optimal",
+                    return SynthesisResult(
+                        status=Status.OPTIMAL,
                         reason="",
                         mode=cfg.mode,
-                        K=point["W"] @ _spd_inverse(point["X"]),
+                        K=point["W"] @ spd_inverse(point["X"]),
                         L=point["L"],
                         gamma=math.sqrt(point["g2"]),
                         tau1=tau1,
                         tau2=point["tau2"],
-                        X=_sym(point["X"]),
+                        X=sym(point["X"]),
                         solver=solver,
                         solver_status="; ".join([*statuses, f"{solver}: {status}"]),
-                        extra={"lmi_checks": checks},
+                        lmi_checks=checks,
                     )
                 status = f"{status} but rejected: {problem}"
             statuses.append(f"{solver}: {status}")
             if status == "infeasible":  # a certificate of infeasibility: no fallback needed
                 break
-        return Gains(
-            status="numerical_failure",
+        return SynthesisResult(
+            status=Status.NUMERICAL_FAILURE,
             reason=f"{cfg.mode} synthesis at tau1={tau1:.4g}: no verified point ({'; '.join(statuses)})",
             mode=cfg.mode,
             tau1=tau1,
@@ -474,13 +400,13 @@ class _Search:
         _, t = self.prob.margin(tau1, self.cfg.solver, self.deadline - time.perf_counter())
         return -math.inf if t is None else t
 
-    def classify(self, failed: Gains, tau1: float) -> Gains:
+    def classify(self, failed: SynthesisResult, tau1: float) -> SynthesisResult:
         """Tell infeasible from numerical failure at one tau1 by the phase-1 margin."""
         t = self.margin(tau1)
         if math.isfinite(t) and t < LMI_MARGIN:
             return replace(
                 failed,
-                status="infeasible",
+                status=Status.INFEASIBLE,
                 reason=f"{self.cfg.mode} synthesis at tau1={tau1:.4g}: infeasible, the largest strictness margin "
                 f"of the LMIs is {t:.3g} < {LMI_MARGIN:g} (phase 1); {_ADVICE['infeasible']} ({failed.solver_status})",
             )
@@ -500,7 +426,7 @@ _ADVICE = {
 }
 
 
-def _search_tau1(s: _Search) -> Gains:
+def _search_tau1(s: _Search) -> SynthesisResult:
     """Certified mode: the tau1 minimising gamma, by a log-spaced scan and scipy's bounded Brent search.
 
     The scan (primary solver, verified points) brackets the best feasible tau1; ``minimize_scalar``
@@ -514,7 +440,7 @@ def _search_tau1(s: _Search) -> Gains:
     cfg = s.cfg
     lo, hi = (math.log(v) for v in cfg.tau1_range)
     grid = np.linspace(lo, hi, cfg.tau1_scan_points)
-    results: dict[float, Gains] = {}
+    results: dict[float, SynthesisResult] = {}
     evals: list[tuple[float, float]] = []
     margins: list[tuple[float, float]] = []
 
@@ -563,9 +489,7 @@ def _search_tau1(s: _Search) -> Gains:
     extra = {"tau1_search": evals, "phase1_margins": margins, "tau1_search_cut_by_budget": outcome == "out_of_time"}
     ok = [x for x, g in results.items() if g.ok]
     if ok:
-        gains = results[min(ok, key=lambda x: results[x].gamma)]
-        gains.extra.update(extra)
-        return gains
+        return results[min(ok, key=lambda x: results[x].gamma)].reported(**extra)
     rng = f"tau1 in [{cfg.tau1_range[0]:g}, {cfg.tau1_range[1]:g}]"
     t_best, tau_best = max(((t, tau) for tau, t in margins), default=(-math.inf, math.nan))
     if outcome == "infeasible" and t_best >= LMI_MARGIN:
@@ -585,14 +509,14 @@ def _search_tau1(s: _Search) -> Gains:
         )
     status = "infeasible" if outcome == "infeasible" else "numerical_failure"
     last = list(results.values())
-    return Gains(
+    return SynthesisResult(
         status=status,
         reason=f"certified synthesis: {why}",
         mode=cfg.mode,
         tau1=tau_best if math.isfinite(t_best) else None,
         solver=cfg.solver,
         solver_status="; ".join(g.solver_status for g in last[-3:]),
-        extra=extra,
+        report=extra,
     )
 
 
@@ -609,7 +533,7 @@ def output_scale(sys: TrackingSystem) -> float:
     return max(1.0, float(np.abs(np.hstack([sys.C, sys.D1, sys.D2])).max()))
 
 
-def synthesize(sys: TrackingSystem, cfg: SynthesisConfig) -> Gains:
+def synthesize(sys: TrackingSystem, cfg: SynthesisConfig) -> SynthesisResult:
     """Run the SDP of ``cfg.mode`` on the augmented system and verify the point it returns.
 
     Parameters
@@ -621,7 +545,7 @@ def synthesize(sys: TrackingSystem, cfg: SynthesisConfig) -> Gains:
 
     Returns
     -------
-    Gains
+    SynthesisResult
         ``status`` "optimal" (a point whose every LMI was re-evaluated and holds with the margin,
         Hurwitz closed loop), "infeasible" (the phase-1 margin is below LMI_MARGIN, or PBH) or
         "numerical_failure"; ``reason`` is one line.  Deterministic: the same input gives the same
@@ -632,8 +556,8 @@ def synthesize(sys: TrackingSystem, cfg: SynthesisConfig) -> Gains:
     bad = unstabilisable_modes(sys)
     if bad:
         modes = ", ".join(f"{z.real:.3g}{z.imag:+.3g}j" for z in bad)
-        return Gains(
-            status="infeasible",
+        return SynthesisResult(
+            status=Status.INFEASIBLE,
             mode=cfg.mode,
             solver="PBH test",
             reason=f"(A_a, B2) is not stabilisable: no input moves the eigenvalue(s) {modes}; "
@@ -661,14 +585,17 @@ def synthesize(sys: TrackingSystem, cfg: SynthesisConfig) -> Gains:
             gains = replace(gains, reason=f"{gains.reason}; gave up after the {cfg.time_budget_s:g} s budget")
     else:
         gains = _search_tau1(s)
-    if gains.gamma is not None:
-        gains.gamma *= scale  # the L2 gain of z is scale times that of z / scale (same K, L)
-    if scale != 1.0 and "tau1_search" in gains.extra:
-        gains.extra["tau1_search"] = [(tau1, g * scale) for tau1, g in gains.extra["tau1_search"]]
-    gains.extra["output_scale"] = scale
-    gains.solves = s.solves
-    gains.solve_time_s = time.perf_counter() - t0
-    gains.extra["build_time_s"] = build_time
-    gains.extra["invariant_scale"] = cfg.invariant_scale if cfg.mode == "certified" else None
-    gains.extra["lambda_split"] = cfg.lambda_split if cfg.mode == "certified" else None
-    return gains
+    report = {
+        "output_scale": scale,
+        "build_time_s": build_time,
+        "invariant_scale": cfg.invariant_scale if cfg.mode == "certified" else None,
+        "lambda_split": cfg.lambda_split if cfg.mode == "certified" else None,
+    }
+    if "tau1_search" in gains.report:  # scale times each gamma tried, as gamma itself
+        report["tau1_search"] = [(tau1, g * scale) for tau1, g in gains.report["tau1_search"]]
+    return replace(
+        gains.reported(**report),
+        gamma=None if gains.gamma is None else gains.gamma * scale,  # the L2 gain of z is scale times that of z / s
+        solves=s.solves,
+        solve_time_s=time.perf_counter() - t0,
+    )

@@ -39,7 +39,7 @@ import math
 import time
 import warnings
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -47,8 +47,10 @@ from scipy.linalg import cholesky, expm, solve_discrete_are
 from scipy.optimize import brentq, minimize_scalar
 
 from heli_lmi_ros.certify import closed_loop, hinf_norm, step_set_worst_case
+from heli_lmi_ros.linalg import spd_inverse, sym
 from heli_lmi_ros.reference import state_space, zoh
-from heli_lmi_ros.synthesis import LMI_MARGIN, Gains, _spd_inverse, unstabilisable_modes
+from heli_lmi_ros.result import Status, SynthesisResult
+from heli_lmi_ros.synthesis import LMI_MARGIN, unstabilisable_modes
 from heli_lmi_ros.tracking import TrackingSystem
 
 
@@ -105,10 +107,6 @@ class TrackingConfig:
     lags: tuple[int, ...] = (0,)
 
 
-def _sym(M: Any) -> Any:
-    return (M + M.T) / 2
-
-
 def vertex_lmis(v: TrackingSystem, X: Any, W: Any, Bw: np.ndarray, cfg: TrackingConfig, block: Any) -> list[Any]:
     """Left-hand sides of the stage-1 LMIs at system ``v`` (each must be < 0); X, W cvxpy or numpy.
 
@@ -155,9 +153,9 @@ class StateFeedbackLMI:
         Ct = Rh @ np.hstack([sys.C_t, np.zeros((p, p))])
         Ci = Rh @ np.hstack([np.zeros((p, n)), np.eye(p)])
         Zu = cfg.control_weight * W
-        cons = [X >> LMI_MARGIN * np.eye(N), _sym(cp.bmat([[Y, Zu], [Zu.T, X]])) >> 0]
+        cons = [X >> LMI_MARGIN * np.eye(N), sym(cp.bmat([[Y, Zu], [Zu.T, X]])) >> 0]
         for v in vertices or (sys,):  # B1 and C_t do not depend on the plant: one Bw for all
-            cons += [_sym(M) << -LMI_MARGIN * np.eye(M.shape[0]) for M in vertex_lmis(v, X, W, Bw, cfg, cp.bmat)]
+            cons += [sym(M) << -LMI_MARGIN * np.eye(M.shape[0]) for M in vertex_lmis(v, X, W, Bw, cfg, cp.bmat)]
         cost = cp.trace(Ct @ X @ Ct.T) + self.q2 @ cp.diag(Ci @ X @ Ci.T) + cp.trace(Y)
         self.problem = cp.Problem(cp.Minimize(cost), cons)
 
@@ -181,7 +179,7 @@ class StateFeedbackLMI:
         X = (self.X.value + self.X.value.T) / 2.0
         if np.linalg.eigvalsh(X).min() <= 0.0:
             return None, None, f"{status} but X is not positive definite"
-        return self.W.value @ _spd_inverse(X), X, status
+        return self.W.value @ spd_inverse(X), X, status
 
 
 class SampledStateFeedback:
@@ -448,7 +446,7 @@ def synthesize_tracking(
     vertices: Sequence[TrackingSystem] = (),
     step_bound: Callable[[TrackingSystem, np.ndarray, np.ndarray], float] | None = None,
     stage1: Callable[[Any], tuple[float, np.ndarray, Any, str, int] | None] | None = None,
-) -> Gains:
+) -> SynthesisResult:
     """Run the three stages (module docstring); with ``vertices``, robustly over their polytope.
 
     Parameters
@@ -472,12 +470,12 @@ def synthesize_tracking(
     stage1 : callable, optional
         ``(stage-1 solver) -> (q, K, X, status, solves)`` or None: chooses the integral weight instead of
         the authority-driven search of stage 3 (a sampled design chooses it by its margins); None from it
-        fails the design with ``extra["stage1_failed"]``.
+        fails the design with ``stage1_failed``.
 
     Returns
     -------
-    Gains
-        ``mode`` "certified", ``extra["design"]`` "tracking" ("robust" with vertices); ``gamma`` is
+    SynthesisResult
+        ``mode`` "certified", ``design`` "tracking" ("robust" with vertices); ``gamma`` is
         the computed ``||T_rz||_inf`` of the final gains on ``sys`` (no SDP gamma), ``X`` None.
     """
     name = "robust" if vertices else "tracking"
@@ -491,13 +489,13 @@ def synthesize_tracking(
     bad = unstabilisable_modes(sys)
     if bad:
         modes = ", ".join(f"{z.real:.3g}{z.imag:+.3g}j" for z in bad)
-        return Gains(
-            status="infeasible",
+        return SynthesisResult(
+            status=Status.INFEASIBLE,
             mode="certified",
             solver="PBH test",
             reason=f"(A_a, B2) is not stabilisable: no input moves the eigenvalue(s) {modes}; "
             "check the model's control derivatives and the tracked states",
-            extra={"design": name},
+            design=name,
         )
     t0 = time.perf_counter()
     if sys.Ts > 0.0 and vertices:
@@ -508,13 +506,12 @@ def synthesize_tracking(
     if stage1 is not None:
         chosen = stage1(lmi)
         if chosen is None:
-            failed = _failed(name, f"{name} design: no integral weight in {cfg.integral_range} meets the stage-1 goals")
-            failed.extra["stage1_failed"] = True
-            return failed
+            reason = f"{name} design: no integral weight in {cfg.integral_range} meets the stage-1 goals"
+            return replace(_failed(name, reason), stage1_failed=True)
         q, K, X, status, solves = chosen
     else:
         found = _authority_weight(lmi, systems, R, omega, cfg, target, name)
-        if isinstance(found, Gains):
+        if isinstance(found, SynthesisResult):
             return found
         q, K, X, status, solves, tried = found
     q_text = ", ".join(f"{v:.4g}" for v in np.atleast_1d(q))
@@ -536,8 +533,8 @@ def synthesize_tracking(
         )
     # a sampled design's norm (FIR taps: a larger state) is computed once, by its certificates
     hinf = hinf_norm(closed_loop(sys, K, L))[0] if sys.Ts == 0.0 else None
-    return Gains(
-        status="optimal",
+    return SynthesisResult(
+        status=Status.OPTIMAL,
         reason="",
         mode="certified",
         K=K,
@@ -546,9 +543,11 @@ def synthesize_tracking(
         solver=cfg.solver,
         solver_status=f"stage 1: {status}; stage 2: {fstatus}",
         solve_time_s=time.perf_counter() - t0,
-        solves=solves,  # the stage-1 SDPs; the stage-2 cone programs are counted in extra
-        extra={
-            "design": name,
+        solves=solves,  # the stage-1 SDPs; the stage-2 cone programs are counted in the report
+        design=name,
+        decay_rate=cfg.decay_rate,
+        authority_margin=cfg.authority_margin,
+        report={
             "gamma_source": "computed ||T_rz||_inf of the final gains (no SDP gamma in this design)",
             "integral_weight_q": q if isinstance(q, float) else [float(v) for v in q],
             "weight_search": cfg.weight_search,
@@ -556,8 +555,6 @@ def synthesize_tracking(
             "tracking_cost": cost,
             "grid_u_max": u_max,
             "feedforward_programs": programs,
-            "authority_margin": cfg.authority_margin,
-            "decay_rate": cfg.decay_rate,
             "authority_systems": len(systems),
             "step_set_bound": bound,
             "stage1_X": X,  # the LMI's X = P^-1 (K = W X^-1): re-checkable decay-rate certificate, no E(P) claim
@@ -573,10 +570,10 @@ def _authority_weight(
     cfg: TrackingConfig,
     target: float,
     name: str,
-) -> tuple[Any, ...] | Gains:
+) -> tuple[Any, ...] | SynthesisResult:
     """Stage 3's search: the q whose least-squares L just reaches ``target`` (module docstring).
 
-    Returns ``(q, K, X, status, solves, tried)`` or the failed :class:`Gains`.
+    Returns ``(q, K, X, status, solves, tried)`` or the failed :class:`SynthesisResult`.
     """
     sys = systems[0]
     tried: dict[float, tuple[Any, ...]] = {}
@@ -703,5 +700,5 @@ class _TargetReachedError(Exception):
     """Ends the stage-3 root search early."""
 
 
-def _failed(name: str, reason: str) -> Gains:
-    return Gains(status="numerical_failure", reason=reason, mode="certified", extra={"design": name})
+def _failed(name: str, reason: str) -> SynthesisResult:
+    return SynthesisResult(status=Status.NUMERICAL_FAILURE, reason=reason, mode="certified", design=name)

@@ -22,7 +22,6 @@ from heli_lmi_ros.plant import Plant
 from heli_lmi_ros.reference import ReferenceModel, zoh
 from heli_lmi_ros.sampled import fir_closed_loop, fir_hinf_norm, sampled_hinf_norm, spectral_radius, step_set
 from heli_lmi_ros.settings import validate
-from heli_lmi_ros.synthesis import Gains
 
 
 def _C_t(design) -> np.ndarray:
@@ -52,9 +51,9 @@ def test_ideal_loop_gains_are_unstable_with_the_servos(tracking):
     # the certificates of the loop that flies say so, and the status names the rate and the delay
     flying = build_design(validate({"actuator_delay": 0.0, "computation_delay": 0.0}))
     assert not flying.loop.actuator.is_ideal
-    g = Gains(status="optimal", reason="", mode="certified", K=gains.K, L=gains.L, extra=dict(gains.extra))
+    g = replace(gains, status="optimal", reason="")
     flying = replace(flying, system=design.system, loop=replace(flying.loop, replica=False))
-    certs = certify_gains(flying, g, arbitrary_references=False)
+    g, certs = certify_gains(flying, g, arbitrary_references=False)
     assert certs["flying_loop"]["spectral_radius"] > 1.0
     assert g.status == "uncertified"
     assert "not certified on the loop that flies at 100 Hz with 0 ms of delay: flying_stable" in g.reason
@@ -110,7 +109,7 @@ def test_default_design_meets_the_requirements_on_the_loop_that_flies(flying):
     assert min(v["phase_margin_deg"] for v in lat) >= req.phase_deg
     assert f["margins"]["disk"]["gain_margin_db"] >= req.disk_gain_db
     assert f["margins"]["extra_delay_s"] >= req.delay
-    assert max(f["step_set_bound"]) <= gains.extra["authority_margin"]
+    assert max(f["step_set_bound"]) <= gains.authority_margin
     # the certificates are the design's own at 100 Hz with 30 ms + one period of delay
     assert f["control_rate_hz"] == 100.0 and f["delay_s"] == pytest.approx(0.04)
 
@@ -132,7 +131,7 @@ def test_paper_scenario_on_the_loop_that_flies_meets_the_tracking_goals(flying):
 def test_lqi_is_tuned_to_the_same_margins_and_authority(flying):
     design, _, _ = flying
     lqi = flying_lqi(design)
-    certs = certify_gains(design, lqi, arbitrary_references=False)
+    lqi, certs = certify_gains(design, lqi, arbitrary_references=False)
     failed = [k for k, v in certs["flying_checks"].items() if not v["passed"]]
     assert failed == []
     assert max(certs["flying_loop"]["step_set_bound"]) <= design.tracking.authority_margin

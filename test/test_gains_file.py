@@ -46,8 +46,8 @@ from heli_lmi_ros.gains_file import (
     write_gains_file,
 )
 from heli_lmi_ros.paths import config_file, write_new_file
+from heli_lmi_ros.result import SynthesisResult
 from heli_lmi_ros.settings import validate
-from heli_lmi_ros.synthesis import Gains
 
 #: The overrides conftest.py's session syntheses were built from.
 OVERRIDES = {
@@ -134,7 +134,7 @@ def test_round_trip_gives_the_same_gains_and_certificates(case, request, tmp_pat
     assert (loaded.X is None and gains.X is None) or loaded.X.tobytes() == gains.X.tobytes()
     assert loaded.gamma == gains.gamma and loaded.mode == gains.mode
     assert loaded.ok and loaded.status == gains.status == ("optimal" if case == "paper_tau1" else "certified")
-    assert loaded.extra[LAGS_KEY] == list(gains.lags)  # [0]: u = K x_a + L r; the sampled design's FIR taps
+    assert loaded.lags == gains.lags  # (0,): u = K x_a + L r; the sampled design's FIR taps
     # every certificate was computed again, and agrees with the one recorded when the file was written
     assert recomputed["checks"] == certs["checks"]
     assert recomputed["hinf_norm"] == certs["hinf_norm"]
@@ -202,9 +202,12 @@ def test_records_become_plain_yaml_and_objects_are_no_claims():
     value = {"r": Result(np.float64(6.5), np.array([1 + 2j])), 2: (np.bool_(True), Path("/x")), "n": None}
     assert plain(value, sort_keys=True) == {"2": [True, "/x"], "n": None, "r": {"margin": 6.5, "roots": [[1.0, 2.0]]}}
     assert yaml.safe_load(dump_yaml(plain(value))) == plain(value)
-    gains = dataclasses.replace(
-        Gains("optimal", "", "certified"),
-        extra={"design": "tracking", "q": np.float64(2.0), "w": (1.0, 2), "obj": Path("/x"), "M": np.eye(2)},
+    gains = SynthesisResult(
+        "optimal",
+        "",
+        "certified",
+        design="tracking",
+        report={"q": np.float64(2.0), "w": (1.0, 2), "obj": Path("/x"), "M": np.eye(2)},
     )
     assert claims_of(gains) == {"design": "tracking", "q": 2.0, "w": [1.0, 2]}
 
@@ -423,7 +426,7 @@ def _lagged(tracking, lags):
     lagged = dataclasses.replace(design, tracking=dataclasses.replace(design.tracking, lags=lags))
     p = design.system.p
     blocks = [gains.L * (0.5**j) for j in range(len(lags))]  # any numbers: only the reading is under test
-    fir = dataclasses.replace(gains, L=np.hstack(blocks), extra={**gains.extra, LAGS_KEY: list(lags)})
+    fir = dataclasses.replace(gains, L=np.hstack(blocks), lags=lags)
     assert fir.L.shape == (4, p * len(lags))
     return lagged, fir, certs
 
@@ -441,7 +444,7 @@ def test_feedforward_lags_name_the_columns_of_l_and_round_trip(tracking, tmp_pat
     assert list(doc["L"]["lon"]) == list(reference_columns(("u", "v", "w", "psi"), (0, 1, 3)))
     back = read_gains_file(path, design, DEFAULTS)
     assert back.lags == (0, 1, 3) and back.L.tobytes() == gains.L.tobytes()
-    assert back.gains().extra[LAGS_KEY] == [0, 1, 3]
+    assert back.gains().lags == (0, 1, 3)
     # the same file, for a design with today's L r (or other lags): refused before any certificate
     _refused(path, tracking[0], DEFAULTS, "'feedforward_lags' is [0, 1, 3], the configured design has [0]")
     # lags edited to disagree with L's columns: L has the wrong shape for them

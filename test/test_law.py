@@ -21,8 +21,8 @@ from heli_lmi_ros.errors import ConfigError
 from heli_lmi_ros.law import ActuatorReplica, ControlLaw, wrap_angle
 from heli_lmi_ros.messages import measured_state
 from heli_lmi_ros.paths import config_file
+from heli_lmi_ros.result import SynthesisResult
 from heli_lmi_ros.settings import load_config, validate
-from heli_lmi_ros.synthesis import Gains
 
 TRACKED = ["u", "v", "w", "psi"]
 IDX = np.array([0, 1, 8, 10])
@@ -213,7 +213,7 @@ def test_the_campaign_batch_is_the_embedded_loop_of_the_flying_design(monkeypatc
     assert design.sampled and design.loop.replica
     K = _dare_gains(design)
     L = rng.normal(0.0, 0.02, (4, 4 * len(lags)))
-    gains = Gains(status="optimal", reason="", mode="certified", K=K, L=L, extra={"feedforward_lags": list(lags)})
+    gains = SynthesisResult(status="optimal", reason="", mode="certified", K=K, L=L, lags=lags)
     single = run_closed_loop(params, None, design, (gains, {}))
     spec = prepare(params, design, K, L, seed=0, lags=lags).spec
     assert spec.law.replica is not None and spec.law.lags == lags and spec.actuator is not None
@@ -374,7 +374,7 @@ def test_the_campaign_batch_is_the_embedded_loop_of_an_ideal_design(monkeypatch)
     design = build_design(params)
     K = _lqr_ideal(design)
     L = -K[:, [0, 1, 8, 10]]
-    gains = Gains(status="optimal", reason="", mode="certified", K=K, L=L)
+    gains = SynthesisResult(status="optimal", reason="", mode="certified", K=K, L=L)
     single = run_closed_loop(params, None, design, (gains, {}))
     spec = prepare(params, design, K, L, seed=0).spec
     law = spec.law

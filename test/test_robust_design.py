@@ -27,12 +27,12 @@ def robust():
 
 def test_robust_gains_pass_at_every_vertex_where_the_nominal_gains_saturate(robust, tracking):
     design, gains, certs = robust
-    assert len(design.vertices) == 2 and gains.extra["design"] == "robust"
+    assert len(design.vertices) == 2 and gains.design == "robust"
     vc = certs["vertex_certificates"]
     assert vc["all_passed"] and all(c["passed"] for c in vc["checks"].values())
     # the design's own target, by the rigorous bound, at both vertices and the nominal model
-    assert max(max(r["step_set_bound"]) for r in vc["vertices"]) <= gains.extra["authority_margin"]
-    assert max(certs["step_set_bound"]) <= gains.extra["authority_margin"]
+    assert max(max(r["step_set_bound"]) for r in vc["vertices"]) <= gains.authority_margin
+    assert max(certs["step_set_bound"]) <= gains.authority_margin
     d0, g0, _ = tracking
     _, failed = robust_certificates(d0.system, g0.K, g0.L, d0.R, d0.omega, design.vertices, d0.tracking)
     assert [f.split(" ")[0] for f in failed] == ["vertices_step_set_saturation_free"]
@@ -56,7 +56,7 @@ def test_stage2_imposes_the_cones_of_every_vertex(robust):
 
 def test_the_common_X_satisfies_every_vertex_lmi(robust):
     design, gains, _ = robust
-    X = gains.extra["stage1_X"]
+    X = gains.report["stage1_X"]
     assert np.linalg.eigvalsh(X).min() > 0.0
     systems = vertex_systems(design.system, design.vertices)
     eigs = decay_lmi_eigs(X, gains.K, design.R, systems, design.tracking)
@@ -72,7 +72,7 @@ def test_the_lmi_recheck_detects_a_vertex_the_X_was_not_designed_for(robust, tra
     design = robust[0]
     d0, g0, _ = tracking
     # the nominal design's X (one LMI, at the nominal model) against the +-40 % vertices
-    X0 = g0.extra["stage1_X"]
+    X0 = g0.report["stage1_X"]
     eigs = decay_lmi_eigs(X0, g0.K, d0.R, vertex_systems(d0.system, design.vertices), d0.tracking)
     assert eigs.max() > 0.0
 
@@ -84,7 +84,7 @@ def test_one_vertex_reduces_to_the_nominal_design(tracking):
     assert len(design.vertices) == 1
     gains, certs = run_synthesis(design, arbitrary_references=False)
     _, g0, c0 = tracking
-    assert gains.ok and gains.extra["design"] == "robust"
+    assert gains.ok and gains.design == "robust"
     np.testing.assert_allclose(gains.K, g0.K, rtol=1e-6, atol=1e-8 * np.abs(g0.K).max())
     np.testing.assert_allclose(gains.L, g0.L, rtol=1e-6, atol=1e-8 * np.abs(g0.L).max())
     row = certs["vertex_certificates"]["vertices"][0]

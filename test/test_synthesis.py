@@ -118,14 +118,14 @@ def test_scaled_output_keeps_the_analytic_optimum():
     big = replace(sys, C=100.0 * sys.C, D1=100.0 * sys.D1)
     g = synthesize(big, SynthesisConfig(mode="certified", R=np.eye(1), invariant_scale=1.0))
     assert g.ok, g.reason
-    assert g.extra["output_scale"] == 100.0
+    assert g.report["output_scale"] == 100.0
     h, _ = hinf_norm(closed_loop(big, g.K, g.L))
     assert h >= 100.0 * (1 - 1e-9) and h * (1 - 1e-6) <= g.gamma < 101.0
 
 
 def test_unit_weights_are_solved_unscaled(certified):
     design, gains, _ = certified
-    assert output_scale(design.system) == 1.0 and gains.extra["output_scale"] == 1.0
+    assert output_scale(design.system) == 1.0 and gains.report["output_scale"] == 1.0
 
 
 @pytest.mark.parametrize("weight", ["error_weight", "integral_weight"])
@@ -135,7 +135,7 @@ def test_weight_100_is_certified(weight):
     g, c = run_synthesis(design, arbitrary_references=False)
     assert g.status == "certified", g.reason
     assert all(v["passed"] for v in c["checks"].values())
-    assert g.extra["output_scale"] == 100.0 and g.gamma >= c["hinf_norm"] * (1 - 1e-6)
+    assert g.report["output_scale"] == 100.0 and g.gamma >= c["hinf_norm"] * (1 - 1e-6)
 
 
 def test_paper_mode_at_tau1_14_fails_with_a_reason():
@@ -156,7 +156,7 @@ def test_deterministic(certified):
     # default can stop it at another tau1: tau1_search_cut_by_budget says so)
     cfg = replace(certified[0].config, time_budget_s=1e4)
     a, b = (synthesize(certified[0].system, cfg) for _ in range(2))
-    assert a.ok and not a.extra["tau1_search_cut_by_budget"]
+    assert a.ok and not a.report["tau1_search_cut_by_budget"]
     assert np.array_equal(a.K, b.K) and np.array_equal(a.L, b.L) and a.gamma == b.gamma
 
 
@@ -172,8 +172,8 @@ def test_a_search_cut_by_the_budget_keeps_its_best_point_and_says_so(certified, 
 
     monkeypatch.setattr(synthesis._Search, "check_time", out_after_four)
     g = synthesize(certified[0].system, certified[0].config)
-    tried = [gamma for _, gamma in g.extra["tau1_search"]]
-    assert g.ok and g.extra["tau1_search_cut_by_budget"] and len(tried) == 4
+    tried = [gamma for _, gamma in g.report["tau1_search"]]
+    assert g.ok and g.report["tau1_search_cut_by_budget"] and len(tried) == 4
     assert g.gamma == min(tried)  # the best of the four
 
 

@@ -29,7 +29,7 @@ from heli_lmi_ros.tracking_design import (
 
 def test_default_is_the_tracking_design_and_uses_its_authority(tracking):
     design, gains, c = tracking
-    assert gains.extra["design"] == "tracking" and design.tracking.authority_margin == 0.8
+    assert gains.design == "tracking" and design.tracking.authority_margin == 0.8
     bound = np.array(c["step_set_bound"])
     # The rigorous bound (grid peak + inter-sample + tail) meets the margin, and the margin is used.
     assert bound.max() <= 0.8 and bound.max() >= 0.8 * (1 - 2 * GRID_MARGIN)
@@ -37,7 +37,7 @@ def test_default_is_the_tracking_design_and_uses_its_authority(tracking):
     # gamma is the computed norm of the final loop, never a claim beyond it.
     assert gains.gamma == pytest.approx(c["hinf_norm"], rel=1e-6)
     # one stage-1 SDP per weight the scalar search tried, and the scalar search reports one q
-    assert gains.solves == len(gains.extra["q_search"]) and isinstance(gains.extra["integral_weight_q"], float)
+    assert gains.solves == len(gains.report["q_search"]) and isinstance(gains.report["integral_weight_q"], float)
 
 
 def test_a_smaller_margin_is_met_too():
@@ -181,17 +181,17 @@ def test_per_channel_search_tracks_better_within_the_same_authority(tracking, mo
     gains, certs = run_synthesis(d, arbitrary_references=False)
     assert gains.status == "certified", gains.reason
     # every stage-1 SDP is counted: the scalar search's and the per-channel search's
-    assert gains.solves == len(stage1) > len(gains.extra["q_search"])
-    assert isinstance(gains.extra["integral_weight_q"], list) and all(
-        type(v) is float for v in gains.extra["integral_weight_q"]
+    assert gains.solves == len(stage1) > len(gains.report["q_search"])
+    assert isinstance(gains.report["integral_weight_q"], list) and all(
+        type(v) is float for v in gains.report["integral_weight_q"]
     )
-    q = np.array(gains.extra["integral_weight_q"])
-    assert q.shape == (d.system.p,) and gains.extra["weight_search"] == "per_channel"
+    q = np.array(gains.report["integral_weight_q"])
+    assert q.shape == (d.system.p,) and gains.report["weight_search"] == "per_channel"
     lo, hi = d.tracking.integral_range
     assert np.all((q >= lo) & (q <= hi)) and np.ptp(np.log(q)) > 0.5  # the channels did get weights of their own
     # the search starts from the scalar design's q and keeps only improvements: a lower stage-2 cost
     # under the same rigorous authority bound
-    assert gains.extra["tracking_cost"] < 0.9 * g0.extra["tracking_cost"]
+    assert gains.report["tracking_cost"] < 0.9 * g0.report["tracking_cost"]
     assert max(certs["step_set_bound"]) <= d.tracking.authority_margin
 
 
@@ -227,7 +227,7 @@ def _returns_its_best_point(found, calls):
 
 def test_per_channel_search_returns_the_best_point_it_evaluated(tracking, monkeypatch):
     design, gains, _ = tracking
-    q0, p = gains.extra["integral_weight_q"], design.system.p
+    q0, p = gains.report["integral_weight_q"], design.system.p
     # log q_j within log 2 of the scalar design's q; xatol 1.0 leaves two or three trials per channel
     cfg = dataclasses.replace(design.tracking, integral_range=(q0 / 2, 2 * q0), search_xtol=1.0)
     found, calls = _search(design, q0, cfg, design.tracking.authority_margin * (1 - GRID_MARGIN), monkeypatch)
@@ -239,7 +239,7 @@ def test_per_channel_search_returns_the_best_point_it_evaluated(tracking, monkey
 
 def test_per_channel_search_keeps_a_weight_that_found_nothing_lower(tracking, monkeypatch):
     design, gains, _ = tracking
-    q0, p = gains.extra["integral_weight_q"], design.system.p
+    q0, p = gains.report["integral_weight_q"], design.system.p
     cfg = dataclasses.replace(design.tracking, integral_range=(q0 / 2, 2 * q0), search_xtol=1.5)
     # bounded Brent stops at its first golden-section point when xatol >= 0.93 (b - a) (here b - a = 2 log 2)
     q_trial = q0 * 2.0 ** (3.0 - math.sqrt(5.0) - 1.0)
@@ -264,11 +264,11 @@ def test_failed_stage_2_names_the_integral_weights(tracking, monkeypatch):
     args = (design.system, design.R, design.omega, cfg)
     monkeypatch.setattr(td, "per_channel_weights", lambda *a: None)  # no trial passed stage 2
     g = td.synthesize_tracking(*args)
-    assert g.status == "numerical_failure" and g.K is None and g.extra == {"design": "tracking"}
+    assert g.status == "numerical_failure" and g.K is None and g.design == "tracking" and not g.report
     assert g.reason == "tracking design: stage 2 failed at every integral weight of the per-channel search"
     q = np.array([10.0, 20.0, 30.0, 40.0])
     monkeypatch.setattr(td, "per_channel_weights", lambda lmi, *a: (q, *lmi.solve(q), 1))
     monkeypatch.setattr(td, "feedforward", lambda *a: (None, math.inf, "injected"))  # the final stage 2 fails
     g = td.synthesize_tracking(*args)
-    assert g.status == "numerical_failure" and g.extra == {"design": "tracking"}
+    assert g.status == "numerical_failure" and g.design == "tracking" and not g.report
     assert g.reason == "tracking design: the feedforward program failed at q=(10, 20, 30, 40) (injected)"

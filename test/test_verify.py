@@ -22,10 +22,10 @@ from heli_lmi_ros.certify import (
 )
 from heli_lmi_ros.design import assess, decide_status
 from heli_lmi_ros.reference import state_space
+from heli_lmi_ros.result import SynthesisResult
 from heli_lmi_ros.synthesis import (
     ACCEPT_FRACTION,
     LMI_MARGIN,
-    Gains,
     SynthesisConfig,
     _check_point,
     _Problem,
@@ -88,9 +88,9 @@ def test_a_point_meeting_only_the_closure_is_rejected(good_point):
 def test_unstable_closed_loop_is_rejected_by_the_certificates():
     sys = integrator_system()
     K, L = np.array([[0.5, 0.5]]), np.array([[1.0]])  # A_a + B2 K has eigenvalues 0.5 +- 0.87j
-    gains = Gains(status="optimal", reason="", mode="certified", K=K, L=L, gamma=10.0)
+    gains = SynthesisResult(status="optimal", reason="", mode="certified", K=K, L=L, gamma=10.0)
     certs = certify(sys, K, L, np.eye(1), np.array([2.0]), gamma=10.0, arbitrary_references=False)
-    decide_status(gains, certs)
+    gains = decide_status(gains, certs)
     assert not certs["checks"]["hurwitz"]["passed"] and gains.status == "uncertified" and not gains.ok
     assert "hurwitz" in gains.reason
 
@@ -100,12 +100,11 @@ def test_gamma_below_the_norm_is_detected():
     K, L = np.array([[-1.0, 0.5]]), np.array([[0.5]])
     h, _ = hinf_norm(closed_loop(sys, K, L))
     certs = certify(sys, K, L, np.eye(1), np.array([2.0]), gamma=h * (1 - 1e-6), arbitrary_references=False)
-    checks = assess(Gains("optimal", "", "certified", K=K, L=L, gamma=h * (1 - 1e-6)), certs)
+    checks = assess(SynthesisResult("optimal", "", "certified", K=K, L=L, gamma=h * (1 - 1e-6)), certs)
     assert not checks["gamma_upper_bound"]["passed"]
     certs_ok = certify(sys, K, L, np.eye(1), np.array([2.0]), gamma=h * (1 + 1e-6), arbitrary_references=False)
-    assert assess(Gains("optimal", "", "certified", K=K, L=L, gamma=h * (1 + 1e-6)), certs_ok)["gamma_upper_bound"][
-        "passed"
-    ]
+    above = SynthesisResult("optimal", "", "certified", K=K, L=L, gamma=h * (1 + 1e-6))
+    assert assess(above, certs_ok)["gamma_upper_bound"]["passed"]
 
 
 @pytest.mark.parametrize(("R", "invariant"), [(4.0, True), (0.25, False)])
@@ -186,18 +185,18 @@ def test_inter_sample_bound_covers_a_ten_times_finer_grid():
 
 def test_integrator_synthesis_reports_verified_lmis():
     g = synthesize(integrator_system(), SynthesisConfig(mode="certified", R=np.eye(1), tau1=0.5, invariant_scale=1.0))
-    assert g.ok and all(c["passed"] for c in g.extra["lmi_checks"].values())
+    assert g.ok and all(c["passed"] for c in g.lmi_checks.values())
 
 
 def test_failed_resynthesis_keeps_previous_gains_with_a_warning():
     from heli_lmi_ros.diagnostics import synthesis_status
     from heli_lmi_ros.messages import ERROR, OK, WARN
 
-    failed = Gains("uncertified", "certificate(s) failed: hurwitz (0.5 vs limit 0)", "certified")
+    failed = SynthesisResult("uncertified", "certificate(s) failed: hurwitz (0.5 vs limit 0)", "certified")
     level, _, message, _ = synthesis_status(failed, None, previous_kept=True)
     assert level == WARN and message == f"re-synthesis failed, previous gains kept: {failed.reason}"
     assert synthesis_status(failed, None)[0] == ERROR  # nothing was ever published
-    good = Gains("certified", "", "certified", gamma=1.2, tau1=0.3, tau2=0.3)
+    good = SynthesisResult("certified", "", "certified", gamma=1.2, tau1=0.3, tau2=0.3)
     assert synthesis_status(good, None)[0] == OK
 
 
@@ -272,7 +271,7 @@ def test_robust_status_reports_every_vertex_check_with_its_worst_vertex():
         "checks": {},
         "vertex_certificates": {"vertices": [{}, {}], "checks": checks},
     }
-    gains = Gains("certified", "", "certified", gamma=2.0)
+    gains = SynthesisResult("certified", "", "certified", gamma=2.0)
     _, _, _, values = synthesis_status(gains, certificates)
     assert values["vertices"] == 2
     assert values["vertex_hurwitz"] == "True (-0.9 vs 0 at m@force=0.8)"

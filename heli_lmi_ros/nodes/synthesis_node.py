@@ -6,7 +6,7 @@ shapes, a non-finite number or numbers edited under its digest, and computes eve
 on the configured model and loop (:func:`heli_lmi_ros.gains_file.load_gains_file`); it publishes the
 file's gains only if they hold.
 
-Gains are published only when usable (``Gains.ok``: certified mode "certified", paper mode
+Gains are published only when usable (``SynthesisResult.ok``: certified mode "certified", paper mode
 "optimal").  At start-up a failure (a refused gains file too) logs the one-line reason, publishes
 an ERROR diagnostic and exits with status 1.  ``~/synthesize`` (std_srvs/Trigger) re-runs with the
 current parameters on a worker thread, so the executor keeps serving diagnostics and the parameter
