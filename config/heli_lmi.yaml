@@ -36,6 +36,7 @@
     # loop
     control_rate: 100.0            # Hz (controller_node, reference_node)
     sim_rate: 500.0                # Hz (plant_sim_node)
+    plant_model: linear            # linear | nonlinear (the 15-state model of the physical section, RK4 at sim_rate)
     state_timeout: 0.1             # s
     flapping_timeout: 0.1          # s
     failsafe_command: [0.0, 0.0, 0.0, 0.0]

@@ -43,7 +43,7 @@ def _params(args: argparse.Namespace) -> dict[str, Any]:
     from heli_lmi_ros.settings import load_config, validate
 
     params = load_config(args.config)
-    overrides = {k: getattr(args, k) for k in ("mode", "tau1") if getattr(args, k, None) is not None}
+    overrides = {k: getattr(args, k) for k in ("mode", "tau1", "plant_model") if getattr(args, k, None) is not None}
     return validate({**params, **overrides}, "command line") if overrides else params
 
 
@@ -329,6 +329,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
     """Run ``heli-lmi replay``: recompute every recorded command; exit 1 unless all compared and within tolerance."""
     from heli_lmi_ros.actuators import from_params as actuator_from_params
     from heli_lmi_ros.model import load_model
+    from heli_lmi_ros.nonlinear_plant import operating_point
     from heli_lmi_ros.replay import replay
 
     tol = args.tolerance
@@ -345,6 +346,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
         np.array(p["failsafe_command"]),
         args.namespace,
         actuator_from_params(p, model.B.shape[1]),
+        operating_point(p),
     )
     not_compared = ", ".join(f"{k} {n}" for k, n in sorted(rep.not_compared.items())) or "none"
     print(
@@ -532,6 +534,11 @@ def build_parser() -> argparse.ArgumentParser:
             p.add_argument("--mode", choices=("paper", "certified"), help="synthesis mode (default: certified)")
             p.add_argument("--tau1", type=float, help="fix tau1 (1/s); certified mode searches it otherwise")
 
+    def add_plant(p: argparse.ArgumentParser, what: str) -> None:
+        p.add_argument(
+            "--plant", dest="plant_model", choices=("linear", "nonlinear"), help=f"{what} (default: plant_model)"
+        )
+
     s = sub.add_parser("synth", help="compute K, L and their certificates")
     add_config(s)
     s.add_argument("--json", action="store_true", help="print one JSON object")
@@ -546,6 +553,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--no-record", action="store_true", help="do not write the bag")
     s.add_argument("--no-figures", action="store_true", help="do not write the PNG figures")
     s.add_argument("--force", action="store_true", help="replace a non-empty --out directory (at the end of the run)")
+    add_plant(s, "the simulated airframe")
     s.set_defaults(func=cmd_simulate)
 
     s = sub.add_parser("compare", help="paper, H-inf, tracking and LQI designs side by side on the same scenarios")
@@ -560,6 +568,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("bag")
     s.add_argument("--tolerance", type=float, default=1e-6, help="largest allowed difference (default 1e-6)")
     s.add_argument("--namespace", default=DEFAULT_NAMESPACE, help=f"vehicle namespace (default {DEFAULT_NAMESPACE})")
+    add_plant(s, "the airframe the bag was flown on (nonlinear: the odometry is measured from its hover trim)")
     s.set_defaults(func=cmd_replay)
 
     s = sub.add_parser("campaign", help="Monte-Carlo closed loop on models drawn inside the uncertainty set")

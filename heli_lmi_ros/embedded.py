@@ -25,7 +25,8 @@ from heli_lmi_ros.diagnostics import controller_status, synthesis_status
 from heli_lmi_ros.errors import ConfigError, SynthesisError
 from heli_lmi_ros.messages import MsgFactory, measured_state
 from heli_lmi_ros.metrics import channel_metrics
-from heli_lmi_ros.plant import Plant
+from heli_lmi_ros.nonlinear_plant import build_plant
+from heli_lmi_ros.plant import ActuatedPlant
 from heli_lmi_ros.recording import BagWriter
 from heli_lmi_ros.reference import ReferenceModel, Scenario, scenario_from
 from heli_lmi_ros.synthesis import Gains
@@ -42,7 +43,7 @@ class RunResult:
     t : ndarray, shape (k,)
         Control instants, s.
     x : ndarray, shape (k, n)
-        Plant state at each instant.
+        Plant state at each instant (the deviation from the operating point of a nonlinear plant).
     target : ndarray, shape (k, p)
         Step targets in force.
     r : ndarray, shape (k, p)
@@ -103,6 +104,7 @@ def run_closed_loop(
     bag_path: str | Path | None = None,
     design: Design | None = None,
     precomputed: tuple[Gains, dict[str, Any]] | None = None,
+    plant: ActuatedPlant | None = None,
 ) -> RunResult:
     """Synthesis, then the closed loop of the scenario, optionally recorded.
 
@@ -114,6 +116,8 @@ def run_closed_loop(
         New bag directory to record every topic to.
     design, precomputed : optional
         Reuse a design and its (gains, certificates) instead of solving again.
+    plant : ActuatedPlant, optional
+        Fly this plant (stepped at ``1 / sim_rate``, at rest) instead of the one ``plant_model`` names.
 
     Raises
     ------
@@ -133,7 +137,8 @@ def run_closed_loop(
     dt_c = 1.0 / params["control_rate"]
     # one process: the computation delay of the loop that flies is the plant's to model (in design.loop.actuator)
     actuator = design.loop.actuator
-    plant = Plant(model, dt_c / n_sub, params["disturbance_std"], params["seed"], actuator)
+    plant = plant or build_plant(params, model, dt_c / n_sub, actuator)
+    point = plant.operating_point
     ctrl = Controller(
         model, dt_c, params["state_timeout"], params["flapping_timeout"], np.array(params["failsafe_command"]), actuator
     )
@@ -144,6 +149,11 @@ def run_closed_loop(
 
     def publish(topic: str, msg: Any, t_ns: int) -> None:
         bag.write(topic, msg, t_ns)
+
+    def publish_pose(p: ActuatedPlant, t_ns: int) -> None:
+        pose = p.pose()
+        publish(topics.ODOM.name, f.odometry(pose.x, t_ns, pose.position, attitude=pose.attitude), t_ns)
+        publish(topics.FLAPPING.name, f.flapping(pose.x[flap_idx], t_ns), t_ns)
 
     steps = round(scenario.duration / dt_c) + 1
     hist = {k: [] for k in ("t", "x", "target", "r", "u", "raw")}
@@ -156,8 +166,7 @@ def run_closed_loop(
                 0,
             )
             publish(topics.DIAGNOSTICS.name, f.diagnostics(0, [synthesis_status(gains, certs)]), 0)
-            publish(topics.ODOM.name, f.odometry(plant.x, 0), 0)
-            publish(topics.FLAPPING.name, f.flapping(plant.x[flap_idx], 0), 0)
+            publish_pose(plant, 0)
         last_target: np.ndarray | None = None
         diag_every = max(1, round(params["control_rate"]))
         t_meas = 0.0
@@ -172,9 +181,14 @@ def run_closed_loop(
                     last_target = target
                 publish(topics.REFERENCE.name, f.vector_msg(r, "reference", sys.tracked), t_ns)
             refm.step(target)
-            # The controller sees exactly what the messages carry (measured_state is the Odometry round trip).
-            ctrl.update_state(measured_state(plant.x), t_meas)
-            ctrl.update_flapping(plant.x[flap_idx], t_meas)
+            # The controller sees exactly what the messages carry (measured_state is the Odometry round trip),
+            # from the operating point of a nonlinear plant (replay does the same).
+            pose = plant.pose()
+            measured, flapping = measured_state(pose.x, pose.attitude), pose.x[flap_idx]
+            if point is not None:
+                measured, flapping = point.state(measured), point.flapping(flapping)
+            ctrl.update_state(measured, t_meas)
+            ctrl.update_flapping(flapping, t_meas)
             ctrl.update_reference(r)
             cmd = ctrl.step(t)
             if bag is not None:
@@ -191,9 +205,7 @@ def run_closed_loop(
             for j in range(1, n_sub + 1):
                 plant.step()
                 if bag is not None:
-                    ts = round((t + j * dt_c / n_sub) * NS)
-                    publish(topics.ODOM.name, f.odometry(plant.x, ts), ts)
-                    publish(topics.FLAPPING.name, f.flapping(plant.x[flap_idx], ts), ts)
+                    publish_pose(plant, round((t + j * dt_c / n_sub) * NS))
             t_meas = (k + 1) * dt_c
     finally:
         if bag is not None:

@@ -132,12 +132,16 @@ def convert_body(v: Sequence[float], body_flu: bool) -> tuple[float, float, floa
     return (v[0], -v[1], -v[2]) if body_flu else (v[0], v[1], v[2])
 
 
-def measured_state(x: np.ndarray) -> np.ndarray:
-    """Return the state as a controller sees it after an Odometry round trip (a = b = 0), without messages."""
+def measured_state(x: np.ndarray, attitude: Sequence[float] | None = None) -> np.ndarray:
+    """Return the state as a controller sees it after an Odometry round trip (a = b = 0), without messages.
+
+    ``attitude``: the quaternion (x, y, z, w) the Odometry carries (:meth:`MsgFactory.odometry`); None: the
+    one of the Euler angles of ``x``.
+    """
     out = np.zeros_like(x)
     body = np.concatenate([_LIN, _ANG])
     out[body] = x[body]
-    q = euler_to_quaternion(x[_IDX["phi"]], x[_IDX["theta"]], x[_IDX["psi"]])
+    q = euler_to_quaternion(x[_IDX["phi"]], x[_IDX["theta"]], x[_IDX["psi"]]) if attitude is None else attitude
     out[_ATT] = quaternion_to_euler(*q)
     return out
 
@@ -212,15 +216,23 @@ class MsgFactory:
         return self.cls("geometry_msgs/msg/Vector3")(x=float(v[0]), y=float(v[1]), z=float(v[2]))
 
     # -- topics ---------------------------------------------------------------------------
-    def odometry(self, x: np.ndarray, t_ns: int, position: np.ndarray | None = None, convention: str = "ned") -> Any:
+    def odometry(
+        self,
+        x: np.ndarray,
+        t_ns: int,
+        position: np.ndarray | None = None,
+        convention: str = "ned",
+        attitude: Sequence[float] | None = None,
+    ) -> Any:
         """Odometry from the model state (n,) and the NED position (3,), m.
 
         ``convention`` ``"ned"``: frames ``odom_ned``/``base_link_frd``, body (FRD) twist, NED attitude
         (ZYX Euler psi, theta, phi); ``"enu"``: ``odom``/``base_link``, the same physical state in
-        REP-103 ENU/FLU axes.
+        REP-103 ENU/FLU axes.  ``attitude``: the body -> NED quaternion (x, y, z, w) itself (a nonlinear
+        plant's); None: the one of the Euler angles of ``x``.
         """
         enu = convention == "enu"
-        q = euler_to_quaternion(x[_IDX["phi"]], x[_IDX["theta"]], x[_IDX["psi"]])
+        q = euler_to_quaternion(x[_IDX["phi"]], x[_IDX["theta"]], x[_IDX["psi"]]) if attitude is None else attitude
         qx, qy, qz, qw = convert_attitude(q, enu, enu)
         pos = np.zeros(3) if position is None else position
         if enu:

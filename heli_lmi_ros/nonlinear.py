@@ -226,9 +226,15 @@ def _columns(state: np.ndarray, controls: np.ndarray) -> tuple[ModuleType, bool,
     """Split state and controls into per-component columns: Python floats for one state, arrays for a batch."""
     state = np.asarray(state, dtype=float)
     if state.ndim == 1:
-        return math, True, state.tolist(), np.asarray(controls, dtype=float).tolist()
-    ctl = np.broadcast_to(np.asarray(controls, dtype=float), (state.shape[0], 4))
-    return np, False, list(state.T), list(ctl.T)
+        return math, True, state.tolist(), _control_columns(None, controls)
+    return np, False, list(state.T), _control_columns(state.shape[0], controls)
+
+
+def _control_columns(batch: int | None, controls: np.ndarray) -> list[Any]:
+    """Split controls into columns: floats for one state (``batch`` None), arrays of ``batch`` rows otherwise."""
+    if batch is None:
+        return np.asarray(controls, dtype=float).tolist()
+    return list(np.broadcast_to(np.asarray(controls, dtype=float), (batch, 4)).T)
 
 
 def _assemble(single: bool, cols: list[Any]) -> np.ndarray:
@@ -255,25 +261,37 @@ def f(model: NonlinearHeli, state: np.ndarray, controls: np.ndarray) -> np.ndarr
     return _assemble(single, _derivative(model, xp, s, c)[0])
 
 
-def rk4_step(model: NonlinearHeli, state: np.ndarray, controls: np.ndarray, dt: float) -> np.ndarray:
-    """Take one classical Runge-Kutta step with controls held over ``dt``; the quaternion is renormalised after it.
+def rk4_step(
+    model: NonlinearHeli,
+    state: np.ndarray,
+    controls: np.ndarray,
+    dt: float,
+    later: tuple[np.ndarray, np.ndarray] | None = None,
+) -> np.ndarray:
+    """Take one classical Runge-Kutta step over ``dt``; the quaternion is renormalised after it.
 
     Parameters
     ----------
     state : ndarray, shape (15,) or (N, 15)
     controls : ndarray, shape (4,) or (N, 4)
+        At the start of the step.
     dt : float
         s.
+    later : (ndarray, ndarray), optional
+        The controls at ``dt / 2`` and at ``dt``, each shaped as ``controls``, for inputs that move over the
+        step (servo outputs); None holds ``controls``.
 
     Returns
     -------
     ndarray, same shape as ``state``
     """
     xp, single, s, c = _columns(state, controls)
+    batch = None if single else len(s[0])
+    c_half, c_end = (c, c) if later is None else (_control_columns(batch, v) for v in later)
     k1, inflow = _derivative(model, xp, s, c)  # the later stages start their inflow from the first's
-    k2 = _derivative(model, xp, [x + 0.5 * dt * k for x, k in zip(s, k1, strict=True)], c, inflow)[0]
-    k3 = _derivative(model, xp, [x + 0.5 * dt * k for x, k in zip(s, k2, strict=True)], c, inflow)[0]
-    k4 = _derivative(model, xp, [x + dt * k for x, k in zip(s, k3, strict=True)], c, inflow)[0]
+    k2 = _derivative(model, xp, [x + 0.5 * dt * k for x, k in zip(s, k1, strict=True)], c_half, inflow)[0]
+    k3 = _derivative(model, xp, [x + 0.5 * dt * k for x, k in zip(s, k2, strict=True)], c_half, inflow)[0]
+    k4 = _derivative(model, xp, [x + dt * k for x, k in zip(s, k3, strict=True)], c_end, inflow)[0]
     new = [x + dt / 6.0 * (a + 2.0 * (b + d) + e) for x, a, b, d, e in zip(s, k1, k2, k3, k4, strict=True)]
     norm = xp.sqrt(new[6] ** 2 + new[7] ** 2 + new[8] ** 2 + new[9] ** 2)
     new[6:10] = [x / norm for x in new[6:10]]

@@ -29,6 +29,7 @@ from heli_lmi_ros.messages import (
     vector_from_msg,
 )
 from heli_lmi_ros.model import INPUT_NAMES, STATE_NAMES, HeliModel
+from heli_lmi_ros.plant import OperatingPoint
 from heli_lmi_ros.recording import BagError, read_bag
 
 REQUIRED = (topics.GAINS.name, topics.ODOM.name, topics.REFERENCE.name, topics.CMD.name)
@@ -87,10 +88,12 @@ def replay(
     failsafe: np.ndarray,
     namespace: str = topics.DEFAULT_NAMESPACE,
     actuator: ActuatorModel | None = None,
+    point: OperatingPoint | None = None,
 ) -> ReplayReport:
     """Replay ``bag`` (the topics of vehicle ``namespace``) through a fresh :class:`~heli_lmi_ros.control.Controller`.
 
-    ``actuator`` is the loop's actuator model, for gains that weigh its servo and delay states.
+    ``actuator`` is the loop's actuator model, for gains that weigh its servo and delay states; ``point`` the
+    operating point the controller's state is measured from (a nonlinear plant's trim; None: the odometry's state).
 
     Raises
     ------
@@ -117,10 +120,11 @@ def replay(
                 ctrl.set_gains(*gains_from_msg(msg, INPUT_NAMES, STATE_NAMES, ctrl.replica_names))
             elif topic == topics.ODOM.name:
                 x, _ = odometry_to_state(msg)
-                ctrl.update_state(x, t_ns / NS)  # arrival time, as the controller node measures staleness
+                # arrival time, as the controller node measures staleness
+                ctrl.update_state(x if point is None else point.state(x), t_ns / NS)
             elif topic == topics.FLAPPING.name:
                 ab, _ = flapping_to_ab(msg)
-                ctrl.update_flapping(ab, t_ns / NS)
+                ctrl.update_flapping(ab if point is None else point.flapping(ab), t_ns / NS)
             elif topic == topics.REFERENCE.name:
                 if not ctrl.has_gains:
                     continue  # as the controller node: the layout is checked against the gains

@@ -300,6 +300,13 @@ SPECS: tuple[ParamSpec, ...] = (
     # loop
     ParamSpec("control_rate", 100.0, "controller rate, Hz", low=1.0, high=2000.0),
     ParamSpec("sim_rate", 500.0, "plant integration rate, Hz", low=1.0, high=20000.0),
+    ParamSpec(
+        "plant_model",
+        "linear",
+        "plant_sim and heli-lmi simulate: the simulated airframe, 'linear' (the model file's A, B, exact ZOH) or "
+        "'nonlinear' (the 6-DOF model of its physical section about its hover trim, RK4 at sim_rate)",
+        choices=("linear", "nonlinear"),
+    ),
     ParamSpec("state_timeout", 0.1, "state older than this triggers the failsafe command, s", low=1e-3, high=10.0),
     ParamSpec(
         "flapping_timeout", 0.1, "flapping older than this is replaced by the model estimate, s", low=1e-3, high=10.0

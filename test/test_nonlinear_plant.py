@@ -1,0 +1,160 @@
+"""The nonlinear plant of the loop that flies: trim held, small-signal agreement, actuators, embedded run and replay."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from scipy.linalg import solve_discrete_are
+
+from heli_lmi_ros import cli, topics
+from heli_lmi_ros.actuators import ActuatorModel, from_params
+from heli_lmi_ros.design import build_design
+from heli_lmi_ros.embedded import run_closed_loop
+from heli_lmi_ros.messages import odometry_to_state
+from heli_lmi_ros.model import STATE_NAMES, HeliModel
+from heli_lmi_ros.nonlinear_plant import NonlinearPlant, build_plant, hover, operating_point
+from heli_lmi_ros.plant import Plant
+from heli_lmi_ros.recording import read_bag
+from heli_lmi_ros.replay import replay
+from heli_lmi_ros.settings import validate
+from heli_lmi_ros.synthesis import Gains
+from heli_lmi_ros.trim import linearise
+
+EPS = np.finfo(float).eps
+DT = 1e-3
+
+
+@pytest.fixture(scope="module")
+def trimmed():
+    """The packaged model's nonlinear helicopter, its hover trim and the linear model of that trim."""
+    heli, point = hover(validate({}))
+    A, B = linearise(heli, point)
+    return heli, point, HeliModel(name="hover trim linearisation", A=A, B=B, params={}, g=heli.g)
+
+
+@pytest.fixture(scope="module")
+def actuator():
+    """The default loop's actuators: servos, 30 ms of transport delay and one 10 ms control period."""
+    return from_params(validate({}), 4)
+
+
+def test_trim_is_held_with_zero_command(trimmed, actuator):
+    heli, point, _ = trimmed
+    plant = NonlinearPlant(heli, point, DT, actuator=actuator)
+    steps = 2000
+    plant.set_command(np.zeros(4))
+    for _ in range(steps):
+        plant.step()
+    # At trim every derivative is the residual (m/s^2, rad/s^2, rad/s); each RK4 step adds a few ulps of the
+    # O(1) state entries (the unit quaternion) on top: a bound of 8 ulps per step plus the residual's drift.
+    tol = steps * 8 * EPS + np.abs(point.residual).max() * steps * DT
+    assert np.abs(plant.x).max() <= tol
+    assert np.abs(plant.servo).max() == 0.0 and np.abs(plant.state[:3]).max() <= tol * steps * DT
+    assert plant.t == pytest.approx(steps * DT)
+
+
+def _response_gap(trimmed, actuator, amplitude: float) -> float:
+    """Largest |x_nonlinear - x_linear| over 0.6 s of the same small command sequence, both plants from the trim."""
+    heli, point, lin = trimmed
+    nonlinear = NonlinearPlant(heli, point, DT, actuator=actuator)
+    linear = Plant(lin, DT, actuator=actuator)
+    pattern = np.random.default_rng(3).uniform(-1.0, 1.0, (6, 4))  # six commands, 0.1 s each
+    gap = 0.0
+    for k in range(600):
+        if k % 100 == 0:
+            for p in (nonlinear, linear):
+                p.set_command(amplitude * pattern[k // 100])
+        gap = max(gap, float(np.abs(nonlinear.step() - linear.step()).max()))
+    return gap
+
+
+def test_small_commands_match_the_trim_linearisation_to_second_order(trimmed, actuator):
+    """The nonlinear response minus the linear one is O(amplitude^2): halving the amplitude quarters it."""
+    gaps = [_response_gap(trimmed, actuator, a) for a in (0.02, 0.01, 0.005)]
+    # The gap is c2 a^2 + c3 a^3 + e, e the RK4 and central-difference errors (~1e-6 and ~1e-9 of the O(a)
+    # response, about 4 per unit command: e < 1e-7 here). The ratio of halvings is then 4 (1 + c3 a / (2 c2)),
+    # its distance to 4 halving with a (0.6 leaves room for the a^4 term), up to 8 e / gap of the floor.
+    r1, r2 = gaps[0] / gaps[1], gaps[1] / gaps[2]
+    floor = 8 * 1e-7 / gaps[2]
+    assert abs(r2 - 4.0) <= 0.6 * abs(r1 - 4.0) + floor and abs(r2 - 4.0) < 0.1
+    assert gaps[2] > 100 * 1e-7  # the quadratic term dominates the floor: the test can see it
+
+
+def test_actuators_act_as_the_linear_plants(trimmed, actuator, model):
+    """Same commands, disturbance seed, delay cuts and limits: the same servo input and states as Plant."""
+    heli, point, _ = trimmed
+    act = ActuatorModel(
+        actuator.omega, actuator.damping, 0.0305, 0.0072, np.array([3.0, 0.0, 4.0, 0.0])
+    )  # delays off the 1 ms grid: every delayed command cuts a step; two servos rate-limited
+    nonlinear = NonlinearPlant(heli, point, DT, 0.05, seed=4, actuator=act)
+    linear = Plant(model, DT, 0.05, seed=4, actuator=act)
+    commands = np.random.default_rng(5).choice([-1.0, -0.4, 0.0, 0.6, 1.0], (30, 4)) * 0.3
+    limited = False
+    for k in range(300):
+        if k % 10 == 0:
+            assert nonlinear.set_command(commands[k // 10]) and linear.set_command(commands[k // 10])
+        nonlinear.step()
+        linear.step()
+        assert np.array_equal(nonlinear.u_in, linear.u_in)
+        # Plant's servo block is part of one matrix exponential with the airframe: equal to a few ulps a step
+        np.testing.assert_allclose(nonlinear.servo, linear.servo, rtol=0, atol=(k + 1) * 16 * EPS)
+        limited |= bool(np.any(np.abs(linear.servo[[1, 5]]) == [3.0, 4.0]))
+    assert limited  # the rate limits acted
+    assert np.array_equal(nonlinear.rng.normal(size=3), linear.rng.normal(size=3))  # the same draws were made
+
+
+def test_build_plant_and_operating_point_follow_plant_model(model):
+    assert type(build_plant(validate({}), model, DT)) is Plant and operating_point(validate({})) is None
+    p = validate({"plant_model": "nonlinear"})
+    plant = build_plant(p, model, DT)
+    assert isinstance(plant, NonlinearPlant)
+    np.testing.assert_array_equal(operating_point(p).x, plant.operating_point.x)
+    phi = STATE_NAMES.index("phi")
+    assert plant.pose().x[phi] == pytest.approx(plant.point.x[phi], abs=1e-15) and plant.point.x[phi] > 0.05
+    with pytest.raises(ValueError, match="read-only"):
+        plant.x[0] = 1.0  # a computed deviation: assign the whole vector
+    with pytest.raises(Exception, match="plant_model"):
+        validate({"plant_model": "rigid"})
+
+
+def _dare_gains(design) -> Gains:
+    """Return discrete LQR gains on the design's sampled loop (Riccati, no SDP), no feedforward."""
+    sys = design.system
+    Q = np.eye(sys.A_a.shape[0]) * 1e-3
+    Q[-4:, -4:] = np.eye(4)
+    R = np.eye(4) * 10.0
+    P = solve_discrete_are(sys.A_a, sys.B2, Q, R)
+    K = -np.linalg.solve(R + sys.B2.T @ P @ sys.B2, sys.B2.T @ P @ sys.A_a)
+    assert np.abs(np.linalg.eigvals(sys.A_a + sys.B2 @ K)).max() < 1.0
+    return Gains(status="optimal", reason="", mode="certified", K=K, L=np.zeros((4, 4)), gamma=math.inf)
+
+
+def test_embedded_nonlinear_run_records_the_real_pose_and_replays_exactly(tmp_path, model):
+    params = validate({"plant_model": "nonlinear", "duration": 3.0})
+    design = build_design(params)
+    bag = tmp_path / "run"
+    res = run_closed_loop(params, bag, design, (_dare_gains(design), {}))
+    assert np.all(np.isfinite(res.x)) and res.summary["clipped_samples"] == 0
+    point = operating_point(params)
+    odom = read_bag(bag, [topics.ODOM.name])[topics.ODOM.name]
+    x0, _ = odometry_to_state(odom[0][1])
+    att = [STATE_NAMES.index(n) for n in ("theta", "phi", "psi")]
+    np.testing.assert_allclose(x0[att], point.x[att], rtol=0, atol=4 * EPS)  # the trim attitude, not 0
+    p = validate({})
+    act = from_params(p, 4)
+    args = (model, p["control_rate"], p["state_timeout"], p["flapping_timeout"], np.zeros(4), "heli", act)
+    rep = replay(bag, *args, point)
+    assert rep.commands == 301 and rep.skipped == 0 and rep.rejected == {}
+    assert rep.max_abs_diff == 0.0  # the same float operations on the same recorded values
+    assert replay(bag, *args).max_abs_diff > 1e-3  # without the trim the controller sees 4.8 deg of roll error
+    assert cli.main(["replay", str(bag), "--plant", "nonlinear", "--tolerance", "0"]) == 0
+
+
+def test_the_command_line_takes_the_plant():
+    args = cli.build_parser().parse_args(["simulate", "--plant", "nonlinear"])
+    assert cli._params(args)["plant_model"] == "nonlinear"
+    assert cli._params(cli.build_parser().parse_args(["replay", "bag"]))["plant_model"] == "linear"
+    assert cli.main(["simulate", "--plant", "rigid"]) == cli.EXIT_BAD_INPUT
+    assert math.isclose(validate({"plant_model": "nonlinear"})["sim_rate"], 500.0)
