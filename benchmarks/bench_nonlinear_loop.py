@@ -10,6 +10,12 @@ embedded loop (:func:`heli_lmi_ros.embedded.run_closed_loop`) on the linear plan
 their ratio (goal: nonlinear within 1.5x of linear), the fraction of commands beyond +-1, and the wall and
 CPU time of the 20 s nonlinear run with and without recording the bag (goal: >= 10x real time). The machine
 and its load are printed: the times are wall-clock times on a shared machine.
+
+Where the ratios come from (the diagnosis rows): the same gains on the linear plant of the nonlinear model's
+own hover linearisation (:func:`heli_lmi_ros.trim.linearise`: model mismatch alone, amplitude-free), on the
+nonlinear plant with the paper's steps scaled by 0.5 and 0.1 (a nonlinear effect shrinks with the amplitude,
+a linear mismatch does not), and the trim's inputs at the scenario's forward speed against hover (what the
+hover linearisation, whose speed derivatives of thrust and torque vanish, cannot know).
 """
 
 from __future__ import annotations
@@ -23,10 +29,16 @@ import time
 from pathlib import Path
 
 import numpy as np
+import yaml
 
 from heli_lmi_ros.design import build_design, run_synthesis
 from heli_lmi_ros.embedded import RunResult, run_closed_loop
+from heli_lmi_ros.model import HeliModel
+from heli_lmi_ros.nonlinear_plant import hover
+from heli_lmi_ros.plant import Plant
+from heli_lmi_ros.reference import paper_scenario
 from heli_lmi_ros.settings import validate
+from heli_lmi_ros.trim import linearise, trim
 
 GOAL_RATIO, GOAL_REAL_TIME = 1.5, 10.0
 
@@ -101,6 +113,103 @@ def main() -> None:
         label = "recording every topic" if rec else "no recording"
         print(f"| {label} | {wall:.2f} | {dur / wall:.1f}x | {cpu:.2f} | {dur / cpu:.1f}x |")
     print(f"goal >= {GOAL_REAL_TIME:g}x real time; load average after {os.getloadavg()}")
+    _diagnosis(linear, nonlinear, design, pre, res_lin, args.sim_rate)
+
+
+def _diagnosis(linear: dict, nonlinear: dict, design, pre, res_lin: RunResult, sim_rate: float) -> None:
+    """Print where the nonlinear plant's tracking differs: model mismatch at trim, amplitude, forward-flight trim."""
+    names = design.system.tracked
+    heli, point = hover(nonlinear)
+    A, B = linearise(heli, point)
+    trim_model = HeliModel(name="hover trim linearisation", A=A, B=B, params={}, g=heli.g)
+    rows = [
+        (
+            "linear plant, the nonlinear hover linearisation",
+            linear,
+            Plant(trim_model, 1.0 / sim_rate, actuator=design.loop.actuator),
+        )
+    ]
+    scenario = paper_scenario(len(names))
+    print("\nDiagnosis: ∫(e/c)² s (ratio to the packaged linear plant's), same gains")
+    print("| plant | " + " | ".join(names) + " |")
+    print("|---|" + "---|" * len(names))
+    with tempfile.TemporaryDirectory() as d:
+        for scale in (0.5, 0.1):
+            path = Path(d) / f"paper_x{scale}.yaml"
+            steps = [{"t": float(scenario.times[0]), "target": (scale * scenario.targets[0]).tolist()}]
+            path.write_text(yaml.safe_dump({"duration": scenario.duration, "steps": steps}))
+            rows.append((f"nonlinear, paper steps x{scale}", {**nonlinear, "scenario": str(path)}, None))
+        for label, params, plant in rows:
+            res = run_closed_loop(validate(params), None, design, pre, plant=plant)
+            cells = []
+            for n in names:
+                a, b = res_lin.summary["tracking"][n]["ise_norm_s"], res.summary["tracking"][n]["ise_norm_s"]
+                cells.append(f"{b:.2e} ({b / a:.1f}x)")
+            print(f"| {label} | " + " | ".join(cells) + " |")
+    _attribution(design, pre, res_lin, A, B, sim_rate)
+    speed = float(scenario.targets[0][names.index("u")])
+    fwd = trim(heli, speed)
+    print(
+        f"trim inputs at {speed:g} m/s forward minus hover (normalised): "
+        + ", ".join(f"{n} {v:+.4f}" for n, v in zip(design.system.input_names, fwd.inputs - point.inputs, strict=True))
+        + f"; the packaged linear model's steady state at {speed:g} m/s needs "
+        + ", ".join(
+            f"{n} {v:+.4f}" for n, v in zip(design.system.input_names, _steady_inputs(design, speed), strict=True)
+        )
+    )
+
+
+#: Groups of the trim linearisation's entries that the packaged model has otherwise: (matrix, rows, columns).
+_GROUPS = {
+    "input: col -> u, v, q, p, a, b (thrust tilt)": ("B", ("u", "v", "q", "p", "a", "b"), ("col",)),
+    "input: col -> w, r": ("B", ("w", "r"), ("col",)),
+    "input: ped -> v, p (tail side force, roll)": ("B", ("v", "p"), ("ped",)),
+    "input: ped -> r (Nped)": ("B", ("r",), ("ped",)),
+    "state: kinematics at the trim roll": (
+        "A",
+        ("u", "v", "w", "theta", "phi", "psi"),
+        ("theta", "phi", "q", "r", "p"),
+    ),
+}
+
+
+def _attribution(design, pre, res_lin: RunResult, A: np.ndarray, B: np.ndarray, sim_rate: float) -> None:
+    """Print the ∫(e/c)² ratios of the packaged model with one group of entries taken from the trim linearisation."""
+    m, names = design.model, design.system.tracked
+    k = {n: i for i, n in enumerate(m.state_names)}
+    j = {n: i for i, n in enumerate(m.input_names)}
+    print("\nAttribution: the packaged linear plant with one group of entries from the hover trim linearisation")
+    print("| entries replaced | " + " | ".join(names) + " |")
+    print("|---|" + "---|" * len(names))
+    for label, (which, rows, cols) in _GROUPS.items():
+        Am, Bm = m.A.copy(), m.B.copy()
+        target, source, col_index = (Am, A, k) if which == "A" else (Bm, B, j)
+        r_idx, c_idx = [k[r] for r in rows], [col_index[c] for c in cols]
+        target[np.ix_(r_idx, c_idx)] = source[np.ix_(r_idx, c_idx)]
+        plant = Plant(
+            HeliModel(name=label, A=Am, B=Bm, params={}, g=m.g), 1.0 / sim_rate, actuator=design.loop.actuator
+        )
+        res = run_closed_loop(validate({"sim_rate": sim_rate}), None, design, pre, plant=plant)
+        ratios = [
+            res.summary["tracking"][n]["ise_norm_s"] / res_lin.summary["tracking"][n]["ise_norm_s"] for n in names
+        ]
+        print(f"| {label} | " + " | ".join(f"{r:.1f}x" for r in ratios) + " |")
+
+
+def _steady_inputs(design, speed: float) -> np.ndarray:
+    """Return the inputs holding the packaged linear model at u = speed, level, every other velocity and rate 0.
+
+    Solves ``A x + B u = 0`` for (theta, phi, a, b, u) with the forward speed given (least squares: exact when
+    the linear model has such an equilibrium).
+    """
+    m = design.model
+    k = {n: i for i, n in enumerate(m.state_names)}
+    free = [k[n] for n in ("theta", "phi", "a", "b")]
+    x = np.zeros(len(m.state_names))
+    x[k["u"]] = speed
+    M = np.hstack([m.A[:, free], m.B])
+    z = np.linalg.lstsq(M, -m.A @ x, rcond=None)[0]
+    return z[len(free) :]
 
 
 if __name__ == "__main__":

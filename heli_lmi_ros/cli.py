@@ -260,6 +260,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
                 **res.summary,
                 "mode": gains.mode,
                 "gamma": gains.gamma,
+                "plant_model": params["plant_model"],
                 "certificates": certs,
                 "loop_wall_time_s": wall,
                 "real_time_factor": res.summary["duration_s"] / wall,
@@ -269,7 +270,8 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         )
         (stage / "summary.json").write_text(json.dumps(summary, indent=2))
     print(
-        f"{gains.mode} gains: gamma = {gains.gamma:.6g}; closed loop {res.summary['duration_s']:.1f} s simulated "
+        f"{gains.mode} gains: gamma = {gains.gamma:.6g}; closed loop on the {params['plant_model']} plant "
+        f"{res.summary['duration_s']:.1f} s simulated "
         f"in {wall:.2f} s ({summary['real_time_factor']:.0f}x real time)"
     )
     for name, m in res.summary["tracking"].items():

@@ -89,22 +89,25 @@ class NonlinearPlant(ActuatedPlant):
         self.state = from_linear_state(self.point.x + np.asarray(value, dtype=float), self.state[:3])
 
     def _servo_piece(self, h_ns: int) -> tuple[np.ndarray, ...]:
-        """Return the servo bank's ZOH over h and over h/2 (Phi, Gamma, Phi_half, Gamma_half)."""
+        """Return the servo bank's ZOH over h (Phi, Gamma) and the servo outputs at 0, h/2, h (Y_s, Y_u).
+
+        ``y(c h) = C_s s(c h) + D_s u`` for c = 0, 1/2, 1 stacked: ``Y_s s + Y_u u``, shape (3 m,).
+        """
         if h_ns not in self._pieces:
-            h = h_ns / NS
-            self._pieces[h_ns] = (*zoh(self._A_s, self._B_s, h), *zoh(self._A_s, self._B_s, h / 2))
+            h, C, D = h_ns / NS, self._C_s, self._D_s
+            Phi, Gamma = zoh(self._A_s, self._B_s, h)
+            Phi_h, Gamma_h = zoh(self._A_s, self._B_s, h / 2)
+            Y_s = np.vstack([C, C @ Phi_h, C @ Phi])
+            Y_u = np.vstack([D, C @ Gamma_h + D, C @ Gamma + D])
+            self._pieces[h_ns] = (Phi, Gamma, Y_s, Y_u)
         return self._pieces[h_ns]
 
     def _advance(self, h_ns: int, u: np.ndarray) -> None:
-        s, trim_u, direct = self._servo, self.point.inputs, self._D_s @ u
-        if s.size:
-            Phi, Gamma, Phi_h, Gamma_h = self._servo_piece(h_ns)
-            s_half, s_end = Phi_h @ s + Gamma_h @ u, Phi @ s + Gamma @ u
-            y = [trim_u + self._C_s @ v + direct for v in (s, s_half, s_end)]
-            self.state = rk4_step(self.heli, self.state, y[0], h_ns / NS, (y[1], y[2]))
-            self._servo = s_end
-        else:
-            self.state = rk4_step(self.heli, self.state, trim_u + direct, h_ns / NS)
+        Phi, Gamma, Y_s, Y_u = self._servo_piece(h_ns)
+        s = self._servo
+        y = (Y_s @ s + Y_u @ u).reshape(3, -1) + self.point.inputs
+        self.state = rk4_step(self.heli, self.state, y[0], h_ns / NS, (y[1], y[2]))
+        self._servo = Phi @ s + Gamma @ u
 
 
 def hover(params: Mapping[str, Any]) -> tuple[NonlinearHeli, Trim]:

@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 import pytest
+import yaml
 from scipy.linalg import solve_discrete_are
 
 from heli_lmi_ros import cli, topics
@@ -40,9 +41,10 @@ def actuator():
     return from_params(validate({}), 4)
 
 
-def test_trim_is_held_with_zero_command(trimmed, actuator):
+@pytest.mark.parametrize("ideal", [False, True])
+def test_trim_is_held_with_zero_command(trimmed, actuator, ideal):
     heli, point, _ = trimmed
-    plant = NonlinearPlant(heli, point, DT, actuator=actuator)
+    plant = NonlinearPlant(heli, point, DT, actuator=None if ideal else actuator)
     steps = 2000
     plant.set_command(np.zeros(4))
     for _ in range(steps):
@@ -51,7 +53,7 @@ def test_trim_is_held_with_zero_command(trimmed, actuator):
     # O(1) state entries (the unit quaternion) on top: a bound of 8 ulps per step plus the residual's drift.
     tol = steps * 8 * EPS + np.abs(point.residual).max() * steps * DT
     assert np.abs(plant.x).max() <= tol
-    assert np.abs(plant.servo).max() == 0.0 and np.abs(plant.state[:3]).max() <= tol * steps * DT
+    assert not np.any(plant.servo) and np.abs(plant.state[:3]).max() <= tol * steps * DT
     assert plant.t == pytest.approx(steps * DT)
 
 
@@ -150,6 +152,17 @@ def test_embedded_nonlinear_run_records_the_real_pose_and_replays_exactly(tmp_pa
     assert rep.max_abs_diff == 0.0  # the same float operations on the same recorded values
     assert replay(bag, *args).max_abs_diff > 1e-3  # without the trim the controller sees 4.8 deg of roll error
     assert cli.main(["replay", str(bag), "--plant", "nonlinear", "--tolerance", "0"]) == 0
+
+
+@pytest.mark.slow
+def test_simulate_on_the_nonlinear_plant_then_replay(tmp_path, capsys):
+    """``heli-lmi simulate --plant nonlinear`` (synthesis, 20 s recorded) replays with difference 0."""
+    out = tmp_path / "run_nl"
+    assert cli.main(["simulate", "--plant", "nonlinear", "--out", str(out), "--no-figures"]) == 0
+    assert "on the nonlinear plant" in capsys.readouterr().out
+    assert yaml.safe_load((out / "summary.json").read_text())["plant_model"] == "nonlinear"
+    assert cli.main(["replay", str(out / "run"), "--plant", "nonlinear", "--tolerance", "0"]) == 0
+    assert "largest |recorded - recomputed| = 0 " in capsys.readouterr().out
 
 
 def test_the_command_line_takes_the_plant():
