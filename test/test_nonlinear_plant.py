@@ -117,6 +117,9 @@ def test_build_plant_and_operating_point_follow_plant_model(model):
     assert plant.pose().x[phi] == pytest.approx(plant.point.x[phi], abs=1e-15) and plant.point.x[phi] > 0.05
     with pytest.raises(ValueError, match="read-only"):
         plant.x[0] = 1.0  # a computed deviation: assign the whole vector
+    dx = np.linspace(-0.1, 0.1, 11)
+    plant.x = dx
+    np.testing.assert_allclose(plant.x, dx, rtol=0, atol=8 * EPS)  # Euler -> quaternion -> Euler round trip
     with pytest.raises(Exception, match="plant_model"):
         validate({"plant_model": "rigid"})
 
