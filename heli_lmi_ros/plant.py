@@ -108,8 +108,10 @@ class ActuatedPlant(ABC):
         self.disturbance_std = disturbance_std
         self.rng = np.random.default_rng(seed)
         ch = self.actuator.servo_channels
-        self._pos = 2 * np.arange(ch.size)  # servo positions in the servo states (position, rate per channel)
-        self._rate_limit = self.actuator.rate_limit[ch]
+        # bounds of the servo states (position, rate per channel): travel +-1, rate +-limit (inf: none)
+        rate = self.actuator.rate_limit[ch]
+        self._servo_high = np.column_stack([np.ones(ch.size), np.where(rate > 0.0, rate, np.inf)]).ravel()
+        self._servo_low = -self._servo_high
 
     @property
     @abstractmethod
@@ -165,12 +167,9 @@ class ActuatedPlant(ABC):
             if t >= end:
                 break
         self._t_ns = end
-        if self._pos.size:  # the servos' travel and rate limits
+        if self._servo_high.size:  # the servos' travel and rate limits, in place
             s = self.servo
-            s[self._pos] = np.clip(s[self._pos], -1.0, 1.0)
-            limited = self._rate_limit > 0.0
-            rate = self._pos[limited] + 1
-            s[rate] = np.clip(s[rate], -self._rate_limit[limited], self._rate_limit[limited])
+            np.clip(s, self._servo_low, self._servo_high, out=s)
         return self.x
 
 
