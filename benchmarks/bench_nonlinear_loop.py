@@ -1,0 +1,216 @@
+"""The default gains flown on the nonlinear helicopter vs the linear model (issue 15 goals), embedded loop.
+
+Run: python benchmarks/bench_nonlinear_loop.py [--repeat N] [--sim-rate HZ]
+
+The default design (the sampled tracking design on the loop that flies: servos, 40 ms of delay, 100 Hz) is
+synthesised once, on the packaged linear model, outside the timing. The paper scenario then runs in the
+embedded loop (:func:`heli_lmi_ros.embedded.run_closed_loop`) on the linear plant and on the nonlinear one
+(``plant_model: nonlinear``: RK4 at ``sim_rate``, the same actuator model in front), both at the same
+``sim_rate``. Printed: per tracked channel the integral of (e/c)^2 and the peak |e|/c of both plants and
+their ratio (goal: nonlinear within 1.5x of linear), the fraction of commands beyond +-1, and the wall and
+CPU time of the 20 s nonlinear run with and without recording the bag (goal: >= 10x real time). The machine
+and its load are printed: the times are wall-clock times on a shared machine.
+
+Where the ratios come from (the diagnosis rows): the same gains on the linear plant of the nonlinear model's
+own hover linearisation (:func:`heli_lmi_ros.trim.linearise`: model mismatch alone, amplitude-free), on the
+nonlinear plant with the paper's steps scaled by 0.5 and 0.1 (a nonlinear effect shrinks with the amplitude,
+a linear mismatch does not), and the trim's inputs at the scenario's forward speed against hover (what the
+hover linearisation, whose speed derivatives of thrust and torque vanish, cannot know).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import statistics
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from heli_lmi_ros.design import build_design, run_synthesis
+from heli_lmi_ros.embedded import RunResult, run_closed_loop
+from heli_lmi_ros.model import HeliModel
+from heli_lmi_ros.nonlinear_plant import hover
+from heli_lmi_ros.plant import Plant
+from heli_lmi_ros.reference import paper_scenario
+from heli_lmi_ros.settings import validate
+from heli_lmi_ros.trim import linearise, trim
+
+GOAL_RATIO, GOAL_REAL_TIME = 1.5, 10.0
+
+
+def _cpu_model() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown CPU"
+
+
+def _timed(params: dict, design, pre, record: bool) -> tuple[RunResult, float, float]:
+    """Run once; return the result, the wall time and this process's CPU time, s."""
+    with tempfile.TemporaryDirectory() as d:
+        t0, c0 = time.perf_counter(), time.process_time()
+        res = run_closed_loop(params, Path(d) / "run" if record else None, design, pre)
+        return res, time.perf_counter() - t0, time.process_time() - c0
+
+
+def main() -> None:
+    """Run the benchmark with the command-line options and print the machine and its figures."""
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--repeat", type=int, default=3, help="timed nonlinear runs per row (median reported)")
+    ap.add_argument("--sim-rate", type=float, default=1000.0, help="plant integration rate, Hz (default 1000)")
+    args = ap.parse_args()
+    print(
+        f"machine: {_cpu_model()}, {os.cpu_count()} CPU(s), {platform.platform()}, Python {platform.python_version()}, "
+        f"numpy {np.__version__}; load average before {os.getloadavg()}"
+    )
+    linear = validate({"sim_rate": args.sim_rate})
+    nonlinear = validate({"sim_rate": args.sim_rate, "plant_model": "nonlinear"})
+    design = build_design(linear)
+    pre = run_synthesis(design, arbitrary_references=False)
+    assert pre[0].ok, pre[0].reason
+    res_lin, _, _ = _timed(linear, design, pre, record=False)
+    runs = {rec: [_timed(nonlinear, design, pre, rec) for _ in range(args.repeat)] for rec in (False, True)}
+    res_nl = runs[False][0][0]
+    names = design.system.tracked
+    print(f"\nDefault gains ({pre[0].mode}, design {linear['design']}), paper scenario, plant at {args.sim_rate:g} Hz")
+    print("| channel | ∫(e/c)² s, linear | nonlinear | ratio | peak \\|e\\|/c, linear | nonlinear | ratio |")
+    print("|---|---|---|---|---|---|---|")
+    worst = 0.0
+    for name in names:
+        a, b = res_lin.summary["tracking"][name], res_nl.summary["tracking"][name]
+        r_ise, r_peak = b["ise_norm_s"] / a["ise_norm_s"], b["peak_error_norm"] / a["peak_error_norm"]
+        worst = max(worst, r_ise, r_peak)
+        print(
+            f"| {name} | {a['ise_norm_s']:.3e} | {b['ise_norm_s']:.3e} | {r_ise:.2f} | "
+            f"{a['peak_error_norm']:.4f} | {b['peak_error_norm']:.4f} | {r_peak:.2f} |"
+        )
+    print(f"worst ratio {worst:.2f} (goal <= {GOAL_RATIO}): {'met' if worst <= GOAL_RATIO else 'NOT met'}")
+    for label, res in (("linear", res_lin), ("nonlinear", res_nl)):
+        sat = res.summary["saturated_fraction"]
+        peak = res.summary["peak_abs_command"]
+        print(
+            f"{label}: saturated fraction "
+            + ", ".join(f"{k} {100 * v:.2f} %" for k, v in sat.items())
+            + f"; clipped samples {res.summary['clipped_samples']}; peak |u| "
+            + ", ".join(f"{k} {v:.3f}" for k, v in peak.items())
+            + "; final error "
+            + ", ".join(f"{n} {res.summary['tracking'][n]['final_error']:+.1e}" for n in names)
+        )
+    dur = res_nl.summary["duration_s"]
+    print(f"\n20 s nonlinear embedded run at {args.sim_rate:g} Hz RK4 ({args.repeat} runs each, median)")
+    print("| run | wall s | real-time factor | CPU s | real-time factor on CPU time |")
+    print("|---|---|---|---|---|")
+    for rec, rows in runs.items():
+        wall, cpu = statistics.median(r[1] for r in rows), statistics.median(r[2] for r in rows)
+        label = "recording every topic" if rec else "no recording"
+        print(f"| {label} | {wall:.2f} | {dur / wall:.1f}x | {cpu:.2f} | {dur / cpu:.1f}x |")
+    print(f"goal >= {GOAL_REAL_TIME:g}x real time; load average after {os.getloadavg()}")
+    _diagnosis(linear, nonlinear, design, pre, res_lin, args.sim_rate)
+
+
+def _diagnosis(linear: dict, nonlinear: dict, design, pre, res_lin: RunResult, sim_rate: float) -> None:
+    """Print where the nonlinear plant's tracking differs: model mismatch at trim, amplitude, forward-flight trim."""
+    names = design.system.tracked
+    heli, point = hover(nonlinear)
+    A, B = linearise(heli, point)
+    trim_model = HeliModel(name="hover trim linearisation", A=A, B=B, params={}, g=heli.g)
+    rows = [
+        (
+            "linear plant, the nonlinear hover linearisation",
+            linear,
+            Plant(trim_model, 1.0 / sim_rate, actuator=design.loop.actuator),
+        )
+    ]
+    scenario = paper_scenario(len(names))
+    print("\nDiagnosis: ∫(e/c)² s (ratio to the packaged linear plant's), same gains")
+    print("| plant | " + " | ".join(names) + " |")
+    print("|---|" + "---|" * len(names))
+    with tempfile.TemporaryDirectory() as d:
+        for scale in (0.5, 0.1):
+            path = Path(d) / f"paper_x{scale}.yaml"
+            steps = [{"t": float(scenario.times[0]), "target": (scale * scenario.targets[0]).tolist()}]
+            path.write_text(yaml.safe_dump({"duration": scenario.duration, "steps": steps}))
+            rows.append((f"nonlinear, paper steps x{scale}", {**nonlinear, "scenario": str(path)}, None))
+        for label, params, plant in rows:
+            res = run_closed_loop(validate(params), None, design, pre, plant=plant)
+            cells = []
+            for n in names:
+                a, b = res_lin.summary["tracking"][n]["ise_norm_s"], res.summary["tracking"][n]["ise_norm_s"]
+                cells.append(f"{b:.2e} ({b / a:.1f}x)")
+            print(f"| {label} | " + " | ".join(cells) + " |")
+    _attribution(design, pre, res_lin, A, B, sim_rate)
+    speed = float(scenario.targets[0][names.index("u")])
+    fwd = trim(heli, speed)
+    print(
+        f"trim inputs at {speed:g} m/s forward minus hover (normalised): "
+        + ", ".join(f"{n} {v:+.4f}" for n, v in zip(design.system.input_names, fwd.inputs - point.inputs, strict=True))
+        + f"; the packaged linear model's steady state at {speed:g} m/s needs "
+        + ", ".join(
+            f"{n} {v:+.4f}" for n, v in zip(design.system.input_names, _steady_inputs(design, speed), strict=True)
+        )
+    )
+
+
+#: Groups of the trim linearisation's entries that the packaged model has otherwise: (matrix, rows, columns).
+_GROUPS = {
+    "input: col -> u, v, q, p, a, b (thrust tilt)": ("B", ("u", "v", "q", "p", "a", "b"), ("col",)),
+    "input: col -> w, r": ("B", ("w", "r"), ("col",)),
+    "input: ped -> v, p (tail side force, roll)": ("B", ("v", "p"), ("ped",)),
+    "input: ped -> r (Nped)": ("B", ("r",), ("ped",)),
+    "state: kinematics at the trim roll": (
+        "A",
+        ("u", "v", "w", "theta", "phi", "psi"),
+        ("theta", "phi", "q", "r", "p"),
+    ),
+}
+
+
+def _attribution(design, pre, res_lin: RunResult, A: np.ndarray, B: np.ndarray, sim_rate: float) -> None:
+    """Print the ∫(e/c)² ratios of the packaged model with one group of entries taken from the trim linearisation."""
+    m, names = design.model, design.system.tracked
+    k = {n: i for i, n in enumerate(m.state_names)}
+    j = {n: i for i, n in enumerate(m.input_names)}
+    print("\nAttribution: the packaged linear plant with one group of entries from the hover trim linearisation")
+    print("| entries replaced | " + " | ".join(names) + " |")
+    print("|---|" + "---|" * len(names))
+    for label, (which, rows, cols) in _GROUPS.items():
+        Am, Bm = m.A.copy(), m.B.copy()
+        target, source, col_index = (Am, A, k) if which == "A" else (Bm, B, j)
+        r_idx, c_idx = [k[r] for r in rows], [col_index[c] for c in cols]
+        target[np.ix_(r_idx, c_idx)] = source[np.ix_(r_idx, c_idx)]
+        plant = Plant(
+            HeliModel(name=label, A=Am, B=Bm, params={}, g=m.g), 1.0 / sim_rate, actuator=design.loop.actuator
+        )
+        res = run_closed_loop(validate({"sim_rate": sim_rate}), None, design, pre, plant=plant)
+        ratios = [
+            res.summary["tracking"][n]["ise_norm_s"] / res_lin.summary["tracking"][n]["ise_norm_s"] for n in names
+        ]
+        print(f"| {label} | " + " | ".join(f"{r:.1f}x" for r in ratios) + " |")
+
+
+def _steady_inputs(design, speed: float) -> np.ndarray:
+    """Return the inputs holding the packaged linear model at u = speed, level, every other velocity and rate 0.
+
+    Solves ``A x + B u = 0`` for (theta, phi, a, b, u) with the forward speed given (least squares: exact when
+    the linear model has such an equilibrium).
+    """
+    m = design.model
+    k = {n: i for i, n in enumerate(m.state_names)}
+    free = [k[n] for n in ("theta", "phi", "a", "b")]
+    x = np.zeros(len(m.state_names))
+    x[k["u"]] = speed
+    M = np.hstack([m.A[:, free], m.B])
+    z = np.linalg.lstsq(M, -m.A @ x, rcond=None)[0]
+    return z[len(free) :]
+
+
+if __name__ == "__main__":
+    main()
