@@ -19,8 +19,8 @@ from heli_lmi_ros.nonlinear_plant import NonlinearPlant, build_plant, hover, ope
 from heli_lmi_ros.plant import Plant
 from heli_lmi_ros.recording import read_bag
 from heli_lmi_ros.replay import replay
+from heli_lmi_ros.result import SynthesisResult
 from heli_lmi_ros.settings import validate
-from heli_lmi_ros.synthesis import Gains
 from heli_lmi_ros.trim import linearise
 
 EPS = np.finfo(float).eps
@@ -124,7 +124,7 @@ def test_build_plant_and_operating_point_follow_plant_model(model):
         validate({"plant_model": "rigid"})
 
 
-def _dare_gains(design) -> Gains:
+def _dare_gains(design) -> SynthesisResult:
     """Return discrete LQR gains on the design's sampled loop (Riccati, no SDP), no feedforward."""
     sys = design.system
     Q = np.eye(sys.A_a.shape[0]) * 1e-3
@@ -133,7 +133,7 @@ def _dare_gains(design) -> Gains:
     P = solve_discrete_are(sys.A_a, sys.B2, Q, R)
     K = -np.linalg.solve(R + sys.B2.T @ P @ sys.B2, sys.B2.T @ P @ sys.A_a)
     assert np.abs(np.linalg.eigvals(sys.A_a + sys.B2 @ K)).max() < 1.0
-    return Gains(status="optimal", reason="", mode="certified", K=K, L=np.zeros((4, 4)), gamma=math.inf)
+    return SynthesisResult(status="optimal", reason="", mode="certified", K=K, L=np.zeros((4, 4)), gamma=math.inf)
 
 
 def test_embedded_nonlinear_run_records_the_real_pose_and_replays_exactly(tmp_path, model):
