@@ -7,9 +7,11 @@ remapping takes precedence over the constructor's) and names its topics relative
 
 from __future__ import annotations
 
+import signal
 import sys
 import traceback
 from collections.abc import Callable, Sequence
+from types import FrameType
 from typing import Any
 
 import rclpy
@@ -144,11 +146,43 @@ def make_executor(kind: str) -> Executor:
     return MultiThreadedExecutor() if kind == "multi_threaded" else SingleThreadedExecutor()
 
 
+class Interrupts:
+    """SIGINT for the life of :func:`main_for`: a KeyboardInterrupt the first time, remembered, later ones ignored.
+
+    Installed before ``rclpy.init``, whose C handler (shutting the context down) chains to it.
+    The KeyboardInterrupt lands wherever the main thread is; inside rclpy's message conversion
+    (``take_message``) pybind11 turns it into a RuntimeError ("Unable to convert call argument"),
+    so the exit code asks :meth:`shutting_down`, not the exception's type.  After the first
+    interrupt, and once the clean-up has begun, a SIGINT raises nothing: the clean-up finishes.
+    """
+
+    def __init__(self) -> None:
+        self.seen = False
+        self.armed = True
+        self._previous = signal.signal(signal.SIGINT, self._handle)
+
+    def _handle(self, signum: int, frame: FrameType | None) -> None:
+        if self.armed and not self.seen:
+            self.seen = True
+            raise KeyboardInterrupt
+
+    def shutting_down(self) -> bool:
+        """Whether a SIGINT came or the context is down (SIGTERM, an external ``rclpy.shutdown``)."""
+        return self.seen or not rclpy.ok()
+
+    def restore(self) -> None:
+        """Put the previous SIGINT handler back."""
+        signal.signal(signal.SIGINT, self._previous)
+
+
 def main_for(make_node: Callable[[], HeliNode], args: Sequence[str] | None = None) -> int:
     """Init, build the node, spin until shutdown; exit codes: 0 clean, 1 runtime failure, 2 bad parameter.
 
-    The executor is the node's ``executor`` parameter (single-threaded where not declared).
+    The executor is the node's ``executor`` parameter (single-threaded where not declared).  An
+    exception raised once the shutdown has begun (SIGINT, SIGTERM: :class:`Interrupts`) is part of
+    the shutdown, whatever the executor was doing: exit code 0, the exception named on stderr.
     """
+    interrupts = Interrupts()
     rclpy.init(args=args)
     node = None
     executor = None
@@ -165,16 +199,18 @@ def main_for(make_node: Callable[[], HeliNode], args: Sequence[str] | None = Non
     except (ConfigError, InvalidParameterValueException, InvalidParameterTypeException) as exc:
         print(f"[heli_lmi_ros] bad parameter: {exc}", file=sys.stderr)
         code = 2
-    except Exception:  # noqa: BLE001 - report, then exit non-zero rather than hang
-        traceback.print_exc()
-        code = 1
+    except Exception as exc:  # noqa: BLE001 - report, then exit non-zero rather than hang
+        if interrupts.shutting_down():
+            print(f"[heli_lmi_ros] shutting down; {type(exc).__name__} ignored: {exc}", file=sys.stderr)
+        else:
+            traceback.print_exc()
+            code = 1
     finally:
+        interrupts.armed = False
         if executor is not None:
             executor.shutdown()
         if node is not None:
-            try:
-                node.destroy_node()
-            except KeyboardInterrupt:  # a second SIGINT during destruction
-                pass
+            node.destroy_node()
         rclpy.try_shutdown()
+        interrupts.restore()
     return code

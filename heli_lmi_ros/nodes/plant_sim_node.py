@@ -1,5 +1,10 @@
 """plant_sim_node: integrates the linear model at ``sim_rate``; cmd in, odom + flapping out (vehicle namespace).
 
+On the wall clock it keeps real time: a tick makes every step due by the node's clock (a late one
+several, published once), since the controller and reference run on that clock too; one step a
+tick, on a loaded machine (a 500 Hz rclpy timer ticking at 180 Hz), flew the controller against
+a vehicle in slow motion (0.36 x real time, commands 2.6 x the certified step-set peak).
+
 ``odom_frame_convention`` picks the axes of the published odometry and flapping: the model's
 NED/FRD (``odom_ned``/``base_link_frd``) or REP-103 ENU/FLU (``odom``/``base_link``).
 
@@ -56,6 +61,9 @@ class PlantSimNode(HeliNode):
         self.paused = False
         self.rejected: Counter = Counter()
         self.sim_ns = 0
+        self.step_ns = round(1e9 * self.plant.dt)
+        self.next_ns: int | None = None  # wall clock: when the next step is due (None: at the next tick)
+        self.catch_up_steps = 0  # steps beyond one a tick, made because the tick came late
         self.convention = p["odom_frame_convention"]
         self.odom_pub = self.publisher(topics.ODOM)
         self.flap_pub = self.publisher(topics.FLAPPING)
@@ -75,19 +83,31 @@ class PlantSimNode(HeliNode):
 
     def _on_pause(self, request: SetBool.Request, response: SetBool.Response) -> SetBool.Response:
         self.paused = bool(request.data)
+        self.next_ns = None  # the paused time is not made up for
         response.success, response.message = True, "paused" if self.paused else "running"
         return response
 
     def _on_timer(self) -> None:
         if self.paused:
             return
-        x = self.plant.step()
-        if self.clock_pub is not None:
-            self.sim_ns += round(1e9 * self.plant.dt)
+        if self.clock_pub is not None:  # it owns time: one step a tick
+            x = self.plant.step()
+            self.sim_ns += self.step_ns
             self.clock_pub.publish(FACTORY.clock(self.sim_ns))
             t_ns = self.sim_ns
         else:
-            t_ns = self.now_ns()
+            now = self.now_ns()
+            if self.next_ns is None:
+                self.next_ns = now
+            steps = 0
+            while self.next_ns <= now:
+                x = self.plant.step()
+                self.next_ns += self.step_ns
+                steps += 1
+            if steps == 0:  # the timer ran ahead of the clock by its jitter: nothing new to publish
+                return
+            self.catch_up_steps += steps - 1
+            t_ns = self.next_ns - self.step_ns  # the time the state is of
         self.odom_pub.publish(FACTORY.odometry(x, t_ns, convention=self.convention))
         self.flap_pub.publish(FACTORY.flapping(x[self.flap_idx], t_ns, convention=self.convention))
 
@@ -98,6 +118,7 @@ class PlantSimNode(HeliNode):
             "sim_time_s": f"{self.plant.t:.3f}",
             "command": self.plant.u.tolist(),
             "odom_frame_convention": self.convention,
+            "catch_up_steps": self.catch_up_steps,
             **{f"rejected_{k}": v for k, v in self.rejected.items()},
         }
         self.publish_statuses([(level, PLANT, message, values)])
