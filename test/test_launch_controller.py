@@ -5,18 +5,25 @@ The "vehicle" is plant_sim_node outside the heli namespace, starting at heading 
 launch file's remapping arguments connect it.  With ``scenario:=paper`` (and ``engage_on_start``
 at its default, false) the controller flies from the gains on but holds: zero velocity and
 psi = 3.0, no step and no yaw toward 0.  After ``/heli/reference_node/engage`` it follows the
-paper's steps, the heading to 3.0 + pi/8 (= -2.89 in the odometry: across +-pi).  Calls in the
-wrong mode are refused with their reason.  The recorder records the remapped topics.
+paper's steps, the heading to 3.0 + pi/8 (= -2.89 in the odometry: across +-pi), every command
+within the design's certificate: the paper's step is on the boundary of the step set c^T R c <= 1,
+so ``max_t |u_i(t)|`` is at most the certified ``step_set_bound`` of channel i (synthesis_node's
+/diagnostics) times ``sqrt(c^T R c)`` = 1.  Yawing the long way round (-(2 pi - pi/8)) would be a
+step of ``sqrt(c^T R c)`` = 7.5, far outside it.  Calls in the wrong mode are refused with their
+reason.  The recorder records the remapped topics.
 Skipped, with the reason, where rclpy / launch_testing or the colcon-installed package are missing.
 """
 
 from __future__ import annotations
 
+import ast
+import math
 import tempfile
 import time
 import unittest
 from pathlib import Path
 
+import numpy as np
 import pytest
 from ros_env import require_ros
 
@@ -33,9 +40,12 @@ from ros_graph import Graph  # noqa: E402
 
 from heli_lmi_ros import topics  # noqa: E402
 from heli_lmi_ros.control import wrap_angle  # noqa: E402
+from heli_lmi_ros.diagnostics import SYNTHESIS  # noqa: E402
 from heli_lmi_ros.messages import odometry_to_state  # noqa: E402
+from heli_lmi_ros.model import INPUT_NAMES  # noqa: E402
 from heli_lmi_ros.recording import read_bag  # noqa: E402
 from heli_lmi_ros.reference import paper_scenario  # noqa: E402
+from heli_lmi_ros.settings import load_config, reference_R  # noqa: E402
 
 SHARE = get_package_share_directory("heli_lmi_ros")
 BAG = Path(tempfile.mkdtemp()) / "controller_bag"
@@ -43,6 +53,8 @@ EXT = {"odom": "/ext/odom", "flapping": "/ext/flapping", "cmd": "/ext/cmd"}
 PSI0 = 3.0  # rad, the vehicle's heading at start (NED)
 STEP = paper_scenario().targets[0]
 REF_NODE = f"/{topics.DEFAULT_NAMESPACE}/reference_node"
+#: sqrt(c^T R c) of the step, R of the launch's config (eq. 25): 1, the boundary of the step set
+STEP_SCALE = math.sqrt(STEP @ reference_R(load_config(f"{SHARE}/config/heli_lmi.yaml")) @ STEP)
 
 
 @pytest.mark.launch_test
@@ -79,6 +91,7 @@ class TestController(unittest.TestCase):
         cls.cmds = cls.g.collect(topics.CMD, EXT["cmd"], convert=lambda m: list(m.data))
         cls.refs = cls.g.collect(topics.REFERENCE, convert=lambda m: list(m.data))
         cls.default_cmds = cls.g.collect(topics.CMD)
+        cls.diags = cls.g.collect(topics.DIAGNOSTICS)
 
     @classmethod
     def tearDownClass(cls):
@@ -87,6 +100,15 @@ class TestController(unittest.TestCase):
     def _wait(self, seconds: float) -> None:
         end = time.monotonic() + seconds
         self.g.spin_until(lambda: time.monotonic() > end, seconds + 1.0)
+
+    def certified_peaks(self) -> np.ndarray:
+        """Return the synthesis status's ``step_set_bound``: the certified worst |u_i| over the step set."""
+        for d in reversed(self.diags):
+            for st in d.status:
+                values = {kv.key: kv.value for kv in st.values}
+                if st.name.startswith(SYNTHESIS) and "step_set_bound" in values:
+                    return np.array(ast.literal_eval(values["step_set_bound"]))
+        raise AssertionError("no synthesis status with step_set_bound on /diagnostics")
 
     def test_it_holds_until_engaged_then_follows_the_steps_relative_to_its_heading(self):
         self.assertTrue(self.g.spin_until(lambda: self.cmds and self.refs, 90.0), f"no command on {EXT['cmd']}")
@@ -121,8 +143,11 @@ class TestController(unittest.TestCase):
         self.assertTrue(ok, f"u = {x[0]}, psi = {x[10]} (target {STEP[0]}, {wrap_angle(PSI0 + STEP[3])})")
         self.assertLess(x[10], 0.0)  # the odometry's heading went through +-pi ...
         self.assertAlmostEqual(self.refs[-1][3], PSI0 + STEP[3], delta=0.01)  # ... the reference did not
-        self.assertLess(max(abs(c[3]) for c in self.cmds), 0.5, "the pedal saturated: yaw the long way round?")
-        self.assertTrue(all(abs(v) <= 1.0 for c in self.cmds for v in c))
+        peaks = np.abs(np.array(self.cmds)).max(axis=0)
+        bounds = self.certified_peaks() * STEP_SCALE
+        # ped: yawing the long way round would exceed its bound several times over
+        for name, peak, bound in zip(INPUT_NAMES, peaks, bounds, strict=True):
+            self.assertLessEqual(peak, bound, f"{name}: peak |u| {peak:.4f} above the certified {bound:.4f}")
         # Hold back: zero velocity at the heading of that moment.
         res = self.g.trigger(f"{REF_NODE}/hold")
         self.assertTrue(res.success, res.message)
