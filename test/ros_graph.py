@@ -29,11 +29,21 @@ class Graph:
         self.node.destroy_node()
         rclpy.shutdown()
 
-    def collect(self, spec: TopicSpec, name: str | None = None, convert: Callable[[Any], Any] = lambda m: m) -> list:
-        """Append every message of ``spec`` (on ``name``, default its default-namespace name) to a list."""
+    def collect(
+        self,
+        spec: TopicSpec,
+        name: str | None = None,
+        convert: Callable[[Any], Any] = lambda m: m,
+        depth: int | None = None,
+    ) -> list:
+        """Append every message of ``spec`` (on ``name``, default its default-namespace name) to a list.
+
+        ``depth`` overrides the topic's history depth: a test that counts messages needs one deep enough
+        for what arrives while it is not spinning (the table's 10 is 0.1 s of commands).
+        """
         out: list = []
         self.node.create_subscription(
-            FACTORY.cls(spec.msgtype), name or spec.name, lambda m: out.append(convert(m)), qos(spec)
+            FACTORY.cls(spec.msgtype), name or spec.name, lambda m: out.append(convert(m)), qos(spec, depth)
         )
         return out
 

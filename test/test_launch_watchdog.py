@@ -41,6 +41,8 @@ RATE = 100.0  # Hz, control_rate of config/heli_lmi.yaml
 TIMEOUT = 0.2  # s, state_timeout of every launched controller
 LATE = 0.3  # s, allowance for the executors of two processes on 2 shared cores (0.36 s seen at load 4)
 U = 0.5  # the state's u; with K[lon, u] = 1 the command's first entry (the failsafe's is 0)
+FLUSH = 0.1  # s of further states while the commands queued in this process are taken (< TIMEOUT)
+STATUS_EVERY = 1.0  # s, the controller's /diagnostics period (steady clock)
 #: namespace -> (control_trigger, executor, use_sim_time)
 #: the events variant only where this rclpy has the EventsExecutor (not Jazzy's rclpy 7.1.3)
 VARIANTS = [("timer", "single_threaded"), ("state", "single_threaded")]
@@ -89,7 +91,9 @@ class TestWatchdog(unittest.TestCase):
         )
         cls.gains_pubs = []
         for ns in NODES:
-            cls.cmds[ns] = cls.g.collect(topics.CMD, f"/{ns}/cmd", convert=lambda m: (time.monotonic(), m.data[0]))
+            cls.cmds[ns] = cls.g.collect(
+                topics.CMD, f"/{ns}/cmd", convert=lambda m: (time.monotonic(), m.data[0]), depth=topics.RECORD_DEPTH
+            )
             pub = node.create_publisher(FACTORY.cls(topics.GAINS.msgtype), f"/{ns}/gains", qos(topics.GAINS))
             pub.publish(gains)
             cls.gains_pubs.append(pub)
@@ -169,8 +173,13 @@ class TestWatchdog(unittest.TestCase):
         for cmds in self.cmds.values():
             cmds.clear()
         self.states(2.0)
-        for ns, cmds in self.cmds.items():  # RATE commands a second (97 in 2 s seen at load 10), none a failsafe
-            self.assertGreater(len(cmds), 0.5 * RATE, ns)
+        self.states(FLUSH)  # the states go on while the commands still queued here are taken
+        # 2 s at RATE: 200 states and ticks, so 200 commands (+ FLUSH's) in every variant, fewer only by
+        # the states and ticks a starved controller skips; a timer left asleep would send one per TIMEOUT
+        # (10).  More than a quarter of the rate, 50: a factor 5 above that, 3/4 lost to the load allowed.
+        counts = {ns: len(cmds) for ns, cmds in self.cmds.items()}
+        for ns, cmds in self.cmds.items():  # none a failsafe
+            self.assertGreater(len(cmds), 0.25 * RATE * 2.0, f"{ns}: {counts}")
             self.assertTrue(all(u == U for _, u in cmds), ns)
 
     def test_2_stale_state_on_the_nodes_clock(self):
@@ -180,6 +189,12 @@ class TestWatchdog(unittest.TestCase):
         self.states(1.0, odom=False)
         for ns in NODES:
             self.check_failsafe(ns, last)
+        # A sim-time node's clock is this process's /clock: when this process stalls for more than the
+        # watchdog's period of grace, the steady-clock watchdog speaks first (stale_on), and its status
+        # is sent at once; the node-clock one (no stale_on) follows in the next periodic status.
+        end = time.monotonic() + STATUS_EVERY + LATE
+        while time.monotonic() < end and self.stale_errors(with_stale_on=False) != set(NODES):
+            self.states(0.1, odom=False)
         self.assertEqual(self.stale_errors(with_stale_on=False), set(NODES))
         self.check_recovery()
 
