@@ -36,6 +36,7 @@ from heli_lmi_ros import topics  # noqa: E402
 from heli_lmi_ros.diagnostics import CONTROLLER  # noqa: E402
 from heli_lmi_ros.model import INPUT_NAMES, STATE_NAMES  # noqa: E402
 from heli_lmi_ros.nodes.common import FACTORY, qos  # noqa: E402
+from heli_lmi_ros.topics import RECORD_DEPTH  # noqa: E402
 
 RATE = 100.0  # Hz, control_rate of config/heli_lmi.yaml
 TIMEOUT = 0.2  # s, state_timeout of every launched controller
@@ -79,7 +80,7 @@ class TestWatchdog(unittest.TestCase):
     def setUpClass(cls):
         cls.g = Graph("watchdog_test")
         node = cls.g.node
-        cls.cmds, cls.odom_pubs, cls.ref_pubs = {}, {}, {}
+        cls.cmds, cls.counted, cls.odom_pubs, cls.ref_pubs = {}, {}, {}, {}
         K = np.zeros((len(INPUT_NAMES), len(STATE_NAMES) + 4))
         K[0, STATE_NAMES.index("u")] = 1.0
         gains = FACTORY.gains(
@@ -91,9 +92,11 @@ class TestWatchdog(unittest.TestCase):
         )
         cls.gains_pubs = []
         for ns in NODES:
-            cls.cmds[ns] = cls.g.collect(
-                topics.CMD, f"/{ns}/cmd", convert=lambda m: (time.monotonic(), m.data[0]), depth=topics.RECORD_DEPTH
-            )
+            cls.cmds[ns] = cls.g.collect(topics.CMD, f"/{ns}/cmd", convert=lambda m: (time.monotonic(), m.data[0]))
+            # Counted on a history deep enough that this process loses none while it stalls (the table's 10
+            # is 0.1 s of commands); the timed checks keep the table's, whose backlog (at most 10, so the
+            # lag of a receive time) stays short.
+            cls.counted[ns] = cls.g.collect(topics.CMD, f"/{ns}/cmd", convert=lambda m: m.data[0], depth=RECORD_DEPTH)
             pub = node.create_publisher(FACTORY.cls(topics.GAINS.msgtype), f"/{ns}/gains", qos(topics.GAINS))
             pub.publish(gains)
             cls.gains_pubs.append(pub)
@@ -170,17 +173,17 @@ class TestWatchdog(unittest.TestCase):
         while time.monotonic() < end and not all(c and c[-1][1] == U for c in self.cmds.values()):
             self.states(0.2)
         self.assertEqual({ns for ns, c in self.cmds.items() if c and c[-1][1] == U}, set(NODES), "no commands")
-        for cmds in self.cmds.values():
+        for cmds in self.counted.values():
             cmds.clear()
         self.states(2.0)
         self.states(FLUSH)  # the states go on while the commands still queued here are taken
         # 2 s at RATE: 200 states and ticks, so 200 commands (+ FLUSH's) in every variant, fewer only by
         # the states and ticks a starved controller skips; a timer left asleep would send one per TIMEOUT
         # (10).  More than a quarter of the rate, 50: a factor 5 above that, 3/4 lost to the load allowed.
-        counts = {ns: len(cmds) for ns, cmds in self.cmds.items()}
-        for ns, cmds in self.cmds.items():  # none a failsafe
+        counts = {ns: len(cmds) for ns, cmds in self.counted.items()}
+        for ns, cmds in self.counted.items():  # none a failsafe
             self.assertGreater(len(cmds), 0.25 * RATE * 2.0, f"{ns}: {counts}")
-            self.assertTrue(all(u == U for _, u in cmds), ns)
+            self.assertTrue(all(u == U for u in cmds), ns)
 
     def test_2_stale_state_on_the_nodes_clock(self):
         """/clock keeps running: the node-clock timer sends the failsafe (no ``stale_on``)."""
