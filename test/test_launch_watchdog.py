@@ -208,7 +208,7 @@ class TestWatchdog(unittest.TestCase):
         for ns, cmds in self.cmds.items():
             late_failsafe = [t - first for t, u in cmds if t > first + LATE and u == 0.0]
             self.assertEqual(late_failsafe, [], f"{ns}: failsafe after fresh states")
-            self.assertEqual(cmds[-1][1], U, ns)
+            self.assertEqual(cmds[-1][1], U, f"{ns}: the last command, {cmds[-1][0] - first:.3f} s into the recovery")
 
     def test_3_stopped_clock_gives_the_failsafe_on_the_steady_clock(self):
         self.diags.clear()
