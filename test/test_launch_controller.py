@@ -74,7 +74,9 @@ def generate_test_description():
         package="heli_lmi_ros",
         executable="plant_sim_node",
         namespace="vehicle",
-        parameters=[{"odom_frame_convention": "enu", "initial_heading": PSI0}],
+        # 200 Hz, an estimator's rate: a state at most 5 ms old, inside the control period of computation
+        # delay the design models (the graph's own here), at 2/5 of the 500 Hz default's CPU (and bag)
+        parameters=[{"odom_frame_convention": "enu", "initial_heading": PSI0, "sim_rate": 200.0}],
         remappings=list(EXT.items()),
         output="screen",
     )
