@@ -145,7 +145,8 @@ class TestWatchdog(unittest.TestCase):
     def check_failsafe(self, ns: str, last: float) -> None:
         """The first failsafe TIMEOUT after ``last``, then at the control rate."""
         failsafe = [t for t, u in self.cmds[ns] if t > last and u == 0.0]
-        self.assertTrue(failsafe, f"{ns}: no failsafe command")
+        after = [(round(t - last, 3), u) for t, u in self.cmds[ns] if t > last]
+        self.assertTrue(failsafe, f"{ns}: no failsafe; the last of {len(after)} commands after (s, u): {after[-5:]}")
         # Not bounded below: a node starved of CPU (load 10 on the 2 cores) may see a state this test
         # sent before the last as its last one.
         delay = failsafe[0] - last
