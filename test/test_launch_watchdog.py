@@ -129,6 +129,9 @@ class TestWatchdog(unittest.TestCase):
                     pub.publish(FACTORY.vector_msg(np.zeros(4), "reference", ["u", "v", "w", "psi"]))
                 last = time.monotonic()
             due += 1.0 / RATE
+            # one callback even when behind (a late loop publishes without waiting): else a starved
+            # test takes no command at all while it catches up
+            rclpy.spin_once(self.g.node, timeout_sec=0.0)
             while time.monotonic() < due:
                 rclpy.spin_once(self.g.node, timeout_sec=max(0.0, due - time.monotonic()))
         return last
@@ -206,6 +209,10 @@ class TestWatchdog(unittest.TestCase):
         """Fresh states: every node back to the state's command, no failsafe LATE after the first state."""
         first = time.monotonic()
         self.states(1.0)
+        # The commands this process has not taken yet (it may have fallen behind): LATE more of states.
+        end = time.monotonic() + LATE
+        while time.monotonic() < end and not all(c and c[-1][1] == U for c in self.cmds.values()):
+            self.states(0.05)
         for ns, cmds in self.cmds.items():
             late_failsafe = [t - first for t, u in cmds if t > first + LATE and u == 0.0]
             self.assertEqual(late_failsafe, [], f"{ns}: failsafe after fresh states")
