@@ -36,11 +36,14 @@ from heli_lmi_ros import topics  # noqa: E402
 from heli_lmi_ros.diagnostics import CONTROLLER  # noqa: E402
 from heli_lmi_ros.model import INPUT_NAMES, STATE_NAMES  # noqa: E402
 from heli_lmi_ros.nodes.common import FACTORY, qos  # noqa: E402
+from heli_lmi_ros.topics import RECORD_DEPTH  # noqa: E402
 
 RATE = 100.0  # Hz, control_rate of config/heli_lmi.yaml
 TIMEOUT = 0.2  # s, state_timeout of every launched controller
 LATE = 0.3  # s, allowance for the executors of two processes on 2 shared cores (0.36 s seen at load 4)
 U = 0.5  # the state's u; with K[lon, u] = 1 the command's first entry (the failsafe's is 0)
+FLUSH = 0.1  # s of further states while the commands queued in this process are taken (< TIMEOUT)
+STATUS_EVERY = 1.0  # s, the controller's /diagnostics period (steady clock)
 #: namespace -> (control_trigger, executor, use_sim_time)
 #: the events variant only where this rclpy has the EventsExecutor (not Jazzy's rclpy 7.1.3)
 VARIANTS = [("timer", "single_threaded"), ("state", "single_threaded")]
@@ -77,7 +80,7 @@ class TestWatchdog(unittest.TestCase):
     def setUpClass(cls):
         cls.g = Graph("watchdog_test")
         node = cls.g.node
-        cls.cmds, cls.odom_pubs, cls.ref_pubs = {}, {}, {}
+        cls.cmds, cls.counted, cls.odom_pubs, cls.ref_pubs = {}, {}, {}, {}
         K = np.zeros((len(INPUT_NAMES), len(STATE_NAMES) + 4))
         K[0, STATE_NAMES.index("u")] = 1.0
         gains = FACTORY.gains(
@@ -90,6 +93,10 @@ class TestWatchdog(unittest.TestCase):
         cls.gains_pubs = []
         for ns in NODES:
             cls.cmds[ns] = cls.g.collect(topics.CMD, f"/{ns}/cmd", convert=lambda m: (time.monotonic(), m.data[0]))
+            # Counted on a history deep enough that this process loses none while it stalls (the table's 10
+            # is 0.1 s of commands); the timed checks keep the table's, whose backlog (at most 10, so the
+            # lag of a receive time) stays short.
+            cls.counted[ns] = cls.g.collect(topics.CMD, f"/{ns}/cmd", convert=lambda m: m.data[0], depth=RECORD_DEPTH)
             pub = node.create_publisher(FACTORY.cls(topics.GAINS.msgtype), f"/{ns}/gains", qos(topics.GAINS))
             pub.publish(gains)
             cls.gains_pubs.append(pub)
@@ -122,6 +129,9 @@ class TestWatchdog(unittest.TestCase):
                     pub.publish(FACTORY.vector_msg(np.zeros(4), "reference", ["u", "v", "w", "psi"]))
                 last = time.monotonic()
             due += 1.0 / RATE
+            # one callback even when behind (a late loop publishes without waiting): else a starved
+            # test takes no command at all while it catches up
+            rclpy.spin_once(self.g.node, timeout_sec=0.0)
             while time.monotonic() < due:
                 rclpy.spin_once(self.g.node, timeout_sec=max(0.0, due - time.monotonic()))
         return last
@@ -138,7 +148,8 @@ class TestWatchdog(unittest.TestCase):
     def check_failsafe(self, ns: str, last: float) -> None:
         """The first failsafe TIMEOUT after ``last``, then at the control rate."""
         failsafe = [t for t, u in self.cmds[ns] if t > last and u == 0.0]
-        self.assertTrue(failsafe, f"{ns}: no failsafe command")
+        after = [(round(t - last, 3), u) for t, u in self.cmds[ns] if t > last]
+        self.assertTrue(failsafe, f"{ns}: no failsafe; the last of {len(after)} commands after (s, u): {after[-5:]}")
         # Not bounded below: a node starved of CPU (load 10 on the 2 cores) may see a state this test
         # sent before the last as its last one.
         delay = failsafe[0] - last
@@ -166,12 +177,17 @@ class TestWatchdog(unittest.TestCase):
         while time.monotonic() < end and not all(c and c[-1][1] == U for c in self.cmds.values()):
             self.states(0.2)
         self.assertEqual({ns for ns, c in self.cmds.items() if c and c[-1][1] == U}, set(NODES), "no commands")
-        for cmds in self.cmds.values():
+        for cmds in self.counted.values():
             cmds.clear()
         self.states(2.0)
-        for ns, cmds in self.cmds.items():  # RATE commands a second (97 in 2 s seen at load 10), none a failsafe
-            self.assertGreater(len(cmds), 0.5 * RATE, ns)
-            self.assertTrue(all(u == U for _, u in cmds), ns)
+        self.states(FLUSH)  # the states go on while the commands still queued here are taken
+        # 2 s at RATE: 200 states and ticks, so 200 commands (+ FLUSH's) in every variant, fewer only by
+        # the states and ticks a starved controller skips; a timer left asleep would send one per TIMEOUT
+        # (10).  More than a quarter of the rate, 50: a factor 5 above that, 3/4 lost to the load allowed.
+        counts = {ns: len(cmds) for ns, cmds in self.counted.items()}
+        for ns, cmds in self.counted.items():  # none a failsafe
+            self.assertGreater(len(cmds), 0.25 * RATE * 2.0, f"{ns}: {counts}")
+            self.assertTrue(all(u == U for u in cmds), ns)
 
     def test_2_stale_state_on_the_nodes_clock(self):
         """/clock keeps running: the node-clock timer sends the failsafe (no ``stale_on``)."""
@@ -180,6 +196,12 @@ class TestWatchdog(unittest.TestCase):
         self.states(1.0, odom=False)
         for ns in NODES:
             self.check_failsafe(ns, last)
+        # A sim-time node's clock is this process's /clock: when this process stalls for more than the
+        # watchdog's period of grace, the steady-clock watchdog speaks first (stale_on), and its status
+        # is sent at once; the node-clock one (no stale_on) follows in the next periodic status.
+        end = time.monotonic() + STATUS_EVERY + LATE
+        while time.monotonic() < end and self.stale_errors(with_stale_on=False) != set(NODES):
+            self.states(0.1, odom=False)
         self.assertEqual(self.stale_errors(with_stale_on=False), set(NODES))
         self.check_recovery()
 
@@ -187,10 +209,14 @@ class TestWatchdog(unittest.TestCase):
         """Fresh states: every node back to the state's command, no failsafe LATE after the first state."""
         first = time.monotonic()
         self.states(1.0)
+        # The commands this process has not taken yet (it may have fallen behind): LATE more of states.
+        end = time.monotonic() + LATE
+        while time.monotonic() < end and not all(c and c[-1][1] == U for c in self.cmds.values()):
+            self.states(0.05)
         for ns, cmds in self.cmds.items():
             late_failsafe = [t - first for t, u in cmds if t > first + LATE and u == 0.0]
             self.assertEqual(late_failsafe, [], f"{ns}: failsafe after fresh states")
-            self.assertEqual(cmds[-1][1], U, ns)
+            self.assertEqual(cmds[-1][1], U, f"{ns}: the last command, {cmds[-1][0] - first:.3f} s into the recovery")
 
     def test_3_stopped_clock_gives_the_failsafe_on_the_steady_clock(self):
         self.diags.clear()
