@@ -209,7 +209,7 @@ class Controller:
 
     @property
     def history(self) -> np.ndarray | None:
-        """The references of the last ``lags[-1]`` periods, newest first, (lags[-1], p); None before a command."""
+        """The reference samples before the newest, newest first, (lags[-1], p), as received; None before a command."""
         return None if self._s is None or self._s.history is None else self._s.history[:, 0]
 
     @property
@@ -257,6 +257,7 @@ class Controller:
         psi = (tracked.index("psi"), self.state_names.index("psi")) if "psi" in tracked else None
         self.law = ControlLaw(K, L, idx, self.dt, self._failsafe, lags, replica, psi)
         self._s = self.law.start(1)  # from trim, as the design's responses
+        self.law.receive(self._s, self.r[None])  # the reference now held
         return True
 
     def update_state(self, x: np.ndarray, t: float) -> bool:
@@ -292,6 +293,8 @@ class Controller:
         if r.ndim != 1 or not np.all(np.isfinite(r)):
             return self.reject("reference_non_finite")
         self.r = r
+        if self.law is not None:  # the taps run over the samples as they arrive, not over the steps
+            self.law.receive(self._s, r[None])
         return True
 
     def step(self, t: float) -> Command:
@@ -302,12 +305,12 @@ class Controller:
         c = self.counters
         if self.x is None or t - self.t_state > self.state_timeout:
             c.failsafe_commands += 1
-            u = self.law.coast(self._s, self.r[None])[0]
+            u = self.law.coast(self._s)[0]
             return Command(u, NO_STATE if self.x is None else STALE, none)
         x = self.x.copy()
         estimated = t - self.t_flap > self.flapping_timeout
         x[self.estimator.idx] = self.estimator.ab  # the last measurement, or the running estimate
-        out = self.law.step(self._s, x[None], self.r[None])
+        out = self.law.step(self._s, x[None])
         u, raw = out.u[0], out.raw[0]
         if not out.finite[0]:  # the failsafe went out, and neither the integrators nor the estimate advance
             c.non_finite_commands += 1

@@ -10,8 +10,11 @@ integrator freeze, heading unwrap and reference taps are the same code:
   command, and its integrators stay where they were, so that one overflow cannot poison later commands;
 * eta, the replica of the servo and delay states of a sampled design (:class:`ActuatorReplica`),
   follows the command sent, the failsafe included: it is what the actuators get;
-* the reference taps' history advances every period, failsafe or not: ``r_{k - lag}`` is the reference
-  of that instant whatever was commanded;
+* the reference taps run over the reference samples as they arrive (:meth:`ControlLaw.receive`), not
+  over the commands: ``r_{k - lag}`` is the sample ``lag`` before the newest, whatever was commanded and
+  whatever the phase of the reference generator's clock against the controller's (a generator at the
+  control rate gives the design's taps; in lock step, as in the embedded run and the campaign, one sample
+  a period);
 * a tracked heading is unwrapped to within pi of ``r_psi`` and taken from the heading origin, the ``r_psi``
   of the first command (:mod:`heli_lmi_ros.control`); a past heading tap is taken within pi of today's.
 """
@@ -86,8 +89,10 @@ class LawState:
         Integrals of the tracking errors (eq. 3).
     eta : ndarray, shape (N, n_eta)
         Replica of the servo and delay states (n_eta = 0 for gains of the ideal loop).
+    r : ndarray, shape (N, p), or None
+        The newest reference sample, as received (absolute heading).
     history : ndarray, shape (lags[-1], N, p), or None
-        The references of the last periods, newest first; None until the first command, which fills it with
+        The samples before it, newest first, as received; None until the first command, which fills it with
         the reference then held.
     origin : ndarray, shape (N,), or None
         Heading origin: r_psi of the first command; None before it, or when psi is not tracked.
@@ -95,6 +100,7 @@ class LawState:
 
     xi: np.ndarray
     eta: np.ndarray
+    r: np.ndarray | None = None
     history: np.ndarray | None = None
     origin: np.ndarray | None = None
 
@@ -170,46 +176,45 @@ class ControlLaw:
         n_eta = 0 if self.replica is None else self.replica.A.shape[0]
         return LawState(np.zeros((N, self.tracked.size)), np.zeros((N, n_eta)))
 
-    def _heading(self, s: LawState, x: np.ndarray | None, r: np.ndarray) -> None:
-        """Unwrap x's heading to within pi of r's and take both from the origin, in place (x may be None)."""
+    def _heading(self, s: LawState, x: np.ndarray, r: np.ndarray) -> None:
+        """Unwrap x's heading to within pi of r's and take both from the origin, in place."""
         j, k = self.psi
         with np.errstate(over="ignore"):  # r is finite, so an overflow is all there can be
-            if x is not None:
-                if s.origin is None:
-                    s.origin = r[:, j].copy()
-                e = r[:, j] - x[:, k]
-                out = np.isfinite(e) & ~((e > -math.pi) & (e <= math.pi))
-                if out.any():  # only then: the usual case stays bit for bit
-                    x[out, k] = r[out, j] - wrap_angle(e[out])
-                x[:, k] -= s.origin
-            if s.origin is not None:
-                r[:, j] -= s.origin
+            if s.origin is None:
+                s.origin = r[:, j].copy()
+            e = r[:, j] - x[:, k]
+            out = np.isfinite(e) & ~((e > -math.pi) & (e <= math.pi))
+            if out.any():  # only then: the usual case stays bit for bit
+                x[out, k] = r[out, j] - wrap_angle(e[out])
+            x[:, k] -= s.origin
+            r[:, j] -= s.origin
 
     def _taps(self, s: LawState, r: np.ndarray) -> np.ndarray:
-        """Return ``[r_k, r_{k - lag_1}, ...]`` (N, p len(lags)), a past heading within pi of today's."""
+        """Return ``[r_k, r_{k - lag_1}, ...]`` (N, p len(lags)): past headings from the origin, within pi of today."""
         if s.history is None:
             return r
         past = [s.history[lag - 1] for lag in self.lags[1:]]
         if self.psi is not None:
             j = self.psi[0]
             for i, h in enumerate(past):
+                past[i] = h = h.copy()
+                with np.errstate(over="ignore"):
+                    h[:, j] -= s.origin
                 e = r[:, j] - h[:, j]
                 out = np.isfinite(e) & ~((e > -math.pi) & (e <= math.pi))
                 if out.any():  # a wrap of the reference is no step
-                    past[i] = h = h.copy()
                     h[out, j] = r[out, j] - wrap_angle(e[out])
         return np.concatenate([r, *past], axis=1)
 
-    def _advance(self, s: LawState, u: np.ndarray, r: np.ndarray) -> None:
-        """Advance the replica with the commands sent and the taps' history with the references."""
-        if self.replica is not None:
-            s.eta = self.replica.step(s.eta, u)
-        if s.history is not None:
+    def receive(self, s: LawState, r: np.ndarray) -> None:
+        """Take a new reference sample (N, p), in the tracked states' units; the one it replaces joins the history."""
+        if s.history is not None and s.r is not None:
             s.history = np.roll(s.history, 1, axis=0)
-            s.history[0] = r
+            s.history[0] = s.r
+        s.r = np.array(r, dtype=float)
 
-    def step(self, s: LawState, x: np.ndarray, r: np.ndarray) -> LawStep:
-        """Compute the commands of N loops and advance their state by one period.
+    def step(self, s: LawState, x: np.ndarray, r: np.ndarray | None = None) -> LawStep:
+        """Compute the commands of N loops from the newest reference and advance their state by one period.
 
         Parameters
         ----------
@@ -217,14 +222,16 @@ class ControlLaw:
             Advanced in place.
         x : ndarray, shape (N, n)
             The measured states (flapping included).
-        r : ndarray, shape (N, p)
-            The shaped references, in the tracked states' units.
+        r : ndarray, shape (N, p), optional
+            A new reference sample, received first (:meth:`receive`): the lock-step caller's one per period.
         """
-        x, r = np.array(x, dtype=float), np.array(r, dtype=float)
+        if r is not None:
+            self.receive(s, r)
+        x, r = np.array(x, dtype=float), s.r.copy()
+        if s.history is None and self.lags[-1]:  # the reference held since before the gains
+            s.history = np.repeat(s.r[None], self.lags[-1], axis=0)
         if self.psi is not None:
             self._heading(s, x, r)
-        if s.history is None and self.lags[-1]:  # the reference held since before the gains
-            s.history = np.repeat(r[None], self.lags[-1], axis=0)
         x_a = np.concatenate([x, s.eta, s.xi], axis=1)
         with np.errstate(over="ignore", invalid="ignore"):
             raw = _mv(self.K, x_a) + _mv(self.L, self._taps(s, r))  # eq. 4
@@ -235,17 +242,16 @@ class ControlLaw:
         free = finite & ~saturated.any(axis=1)  # conditional integration: no wind-up while clipped
         s.xi[free] = xi[free]
         eta = s.eta
-        self._advance(s, u, r)
+        if self.replica is not None:
+            s.eta = self.replica.step(s.eta, u)
         return LawStep(u, raw, saturated, finite, x, eta)
 
-    def coast(self, s: LawState, r: np.ndarray) -> np.ndarray:
-        """Send the failsafe command to N loops that have no valid state; return it, (N, m).
+    def coast(self, s: LawState) -> np.ndarray:
+        """Send the failsafe command to the N loops, which have no valid state; return it, (N, m).
 
-        The integrators stay; the replica follows the failsafe and the taps' history the references (N, p).
+        The integrators stay, and the replica follows the failsafe (what the actuators get).
         """
-        r = np.array(r, dtype=float)
-        if self.psi is not None:
-            self._heading(s, None, r)
-        u = np.broadcast_to(self.failsafe, (r.shape[0], self.m)).copy()
-        self._advance(s, u, r)
+        u = np.broadcast_to(self.failsafe, (s.xi.shape[0], self.m)).copy()
+        if self.replica is not None:
+            s.eta = self.replica.step(s.eta, u)
         return u

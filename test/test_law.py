@@ -147,13 +147,38 @@ def test_taps_see_the_reference_of_every_instant_through_a_failsafe(model):
     np.testing.assert_allclose(out, [0.1, 0.1, FAILSAFE[0], 0.1, 0.2, 0.3, 0.4], rtol=0, atol=1e-15)
 
 
-def test_coasting_takes_the_reference_from_the_heading_origin(model):
-    """The failsafe's history entry is the reference as the law sees it: from the heading origin."""
-    law = ControlLaw(np.zeros((4, 15)), np.zeros((4, 8)), IDX, 0.01, FAILSAFE, (0, 1), None, (3, 10))
+def test_the_history_holds_samples_as_received_and_taps_read_them_from_the_origin(model):
+    """Keep raw samples in the history; the taps take them from the origin, and a failsafe advances no history.
+
+    (The origin may come after the samples.)
+    """
+    law = ControlLaw(np.zeros((4, 15)), np.eye(4, 8, 4), IDX, 0.01, FAILSAFE, (0, 1), None, (3, 10))
     s = law.start(1)
     law.step(s, np.zeros((1, 11)), np.array([[0.0, 0.0, 0.0, 2.0]]))
-    law.coast(s, np.array([[0.0, 0.0, 0.0, 2.5]]))
-    assert s.origin.tolist() == [2.0] and s.history[0, 0].tolist() == [0.0, 0.0, 0.0, 0.5]
+    law.receive(s, np.array([[0.0, 0.0, 0.0, 2.5]]))
+    law.coast(s)
+    assert s.origin.tolist() == [2.0] and s.history[0, 0].tolist() == [0.0, 0.0, 0.0, 2.0]
+    out = law.step(s, np.zeros((1, 11)))  # no new sample: the same taps
+    assert out.raw[0].tolist() == [0.0, 0.0, 0.0, 0.0] and s.history[0, 0].tolist() == [0.0, 0.0, 0.0, 2.0]
+
+
+def test_taps_follow_the_reference_samples_not_the_controller_ticks(model):
+    """Take the lag-1 tap as the sample before the newest, with two samples between ticks, or none.
+
+    A reference generator on its own clock does that.  Per tick the history would repeat one sample and skip
+    another, which the taps of a sampled design, large and nearly cancelling, turn into command spikes.
+    """
+    c = Controller(model, 0.01, state_timeout=1.0, failsafe=FAILSAFE)
+    L = np.zeros((4, 8))
+    L[0, 4] = 1.0  # lon = u_ref one sample before the newest
+    assert c.set_gains(np.zeros((4, 15)), L, TRACKED, (0, 1))
+    c.update_state(np.zeros(11), 0.0)
+    out = []
+    for k, samples in enumerate([[0.1], [0.2, 0.3], [], [0.4], [], [0.5, 0.6, 0.7]]):
+        for v in samples:
+            c.update_reference(np.array([v, 0.0, 0.0, 0.0]))
+        out.append(c.step(0.01 * k).u[0])
+    np.testing.assert_allclose(out, [0.1, 0.2, 0.2, 0.3, 0.3, 0.6], rtol=0, atol=1e-15)
 
 
 def test_a_batch_with_an_exploding_model_sends_the_failsafe_there_only(certified):
@@ -315,9 +340,10 @@ def test_integer_inputs_are_taken_as_floats():
         b = law.step(sf, _x_psi(float(x)), _r_psi(float(r)))
         np.testing.assert_array_equal(a.raw, b.raw)
         np.testing.assert_array_equal(a.x, b.x)
-    law.coast(si, _r_psi(2).astype(int))
-    law.coast(sf, _r_psi(2.0))
+    law.receive(si, _r_psi(2).astype(int))
+    law.receive(sf, _r_psi(2.0))
     np.testing.assert_array_equal(si.history, sf.history)
+    assert si.r.dtype == float
 
 
 def test_one_row_whose_integrators_overflow_leaves_the_others_integrating():
@@ -340,7 +366,9 @@ def test_an_overflow_is_never_a_warning():
         warnings.simplefilter("error")
         law.step(s, _x_psi(0.0), _r_psi(1e308))
         out = law.step(s, _x_psi(-1e308), _r_psi(1e308))
-        law.coast(s, _r_psi(-1e308))
+        law.receive(s, _r_psi(-1e308))
+        law.step(s, _x_psi(0.0))  # today - origin overflows, and so does the tap of the past against it
+        law.coast(s)
         assert not out.finite[0]
         # a tap 2e308 behind today's heading (an infinite difference) is used as it is: a finite command
         out = _past_tap(1e308, -1e308)
