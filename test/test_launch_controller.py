@@ -39,8 +39,8 @@ from launch_ros.actions import Node  # noqa: E402
 from ros_graph import Graph  # noqa: E402
 
 from heli_lmi_ros import topics  # noqa: E402
-from heli_lmi_ros.law import wrap_angle  # noqa: E402
 from heli_lmi_ros.diagnostics import SYNTHESIS  # noqa: E402
+from heli_lmi_ros.law import wrap_angle  # noqa: E402
 from heli_lmi_ros.messages import odometry_to_state  # noqa: E402
 from heli_lmi_ros.model import INPUT_NAMES  # noqa: E402
 from heli_lmi_ros.recording import read_bag  # noqa: E402
