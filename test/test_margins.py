@@ -12,7 +12,7 @@ import math
 import numpy as np
 import pytest
 from scipy.linalg import block_diag, solve_discrete_are
-from scipy.optimize import brentq, minimize_scalar
+from scipy.optimize import brentq, minimize, minimize_scalar
 from scipy.signal import cont2discrete
 
 from heli_lmi_ros import margins
@@ -741,3 +741,417 @@ def test_bad_omega_and_first_instability_arguments():
         args = {"start": 0.0, "stop": 1.0, "step": 0.1, "tol": 1e-6} | kwargs
         with pytest.raises(ValueError, match=name):
             first_instability(lambda x: 0.0, **args)
+    for kwargs, message in (
+        ({"start": math.inf}, "start: expected a finite number, got inf"),
+        ({"stop": "1"}, "stop: expected a finite number, got '1'"),
+        ({"step": math.nan}, "step: expected a finite number, got nan"),
+        ({"tol": None}, "tol: expected a finite number, got None"),
+    ):
+        args = {"start": 0.0, "stop": 1.0, "step": 0.1, "tol": 1e-6} | kwargs
+        with pytest.raises(ValueError, match=f"^{message}$"):
+            first_instability(lambda x: 0.0, **args)
+    for kwargs, message in (
+        ({"tol": 0.0}, "tol: must be > 0, got 0.0"),
+        ({"step": -0.1}, "step: must be > 0, got -0.1"),
+        ({"stop": -1.0}, r"stop: must be >= start \(-1.0 < 0.0\)"),
+    ):
+        args = {"start": 0.0, "stop": 1.0, "step": 0.1, "tol": 1e-6} | kwargs
+        with pytest.raises(ValueError, match=f"^{message}$"):
+            first_instability(lambda x: 0.0, **args)
+    with pytest.raises(ValueError, match=r"^radius: expected a callable radius\(x\) -> float$"):
+        first_instability(0.5, 0.0, 1.0, 0.1, 1e-6)
+
+
+def test_first_instability_finds_the_first_window_and_a_negative_start():
+    """The scan finds an instability window wider than its step, and scans from a negative start to the stop."""
+    window = first_instability(lambda x: 2.0 if 1.2345 <= x <= 1.5 else 0.5, 0.0, 5.0, 0.1, 1e-10)
+    assert window == pytest.approx(1.2345, abs=1e-10)
+    assert first_instability(lambda x: math.exp(x - 1.2345), -1.0, 3.0, 0.5, 1e-10) == pytest.approx(1.2345, abs=1e-10)
+    assert first_instability(lambda x: 0.5 if x < 2.0 else 1.0, 2.0, 2.0, 0.1, 1e-6) == 2.0  # a one-point range
+    assert first_instability(lambda x: 0.5, 2.0, 2.0, 0.1, 1e-6) == math.inf
+
+
+def _brute_mu(M: np.ndarray) -> float:
+    """Mu of M (complex diagonal structure, m <= 3 blocks): ``max rho(Q M)`` over the phases of Q by brute force.
+
+    A grid over the phases then a tight Nelder-Mead polish from its best point.  For m <= 3 blocks mu equals its
+    D-scaling upper bound, so this referees both bounds.
+    """
+    m = M.shape[0]
+
+    def rho(th: np.ndarray) -> float:
+        return float(np.abs(np.linalg.eigvals(np.exp(1j * np.r_[0.0, th])[:, None] * M)).max())
+
+    g = np.linspace(-math.pi, math.pi, 721 if m == 2 else 61)
+    best = max(itertools.product(g, repeat=m - 1), key=lambda t: rho(np.array(t)))
+    res = minimize(lambda t: -rho(t), np.array(best), method="Nelder-Mead", options={"xatol": 1e-12, "fatol": 1e-15})
+    return max(-float(res.fun), rho(np.array(best)))
+
+
+@pytest.mark.parametrize("m", [2, 3])
+def test_mu_upper_polish_reaches_mu_from_a_poor_start(m, rng):
+    """Nelder-Mead on log D from a poor start reaches mu (m <= 3) to 1e-9, at the scaling it returns."""
+    M = rng.normal(size=(m, m)) + 1j * rng.normal(size=(m, m))
+    x0 = np.full(m - 1, 2.0)
+    ub, x = margins._mu_upper(M, x0)
+    assert ub == pytest.approx(_brute_mu(M), rel=1e-9)
+    assert ub == pytest.approx(np.linalg.norm(margins._scaled(M[None], x[None])[0], 2), rel=1e-12)
+    assert ub < 0.5 * margins._sigma_max(M[None], x0[None])[0]  # the start was poor
+    ub1, x1 = margins._mu_upper(M[:1, :1], np.zeros(0))  # one block: |M| by rounding, no search
+    assert ub1 == pytest.approx(abs(M[0, 0]), rel=1e-14) and x1.shape == (0,)
+
+
+@pytest.mark.parametrize("m", [2, 3])
+def test_mu_lower_local_search_climbs_to_mu(m, rng):
+    """From phases 0.3 rad off the aligned ones at the optimal D, the local search climbs back to mu (m <= 3)."""
+    M = rng.normal(size=(m, m)) + 1j * rng.normal(size=(m, m))
+    _, x = margins._mu_upper(M, np.zeros(m - 1))
+    q = margins._aligned_phases(M[None], np.exp(np.r_[0.0, x])[None])[0] * np.exp(0.3j * np.arange(m))
+    start = float(np.abs(np.linalg.eigvals(q[:, None] * M)).max())
+    mu = _brute_mu(M)
+    assert start < mu * (1.0 - 1e-4)  # the start is off
+    assert margins._mu_lower(M, q) == pytest.approx(mu, rel=1e-8)
+    assert margins._mu_lower(M[:1, :1], q[:1]) == pytest.approx(abs(M[0, 0]), rel=1e-14)
+
+
+def test_boundary_frequency_is_that_of_the_eigenvalue_closest_to_instability():
+    """The boundary frequency is that of the eigenvalue closest to instability.
+
+    Discrete: the angle over Ts of the largest |z| (not of the largest real part); continuous: |Im| of the
+    largest real part (not of the largest |s|).
+    """
+    rot = 0.99 * np.array([[math.cos(0.7), -math.sin(0.7)], [math.sin(0.7), math.cos(0.7)]])
+    assert margins._boundary_frequency(block_diag(0.98, rot, -0.3), 0.05) == pytest.approx(0.7 / 0.05, rel=1e-12)
+    assert margins._boundary_frequency(block_diag(-0.995, rot), 2.0) == pytest.approx(math.pi / 2.0, rel=1e-12)
+    pair = np.array([[-0.1, 3.0], [-3.0, -0.1]])
+    assert margins._boundary_frequency(block_diag(-0.05, pair), 0.0) == 0.0
+    assert margins._boundary_frequency(block_diag(-2.0, pair, [[-0.5, 40.0], [-40.0, -0.5]]), 0.0) == pytest.approx(3.0)
+
+
+@pytest.mark.parametrize("m", [2, 3])
+def test_mu_bounds_meet_below_one_and_at_a_single_point(m, rng):
+    """The bounds meet for mu < 1 too (log sigma < 0), on one matrix as on a stack, at brute force's mu."""
+    M = 0.1 * (rng.normal(size=(6, m, m)) + 1j * rng.normal(size=(6, m, m)))
+    for stack in (M[:1], M):
+        ub, _, lb = margins._refine(stack, np.log(margins._osborne(stack)[:, 1:]))
+        assert np.all(ub < 1.0) and np.all(ub <= lb * (1.0 + 1e-10)) and np.all(lb <= ub * (1.0 + 1e-12))
+        assert ub[0] == pytest.approx(_brute_mu(M[0]), rel=1e-9)
+    ub, x, lb = margins._refine(M[:0], np.zeros((0, m - 1)))
+    assert ub.shape == lb.shape == (0,) and x.shape == (0, m - 1)
+
+
+def test_mu_bounds_of_a_diagonal_matrix_are_its_largest_entry():
+    """``mu(diag(d)) = max |d_i|``, both bounds.
+
+    The top singular vectors are unit vectors, so the aligned phases of the other channels are undefined (0 / 0)
+    and must stay unit-modulus for rho(Q M) to be a lower bound.
+    """
+    M = np.diag([3.0, 2.0 + 1.5j, -1.0])[None]
+    ub, _, lb = margins._refine(M, np.zeros((1, 2)))
+    assert ub[0] == pytest.approx(3.0, rel=1e-12) and lb[0] == pytest.approx(3.0, rel=1e-12)
+    assert margins._aligned_lower(M, np.zeros((1, 2)))[0] == pytest.approx(3.0, rel=1e-12)
+
+
+@pytest.mark.parametrize("m", [2, 3, 4])
+def test_log_sigma_derivatives_are_finite_differences(m, rng):
+    """Gradient and Hessian of ``log sigma_max(D M D^-1)`` in log D against central differences.
+
+    h = 1e-4: truncation ~h^2, rounding ~eps / h^2 for the Hessian, both near 1e-8.
+    """
+    M = rng.normal(size=(1, m, m)) + 1j * rng.normal(size=(1, m, m))
+    x = 0.3 * rng.normal(size=(1, m - 1))
+
+    def f(y: np.ndarray) -> float:
+        return math.log(np.linalg.norm(margins._scaled(M, y[None])[0], 2))
+
+    U, s, Vh = np.linalg.svd(margins._scaled(M, x))
+    g, H = margins._log_sigma_derivatives(U, s, Vh)
+    h, E = 1e-4, np.eye(m - 1)
+    g_ref = np.array([(f(x[0] + h * e) - f(x[0] - h * e)) / (2 * h) for e in E])
+    H_ref = np.array(
+        [
+            [
+                (f(x[0] + h * a + h * b) - f(x[0] + h * a - h * b) - f(x[0] - h * a + h * b) + f(x[0] - h * a - h * b))
+                / (4 * h * h)
+                for b in E
+            ]
+            for a in E
+        ]
+    )
+    np.testing.assert_allclose(g[0], g_ref, atol=1e-7)
+    np.testing.assert_allclose(H[0], H_ref, atol=1e-6)
+    np.testing.assert_array_equal(H[0], H[0].T)
+
+
+def _schur_complement(Lm: np.ndarray, i: int) -> complex:
+    """``L_ii - L_ir (I + L_rr)^-1 L_ri`` of one MIMO response, by numpy's dense solve."""
+    r = [j for j in range(Lm.shape[0]) if j != i]
+    return complex(Lm[i, i] - Lm[i, r] @ np.linalg.solve(np.eye(len(r)) + Lm[np.ix_(r, r)], Lm[r, i]))
+
+
+def test_channel_realisation_is_the_loop_with_the_others_closed():
+    """``(A_i, b_i, c_i, d_i)`` of channel i has the Schur complement of the MIMO response as its response."""
+    z = np.exp(1j * np.array([0.1, 0.7, 2.0]))
+    for i in range(2):
+        Ai, bi, ci, di = margins._channel(A2, B2, C2, D2, i)
+        for zk in z:
+            Lm = C2 @ np.linalg.solve(zk * np.eye(4) - A2, B2) + D2
+            got = (ci @ np.linalg.solve(zk * np.eye(4) - Ai, bi))[0, 0] + di
+            assert got == pytest.approx(_schur_complement(Lm, i), rel=1e-12)
+
+
+def test_siso_zeros_are_the_numerators_roots():
+    """Zeros of ``c (zI - A)^-1 b + d`` against the roots of scipy's transfer-function numerator."""
+    from scipy.signal import ss2tf
+
+    A = np.array([[0.9, 0.2, 0.0], [-0.1, 0.5, 0.3], [0.0, 0.4, -0.3]])
+    b, c = np.array([[1.0], [0.5], [-0.2]]), np.array([[0.3, -1.0, 2.0]])
+    for d in (0.0, 0.7):
+        num, _ = ss2tf(A, b, c, np.array([[d]]))
+        ref = np.roots(np.trim_zeros(num[0], "f"))
+        got = margins._siso_zeros(A, b, c, d)
+        assert got.size == ref.size == (3 if d else 2)
+        assert max(np.abs(ref - g).min() for g in got) < 1e-10  # the same roots, in any order
+        assert max(np.abs(got - r).min() for r in ref) < 1e-10
+
+
+def test_channel_ratios_survive_a_singular_point():
+    """A point where ``I + L_rr`` is singular (a pole of L_i) is NaN for that channel alone.
+
+    Every other point and channel is still the Schur complement (the batch falls back to point-by-point solves).
+    """
+    rng = np.random.default_rng(3)
+    Lz = rng.normal(size=(5, 3, 3)) + 1j * rng.normal(size=(5, 3, 3))
+    Lz[2, 1:, 1:] = [[-1.0, 0.0], [0.0, 0.5]]  # I + L_rr of channel 0 singular at point 2
+    out = margins._channel_ratios(Lz)
+    assert np.isnan(out[2, 0])
+    for k, i in itertools.product(range(5), range(3)):
+        if (k, i) != (2, 0):
+            assert out[k, i] == pytest.approx(_schur_complement(Lz[k], i), rel=1e-12)
+
+
+def _rotation(k: float) -> np.ndarray:
+    """A closed loop whose boundary eigenvalues ``(k / 2) e^{+-0.7j}`` cross the unit circle at k = 2."""
+    return 0.5 * k * np.array([[math.cos(0.7), -math.sin(0.7)], [math.sin(0.7), math.cos(0.7)]])
+
+
+def test_gain_walk_reports_the_frequency_of_a_bisected_loss():
+    """A bisected loss reports the crossing eigenvalue's frequency at the unstable end (0.7 / Ts).
+
+    A pole through infinity (the closed loop not computable there) reports inf.
+    """
+    walk = margins._gain_loss
+
+    def stable(k: float) -> bool:
+        return margins._is_stable(_rotation(k), 0.1)
+
+    k, w = walk(stable, _rotation, [(1.5, 3.0)], 0.1, up=True)  # a candidate that changes nothing: passed over
+    assert k == pytest.approx(2.0, rel=1e-9) and w == pytest.approx(7.0, rel=1e-12)
+
+    def ill_posed(k: float) -> np.ndarray:
+        raise np.linalg.LinAlgError("singular")
+
+    k, w = walk(lambda k: k < 1.5, ill_posed, [], 0.0, up=True)
+    assert k == pytest.approx(1.5, rel=1e-9) and w == math.inf
+
+
+def test_gain_walk_samples_every_half_decade_for_six_decades():
+    """The samples are 10^(j/2), j = 1..12, each way.
+
+    A loss window around one sample is found, one between samples or past 10^6 is not (no candidate points
+    there); a loss between two samples is bisected.
+    """
+    walk, closed = margins._gain_loss, _rotation
+    for centre, up in ((10**0.5, True), (10**-0.5, False), (10**3.5, True), (10**-5.5, False)):
+        k, _ = walk(lambda k, c=centre: not c / 1.003 < k < c * 1.003, closed, [], 0.0, up=up)
+        assert k == pytest.approx(centre * (1.003 if not up else 1 / 1.003), rel=1e-9)
+    for centre, up in ((10**0.75, True), (10**-0.75, False)):
+        assert walk(lambda k, c=centre: not c / 1.003 < k < c * 1.003, closed, [], 0.0, up=up)[0] == (
+            math.inf if up else 0.0
+        )
+    assert walk(lambda k: k < 2e6, closed, [], 0.0, up=True)[0] == math.inf
+    assert walk(lambda k: k > 0.5e-6, closed, [], 0.0, up=False)[0] == 0.0
+    k, _ = walk(lambda k: k < 5.0, closed, [], 0.0, up=True)  # between the samples 3.16 and 10
+    assert k == pytest.approx(5.0, rel=1e-9)
+    k, _ = walk(lambda k: k < 1.5, closed, [], 0.0, up=True)  # between k = 1 and the first sample
+    assert k == pytest.approx(1.5, rel=1e-9)
+
+
+def test_gain_walk_keeps_its_samples_beside_candidates():
+    """Candidates that explain nothing leave the samples in the walk.
+
+    An unexplained loss just past k = 1 is bisected from k = 1, not taken as the nearest candidate's.
+    """
+    walk, closed = margins._gain_loss, _rotation
+    k, _ = walk(lambda k: not 2.0 < k < 5.0, closed, [(1.5, 1.0), (20.0, 2.0)], 0.0, up=True)
+    assert k == pytest.approx(2.0, rel=1e-9)
+    k, _ = walk(lambda k: k < 1.1, closed, [(5.0, 1.0), (1.2, 9.0)], 0.0, up=True)
+    assert k == pytest.approx(1.1, rel=1e-9)
+    assert walk(lambda k: k < 1.5, closed, [(1.5, 9.0)], 0.0, up=True) == (1.5, 9.0)  # below 2: still a candidate
+
+
+def test_crossing_locates_a_root_to_rounding_at_any_scale():
+    """brentq to rounding relative to the bracket: a root at 1.2345678e-6 to 1e-14 relative.
+
+    Without a sign change, the end where |f| is smaller.
+    """
+    r = 1.2345678e-6
+    assert margins._crossing(lambda x: x - r, 1e-6, 2e-6) == pytest.approx(r, rel=1e-14)
+    assert margins._crossing(lambda x: x, 1.0, 2.0) == 1.0
+    assert margins._crossing(lambda x: 3.0 - x, 1.0, 2.0) == 2.0
+
+
+@pytest.mark.parametrize(("K", "Ts"), [(1.0, 1.0), (0.5, 0.1)])
+def test_integrator_gain_margin_is_the_nyquist_candidate_exactly(K, Ts):
+    """``x+ = x + K u``, ``u = -x``: the pole 1 - k K reaches -1 at k = 2 / K, at the Nyquist frequency.
+
+    L is real there: the candidate gives the margin to rounding (bisection on the eigenvalues: only 1e-10).
+    """
+    r = loop_at_a_time([[1.0]], [[K]], [[1.0]], [[0.0]], Ts)[0]
+    assert 10 ** (r["gain_margin_up_db"] / 20) == pytest.approx(2.0 / K, rel=1e-13)
+    assert r["gain_margin_up_rad_s"] == pytest.approx(math.pi / Ts, rel=1e-15)
+
+
+def test_lag_gain_down_margin_is_the_dc_candidate_exactly():
+    """``L = 2 / (s - 1)``: the pole 1 - 2k leaves the left half plane below k = 1/2, at w = 0 where L = -2."""
+    r = loop_at_a_time([[1.0]], [[2.0]], [[1.0]], [[0.0]], 0.0)[0]
+    assert 10 ** (r["gain_margin_down_db"] / 20) == pytest.approx(0.5, rel=1e-13)
+    assert r["gain_margin_down_rad_s"] == 0.0
+
+
+def test_narrow_gain_crossover_band_is_found():
+    """``L = 21 s / (s + 10)^2`` exceeds 1 only between ``w = (21 -+ sqrt(41)) / 2``, a quarter decade.
+
+    The phase there is ``+-(90 - 2 atan(w / 10))``: PM = 180 - that; no phase crossover with Re L < 0 (no gain
+    margin).
+    """
+    A, B, C, D = _ss_siso([21.0, 0.0], np.poly([-10.0, -10.0]))
+    r = loop_at_a_time(A, B, C, D, 0.0)[0]
+    w_c = np.array([(21 - math.sqrt(41)) / 2, (21 + math.sqrt(41)) / 2])
+    pm = 180.0 - abs(90.0 - math.degrees(2 * math.atan(w_c[0] / 10)))
+    assert r["phase_margin_deg"] == pytest.approx(pm, rel=1e-9)
+    assert np.abs(w_c - r["crossover_rad_s"]).min() < 1e-9 * w_c[1]
+    assert (r["gain_margin_up_db"], r["gain_margin_down_db"]) == (math.inf, -math.inf)
+
+
+def test_unstable_nominal_loop_message():
+    with pytest.raises(ValueError, match=r"^A, B, C, D: the nominal closed loop A - B \(I \+ D\)\^-1 C is not stable$"):
+        loop_at_a_time([[1.0]], [[-1.0]], [[1.0]], [[0.0]], 0.0)
+
+
+def test_pole_through_infinity_is_the_feedthrough_candidate_exactly():
+    """``L = 1 / (s + 1) - 1/2``: the closed-loop pole ``-(1 + k/2) / (1 - k/2)`` passes through infinity at k = 2."""
+    r = loop_at_a_time([[-1.0]], [[1.0]], [[1.0]], [[-0.5]], 0.0)[0]
+    assert 10 ** (r["gain_margin_up_db"] / 20) == pytest.approx(2.0, rel=1e-13)
+    assert r["gain_margin_up_rad_s"] == math.inf and r["gain_margin_down_db"] == -math.inf
+
+
+def test_phase_crossover_gain_margin_is_exact():
+    """``L = 1 / (s (s + 1)^2)`` is -1/2 at w = 1: the margin is 2, to rounding (brentq on Im L, then -1 / Re L)."""
+    A, B, C, D = _ss_siso([1.0], np.poly([0.0, -1.0, -1.0]))
+    r = loop_at_a_time(A, B, C, D, 0.0)[0]
+    assert 10 ** (r["gain_margin_up_db"] / 20) == pytest.approx(2.0, rel=1e-12)
+    assert r["gain_margin_up_rad_s"] == pytest.approx(1.0, rel=1e-12)
+
+
+def test_phase_margin_is_the_smallest_over_the_crossovers():
+    """The phase margin is the smallest over the gain crossovers.
+
+    ``L = 21 s / ((s + 10)^2 (s / 100 + 1)^2)`` crosses |L| = 1 twice; the lag makes the upper crossover's margin
+    the smaller one.  Referee: brentq on the closed-form |L(jw)| either side of its peak.
+    """
+    A, B, C, D = _ss_siso([21.0, 0.0], np.polymul(np.poly([-10.0, -10.0]), [1e-4, 2e-2, 1.0]))
+    r = loop_at_a_time(A, B, C, D, 0.0)[0]
+
+    def L(w: float) -> complex:
+        s = 1j * w
+        return 21 * s / ((s + 10) ** 2 * (s / 100 + 1) ** 2)
+
+    w_c = [brentq(lambda w: abs(L(w)) - 1.0, lo, hi, xtol=1e-14) for lo, hi in ((1.0, 10.0), (10.0, 100.0))]
+    pm = [180.0 - abs(math.degrees(np.angle(L(w)))) for w in w_c]
+    assert pm[1] < pm[0] - 10.0
+    assert r["phase_margin_deg"] == pytest.approx(pm[1], rel=1e-9)
+    assert r["crossover_rad_s"] == pytest.approx(w_c[1], rel=1e-9)
+
+
+def test_disk_margin_argument_messages():
+    for args, message in (
+        ((_A, _B, _C, -np.eye(1), 0.0), r"D: I \+ D is singular \(an ill-posed loop\)"),
+        ((_A, -2 * _B, _C, _D, 0.0), r"A, B, C, D: the nominal closed loop A - B \(I \+ D\)\^-1 C is not stable"),
+    ):
+        with pytest.raises(ValueError, match=f"^{message}$"):
+            disk_margin(*args)
+    for omega, message in (
+        ([], r"omega: expected a non-empty array of frequencies >= 0 \(rad/s\), no NaN"),
+        ([1.0, -1.0], r"omega: expected a non-empty array of frequencies >= 0 \(rad/s\), no NaN"),
+        (["x"], r"omega: expected an array of frequencies \(.*\)"),
+    ):
+        with pytest.raises(ValueError, match=f"^{message}$"):
+            disk_margin(_A, _B, _C, _D, 0.0, omega=omega)
+
+
+def test_disk_margin_on_given_frequencies():
+    """``L = K / (z - 1)``, K = 1/2: ``|S - 1/2|`` peaks at z = -1, ``|-2 / (K - 2) - 1/2| = 5/6`` (alpha 6/5).
+
+    A given grid may hold 0, a single point, and pi/Ts itself or rounding above it (taken as pi/Ts); the peak
+    found on it is at its largest frequency, below pi/Ts on a grid that stops short.
+    """
+    args = (np.eye(1), 0.5 * np.eye(1), np.eye(1), np.zeros((1, 1)), 0.1)
+    top = math.pi / 0.1
+    for omega in ([0.0, 1.0, top], [top * (1 + 1e-13)], [0.0, top]):
+        dm = disk_margin(*args, omega=omega)
+        assert dm["alpha"] == pytest.approx(1.2, rel=1e-12) and dm["omega_rad_s"] == top
+    dm = disk_margin(*args, omega=[0.0, 15.0])
+    assert dm["omega_rad_s"] == 15.0 and dm["alpha"] > 1.2 * (1 + 1e-3)
+    S = 1.0 / (1.0 + 0.5 / (np.exp(1.5j) - 1.0))
+    assert dm["alpha"] == pytest.approx(1.0 / abs(S - 0.5), rel=1e-12)
+
+
+def test_disk_margin_peak_at_dc_and_with_feedthrough():
+    """``L = -1/2 / (s + 1)``: S = (s + 1) / (s + 1/2) peaks at w = 0, |2 - 1/2| = 3/2 (alpha 2/3).
+
+    A static ``L = -0.3``: S = 1 / 0.7 everywhere (alpha = 1 / |1/0.7 - 1/2|).
+    """
+    dm = disk_margin(_A, -0.5 * _B, _C, _D, 0.0)
+    assert dm["alpha"] == pytest.approx(2.0 / 3.0, rel=1e-12) and dm["omega_rad_s"] == 0.0
+    dm = disk_margin(_A, 0.0 * _B, _C, -0.3 * np.eye(1), 0.0)
+    assert dm["alpha"] == pytest.approx(1.0 / abs(1.0 / 0.7 - 0.5), rel=1e-12)
+
+
+def test_disk_margin_bounds_meet_for_three_channels_and_a_large_margin():
+    """For three channels mu equals its D-scaling bound: alpha and alpha_upper meet, to 1e-9.
+
+    On a coupled 3x3 loop, also when the feedback is weak (alpha > 1, mu < 1); python-control agrees.
+    """
+    control = pytest.importorskip("control", minversion="0.10.2", reason="python-control >= 0.10.2 is the referee")
+    pytest.importorskip("slycot", reason="python-control needs slycot (AB13MD) for MIMO disk margins")
+    rng = np.random.default_rng(7)
+    A = np.diag([-1.0, -2.0, -3.0, -0.5, -4.0]) + 0.3 * rng.normal(size=(5, 5))
+    B, C = rng.normal(size=(5, 3)), rng.normal(size=(3, 5))
+    D = 0.1 * rng.normal(size=(3, 3))
+    for g in (1.0, 0.2):
+        dm = disk_margin(A, g * B, C, g * D, 0.0)
+        assert dm["alpha_upper"] <= dm["alpha"] * (1.0 + 1e-9)
+        ref, _, _ = control.disk_margins(control.ss(A, g * B, C, g * D), _referee_omega(dm, 0.0))
+        assert dm["alpha"] == pytest.approx(ref, rel=1e-6)
+    assert dm["alpha"] > 1.0
+
+
+def test_sensitivity_realisation_is_the_inverse_return_difference():
+    rng = np.random.default_rng(5)
+    A, B, C, D = (
+        -np.eye(4) + 0.2 * rng.normal(size=(4, 4)),
+        rng.normal(size=(4, 2)),
+        rng.normal(size=(2, 4)),
+        0.3 * rng.normal(size=(2, 2)),
+    )
+    As, Bs, Cs, Ds = margins._sensitivity(A, B, C, D)
+    for s in (0.3j, 2.0 + 1.0j):
+        L = C @ np.linalg.solve(s * np.eye(4) - A, B) + D
+        S = Cs @ np.linalg.solve(s * np.eye(4) - As, Bs) + Ds
+        np.testing.assert_allclose(S, np.linalg.inv(np.eye(2) + L), rtol=1e-12, atol=1e-12)
+
+
+def test_disk_gain_margin_is_infinite_from_alpha_two():
+    assert margins.disk_gain_margin_db(2.0) == math.inf and margins.disk_gain_margin_db(2.5) == math.inf
+    assert margins.disk_gain_margin_db(1.0) == pytest.approx(20 * math.log10(3.0), rel=1e-15)
