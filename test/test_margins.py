@@ -996,7 +996,8 @@ def test_crossing_locates_a_root_to_rounding_at_any_scale():
     Without a sign change, the end where |f| is smaller.
     """
     r = 1.2345678e-6
-    assert margins._crossing(lambda x: x - r, 1e-6, 2e-6) == pytest.approx(r, rel=1e-14)
+    # a curved f (brentq's secant steps would land on a straight line's root at once)
+    assert margins._crossing(lambda x: math.log(x / r), 1e-6, 2e-6) == pytest.approx(r, rel=1e-14)
     assert margins._crossing(lambda x: x, 1.0, 2.0) == 1.0
     assert margins._crossing(lambda x: 3.0 - x, 1.0, 2.0) == 2.0
 
@@ -1155,3 +1156,76 @@ def test_sensitivity_realisation_is_the_inverse_return_difference():
 def test_disk_gain_margin_is_infinite_from_alpha_two():
     assert margins.disk_gain_margin_db(2.0) == math.inf and margins.disk_gain_margin_db(2.5) == math.inf
     assert margins.disk_gain_margin_db(1.0) == pytest.approx(20 * math.log10(3.0), rel=1e-15)
+
+
+def test_argument_messages_name_the_argument_exactly():
+    ok = (_A, _B, _C, _D, 0.0)
+    for k, bad, message in (
+        (0, [[1.0], [1.0, 2.0]], r"A: not an array \(.*\)"),
+        (1, [[1j]], "B: expected a real numeric array, got dtype complex128"),
+        (1, [["x"]], "B: expected a real numeric array, got dtype <U1"),
+        (0, [[math.nan]], "A: contains NaN or inf"),
+        (1, [[math.inf]], "B: contains NaN or inf"),
+        (2, [[math.nan]], "C: contains NaN or inf"),
+        (3, [[math.inf]], "D: contains NaN or inf"),
+        (2, [[1.0], [1.0]], "C: L must be square: C has 2 outputs but B has 1 inputs"),
+        (4, "abc", "Ts: expected a number, got 'abc'"),
+    ):
+        args = list(ok)
+        args[k] = bad
+        with pytest.raises(ValueError, match=f"^{message}$"):
+            loop_at_a_time(*args)
+
+
+def test_stability_test_of_eigenvalues():
+    """Strictly inside the unit circle or the left half plane; a non-finite eigenvalue is not stable."""
+    stable = margins._stable_eigenvalues
+    assert stable(np.array([0.999, -0.5j]), 0.1) and not stable(np.array([0.5, 1.0]), 0.1)
+    assert stable(np.array([-1e-9, -3.0]), 0.0) and not stable(np.array([-1.0, 0.0]), 0.0)
+    assert not stable(np.array([math.nan, 0.1]), 0.1) and not stable(np.array([-1.0, -math.inf]), 0.0)
+
+
+def test_continuous_equivalents_of_discrete_poles():
+    """``log(z) / Ts``, with z = 0 (a delay line's pole) dropped; continuous poles unchanged."""
+    np.testing.assert_allclose(margins._to_s(np.array([0.5, 0.0, -0.25]), 1.0), np.log([0.5, -0.25 + 0j]))
+    np.testing.assert_allclose(margins._to_s(np.array([0.5, 0.0]), 0.1), [math.log(0.5) / 0.1])
+    assert margins._to_s(np.array([0.0, -2.0]), 0.0).tolist() == [0.0, -2.0]
+
+
+def test_grid_span_is_three_decades_past_the_roots_within_its_clamps():
+    """The grid spans three decades past the roots: ``w_lo = 1e-3 min |s|``, ``w_hi = 1e3 max(1, max |s|)``.
+
+    Discrete: ``w_hi = pi/Ts``.  Roots up to 1e-9 do not count; ``w_lo`` is clamped to ``[1e-9 w_hi, 1e-3 w_hi]``
+    and is 1e-3 without roots.
+    """
+    span = margins._grid_span
+    assert span(np.array([-0.5, -2 + 3j, -1e-10, math.inf]), 0.0) == pytest.approx((5e-4, 1e3 * math.sqrt(13)))
+    assert span(np.array([-0.2]), 0.0) == pytest.approx((2e-4, 1e3))
+    assert span(np.zeros(0), 0.0) == pytest.approx((1e-3, 1e3))
+    assert span(np.array([2e-9]), 0.0) == pytest.approx((1e-6, 1e3))  # 2e-12, clamped up to 1e-9 w_hi
+    assert span(np.array([10.0]), 1.0) == pytest.approx((1e-3 * math.pi, math.pi))  # 1e-2, clamped down
+
+
+def test_frequency_grid_on_a_given_span_and_real_roots():
+    """A given span is used as given; real roots add no cluster (the log grid alone, less its top end)."""
+    w = margins._frequency_grid(np.array([-3.0, -0.01]), 0.0, 101, (0.1, 10.0))
+    np.testing.assert_allclose(w, np.logspace(-1.0, 1.0, 101)[:-1], rtol=1e-14)
+
+
+def test_osborne_balances_the_off_diagonal_norms():
+    """Osborne's scalings equalise each channel's off-diagonal row and column norms of ``|D M D^-1|``.
+
+    For 2x2 in closed form, ``d_2 / d_1 = sqrt(|m_12| / |m_21|)``; for 4x4 the balance holds to the sweeps'
+    relative tolerance 1e-6 (squared norms: 4e-6); ``d_0 = 1``.
+    """
+    rng = np.random.default_rng(9)
+    M = rng.normal(size=(3, 2, 2)) + 1j * rng.normal(size=(3, 2, 2))
+    d = margins._osborne(M)
+    np.testing.assert_allclose(d[:, 0], 1.0, rtol=0, atol=0)
+    np.testing.assert_allclose(d[:, 1], np.sqrt(np.abs(M[:, 0, 1]) / np.abs(M[:, 1, 0])), rtol=1e-6)
+    M = rng.normal(size=(3, 4, 4)) + 1j * rng.normal(size=(3, 4, 4))
+    d = margins._osborne(M)
+    P = np.abs(M * d[:, :, None] / d[:, None, :]) ** 2
+    P[:, np.arange(4), np.arange(4)] = 0.0
+    assert d[:, 0].tolist() == [1.0, 1.0, 1.0]
+    np.testing.assert_allclose(P.sum(axis=2), P.sum(axis=1), rtol=4e-6)
