@@ -1229,3 +1229,13 @@ def test_osborne_balances_the_off_diagonal_norms():
     P[:, np.arange(4), np.arange(4)] = 0.0
     assert d[:, 0].tolist() == [1.0, 1.0, 1.0]
     np.testing.assert_allclose(P.sum(axis=2), P.sum(axis=1), rtol=4e-6)
+
+
+def test_disk_margin_of_the_2x2_loop_meets_python_control():
+    """Two channels: the refined bounds meet (mu equals the D-scaling bound) and python-control agrees."""
+    control = pytest.importorskip("control", minversion="0.10.2", reason="python-control >= 0.10.2 is the referee")
+    pytest.importorskip("slycot", reason="python-control needs slycot (AB13MD) for MIMO disk margins")
+    dm = disk_margin(A2, B2, C2, D2, TS2)
+    assert dm["alpha_upper"] <= dm["alpha"] * (1.0 + 1e-9)
+    ref, _, _ = control.disk_margins(control.ss(A2, B2, C2, D2, TS2), _referee_omega(dm, TS2))
+    assert dm["alpha"] == pytest.approx(ref, rel=1e-6)
