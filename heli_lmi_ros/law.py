@@ -198,8 +198,7 @@ class ControlLaw:
             j = self.psi[0]
             for i, h in enumerate(past):
                 past[i] = h = h.copy()
-                with np.errstate(over="ignore"):
-                    h[:, j] -= s.origin
+                h[:, j] -= s.origin  # under step's errstate: an overflow is inf, never a warning
                 e = r[:, j] - h[:, j]
                 out = np.isfinite(e) & ~((e > -math.pi) & (e <= math.pi))
                 if out.any():  # a wrap of the reference is no step
