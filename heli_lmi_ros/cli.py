@@ -514,6 +514,21 @@ def cmd_trim(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_identify(args: argparse.Namespace) -> int:
+    """Run ``heli-lmi identify``: estimate the model file's derivatives from a bag's odom and cmd."""
+    from heli_lmi_ros.identify import format_report, identify, report, write_model
+    from heli_lmi_ros.model import load_model
+
+    out = Path(args.out)
+    if out.exists() and not args.force:
+        raise ConfigError(f"{out}: already exists; use --force to replace it")
+    result = identify(args.bag, load_model(args.prior), args.namespace, args.delay)
+    write_model(result, args.bag, out, args.prior)
+    rep = report(result, out)
+    print(json.dumps(_jsonable(rep)) if args.json else format_report(rep))
+    return 0
+
+
 class _Parser(argparse.ArgumentParser):
     """Usage errors in one line (exit 2), like every other bad input."""
 
@@ -586,6 +601,18 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--speed", type=float, default=0.0, help="forward speed, m/s (default 0: hover)")
     s.add_argument("--json", action="store_true", help="print one JSON object")
     s.set_defaults(func=cmd_trim)
+
+    s = sub.add_parser("identify", help="estimate the model file's derivatives from a flight's odom and cmd")
+    s.add_argument("bag")
+    s.add_argument("--out", required=True, metavar="MODEL.yaml", help="identified model file to write")
+    s.add_argument("--force", action="store_true", help="replace an existing --out file")
+    s.add_argument(
+        "--prior", metavar="MODEL.yaml", help="starting model, source of the unfitted ones (default packaged)"
+    )
+    s.add_argument("--namespace", default=DEFAULT_NAMESPACE, help=f"vehicle namespace (default {DEFAULT_NAMESPACE})")
+    s.add_argument("--delay", type=float, metavar="S", help="input delay, s (default: estimated)")
+    s.add_argument("--json", action="store_true", help="print one JSON object")
+    s.set_defaults(func=cmd_identify)
 
     s = sub.add_parser("recover", help="rebuild a complete bag from a killed recording")
     s.add_argument("bag")

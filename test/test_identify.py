@@ -1,0 +1,198 @@
+"""Excitation signals, excitation flights and ``heli-lmi identify`` against the linear plant's true model."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+from scipy.integrate import quad
+
+from heli_lmi_ros import topics
+from heli_lmi_ros.actuators import ActuatorModel
+from heli_lmi_ros.cli import main
+from heli_lmi_ros.excitation import Manoeuvre, Plan, default_plan, doublet_3211, log_chirp, multisine
+from heli_lmi_ros.excitation_flight import EXCITATION, fly
+from heli_lmi_ros.identify import DOMINANT, FITTED, identify
+from heli_lmi_ros.model import HeliModel, build_matrices, load_model
+from heli_lmi_ros.recording import BagError, BagWriter, read_bag
+
+#: Odometry noise of the truth flights: velocity m/s, rate rad/s, attitude rad (GPS/INS-class).
+NOISE = (0.02, 0.005, 0.002)
+DELAY = 0.02  # s, transport delay of the plant (no servo)
+#: The perturbed true model: +-15 % on every dominant derivative but two, and on Nv.
+PERTURBATION = {
+    "Xu": 0.15,
+    "Yv": -0.15,
+    "Lb": -0.15,
+    "Ma": 0.15,
+    "tau_f": 0.15,
+    "Alon": -0.15,
+    "Blat": 0.15,
+    "Zw": 0.15,
+    "Zcol": -0.15,
+    "Nr": 0.15,
+    "Nped": -0.15,
+    "Nv": -0.15,
+}
+
+
+def perturbed(model: HeliModel, rel: dict[str, float]) -> HeliModel:
+    params = {k: v * (1.0 + rel.get(k, 0.0)) for k, v in model.params.items()}
+    A, B = build_matrices(params, model.g)
+    return HeliModel("perturbed", A, B, params, model.g)
+
+
+def delay_plant() -> ActuatorModel:
+    return ActuatorModel(np.zeros(4), np.ones(4), actuator_delay=DELAY)
+
+
+# -- signals ---------------------------------------------------------------------------------------------
+def test_log_chirp_phase_is_the_integral_of_its_frequency():
+    """Zero crossings over the sweep = (integral of w0 (w1/w0)^(t/T) dt) / pi, within one."""
+    T, w0, w1 = 20.0, 0.3, 15.0
+    t = np.linspace(0.0, T, 400_001)[:-1]
+    s = log_chirp(t, 0.1, T, w0, w1)
+    crossings = np.count_nonzero(np.signbit(s[1:]) != np.signbit(s[:-1]))
+    phase, _ = quad(lambda x: w0 * (w1 / w0) ** (x / T), 0.0, T)
+    assert abs(crossings - phase / math.pi) <= 1.0
+    assert np.abs(s).max() <= 0.1
+    assert np.all(log_chirp(np.array([-0.01, T, T + 1.0]), 0.1, T, w0, w1) == 0.0)
+
+
+def test_3211_pulses_and_integral():
+    """+A 3 units, -A 2, +A 1, -A 1: the integral is A * unit, and 0 after 7 units."""
+    unit, amp = 0.4, 0.05
+    mids = (np.array([0.5, 1.5, 2.5, 3.5, 4.5, 5.5, 6.5, 7.5]) * unit).tolist()
+    assert doublet_3211(np.array(mids), amp, unit).tolist() == [amp, amp, amp, -amp, -amp, amp, -amp, 0.0]
+    t = np.linspace(0.0, 8 * unit, 80_001)
+    assert np.trapezoid(doublet_3211(t, amp, unit), t) == pytest.approx(amp * unit, rel=1e-3)
+
+
+def test_multisine_spectrum_is_the_band_and_its_peak_the_amplitude():
+    """One period sampled at 100 Hz: the DFT is nonzero exactly at the harmonics inside [w0, w1].
+
+    Outside the band only the clipping at the peak found on the 8192-point grid leaks (a sample moves by the
+    grid's peak error, about 1e-6 A here), so those bins are below 1e-5 of the in-band ones.
+    """
+    T, w0, w1, amp = 20.0, 0.3, 15.0, 0.07
+    n = 2000
+    s = multisine(np.arange(n) * T / n, amp, T, w0, w1)
+    spectrum = np.abs(np.fft.rfft(s)) / n
+    k = np.arange(spectrum.size)
+    inside = (k * 2 * math.pi / T >= w0) & (k * 2 * math.pi / T <= w1)
+    assert spectrum[~inside].max() < 1e-5 * spectrum[inside].min()
+    assert np.abs(s).max() <= amp and np.abs(s).max() > 0.9 * amp
+
+
+def test_plan_excites_one_channel_at_a_time():
+    plan = default_plan()
+    t = np.arange(0.0, plan.duration + 1.0, 0.01)
+    e = np.array([plan.value(v) for v in t])
+    assert np.count_nonzero(e, axis=1).max() == 1
+    assert np.all(np.abs(e).max(axis=0) == pytest.approx(0.08))
+    with pytest.raises(ValueError, match="overlap"):
+        Plan((Manoeuvre("lon", "chirp", 0.0, 0.1, 5.0), Manoeuvre("lat", "3211", 4.0, 0.1, 2.0)))
+
+
+# -- flights ---------------------------------------------------------------------------------------------
+def test_flight_aborts_at_the_attitude_limit(model, tmp_path):
+    """A sweep too large for a 0.05 rad limit stops the flight: no recorded state passes it, ERROR says why."""
+    plan = Plan((Manoeuvre("lon", "chirp", 0.5, 0.5, 10.0),))
+    res = fly(model, plan, tmp_path / "bag", attitude_limit=0.05)
+    assert res.aborted.startswith("attitude limit 0.05 rad passed")
+    assert np.abs(res.x[:, [2, 3]]).max() <= 0.05
+    assert res.t[-1] < plan.duration
+    diag = read_bag(tmp_path / "bag", [topics.DIAGNOSTICS.name])[topics.DIAGNOSTICS.name]
+    assert diag[-1][1].status[0].level == 2 and diag[-1][1].status[0].message == res.aborted
+
+
+def test_flight_records_cmd_as_controller_plus_excitation(model, tmp_path):
+    """The recorded excitation is the plan at each command time; it is in the recorded cmd."""
+    plan = Plan((Manoeuvre("col", "3211", 0.2, 0.1, 1.4),))
+    res = fly(model, plan, tmp_path / "bag", duration=2.0, start_time=50.0)
+    data = read_bag(tmp_path / "bag", [topics.CMD.name, EXCITATION.name])
+    times = np.array([t for t, _ in data[EXCITATION.name]])
+    assert np.array_equal(times, np.round((res.t + 50.0) * 1e9).astype(np.int64))
+    recorded = np.array([m.data for _, m in data[EXCITATION.name]])
+    assert np.array_equal(recorded, [plan.value(t) for t in res.t]) and np.abs(recorded[:, 2]).max() == 0.1
+    assert np.array_equal(np.array([m.data for _, m in data[topics.CMD.name]]), res.cmd)
+
+
+# -- refusals --------------------------------------------------------------------------------------------
+def test_identify_refuses_a_short_bag(model, tmp_path):
+    fly(model, default_plan(), tmp_path / "bag", duration=15.0)
+    with pytest.raises(BagError, match=r"too short to identify: 15\.0 s"):
+        identify(tmp_path / "bag")
+
+
+def test_identify_refuses_a_bag_without_excitation(model, tmp_path):
+    fly(model, Plan(()), tmp_path / "bag", duration=30.0, noise=NOISE)
+    with pytest.raises(BagError, match="no excitation"):
+        identify(tmp_path / "bag")
+
+
+def test_identify_refuses_a_flight_whose_information_is_too_low(model, tmp_path):
+    """Without the excitation topic (another recorder), the hover's own noise pins nothing down to 10 %."""
+    fly(model, Plan(()), tmp_path / "bag", duration=21.0, noise=NOISE)
+    data = read_bag(tmp_path / "bag", [topics.ODOM.name, topics.CMD.name])
+    with BagWriter(tmp_path / "copy", (topics.ODOM, topics.CMD)) as out:
+        for topic, msgs in data.items():
+            for t_ns, msg in msgs:
+                out.write(topic, msg, t_ns)
+    with pytest.raises(BagError, match=r"too little excitation to identify: \w+ would have a \d+ % standard error"):
+        identify(tmp_path / "copy")
+
+
+# -- truth tests (a 90 s flight and the fit each take 10-20 s) --------------------------------------------
+@pytest.fixture(scope="module")
+def truth_bags(tmp_path_factory) -> dict[str, tuple]:
+    """The packaged model at 100 Hz odometry, and a +-15 % perturbed one at 200 Hz starting at t = 1000 s."""
+    root = tmp_path_factory.mktemp("identify")
+    nominal = load_model()
+    bags = {}
+    for name, true, rate, start in (
+        ("nominal", nominal, 100.0, 0.0),
+        ("perturbed", perturbed(nominal, PERTURBATION), 200.0, 1000.0),
+    ):
+        path = root / name
+        res = fly(true, default_plan(), path, 90.0, 100.0, rate, delay_plant(), NOISE, start_time=start, seed=3)
+        assert not res.aborted
+        bags[name] = (path, true)
+    return bags
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("case", ["nominal", "perturbed"])
+def test_identify_recovers_the_true_model(truth_bags, case):
+    """Dominant derivatives within 3 %, every fitted one within 4 standard errors, the delay within 1 ms.
+
+    The perturbed case starts 15 % away, so a fit that returned its prior would fail by 15 %.
+    """
+    path, true = truth_bags[case]
+    res = identify(path)
+    for key in DOMINANT:
+        assert res.values[key] == pytest.approx(true.params[key], rel=0.03), key
+    for key in FITTED:  # the Cramér-Rao bound describes the scatter (white noise, exact model structure)
+        assert abs(res.values[key] - true.params[key]) <= 4.0 * res.standard_errors[key], key
+    assert res.values["delay"] == pytest.approx(DELAY, abs=1e-3)
+    assert min(v["vaf_percent"] for v in res.fit.values()) > 95.0
+
+
+@pytest.mark.slow
+def test_cli_writes_a_model_file_that_loads(truth_bags, tmp_path, capsys):
+    """--delay given; the file loads to the identified values, its sources name the bag, --out is not overwritten."""
+    path, true = truth_bags["perturbed"]
+    out = tmp_path / "identified.yaml"
+    assert main(["identify", str(path), "--out", str(out), "--delay", str(DELAY), "--json"]) == 0
+    rep = json.loads(capsys.readouterr().out)
+    identified = load_model(out)
+    for key in FITTED:
+        assert identified.params[key] == rep["parameters"][key]["value"]
+    assert identified.params["Lb"] == pytest.approx(true.params["Lb"], rel=0.03)
+    text = out.read_text()
+    assert f"IDENTIFIED from {path}" in text and text.count(f"identified from {path}") == len(FITTED)
+    assert rep["parameters"]["delay"] == {"prior": DELAY, "value": DELAY, "standard_error": 0.0}
+    assert main(["identify", str(path), "--out", str(out)]) == 2
+    assert "already exists" in capsys.readouterr().err
