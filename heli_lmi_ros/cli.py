@@ -522,9 +522,19 @@ def cmd_identify(args: argparse.Namespace) -> int:
     out = Path(args.out)
     if out.exists() and not args.force:
         raise ConfigError(f"{out}: already exists; use --force to replace it")
-    result = identify(args.bag, load_model(args.prior), args.namespace, args.delay)
+    servos = None
+    if args.config:  # the vehicle's servo dynamics (the delay is fitted or --delay, whatever the file says)
+        from heli_lmi_ros.actuators import from_params
+        from heli_lmi_ros.settings import load_config
+
+        servos = from_params(load_config(args.config), 4, with_computation=False)
+    result = identify(args.bag, load_model(args.prior), args.namespace, args.delay, servos=servos)
     write_model(result, args.bag, out, args.prior)
     rep = report(result, out)
+    if args.figure:
+        from heli_lmi_ros.figures_identify import write_identify_figure
+
+        rep["figure"] = str(write_identify_figure(result, args.figure))
     print(json.dumps(_jsonable(rep)) if args.json else format_report(rep))
     return 0
 
@@ -611,6 +621,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     s.add_argument("--namespace", default=DEFAULT_NAMESPACE, help=f"vehicle namespace (default {DEFAULT_NAMESPACE})")
     s.add_argument("--delay", type=float, metavar="S", help="input delay, s (default: estimated)")
+    s.add_argument(
+        "--config", help="take the servo dynamics from this parameters YAML (default: none, lumped in the delay)"
+    )
+    s.add_argument("--figure", metavar="PNG", help="write the measured and predicted responses to this PNG")
     s.add_argument("--json", action="store_true", help="print one JSON object")
     s.set_defaults(func=cmd_identify)
 

@@ -77,8 +77,10 @@ def stabilising_gains(model: HeliModel, weight: float) -> np.ndarray:
 
 
 def limit_passed(x: np.ndarray, attitude_limit: float, rate_limit: float) -> str:
-    """Return '' or why the flight must stop: |phi| or |theta| above ``attitude_limit`` (rad), |p|, |q| or |r|
-    above ``rate_limit`` (rad/s)."""
+    """Return why the flight must stop, or '' if it may go on.
+
+    It stops when |phi| or |theta| passes ``attitude_limit`` (rad), or |p|, |q| or |r| passes ``rate_limit`` (rad/s).
+    """
     att = np.abs(x[[2, 3]])
     if att.max() > attitude_limit:
         return f"attitude limit {attitude_limit:g} rad passed ({att.max():.3g} rad)"

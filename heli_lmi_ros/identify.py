@@ -4,24 +4,26 @@ Data.  Only ``odom`` and ``cmd`` are used (flapping is rarely measured), with th
 clock's origin and the odometry rate are free.  Time convention (how the package records): a command
 stamped ``t_k`` was computed from the odometry stamped ``t_k`` and is held until the next command; it
 reaches the rotor ``delay`` later (servo lag and transport delay lumped into one input delay).  The
-commands are put on a uniform grid of their median period ``h`` (zero-order hold) and the odometry is
-interpolated linearly at the grid instants.
+commands are put on a uniform grid of their median period ``h`` (zero-order hold); the odometry at a
+grid instant is interpolated linearly (faster odometry is sampled, not averaged).
 
-Model.  The full 11-state model of the file (:func:`heli_lmi_ros.model.build_matrices`), discretised
+Model.  The full 11-state model of the file (:func:`heli_lmi_ros.model.build_matrices`), in series with
+the vehicle's servos when they are given (:meth:`heli_lmi_ros.actuators.ActuatorModel.plant`), discretised
 exactly for a piecewise-constant input delayed by ``delay = (d + f) h`` (``0 <= f < 1``)::
 
     x_{k+1} = Phi x_k + Gamma_a u_{k-d-1} + Gamma_b u_{k-d},
     Gamma_a = e^{A (1-f) h} int_0^{f h} e^{A s} ds B,   Gamma_b = int_0^{(1-f) h} e^{A s} ds B.
 
-Output error on segments.  The record is cut into segments of ``segment`` s; each is simulated from the
-commands alone, starting from the measured state at its first instant and from flapping (a, b) obtained by
-running the model's flapping rows over the ``warmup`` s before it, driven by the measured q, p and the
-commands (stable, time constant tau_f: the start value is forgotten).  Segments keep an airframe that the
-candidate parameters make unstable from diverging, while each lasts long enough for the slow derivatives
-(Xu, Yv, Zw, Nr) to act.  Residuals are the nine measured channels (u v w p q r phi theta psi) at every
-instant after a segment's first, weighted by one over each channel's residual RMS (two passes: the first
+Output error on segments.  The record is cut into segments of ``segment`` s, each simulated from the
+commands alone.  Each segment's initial state (flapping and servo states included, none of them measured)
+is profiled out: for given parameters it is the linear least-squares fit of that segment, since the output
+is ``C Phi^j x_0`` plus the forced response (variable projection).  Starting from the measured state
+instead would bias the fit: an attitude error of 2 mrad alone drifts u by 0.1 m/s in 6 s.  Segments keep
+an airframe that candidate parameters make unstable from diverging, while each lasts long enough for the
+slow derivatives (Xu, Yv, Zw, Nr) to act.  Residuals are the nine measured channels (u v w p q r phi
+theta psi) at every instant, weighted by one over each channel's residual RMS (two passes: the first
 weights by the channel's spread).  In closed loop this is consistent when the odometry noise is white:
-the prediction depends on commands, i.e. on past noise only.
+the prediction depends on the commands, i.e. on past noise only.
 
 Only :data:`FITTED` and the delay are estimated; the other derivatives keep the prior file's values.
 Cramér–Rao standard errors come from the Jacobian at the optimum and the residual variance,
@@ -32,6 +34,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -42,6 +45,7 @@ from scipy.linalg import expm
 from scipy.optimize import least_squares
 
 from heli_lmi_ros import topics
+from heli_lmi_ros.actuators import ActuatorModel
 from heli_lmi_ros.errors import ConfigError
 from heli_lmi_ros.messages import MessageError, odometry_to_state, vector_from_msg
 from heli_lmi_ros.model import (
@@ -55,6 +59,7 @@ from heli_lmi_ros.model import (
     parse_model,
 )
 from heli_lmi_ros.recording import BagError, read_bag
+from heli_lmi_ros.uncertainty import DEFAULT_GROUPS
 
 #: Derivatives estimated (every other key keeps the prior's value): the rotor-body coupling, damping,
 #: control and the couplings large enough to show in the response.  Xa = -g and Yb = g are thrust = weight.
@@ -167,6 +172,8 @@ def load_flight(bag: str | Path, namespace: str = topics.DEFAULT_NAMESPACE) -> F
     grid = first + h * np.arange(math.floor((last - first) / h + 1e-9) + 1)
     held = np.searchsorted(ts_c, grid + 1e-9 * h, side="right") - 1  # the newest command at each instant
     u = np.asarray(uc)[np.maximum(held, 0)]
+    # samples, not averages: any average of faster odometry would also filter the response (1 - cos(w h / 2)
+    # biases tau_f by several standard errors) unless the prediction were filtered alike
     y = np.column_stack([np.interp(grid, ts_o, yo_a[:, j]) for j in range(len(MEASURED))])
     exc = data.get(exc_t)
     peak = None
@@ -200,10 +207,17 @@ class OutputError:
         Values of the derivatives not fitted, and the starting point.
     segment : float
         Segment length, s.
+    servos : ActuatorModel, optional
+        Known servo dynamics between the delayed command and the rotor (None: none); their delays are
+        not used (the delay is the fitted one).
     """
 
-    def __init__(self, data: FlightData, prior: HeliModel, segment: float = 10.0) -> None:
+    def __init__(
+        self, data: FlightData, prior: HeliModel, segment: float = 10.0, servos: ActuatorModel | None = None
+    ) -> None:
         self.data, self.prior = data, prior
+        self.servos = ActuatorModel.ideal(len(INPUT_NAMES)) if servos is None else servos
+        self.n_states = len(STATE_NAMES) + 2 * self.servos.servo_channels.size  # profiled per segment
         h = data.h
         self.N = max(2, round(segment / h))
         self.d_max = math.floor(MAX_DELAY / h)
@@ -223,23 +237,20 @@ class OutputError:
     def simulate(self, values: np.ndarray, delay: float) -> np.ndarray:
         """Predicted measured channels (S, N+1, 9) for the fitted ``values`` (FITTED order) and ``delay`` (s).
 
-        Each segment's initial state (all 11 states, flapping included) is the one that fits that segment
-        best for these parameters (linear least squares: the output is ``O x_0 + forced``); profiling it
-        out (variable projection) keeps the problem to the parameters while the noise of the measured
-        start does not bias them (an attitude error of 2 mrad alone drifts u by 0.1 m/s in 6 s).
+        Each segment starts from the state that fits it best for these parameters (see the module text).
         """
         self.evaluations += 1
         params = dict(self.prior.params)
         params.update(zip(FITTED, map(float, values), strict=True))
         if params["tau_f"] <= 0.0:
             return np.full(self.y_seg.shape, 1e6)
-        A, B = build_matrices(params, self.prior.g)
+        A, B = self.servos.plant(*build_matrices(params, self.prior.g))  # [airframe; servo states]
         h = self.data.h
         d = min(math.floor(delay / h + 1e-12), self.d_max)
         f = min(max(delay / h - d, 0.0), 1.0)
         Phi, Ga, Gb = discretise(A, B, h, f)
         forced_in = self._inputs(self.idx[:, :-1] - d - 1) @ Ga.T + self._inputs(self.idx[:, :-1] - d) @ Gb.T
-        S, n = self.starts.size, len(STATE_NAMES)
+        S, n = self.starts.size, A.shape[0]
         # rows 0..S-1: each segment's forced response; rows S..S+n-1 start at I and become (Phi^j)^T, whose
         # measured columns are (C Phi^j)^T: one product per step gives both
         z = np.vstack([np.zeros((S, n)), np.eye(n)])
@@ -258,7 +269,7 @@ class OutputError:
         G = np.einsum("jcn,jcm->nm", Ow, Ow)
         b = np.einsum("jcn,sjc->ns", Ow, (self.y_seg - forced) * w)
         scale = 1.0 / np.sqrt(np.diag(G))  # Jacobi scaling: the flapping columns are small
-        x0 = scale[:, None] * np.linalg.solve(G * np.outer(scale, scale), scale[:, None] * b)  # (n, S)
+        x0 = scale[:, None] * np.linalg.lstsq(G * np.outer(scale, scale), scale[:, None] * b, rcond=None)[0]  # (n, S)
         return forced + np.einsum("jcn,ns->sjc", O, x0)
 
     def residuals(self, theta: np.ndarray) -> np.ndarray:
@@ -298,6 +309,8 @@ class Identification:
         The identified model.
     info : dict
         Grid step, odometry rate, duration, segments, residuals, evaluations, solve time.
+    time, measured, predicted : ndarray, shape (S, N+1) and (S, N+1, 9)
+        Each segment's instants from the start of the grid (s), odometry and identified model's prediction.
     """
 
     values: dict[str, float]
@@ -307,6 +320,9 @@ class Identification:
     fit: dict[str, dict[str, float]]
     model: HeliModel
     info: dict[str, Any]
+    time: np.ndarray
+    measured: np.ndarray
+    predicted: np.ndarray
 
 
 def _standard_errors(jac: np.ndarray, resid: np.ndarray, free: int) -> np.ndarray:
@@ -321,6 +337,7 @@ def identify(
     namespace: str = topics.DEFAULT_NAMESPACE,
     delay: float | None = None,
     segment: float = 10.0,
+    servos: ActuatorModel | None = None,
 ) -> Identification:
     """Estimate :data:`FITTED` (and the input delay unless given) from ``bag``.
 
@@ -334,6 +351,10 @@ def identify(
         Input delay, s; estimated when None.
     segment : float
         Output-error segment length, s.
+    servos : ActuatorModel, optional
+        The vehicle's servo dynamics, when known (their delay fields are ignored: ``delay`` is the whole
+        input delay).  Without them the delay also stands for the servos' lag, which biases the rotor
+        derivatives (5-10 % with the X-Cell servos of ``config/heli_lmi.yaml``).
 
     Raises
     ------
@@ -350,7 +371,7 @@ def identify(
         raise BagError(f"{bag}: no excitation (its excitation topic is zero throughout); fly an excitation plan")
     if delay is not None and not (math.isfinite(delay) and 0.0 <= delay <= MAX_DELAY):
         raise ConfigError(f"--delay must be in [0, {MAX_DELAY}] s, got {delay!r}")
-    problem = OutputError(data, prior, segment)
+    problem = OutputError(data, prior, segment, servos)
     p0 = np.array([prior.params[k] for k in FITTED])
     h = data.h
     if delay is None:  # coarse search on the prior, then the joint fit from the best
@@ -379,7 +400,7 @@ def identify(
             max_nfev=PASS1_ITERATIONS if first else None,
         )
         theta = sol.x
-        se = _standard_errors(sol.jac, sol.fun, theta.size + problem.starts.size * len(STATE_NAMES))
+        se = _standard_errors(sol.jac, sol.fun, theta.size + problem.starts.size * problem.n_states)
         if first:  # refuse a flight that cannot pin the dominant derivatives down
             rel = {k: se[FITTED.index(k)] / abs(theta[FITTED.index(k)]) for k in DOMINANT}
             worst = max(rel, key=rel.__getitem__)
@@ -409,13 +430,25 @@ def identify(
         "evaluations": problem.evaluations,
         "solve_time_s": time.perf_counter() - t0,
         "excitation_topic": data.excitation_peak is not None,
+        "servos": None if servos is None else servos.describe(),
     }
     prior_values = {**{k: prior.params[k] for k in FITTED}, "delay": d0 if delay is None else delay}
-    return Identification(values, errors, prior_values, delay is not None, problem.channel_fit(full), model, info)
+    return Identification(
+        values,
+        errors,
+        prior_values,
+        delay is not None,
+        problem.channel_fit(full),
+        model,
+        info,
+        problem.idx * h,
+        problem.y_seg,
+        problem.simulate(full[:-1], full[-1]),
+    )
 
 
 def model_document(result: Identification, bag: str | Path, prior_path: str | Path | None) -> dict[str, Any]:
-    """The identified model as a model-file mapping (the prior file's layout, fitted values replaced)."""
+    """Build the identified model as a model-file mapping (the prior file's layout, fitted values replaced)."""
     source = Path(prior_path) if prior_path is not None else default_model_path()
     doc = yaml.safe_load(source.read_text(encoding="utf-8"))
     bag_name = str(bag)
@@ -451,6 +484,22 @@ def write_model(result: Identification, bag: str | Path, out: str | Path, prior_
     return out
 
 
+def uncertainty_bounds(
+    result: Identification, k_sigma: float = 3.0, groups: Sequence[str] = DEFAULT_GROUPS
+) -> list[float]:
+    """Relative bound per uncertainty group (``uncertainty_groups`` entries): k sigma of its worst fitted key.
+
+    The keys a group holds but :data:`FITTED` does not have no standard error and do not count; the
+    Cramér–Rao errors are optimistic when the model structure is not the vehicle's, so this is the
+    smallest set the flight supports, not a guaranteed one.
+    """
+    out = []
+    for group in groups:
+        keys = [k for k in group.partition(":")[2].split(",") if k in FITTED]
+        out.append(max((k_sigma * result.standard_errors[k] / abs(result.values[k]) for k in keys), default=0.0))
+    return out
+
+
 def report(result: Identification, out: str | Path) -> dict[str, Any]:
     """JSON-ready report of ``heli-lmi identify``: per parameter prior, estimate, error; fit per channel."""
     return {
@@ -463,6 +512,8 @@ def report(result: Identification, out: str | Path) -> dict[str, Any]:
         },
         "delay_given": result.delay_fixed,
         "fit": result.fit,
+        "uncertainty_groups": list(DEFAULT_GROUPS),
+        "uncertainty_bounds_3_sigma": uncertainty_bounds(result),
         **result.info,
     }
 
@@ -480,4 +531,6 @@ def format_report(rep: dict[str, Any]) -> str:
         lines.append(f"  {k:6s} {p['prior']:11.5g} {p['value']:11.5g} {se:>10s}")
     lines.append("  fit    " + "  ".join(f"{c} VAF {v['vaf_percent']:.1f} %" for c, v in rep["fit"].items()))
     lines.append(f"  kept at the prior's values: {', '.join(rep['kept_from_prior'])}")
+    bounds = ", ".join(f"{b:.3g}" for b in rep["uncertainty_bounds_3_sigma"])
+    lines.append(f"  uncertainty_bounds: [{bounds}]  # 3 sigma per default uncertainty group (Cramér-Rao: optimistic)")
     return "\n".join(lines)

@@ -181,12 +181,42 @@ def test_identify_recovers_the_true_model(truth_bags, case):
 
 
 @pytest.mark.slow
+def test_servos_known_or_lumped_into_the_delay(model, tmp_path):
+    """The packaged loop's servos (36/44 rad/s) and 40 ms: given the servos, within 3 % and the delay to 1 ms.
+
+    Lumped into the delay instead, the servo lag biases the rotor derivatives beyond 3 % (the negative control:
+    the servo model matters, and the test can tell).
+    """
+    servos = ActuatorModel(np.array([36.0, 36.0, 36.0, 44.0]), np.array([0.5, 0.5, 0.5, 0.6]), actuator_delay=0.04)
+    fly(model, default_plan(), tmp_path / "bag", 90.0, actuator=servos, noise=NOISE, seed=3)
+    known = identify(tmp_path / "bag", servos=servos)
+    for key in DOMINANT:
+        assert known.values[key] == pytest.approx(model.params[key], rel=0.03), key
+    assert known.values["delay"] == pytest.approx(0.04, abs=1e-3)
+    lumped = identify(tmp_path / "bag")
+    assert max(abs(lumped.values[k] / model.params[k] - 1.0) for k in ("Lb", "tau_f", "Alon", "Blat")) > 0.03
+    assert lumped.values["delay"] > 0.05  # the servos' lag, about 2 zeta / omega = 28 ms, added
+
+
+@pytest.mark.slow
 def test_cli_writes_a_model_file_that_loads(truth_bags, tmp_path, capsys):
     """--delay given; the file loads to the identified values, its sources name the bag, --out is not overwritten."""
     path, true = truth_bags["perturbed"]
     out = tmp_path / "identified.yaml"
-    assert main(["identify", str(path), "--out", str(out), "--delay", str(DELAY), "--json"]) == 0
+    args = [
+        "identify",
+        str(path),
+        "--out",
+        str(out),
+        "--delay",
+        str(DELAY),
+        "--json",
+        "--figure",
+        str(tmp_path / "f.png"),
+    ]
+    assert main(args) == 0
     rep = json.loads(capsys.readouterr().out)
+    assert (tmp_path / "f.png").stat().st_size > 0 and rep["figure"] == str(tmp_path / "f.png")
     identified = load_model(out)
     for key in FITTED:
         assert identified.params[key] == rep["parameters"][key]["value"]
@@ -194,5 +224,8 @@ def test_cli_writes_a_model_file_that_loads(truth_bags, tmp_path, capsys):
     text = out.read_text()
     assert f"IDENTIFIED from {path}" in text and text.count(f"identified from {path}") == len(FITTED)
     assert rep["parameters"]["delay"] == {"prior": DELAY, "value": DELAY, "standard_error": 0.0}
+    # 3 sigma of the worst fitted key per default group: the rotor-lag group is tau_f alone
+    tau = rep["parameters"]["tau_f"]
+    assert rep["uncertainty_bounds_3_sigma"][2] == pytest.approx(3 * tau["standard_error"] / tau["value"], rel=1e-12)
     assert main(["identify", str(path), "--out", str(out)]) == 2
     assert "already exists" in capsys.readouterr().err
