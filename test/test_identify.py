@@ -229,3 +229,16 @@ def test_cli_writes_a_model_file_that_loads(truth_bags, tmp_path, capsys):
     assert rep["uncertainty_bounds_3_sigma"][2] == pytest.approx(3 * tau["standard_error"] / tau["value"], rel=1e-12)
     assert main(["identify", str(path), "--out", str(out)]) == 2
     assert "already exists" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_identified_model_synthesises_certified_gains(truth_bags, tmp_path, capsys):
+    """The default design on the identified (perturbed) model: status certified, as synthesis_node would publish."""
+    path, _ = truth_bags["perturbed"]
+    out = tmp_path / "identified.yaml"
+    assert main(["identify", str(path), "--out", str(out)]) == 0
+    config = tmp_path / "params.yaml"
+    config.write_text(f"/**:\n  ros__parameters:\n    model_file: {out}\n")
+    capsys.readouterr()
+    assert main(["synth", "--config", str(config), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["status"] == "certified"
