@@ -91,8 +91,18 @@ _MEAS = np.array([STATE_NAMES.index(s) for s in MEASURED])
 MIN_DURATION = 20.0
 #: Largest delay searched, s.
 MAX_DELAY = 0.2
-#: A bag is refused when a dominant parameter's relative Cramér–Rao error at the prior exceeds this.
+#: The derivatives any excitation must pin down (the short-term responses to each control): a bag is
+#: refused when one's relative Cramér–Rao error after the first pass exceeds :data:`MAX_RELATIVE_ERROR`.
+#: The speed derivatives are left out: model-structure error inflates their errors (26 % for Xu on the
+#: nonlinear plant's bag) while the flight is still well excited; their errors are reported instead.
+REQUIRED: tuple[str, ...] = ("Lb", "Ma", "tau_f", "Alon", "Blat", "Zcol", "Nped")
 MAX_RELATIVE_ERROR = 0.1
+#: A bag is also refused when, after the first pass, the model explains less than this share (VAF, %) of
+#: an angular rate: its response is noise.  Hover under noise alone: 3-27 %, and small standard errors
+#: all the same (the closed loop's noise excites it, and the fit explains that noise with nonsense:
+#: Xu 17 times the true value); excited flights: above 97 % on the linear plant and on the nonlinear one.
+MIN_VAF = 50.0
+RATES = ("p", "q", "r")
 #: Iterations of the first pass (equal weights): enough to reach the noise level from a prior 15 % off;
 #: the second pass goes on to convergence.
 PASS1_ITERATIONS = 15
@@ -225,14 +235,11 @@ class OutputError:
         self.starts = np.arange(self.d_max + 1, k - self.N, self.N)  # every delayed command index >= 0
         if self.starts.size == 0:
             raise BagError(f"too short to identify: {data.duration:.1f} s holds no {segment:g} s segment")
-        # y at every segment instant (S, N+1, 9); the first sample is the initial state, not a residual
+        # y at every segment instant (S, N+1, 9)
         self.idx = self.starts[:, None] + np.arange(self.N + 1)[None]
         self.y_seg = data.y[self.idx]
         self.weights = 1.0 / np.maximum(self.y_seg.reshape(-1, len(MEASURED)).std(axis=0), 1e-12)
         self.evaluations = 0
-
-    def _inputs(self, offset: np.ndarray) -> np.ndarray:
-        return self.data.u[np.clip(offset, 0, None)]
 
     def simulate(self, values: np.ndarray, delay: float) -> np.ndarray:
         """Predicted measured channels (S, N+1, 9) for the fitted ``values`` (FITTED order) and ``delay`` (s).
@@ -242,14 +249,13 @@ class OutputError:
         self.evaluations += 1
         params = dict(self.prior.params)
         params.update(zip(FITTED, map(float, values), strict=True))
-        if params["tau_f"] <= 0.0:
-            return np.full(self.y_seg.shape, 1e6)
         A, B = self.servos.plant(*build_matrices(params, self.prior.g))  # [airframe; servo states]
         h = self.data.h
         d = min(math.floor(delay / h + 1e-12), self.d_max)
         f = min(max(delay / h - d, 0.0), 1.0)
         Phi, Ga, Gb = discretise(A, B, h, f)
-        forced_in = self._inputs(self.idx[:, :-1] - d - 1) @ Ga.T + self._inputs(self.idx[:, :-1] - d) @ Gb.T
+        held = self.idx[:, :-1] - d  # >= 1: the first segment starts after the longest delay
+        forced_in = self.data.u[held - 1] @ Ga.T + self.data.u[held] @ Gb.T
         S, n = self.starts.size, A.shape[0]
         # rows 0..S-1: each segment's forced response; rows S..S+n-1 start at I and become (Phi^j)^T, whose
         # measured columns are (C Phi^j)^T: one product per step gives both
@@ -401,15 +407,21 @@ def identify(
         )
         theta = sol.x
         se = _standard_errors(sol.jac, sol.fun, theta.size + problem.starts.size * problem.n_states)
-        if first:  # refuse a flight that cannot pin the dominant derivatives down
-            rel = {k: se[FITTED.index(k)] / abs(theta[FITTED.index(k)]) for k in DOMINANT}
-            worst = max(rel, key=rel.__getitem__)
-            if not rel[worst] <= MAX_RELATIVE_ERROR:
-                raise BagError(
-                    f"{bag}: too little excitation to identify: {worst} would have a {100 * rel[worst]:.0f} % "
-                    f"standard error (> {100 * MAX_RELATIVE_ERROR:g} %); fly an excitation plan "
-                    "(heli_lmi_ros.excitation)"
+        if first:  # refuse a flight whose responses are noise, or that cannot pin the control derivatives down
+            full = theta if delay is None else np.append(theta, delay)
+            vaf = {c: v["vaf_percent"] for c, v in problem.channel_fit(full).items() if c in RATES}
+            rel = {k: se[FITTED.index(k)] / abs(theta[FITTED.index(k)]) for k in REQUIRED}
+            low, worst = min(vaf, key=vaf.__getitem__), max(rel, key=rel.__getitem__)
+            if not vaf[low] >= MIN_VAF:
+                reason = f"the model explains {vaf[low]:.0f} % of {low} (VAF; {MIN_VAF:g} % needed in p, q and r)"
+            elif not rel[worst] <= MAX_RELATIVE_ERROR:
+                reason = (
+                    f"{worst} would have a {100 * rel[worst]:.0f} % standard error (> {100 * MAX_RELATIVE_ERROR:g} %)"
                 )
+            else:
+                reason = ""
+            if reason:
+                raise BagError(f"{bag}: too little excitation to identify: {reason}; fly an excitation plan")
             r = sol.fun.reshape(-1, len(MEASURED)) / problem.weights
             problem.weights = 1.0 / np.maximum(np.sqrt(np.mean(r**2, axis=0)), 1e-12)
     full = theta if delay is None else np.append(theta, delay)

@@ -133,15 +133,15 @@ def test_identify_refuses_a_bag_without_excitation(model, tmp_path):
         identify(tmp_path / "bag")
 
 
-def test_identify_refuses_a_flight_whose_information_is_too_low(model, tmp_path):
-    """Without the excitation topic (another recorder), the hover's own noise pins nothing down to 10 %."""
+def test_identify_refuses_a_flight_whose_response_is_noise(model, tmp_path):
+    """Without the excitation topic (another recorder), a hover's response is its noise: the fit explains little."""
     fly(model, Plan(()), tmp_path / "bag", duration=21.0, noise=NOISE)
     data = read_bag(tmp_path / "bag", [topics.ODOM.name, topics.CMD.name])
     with BagWriter(tmp_path / "copy", (topics.ODOM, topics.CMD)) as out:
         for topic, msgs in data.items():
             for t_ns, msg in msgs:
                 out.write(topic, msg, t_ns)
-    with pytest.raises(BagError, match=r"too little excitation to identify: \w+ would have a \d+ % standard error"):
+    with pytest.raises(BagError, match=r"too little excitation to identify: the model explains \d+ % of [pqr] \(VAF"):
         identify(tmp_path / "copy")
 
 
