@@ -367,6 +367,8 @@ def identify(
     BagError
         The bag is unreadable, too short, or without excitation (one line, with the reason).
     """
+    if delay is not None and not (math.isfinite(delay) and 0.0 <= delay <= MAX_DELAY):
+        raise ConfigError(f"--delay must be in [0, {MAX_DELAY}] s, got {delay!r}")
     t0 = time.perf_counter()
     prior = prior or load_model()
     data = load_flight(bag, namespace)
@@ -375,8 +377,6 @@ def identify(
         raise BagError(f"{bag}: too short to identify: {data.duration:.1f} s of odom and cmd, at least {need:g} s")
     if data.excitation_peak == 0.0:
         raise BagError(f"{bag}: no excitation (its excitation topic is zero throughout); fly an excitation plan")
-    if delay is not None and not (math.isfinite(delay) and 0.0 <= delay <= MAX_DELAY):
-        raise ConfigError(f"--delay must be in [0, {MAX_DELAY}] s, got {delay!r}")
     problem = OutputError(data, prior, segment, servos)
     p0 = np.array([prior.params[k] for k in FITTED])
     h = data.h

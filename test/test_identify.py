@@ -145,6 +145,21 @@ def test_identify_refuses_a_flight_whose_response_is_noise(model, tmp_path):
         identify(tmp_path / "copy")
 
 
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--delay", "-0.01"], "--delay must be in [0, 0.2] s, got -0.01"),
+        (["--delay", "nan"], "--delay must be in [0, 0.2] s, got nan"),
+        ([], "no such bag"),
+    ],
+)
+def test_cli_bad_input_exits_2_in_one_line(tmp_path, capsys, args, message):
+    assert main(["identify", str(tmp_path / "missing"), "--out", str(tmp_path / "m.yaml"), *args]) == 2
+    err = capsys.readouterr().err
+    assert message in err and err.count("\n") == 1
+    assert not (tmp_path / "m.yaml").exists()
+
+
 # -- truth tests (a 90 s flight and the fit each take 10-20 s) --------------------------------------------
 @pytest.fixture(scope="module")
 def truth_bags(tmp_path_factory) -> dict[str, tuple]:
