@@ -492,7 +492,10 @@ def write_model(result: Identification, bag: str | Path, out: str | Path, prior_
     parsed = parse_model(yaml.safe_load(text), str(out))
     if not (np.array_equal(parsed.A, result.model.A) and np.array_equal(parsed.B, result.model.B)):
         raise ConfigError(f"{out}: the written model does not read back to the identified one")
-    out.write_text(text, encoding="utf-8")
+    try:
+        out.write_text(text, encoding="utf-8")
+    except OSError as exc:
+        raise ConfigError(f"{out}: cannot write the model file ({exc.strerror or exc})") from None
     return out
 
 
