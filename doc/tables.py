@@ -7,6 +7,7 @@ they are imported with it mocked, for their ``PARAMS`` tuples only.
 from __future__ import annotations
 
 import importlib
+import pkgutil
 from pathlib import Path
 
 from sphinx.ext.autodoc.mock import mock
@@ -58,10 +59,30 @@ def topics_table() -> str:
     return "\n".join(rows) + "\n"
 
 
+def api_page() -> str:
+    """Return the API reference page: every module of the package, the nodes last (found, not listed by hand)."""
+    import heli_lmi_ros
+
+    names = sorted(m.name for m in pkgutil.walk_packages(heli_lmi_ros.__path__, "heli_lmi_ros.") if not m.ispkg)
+    names.sort(key=lambda n: n.startswith("heli_lmi_ros.nodes."))
+    lines = [
+        "API reference",
+        "=============",
+        "",
+        "The ROS-free cores, then the rclpy adapters (built with rclpy mocked).",
+        "",
+    ]
+    for n in names:
+        lines += [n, "-" * len(n), "", f".. automodule:: {n}", "   :members:", ""]
+    return "\n".join(lines)
+
+
 def write(out: Path) -> None:
-    """Write ``parameters.md`` and ``topics.md`` into ``out`` (only when they change: no rebuild loop)."""
+    """Write ``parameters.md``, ``topics.md`` and ``api.rst`` into ``out`` (only when they change: no rebuild loop)."""
     out.mkdir(exist_ok=True)
-    for name, text in (("parameters.md", parameters_table()), ("topics.md", topics_table())):
+    with mock(ROS_MODULES):  # walking the package imports the nodes
+        api = api_page()
+    for name, text in (("parameters.md", parameters_table()), ("topics.md", topics_table()), ("api.rst", api)):
         path = out / name
         if not path.exists() or path.read_text() != text:
             path.write_text(text)

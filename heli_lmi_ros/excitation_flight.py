@@ -79,7 +79,8 @@ def stabilising_gains(model: HeliModel, weight: float) -> np.ndarray:
 def limit_passed(x: np.ndarray, attitude_limit: float, rate_limit: float) -> str:
     """Return why the flight must stop, or '' if it may go on.
 
-    It stops when |phi| or |theta| passes ``attitude_limit`` (rad), or |p|, |q| or |r| passes ``rate_limit`` (rad/s).
+    It stops when ``|phi|`` or ``|theta|`` passes ``attitude_limit`` (rad), or ``|p|``, ``|q|`` or ``|r|``
+    passes ``rate_limit`` (rad/s).
     """
     att = np.abs(x[[2, 3]])
     if att.max() > attitude_limit:
@@ -124,8 +125,9 @@ def fly(
         Standard deviations of the Gaussian noise on the recorded (and flown-on) odometry: body velocities
         (m/s), angular rates (rad/s), Euler angles (rad).
     attitude_limit, rate_limit : float
-        The flight stops (excitation off, recording closed) when |phi|, |theta| pass the first (rad) or
-        |p|, |q|, |r| the second (rad/s); the reason goes to the diagnostics and :attr:`FlightResult.aborted`.
+        The flight stops (excitation off, recording closed) when ``|phi|``, ``|theta|`` pass the first (rad)
+        or ``|p|``, ``|q|``, ``|r|`` the second (rad/s); the reason goes to the diagnostics and
+        :attr:`FlightResult.aborted`.
     start_time : float
         Clock time of the first message, s (a bag need not start at 0).
     seed : int

@@ -127,7 +127,7 @@ class FlightData:
     odom_rate : float
         Median odometry rate, Hz.
     excitation_peak : float or None
-        Largest |excitation| recorded, or None when the bag has no excitation topic.
+        Largest ``|excitation|`` recorded, or None when the bag has no excitation topic.
     """
 
     h: float
