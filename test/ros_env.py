@@ -44,6 +44,10 @@ def require_ros() -> None:
     loopback_dds()
 
 
+#: Why a test of the EventsExecutor is skipped where rclpy has none.
+NO_EVENTS = "rclpy.experimental.EventsExecutor is not in this rclpy (it is from 7.1.4 on; Jazzy's 7.1.3 has none)"
+
+
 def has_events_executor() -> bool:
     """Whether this rclpy has rclpy.experimental.EventsExecutor (rclpy >= 7.1.4; Jazzy's 7.1.3 has not)."""
     try:

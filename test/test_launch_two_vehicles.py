@@ -17,7 +17,7 @@ from pathlib import Path
 
 import pytest
 import yaml
-from ros_env import has_events_executor, require_ros
+from ros_env import NO_EVENTS, has_events_executor, require_ros
 
 require_ros()
 
@@ -83,6 +83,11 @@ def generate_test_description():
 
 
 class TestTwoVehicles(unittest.TestCase):
+    @unittest.skipUnless(has_events_executor(), NO_EVENTS)
+    def test_0_heli1_runs_on_the_events_executor(self):
+        """heli1's controller is launched with ``executor: events`` (its tracking is test_1's)."""
+        self.assertEqual(VEHICLES["heli1"][1]["executor"], "events")
+
     @classmethod
     def setUpClass(cls):
         cls.g = Graph("two_vehicles_test")

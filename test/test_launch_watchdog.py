@@ -18,7 +18,7 @@ import unittest
 
 import numpy as np
 import pytest
-from ros_env import has_events_executor, require_ros
+from ros_env import NO_EVENTS, has_events_executor, require_ros
 
 require_ros()
 
@@ -76,6 +76,12 @@ def generate_test_description():
 
 
 class TestWatchdog(unittest.TestCase):
+    @unittest.skipUnless(has_events_executor(), NO_EVENTS)
+    def test_0_the_events_executor_runs_a_controller(self):
+        """The EventsExecutor variant is launched (its checks are the tests below, node by node)."""
+        self.assertIn("wall_state_events", NODES)
+        self.assertEqual(NODES["wall_state_events"], ("state", "events", False))
+
     @classmethod
     def setUpClass(cls):
         cls.g = Graph("watchdog_test")
