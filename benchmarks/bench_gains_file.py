@@ -20,6 +20,8 @@ import sys
 import tempfile
 from pathlib import Path
 
+from machine import cpu_model
+
 SYNTH = """
 import json, time
 t0 = time.perf_counter()
@@ -78,16 +80,6 @@ def _run(code: str) -> dict:
     return json.loads(out.splitlines()[-1])
 
 
-def _cpu_model() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown CPU"
-
-
 def main() -> None:
     """Run the benchmark with the command-line options and print the machine and its figures."""
     ap = argparse.ArgumentParser()
@@ -100,7 +92,7 @@ def main() -> None:
     import scipy
 
     print(
-        f"machine: {_cpu_model()}, {os.cpu_count()} CPU(s) ({affinity} usable), {platform.platform()}, "
+        f"machine: {cpu_model()}, {os.cpu_count()} CPU(s) ({affinity} usable), {platform.platform()}, "
         f"Python {platform.python_version()}, numpy {numpy.__version__}, scipy {scipy.__version__}, "
         f"cvxpy {cvxpy.__version__}; load average before {load}"
     )

@@ -17,25 +17,15 @@ import os
 import platform
 import statistics
 import time
-from pathlib import Path
 
 import numpy as np
 import scipy
+from machine import cpu_model
 
 from heli_lmi_ros.nonlinear import f, from_linear_state, rk4_step
 from heli_lmi_ros.trim import linearise, load_nonlinear, trim
 
 DT, DURATION = 1e-3, 20.0
-
-
-def _cpu_model() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown CPU"
 
 
 def _run(model, state: np.ndarray, controls: np.ndarray, steps: int) -> tuple[float, float]:
@@ -54,7 +44,7 @@ def main() -> None:
     args = ap.parse_args()
     affinity = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else None
     print(
-        f"machine: {_cpu_model()}, {os.cpu_count()} CPU(s) ({affinity} usable), {platform.platform()}, "
+        f"machine: {cpu_model()}, {os.cpu_count()} CPU(s) ({affinity} usable), {platform.platform()}, "
         f"Python {platform.python_version()}, numpy {np.__version__}, scipy {scipy.__version__}; "
         f"load average before {os.getloadavg()}"
     )

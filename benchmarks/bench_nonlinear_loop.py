@@ -30,6 +30,7 @@ from pathlib import Path
 
 import numpy as np
 import yaml
+from machine import cpu_model
 
 from heli_lmi_ros.design import build_design, run_synthesis
 from heli_lmi_ros.embedded import RunResult, run_closed_loop
@@ -41,16 +42,6 @@ from heli_lmi_ros.settings import validate
 from heli_lmi_ros.trim import linearise, trim
 
 GOAL_RATIO, GOAL_REAL_TIME = 1.5, 10.0
-
-
-def _cpu_model() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown CPU"
 
 
 def _timed(params: dict, design, pre, record: bool) -> tuple[RunResult, float, float]:
@@ -68,7 +59,7 @@ def main() -> None:
     ap.add_argument("--sim-rate", type=float, default=1000.0, help="plant integration rate, Hz (default 1000)")
     args = ap.parse_args()
     print(
-        f"machine: {_cpu_model()}, {os.cpu_count()} CPU(s), {platform.platform()}, Python {platform.python_version()}, "
+        f"machine: {cpu_model()}, {os.cpu_count()} CPU(s), {platform.platform()}, Python {platform.python_version()}, "
         f"numpy {np.__version__}; load average before {os.getloadavg()}"
     )
     linear = validate({"sim_rate": args.sim_rate})
