@@ -55,6 +55,7 @@ from heli_lmi_ros.messages import (
 from heli_lmi_ros.model import INPUT_NAMES, STATE_NAMES, load_model
 from heli_lmi_ros.nodes.common import FACTORY, HeliNode, main_for
 from heli_lmi_ros.settings import ACTUATOR_PARAMS
+from heli_lmi_ros.watchdog import Watchdog
 
 PARAMS = (
     "model_file",
@@ -96,7 +97,6 @@ class ControllerNode(HeliNode):
         self.subscription(topics.REFERENCE, self._on_reference, control)
         self.subscription(topics.GAINS, self._on_gains, control)
         period = 1.0 / p["control_rate"]
-        self.period_ns = round(period * NS)
         self.timer = self.create_timer(period, self._on_timer, callback_group=control)
         # The watchdog's timer runs on the steady clock; its times are time.monotonic_ns(), the same
         # CLOCK_MONOTONIC as rcutils' steady time, at a tenth of the cost of Clock.now().
@@ -104,7 +104,7 @@ class ControllerNode(HeliNode):
         self.watchdog = self.create_timer(period, self._on_watchdog, callback_group=control, clock=self.steady)
         # Diagnostics on the steady clock too: the status keeps coming when sim time stops.
         self.create_timer(1.0, self._publish_diagnostics, callback_group=report, clock=self.steady)
-        self.state_steady_ns = self.regular_steady_ns = time.monotonic_ns()
+        self.rules = Watchdog.start(period, p["state_timeout"], self.on_state, time.monotonic_ns())
         self.cmd_msg = FACTORY.vector_msg(np.zeros(len(INPUT_NAMES)), "cmd", INPUT_NAMES)
         self.watchdog_active = False
         self.unknown_frames: set[tuple[str, str]] = set()
@@ -116,10 +116,11 @@ class ControllerNode(HeliNode):
         """Apply the run-time parameters: timeouts and failsafe command."""
         p = self.params
         self.ctrl.state_timeout, self.ctrl.flapping_timeout = p["state_timeout"], p["flapping_timeout"]
+        self.rules.state_timeout = p["state_timeout"]
         self.ctrl.failsafe = np.array(p["failsafe_command"])
         if self.on_state:  # a sleeping timer may wait for the old timeout: both re-check at once
             for timer in (self.timer, self.watchdog):
-                self._wake_in(timer, self.period_ns)
+                self._wake_in(timer, self.rules.period_ns)
 
     def _t(self) -> float:
         return self.now_ns() / NS
@@ -136,7 +137,7 @@ class ControllerNode(HeliNode):
             return
         t = self._t()
         if self.ctrl.update_state(x, t):
-            self.state_steady_ns = time.monotonic_ns()
+            self.rules.state(time.monotonic_ns())
             if self.on_state:
                 self._control(t)
 
@@ -169,33 +170,20 @@ class ControllerNode(HeliNode):
 
     def _on_timer(self) -> None:
         t = self._t()
-        if not self.on_state:
+        # in state mode a fresh state has already produced its command; the timer covers a stale one
+        send, period_ns = self.rules.on_timer(math.inf if self.ctrl.x is None else t - self.ctrl.t_state)
+        if send:
             self._control(t)
-            return
-        # In state mode a fresh state has already produced its command; the timer covers a stale one.
-        age = math.inf if self.ctrl.x is None else t - self.ctrl.t_state
-        if age > self.ctrl.state_timeout:
-            self._control(t)
-        self._sleep_until_stale(self.timer, self.ctrl.state_timeout - age)
+        if period_ns is not None:
+            self._wake_in(self.timer, period_ns)
 
     def _on_watchdog(self) -> None:
         """Steady-clock staleness: the node's clock (sim time) may have stopped with the state."""
-        # The later of the last state and the last regular command: the watchdog only speaks once
-        # both are older than the timeout (else the node-clock timer has it covered).
-        age = (time.monotonic_ns() - max(self.state_steady_ns, self.regular_steady_ns)) / NS
-        # In state mode both timers fall due at the same moment; a period's grace lets the node-clock
-        # one send its (regular) failsafe first, so the watchdog speaks only when that clock stopped.
-        limit = self.ctrl.state_timeout + (self.period_ns / NS if self.on_state else 0.0)
-        self.watchdog_active = age > limit
+        self.watchdog_active, period_ns = self.rules.on_watchdog(time.monotonic_ns())
         if self.watchdog_active:
             self._control(math.inf, regular=False)  # an infinitely old state: the core's failsafe path
-        if self.on_state:
-            self._sleep_until_stale(self.watchdog, limit - age)
-
-    def _sleep_until_stale(self, timer: Timer, left: float) -> None:
-        """State mode: tick at the control rate while stale (``left`` < 0), else wake in ``left`` s."""
-        # 1 µs past the deadline, so that the check then finds the state stale (the test is age > limit).
-        self._wake_in(timer, self.period_ns if left < 0 else round(left * NS) + 1000)
+        if period_ns is not None:
+            self._wake_in(self.watchdog, period_ns)
 
     @staticmethod
     def _wake_in(timer: Timer, ns: int) -> None:
@@ -210,7 +198,7 @@ class ControllerNode(HeliNode):
             cmd = self.ctrl.step(t)
         self.last_cmd = cmd
         if regular:
-            self.regular_steady_ns = time.monotonic_ns()
+            self.rules.regular_command(time.monotonic_ns())
         if cmd.u is not None:
             self.cmd_pub.publish(FACTORY.set_data(self.cmd_msg, cmd.u))
         if cmd.status != self.last_status:  # report a change of state at once, not at the next 1 Hz tick
