@@ -32,8 +32,6 @@ class Watchdog:
     ----------
     period_ns : int
         Control period, ns.
-    state_timeout : float
-        A state older than this is stale, s (a run-time parameter: may change).
     on_state : bool
         ``control_trigger: state``.
     state_ns, regular_ns : int
@@ -41,15 +39,14 @@ class Watchdog:
     """
 
     period_ns: int
-    state_timeout: float
     on_state: bool
     state_ns: int
     regular_ns: int
 
     @classmethod
-    def start(cls, period: float, state_timeout: float, on_state: bool, now_ns: int) -> Watchdog:
+    def start(cls, period: float, on_state: bool, now_ns: int) -> Watchdog:
         """Return the rules of a node started at steady time ``now_ns``: as if a state and a command came then."""
-        return cls(round(period * NS), state_timeout, on_state, now_ns, now_ns)
+        return cls(round(period * NS), on_state, now_ns, now_ns)
 
     def state(self, now_ns: int) -> None:
         """Note a valid state at steady time ``now_ns``."""
@@ -63,8 +60,10 @@ class Watchdog:
         """Return the next period of a timer: the control period while stale, else wake just past the deadline."""
         return self.period_ns if left < 0 else round(left * NS) + WAKE_MARGIN_NS
 
-    def on_timer(self, state_age: float) -> tuple[bool, int | None]:
-        """Decide the node-clock timer's tick, with the last state ``state_age`` s old on the node's clock.
+    def on_timer(self, state_age: float, state_timeout: float) -> tuple[bool, int | None]:
+        """Decide the node-clock timer's tick, the last state ``state_age`` s old on the node's clock.
+
+        ``state_timeout`` (s) is the controller's, a run-time parameter read at each tick.
 
         Returns
         -------
@@ -75,14 +74,14 @@ class Watchdog:
         """
         if not self.on_state:
             return True, None
-        return state_age > self.state_timeout, self._next(self.state_timeout - state_age)
+        return state_age > state_timeout, self._next(state_timeout - state_age)
 
-    def on_watchdog(self, now_ns: int) -> tuple[bool, int | None]:
+    def on_watchdog(self, now_ns: int, state_timeout: float) -> tuple[bool, int | None]:
         """Decide the steady-clock watchdog's tick at steady time ``now_ns``: ``(send the failsafe, next period)``.
 
         Its age is that of the later of the last state and the last regular command; in state mode its limit
         is one period longer than the timeout.
         """
         age = (now_ns - max(self.state_ns, self.regular_ns)) / NS
-        limit = self.state_timeout + (self.period_ns / NS if self.on_state else 0.0)
+        limit = state_timeout + (self.period_ns / NS if self.on_state else 0.0)
         return age > limit, self._next(limit - age) if self.on_state else None

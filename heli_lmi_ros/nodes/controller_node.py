@@ -104,7 +104,7 @@ class ControllerNode(HeliNode):
         self.watchdog = self.create_timer(period, self._on_watchdog, callback_group=control, clock=self.steady)
         # Diagnostics on the steady clock too: the status keeps coming when sim time stops.
         self.create_timer(1.0, self._publish_diagnostics, callback_group=report, clock=self.steady)
-        self.rules = Watchdog.start(period, p["state_timeout"], self.on_state, time.monotonic_ns())
+        self.rules = Watchdog.start(period, self.on_state, time.monotonic_ns())
         self.cmd_msg = FACTORY.vector_msg(np.zeros(len(INPUT_NAMES)), "cmd", INPUT_NAMES)
         self.watchdog_active = False
         self.unknown_frames: set[tuple[str, str]] = set()
@@ -116,7 +116,6 @@ class ControllerNode(HeliNode):
         """Apply the run-time parameters: timeouts and failsafe command."""
         p = self.params
         self.ctrl.state_timeout, self.ctrl.flapping_timeout = p["state_timeout"], p["flapping_timeout"]
-        self.rules.state_timeout = p["state_timeout"]
         self.ctrl.failsafe = np.array(p["failsafe_command"])
         if self.on_state:  # a sleeping timer may wait for the old timeout: both re-check at once
             for timer in (self.timer, self.watchdog):
@@ -171,7 +170,8 @@ class ControllerNode(HeliNode):
     def _on_timer(self) -> None:
         t = self._t()
         # in state mode a fresh state has already produced its command; the timer covers a stale one
-        send, period_ns = self.rules.on_timer(math.inf if self.ctrl.x is None else t - self.ctrl.t_state)
+        age = math.inf if self.ctrl.x is None else t - self.ctrl.t_state
+        send, period_ns = self.rules.on_timer(age, self.ctrl.state_timeout)
         if send:
             self._control(t)
         if period_ns is not None:
@@ -179,7 +179,7 @@ class ControllerNode(HeliNode):
 
     def _on_watchdog(self) -> None:
         """Steady-clock staleness: the node's clock (sim time) may have stopped with the state."""
-        self.watchdog_active, period_ns = self.rules.on_watchdog(time.monotonic_ns())
+        self.watchdog_active, period_ns = self.rules.on_watchdog(time.monotonic_ns(), self.ctrl.state_timeout)
         if self.watchdog_active:
             self._control(math.inf, regular=False)  # an infinitely old state: the core's failsafe path
         if period_ns is not None:
