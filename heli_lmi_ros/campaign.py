@@ -37,6 +37,7 @@ from heli_lmi_ros.design import Design
 from heli_lmi_ros.embedded import rate_ratio
 from heli_lmi_ros.errors import ConfigError
 from heli_lmi_ros.law import ActuatorReplica, ControlLaw
+from heli_lmi_ros.linalg import matvec
 from heli_lmi_ros.model import STATE_NAMES
 from heli_lmi_ros.plant import NS
 from heli_lmi_ros.reference import ReferenceModel, Scenario, scenario_from
@@ -205,7 +206,7 @@ class _BatchPlant:
             stop = min(end, self.queue[0][0]) if self.queue else end
             Phi, Gamma = self._piece(stop - t)
             u = np.clip(self.u_in, -1.0, 1.0)
-            self.xs = (Phi @ self.xs[:, :, None])[:, :, 0] + (Gamma @ u[:, :, None])[:, :, 0]
+            self.xs = matvec(Phi, self.xs) + matvec(Gamma, u)
             t = stop
             if t >= end:
                 break

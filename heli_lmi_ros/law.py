@@ -27,6 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from heli_lmi_ros.actuators import ActuatorModel
+from heli_lmi_ros.linalg import matvec
 from heli_lmi_ros.model import HeliModel
 from heli_lmi_ros.sampled import actuator_state_names, sampled_plant
 
@@ -42,11 +43,6 @@ def wrap_angle(a: float | np.ndarray) -> float | np.ndarray:
     w = np.where(w > math.pi, w - math.tau, w)
     w = np.where(w <= -math.pi, w + math.tau, w)
     return float(w) if np.ndim(w) == 0 else w
-
-
-def _mv(M: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """Return ``M v`` for each row of v (..., k): one matrix-vector product per loop, the same for N = 1."""
-    return (M @ v[..., None])[..., 0]
 
 
 class ActuatorReplica:
@@ -72,11 +68,11 @@ class ActuatorReplica:
 
     def output(self, eta: np.ndarray, u: np.ndarray) -> np.ndarray:
         """Return the servo-output estimate (..., m) while command u (..., m) is sent from replica states eta."""
-        return _mv(self.C_y, eta) + _mv(self.D_y, u)
+        return matvec(self.C_y, eta) + matvec(self.D_y, u)
 
     def step(self, eta: np.ndarray, u: np.ndarray) -> np.ndarray:
         """Return eta (..., n_eta) one period on, the command u (..., m) sent."""
-        return _mv(self.A, eta) + _mv(self.B, u)
+        return matvec(self.A, eta) + matvec(self.B, u)
 
 
 @dataclass
@@ -233,7 +229,7 @@ class ControlLaw:
             self._heading(s, x, r)
         x_a = np.concatenate([x, s.eta, s.xi], axis=1)
         with np.errstate(over="ignore", invalid="ignore"):
-            raw = _mv(self.K, x_a) + _mv(self.L, self._taps(s, r))  # eq. 4
+            raw = matvec(self.K, x_a) + matvec(self.L, self._taps(s, r))  # eq. 4
             xi = s.xi + self.dt * (r - x[:, self.tracked])  # xi' = r - x_t (eq. 3)
         finite = np.isfinite(raw).all(axis=1) & np.isfinite(xi).all(axis=1)
         saturated = (np.abs(raw) > 1.0) & finite[:, None]
