@@ -771,21 +771,46 @@ def test_first_instability_finds_the_first_window_and_a_negative_start():
     assert first_instability(lambda x: 0.5, 2.0, 2.0, 0.1, 1e-6) == math.inf
 
 
-def _brute_mu(M: np.ndarray) -> float:
-    """Mu of M (complex diagonal structure, m <= 3 blocks): ``max rho(Q M)`` over the phases of Q by brute force.
+def _brute_mu_phases(M: np.ndarray) -> tuple[float, np.ndarray]:
+    """Mu of M (complex diagonal structure, m <= 4 blocks) and its maximising phases, by brute force.
 
-    A grid over the phases then a tight Nelder-Mead polish from its best point.  For m <= 3 blocks mu equals its
-    D-scaling upper bound, so this referees both bounds.
+    ``mu = max rho(Q M)`` over diagonal unitary Q (the first phase 0): a grid over the phases (0.5, 6 and 15 degrees
+    for m = 2, 3, 4), then a tight Nelder-Mead polish from each of its five best points.
     """
     m = M.shape[0]
 
-    def rho(th: np.ndarray) -> float:
-        return float(np.abs(np.linalg.eigvals(np.exp(1j * np.r_[0.0, th])[:, None] * M)).max())
+    def rho(th: np.ndarray) -> np.ndarray:
+        q = np.exp(1j * np.concatenate([np.zeros((*th.shape[:-1], 1)), th], axis=-1))
+        return np.abs(np.linalg.eigvals(q[..., :, None] * M)).max(axis=-1)
 
-    g = np.linspace(-math.pi, math.pi, 721 if m == 2 else 61)
-    best = max(itertools.product(g, repeat=m - 1), key=lambda t: rho(np.array(t)))
-    res = minimize(lambda t: -rho(t), np.array(best), method="Nelder-Mead", options={"xatol": 1e-12, "fatol": 1e-15})
-    return max(-float(res.fun), rho(np.array(best)))
+    g = np.linspace(-math.pi, math.pi, {2: 721, 3: 61, 4: 25}[m])
+    grid = np.stack(np.meshgrid(*[g] * (m - 1), indexing="ij"), axis=-1).reshape(-1, m - 1)
+    best = (0.0, grid[0])
+    for start in grid[np.argsort(rho(grid))[-5:]]:
+        res = minimize(lambda t: -rho(t), start, method="Nelder-Mead", options={"xatol": 1e-12, "fatol": 1e-15})
+        best = max(best, (-float(res.fun), np.asarray(res.x)), (float(rho(start)), start), key=lambda b: b[0])
+    return best
+
+
+def _brute_mu(M: np.ndarray) -> float:
+    """Mu of M by brute force over the phases (see _brute_mu_phases); for m <= 3 also its D-scaling bound."""
+    return _brute_mu_phases(M)[0]
+
+
+def _brute_d_bound(M: np.ndarray, rng: np.random.Generator) -> float:
+    """D-scaling upper bound ``min_D sigma_max(D M D^-1)`` of mu, by brute force.
+
+    The problem is convex in log D: a tight Nelder-Mead from D = I and four random starts, the least value.
+    """
+    m = M.shape[0]
+
+    def f(x: np.ndarray) -> float:
+        d = np.exp(np.r_[0.0, x])
+        return float(np.linalg.norm(d[:, None] * M / d[None, :], 2))
+
+    starts = [np.zeros(m - 1), *rng.normal(size=(4, m - 1))]
+    opts = {"xatol": 1e-13, "fatol": 1e-16, "maxiter": 20000, "maxfev": 40000}
+    return min(float(minimize(f, x0, method="Nelder-Mead", options=opts).fun) for x0 in starts)
 
 
 @pytest.mark.parametrize("m", [2, 3])
@@ -997,7 +1022,9 @@ def test_crossing_locates_a_root_to_rounding_at_any_scale():
     """
     r = 1.2345678e-6
     # a curved f (brentq's secant steps would land on a straight line's root at once)
-    assert margins._crossing(lambda x: math.log(x / r), 1e-6, 2e-6) == pytest.approx(r, rel=1e-14)
+    assert margins._crossing(lambda x: math.log(x / r), 1e-6, 2e-6) == pytest.approx(r, rel=1e-14, abs=0.0)
+    r = 1.2345678e-9  # brentq's default absolute xtol (2e-12) would be 1e-5 of it
+    assert margins._crossing(lambda x: math.log(x / r), 0.81 * r, 1.62 * r) == pytest.approx(r, rel=1e-14, abs=0.0)
     assert margins._crossing(lambda x: x, 1.0, 2.0) == 1.0
     assert margins._crossing(lambda x: 3.0 - x, 1.0, 2.0) == 2.0
 
@@ -1239,3 +1266,250 @@ def test_disk_margin_of_the_2x2_loop_meets_python_control():
     assert dm["alpha_upper"] <= dm["alpha"] * (1.0 + 1e-9)
     ref, _, _ = control.disk_margins(control.ss(A2, B2, C2, D2, TS2), _referee_omega(dm, TS2))
     assert dm["alpha"] == pytest.approx(ref, rel=1e-6)
+
+
+# --------------------------------------------------------------------------------------------------
+# Loops that reach the fallbacks: a mu gap (four channels), a double phase crossover, an ill-posed gain sample
+# --------------------------------------------------------------------------------------------------
+
+#: A 4x4 matrix whose mu (complex diagonal structure) lies 3.4 % below its D-scaling bound: 3.851 and 3.980 by
+#: brute force (a random draw rounded to one decimal; SLICOT AB13MD agrees on the bound to 1e-10).
+GAP_M = np.array(
+    [
+        [2.1 + 0.5j, -1.7 + 0.7j, -1.2 - 0.2j, -0.8 - 0.1j],
+        [-1.0 + 0.5j, 0.1 - 0.1j, 0.2 + 3.1j, 1.9 + 0.1j],
+        [1.0 - 0.5j, 1.2 - 1.8j, 0.4 + 0.2j, -0.1 + 1.0j],
+        [-0.7 - 0.1j, -1.5 + 1.2j, -0.9 - 0.6j, -0.4 - 0.1j],
+    ]
+)
+
+
+def _gap_rho(th: np.ndarray) -> float:
+    """``rho(diag(1, e^(j th)) GAP_M)``, by numpy's eigenvalues."""
+    return float(np.abs(np.linalg.eigvals(np.exp(1j * np.r_[0.0, th])[:, None] * GAP_M)).max())
+
+
+#: Starts (phases, rad) in the basins of GAP_M's three local maxima of rho(Q M): 3.795, 3.833 and mu = 3.851.
+_GAP_STARTS = ([-1.1, -2.1, 1.7], [-1.7, 0.0, -2.35], [2.1, -1.2, 3.0])
+
+
+def _gap_loop(zeta: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Build a 4-channel continuous loop whose ``S - I/2`` is GAP_M at w = 1 rad/s.
+
+    ``S - I/2 = h(s) Re(GAP_M) + h(s) s Im(GAP_M)``, ``h = 2 zeta s / (s^2 + 2 zeta s + 1)`` (1 at s = j, below
+    elsewhere): a band-pass per channel realises S (state matrix stable: the nominal closed loop), and
+    ``L = S^-1 - I`` by the inverse system.
+    """
+    P, Q = GAP_M.real, GAP_M.imag
+    A = np.kron(np.eye(4), [[0.0, 1.0], [-1.0, -2.0 * zeta]])
+    B = np.kron(np.eye(4), [[0.0], [1.0]])
+    # h u = 2 zeta x2 and h s u = 2 zeta x2' = 2 zeta (-x1 - 2 zeta x2 + u) per channel
+    C = np.kron(P, [[0.0, 2.0 * zeta]]) + np.kron(Q, [[-2.0 * zeta, -4.0 * zeta * zeta]])
+    D = np.eye(4) / 2.0 + 2.0 * zeta * Q
+    Di = np.linalg.inv(D)
+    return A - B @ Di @ C, B @ Di, -Di @ C, Di - np.eye(4)
+
+
+def test_gap_matrix_has_a_mu_gap(rng):
+    """GAP_M: brute-force mu 3.4 % below the brute-force D-scaling bound, which SLICOT's AB13MD confirms."""
+    slycot = pytest.importorskip("slycot", reason="SLICOT AB13MD is the second referee of the bound")
+    mu, ub = _brute_mu(GAP_M), _brute_d_bound(GAP_M, rng)
+    assert ub / mu > 1.03
+    structure = np.ones(4, dtype=int)
+    assert slycot.ab13md(GAP_M, structure, 2 * structure)[0] == pytest.approx(ub, rel=1e-9)
+
+
+def test_rho_is_the_spectral_radius_with_the_phases_on_the_rows(rng):
+    """``_rho(M, theta) = rho(diag(1, e^(j theta)) M)``, the product formed by numpy."""
+    M = rng.normal(size=(3, 3)) + 1j * rng.normal(size=(3, 3))
+    theta = np.array([0.7, -2.1])
+    ref = np.abs(np.linalg.eigvals(np.diag(np.exp(1j * np.r_[0.0, theta])) @ M)).max()
+    assert margins._rho(M, theta) == pytest.approx(ref, rel=1e-14)
+
+
+def test_mu_lower_is_a_local_search_of_four_blocks():
+    """_mu_lower climbs to the local maximum of rho(Q M) near its start, whatever the start's common phase.
+
+    GAP_M (m = 4, a gap) has local maxima below mu.  From phases 0.2 rad off brute force's maximiser it climbs to mu;
+    from a local maximum of 3.795 (the test's own polish from _GAP_STARTS[0]) it stays there.  Both to 1e-10
+    (Nelder-Mead to 1e-9 in the phases, at smooth maxima), with the start times 1 or e^(1j).
+    """
+    mu, theta = _brute_mu_phases(GAP_M)
+    res = minimize(
+        lambda t: -_gap_rho(t), _GAP_STARTS[0], method="Nelder-Mead", options={"xatol": 1e-12, "fatol": 1e-15}
+    )
+    local = -float(res.fun)
+    assert local < mu * (1.0 - 1e-2)
+    starts = ((np.r_[0.0, theta] + np.array([0.0, 0.2, -0.2, 0.2]), mu), (np.r_[0.0, res.x], local))
+    for phases, value in starts:
+        for common in (1.0, np.exp(1j)):
+            assert margins._mu_lower(GAP_M, common * np.exp(1j * phases)) == pytest.approx(value, rel=1e-10)
+
+
+def test_mu_upper_polish_reaches_the_d_bound_of_a_mu_gap(rng):
+    """Where mu has a gap, Newton's method on log D stalls at a non-smooth optimum; the polish reaches it.
+
+    GAP_M: the Nelder-Mead polish from Newton's scaling gives brute force's D-scaling bound to 1e-12; the refined
+    bounds bracket brute force's mu.
+    """
+    x0 = np.log(margins._osborne(GAP_M[None])[:, 1:])
+    ub, x, lb = margins._refine(GAP_M[None], x0)
+    mu, bound = _brute_mu(GAP_M), _brute_d_bound(GAP_M, rng)
+    assert lb[0] <= mu * (1.0 + 1e-12) and ub[0] >= bound * (1.0 - 1e-12)
+    assert margins._mu_upper(GAP_M, x[0])[0] == pytest.approx(bound, rel=1e-12)
+
+
+def test_disk_margin_with_a_mu_gap_at_one_frequency(rng):
+    """On one frequency where S - I/2 is GAP_M, alpha is one over its D-scaling bound and alpha_upper a valid bound.
+
+    1/alpha: brute force's bound to 1e-11 (the realisation reproduces GAP_M to 1e-12); 1/alpha_upper is a lower bound
+    of mu (brute force), so the reported bounds keep the gap, and the local search ends on one of rho(Q GAP_M)'s local
+    maxima over the phases (3.795, 3.833 and mu, the test's polish from three starts; 1e-9).
+    """
+    opts = {"xatol": 1e-12, "fatol": 1e-15}
+    maxima = [-minimize(lambda t: -_gap_rho(t), t0, method="Nelder-Mead", options=opts).fun for t0 in _GAP_STARTS]
+    A, B, C, D = _gap_loop(0.01)
+    S = np.linalg.inv(np.eye(4) + C @ np.linalg.solve(1j * np.eye(8) - A, B) + D)
+    np.testing.assert_allclose(S - np.eye(4) / 2.0, GAP_M, rtol=0, atol=1e-12)
+    dm = disk_margin(A, B, C, D, 0.0, omega=[1.0])
+    mu, bound = _brute_mu(GAP_M), _brute_d_bound(GAP_M, rng)
+    assert 1.0 / dm["alpha"] == pytest.approx(bound, rel=1e-11)
+    assert 1.0 / dm["alpha_upper"] <= mu * (1.0 + 1e-12)
+    assert dm["alpha_upper"] >= dm["alpha"] * 1.03 and dm["omega_rad_s"] == 1.0
+    assert min(abs(dm["alpha_upper"] * v - 1.0) for v in maxima) < 1e-9
+
+
+def test_disk_margin_with_a_mu_gap(rng):
+    """On the default grid, the 4-channel loop with a mu gap peaks at w = 1: python-control and brute force agree.
+
+    |h| <= 1 peaks at w = 1, so sup mu = mu(GAP_M) and sup of the D bound = bound(GAP_M), up to the peak's shift by the
+    Im part, O(zeta^2) = 1e-8.  alpha: python-control's (AB13MD's bound, 1e-10 here; its grid holds our peak and a
+    band around w = 1) to 1e-8; alpha_upper at least brute force's 1 / mu (a lower bound of mu), less 1e-8.
+    """
+    control = pytest.importorskip("control", minversion="0.10.2", reason="python-control >= 0.10.2 is the referee")
+    pytest.importorskip("slycot", reason="python-control needs slycot (AB13MD) for MIMO disk margins")
+    A, B, C, D = _gap_loop(1e-4)
+    dm = disk_margin(A, B, C, D, 0.0)
+    omega = np.unique(np.r_[_referee_omega(dm, 0.0), np.linspace(1.0 - 1e-3, 1.0 + 1e-3, 41)])
+    ref, _, _ = control.disk_margins(control.ss(A, B, C, D), omega)
+    assert dm["alpha"] == pytest.approx(ref, rel=1e-8)
+    assert dm["alpha"] == pytest.approx(1.0 / _brute_d_bound(GAP_M, rng), rel=1e-8)
+    assert dm["alpha_upper"] >= (1.0 - 1e-8) / _brute_mu(GAP_M)
+    assert dm["alpha_upper"] >= dm["alpha"] * 1.03
+    assert dm["omega_rad_s"] == pytest.approx(1.0, abs=1e-3)
+
+
+def test_double_phase_crossover_gain_margin_is_bisected():
+    """Two phase crossovers with one critical gain: no candidate explains the loss alone, the eigenvalues do.
+
+    ``L(s) = s^3 / (s^2 + s + 1)^3`` is palindromic: L(j/w) = conj(L(jw)), so its crossovers at w = (sqrt 7 -+ sqrt
+    3) / 2 have the same L = -1/8 (angle -90 - 3 * 30 degrees).  On channel 1 of a 2-channel loop (channel 0 a
+    decoupled lag, no margin): GM 8 to the bisection's 1e-10, at one of the two crossovers (its eigenvalue pair,
+    1e-8).
+    """
+    from scipy.signal import tf2ss
+
+    q = [1.0, 1.0, 1.0]  # s^2 + s + 1
+    Ap, Bp, Cp, _ = tf2ss([1.0, 0.0, 0.0, 0.0], np.polymul(np.polymul(q, q), q))
+    A, B, C = block_diag([[-1.0]], Ap), block_diag([[0.5]], Bp), block_diag([[1.0]], Cp)
+    D = np.zeros((2, 2))
+    res = loop_at_a_time(A, B, C, D, 0.0)
+    assert (res[0]["gain_margin_up_db"], res[0]["gain_margin_down_db"]) == (math.inf, -math.inf)
+    assert 10 ** (res[1]["gain_margin_up_db"] / 20) == pytest.approx(8.0, rel=2e-10)
+    w = (math.sqrt(7.0) - math.sqrt(3.0)) / 2.0
+    assert min(abs(res[1]["gain_margin_up_rad_s"] / wc - 1.0) for wc in (w, 1.0 / w)) < 1e-8
+    assert _check_margins_by_eigenvalues(A, B, C, D, 0.0, res) == 1
+
+
+def test_gain_sample_on_an_ill_posed_point_is_a_pole_through_infinity():
+    """``L = 1 / (s + 1) - 1/10``: 1 + k d = 0 at k = 10, a sampled gain (10^(2/2)), where I + K D is singular.
+
+    The sample is unstable (ill-posed), so the loss between the candidate's inner point and it is bisected: GM 10 to
+    1e-10, through infinity (the closed loop is not computable at the bisection's unstable end).
+    """
+    r = loop_at_a_time([[-1.0]], [[1.0]], [[1.0]], [[-0.1]], 0.0)[0]
+    assert 10 ** (r["gain_margin_up_db"] / 20) == pytest.approx(10.0, rel=2e-10)
+    assert r["gain_margin_up_rad_s"] == math.inf
+
+
+def test_gain_walk_takes_no_candidate_at_the_nominal_gain_or_zero():
+    """Candidates at k = 1 (the nominal loop) or k = 0 are no margin: only gains beyond 1, or in (0, 1), are.
+
+    A loss just past k = 1 is bisected from 1 (its frequency from the closed loop), whatever a candidate at 1 claims;
+    a loop unstable only at k = 0 itself is stable over the whole walk, down to 1e-6.
+    """
+    walk, closed = margins._gain_loss, _rotation
+    for up, sign in ((True, 1.0), (False, -1.0)):
+        k, w = walk(lambda k, s=sign: s * (k - 1.0) < 5e-7, closed, [(1.0, 9.0)], 0.1, up=up)
+        assert k == pytest.approx(1.0 + sign * 5e-7, rel=1e-10) and w == pytest.approx(7.0, rel=1e-12)
+    k, w = walk(lambda k: k > 0.0, closed, [(0.0, 9.0)], 0.1, up=False)
+    assert k == 0.0 and math.isnan(w)
+
+
+def test_channel_ratio_is_nan_in_both_parts_on_a_pole():
+    """One-point L_i is NaN, real and imaginary part, on a pole of L or where I + L_rr is singular.
+
+    A zero imaginary part there would be a phase crossover to brentq's ``Im L_i``; elsewhere it is the Schur complement.
+    """
+    rng = np.random.default_rng(4)
+    Lm = rng.normal(size=(3, 3)) + 1j * rng.normal(size=(3, 3))
+    singular = Lm.copy()
+    singular[1:, 1:] = [[-1.0, 0.0], [0.0, 0.5]]  # I + L_rr of channel 0 singular
+    pole = Lm.copy()
+    pole[2, 1] = complex(math.inf, math.nan)
+    for bad, i in ((singular, 0), (pole, 1)):
+        r = margins._channel_ratio(bad, i)
+        assert math.isnan(r.real) and math.isnan(r.imag)
+    for i in range(3):
+        assert margins._channel_ratio(Lm, i) == pytest.approx(_schur_complement(Lm, i), rel=1e-12)
+
+
+def test_ill_posed_nominal_loop_is_rejected():
+    """``I + D`` singular (``L = -1`` at every frequency of a static channel): no nominal closed loop to perturb."""
+    with pytest.raises(ValueError, match=r"^A, B, C, D: the nominal closed loop A - B \(I \+ D\)\^-1 C is not stable$"):
+        loop_at_a_time(_A, _B, _C, -np.eye(1), 0.0)
+
+
+def test_static_channels_are_exactly_real_on_the_grid():
+    """Static channels beside a dynamic one: ``L_i`` is exactly real, or exactly of modulus 1, at every grid point.
+
+    Channel 0 is ``L = 1`` (a gain crossover at every point, angle 0: PM 180), channel 1 ``L = -1/2`` (a phase
+    crossover at every point, k = 2, but no eigenvalue depends on its gain: no gain margin), channel 2 the lag
+    ``2 / (s + 1)`` (PM ``180 - atan(sqrt 3)`` at ``w = sqrt 3``, no gain margin).
+    """
+    B, C = np.array([[0.0, 0.0, 2.0]]), np.array([[0.0], [0.0], [1.0]])
+    res = loop_at_a_time([[-1.0]], B, C, np.diag([1.0, -0.5, 0.0]), 0.0)
+    assert res[0]["phase_margin_deg"] == 180.0 and math.isfinite(res[0]["crossover_rad_s"])
+    assert res[1]["phase_margin_deg"] == math.inf
+    assert res[2]["phase_margin_deg"] == pytest.approx(180.0 - 60.0, rel=1e-9)
+    assert res[2]["crossover_rad_s"] == pytest.approx(math.sqrt(3.0), rel=1e-9)
+    for r in res:
+        assert (r["gain_margin_up_db"], r["gain_margin_down_db"]) == (math.inf, -math.inf)
+
+
+def test_disk_margin_zooms_on_the_highest_peak_past_three_lower_ones():
+    """Four resonances of ``S - 1/2``, the highest at the highest frequency: the zoom must pick it by height.
+
+    ``S - 1/2 = sum_i a_i 2 zeta w_i s / (s^2 + 2 zeta w_i s + w_i^2)`` (a = 0.3, 0.3, 0.3, 0.4 at w = 1, 2, 3, 4,
+    zeta = 0.05), ``L = S^-1 - 1``.  The base grid samples a resonance's peak to ~1e-4; the two zooms space their
+    points ~1e-4 rad/s apart, (5e-5 / sigma)^2 / 2 = 3e-8 relative on this peak (sigma = zeta w = 0.2).  Referee:
+    ``|S - 1/2|`` on a 200 001-point grid then a bounded scalar search; alpha never below it (a grid's maximum).
+    """
+    zeta, w0, a = 0.05, np.array([1.0, 2.0, 3.0, 4.0]), np.array([0.3, 0.3, 0.3, 0.4])
+    A = block_diag(*[[[0.0, 1.0], [-wi * wi, -2.0 * zeta * wi]] for wi in w0])
+    B = np.tile([[0.0], [1.0]], (4, 1))
+    C = np.concatenate([[0.0, 2.0 * zeta * wi * ai] for wi, ai in zip(w0, a, strict=True)])[None, :]
+    r = disk_margin(A - 2.0 * B @ C, 2.0 * B, -2.0 * C, np.ones((1, 1)), 0.0)
+
+    def f(w: np.ndarray) -> np.ndarray:
+        s = 1j * np.asarray(w)[..., None]
+        return np.abs((a * 2.0 * zeta * w0 * s / (s * s + 2.0 * zeta * w0 * s + w0 * w0)).sum(axis=-1))
+
+    grid = np.linspace(0.5, 5.0, 200001)
+    k = int(np.argmax(f(grid)))
+    res = minimize_scalar(
+        lambda t: -float(f(t)), bounds=(grid[k - 1], grid[k + 1]), method="bounded", options={"xatol": 1e-13}
+    )
+    ref = 1.0 / max(float(f(grid[k])), -float(res.fun))
+    assert ref * (1.0 - 1e-12) <= r["alpha"] <= ref * (1.0 + 5e-8)
+    assert r["omega_rad_s"] == pytest.approx(4.0, rel=1e-2)
