@@ -43,27 +43,37 @@ from importlib.util import find_spec
 
 import numpy as np
 
-from heli_lmi_ros.control import Controller
+from heli_lmi_ros.control import OK, Controller
 from heli_lmi_ros.design import build_design, run_synthesis
 from heli_lmi_ros.model import INPUT_NAMES, STATE_NAMES
 from heli_lmi_ros.settings import SPEC_BY_NAME, validate
 
 
 def core(n: int = 20000) -> None:
-    """Time ``n`` steps of the controller core and print the figures."""
-    design = build_design(validate({}))
+    """Time ``n`` steps of the controller core with the default design's gains and print the figures.
+
+    The default design is the loop that flies: its K weighs the actuator replica's states and its L
+    several reference taps, so the core runs with that actuator model (as controller_node does);
+    gains the core refused would time the no-gains shortcut instead, hence the check.
+    """
+    params = validate({})
+    design = build_design(params)
     gains, _ = run_synthesis(design, arbitrary_references=False)
-    ctrl = Controller(design.model, 0.01)
-    ctrl.set_gains(gains.K, gains.L, design.system.tracked)
+    dt = 1.0 / params["control_rate"]
+    ctrl = Controller(design.model, dt, actuator=design.loop.actuator)
+    if not ctrl.set_gains(gains.K, gains.L, design.system.tracked, gains.lags):
+        raise RuntimeError(f"the core refused the default design's gains: {dict(ctrl.counters.rejected)}")
     rng = np.random.default_rng(0)
     xs = rng.normal(0, 0.01, (n, 11))
     lat = np.empty(n)
     for k in range(n):
         t0 = time.perf_counter_ns()
-        ctrl.update_state(xs[k], k * 0.01)
+        ctrl.update_state(xs[k], k * dt)
         ctrl.update_reference(xs[k, :4])
-        ctrl.step(k * 0.01)
+        cmd = ctrl.step(k * dt)
         lat[k] = time.perf_counter_ns() - t0
+    if cmd.status != OK:
+        raise RuntimeError(f"the core's last command is {cmd.status}, not a computed one")
     print(
         f"| controller core: state + reference in, command out | - | - | {np.median(lat) / 1e3:.1f} µs | "
         f"{np.percentile(lat, 99) / 1e3:.1f} µs | - | {os.getloadavg()[0]:.1f} |"
@@ -155,11 +165,12 @@ def node(
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     rclpy.init()
     n = rclpy.create_node("bench_controller")
-    K = np.zeros((4, 15))
+    tracked = ["u", "v", "w", "psi"]
+    K = np.zeros((4, len(STATE_NAMES) + len(tracked)))
     K[0, 0] = 1.0
-    names = [*STATE_NAMES, "int_u", "int_v", "int_w", "int_psi"]
+    names = [*STATE_NAMES, *(f"int_{t}" for t in tracked)]
     gains_pub = n.create_publisher(FACTORY.cls(topics.GAINS.msgtype), topics.GAINS.name, qos(topics.GAINS))
-    gains_pub.publish(FACTORY.gains(K, np.zeros((4, 4)), INPUT_NAMES, names, ["u", "v", "w", "psi"]))
+    gains_pub.publish(FACTORY.gains(K, np.zeros((4, len(tracked))), INPUT_NAMES, names, tracked))
     arrivals: list[tuple[float, int]] = []
     n.create_subscription(
         FACTORY.cls(topics.CMD.msgtype),
@@ -190,10 +201,18 @@ def node(
 
         pub_thread = threading.Thread(target=publish_states, daemon=True)
         pub_thread.start()
+    # controller_node commands nothing until a reference for the gains' tracked states has come (volatile
+    # QoS, accepted only after the gains): one every 0.1 s until the commands start
+    ref_pub = n.create_publisher(FACTORY.cls(topics.REFERENCE.msgtype), topics.REFERENCE.name, qos(topics.REFERENCE))
+    reference = FACTORY.vector_msg(np.zeros(len(tracked)), "reference", tracked)
     ex = make_executor(receiver)
     ex.add_node(n)
-    end = time.monotonic() + 30.0
-    while time.monotonic() < end and len(arrivals) < 100:  # discovery, gains, the first commands
+    end = next_ref = time.monotonic()
+    end += 30.0
+    while time.monotonic() < end and len(arrivals) < 100:  # discovery, gains, reference, the first commands
+        if not arrivals and time.monotonic() >= next_ref:
+            ref_pub.publish(reference)
+            next_ref += 0.1
         ex.spin_once(timeout_sec=0.01)
     arrivals.clear()
     gc.freeze()  # the start-up heap (numpy, rclpy, the synthesis modules) is never scanned again
@@ -210,7 +229,11 @@ def node(
     else:
         pub_thread.join()
     proc.terminate()
-    proc.wait(timeout=10)
+    try:
+        proc.wait(timeout=10)
+    except subprocess.TimeoutExpired:  # seen under a load of 6 on 2 cores: the figures are in, so no hang
+        proc.kill()
+        proc.wait()
     ex.shutdown()
     n.destroy_node()
     rclpy.shutdown()
