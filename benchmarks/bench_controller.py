@@ -76,7 +76,7 @@ def core(n: int = 20000) -> None:
         raise RuntimeError(f"the core's last command is {cmd.status}, not a computed one")
     print(
         f"| controller core: state + reference in, command out | - | - | {np.median(lat) / 1e3:.1f} µs | "
-        f"{np.percentile(lat, 99) / 1e3:.1f} µs | - | {os.getloadavg()[0]:.1f} |"
+        f"{np.percentile(lat, 99) / 1e3:.1f} µs | - | - | {os.getloadavg()[0]:.1f} |"
     )
 
 
@@ -98,6 +98,9 @@ ex = make_executor(sys.argv[1])
 ex.add_node(n)
 ex.spin()
 """
+
+#: What :func:`node` measures: median s, p99 s, command rate Hz, late fraction, node CPU s per command.
+Figures = tuple[float, float, float, float, float]
 
 PUBLISHED_FROM = {"process": "a process of their own", "thread": "a thread of the measuring process"}
 
@@ -139,8 +142,11 @@ def node(
     receiver: str = "single_threaded",
     publisher: str = "process",
     node_file: str | None = None,
-) -> tuple[float, float, float, float]:
-    """(median s, p99 s, achieved command rate Hz, fraction of command gaps > 1.5 periods).
+) -> Figures:
+    """(median s, p99 s, achieved command rate Hz, fraction of command gaps > 1.5 periods, node CPU s per command).
+
+    The CPU time (user + system, all threads, from /proc) of the node's process over the measuring window
+    is a figure the load of the machine moves far less than the latencies: what the node itself spends.
 
     ``trigger`` ``echo`` runs :data:`ECHO` instead of controller_node (``node_file``: that
     controller_node.py instead of the package's); ``receiver`` is the executor of this process,
@@ -217,10 +223,12 @@ def node(
     arrivals.clear()
     gc.freeze()  # the start-up heap (numpy, rclpy, the synthesis modules) is never scanned again
     gc.disable()  # and nothing is collected while measuring: the arrivals list is the only growth
+    cpu_start = _cpu_seconds(proc.pid)
     t_start = time.monotonic()
     while time.monotonic() < t_start + seconds:
         ex.spin_once(timeout_sec=0.01)
     got = list(arrivals)
+    cpu = _cpu_seconds(proc.pid) - cpu_start
     gc.enable()
     stop.set()
     if publisher == "process":
@@ -242,7 +250,14 @@ def node(
         raise RuntimeError(f"no commands from controller_node ({trigger}, {executor}, {rate} Hz)")
     gaps = np.diff([t for t, _ in got])
     late = float(np.mean(gaps > 1.5 / rate)) if gaps.size else 1.0
-    return statistics.median(lat), float(np.percentile(lat, 99)), len(got) / seconds, late
+    return statistics.median(lat), float(np.percentile(lat, 99)), len(got) / seconds, late, cpu / len(got)
+
+
+def _cpu_seconds(pid: int) -> float:
+    """User + system CPU time of process ``pid`` so far, s (``/proc/<pid>/stat`` fields 14 and 15)."""
+    with open(f"/proc/{pid}/stat") as f:
+        fields = f.read().rsplit(")", 1)[1].split()  # after the command name, which may hold spaces
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 def main() -> None:
@@ -274,8 +289,11 @@ def main() -> None:
         f"load average at start: {load} on {os.cpu_count()} CPUs; scheduling: {sched}; receiver: {args.receiver}; "
         f"states published from: {' and '.join(PUBLISHED_FROM[p] for p in args.publisher)}"
     )
-    print("| measurement | control_trigger | executor | median | p99 | achieved rate, late periods | load (1 min) |")
-    print("|---|---|---|---|---|---|---|")
+    print(
+        "| measurement | control_trigger | executor | median | p99 | achieved rate, late periods "
+        "| node CPU per command | load (1 min) |"
+    )
+    print("|---|---|---|---|---|---|---|---|")
     core()
     if not args.ros:
         return
@@ -287,30 +305,33 @@ def main() -> None:
         kinds = [] if args.no_echo else [("echo", executor, None) for executor in executors]
         kinds += [(t, e, f) for t in args.triggers for e in executors for f in [None, *args.node_files]]
         rows = [(*kind, publisher) for publisher in args.publisher for kind in kinds]
-        runs: dict[tuple[str, str, str | None, str], list[tuple[float, float, float, float]]] = {r: [] for r in rows}
+        runs: dict[tuple[str, str, str | None, str], list[Figures]] = {r: [] for r in rows}
         for _ in range(args.repeat):
             for row in rows:
                 trigger, executor, node_file, publisher = row
                 fig = node(rate, trigger, executor, args.seconds, args.fifo, args.receiver, publisher, node_file)
                 runs[row].append(fig)
-                med, p99, achieved, late = fig
+                med, p99, achieved, late, cpu = fig
                 print(
                     f"| {_label(rate, row)} | {'-' if trigger == 'echo' else trigger} | {executor} | "
                     f"{med * 1e3:.2f} ms | {p99 * 1e3:.2f} ms | {achieved:.0f} Hz, {100 * late:.1f} % of periods > "
-                    f"1.5 T | {os.getloadavg()[0]:.1f} |",
+                    f"1.5 T | {cpu * 1e6:.0f} µs | {os.getloadavg()[0]:.1f} |",
                     flush=True,
                 )
         if args.repeat > 1:
             print(f"\n{args.repeat} runs of each row at {rate:.0f} Hz (min / median / max over the runs):\n")
-            print("| measurement | control_trigger | executor | p99, ms | median, ms | rate, Hz | late periods, % |")
-            print("|---|---|---|---|---|---|---|")
+            print(
+                "| measurement | control_trigger | executor | p99, ms | median, ms | rate, Hz | late periods, % "
+                "| node CPU per command, µs |"
+            )
+            print("|---|---|---|---|---|---|---|---|")
             for row, figs in runs.items():
                 trigger, executor = row[:2]
-                med, p99, achieved, late = (np.array(c) for c in zip(*figs, strict=True))
+                med, p99, achieved, late, cpu = (np.array(c) for c in zip(*figs, strict=True))
                 print(
                     f"| {_label(rate, row)} | {'-' if trigger == 'echo' else trigger} | {executor} | "
                     f"{_spread(p99 * 1e3, 2)} | {_spread(med * 1e3, 2)} | {_spread(achieved, 0)} | "
-                    f"{_spread(late * 100, 1)} |"
+                    f"{_spread(late * 100, 1)} | {_spread(cpu * 1e6, 0)} |"
                 )
 
 
