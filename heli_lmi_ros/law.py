@@ -45,6 +45,19 @@ def wrap_angle(a: float | np.ndarray) -> float | np.ndarray:
     return float(w) if np.ndim(w) == 0 else w
 
 
+def _outside_pi(e: np.ndarray) -> np.ndarray | None:
+    """Return the mask of the finite entries of ``e`` outside (-pi, pi], None if there is none.
+
+    The usual case (none) costs three comparisons: NaN compares False, and an infinite entry, which has no
+    wrap, is taken out only when some entry is outside.
+    """
+    out = (e <= -math.pi) | (e > math.pi)
+    if not out.any():
+        return None
+    out &= np.isfinite(e)
+    return out if out.any() else None
+
+
 class ActuatorReplica:
     """The servo and delay states eta of the sampled design model: ``eta_{k+1} = A eta_k + B u_k``.
 
@@ -175,15 +188,14 @@ class ControlLaw:
     def _heading(self, s: LawState, x: np.ndarray, r: np.ndarray) -> None:
         """Unwrap x's heading to within pi of r's and take both from the origin, in place."""
         j, k = self.psi
-        with np.errstate(over="ignore"):  # r is finite, so an overflow is all there can be
-            if s.origin is None:
-                s.origin = r[:, j].copy()
-            e = r[:, j] - x[:, k]
-            out = np.isfinite(e) & ~((e > -math.pi) & (e <= math.pi))
-            if out.any():  # only then: the usual case stays bit for bit
-                x[out, k] = r[out, j] - wrap_angle(e[out])
-            x[:, k] -= s.origin
-            r[:, j] -= s.origin
+        if s.origin is None:
+            s.origin = r[:, j].copy()
+        e = r[:, j] - x[:, k]  # under step's errstate: x and r are finite, so an overflow is all there can be
+        out = _outside_pi(e)
+        if out is not None:  # only then: the usual case stays bit for bit
+            x[out, k] = r[out, j] - wrap_angle(e[out])
+        x[:, k] -= s.origin
+        r[:, j] -= s.origin
 
     def _taps(self, s: LawState, r: np.ndarray) -> np.ndarray:
         """Return ``[r_k, r_{k - lag_1}, ...]`` (N, p len(lags)): past headings from the origin, within pi of today."""
@@ -196,8 +208,8 @@ class ControlLaw:
                 past[i] = h = h.copy()
                 h[:, j] -= s.origin  # under step's errstate: an overflow is inf, never a warning
                 e = r[:, j] - h[:, j]
-                out = np.isfinite(e) & ~((e > -math.pi) & (e <= math.pi))
-                if out.any():  # a wrap of the reference is no step
+                out = _outside_pi(e)
+                if out is not None:  # a wrap of the reference is no step
                     h[out, j] = r[out, j] - wrap_angle(e[out])
         return np.concatenate([r, *past], axis=1)
 
@@ -225,17 +237,17 @@ class ControlLaw:
         x, r = np.array(x, dtype=float), s.r.copy()
         if s.history is None and self.lags[-1]:  # the reference held since before the gains
             s.history = np.repeat(s.r[None], self.lags[-1], axis=0)
-        if self.psi is not None:
-            self._heading(s, x, r)
-        x_a = np.concatenate([x, s.eta, s.xi], axis=1)
-        with np.errstate(over="ignore", invalid="ignore"):
+        with np.errstate(over="ignore", invalid="ignore"):  # a non-finite command is the failsafe's, no warning
+            if self.psi is not None:
+                self._heading(s, x, r)
+            x_a = np.concatenate([x, s.eta, s.xi], axis=1)
             raw = matvec(self.K, x_a) + matvec(self.L, self._taps(s, r))  # eq. 4
             xi = s.xi + self.dt * (r - x[:, self.tracked])  # xi' = r - x_t (eq. 3)
         finite = np.isfinite(raw).all(axis=1) & np.isfinite(xi).all(axis=1)
         saturated = (np.abs(raw) > 1.0) & finite[:, None]
         u = np.where(finite[:, None], raw.clip(-1.0, 1.0), self.failsafe)
         free = finite & ~saturated.any(axis=1)  # conditional integration: no wind-up while clipped
-        s.xi[free] = xi[free]
+        np.copyto(s.xi, xi, where=free[:, None])  # in place: one call, not a mask read and a mask write
         eta = s.eta
         if self.replica is not None:
             s.eta = self.replica.step(s.eta, u)

@@ -15,6 +15,7 @@ an empty layout is accepted by size (``ros2 topic pub`` users); a labelled one m
 from __future__ import annotations
 
 import array
+import functools
 import importlib
 import math
 import re
@@ -31,6 +32,7 @@ _IDX = {name: k for k, name in enumerate(STATE_NAMES)}
 _LIN = np.array([_IDX["u"], _IDX["v"], _IDX["w"]])
 _ANG = np.array([_IDX["p"], _IDX["q"], _IDX["r"]])
 _ATT = np.array([_IDX["phi"], _IDX["theta"], _IDX["psi"]])
+_ODOM_FIELDS = np.concatenate([_LIN, _ANG, _ATT])  # an Odometry's nine entries, set in one assignment
 
 #: Diagnostic levels (diagnostic_msgs/msg/DiagnosticStatus).
 OK, WARN, ERROR, STALE = 0, 1, 2, 3
@@ -335,8 +337,18 @@ def stamp_ns(header: Any) -> int:
 
 
 def _finite(values: Sequence[float], what: str) -> None:
-    if not all(math.isfinite(v) for v in values):
+    if not all(map(math.isfinite, values)):  # map, not a generator: no Python frame per value
         raise MessageError(f"{what}_non_finite")
+
+
+@functools.lru_cache(maxsize=64)
+def _odometry_frames(frame_id: str, child_frame_id: str) -> tuple[bool, bool] | None:
+    """(world ENU, body FLU) of an Odometry's frame ids, None if either is unknown.
+
+    Cached (bounded): a vehicle's frame ids never change, and the rules cost a tenth of the decode.
+    """
+    world, body = world_convention(frame_id), body_convention(child_frame_id)
+    return None if world is None or body is None else (world == "enu", body == "flu")
 
 
 def odometry_to_state(msg: Any) -> tuple[np.ndarray, int]:
@@ -347,22 +359,27 @@ def odometry_to_state(msg: Any) -> tuple[np.ndarray, int]:
     :func:`world_convention` and :func:`body_convention`; any other frame id is refused
     (``odom_unknown_frame``).
     """
-    world, body = world_convention(str(msg.header.frame_id)), body_convention(str(msg.child_frame_id))
-    if world is None or body is None:
+    frames = _odometry_frames(str(msg.header.frame_id), str(msg.child_frame_id))
+    if frames is None:
         raise MessageError("odom_unknown_frame")
+    enu, flu = frames
     q = msg.pose.pose.orientation
-    lin, ang = msg.twist.twist.linear, msg.twist.twist.angular
-    quat = [q.x, q.y, q.z, q.w]
-    _finite([*quat, lin.x, lin.y, lin.z, ang.x, ang.y, ang.z], "odom")
-    norm = math.sqrt(sum(v * v for v in quat))
+    twist = msg.twist.twist
+    lin, ang = twist.linear, twist.angular
+    quat = (q.x, q.y, q.z, q.w)
+    v = (lin.x, lin.y, lin.z)
+    w = (ang.x, ang.y, ang.z)
+    _finite((*quat, *v, *w), "odom")
+    qx, qy, qz, qw = quat
+    norm = math.sqrt(qx * qx + qy * qy + qz * qz + qw * qw)
     if abs(norm - 1.0) > 1e-3:
         raise MessageError("odom_quaternion_not_unit")
-    flu = body == "flu"
-    phi, theta, psi = quaternion_to_euler(*convert_attitude(quat, world == "enu", flu))
     x = np.zeros(len(STATE_NAMES))
-    x[_LIN] = convert_body((lin.x, lin.y, lin.z), flu)
-    x[_ANG] = convert_body((ang.x, ang.y, ang.z), flu)
-    x[_ATT] = phi, theta, psi
+    x[_ODOM_FIELDS] = (
+        *convert_body(v, flu),
+        *convert_body(w, flu),
+        *quaternion_to_euler(*convert_attitude(quat, enu, flu)),
+    )
     return x, stamp_ns(msg.header)
 
 
