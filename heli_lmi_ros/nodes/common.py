@@ -7,7 +7,6 @@ remapping takes precedence over the constructor's) and names its topics relative
 
 from __future__ import annotations
 
-import gc
 import signal
 import sys
 import traceback
@@ -192,9 +191,6 @@ def main_for(make_node: Callable[[], HeliNode], args: Sequence[str] | None = Non
         node = make_node()
         executor = make_executor(node.params["executor"])
         executor.add_node(node)
-        # The start-up heap (rclpy, numpy, scipy, the model: some 90 000 objects) is never scanned again; a full
-        # collection over it stalls every callback behind it (180 ms measured on the loaded 2-core machine).
-        gc.freeze()
         executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
