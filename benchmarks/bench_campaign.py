@@ -17,11 +17,11 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from heli_lmi_ros.campaign import prepare, run_campaign, simulate_batch
-from heli_lmi_ros.design import build_design, run_synthesis
-from heli_lmi_ros.embedded import run_closed_loop
 from heli_lmi_ros.paths import config_file
+from heli_lmi_ros.pipeline import build_design, run_synthesis
 from heli_lmi_ros.settings import load_config, validate
+from heli_lmi_ros.sim.campaign import prepare, run_campaign, simulate_batch
+from heli_lmi_ros.sim.embedded import run_closed_loop
 
 
 def main() -> None:

@@ -24,7 +24,7 @@ from pathlib import Path
 import yaml
 
 from heli_lmi_ros.cli import main as heli_lmi
-from heli_lmi_ros.design import build_design, run_synthesis
+from heli_lmi_ros.pipeline import build_design, run_synthesis
 from heli_lmi_ros.settings import validate
 
 

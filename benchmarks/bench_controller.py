@@ -43,9 +43,9 @@ from importlib.util import find_spec
 
 import numpy as np
 
-from heli_lmi_ros.control import Controller
-from heli_lmi_ros.design import build_design, run_synthesis
-from heli_lmi_ros.model import INPUT_NAMES, STATE_NAMES
+from heli_lmi_ros.model.hover import INPUT_NAMES, STATE_NAMES
+from heli_lmi_ros.pipeline import build_design, run_synthesis
+from heli_lmi_ros.runtime.controller import Controller
 from heli_lmi_ros.settings import SPEC_BY_NAME, validate
 
 

@@ -2,7 +2,7 @@
 
 Each case is synthesised once (timed) and written with ``write_gains_file``; then ``--repeat`` fresh
 interpreters do what synthesis_node does at start-up with ``gains_file``: import, build the design,
-``load_gains_file`` (checks, then :func:`heli_lmi_ros.design.certify_gains`).  Import time is given
+``load_gains_file`` (checks, then :func:`heli_lmi_ros.pipeline.certify_gains`).  Import time is given
 apart; the target is start-up from a file <= 2 s after import.
 
 Run: python benchmarks/bench_gains_file.py [--repeat N]  (measures the package of this repository)
@@ -25,7 +25,7 @@ from machine import cpu_model
 SYNTH = """
 import json, time
 t0 = time.perf_counter()
-from heli_lmi_ros.design import build_design, run_synthesis
+from heli_lmi_ros.pipeline import build_design, run_synthesis
 from heli_lmi_ros.gains_file import write_gains_file
 from heli_lmi_ros.settings import validate
 t_import = time.perf_counter() - t0
@@ -43,7 +43,7 @@ print(json.dumps({{"import_s": t_import, "synth_s": t_synth, "write_s": time.per
 LOAD = """
 import json, time
 t0 = time.perf_counter()
-from heli_lmi_ros.design import build_design
+from heli_lmi_ros.pipeline import build_design
 from heli_lmi_ros.gains_file import read_gains_file, load_gains_file
 from heli_lmi_ros.settings import validate
 t_import = time.perf_counter() - t0

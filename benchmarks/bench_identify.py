@@ -1,7 +1,7 @@
 """Wall time of ``heli-lmi identify`` on a 90 s excitation flight (goal <= 60 s).
 
-Flies the default excitation plan (:func:`heli_lmi_ros.excitation.default_plan`) on the linear plant with a
-20 ms input delay and GPS/INS-class odometry noise, then times :func:`heli_lmi_ros.identify.identify` (bag
+Flies the default excitation plan (:func:`heli_lmi_ros.analysis.excitation.default_plan`) on the linear plant with a
+20 ms input delay and GPS/INS-class odometry noise, then times :func:`heli_lmi_ros.analysis.identify.identify` (bag
 read included) and prints the worst relative error of the dominant derivatives.
 
 Run: python benchmarks/bench_identify.py [--repeat N] [--odom-rate HZ]
@@ -18,11 +18,11 @@ from pathlib import Path
 
 import numpy as np
 
-from heli_lmi_ros.actuators import ActuatorModel
-from heli_lmi_ros.excitation import default_plan
-from heli_lmi_ros.excitation_flight import fly
-from heli_lmi_ros.identify import DOMINANT, identify
-from heli_lmi_ros.model import load_model
+from heli_lmi_ros.analysis.excitation import default_plan
+from heli_lmi_ros.analysis.excitation_flight import fly
+from heli_lmi_ros.analysis.identify import DOMINANT, identify
+from heli_lmi_ros.model.actuators import ActuatorModel
+from heli_lmi_ros.model.hover import load_model
 
 
 def main() -> None:

@@ -11,9 +11,9 @@ import tempfile
 import time
 from pathlib import Path
 
-from heli_lmi_ros.design import build_design, run_synthesis
-from heli_lmi_ros.embedded import run_closed_loop
+from heli_lmi_ros.pipeline import build_design, run_synthesis
 from heli_lmi_ros.settings import validate
+from heli_lmi_ros.sim.embedded import run_closed_loop
 
 
 def main() -> None:

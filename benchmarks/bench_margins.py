@@ -1,8 +1,8 @@
-"""Wall time of the stability margins (heli_lmi_ros.margins) on a heli-like 4x4 loop broken at the actuators.
+"""Wall time of the stability margins (heli_lmi_ros.certify.margins) on a heli-like 4x4 loop broken at the actuators.
 
 The loop is built here, not loaded: a continuous 4-axis plant (flapping, attitude, velocity, heave and yaw, a
 lightly damped airframe mode, weak cross-coupling) behind second-order servos, discretised with a zero-order
-hold behind a transport-plus-computation delay of whole samples on every channel (heli_lmi_ros.sampled's
+hold behind a transport-plus-computation delay of whole samples on every channel (heli_lmi_ros.certify.sampled's
 discretise and with_buffer: the past commands as states, Jordan blocks at z = 0), with integrators of four
 outputs, closed by a discrete LQR state feedback ``u = -K x``.  The return ratio at the actuator inputs is
 ``L(z) = K (zI - A)^-1 B`` (D = 0), the module's negative-feedback convention.  ``--loop FILE.npz`` (keys A,
@@ -26,8 +26,8 @@ from collections.abc import Callable
 import numpy as np
 from scipy.linalg import block_diag, solve_discrete_are
 
-from heli_lmi_ros.margins import disk_margin, loop_at_a_time
-from heli_lmi_ros.sampled import discretise, with_buffer
+from heli_lmi_ros.certify.margins import disk_margin, loop_at_a_time
+from heli_lmi_ros.certify.sampled import discretise, with_buffer
 
 
 def heli_like_loop(delay: int = 6, Ts: float = 0.01, seed: int = 0) -> tuple[np.ndarray, ...]:

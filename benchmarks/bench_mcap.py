@@ -1,4 +1,4 @@
-"""MCAP write and read throughput: heli_lmi_ros.recording (rosbags) against mcap-ros2-support, same messages.
+"""MCAP write and read throughput: heli_lmi_ros.bag.recording (rosbags) against mcap-ros2-support, same messages.
 
 Run: python benchmarks/bench_mcap.py [--messages N]
 """
@@ -13,8 +13,8 @@ from pathlib import Path
 import numpy as np
 
 from heli_lmi_ros import topics
-from heli_lmi_ros.messages import MsgFactory
-from heli_lmi_ros.recording import TYPESTORE, BagWriter, mcap_file, read_bag
+from heli_lmi_ros.bag.messages import MsgFactory
+from heli_lmi_ros.bag.recording import TYPESTORE, BagWriter, mcap_file, read_bag
 
 
 def _messages(n: int) -> list[tuple[str, object, int]]:

@@ -3,7 +3,7 @@
 Run: python benchmarks/bench_nonlinear.py [--repeat N] [--batch N]
 
 The single run integrates the plant alone (no controller, no actuators) from a perturbed hover trim,
-commands held at the trim, 20 000 RK4 steps of 1 ms through :func:`heli_lmi_ros.nonlinear.rk4_step`
+commands held at the trim, 20 000 RK4 steps of 1 ms through :func:`heli_lmi_ros.model.nonlinear.rk4_step`
 (4 model evaluations each). The batch row steps N states at once for 2 s and reports the cost per sample
 scaled to 20 s. Trim and linearisation are timed once each. The machine and its load are printed: the
 figures are wall-clock times on a shared machine, and the 20 s run also in the process's CPU time (what
@@ -22,8 +22,8 @@ import numpy as np
 import scipy
 from machine import cpu_model
 
-from heli_lmi_ros.nonlinear import f, from_linear_state, rk4_step
-from heli_lmi_ros.trim import linearise, load_nonlinear, trim
+from heli_lmi_ros.model.nonlinear import f, from_linear_state, rk4_step
+from heli_lmi_ros.model.trim import linearise, load_nonlinear, trim
 
 DT, DURATION = 1e-3, 20.0
 

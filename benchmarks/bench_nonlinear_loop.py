@@ -4,7 +4,7 @@ Run: python benchmarks/bench_nonlinear_loop.py [--repeat N] [--sim-rate HZ]
 
 The default design (the sampled tracking design on the loop that flies: servos, 40 ms of delay, 100 Hz) is
 synthesised once, on the packaged linear model, outside the timing. The paper scenario then runs in the
-embedded loop (:func:`heli_lmi_ros.embedded.run_closed_loop`) on the linear plant and on the nonlinear one
+embedded loop (:func:`heli_lmi_ros.sim.embedded.run_closed_loop`) on the linear plant and on the nonlinear one
 (``plant_model: nonlinear``: RK4 at ``sim_rate``, the same actuator model in front), both at the same
 ``sim_rate``. Printed: per tracked channel the integral of (e/c)^2 and the peak |e|/c of both plants and
 their ratio (goal: nonlinear within 1.5x of linear), the fraction of commands beyond +-1, and the wall and
@@ -12,7 +12,7 @@ CPU time of the 20 s nonlinear run with and without recording the bag (goal: >= 
 and its load are printed: the times are wall-clock times on a shared machine.
 
 Where the ratios come from (the diagnosis rows): the same gains on the linear plant of the nonlinear model's
-own hover linearisation (:func:`heli_lmi_ros.trim.linearise`: model mismatch alone, amplitude-free), on the
+own hover linearisation (:func:`heli_lmi_ros.model.trim.linearise`: model mismatch alone, amplitude-free), on the
 nonlinear plant with the paper's steps scaled by 0.5 and 0.1 (a nonlinear effect shrinks with the amplitude,
 a linear mismatch does not), and the trim's inputs at the scenario's forward speed against hover (what the
 hover linearisation, whose speed derivatives of thrust and torque vanish, cannot know).
@@ -32,14 +32,14 @@ import numpy as np
 import yaml
 from machine import cpu_model
 
-from heli_lmi_ros.design import build_design, run_synthesis
-from heli_lmi_ros.embedded import RunResult, run_closed_loop
-from heli_lmi_ros.model import HeliModel
-from heli_lmi_ros.nonlinear_plant import hover
-from heli_lmi_ros.plant import Plant
-from heli_lmi_ros.reference import paper_scenario
+from heli_lmi_ros.core.reference import paper_scenario
+from heli_lmi_ros.model.hover import HeliModel
+from heli_lmi_ros.model.trim import linearise, trim
+from heli_lmi_ros.pipeline import build_design, run_synthesis
+from heli_lmi_ros.runtime.plant import Plant
 from heli_lmi_ros.settings import validate
-from heli_lmi_ros.trim import linearise, trim
+from heli_lmi_ros.sim.embedded import RunResult, run_closed_loop
+from heli_lmi_ros.sim.nonlinear_plant import hover
 
 GOAL_RATIO, GOAL_REAL_TIME = 1.5, 10.0
 

@@ -48,9 +48,9 @@ gains, certs = dm.run_synthesis(design, arbitrary_references=False)
 total = time.perf_counter() - t0
 vc = certs.get("vertex_certificates") or {}
 # interior models: the step-set bound is shown at the vertices only (not affine in (A, B)); sample the hull
-from heli_lmi_ros.certify import step_set_worst_case
-from heli_lmi_ros.robust_certify import vertex_system
-from heli_lmi_ros.uncertainty import from_params
+from heli_lmi_ros.certify.continuous import step_set_worst_case
+from heli_lmi_ros.certify.vertices import vertex_system
+from heli_lmi_ros.model.uncertainty import from_params
 uset = from_params(params, design.model)
 inner = [float(step_set_worst_case(vertex_system(design.system, uset.sample_model(i, 0)), gains.K, gains.L,
                                    design.R, design.omega).bound.max()) for i in range(int(sys.argv[2]))]

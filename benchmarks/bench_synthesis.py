@@ -16,9 +16,9 @@ import json, time
 t0 = time.perf_counter()
 import cvxpy  # noqa: F401
 t_import = time.perf_counter() - t0
-from heli_lmi_ros.design import build_design
+from heli_lmi_ros.pipeline import build_design
 from heli_lmi_ros.settings import validate
-from heli_lmi_ros.synthesis import synthesize
+from heli_lmi_ros.design.hinf import synthesize
 design = build_design(validate({overrides}))
 t1 = time.perf_counter()
 g = synthesize(design.system, design.config)

@@ -19,7 +19,7 @@ SNIPPET = """
 import json, time
 import heli_lmi_ros  # first, as synthesis_node imports it: it pins the BLAS threads before numpy loads
 import cvxpy  # noqa: F401
-from heli_lmi_ros.design import build_design, flying_tracking, run_synthesis
+from heli_lmi_ros.pipeline import build_design, flying_tracking, run_synthesis
 from heli_lmi_ros.settings import validate
 t0 = time.perf_counter()
 design = build_design(validate({}))

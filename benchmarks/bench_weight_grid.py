@@ -11,7 +11,7 @@ import argparse
 import itertools
 import time
 
-from heli_lmi_ros.design import build_design, run_synthesis
+from heli_lmi_ros.pipeline import build_design, run_synthesis
 from heli_lmi_ros.settings import validate
 
 AXES = {

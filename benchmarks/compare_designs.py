@@ -13,9 +13,9 @@ import argparse
 import json
 from pathlib import Path
 
-from heli_lmi_ros.cli import _jsonable
-from heli_lmi_ros.compare import report, run_scenarios, synthesise_all
-from heli_lmi_ros.design import build_design
+from heli_lmi_ros.analysis.compare import report, run_scenarios, synthesise_all
+from heli_lmi_ros.cli.common import jsonable
+from heli_lmi_ros.pipeline import build_design
 from heli_lmi_ros.settings import validate
 
 CONFIG = Path(__file__).resolve().parent.parent / "config"
@@ -33,7 +33,7 @@ def main() -> None:
     params = validate({})
     entries = synthesise_all(params)
     run_scenarios(params, entries, SCENARIOS)
-    rep = _jsonable(report(entries, build_design(params)))
+    rep = jsonable(report(entries, build_design(params)))
     if args.json:
         Path(args.json).write_text(json.dumps(rep, indent=1))
     d = rep["designs"]

@@ -17,13 +17,13 @@ import time
 from dataclasses import replace
 from typing import Any
 
-from heli_lmi_ros.actuators import IDEAL_PARAMS
-from heli_lmi_ros.design import Design, build_design, certify_gains, run_synthesis
-from heli_lmi_ros.embedded import run_closed_loop
-from heli_lmi_ros.lqi import flying_lqi
+from heli_lmi_ros.design.lqi import flying_lqi
+from heli_lmi_ros.design.result import SynthesisResult
+from heli_lmi_ros.model.actuators import IDEAL_PARAMS
 from heli_lmi_ros.paths import config_file
-from heli_lmi_ros.result import SynthesisResult
+from heli_lmi_ros.pipeline import Design, build_design, certify_gains, run_synthesis
 from heli_lmi_ros.settings import load_config, validate
+from heli_lmi_ros.sim.embedded import run_closed_loop
 
 
 def on_loop(made: Design, loop: Design) -> Design:

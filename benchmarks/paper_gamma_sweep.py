@@ -9,7 +9,7 @@ import math
 
 import numpy as np
 
-from heli_lmi_ros.design import build_design, run_synthesis
+from heli_lmi_ros.pipeline import build_design, run_synthesis
 from heli_lmi_ros.settings import validate
 
 

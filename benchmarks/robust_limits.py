@@ -30,13 +30,13 @@ from typing import Any
 
 import numpy as np
 
-from heli_lmi_ros import campaign
-from heli_lmi_ros import tracking_design as td
-from heli_lmi_ros.design import Design, build_design, run_synthesis
-from heli_lmi_ros.embedded import scenario_from
-from heli_lmi_ros.robust_certify import common_lyapunov
-from heli_lmi_ros.robust_design import vertex_systems
+from heli_lmi_ros.certify.vertices import common_lyapunov
+from heli_lmi_ros.design import tracking as td
+from heli_lmi_ros.design.robust_checks import vertex_systems
+from heli_lmi_ros.pipeline import Design, build_design, run_synthesis
 from heli_lmi_ros.settings import load_config, validate
+from heli_lmi_ros.sim import campaign
+from heli_lmi_ros.sim.embedded import scenario_from
 
 
 def paper_ise(params: dict[str, Any], design: Design, K: np.ndarray, L: np.ndarray) -> np.ndarray:

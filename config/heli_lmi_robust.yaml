@@ -4,7 +4,7 @@
 # any (K, L) of this structure gets"; benchmarks/robust_limits.py); set uncertainty_bounds: [0.2] for that set.
 # tau_f is scaled through 1/tau_f (tau_f in [0.0833, 0.125] s) and has its own group, so (A, B) stays multi-affine in the 6 factors: 2^6 = 64 vertices,
 # whose convex hull contains every model of the set. Derivatives that are 0 in the default model stay 0.
-# `design: robust` synthesises one K, L for all 64 vertices (heli_lmi_ros/robust_design.py).
+# `design: robust` synthesises one K, L for all 64 vertices (heli_lmi_ros/design/robust_checks.py).
 /**:
   ros__parameters:
     design: robust                                      # certified mode; 'tracking' = nominal design

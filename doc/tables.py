@@ -60,10 +60,14 @@ def topics_table() -> str:
 
 
 def api_page() -> str:
-    """Return the API reference page: every module of the package, the nodes last (found, not listed by hand)."""
+    """Return the API reference page: every layer and module of the package, the nodes last (found, not listed).
+
+    ``__main__`` modules are left out: importing one runs its command.
+    """
     import heli_lmi_ros
 
-    names = sorted(m.name for m in pkgutil.walk_packages(heli_lmi_ros.__path__, "heli_lmi_ros.") if not m.ispkg)
+    found = pkgutil.walk_packages(heli_lmi_ros.__path__, "heli_lmi_ros.")
+    names = sorted(m.name for m in found if not m.name.endswith(".__main__"))
     names.sort(key=lambda n: n.startswith("heli_lmi_ros.nodes."))
     lines = [
         "API reference",

@@ -38,7 +38,7 @@ Loading refuses, with one line naming the file and the field, a file that is not
 a key, has the wrong names or shapes for the configured design, a non-finite number, numbers edited
 after it was sealed (``gains_sha256``), or was made for another model, actuator model or control
 rate.  Then every certificate is computed again from K and L on the configured model and loop
-(:func:`heli_lmi_ros.design.certify_gains`); the stored certificates are only a record for the
+(:func:`heli_lmi_ros.pipeline.certify_gains`); the stored certificates are only a record for the
 reviewer.  No SDP is solved for the nominal designs (the robust design's vertex certificates include
 the quadratic-stability analysis SDP).
 """
@@ -58,12 +58,12 @@ from typing import Any
 import numpy as np
 import yaml
 
-from heli_lmi_ros import actuators
-from heli_lmi_ros.design import Design, certify_gains
+from heli_lmi_ros.design.result import MODES, Status, SynthesisResult
 from heli_lmi_ros.errors import ConfigError, yaml_error_line
-from heli_lmi_ros.model import HeliModel
+from heli_lmi_ros.model import actuators
+from heli_lmi_ros.model.hover import HeliModel
 from heli_lmi_ros.paths import write_new_file
-from heli_lmi_ros.result import MODES, Status, SynthesisResult
+from heli_lmi_ros.pipeline import Design, certify_gains
 from heli_lmi_ros.settings import DESIGN_PARAMS
 
 FORMAT = "heli_lmi_ros gains file 1"
@@ -189,7 +189,7 @@ def configured_lags(design: Design) -> tuple[int, ...]:
 
 
 def configured_claims(design: Design) -> dict[str, Any]:
-    """Return the claims :func:`heli_lmi_ros.design.assess` reads from a result that the configuration fixes.
+    """Return the claims :func:`heli_lmi_ros.pipeline.assess` reads from a result that the configuration fixes.
 
     A file must state the same (or none): its gains are checked against what this design claims.
     """
@@ -545,7 +545,7 @@ def read_gains_file(path: str | Path, design: Design, params: Mapping[str, Any])
     Parameters
     ----------
     design : Design
-        The configured design (:func:`heli_lmi_ros.design.build_design` of ``params``).
+        The configured design (:func:`heli_lmi_ros.pipeline.build_design` of ``params``).
     params : mapping
         The validated parameters: the actuator model and control rate the file must have been made for.
 
@@ -688,7 +688,7 @@ def load_gains_file(
     Parameters
     ----------
     design : Design
-        The configured design (:func:`heli_lmi_ros.design.build_design` of ``params``); nothing is solved.
+        The configured design (:func:`heli_lmi_ros.pipeline.build_design` of ``params``); nothing is solved.
     params : mapping
         The validated parameters (actuator model and control rate of the configured loop).
     arbitrary_references : bool
@@ -697,7 +697,7 @@ def load_gains_file(
     Returns
     -------
     gains : SynthesisResult
-        Status as :func:`heli_lmi_ros.design.certify_gains` decides it; usable (``SynthesisResult.ok``) only if
+        Status as :func:`heli_lmi_ros.pipeline.certify_gains` decides it; usable (``SynthesisResult.ok``) only if
         every certificate held (paper mode: the loop must also be Hurwitz, since no SDP point is
         re-verified).  ``reason`` names the file.
     certificates : dict

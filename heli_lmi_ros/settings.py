@@ -24,10 +24,10 @@ from typing import Any
 import numpy as np
 import yaml
 
+from heli_lmi_ros.design.result import MODES
 from heli_lmi_ros.errors import ConfigError, yaml_error_line
-from heli_lmi_ros.model import INPUT_NAMES, STATE_NAMES
-from heli_lmi_ros.result import MODES
-from heli_lmi_ros.uncertainty import DEFAULT_GROUPS, parse_groups
+from heli_lmi_ros.model.hover import INPUT_NAMES, STATE_NAMES
+from heli_lmi_ros.model.uncertainty import DEFAULT_GROUPS, parse_groups
 
 
 @dataclass(frozen=True)
@@ -243,7 +243,7 @@ SPECS: tuple[ParamSpec, ...] = (
         "synthesis: gains file (heli-lmi synth --out) to load and re-certify on this model and loop instead of "
         "solving; empty: synthesise",
     ),
-    # actuators and delays of the loop that flies (heli_lmi_ros.actuators)
+    # actuators and delays of the loop that flies (heli_lmi_ros.model.actuators)
     ParamSpec(
         "servo_omega",
         [36.0, 36.0, 36.0, 44.0],
@@ -348,7 +348,7 @@ SPECS: tuple[ParamSpec, ...] = (
     ParamSpec("publish_clock", False, "plant_sim: publish /clock from its own simulated time (for use_sim_time)"),
     ParamSpec("bag_path", "", "recorder: new bag directory; empty: heli_lmi_bag_<UTC time> in the working directory"),
     ParamSpec("flush_period", 1.0, "recorder: close the MCAP chunk and fsync this often, s", low=0.01, high=60.0),
-    # uncertainty set and Monte-Carlo campaign (heli_lmi_ros.uncertainty, heli_lmi_ros.campaign)
+    # uncertainty set and Monte-Carlo campaign (heli_lmi_ros.model.uncertainty, heli_lmi_ros.sim.campaign)
     ParamSpec(
         "uncertainty_groups",
         list(DEFAULT_GROUPS),
@@ -455,7 +455,7 @@ def check_consistency(p: Mapping[str, Any], present: Collection[str] | None = No
         parse_groups(p["uncertainty_groups"], p["uncertainty_bounds"])
 
 
-#: The parameters of the actuator model (heli_lmi_ros.actuators.from_params).
+#: The parameters of the actuator model (heli_lmi_ros.model.actuators.from_params).
 ACTUATOR_PARAMS = ("servo_omega", "servo_damping", "servo_rate_limit", "actuator_delay", "computation_delay")
 #: Every parameter a synthesis reads: the design, its loop that flies (actuators, rate, trigger) and the
 #: margin requirements its certificates are checked against (synthesis_node's, a gains file's record).

@@ -77,6 +77,6 @@ RECORD_DEPTH = 1000
 RUN_TOPICS: tuple[TopicSpec, ...] = (GAINS, SETPOINT, REFERENCE, ODOM, FLAPPING, CMD, DIAGNOSTICS)
 
 # Frames of the odometry the plant publishes and the embedded run records: the model's aerospace
-# axes, named by the REP-103 suffix convention (messages.py reads REP-103 ENU/FLU frames too).
+# axes, named by the REP-103 suffix convention (the message codec reads REP-103 ENU/FLU frames too).
 WORLD_FRAME = "odom_ned"
 BODY_FRAME = "base_link_frd"

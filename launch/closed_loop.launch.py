@@ -7,7 +7,7 @@ Simulation defaults: ``engage_on_start:=true`` (engaged when the gains arrive) a
 from launch import LaunchDescription
 from launch.substitutions import LaunchConfiguration
 
-from heli_lmi_ros.nodes.launching import (
+from heli_lmi_ros.launching import (
     FROM_CONFIG,
     common_arguments,
     engagement_arguments,

@@ -17,7 +17,7 @@ from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument
 from launch.substitutions import LaunchConfiguration
 
-from heli_lmi_ros.nodes.launching import common_arguments, engagement_arguments, heli_node, recorder, reference
+from heli_lmi_ros.launching import common_arguments, engagement_arguments, heli_node, recorder, reference
 
 
 def generate_launch_description() -> LaunchDescription:

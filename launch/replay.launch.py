@@ -27,7 +27,7 @@ from launch.substitutions import LaunchConfiguration
 from launch_ros.ros_adapters import get_ros_node
 
 from heli_lmi_ros import topics
-from heli_lmi_ros.nodes.launching import common_arguments, heli_node, recorder
+from heli_lmi_ros.launching import common_arguments, heli_node, recorder
 
 INPUTS = (topics.GAINS, topics.ODOM, topics.FLAPPING, topics.REFERENCE)
 

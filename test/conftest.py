@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from heli_lmi_ros.actuators import IDEAL_PARAMS
-from heli_lmi_ros.design import Design, build_design, run_synthesis
-from heli_lmi_ros.model import HeliModel, load_model
+from heli_lmi_ros.model.actuators import IDEAL_PARAMS
+from heli_lmi_ros.model.hover import HeliModel, load_model
+from heli_lmi_ros.pipeline import Design, build_design, run_synthesis
 from heli_lmi_ros.settings import validate
 
 

@@ -12,14 +12,14 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.linalg import expm
 
-from heli_lmi_ros.actuators import (
+from heli_lmi_ros.errors import ConfigError
+from heli_lmi_ros.model.actuators import (
     IDEAL_PARAMS,
     STATE_TRIGGER_DELAY,
     ActuatorModel,
     computation_delay,
     from_params,
 )
-from heli_lmi_ros.errors import ConfigError
 
 NAMES = ("lon", "lat", "col", "ped")
 

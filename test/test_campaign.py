@@ -8,15 +8,15 @@ import numpy as np
 import pytest
 import yaml
 
-from heli_lmi_ros import campaign
-from heli_lmi_ros.actuators import IDEAL_PARAMS
-from heli_lmi_ros.campaign import BatchRun, batch_metrics, batches, evaluate, prepare, run_campaign, simulate_batch
-from heli_lmi_ros.design import build_design
-from heli_lmi_ros.embedded import run_closed_loop
+from heli_lmi_ros.bag.messages import measured_state
 from heli_lmi_ros.errors import ConfigError
-from heli_lmi_ros.messages import measured_state
+from heli_lmi_ros.model.actuators import IDEAL_PARAMS
 from heli_lmi_ros.paths import config_file
+from heli_lmi_ros.pipeline import build_design
 from heli_lmi_ros.settings import load_config, validate
+from heli_lmi_ros.sim import campaign
+from heli_lmi_ros.sim.campaign import BatchRun, batch_metrics, batches, evaluate, prepare, run_campaign, simulate_batch
+from heli_lmi_ros.sim.embedded import run_closed_loop
 
 ROBUST = config_file("heli_lmi_robust.yaml")
 

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from scipy.linalg import expm
 
-from heli_lmi_ros.certify import (
+from heli_lmi_ros.certify.continuous import (
     ClosedLoop,
     closed_loop,
     hinf_norm,
@@ -16,7 +16,7 @@ from heli_lmi_ros.certify import (
     step_set_worst_case,
     sweep_norm,
 )
-from heli_lmi_ros.reference import state_space
+from heli_lmi_ros.core.reference import state_space
 
 
 @pytest.mark.parametrize("zeta", [0.05, 0.2, 0.5])

@@ -116,9 +116,9 @@ def test_module_entry():
 @pytest.fixture
 def fast_synthesis(monkeypatch, flying):
     """simulate with the session's default gains instead of a fresh design (the output handling is under test)."""
-    import heli_lmi_ros.design
+    import heli_lmi_ros.pipeline
 
-    monkeypatch.setattr(heli_lmi_ros.design, "run_synthesis", lambda design, **_: flying[1:])
+    monkeypatch.setattr(heli_lmi_ros.pipeline, "run_synthesis", lambda design, **_: flying[1:])
 
 
 def _one_line_error(capsys, *needles):
@@ -221,7 +221,7 @@ def short_run(tmp_path, fast_synthesis, capsys):
 def _rewrite_commands(src, dst, change):
     """Copy a bag, passing each recorded command's values (k, data) through ``change``."""
     from heli_lmi_ros import topics
-    from heli_lmi_ros.recording import BagWriter, read_bag
+    from heli_lmi_ros.bag.recording import BagWriter, read_bag
 
     data = read_bag(src)
     with BagWriter(dst, topics.RUN_TOPICS) as bag:

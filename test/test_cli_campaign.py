@@ -8,12 +8,12 @@ import cvxpy as cp
 import numpy as np
 import yaml
 
-from heli_lmi_ros.actuators import IDEAL_PARAMS
-from heli_lmi_ros.campaign import evaluate, prepare, run_campaign, summarise
 from heli_lmi_ros.cli import main
-from heli_lmi_ros.design import build_design
+from heli_lmi_ros.model.actuators import IDEAL_PARAMS
 from heli_lmi_ros.paths import config_file
+from heli_lmi_ros.pipeline import build_design
 from heli_lmi_ros.settings import load_config
+from heli_lmi_ros.sim.campaign import evaluate, prepare, run_campaign, summarise
 
 ROBUST = str(config_file("heli_lmi_robust.yaml"))
 

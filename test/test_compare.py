@@ -6,8 +6,8 @@ import json
 
 import pytest
 
+from heli_lmi_ros.analysis.compare import DESIGNS, SCATTER_SAMPLES
 from heli_lmi_ros.cli import main
-from heli_lmi_ros.compare import DESIGNS, SCATTER_SAMPLES
 
 FIELDS = {
     "status",

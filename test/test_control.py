@@ -9,8 +9,17 @@ import pytest
 from scipy.integrate import solve_ivp
 from scipy.linalg import expm, solve_discrete_are
 
-from heli_lmi_ros.actuators import ActuatorModel
-from heli_lmi_ros.control import (
+from heli_lmi_ros.certify.sampled import (
+    actuator_state_names,
+    design_system,
+    flying_loop,
+    sampled_plant,
+    spectral_radius,
+)
+from heli_lmi_ros.core.linalg import zoh
+from heli_lmi_ros.core.reference import ReferenceModel
+from heli_lmi_ros.model.actuators import ActuatorModel
+from heli_lmi_ros.runtime.controller import (
     COMMAND_NON_FINITE,
     FAILSAFE_STATUSES,
     NO_GAINS,
@@ -20,12 +29,9 @@ from heli_lmi_ros.control import (
     Controller,
     FlappingEstimator,
 )
-from heli_lmi_ros.diagnostics import controller_status
-from heli_lmi_ros.law import ActuatorReplica, wrap_angle
-from heli_lmi_ros.messages import ERROR
-from heli_lmi_ros.plant import Plant
-from heli_lmi_ros.reference import ReferenceModel, zoh
-from heli_lmi_ros.sampled import actuator_state_names, design_system, flying_loop, sampled_plant, spectral_radius
+from heli_lmi_ros.runtime.diagnostics import ERROR, controller_status
+from heli_lmi_ros.runtime.law import ActuatorReplica, wrap_angle
+from heli_lmi_ros.runtime.plant import Plant
 
 TRACKED = ["u", "v", "w", "psi"]
 

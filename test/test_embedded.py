@@ -6,13 +6,13 @@ import numpy as np
 import pytest
 
 from heli_lmi_ros import topics
-from heli_lmi_ros.embedded import rate_ratio, run_closed_loop
+from heli_lmi_ros.bag.messages import MsgFactory
+from heli_lmi_ros.bag.recording import BagError, BagWriter, read_bag
+from heli_lmi_ros.bag.replay import replay
+from heli_lmi_ros.core.metrics import step_metrics
 from heli_lmi_ros.errors import ConfigError
-from heli_lmi_ros.messages import MsgFactory
-from heli_lmi_ros.metrics import step_metrics
-from heli_lmi_ros.recording import BagError, BagWriter, read_bag
-from heli_lmi_ros.replay import replay
 from heli_lmi_ros.settings import validate
+from heli_lmi_ros.sim.embedded import rate_ratio, run_closed_loop
 
 
 @pytest.fixture(scope="module")

@@ -5,11 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from heli_lmi_ros.control import OK, Controller
-from heli_lmi_ros.engagement import ENGAGED, HOLDING, WAITING, Engagement
-from heli_lmi_ros.law import wrap_angle
-from heli_lmi_ros.plant import Plant
-from heli_lmi_ros.reference import ReferenceModel, Scenario, paper_scenario
+from heli_lmi_ros.core.reference import ReferenceModel, Scenario, paper_scenario
+from heli_lmi_ros.runtime.controller import OK, Controller
+from heli_lmi_ros.runtime.engagement import ENGAGED, HOLDING, WAITING, Engagement
+from heli_lmi_ros.runtime.law import wrap_angle
+from heli_lmi_ros.runtime.plant import Plant
 
 TRACKED = ["u", "v", "w", "psi"]
 DT = 0.01

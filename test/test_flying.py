@@ -10,18 +10,19 @@ import numpy as np
 import pytest
 
 from heli_lmi_ros import cli
-from heli_lmi_ros.actuators import IDEAL_PARAMS, ActuatorModel
-from heli_lmi_ros.certify import HINF_RTOL
-from heli_lmi_ros.control import Controller
-from heli_lmi_ros.design import build_design, certify_gains, run_synthesis
-from heli_lmi_ros.embedded import run_closed_loop
-from heli_lmi_ros.flying import DELAY_TOL, FlyingSpec
-from heli_lmi_ros.lqi import flying_lqi
-from heli_lmi_ros.messages import MsgFactory, gains_from_msg
-from heli_lmi_ros.plant import Plant
-from heli_lmi_ros.reference import ReferenceModel, zoh
-from heli_lmi_ros.sampled import fir_closed_loop, fir_hinf_norm, sampled_hinf_norm, spectral_radius, step_set
+from heli_lmi_ros.bag.messages import MsgFactory, gains_from_msg
+from heli_lmi_ros.certify.continuous import HINF_RTOL
+from heli_lmi_ros.certify.flying import DELAY_TOL, FlyingSpec
+from heli_lmi_ros.certify.sampled import fir_closed_loop, fir_hinf_norm, sampled_hinf_norm, spectral_radius, step_set
+from heli_lmi_ros.core.linalg import zoh
+from heli_lmi_ros.core.reference import ReferenceModel
+from heli_lmi_ros.design.lqi import flying_lqi
+from heli_lmi_ros.model.actuators import IDEAL_PARAMS, ActuatorModel
+from heli_lmi_ros.pipeline import build_design, certify_gains, run_synthesis
+from heli_lmi_ros.runtime.controller import Controller
+from heli_lmi_ros.runtime.plant import Plant
 from heli_lmi_ros.settings import validate
+from heli_lmi_ros.sim.embedded import run_closed_loop
 
 
 def _C_t(design) -> np.ndarray:
@@ -197,7 +198,7 @@ def test_gains_message_carries_the_taps():
 
 def test_controller_taps_use_the_reference_history():
     """u = sum_j L_j r_{k - lag_j}: a reference step shows in the command lag_j periods later, once per tap."""
-    from heli_lmi_ros.model import load_model
+    from heli_lmi_ros.model.hover import load_model
 
     model = load_model()
     ctrl = Controller(model, 0.01)
@@ -277,7 +278,7 @@ def test_a_servo_rate_limit_is_designed_for_and_certified():
 
 def test_a_heading_reference_across_pi_is_no_step_for_the_taps():
     """A reference heading wrapped from +pi to -pi moves the FIR taps as the continuous heading does."""
-    from heli_lmi_ros.model import load_model
+    from heli_lmi_ros.model.hover import load_model
 
     model = load_model()
     n, m = model.A.shape[0], model.B.shape[1]

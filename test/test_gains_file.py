@@ -22,10 +22,8 @@ from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 from models import write_no_controls
 
-from heli_lmi_ros import actuators
-from heli_lmi_ros.actuators import IDEAL_PARAMS
 from heli_lmi_ros.cli import main
-from heli_lmi_ros.design import build_design
+from heli_lmi_ros.design.result import SynthesisResult
 from heli_lmi_ros.errors import ConfigError
 from heli_lmi_ros.gains_file import (
     KEYS,
@@ -45,8 +43,10 @@ from heli_lmi_ros.gains_file import (
     reference_columns,
     write_gains_file,
 )
+from heli_lmi_ros.model import actuators
+from heli_lmi_ros.model.actuators import IDEAL_PARAMS
 from heli_lmi_ros.paths import config_file, write_new_file
-from heli_lmi_ros.result import SynthesisResult
+from heli_lmi_ros.pipeline import build_design
 from heli_lmi_ros.settings import validate
 
 #: The overrides conftest.py's session syntheses were built from.
@@ -564,9 +564,9 @@ def test_a_failed_write_leaves_no_file_and_no_new_directory(tmp_path, monkeypatc
 @pytest.fixture
 def fast_synthesis(monkeypatch, flying):
     """synth with the session's default gains instead of a fresh solve (the file handling is under test)."""
-    import heli_lmi_ros.design
+    import heli_lmi_ros.pipeline
 
-    monkeypatch.setattr(heli_lmi_ros.design, "run_synthesis", lambda design, **_: flying[1:])
+    monkeypatch.setattr(heli_lmi_ros.pipeline, "run_synthesis", lambda design, **_: flying[1:])
 
 
 def _one_line_error(capsys, *needles):
@@ -605,10 +605,10 @@ def test_synth_out_refuses_outputs_it_cannot_own(tmp_path, capsys, fast_synthesi
 
 
 def test_synth_out_with_failed_certificates_exits_1_and_writes_nothing(tmp_path, capsys, monkeypatch, flying):
-    import heli_lmi_ros.design
+    import heli_lmi_ros.pipeline
 
     bad = dataclasses.replace(flying[1], status="uncertified", reason="certificate(s) failed: decay_rate")
-    monkeypatch.setattr(heli_lmi_ros.design, "run_synthesis", lambda design, **_: (bad, flying[2]))
+    monkeypatch.setattr(heli_lmi_ros.pipeline, "run_synthesis", lambda design, **_: (bad, flying[2]))
     out = tmp_path / "gains.yaml"
     assert main(["synth", "--out", str(out)]) == 1
     _one_line_error(capsys, "heli-lmi: synthesis uncertified: certificate(s) failed", f"--out {out} not written")

@@ -10,13 +10,13 @@ import pytest
 from scipy.integrate import quad
 
 from heli_lmi_ros import topics
-from heli_lmi_ros.actuators import ActuatorModel
+from heli_lmi_ros.analysis.excitation import Manoeuvre, Plan, default_plan, doublet_3211, log_chirp, multisine
+from heli_lmi_ros.analysis.excitation_flight import EXCITATION, fly
+from heli_lmi_ros.analysis.identify import DOMINANT, FITTED, identify
+from heli_lmi_ros.bag.recording import BagError, BagWriter, read_bag
 from heli_lmi_ros.cli import main
-from heli_lmi_ros.excitation import Manoeuvre, Plan, default_plan, doublet_3211, log_chirp, multisine
-from heli_lmi_ros.excitation_flight import EXCITATION, fly
-from heli_lmi_ros.identify import DOMINANT, FITTED, identify
-from heli_lmi_ros.model import HeliModel, build_matrices, load_model
-from heli_lmi_ros.recording import BagError, BagWriter, read_bag
+from heli_lmi_ros.model.actuators import ActuatorModel
+from heli_lmi_ros.model.hover import HeliModel, build_matrices, load_model
 
 #: Odometry noise of the truth flights: velocity m/s, rate rad/s, attitude rad (GPS/INS-class).
 NOISE = (0.02, 0.005, 0.002)

@@ -22,8 +22,8 @@ from launch.launch_description_sources import PythonLaunchDescriptionSource  # n
 from ros_graph import Graph  # noqa: E402
 
 from heli_lmi_ros import topics  # noqa: E402
-from heli_lmi_ros.diagnostics import CONTROLLER  # noqa: E402
-from heli_lmi_ros.reference import paper_scenario  # noqa: E402
+from heli_lmi_ros.core.reference import paper_scenario  # noqa: E402
+from heli_lmi_ros.runtime.diagnostics import CONTROLLER  # noqa: E402
 
 NS = f"/{topics.DEFAULT_NAMESPACE}"
 

@@ -39,12 +39,12 @@ from launch_ros.actions import Node  # noqa: E402
 from ros_graph import Graph  # noqa: E402
 
 from heli_lmi_ros import topics  # noqa: E402
-from heli_lmi_ros.diagnostics import SYNTHESIS  # noqa: E402
-from heli_lmi_ros.law import wrap_angle  # noqa: E402
-from heli_lmi_ros.messages import odometry_to_state  # noqa: E402
-from heli_lmi_ros.model import INPUT_NAMES  # noqa: E402
-from heli_lmi_ros.recording import read_bag  # noqa: E402
-from heli_lmi_ros.reference import paper_scenario  # noqa: E402
+from heli_lmi_ros.bag.messages import odometry_to_state  # noqa: E402
+from heli_lmi_ros.bag.recording import read_bag  # noqa: E402
+from heli_lmi_ros.core.reference import paper_scenario  # noqa: E402
+from heli_lmi_ros.model.hover import INPUT_NAMES  # noqa: E402
+from heli_lmi_ros.runtime.diagnostics import SYNTHESIS  # noqa: E402
+from heli_lmi_ros.runtime.law import wrap_angle  # noqa: E402
 from heli_lmi_ros.settings import load_config, reference_R  # noqa: E402
 
 SHARE = get_package_share_directory("heli_lmi_ros")

@@ -34,11 +34,11 @@ from launch_ros.actions import Node  # noqa: E402
 from ros_graph import Graph  # noqa: E402
 
 from heli_lmi_ros import topics  # noqa: E402
-from heli_lmi_ros.design import build_design, run_synthesis  # noqa: E402
-from heli_lmi_ros.diagnostics import SYNTHESIS  # noqa: E402
+from heli_lmi_ros.bag.messages import gains_from_msg  # noqa: E402
 from heli_lmi_ros.gains_file import LAGS_KEY, dump_yaml, gains_digest, write_gains_file  # noqa: E402
-from heli_lmi_ros.messages import gains_from_msg  # noqa: E402
-from heli_lmi_ros.model import INPUT_NAMES, STATE_NAMES  # noqa: E402
+from heli_lmi_ros.model.hover import INPUT_NAMES, STATE_NAMES  # noqa: E402
+from heli_lmi_ros.pipeline import build_design, run_synthesis  # noqa: E402
+from heli_lmi_ros.runtime.diagnostics import SYNTHESIS  # noqa: E402
 from heli_lmi_ros.settings import validate  # noqa: E402
 
 FILES: dict[str, Path] = {}

@@ -49,12 +49,12 @@ from launch.actions import IncludeLaunchDescription  # noqa: E402
 from launch.launch_description_sources import PythonLaunchDescriptionSource  # noqa: E402
 
 from heli_lmi_ros import topics  # noqa: E402
-from heli_lmi_ros.actuators import from_params as actuator_from_params  # noqa: E402
-from heli_lmi_ros.embedded import run_closed_loop  # noqa: E402
-from heli_lmi_ros.model import INPUT_NAMES, load_model  # noqa: E402
-from heli_lmi_ros.recording import read_bag  # noqa: E402
-from heli_lmi_ros.replay import replay  # noqa: E402
+from heli_lmi_ros.bag.recording import read_bag  # noqa: E402
+from heli_lmi_ros.bag.replay import replay  # noqa: E402
+from heli_lmi_ros.model.actuators import from_params as actuator_from_params  # noqa: E402
+from heli_lmi_ros.model.hover import INPUT_NAMES, load_model  # noqa: E402
 from heli_lmi_ros.settings import validate  # noqa: E402
+from heli_lmi_ros.sim.embedded import run_closed_loop  # noqa: E402
 
 TMP = Path(tempfile.mkdtemp())
 SOURCE, REPLAYED = TMP / "source", TMP / "replayed"

@@ -27,9 +27,9 @@ from launch.launch_description_sources import PythonLaunchDescriptionSource  # n
 from ros_graph import Graph  # noqa: E402
 
 from heli_lmi_ros import topics  # noqa: E402
-from heli_lmi_ros.diagnostics import CONTROLLER  # noqa: E402
-from heli_lmi_ros.messages import stamp_ns  # noqa: E402
-from heli_lmi_ros.recording import read_bag  # noqa: E402
+from heli_lmi_ros.bag.messages import stamp_ns  # noqa: E402
+from heli_lmi_ros.bag.recording import read_bag  # noqa: E402
+from heli_lmi_ros.runtime.diagnostics import CONTROLLER  # noqa: E402
 
 BAG = Path(tempfile.mkdtemp()) / "sim_time_bag"
 PLANT = f"/{topics.DEFAULT_NAMESPACE}/plant_sim_node"

@@ -30,8 +30,8 @@ from launch.launch_description_sources import PythonLaunchDescriptionSource  # n
 from ros_graph import Graph  # noqa: E402
 
 from heli_lmi_ros import topics  # noqa: E402
-from heli_lmi_ros.diagnostics import CONTROLLER  # noqa: E402
-from heli_lmi_ros.messages import odometry_to_state  # noqa: E402
+from heli_lmi_ros.bag.messages import odometry_to_state  # noqa: E402
+from heli_lmi_ros.runtime.diagnostics import CONTROLLER  # noqa: E402
 
 SHARE = get_package_share_directory("heli_lmi_ros")
 #: Each vehicle's u step (m/s) and its own settings over config/heli_lmi.yaml.

@@ -33,9 +33,9 @@ from launch_ros.actions import Node  # noqa: E402
 from ros_graph import Graph  # noqa: E402
 
 from heli_lmi_ros import topics  # noqa: E402
-from heli_lmi_ros.diagnostics import CONTROLLER  # noqa: E402
-from heli_lmi_ros.model import INPUT_NAMES, STATE_NAMES  # noqa: E402
+from heli_lmi_ros.model.hover import INPUT_NAMES, STATE_NAMES  # noqa: E402
 from heli_lmi_ros.nodes.common import FACTORY, qos  # noqa: E402
+from heli_lmi_ros.runtime.diagnostics import CONTROLLER  # noqa: E402
 from heli_lmi_ros.topics import RECORD_DEPTH  # noqa: E402
 
 RATE = 100.0  # Hz, control_rate of config/heli_lmi.yaml

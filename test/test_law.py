@@ -11,18 +11,18 @@ import pytest
 import yaml
 from scipy.linalg import solve_continuous_are, solve_discrete_are
 
-from heli_lmi_ros import campaign
-from heli_lmi_ros.actuators import IDEAL_PARAMS, ActuatorModel
-from heli_lmi_ros.campaign import prepare, simulate_batch
-from heli_lmi_ros.control import COMMAND_NON_FINITE, OK, STALE, Controller
-from heli_lmi_ros.design import build_design
-from heli_lmi_ros.embedded import run_closed_loop
+from heli_lmi_ros.bag.messages import measured_state
+from heli_lmi_ros.design.result import SynthesisResult
 from heli_lmi_ros.errors import ConfigError
-from heli_lmi_ros.law import ActuatorReplica, ControlLaw, wrap_angle
-from heli_lmi_ros.messages import measured_state
+from heli_lmi_ros.model.actuators import IDEAL_PARAMS, ActuatorModel
 from heli_lmi_ros.paths import config_file
-from heli_lmi_ros.result import SynthesisResult
+from heli_lmi_ros.pipeline import build_design
+from heli_lmi_ros.runtime.controller import COMMAND_NON_FINITE, OK, STALE, Controller
+from heli_lmi_ros.runtime.law import ActuatorReplica, ControlLaw, wrap_angle
 from heli_lmi_ros.settings import load_config, validate
+from heli_lmi_ros.sim import campaign
+from heli_lmi_ros.sim.campaign import prepare, simulate_batch
+from heli_lmi_ros.sim.embedded import run_closed_loop
 
 TRACKED = ["u", "v", "w", "psi"]
 IDX = np.array([0, 1, 8, 10])

@@ -1,7 +1,7 @@
-"""The certificates of the loop that flies (:mod:`heli_lmi_ros.flying`), without any SDP.
+"""The certificates of the loop that flies (:mod:`heli_lmi_ros.certify.flying`), without any SDP.
 
 The gains are discrete LQR ones (scipy's DARE) on the default sampled design model (servos, 40 ms, 100 Hz),
-so every test is fast.  The referees are independent of :mod:`heli_lmi_ros.margins`: the spectral radius of
+so every test is fast.  The referees are independent of :mod:`heli_lmi_ros.certify.margins`: the spectral radius of
 the loop closed with a gain or a phase on one channel, python-control's ``disk_margins``, brentq on the
 spectral radius against the extra delay, python-control's frequency response, and hand-made certificates.
 """
@@ -16,10 +16,10 @@ import pytest
 from scipy.linalg import cholesky, solve_discrete_are
 from scipy.optimize import brentq
 
-from heli_lmi_ros.actuators import ActuatorModel
-from heli_lmi_ros.design import build_design
-from heli_lmi_ros.flying import FlyingSpec, MarginRequirements, certificates, checks, margin_estimates, margins
-from heli_lmi_ros.sampled import flying_loop, step_set
+from heli_lmi_ros.certify.flying import FlyingSpec, MarginRequirements, certificates, checks, margin_estimates, margins
+from heli_lmi_ros.certify.sampled import flying_loop, step_set
+from heli_lmi_ros.model.actuators import ActuatorModel
+from heli_lmi_ros.pipeline import build_design
 from heli_lmi_ros.settings import validate
 
 #: Integral weights of the LQR gains: 3 (the search's start: stable over the whole delay range searched),
@@ -91,7 +91,7 @@ def test_loop_adds_the_extra_delay_to_the_true_plant_only(design):
 
 def test_loop_without_replica_takes_k_on_x_and_xi():
     """``replica=False`` (a design of the ideal loop): K acts on ``[x; xi]`` only, whatever the true servos."""
-    from heli_lmi_ros.model import load_model
+    from heli_lmi_ros.model.hover import load_model
 
     model = load_model()
     act = ActuatorModel(np.full(4, 36.0), np.full(4, 0.5), actuator_delay=0.02)

@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from heli_lmi_ros.certify import step_set_worst_case
+from heli_lmi_ros.certify.continuous import step_set_worst_case
+from heli_lmi_ros.design.lqi import lqi_gain, tuned_lqi
 from heli_lmi_ros.errors import SynthesisError
-from heli_lmi_ros.lqi import lqi_gain, tuned_lqi
 
 
 @pytest.mark.parametrize("weight", [1.0, 100.0, 1e4])

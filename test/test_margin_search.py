@@ -1,8 +1,8 @@
 """The sampled design's stage-1 Riccati gains and its margin search, without any SDP.
 
 Referees: scipy's ``solve_discrete_are`` / the continuous Riccati residual on hand-built weights, a brute-force
-grid of integral weights for :func:`design.margin_weight`, the requirement arithmetic recomputed by hand for
-:func:`design.meets_margins`, and :func:`flying.margin_estimates` with the step set for :func:`lqi.flying_lqi`.
+grid of integral weights for :func:`margin_search.margin_weight`, the requirement arithmetic recomputed by hand for
+:func:`margin_search.meets_margins`, and :func:`flying.margin_estimates` with the step set for :func:`lqi.flying_lqi`.
 Every test builds its own design (nothing is solved): nothing is shared between tests.
 """
 
@@ -16,14 +16,16 @@ import numpy as np
 import pytest
 from scipy.linalg import solve_discrete_are
 
-from heli_lmi_ros import flying, lqi
-from heli_lmi_ros.actuators import IDEAL_PARAMS
-from heli_lmi_ros.design import build_design, margin_weight, meets_margins
-from heli_lmi_ros.flying import MarginRequirements
-from heli_lmi_ros.lqi import SampledLQI, flying_lqi, lqi_gain
-from heli_lmi_ros.sampled import step_set
+from heli_lmi_ros.certify import flying
+from heli_lmi_ros.certify.flying import MarginRequirements
+from heli_lmi_ros.certify.sampled import step_set
+from heli_lmi_ros.design import lqi
+from heli_lmi_ros.design.lqi import SampledLQI, flying_lqi, lqi_gain
+from heli_lmi_ros.design.margin_search import margin_weight, meets_margins
+from heli_lmi_ros.design.tracking import SampledStateFeedback
+from heli_lmi_ros.model.actuators import IDEAL_PARAMS
+from heli_lmi_ros.pipeline import build_design
 from heli_lmi_ros.settings import validate
-from heli_lmi_ros.tracking_design import SampledStateFeedback
 
 #: The search's buffers over the requirements (gain, phase, disk; dB, deg, dB), from the design's documentation.
 BUFFER_GAIN, BUFFER_PHASE, BUFFER_DISK = 1.0, 3.0, 0.5

@@ -1,4 +1,4 @@
-"""Stability margins (heli_lmi_ros.margins) against closed forms, closed-loop eigenvalues and python-control.
+"""Stability margins (heli_lmi_ros.certify.margins) against closed forms, closed-loop eigenvalues and python-control.
 
 The delay loops (first order or integrator behind a shift register, the heli-like 4x4 loop) have Jordan blocks at z = 0,
 which the module's Schur-form frequency responses must handle exactly.
@@ -15,9 +15,9 @@ from scipy.linalg import block_diag, solve_discrete_are
 from scipy.optimize import brentq, minimize, minimize_scalar
 from scipy.signal import cont2discrete
 
-from heli_lmi_ros import margins
-from heli_lmi_ros.certify import ClosedLoop, hinf_norm
-from heli_lmi_ros.margins import disk_margin, first_instability, loop_at_a_time
+from heli_lmi_ros.certify import margins
+from heli_lmi_ros.certify.continuous import ClosedLoop, hinf_norm
+from heli_lmi_ros.certify.margins import disk_margin, first_instability, loop_at_a_time
 
 # Tolerances.  Crossover frequencies are refined by brentq to ~1e-15 relative, so closed-form margins agree to
 # ~1e-12; RTOL leaves room for the eigenvalue/solve round-off of a few states.

@@ -10,23 +10,25 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
-from heli_lmi_ros.control import Controller
-from heli_lmi_ros.messages import (
+from heli_lmi_ros.bag.messages import (
     MessageError,
     MsgFactory,
-    body_convention,
-    convert_attitude,
-    euler_to_quaternion,
     flapping_to_ab,
     gains_from_msg,
     measured_state,
     odometry_to_state,
-    quaternion_to_euler,
     vector_from_msg,
+)
+from heli_lmi_ros.bag.recording import TYPESTORE
+from heli_lmi_ros.core.frames import (
+    body_convention,
+    convert_attitude,
+    euler_to_quaternion,
+    quaternion_to_euler,
     world_convention,
 )
-from heli_lmi_ros.model import INPUT_NAMES, STATE_NAMES, load_model
-from heli_lmi_ros.recording import TYPESTORE
+from heli_lmi_ros.model.hover import INPUT_NAMES, STATE_NAMES, load_model
+from heli_lmi_ros.runtime.controller import Controller
 
 F = MsgFactory.rosbags()
 

@@ -9,18 +9,17 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from heli_lmi_ros.messages import (
+from heli_lmi_ros.bag.messages import (
     MessageError,
     MsgFactory,
-    euler_to_quaternion,
     flapping_to_ab,
     gains_from_msg,
     measured_state,
     odometry_to_state,
-    quaternion_to_euler,
     vector_from_msg,
 )
-from heli_lmi_ros.model import INPUT_NAMES, STATE_NAMES
+from heli_lmi_ros.core.frames import euler_to_quaternion, quaternion_to_euler
+from heli_lmi_ros.model.hover import INPUT_NAMES, STATE_NAMES
 
 F = MsgFactory.rosbags()
 finite = st.floats(-1e6, 1e6, allow_nan=False)

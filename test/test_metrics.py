@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from heli_lmi_ros.metrics import MAX_LAG, channel_metrics, error_metrics, lag, step_size
+from heli_lmi_ros.core.metrics import MAX_LAG, channel_metrics, error_metrics, lag, step_size
 
 
 @pytest.mark.parametrize(("tau", "c"), [(0.5, 1.0), (2.0, -3.0)])

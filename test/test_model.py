@@ -9,7 +9,7 @@ import pytest
 import yaml
 
 from heli_lmi_ros.errors import ConfigError
-from heli_lmi_ros.model import INPUT_NAMES, PARAMETER_KEYS, STATE_NAMES, build_matrices, load_model, parse_model
+from heli_lmi_ros.model.hover import INPUT_NAMES, PARAMETER_KEYS, STATE_NAMES, build_matrices, load_model, parse_model
 from heli_lmi_ros.paths import config_file
 
 

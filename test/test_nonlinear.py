@@ -15,9 +15,9 @@ from scipy.optimize import brentq
 
 from heli_lmi_ros.cli import EXIT_BAD_INPUT, main
 from heli_lmi_ros.errors import ConfigError
-from heli_lmi_ros.model import STATE_NAMES as LINEAR_NAMES
-from heli_lmi_ros.model import default_model_path
-from heli_lmi_ros.nonlinear import (
+from heli_lmi_ros.model.hover import STATE_NAMES as LINEAR_NAMES
+from heli_lmi_ros.model.hover import default_model_path
+from heli_lmi_ros.model.nonlinear import (
     INFLOW_NEWTON_STEPS,
     _inflow,
     f,
@@ -26,8 +26,8 @@ from heli_lmi_ros.nonlinear import (
     rk4_step,
     to_linear_state,
 )
-from heli_lmi_ros.nonlinear import STATE_NAMES as FULL_NAMES
-from heli_lmi_ros.trim import (
+from heli_lmi_ros.model.nonlinear import STATE_NAMES as FULL_NAMES
+from heli_lmi_ros.model.trim import (
     DOMINANT,
     FD_STEP,
     MU_MAX,

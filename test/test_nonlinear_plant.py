@@ -10,18 +10,19 @@ import yaml
 from scipy.linalg import solve_discrete_are
 
 from heli_lmi_ros import cli, topics
-from heli_lmi_ros.actuators import ActuatorModel, from_params
-from heli_lmi_ros.design import build_design
-from heli_lmi_ros.embedded import run_closed_loop
-from heli_lmi_ros.messages import odometry_to_state
-from heli_lmi_ros.model import STATE_NAMES, HeliModel
-from heli_lmi_ros.nonlinear_plant import NonlinearPlant, build_plant, hover, operating_point
-from heli_lmi_ros.plant import Plant
-from heli_lmi_ros.recording import read_bag
-from heli_lmi_ros.replay import replay
-from heli_lmi_ros.result import SynthesisResult
+from heli_lmi_ros.bag.messages import odometry_to_state
+from heli_lmi_ros.bag.recording import read_bag
+from heli_lmi_ros.bag.replay import replay
+from heli_lmi_ros.cli import common as cli_common
+from heli_lmi_ros.design.result import SynthesisResult
+from heli_lmi_ros.model.actuators import ActuatorModel, from_params
+from heli_lmi_ros.model.hover import STATE_NAMES, HeliModel
+from heli_lmi_ros.model.trim import linearise
+from heli_lmi_ros.pipeline import build_design
+from heli_lmi_ros.runtime.plant import Plant
 from heli_lmi_ros.settings import validate
-from heli_lmi_ros.trim import linearise
+from heli_lmi_ros.sim.embedded import run_closed_loop
+from heli_lmi_ros.sim.nonlinear_plant import NonlinearPlant, build_plant, hover, operating_point
 
 EPS = np.finfo(float).eps
 DT = 1e-3
@@ -170,7 +171,7 @@ def test_simulate_on_the_nonlinear_plant_then_replay(tmp_path, capsys):
 
 def test_the_command_line_takes_the_plant():
     args = cli.build_parser().parse_args(["simulate", "--plant", "nonlinear"])
-    assert cli._params(args)["plant_model"] == "nonlinear"
-    assert cli._params(cli.build_parser().parse_args(["replay", "bag"]))["plant_model"] == "linear"
+    assert cli_common.load_params(args)["plant_model"] == "nonlinear"
+    assert cli_common.load_params(cli.build_parser().parse_args(["replay", "bag"]))["plant_model"] == "linear"
     assert cli.main(["simulate", "--plant", "rigid"]) == cli.EXIT_BAD_INPUT
     assert math.isclose(validate({"plant_model": "nonlinear"})["sim_rate"], 500.0)

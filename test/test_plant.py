@@ -7,9 +7,9 @@ import pytest
 from scipy.integrate import solve_ivp
 from scipy.linalg import expm
 
-from heli_lmi_ros.actuators import ActuatorModel
 from heli_lmi_ros.errors import ConfigError
-from heli_lmi_ros.plant import Plant
+from heli_lmi_ros.model.actuators import ActuatorModel
+from heli_lmi_ros.runtime.plant import Plant
 
 
 def test_zoh_matches_solve_ivp(model, rng):

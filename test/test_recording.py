@@ -18,8 +18,8 @@ import yaml
 from rosbags.rosbag2 import StoragePlugin
 
 from heli_lmi_ros import topics
-from heli_lmi_ros.messages import MsgFactory
-from heli_lmi_ros.recording import (
+from heli_lmi_ros.bag.messages import MsgFactory
+from heli_lmi_ros.bag.recording import (
     TYPESTORE,
     BagError,
     BagWriter,
@@ -99,8 +99,8 @@ WRITER = textwrap.dedent(
     """
     import sys, numpy as np
     from heli_lmi_ros import topics
-    from heli_lmi_ros.messages import MsgFactory
-    from heli_lmi_ros.recording import BagWriter
+    from heli_lmi_ros.bag.messages import MsgFactory
+    from heli_lmi_ros.bag.recording import BagWriter
     f = MsgFactory.rosbags()
     bag = BagWriter(sys.argv[1], topics.RUN_TOPICS, flush_period_s=0.05)
     last = 0

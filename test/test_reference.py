@@ -8,8 +8,9 @@ import numpy as np
 import pytest
 from scipy.linalg import expm
 
+from heli_lmi_ros.core.linalg import zoh
+from heli_lmi_ros.core.reference import ReferenceModel, omega_vector, paper_scenario, parse_scenario, state_space
 from heli_lmi_ros.errors import ConfigError
-from heli_lmi_ros.reference import ReferenceModel, omega_vector, paper_scenario, parse_scenario, state_space, zoh
 
 
 def test_exact_step_response_and_no_overshoot():
@@ -144,7 +145,7 @@ def test_more_bad_scenarios(data, needle):
 
 def test_scenario_files_and_the_scenario_parameter(tmp_path):
     from heli_lmi_ros.paths import config_file
-    from heli_lmi_ros.reference import load_scenario, scenario_from
+    from heli_lmi_ros.scenario_file import load_scenario, scenario_from
 
     sc = load_scenario(str(config_file("scenario_paper.yaml")), 4)
     paper = scenario_from({"scenario": "paper", "duration": 20.0}, 4)
@@ -165,7 +166,7 @@ def test_scenario_files_and_the_scenario_parameter(tmp_path):
 
 
 def test_a_bad_scenario_file_names_itself(tmp_path):
-    from heli_lmi_ros.reference import load_scenario
+    from heli_lmi_ros.scenario_file import load_scenario
 
     path = tmp_path / "s.yaml"
     path.write_text("duration: -1.0\nsteps: []\n")

@@ -8,11 +8,11 @@ import numpy as np
 import pytest
 
 from heli_lmi_ros import topics
-from heli_lmi_ros.control import Controller
-from heli_lmi_ros.messages import MsgFactory, measured_state
-from heli_lmi_ros.model import INPUT_NAMES, STATE_NAMES
-from heli_lmi_ros.recording import BagError, BagWriter, read_bag
-from heli_lmi_ros.replay import replay
+from heli_lmi_ros.bag.messages import MsgFactory, measured_state
+from heli_lmi_ros.bag.recording import BagError, BagWriter, read_bag
+from heli_lmi_ros.bag.replay import replay
+from heli_lmi_ros.model.hover import INPUT_NAMES, STATE_NAMES
+from heli_lmi_ros.runtime.controller import Controller
 
 F = MsgFactory.rosbags()
 TRACKED = ["u", "v", "w", "psi"]
@@ -161,7 +161,7 @@ def test_a_bag_without_a_required_topic_is_refused(tmp_path, model):
 
 
 def test_non_finite_recomputed_commands_are_counted_and_the_rest_compared(tmp_path, model, monkeypatch):
-    import heli_lmi_ros.replay as rp
+    import heli_lmi_ros.bag.replay as rp
 
     class Broken(Controller):
         def step(self, t):

@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 
 from heli_lmi_ros import topics
-from heli_lmi_ros.embedded import run_closed_loop
-from heli_lmi_ros.recording import BagError, BagWriter, read_bag
-from heli_lmi_ros.replay import replay
+from heli_lmi_ros.bag.recording import BagError, BagWriter, read_bag
+from heli_lmi_ros.bag.replay import replay
 from heli_lmi_ros.settings import validate
+from heli_lmi_ros.sim.embedded import run_closed_loop
 
 
 def test_a_namespaced_bag_replays_like_the_default_one(certified, model, tmp_path):

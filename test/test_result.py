@@ -8,10 +8,10 @@ import json
 import numpy as np
 import pytest
 
-from heli_lmi_ros.certify import certify
-from heli_lmi_ros.design import decide_status
-from heli_lmi_ros.result import USABLE, Status, SynthesisResult
-from heli_lmi_ros.tracking import TrackingSystem
+from heli_lmi_ros.certify.continuous import certify
+from heli_lmi_ros.core.augmentation import TrackingSystem
+from heli_lmi_ros.design.result import USABLE, Status, SynthesisResult
+from heli_lmi_ros.pipeline import decide_status
 
 
 def test_status_is_an_enum_that_reads_as_its_word():

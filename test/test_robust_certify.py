@@ -5,11 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from heli_lmi_ros.certify import closed_loop
-from heli_lmi_ros.robust_certify import augmented, certify_vertices, common_lyapunov, vertex_system
+from heli_lmi_ros.certify.continuous import closed_loop
+from heli_lmi_ros.certify.vertices import augmented, certify_vertices, common_lyapunov, vertex_system
+from heli_lmi_ros.core.augmentation import augment
+from heli_lmi_ros.model.uncertainty import from_params
 from heli_lmi_ros.settings import validate
-from heli_lmi_ros.tracking import augment
-from heli_lmi_ros.uncertainty import from_params
 
 
 def test_vertex_system_is_the_augmentation_of_the_vertex_model(certified):

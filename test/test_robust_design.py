@@ -5,13 +5,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from heli_lmi_ros import design as design_mod
-from heli_lmi_ros.actuators import IDEAL_PARAMS
-from heli_lmi_ros.design import build_design, run_synthesis
-from heli_lmi_ros.robust_design import decay_lmi_eigs, robust_certificates, vertex_systems
+from heli_lmi_ros import pipeline as design_mod
+from heli_lmi_ros.design.robust_checks import decay_lmi_eigs, robust_certificates, vertex_systems
+from heli_lmi_ros.design.tracking import feedforward, grid_peak, stacked_maps
+from heli_lmi_ros.model.actuators import IDEAL_PARAMS
+from heli_lmi_ros.model.uncertainty import from_params
+from heli_lmi_ros.pipeline import build_design, run_synthesis
 from heli_lmi_ros.settings import validate
-from heli_lmi_ros.tracking_design import feedforward, grid_peak, stacked_maps
-from heli_lmi_ros.uncertainty import from_params
 
 #: +-40 % on the cyclic control derivatives: 2 vertices; the nominal default gains saturate at cyclic = 0.6.
 CYCLIC = {"uncertainty_groups": ["cyclic:Alon,Alat,Blon,Blat"], "uncertainty_bounds": [0.4]}

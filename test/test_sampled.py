@@ -1,7 +1,7 @@
 """The sampled loop that flies on tiny plants: exact discretisation, buffer, flying loop, step set, H-inf norm.
 
-Every referee is independent of :mod:`heli_lmi_ros.sampled`: closed forms, ``scipy.signal.cont2discrete``,
-``solve_ivp``, the :class:`heli_lmi_ros.plant.Plant` delay line stepped finely, brute force over the step set.
+Every referee is independent of :mod:`heli_lmi_ros.certify.sampled`: closed forms, ``scipy.signal.cont2discrete``,
+``solve_ivp``, the :class:`heli_lmi_ros.runtime.plant.Plant` delay line stepped finely, brute force over the step set.
 No SDP is solved (the gains are discrete LQR ones), so every test is fast.
 """
 
@@ -19,11 +19,8 @@ from scipy.integrate import solve_ivp
 from scipy.linalg import expm, solve_discrete_are
 from scipy.signal import cont2discrete
 
-from heli_lmi_ros.actuators import ActuatorModel
-from heli_lmi_ros.certify import ClosedLoop, closed_loop, hinf_norm
-from heli_lmi_ros.plant import Plant
-from heli_lmi_ros.reference import ReferenceModel
-from heli_lmi_ros.sampled import (
+from heli_lmi_ros.certify.continuous import ClosedLoop, closed_loop, hinf_norm
+from heli_lmi_ros.certify.sampled import (
     SUB_STEPS,
     SampledPlant,
     SampledStepSet,
@@ -38,7 +35,10 @@ from heli_lmi_ros.sampled import (
     step_set,
     with_buffer,
 )
-from heli_lmi_ros.tracking import augment
+from heli_lmi_ros.core.augmentation import augment
+from heli_lmi_ros.core.reference import ReferenceModel
+from heli_lmi_ros.model.actuators import ActuatorModel
+from heli_lmi_ros.runtime.plant import Plant
 
 
 @dataclass(frozen=True)

@@ -9,14 +9,14 @@ import numpy as np
 import pytest
 from models import no_controls
 
-from heli_lmi_ros.actuators import IDEAL_PARAMS
-from heli_lmi_ros.certify import closed_loop, hinf_norm
-from heli_lmi_ros.design import build_design, run_synthesis
+from heli_lmi_ros.certify.continuous import closed_loop, hinf_norm
+from heli_lmi_ros.core.augmentation import TrackingSystem, augment
+from heli_lmi_ros.design.hinf import SynthesisConfig, output_scale, synthesize
 from heli_lmi_ros.errors import ConfigError
-from heli_lmi_ros.model import parse_model
+from heli_lmi_ros.model.actuators import IDEAL_PARAMS
+from heli_lmi_ros.model.hover import parse_model
+from heli_lmi_ros.pipeline import build_design, run_synthesis
 from heli_lmi_ros.settings import validate
-from heli_lmi_ros.synthesis import SynthesisConfig, output_scale, synthesize
-from heli_lmi_ros.tracking import TrackingSystem, augment
 
 
 def integrator_system(b: float = 2.0) -> TrackingSystem:
@@ -161,7 +161,7 @@ def test_deterministic(certified):
 
 
 def test_a_search_cut_by_the_budget_keeps_its_best_point_and_says_so(certified, monkeypatch):
-    from heli_lmi_ros import synthesis
+    from heli_lmi_ros.design import hinf as synthesis
 
     check_time = synthesis._Search.check_time
 

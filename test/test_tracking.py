@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from heli_lmi_ros.core.augmentation import DEFAULT_TRACKED, augment
 from heli_lmi_ros.errors import ConfigError
-from heli_lmi_ros.model import STATE_NAMES
-from heli_lmi_ros.tracking import DEFAULT_TRACKED, augment
+from heli_lmi_ros.model.hover import STATE_NAMES
 
 
 def test_augmented_blocks(model):

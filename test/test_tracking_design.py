@@ -9,12 +9,9 @@ import numpy as np
 import pytest
 from scipy.linalg import cholesky, expm
 
-from heli_lmi_ros.actuators import IDEAL_PARAMS
-from heli_lmi_ros.compare import scatter_max_real_eig
-from heli_lmi_ros.design import build_design, run_synthesis
-from heli_lmi_ros.reference import state_space
-from heli_lmi_ros.settings import validate
-from heli_lmi_ros.tracking_design import (
+from heli_lmi_ros.analysis.compare import scatter_max_real_eig
+from heli_lmi_ros.core.reference import state_space
+from heli_lmi_ros.design.tracking import (
     GRID_MARGIN,
     TrackingConfig,
     affine_maps,
@@ -25,6 +22,9 @@ from heli_lmi_ros.tracking_design import (
     unvec,
     vec,
 )
+from heli_lmi_ros.model.actuators import IDEAL_PARAMS
+from heli_lmi_ros.pipeline import build_design, run_synthesis
+from heli_lmi_ros.settings import validate
 
 
 def test_default_is_the_tracking_design_and_uses_its_authority(tracking):
@@ -119,9 +119,9 @@ def test_stable_for_500_scattered_models(tracking):
 def test_unstabilisable_plant_is_infeasible_with_the_reason():
     from models import no_controls
 
-    from heli_lmi_ros.model import parse_model
-    from heli_lmi_ros.tracking import augment
-    from heli_lmi_ros.tracking_design import synthesize_tracking
+    from heli_lmi_ros.core.augmentation import augment
+    from heli_lmi_ros.design.tracking import synthesize_tracking
+    from heli_lmi_ros.model.hover import parse_model
 
     sys = augment(parse_model(no_controls(), "no_controls.yaml"))
     design = build_design(validate(IDEAL_PARAMS))
@@ -131,7 +131,7 @@ def test_unstabilisable_plant_is_infeasible_with_the_reason():
 
 def test_sector_lmi_gives_the_damping(tracking):
     design = tracking[0]
-    from heli_lmi_ros.tracking_design import StateFeedbackLMI
+    from heli_lmi_ros.design.tracking import StateFeedbackLMI
 
     cfg = TrackingConfig(min_damping=0.5)
     K, _, status = StateFeedbackLMI(design.system, design.R, cfg).solve(10.0)
@@ -147,7 +147,7 @@ def test_sector_lmi_gives_the_damping(tracking):
 
 def test_one_integral_weight_per_channel_weights_each_integral_alone(tracking):
     design = tracking[0]
-    from heli_lmi_ros.tracking_design import StateFeedbackLMI
+    from heli_lmi_ros.design.tracking import StateFeedbackLMI
 
     lmi = StateFeedbackLMI(design.system, design.R, TrackingConfig())
     K_scalar, _, _ = lmi.solve(10.0)
@@ -163,7 +163,7 @@ def test_one_integral_weight_per_channel_weights_each_integral_alone(tracking):
 
 
 def test_per_channel_search_tracks_better_within_the_same_authority(tracking, monkeypatch):
-    from heli_lmi_ros import tracking_design as td
+    from heli_lmi_ros.design import tracking as td
 
     g0 = tracking[1]
     solve, stage1 = td.StateFeedbackLMI.solve, []
@@ -197,7 +197,7 @@ def test_per_channel_search_tracks_better_within_the_same_authority(tracking, mo
 
 def _search(design, q0, cfg, u_max, monkeypatch, stage1_fails=lambda q: False):
     """per_channel_weights on the nominal system, recording each stage-1 point, its K and its stage-2 cost."""
-    from heli_lmi_ros import tracking_design as td
+    from heli_lmi_ros.design import tracking as td
 
     lmi = td.StateFeedbackLMI(design.system, design.R, cfg)
     solve, stage2, calls = lmi.solve, td.feedforward, []
@@ -257,7 +257,7 @@ def test_per_channel_search_keeps_a_weight_that_found_nothing_lower(tracking, mo
 
 
 def test_failed_stage_2_names_the_integral_weights(tracking, monkeypatch):
-    from heli_lmi_ros import tracking_design as td
+    from heli_lmi_ros.design import tracking as td
 
     design = tracking[0]
     cfg = dataclasses.replace(design.tracking, weight_search="per_channel")

@@ -11,7 +11,7 @@ from scipy.linalg import expm, solve_continuous_lyapunov
 from scipy.signal import welch
 
 from heli_lmi_ros.errors import ConfigError
-from heli_lmi_ros.turbulence import FT, W20, DrydenTurbulence, _filter, _van_loan, dryden_psd, low_altitude_scales
+from heli_lmi_ros.model.turbulence import FT, W20, DrydenTurbulence, _filter, _van_loan, dryden_psd, low_altitude_scales
 
 
 def test_low_altitude_scales_meet_the_isotropic_model_at_1000_ft():

@@ -10,10 +10,17 @@ from hypothesis import strategies as st
 from scipy.optimize import linprog
 
 from heli_lmi_ros.errors import ConfigError
-from heli_lmi_ros.model import PARAMETER_KEYS, parse_model
+from heli_lmi_ros.model.hover import PARAMETER_KEYS, parse_model
+from heli_lmi_ros.model.uncertainty import (
+    DEFAULT_GROUPS,
+    MAX_VERTICES,
+    Group,
+    from_params,
+    parse_groups,
+    uncertainty_set,
+)
 from heli_lmi_ros.paths import config_file
 from heli_lmi_ros.settings import load_config, validate
-from heli_lmi_ros.uncertainty import DEFAULT_GROUPS, MAX_VERTICES, Group, from_params, parse_groups, uncertainty_set
 
 ROBUST = config_file("heli_lmi_robust.yaml")
 

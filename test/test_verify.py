@@ -12,7 +12,7 @@ import pytest
 from scipy.linalg import expm
 from test_synthesis import integrator_system
 
-from heli_lmi_ros.certify import (
+from heli_lmi_ros.certify.continuous import (
     ClosedLoop,
     certify,
     closed_loop,
@@ -20,10 +20,9 @@ from heli_lmi_ros.certify import (
     hinf_norm,
     step_set_worst_case,
 )
-from heli_lmi_ros.design import assess, decide_status
-from heli_lmi_ros.reference import state_space
-from heli_lmi_ros.result import SynthesisResult
-from heli_lmi_ros.synthesis import (
+from heli_lmi_ros.core.augmentation import TrackingSystem
+from heli_lmi_ros.core.reference import state_space
+from heli_lmi_ros.design.hinf import (
     ACCEPT_FRACTION,
     LMI_MARGIN,
     SynthesisConfig,
@@ -32,7 +31,8 @@ from heli_lmi_ros.synthesis import (
     synthesize,
     verify_point,
 )
-from heli_lmi_ros.tracking import TrackingSystem
+from heli_lmi_ros.design.result import SynthesisResult
+from heli_lmi_ros.pipeline import assess, decide_status
 
 CFG = SynthesisConfig(mode="certified", R=np.eye(1), tau1=0.5, invariant_scale=1.0).validated(1)
 
@@ -189,8 +189,7 @@ def test_integrator_synthesis_reports_verified_lmis():
 
 
 def test_failed_resynthesis_keeps_previous_gains_with_a_warning():
-    from heli_lmi_ros.diagnostics import synthesis_status
-    from heli_lmi_ros.messages import ERROR, OK, WARN
+    from heli_lmi_ros.runtime.diagnostics import ERROR, OK, WARN, synthesis_status
 
     failed = SynthesisResult("uncertified", "certificate(s) failed: hurwitz (0.5 vs limit 0)", "certified")
     level, _, message, _ = synthesis_status(failed, None, previous_kept=True)
@@ -212,7 +211,7 @@ def test_check_point_names_every_failed_lmi_in_one_line(good_point):
 
 def test_guards_behind_the_lmis_reject_unstable_and_ill_conditioned_points(good_point, monkeypatch):
     """Defence in depth: with the LMI verification forced to pass, X conditioning and Hurwitz still guard."""
-    import heli_lmi_ros.synthesis as synthesis
+    import heli_lmi_ros.design.hinf as synthesis
 
     sys, point = good_point
     monkeypatch.setattr(synthesis, "verify_point", lambda *a: {"X > 0": {"passed": True, "value": 1.0, "limit": 0}})
@@ -259,7 +258,7 @@ def test_ellipsoid_invariance_value_is_the_minimum_over_the_multiplier():
 
 
 def test_robust_status_reports_every_vertex_check_with_its_worst_vertex():
-    from heli_lmi_ros.diagnostics import synthesis_status
+    from heli_lmi_ros.runtime.diagnostics import synthesis_status
 
     checks = {
         "hurwitz": {"passed": True, "value": -0.9, "limit": 0.0, "vertex": "m@force=0.8"},

@@ -6,7 +6,7 @@ import math
 
 import pytest
 
-from heli_lmi_ros.watchdog import NS, WAKE_MARGIN_NS, Watchdog
+from heli_lmi_ros.runtime.watchdog import NS, WAKE_MARGIN_NS, Watchdog
 
 PERIOD, TIMEOUT = 0.01, 0.2  # s: 100 Hz, the launch tests' state_timeout
 T0 = 5 * NS  # steady clock at start, ns

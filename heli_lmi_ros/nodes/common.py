@@ -25,8 +25,8 @@ from rclpy.publisher import Publisher
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.subscription import Subscription
 
+from heli_lmi_ros.bag.messages import MsgFactory
 from heli_lmi_ros.errors import ConfigError
-from heli_lmi_ros.messages import MsgFactory
 from heli_lmi_ros.settings import SPEC_BY_NAME, check_consistency, defaults
 from heli_lmi_ros.topics import DEFAULT_NAMESPACE, DIAGNOSTICS, TopicSpec
 

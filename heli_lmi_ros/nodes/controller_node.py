@@ -17,7 +17,7 @@ Malformed messages, and odometry in a frame of neither convention, are dropped a
 /diagnostics.
 
 After the gains it also waits for a first reference for them (WARN, nothing published): the
-law's heading origin is the reference heading of its first command (heli_lmi_ros.control), so
+law's heading origin is the reference heading of its first command (heli_lmi_ros.runtime.controller), so
 the loop starts at trim at whatever heading the reference generator holds.
 
 ``cmd`` is ``[lon lat col ped]``, each an offset from the model's hover trim (0 = trim, the
@@ -42,20 +42,20 @@ from rclpy.timer import Timer
 from std_msgs.msg import Float64MultiArray
 
 from heli_lmi_ros import topics
-from heli_lmi_ros.actuators import from_params as actuator_from_params
-from heli_lmi_ros.control import Command, Controller
-from heli_lmi_ros.diagnostics import NO_REFERENCE, controller_status
-from heli_lmi_ros.messages import (
+from heli_lmi_ros.bag.messages import (
     MessageError,
     flapping_to_ab,
     gains_from_msg,
     odometry_to_state,
     vector_from_msg,
 )
-from heli_lmi_ros.model import INPUT_NAMES, STATE_NAMES, load_model
+from heli_lmi_ros.model.actuators import from_params as actuator_from_params
+from heli_lmi_ros.model.hover import INPUT_NAMES, STATE_NAMES, load_model
 from heli_lmi_ros.nodes.common import FACTORY, HeliNode, main_for
+from heli_lmi_ros.runtime.controller import Command, Controller
+from heli_lmi_ros.runtime.diagnostics import NO_REFERENCE, controller_status
+from heli_lmi_ros.runtime.watchdog import Watchdog
 from heli_lmi_ros.settings import ACTUATOR_PARAMS
-from heli_lmi_ros.watchdog import Watchdog
 
 PARAMS = (
     "model_file",

@@ -24,12 +24,12 @@ from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import SetBool
 
 from heli_lmi_ros import topics
-from heli_lmi_ros.actuators import from_params as actuator_from_params
-from heli_lmi_ros.diagnostics import PLANT
-from heli_lmi_ros.messages import OK, WARN, MessageError, vector_from_msg
-from heli_lmi_ros.model import INPUT_NAMES, load_model
+from heli_lmi_ros.bag.messages import MessageError, vector_from_msg
+from heli_lmi_ros.model.actuators import from_params as actuator_from_params
+from heli_lmi_ros.model.hover import INPUT_NAMES, load_model
 from heli_lmi_ros.nodes.common import FACTORY, HeliNode, main_for
-from heli_lmi_ros.plant import Plant
+from heli_lmi_ros.runtime.diagnostics import OK, PLANT, WARN
+from heli_lmi_ros.runtime.plant import Plant
 
 PARAMS = (
     "model_file",

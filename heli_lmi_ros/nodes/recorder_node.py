@@ -1,4 +1,4 @@
-"""recorder_node: records a vehicle's topics to a rosbag2 MCAP bag through heli_lmi_ros.recording.
+"""recorder_node: records a vehicle's topics to a rosbag2 MCAP bag through heli_lmi_ros.bag.recording.
 
 The topics are those of the node's namespace (``/<namespace>/odom``, ...) plus the global
 /diagnostics, subscribed by their relative names (so launch remappings apply) and stored under
@@ -18,8 +18,8 @@ from dataclasses import replace
 from pathlib import Path
 
 from heli_lmi_ros import topics
+from heli_lmi_ros.bag.recording import BagWriter
 from heli_lmi_ros.nodes.common import FACTORY, HeliNode, main_for, qos
-from heli_lmi_ros.recording import BagWriter
 
 PARAMS = ("bag_path", "flush_period")
 

@@ -1,6 +1,6 @@
 """reference_node: step targets shaped into r(t) on ``reference`` at ``control_rate``, engage and hold (vehicle ns).
 
-The logic is :class:`heli_lmi_ros.engagement.Engagement`; this node feeds it the gains (their
+The logic is :class:`heli_lmi_ros.runtime.engagement.Engagement`; this node feeds it the gains (their
 arrival), the odometry (``odom``, the controller's state input, for the heading) and the
 setpoints, and publishes its reference.  Nothing is published until the gains and a valid
 odometry are in; then it HOLDS (every target 0, i.e. zero body velocities, and the heading held
@@ -24,12 +24,13 @@ from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import Trigger
 
 from heli_lmi_ros import topics
-from heli_lmi_ros.diagnostics import REFERENCE
-from heli_lmi_ros.engagement import WAITING, Engagement
-from heli_lmi_ros.messages import OK, WARN, MessageError, odometry_to_state, vector_from_msg
-from heli_lmi_ros.model import STATE_NAMES
+from heli_lmi_ros.bag.messages import MessageError, odometry_to_state, vector_from_msg
+from heli_lmi_ros.core.reference import ReferenceModel, omega_vector
+from heli_lmi_ros.model.hover import STATE_NAMES
 from heli_lmi_ros.nodes.common import FACTORY, HeliNode, main_for
-from heli_lmi_ros.reference import ReferenceModel, omega_vector, scenario_from
+from heli_lmi_ros.runtime.diagnostics import OK, REFERENCE, WARN
+from heli_lmi_ros.runtime.engagement import WAITING, Engagement
+from heli_lmi_ros.scenario_file import scenario_from
 from heli_lmi_ros.settings import per_reference
 
 PARAMS = (

@@ -26,12 +26,11 @@ from typing import Any
 from std_srvs.srv import Trigger
 
 from heli_lmi_ros import topics
-from heli_lmi_ros.design import build_design, run_synthesis
-from heli_lmi_ros.diagnostics import SYNTHESIS, synthesis_status
 from heli_lmi_ros.errors import ConfigError
 from heli_lmi_ros.gains_file import load_gains_file
-from heli_lmi_ros.messages import ERROR, WARN
 from heli_lmi_ros.nodes.common import FACTORY, HeliNode, main_for
+from heli_lmi_ros.pipeline import build_design, run_synthesis
+from heli_lmi_ros.runtime.diagnostics import ERROR, SYNTHESIS, WARN, synthesis_status
 from heli_lmi_ros.settings import DESIGN_PARAMS
 
 PARAMS = (*DESIGN_PARAMS, "gains_file")

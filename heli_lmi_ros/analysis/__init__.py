@@ -1,0 +1,1 @@
+"""Figures of merit, design comparison, excitation signals and identification."""

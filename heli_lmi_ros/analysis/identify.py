@@ -1,0 +1,551 @@
+"""Identify the model file's derivatives from a recorded flight: time-domain output error, in closed loop.
+
+Data.  Only ``odom`` and ``cmd`` are used (flapping is rarely measured), with their receive times; the
+clock's origin and the odometry rate are free.  Time convention (how the package records): a command
+stamped ``t_k`` was computed from the odometry stamped ``t_k`` and is held until the next command; it
+reaches the rotor ``delay`` later (servo lag and transport delay lumped into one input delay).  The
+commands are put on a uniform grid of their median period ``h`` (zero-order hold); the odometry at a
+grid instant is interpolated linearly (faster odometry is sampled, not averaged).
+
+Model.  The full 11-state model of the file (:func:`heli_lmi_ros.model.hover.build_matrices`), in series with
+the vehicle's servos when they are given (:meth:`heli_lmi_ros.model.actuators.ActuatorModel.plant`), discretised
+exactly for a piecewise-constant input delayed by ``delay = (d + f) h`` (``0 <= f < 1``)::
+
+    x_{k+1} = Phi x_k + Gamma_a u_{k-d-1} + Gamma_b u_{k-d},
+    Gamma_a = e^{A (1-f) h} int_0^{f h} e^{A s} ds B,   Gamma_b = int_0^{(1-f) h} e^{A s} ds B.
+
+Output error on segments.  The record is cut into segments of ``segment`` s, each simulated from the
+commands alone.  Each segment's initial state (flapping and servo states included, none of them measured)
+is profiled out: for given parameters it is the linear least-squares fit of that segment, since the output
+is ``C Phi^j x_0`` plus the forced response (variable projection).  Starting from the measured state
+instead would bias the fit: an attitude error of 2 mrad alone drifts u by 0.1 m/s in 6 s.  Segments keep
+an airframe that candidate parameters make unstable from diverging, while each lasts long enough for the
+slow derivatives (Xu, Yv, Zw, Nr) to act.  Residuals are the nine measured channels (u v w p q r phi
+theta psi) at every instant, weighted by one over each channel's residual RMS (two passes: the first
+weights by the channel's spread).  In closed loop this is consistent when the odometry noise is white:
+the prediction depends on the commands, i.e. on past noise only.
+
+Only :data:`FITTED` and the delay are estimated; the other derivatives keep the prior file's values.
+Cramér–Rao standard errors come from the Jacobian at the optimum and the residual variance,
+``cov = s^2 (J^T J)^-1``; with coloured residuals (model error) they are optimistic.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+from scipy.linalg import expm
+from scipy.optimize import least_squares
+
+from heli_lmi_ros import topics
+from heli_lmi_ros.bag.messages import MessageError, odometry_to_state, vector_from_msg
+from heli_lmi_ros.bag.recording import BagError, read_bag
+from heli_lmi_ros.errors import ConfigError
+from heli_lmi_ros.model.actuators import ActuatorModel
+from heli_lmi_ros.model.hover import (
+    INPUT_NAMES,
+    PARAMETER_KEYS,
+    STATE_NAMES,
+    HeliModel,
+    build_matrices,
+    default_model_path,
+    load_model,
+    parse_model,
+)
+from heli_lmi_ros.model.uncertainty import DEFAULT_GROUPS
+
+#: Derivatives estimated (every other key keeps the prior's value): the rotor-body coupling, damping,
+#: control and the couplings large enough to show in the response.  Xa = -g and Yb = g are thrust = weight.
+FITTED: tuple[str, ...] = (
+    "Xu",
+    "Yv",
+    "Lv",
+    "Mu",
+    "Lb",
+    "Ma",
+    "tau_f",
+    "Ab",
+    "Ba",
+    "Alon",
+    "Blat",
+    "Zw",
+    "Zcol",
+    "Nv",
+    "Nw",
+    "Nr",
+    "Ncol",
+    "Nped",
+)
+#: The issue's dominant parameters (the truth tests' subject).
+DOMINANT: tuple[str, ...] = ("Xu", "Yv", "Zw", "Lb", "Ma", "Nr", "tau_f", "Alon", "Blat", "Zcol", "Nped")
+MEASURED: tuple[str, ...] = ("u", "v", "w", "p", "q", "r", "phi", "theta", "psi")
+_MEAS = np.array([STATE_NAMES.index(s) for s in MEASURED])
+#: A bag shorter than this (s of overlapping odom and cmd) is refused.
+MIN_DURATION = 20.0
+#: Largest delay searched, s.
+MAX_DELAY = 0.2
+#: The derivatives any excitation must pin down (the short-term responses to each control): a bag is
+#: refused when one's relative Cramér–Rao error after the first pass exceeds :data:`MAX_RELATIVE_ERROR`.
+#: The speed derivatives are left out: model-structure error inflates their errors (26 % for Xu on the
+#: nonlinear plant's bag) while the flight is still well excited; their errors are reported instead.
+REQUIRED: tuple[str, ...] = ("Lb", "Ma", "tau_f", "Alon", "Blat", "Zcol", "Nped")
+MAX_RELATIVE_ERROR = 0.1
+#: A bag is also refused when, after the first pass, the model explains less than this share (VAF, %) of
+#: an angular rate: its response is noise.  Hover under noise alone: 3-27 %, and small standard errors
+#: all the same (the closed loop's noise excites it, and the fit explains that noise with nonsense:
+#: Xu 17 times the true value); excited flights: above 97 % on the linear plant and on the nonlinear one.
+MIN_VAF = 50.0
+RATES = ("p", "q", "r")
+#: Iterations of the first pass (equal weights): enough to reach the noise level from a prior 15 % off;
+#: the second pass goes on to convergence.
+PASS1_ITERATIONS = 15
+EXCITATION_TOPIC = "excitation"  # relative name (heli_lmi_ros.analysis.excitation_flight.EXCITATION)
+NS = 1_000_000_000
+
+
+@dataclass(frozen=True)
+class FlightData:
+    """Commands and odometry on one uniform grid.
+
+    Attributes
+    ----------
+    h : float
+        Grid step (the median command period), s.
+    u : ndarray, shape (k, 4)
+        Command held over ``[t_j, t_j + h)``.
+    y : ndarray, shape (k, 9)
+        Odometry at ``t_j`` (:data:`MEASURED` order; psi unwrapped).
+    start : float
+        Clock time of ``t_0``, s.
+    odom_rate : float
+        Median odometry rate, Hz.
+    excitation_peak : float or None
+        Largest ``|excitation|`` recorded, or None when the bag has no excitation topic.
+    """
+
+    h: float
+    u: np.ndarray
+    y: np.ndarray
+    start: float
+    odom_rate: float
+    excitation_peak: float | None
+
+    @property
+    def duration(self) -> float:
+        """Length of the grid, s."""
+        return self.h * (self.u.shape[0] - 1)
+
+
+def load_flight(bag: str | Path, namespace: str = topics.DEFAULT_NAMESPACE) -> FlightData:
+    """Read odom, cmd (and excitation, if recorded) of vehicle ``namespace`` onto the command grid.
+
+    Raises
+    ------
+    BagError
+        Unreadable, a topic missing, fewer than two valid messages of either, or no overlap.
+    """
+    odom_t, cmd_t = topics.ODOM.name_in(namespace), topics.CMD.name_in(namespace)
+    exc_t = topics.qualify(EXCITATION_TOPIC, namespace)
+    data = read_bag(bag, [odom_t, cmd_t], optional=[exc_t])
+    to, yo, tc, uc = [], [], [], []
+    for t_ns, msg in data[odom_t]:
+        try:
+            x, _ = odometry_to_state(msg)
+        except MessageError:
+            continue  # a malformed sample is skipped, as the controller drops it
+        to.append(t_ns)
+        yo.append(x[_MEAS])
+    for t_ns, msg in data[cmd_t]:
+        try:
+            uc.append(vector_from_msg(msg, "cmd", INPUT_NAMES))
+        except MessageError:
+            continue
+        tc.append(t_ns)
+    if len(to) < 2 or len(tc) < 2:
+        raise BagError(f"{bag}: needs at least two valid odom and cmd messages, got {len(to)} and {len(tc)}")
+    to_a, tc_a = np.asarray(to, dtype=np.int64), np.asarray(tc, dtype=np.int64)
+    origin = int(min(to_a[0], tc_a[0]))
+    ts_o, ts_c = (to_a - origin) / NS, (tc_a - origin) / NS
+    yo_a = np.asarray(yo)
+    yo_a[:, MEASURED.index("psi")] = np.unwrap(yo_a[:, MEASURED.index("psi")])
+    h = float(np.median(np.diff(ts_c)))
+    first, last = max(ts_c[0], ts_o[0]), min(ts_c[-1], ts_o[-1])
+    if not h > 0.0 or last <= first:
+        raise BagError(f"{bag}: odom and cmd do not overlap in time")
+    grid = first + h * np.arange(math.floor((last - first) / h + 1e-9) + 1)
+    held = np.searchsorted(ts_c, grid + 1e-9 * h, side="right") - 1  # the newest command at each instant
+    u = np.asarray(uc)[np.maximum(held, 0)]
+    # samples, not averages: any average of faster odometry would also filter the response (1 - cos(w h / 2)
+    # biases tau_f by several standard errors) unless the prediction were filtered alike
+    y = np.column_stack([np.interp(grid, ts_o, yo_a[:, j]) for j in range(len(MEASURED))])
+    exc = data.get(exc_t)
+    peak = None
+    if exc is not None:
+        peak = max((float(np.abs(np.asarray(m.data)).max(initial=0.0)) for _, m in exc), default=0.0)
+    return FlightData(h, u, y, (origin / NS) + grid[0], float(1.0 / np.median(np.diff(ts_o))), peak)
+
+
+def discretise(A: np.ndarray, B: np.ndarray, h: float, f: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(Phi, Gamma_a, Gamma_b)`` of a step h whose input switches from u_{k-d-1} to u_{k-d} at ``f h``."""
+    n, m = B.shape
+
+    def piece(tau: float) -> tuple[np.ndarray, np.ndarray]:
+        M = np.zeros((n + m, n + m))
+        M[:n, :n], M[:n, n:] = A * tau, B * tau
+        E = expm(M)
+        return E[:n, :n], E[:n, n:]
+
+    P1, G1 = piece((1.0 - f) * h)
+    Pf, Gf = piece(f * h)
+    return P1 @ Pf, P1 @ Gf, G1
+
+
+class OutputError:
+    """The segmented output-error problem of one flight.
+
+    Parameters
+    ----------
+    data : FlightData
+    prior : HeliModel
+        Values of the derivatives not fitted, and the starting point.
+    segment : float
+        Segment length, s.
+    servos : ActuatorModel, optional
+        Known servo dynamics between the delayed command and the rotor (None: none); their delays are
+        not used (the delay is the fitted one).
+    """
+
+    def __init__(
+        self, data: FlightData, prior: HeliModel, segment: float = 10.0, servos: ActuatorModel | None = None
+    ) -> None:
+        self.data, self.prior = data, prior
+        self.servos = ActuatorModel.ideal(len(INPUT_NAMES)) if servos is None else servos
+        self.n_states = len(STATE_NAMES) + 2 * self.servos.servo_channels.size  # profiled per segment
+        h = data.h
+        self.N = max(2, round(segment / h))
+        self.d_max = math.floor(MAX_DELAY / h)
+        k = data.u.shape[0]
+        self.starts = np.arange(self.d_max + 1, k - self.N, self.N)  # every delayed command index >= 0
+        if self.starts.size == 0:
+            raise BagError(f"too short to identify: {data.duration:.1f} s holds no {segment:g} s segment")
+        # y at every segment instant (S, N+1, 9)
+        self.idx = self.starts[:, None] + np.arange(self.N + 1)[None]
+        self.y_seg = data.y[self.idx]
+        self.weights = 1.0 / np.maximum(self.y_seg.reshape(-1, len(MEASURED)).std(axis=0), 1e-12)
+        self.evaluations = 0
+
+    def simulate(self, values: np.ndarray, delay: float) -> np.ndarray:
+        """Predicted measured channels (S, N+1, 9) for the fitted ``values`` (FITTED order) and ``delay`` (s).
+
+        Each segment starts from the state that fits it best for these parameters (see the module text).
+        """
+        self.evaluations += 1
+        params = dict(self.prior.params)
+        params.update(zip(FITTED, map(float, values), strict=True))
+        A, B = self.servos.plant(*build_matrices(params, self.prior.g))  # [airframe; servo states]
+        h = self.data.h
+        d = min(math.floor(delay / h + 1e-12), self.d_max)
+        f = min(max(delay / h - d, 0.0), 1.0)
+        Phi, Ga, Gb = discretise(A, B, h, f)
+        held = self.idx[:, :-1] - d  # >= 1: the first segment starts after the longest delay
+        forced_in = self.data.u[held - 1] @ Ga.T + self.data.u[held] @ Gb.T
+        S, n = self.starts.size, A.shape[0]
+        # rows 0..S-1: each segment's forced response; rows S..S+n-1 start at I and become (Phi^j)^T, whose
+        # measured columns are (C Phi^j)^T: one product per step gives both
+        z = np.vstack([np.zeros((S, n)), np.eye(n)])
+        drive = np.zeros((S + n, self.N, n))
+        drive[:S] = forced_in
+        traj = np.empty((self.N + 1, S + n, len(MEASURED)))
+        traj[0] = z[:, _MEAS]
+        PhiT = Phi.T
+        for i in range(self.N):
+            z = z @ PhiT + drive[:, i]
+            traj[i + 1] = z[:, _MEAS]
+        forced = traj[:, :S].transpose(1, 0, 2)  # (S, N+1, 9)
+        O = traj[:, S:].transpose(0, 2, 1)  # (N+1, 9, n): C Phi^j
+        w = self.weights
+        Ow = O * w[None, :, None]
+        G = np.einsum("jcn,jcm->nm", Ow, Ow)
+        b = np.einsum("jcn,sjc->ns", Ow, (self.y_seg - forced) * w)
+        scale = 1.0 / np.sqrt(np.diag(G))  # Jacobi scaling: the flapping columns are small
+        x0 = scale[:, None] * np.linalg.lstsq(G * np.outer(scale, scale), scale[:, None] * b, rcond=None)[0]  # (n, S)
+        return forced + np.einsum("jcn,ns->sjc", O, x0)
+
+    def residuals(self, theta: np.ndarray) -> np.ndarray:
+        """Weighted residuals of ``theta = [values..., delay]``, flattened."""
+        pred = self.simulate(theta[:-1], theta[-1])
+        return ((pred - self.y_seg) * self.weights).ravel()
+
+    def channel_fit(self, theta: np.ndarray) -> dict[str, dict[str, float]]:
+        """VAF (%) and normalised RMS (RMS error / RMS of the measurement about its mean) per channel."""
+        pred = self.simulate(theta[:-1], theta[-1]).reshape(-1, len(MEASURED))
+        meas = self.y_seg.reshape(-1, len(MEASURED))
+        err = meas - pred
+        out = {}
+        for c, name in enumerate(MEASURED):
+            spread = float(meas[:, c].std())
+            out[name] = {
+                "vaf_percent": float(100.0 * (1.0 - err[:, c].var() / spread**2)) if spread else float("nan"),
+                "nrms": float(np.sqrt(np.mean(err[:, c] ** 2)) / spread) if spread else float("nan"),
+            }
+        return out
+
+
+@dataclass(frozen=True)
+class Identification:
+    """Outcome of :func:`identify`.
+
+    Attributes
+    ----------
+    values, standard_errors, prior : dict[str, float]
+        Estimate, Cramér–Rao standard error and prior value of each fitted derivative, and ``delay`` (s;
+        its "prior" is the start of the fit: the best of a coarse search on the prior model, or the given one).
+    delay_fixed : bool
+        The delay was given, not estimated.
+    fit : dict
+        Per channel VAF (%) and normalised RMS.
+    model : HeliModel
+        The identified model.
+    info : dict
+        Grid step, odometry rate, duration, segments, residuals, evaluations, solve time.
+    time, measured, predicted : ndarray, shape (S, N+1) and (S, N+1, 9)
+        Each segment's instants from the start of the grid (s), odometry and identified model's prediction.
+    """
+
+    values: dict[str, float]
+    standard_errors: dict[str, float]
+    prior: dict[str, float]
+    delay_fixed: bool
+    fit: dict[str, dict[str, float]]
+    model: HeliModel
+    info: dict[str, Any]
+    time: np.ndarray
+    measured: np.ndarray
+    predicted: np.ndarray
+
+
+def _standard_errors(jac: np.ndarray, resid: np.ndarray, free: int) -> np.ndarray:
+    s2 = float(resid @ resid) / max(resid.size - free, 1)
+    JtJ = jac.T @ jac
+    return np.sqrt(np.diag(np.linalg.pinv(JtJ)) * s2)
+
+
+def identify(
+    bag: str | Path,
+    prior: HeliModel | None = None,
+    namespace: str = topics.DEFAULT_NAMESPACE,
+    delay: float | None = None,
+    segment: float = 10.0,
+    servos: ActuatorModel | None = None,
+) -> Identification:
+    """Estimate :data:`FITTED` (and the input delay unless given) from ``bag``.
+
+    Parameters
+    ----------
+    bag : path
+        Bag with ``odom`` and ``cmd`` of vehicle ``namespace``.
+    prior : HeliModel, optional
+        Starting point and source of the derivatives not fitted (default: the packaged model).
+    delay : float, optional
+        Input delay, s; estimated when None.
+    segment : float
+        Output-error segment length, s.
+    servos : ActuatorModel, optional
+        The vehicle's servo dynamics, when known (their delay fields are ignored: ``delay`` is the whole
+        input delay).  Without them the delay also stands for the servos' lag, which biases the rotor
+        derivatives (5-10 % with the X-Cell servos of ``config/heli_lmi.yaml``).
+
+    Raises
+    ------
+    BagError
+        The bag is unreadable, too short, or without excitation (one line, with the reason).
+    """
+    if delay is not None and not (math.isfinite(delay) and 0.0 <= delay <= MAX_DELAY):
+        raise ConfigError(f"--delay must be in [0, {MAX_DELAY}] s, got {delay!r}")
+    t0 = time.perf_counter()
+    prior = prior or load_model()
+    data = load_flight(bag, namespace)
+    need = MIN_DURATION
+    if data.duration < need:
+        raise BagError(f"{bag}: too short to identify: {data.duration:.1f} s of odom and cmd, at least {need:g} s")
+    if data.excitation_peak == 0.0:
+        raise BagError(f"{bag}: no excitation (its excitation topic is zero throughout); fly an excitation plan")
+    problem = OutputError(data, prior, segment, servos)
+    p0 = np.array([prior.params[k] for k in FITTED])
+    h = data.h
+    if delay is None:  # coarse search on the prior, then the joint fit from the best
+        grid = np.arange(0.0, (problem.d_max + 1) * h - 1e-12, h / 2)
+        costs = [float(np.sum(problem.residuals(np.append(p0, dl)) ** 2)) for dl in grid]
+        d0 = float(grid[int(np.argmin(costs))])
+    else:
+        d0 = delay
+    scale = np.append(np.abs(p0), h)
+    lo = np.append(np.full(p0.size, -np.inf), 0.0)
+    hi = np.append(np.full(p0.size, np.inf), (problem.d_max + 1) * h - 1e-9)
+    lo[FITTED.index("tau_f")] = 1e-3
+
+    def fun(theta_free: np.ndarray) -> np.ndarray:
+        return problem.residuals(theta_free if delay is None else np.append(theta_free, delay))
+
+    theta = np.append(p0, d0) if delay is None else p0.copy()
+    sl = slice(None) if delay is None else slice(0, -1)
+    for first in (True, False):  # the second pass weighs each channel by one over its first-pass residual RMS
+        sol = least_squares(
+            fun,
+            theta,
+            x_scale=scale[sl],
+            bounds=(lo[sl], hi[sl]),
+            xtol=1e-10,
+            max_nfev=PASS1_ITERATIONS if first else None,
+        )
+        theta = sol.x
+        se = _standard_errors(sol.jac, sol.fun, theta.size + problem.starts.size * problem.n_states)
+        if first:  # refuse a flight whose responses are noise, or that cannot pin the control derivatives down
+            full = theta if delay is None else np.append(theta, delay)
+            vaf = {c: v["vaf_percent"] for c, v in problem.channel_fit(full).items() if c in RATES}
+            rel = {k: se[FITTED.index(k)] / abs(theta[FITTED.index(k)]) for k in REQUIRED}
+            low, worst = min(vaf, key=vaf.__getitem__), max(rel, key=rel.__getitem__)
+            if not vaf[low] >= MIN_VAF:
+                reason = f"the model explains {vaf[low]:.0f} % of {low} (VAF; {MIN_VAF:g} % needed in p, q and r)"
+            elif not rel[worst] <= MAX_RELATIVE_ERROR:
+                reason = (
+                    f"{worst} would have a {100 * rel[worst]:.0f} % standard error (> {100 * MAX_RELATIVE_ERROR:g} %)"
+                )
+            else:
+                reason = ""
+            if reason:
+                raise BagError(f"{bag}: too little excitation to identify: {reason}; fly an excitation plan")
+            r = sol.fun.reshape(-1, len(MEASURED)) / problem.weights
+            problem.weights = 1.0 / np.maximum(np.sqrt(np.mean(r**2, axis=0)), 1e-12)
+    full = theta if delay is None else np.append(theta, delay)
+    names = (*FITTED, "delay")
+    values = dict(zip(names, map(float, full), strict=True))
+    errors = dict(zip(names, map(float, np.append(se, 0.0) if delay is not None else se), strict=True))
+    params = {**prior.params, **{k: values[k] for k in FITTED}}
+    A, B = build_matrices(params, prior.g)
+    model = HeliModel(name=f"{prior.name}_identified", A=A, B=B, params=params, g=prior.g)
+    info = {
+        "grid_step_s": h,
+        "odom_rate_hz": data.odom_rate,
+        "duration_s": data.duration,
+        "start_time_s": data.start,
+        "segments": int(problem.starts.size),
+        "segment_s": problem.N * h,
+        "residuals": int(sol.fun.size),
+        "evaluations": problem.evaluations,
+        "solve_time_s": time.perf_counter() - t0,
+        "excitation_topic": data.excitation_peak is not None,
+        "servos": None if servos is None else servos.describe(),
+    }
+    prior_values = {**{k: prior.params[k] for k in FITTED}, "delay": d0 if delay is None else delay}
+    return Identification(
+        values,
+        errors,
+        prior_values,
+        delay is not None,
+        problem.channel_fit(full),
+        model,
+        info,
+        problem.idx * h,
+        problem.y_seg,
+        problem.simulate(full[:-1], full[-1]),
+    )
+
+
+def model_document(result: Identification, bag: str | Path, prior_path: str | Path | None) -> dict[str, Any]:
+    """Build the identified model as a model-file mapping (the prior file's layout, fitted values replaced)."""
+    source = Path(prior_path) if prior_path is not None else default_model_path()
+    doc = yaml.safe_load(source.read_text(encoding="utf-8"))
+    bag_name = str(bag)
+    v, se = result.values, result.standard_errors
+    delay_text = f"{v['delay']:.4f} s" + (" (given)" if result.delay_fixed else f" +- {se['delay']:.2g} s (estimated)")
+    prior_name = doc.get("model", source.stem)
+    doc["model"] = result.model.name
+    doc["description"] = (
+        f"IDENTIFIED from {bag_name} by heli-lmi identify (time-domain output error on {result.info['segments']} "
+        f"segments of {result.info['segment_s']:g} s, odometry and commands only, closed loop); input delay "
+        f"{delay_text}. Fitted: {', '.join(FITTED)}; every other derivative, and the 'physical' section, are "
+        f"the prior's ({prior_name}, {source})."
+    )
+    for key in FITTED:
+        doc["parameters"][key] = {
+            "value": v[key],
+            "standard_error": se[key],
+            "source": f"identified from {bag_name} (heli-lmi identify, output error); Cramér-Rao standard error "
+            f"{se[key]:.3g}; prior {result.prior[key]:.6g}",
+        }
+    return doc
+
+
+def write_model(result: Identification, bag: str | Path, out: str | Path, prior_path: str | Path | None) -> Path:
+    """Write the identified model file and check that it loads back to the identified matrices."""
+    out = Path(out)
+    doc = model_document(result, bag, prior_path)
+    text = yaml.safe_dump(doc, sort_keys=False, allow_unicode=True, width=100000)
+    parsed = parse_model(yaml.safe_load(text), str(out))
+    if not (np.array_equal(parsed.A, result.model.A) and np.array_equal(parsed.B, result.model.B)):
+        raise ConfigError(f"{out}: the written model does not read back to the identified one")
+    try:
+        out.write_text(text, encoding="utf-8")
+    except OSError as exc:
+        raise ConfigError(f"{out}: cannot write the model file ({exc.strerror or exc})") from None
+    return out
+
+
+def uncertainty_bounds(
+    result: Identification, k_sigma: float = 3.0, groups: Sequence[str] = DEFAULT_GROUPS
+) -> list[float]:
+    """Relative bound per uncertainty group (``uncertainty_groups`` entries): k sigma of its worst fitted key.
+
+    The keys a group holds but :data:`FITTED` does not have no standard error and do not count; the
+    Cramér–Rao errors are optimistic when the model structure is not the vehicle's, so this is the
+    smallest set the flight supports, not a guaranteed one.
+    """
+    out = []
+    for group in groups:
+        keys = [k for k in group.partition(":")[2].split(",") if k in FITTED]
+        out.append(max((k_sigma * result.standard_errors[k] / abs(result.values[k]) for k in keys), default=0.0))
+    return out
+
+
+def report(result: Identification, out: str | Path) -> dict[str, Any]:
+    """JSON-ready report of ``heli-lmi identify``: per parameter prior, estimate, error; fit per channel."""
+    return {
+        "model_file": str(out),
+        "fitted": list(FITTED),
+        "kept_from_prior": [k for k in PARAMETER_KEYS if k not in FITTED],
+        "parameters": {
+            k: {"prior": result.prior[k], "value": result.values[k], "standard_error": result.standard_errors[k]}
+            for k in (*FITTED, "delay")
+        },
+        "delay_given": result.delay_fixed,
+        "fit": result.fit,
+        "uncertainty_groups": list(DEFAULT_GROUPS),
+        "uncertainty_bounds_3_sigma": uncertainty_bounds(result),
+        **result.info,
+    }
+
+
+def format_report(rep: dict[str, Any]) -> str:
+    """Text of :func:`report` for the terminal."""
+    lines = [
+        f"identified {len(rep['fitted'])} derivatives and the input delay from {rep['duration_s']:.1f} s "
+        f"({rep['segments']} segments of {rep['segment_s']:g} s, odom {rep['odom_rate_hz']:.0f} Hz, grid "
+        f"{1000 * rep['grid_step_s']:.3g} ms) in {rep['solve_time_s']:.1f} s; wrote {rep['model_file']}",
+        f"  {'':6s} {'prior':>11s} {'identified':>11s} {'std error':>10s}",
+    ]
+    for k, p in rep["parameters"].items():
+        se = "(given)" if k == "delay" and rep["delay_given"] else f"{p['standard_error']:.3g}"
+        lines.append(f"  {k:6s} {p['prior']:11.5g} {p['value']:11.5g} {se:>10s}")
+    lines.append("  fit    " + "  ".join(f"{c} VAF {v['vaf_percent']:.1f} %" for c, v in rep["fit"].items()))
+    lines.append(f"  kept at the prior's values: {', '.join(rep['kept_from_prior'])}")
+    bounds = ", ".join(f"{b:.3g}" for b in rep["uncertainty_bounds_3_sigma"])
+    lines.append(f"  uncertainty_bounds: [{bounds}]  # 3 sigma per default uncertainty group (Cramér-Rao: optimistic)")
+    return "\n".join(lines)

@@ -1,0 +1,1 @@
+"""ROS messages without ROS, rosbag2 MCAP recording and replay."""

@@ -1,0 +1,1 @@
+"""Independent certificates: continuous, sampled-data, stability margins, the loop that flies, vertices."""

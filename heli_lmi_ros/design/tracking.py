@@ -1,0 +1,704 @@
+"""Tracking design: certified gains ``u = K x_a + L r`` (eq. 4) judged by how closely they follow the reference.
+
+Three stages, all in the paper's LMI framework and controller structure:
+
+1. **K by an LMI.**  H2 state feedback with a prescribed decay rate on the augmented plant
+   (eq. 2-3), in the congruence variables ``X = P^-1``, ``W = K X`` of eq. 20-22::
+
+       min trace(C_t' X C_t'^T) + q^2 trace(C_xi X C_xi^T) + trace(Y)
+       s.t. He((A_a + alpha I) X + B2 W) + B_w B_w^T < 0      (decay rate >= alpha, D-stability)
+            [[Y, w_u W], [w_u W^T, X]] >= 0,  X > 0,  K = W X^-1
+
+   with ``B_w = B1 R^-1/2`` (an error integral seeded along each axis of E(R)),
+   ``C_t' = R^1/2 [C_t 0]``, ``C_xi = R^1/2 [0 I]``: the H2 cost of
+   ``z = [R^1/2 x_t; q R^1/2 xi; w_u u]`` weighted by ``e^{2 alpha t}``.  An optional conic-sector
+   LMI adds a damping bound.
+2. **L by a convex program for that K.**  From trim, a step target c through the reference
+   models gives ``x_a(t) = sum_j c_j (P_j(t) + Q_j(t) L[:, j])``: affine in L.  Hence the tracking
+   error ``e(t) = r(t) - x_t(t) = E(t; L) c`` and the command ``u(t) = H(t; L) c`` are affine in L,
+   and over the step set ``c^T R c <= 1`` the exact worst ``|u_i(t)|`` is ``||h_i(t; L) R^-1/2||``
+   (the certificate of :func:`certify.step_set_worst_case`).  The program is
+
+       min_L  int_0^T ||R^1/2 E(t; L) R^-1/2||_F^2 dt   s.t.  ||h_i(t_k; L) R^-1/2|| <= u_max
+
+   a convex quadratic (the ellipsoid average of ``int ||e||^2`` in R-normalised units, the trace
+   of a Gramian) under second-order-cone constraints on a time grid, solved by Clarabel.
+3. **A 1-D search** on the integral weight q of stage 1: the tracking cost falls and the worst
+   command rises with q, so Brent's method on log q finds the q whose least-squares L just
+   reaches u_max; stage 2 then enforces u_max, and the gains use the authority they are allowed.
+   With ``weight_search: per_channel`` each channel's q_j is then searched in turn (one integral weight
+   per tracked channel: ``diag(q) R^1/2 xi`` in z), each minimising the stage-2 cost.
+
+The grid constraint is checked against the rigorous bound of :func:`certify.step_set_worst_case`;
+``u_max`` is lowered by the observed grid-to-rigorous ratio until the bound is <= ``authority_margin``.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+import warnings
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, replace
+from typing import Any
+
+import numpy as np
+from scipy.linalg import cholesky, expm, solve_discrete_are
+from scipy.optimize import brentq, minimize_scalar
+
+from heli_lmi_ros.certify.continuous import closed_loop, hinf_norm, step_set_worst_case
+from heli_lmi_ros.core.augmentation import TrackingSystem
+from heli_lmi_ros.core.linalg import spd_inverse, sym, zoh
+from heli_lmi_ros.core.reference import state_space
+from heli_lmi_ros.design.hinf import LMI_MARGIN, unstabilisable_modes
+from heli_lmi_ros.design.result import Status, SynthesisResult
+
+
+@dataclass(frozen=True)
+class TrackingConfig:
+    """Settings of the tracking design.
+
+    Attributes
+    ----------
+    authority_margin : float
+        Target of the exact step-set worst ``|u_i|`` (in (0, 1]).
+    decay_rate : float
+        alpha of the pole-region LMI, 1/s: every closed-loop pole has ``Re <= -alpha``.
+    min_damping : float
+        cos t of the conic sector: every pole has damping ratio >= this.
+    control_weight : float
+        w_u in z of stage 1.
+    integral_range : (float, float)
+        Search interval of the integral weight q of stage 1.
+    horizon : float
+        Length of the stage-2 response grid, s.
+    dt : float
+        Stage-2 grid step, s.
+    initial_weight : float
+        Start of the stage-3 search.
+    search_xtol : float
+        Tolerance of the stage-3 root search on log q.
+    search_ftol : float
+        The search stops once the least-squares peak is within this fraction of its target.
+    weight_search : str
+        ``"scalar"``: one q for every channel (stage 3 as above).  ``"per_channel"``: then one bounded
+        1-D minimisation of the stage-2 cost on each log q_j in turn.  Nominal design only (settings
+        refuse it with ``design: robust``): with the vertices' common X a stage-1 solve takes 25 s, and
+        with a nominal stage 1 the +-20 % set's vertex loops had no common Lyapunov matrix.
+    solver : str
+        cvxpy solver of both convex stages.
+    lags : tuple of int
+        Feedforward taps of a sampled design, samples: ``u = K x_a + sum_j L_j r_{k - lags[j]}``
+        (``(0,)``: the paper's ``L r``).
+    """
+
+    authority_margin: float = 0.8
+    decay_rate: float = 1.0
+    min_damping: float = 0.0
+    control_weight: float = 1.0
+    integral_range: tuple[float, float] = (1.0, 1000.0)
+    horizon: float = 12.0
+    dt: float = 0.02
+    initial_weight: float = 50.0
+    search_xtol: float = 0.1
+    search_ftol: float = 0.01
+    weight_search: str = "scalar"
+    solver: str = "CLARABEL"
+    lags: tuple[int, ...] = (0,)
+
+
+def vertex_lmis(v: TrackingSystem, X: Any, W: Any, Bw: np.ndarray, cfg: TrackingConfig, block: Any) -> list[Any]:
+    """Left-hand sides of the stage-1 LMIs at system ``v`` (each must be < 0); X, W cvxpy or numpy.
+
+    ``He((A_a + alpha I) X + B2 W) + B_w B_w^T`` (decay rate alpha) and, with ``min_damping`` > 0, the
+    conic sector ``[[s He(M), c (M - M^T)], [c (M^T - M), s He(M)]]``, ``M = A_a X + B2 W``;
+    ``block`` is ``cvxpy.bmat`` or ``numpy.block``.
+    """
+    M = (v.A_a + cfg.decay_rate * np.eye(v.A_a.shape[0])) @ X + v.B2 @ W
+    out = [M + M.T + Bw @ Bw.T]
+    if cfg.min_damping > 0.0:
+        M0 = v.A_a @ X + v.B2 @ W
+        s, c = math.sqrt(1.0 - cfg.min_damping**2), cfg.min_damping
+        out.append(block([[s * (M0 + M0.T), c * (M0 - M0.T)], [c * (M0.T - M0), s * (M0 + M0.T)]]))
+    return out
+
+
+class StateFeedbackLMI:
+    """Stage 1, with the integral weight q as a cvxpy Parameter (the search only re-solves).
+
+    ``He((A_a + alpha I) X + B2 W) + B_w B_w^T < 0`` and ``[[Y, C_z X + D_z W], [., X]] > 0``:
+    the H2 cost of the alpha-shifted loop (a bound on ``int e^{2 alpha t} ||z||^2`` for the axis
+    impulses), which also proves the decay rate alpha (Anderson-Moore prescribed degree of
+    stability).  A conic-sector LMI (Chilali-Gahinet) adds damping >= ``min_damping`` if > 0.
+
+    With ``vertices`` the LMIs hold at every vertex system for one common X, W.  They are affine in
+    (A_a, B2), so they then hold on the vertices' convex hull (quadratic stability with rate alpha),
+    and the cost bounds the H2 cost at every vertex (a guaranteed cost over the polytope).
+    """
+
+    def __init__(
+        self, sys: TrackingSystem, R: np.ndarray, cfg: TrackingConfig, vertices: Sequence[TrackingSystem] = ()
+    ) -> None:
+        import cvxpy as cp
+
+        N, n, p, m = sys.A_a.shape[0], sys.n, sys.p, sys.m
+        self.cfg = cfg
+        Rh = cholesky(R, lower=False)  # R^1/2 up to an orthogonal factor
+        Bw = sys.B1 @ np.linalg.inv(Rh)
+        self.q2 = cp.Parameter(p, nonneg=True)  # q_j^2 per tracked channel
+        self.X = X = cp.Variable((N, N), symmetric=True)
+        self.W = W = cp.Variable((m, N))
+        Y = cp.Variable((m, m), symmetric=True)
+        # trace(C_z X C_z^T) + trace(Y), Y >= w_u^2 W X^-1 W^T: z = [R^1/2 x_t; diag(q) R^1/2 xi; w_u u]
+        Ct = Rh @ np.hstack([sys.C_t, np.zeros((p, p))])
+        Ci = Rh @ np.hstack([np.zeros((p, n)), np.eye(p)])
+        Zu = cfg.control_weight * W
+        cons = [X >> LMI_MARGIN * np.eye(N), sym(cp.bmat([[Y, Zu], [Zu.T, X]])) >> 0]
+        for v in vertices or (sys,):  # B1 and C_t do not depend on the plant: one Bw for all
+            cons += [sym(M) << -LMI_MARGIN * np.eye(M.shape[0]) for M in vertex_lmis(v, X, W, Bw, cfg, cp.bmat)]
+        cost = cp.trace(Ct @ X @ Ct.T) + self.q2 @ cp.diag(Ci @ X @ Ci.T) + cp.trace(Y)
+        self.problem = cp.Problem(cp.Minimize(cost), cons)
+
+    def solve(self, q: float | np.ndarray) -> tuple[np.ndarray | None, np.ndarray | None, str]:
+        """K (m, n+p) and X (n+p, n+p) at integral weight q (one, or one per channel: shape (p,)).
+
+        Returns (None, None, solver status) when the SDP gives no usable point.
+        """
+        import cvxpy as cp
+
+        self.q2.value = np.broadcast_to(np.square(q), self.q2.shape).copy()
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            try:
+                self.problem.solve(solver=self.cfg.solver)
+            except cp.error.SolverError as exc:
+                return None, None, f"solver_error: {str(exc).splitlines()[0]}"
+        status = str(self.problem.status)
+        if self.X.value is None or status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE):
+            return None, None, status
+        X = (self.X.value + self.X.value.T) / 2.0
+        if np.linalg.eigvalsh(X).min() <= 0.0:
+            return None, None, f"{status} but X is not positive definite"
+        return self.W.value @ spd_inverse(X), X, status
+
+
+class SampledStateFeedback:
+    """Stage 1 on a sampled design model (``sys.Ts > 0``): the same cost and decay rate, by its Riccati equation.
+
+    ``sum_k Ts rho^-2k ||z_k||^2`` with ``z = [R^1/2 x_t; diag(q) R^1/2 xi; w_u u]`` and ``rho = e^{-alpha Ts}``
+    (the sampled counterpart of the e^{2 alpha t}-weighted energy of stage 1) is minimised over every
+    initial state by the LQR of ``(A_a / rho, B2 / rho)`` (scipy's discrete ARE), which is also the optimum of
+    the H2 LMI for one model; the closed loop then has spectral radius < rho.  Servo and delay states carry no
+    weight: they are stable (detectable) and the controller knows them.
+    """
+
+    def __init__(self, sys: TrackingSystem, R: np.ndarray, cfg: TrackingConfig) -> None:
+        n, p = sys.n, sys.p
+        rho = math.exp(-cfg.decay_rate * sys.Ts)
+        Rh = cholesky(R, lower=False)
+        self.Ct = Rh @ np.hstack([sys.C_t, np.zeros((p, p))])
+        self.Ci = Rh @ np.hstack([np.zeros((p, n)), np.eye(p)])
+        self.A, self.B, self.Ts = sys.A_a / rho, sys.B2 / rho, sys.Ts
+        self.Ru = sys.Ts * np.diag(np.broadcast_to(np.square(cfg.control_weight), (sys.m,)))
+
+    def solve(self, q: float | np.ndarray) -> tuple[np.ndarray | None, np.ndarray | None, str]:
+        """K (m, N) and the Riccati solution P (N, N) at integral weight(s) q; (None, None, reason) on failure."""
+        Cz = np.vstack([self.Ct, np.broadcast_to(q, (self.Ci.shape[0],))[:, None] * self.Ci])
+        try:
+            P = solve_discrete_are(self.A, self.B, self.Ts * Cz.T @ Cz, self.Ru)
+        except (np.linalg.LinAlgError, ValueError) as exc:
+            return None, None, f"riccati_failed: {exc}"
+        K = -np.linalg.solve(self.Ru + self.B.T @ P @ self.B, self.B.T @ P @ self.A)
+        return K, P, "riccati"
+
+
+@dataclass(frozen=True)
+class StepBasis:
+    """Responses from trim to a unit step target on each channel, for a fixed K, on a time grid.
+
+    With ``x_a(t) = sum_j c_j (P[:, :, j] + Q[:, :, :, j] L[:, j])`` (affine in L).
+
+    Attributes
+    ----------
+    t : ndarray, shape (T,)
+        Grid, s (t[0] = dt).
+    g : ndarray, shape (T, p)
+        Unit step responses of the reference models.
+    P : ndarray, shape (T, N, p)
+        ``x_a`` for a unit step on channel j with L = 0.
+    Q : ndarray, shape (T, N, m, p)
+        ``d x_a / d L[i, j]`` for a unit step on channel j.
+    """
+
+    t: np.ndarray
+    g: np.ndarray
+    P: np.ndarray
+    Q: np.ndarray
+
+
+def step_basis(sys: TrackingSystem, K: np.ndarray, omega: np.ndarray, horizon: float, dt: float) -> StepBasis:
+    """Exact (ZOH of the joint plant + reference-model system) responses of :class:`StepBasis`.
+
+    A sampled model (``sys.Ts > 0``) gives its responses at its own samples (``dt`` is then unused).
+    """
+    if sys.Ts > 0.0:
+        return _sampled_step_basis(sys, K, omega, horizon)
+    F = sys.A_a + sys.B2 @ K  # eq. 5
+    N, m, p = F.shape[0], sys.m, sys.p
+    A_r, B_r, C_r = state_space(omega)
+    steps = round(horizon / dt)
+    P = np.empty((steps, N, p))
+    Q = np.empty((steps, N, m, p))
+    g = np.empty((steps, p))
+    # Per channel j: state [vec(x_a columns); r_j state], the columns driven by b_k r_j(t), b in [B1 e_j, B2].
+    for j in range(p):
+        b = np.hstack([sys.B1[:, j : j + 1], sys.B2])  # (N, 1+m)
+        k = b.shape[1]
+        Arj, Brj, Crj = A_r[2 * j : 2 * j + 2, 2 * j : 2 * j + 2], B_r[2 * j : 2 * j + 2, j], C_r[j, 2 * j : 2 * j + 2]
+        big = np.zeros((N * k + 3, N * k + 3))
+        big[: N * k, : N * k] = np.kron(np.eye(k), F)
+        big[: N * k, N * k : N * k + 2] = np.outer(b.T.reshape(-1), Crj)
+        big[N * k : N * k + 2, N * k : N * k + 2] = Arj
+        big[N * k : N * k + 2, -1] = Brj  # constant unit input carried as a state
+        Phi = expm(big * dt)
+        z = np.zeros(N * k + 3)
+        z[-1] = 1.0
+        traj = np.empty((steps, N * k + 3))
+        for s in range(steps):
+            z = Phi @ z
+            traj[s] = z
+        cols = traj[:, : N * k].reshape(steps, k, N)
+        P[:, :, j] = cols[:, 0, :]
+        Q[:, :, :, j] = cols[:, 1:, :].transpose(0, 2, 1)
+        g[:, j] = traj[:, N * k : N * k + 2] @ Crj
+    return StepBasis(t=dt * np.arange(1, steps + 1), g=g, P=P, Q=Q)
+
+
+def _sampled_step_basis(sys: TrackingSystem, K: np.ndarray, omega: np.ndarray, horizon: float) -> StepBasis:
+    """:class:`StepBasis` of a sampled model at its samples k = 1 .. T, as the controller runs.
+
+    The reference model is sampled exactly (as :class:`heli_lmi_ros.core.reference.ReferenceModel`), ``r_k`` is its
+    output before the step at k, and ``x_a,k+1 = (A_a + B2 K) x_a,k + (B1 + B2 L) r_k``.
+    """
+    F = sys.A_a + sys.B2 @ K
+    N, m, p = F.shape[0], sys.m, sys.p
+    A_r, B_r, C_r = state_space(omega)
+    Phi_r, Gam_r = zoh(A_r, B_r, sys.Ts)
+    steps = round(horizon / sys.Ts)
+    g = np.empty((steps + 1, p))
+    xr = np.zeros_like(Gam_r)  # column j: the reference state of a unit step on channel j
+    for k in range(steps + 1):
+        g[k] = np.diag(C_r @ xr)
+        xr = Phi_r @ xr + Gam_r
+    # columns (j, c): channel j's reference through B1 e_j (c = 0) or through B2 (c = 1..m)
+    b = np.concatenate([sys.B1[:, :, None], np.repeat(sys.B2[:, None, :], p, axis=1)], axis=2).reshape(N, -1)
+    Z = np.zeros_like(b)
+    traj = np.empty((steps, N, p, 1 + m))
+    for k in range(steps):
+        Z = F @ Z + b * np.repeat(g[k], 1 + m)
+        traj[k] = Z.reshape(N, p, 1 + m)
+    P = traj[..., 0]
+    Q = traj[..., 1:].transpose(0, 1, 3, 2)
+    return StepBasis(t=sys.Ts * np.arange(1, steps + 1), g=g[1:], P=P, Q=Q)
+
+
+def affine_maps(
+    sys: TrackingSystem, K: np.ndarray, basis: StepBasis, R: np.ndarray, lags: Sequence[int] = (0,)
+) -> dict[str, np.ndarray]:
+    """Return the step responses as affine maps of ``l = vec(L)`` (column-major, length m p J).
+
+    ``L = [L_0 L_1 ... L_J-1]`` (m, p J): the feedforward ``sum_j L_j r_{k - lags[j]}`` of a sampled design
+    (``lags`` in samples; the paper's ``L r`` is ``lags = (0,)``).  A tap's responses are those of the first
+    tap delayed by its lag, since the reference history is zero before the step.
+
+    Returns
+    -------
+    dict with
+        ``Ge, he`` : shapes (T p p, m p J), (T p p): ``dt^1/2 vec(R^1/2 E(t) R^-1/2)`` stacked over t,
+        so the stage-2 cost is ``||Ge l + he||^2``;
+        ``Gh, hh`` : shapes (T m p, m p J), (T m p): rows ``h_i(t) R^-1/2`` of ``H(t) R^-1/2`` (t, i major),
+        whose norms are the exact step-set worst ``|u_i(t)|``;
+        ``p`` : the number of references.
+    """
+    T, _, p = basis.P.shape
+    m, J = sys.m, len(lags)
+    dt = float(basis.t[1] - basis.t[0])
+    Cx = np.hstack([sys.C_t, np.zeros((p, p))])
+    Rh = cholesky(R, lower=False)
+    Rm12 = np.linalg.inv(Rh)
+    # E(t)[:, j] = e_j g_j - Cx (P_j + Q_j L[:, j]);  H(t)[:, j] = K P_j + (K Q_j + g_j I) L[:, j]
+    E0 = np.einsum("tj,kj->tkj", basis.g, np.eye(p)) - np.einsum("kn,tnj->tkj", Cx, basis.P)  # (T, p, p)
+    H0 = np.einsum("in,tnj->tij", K, basis.P)  # (T, m, p)
+    # d E / d l with l[(c p + j) m + i] = L_c[i, j]: block-diagonal over the columns j of each tap c.
+    dE_full = np.zeros((T, p, p, m * p * J))
+    dH_full = np.zeros((T, m, p, m * p * J))
+    for c, lag in enumerate(lags):
+        Q, g = np.zeros_like(basis.Q), np.zeros_like(basis.g)
+        Q[lag:], g[lag:] = basis.Q[: T - lag], basis.g[: T - lag]
+        dE = -np.einsum("kn,tnij->tkij", Cx, Q)  # (T, p, m, p): d E[:, j] / d L_c[i, j]
+        dH = np.einsum("kn,tnij->tkij", K, Q) + np.einsum("tj,ki->tkij", g, np.eye(m))
+        for j in range(p):
+            cols = slice((c * p + j) * m, (c * p + j + 1) * m)
+            dE_full[:, :, j, cols] = dE[:, :, :, j]
+            dH_full[:, :, j, cols] = dH[:, :, :, j]
+    s = math.sqrt(dt)
+    Ge = s * np.einsum("ak,tkjl,jb->tabl", Rh, dE_full, Rm12, optimize=True).reshape(T * p * p, m * p * J)
+    he = s * np.einsum("ak,tkj,jb->tab", Rh, E0, Rm12, optimize=True).reshape(-1)
+    Gh = np.einsum("tijl,jb->tibl", dH_full, Rm12, optimize=True).reshape(T * m * p, m * p * J)
+    hh = np.einsum("tij,jb->tib", H0, Rm12).reshape(-1)
+    return {"Ge": Ge, "he": he, "Gh": Gh, "hh": hh, "p": p}
+
+
+def stacked_maps(
+    systems: Sequence[TrackingSystem], K: np.ndarray, R: np.ndarray, omega: np.ndarray, cfg: TrackingConfig
+) -> dict[str, np.ndarray]:
+    """:func:`affine_maps` for stage 2 over several systems: the cost of ``systems[0]``, the cone rows of all.
+
+    ``Gh``, ``hh`` stack every system's rows (shape (S T m p, m p), (S T m p)), so the authority constraint
+    holds for each system's own response to the same (K, L).
+    """
+    maps = [affine_maps(s, K, step_basis(s, K, omega, cfg.horizon, cfg.dt), R, cfg.lags) for s in systems]
+    return {**maps[0], "Gh": np.concatenate([a["Gh"] for a in maps]), "hh": np.concatenate([a["hh"] for a in maps])}
+
+
+def vec(L: np.ndarray) -> np.ndarray:
+    """Column-major ``vec(L)``, shape (m p,)."""
+    return L.reshape(-1, order="F")
+
+
+def unvec(l: np.ndarray, m: int) -> np.ndarray:
+    """Invert :func:`vec`: shape (m, p), C-contiguous.
+
+    A Fortran-ordered L changes the BLAS summation order of ``L @ r``, so a replay from the recorded
+    gains would differ in the last bits.
+    """
+    return np.ascontiguousarray(l.reshape(m, -1, order="F"))
+
+
+def least_squares_L(maps: dict[str, np.ndarray], m: int) -> np.ndarray:
+    """Return the L minimising the stage-2 cost without the authority constraint, shape (m, p)."""
+    G = maps["Ge"]
+    return unvec(np.linalg.solve(G.T @ G, -G.T @ maps["he"]), m)  # normal equations: m p unknowns only
+
+
+def grid_peak(maps: dict[str, np.ndarray], L: np.ndarray, m: int) -> np.ndarray:
+    """``max_k ||h_i(t_k) R^-1/2||`` per input on the grid, shape (m,)."""
+    v = (maps["Gh"] @ vec(L) + maps["hh"]).reshape(-1, m, maps["p"])
+    return np.linalg.norm(v, axis=2).max(axis=0)
+
+
+def feedforward(
+    maps: dict[str, np.ndarray], m: int, u_max: float, solver: str = "CLARABEL"
+) -> tuple[np.ndarray | None, float, str]:
+    """Stage 2: min ``||Ge l + he||^2`` s.t. ``||h_i(t_k) R^-1/2|| <= u_max``; returns (L, cost, solver status).
+
+    The cost enters through the Cholesky factor of ``Ge^T Ge`` (m p columns instead of T p p rows).  The cone
+    constraints are generated as needed: rows whose least-squares value exceeds half of u_max
+    first, then every row the last solution violates, until none is (at most 10 rounds).
+    """
+    import cvxpy as cp
+
+    mp = maps["Ge"].shape[1]
+    p = maps["p"]
+    Ge, he = maps["Ge"], maps["he"]
+    Rf = cholesky(Ge.T @ Ge, lower=False)  # ||Ge l + he||^2 = ||Rf l + b||^2 + const
+    b = np.linalg.solve(Rf.T, Ge.T @ he)
+    const = float(he @ he - b @ b)
+    Gh, hh = maps["Gh"].reshape(-1, p, mp), maps["hh"].reshape(-1, p)
+
+    def row_norms(l: np.ndarray) -> np.ndarray:
+        return np.linalg.norm(np.einsum("rkl,l->rk", Gh, l) + hh, axis=1)
+
+    l_ls = np.linalg.solve(Rf, -b)
+    active = np.nonzero(row_norms(l_ls) > 0.5 * u_max)[0]
+    lv = cp.Variable(mp)
+    status = "optimal"
+    for _ in range(10):
+        rows = cp.reshape(Gh[active].reshape(-1, mp) @ lv + hh[active].reshape(-1), (active.size, p), order="C")
+        cons = [cp.norm(rows, 2, axis=1) <= u_max] if active.size else []
+        prob = cp.Problem(cp.Minimize(cp.sum_squares(Rf @ lv + b)), cons)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            try:
+                prob.solve(solver=solver)
+            except cp.error.SolverError as exc:
+                return None, math.inf, f"solver_error: {str(exc).splitlines()[0]}"
+        status = str(prob.status)
+        if lv.value is None or status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE):
+            return None, math.inf, status
+        l = np.asarray(lv.value)
+        violated = np.setdiff1d(np.nonzero(row_norms(l) > u_max * (1.0 + 1e-7))[0], active)
+        if violated.size == 0:
+            return unvec(l, m), float(prob.value) + const, status
+        active = np.union1d(active, violated)
+    return None, math.inf, f"{status} but the grid constraint is still violated after 10 rounds"
+
+
+#: Fraction of the authority kept back on the grid for the inter-sample difference to the rigorous bound.
+GRID_MARGIN = 0.02
+
+
+def synthesize_tracking(
+    sys: TrackingSystem,
+    R: np.ndarray,
+    omega: np.ndarray,
+    cfg: TrackingConfig,
+    vertices: Sequence[TrackingSystem] = (),
+    step_bound: Callable[[TrackingSystem, np.ndarray, np.ndarray], float] | None = None,
+    stage1: Callable[[Any], tuple[float, np.ndarray, Any, str, int] | None] | None = None,
+) -> SynthesisResult:
+    """Run the three stages (module docstring); with ``vertices``, robustly over their polytope.
+
+    Parameters
+    ----------
+    sys : TrackingSystem
+        Augmented plant (eq. 2-3).
+    R : ndarray, shape (p, p)
+        Step set ``c^T R c <= 1`` (eq. 7).
+    omega : ndarray, shape (p,)
+        Reference-model bandwidths, rad/s.
+    cfg : TrackingConfig
+    vertices : sequence of TrackingSystem
+        Vertex systems of an uncertainty polytope (:func:`robust_certify.vertex_system`).  Stage 1
+        then uses one X, W for all of them; stage 2 keeps the cost of ``sys`` (nominal tracking) and
+        imposes the authority cones of ``sys`` and of every vertex; the search and the rigorous bound
+        take the worst of them.  Empty: the nominal design.
+    step_bound : callable, optional
+        ``(system, K, L) -> float``: the rigorous worst ``|u_i|`` (or servo output) over the step set that
+        stage 3 holds to ``authority_margin``; default :func:`certify.step_set_worst_case` on the system's own
+        continuous loop.  A sampled design passes its flying loop's (:func:`heli_lmi_ros.certify.sampled.step_set`).
+    stage1 : callable, optional
+        ``(stage-1 solver) -> (q, K, X, status, solves)`` or None: chooses the integral weight instead of
+        the authority-driven search of stage 3 (a sampled design chooses it by its margins); None from it
+        fails the design with ``stage1_failed``.
+
+    Returns
+    -------
+    SynthesisResult
+        ``mode`` "certified", ``design`` "tracking" ("robust" with vertices); ``gamma`` is
+        the computed ``||T_rz||_inf`` of the final gains on ``sys`` (no SDP gamma), ``X`` None.
+    """
+    name = "robust" if vertices else "tracking"
+    if step_bound is None:
+
+        def step_bound(s: TrackingSystem, K: np.ndarray, L: np.ndarray) -> float:
+            return float(step_set_worst_case(s, K, L, R, omega).bound.max())
+
+    # the nominal system first (its cost), then every vertex that differs from it
+    systems = [sys] + [v for v in vertices if not (np.array_equal(v.A_a, sys.A_a) and np.array_equal(v.B2, sys.B2))]
+    bad = unstabilisable_modes(sys)
+    if bad:
+        modes = ", ".join(f"{z.real:.3g}{z.imag:+.3g}j" for z in bad)
+        return SynthesisResult(
+            status=Status.INFEASIBLE,
+            mode="certified",
+            solver="PBH test",
+            reason=f"(A_a, B2) is not stabilisable: no input moves the eigenvalue(s) {modes}; "
+            "check the model's control derivatives and the tracked states",
+            design=name,
+        )
+    t0 = time.perf_counter()
+    if sys.Ts > 0.0 and vertices:
+        return _failed(name, f"{name} design: a model set is not supported on a sampled design model yet")
+    lmi = SampledStateFeedback(sys, R, cfg) if sys.Ts > 0.0 else StateFeedbackLMI(sys, R, cfg, vertices)
+    target = cfg.authority_margin * (1.0 - GRID_MARGIN)
+    tried: dict[float, tuple[Any, ...]] = {}
+    if stage1 is not None:
+        chosen = stage1(lmi)
+        if chosen is None:
+            reason = f"{name} design: no integral weight in {cfg.integral_range} meets the stage-1 goals"
+            return replace(_failed(name, reason), stage1_failed=True)
+        q, K, X, status, solves = chosen
+    else:
+        found = _authority_weight(lmi, systems, R, omega, cfg, target, name)
+        if isinstance(found, SynthesisResult):
+            return found
+        q, K, X, status, solves, tried = found
+    q_text = ", ".join(f"{v:.4g}" for v in np.atleast_1d(q))
+    maps = stacked_maps(systems, K, R, omega, cfg)
+    u_max = target
+    programs = 0
+    for _ in range(4):
+        programs += 1
+        L, cost, fstatus = feedforward(maps, sys.m, u_max, cfg.solver)
+        if L is None:
+            return _failed(name, f"{name} design: the feedforward program failed at q=({q_text}) ({fstatus})")
+        bound = max(step_bound(s, K, L) for s in systems)
+        if bound <= cfg.authority_margin:
+            break
+        u_max *= cfg.authority_margin / bound * (1.0 - 1e-3)
+    else:
+        return _failed(
+            name, f"{name} design: rigorous step-set bound {bound:.4g} > authority_margin after 4 tightenings"
+        )
+    # a sampled design's norm (FIR taps: a larger state) is computed once, by its certificates
+    hinf = hinf_norm(closed_loop(sys, K, L))[0] if sys.Ts == 0.0 else None
+    return SynthesisResult(
+        status=Status.OPTIMAL,
+        reason="",
+        mode="certified",
+        K=K,
+        L=L,
+        gamma=hinf,
+        solver=cfg.solver,
+        solver_status=f"stage 1: {status}; stage 2: {fstatus}",
+        solve_time_s=time.perf_counter() - t0,
+        solves=solves,  # the stage-1 SDPs; the stage-2 cone programs are counted in the report
+        design=name,
+        decay_rate=cfg.decay_rate,
+        authority_margin=cfg.authority_margin,
+        report={
+            "gamma_source": "computed ||T_rz||_inf of the final gains (no SDP gamma in this design)",
+            "integral_weight_q": q if isinstance(q, float) else [float(v) for v in q],
+            "weight_search": cfg.weight_search,
+            "q_search": sorted((math.exp(x), v[3]) for x, v in tried.items()),
+            "tracking_cost": cost,
+            "grid_u_max": u_max,
+            "feedforward_programs": programs,
+            "authority_systems": len(systems),
+            "step_set_bound": bound,
+            "stage1_X": X,  # the LMI's X = P^-1 (K = W X^-1): re-checkable decay-rate certificate, no E(P) claim
+        },
+    )
+
+
+def _authority_weight(
+    lmi: StateFeedbackLMI,
+    systems: Sequence[TrackingSystem],
+    R: np.ndarray,
+    omega: np.ndarray,
+    cfg: TrackingConfig,
+    target: float,
+    name: str,
+) -> tuple[Any, ...] | SynthesisResult:
+    """Stage 3's search: the q whose least-squares L just reaches ``target`` (module docstring).
+
+    Returns ``(q, K, X, status, solves, tried)`` or the failed :class:`SynthesisResult`.
+    """
+    sys = systems[0]
+    tried: dict[float, tuple[Any, ...]] = {}
+
+    def excess(log_q: float) -> float:
+        if log_q in tried:  # brentq re-evaluates the bracket's ends
+            return tried[log_q][3] - target
+        K, X, status = lmi.solve(math.exp(log_q))
+        if K is None:
+            tried[log_q] = (None, None, status, math.inf)
+            return math.inf
+        maps = stacked_maps(systems, K, R, omega, cfg)
+        peak = float(grid_peak(maps, least_squares_L(maps, sys.m), sys.m).max())
+        tried[log_q] = (K, X, status, peak)  # maps are rebuilt for the chosen q (64 vertices: ~80 MB each)
+        if abs(peak - target) <= cfg.search_ftol * target:
+            raise _TargetReachedError
+        return peak - target
+
+    lo, hi = (math.log(v) for v in cfg.integral_range)
+    # Bracket the root from the initial weight outwards in steps of log 3, then Brent's method; stop as
+    # soon as the least-squares peak is within search_ftol of the target (stage 2 enforces it exactly).
+    a = b = math.log(cfg.initial_weight)
+    try:
+        fa = fb = excess(a)
+        step = math.log(3.0) if fa < 0.0 else -math.log(3.0)
+        while math.isfinite(fa):
+            b = min(max(a + step, lo), hi)
+            fb = excess(b)
+            if b == a or not math.isfinite(fb) or (fa < 0.0) != (fb < 0.0):
+                break
+            a, fa = b, fb
+        if math.isfinite(fa) and math.isfinite(fb) and (fa < 0.0) != (fb < 0.0):
+            brentq(excess, min(a, b), max(a, b), xtol=cfg.search_xtol)
+    except _TargetReachedError:
+        pass
+    if not any(v[0] is not None for v in tried.values()):
+        first = next(iter(tried.values()))
+        return _failed(name, f"{name} design: the state-feedback LMI failed at q={cfg.initial_weight:g} ({first[2]})")
+    # Every evaluated K is usable: take the one whose least-squares L comes nearest to the target
+    # (stage 2 then enforces u_max whichever side it is on).
+    log_q = min((x for x, v in tried.items() if v[0] is not None), key=lambda x: abs(tried[x][3] - target))
+    K, X, status, _ = tried[log_q]
+    q: float | np.ndarray = math.exp(log_q)
+    solves = len(tried)
+    if cfg.weight_search == "per_channel":
+        found = per_channel_weights(lmi, systems, R, omega, cfg, q, target)
+        if found is None:
+            return _failed(name, f"{name} design: stage 2 failed at every integral weight of the per-channel search")
+        q, K, X, status, n = found
+        solves += n
+    return q, K, X, status, solves, tried
+
+
+def cone_limited_gains(
+    lmi: StateFeedbackLMI,
+    q: float | np.ndarray,
+    systems: Sequence[TrackingSystem],
+    R: np.ndarray,
+    omega: np.ndarray,
+    cfg: TrackingConfig,
+    u_max: float,
+) -> tuple[float, np.ndarray | None, np.ndarray | None, str, np.ndarray | None]:
+    """Stage 1 at integral weight(s) q, then stage 2 for that K under every system's cones at ``u_max``.
+
+    Returns
+    -------
+    (stage-2 cost, K, X, stage-1 status, L); the cost is inf and K, X, L are None when either stage
+    gave no point.
+    """
+    K, X, status = lmi.solve(q)
+    if K is None:
+        return math.inf, None, None, status, None
+    L, cost, _ = feedforward(stacked_maps(systems, K, R, omega, cfg), systems[0].m, u_max, cfg.solver)
+    return (cost, K, X, status, L) if L is not None else (math.inf, None, None, status, None)
+
+
+def per_channel_weights(
+    lmi: StateFeedbackLMI,
+    systems: Sequence[TrackingSystem],
+    R: np.ndarray,
+    omega: np.ndarray,
+    cfg: TrackingConfig,
+    q0: float,
+    u_max: float,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, str, int] | None:
+    """Coordinate search of ``weight_search: per_channel``: each log q_j in turn minimises the stage-2 cost.
+
+    From q_j = q0 for all j.  The cost of a trial q is that of :func:`cone_limited_gains`: the least
+    nominal tracking cost under every system's cones at ``u_max``; a channel keeps its old q unless the
+    bounded 1-D search found a lower one.
+
+    Returns
+    -------
+    (q, K, X, stage-1 status, stage-1 solves), q of shape (p,); None if stage 2 failed at every trial.
+    """
+
+    def stage2_cost(q: np.ndarray) -> tuple[float, tuple[Any, ...] | None]:
+        cost, K, X, status, _ = cone_limited_gains(lmi, q, systems, R, omega, cfg, u_max)
+        return cost, None if K is None else (K, X, status)
+
+    q = np.full(systems[0].p, q0)
+    best, point = stage2_cost(q)
+    solves = 1
+    bounds = tuple(math.log(v) for v in cfg.integral_range)
+    for j in range(q.size):
+        seen: dict[float, tuple[float, tuple[Any, ...] | None]] = {}
+
+        def trial(log_qj: float, j: int = j, seen: dict = seen) -> float:
+            q_trial = q.copy()
+            q_trial[j] = math.exp(log_qj)
+            seen[log_qj] = stage2_cost(q_trial)
+            return seen[log_qj][0]
+
+        minimize_scalar(trial, bounds=bounds, method="bounded", options={"xatol": cfg.search_xtol})
+        solves += len(seen)
+        x = min(seen, key=lambda v: seen[v][0])
+        if seen[x][0] < best:
+            q[j] = math.exp(x)
+            best, point = seen[x]
+    return None if point is None else (q, *point, solves)
+
+
+class _TargetReachedError(Exception):
+    """Ends the stage-3 root search early."""
+
+
+def _failed(name: str, reason: str) -> SynthesisResult:
+    return SynthesisResult(status=Status.NUMERICAL_FAILURE, reason=reason, mode="certified", design=name)

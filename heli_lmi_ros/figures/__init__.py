@@ -1,0 +1,1 @@
+"""PNG figures of runs, campaigns and identification (matplotlib)."""

@@ -1,0 +1,61 @@
+"""PNG figure of a Monte-Carlo campaign: histograms of the figures of merit and the tracking envelope."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from heli_lmi_ros.core.augmentation import TrackingSystem
+from heli_lmi_ros.sim.campaign import LoopSpec
+
+
+def write_campaign_figure(
+    result: Mapping[str, Any], nominal: Mapping[str, Any], spec: LoopSpec, system: TrackingSystem, path: Path
+) -> Path:
+    """Histograms of ``int e^2/c^2``, ``peak |e|/c``, ``peak |u|``, ``max Re(eig)`` (top); x_t's envelope (bottom)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    cols = max(4, system.p)
+    fig, ax = plt.subplots(2, cols, figsize=(3.2 * cols, 6.4), squeeze=False)
+    n = result["max_real_eig"].size
+    fig.suptitle(
+        f"Campaign: {n} models, {int((result['max_real_eig'] >= 0).sum())} unstable, "
+        f"{int((result['saturated_fraction'] > 0).sum())} saturated"
+    )
+    panels = (
+        ("ise", system.tracked, "int (e/c)^2 dt [s]"),
+        ("peak_error", system.tracked, "peak |e|/c"),
+        ("peak_u", system.input_names, "peak |u| (limit 1)"),
+    )
+    for k, (key, names, label) in enumerate(panels):
+        for j, name in enumerate(names):
+            ax[0, k].hist(result[key][:, j], bins=40, histtype="step", label=name)
+        ax[0, k].set_xlabel(label)
+        ax[0, k].legend(fontsize=7)
+    ax[0, 3].hist(result["max_real_eig"], bins=40, color="C4")
+    ax[0, 3].set_xlabel("max Re(eig) of the closed loop [1/s]")
+    t = np.arange(spec.r.shape[0]) * spec.dt_c
+    for j, name in enumerate(system.tracked):
+        a = ax[1, j]
+        a.fill_between(t, result["envelope_min"][:, j], result["envelope_max"][:, j], color="C1", alpha=0.35)
+        a.plot(t, nominal["envelope_sum"][:, j], "C1", lw=1, label="nominal model")
+        a.plot(t, spec.r[:, j], "k--", lw=0.8, label="reference r")
+        a.set_xlabel("t [s]")
+        a.set_ylabel(name)
+    ax[1, 0].legend(fontsize=7, loc="lower right")
+    for a in ax.ravel():
+        a.grid(True, alpha=0.3)
+    for a in ax[0, 4:]:
+        a.set_visible(False)
+    for a in ax[1, system.p :]:
+        a.set_visible(False)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path

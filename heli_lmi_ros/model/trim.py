@@ -1,0 +1,259 @@
+"""Trim and linearisation of the nonlinear helicopter (:mod:`heli_lmi_ros.model.nonlinear`), ROS-free.
+
+Trim: straight and level flight at ground speed U (north, heading 0, no wind); unknowns the pitch
+and roll attitudes, the TPP tilts and the four commands; equations zero linear, angular and
+flapping accelerations (8 x 8, ``scipy.optimize.root``). Linearisation: central differences of
+:func:`heli_lmi_ros.model.nonlinear.linear_derivative` about the trim, in the linear model's state order
+and units, all perturbations in one batched evaluation.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+from scipy.optimize import root
+
+from heli_lmi_ros.errors import ConfigError
+from heli_lmi_ros.model.hover import INPUT_NAMES, STATE_NAMES, HeliModel, default_model_path
+from heli_lmi_ros.model.nonlinear import NonlinearHeli, from_linear_state, linear_derivative, load_physical
+
+#: Upper advance ratio of the model's validity (Gavrilets, Mettler & Feron: validated for mu < 0.15).
+MU_MAX = 0.15
+#: Relative step tolerance of the trim's root finder (MINPACK hybrd ``xtol``).
+TRIM_XTOL = 1e-12
+#: Central-difference steps: 1e-6 in units of each state / command (m/s, rad, rad/s, full throw); the
+#: truncation error h^2 f''' / 6 and the rounding error ``eps |f| / h`` then both sit near 1e-9 relative.
+FD_STEP = 1e-6
+_K = {n: i for i, n in enumerate(STATE_NAMES)}
+_UNKNOWN_STATES = ("theta", "phi", "a", "b")
+_CONTINUATION_STEP = 2.5  # m/s; hybr from the hover solution failed at -5 m/s in one step
+
+
+@dataclass(frozen=True)
+class Trim:
+    """A trimmed flight condition.
+
+    Attributes
+    ----------
+    speed : float
+        Ground speed north, m/s (no wind: the airspeed).
+    x : ndarray, shape (11,)
+        Linear-model state ``[u v theta phi q p a b w r psi]`` at trim (body velocities, attitudes), SI.
+    inputs : ndarray, shape (4,)
+        Normalised commands ``[lon lat col ped]``.
+    state : ndarray, shape (15,)
+        The full nonlinear state at trim (position 0).
+    residual : ndarray, shape (8,)
+        The trim equations at the solution (m/s^2, rad/s^2, rad/s).
+    jacobian_norm : float
+        2-norm of the trim equations' Jacobian in the unknowns (for the residual's tolerance).
+    unknowns : ndarray, shape (8,)
+        The solver's ``[theta phi a b lon lat col ped]`` (a start for a neighbouring trim).
+    """
+
+    speed: float
+    x: np.ndarray
+    inputs: np.ndarray
+    state: np.ndarray
+    residual: np.ndarray
+    jacobian_norm: float
+    unknowns: np.ndarray
+
+
+def _trim_point(speed: float, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Return the linear-model state and commands of the trim unknowns ``z = [theta phi a b lon lat col ped]``."""
+    theta, phi = z[:2]
+    x = np.zeros(11)
+    x[[_K[n] for n in _UNKNOWN_STATES]] = z[:4]
+    # body velocity of a ground velocity (speed, 0, 0) at heading 0: R^T [U 0 0]
+    x[_K["u"]] = speed * math.cos(theta)
+    x[_K["v"]] = speed * math.sin(phi) * math.sin(theta)
+    x[_K["w"]] = speed * math.cos(phi) * math.sin(theta)
+    return x, z[4:]
+
+
+_ACCELERATIONS = [_K[n] for n in ("u", "v", "w", "p", "q", "r", "a", "b")]
+
+
+def _equations(model: NonlinearHeli, speed: float, z: np.ndarray) -> np.ndarray:
+    x, u = _trim_point(speed, z)
+    return linear_derivative(model, x, u)[0, _ACCELERATIONS]
+
+
+def trim(model: NonlinearHeli, speed: float = 0.0, start: np.ndarray | None = None) -> Trim:
+    """Trim at ground speed ``speed`` (m/s, north, level, heading 0).
+
+    Parameters
+    ----------
+    model : NonlinearHeli
+    speed : float
+        m/s; ``|speed| / (Omega R)`` must not exceed :data:`MU_MAX`.
+    start : ndarray, shape (8,), optional
+        Initial ``[theta phi a b lon lat col ped]``; default: level, the closed-form hover pitches. Forward-speed
+        trims start from the hover solution and continue in steps of at most 2.5 m/s.
+
+    Raises
+    ------
+    ConfigError
+        Speed outside the model's range (the message names it and the limit), or no convergence.
+    """
+    if not math.isfinite(speed):
+        raise ConfigError(f"trim: speed must be a finite number of m/s, got {speed!r}")
+    mu = abs(speed) / model.tip_speed
+    if mu > MU_MAX:
+        raise ConfigError(
+            f"trim: speed {speed:g} m/s is advance ratio mu = {mu:.3f}, outside the model's range mu <= {MU_MAX} "
+            f"(|speed| <= {MU_MAX * model.tip_speed:.1f} m/s at Omega R = {model.tip_speed:.1f} m/s)"
+        )
+    if start is None and speed != 0.0:
+        steps = np.linspace(0.0, speed, max(2, math.ceil(abs(speed) / _CONTINUATION_STEP) + 1))
+        z = trim(model, 0.0).unknowns
+        for s in steps[1:]:
+            z = _solve(model, float(s), z)
+    else:
+        z = _solve(model, speed, _hover_start(model) if start is None else np.asarray(start, dtype=float))
+    x, u = _trim_point(speed, z)
+    jac = _jacobian(model, speed, z)
+    return Trim(
+        speed=speed,
+        x=x,
+        inputs=u,
+        state=from_linear_state(x),
+        residual=_equations(model, speed, z),
+        jacobian_norm=float(np.linalg.norm(jac, 2)),
+        unknowns=z,
+    )
+
+
+def _hover_start(model: NonlinearHeli) -> np.ndarray:
+    """Return a hover-trim start: level, the pitches of the closed-form hover rotors (data README 4.1, 4.5).
+
+    Blade-element / momentum hover: ``theta0 = 6 C_T / (a sigma) + 3/2 lambda``, ``lambda = sqrt(C_T / 2)``.
+    """
+    P = model.phys
+
+    def pitch(thrust: float, radius: float, tip: float, blades: float, chord: float, slope: float) -> float:
+        ct = thrust / (P["rho"] * math.pi * radius**2 * tip**2)
+        return 6.0 * ct / (slope * blades * chord / (math.pi * radius)) + 1.5 * math.sqrt(ct / 2.0)
+
+    thrust = P["mass"] * model.g
+    ct = thrust / (P["rho"] * math.pi * P["R"] ** 2 * model.tip_speed**2)
+    torque = thrust * math.sqrt(ct / 2.0) * model.tip_speed * P["kappa"] / P["Omega"]
+    theta0 = pitch(thrust, P["R"], model.tip_speed, P["n_blades"], P["chord"], P["lift_slope"])
+    tip_tr = P["n_tr"] * P["Omega"] * P["R_tr"]
+    theta_tr = pitch(torque / P["l_tr"], P["R_tr"], tip_tr, P["n_blades_tr"], P["chord_tr"], P["lift_slope_tr"])
+    col = (theta0 - model.col_trim) / P["delta_col_max"]
+    ped = -P["rotation"] * (theta_tr - model.ped_trim) / P["delta_ped_max"]
+    return np.array([0.0, 0.0, 0.0, 0.0, 0.0, 0.0, col, ped])
+
+
+def _solve(model: NonlinearHeli, speed: float, z0: np.ndarray) -> np.ndarray:
+    sol = root(lambda z: _equations(model, speed, z), z0, method="hybr", options={"xtol": TRIM_XTOL})
+    if not sol.success:
+        raise ConfigError(f"trim: no trim found at speed {speed:g} m/s ({' '.join(str(sol.message).split())})")
+    return sol.x
+
+
+def _jacobian(model: NonlinearHeli, speed: float, z: np.ndarray) -> np.ndarray:
+    steps = np.eye(8) * FD_STEP
+    cols = [(_equations(model, speed, z + dz) - _equations(model, speed, z - dz)) / (2 * FD_STEP) for dz in steps]
+    return np.stack(cols, axis=1)
+
+
+def load_nonlinear(path: str | Path | None = None) -> NonlinearHeli:
+    """Load the nonlinear model of a model file, with collective and pedal offsets at its hover trim.
+
+    Zero collective and pedal commands then mean the hover trim pitches, as in the linear model
+    (the packaged default when ``path`` is None).
+    """
+    phys, g = load_physical(default_model_path() if path is None else path)
+    bare = NonlinearHeli(phys=phys, g=g)
+    hover = trim(bare, 0.0)
+    col, ped = (float(c) for c in hover.inputs[2:])  # Python floats: the single-state path stays off numpy scalars
+    return replace(bare, col_trim=col * phys["delta_col_max"], ped_trim=-phys["rotation"] * ped * phys["delta_ped_max"])
+
+
+def linearise(model: NonlinearHeli, point: Trim, step: float = FD_STEP) -> tuple[np.ndarray, np.ndarray]:
+    """Compute A (11 x 11) and B (11 x 4) in the linear model's state order about a trim, by central differences.
+
+    Returns
+    -------
+    A : ndarray, shape (11, 11)
+        1/s and friends, as the packaged linear model.
+    B : ndarray, shape (11, 4)
+        Per unit normalised command.
+    """
+    n, m = 11, 4
+    dx = np.vstack([np.eye(n) * step, -np.eye(n) * step, np.zeros((2 * m, n))])
+    du = np.vstack([np.zeros((2 * n, m)), np.eye(m) * step, -np.eye(m) * step])
+    d = linear_derivative(model, point.x + dx, point.inputs + du)
+    A = (d[:n] - d[n : 2 * n]).T / (2 * step)
+    B = (d[2 * n : 2 * n + m] - d[2 * n + m :]).T / (2 * step)
+    return A, B
+
+
+#: The dominant hover derivatives and the rest of the Mettler structure: name -> (matrix, row, column).
+#: Xu, Yv, Mu, Lv fold in the steady flap-back (see :func:`compare_with_linear`).
+DERIVATIVES: dict[str, tuple[str, str, str]] = {
+    "Xu": ("A", "u", "u"),
+    "Yv": ("A", "v", "v"),
+    "Zw": ("A", "w", "w"),
+    "Xa": ("A", "u", "a"),
+    "Yb": ("A", "v", "b"),
+    "Ma": ("A", "q", "a"),
+    "Lb": ("A", "p", "b"),
+    "Nr": ("A", "r", "r"),
+    "1/tau_f": ("A", "a", "a"),
+    "Zcol": ("B", "w", "col"),
+    "Nped": ("B", "r", "ped"),
+    "Alon/tau_f": ("B", "a", "lon"),
+    "Blat/tau_f": ("B", "b", "lat"),
+    "Mu": ("A", "q", "u"),
+    "Lv": ("A", "p", "v"),
+    "Ab/tau_f": ("A", "a", "b"),
+    "Ba/tau_f": ("A", "b", "a"),
+    "Zr": ("A", "w", "r"),
+    "Nv": ("A", "r", "v"),
+    "Np": ("A", "r", "p"),
+    "Nw": ("A", "r", "w"),
+    "Ncol": ("B", "r", "col"),
+}
+DOMINANT: tuple[str, ...] = tuple(DERIVATIVES)[:13]
+_FOLDED = {"Xu": ("u", "a"), "Yv": ("v", "b"), "Mu": ("u", "a"), "Lv": ("v", "b")}  # name -> (speed, tilt)
+
+
+def derivative(A: np.ndarray, B: np.ndarray, name: str) -> float:
+    """Return one named derivative of (A, B) in the packaged model's convention.
+
+    ``1/tau_f`` is ``-A[a, a]``. ``Xu``, ``Yv``, ``Mu``, ``Lv`` add the steady speed-induced flapping
+    ``tau_f A[a, u]`` times the tilt's force or moment (data README 4.3 builds them so: the packaged
+    flapping rows have no speed term, the nonlinear model's do).
+    """
+    matrix, row, col = DERIVATIVES[name]
+    M = A if matrix == "A" else B
+    j = (STATE_NAMES if matrix == "A" else INPUT_NAMES).index(col)
+    value = M[_K[row], j]
+    if name in _FOLDED:
+        speed, tilt = _FOLDED[name]
+        tau = -1.0 / A[_K["a"], _K["a"]]
+        value += A[_K[row], _K[tilt]] * tau * A[_K[tilt], _K[speed]]
+    return float(-value if name == "1/tau_f" else value)
+
+
+def compare_with_linear(A: np.ndarray, B: np.ndarray, linear: HeliModel) -> dict[str, dict[str, float]]:
+    """Compare every derivative of :data:`DERIVATIVES`, nonlinear vs the packaged linear model.
+
+    Returns
+    -------
+    dict
+        name -> ``{"nonlinear", "linear", "rel_diff"}``; ``rel_diff`` = nonlinear / linear - 1
+        (None where the packaged value is 0).
+    """
+    out = {}
+    for name in DERIVATIVES:
+        nl, lin = derivative(A, B, name), derivative(linear.A, linear.B, name)
+        out[name] = {"nonlinear": nl, "linear": lin, "rel_diff": nl / lin - 1.0 if lin != 0.0 else None}
+    return out

@@ -1,0 +1,252 @@
+"""The control law, one period for a batch of N loops: eq. 4 with the integrators of eq. 3.
+
+``u = clip(K x_a + sum_j L_j r_{k - lag_j}, -1, 1)``, ``x_a = [x; eta; xi]`` and ``xi_{k+1} = xi_k + dt (r - x_t)``.
+The controller core (:class:`heli_lmi_ros.runtime.controller.Controller`, N = 1) and the Monte-Carlo campaign
+(:func:`heli_lmi_ros.sim.campaign.simulate_batch`) both step this one law, so their commands, failsafe,
+integrator freeze, heading unwrap and reference taps are the same code:
+
+* conditional integration: a loop's integrators advance only while none of its channels is clipped;
+* a loop whose command or integrators are not finite (finite inputs can still overflow) sends the failsafe
+  command, and its integrators stay where they were, so that one overflow cannot poison later commands;
+* eta, the replica of the servo and delay states of a sampled design (:class:`ActuatorReplica`),
+  follows the command sent, the failsafe included: it is what the actuators get;
+* the reference taps run over the reference samples as they arrive (:meth:`ControlLaw.receive`), not
+  over the commands: ``r_{k - lag}`` is the sample ``lag`` before the newest, whatever was commanded and
+  whatever the phase of the reference generator's clock against the controller's (a generator at the
+  control rate gives the design's taps; in lock step, as in the embedded run and the campaign, one sample
+  a period);
+* a tracked heading is unwrapped to within pi of ``r_psi`` and taken from the heading origin, the ``r_psi``
+  of the first command (:mod:`heli_lmi_ros.runtime.controller`); a past heading tap is taken within pi of today's.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from heli_lmi_ros.certify.sampled import actuator_state_names, sampled_plant
+from heli_lmi_ros.core.linalg import matvec
+from heli_lmi_ros.model.actuators import ActuatorModel
+from heli_lmi_ros.model.hover import HeliModel
+
+
+def wrap_angle(a: float | np.ndarray) -> float | np.ndarray:
+    """Return the angle(s) ``a`` (rad) wrapped to (-pi, pi], exactly.
+
+    ``fmod`` is exact, and so are the corrections by ``2 pi`` (Sterbenz), so the result is
+    ``a - k 2pi`` for the one integer k that lands in the half-open interval: the IEEE remainder,
+    with -pi taken to pi.  Scalars give floats; arrays are wrapped element-wise.
+    """
+    w = np.fmod(a, math.tau)
+    w = np.where(w > math.pi, w - math.tau, w)
+    w = np.where(w <= -math.pi, w + math.tau, w)
+    return float(w) if np.ndim(w) == 0 else w
+
+
+class ActuatorReplica:
+    """The servo and delay states eta of the sampled design model: ``eta_{k+1} = A eta_k + B u_k``.
+
+    The servo and past-command rows of :func:`heli_lmi_ros.certify.sampled.sampled_plant`, which do not depend on the
+    airframe, so that the replica, driven by the commands sent, equals the design model's states whenever the
+    actuator model is right.  Stateless: eta is the law's (:class:`LawState`), one row per loop.
+    """
+
+    def __init__(self, model: HeliModel, actuator: ActuatorModel, dt: float) -> None:
+        sp, A_w, B_w = sampled_plant(model, actuator, dt)
+        n = model.A.shape[0]
+        self.A, self.B = A_w[n:, n:], B_w[n:]
+        self.names = actuator_state_names(actuator, model.input_names, sp.nb)
+        _, _, C_s, D_s = actuator.servo_bank()
+        m, k2 = model.B.shape[1], C_s.shape[1]
+        # servo output estimate: C_s s + D_s u_in, with u_in the command now reaching the servos
+        self.C_y = np.hstack([C_s, np.zeros((m, self.A.shape[0] - k2))])
+        if sp.d >= 1:
+            self.C_y[:, k2 + m * (sp.d - 1) : k2 + m * sp.d] += D_s
+        self.D_y = D_s if sp.d == 0 else np.zeros((m, m))
+
+    def output(self, eta: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """Return the servo-output estimate (..., m) while command u (..., m) is sent from replica states eta."""
+        return matvec(self.C_y, eta) + matvec(self.D_y, u)
+
+    def step(self, eta: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """Return eta (..., n_eta) one period on, the command u (..., m) sent."""
+        return matvec(self.A, eta) + matvec(self.B, u)
+
+
+@dataclass
+class LawState:
+    """What the law carries from one period to the next, for N loops.
+
+    Attributes
+    ----------
+    xi : ndarray, shape (N, p)
+        Integrals of the tracking errors (eq. 3).
+    eta : ndarray, shape (N, n_eta)
+        Replica of the servo and delay states (n_eta = 0 for gains of the ideal loop).
+    r : ndarray, shape (N, p), or None
+        The newest reference sample, as received (absolute heading).
+    history : ndarray, shape (lags[-1], N, p), or None
+        The samples before it, newest first, as received; None until the first command, which fills it with
+        the reference then held.
+    origin : ndarray, shape (N,), or None
+        Heading origin: r_psi of the first command; None before it, or when psi is not tracked.
+    """
+
+    xi: np.ndarray
+    eta: np.ndarray
+    r: np.ndarray | None = None
+    history: np.ndarray | None = None
+    origin: np.ndarray | None = None
+
+
+@dataclass(frozen=True)
+class LawStep:
+    """One period's outcome for N loops.
+
+    Attributes
+    ----------
+    u : ndarray, shape (N, m)
+        The commands sent: in [-1, 1], the failsafe command where ``finite`` is False.
+    raw : ndarray, shape (N, m)
+        The unclipped ``K x_a + L r`` (non-finite where ``finite`` is False).
+    saturated : ndarray of bool, shape (N, m)
+        Channels clipped (False on a failsafe row).
+    finite : ndarray of bool, shape (N,)
+        The command and the advanced integrators were finite.
+    x : ndarray, shape (N, n)
+        The state the law used: the heading unwrapped and from the origin.
+    eta : ndarray, shape (N, n_eta)
+        The replica states the command was computed with (before this period's advance).
+    """
+
+    u: np.ndarray
+    raw: np.ndarray
+    saturated: np.ndarray
+    finite: np.ndarray
+    x: np.ndarray
+    eta: np.ndarray
+
+
+@dataclass(frozen=True)
+class ControlLaw:
+    """Gains and the rules of the module docstring.
+
+    Attributes
+    ----------
+    K : ndarray, shape (m, n + n_eta + p)
+        State feedback on ``x_a = [x; eta; xi]``.
+    L : ndarray, shape (m, p len(lags))
+        Feedforward ``[L_0 L_1 ...]`` on the reference taps.
+    tracked : ndarray of int, shape (p,)
+        Columns of x tracked by r.
+    dt : float
+        Control period, s.
+    failsafe : ndarray, shape (m,)
+        The command of a loop whose command is not finite.
+    lags : tuple of int
+        The taps' delays, control periods, increasing from 0.
+    replica : ActuatorReplica, optional
+        The servo and delay states K weighs; None for gains of the ideal loop (n_eta = 0).
+    psi : tuple of int, or None
+        (reference index, state index) of a tracked heading.
+    """
+
+    K: np.ndarray
+    L: np.ndarray
+    tracked: np.ndarray
+    dt: float
+    failsafe: np.ndarray
+    lags: tuple[int, ...] = (0,)
+    replica: ActuatorReplica | None = None
+    psi: tuple[int, int] | None = None
+
+    @property
+    def m(self) -> int:
+        """Number of commands."""
+        return self.K.shape[0]
+
+    def start(self, N: int) -> LawState:
+        """Return the state of N loops at engagement: integrators and replica at zero (trim), no history yet."""
+        n_eta = 0 if self.replica is None else self.replica.A.shape[0]
+        return LawState(np.zeros((N, self.tracked.size)), np.zeros((N, n_eta)))
+
+    def _heading(self, s: LawState, x: np.ndarray, r: np.ndarray) -> None:
+        """Unwrap x's heading to within pi of r's and take both from the origin, in place."""
+        j, k = self.psi
+        with np.errstate(over="ignore"):  # r is finite, so an overflow is all there can be
+            if s.origin is None:
+                s.origin = r[:, j].copy()
+            e = r[:, j] - x[:, k]
+            out = np.isfinite(e) & ~((e > -math.pi) & (e <= math.pi))
+            if out.any():  # only then: the usual case stays bit for bit
+                x[out, k] = r[out, j] - wrap_angle(e[out])
+            x[:, k] -= s.origin
+            r[:, j] -= s.origin
+
+    def _taps(self, s: LawState, r: np.ndarray) -> np.ndarray:
+        """Return ``[r_k, r_{k - lag_1}, ...]`` (N, p len(lags)): past headings from the origin, within pi of today."""
+        if s.history is None:
+            return r
+        past = [s.history[lag - 1] for lag in self.lags[1:]]
+        if self.psi is not None:
+            j = self.psi[0]
+            for i, h in enumerate(past):
+                past[i] = h = h.copy()
+                h[:, j] -= s.origin  # under step's errstate: an overflow is inf, never a warning
+                e = r[:, j] - h[:, j]
+                out = np.isfinite(e) & ~((e > -math.pi) & (e <= math.pi))
+                if out.any():  # a wrap of the reference is no step
+                    h[out, j] = r[out, j] - wrap_angle(e[out])
+        return np.concatenate([r, *past], axis=1)
+
+    def receive(self, s: LawState, r: np.ndarray) -> None:
+        """Take a new reference sample (N, p), in the tracked states' units; the one it replaces joins the history."""
+        if s.history is not None and s.r is not None:
+            s.history = np.roll(s.history, 1, axis=0)
+            s.history[0] = s.r
+        s.r = np.array(r, dtype=float)
+
+    def step(self, s: LawState, x: np.ndarray, r: np.ndarray | None = None) -> LawStep:
+        """Compute the commands of N loops from the newest reference and advance their state by one period.
+
+        Parameters
+        ----------
+        s : LawState
+            Advanced in place.
+        x : ndarray, shape (N, n)
+            The measured states (flapping included).
+        r : ndarray, shape (N, p), optional
+            A new reference sample, received first (:meth:`receive`): the lock-step caller's one per period.
+        """
+        if r is not None:
+            self.receive(s, r)
+        x, r = np.array(x, dtype=float), s.r.copy()
+        if s.history is None and self.lags[-1]:  # the reference held since before the gains
+            s.history = np.repeat(s.r[None], self.lags[-1], axis=0)
+        if self.psi is not None:
+            self._heading(s, x, r)
+        x_a = np.concatenate([x, s.eta, s.xi], axis=1)
+        with np.errstate(over="ignore", invalid="ignore"):
+            raw = matvec(self.K, x_a) + matvec(self.L, self._taps(s, r))  # eq. 4
+            xi = s.xi + self.dt * (r - x[:, self.tracked])  # xi' = r - x_t (eq. 3)
+        finite = np.isfinite(raw).all(axis=1) & np.isfinite(xi).all(axis=1)
+        saturated = (np.abs(raw) > 1.0) & finite[:, None]
+        u = np.where(finite[:, None], raw.clip(-1.0, 1.0), self.failsafe)
+        free = finite & ~saturated.any(axis=1)  # conditional integration: no wind-up while clipped
+        s.xi[free] = xi[free]
+        eta = s.eta
+        if self.replica is not None:
+            s.eta = self.replica.step(s.eta, u)
+        return LawStep(u, raw, saturated, finite, x, eta)
+
+    def coast(self, s: LawState) -> np.ndarray:
+        """Send the failsafe command to the N loops, which have no valid state; return it, (N, m).
+
+        The integrators stay, and the replica follows the failsafe (what the actuators get).
+        """
+        u = np.broadcast_to(self.failsafe, (s.xi.shape[0], self.m)).copy()
+        if self.replica is not None:
+            s.eta = self.replica.step(s.eta, u)
+        return u

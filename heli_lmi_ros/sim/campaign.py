@@ -1,0 +1,391 @@
+"""Batched Monte-Carlo campaign: the embedded closed loop on N models drawn inside an uncertainty set.
+
+Every model runs the controller semantics of :func:`heli_lmi_ros.sim.embedded.run_closed_loop`
+(gains synthesised once on the nominal design), vectorised over the sample axis:
+
+* control rate ``1/dt_c``; the plant advances ``sim_rate/control_rate`` exact-ZOH sub-steps
+  per period holding the command, with ``Phi`` (N, n, n) and ``Gamma`` (N, n, m) per model; with the
+  actuator model of the loop that flies, as :class:`heli_lmi_ros.runtime.plant.Plant`: the servos in series
+  (state ``[x; s]``), the delay line on an integer-nanosecond clock with every sub-step cut where a
+  delayed command reaches the servos, the servos' travel and rate limits;
+* the controller sees the state after the Odometry round trip
+  (:func:`heli_lmi_ros.bag.messages.measured_state`: a = b = 0, attitude through a quaternion),
+  then the measured flapping;
+* the controller core's law, :class:`heli_lmi_ros.runtime.law.ControlLaw`, stepped for all N at once:
+  ``u = clip(K x_a + L r, -1, 1)`` (eq. 4) with the replica of the servo and delay states and the FIR
+  reference taps of a sampled design, conditional integration, the failsafe command and frozen
+  integrators where a command overflows, the heading unwrapped and taken from its origin;
+* the references come from the same reference models and scenario.
+
+The sample axis is split into batches; sample ``i`` is seeded by ``(seed, i)`` only, so the
+result does not depend on the batch size or on where a batch runs (in process, or on a
+dask.distributed cluster with ``scheduler``).
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, replace
+from typing import Any
+
+import numpy as np
+from scipy.linalg import expm
+
+from heli_lmi_ros.certify.sampled import spectral_radius
+from heli_lmi_ros.certify.vertices import augmented
+from heli_lmi_ros.core.linalg import matvec
+from heli_lmi_ros.core.reference import ReferenceModel, Scenario
+from heli_lmi_ros.errors import ConfigError
+from heli_lmi_ros.model.actuators import ActuatorModel
+from heli_lmi_ros.model.hover import STATE_NAMES
+from heli_lmi_ros.model.uncertainty import UncertaintySet, from_params
+from heli_lmi_ros.pipeline import Design
+from heli_lmi_ros.runtime.law import ActuatorReplica, ControlLaw
+from heli_lmi_ros.runtime.plant import NS
+from heli_lmi_ros.scenario_file import scenario_from
+from heli_lmi_ros.sim.embedded import rate_ratio
+
+_I = {name: k for k, name in enumerate(STATE_NAMES)}
+_BODY = [_I["u"], _I["v"], _I["w"], _I["p"], _I["q"], _I["r"]]
+_EULER = [_I["phi"], _I["theta"], _I["psi"]]
+_FLAP = [_I["a"], _I["b"]]
+
+
+@dataclass(frozen=True)
+class LoopSpec:
+    """What every sample shares: the control law, rates, the reference sequence (picklable for dask).
+
+    Attributes
+    ----------
+    law : ControlLaw
+        The gains and the controller core's rules.
+    dt_c : float
+        Control period, s.
+    n_sub : int
+        Plant sub-steps per control period.
+    r : ndarray, shape (k, p)
+        Shaped reference at each control instant.
+    c : ndarray, shape (p,)
+        Error normalisation: the largest ``|target|`` of each channel (1 where it is 0).
+    """
+
+    law: ControlLaw
+    dt_c: float
+    n_sub: int
+    r: np.ndarray
+    c: np.ndarray
+    actuator: ActuatorModel | None = None  # the plant's servos and delay (None: ideal)
+
+    @property
+    def tracked_index(self) -> np.ndarray:
+        """Columns of x tracked by r, (p,)."""
+        return self.law.tracked
+
+
+def loop_spec(
+    params: Mapping[str, Any],
+    design: Design,
+    K: np.ndarray,
+    L: np.ndarray,
+    scenario: Scenario,
+    lags: tuple[int, ...] = (0,),
+) -> LoopSpec:
+    """Build the shared part of a campaign from validated parameters, the nominal design and its gains."""
+    if params["disturbance_std"] > 0.0:
+        raise ConfigError("'disturbance_std' must be 0 for a campaign (it varies the model, not input noise)")
+    n_sub = rate_ratio(params["sim_rate"], params["control_rate"])
+    dt_c = 1.0 / params["control_rate"]
+    refm = ReferenceModel(design.omega, dt_c)
+    steps = round(scenario.duration / dt_c) + 1
+    r, target = np.empty((steps, design.system.p)), np.empty((steps, design.system.p))
+    for k in range(steps):  # the reference sequence of run_closed_loop, step for step
+        target[k] = scenario.target_at(k * dt_c)
+        r[k] = refm.r
+        refm.step(target[k])
+    c = np.abs(target).max(axis=0)
+    tracked = list(design.system.tracked)
+    idx = np.array([STATE_NAMES.index(s) for s in tracked])
+    actuator = design.loop.actuator
+    replica = None
+    if K.shape[1] > design.model.A.shape[0] + design.system.p:  # gains of a sampled design: its replica
+        replica = ActuatorReplica(design.model, actuator, dt_c)
+    psi = (tracked.index("psi"), _I["psi"]) if "psi" in tracked else None
+    law = ControlLaw(K, L, idx, dt_c, np.array(params["failsafe_command"], dtype=float), lags, replica, psi)
+    return LoopSpec(law, dt_c, n_sub, r, np.where(c > 0.0, c, 1.0), None if actuator.is_ideal else actuator)
+
+
+def zoh_batch(A: np.ndarray, B: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """Exact ZOH of a stack of models: A (N, n, n), B (N, n, m) -> Phi (N, n, n), Gamma (N, n, m)."""
+    N, n, m = B.shape
+    M = np.zeros((N, n + m, n + m))
+    M[:, :n, :n], M[:, :n, n:] = A, B
+    E = expm(M * dt)
+    return E[:, :n, :n], E[:, :n, n:]
+
+
+def measured_states(x: np.ndarray) -> np.ndarray:
+    """:func:`heli_lmi_ros.bag.messages.measured_state` of every row of x (N, n), equal to round-off.
+
+    The array form of the closed forms of :func:`~heli_lmi_ros.bag.messages.euler_to_quaternion` and
+    :func:`~heli_lmi_ros.bag.messages.quaternion_to_euler` (scalar there for the 500 Hz loop); scipy's
+    Rotation does the same round trip 7x slower, which would double the campaign's time.
+    """
+    phi, theta, psi = (x[:, k] / 2 for k in _EULER)
+    cr, sr, cp, sp, cy, sy = np.cos(phi), np.sin(phi), np.cos(theta), np.sin(theta), np.cos(psi), np.sin(psi)
+    qx = sr * cp * cy - cr * sp * sy
+    qy = cr * sp * cy + sr * cp * sy
+    qz = cr * cp * sy - sr * sp * cy
+    qw = cr * cp * cy + sr * sp * sy
+    out = np.zeros_like(x)
+    out[:, _BODY] = x[:, _BODY]
+    out[:, _I["phi"]] = np.arctan2(2 * (qw * qx + qy * qz), 1 - 2 * (qx * qx + qy * qy))
+    out[:, _I["theta"]] = np.arcsin(np.clip(2 * (qw * qy - qz * qx), -1.0, 1.0))
+    out[:, _I["psi"]] = np.arctan2(2 * (qw * qz + qx * qy), 1 - 2 * (qy * qy + qz * qz))
+    return out
+
+
+@dataclass
+class BatchRun:
+    """Histories of a batch at the control instants.
+
+    Attributes
+    ----------
+    x : ndarray, shape (N, k, n)
+        True plant state.
+    raw : ndarray, shape (N, k, m)
+        Unclipped ``K x_a + L r``.
+    u : ndarray, shape (N, k, m)
+        Commands held by the plant.
+    """
+
+    x: np.ndarray
+    raw: np.ndarray
+    u: np.ndarray
+
+
+class _BatchPlant:
+    """:class:`heli_lmi_ros.runtime.plant.Plant` for N models at once (the same pieces, cuts and limits)."""
+
+    def __init__(self, A: np.ndarray, B: np.ndarray, actuator: ActuatorModel | None, dt: float) -> None:
+        N, n, m = B.shape
+        self.n, self.actuator = n, actuator
+        if actuator is None:
+            self.A_p, self.B_p = A, B
+        else:
+            pairs = [actuator.plant(a, b) for a, b in zip(A, B, strict=True)]
+            self.A_p, self.B_p = np.stack([a for a, _ in pairs]), np.stack([b for _, b in pairs])
+        self.h_ns = round(dt * NS)
+        self.delay_ns = 0 if actuator is None else round(actuator.delay * NS)
+        self.xs = np.zeros((N, self.A_p.shape[1]))
+        self.u_in = np.zeros((N, m))
+        self.queue: deque[tuple[int, np.ndarray]] = deque()
+        self.t_ns = 0
+        self.pieces: dict[int, tuple[np.ndarray, np.ndarray]] = {self.h_ns: zoh_batch(self.A_p, self.B_p, dt)}
+        ch = np.zeros(0, dtype=int) if actuator is None else actuator.servo_channels
+        self.pos = n + 2 * np.arange(ch.size)
+        self.rate_limit = np.zeros(0) if actuator is None else actuator.rate_limit[ch]
+
+    def set_command(self, u: np.ndarray) -> None:
+        """Hold the commands (N, m) from now (they reach the servos ``delay`` later)."""
+        if self.delay_ns == 0:
+            self.u_in = u.copy()
+        else:
+            self.queue.append((self.t_ns + self.delay_ns, u.copy()))
+
+    def _piece(self, h_ns: int) -> tuple[np.ndarray, np.ndarray]:
+        if h_ns not in self.pieces:
+            self.pieces[h_ns] = zoh_batch(self.A_p, self.B_p, h_ns / NS)
+        return self.pieces[h_ns]
+
+    def step(self) -> None:
+        """Advance one sub-step, cut where a delayed command arrives (Plant.step)."""
+        t, end = self.t_ns, self.t_ns + self.h_ns
+        while True:
+            while self.queue and self.queue[0][0] <= t:
+                self.u_in = self.queue.popleft()[1]
+            stop = min(end, self.queue[0][0]) if self.queue else end
+            Phi, Gamma = self._piece(stop - t)
+            u = np.clip(self.u_in, -1.0, 1.0)
+            self.xs = matvec(Phi, self.xs) + matvec(Gamma, u)
+            t = stop
+            if t >= end:
+                break
+        self.t_ns = end
+        if self.pos.size:  # the servos' travel and rate limits
+            self.xs[:, self.pos] = np.clip(self.xs[:, self.pos], -1.0, 1.0)
+            limited = self.rate_limit > 0.0
+            rate = self.pos[limited] + 1
+            self.xs[:, rate] = np.clip(self.xs[:, rate], -self.rate_limit[limited], self.rate_limit[limited])
+
+
+def simulate_batch(A: np.ndarray, B: np.ndarray, spec: LoopSpec) -> BatchRun:
+    """Simulate the closed loop of ``spec`` on N models at once.
+
+    Parameters
+    ----------
+    A : ndarray, shape (N, n, n)
+    B : ndarray, shape (N, n, m)
+    """
+    N, n, m = B.shape
+    plant = _BatchPlant(A, B, spec.actuator, spec.dt_c / spec.n_sub)
+    steps = spec.r.shape[0]
+    state = spec.law.start(N)
+    hist_x = np.empty((N, steps, n))
+    hist_raw = np.empty((N, steps, m))
+    hist_u = np.empty((N, steps, m))
+    for k in range(steps):
+        x = plant.xs[:, :n]
+        xm = measured_states(x)
+        xm[:, _FLAP] = x[:, _FLAP]  # the flapping measurement of the same instant
+        out = spec.law.step(state, xm, np.broadcast_to(spec.r[k], (N, spec.r.shape[1])))
+        hist_x[:, k], hist_raw[:, k], hist_u[:, k] = x, out.raw, out.u
+        plant.set_command(out.u)
+        for _ in range(spec.n_sub):
+            plant.step()
+    return BatchRun(hist_x, hist_raw, hist_u)
+
+
+def batch_metrics(run: BatchRun, spec: LoopSpec) -> dict[str, np.ndarray]:
+    """Per-sample figures of a batch.
+
+    Returns
+    -------
+    dict with
+        ``ise`` (N, p): ``int (e_j / c_j)^2 dt`` with ``e = r - x_t`` (rectangle rule at the control rate), s;
+        ``peak_error`` (N, p): ``max |e_j| / c_j``;
+        ``peak_u`` (N, m): ``max |K x_a + L r|`` (unclipped);
+        ``saturated_fraction`` (N,): share of control instants with a clipped channel.
+    """
+    e = (spec.r[None] - run.x[:, :, spec.tracked_index]) / spec.c
+    sat = np.abs(run.raw) > 1.0
+    return {
+        "ise": (e * e).sum(axis=1) * spec.dt_c,
+        "peak_error": np.abs(e).max(axis=1),
+        "peak_u": np.abs(run.raw).max(axis=1),
+        "saturated_fraction": sat.any(axis=2).mean(axis=1),
+    }
+
+
+def closed_loop_eigenvalues(design: Design, A: np.ndarray, B: np.ndarray, K: np.ndarray) -> np.ndarray:
+    """Eigenvalues of ``A_a + B2 K`` (eq. 5) of every model, shape (N, n+p)."""
+    A_a, B2 = augmented(design.system, A, B)
+    return np.linalg.eigvals(A_a + B2 @ K)
+
+
+def max_real_eig(design: Design, A: np.ndarray, B: np.ndarray, K: np.ndarray) -> np.ndarray:
+    """Largest closed-loop real part of every model (N,), 1/s.
+
+    The ideal loop's :func:`closed_loop_eigenvalues`; the loop that flies around each model otherwise,
+    as ``ln(rho) / Ts`` of its spectral radius rho (:meth:`heli_lmi_ros.certify.flying.FlyingSpec.feedback`).
+    """
+    spec = design.loop
+    if spec.actuator.is_ideal and K.shape[1] == design.system.n + design.system.p:
+        return closed_loop_eigenvalues(design, A, B, K).real.max(axis=1)
+    n = design.model.A.shape[0]
+    spec = replace(spec, replica=K.shape[1] > n + design.system.p)
+    C_t = design.system.C_t[:, :n]
+    rho = np.array(
+        [
+            spectral_radius(replace(spec, model=replace(design.model, A=a, B=b)).feedback(K, C_t).closed)
+            for a, b in zip(A, B, strict=True)
+        ]
+    )
+    with np.errstate(divide="ignore"):
+        return np.log(rho) / spec.Ts
+
+
+@dataclass(frozen=True)
+class CampaignTask:
+    """Everything a batch needs, shipped once to every dask worker."""
+
+    design: Design
+    uset: UncertaintySet
+    spec: LoopSpec
+    seed: int
+
+
+def evaluate(task: CampaignTask, A: np.ndarray, B: np.ndarray) -> dict[str, Any]:
+    """Run the closed loop of N models (A (N, n, n), B (N, n, m)): per-sample figures, state envelope partials."""
+    run = simulate_batch(A, B, task.spec)
+    out = batch_metrics(run, task.spec)
+    out["max_real_eig"] = max_real_eig(task.design, A, B, task.spec.law.K)
+    xt = run.x[:, :, task.spec.tracked_index]
+    out["envelope_min"], out["envelope_max"], out["envelope_sum"] = xt.min(axis=0), xt.max(axis=0), xt.sum(axis=0)
+    return out
+
+
+def run_batch(task: CampaignTask, start: int, stop: int) -> dict[str, Any]:
+    """Evaluate samples ``start .. stop-1`` of the seeded campaign (see :func:`evaluate`)."""
+    AB = [task.uset.sample(i, task.seed) for i in range(start, stop)]
+    return evaluate(task, np.stack([a for a, _ in AB]), np.stack([b for _, b in AB]))
+
+
+def _merge(parts: Sequence[dict[str, Any]]) -> dict[str, Any]:
+    out = {k: np.concatenate([q[k] for q in parts]) for k in parts[0] if not k.startswith("envelope")}
+    out["envelope_min"] = np.min([q["envelope_min"] for q in parts], axis=0)
+    out["envelope_max"] = np.max([q["envelope_max"] for q in parts], axis=0)
+    out["envelope_sum"] = np.sum([q["envelope_sum"] for q in parts], axis=0)
+    return out
+
+
+def batches(samples: int, batch: int) -> list[tuple[int, int]]:
+    """``[start, stop)`` ranges covering ``range(samples)`` in order."""
+    return [(i, min(i + batch, samples)) for i in range(0, samples, batch)]
+
+
+def run_campaign(task: CampaignTask, samples: int, batch: int, scheduler: str | None = None) -> dict[str, Any]:
+    """All batches, in process or on the dask.distributed scheduler at ``scheduler``; merged per-sample arrays.
+
+    Raises
+    ------
+    ConfigError
+        ``scheduler`` given but dask.distributed is not installed or not reachable.
+    """
+    ranges = batches(samples, batch)
+    if scheduler is None:
+        return _merge([run_batch(task, a, b) for a, b in ranges])
+    try:
+        from distributed import Client
+    except ImportError:
+        raise ConfigError("'--scheduler' needs dask.distributed: pip install 'heli_lmi_ros[distributed]'") from None
+    try:
+        client = Client(scheduler, timeout=10)
+    except OSError as exc:
+        raise ConfigError(f"'--scheduler' {scheduler}: cannot connect ({exc})") from None
+    with client:
+        shared = client.scatter(task, broadcast=True)
+        futures = client.map(run_batch, [shared] * len(ranges), [a for a, _ in ranges], [b for _, b in ranges])
+        return _merge(client.gather(futures))
+
+
+def _quantiles(v: np.ndarray) -> dict[str, float]:
+    q = np.quantile(v, [0.0, 0.5, 0.95, 1.0])
+    return {"min": float(q[0]), "median": float(q[1]), "p95": float(q[2]), "max": float(q[3])}
+
+
+def summarise(result: Mapping[str, Any], design: Design, nominal: Mapping[str, Any]) -> dict[str, Any]:
+    """Distribution of each figure (min / median / 95th percentile / max per channel) and the counts."""
+    s = design.system
+    per = {"ise": s.tracked, "peak_error": s.tracked, "peak_u": s.input_names}
+    out: dict[str, Any] = {"samples": int(result["max_real_eig"].size)}
+    for key, names in per.items():
+        out[key] = {
+            nm: {**_quantiles(result[key][:, j]), "nominal": float(nominal[key][0, j])} for j, nm in enumerate(names)
+        }
+    for key in ("saturated_fraction", "max_real_eig"):
+        out[key] = {**_quantiles(result[key]), "nominal": float(nominal[key][0])}
+    out["unstable"] = int((result["max_real_eig"] >= 0.0).sum())
+    out["saturated"] = int((result["saturated_fraction"] > 0.0).sum())
+    return out
+
+
+def prepare(
+    params: Mapping[str, Any], design: Design, K: np.ndarray, L: np.ndarray, seed: int, lags: tuple[int, ...] = (0,)
+) -> CampaignTask:
+    """Build a campaign's task: the uncertainty set and scenario of ``params`` around the nominal ``design``."""
+    scenario = scenario_from(params, design.system.p)
+    if scenario is None:
+        raise ConfigError("'scenario' must be 'paper' or a scenario file for a campaign, got ''")
+    spec = loop_spec(params, design, K, L, scenario, lags)
+    return CampaignTask(design, from_params(params, design.model), spec, seed)
