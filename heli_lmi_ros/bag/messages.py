@@ -20,6 +20,7 @@ import functools
 import importlib
 import math
 import re
+import struct
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -255,30 +256,20 @@ def _finite(values: Sequence[float], what: str) -> None:
 def _odometry_frames(frame_id: str, child_frame_id: str) -> tuple[bool, bool] | None:
     """(world ENU, body FLU) of an Odometry's frame ids, None if either is unknown.
 
-    Cached (bounded): a vehicle's frame ids never change, and the rules cost a tenth of the decode.
+    Cached (bounded): a vehicle's frame ids never change, and the suffix rules ran twice per message.
     """
     world, body = world_convention(frame_id), body_convention(child_frame_id)
     return None if world is None or body is None else (world == "enu", body == "flu")
 
 
-def odometry_to_state(msg: Any) -> tuple[np.ndarray, int]:
-    """Model (NED/FRD) state (n,) with a = b = 0, and the stamp in ns; raises MessageError if malformed.
-
-    The world frame (``header.frame_id``) and the body frame (``child_frame_id``, in which the twist
-    is expressed) may each be aerospace (NED, FRD) or REP-103 (ENU, FLU), by the rules of
-    :func:`world_convention` and :func:`body_convention`; any other frame id is refused
-    (``odom_unknown_frame``).
-    """
-    frames = _odometry_frames(str(msg.header.frame_id), str(msg.child_frame_id))
+def _odometry_state(
+    frame_id: str, child_frame_id: str, quat: tuple[float, ...], v: tuple[float, ...], w: tuple[float, ...]
+) -> np.ndarray:
+    """Return the state of :func:`odometry_to_state` from an Odometry's frame ids, orientation and twist."""
+    frames = _odometry_frames(frame_id, child_frame_id)
     if frames is None:
         raise MessageError("odom_unknown_frame")
     enu, flu = frames
-    q = msg.pose.pose.orientation
-    twist = msg.twist.twist
-    lin, ang = twist.linear, twist.angular
-    quat = (q.x, q.y, q.z, q.w)
-    v = (lin.x, lin.y, lin.z)
-    w = (ang.x, ang.y, ang.z)
     _finite((*quat, *v, *w), "odom")
     qx, qy, qz, qw = quat
     norm = math.sqrt(qx * qx + qy * qy + qz * qz + qw * qw)
@@ -290,7 +281,82 @@ def odometry_to_state(msg: Any) -> tuple[np.ndarray, int]:
         *convert_body(w, flu),
         *quaternion_to_euler(*convert_attitude(quat, enu, flu)),
     )
+    return x
+
+
+def odometry_to_state(msg: Any) -> tuple[np.ndarray, int]:
+    """Model (NED/FRD) state (n,) with a = b = 0, and the stamp in ns; raises MessageError if malformed.
+
+    The world frame (``header.frame_id``) and the body frame (``child_frame_id``, in which the twist
+    is expressed) may each be aerospace (NED, FRD) or REP-103 (ENU, FLU), by the rules of
+    :func:`world_convention` and :func:`body_convention`; any other frame id is refused
+    (``odom_unknown_frame``).
+    """
+    q = msg.pose.pose.orientation
+    twist = msg.twist.twist
+    lin, ang = twist.linear, twist.angular
+    x = _odometry_state(
+        str(msg.header.frame_id),
+        str(msg.child_frame_id),
+        (q.x, q.y, q.z, q.w),
+        (lin.x, lin.y, lin.z),
+        (ang.x, ang.y, ang.z),
+    )
     return x, stamp_ns(msg.header)
+
+
+# -- Odometry straight from its CDR bytes (a raw subscription) ------------------------------------
+#: XCDR1 encapsulation (the first two bytes) -> byte order; the options bytes after them are ignored.
+_CDR_ORDER = {b"\x00\x00": ">", b"\x00\x01": "<"}
+_CDR_STRUCTS = {
+    order: (
+        struct.Struct(f"{order}iII"),
+        struct.Struct(f"{order}I"),
+        struct.Struct(f"{order}4d"),
+        struct.Struct(f"{order}6d"),
+    )
+    for order in _CDR_ORDER.values()
+}
+#: Offsets from the 8-aligned pose: orientation after the position (3 doubles), twist after the pose and its covariance.
+_CDR_ORIENTATION, _CDR_TWIST, _CDR_END = 3 * 8, (3 + 4 + 36) * 8, (3 + 4 + 36 + 6 + 36) * 8
+
+
+def _cdr_odometry(data: bytes) -> tuple[str, str, int, int, tuple[struct.Struct, ...]]:
+    """(frame_id, child_frame_id, stamp ns, offset of the pose, the unpackers of its byte order) of Odometry CDR."""
+    try:
+        kit = _CDR_STRUCTS[_CDR_ORDER[bytes(data[:2])]]
+        head, u32 = kit[0], kit[1]
+        sec, nanosec, n1 = head.unpack_from(data, 4)  # offsets from 4: CDR aligns from the end of the encapsulation
+        end1 = 16 + n1
+        o = end1 + (-(end1 - 4) % 4)
+        (n2,) = u32.unpack_from(data, o)
+        end2 = o + 4 + n2
+        pose = end2 + (-(end2 - 4) % 8)
+        if n1 < 1 or n2 < 1 or len(data) < pose + _CDR_END or data[end1 - 1] or data[end2 - 1]:
+            raise ValueError("truncated, or a string without its terminating NUL")
+        frame_id = bytes(data[16 : end1 - 1]).decode()
+        child = bytes(data[o + 4 : end2 - 1]).decode()
+    except (KeyError, ValueError, struct.error) as exc:  # UnicodeDecodeError is a ValueError
+        raise MessageError("odom_malformed") from exc
+    return frame_id, child, sec * 1_000_000_000 + nanosec, pose, kit
+
+
+def odometry_cdr_to_state(data: bytes) -> tuple[np.ndarray, int]:
+    """:func:`odometry_to_state` of an Odometry's XCDR1 bytes, as a raw subscription hands them over.
+
+    The same state, bit for bit, without rclpy building the message's eleven Python objects and two
+    covariance arrays (65 µs of the 70 a typed message costs, warm; the controller reads ten numbers of it).
+    Bytes that are no XCDR1 Odometry are refused as ``odom_malformed``.
+    """
+    frame_id, child, t_ns, pose, kit = _cdr_odometry(data)
+    quat = kit[2].unpack_from(data, pose + _CDR_ORIENTATION)
+    twist = kit[3].unpack_from(data, pose + _CDR_TWIST)
+    return _odometry_state(frame_id, child, quat, twist[:3], twist[3:]), t_ns
+
+
+def odometry_cdr_frames(data: bytes) -> tuple[str, str]:
+    """Return ``(header.frame_id, child_frame_id)`` of Odometry CDR bytes (MessageError if malformed)."""
+    return _cdr_odometry(data)[:2]
 
 
 def flapping_to_ab(msg: Any) -> tuple[np.ndarray, int]:

@@ -113,11 +113,11 @@ class HeliNode(Node):
         return self.create_publisher(FACTORY.cls(spec.msgtype), spec.relative, qos(spec))
 
     def subscription(
-        self, spec: TopicSpec, callback: Callable[[Any], None], group: CallbackGroup | None = None
+        self, spec: TopicSpec, callback: Callable[[Any], None], group: CallbackGroup | None = None, raw: bool = False
     ) -> Subscription:
-        """Subscription on ``spec`` in this node's namespace with the table's QoS."""
+        """Subscription on ``spec`` in this node's namespace with the table's QoS (``raw``: the CDR bytes)."""
         return self.create_subscription(
-            FACTORY.cls(spec.msgtype), spec.relative, callback, qos(spec), callback_group=group
+            FACTORY.cls(spec.msgtype), spec.relative, callback, qos(spec), callback_group=group, raw=raw
         )
 
     def status_name(self, name: str) -> str:

@@ -35,7 +35,6 @@ import time
 
 import numpy as np
 from geometry_msgs.msg import Vector3Stamped
-from nav_msgs.msg import Odometry
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.clock import Clock, ClockType
 from rclpy.timer import Timer
@@ -46,7 +45,8 @@ from heli_lmi_ros.bag.messages import (
     MessageError,
     flapping_to_ab,
     gains_from_msg,
-    odometry_to_state,
+    odometry_cdr_frames,
+    odometry_cdr_to_state,
     vector_from_msg,
 )
 from heli_lmi_ros.model.actuators import from_params as actuator_from_params
@@ -92,7 +92,9 @@ class ControllerNode(HeliNode):
         # Everything touching the core runs in one mutually exclusive group; diagnostics beside it.
         control, report = MutuallyExclusiveCallbackGroup(), MutuallyExclusiveCallbackGroup()
         self.cmd_pub = self.publisher(topics.CMD)
-        self.subscription(topics.ODOM, self._on_odom, control)
+        # the state as CDR bytes: rclpy would build eleven message objects and two covariance arrays per state
+        # (about 65 µs) for the ten numbers the controller reads
+        self.subscription(topics.ODOM, self._on_odom, control, raw=True)
         self.subscription(topics.FLAPPING, self._on_flapping, control)
         self.subscription(topics.REFERENCE, self._on_reference, control)
         self.subscription(topics.GAINS, self._on_gains, control)
@@ -124,13 +126,12 @@ class ControllerNode(HeliNode):
     def _t(self) -> float:
         return self.now_ns() / NS
 
-    def _on_odom(self, msg: Odometry) -> None:
+    def _on_odom(self, data: bytes) -> None:
         try:
-            x, _ = odometry_to_state(msg)
+            x, _ = odometry_cdr_to_state(data)
         except MessageError as exc:
             self.ctrl.reject(str(exc))
-            frames = (str(msg.header.frame_id), str(msg.child_frame_id))
-            if str(exc) == "odom_unknown_frame" and frames not in self.unknown_frames:
+            if str(exc) == "odom_unknown_frame" and (frames := odometry_cdr_frames(data)) not in self.unknown_frames:
                 self.unknown_frames.add(frames)
                 self.get_logger().error(f"odometry in unknown frames {frames} refused; known: {FRAME_RULE}")
             return
