@@ -26,7 +26,10 @@ freezes its start-up heap and collects no garbage while it measures (a collectio
 with the synthesis modules loaded, was seen every second or so).  ``--repeat N`` runs every row
 N times, interleaved (a drift of the machine's load hits every row alike), and ends with the
 min / median / max over the runs of each row's figures; ``--node-files`` adds rows for other
-versions of controller_node.py (an A/B of two versions on the same machine).
+versions of controller_node.py (an A/B of two versions on the same machine).  Each node row also gives the
+node's CPU time per command (its process, all threads, from /proc), which the machine's load moves far less
+than the latencies.  Run it from outside the source tree: ``-m heli_lmi_ros.nodes.controller_node`` imports
+the package of the working directory first.
 """
 
 from __future__ import annotations

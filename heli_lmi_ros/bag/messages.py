@@ -345,8 +345,9 @@ def odometry_cdr_to_state(data: bytes) -> tuple[np.ndarray, int]:
     """:func:`odometry_to_state` of an Odometry's XCDR1 bytes, as a raw subscription hands them over.
 
     The same state, bit for bit, without rclpy building the message's eleven Python objects and two
-    covariance arrays (65 µs of the 70 a typed message costs, warm; the controller reads ten numbers of it).
-    Bytes that are no XCDR1 Odometry are refused as ``odom_malformed``.
+    covariance arrays for the ten numbers read (``deserialize_message``: 66 µs warm on the benchmark machine;
+    this decode 7 µs, :func:`odometry_to_state` of the built message 4-6 µs).  Bytes that are no XCDR1
+    Odometry are refused as ``odom_malformed``.
     """
     frame_id, child, t_ns, pose, kit = _cdr_odometry(data)
     quat = kit[2].unpack_from(data, pose + _CDR_ORIENTATION)
