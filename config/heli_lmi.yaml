@@ -42,6 +42,16 @@
     failsafe_command: [0.0, 0.0, 0.0, 0.0]
     disturbance_std: 0.0
     seed: 0
+    # disturbances (plant_sim_node, embedded run), all off: doc/nonlinear.md
+    wind_ned: [0.0, 0.0, 0.0]      # m/s, the air mass's velocity north, east, down
+    turbulence_level: none         # none | light | moderate | severe (MIL-F-8785C low altitude, Dryden)
+    turbulence_w20: 0.0            # m/s wind at 20 ft; > 0 overrides turbulence_level
+    turbulence_altitude: 10.0      # m, for the scale lengths and intensities (10-1000 ft)
+    turbulence_min_speed: 1.0      # m/s, floor of the gusts' convection speed (hover)
+    turbulence_seed: 0
+    odom_noise_std: [0.0]          # per channel [u v w p q r phi theta psi], m/s, rad/s, rad
+    odom_bias: [0.0]
+    odom_noise_seed: 0
     duration: 20.0                 # s (embedded run, reference_node scenario)
     scenario: paper                # paper | path to a scenario YAML (config/scenario_*.yaml) | "" (setpoints only)
     engage_on_start: false         # reference_node: false = hold until ~/engage; true = engage at once (simulation)

@@ -6,7 +6,9 @@ classes), in the causal order of one control period::
     reference (r_k)  ->  controller (u_k from the newest odom, flapping, r_k)  ->  plant
     plant steps sim_rate/control_rate times holding u_k, publishing odom + flapping each step
 
-so the recorded bag is what ``ros2 bag record`` would see and replays exactly.
+so the recorded bag is what ``ros2 bag record`` would see and replays exactly.  The plant flies in the
+parameters' wind and turbulence, and the odometry it publishes, which is what the controller reads, carries
+their sensor noise and bias (:mod:`heli_lmi_ros.disturbances`); one draw a plant step, recorded or not.
 """
 
 from __future__ import annotations
@@ -22,11 +24,12 @@ from heli_lmi_ros import topics
 from heli_lmi_ros.control import Controller
 from heli_lmi_ros.design import Design, build_design, run_synthesis
 from heli_lmi_ros.diagnostics import controller_status, synthesis_status
+from heli_lmi_ros.disturbances import sensor_from_params
 from heli_lmi_ros.errors import ConfigError, SynthesisError
 from heli_lmi_ros.messages import MsgFactory, measured_state
 from heli_lmi_ros.metrics import channel_metrics
 from heli_lmi_ros.nonlinear_plant import build_plant
-from heli_lmi_ros.plant import ActuatedPlant
+from heli_lmi_ros.plant import ActuatedPlant, Pose
 from heli_lmi_ros.recording import BagWriter
 from heli_lmi_ros.reference import ReferenceModel, Scenario, scenario_from
 from heli_lmi_ros.result import SynthesisResult
@@ -117,7 +120,8 @@ def run_closed_loop(
     design, precomputed : optional
         Reuse a design and its (gains, certificates) instead of solving again.
     plant : ActuatedPlant, optional
-        Fly this plant (stepped at ``1 / sim_rate``, at rest) instead of the one ``plant_model`` names.
+        Fly this plant (stepped at ``1 / sim_rate``, at rest) instead of the one ``plant_model`` names
+        (its air is its own; the odometry's sensor model is the parameters').
 
     Raises
     ------
@@ -139,6 +143,7 @@ def run_closed_loop(
     actuator = design.loop.actuator
     plant = plant or build_plant(params, model, dt_c / n_sub, actuator)
     point = plant.operating_point
+    sensor = sensor_from_params(params)
     ctrl = Controller(
         model, dt_c, params["state_timeout"], params["flapping_timeout"], np.array(params["failsafe_command"]), actuator
     )
@@ -150,8 +155,12 @@ def run_closed_loop(
     def publish(topic: str, msg: Any, t_ns: int) -> None:
         bag.write(topic, msg, t_ns)
 
-    def publish_pose(p: ActuatedPlant, t_ns: int) -> None:
-        pose = p.pose()
+    def sense() -> Pose:
+        """Return what the odometry and flapping of the plant's present state carry (one sensor draw)."""
+        pose = plant.pose()
+        return pose if sensor is None else sensor.measure(pose)
+
+    def publish_pose(pose: Pose, t_ns: int) -> None:
         publish(topics.ODOM.name, f.odometry(pose.x, t_ns, pose.position, attitude=pose.attitude), t_ns)
         publish(topics.FLAPPING.name, f.flapping(pose.x[flap_idx], t_ns), t_ns)
 
@@ -159,6 +168,7 @@ def run_closed_loop(
     hist = {k: [] for k in ("t", "x", "target", "r", "u", "raw")}
     try:
         ctrl.set_gains(gains.K, gains.L, sys.tracked, gains.lags)
+        sensed = sense()
         if bag is not None:
             publish(
                 topics.GAINS.name,
@@ -166,7 +176,7 @@ def run_closed_loop(
                 0,
             )
             publish(topics.DIAGNOSTICS.name, f.diagnostics(0, [synthesis_status(gains, certs)]), 0)
-            publish_pose(plant, 0)
+            publish_pose(sensed, 0)
         last_target: np.ndarray | None = None
         diag_every = max(1, round(params["control_rate"]))
         t_meas = 0.0
@@ -183,8 +193,7 @@ def run_closed_loop(
             refm.step(target)
             # The controller sees exactly what the messages carry (measured_state is the Odometry round trip),
             # from the operating point of a nonlinear plant (replay does the same).
-            pose = plant.pose()
-            measured, flapping = measured_state(pose.x, pose.attitude), pose.x[flap_idx]
+            measured, flapping = measured_state(sensed.x, sensed.attitude), sensed.x[flap_idx]
             if point is not None:
                 measured, flapping = point.state(measured), point.flapping(flapping)
             ctrl.update_state(measured, t_meas)
@@ -204,8 +213,10 @@ def run_closed_loop(
             plant.set_command(cmd.u)
             for j in range(1, n_sub + 1):
                 plant.step()
-                if bag is not None:
-                    publish_pose(plant, round((t + j * dt_c / n_sub) * NS))
+                if bag is not None or sensor is not None or j == n_sub:  # a sensor draws for every message
+                    sensed = sense()
+                    if bag is not None:
+                        publish_pose(sensed, round((t + j * dt_c / n_sub) * NS))
             t_meas = (k + 1) * dt_c
     finally:
         if bag is not None:

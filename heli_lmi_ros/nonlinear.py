@@ -32,8 +32,12 @@ paper was not read here.
   stabilizer (``l_ht`` aft, in ``K_lambda_ht v_i`` of main-rotor wash): lift slope faded out smoothly
   at stall plus flat-plate drag (Gavrilets' fin and stabilizer equations, the switch made smooth).
 
+Wind: every aerodynamic load sees the velocity relative to the air, ``(u, v, w) - R^T wind`` (``wind`` the
+air mass's NED velocity, steady plus gusts, held over an RK4 step); the kinematics and the Coriolis terms
+see the inertial body velocity. The air's rotation (gust gradients) is left out.
+
 Left out: rotor-speed dynamics (governor ideal), inflow dynamics, ground effect, tail-rotor torque,
-wind (air velocity = body velocity), thrust saturation at C_T,max, wake skew.
+thrust saturation at C_T,max, wake skew.
 
 :func:`f` evaluates one state as Python floats (the ``math`` module; fast for single runs) or a batch
 ``(N, 15)`` with numpy; both run the same code.
@@ -241,7 +245,7 @@ def _assemble(single: bool, cols: list[Any]) -> np.ndarray:
     return np.array(cols) if single else np.stack(cols, axis=-1)
 
 
-def f(model: NonlinearHeli, state: np.ndarray, controls: np.ndarray) -> np.ndarray:
+def f(model: NonlinearHeli, state: np.ndarray, controls: np.ndarray, wind: np.ndarray | None = None) -> np.ndarray:
     """Compute the time derivative of the state.
 
     Parameters
@@ -251,6 +255,8 @@ def f(model: NonlinearHeli, state: np.ndarray, controls: np.ndarray) -> np.ndarr
         :data:`STATE_NAMES`; m, m/s, -, rad/s, rad.
     controls : ndarray, shape (4,) or (N, 4)
         ``[lon lat col ped]``, normalised (see the module docstring); not clipped here.
+    wind : ndarray, shape (3,), optional
+        Velocity of the air mass, NED, m/s (None: still air).
 
     Returns
     -------
@@ -258,7 +264,7 @@ def f(model: NonlinearHeli, state: np.ndarray, controls: np.ndarray) -> np.ndarr
         d(state)/dt in SI units.
     """
     xp, single, s, c = _columns(state, controls)
-    return _assemble(single, _derivative(model, xp, s, c)[0])
+    return _assemble(single, _derivative(model, xp, s, c, wind=wind)[0])
 
 
 def rk4_step(
@@ -267,6 +273,7 @@ def rk4_step(
     controls: np.ndarray,
     dt: float,
     later: tuple[np.ndarray, np.ndarray] | None = None,
+    wind: np.ndarray | None = None,
 ) -> np.ndarray:
     """Take one classical Runge-Kutta step over ``dt``; the quaternion is renormalised after it.
 
@@ -280,6 +287,8 @@ def rk4_step(
     later : (ndarray, ndarray), optional
         The controls at ``dt / 2`` and at ``dt``, each shaped as ``controls``, for inputs that move over the
         step (servo outputs); None holds ``controls``.
+    wind : ndarray, shape (3,), optional
+        Velocity of the air mass, NED, m/s, held over the step (None: still air).
 
     Returns
     -------
@@ -288,10 +297,10 @@ def rk4_step(
     xp, single, s, c = _columns(state, controls)
     batch = None if single else len(s[0])
     c_half, c_end = (c, c) if later is None else (_control_columns(batch, v) for v in later)
-    k1, inflow = _derivative(model, xp, s, c)  # the later stages start their inflow from the first's
-    k2 = _derivative(model, xp, [x + 0.5 * dt * k for x, k in zip(s, k1, strict=True)], c_half, inflow)[0]
-    k3 = _derivative(model, xp, [x + 0.5 * dt * k for x, k in zip(s, k2, strict=True)], c_half, inflow)[0]
-    k4 = _derivative(model, xp, [x + dt * k for x, k in zip(s, k3, strict=True)], c_end, inflow)[0]
+    k1, inflow = _derivative(model, xp, s, c, wind=wind)  # the later stages start their inflow from the first's
+    k2 = _derivative(model, xp, [x + 0.5 * dt * k for x, k in zip(s, k1, strict=True)], c_half, inflow, wind)[0]
+    k3 = _derivative(model, xp, [x + 0.5 * dt * k for x, k in zip(s, k2, strict=True)], c_half, inflow, wind)[0]
+    k4 = _derivative(model, xp, [x + dt * k for x, k in zip(s, k3, strict=True)], c_end, inflow, wind)[0]
     new = [x + dt / 6.0 * (a + 2.0 * (b + d) + e) for x, a, b, d, e in zip(s, k1, k2, k3, k4, strict=True)]
     norm = xp.sqrt(new[6] ** 2 + new[7] ** 2 + new[8] ** 2 + new[9] ** 2)
     new[6:10] = [x / norm for x in new[6:10]]
@@ -299,11 +308,17 @@ def rk4_step(
 
 
 def _derivative(
-    model: NonlinearHeli, xp: ModuleType, s: list[Any], c: list[Any], start: tuple[Any, Any] = (None, None)
+    model: NonlinearHeli,
+    xp: ModuleType,
+    s: list[Any],
+    c: list[Any],
+    start: tuple[Any, Any] = (None, None),
+    wind: np.ndarray | None = None,
 ) -> tuple[list[Any], tuple[Any, Any]]:
     """Compute the state derivative of columns ``s`` under commands ``c``, and the main and tail inflows.
 
-    ``start``: warm starts of the two inflows (see :func:`_inflow`); None entries start cold.
+    ``start``: warm starts of the two inflows (see :func:`_inflow`); None entries start cold. ``wind``: the air
+    mass's NED velocity (None: still air); the loads see the body velocity relative to it (module docstring).
     """
     K = model.constants
     rho, m, g, rot = K["rho"], K["mass"], K["g"], K["rotation"]
@@ -311,6 +326,14 @@ def _derivative(
     lon, lat, col, ped = c
     # body -> NED rotation from the (unit) quaternion; gravity in body axes is g * its third row
     r31, r32, r33 = 2.0 * (q1 * q3 - q0 * q2), 2.0 * (q2 * q3 + q0 * q1), 1.0 - 2.0 * (q1 * q1 + q2 * q2)
+    r11, r12, r13 = 1.0 - 2.0 * (q2 * q2 + q3 * q3), 2.0 * (q1 * q2 - q0 * q3), 2.0 * (q1 * q3 + q0 * q2)
+    r21, r22, r23 = 2.0 * (q1 * q2 + q0 * q3), 1.0 - 2.0 * (q1 * q1 + q3 * q3), 2.0 * (q2 * q3 - q0 * q1)
+    ua, va, wa = u, v, w  # velocity relative to the air: the loads' (below); u, v, w: the kinematics'
+    if wind is not None:
+        wn, we, wd = (float(x) for x in wind)
+        ua = u - (r11 * wn + r21 * we + r31 * wd)  # R^T wind: the air's velocity in body axes
+        va = v - (r12 * wn + r22 * we + r32 * wd)
+        wa = w - (r13 * wn + r23 * we + r33 * wd)
     fx = fy = fz = ml = mm = mn = 0.0
     v_i = v_itr = 0.0
     lam = lam_tr = None
@@ -320,8 +343,8 @@ def _derivative(
         theta0 = model.col_trim + col * K["delta_col_max"]
         tip = (K["Omega"] - rot * r) * K["R"]  # governor holds rpm relative to the airframe (data README 4.4)
         h = K["h_mr"]
-        uh, vh = u - h * q, v + h * p  # hub velocity, hub h_mr above the CG
-        mu2, mu_z = (uh * uh + vh * vh) / (tip * tip), w / tip
+        uh, vh = ua - h * q, va + h * p  # hub velocity (to the air), hub h_mr above the CG
+        mu2, mu_z = (uh * uh + vh * vh) / (tip * tip), wa / tip
         lam, ct = _rotor(xp, K["a_sigma"], theta0, mu2, mu_z, start[0])
         dyn = K["rho_area"] * tip * tip
         thrust = ct * dyn
@@ -344,7 +367,7 @@ def _derivative(
         mm = K["K_beta"] * a - h * hx
         mn = rot * torque  # reaction of the rotor drive on the airframe
         # tail rotor at (-l_tr, 0, -h_tr), thrust along rotation * y; more pedal = nose right
-        ut, vt, wt = u - ht * q, v - lt * r + ht * p, w + lt * q
+        ut, vt, wt = ua - ht * q, va - lt * r + ht * p, wa + lt * q
         tip_tr = K["tip_tr"]
         theta_tr = model.ped_trim - rot * ped * K["delta_ped_max"]
         lam_tr, ct_tr = _rotor(
@@ -357,26 +380,26 @@ def _derivative(
         mn = mn - lt * ty
     if model.airframe:
         # fuselage in the main-rotor wash, at the CG (Gavrilets)
-        wf = w - v_i
-        k = -0.5 * rho * xp.sqrt(u * u + v * v + wf * wf)
-        fx = fx + k * K["S_x"] * u
-        fy = fy + k * K["S_y"] * v
+        wf = wa - v_i
+        k = -0.5 * rho * xp.sqrt(ua * ua + va * va + wf * wf)
+        fx = fx + k * K["S_x"] * ua
+        fy = fy + k * K["S_y"] * va
         fz = fz + k * K["S_z"] * wf
         # vertical fin at the tail-rotor hub, in eps_vf of the tail wake (the wake runs along -rotation * y)
-        v_fin = v - lt * r + ht * p + rot * K["eps_vf"] * v_itr
-        y_fin = _surface(xp, K["half_rho_vf"], K["C_La_vf"], K["stall2"], u - ht * q, v_fin)
+        v_fin = va - lt * r + ht * p + rot * K["eps_vf"] * v_itr
+        y_fin = _surface(xp, K["half_rho_vf"], K["C_La_vf"], K["stall2"], ua - ht * q, v_fin)
         fy = fy + y_fin
         ml = ml + ht * y_fin
         mn = mn - lt * y_fin
         # horizontal stabilizer l_ht aft of the CG, in K_lambda v_i of main-rotor wash
         lh = K["l_ht"]
-        z_ht = _surface(xp, K["half_rho_ht"], K["C_La_ht"], K["stall2"], u, w + lh * q - K["K_lambda_ht"] * v_i)
+        z_ht = _surface(xp, K["half_rho_ht"], K["C_La_ht"], K["stall2"], ua, wa + lh * q - K["K_lambda_ht"] * v_i)
         fz = fz + z_ht
         mm = mm + lh * z_ht
     ixx, iyy, izz, tau = K["Ixx"], K["Iyy"], K["Izz"], K["tau_e_analog"]
     return [
-        (1.0 - 2.0 * (q2 * q2 + q3 * q3)) * u + 2.0 * (q1 * q2 - q0 * q3) * v + 2.0 * (q1 * q3 + q0 * q2) * w,
-        2.0 * (q1 * q2 + q0 * q3) * u + (1.0 - 2.0 * (q1 * q1 + q3 * q3)) * v + 2.0 * (q2 * q3 - q0 * q1) * w,
+        r11 * u + r12 * v + r13 * w,
+        r21 * u + r22 * v + r23 * w,
         r31 * u + r32 * v + r33 * w,
         r * v - q * w + fx / m + g * r31,
         p * w - r * u + fy / m + g * r32,

@@ -5,6 +5,11 @@ as the linear model's states and commands are: a command is an offset from the t
 state :attr:`NonlinearPlant.x` the deviation from the trim's state (the :class:`~heli_lmi_ros.plant.OperatingPoint`).
 The odometry carries the real pose (:meth:`NonlinearPlant.pose`: the attitude quaternion itself, the NED
 position); whoever feeds a controller from it subtracts the operating point (embedded run, replay).
+plant_sim_node publishes the deviation itself instead (:meth:`ActuatedPlant.deviation_pose`), so that
+controller_node, which knows only the linear model, is the same for both plants.
+
+Wind and gusts (:class:`~heli_lmi_ros.disturbances.Air`) enter every aerodynamic load as the velocity
+relative to the air (:mod:`heli_lmi_ros.nonlinear`), held over each step.
 """
 
 from __future__ import annotations
@@ -15,6 +20,7 @@ from typing import Any
 import numpy as np
 
 from heli_lmi_ros.actuators import ActuatorModel
+from heli_lmi_ros.disturbances import Air, air_from_params
 from heli_lmi_ros.messages import quaternion_to_euler
 from heli_lmi_ros.model import INPUT_NAMES, STATE_NAMES, HeliModel
 from heli_lmi_ros.nonlinear import STATE_NAMES as FULL_NAMES
@@ -41,7 +47,7 @@ class NonlinearPlant(ActuatedPlant):
     heli : NonlinearHeli
     point : Trim
         The operating point: the plant starts there, commands and :attr:`x` are offsets from it.
-    dt, disturbance_std, seed, actuator
+    dt, disturbance_std, seed, actuator, air
         As :class:`~heli_lmi_ros.plant.ActuatedPlant`; dt is the RK4 step.
     """
 
@@ -53,8 +59,9 @@ class NonlinearPlant(ActuatedPlant):
         disturbance_std: float = 0.0,
         seed: int = 0,
         actuator: ActuatorModel | None = None,
+        air: Air | None = None,
     ) -> None:
-        super().__init__(dt, len(INPUT_NAMES), disturbance_std, seed, actuator)
+        super().__init__(dt, len(INPUT_NAMES), disturbance_std, seed, actuator, air)
         self.heli, self.point = heli, point
         self.operating_point = OperatingPoint(point.x.copy())
         self.n = len(STATE_NAMES)
@@ -106,7 +113,8 @@ class NonlinearPlant(ActuatedPlant):
         Phi, Gamma, Y_s, Y_u = self._servo_piece(h_ns)
         s = self._servo
         y = (Y_s @ s + Y_u @ u).reshape(3, -1) + self.point.inputs
-        self.state = rk4_step(self.heli, self.state, y[0], h_ns / NS, (y[1], y[2]))
+        wind = None if self.air is None else self.air_velocity
+        self.state = rk4_step(self.heli, self.state, y[0], h_ns / NS, (y[1], y[2]), wind)
         self._servo = Phi @ s + Gamma @ u
 
 
@@ -119,11 +127,15 @@ def hover(params: Mapping[str, Any]) -> tuple[NonlinearHeli, Trim]:
 def build_plant(
     params: Mapping[str, Any], model: HeliModel, dt: float, actuator: ActuatorModel | None = None
 ) -> ActuatedPlant:
-    """Return the plant ``plant_model`` names: the linear ``model`` or the nonlinear one of the same model file."""
+    """Return the plant ``plant_model`` names: the linear ``model`` or the nonlinear one of the same model file.
+
+    Both fly in the air of the parameters (:func:`heli_lmi_ros.disturbances.air_from_params`).
+    """
+    air = air_from_params(params)
     if params["plant_model"] == "linear":
-        return Plant(model, dt, params["disturbance_std"], params["seed"], actuator)
+        return Plant(model, dt, params["disturbance_std"], params["seed"], actuator, air)
     heli, point = hover(params)
-    return NonlinearPlant(heli, point, dt, params["disturbance_std"], params["seed"], actuator)
+    return NonlinearPlant(heli, point, dt, params["disturbance_std"], params["seed"], actuator, air)
 
 
 def operating_point(params: Mapping[str, Any]) -> OperatingPoint | None:

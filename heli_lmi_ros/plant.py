@@ -1,4 +1,11 @@
-"""Plant cores: the actuators in front of an airframe, the linear model stepped by exact zero-order hold."""
+"""Plant cores: the actuators in front of an airframe, the linear model stepped by exact zero-order hold.
+
+Wind and gusts (:class:`heli_lmi_ros.disturbances.Air`) reach the linear model as air-relative velocity:
+its velocity columns (u, v, w) of A are aerodynamic derivatives (at hover every one of them is: no
+gravity or kinematic term sits there), so ``x_dot = A (x - E w_b) + B y``, with E placing the air velocity
+in body axes ``w_b`` in the velocity states.  The air is rotated into body axes by the heading alone (the
+small-angle hover attitude of the linear model), and held, like the input, over each piece of a step.
+"""
 
 from __future__ import annotations
 
@@ -6,6 +13,7 @@ import math
 from abc import ABC, abstractmethod
 from collections import deque
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -14,9 +22,13 @@ from heli_lmi_ros.errors import ConfigError
 from heli_lmi_ros.model import STATE_NAMES, HeliModel
 from heli_lmi_ros.reference import zoh
 
+if TYPE_CHECKING:
+    from heli_lmi_ros.disturbances import Air
+
 NS = 1_000_000_000
 _PSI = STATE_NAMES.index("psi")
 _FLAP = np.array([STATE_NAMES.index("a"), STATE_NAMES.index("b")])
+_VELOCITY = np.array([STATE_NAMES.index(n) for n in ("u", "v", "w")])
 
 
 @dataclass(frozen=True)
@@ -92,13 +104,25 @@ class ActuatedPlant(ABC):
         Seed of the disturbance generator, so runs repeat exactly.
     actuator : ActuatorModel, optional
         Servos and delay between the command and the rotor (None: ideal).
+    air : Air, optional
+        Wind and gusts, sampled once a step (:attr:`air_velocity`) and held over it (None: still air).
     """
 
     #: The trim the state is a deviation from (None: the state is the deviation itself).
     operating_point: OperatingPoint | None = None
 
-    def __init__(self, dt: float, m: int, disturbance_std: float, seed: int, actuator: ActuatorModel | None) -> None:
+    def __init__(
+        self,
+        dt: float,
+        m: int,
+        disturbance_std: float,
+        seed: int,
+        actuator: ActuatorModel | None,
+        air: Air | None = None,
+    ) -> None:
         self.dt = _step_size(dt)
+        self.air = air
+        self.air_velocity = np.zeros(3)  # NED, m/s, over the current step
         self.actuator = ActuatorModel.ideal(m) if actuator is None else actuator
         self.u = np.zeros(m)  # the newest command
         self.u_in = np.zeros(m)  # the command reaching the servos now
@@ -126,6 +150,16 @@ class ActuatedPlant(ABC):
     def pose(self) -> Pose:
         """Return what the odometry and flapping messages carry (a linear plant: its state)."""
         return Pose(self.x)
+
+    def deviation_pose(self) -> Pose:
+        """Return the pose as the deviation from the operating point, the NED position kept (the linear plant's).
+
+        The attitude is that of the deviation's Euler angles: what a controller of the linear model reads.
+        """
+        pose = self.pose()
+        if self.operating_point is None:
+            return pose
+        return Pose(self.operating_point.deviation(pose.x), pose.position)
 
     @property
     def t(self) -> float:
@@ -158,6 +192,8 @@ class ActuatedPlant(ABC):
     def step(self) -> np.ndarray:
         """Advance one step; returns the new airframe state (n,)."""
         t, end = self._t_ns, self._t_ns + round(self.dt * NS)
+        if self.air is not None:
+            self.air_velocity = self.air.step(self.dt)
         while True:
             while self._queue and self._queue[0][0] <= t:
                 self.u_in = self._queue.popleft()[1]
@@ -182,8 +218,8 @@ class Plant(ActuatedPlant):
     Parameters
     ----------
     model : HeliModel
-    dt, disturbance_std, seed, actuator
-        As :class:`ActuatedPlant`.
+    dt, disturbance_std, seed, actuator, air
+        As :class:`ActuatedPlant`; the air enters as the module docstring says.
     """
 
     def __init__(
@@ -193,13 +229,17 @@ class Plant(ActuatedPlant):
         disturbance_std: float = 0.0,
         seed: int = 0,
         actuator: ActuatorModel | None = None,
+        air: Air | None = None,
     ) -> None:
-        super().__init__(_step_size(dt), model.B.shape[1], disturbance_std, seed, actuator)  # dt checked first
+        super().__init__(_step_size(dt), model.B.shape[1], disturbance_std, seed, actuator, air)  # dt checked first
         self.model = model
         self.n = model.A.shape[0]
         self.A_p, self.B_p = self.actuator.plant(model.A, model.B)
         self.Phi, self.Gamma = zoh(self.A_p, self.B_p, dt)
         self._pieces: dict[int, tuple[np.ndarray, np.ndarray]] = {round(dt * NS): (self.Phi, self.Gamma)}
+        # air velocity in body axes -> x_dot: minus A's velocity columns (the servo rows have none)
+        self.G_air = -self.A_p[:, _VELOCITY]
+        self._air_pieces: dict[int, np.ndarray] = {}  # the ZOH of G_air, apart: the still-air steps keep their bits
         self.xs = np.zeros(self.A_p.shape[0])  # [x; servo states]
 
     @property
@@ -221,6 +261,17 @@ class Plant(ActuatedPlant):
             self._pieces[h_ns] = zoh(self.A_p, self.B_p, h_ns / NS)
         return self._pieces[h_ns]
 
+    def body_air(self) -> np.ndarray:
+        """Return the air velocity of the current step in body axes (3,), rotated by the heading alone, m/s."""
+        c, s = math.cos(self.xs[_PSI]), math.sin(self.xs[_PSI])
+        n, e, d = self.air_velocity
+        return np.array([c * n + s * e, c * e - s * n, d])
+
     def _advance(self, h_ns: int, u: np.ndarray) -> None:
         Phi, Gamma = self._piece(h_ns)
-        self.xs = Phi @ self.xs + Gamma @ u
+        xs = Phi @ self.xs + Gamma @ u
+        if self.air is not None:
+            if h_ns not in self._air_pieces:
+                self._air_pieces[h_ns] = zoh(self.A_p, self.G_air, h_ns / NS)[1]
+            xs += self._air_pieces[h_ns] @ self.body_air()
+        self.xs = xs

@@ -327,6 +327,63 @@ SPECS: tuple[ParamSpec, ...] = (
         high=1.0,
     ),
     ParamSpec("seed", 0, "seed of the disturbance generator", low=0, high=2**31 - 1),
+    # air and sensor disturbances of plant_sim and heli-lmi simulate (heli_lmi_ros.disturbances), all off
+    ParamSpec(
+        "wind_ned",
+        [0.0, 0.0, 0.0],
+        "plant: steady wind, the air mass's velocity north, east, down, m/s (linear plant: through A's velocity "
+        "columns; nonlinear: air-relative velocity in every load)",
+        low=-15.0,
+        high=15.0,
+        length=(3,),
+    ),
+    ParamSpec(
+        "turbulence_level",
+        "none",
+        "plant: Dryden turbulence of MIL-F-8785C low altitude, W_20 = 15, 30, 45 kt for light, moderate, severe",
+        choices=("none", "light", "moderate", "severe"),
+    ),
+    ParamSpec(
+        "turbulence_w20",
+        0.0,
+        "plant: wind at 20 ft that sets the turbulence intensities, m/s; > 0 overrides turbulence_level",
+        low=0.0,
+        high=30.0,
+    ),
+    ParamSpec(
+        "turbulence_altitude",
+        10.0,
+        "plant: altitude of the MIL-F-8785C low-altitude scale lengths and intensities, m (10-1000 ft)",
+        low=3.048,
+        high=304.8,
+    ),
+    ParamSpec(
+        "turbulence_min_speed",
+        1.0,
+        "plant: floor of the gusts' convection speed (the steady wind's speed), m/s: the hover treatment of "
+        "the frozen-turbulence field",
+        low=0.1,
+        high=20.0,
+    ),
+    ParamSpec("turbulence_seed", 0, "plant: seed of the turbulence", low=0, high=2**31 - 1),
+    ParamSpec(
+        "odom_noise_std",
+        [0.0],
+        "plant: std of white noise on each odometry message [u v w p q r phi theta psi], m/s, rad/s, rad "
+        "(one value or one per channel)",
+        low=0.0,
+        high=10.0,
+        length=(1, 9),
+    ),
+    ParamSpec(
+        "odom_bias",
+        [0.0],
+        "plant: bias on the odometry [u v w p q r phi theta psi], m/s, rad/s, rad (one value or one per channel)",
+        low=-10.0,
+        high=10.0,
+        length=(1, 9),
+    ),
+    ParamSpec("odom_noise_seed", 0, "plant: seed of the odometry noise", low=0, high=2**31 - 1),
     ParamSpec("duration", 20.0, "length of an embedded run or a scenario, s", low=0.01, high=3600.0),
     ParamSpec(
         "scenario", "paper", "step scenario: 'paper' (the paper's steps), a scenario YAML path, or '' (setpoints only)"

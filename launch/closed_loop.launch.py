@@ -2,6 +2,7 @@
 
 Simulation defaults: ``engage_on_start:=true`` (engaged when the gains arrive) and
 ``scenario:=config`` (the config file's ``scenario``, the paper's steps by default).
+``plant_model:=nonlinear`` flies the nonlinear helicopter (default: the config file's ``plant_model``).
 """
 
 from launch import LaunchDescription
@@ -12,6 +13,8 @@ from heli_lmi_ros.nodes.launching import (
     common_arguments,
     engagement_arguments,
     heli_node,
+    plant_model_argument,
+    plant_sim,
     recorder,
     reference,
 )
@@ -23,10 +26,11 @@ def generate_launch_description() -> LaunchDescription:
         [
             *common_arguments(record_default="true"),
             *engagement_arguments(scenario=FROM_CONFIG, engage_on_start="true"),
+            plant_model_argument(),
             heli_node("synthesis_node"),
             heli_node("controller_node"),
             # The plant owns simulated time (use_sim_time: it publishes /clock), so it runs on the wall clock.
-            heli_node("plant_sim_node", {"publish_clock": LaunchConfiguration("use_sim_time")}, sim_time=False),
+            plant_sim({"publish_clock": LaunchConfiguration("use_sim_time")}),
             reference(),
             recorder(),
         ]

@@ -112,3 +112,25 @@ def reference(remappings: Sequence[tuple[Any, Any]] = ()) -> OpaqueFunction:
         return [heli_node("reference_node", extra, remappings=remappings)]
 
     return OpaqueFunction(function=describe)
+
+
+def plant_model_argument() -> DeclareLaunchArgument:
+    """Declare ``plant_model``: plant_sim_node's airframe (``config``: the config file's)."""
+    return DeclareLaunchArgument(
+        "plant_model",
+        default_value=FROM_CONFIG,
+        description=f"plant_sim_node's airframe: 'linear', 'nonlinear' or '{FROM_CONFIG}' (the config file's)",
+    )
+
+
+def plant_sim(extra: dict[str, Any]) -> OpaqueFunction:
+    """Describe plant_sim_node on the wall clock (it may own /clock) with ``extra`` and the ``plant_model`` argument."""
+
+    def describe(context: LaunchContext) -> list[Node]:
+        params = dict(extra)
+        plant_model = LaunchConfiguration("plant_model").perform(context)
+        if plant_model != FROM_CONFIG:
+            params["plant_model"] = plant_model  # the node's own check refuses another value, naming the field
+        return [heli_node("plant_sim_node", params, sim_time=False)]
+
+    return OpaqueFunction(function=describe)

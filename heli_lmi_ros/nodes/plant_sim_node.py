@@ -1,4 +1,12 @@
-"""plant_sim_node: integrates the linear model at ``sim_rate``; cmd in, odom + flapping out (vehicle namespace).
+"""plant_sim_node: integrates the airframe at ``sim_rate``; cmd in, odom + flapping out (vehicle namespace).
+
+``plant_model`` picks the airframe: the model file's linear model, or the nonlinear 6-DOF helicopter of its
+``physical:`` section about its hover trim (:mod:`heli_lmi_ros.nonlinear_plant`, RK4 at ``sim_rate``, pose
+included).  Either publishes the linear model's convention: the state as the deviation from the operating
+point (the nonlinear plant subtracts its trim itself, attitude and flapping included; the position is the
+real one), so controller_node, which knows only the linear model, flies both unchanged.  Both fly in the
+parameters' wind and turbulence, and the odometry carries their sensor noise and bias
+(:mod:`heli_lmi_ros.disturbances`).
 
 On the wall clock it keeps real time: a tick makes every step due by the node's clock (a late one
 several, published once), since the controller and reference run on that clock too; one step a
@@ -26,16 +34,27 @@ from std_srvs.srv import SetBool
 from heli_lmi_ros import topics
 from heli_lmi_ros.actuators import from_params as actuator_from_params
 from heli_lmi_ros.diagnostics import PLANT
+from heli_lmi_ros.disturbances import sensor_from_params
 from heli_lmi_ros.messages import OK, WARN, MessageError, vector_from_msg
-from heli_lmi_ros.model import INPUT_NAMES, load_model
+from heli_lmi_ros.model import INPUT_NAMES, STATE_NAMES, load_model
 from heli_lmi_ros.nodes.common import FACTORY, HeliNode, main_for
-from heli_lmi_ros.plant import Plant
+from heli_lmi_ros.nonlinear_plant import build_plant
 
 PARAMS = (
     "model_file",
     "sim_rate",
+    "plant_model",
     "disturbance_std",
     "seed",
+    "wind_ned",
+    "turbulence_level",
+    "turbulence_w20",
+    "turbulence_altitude",
+    "turbulence_min_speed",
+    "turbulence_seed",
+    "odom_noise_std",
+    "odom_bias",
+    "odom_noise_seed",
     "publish_clock",
     "odom_frame_convention",
     "initial_heading",
@@ -55,9 +74,12 @@ class PlantSimNode(HeliNode):
         model = load_model(p["model_file"] or None)
         # the controller's computation delay is the graph's own here, not modelled a second time
         actuator = actuator_from_params(p, model.B.shape[1], with_computation=False)
-        self.plant = Plant(model, 1.0 / p["sim_rate"], p["disturbance_std"], p["seed"], actuator)
-        self.flap_idx = [self.plant.model.state_names.index(s) for s in ("a", "b")]
-        self.plant.x[self.plant.model.state_names.index("psi")] = p["initial_heading"]  # heading-invariant dynamics
+        self.plant = build_plant(p, model, 1.0 / p["sim_rate"], actuator)
+        self.sensor = sensor_from_params(p)
+        self.flap_idx = [STATE_NAMES.index(s) for s in ("a", "b")]
+        x = self.plant.x.copy()
+        x[STATE_NAMES.index("psi")] = p["initial_heading"]  # heading-invariant dynamics
+        self.plant.x = x
         self.paused = False
         self.rejected: Counter = Counter()
         self.sim_ns = 0
@@ -91,7 +113,7 @@ class PlantSimNode(HeliNode):
         if self.paused:
             return
         if self.clock_pub is not None:  # it owns time: one step a tick
-            x = self.plant.step()
+            self.plant.step()
             self.sim_ns += self.step_ns
             self.clock_pub.publish(FACTORY.clock(self.sim_ns))
             t_ns = self.sim_ns
@@ -101,21 +123,26 @@ class PlantSimNode(HeliNode):
                 self.next_ns = now
             steps = 0
             while self.next_ns <= now:
-                x = self.plant.step()
+                self.plant.step()
                 self.next_ns += self.step_ns
                 steps += 1
             if steps == 0:  # the timer ran ahead of the clock by its jitter: nothing new to publish
                 return
             self.catch_up_steps += steps - 1
             t_ns = self.next_ns - self.step_ns  # the time the state is of
-        self.odom_pub.publish(FACTORY.odometry(x, t_ns, convention=self.convention))
-        self.flap_pub.publish(FACTORY.flapping(x[self.flap_idx], t_ns, convention=self.convention))
+        pose = self.plant.deviation_pose()
+        sensed = pose if self.sensor is None else self.sensor.measure(pose)
+        self.odom_pub.publish(
+            FACTORY.odometry(sensed.x, t_ns, sensed.position, convention=self.convention, attitude=sensed.attitude)
+        )
+        self.flap_pub.publish(FACTORY.flapping(pose.x[self.flap_idx], t_ns, convention=self.convention))
 
     def _publish_diagnostics(self) -> None:
         level = WARN if self.rejected or self.paused else OK
         message = "paused" if self.paused else ("running; commands dropped" if self.rejected else "running")
         values = {
             "sim_time_s": f"{self.plant.t:.3f}",
+            "plant_model": self.params["plant_model"],
             "command": self.plant.u.tolist(),
             "odom_frame_convention": self.convention,
             "catch_up_steps": self.catch_up_steps,
