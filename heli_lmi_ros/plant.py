@@ -28,7 +28,6 @@ if TYPE_CHECKING:
 NS = 1_000_000_000
 _PSI = STATE_NAMES.index("psi")
 _FLAP = np.array([STATE_NAMES.index("a"), STATE_NAMES.index("b")])
-_VELOCITY = np.array([STATE_NAMES.index(n) for n in ("u", "v", "w")])
 
 
 @dataclass(frozen=True)
@@ -237,8 +236,10 @@ class Plant(ActuatedPlant):
         self.A_p, self.B_p = self.actuator.plant(model.A, model.B)
         self.Phi, self.Gamma = zoh(self.A_p, self.B_p, dt)
         self._pieces: dict[int, tuple[np.ndarray, np.ndarray]] = {round(dt * NS): (self.Phi, self.Gamma)}
-        # air velocity in body axes -> x_dot: minus A's velocity columns (the servo rows have none)
-        self.G_air = -self.A_p[:, _VELOCITY]
+        if air is not None:  # air velocity in body axes -> x_dot: minus A's velocity columns (servo rows: none)
+            names = model.state_names
+            self.G_air = -self.A_p[:, [names.index(n) for n in ("u", "v", "w")]]
+            self._psi = names.index("psi")
         self._air_pieces: dict[int, np.ndarray] = {}  # the ZOH of G_air, apart: the still-air steps keep their bits
         self.xs = np.zeros(self.A_p.shape[0])  # [x; servo states]
 
@@ -263,7 +264,7 @@ class Plant(ActuatedPlant):
 
     def body_air(self) -> np.ndarray:
         """Return the air velocity of the current step in body axes (3,), rotated by the heading alone, m/s."""
-        c, s = math.cos(self.xs[_PSI]), math.sin(self.xs[_PSI])
+        c, s = math.cos(self.xs[self._psi]), math.sin(self.xs[self._psi])
         n, e, d = self.air_velocity
         return np.array([c * n + s * e, c * e - s * n, d])
 
