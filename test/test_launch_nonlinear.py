@@ -1,0 +1,119 @@
+"""closed_loop.launch.py with plant_model:=nonlinear on a real ROS 2 graph: the trim subtracted, the steps tracked.
+
+plant_sim_node integrates the nonlinear helicopter and publishes the deviation from its hover trim (the
+linear plant's convention), so the first odometry, at the trim, is zero: no 4.76 deg of trim roll.  The
+paper's steps are then tracked with every channel's peak error within the embedded run's on the same
+plant (computed here, before the launch, from the same defaults) plus what the graph's timing adds: the
+reference moves at most ``omega c / e`` per second (the critically damped second-order reference model
+of bandwidth omega, step c), and the graph's loop runs up to :data:`SLACK_S` apart from the lock-step one
+(odometry, reference and command each one 100 Hz tick late at worst: 3 periods).  No command saturates.
+
+Skipped, with the reason, where rclpy / launch_testing or the colcon-installed package are missing.
+"""
+
+from __future__ import annotations
+
+import math
+import unittest
+
+import numpy as np
+import pytest
+from ros_env import require_ros
+
+require_ros()
+
+import launch_testing  # noqa: E402
+import launch_testing.asserts  # noqa: E402
+from ament_index_python.packages import get_package_share_directory  # noqa: E402
+from launch import LaunchDescription  # noqa: E402
+from launch.actions import IncludeLaunchDescription  # noqa: E402
+from launch.launch_description_sources import PythonLaunchDescriptionSource  # noqa: E402
+from ros_graph import Graph  # noqa: E402
+
+from heli_lmi_ros import topics  # noqa: E402
+from heli_lmi_ros.diagnostics import CONTROLLER, PLANT  # noqa: E402
+from heli_lmi_ros.embedded import run_closed_loop  # noqa: E402
+from heli_lmi_ros.messages import odometry_to_state  # noqa: E402
+from heli_lmi_ros.model import STATE_NAMES  # noqa: E402
+from heli_lmi_ros.reference import paper_scenario  # noqa: E402
+from heli_lmi_ros.settings import load_config  # noqa: E402
+
+SHARE = get_package_share_directory("heli_lmi_ros")
+PARAMS = {**load_config(f"{SHARE}/config/heli_lmi.yaml"), "plant_model": "nonlinear"}
+STEP = paper_scenario().targets[0]
+TRACKED = [STATE_NAMES.index(n) for n in PARAMS["tracked_states"]]
+#: How far apart the graph's loop may run from the lock-step one: three control periods, s.
+SLACK_S = 3.0 / PARAMS["control_rate"]
+#: The embedded run on the same plant: peak |x - r| per tracked channel (synthesis and 20 s, before the launch).
+_RUN = run_closed_loop(PARAMS)
+EMBEDDED_PEAK = np.abs(_RUN.x[:, _RUN.tracked_index] - _RUN.r).max(axis=0)
+BOUND = EMBEDDED_PEAK + np.abs(STEP) * np.array(PARAMS["reference_omega"]) / math.e * SLACK_S
+
+
+@pytest.mark.launch_test
+def generate_test_description():
+    loop = IncludeLaunchDescription(
+        PythonLaunchDescriptionSource(f"{SHARE}/launch/closed_loop.launch.py"),
+        launch_arguments={"record": "false", "plant_model": "nonlinear"}.items(),
+    )
+    return LaunchDescription([loop, launch_testing.actions.ReadyToTest()])
+
+
+class TestNonlinearLoop(unittest.TestCase):
+    @classmethod
+    def setUpClass(cls):
+        cls.g = Graph("nonlinear_loop_test")
+        clock = cls.g.node.get_clock()
+        cls.odom = cls.g.collect(topics.ODOM, convert=odometry_to_state, depth=1000)
+        cls.refs = cls.g.collect(
+            topics.REFERENCE, convert=lambda m: (clock.now().nanoseconds, np.array(m.data)), depth=100
+        )
+        cls.diags = cls.g.collect(topics.DIAGNOSTICS, depth=100)
+
+    @classmethod
+    def tearDownClass(cls):
+        cls.g.close()
+
+    def _values(self, name: str) -> dict[str, str]:
+        for d in reversed(self.diags):
+            for s in d.status:
+                if s.name.startswith(name):
+                    return {kv.key: kv.value for kv in s.values}
+        raise AssertionError(f"no {name} status on /diagnostics")
+
+    def test_1_the_plant_publishes_the_deviation_from_its_trim(self):
+        self.assertTrue(self.g.spin_until(lambda: self.odom and self.diags, 60.0), "no odometry")
+        x0, _ = self.odom[0]
+        # at rest at the trim (roll 4.76 deg = 0.083 rad): the deviation is the trim residual's drift and the
+        # steps' rounding, < 1e-10 over the first minute (test_nonlinear_plant's bound), against 0.083 rad
+        self.assertLess(np.abs(x0).max(), 1e-9, f"first odometry {x0}")
+        self.assertTrue(
+            self.g.spin_until(lambda: any(s.name.startswith(PLANT) for d in self.diags for s in d.status), 5.0)
+        )
+        self.assertEqual(self._values(PLANT)["plant_model"], "nonlinear")
+
+    def test_2_the_steps_are_tracked_as_in_the_embedded_run_without_saturation(self):
+        # the reference reaches the step (1 s after engagement) and the loop settles: 12 s of the 20 s scenario
+        self.assertTrue(self.g.spin_until(lambda: self.refs and np.abs(self.refs[-1][1] - STEP).max() < 1e-3, 90.0))
+        t_end = self.refs[-1][0] + 12e9
+        self.g.spin_until(lambda: self.odom[-1][1] > t_end, 30.0)
+        ref_t = np.array([t for t, _ in self.refs])
+        ref_v = np.array([r for _, r in self.refs])
+        peak = np.zeros(len(TRACKED))
+        for x, t in self.odom:
+            k = np.searchsorted(ref_t, t, side="right") - 1  # the reference in force when this state was taken
+            if k >= 0:
+                peak = np.maximum(peak, np.abs(x[TRACKED] - ref_v[k]))
+        for name, p, e, b in zip(PARAMS["tracked_states"], peak, EMBEDDED_PEAK, BOUND, strict=True):
+            self.assertLessEqual(p, b, f"{name}: peak |e| {p:.4f} on the graph, {e:.4f} embedded, bound {b:.4f}")
+        self.assertLess(abs(self.odom[-1][0][TRACKED[0]] - STEP[0]), 0.02 * STEP[0])  # u settled on the step
+        ctrl = self._values(CONTROLLER)
+        self.assertEqual(int(ctrl["saturated_commands"]), 0)
+        self.assertEqual(int(ctrl["failsafe_commands"]), 0)
+        print(f"peak |e| graph {peak.round(4)}, embedded {EMBEDDED_PEAK.round(4)}, raw {ctrl['peak_abs_raw_command']}")
+
+
+@launch_testing.post_shutdown_test()
+class TestShutdown(unittest.TestCase):
+    def test_every_node_exits_cleanly(self, proc_info):
+        launch_testing.asserts.assertExitCodes(proc_info)
