@@ -7,6 +7,8 @@ plant (computed here, before the launch, from the same defaults) plus what the g
 reference moves at most ``omega c / e`` per second (the critically damped second-order reference model
 of bandwidth omega, step c), and the graph's loop runs up to :data:`SLACK_S` apart from the lock-step one
 (odometry, reference and command each one 100 Hz tick late at worst: 3 periods).  No command saturates.
+The nodes run on the plant's /clock (``use_sim_time``), one plant step a tick: on a loaded machine the
+wall-clock plant catches up in bursts of steps, a loop with random extra delay the embedded run has not.
 
 Skipped, with the reason, where rclpy / launch_testing or the colcon-installed package are missing.
 """
@@ -33,7 +35,7 @@ from ros_graph import Graph  # noqa: E402
 from heli_lmi_ros import topics  # noqa: E402
 from heli_lmi_ros.diagnostics import CONTROLLER, PLANT  # noqa: E402
 from heli_lmi_ros.embedded import run_closed_loop  # noqa: E402
-from heli_lmi_ros.messages import odometry_to_state  # noqa: E402
+from heli_lmi_ros.messages import MessageError, odometry_to_state  # noqa: E402
 from heli_lmi_ros.model import STATE_NAMES  # noqa: E402
 from heli_lmi_ros.reference import paper_scenario  # noqa: E402
 from heli_lmi_ros.settings import load_config  # noqa: E402
@@ -54,20 +56,28 @@ BOUND = EMBEDDED_PEAK + np.abs(STEP) * np.array(PARAMS["reference_omega"]) / mat
 def generate_test_description():
     loop = IncludeLaunchDescription(
         PythonLaunchDescriptionSource(f"{SHARE}/launch/closed_loop.launch.py"),
-        launch_arguments={"record": "false", "plant_model": "nonlinear"}.items(),
+        # on the plant's /clock: one plant step a tick however loaded the machine, as the embedded run steps
+        launch_arguments={"record": "false", "plant_model": "nonlinear", "use_sim_time": "true"}.items(),
     )
     return LaunchDescription([loop, launch_testing.actions.ReadyToTest()])
+
+
+def _state(msg) -> tuple[np.ndarray, int]:
+    """Return the odometry's state and stamp, NaN for a non-finite one (a diverged plant, reported by the test)."""
+    try:
+        return odometry_to_state(msg)
+    except MessageError:
+        return np.full(len(STATE_NAMES), np.nan), msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec
 
 
 class TestNonlinearLoop(unittest.TestCase):
     @classmethod
     def setUpClass(cls):
         cls.g = Graph("nonlinear_loop_test")
-        clock = cls.g.node.get_clock()
-        cls.odom = cls.g.collect(topics.ODOM, convert=odometry_to_state, depth=1000)
-        cls.refs = cls.g.collect(
-            topics.REFERENCE, convert=lambda m: (clock.now().nanoseconds, np.array(m.data)), depth=100
-        )
+        cls.sim_ns = [0]  # the plant's simulated time, from /clock
+        cls.g.collect(topics.CLOCK, convert=lambda m: cls.sim_ns.__setitem__(0, m.clock.sec * 10**9 + m.clock.nanosec))
+        cls.odom = cls.g.collect(topics.ODOM, convert=_state, depth=1000)
+        cls.refs = cls.g.collect(topics.REFERENCE, convert=lambda m: (cls.sim_ns[0], np.array(m.data)), depth=100)
         cls.diags = cls.g.collect(topics.DIAGNOSTICS, depth=100)
 
     @classmethod
@@ -94,9 +104,10 @@ class TestNonlinearLoop(unittest.TestCase):
 
     def test_2_the_steps_are_tracked_as_in_the_embedded_run_without_saturation(self):
         # the reference reaches the step (1 s after engagement) and the loop settles: 12 s of the 20 s scenario
-        self.assertTrue(self.g.spin_until(lambda: self.refs and np.abs(self.refs[-1][1] - STEP).max() < 1e-3, 90.0))
+        self.assertTrue(self.g.spin_until(lambda: self.refs and np.abs(self.refs[-1][1] - STEP).max() < 1e-3, 180.0))
         t_end = self.refs[-1][0] + 12e9
-        self.g.spin_until(lambda: self.odom[-1][1] > t_end, 30.0)
+        self.g.spin_until(lambda: self.odom[-1][1] > t_end, 120.0)  # wall s: simulated time may run slow
+        self.assertTrue(all(np.all(np.isfinite(x)) for x, _ in self.odom), "the plant diverged")
         ref_t = np.array([t for t, _ in self.refs])
         ref_v = np.array([r for _, r in self.refs])
         peak = np.zeros(len(TRACKED))
