@@ -3,12 +3,17 @@
 plant_sim_node integrates the nonlinear helicopter and publishes the deviation from its hover trim (the
 linear plant's convention), so the first odometry, at the trim, is zero: no 4.76 deg of trim roll.  The
 paper's steps are then tracked with every channel's peak error within the embedded run's on the same
-plant (computed here, before the launch, from the same defaults) plus what the graph's timing adds: the
-reference moves at most ``omega c / e`` per second (the critically damped second-order reference model
-of bandwidth omega, step c), and the graph's loop runs up to :data:`SLACK_S` apart from the lock-step one
-(odometry, reference and command each one 100 Hz tick late at worst: 3 periods).  No command saturates.
-The nodes run on the plant's /clock (``use_sim_time``), one plant step a tick: on a loaded machine the
-wall-clock plant catches up in bursts of steps, a loop with random extra delay the embedded run has not.
+plant with :data:`SLACK_S` more loop delay (computed here, before the launch, from the same defaults),
+plus the error of matching each state to the reference in force: the reference moves at most
+``omega c / e`` per second (the critically damped second-order reference model of bandwidth omega, step
+c), matched up to SLACK_S apart.  No command saturates, none is a failsafe.
+
+Why the extra delay: the embedded loop's delay is the modelled one (servo transport plus one control
+period); the graph's adds the state's age, the executors' scheduling and the transport, which on the
+shared 2-core machine at load 11 measured as about 30 ms (the graph's w error 0.414 is the embedded run's
+with 30 ms more, 0.415; 0.296 without).  SLACK_S allows five control periods.  The nodes run on the
+plant's /clock (``use_sim_time``), one plant step a tick: on the wall clock a loaded plant catches up in
+bursts of steps, and one such run diverged.
 
 Skipped, with the reason, where rclpy / launch_testing or the colcon-installed package are missing.
 """
@@ -17,6 +22,7 @@ from __future__ import annotations
 
 import math
 import unittest
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -33,10 +39,12 @@ from launch.launch_description_sources import PythonLaunchDescriptionSource  # n
 from ros_graph import Graph  # noqa: E402
 
 from heli_lmi_ros import topics  # noqa: E402
+from heli_lmi_ros.design import build_design, run_synthesis  # noqa: E402
 from heli_lmi_ros.diagnostics import CONTROLLER, PLANT  # noqa: E402
 from heli_lmi_ros.embedded import run_closed_loop  # noqa: E402
 from heli_lmi_ros.messages import MessageError, odometry_to_state  # noqa: E402
 from heli_lmi_ros.model import STATE_NAMES  # noqa: E402
+from heli_lmi_ros.nonlinear_plant import build_plant  # noqa: E402
 from heli_lmi_ros.reference import paper_scenario  # noqa: E402
 from heli_lmi_ros.settings import load_config  # noqa: E402
 
@@ -44,12 +52,22 @@ SHARE = get_package_share_directory("heli_lmi_ros")
 PARAMS = {**load_config(f"{SHARE}/config/heli_lmi.yaml"), "plant_model": "nonlinear"}
 STEP = paper_scenario().targets[0]
 TRACKED = [STATE_NAMES.index(n) for n in PARAMS["tracked_states"]]
-#: How far apart the graph's loop may run from the lock-step one: three control periods, s.
-SLACK_S = 3.0 / PARAMS["control_rate"]
-#: The embedded run on the same plant: peak |x - r| per tracked channel (synthesis and 20 s, before the launch).
-_RUN = run_closed_loop(PARAMS)
-EMBEDDED_PEAK = np.abs(_RUN.x[:, _RUN.tracked_index] - _RUN.r).max(axis=0)
-BOUND = EMBEDDED_PEAK + np.abs(STEP) * np.array(PARAMS["reference_omega"]) / math.e * SLACK_S
+#: The graph's loop delay beyond the embedded run's modelled one, at most: five control periods, s.
+SLACK_S = 5.0 / PARAMS["control_rate"]
+
+
+def _embedded_peak(extra_delay: float) -> np.ndarray:
+    """Return the embedded run's peak |x - r| per tracked channel on the nonlinear plant, its delay lengthened."""
+    actuator = replace(DESIGN.loop.actuator, actuator_delay=DESIGN.loop.actuator.actuator_delay + extra_delay)
+    plant = build_plant(PARAMS, DESIGN.model, 1.0 / PARAMS["sim_rate"], actuator)
+    run = run_closed_loop(PARAMS, None, DESIGN, GAINS, plant)
+    return np.abs(run.x[:, run.tracked_index] - run.r).max(axis=0)
+
+
+DESIGN = build_design(PARAMS)
+GAINS = run_synthesis(DESIGN, arbitrary_references=False)  # what synthesis_node solves, before the launch
+EMBEDDED_PEAK = _embedded_peak(0.0)
+BOUND = _embedded_peak(SLACK_S) + np.abs(STEP) * np.array(PARAMS["reference_omega"]) / math.e * SLACK_S
 
 
 @pytest.mark.launch_test
