@@ -26,6 +26,18 @@ from heli_lmi_ros.model import STATE_NAMES
 from heli_lmi_ros.plant import Pose
 from heli_lmi_ros.turbulence import W20, DrydenTurbulence, low_altitude_scales
 
+#: The parameters of the disturbances (heli_lmi_ros.settings), in the order of the parameter table.
+PARAMS: tuple[str, ...] = (
+    "wind_ned",
+    "turbulence_level",
+    "turbulence_w20",
+    "turbulence_altitude",
+    "turbulence_min_speed",
+    "turbulence_seed",
+    "odom_noise_std",
+    "odom_bias",
+    "odom_noise_seed",
+)
 #: The odometry channels the sensor model perturbs, in the order of ``odom_noise_std`` and ``odom_bias``.
 ODOM_CHANNELS: tuple[str, ...] = ("u", "v", "w", "p", "q", "r", "phi", "theta", "psi")
 _ODOM_IDX = np.array([STATE_NAMES.index(n) for n in ODOM_CHANNELS])

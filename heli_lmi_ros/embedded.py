@@ -24,6 +24,7 @@ from heli_lmi_ros import topics
 from heli_lmi_ros.control import Controller
 from heli_lmi_ros.design import Design, build_design, run_synthesis
 from heli_lmi_ros.diagnostics import controller_status, synthesis_status
+from heli_lmi_ros.disturbances import PARAMS as DISTURBANCE_PARAMS
 from heli_lmi_ros.disturbances import sensor_from_params
 from heli_lmi_ros.errors import ConfigError, SynthesisError
 from heli_lmi_ros.messages import MsgFactory, measured_state
@@ -60,6 +61,7 @@ class RunResult:
     gains : SynthesisResult
     certificates : dict
     summary : dict
+        :func:`summarise`, and the disturbance parameters flown in (``disturbances``).
     """
 
     t: np.ndarray
@@ -225,4 +227,5 @@ def run_closed_loop(
     idx = [model.state_names.index(s) for s in sys.tracked]
     res = RunResult(**arrays, tracked_index=idx, gains=gains, certificates=certs or {}, summary={})
     res.summary = summarise(res, scenario, sys.tracked, sys.input_names)
+    res.summary["disturbances"] = {k: params[k] for k in DISTURBANCE_PARAMS}
     return res

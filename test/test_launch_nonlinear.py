@@ -2,25 +2,25 @@
 
 plant_sim_node integrates the nonlinear helicopter and publishes the deviation from its hover trim (the
 linear plant's convention), so the first odometry, at the trim, is zero: no 4.76 deg of trim roll.  The
-paper's steps are then tracked with every channel's peak error within the embedded run's on the same
-plant with :data:`SLACK_S` more loop delay (computed here, before the launch, from the same defaults),
-plus the error of matching each state to the reference in force: the reference moves at most
-``omega c / e`` per second (the critically damped second-order reference model of bandwidth omega, step
-c), matched up to SLACK_S apart.  No command saturates, none is a failsafe.
+paper's steps are then flown with every channel's overshoot beyond its target (``max_t sign(c) x(t) - |c|``)
+within the embedded run's on the same plant with :data:`SLACK_S` more loop delay (computed here, before
+the launch, from the same defaults); u settles on its step, the plant stays finite, no command saturates
+and none is a failsafe.
 
-Why the extra delay: the embedded loop's delay is the modelled one (servo transport plus one control
-period); the graph's adds the state's age, the executors' scheduling and the transport, which on the
-shared 2-core machine at load 11 measured as about 30 ms (the graph's w error 0.414 is the embedded run's
-with 30 ms more, 0.415; 0.296 without).  SLACK_S allows five control periods.  The nodes run on the
-plant's /clock (``use_sim_time``), one plant step a tick: on the wall clock a loaded plant catches up in
-bursts of steps, and one such run diverged.
+The overshoot needs no clock: a peak tracking error would match each state to the reference in force, and
+the reference (Float64MultiArray, no stamp) can only be stamped on receipt by this test, which a loaded
+machine delays by more than the error it measures.  Why the extra delay: the embedded loop's delay is the
+modelled one (servo transport plus one control period); the graph's adds the state's age, the executors'
+scheduling and the transport, about 30 ms on the shared 2-core machine at load 11.  SLACK_S allows five
+control periods (the embedded loop goes unstable with about 100 ms more).  The nodes run on the plant's
+/clock (``use_sim_time``), one plant step a tick: on the wall clock a starved plant catches up in bursts of
+steps, and one such run diverged.
 
 Skipped, with the reason, where rclpy / launch_testing or the colcon-installed package are missing.
 """
 
 from __future__ import annotations
 
-import math
 import unittest
 from dataclasses import replace
 
@@ -56,18 +56,22 @@ TRACKED = [STATE_NAMES.index(n) for n in PARAMS["tracked_states"]]
 SLACK_S = 5.0 / PARAMS["control_rate"]
 
 
-def _embedded_peak(extra_delay: float) -> np.ndarray:
-    """Return the embedded run's peak |x - r| per tracked channel on the nonlinear plant, its delay lengthened."""
+def _overshoot(x: np.ndarray) -> np.ndarray:
+    """Return ``max_t sign(c) x(t) - |c|`` per tracked channel of states x (k, n): the overshoot beyond the step c."""
+    return (x[:, TRACKED] * np.sign(STEP)).max(axis=0) - np.abs(STEP)
+
+
+def _embedded_overshoot(extra_delay: float) -> np.ndarray:
+    """Return the embedded run's overshoot per tracked channel on the nonlinear plant, its delay lengthened."""
     actuator = replace(DESIGN.loop.actuator, actuator_delay=DESIGN.loop.actuator.actuator_delay + extra_delay)
     plant = build_plant(PARAMS, DESIGN.model, 1.0 / PARAMS["sim_rate"], actuator)
-    run = run_closed_loop(PARAMS, None, DESIGN, GAINS, plant)
-    return np.abs(run.x[:, run.tracked_index] - run.r).max(axis=0)
+    return _overshoot(run_closed_loop(PARAMS, None, DESIGN, GAINS, plant).x)
 
 
 DESIGN = build_design(PARAMS)
 GAINS = run_synthesis(DESIGN, arbitrary_references=False)  # what synthesis_node solves, before the launch
-EMBEDDED_PEAK = _embedded_peak(0.0)
-BOUND = _embedded_peak(SLACK_S) + np.abs(STEP) * np.array(PARAMS["reference_omega"]) / math.e * SLACK_S
+EMBEDDED = _embedded_overshoot(0.0)
+BOUND = _embedded_overshoot(SLACK_S)
 
 
 @pytest.mark.launch_test
@@ -92,10 +96,8 @@ class TestNonlinearLoop(unittest.TestCase):
     @classmethod
     def setUpClass(cls):
         cls.g = Graph("nonlinear_loop_test")
-        cls.sim_ns = [0]  # the plant's simulated time, from /clock
-        cls.g.collect(topics.CLOCK, convert=lambda m: cls.sim_ns.__setitem__(0, m.clock.sec * 10**9 + m.clock.nanosec))
         cls.odom = cls.g.collect(topics.ODOM, convert=_state, depth=1000)
-        cls.refs = cls.g.collect(topics.REFERENCE, convert=lambda m: (cls.sim_ns[0], np.array(m.data)), depth=100)
+        cls.refs = cls.g.collect(topics.REFERENCE, convert=lambda m: np.array(m.data), depth=100)
         cls.diags = cls.g.collect(topics.DIAGNOSTICS, depth=100)
 
     @classmethod
@@ -122,24 +124,18 @@ class TestNonlinearLoop(unittest.TestCase):
 
     def test_2_the_steps_are_tracked_as_in_the_embedded_run_without_saturation(self):
         # the reference reaches the step (1 s after engagement) and the loop settles: 12 s of the 20 s scenario
-        self.assertTrue(self.g.spin_until(lambda: self.refs and np.abs(self.refs[-1][1] - STEP).max() < 1e-3, 180.0))
-        t_end = self.refs[-1][0] + 12e9
+        self.assertTrue(self.g.spin_until(lambda: self.refs and np.abs(self.refs[-1] - STEP).max() < 1e-3, 180.0))
+        t_end = self.odom[-1][1] + 12e9
         self.g.spin_until(lambda: self.odom[-1][1] > t_end, 120.0)  # wall s: simulated time may run slow
         self.assertTrue(all(np.all(np.isfinite(x)) for x, _ in self.odom), "the plant diverged")
-        ref_t = np.array([t for t, _ in self.refs])
-        ref_v = np.array([r for _, r in self.refs])
-        peak = np.zeros(len(TRACKED))
-        for x, t in self.odom:
-            k = np.searchsorted(ref_t, t, side="right") - 1  # the reference in force when this state was taken
-            if k >= 0:
-                peak = np.maximum(peak, np.abs(x[TRACKED] - ref_v[k]))
-        for name, p, e, b in zip(PARAMS["tracked_states"], peak, EMBEDDED_PEAK, BOUND, strict=True):
-            self.assertLessEqual(p, b, f"{name}: peak |e| {p:.4f} on the graph, {e:.4f} embedded, bound {b:.4f}")
+        over = _overshoot(np.array([x for x, _ in self.odom]))
+        for name, o, e, b in zip(PARAMS["tracked_states"], over, EMBEDDED, BOUND, strict=True):
+            self.assertLessEqual(o, b, f"{name}: overshoot {o:.4f} on the graph, {e:.4f} embedded, bound {b:.4f}")
         self.assertLess(abs(self.odom[-1][0][TRACKED[0]] - STEP[0]), 0.02 * STEP[0])  # u settled on the step
         ctrl = self._values(CONTROLLER)
         self.assertEqual(int(ctrl["saturated_commands"]), 0)
         self.assertEqual(int(ctrl["failsafe_commands"]), 0)
-        print(f"peak |e| graph {peak.round(4)}, embedded {EMBEDDED_PEAK.round(4)}, raw {ctrl['peak_abs_raw_command']}")
+        print(f"overshoot graph {over.round(4)}, embedded {EMBEDDED.round(4)}, raw {ctrl['peak_abs_raw_command']}")
 
 
 @launch_testing.post_shutdown_test()

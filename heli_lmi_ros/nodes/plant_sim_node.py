@@ -34,6 +34,7 @@ from std_srvs.srv import SetBool
 from heli_lmi_ros import topics
 from heli_lmi_ros.actuators import from_params as actuator_from_params
 from heli_lmi_ros.diagnostics import PLANT
+from heli_lmi_ros.disturbances import PARAMS as DISTURBANCE_PARAMS
 from heli_lmi_ros.disturbances import sensor_from_params
 from heli_lmi_ros.messages import OK, WARN, MessageError, vector_from_msg
 from heli_lmi_ros.model import INPUT_NAMES, STATE_NAMES, load_model
@@ -46,15 +47,7 @@ PARAMS = (
     "plant_model",
     "disturbance_std",
     "seed",
-    "wind_ned",
-    "turbulence_level",
-    "turbulence_w20",
-    "turbulence_altitude",
-    "turbulence_min_speed",
-    "turbulence_seed",
-    "odom_noise_std",
-    "odom_bias",
-    "odom_noise_seed",
+    *DISTURBANCE_PARAMS,
     "publish_clock",
     "odom_frame_convention",
     "initial_heading",
