@@ -2,8 +2,8 @@
 
 plant_sim_node integrates the nonlinear helicopter and publishes the deviation from its hover trim (the
 linear plant's convention), so the first odometry, at the trim, is zero: no 4.76 deg of trim roll.  The
-paper's steps are then flown with the plant finite, u settled on its step, no command saturated and none
-a failsafe, and the tracking error bounded by the embedded run's on the same plant with :data:`SLACK_S`
+paper's steps are then flown with the plant finite, u settled on its step, no command saturated, and the
+tracking error bounded by the embedded run's on the same plant with :data:`SLACK_S`
 more loop delay (computed here, before the launch, from the same defaults), checked without a clock: the
 reference (Float64MultiArray, no stamp) could only be stamped on receipt by this test, which a loaded
 machine delays by more than the error measured.  Since the reference rises monotonically to the step c,
@@ -16,7 +16,8 @@ shared 2-core machine at load 11, with jitter (w overshoots by 0.05 m/s on the g
 embedded run at any constant extra delay up to 50 ms).  SLACK_S allows five control periods (the embedded
 loop goes unstable with about 100 ms more).  The nodes run on the plant's /clock (``use_sim_time``), one
 plant step a tick: on the wall clock a starved plant catches up in bursts of steps, and one such run
-diverged.
+diverged.  Failsafe commands are not counted: the controller's steady-clock watchdog sends them whenever the
+machine starves the plant for ``state_timeout`` of wall time (25 in one run at load 13).
 
 Skipped, with the reason, where rclpy / launch_testing or the colcon-installed package are missing.
 """
@@ -136,7 +137,6 @@ class TestNonlinearLoop(unittest.TestCase):
         self.assertLess(abs(self.odom[-1][0][TRACKED[0]] - STEP[0]), 0.02 * STEP[0])  # u settled on the step
         ctrl = self._values(CONTROLLER)
         self.assertEqual(int(ctrl["saturated_commands"]), 0)
-        self.assertEqual(int(ctrl["failsafe_commands"]), 0)
         print(f"overshoot on the graph {over.round(4)}, bound {BOUND.round(4)}, raw {ctrl['peak_abs_raw_command']}")
 
 
