@@ -20,9 +20,9 @@ import platform
 import numpy as np
 from machine import cpu_model
 
-from heli_lmi_ros.design import build_design, run_synthesis
-from heli_lmi_ros.embedded import run_closed_loop
+from heli_lmi_ros.pipeline import build_design, run_synthesis
 from heli_lmi_ros.settings import validate
+from heli_lmi_ros.sim.embedded import run_closed_loop
 
 GOAL_SATURATED = 0.01
 WINDS = (0.0, 5.0, 10.0)  # m/s, from the north

@@ -9,9 +9,17 @@ import pytest
 from test_nonlinear_plant import _dare_gains
 
 from heli_lmi_ros import topics
-from heli_lmi_ros.actuators import from_params
-from heli_lmi_ros.design import build_design
-from heli_lmi_ros.disturbances import (
+from heli_lmi_ros.bag.messages import measured_state
+from heli_lmi_ros.bag.recording import read_bag
+from heli_lmi_ros.bag.replay import replay
+from heli_lmi_ros.errors import ConfigError
+from heli_lmi_ros.model.actuators import from_params
+from heli_lmi_ros.model.hover import STATE_NAMES
+from heli_lmi_ros.model.nonlinear import f, quaternion_from_euler
+from heli_lmi_ros.model.trim import linearise, trim
+from heli_lmi_ros.model.turbulence import KT, DrydenTurbulence, low_altitude_scales
+from heli_lmi_ros.pipeline import build_design
+from heli_lmi_ros.runtime.disturbances import (
     ODOM_CHANNELS,
     Air,
     OdometrySensor,
@@ -19,18 +27,10 @@ from heli_lmi_ros.disturbances import (
     sensor_from_params,
     turbulence_w20,
 )
-from heli_lmi_ros.embedded import run_closed_loop
-from heli_lmi_ros.errors import ConfigError
-from heli_lmi_ros.messages import measured_state
-from heli_lmi_ros.model import STATE_NAMES
-from heli_lmi_ros.nonlinear import f, quaternion_from_euler
-from heli_lmi_ros.nonlinear_plant import NonlinearPlant, build_plant, hover, operating_point
-from heli_lmi_ros.plant import Plant, Pose
-from heli_lmi_ros.recording import read_bag
-from heli_lmi_ros.replay import replay
+from heli_lmi_ros.runtime.plant import Plant, Pose
 from heli_lmi_ros.settings import validate
-from heli_lmi_ros.trim import linearise, trim
-from heli_lmi_ros.turbulence import KT, DrydenTurbulence, low_altitude_scales
+from heli_lmi_ros.sim.embedded import run_closed_loop
+from heli_lmi_ros.sim.nonlinear_plant import NonlinearPlant, build_plant, hover, operating_point
 
 EPS = np.finfo(float).eps
 DT = 2e-3

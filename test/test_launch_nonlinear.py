@@ -42,14 +42,14 @@ from launch.launch_description_sources import PythonLaunchDescriptionSource  # n
 from ros_graph import Graph  # noqa: E402
 
 from heli_lmi_ros import topics  # noqa: E402
-from heli_lmi_ros.design import build_design, run_synthesis  # noqa: E402
-from heli_lmi_ros.diagnostics import CONTROLLER, PLANT  # noqa: E402
-from heli_lmi_ros.embedded import run_closed_loop  # noqa: E402
-from heli_lmi_ros.messages import MessageError, odometry_to_state  # noqa: E402
-from heli_lmi_ros.model import STATE_NAMES  # noqa: E402
-from heli_lmi_ros.nonlinear_plant import build_plant  # noqa: E402
-from heli_lmi_ros.reference import paper_scenario  # noqa: E402
+from heli_lmi_ros.bag.messages import MessageError, odometry_to_state  # noqa: E402
+from heli_lmi_ros.core.reference import paper_scenario  # noqa: E402
+from heli_lmi_ros.model.hover import STATE_NAMES  # noqa: E402
+from heli_lmi_ros.pipeline import build_design, run_synthesis  # noqa: E402
+from heli_lmi_ros.runtime.diagnostics import CONTROLLER, PLANT  # noqa: E402
 from heli_lmi_ros.settings import load_config  # noqa: E402
+from heli_lmi_ros.sim.embedded import run_closed_loop  # noqa: E402
+from heli_lmi_ros.sim.nonlinear_plant import build_plant  # noqa: E402
 
 SHARE = get_package_share_directory("heli_lmi_ros")
 PARAMS = {**load_config(f"{SHARE}/config/heli_lmi.yaml"), "plant_model": "nonlinear"}

@@ -1,12 +1,12 @@
 """plant_sim_node: integrates the airframe at ``sim_rate``; cmd in, odom + flapping out (vehicle namespace).
 
 ``plant_model`` picks the airframe: the model file's linear model, or the nonlinear 6-DOF helicopter of its
-``physical:`` section about its hover trim (:mod:`heli_lmi_ros.nonlinear_plant`, RK4 at ``sim_rate``, pose
+``physical:`` section about its hover trim (:mod:`heli_lmi_ros.sim.nonlinear_plant`, RK4 at ``sim_rate``, pose
 included).  Either publishes the linear model's convention: the state as the deviation from the operating
 point (the nonlinear plant subtracts its trim itself, attitude and flapping included; the position is the
 real one), so controller_node, which knows only the linear model, flies both unchanged.  Both fly in the
 parameters' wind and turbulence, and the odometry carries their sensor noise and bias
-(:mod:`heli_lmi_ros.disturbances`).
+(:mod:`heli_lmi_ros.runtime.disturbances`).
 
 On the wall clock it keeps real time: a tick makes every step due by the node's clock (a late one
 several, published once), since the controller and reference run on that clock too; one step a
@@ -32,14 +32,14 @@ from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import SetBool
 
 from heli_lmi_ros import topics
-from heli_lmi_ros.actuators import from_params as actuator_from_params
-from heli_lmi_ros.diagnostics import PLANT
-from heli_lmi_ros.disturbances import PARAMS as DISTURBANCE_PARAMS
-from heli_lmi_ros.disturbances import sensor_from_params
-from heli_lmi_ros.messages import OK, WARN, MessageError, vector_from_msg
-from heli_lmi_ros.model import INPUT_NAMES, STATE_NAMES, load_model
+from heli_lmi_ros.bag.messages import MessageError, vector_from_msg
+from heli_lmi_ros.model.actuators import from_params as actuator_from_params
+from heli_lmi_ros.model.hover import INPUT_NAMES, STATE_NAMES, load_model
 from heli_lmi_ros.nodes.common import FACTORY, HeliNode, main_for
-from heli_lmi_ros.nonlinear_plant import build_plant
+from heli_lmi_ros.runtime.diagnostics import OK, PLANT, WARN
+from heli_lmi_ros.runtime.disturbances import PARAMS as DISTURBANCE_PARAMS
+from heli_lmi_ros.runtime.disturbances import sensor_from_params
+from heli_lmi_ros.sim.nonlinear_plant import build_plant
 
 PARAMS = (
     "model_file",
