@@ -273,3 +273,24 @@ def test_noisy_turbulent_nonlinear_run_is_reproducible_and_replays_exactly(tmp_p
     assert rep.commands == 201 and rep.skipped == 0 and rep.max_abs_diff == 0.0
     odom = read_bag(bag, [topics.ODOM.name])[topics.ODOM.name]
     assert len(odom) == 1 + rep.commands * 5  # one message, one draw, per plant step (5 a control period)
+
+
+def test_the_deviation_pose_is_the_linear_plants_convention(model, heli_point):
+    """plant_sim_node's odometry: the nonlinear plant's state less its trim, the real position; the linear one as is."""
+    linear = Plant(model, DT)
+    linear.x = np.linspace(-0.1, 0.1, linear.n)
+    pose = linear.deviation_pose()
+    assert np.array_equal(pose.x, linear.x) and pose.position is None and pose.attitude is None
+    plant = NonlinearPlant(*heli_point, DT)
+    # at the trim: 0 to the Euler round trip's rounding (8 eps of the angles), not its 4.76 deg roll
+    assert np.abs(plant.deviation_pose().x).max() <= 8 * EPS
+    dx = np.linspace(-0.1, 0.1, plant.n)
+    plant.x = dx
+    plant.state[:3] = [1.0, 2.0, -3.0]
+    pose = plant.deviation_pose()
+    np.testing.assert_allclose(pose.x, dx, rtol=0, atol=8 * EPS)  # Euler -> quaternion -> Euler round trip
+    assert np.array_equal(pose.position, [1.0, 2.0, -3.0]) and pose.attitude is None
+    # what the controller reads back from that odometry: the deviation (flapping travels apart)
+    flap = [STATE_NAMES.index(n) for n in ("a", "b")]
+    seen = measured_state(pose.x)
+    np.testing.assert_allclose(np.delete(seen, flap), np.delete(dx, flap), rtol=0, atol=16 * EPS)
