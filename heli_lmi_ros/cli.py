@@ -520,21 +520,42 @@ def cmd_trim(args: argparse.Namespace) -> int:
 
 def cmd_identify(args: argparse.Namespace) -> int:
     """Run ``heli-lmi identify``: estimate the model file's derivatives from a bag's odom and cmd."""
-    from heli_lmi_ros.identify import format_report, identify, report, write_model
+    from heli_lmi_ros.identify import (
+        BOUNDS_SIGMA,
+        format_report,
+        identify,
+        report,
+        robust_parameters,
+        write_model,
+        write_robust_config,
+    )
     from heli_lmi_ros.model import load_model
+    from heli_lmi_ros.settings import load_config
 
     out = Path(args.out)
-    if out.exists() and not args.force:
-        raise ConfigError(f"{out}: already exists; use --force to replace it")
+    robust = Path(args.robust_config) if args.robust_config else None
+    for path, flag in ((out, "--out"), (robust, "--robust-config")):
+        if path is not None and path.exists() and not args.force:
+            raise ConfigError(f"{path}: already exists; use --force to replace it ({flag})")
+    if robust is not None and robust.resolve() == out.resolve():
+        raise ConfigError(f"--robust-config {robust}: is the --out model file; give the parameters file its own path")
+    k_sigma = BOUNDS_SIGMA if args.bounds_sigma is None else args.bounds_sigma
+    if not (math.isfinite(k_sigma) and k_sigma > 0.0):
+        raise ConfigError(f"--bounds-sigma must be a positive number of standard errors, got {k_sigma!r}")
+    config = load_config(args.config)  # its servo dynamics and uncertainty_groups (packaged defaults without)
     servos = None
     if args.config:  # the vehicle's servo dynamics (the delay is fitted or --delay, whatever the file says)
         from heli_lmi_ros.actuators import from_params
-        from heli_lmi_ros.settings import load_config
 
-        servos = from_params(load_config(args.config), 4, with_computation=False)
+        servos = from_params(config, 4, with_computation=False)
+    groups = config["uncertainty_groups"]
     result = identify(args.bag, load_model(args.prior), args.namespace, args.delay, servos=servos)
+    # the robust set is checked before either file is written: a refused set leaves no model file behind
+    params = None if robust is None else robust_parameters(result, out, k_sigma, groups)
     write_model(result, args.bag, out, args.prior)
-    rep = report(result, out)
+    rep = report(result, out, k_sigma, groups)
+    if robust is not None:
+        rep["robust_config"] = str(write_robust_config(params, args.bag, robust, k_sigma))
     if args.figure:
         from heli_lmi_ros.figures_identify import write_identify_figure
 
@@ -633,7 +654,21 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--namespace", default=DEFAULT_NAMESPACE, help=f"vehicle namespace (default {DEFAULT_NAMESPACE})")
     s.add_argument("--delay", type=float, metavar="S", help="input delay, s (default: estimated)")
     s.add_argument(
-        "--config", help="take the servo dynamics from this parameters YAML (default: none, lumped in the delay)"
+        "--config",
+        help="the vehicle's servo dynamics and uncertainty_groups from this parameters YAML (default: no servos, "
+        "the servo lag lumped in the delay; the default groups)",
+    )
+    s.add_argument(
+        "--robust-config",
+        metavar="PARAMS.yaml",
+        help="also write a parameters file for 'heli-lmi synth --config': design: robust over the identified set "
+        "(model_file --out, uncertainty_bounds at --bounds-sigma)",
+    )
+    s.add_argument(
+        "--bounds-sigma",
+        type=float,
+        metavar="K",
+        help="uncertainty_bounds hold every fitted derivative within K standard errors (default 3)",
     )
     s.add_argument("--figure", metavar="PNG", help="write the measured and predicted responses to this PNG")
     s.add_argument("--json", action="store_true", help="print one JSON object")

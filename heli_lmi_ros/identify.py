@@ -58,8 +58,10 @@ from heli_lmi_ros.model import (
     load_model,
     parse_model,
 )
+from heli_lmi_ros.paths import config_file
 from heli_lmi_ros.recording import BagError, read_bag
-from heli_lmi_ros.uncertainty import DEFAULT_GROUPS
+from heli_lmi_ros.settings import RosYamlLoader, validate
+from heli_lmi_ros.uncertainty import DEFAULT_GROUPS, parse_groups, uncertainty_set
 
 #: Derivatives estimated (every other key keeps the prior's value): the rotor-body coupling, damping,
 #: control and the couplings large enough to show in the response.  Xa = -g and Yb = g are thrust = weight.
@@ -106,6 +108,10 @@ RATES = ("p", "q", "r")
 #: Iterations of the first pass (equal weights): enough to reach the noise level from a prior 15 % off;
 #: the second pass goes on to convergence.
 PASS1_ITERATIONS = 15
+#: Standard errors per relative bound written by default (``heli-lmi identify --bounds-sigma``).
+BOUNDS_SIGMA = 3.0
+#: The packaged parameters file of ``design: robust`` that an identified set's parameters start from.
+ROBUST_CONFIG = "heli_lmi_robust.yaml"
 EXCITATION_TOPIC = "excitation"  # relative name (heli_lmi_ros.excitation_flight.EXCITATION)
 NS = 1_000_000_000
 
@@ -500,23 +506,89 @@ def write_model(result: Identification, bag: str | Path, out: str | Path, prior_
 
 
 def uncertainty_bounds(
-    result: Identification, k_sigma: float = 3.0, groups: Sequence[str] = DEFAULT_GROUPS
+    result: Identification, k_sigma: float = BOUNDS_SIGMA, groups: Sequence[str] = DEFAULT_GROUPS
 ) -> list[float]:
-    """Relative bound per uncertainty group (``uncertainty_groups`` entries): k sigma of its worst fitted key.
+    """Relative bound per uncertainty group (``uncertainty_groups`` entries) that holds its fitted keys to k sigma.
 
-    The keys a group holds but :data:`FITTED` does not have no standard error and do not count; the
-    Cramér–Rao errors are optimistic when the model structure is not the vehicle's, so this is the
-    smallest set the flight supports, not a guaranteed one.
+    A group's factor ``s in [1 - delta, 1 + delta]`` multiplies each of its keys (:mod:`heli_lmi_ros.uncertainty`),
+    so a key estimated at ``p`` with standard error ``se`` spans ``p +- k se`` once ``delta >= r = k se / |p|``;
+    the group takes its worst key.  ``tau_f`` is scaled through ``1/tau_f`` (it becomes ``tau_f / s``), whose
+    lower end ``tau_f / (1 + delta)`` reaches ``tau_f - k se`` only at ``delta = r / (1 - r)`` (inf for r >= 1).
+    Keys a group holds but :data:`FITTED` does not have no standard error and do not count (they are scaled
+    with the group all the same).  The Cramér–Rao errors are optimistic when the model structure is not the
+    vehicle's, so this is the smallest set the flight supports, not a guaranteed one.
     """
     out = []
     for group in groups:
-        keys = [k for k in group.partition(":")[2].split(",") if k in FITTED]
-        out.append(max((k_sigma * result.standard_errors[k] / abs(result.values[k]) for k in keys), default=0.0))
+        rel = [0.0]
+        for key in (k.strip() for k in group.partition(":")[2].split(",")):
+            if key in FITTED:
+                r = k_sigma * result.standard_errors[key] / abs(result.values[key])
+                rel.append((r / (1.0 - r) if r < 1.0 else math.inf) if key == "tau_f" else r)
+        out.append(max(rel))
     return out
 
 
-def report(result: Identification, out: str | Path) -> dict[str, Any]:
-    """JSON-ready report of ``heli-lmi identify``: per parameter prior, estimate, error; fit per channel."""
+def robust_parameters(
+    result: Identification,
+    model_path: str | Path,
+    k_sigma: float = BOUNDS_SIGMA,
+    groups: Sequence[str] = DEFAULT_GROUPS,
+) -> dict[str, Any]:
+    """Build the ``ros__parameters`` of ``design: robust`` over the identified set (validated, vertices counted).
+
+    They are the packaged robust parameters (``config/heli_lmi_robust.yaml``: its authority margin and ideal
+    loop, the only one the robust design is made on) with ``model_file`` the identified file (absolute, so
+    the file works from any directory) and ``uncertainty_bounds`` from :func:`uncertainty_bounds`.
+
+    Raises
+    ------
+    ConfigError
+        A group's bound is not below 1 (the flight leaves a key's sign open at k sigma), or the set has
+        more vertices than the robust design takes.
+    """
+    bounds = uncertainty_bounds(result, k_sigma, groups)
+    for group, bound in zip(groups, bounds, strict=True):
+        if not bound < 1.0:
+            raise ConfigError(
+                f"uncertainty group '{group.partition(':')[0]}' would need a bound of {bound:.3g} at {k_sigma:g} "
+                "sigma (at most < 1: a sign would be open); fly more excitation or give a smaller --bounds-sigma"
+            )
+    base = yaml.load(config_file(ROBUST_CONFIG).read_text(encoding="utf-8"), Loader=RosYamlLoader)
+    params = {
+        **base["/**"]["ros__parameters"],
+        "model_file": str(Path(model_path).resolve()),
+        "uncertainty_groups": list(groups),
+        "uncertainty_bounds": bounds,
+        "uncertainty_model_files": [""],
+    }
+    checked = validate(params, f"{ROBUST_CONFIG} with the identified bounds")
+    uncertainty_set(result.model, parse_groups(checked["uncertainty_groups"], checked["uncertainty_bounds"]))
+    return params
+
+
+def write_robust_config(params: dict[str, Any], bag: str | Path, out: str | Path, k_sigma: float) -> Path:
+    """Write :func:`robust_parameters` ``params`` as a parameters file for ``heli-lmi synth --config`` or the nodes."""
+    out = Path(out)
+    header = (
+        f"# design: robust over the model set identified from {bag} by heli-lmi identify: each uncertainty\n"
+        f"# group's bound holds its fitted derivatives within {k_sigma:g} Cramér-Rao standard errors of the\n"
+        f"# estimate (optimistic when the model structure is not the vehicle's). Base: {ROBUST_CONFIG}.\n"
+    )
+    text = header + yaml.safe_dump({"/**": {"ros__parameters": params}}, sort_keys=False, allow_unicode=True)
+    if yaml.load(text, Loader=RosYamlLoader)["/**"]["ros__parameters"] != params:
+        raise ConfigError(f"{out}: the written parameters do not read back as written")
+    try:
+        out.write_text(text, encoding="utf-8")
+    except OSError as exc:
+        raise ConfigError(f"{out}: cannot write the parameters file ({exc.strerror or exc})") from None
+    return out
+
+
+def report(
+    result: Identification, out: str | Path, k_sigma: float = BOUNDS_SIGMA, groups: Sequence[str] = DEFAULT_GROUPS
+) -> dict[str, Any]:
+    """JSON-ready report of ``heli-lmi identify``: per parameter prior, estimate, error; fit; k-sigma bounds."""
     return {
         "model_file": str(out),
         "fitted": list(FITTED),
@@ -527,8 +599,9 @@ def report(result: Identification, out: str | Path) -> dict[str, Any]:
         },
         "delay_given": result.delay_fixed,
         "fit": result.fit,
-        "uncertainty_groups": list(DEFAULT_GROUPS),
-        "uncertainty_bounds_3_sigma": uncertainty_bounds(result),
+        "uncertainty_groups": list(groups),
+        "uncertainty_bounds": uncertainty_bounds(result, k_sigma, groups),
+        "bounds_sigma": k_sigma,
         **result.info,
     }
 
@@ -546,6 +619,9 @@ def format_report(rep: dict[str, Any]) -> str:
         lines.append(f"  {k:6s} {p['prior']:11.5g} {p['value']:11.5g} {se:>10s}")
     lines.append("  fit    " + "  ".join(f"{c} VAF {v['vaf_percent']:.1f} %" for c, v in rep["fit"].items()))
     lines.append(f"  kept at the prior's values: {', '.join(rep['kept_from_prior'])}")
-    bounds = ", ".join(f"{b:.3g}" for b in rep["uncertainty_bounds_3_sigma"])
-    lines.append(f"  uncertainty_bounds: [{bounds}]  # 3 sigma per default uncertainty group (Cramér-Rao: optimistic)")
+    bounds = ", ".join(f"{b:.3g}" for b in rep["uncertainty_bounds"])
+    lines.append(
+        f"  uncertainty_bounds: [{bounds}]  # {rep['bounds_sigma']:g} sigma per uncertainty group (Cramér-Rao: "
+        "optimistic)" + (f"; design: robust over them in {rep['robust_config']}" if rep.get("robust_config") else "")
+    )
     return "\n".join(lines)

@@ -12,14 +12,27 @@ from scipy.integrate import quad
 from heli_lmi_ros import topics
 from heli_lmi_ros.actuators import ActuatorModel
 from heli_lmi_ros.cli import main
+from heli_lmi_ros.design import build_design
+from heli_lmi_ros.errors import ConfigError
 from heli_lmi_ros.excitation import Manoeuvre, Plan, default_plan, doublet_3211, log_chirp, multisine
 from heli_lmi_ros.excitation_flight import EXCITATION, fly
-from heli_lmi_ros.identify import DOMINANT, FITTED, identify
+from heli_lmi_ros.identify import (
+    DOMINANT,
+    FITTED,
+    identify,
+    robust_parameters,
+    uncertainty_bounds,
+    write_robust_config,
+)
 from heli_lmi_ros.model import HeliModel, build_matrices, load_model
 from heli_lmi_ros.recording import BagError, BagWriter, read_bag
+from heli_lmi_ros.settings import load_config, validate
+from heli_lmi_ros.uncertainty import DEFAULT_GROUPS, from_params
 
 #: Odometry noise of the truth flights: velocity m/s, rate rad/s, attitude rad (GPS/INS-class).
 NOISE = (0.02, 0.005, 0.002)
+#: Noisier odometry (a small vehicle's INS): 0.05 m/s, 0.01 rad/s, 0.005 rad.
+NOISE_REALISTIC = (0.05, 0.01, 0.005)
 DELAY = 0.02  # s, transport delay of the plant (no servo)
 #: The perturbed true model: +-15 % on every dominant derivative but two, and on Nv.
 PERTURBATION = {
@@ -151,6 +164,8 @@ def test_identify_refuses_a_flight_whose_response_is_noise(model, tmp_path):
         (["--delay", "-0.01"], "--delay must be in [0, 0.2] s, got -0.01"),
         (["--delay", "nan"], "--delay must be in [0, 0.2] s, got nan"),
         ([], "no such bag"),
+        (["--bounds-sigma", "0"], "--bounds-sigma must be a positive number of standard errors, got 0.0"),
+        (["--bounds-sigma", "inf"], "--bounds-sigma must be a positive number of standard errors, got inf"),
     ],
 )
 def test_cli_bad_input_exits_2_in_one_line(tmp_path, capsys, args, message):
@@ -160,39 +175,110 @@ def test_cli_bad_input_exits_2_in_one_line(tmp_path, capsys, args, message):
     assert not (tmp_path / "m.yaml").exists()
 
 
+def test_cli_refuses_robust_config_paths_before_reading_the_bag(tmp_path, capsys):
+    """An existing --robust-config (without --force), or the --out file itself: exit 2, one line, no bag read."""
+    existing = tmp_path / "robust.yaml"
+    existing.write_text("keep")
+    base = ["identify", str(tmp_path / "missing"), "--out", str(tmp_path / "m.yaml"), "--robust-config"]
+    assert main([*base, str(existing)]) == 2
+    assert "already exists; use --force to replace it (--robust-config)" in capsys.readouterr().err
+    assert main([*base, str(tmp_path / "m.yaml")]) == 2
+    assert "is the --out model file" in capsys.readouterr().err
+    assert existing.read_text() == "keep" and not (tmp_path / "m.yaml").exists()
+
+
 # -- truth tests (a 90 s flight and the fit each take 10-20 s) --------------------------------------------
 @pytest.fixture(scope="module")
 def truth_bags(tmp_path_factory) -> dict[str, tuple]:
-    """The packaged model at 100 Hz odometry, and a +-15 % perturbed one at 200 Hz starting at t = 1000 s."""
+    """The packaged model at 100 Hz odometry; a +-15 % perturbed one at 200 Hz from t = 1000 s, and noisier."""
     root = tmp_path_factory.mktemp("identify")
     nominal = load_model()
     bags = {}
-    for name, true, rate, start in (
-        ("nominal", nominal, 100.0, 0.0),
-        ("perturbed", perturbed(nominal, PERTURBATION), 200.0, 1000.0),
+    for name, true, rate, start, noise in (
+        ("nominal", nominal, 100.0, 0.0, NOISE),
+        ("perturbed", perturbed(nominal, PERTURBATION), 200.0, 1000.0, NOISE),
+        ("noisy", perturbed(nominal, PERTURBATION), 100.0, 0.0, NOISE_REALISTIC),
     ):
         path = root / name
-        res = fly(true, default_plan(), path, 90.0, 100.0, rate, delay_plant(), NOISE, start_time=start, seed=3)
+        res = fly(true, default_plan(), path, 90.0, 100.0, rate, delay_plant(), noise, start_time=start, seed=3)
         assert not res.aborted
         bags[name] = (path, true)
     return bags
 
 
+@pytest.fixture(scope="module")
+def identified(truth_bags) -> dict[str, object]:
+    """identify's result on each truth bag (the delay estimated)."""
+    return {name: identify(path) for name, (path, _) in truth_bags.items()}
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("case", ["nominal", "perturbed"])
-def test_identify_recovers_the_true_model(truth_bags, case):
+def test_identify_recovers_the_true_model(truth_bags, identified, case):
     """Dominant derivatives within 3 %, every fitted one within 4 standard errors, the delay within 1 ms.
 
     The perturbed case starts 15 % away, so a fit that returned its prior would fail by 15 %.
     """
-    path, true = truth_bags[case]
-    res = identify(path)
+    _, true = truth_bags[case]
+    res = identified[case]
     for key in DOMINANT:
         assert res.values[key] == pytest.approx(true.params[key], rel=0.03), key
     for key in FITTED:  # the Cramér-Rao bound describes the scatter (white noise, exact model structure)
         assert abs(res.values[key] - true.params[key]) <= 4.0 * res.standard_errors[key], key
     assert res.values["delay"] == pytest.approx(DELAY, abs=1e-3)
     assert min(v["vaf_percent"] for v in res.fit.values()) > 95.0
+
+
+@pytest.mark.slow
+def test_identify_with_noisier_odometry_meets_the_10_percent_goal(truth_bags, identified):
+    """0.05 m/s, 0.01 rad/s, 0.005 rad: dominant ones within the issue's 10 %, every fitted within 4 sigma.
+
+    Xu's standard error is about 3.3 % here (its information is the velocities' slow wander, under the
+    largest noise), so 3 % is beyond a 90 s flight for it; the others' errors are below 0.6 %.
+    """
+    _, true = truth_bags["noisy"]
+    res = identified["noisy"]
+    for key in DOMINANT:
+        assert res.values[key] == pytest.approx(true.params[key], rel=0.10), key
+    for key in FITTED:
+        assert abs(res.values[key] - true.params[key]) <= 4.0 * res.standard_errors[key], key
+    assert res.values["delay"] == pytest.approx(DELAY, abs=1e-3)
+
+
+@pytest.mark.slow
+def test_uncertainty_bounds_hold_every_fitted_key_within_k_sigma(identified, tmp_path):
+    """The set's vertices span each fitted key's estimate +- k se, exactly so for each group's worst key.
+
+    The referee is the vertex models of :mod:`heli_lmi_ros.uncertainty` (tau_f through 1/tau_f), not the
+    bound formula; the plain groups' bounds are also k se / |value| of their worst key, as the brief states.
+    """
+    res, k = identified["noisy"], 2.0
+    bounds = uncertainty_bounds(res, k)
+    params = validate(robust_parameters(res, tmp_path / "model.yaml", k))
+    assert params["design"] == "robust" and params["uncertainty_bounds"] == bounds
+    assert params["uncertainty_groups"] == list(DEFAULT_GROUPS)
+    vertices = from_params(params, res.model).vertices()
+    assert len(vertices) == 64
+    for group, bound in zip(DEFAULT_GROUPS, bounds, strict=True):
+        keys = [key for key in group.partition(":")[2].split(",") if key in FITTED]
+        rel = {key: k * res.standard_errors[key] / abs(res.values[key]) for key in keys}
+        if "tau_f" not in keys:
+            assert bound == max(rel.values())
+        tight = []
+        for key in keys:
+            span = [v.params[key] for v in vertices]
+            lo, hi = res.values[key] - k * res.standard_errors[key], res.values[key] + k * res.standard_errors[key]
+            eps = 1e-12 * abs(res.values[key])  # a few roundings of p (1 +- delta), or of tau_f / (1 +- delta)
+            assert min(span) <= lo + eps and max(span) >= hi - eps, key
+            tight.append(abs(min(span) - lo) <= eps or abs(max(span) - hi) <= eps)
+        assert any(tight), group  # not wider than the worst key needs
+
+
+@pytest.mark.slow
+def test_robust_parameters_refuse_a_bound_of_one(identified, tmp_path):
+    """At 100 sigma Xu's +-330 % leaves its sign open: refused in one line naming the group."""
+    with pytest.raises(ConfigError, match=r"^uncertainty group 'force' would need a bound of [\d.]+ at 100 sigma"):
+        robust_parameters(identified["noisy"], tmp_path / "model.yaml", 100.0)
 
 
 @pytest.mark.slow
@@ -239,21 +325,43 @@ def test_cli_writes_a_model_file_that_loads(truth_bags, tmp_path, capsys):
     text = out.read_text()
     assert f"IDENTIFIED from {path}" in text and text.count(f"identified from {path}") == len(FITTED)
     assert rep["parameters"]["delay"] == {"prior": DELAY, "value": DELAY, "standard_error": 0.0}
-    # 3 sigma of the worst fitted key per default group: the rotor-lag group is tau_f alone
-    tau = rep["parameters"]["tau_f"]
-    assert rep["uncertainty_bounds_3_sigma"][2] == pytest.approx(3 * tau["standard_error"] / tau["value"], rel=1e-12)
+    # 3 sigma of the worst fitted key per default group, relative to its value
+    force = [k for k in DEFAULT_GROUPS[0].partition(":")[2].split(",") if k in FITTED]
+    rel = [3 * rep["parameters"][k]["standard_error"] / abs(rep["parameters"][k]["value"]) for k in force]
+    assert rep["bounds_sigma"] == 3.0 and rep["uncertainty_bounds"][0] == max(rel)
     assert main(["identify", str(path), "--out", str(out)]) == 2
     assert "already exists" in capsys.readouterr().err
 
 
+#: Two groups (4 vertices): the robust SDP test's set, whose synthesis takes seconds, not the minutes of 64.
+TWO_GROUPS = (
+    "airframe:" + ",".join(k for k in FITTED if k != "tau_f"),
+    "rotor_lag:tau_f",
+)
+
+
 @pytest.mark.slow
-def test_identified_model_synthesises_certified_gains(truth_bags, tmp_path, capsys):
-    """The default design on the identified (perturbed) model: status certified, as synthesis_node would publish."""
-    path, _ = truth_bags["perturbed"]
-    out = tmp_path / "identified.yaml"
-    assert main(["identify", str(path), "--out", str(out)]) == 0
+def test_identified_model_synthesises_certified_gains(truth_bags, identified, tmp_path, capsys):
+    """The identified (noisier) model: the default design certified; design: robust over its set is accepted.
+
+    ``--robust-config`` with the default groups validates as the nodes read it and builds its 64 vertex
+    models; the robust SDP is solved over the same flight's two-group set (4 vertices, 3 sigma).
+    """
+    path, _ = truth_bags["noisy"]
+    out, robust = tmp_path / "identified.yaml", tmp_path / "robust.yaml"
+    assert main(["identify", str(path), "--out", str(out), "--robust-config", str(robust), "--json"]) == 0
+    rep = json.loads(capsys.readouterr().out)
+    assert rep["robust_config"] == str(robust)
+    params = load_config(robust)  # the file validates as the nodes read it
+    assert params["design"] == "robust" and params["uncertainty_bounds"] == rep["uncertainty_bounds"]
+    assert load_model(params["model_file"]).params == load_model(out).params
+    assert len(build_design(params).vertices) == 64
     config = tmp_path / "params.yaml"
     config.write_text(f"/**:\n  ros__parameters:\n    model_file: {out}\n")
-    capsys.readouterr()
     assert main(["synth", "--config", str(config), "--json"]) == 0
     assert json.loads(capsys.readouterr().out)["status"] == "certified"
+    two = tmp_path / "robust_two_groups.yaml"
+    write_robust_config(robust_parameters(identified["noisy"], out, 3.0, TWO_GROUPS), path, two, 3.0)
+    assert main(["synth", "--config", str(two), "--json"]) == 0
+    synth = json.loads(capsys.readouterr().out)
+    assert synth["design"] == "robust" and synth["status"] == "certified"
