@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 
 import numpy as np
 import pytest
@@ -140,10 +141,31 @@ def test_identify_refuses_a_short_bag(model, tmp_path):
         identify(tmp_path / "bag")
 
 
-def test_identify_refuses_a_bag_without_excitation(model, tmp_path):
+def test_identify_refuses_a_bag_without_excitation(model, tmp_path, capsys):
+    """The library raises BagError; the command says so in one line (exit 2) and writes nothing."""
     fly(model, Plan(()), tmp_path / "bag", duration=30.0, noise=NOISE)
     with pytest.raises(BagError, match="no excitation"):
         identify(tmp_path / "bag")
+    out = tmp_path / "m.yaml"
+    assert main(["identify", str(tmp_path / "bag"), "--out", str(out), "--robust-config", str(tmp_path / "r")]) == 2
+    err = capsys.readouterr().err
+    assert "no excitation (its excitation topic is zero throughout)" in err and err.count("\n") == 1
+    assert not out.exists() and not (tmp_path / "r").exists()
+
+
+def test_identify_refuses_a_control_derivative_it_cannot_pin_down(model, tmp_path, capsys, monkeypatch):
+    """Only the lateral cyclic swept: the unexcited Alon is the worst-known control derivative, refused by name.
+
+    Its first-pass error is a few percent (the closed loop's noise feedback excites lon a little), so the
+    10 % rule lets it pass; at a 2 % rule it is refused, in one line, before anything is written.
+    """
+    fly(model, Plan((Manoeuvre("lat", "chirp", 1.0, 0.08, 20.0),)), tmp_path / "bag", duration=25.0, noise=NOISE)
+    monkeypatch.setattr("heli_lmi_ros.identify.MAX_RELATIVE_ERROR", 0.02)
+    out = tmp_path / "m.yaml"
+    assert main(["identify", str(tmp_path / "bag"), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert re.search(r"too little excitation to identify: Alon would have a \d+ % standard error \(> 2 %\)", err)
+    assert err.count("\n") == 1 and not out.exists()
 
 
 def test_identify_refuses_a_flight_whose_response_is_noise(model, tmp_path):
