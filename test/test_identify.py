@@ -11,13 +11,9 @@ import pytest
 from scipy.integrate import quad
 
 from heli_lmi_ros import topics
-from heli_lmi_ros.actuators import ActuatorModel
-from heli_lmi_ros.cli import main
-from heli_lmi_ros.design import build_design
-from heli_lmi_ros.errors import ConfigError
-from heli_lmi_ros.excitation import Manoeuvre, Plan, default_plan, doublet_3211, log_chirp, multisine
-from heli_lmi_ros.excitation_flight import EXCITATION, fly
-from heli_lmi_ros.identify import (
+from heli_lmi_ros.analysis.excitation import Manoeuvre, Plan, default_plan, doublet_3211, log_chirp, multisine
+from heli_lmi_ros.analysis.excitation_flight import EXCITATION, fly
+from heli_lmi_ros.analysis.identify import (
     DOMINANT,
     FITTED,
     identify,
@@ -25,10 +21,14 @@ from heli_lmi_ros.identify import (
     uncertainty_bounds,
     write_robust_config,
 )
-from heli_lmi_ros.model import HeliModel, build_matrices, load_model
-from heli_lmi_ros.recording import BagError, BagWriter, read_bag
+from heli_lmi_ros.bag.recording import BagError, BagWriter, read_bag
+from heli_lmi_ros.cli import main
+from heli_lmi_ros.errors import ConfigError
+from heli_lmi_ros.model.actuators import ActuatorModel
+from heli_lmi_ros.model.hover import HeliModel, build_matrices, load_model
+from heli_lmi_ros.model.uncertainty import DEFAULT_GROUPS, from_params
+from heli_lmi_ros.pipeline import build_design
 from heli_lmi_ros.settings import load_config, validate
-from heli_lmi_ros.uncertainty import DEFAULT_GROUPS, from_params
 
 #: Odometry noise of the truth flights: velocity m/s, rate rad/s, attitude rad (GPS/INS-class).
 NOISE = (0.02, 0.005, 0.002)
@@ -160,7 +160,7 @@ def test_identify_refuses_a_control_derivative_it_cannot_pin_down(model, tmp_pat
     10 % rule lets it pass; at a 2 % rule it is refused, in one line, before anything is written.
     """
     fly(model, Plan((Manoeuvre("lat", "chirp", 1.0, 0.08, 20.0),)), tmp_path / "bag", duration=25.0, noise=NOISE)
-    monkeypatch.setattr("heli_lmi_ros.identify.MAX_RELATIVE_ERROR", 0.02)
+    monkeypatch.setattr("heli_lmi_ros.analysis.identify.MAX_RELATIVE_ERROR", 0.02)
     out = tmp_path / "m.yaml"
     assert main(["identify", str(tmp_path / "bag"), "--out", str(out)]) == 2
     err = capsys.readouterr().err
@@ -271,7 +271,7 @@ def test_identify_with_noisier_odometry_meets_the_10_percent_goal(truth_bags, id
 def test_uncertainty_bounds_hold_every_fitted_key_within_k_sigma(identified, tmp_path):
     """The set's vertices span each fitted key's estimate +- k se, exactly so for each group's worst key.
 
-    The referee is the vertex models of :mod:`heli_lmi_ros.uncertainty` (tau_f through 1/tau_f), not the
+    The referee is the vertex models of :mod:`heli_lmi_ros.model.uncertainty` (tau_f through 1/tau_f), not the
     bound formula; the plain groups' bounds are also k se / |value| of their worst key, as the brief states.
     """
     res, k = identified["noisy"], 2.0
