@@ -8,6 +8,7 @@ import re
 
 import numpy as np
 import pytest
+import yaml
 from scipy.integrate import quad
 
 from heli_lmi_ros import topics
@@ -19,7 +20,6 @@ from heli_lmi_ros.analysis.identify import (
     identify,
     robust_parameters,
     uncertainty_bounds,
-    write_robust_config,
 )
 from heli_lmi_ros.bag.recording import BagError, BagWriter, read_bag
 from heli_lmi_ros.cli import main
@@ -364,26 +364,29 @@ TWO_GROUPS = (
 
 @pytest.mark.slow
 def test_identified_model_synthesises_certified_gains(truth_bags, identified, tmp_path, capsys):
-    """The identified (noisier) model: the default design certified; design: robust over its set is accepted.
+    """The identified (noisier) model: the default design certified, and design: robust over its set.
 
-    ``--robust-config`` with the default groups validates as the nodes read it and builds its 64 vertex
-    models; the robust SDP is solved over the same flight's two-group set (4 vertices, 3 sigma).
+    The command takes the groups from ``--config`` (two groups, 4 vertices: a robust synthesis of seconds,
+    not the minutes of 64); the default groups' parameters validate and build their 64 vertex models.
     """
     path, _ = truth_bags["noisy"]
+    groups = tmp_path / "groups.yaml"
+    vehicle = {"servo_omega": [0.0], "uncertainty_groups": list(TWO_GROUPS)}  # the flight's ideal servos
+    groups.write_text(yaml.safe_dump({"/**": {"ros__parameters": vehicle}}))
     out, robust = tmp_path / "identified.yaml", tmp_path / "robust.yaml"
-    assert main(["identify", str(path), "--out", str(out), "--robust-config", str(robust), "--json"]) == 0
+    args = ["identify", str(path), "--out", str(out), "--config", str(groups), "--robust-config", str(robust)]
+    assert main([*args, "--json"]) == 0
     rep = json.loads(capsys.readouterr().out)
-    assert rep["robust_config"] == str(robust)
+    assert rep["robust_config"] == str(robust) and rep["uncertainty_groups"] == list(TWO_GROUPS)
     params = load_config(robust)  # the file validates as the nodes read it
-    assert params["design"] == "robust" and params["uncertainty_bounds"] == rep["uncertainty_bounds"]
+    assert params["design"] == "robust" and params["uncertainty_groups"] == list(TWO_GROUPS)
+    assert params["uncertainty_bounds"] == rep["uncertainty_bounds"]
     assert load_model(params["model_file"]).params == load_model(out).params
-    assert len(build_design(params).vertices) == 64
     config = tmp_path / "params.yaml"
     config.write_text(f"/**:\n  ros__parameters:\n    model_file: {out}\n")
     assert main(["synth", "--config", str(config), "--json"]) == 0
     assert json.loads(capsys.readouterr().out)["status"] == "certified"
-    two = tmp_path / "robust_two_groups.yaml"
-    write_robust_config(robust_parameters(identified["noisy"], out, 3.0, TWO_GROUPS), path, two, 3.0)
-    assert main(["synth", "--config", str(two), "--json"]) == 0
+    assert main(["synth", "--config", str(robust), "--json"]) == 0
     synth = json.loads(capsys.readouterr().out)
     assert synth["design"] == "robust" and synth["status"] == "certified"
+    assert len(build_design(validate(robust_parameters(identified["noisy"], out))).vertices) == 64
