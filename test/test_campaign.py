@@ -55,21 +55,13 @@ def test_batched_loop_equals_the_single_run_loop_on_each_sample(task, singles):
     A, B, single = singles
     run = simulate_batch(A, B, task.spec)
     for i, res in enumerate(single):
-        # numpy's vectorised sin/cos/atan2 differ from libm's in the last bit: over 2000 steps the
-        # round-off measured 1.4e-14 on states of order 5 (the scalar round trip is bit-identical, below).
+        # numpy's vectorised sin/cos/atan2 differ from libm's in the last bit, and a period's one map from
+        # its sub-steps (test_campaign_plant.py): over 2000 steps the round-off measured 1e-13 on states of
+        # order 5.
         np.testing.assert_allclose(run.x[i], res.x, rtol=0, atol=1e-11)
         np.testing.assert_allclose(run.raw[i], res.raw, rtol=0, atol=1e-11)
         np.testing.assert_allclose(run.u[i], res.u, rtol=0, atol=1e-11)
     assert not np.allclose(run.x[0], run.x[1], atol=1e-6)  # the samples do differ
-
-
-def test_with_the_scalar_attitude_round_trip_the_batch_is_bit_identical(task, singles, monkeypatch):
-    A, B, single = singles
-    monkeypatch.setattr(campaign, "measured_states", lambda x: np.array([measured_state(row) for row in x]))
-    run = simulate_batch(A, B, task.spec)
-    for i, res in enumerate(single):
-        np.testing.assert_array_equal(run.x[i], res.x)
-        np.testing.assert_array_equal(run.raw[i], res.raw)
 
 
 def test_saturation_clips_and_freezes_the_integrators_as_the_single_run(certified, tmp_path):

@@ -215,6 +215,10 @@ def test_wrap_angle_of_an_array_is_the_scalar_one_element_wise(rng):
         assert wi == (math.pi if r <= -math.pi else r)
 
 
+#: The campaign's period map against the embedded plant's sub-steps (see the test below).
+ATOL = 1e-11
+
+
 def _dare_gains(design):
     """Discrete LQR gains on the default design's sampled model (39 states): a stable law without an SDP."""
     sys = design.system
@@ -230,8 +234,10 @@ def _dare_gains(design):
 def test_the_campaign_batch_is_the_embedded_loop_of_the_flying_design(monkeypatch, rng, lags):
     """No synthesis: DARE gains with FIR taps on the default loop (servos, 40 ms, replica); batch == embedded run.
 
-    With the scalar attitude round trip the two share every float operation, so they agree bit for bit; a
-    second sample with another model runs beside it untouched.
+    With the scalar attitude round trip the two share every float operation but the plant's: the campaign
+    advances a control period by one exact map, the embedded plant by its sub-steps, which agree to round-off
+    (``test_campaign_plant.py``; measured 1e-13 here over 2000 periods on states of order 5: ATOL is 100x
+    that). A second sample with another model runs beside it untouched.
     """
     params = validate({"sim_rate": 400.0, "scenario": "paper"})
     design = build_design(params)
@@ -245,9 +251,9 @@ def test_the_campaign_batch_is_the_embedded_loop_of_the_flying_design(monkeypatc
     monkeypatch.setattr(campaign, "measured_states", lambda x: np.array([measured_state(row) for row in x]))
     m = design.model
     run = simulate_batch(np.stack([m.A, 1.1 * m.A]), np.stack([m.B, m.B]), spec)
-    np.testing.assert_array_equal(run.x[0], single.x)
-    np.testing.assert_array_equal(run.raw[0], single.raw)
-    np.testing.assert_array_equal(run.u[0], single.u)
+    np.testing.assert_allclose(run.x[0], single.x, rtol=0, atol=ATOL)
+    np.testing.assert_allclose(run.raw[0], single.raw, rtol=0, atol=ATOL)
+    np.testing.assert_allclose(run.u[0], single.u, rtol=0, atol=ATOL)
     assert np.abs(single.x[:, 0]).max() > 0.5  # it flew the steps
     assert not np.allclose(run.x[1], run.x[0], atol=1e-3)
 
@@ -412,8 +418,8 @@ def test_the_campaign_batch_is_the_embedded_loop_of_an_ideal_design(monkeypatch)
     monkeypatch.setattr(campaign, "measured_states", lambda x: np.array([measured_state(row) for row in x]))
     m = design.model
     run = simulate_batch(m.A[None], m.B[None], spec)
-    np.testing.assert_array_equal(run.x[0], single.x)
-    np.testing.assert_array_equal(run.u[0], single.u)
+    np.testing.assert_allclose(run.x[0], single.x, rtol=0, atol=ATOL)
+    np.testing.assert_allclose(run.u[0], single.u, rtol=0, atol=ATOL)
 
 
 def test_the_campaign_normalises_each_channel_by_its_largest_target(tmp_path):

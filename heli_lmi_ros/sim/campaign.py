@@ -3,11 +3,13 @@
 Every model runs the controller semantics of :func:`heli_lmi_ros.sim.embedded.run_closed_loop`
 (gains synthesised once on the nominal design), vectorised over the sample axis:
 
-* control rate ``1/dt_c``; the plant advances ``sim_rate/control_rate`` exact-ZOH sub-steps
-  per period holding the command, with ``Phi`` (N, n, n) and ``Gamma`` (N, n, m) per model; with the
-  actuator model of the loop that flies, as :class:`heli_lmi_ros.runtime.plant.Plant`: the servos in series
-  (state ``[x; s]``), the delay line on an integer-nanosecond clock with every sub-step cut where a
-  delayed command reaches the servos, the servos' travel and rate limits;
+* control rate ``1/dt_c``; the plant is :class:`heli_lmi_ros.runtime.plant.Plant`'s, ``sim_rate/control_rate``
+  exact-ZOH sub-steps per period holding the command, with ``Phi`` (N, n, n) and ``Gamma`` (N, n, m) per
+  model; with the actuator model of the loop that flies, the servos in series (state ``[x; s]``), the delay
+  line on an integer-nanosecond clock with every sub-step cut where a delayed command reaches the servos,
+  the servos' travel and rate limits at each sub-step's end.  Where no limit binds within a period (checked
+  on the servo states, which do not depend on the airframe), the period's sub-steps are one exact map,
+  equal to them to round-off: the plant costs one batched product a period instead of one a sub-step;
 * the controller sees the state after the Odometry round trip
   (:func:`heli_lmi_ros.bag.messages.measured_state`: a = b = 0, attitude through a quaternion),
   then the measured flapping;
@@ -34,7 +36,7 @@ from scipy.linalg import expm
 
 from heli_lmi_ros.certify.sampled import spectral_radius
 from heli_lmi_ros.certify.vertices import augmented
-from heli_lmi_ros.core.linalg import matvec
+from heli_lmi_ros.core.linalg import matvec, zoh
 from heli_lmi_ros.core.reference import ReferenceModel, Scenario
 from heli_lmi_ros.errors import ConfigError
 from heli_lmi_ros.model.actuators import ActuatorModel
@@ -185,6 +187,7 @@ class _BatchPlant:
         ch = np.zeros(0, dtype=int) if actuator is None else actuator.servo_channels
         self.pos = n + 2 * np.arange(ch.size)
         self.rate_limit = np.zeros(0) if actuator is None else actuator.rate_limit[ch]
+        self.periods: dict[tuple[int, int | None], tuple[np.ndarray, np.ndarray]] = {}
 
     def set_command(self, u: np.ndarray) -> None:
         """Hold the commands (N, m) from now (they reach the servos ``delay`` later)."""
@@ -218,6 +221,75 @@ class _BatchPlant:
             rate = self.pos[limited] + 1
             self.xs[:, rate] = np.clip(self.xs[:, rate], -self.rate_limit[limited], self.rate_limit[limited])
 
+    def _period_maps(self, n_sub: int, arrival: int | None) -> tuple[np.ndarray, np.ndarray]:
+        """``[Phi_T, G_old, G_new]`` (N, n_x, n_x + 2m) of a period, and the servo states' maps at its sub-step ends.
+
+        ``arrival``: where in the period (ns from its start) the next command reaches the servos, or None.
+        The servo maps ``(n_sub, k2, k2 + 2m)`` give ``s_j`` from ``[s_0; u_old; u_new]``; the servos do not
+        depend on the airframe, so they are the same for every model.
+        """
+        key = (n_sub, arrival)
+        if key not in self.periods:
+            T = n_sub * self.h_ns
+            cut = T if arrival is None else arrival
+            Phi_T = self._piece(T)[0]
+            Phi_b, Gamma_b = self._piece(T - cut) if cut < T else (None, None)
+            _, Gamma_a = self._piece(cut)
+            G_old = Gamma_a if Phi_b is None else Phi_b @ Gamma_a
+            G_new = np.zeros_like(G_old) if Gamma_b is None else Gamma_b
+            fused = np.concatenate([Phi_T, G_old, G_new], axis=2)
+            servo = np.zeros((n_sub, 0, 0))
+            if self.pos.size:
+                A_s, B_s, _, _ = self.actuator.servo_bank()
+                k2, m = B_s.shape
+                M, ends = np.eye(k2 + 2 * m)[:k2], []  # s as a map of [s_0; u_old; u_new]
+                t = 0
+                for j in range(1, n_sub + 1):
+                    end = j * self.h_ns
+                    for a, b, u in ((t, min(end, cut), 0), (max(t, cut), end, 1)):
+                        if b > a:  # a piece of this sub-step with the old (0) or the new (1) command
+                            Phi_s, Gamma_s = zoh(A_s, B_s, (b - a) / NS)
+                            M = Phi_s @ M
+                            M[:, k2 + u * m : k2 + (u + 1) * m] += Gamma_s
+                    t = end
+                    ends.append(M.copy())
+                servo = np.stack(ends)
+            self.periods[key] = (fused, servo)
+        return self.periods[key]
+
+    def period(self, n_sub: int) -> None:
+        """Advance one control period of ``n_sub`` sub-steps, as :meth:`step` ``n_sub`` times would, to round-off.
+
+        One exact ZOH map over the period, the delayed command's arrival included, replaces the sub-steps
+        wherever no servo travel or rate limit binds at a sub-step's end (checked on the servo states alone);
+        a period in which one does is stepped sub-step by sub-step, so the limits act exactly as in Plant.
+        """
+        t, T = self.t_ns, n_sub * self.h_ns
+        while self.queue and self.queue[0][0] <= t:
+            self.u_in = self.queue.popleft()[1]
+        arrivals = [a for a, _ in self.queue if a < t + T]
+        if len(arrivals) > 1:  # more than one command a period: only sub-steps follow them
+            for _ in range(n_sub):
+                self.step()
+            return
+        arrival = arrivals[0] - t if arrivals else None
+        u_old = np.clip(self.u_in, -1.0, 1.0)
+        u_new = np.clip(self.queue[0][1], -1.0, 1.0) if arrivals else np.zeros_like(u_old)
+        fused, servo = self._period_maps(n_sub, arrival)
+        if self.pos.size:
+            v = np.concatenate([self.xs[:, self.n :], u_old, u_new], axis=1)
+            s = (v @ servo.reshape(-1, v.shape[1]).T).reshape(v.shape[0], n_sub, -1)  # at every sub-step's end
+            k = self.pos - self.n
+            limited = self.rate_limit > 0.0
+            if (np.abs(s[:, :, k]) > 1.0).any() or (np.abs(s[:, :, k[limited] + 1]) > self.rate_limit[limited]).any():
+                for _ in range(n_sub):
+                    self.step()
+                return
+        self.xs = matvec(fused, np.concatenate([self.xs, u_old, u_new], axis=1))
+        if arrivals:
+            self.u_in = self.queue.popleft()[1]
+        self.t_ns = t + T
+
 
 def simulate_batch(A: np.ndarray, B: np.ndarray, spec: LoopSpec) -> BatchRun:
     """Simulate the closed loop of ``spec`` on N models at once.
@@ -231,19 +303,19 @@ def simulate_batch(A: np.ndarray, B: np.ndarray, spec: LoopSpec) -> BatchRun:
     plant = _BatchPlant(A, B, spec.actuator, spec.dt_c / spec.n_sub)
     steps = spec.r.shape[0]
     state = spec.law.start(N)
-    hist_x = np.empty((N, steps, n))
-    hist_raw = np.empty((N, steps, m))
-    hist_u = np.empty((N, steps, m))
+    # time-major while written (one contiguous block a period), sample-major views for the figures
+    hist_x = np.empty((steps, N, n))
+    hist_raw = np.empty((steps, N, m))
+    hist_u = np.empty((steps, N, m))
     for k in range(steps):
         x = plant.xs[:, :n]
         xm = measured_states(x)
         xm[:, _FLAP] = x[:, _FLAP]  # the flapping measurement of the same instant
         out = spec.law.step(state, xm, np.broadcast_to(spec.r[k], (N, spec.r.shape[1])))
-        hist_x[:, k], hist_raw[:, k], hist_u[:, k] = x, out.raw, out.u
+        hist_x[k], hist_raw[k], hist_u[k] = x, out.raw, out.u
         plant.set_command(out.u)
-        for _ in range(spec.n_sub):
-            plant.step()
-    return BatchRun(hist_x, hist_raw, hist_u)
+        plant.period(spec.n_sub)
+    return BatchRun(*(h.transpose(1, 0, 2) for h in (hist_x, hist_raw, hist_u)))
 
 
 def batch_metrics(run: BatchRun, spec: LoopSpec) -> dict[str, np.ndarray]:
