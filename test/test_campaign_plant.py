@@ -28,45 +28,78 @@ def _models(N: int = 3) -> tuple[np.ndarray, np.ndarray]:
     return np.stack([m.A * s for s in scale]), np.stack([m.B / s for s in scale])
 
 
-def _actuator(delay: float, rate_limit: float = 0.0, omega: float = 36.0) -> ActuatorModel:
+def _actuator(delay: float, rate_limit: float | np.ndarray = 0.0, omega: float = 36.0) -> ActuatorModel:
     return ActuatorModel(
-        omega=np.full(4, omega), damping=np.full(4, 0.5), actuator_delay=delay, rate_limit=np.full(4, rate_limit)
+        omega=np.full(4, omega),
+        damping=np.full(4, 0.5),
+        actuator_delay=delay,
+        rate_limit=np.broadcast_to(rate_limit, (4,)).astype(float),
     )
 
 
-def _fly(plant: _BatchPlant, commands: np.ndarray, fused: bool) -> np.ndarray:
-    """Set each period's command (periods, N, m) and advance; return the states at the periods' ends."""
-    out = []
-    for u in commands:
-        plant.set_command(u)
-        if fused:
-            plant.period(N_SUB)
-        else:
-            for _ in range(N_SUB):
-                plant.step()
-        out.append(plant.xs.copy())
-    return np.array(out)
-
-
-@pytest.mark.parametrize(
-    "actuator",
-    [
+def _actuators() -> list[ActuatorModel | None]:
+    return [
         None,  # ideal: no servos, no delay
         _actuator(0.04),  # the default loop: the delay a whole number of periods
         _actuator(0.0333),  # a command reaching the servos inside a period, off the sub-step grid
         _actuator(0.0034),  # inside the first sub-step of the period
         _actuator(0.006),  # on a sub-step boundary inside the period
-    ],
-    ids=["ideal", "40ms", "33.3ms", "3.4ms", "6ms"],
-)
-def test_a_period_map_is_its_sub_steps_to_round_off(actuator, rng):
+        _actuator(0.0034, omega=0.0),  # a delay and no servos
+    ]
+
+
+IDS = ["ideal", "40ms", "33.3ms", "3.4ms", "6ms", "delay-only"]
+
+
+@pytest.mark.parametrize("actuator", _actuators(), ids=IDS)
+def test_a_period_map_is_its_sub_steps_to_round_off(actuator, rng, monkeypatch):
+    """And no sub-step is taken where no limit binds; over-range commands are clipped as the sub-steps clip them."""
     A, B = _models()
-    commands = rng.uniform(-0.3, 0.3, (60, A.shape[0], 4))  # small: no servo limit binds
-    sub = _fly(_BatchPlant(A, B, actuator, T / N_SUB), commands, fused=False)
-    fused = _fly(_BatchPlant(A, B, actuator, T / N_SUB), commands, fused=True)
+    scale = 0.3 if actuator is not None and actuator.servo_channels.size else 1.5  # servos: no limit binds
+    commands = rng.uniform(-scale, scale, (60, A.shape[0], 4))
+    ref = _BatchPlant(A, B, actuator, T / N_SUB)
+    sub, held = [], []
+    for u in commands:
+        ref.set_command(u)
+        for _ in range(N_SUB):
+            ref.step()
+        sub.append(ref.xs.copy())
+        held.append(ref.u_in.copy())
+
+    def no_sub_steps(self: _BatchPlant) -> None:
+        raise AssertionError("a period was stepped by sub-steps where no limit binds")
+
+    monkeypatch.setattr(_BatchPlant, "step", no_sub_steps)
+    plant = _BatchPlant(A, B, actuator, T / N_SUB)
+    for k, u in enumerate(commands):
+        plant.set_command(u)
+        plant.period(N_SUB)
+        np.testing.assert_allclose(plant.xs, sub[k], rtol=0, atol=RTOL * np.abs(sub).max())
+        np.testing.assert_array_equal(plant.u_in, held[k])  # the command held at the period's end
     assert np.abs(sub).max() > 1e-2  # it moved
-    np.testing.assert_allclose(fused, sub, rtol=0, atol=RTOL * np.abs(sub).max())
-    assert not np.array_equal(fused[:, 0], fused[:, 1])  # the models differ
+    assert not np.array_equal(plant.xs[0], plant.xs[1])  # the models differ
+
+
+@pytest.mark.parametrize("actuator", [a for a in _actuators() if a is not None and a.servo_channels.size], ids=IDS[1:5])
+def test_the_servo_maps_are_the_servo_states_at_each_sub_steps_end(actuator, rng):
+    """``s_j`` from ``[s_0; u_old; u_new]`` against the sub-steps themselves, from a random servo state."""
+    A, B = _models(1)
+    plant = _BatchPlant(A, B, actuator, T / N_SUB)
+    n = plant.n
+    for _ in range(7):  # past the delay: a command reaches the servos in every period
+        plant.set_command(rng.uniform(-0.3, 0.3, (1, 4)))
+        plant.period(N_SUB)
+    plant.xs[:, n:] = rng.uniform(-0.5, 0.5, (1, plant.xs.shape[1] - n))
+    plant.set_command(rng.uniform(-0.3, 0.3, (1, 4)))
+    t = plant.t_ns
+    arrivals = [a - t for a, _ in plant.queue if a < t + N_SUB * plant.h_ns]
+    _, servo = plant._period_maps(N_SUB, arrivals[0] if arrivals else None)
+    u_new = plant.queue[0][1] if arrivals else np.zeros((1, 4))
+    v = np.concatenate([plant.xs[0, n:], plant.u_in[0], u_new[0]])
+    ref = copy.deepcopy(plant)
+    for j in range(N_SUB):
+        ref.step()
+        np.testing.assert_allclose(servo[j] @ v, ref.xs[0, n:], rtol=0, atol=1e-13)
 
 
 def _period_both_ways(plant: _BatchPlant) -> tuple[np.ndarray, np.ndarray]:
@@ -78,23 +111,24 @@ def _period_both_ways(plant: _BatchPlant) -> tuple[np.ndarray, np.ndarray]:
     return plant.xs.copy(), ref.xs
 
 
-@pytest.mark.parametrize("rate_limit", [0.0, 2.0], ids=["travel", "rate"])
+@pytest.mark.parametrize("rate_limit", [0.0, np.array([0.8, 0.0, 0.0, 0.0])], ids=["travel", "rate"])
 def test_where_a_servo_limit_binds_the_period_is_its_sub_steps_bit_for_bit(rate_limit):
-    """Full-scale commands make the underdamped servos (zeta 0.5) overshoot 1, or pass a 2 /s rate limit."""
+    """A full-scale lon command makes its underdamped servo (zeta 0.5) overshoot 1, or pass its 0.8 /s rate limit."""
     A, B = _models()
-    n, bound = A.shape[1], rate_limit or 1.0
+    rate = np.any(rate_limit)
+    n, bound = A.shape[1], 0.8 if rate else 1.0
     plant = _BatchPlant(A, B, _actuator(0.0333, rate_limit), T / N_SUB)
     binding = 0
     for k in range(40):
-        plant.set_command(np.tile([1.0, -1.0, 1.0, -1.0], (A.shape[0], 1)) * (-1) ** (k // 10))
+        plant.set_command(np.tile([1.0, -0.1, 0.1, -0.1], (A.shape[0], 1)) * (-1) ** (k // 10))
         start = copy.deepcopy(plant)
         fused, sub = _period_both_ways(plant)
-        servo = sub[:, n + 1 :: 2] if rate_limit else sub[:, n::2]
+        servo = sub[:, [n + 1]] if rate else sub[:, n::2]  # lon's rate: the one limited
         probe = copy.deepcopy(start)
         hit = False
         for _ in range(N_SUB):  # did a limit bind at any sub-step's end?
             probe.step()
-            s = probe.xs[:, n + 1 :: 2] if rate_limit else probe.xs[:, n::2]
+            s = probe.xs[:, [n + 1]] if rate else probe.xs[:, n::2]
             hit |= bool((np.abs(s) == bound).any())
         if hit:
             binding += 1
