@@ -1,7 +1,7 @@
-"""Odometry decoded straight from its CDR bytes (controller_node's raw subscription) against rosbags' serialiser.
+"""Odometry from its CDR bytes (controller_node's raw subscription), decoded by rosbags, against the message itself.
 
-The referee is independent of the byte offsets under test: rosbags serialises the message (either byte order),
-and :func:`odometry_to_state` decodes the same message object; the two must agree bit for bit, or refuse alike.
+rosbags serialises a message (either byte order); the state of the bytes decoded must be the message's, bit for bit,
+or be refused alike; bytes that are no Odometry are refused as malformed, never turned into a state.
 """
 
 from __future__ import annotations
@@ -16,13 +16,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 from rosbags.typesys import Stores, get_typestore
 
-from heli_lmi_ros.bag.messages import (
-    MessageError,
-    MsgFactory,
-    odometry_cdr_frames,
-    odometry_cdr_to_state,
-    odometry_to_state,
-)
+from heli_lmi_ros.bag.messages import MessageError, MsgFactory, odometry_from_cdr, odometry_to_state
 
 F = MsgFactory.rosbags()
 STORE = get_typestore(Stores.ROS2_JAZZY)
@@ -61,9 +55,9 @@ def _decode(decoder: Callable[[Any], tuple[np.ndarray, int]], arg: Any) -> tuple
 def test_cdr_decode_is_the_message_decode(x, convention, sec, nanosec, world, ws, body, bs, little_endian):
     msg = F.odometry(np.array(x), sec * 1_000_000_000 + nanosec, convention=convention)
     msg.header.frame_id, msg.child_frame_id = world + ws, body + bs
-    data = _cdr(msg, little_endian)
-    assert _decode(odometry_cdr_to_state, data) == _decode(odometry_to_state, msg)
-    assert odometry_cdr_frames(data) == (msg.header.frame_id, msg.child_frame_id)
+    decoded = odometry_from_cdr(_cdr(msg, little_endian))
+    assert _decode(odometry_to_state, decoded) == _decode(odometry_to_state, msg)
+    assert (decoded.header.frame_id, decoded.child_frame_id) == (msg.header.frame_id, msg.child_frame_id)
 
 
 @given(st.integers(0, 9), values, st.booleans())
@@ -76,7 +70,7 @@ def test_cdr_decode_refuses_a_bad_field_as_the_message_decode(field, value, litt
         target, name = [twist.linear, twist.angular][(field - 4) // 3], "xyz"[(field - 4) % 3]
     setattr(target, name, value)
     expected = _decode(odometry_to_state, msg)
-    assert _decode(odometry_cdr_to_state, _cdr(msg, little_endian)) == expected
+    assert _decode(odometry_to_state, odometry_from_cdr(_cdr(msg, little_endian))) == expected
     if not math.isfinite(value):
         assert expected == "odom_non_finite"
 
@@ -84,16 +78,17 @@ def test_cdr_decode_refuses_a_bad_field_as_the_message_decode(field, value, litt
 @pytest.mark.parametrize("little_endian", [True, False])
 def test_every_truncation_is_refused_as_malformed(little_endian):
     data = _cdr(F.odometry(np.zeros(11), 0), little_endian)
-    assert _decode(odometry_cdr_to_state, data) != "odom_malformed"
+    odometry_from_cdr(data)
     for cut in range(len(data)):
         with pytest.raises(MessageError, match=r"^odom_malformed$"):
-            odometry_cdr_to_state(data[:cut])
+            odometry_from_cdr(data[:cut])
 
 
 @pytest.mark.parametrize(
     "edit",
     [
         lambda d: b"\x00\x07" + d[2:],  # XCDR2 encapsulation: other alignments, not decoded
+        lambda d: b"\x01\x00" + d[2:],  # no CDR encapsulation at all
         lambda d: d[:16] + b"\xff" + d[17:],  # the frame id is no UTF-8
         lambda d: d[:12] + (len(d)).to_bytes(4, "little") + d[16:],  # a frame id longer than the message
         lambda d: d[:12] + (0).to_bytes(4, "little") + d[16:],  # a string without even its NUL
@@ -102,4 +97,4 @@ def test_every_truncation_is_refused_as_malformed(little_endian):
 def test_bytes_that_are_no_xcdr1_odometry_are_refused_as_malformed(edit):
     data = _cdr(F.odometry(np.zeros(11), 0), little_endian=True)
     with pytest.raises(MessageError, match=r"^odom_malformed$"):
-        odometry_cdr_to_state(edit(data))
+        odometry_from_cdr(edit(data))

@@ -20,11 +20,12 @@ import functools
 import importlib
 import math
 import re
-import struct
 from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
+from rosbags.serde import SerdeError
+from rosbags.typesys import Stores, get_typestore
 
 from heli_lmi_ros.core.frames import (
     FRAMES,
@@ -59,6 +60,12 @@ def measured_state(x: np.ndarray, attitude: Sequence[float] | None = None) -> np
     return out
 
 
+@functools.cache
+def _jazzy_store() -> Any:
+    """rosbags' ROS2_JAZZY typestore, made once."""
+    return get_typestore(Stores.ROS2_JAZZY)
+
+
 class MessageError(ValueError):
     """A message is malformed; the text is the reason it was dropped."""
 
@@ -87,9 +94,7 @@ class MsgFactory:
     @classmethod
     def rosbags(cls) -> MsgFactory:
         """Make a factory of rosbags' ROS2_JAZZY typestore classes."""
-        from rosbags.typesys import Stores, get_typestore
-
-        store = get_typestore(Stores.ROS2_JAZZY)
+        store = _jazzy_store()
         return cls(lambda name: store.types[name], lambda a: np.asarray(a, dtype=np.float64), byte_level=False)
 
     @classmethod
@@ -305,59 +310,17 @@ def odometry_to_state(msg: Any) -> tuple[np.ndarray, int]:
     return x, stamp_ns(msg.header)
 
 
-# -- Odometry straight from its CDR bytes (a raw subscription) ------------------------------------
-#: XCDR1 encapsulation (the first two bytes) -> byte order; the options bytes after them are ignored.
-_CDR_ORDER = {b"\x00\x00": ">", b"\x00\x01": "<"}
-_CDR_STRUCTS = {
-    order: (
-        struct.Struct(f"{order}iII"),
-        struct.Struct(f"{order}I"),
-        struct.Struct(f"{order}4d"),
-        struct.Struct(f"{order}6d"),
-    )
-    for order in _CDR_ORDER.values()
-}
-#: Offsets from the 8-aligned pose: orientation after the position (3 doubles), twist after the pose and its covariance.
-_CDR_ORIENTATION, _CDR_TWIST, _CDR_END = 3 * 8, (3 + 4 + 36) * 8, (3 + 4 + 36 + 6 + 36) * 8
+def odometry_from_cdr(data: bytes) -> Any:
+    """Return the Odometry of CDR bytes, as a raw subscription hands them over (rosbags, typestore ROS2_JAZZY).
 
-
-def _cdr_odometry(data: bytes) -> tuple[str, str, int, int, tuple[struct.Struct, ...]]:
-    """(frame_id, child_frame_id, stamp ns, offset of the pose, the unpackers of its byte order) of Odometry CDR."""
-    try:
-        kit = _CDR_STRUCTS[_CDR_ORDER[bytes(data[:2])]]
-        head, u32 = kit[0], kit[1]
-        sec, nanosec, n1 = head.unpack_from(data, 4)  # offsets from 4: CDR aligns from the end of the encapsulation
-        end1 = 16 + n1
-        o = end1 + (-(end1 - 4) % 4)
-        (n2,) = u32.unpack_from(data, o)
-        end2 = o + 4 + n2
-        pose = end2 + (-(end2 - 4) % 8)
-        if n1 < 1 or n2 < 1 or len(data) < pose + _CDR_END or data[end1 - 1] or data[end2 - 1]:
-            raise ValueError("truncated, or a string without its terminating NUL")
-        frame_id = bytes(data[16 : end1 - 1]).decode()
-        child = bytes(data[o + 4 : end2 - 1]).decode()
-    except (KeyError, ValueError, struct.error) as exc:  # UnicodeDecodeError is a ValueError
-        raise MessageError("odom_malformed") from exc
-    return frame_id, child, sec * 1_000_000_000 + nanosec, pose, kit
-
-
-def odometry_cdr_to_state(data: bytes) -> tuple[np.ndarray, int]:
-    """:func:`odometry_to_state` of an Odometry's XCDR1 bytes, as a raw subscription hands them over.
-
-    The same state, bit for bit, without rclpy building the message's eleven Python objects and two
-    covariance arrays for the ten numbers read (``deserialize_message``: 66 µs warm on the benchmark machine;
-    this decode 7 µs, :func:`odometry_to_state` of the built message 4-6 µs).  Bytes that are no XCDR1
-    Odometry are refused as ``odom_malformed``.
+    rosbags builds the message as plain Python objects in about 13 µs, where rclpy's ``deserialize_message``
+    builds its eleven message objects and two covariance arrays in 66 µs (warm, on the benchmark machine) for
+    the ten numbers :func:`odometry_to_state` reads.  Bytes that are no Odometry are ``odom_malformed``.
     """
-    frame_id, child, t_ns, pose, kit = _cdr_odometry(data)
-    quat = kit[2].unpack_from(data, pose + _CDR_ORIENTATION)
-    twist = kit[3].unpack_from(data, pose + _CDR_TWIST)
-    return _odometry_state(frame_id, child, quat, twist[:3], twist[3:]), t_ns
-
-
-def odometry_cdr_frames(data: bytes) -> tuple[str, str]:
-    """Return ``(header.frame_id, child_frame_id)`` of Odometry CDR bytes (MessageError if malformed)."""
-    return _cdr_odometry(data)[:2]
+    try:
+        return _jazzy_store().deserialize_cdr(data, "nav_msgs/msg/Odometry")
+    except SerdeError as exc:
+        raise MessageError("odom_malformed") from exc
 
 
 def flapping_to_ab(msg: Any) -> tuple[np.ndarray, int]:

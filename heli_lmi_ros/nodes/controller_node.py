@@ -45,8 +45,8 @@ from heli_lmi_ros.bag.messages import (
     MessageError,
     flapping_to_ab,
     gains_from_msg,
-    odometry_cdr_frames,
-    odometry_cdr_to_state,
+    odometry_from_cdr,
+    odometry_to_state,
     vector_from_msg,
 )
 from heli_lmi_ros.model.actuators import from_params as actuator_from_params
@@ -128,10 +128,12 @@ class ControllerNode(HeliNode):
 
     def _on_odom(self, data: bytes) -> None:
         try:
-            x, _ = odometry_cdr_to_state(data)
+            msg = odometry_from_cdr(data)
+            x, _ = odometry_to_state(msg)
         except MessageError as exc:
             self.ctrl.reject(str(exc))
-            if str(exc) == "odom_unknown_frame" and (frames := odometry_cdr_frames(data)) not in self.unknown_frames:
+            frames = (msg.header.frame_id, msg.child_frame_id) if str(exc) == "odom_unknown_frame" else None
+            if frames is not None and frames not in self.unknown_frames:
                 self.unknown_frames.add(frames)
                 self.get_logger().error(f"odometry in unknown frames {frames} refused; known: {FRAME_RULE}")
             return
