@@ -8,15 +8,15 @@ import numpy as np
 import pytest
 import yaml
 
-from heli_lmi_ros import campaign
-from heli_lmi_ros.actuators import IDEAL_PARAMS
-from heli_lmi_ros.campaign import BatchRun, batch_metrics, batches, evaluate, prepare, run_campaign, simulate_batch
-from heli_lmi_ros.design import build_design
-from heli_lmi_ros.embedded import run_closed_loop
+from heli_lmi_ros.bag.messages import measured_state
 from heli_lmi_ros.errors import ConfigError
-from heli_lmi_ros.messages import measured_state
+from heli_lmi_ros.model.actuators import IDEAL_PARAMS
 from heli_lmi_ros.paths import config_file
+from heli_lmi_ros.pipeline import build_design
 from heli_lmi_ros.settings import load_config, validate
+from heli_lmi_ros.sim import campaign
+from heli_lmi_ros.sim.campaign import BatchRun, batch_metrics, batches, evaluate, prepare, run_campaign, simulate_batch
+from heli_lmi_ros.sim.embedded import run_closed_loop
 
 ROBUST = config_file("heli_lmi_robust.yaml")
 
@@ -55,21 +55,13 @@ def test_batched_loop_equals_the_single_run_loop_on_each_sample(task, singles):
     A, B, single = singles
     run = simulate_batch(A, B, task.spec)
     for i, res in enumerate(single):
-        # numpy's vectorised sin/cos/atan2 differ from libm's in the last bit: over 2000 steps the
-        # round-off measured 1.4e-14 on states of order 5 (the scalar round trip is bit-identical, below).
+        # numpy's vectorised sin/cos/atan2 differ from libm's in the last bit, and a period's one map from
+        # its sub-steps (test_campaign_plant.py): over 2000 steps the round-off measured 1e-13 on states of
+        # order 5.
         np.testing.assert_allclose(run.x[i], res.x, rtol=0, atol=1e-11)
         np.testing.assert_allclose(run.raw[i], res.raw, rtol=0, atol=1e-11)
         np.testing.assert_allclose(run.u[i], res.u, rtol=0, atol=1e-11)
     assert not np.allclose(run.x[0], run.x[1], atol=1e-6)  # the samples do differ
-
-
-def test_with_the_scalar_attitude_round_trip_the_batch_is_bit_identical(task, singles, monkeypatch):
-    A, B, single = singles
-    monkeypatch.setattr(campaign, "measured_states", lambda x: np.array([measured_state(row) for row in x]))
-    run = simulate_batch(A, B, task.spec)
-    for i, res in enumerate(single):
-        np.testing.assert_array_equal(run.x[i], res.x)
-        np.testing.assert_array_equal(run.raw[i], res.raw)
 
 
 def test_saturation_clips_and_freezes_the_integrators_as_the_single_run(certified, tmp_path):
