@@ -1,12 +1,16 @@
-"""Model files the tests derive from the packaged one."""
+"""Model files the tests derive from the packaged one, and gains made without an SDP."""
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import yaml
+from scipy.linalg import solve_discrete_are
 
+from heli_lmi_ros.design.result import SynthesisResult
 from heli_lmi_ros.paths import config_file
 
 #: Every control derivative: zeroing them leaves (A_a, B2) unstabilisable.
@@ -26,3 +30,22 @@ def write_no_controls(directory: Path) -> Path:
     path = Path(directory) / "no_controls.yaml"
     path.write_text(yaml.safe_dump(no_controls()))
     return path
+
+
+def dare_gains(design: Any) -> np.ndarray:
+    """Discrete LQR gains on a design's sampled model (Riccati, no SDP): a stable law, (m, n_a)."""
+    sys = design.system
+    Q = np.eye(sys.A_a.shape[0]) * 1e-3
+    Q[-4:, -4:] = np.eye(4)
+    R = np.eye(4) * 10.0
+    P = solve_discrete_are(sys.A_a, sys.B2, Q, R)
+    K = -np.linalg.solve(R + sys.B2.T @ P @ sys.B2, sys.B2.T @ P @ sys.A_a)
+    assert np.abs(np.linalg.eigvals(sys.A_a + sys.B2 @ K)).max() < 1.0
+    return K
+
+
+def dare_result(design: Any) -> SynthesisResult:
+    """:func:`dare_gains` as a design's result, no feedforward."""
+    return SynthesisResult(
+        status="optimal", reason="", mode="certified", K=dare_gains(design), L=np.zeros((4, 4)), gamma=math.inf
+    )

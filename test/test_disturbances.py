@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 import pytest
-from test_nonlinear_plant import _dare_gains
+from models import dare_result
 
 from heli_lmi_ros import topics
 from heli_lmi_ros.bag.messages import measured_state
@@ -260,7 +260,7 @@ def test_noisy_turbulent_nonlinear_run_is_reproducible_and_replays_exactly(tmp_p
         }
     )
     design = build_design(params)
-    pre = (_dare_gains(design), {})
+    pre = (dare_result(design), {})
     bag = tmp_path / "run"
     res = run_closed_loop(params, bag, design, pre)
     again = run_closed_loop(params, None, design, pre)  # not recorded: the same draws all the same

@@ -9,7 +9,8 @@ from dataclasses import replace
 import numpy as np
 import pytest
 import yaml
-from scipy.linalg import solve_continuous_are, solve_discrete_are
+from models import dare_gains
+from scipy.linalg import solve_continuous_are
 
 from heli_lmi_ros.bag.messages import measured_state
 from heli_lmi_ros.design.result import SynthesisResult
@@ -219,17 +220,6 @@ def test_wrap_angle_of_an_array_is_the_scalar_one_element_wise(rng):
 ATOL = 1e-11
 
 
-def _dare_gains(design):
-    """Discrete LQR gains on the default design's sampled model (39 states): a stable law without an SDP."""
-    sys = design.system
-    N = sys.A_a.shape[0]
-    Q = np.eye(N) * 1e-3
-    Q[-4:, -4:] = np.eye(4)
-    R = np.eye(4) * 10.0
-    P = solve_discrete_are(sys.A_a, sys.B2, Q, R)
-    return -np.linalg.solve(R + sys.B2.T @ P @ sys.B2, sys.B2.T @ P @ sys.A_a)
-
-
 @pytest.mark.parametrize("lags", [(0,), (0, 5, 20)])
 def test_the_campaign_batch_is_the_embedded_loop_of_the_flying_design(monkeypatch, rng, lags):
     """No synthesis: DARE gains with FIR taps on the default loop (servos, 40 ms, replica); batch == embedded run.
@@ -242,7 +232,7 @@ def test_the_campaign_batch_is_the_embedded_loop_of_the_flying_design(monkeypatc
     params = validate({"sim_rate": 400.0, "scenario": "paper"})
     design = build_design(params)
     assert design.sampled and design.loop.replica
-    K = _dare_gains(design)
+    K = dare_gains(design)
     L = rng.normal(0.0, 0.02, (4, 4 * len(lags)))
     gains = SynthesisResult(status="optimal", reason="", mode="certified", K=K, L=L, lags=lags)
     single = run_closed_loop(params, None, design, (gains, {}))

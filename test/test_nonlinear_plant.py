@@ -7,14 +7,13 @@ import math
 import numpy as np
 import pytest
 import yaml
-from scipy.linalg import solve_discrete_are
+from models import dare_result
 
 from heli_lmi_ros import cli, topics
 from heli_lmi_ros.bag.messages import odometry_to_state
 from heli_lmi_ros.bag.recording import read_bag
 from heli_lmi_ros.bag.replay import replay
 from heli_lmi_ros.cli import common as cli_common
-from heli_lmi_ros.design.result import SynthesisResult
 from heli_lmi_ros.model.actuators import ActuatorModel, from_params
 from heli_lmi_ros.model.hover import STATE_NAMES, HeliModel
 from heli_lmi_ros.model.trim import linearise
@@ -125,23 +124,11 @@ def test_build_plant_and_operating_point_follow_plant_model(model):
         validate({"plant_model": "rigid"})
 
 
-def _dare_gains(design) -> SynthesisResult:
-    """Return discrete LQR gains on the design's sampled loop (Riccati, no SDP), no feedforward."""
-    sys = design.system
-    Q = np.eye(sys.A_a.shape[0]) * 1e-3
-    Q[-4:, -4:] = np.eye(4)
-    R = np.eye(4) * 10.0
-    P = solve_discrete_are(sys.A_a, sys.B2, Q, R)
-    K = -np.linalg.solve(R + sys.B2.T @ P @ sys.B2, sys.B2.T @ P @ sys.A_a)
-    assert np.abs(np.linalg.eigvals(sys.A_a + sys.B2 @ K)).max() < 1.0
-    return SynthesisResult(status="optimal", reason="", mode="certified", K=K, L=np.zeros((4, 4)), gamma=math.inf)
-
-
 def test_embedded_nonlinear_run_records_the_real_pose_and_replays_exactly(tmp_path, model):
     params = validate({"plant_model": "nonlinear", "duration": 3.0})
     design = build_design(params)
     bag = tmp_path / "run"
-    res = run_closed_loop(params, bag, design, (_dare_gains(design), {}))
+    res = run_closed_loop(params, bag, design, (dare_result(design), {}))
     assert np.all(np.isfinite(res.x)) and res.summary["clipped_samples"] == 0
     point = operating_point(params)
     odom = read_bag(bag, [topics.ODOM.name])[topics.ODOM.name]

@@ -1,4 +1,4 @@
-"""The ``heli-lmi`` command: synth, simulate, compare, replay, recover, campaign, trim, identify.
+"""The ``heli-lmi`` command: synth, simulate, compare, replay, recover, campaign, envelope, trim, identify.
 
 Exit status: 0 success; 1 synthesis gave no gains, a certificate or the replay check failed;
 2 bad input (the one-line reason names the field or file).
@@ -13,7 +13,7 @@ import sys
 from collections.abc import Sequence
 
 from heli_lmi_ros.bag.recording import BagError
-from heli_lmi_ros.cli import campaign, compare, identify, recover, replay, simulate, synth, trim
+from heli_lmi_ros.cli import campaign, compare, envelope, identify, recover, replay, simulate, synth, trim
 from heli_lmi_ros.cli.common import EXIT_BAD_INPUT, EXIT_FAILED, Parser
 from heli_lmi_ros.errors import ConfigError, SynthesisError
 
@@ -24,7 +24,7 @@ def build_parser() -> argparse.ArgumentParser:
     """Build the argument parser of every subcommand (usage errors in one line, exit 2)."""
     parser = Parser(prog="heli-lmi", description="LMI H-infinity tracking control of a small helicopter")
     sub = parser.add_subparsers(dest="command", required=True)
-    for command in (synth, simulate, compare, replay, campaign, trim, identify, recover):
+    for command in (synth, simulate, compare, replay, campaign, envelope, trim, identify, recover):
         command.add_parser(sub)
     return parser
 

@@ -111,6 +111,7 @@ def run_closed_loop(
     design: Design | None = None,
     precomputed: tuple[SynthesisResult, dict[str, Any]] | None = None,
     plant: ActuatedPlant | None = None,
+    scenario: Scenario | None = None,
 ) -> RunResult:
     """Synthesis, then the closed loop of the scenario, optionally recorded.
 
@@ -125,6 +126,8 @@ def run_closed_loop(
     plant : ActuatedPlant, optional
         Fly this plant (stepped at ``1 / sim_rate``, at rest) instead of the one ``plant_model`` names
         (its air is its own; the odometry's sensor model is the parameters').
+    scenario : Scenario, optional
+        Fly these steps instead of the ``scenario`` parameter's.
 
     Raises
     ------
@@ -137,7 +140,7 @@ def run_closed_loop(
         raise SynthesisError(gains.reason)
     sys, model = design.system, design.model
     p = sys.p
-    scenario = scenario_from(params, p)
+    scenario = scenario or scenario_from(params, p)
     if scenario is None:
         raise ConfigError("'scenario' must be 'paper' or a scenario file for an embedded run, got ''")
     n_sub = rate_ratio(params["sim_rate"], params["control_rate"])
