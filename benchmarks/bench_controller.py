@@ -26,7 +26,10 @@ freezes its start-up heap and collects no garbage while it measures (a collectio
 with the synthesis modules loaded, was seen every second or so).  ``--repeat N`` runs every row
 N times, interleaved (a drift of the machine's load hits every row alike), and ends with the
 min / median / max over the runs of each row's figures; ``--node-files`` adds rows for other
-versions of controller_node.py (an A/B of two versions on the same machine).
+versions of controller_node.py (an A/B of two versions on the same machine).  Each node row also gives the
+node's CPU time per command (its process, all threads, from /proc), which the machine's load moves far less
+than the latencies.  Run it from outside the source tree: ``-m heli_lmi_ros.nodes.controller_node`` imports
+the package of the working directory first.
 """
 
 from __future__ import annotations
@@ -45,28 +48,38 @@ import numpy as np
 
 from heli_lmi_ros.model.hover import INPUT_NAMES, STATE_NAMES
 from heli_lmi_ros.pipeline import build_design, run_synthesis
-from heli_lmi_ros.runtime.controller import Controller
+from heli_lmi_ros.runtime.controller import OK, Controller
 from heli_lmi_ros.settings import SPEC_BY_NAME, validate
 
 
 def core(n: int = 20000) -> None:
-    """Time ``n`` steps of the controller core and print the figures."""
-    design = build_design(validate({}))
+    """Time ``n`` steps of the controller core with the default design's gains and print the figures.
+
+    The default design is the loop that flies: its K weighs the actuator replica's states and its L
+    several reference taps, so the core runs with that actuator model (as controller_node does);
+    gains the core refused would time the no-gains shortcut instead, hence the check.
+    """
+    params = validate({})
+    design = build_design(params)
     gains, _ = run_synthesis(design, arbitrary_references=False)
-    ctrl = Controller(design.model, 0.01)
-    ctrl.set_gains(gains.K, gains.L, design.system.tracked)
+    dt = 1.0 / params["control_rate"]
+    ctrl = Controller(design.model, dt, actuator=design.loop.actuator)
+    if not ctrl.set_gains(gains.K, gains.L, design.system.tracked, gains.lags):
+        raise RuntimeError(f"the core refused the default design's gains: {dict(ctrl.counters.rejected)}")
     rng = np.random.default_rng(0)
     xs = rng.normal(0, 0.01, (n, 11))
     lat = np.empty(n)
     for k in range(n):
         t0 = time.perf_counter_ns()
-        ctrl.update_state(xs[k], k * 0.01)
+        ctrl.update_state(xs[k], k * dt)
         ctrl.update_reference(xs[k, :4])
-        ctrl.step(k * 0.01)
+        cmd = ctrl.step(k * dt)
         lat[k] = time.perf_counter_ns() - t0
+    if cmd.status != OK:
+        raise RuntimeError(f"the core's last command is {cmd.status}, not a computed one")
     print(
         f"| controller core: state + reference in, command out | - | - | {np.median(lat) / 1e3:.1f} µs | "
-        f"{np.percentile(lat, 99) / 1e3:.1f} µs | - | {os.getloadavg()[0]:.1f} |"
+        f"{np.percentile(lat, 99) / 1e3:.1f} µs | - | - | {os.getloadavg()[0]:.1f} |"
     )
 
 
@@ -88,6 +101,9 @@ ex = make_executor(sys.argv[1])
 ex.add_node(n)
 ex.spin()
 """
+
+#: What :func:`node` measures: median s, p99 s, command rate Hz, late fraction, node CPU s per command.
+Figures = tuple[float, float, float, float, float]
 
 PUBLISHED_FROM = {"process": "a process of their own", "thread": "a thread of the measuring process"}
 
@@ -129,8 +145,11 @@ def node(
     receiver: str = "single_threaded",
     publisher: str = "process",
     node_file: str | None = None,
-) -> tuple[float, float, float, float]:
-    """(median s, p99 s, achieved command rate Hz, fraction of command gaps > 1.5 periods).
+) -> Figures:
+    """(median s, p99 s, achieved command rate Hz, fraction of command gaps > 1.5 periods, node CPU s per command).
+
+    The CPU time (user + system, all threads, from /proc) of the node's process over the measuring window
+    is a figure the load of the machine moves far less than the latencies: what the node itself spends.
 
     ``trigger`` ``echo`` runs :data:`ECHO` instead of controller_node (``node_file``: that
     controller_node.py instead of the package's); ``receiver`` is the executor of this process,
@@ -155,11 +174,12 @@ def node(
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     rclpy.init()
     n = rclpy.create_node("bench_controller")
-    K = np.zeros((4, 15))
+    tracked = ["u", "v", "w", "psi"]
+    K = np.zeros((4, len(STATE_NAMES) + len(tracked)))
     K[0, 0] = 1.0
-    names = [*STATE_NAMES, "int_u", "int_v", "int_w", "int_psi"]
+    names = [*STATE_NAMES, *(f"int_{t}" for t in tracked)]
     gains_pub = n.create_publisher(FACTORY.cls(topics.GAINS.msgtype), topics.GAINS.name, qos(topics.GAINS))
-    gains_pub.publish(FACTORY.gains(K, np.zeros((4, 4)), INPUT_NAMES, names, ["u", "v", "w", "psi"]))
+    gains_pub.publish(FACTORY.gains(K, np.zeros((4, len(tracked))), INPUT_NAMES, names, tracked))
     arrivals: list[tuple[float, int]] = []
     n.create_subscription(
         FACTORY.cls(topics.CMD.msgtype),
@@ -190,18 +210,28 @@ def node(
 
         pub_thread = threading.Thread(target=publish_states, daemon=True)
         pub_thread.start()
+    # controller_node commands nothing until a reference for the gains' tracked states has come (volatile
+    # QoS, accepted only after the gains): one every 0.1 s until the commands start
+    ref_pub = n.create_publisher(FACTORY.cls(topics.REFERENCE.msgtype), topics.REFERENCE.name, qos(topics.REFERENCE))
+    reference = FACTORY.vector_msg(np.zeros(len(tracked)), "reference", tracked)
     ex = make_executor(receiver)
     ex.add_node(n)
-    end = time.monotonic() + 30.0
-    while time.monotonic() < end and len(arrivals) < 100:  # discovery, gains, the first commands
+    end = next_ref = time.monotonic()
+    end += 30.0
+    while time.monotonic() < end and len(arrivals) < 100:  # discovery, gains, reference, the first commands
+        if not arrivals and time.monotonic() >= next_ref:
+            ref_pub.publish(reference)
+            next_ref += 0.1
         ex.spin_once(timeout_sec=0.01)
     arrivals.clear()
     gc.freeze()  # the start-up heap (numpy, rclpy, the synthesis modules) is never scanned again
     gc.disable()  # and nothing is collected while measuring: the arrivals list is the only growth
+    cpu_start = _cpu_seconds(proc.pid)
     t_start = time.monotonic()
     while time.monotonic() < t_start + seconds:
         ex.spin_once(timeout_sec=0.01)
     got = list(arrivals)
+    cpu = _cpu_seconds(proc.pid) - cpu_start
     gc.enable()
     stop.set()
     if publisher == "process":
@@ -210,7 +240,11 @@ def node(
     else:
         pub_thread.join()
     proc.terminate()
-    proc.wait(timeout=10)
+    try:
+        proc.wait(timeout=10)
+    except subprocess.TimeoutExpired:  # seen under a load of 6 on 2 cores: the figures are in, so no hang
+        proc.kill()
+        proc.wait()
     ex.shutdown()
     n.destroy_node()
     rclpy.shutdown()
@@ -219,7 +253,14 @@ def node(
         raise RuntimeError(f"no commands from controller_node ({trigger}, {executor}, {rate} Hz)")
     gaps = np.diff([t for t, _ in got])
     late = float(np.mean(gaps > 1.5 / rate)) if gaps.size else 1.0
-    return statistics.median(lat), float(np.percentile(lat, 99)), len(got) / seconds, late
+    return statistics.median(lat), float(np.percentile(lat, 99)), len(got) / seconds, late, cpu / len(got)
+
+
+def _cpu_seconds(pid: int) -> float:
+    """User + system CPU time of process ``pid`` so far, s (``/proc/<pid>/stat`` fields 14 and 15)."""
+    with open(f"/proc/{pid}/stat") as f:
+        fields = f.read().rsplit(")", 1)[1].split()  # after the command name, which may hold spaces
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 def main() -> None:
@@ -251,8 +292,11 @@ def main() -> None:
         f"load average at start: {load} on {os.cpu_count()} CPUs; scheduling: {sched}; receiver: {args.receiver}; "
         f"states published from: {' and '.join(PUBLISHED_FROM[p] for p in args.publisher)}"
     )
-    print("| measurement | control_trigger | executor | median | p99 | achieved rate, late periods | load (1 min) |")
-    print("|---|---|---|---|---|---|---|")
+    print(
+        "| measurement | control_trigger | executor | median | p99 | achieved rate, late periods "
+        "| node CPU per command | load (1 min) |"
+    )
+    print("|---|---|---|---|---|---|---|---|")
     core()
     if not args.ros:
         return
@@ -264,30 +308,33 @@ def main() -> None:
         kinds = [] if args.no_echo else [("echo", executor, None) for executor in executors]
         kinds += [(t, e, f) for t in args.triggers for e in executors for f in [None, *args.node_files]]
         rows = [(*kind, publisher) for publisher in args.publisher for kind in kinds]
-        runs: dict[tuple[str, str, str | None, str], list[tuple[float, float, float, float]]] = {r: [] for r in rows}
+        runs: dict[tuple[str, str, str | None, str], list[Figures]] = {r: [] for r in rows}
         for _ in range(args.repeat):
             for row in rows:
                 trigger, executor, node_file, publisher = row
                 fig = node(rate, trigger, executor, args.seconds, args.fifo, args.receiver, publisher, node_file)
                 runs[row].append(fig)
-                med, p99, achieved, late = fig
+                med, p99, achieved, late, cpu = fig
                 print(
                     f"| {_label(rate, row)} | {'-' if trigger == 'echo' else trigger} | {executor} | "
                     f"{med * 1e3:.2f} ms | {p99 * 1e3:.2f} ms | {achieved:.0f} Hz, {100 * late:.1f} % of periods > "
-                    f"1.5 T | {os.getloadavg()[0]:.1f} |",
+                    f"1.5 T | {cpu * 1e6:.0f} µs | {os.getloadavg()[0]:.1f} |",
                     flush=True,
                 )
         if args.repeat > 1:
             print(f"\n{args.repeat} runs of each row at {rate:.0f} Hz (min / median / max over the runs):\n")
-            print("| measurement | control_trigger | executor | p99, ms | median, ms | rate, Hz | late periods, % |")
-            print("|---|---|---|---|---|---|---|")
+            print(
+                "| measurement | control_trigger | executor | p99, ms | median, ms | rate, Hz | late periods, % "
+                "| node CPU per command, µs |"
+            )
+            print("|---|---|---|---|---|---|---|---|")
             for row, figs in runs.items():
                 trigger, executor = row[:2]
-                med, p99, achieved, late = (np.array(c) for c in zip(*figs, strict=True))
+                med, p99, achieved, late, cpu = (np.array(c) for c in zip(*figs, strict=True))
                 print(
                     f"| {_label(rate, row)} | {'-' if trigger == 'echo' else trigger} | {executor} | "
                     f"{_spread(p99 * 1e3, 2)} | {_spread(med * 1e3, 2)} | {_spread(achieved, 0)} | "
-                    f"{_spread(late * 100, 1)} |"
+                    f"{_spread(late * 100, 1)} | {_spread(cpu * 1e6, 0)} |"
                 )
 
 

@@ -16,6 +16,7 @@ an empty layout is accepted by size (``ros2 topic pub`` users); a labelled one m
 from __future__ import annotations
 
 import array
+import functools
 import importlib
 import math
 import re
@@ -23,6 +24,8 @@ from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
+from rosbags.serde import SerdeError
+from rosbags.typesys import Stores, get_typestore
 
 from heli_lmi_ros.core.frames import (
     FRAMES,
@@ -40,6 +43,7 @@ _IDX = {name: k for k, name in enumerate(STATE_NAMES)}
 _LIN = np.array([_IDX["u"], _IDX["v"], _IDX["w"]])
 _ANG = np.array([_IDX["p"], _IDX["q"], _IDX["r"]])
 _ATT = np.array([_IDX["phi"], _IDX["theta"], _IDX["psi"]])
+_ODOM_FIELDS = np.concatenate([_LIN, _ANG, _ATT])  # an Odometry's nine entries, set in one assignment
 
 
 def measured_state(x: np.ndarray, attitude: Sequence[float] | None = None) -> np.ndarray:
@@ -54,6 +58,12 @@ def measured_state(x: np.ndarray, attitude: Sequence[float] | None = None) -> np
     q = euler_to_quaternion(x[_IDX["phi"]], x[_IDX["theta"]], x[_IDX["psi"]]) if attitude is None else attitude
     out[_ATT] = quaternion_to_euler(*q)
     return out
+
+
+@functools.cache
+def _jazzy_store() -> Any:
+    """rosbags' ROS2_JAZZY typestore, made once."""
+    return get_typestore(Stores.ROS2_JAZZY)
 
 
 class MessageError(ValueError):
@@ -84,9 +94,7 @@ class MsgFactory:
     @classmethod
     def rosbags(cls) -> MsgFactory:
         """Make a factory of rosbags' ROS2_JAZZY typestore classes."""
-        from rosbags.typesys import Stores, get_typestore
-
-        store = get_typestore(Stores.ROS2_JAZZY)
+        store = _jazzy_store()
         return cls(lambda name: store.types[name], lambda a: np.asarray(a, dtype=np.float64), byte_level=False)
 
     @classmethod
@@ -245,8 +253,40 @@ def stamp_ns(header: Any) -> int:
 
 
 def _finite(values: Sequence[float], what: str) -> None:
-    if not all(math.isfinite(v) for v in values):
+    if not all(map(math.isfinite, values)):  # map, not a generator: no Python frame per value
         raise MessageError(f"{what}_non_finite")
+
+
+@functools.lru_cache(maxsize=64)
+def _odometry_frames(frame_id: str, child_frame_id: str) -> tuple[bool, bool] | None:
+    """(world ENU, body FLU) of an Odometry's frame ids, None if either is unknown.
+
+    Cached (bounded): a vehicle's frame ids never change, and the suffix rules ran twice per message.
+    """
+    world, body = world_convention(frame_id), body_convention(child_frame_id)
+    return None if world is None or body is None else (world == "enu", body == "flu")
+
+
+def _odometry_state(
+    frame_id: str, child_frame_id: str, quat: tuple[float, ...], v: tuple[float, ...], w: tuple[float, ...]
+) -> np.ndarray:
+    """Return the state of :func:`odometry_to_state` from an Odometry's frame ids, orientation and twist."""
+    frames = _odometry_frames(frame_id, child_frame_id)
+    if frames is None:
+        raise MessageError("odom_unknown_frame")
+    enu, flu = frames
+    _finite((*quat, *v, *w), "odom")
+    qx, qy, qz, qw = quat
+    norm = math.sqrt(qx * qx + qy * qy + qz * qz + qw * qw)
+    if abs(norm - 1.0) > 1e-3:
+        raise MessageError("odom_quaternion_not_unit")
+    x = np.zeros(len(STATE_NAMES))
+    x[_ODOM_FIELDS] = (
+        *convert_body(v, flu),
+        *convert_body(w, flu),
+        *quaternion_to_euler(*convert_attitude(quat, enu, flu)),
+    )
+    return x
 
 
 def odometry_to_state(msg: Any) -> tuple[np.ndarray, int]:
@@ -257,23 +297,30 @@ def odometry_to_state(msg: Any) -> tuple[np.ndarray, int]:
     :func:`world_convention` and :func:`body_convention`; any other frame id is refused
     (``odom_unknown_frame``).
     """
-    world, body = world_convention(str(msg.header.frame_id)), body_convention(str(msg.child_frame_id))
-    if world is None or body is None:
-        raise MessageError("odom_unknown_frame")
     q = msg.pose.pose.orientation
-    lin, ang = msg.twist.twist.linear, msg.twist.twist.angular
-    quat = [q.x, q.y, q.z, q.w]
-    _finite([*quat, lin.x, lin.y, lin.z, ang.x, ang.y, ang.z], "odom")
-    norm = math.sqrt(sum(v * v for v in quat))
-    if abs(norm - 1.0) > 1e-3:
-        raise MessageError("odom_quaternion_not_unit")
-    flu = body == "flu"
-    phi, theta, psi = quaternion_to_euler(*convert_attitude(quat, world == "enu", flu))
-    x = np.zeros(len(STATE_NAMES))
-    x[_LIN] = convert_body((lin.x, lin.y, lin.z), flu)
-    x[_ANG] = convert_body((ang.x, ang.y, ang.z), flu)
-    x[_ATT] = phi, theta, psi
+    twist = msg.twist.twist
+    lin, ang = twist.linear, twist.angular
+    x = _odometry_state(
+        str(msg.header.frame_id),
+        str(msg.child_frame_id),
+        (q.x, q.y, q.z, q.w),
+        (lin.x, lin.y, lin.z),
+        (ang.x, ang.y, ang.z),
+    )
     return x, stamp_ns(msg.header)
+
+
+def odometry_from_cdr(data: bytes) -> Any:
+    """Return the Odometry of CDR bytes, as a raw subscription hands them over (rosbags, typestore ROS2_JAZZY).
+
+    rosbags builds the message as plain Python objects in about 13 µs, where rclpy's ``deserialize_message``
+    builds its eleven message objects and two covariance arrays in 66 µs (warm, on the benchmark machine) for
+    the ten numbers :func:`odometry_to_state` reads.  Bytes that are no Odometry are ``odom_malformed``.
+    """
+    try:
+        return _jazzy_store().deserialize_cdr(data, "nav_msgs/msg/Odometry")
+    except SerdeError as exc:
+        raise MessageError("odom_malformed") from exc
 
 
 def flapping_to_ab(msg: Any) -> tuple[np.ndarray, int]:
