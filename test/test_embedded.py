@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
+from models import dare_result
 
 from heli_lmi_ros import topics
 from heli_lmi_ros.bag.messages import MsgFactory
@@ -11,6 +14,8 @@ from heli_lmi_ros.bag.recording import BagError, BagWriter, read_bag
 from heli_lmi_ros.bag.replay import replay
 from heli_lmi_ros.core.metrics import step_metrics
 from heli_lmi_ros.errors import ConfigError
+from heli_lmi_ros.pipeline import build_design
+from heli_lmi_ros.runtime.plant import Plant
 from heli_lmi_ros.settings import validate
 from heli_lmi_ros.sim.embedded import rate_ratio, run_closed_loop
 
@@ -74,3 +79,19 @@ def test_rates_must_divide():
     assert rate_ratio(500.0, 100.0) == 5
     with pytest.raises(ConfigError, match="integer multiple"):
         rate_ratio(500.0, 300.0)
+
+
+def test_a_plant_that_blows_up_ends_the_run_with_the_failsafe_and_no_made_up_command():
+    """A hover model made violently unstable (A + 400 I) overflows in about 1.8 s; the controller refuses the
+    non-finite odometry, the failsafe goes out, and the run's unclipped command there is NaN, not a number."""
+    params = validate({"duration": 3.0, "sim_rate": 400.0})
+    design = build_design(params)
+    m = design.model
+    unstable = replace(m, A=m.A + 400.0 * np.eye(m.A.shape[0]))
+    plant = Plant(unstable, 1.0 / params["sim_rate"], actuator=design.loop.actuator)
+    with np.errstate(all="ignore"):
+        res = run_closed_loop(params, None, design, (dare_result(design), {}), plant=plant)
+    lost = np.isnan(res.raw).all(axis=1)
+    assert 0 < lost.sum() < lost.size and lost[-1]  # it flew, then lost the state for good
+    np.testing.assert_array_equal(res.u[lost], np.tile(params["failsafe_command"], (lost.sum(), 1)))
+    assert np.isfinite(res.raw[~lost]).all()

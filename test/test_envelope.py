@@ -7,10 +7,14 @@ and back) is the only non-linear operation in between, exact to round-off at the
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
+import yaml
 from models import dare_result
 
+from heli_lmi_ros import cli
 from heli_lmi_ros.analysis.envelope import boundary_steps, envelope
 from heli_lmi_ros.core.reference import Scenario
 from heli_lmi_ros.errors import ConfigError
@@ -103,3 +107,25 @@ def test_a_run_too_short_for_the_step_is_refused(flown):
     _, design, gains, _ = flown
     with pytest.raises(ConfigError, match=r"'duration' must be > 1\.0 s"):
         envelope(validate({"duration": 1.0}), design, gains, (1.0,), ("linear",))
+
+
+def test_the_command_refuses_an_existing_figure_before_any_run(tmp_path, capsys):
+    figure = tmp_path / "envelope.png"
+    figure.write_bytes(b"kept")
+    assert cli.main(["envelope", "--figure", str(figure)]) == cli.EXIT_BAD_INPUT
+    assert "--figure" in capsys.readouterr().err and figure.read_bytes() == b"kept"
+
+
+@pytest.mark.slow
+def test_the_command_prints_every_point_and_writes_the_figure(tmp_path, capsys):
+    config = tmp_path / "short.yaml"
+    config.write_text(yaml.safe_dump({"/**": {"ros__parameters": {"duration": 3.0, "sim_rate": 400.0}}}))
+    figure = tmp_path / "envelope.png"
+    argv = ["envelope", "--config", str(config), "--scales", "0.5", "2", "--plant", "linear", "--json"]
+    assert cli.main([*argv, "--figure", str(figure)]) == 0
+    rep = json.loads(capsys.readouterr().out)
+    assert rep["plants"] == ["linear"] and rep["scales"] == [0.5, 2.0]
+    assert [(p["axis"], p["scale"]) for p in rep["points"]] == [
+        (a, s) for a in ("u", "v", "w", "psi") for s in (0.5, 2.0)
+    ]
+    assert figure.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

@@ -215,7 +215,8 @@ def run_closed_loop(
             hist["target"].append(target)
             hist["r"].append(r)
             hist["u"].append(cmd.u)
-            hist["raw"].append(cmd.raw)
+            # no law output where the failsafe went out on a stale or lost state: NaN, not a number made up
+            hist["raw"].append(cmd.raw if cmd.raw is not None else np.full(len(sys.input_names), np.nan))
             plant.set_command(cmd.u)
             for j in range(1, n_sub + 1):
                 plant.step()
