@@ -82,8 +82,11 @@ def test_rates_must_divide():
 
 
 def test_a_plant_that_blows_up_ends_the_run_with_the_failsafe_and_no_made_up_command():
-    """A hover model made violently unstable (A + 400 I) overflows in about 1.8 s; the controller refuses the
-    non-finite odometry, the failsafe goes out, and the run's unclipped command there is NaN, not a number."""
+    """Refuse the non-finite odometry of a plant that overflows, and record no made-up command.
+
+    A hover model made violently unstable (A + 400 I) overflows in about 1.8 s; the controller refuses the
+    non-finite odometry, the failsafe goes out, and the run's unclipped command there is NaN, not a number.
+    """
     params = validate({"duration": 3.0, "sim_rate": 400.0})
     design = build_design(params)
     m = design.model

@@ -58,9 +58,11 @@ def test_below_clipping_the_linear_loop_scales_with_the_step(flown):
 
 @pytest.mark.slow
 def test_superposition_predicts_where_a_command_first_clips(flying):
-    """The default design: per axis, the scales that superposition of the 0.25 step puts at peak |u| = 0.8
-    and 1.5 (small angles still: the DARE gains' weak channels would need steps of tens of m/s); 0.8 is
-    flown unclipped and reached, 1.5 clips."""
+    """Fly unclipped to peak |u| = 0.8 and clip at 1.5 where superposition of the 0.25 step puts them.
+
+    The default design, per axis (small angles still: the DARE gains' weak channels would need steps of
+    tens of m/s).
+    """
     design, result, certs = flying
     params, gains = validate({"duration": 4.0, "sim_rate": 400.0}), (result, certs)
     points = envelope(params, design, gains, (0.25,), ("linear",))

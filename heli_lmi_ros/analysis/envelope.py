@@ -62,7 +62,7 @@ class EnvelopePoint:
 
 
 def boundary_steps(b: np.ndarray) -> np.ndarray:
-    """The boundary points ``b_j e_j`` of E(R) along its axes, one row each, (p, p)."""
+    """Return the boundary points ``b_j e_j`` of E(R) along its axes, one row each, (p, p)."""
     return np.diag(b)
 
 

@@ -62,7 +62,7 @@ def measured_state(x: np.ndarray, attitude: Sequence[float] | None = None) -> np
 
 @functools.cache
 def _jazzy_store() -> Any:
-    """rosbags' ROS2_JAZZY typestore, made once."""
+    """Return rosbags' ROS2_JAZZY typestore, made once."""
     return get_typestore(Stores.ROS2_JAZZY)
 
 
