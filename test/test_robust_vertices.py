@@ -21,8 +21,10 @@ from heli_lmi_ros.design import build_design
 from heli_lmi_ros.model import HeliModel
 from heli_lmi_ros.reference import state_space
 from heli_lmi_ros.robust_certify import _decay_rate, augmented, certify_vertices, common_lyapunov, vertex_system
+from heli_lmi_ros.robust_design import decay_lmi_eigs, robust_certificates, tracking_costs, vertex_checks
 from heli_lmi_ros.settings import validate
 from heli_lmi_ros.tracking import TrackingSystem, augment
+from heli_lmi_ros.tracking_design import TrackingConfig
 from heli_lmi_ros.uncertainty import from_params
 
 pytestmark = pytest.mark.slow
@@ -222,3 +224,119 @@ def test_a_rate_below_the_margin_does_not_count():
     # the scalar A = -eps has decay rate exactly eps for every P > 0
     assert common_lyapunov([np.array([[-1e-10]])], iterations=0)["holds"] is False
     assert common_lyapunov([np.array([[-1e-3]])], iterations=0)["decay_rate"] == pytest.approx(1e-3, rel=1e-9)
+
+
+def test_decay_lmi_eigs_are_those_of_the_hand_built_lmis():
+    # X from a Lyapunov equation makes the decay LMI of the first vertex exactly -I; the second is evaluated by hand
+    cfg = TrackingConfig(decay_rate=0.1, min_damping=0.3)
+    R = np.array([[4.0]])
+    systems = [_system(*v) for v in PAIR]
+    Bw = systems[0].B1 / 2.0  # B1 R^-1/2
+    A0 = _cl(*PAIR[0]) + 0.1 * np.eye(2)
+    X = scipy.linalg.solve_continuous_lyapunov(A0, -(Bw @ Bw.T) - np.eye(2))
+    eigs = decay_lmi_eigs(X, K, R, systems, cfg)
+    ref = []
+    for a, b in PAIR:
+        M = (_cl(a, b) + 0.1 * np.eye(2)) @ X
+        M0 = _cl(a, b) @ X
+        s, c = math.sqrt(1 - 0.09), 0.3
+        sector = np.block([[s * (M0 + M0.T), c * (M0 - M0.T)], [c * (M0.T - M0), s * (M0 + M0.T)]])
+        ref.append(max(np.linalg.eigvalsh(M + M.T + Bw @ Bw.T).max(), np.linalg.eigvalsh(sector).max()))
+    np.testing.assert_allclose(eigs, ref, rtol=1e-10, atol=1e-12)
+    no_sector = decay_lmi_eigs(X, K, R, systems, TrackingConfig(decay_rate=0.1))
+    assert no_sector[0] == pytest.approx(-1.0, rel=1e-10) and eigs[0] > 0.0  # this X is not in the sector
+
+
+def _step_cost(a: float, b: float, Lff: float, cfg: TrackingConfig) -> float:
+    """Sum over the stage-2 grid t = dt, 2 dt, ... of dt (r - x)^2 for the unit step target (scipy, exact ZOH)."""
+    A_r, B_r, C_r = state_space(OMEGA)
+    Bcl = np.array([[b * Lff], [1.0]])
+    F = np.block([[_cl(a, b), Bcl @ C_r], [np.zeros((2, 2)), A_r]])
+    G = np.vstack([np.zeros((2, 1)), B_r])
+    steps = round(cfg.horizon / cfg.dt)
+    t = cfg.dt * np.arange(steps + 1)
+    _, e = scipy.signal.step((F, G, np.hstack([[[-1.0, 0.0]], C_r]), np.zeros((1, 1))), T=t)
+    return float(np.sum(e[1:] ** 2) * cfg.dt)
+
+
+def test_tracking_costs_are_the_stage2_sums_of_each_system():
+    cfg = TrackingConfig()
+    Lff = np.array([[0.3]])
+    systems = [_system(*v) for v in PAIR]
+    costs = tracking_costs(systems, K, Lff, np.array([[2.5]]), OMEGA, cfg)  # p = 1: R^1/2 E R^-1/2 = E
+    # scipy's step response is an ODE solution, the design's grid an exact ZOH of a step: equal to ~1e-9
+    np.testing.assert_allclose(costs, [_step_cost(a, b, 0.3, cfg) for a, b in PAIR], rtol=1e-6)
+    assert costs[0] != costs[1]
+
+
+def test_vertex_checks_read_the_worst_vertex_and_the_common_lyapunov_matrix():
+    ok = vertex_checks(_report(PAIR))
+    rep = _report(PAIR)
+    w = rep["worst"]
+    assert ok == {
+        "vertices_hurwitz": {
+            "passed": True,
+            "value": w["max_real_eig"]["value"],
+            "limit": 0.0,
+            "vertex": w["max_real_eig"]["name"],
+        },
+        "vertices_hinf_finite": {
+            "passed": True,
+            "value": w["hinf_norm"]["value"],
+            "limit": math.inf,
+            "vertex": w["hinf_norm"]["name"],
+        },
+        "vertices_step_set_saturation_free": {
+            "passed": True,
+            "value": w["step_set_bound"]["value"],
+            "limit": 1.0,
+            "vertex": w["step_set_bound"]["name"],
+        },
+        "quadratic_stability": {
+            "passed": True,
+            "value": rep["quadratic_stability"]["decay_rate"],
+            "limit": 0.0,
+            "vertex": "all (common P)",
+        },
+    }
+    bad = vertex_checks(_report((PAIR[0], (-0.5, -1.0))))
+    assert [k for k, c in bad.items() if not c["passed"]] == [
+        "vertices_hurwitz",
+        "vertices_hinf_finite",
+        "vertices_step_set_saturation_free",
+        "quadratic_stability",
+    ]
+    assert bad["quadratic_stability"]["value"] == 0.0 and bad["vertices_hurwitz"]["vertex"] == "a=-0.5,b=-1"
+
+
+def test_vertex_checks_at_their_limits():
+    # exactly on a limit: a zero real part is not Hurwitz, a step bound of exactly 1 is saturation-free
+    def vc(eig: float, hinf: float, step: float) -> dict:
+        worst = {
+            k: {"vertex": 0, "name": "v", "value": x}
+            for k, x in (("max_real_eig", eig), ("hinf_norm", hinf), ("step_set_bound", step))
+        }
+        return {"worst": worst, "quadratic_stability": {"holds": True, "decay_rate": 0.5}}
+
+    edge = vertex_checks(vc(0.0, 3.0, 1.0))
+    assert not edge["vertices_hurwitz"]["passed"] and edge["vertices_step_set_saturation_free"]["passed"]
+    over = vertex_checks(vc(-1e-300, math.nan, 1.0 + 2**-52))
+    assert over["vertices_hurwitz"]["passed"] and not over["vertices_step_set_saturation_free"]["passed"]
+    assert not over["vertices_hinf_finite"]["passed"]
+
+
+def test_robust_certificates_name_the_worst_tracking_vertex_and_the_failed_checks():
+    cfg = TrackingConfig()
+    nominal = _system(-0.75, 1.5)
+    verts = [_model(*v) for v in PAIR]
+    vc, failed = robust_certificates(nominal, K, L, np.array([[1.0]]), OMEGA, verts, cfg)
+    costs = [_step_cost(-0.75, 1.5, 0.0, cfg)] + [_step_cost(a, b, 0.0, cfg) for a, b in PAIR]
+    k = int(np.argmax(costs[1:]))
+    assert vc["tracking_cost"]["nominal"] == pytest.approx(costs[0], rel=1e-6)
+    assert vc["tracking_cost"]["worst_vertex"] == pytest.approx(costs[1 + k], rel=1e-6)
+    assert vc["tracking_cost"]["worst_vertex_name"] == verts[k].name
+    assert failed == [] and vc["checks"] == vertex_checks(vc) and vc["all_passed"]
+    # a step set 1.2 times too large fails at the worst vertex, with its value, limit and name
+    worst = vc["worst"]["step_set_bound"]
+    _, failed2 = robust_certificates(nominal, K, L, np.array([[(worst["value"] / 1.2) ** 2]]), OMEGA, verts, cfg)
+    assert failed2 == [f"vertices_step_set_saturation_free (1.2 vs limit 1 at {worst['name']})"]

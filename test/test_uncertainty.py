@@ -169,3 +169,132 @@ def test_any_unknown_key_is_refused(key):
         return
     with pytest.raises(ConfigError, match=f"unknown parameter '{key}'"):
         parse_groups([f"g:Xu,{key}"], [0.1])
+
+
+def test_vertex_models_are_named_by_file_and_corner_in_product_order(model):
+    uset = uncertainty_set(
+        model, [Group("cyclic", ("Alon", "Blat"), 0.3), Group("off", ("Xu",), 0.0), Group("heave", ("Zw",), 0.25)]
+    )
+    assert [g.name for g in uset.groups] == ["cyclic", "heave"]  # a zero bound is no uncertain group
+    verts = uset.vertices()
+    assert [v.name for v in verts] == [
+        "raptor90se_hover@cyclic=0.7,heave=0.75",
+        "raptor90se_hover@cyclic=0.7,heave=1.25",
+        "raptor90se_hover@cyclic=1.3,heave=0.75",
+        "raptor90se_hover@cyclic=1.3,heave=1.25",
+    ]
+    for v, (s_c, s_h) in zip(verts, [(0.7, 0.75), (0.7, 1.25), (1.3, 0.75), (1.3, 1.25)], strict=True):
+        expected = {**model.params, "Alon": model.params["Alon"] * s_c, "Blat": model.params["Blat"] * s_c}
+        expected["Zw"] = model.params["Zw"] * s_h
+        assert v.params == expected and v.g == model.g
+        ref = parse_model(_model_data(expected), "ref")  # the model file's own construction of (A, B)
+        assert np.array_equal(v.A, ref.A) and np.array_equal(v.B, ref.B)
+
+
+def _model_data(params: dict[str, float]) -> dict:
+    data = yaml.safe_load(config_file("raptor90se_hover.yaml").read_text())
+    for key, value in params.items():
+        data["parameters"][key]["value"] = value
+    return data
+
+
+def test_tau_f_is_scaled_through_its_inverse(model):
+    uset = uncertainty_set(model, [Group("lag", ("tau_f",), 0.2)])
+    lo, hi = uset.vertices()
+    assert lo.params["tau_f"] == model.params["tau_f"] / 0.8 and hi.params["tau_f"] == model.params["tau_f"] / 1.2
+    assert {k: v for k, v in lo.params.items() if k != "tau_f"} == {
+        k: v for k, v in model.params.items() if k != "tau_f"
+    }
+
+
+def test_sample_factors_fill_the_box_and_one_file_has_weight_one(model):
+    uset = uncertainty_set(model, [Group("a", ("Xu",), 0.1), Group("b", ("Yv",), 0.4)])
+    draws = [uset.sample_factors(np.random.default_rng(k)) for k in range(200)]
+    f = np.array([d[1] for d in draws])
+    assert all(d[0].tolist() == [1.0] for d in draws)
+    # uniform on [1 - delta, 1 + delta] per group: inside, and reaching both outer quarters
+    for j, delta in enumerate((0.1, 0.4)):
+        assert f[:, j].min() >= 1.0 - delta and f[:, j].max() <= 1.0 + delta
+        assert f[:, j].min() < 1.0 - delta / 2 and f[:, j].max() > 1.0 + delta / 2
+    A, B = uset.sample(3, seed=9)
+    m = uset.sample_model(3, seed=9)
+    assert np.array_equal(A, m.A) and np.array_equal(B, m.B) and m.name == "raptor90se_hover#sample3"
+    assert m.params["Xu"] != model.params["Xu"] and m.params["Yv"] != model.params["Yv"]
+
+
+def test_several_files_draw_weights_on_the_simplex(model):
+    other = parse_model(_model_data({"Xu": -0.2}), "other")
+    uset = uncertainty_set(model, [Group("a", ("Yv",), 0.2)], [other])
+    w = np.array([uset.sample_factors(np.random.default_rng(k))[0] for k in range(100)])
+    assert w.shape == (100, 2) and np.all(w >= 0.0) and np.allclose(w.sum(axis=1), 1.0, rtol=0, atol=1e-12)
+    assert w[:, 0].min() < 0.25 and w[:, 0].max() > 0.75  # uniform on the simplex, not one corner
+    xu = model.state_names.index("u")
+    # the A[u, u] entry is Xu, a mix of -0.2 and the nominal's, per the draw's weights
+    for i in range(5):
+        A, _ = uset.sample(i, seed=2)
+        lo, hi = sorted([model.params["Xu"], -0.2])
+        assert lo - 1e-12 <= A[xu, xu] <= hi + 1e-12
+    assert len({float(uset.sample(i, seed=2)[0][xu, xu]) for i in range(5)}) == 5
+
+
+@pytest.mark.parametrize(
+    ("entries", "needle"),
+    [
+        (["Xu"], "entry 'Xu' must be 'name:Key1,Key2,...'"),
+        ([":Xu"], "entry ':Xu' must be 'name:Key1,Key2,...'"),
+        (["a:"], "entry 'a:' must be 'name:Key1,Key2,...'"),
+        (["a: , "], "entry 'a: , ' must be 'name:Key1,Key2,...'"),
+    ],
+)
+def test_malformed_entries_are_refused(entries, needle):
+    with pytest.raises(ConfigError) as exc:
+        parse_groups(entries, [0.1])
+    assert needle in str(exc.value)
+
+
+@pytest.mark.parametrize("delta", [1.0, -1e-12, float("nan"), float("inf"), "0.1", None])
+def test_bounds_outside_zero_one_are_refused(delta):
+    with pytest.raises(ConfigError, match=r"^'uncertainty_bounds' of group 'a' must be a relative bound in \[0, 1\)"):
+        parse_groups(["a:Xu"], [delta])
+
+
+def test_names_and_keys_are_stripped_and_bounds_given_per_group():
+    groups = parse_groups([" a : Xu , Yv ", "b:Zw"], [0.0, 0.5])
+    assert [(g.name, g.keys, g.delta) for g in groups] == [("a", ("Xu", "Yv"), 0.0), ("b", ("Zw",), 0.5)]
+    assert isinstance(parse_groups(["a:Xu"], [0])[0].delta, float)
+    with pytest.raises(
+        ConfigError, match=r"^'uncertainty_bounds' must have 1 or 2 \(= len\(uncertainty_groups\)\) entries, got 3$"
+    ):
+        parse_groups(["a:Xu", "b:Yv"], [0.1, 0.2, 0.3])
+
+
+def test_tau_f_may_share_a_factor_with_a_key_it_does_not_divide():
+    (g,) = parse_groups(["rotor:tau_f,Xu"], [0.1])
+    assert g.keys == ("tau_f", "Xu")
+    with pytest.raises(ConfigError) as exc:
+        parse_groups(["rotor:Blat,tau_f,Alon"], [0.1])
+    assert str(exc.value) == (
+        "'uncertainty_groups' group 'rotor': tau_f may not share a factor with ['Alon', 'Blat'] (entries "
+        "Alon/tau_f would be quadratic in it, not multi-affine); put tau_f in its own group"
+    )
+
+
+def test_two_files_count_twice_towards_the_vertex_limit(model):
+    other = parse_model(_model_data({"Xu": -0.2}), "other")
+    groups = [Group(f"g{k}", (key,), 0.1) for k, key in enumerate(("Xu", "Yv", "Zw", "Nr", "Lb", "Ma"))]
+    assert uncertainty_set(model, groups[:5], [other]).vertex_count == 64
+    with pytest.raises(ConfigError) as exc:
+        uncertainty_set(model, groups, [other])
+    assert str(exc.value) == (
+        "the uncertainty set has 128 vertices (2 model file(s) x 2^6 uncertain groups); at most 64 are allowed: "
+        "merge groups or drop model files"
+    )
+
+
+def test_from_params_loads_the_model_file_when_no_nominal_is_given(model, tmp_path):
+    path = tmp_path / "m.yaml"
+    path.write_text(yaml.safe_dump(_model_data({"Xu": -0.3})))
+    uset = from_params(validate({"model_file": str(path), "uncertainty_groups": ["a:Yv"], "uncertainty_bounds": [0.1]}))
+    assert uset.nominals[0].params["Xu"] == -0.3 and [g.name for g in uset.groups] == ["a"]
+    (default,) = from_params(validate({})).nominals
+    assert np.array_equal(default.A, model.A)
