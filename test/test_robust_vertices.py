@@ -146,6 +146,26 @@ def test_gamma_is_met_within_the_hinf_tolerance_only():
         )
 
 
+def test_a_marginal_vertex_has_no_norm_or_bound():
+    # u = 0: the integral's eigenvalue is exactly 0 (a triangular closed loop)
+    rep = certify_vertices(_system(*PAIR[0]), np.zeros((1, 2)), L, np.eye(1), OMEGA, [_model(*PAIR[0])])
+    (row,) = rep["vertices"]
+    assert row["max_real_eig"] == 0.0 and row["hinf_norm"] == math.inf and row["step_set_bound"] == [math.inf]
+    assert not row["passed"] and not rep["all_passed"]
+
+
+def test_a_vertex_exactly_on_the_gamma_limit_passes():
+    # the gamma with gamma (1 + 1e-6) == ||T_rz||_inf in floating point, and its neighbour below
+    v = PAIR[0]
+    h = _report((v,))["vertices"][0]["hinf_norm"]
+    gamma = h / (1.0 + 1e-6)
+    while gamma * (1.0 + 1e-6) != h:
+        gamma = np.nextafter(gamma, math.inf if gamma * (1.0 + 1e-6) < h else -math.inf)
+    assert _report((v,), gamma=gamma)["vertices"][0]["passed"]
+    below = np.nextafter(gamma, 0.0)
+    assert below * (1.0 + 1e-6) < h and not _report((v,), gamma=below)["vertices"][0]["passed"]
+
+
 def test_an_unstable_vertex_has_no_norm_or_bound_and_fails_the_set():
     pair = (PAIR[0], (-0.5, -1.0))  # s^2 + 0.5 s - 1: a positive root
     rep = _report(pair)
@@ -221,9 +241,59 @@ def test_a_solver_that_cannot_take_the_sdp_proves_nothing():
 
 
 def test_a_rate_below_the_margin_does_not_count():
-    # the scalar A = -eps has decay rate exactly eps for every P > 0
-    assert common_lyapunov([np.array([[-1e-10]])], iterations=0)["holds"] is False
+    # diag(-1e-3, -5e-10): the solver's P is "optimal", but every P proves at most 5e-10 1/s, below the margin
+    qs = common_lyapunov([np.diag([-1e-3, -5e-10])], iterations=0)
+    assert qs["holds"] is False and qs["solver_status"] == "optimal" and qs["decay_rate"] is None
     assert common_lyapunov([np.array([[-1e-3]])], iterations=0)["decay_rate"] == pytest.approx(1e-3, rel=1e-9)
+
+
+def test_the_first_sdp_minimises_the_condition_number_bound():
+    # min t s.t. I <= P <= t I, He(P A) <= -I, solved here by SCS: the returned P has cond(P) <= t*
+    import cvxpy as cp
+
+    A = np.array([[-1.0, 10.0], [0.0, -2.0]])
+    P, t = cp.Variable((2, 2), symmetric=True), cp.Variable()
+    cp.Problem(cp.Minimize(t), [P >> np.eye(2), P << t * np.eye(2), A.T @ P + P @ A << -np.eye(2)]).solve(solver="SCS")
+    qs = common_lyapunov([A], iterations=0)
+    assert 1.0 < qs["cond_P"] <= t.value * (1 + 1e-3)  # SCS's accuracy
+
+
+def _det_min(X: np.ndarray, Y: np.ndarray) -> float:
+    """Exact ``min_{l in [0, 1]} det(l X + (1 - l) Y)`` of 2x2 matrices (the determinant is quadratic in l)."""
+    c0, c1, c2 = np.polyfit([0.0, 0.5, 1.0], [np.linalg.det(w * X + (1 - w) * Y) for w in (0.0, 0.5, 1.0)], 2)[::-1]
+    cands = [0.0, 1.0] + ([-c1 / (2 * c2)] if c2 > 0 and 0 < -c1 / (2 * c2) < 1 else [])
+    return min(c0 + c1 * w + c2 * w * w for w in cands)
+
+
+def _common_rate(A1: np.ndarray, A2: np.ndarray) -> float:
+    """Best common-Lyapunov decay rate of a 2x2 pair, by bisection on Shorten and Narendra's exact test.
+
+    ``A1 + a I`` and ``A2 + a I`` (Hurwitz) have a common P iff every ``l X + (1 - l) Y`` with
+    (X, Y) = (A1, A2) or (A1, A2^-1), shifted, is Hurwitz: trace < 0 (linear in l) and det > 0 (quadratic).
+    """
+    lo, hi = 0.0, min(-np.linalg.eigvals(A).real.max() for A in (A1, A2))
+    for _ in range(60):
+        a = (lo + hi) / 2.0
+        X, Y = A1 + a * np.eye(2), A2 + a * np.eye(2)
+        ok = (
+            np.trace(X) < 0
+            and np.trace(np.linalg.inv(Y)) < 0
+            and _det_min(X, Y) > 0
+            and _det_min(X, np.linalg.inv(Y)) > 0
+        )
+        lo, hi = (a, hi) if ok else (lo, a)
+    return lo
+
+
+def test_the_bisection_approaches_the_hull_decay_rate():
+    A1, A2 = _cl(*PAIR[0]), _cl(*PAIR[1])
+    best = _common_rate(A1, A2)
+    first = common_lyapunov([A1, A2], iterations=0)
+    upper = first["decay_rate_upper"]
+    assert best < 0.9 * upper  # the hull decays slower than either vertex: the bisection's hi must come down
+    qs = common_lyapunov([A1, A2], iterations=6)
+    tol = 1e-6  # the solver's feasibility tolerance
+    assert best - (upper - first["decay_rate"]) / 2**6 - tol <= qs["decay_rate"] <= best + tol
 
 
 def test_decay_lmi_eigs_are_those_of_the_hand_built_lmis():
