@@ -145,6 +145,9 @@ def test_the_campaign_merges_its_batches_in_order(task):
     for key in whole:
         np.testing.assert_allclose(split[key], whole[key], rtol=1e-14, atol=1e-14, err_msg=key)
     assert batches(5, 2) == [(0, 2), (2, 4), (4, 5)]
+    one = run_campaign(task, 2, batch=5)  # a single batch
+    for key in one:
+        np.testing.assert_array_equal(one[key], run_batch(task, 0, 2)[key], err_msg=key)
     assert batches(4, 2) == [(0, 2), (2, 4)] and batches(3, 5) == [(0, 3)] and batches(0, 2) == []
 
 

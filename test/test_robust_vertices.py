@@ -315,6 +315,7 @@ def test_decay_lmi_eigs_are_those_of_the_hand_built_lmis():
     np.testing.assert_allclose(eigs, ref, rtol=1e-10, atol=1e-12)
     no_sector = decay_lmi_eigs(X, K, R, systems, TrackingConfig(decay_rate=0.1))
     assert no_sector[0] == pytest.approx(-1.0, rel=1e-10) and eigs[0] > 0.0  # this X is not in the sector
+    np.testing.assert_array_equal(decay_lmi_eigs(X, K, R, systems[:1], cfg), eigs[:1])  # one system alone
 
 
 def _step_cost(a: float, b: float, Lff: float, cfg: TrackingConfig) -> float:
@@ -398,14 +399,16 @@ def test_vertex_checks_at_their_limits():
 def test_robust_certificates_name_the_worst_tracking_vertex_and_the_failed_checks():
     cfg = TrackingConfig()
     nominal = _system(-0.75, 1.5)
-    verts = [_model(*v) for v in PAIR]
-    vc, failed = robust_certificates(nominal, K, L, np.array([[1.0]]), OMEGA, verts, cfg)
-    costs = [_step_cost(-0.75, 1.5, 0.0, cfg)] + [_step_cost(a, b, 0.0, cfg) for a, b in PAIR]
-    k = int(np.argmax(costs[1:]))
-    assert vc["tracking_cost"]["nominal"] == pytest.approx(costs[0], rel=1e-6)
-    assert vc["tracking_cost"]["worst_vertex"] == pytest.approx(costs[1 + k], rel=1e-6)
-    assert vc["tracking_cost"]["worst_vertex_name"] == verts[k].name
-    assert failed == [] and vc["checks"] == vertex_checks(vc) and vc["all_passed"]
+    costs = {v: _step_cost(*v, 0.0, cfg) for v in PAIR}
+    worst_cost = max(PAIR, key=costs.get)
+    assert costs[PAIR[0]] != costs[PAIR[1]]
+    for order in (PAIR, PAIR[::-1]):  # the worst vertex first, then last
+        verts = [_model(*v) for v in order]
+        vc, failed = robust_certificates(nominal, K, L, np.array([[1.0]]), OMEGA, verts, cfg)
+        assert vc["tracking_cost"]["nominal"] == pytest.approx(_step_cost(-0.75, 1.5, 0.0, cfg), rel=1e-6)
+        assert vc["tracking_cost"]["worst_vertex"] == pytest.approx(costs[worst_cost], rel=1e-6)
+        assert vc["tracking_cost"]["worst_vertex_name"] == _model(*worst_cost).name
+        assert failed == [] and vc["checks"] == vertex_checks(vc) and vc["all_passed"]
     # a step set 1.2 times too large fails at the worst vertex, with its value, limit and name
     worst = vc["worst"]["step_set_bound"]
     _, failed2 = robust_certificates(nominal, K, L, np.array([[(worst["value"] / 1.2) ** 2]]), OMEGA, verts, cfg)
