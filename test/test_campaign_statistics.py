@@ -118,6 +118,14 @@ def test_the_loop_that_flies_decays_at_its_spectral_radius(tmp_path):
         rho = np.abs(np.linalg.eigvals(d_v.system.A_a + d_v.system.B2 @ K)).max()
         assert rate == pytest.approx(np.log(rho) / Ts, rel=1e-9)
     assert np.all(rates < 0.0) and len(set(rates.tolist())) == 4
+    # gains on [x; xi] only (an ideal-loop design) fly without the replica: zero gain on the servo and delay states
+    ideal = build_design(validate({**IDEAL_PARAMS, **GROUPS}))
+    K15 = _lqr(ideal)
+    K_full = np.zeros((s.m, s.A_a.shape[0]))
+    K_full[:, :11], K_full[:, -s.p :] = K15[:, :11], K15[:, -s.p :]
+    rate = max_real_eig(design, design.model.A[None], design.model.B[None], K15)
+    rho = np.abs(np.linalg.eigvals(s.A_a + s.B2 @ K_full)).max()
+    assert rate[0] == pytest.approx(np.log(rho) / Ts, rel=1e-9)
 
 
 def test_a_batch_is_its_samples_evaluated_together(task):

@@ -127,7 +127,9 @@ def test_several_model_files_span_one_polytope(model, tmp_path):
     for i in range(10):
         assert _in_hull(V, _flat(*uset.sample(i, seed=1))), i
     assert _in_hull(V, _flat(other.A, other.B)) and _in_hull(V, _flat(model.A, model.B))
-    with pytest.raises(ConfigError, match="several model files"):
+    with pytest.raises(
+        ConfigError, match=r"^a sample of several model files is a mix of \(A, B\) without a parameter set$"
+    ):
         uset.sample_model(0, 1)
 
 
