@@ -165,6 +165,18 @@ def test_a_scheduler_without_dask_is_a_config_error(task, monkeypatch):
         run_campaign(task, 2, batch=1, scheduler="tcp://127.0.0.1:9")
 
 
+def test_a_dask_cluster_gives_the_local_result(task):
+    distributed = pytest.importorskip("distributed", reason="dask.distributed not installed (extra 'distributed')")
+    local = run_campaign(task, 3, batch=2)
+    with distributed.LocalCluster(
+        n_workers=2, threads_per_worker=1, processes=False, protocol="tcp", host="127.0.0.1", dashboard_address=None
+    ) as cluster:
+        remote = run_campaign(task, 3, batch=2, scheduler=cluster.scheduler_address)
+    assert set(remote) == set(local)
+    for key in local:
+        np.testing.assert_array_equal(remote[key], local[key], err_msg=key)
+
+
 def test_an_unreachable_scheduler_is_a_config_error(task):
     pytest.importorskip("distributed", reason="dask.distributed not installed (extra 'distributed')")
     with pytest.raises(ConfigError, match=r"^'--scheduler' tcp://127\.0\.0\.1:9: cannot connect \("):
