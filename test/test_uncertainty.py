@@ -246,6 +246,7 @@ def test_several_files_draw_weights_on_the_simplex(model):
         ([":Xu"], "entry ':Xu' must be 'name:Key1,Key2,...'"),
         (["a:"], "entry 'a:' must be 'name:Key1,Key2,...'"),
         (["a: , "], "entry 'a: , ' must be 'name:Key1,Key2,...'"),
+        (["a:b:Xu"], "group 'a': unknown parameter 'b:Xu'"),  # the name ends at the first colon
     ],
 )
 def test_malformed_entries_are_refused(entries, needle):
