@@ -14,8 +14,14 @@ import pytest
 import yaml
 from scipy.linalg import solve_continuous_are, solve_discrete_are
 
-from heli_lmi_ros.actuators import IDEAL_PARAMS
-from heli_lmi_ros.campaign import (
+from heli_lmi_ros.core.augmentation import augment
+from heli_lmi_ros.errors import ConfigError
+from heli_lmi_ros.model.actuators import IDEAL_PARAMS
+from heli_lmi_ros.model.uncertainty import from_params
+from heli_lmi_ros.paths import config_file
+from heli_lmi_ros.pipeline import build_design
+from heli_lmi_ros.settings import validate
+from heli_lmi_ros.sim.campaign import (
     BatchRun,
     CampaignTask,
     batch_metrics,
@@ -29,12 +35,6 @@ from heli_lmi_ros.campaign import (
     simulate_batch,
     summarise,
 )
-from heli_lmi_ros.design import build_design
-from heli_lmi_ros.errors import ConfigError
-from heli_lmi_ros.paths import config_file
-from heli_lmi_ros.settings import validate
-from heli_lmi_ros.tracking import augment
-from heli_lmi_ros.uncertainty import from_params
 
 GROUPS = {"uncertainty_groups": ["cyclic:Alon,Alat,Blon,Blat", "heave:Zw,Zcol"], "uncertainty_bounds": [0.3]}
 

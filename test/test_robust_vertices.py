@@ -16,16 +16,16 @@ import pytest
 import scipy.linalg
 import scipy.signal
 
-from heli_lmi_ros.actuators import IDEAL_PARAMS
-from heli_lmi_ros.design import build_design
-from heli_lmi_ros.model import HeliModel
-from heli_lmi_ros.reference import state_space
-from heli_lmi_ros.robust_certify import _decay_rate, augmented, certify_vertices, common_lyapunov, vertex_system
-from heli_lmi_ros.robust_design import decay_lmi_eigs, robust_certificates, tracking_costs, vertex_checks
+from heli_lmi_ros.certify.vertices import _decay_rate, augmented, certify_vertices, common_lyapunov, vertex_system
+from heli_lmi_ros.core.augmentation import TrackingSystem, augment
+from heli_lmi_ros.core.reference import state_space
+from heli_lmi_ros.design.robust_checks import decay_lmi_eigs, robust_certificates, tracking_costs, vertex_checks
+from heli_lmi_ros.design.tracking import TrackingConfig
+from heli_lmi_ros.model.actuators import IDEAL_PARAMS
+from heli_lmi_ros.model.hover import HeliModel
+from heli_lmi_ros.model.uncertainty import from_params
+from heli_lmi_ros.pipeline import build_design
 from heli_lmi_ros.settings import validate
-from heli_lmi_ros.tracking import TrackingSystem, augment
-from heli_lmi_ros.tracking_design import TrackingConfig
-from heli_lmi_ros.uncertainty import from_params
 
 pytestmark = pytest.mark.slow
 

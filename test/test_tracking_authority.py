@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 from test_robust_vertices import OMEGA, _system
 
-from heli_lmi_ros.certify import step_set_worst_case
-from heli_lmi_ros.tracking_design import TrackingConfig, synthesize_tracking
+from heli_lmi_ros.certify.continuous import step_set_worst_case
+from heli_lmi_ros.design.tracking import TrackingConfig, synthesize_tracking
 
 pytestmark = pytest.mark.slow
 
