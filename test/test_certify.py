@@ -203,6 +203,12 @@ def test_a_static_gain_has_its_norm_at_every_frequency():
     assert hinf_norm(ClosedLoop(np.array([[0.0]]), np.ones((1, 1)), np.ones((1, 1)), np.zeros((1, 1))))[0] == math.inf
 
 
+def test_a_feedthrough_norm_is_its_spectral_norm():
+    # G(s) = I + 0.01 / (s + 1) I: the norm is 1.01 at w = 0, below ||D||_F = sqrt 2
+    cl = ClosedLoop(-np.eye(2), 0.1 * np.eye(2), 0.1 * np.eye(2), np.eye(2))
+    assert hinf_norm(cl)[0] == pytest.approx(1.01, rel=1e-8)
+
+
 def test_sweep_norm_is_the_peak_of_its_log_grid():
     A = np.array([[0.0, 1.0], [-9.0, -0.3]])
     cl = ClosedLoop(A, np.array([[0.0], [9.0]]), np.array([[1.0, 0.0]]), np.zeros((1, 1)))
@@ -327,8 +333,11 @@ def test_certify_collects_every_certificate(rng):
     assert "arbitrary_reference" not in out
     # gamma at the norm's tolerance; another reference set for E(P)
     h = out["hinf_norm"]
-    assert certify(sys, K, L, R, omega, gamma=h * (1 + 3e-8), arbitrary_references=False)["gamma_is_upper_bound"]
-    assert not certify(sys, K, L, R, omega, gamma=h * (1 + 1e-8), arbitrary_references=False)["gamma_is_upper_bound"]
+    # the norm is accurate to 2 rtol = 2e-8: gamma must exceed it by that factor
+    assert certify(sys, K, L, R, omega, gamma=h * (1 + 2.5e-8), arbitrary_references=False)["gamma_is_upper_bound"]
+    assert not certify(sys, K, L, R, omega, gamma=h * (1 + 1.5e-8), arbitrary_references=False)["gamma_is_upper_bound"]
+    exact = h * (1.0 + 2.0 * 1e-8)  # on the limit itself: an upper bound
+    assert certify(sys, K, L, R, omega, gamma=exact, arbitrary_references=False)["gamma_is_upper_bound"]
     R2 = np.array([[9.0]])
     other = certify(sys, K, L, R, omega, P=P, R_invariant=R2, arbitrary_references=False)
     assert other["ellipsoid_bound"] == pytest.approx(product_set_bound(K, L, P, R2).tolist(), rel=1e-14)
@@ -353,3 +362,46 @@ def test_certify_of_an_unstable_loop_reports_infinite_bounds():
     assert np.array(out["step_set_worst_target"]).shape == (1, 1)
     assert out["step_set_horizon_s"] == 0.0 and out["step_set_inter_sample"] == "none: unstable loop"
     assert out["step_set_saturation_free"] is False
+
+
+def test_certify_of_a_marginal_loop_reports_infinite_bounds():
+    # no feedback on x' = 0: the plant's eigenvalue is exactly 0 (a triangular closed loop), not Hurwitz
+    sys, K, L = _first_order(0.0, 1.0, 0.0, 0.0)
+    out = certify(sys, K, L, np.array([[1.0]]), np.array([2.0]), arbitrary_references=False)
+    assert out["max_real_eig"] == 0.0 and not out["hurwitz"]
+    assert out["hinf_norm"] == math.inf and out["step_set_bound"] == [math.inf]
+    assert out["step_set_inter_sample"] == "none: unstable loop"
+
+
+def test_certify_on_two_inputs_bounds_the_step_set_and_the_ellipsoid():
+    # x' = A x + u tracking both states; E(P) from a Lyapunov equation; the spectral norms by scipy's sqrtm
+    A = np.array([[-1.0, 0.5], [0.0, -2.0]])
+    sys = TrackingSystem(
+        A_a=np.block([[A, np.zeros((2, 2))], [-np.eye(2), np.zeros((2, 2))]]),
+        B1=np.vstack([np.zeros((2, 2)), np.eye(2)]),
+        B2=np.vstack([np.eye(2), np.zeros((2, 2))]),
+        C=np.hstack([-np.eye(2), np.zeros((2, 2))]),
+        D1=np.eye(2),
+        D2=np.zeros((2, 2)),
+        C_t=np.eye(2),
+        tracked=("x1", "x2"),
+        state_names=("x1", "x2", "int_x1", "int_x2"),
+        input_names=("u1", "u2"),
+    )
+    K = np.array([[-3.0, 0.2, 4.0, 0.0], [0.1, -2.0, 0.0, 3.0]])
+    L, omega = np.array([[1.0, 0.5], [0.0, 1.0]]), np.array([3.0, 1.5])
+    R = np.array([[2.0, 0.3], [0.3, 1.0]])
+    cl = closed_loop(sys, K, L)
+    P = solve_continuous_lyapunov(cl.A.T, -np.eye(4))
+    out = certify(sys, K, L, R, omega, P=P, arbitrary_references=False)
+    ref = np.linalg.norm(K @ np.linalg.inv(sqrtm(P)).real, 2) + np.linalg.norm(L @ np.linalg.inv(sqrtm(R)).real, 2)
+    assert out["ellipsoid_norm_bound"] == pytest.approx(ref, rel=1e-10)
+    # a step set 1.5 times too large: saturation is no longer excluded (the bound is linear in the step size)
+    worst = max(out["step_set_bound"])
+    big = certify(sys, K, L, R * (worst / 1.5) ** 2, omega, arbitrary_references=False)
+    assert max(big["step_set_bound"]) == pytest.approx(1.5, rel=1e-6) and not big["step_set_saturation_free"]
+    small = certify(sys, K, L, R * (worst / 0.9) ** 2, omega, arbitrary_references=False)
+    assert small["step_set_saturation_free"]
+    # references 30 times larger than E(P) admits: the ellipsoid is not invariant
+    loose = certify(sys, K, L, R, omega, P=P, R_invariant=R / 900.0, arbitrary_references=False)
+    assert loose["ellipsoid_invariance_margin"] > 0.0 and not loose["ellipsoid_invariant"]
