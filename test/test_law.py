@@ -9,7 +9,8 @@ from dataclasses import replace
 import numpy as np
 import pytest
 import yaml
-from scipy.linalg import solve_continuous_are, solve_discrete_are
+from models import dare_gains
+from scipy.linalg import solve_continuous_are
 
 from heli_lmi_ros.bag.messages import measured_state
 from heli_lmi_ros.design.result import SynthesisResult
@@ -215,28 +216,23 @@ def test_wrap_angle_of_an_array_is_the_scalar_one_element_wise(rng):
         assert wi == (math.pi if r <= -math.pi else r)
 
 
-def _dare_gains(design):
-    """Discrete LQR gains on the default design's sampled model (39 states): a stable law without an SDP."""
-    sys = design.system
-    N = sys.A_a.shape[0]
-    Q = np.eye(N) * 1e-3
-    Q[-4:, -4:] = np.eye(4)
-    R = np.eye(4) * 10.0
-    P = solve_discrete_are(sys.A_a, sys.B2, Q, R)
-    return -np.linalg.solve(R + sys.B2.T @ P @ sys.B2, sys.B2.T @ P @ sys.A_a)
+#: The campaign's period map against the embedded plant's sub-steps (see the test below).
+ATOL = 1e-11
 
 
 @pytest.mark.parametrize("lags", [(0,), (0, 5, 20)])
 def test_the_campaign_batch_is_the_embedded_loop_of_the_flying_design(monkeypatch, rng, lags):
     """No synthesis: DARE gains with FIR taps on the default loop (servos, 40 ms, replica); batch == embedded run.
 
-    With the scalar attitude round trip the two share every float operation, so they agree bit for bit; a
-    second sample with another model runs beside it untouched.
+    With the scalar attitude round trip the two share every float operation but the plant's: the campaign
+    advances a control period by one exact map, the embedded plant by its sub-steps, which agree to round-off
+    (``test_campaign_plant.py``; measured 1e-13 here over 2000 periods on states of order 5: ATOL is 100x
+    that). A second sample with another model runs beside it untouched.
     """
     params = validate({"sim_rate": 400.0, "scenario": "paper"})
     design = build_design(params)
     assert design.sampled and design.loop.replica
-    K = _dare_gains(design)
+    K = dare_gains(design)
     L = rng.normal(0.0, 0.02, (4, 4 * len(lags)))
     gains = SynthesisResult(status="optimal", reason="", mode="certified", K=K, L=L, lags=lags)
     single = run_closed_loop(params, None, design, (gains, {}))
@@ -245,9 +241,9 @@ def test_the_campaign_batch_is_the_embedded_loop_of_the_flying_design(monkeypatc
     monkeypatch.setattr(campaign, "measured_states", lambda x: np.array([measured_state(row) for row in x]))
     m = design.model
     run = simulate_batch(np.stack([m.A, 1.1 * m.A]), np.stack([m.B, m.B]), spec)
-    np.testing.assert_array_equal(run.x[0], single.x)
-    np.testing.assert_array_equal(run.raw[0], single.raw)
-    np.testing.assert_array_equal(run.u[0], single.u)
+    np.testing.assert_allclose(run.x[0], single.x, rtol=0, atol=ATOL)
+    np.testing.assert_allclose(run.raw[0], single.raw, rtol=0, atol=ATOL)
+    np.testing.assert_allclose(run.u[0], single.u, rtol=0, atol=ATOL)
     assert np.abs(single.x[:, 0]).max() > 0.5  # it flew the steps
     assert not np.allclose(run.x[1], run.x[0], atol=1e-3)
 
@@ -412,8 +408,8 @@ def test_the_campaign_batch_is_the_embedded_loop_of_an_ideal_design(monkeypatch)
     monkeypatch.setattr(campaign, "measured_states", lambda x: np.array([measured_state(row) for row in x]))
     m = design.model
     run = simulate_batch(m.A[None], m.B[None], spec)
-    np.testing.assert_array_equal(run.x[0], single.x)
-    np.testing.assert_array_equal(run.u[0], single.u)
+    np.testing.assert_allclose(run.x[0], single.x, rtol=0, atol=ATOL)
+    np.testing.assert_allclose(run.u[0], single.u, rtol=0, atol=ATOL)
 
 
 def test_the_campaign_normalises_each_channel_by_its_largest_target(tmp_path):
