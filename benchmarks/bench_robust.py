@@ -1,5 +1,10 @@
 """Wall time of the robust design (``design: robust``, config/heli_lmi_robust.yaml: 64 vertices) by stage.
 
+Three designs in one run, so that their ratios share the machine's load: the nominal design (``design:
+tracking``), the robust design with its cutting planes (the default) and the robust design with every vertex
+active from the start (``--full``: the design before the cutting planes).  Each row gives the rounds and
+the vertices each cutting plane used (stage 1, stage 2, the common-Lyapunov check of the certificates).
+
 Each run is a fresh interpreter: imports first (not timed), then build_design + run_synthesis
 (arbitrary_references=False, as synthesis_node and ``heli-lmi campaign``) timed as a whole, with the
 stage-1 SDPs, the stage-2 response maps and cone programs, and the certificates timed by wrapping
@@ -8,7 +13,7 @@ their functions.  The nominal design (``design: tracking``) on the same config i
 Also the exact step-set worst |u_i| of the nominal model, the worst vertex and the worst of ``--interior``
 seeded samples inside the set (outside the timing).
 
-Run: python benchmarks/bench_robust.py [--repeat N] [--interior N]
+Run: python benchmarks/bench_robust.py [--repeat N] [--interior N] [--full]
 """
 
 from __future__ import annotations
@@ -16,12 +21,16 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import platform
 import statistics
 import subprocess
 import sys
 
+from machine import cpu_model
+
 SNIPPET = """
 import json, os, sys, time
+from dataclasses import replace
 import cvxpy  # noqa: F401
 from heli_lmi_ros import design as dm, robust_design as rd, tracking_design as td
 from heli_lmi_ros.settings import load_config, validate
@@ -41,9 +50,11 @@ timed(td, "feedforward", "stage2_cone_programs_s")
 timed(td, "step_set_worst_case", "rigorous_step_bound_s")
 timed(dm, "certify", "nominal_certificates_s")
 timed(dm, "robust_certificates", "vertex_certificates_s")
-params = validate({**load_config("config/heli_lmi_robust.yaml"), "design": sys.argv[1]})
+params = validate({**load_config("config/heli_lmi_robust.yaml"), "design": sys.argv[1].split("-")[0]})
 t0 = time.perf_counter()
 design = dm.build_design(params)
+if sys.argv[1].endswith("-full"):
+    design = replace(design, tracking=replace(design.tracking, cutting_plane=False))
 gains, certs = dm.run_synthesis(design, arbitrary_references=False)
 total = time.perf_counter() - t0
 vc = certs.get("vertex_certificates") or {}
@@ -54,7 +65,13 @@ from heli_lmi_ros.uncertainty import from_params
 uset = from_params(params, design.model)
 inner = [float(step_set_worst_case(vertex_system(design.system, uset.sample_model(i, 0)), gains.K, gains.L,
                                    design.R, design.omega).bound.max()) for i in range(int(sys.argv[2]))]
+cp = gains.report.get("cutting_plane") or {}
+qs = vc.get("quadratic_stability") or {}
+used = {"stage1": [cp.get("stage1_rounds"), len(cp.get("stage1_vertices", []))],
+        "stage2": [cp.get("stage2_rounds"), len(cp.get("stage2_vertices", []))],
+        "lyapunov": [qs.get("rounds"), len(qs.get("active_vertices", []))]}
 print(json.dumps({"total_s": total, "status": gains.status, "solves": gains.solves, "vertices": len(design.vertices),
+                  "used": used,
                   "worst_vertex_step": (vc.get("worst") or {}).get("step_set_bound", {}).get("value"),
                   "nominal_step": max(certs["step_set_bound"]), "interior_step_max": max(inner),
                   "load": os.getloadavg()[0], **spent}))
@@ -71,29 +88,44 @@ KEYS = (
 
 
 def main() -> None:
-    """Time the robust and nominal designs on the robust config and print the table."""
+    """Time the nominal and robust designs on the robust config in one run and print the table and ratios."""
     ap = argparse.ArgumentParser()
     ap.add_argument("--repeat", type=int, default=1)
     ap.add_argument("--interior", type=int, default=200, help="interior samples (seed 0) for the step-set bound")
+    ap.add_argument("--full", action="store_true", help="also the robust design with every vertex active")
     args = ap.parse_args()
     env = {**os.environ, "PYTHONPATH": os.getcwd()}
+    print(
+        f"machine: {cpu_model()}, {os.cpu_count()} CPU(s), {platform.platform()}, 1-min load {os.getloadavg()[0]:.1f}"
+    )
     head = " | ".join(KEYS) + " | step-set max |u_i|: nominal, worst vertex, worst interior sample"
-    print(f"| design | vertices | SDPs | total s (median) | {head} | status | 1-min load |")
-    print("|---" * (len(KEYS) + 7) + "|")
-    for name in ("tracking", "robust"):
+    used = "rounds / vertices used: stage 1, stage 2, common P"
+    print(f"| design | vertices | SDPs | total s (median) | x nominal | {used} | {head} | status | 1-min load |")
+    print("|---" * (len(KEYS) + 9) + "|")
+    nominal = None
+    for name in ("tracking", "robust", *(("robust-full",) if args.full else ())):
         runs = []
         for _ in range(args.repeat):
             cmd = [sys.executable, "-c", SNIPPET, name, str(args.interior)]
             out = subprocess.run(cmd, capture_output=True, text=True, check=True, env=env)
             runs.append(json.loads(out.stdout.strip().splitlines()[-1]))
         med = {k: statistics.median(r.get(k, 0.0) for r in runs) for k in ("total_s", *KEYS)}
+        nominal = nominal or med["total_s"]
+        u = runs[0]["used"]
+        rounds = (
+            ", ".join(f"{u[k][0]} / {u[k][1]}" for k in ("stage1", "stage2", "lyapunov"))
+            if runs[0]["vertices"]
+            else "-"
+        )
         print(
             f"| {name} | {runs[0]['vertices']} | {runs[0]['solves']} | {med['total_s']:.1f} | "
+            + f"{med['total_s'] / nominal:.1f} | {rounds} | "
             + " | ".join(f"{med[k]:.1f}" for k in KEYS)
             + f" | {runs[0]['nominal_step']:.4f}, {runs[0]['worst_vertex_step'] or float('nan'):.4f}, "
             + f"{runs[0]['interior_step_max']:.4f} | {runs[0]['status']} | "
             + ", ".join(format(r["load"], ".1f") for r in runs)
-            + " |"
+            + " |",
+            flush=True,
         )
 
 

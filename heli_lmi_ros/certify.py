@@ -171,13 +171,11 @@ def _interval_growth(CuF: np.ndarray, F: np.ndarray, dt: float, step_norm: float
     delta = dt / n_sub
     E_step = expm(F * delta)
     grow = math.expm1(nF * delta)
-    E = np.eye(F.shape[0])
-    sup = np.zeros(CuF.shape[0])
-    for _ in range(n_sub):  # the last sub-interval ends at s = dt
-        rows = CuF @ E
-        sup = np.maximum(sup, np.linalg.norm(rows - CuF, axis=1) + np.linalg.norm(rows, axis=1) * grow)
-        E = E @ E_step
-    return sup
+    rows = np.empty((n_sub, *CuF.shape))  # (Cu F)_i e^{F s_j}, j = 0 .. n_sub - 1 (the last ends at s = dt)
+    rows[0] = CuF
+    for j in range(1, n_sub):
+        rows[j] = rows[j - 1] @ E_step
+    return (np.linalg.norm(rows - CuF, axis=2) + np.linalg.norm(rows, axis=2) * grow).max(axis=0)
 
 
 def step_set_worst_case(
@@ -234,7 +232,7 @@ def step_set_worst_case(
     tol = 1e-6 * max(1.0, float(np.abs(Cu @ Z_inf @ Rm12).max()))
     while True:
         Zs = Phi_j @ Z + S_j  # (block, nz, p)
-        H = np.einsum("ij,bjp->bip", Cu, Zs) @ Rm12  # (block, m, p)
+        H = Cu @ Zs @ Rm12  # (block, m, p)
         val = np.linalg.norm(H, axis=2)
         j = np.argmax(val, axis=0)
         better = val[j, np.arange(m)] > peak
@@ -243,9 +241,10 @@ def step_set_worst_case(
         arg_c[better] = H[j[better], better]
         # sup ||h_i''|| over [t_k, t_k + dt]: Z' = F Z + G gives Z'(t_k + s) = e^{F s} Z'_k, hence
         # h_i''(t_k + s) = Cu_i F Z'_k R^-1/2 + Cu_i F (e^{F s} - I) Z'_k R^-1/2.
-        Zd = np.einsum("ij,bjp->bip", F, np.concatenate([Z[None], Zs[:-1]])) + G  # Z' at each left end
-        dd = np.einsum("ij,bjp->bip", CuF, Zd) @ Rm12
-        zd = np.linalg.norm(Zd @ Rm12, ord=2, axis=(1, 2))  # (block,)
+        Zd = F @ np.concatenate([Z[None], Zs[:-1]]) + G  # Z' at each left end
+        dd = CuF @ Zd @ Rm12
+        Yd = Zd @ Rm12
+        zd = np.sqrt(np.linalg.eigvalsh(Yd.swapaxes(1, 2) @ Yd)[:, -1])  # ||Yd||_2 per step (block,): p x p Gram
         sup2 = np.linalg.norm(dd, axis=2) + E_sup[None, :] * zd[:, None]
         curv = np.maximum(curv, sup2.max(axis=0))
         Z = Zs[-1]

@@ -86,6 +86,7 @@ def synth_report(design: Any, gains: Any, certs: dict[str, Any] | None) -> dict[
             "tau1_search": gains.report.get("tau1_search"),
             "tau1_search_cut_by_budget": gains.report.get("tau1_search_cut_by_budget"),
             "phase1_margins": gains.report.get("phase1_margins"),
+            "cutting_plane": gains.report.get("cutting_plane"),  # design: robust, the active vertex sets
             "certificates": certs,
         }
     )
@@ -132,6 +133,13 @@ def _print_summary(rep: dict[str, Any]) -> None:
     vc = c.get("vertex_certificates")
     if vc:  # design: robust
         print(f"  {vc['vertex_count']} vertices, all passed: {vc['all_passed']}; worst vertex of each check:")
+        cp, qs = rep.get("cutting_plane"), vc["quadratic_stability"]
+        if cp:
+            print(
+                f"    cutting planes (rounds / vertices used of {cp['vertices']}): stage 1 {cp['stage1_rounds']} / "
+                f"{len(cp['stage1_vertices'])}, stage 2 {cp['stage2_rounds']} / {len(cp['stage2_vertices'])}, "
+                f"common P {qs['rounds']} / {len(qs['active_vertices'])}; every vertex re-checked"
+            )
         for name, chk in vc["checks"].items():
             ok, lim = "passed" if chk["passed"] else "FAILED", chk["limit"]  # JSON-ready: inf is a string
             lim = f"{lim:.6g}" if isinstance(lim, (int, float)) else lim

@@ -334,7 +334,14 @@ def certify_gains(
     failed_vertices: list[str] = []
     if design.vertices:  # design: robust; the status decision takes the failed vertex checks too
         certificates["vertex_certificates"], failed_vertices = robust_certificates(
-            sys, gains.K, gains.L, design.R, design.omega, design.vertices, design.tracking
+            sys,
+            gains.K,
+            gains.L,
+            design.R,
+            design.omega,
+            design.vertices,
+            design.tracking,
+            gains.report.get("stage1_X"),
         )
     return decide_status(gains, certificates, failed_vertices, design), certificates
 

@@ -25,6 +25,7 @@ import numpy as np
 from heli_lmi_ros.certify import closed_loop, hinf_norm, step_set_worst_case
 from heli_lmi_ros.model import HeliModel
 from heli_lmi_ros.tracking import TrackingSystem
+from heli_lmi_ros.tracking_design import CUTS_PER_ROUND, most_violated, vertex_solver_options
 
 #: A re-checked Lyapunov inequality must hold with this relative margin to count.
 LYAPUNOV_MARGIN = 1e-9
@@ -57,59 +58,121 @@ def vertex_system(system: TrackingSystem, model: HeliModel) -> TrackingSystem:
     return replace(system, A_a=A_a, B2=B2)
 
 
-def _decay_rate(P: np.ndarray, A_cl: Sequence[np.ndarray]) -> float | None:
-    """Decay rate of ``V = x^T P x`` proven on the hull: ``min_v -lambda_max(P^-1/2 He(P A_v) P^-1/2) / 2``, 1/s.
+def vertex_rates(P: np.ndarray, A_cl: np.ndarray) -> np.ndarray | None:
+    """Decay rate of ``V = x^T P x`` proven at each closed loop of the stack ``A_cl`` (V, N, N), 1/s.
 
-    None when P (symmetrised) is not positive definite.
+    ``-lambda_max(P^-1/2 He(P A_v) P^-1/2) / 2`` per vertex, shape (V,); the hull's rate is their minimum
+    (the inequality is affine in A).  None when P (symmetrised) is not positive definite.
     """
     P = (P + P.T) / 2.0
     try:
         Li = np.linalg.inv(np.linalg.cholesky(P))  # P^-1/2 up to an orthogonal factor
     except np.linalg.LinAlgError:
         return None
-    return -max(float(np.linalg.eigvalsh(Li @ (A.T @ P + P @ A) @ Li.T).max()) for A in A_cl) / 2.0
+    PA = P @ A_cl
+    return -np.linalg.eigvalsh(Li @ (PA + np.swapaxes(PA, -1, -2)) @ Li.T)[:, -1] / 2.0
 
 
-def common_lyapunov(A_cl: Sequence[np.ndarray], solver: str = "CLARABEL", iterations: int = 6) -> dict[str, Any]:
+def common_lyapunov(
+    A_cl: Sequence[np.ndarray],
+    solver: str = "CLARABEL",
+    iterations: int = 6,
+    cutting_plane: bool = True,
+    candidate: np.ndarray | None = None,
+) -> dict[str, Any]:
     """Quadratic stability of the convex hull of ``A_cl`` (closed-loop matrices, each (N, N)), and its decay rate.
 
     First ``min t  s.t.  I <= P <= t I,  A_v^T P + P A_v <= -I`` at every vertex; then
     ``iterations`` bisection steps on ``alpha`` of ``P >= I, A_v^T P + P A_v + 2 alpha P <= 0``.
-    Every returned P is re-checked with numpy (:func:`_decay_rate`); only re-checked values count.
-    A common P cannot prove more than the slowest vertex's own decay, ``decay_rate_upper``.
+    Every returned P is re-checked with numpy at every vertex (:func:`vertex_rates`); only re-checked
+    values count.  A common P cannot prove more than the slowest vertex's own decay, ``decay_rate_upper``.
+
+    With ``cutting_plane`` the SDPs carry the active vertices only, first the CUTS_PER_ROUND slowest
+    (largest spectral abscissa); a vertex whose re-check fails the SDP's inequality (phase 1: rate below
+    1/2 of P's scale, a bisection step: below alpha) joins them and the step is solved again.  An
+    infeasible relaxation proves the all-vertex SDP infeasible, and a re-checked P holds at every vertex,
+    so the verdicts are those of the all-vertex SDPs.
+
+    A ``candidate`` P (the robust design's stage-1 ``X^-1``) that the numpy re-check accepts at every
+    vertex is the certificate, with its re-checked rate, and no SDP is solved: on the packaged 64-vertex
+    set the bisection's SDPs (28 vertices binding) cost several times the whole design.
 
     Returns
     -------
     dict
         ``holds`` (a re-checked P with decay rate > 0 exists), ``decay_rate`` (the best re-checked
-        rate, 1/s), ``decay_rate_upper`` (1/s), ``cond_P``, ``solver_status``, ``reason``.
+        rate, 1/s), ``decay_rate_upper`` (1/s), ``cond_P``, ``solver_status``, ``reason``, ``sdp_solves``,
+        ``active_vertices`` (indices, in the order they were added) and ``rounds`` (re-solves after a cut).
     """
     import cvxpy as cp
 
-    N = A_cl[0].shape[0]
+    A_all = np.asarray(A_cl, dtype=float)
+    V, N = A_all.shape[:2]
     eye = np.eye(N)
+    abscissa = np.linalg.eigvals(A_all).real.max(axis=1)
+    upper = float(-abscissa.max())
+    active = [int(i) for i in np.argsort(-abscissa)[:CUTS_PER_ROUND]] if cutting_plane else list(range(V))
+    best: dict[str, Any] = {"rate": None, "P": None}
+    count = {"solves": 0, "rounds": 0}
     P = cp.Variable((N, N), symmetric=True)
     t = cp.Variable()
     alpha = cp.Parameter(nonneg=True)
-    first = cp.Problem(cp.Minimize(t), [P >> eye, P << t * eye] + [A.T @ P + P @ A << -eye for A in A_cl])
-    decay = cp.Problem(cp.Minimize(0), [P >> eye] + [A.T @ P + P @ A + 2 * alpha * P << 0 for A in A_cl])
-    upper = min(float(-np.linalg.eigvals(A).real.max()) for A in A_cl)
-    best: dict[str, Any] = {"rate": None, "P": None}
 
-    def solve(prob: cp.Problem) -> str:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            try:
-                prob.solve(solver=solver)
-            except cp.error.SolverError:
-                return "solver_error"
-        if P.value is not None:
-            rate = _decay_rate(P.value, A_cl)
-            if rate is not None and rate > LYAPUNOV_MARGIN and (best["rate"] is None or rate > best["rate"]):
+    built: dict[tuple[int, int], cp.Problem] = {}  # (phase, active vertices): alpha is a Parameter
+
+    def problem(phase: int) -> cp.Problem:
+        if (phase, len(active)) not in built:
+            A = A_all[active]
+            built[phase, len(active)] = (
+                cp.Problem(cp.Minimize(t), [P >> eye, P << t * eye] + [a.T @ P + P @ a << -eye for a in A])
+                if phase == 0
+                else cp.Problem(cp.Minimize(0), [P >> eye] + [a.T @ P + P @ a + 2 * alpha * P << 0 for a in A])
+            )
+        return built[phase, len(active)]
+
+    def solve(phase: int) -> str:
+        """Solve phase 0 (min t) or 1 (decay alpha), adding the violated vertices until none is."""
+        while True:
+            prob = problem(phase)
+            count["solves"] += 1
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                try:
+                    prob.solve(solver=solver, **vertex_solver_options(solver))
+                except cp.error.SolverError:
+                    return "solver_error"
+            if P.value is None or prob.status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE):
+                return prob.status
+            rates = vertex_rates(P.value, A_all)
+            if rates is None:
+                return prob.status
+            rate = float(rates.min())
+            if rate > LYAPUNOV_MARGIN and (best["rate"] is None or rate > best["rate"]):
                 best.update(rate=rate, P=(P.value + P.value.T) / 2.0)
-        return prob.status
+            # the SDP's own inequality at every vertex: rate >= 1/(2 lambda_max(P)) (phase 0) or alpha
+            need = 0.5 / float(np.linalg.eigvalsh(P.value).max()) if phase == 0 else float(alpha.value)
+            added = most_violated(need * (1.0 - 1e-6) - rates, active) if cutting_plane else []
+            if not added:
+                return prob.status
+            active.extend(added)
+            count["rounds"] += 1
 
-    status = solve(first)
+    rates = None if candidate is None else vertex_rates(candidate, A_all)
+    if rates is not None and rates.min() > LYAPUNOV_MARGIN:
+        best.update(rate=float(rates.min()), P=(candidate + candidate.T) / 2.0)
+        status = "candidate re-checked"
+        iterations = 0
+    else:
+        status = solve(0)
+    if best["rate"] is not None:
+        lo, hi = best["rate"], upper
+        for _ in range(iterations):
+            alpha.value = (lo + hi) / 2.0
+            if solve(1) in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE):
+                lo = alpha.value
+            else:
+                hi = alpha.value
+    trace = {"sdp_solves": count["solves"], "rounds": count["rounds"], "active_vertices": list(active)}
     if best["rate"] is None:
         return {
             "holds": False,
@@ -118,14 +181,8 @@ def common_lyapunov(A_cl: Sequence[np.ndarray], solver: str = "CLARABEL", iterat
             "decay_rate_upper": upper,
             "cond_P": None,
             "solver_status": status,
+            **trace,
         }
-    lo, hi = best["rate"], upper
-    for _ in range(iterations):
-        alpha.value = (lo + hi) / 2.0
-        if solve(decay) in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE):
-            lo = alpha.value
-        else:
-            hi = alpha.value
     lam = np.linalg.eigvalsh(best["P"])
     return {
         "holds": True,
@@ -134,6 +191,7 @@ def common_lyapunov(A_cl: Sequence[np.ndarray], solver: str = "CLARABEL", iterat
         "decay_rate_upper": upper,
         "cond_P": float(lam.max() / lam.min()),
         "solver_status": status,
+        **trace,
     }
 
 
@@ -145,6 +203,7 @@ def certify_vertices(
     omega: np.ndarray,
     vertices: Sequence[HeliModel],
     gamma: float | None = None,
+    lyapunov_candidate: np.ndarray | None = None,
 ) -> dict[str, Any]:
     """Every certificate at every vertex, the worst vertex of each, and quadratic stability.
 
@@ -162,6 +221,8 @@ def certify_vertices(
         From :meth:`heli_lmi_ros.uncertainty.UncertaintySet.vertices`.
     gamma : float, optional
         A vertex passes the tracking check when ``||T_rz||_inf <= gamma``; None: only finiteness.
+    lyapunov_candidate : ndarray, shape (n+p, n+p), optional
+        A common Lyapunov matrix to try first (:func:`common_lyapunov`'s ``candidate``), re-checked at every vertex.
 
     Returns
     -------
@@ -169,13 +230,14 @@ def certify_vertices(
         ``vertices`` (name, max_real_eig, hinf_norm, step_set_bound per vertex), ``worst``
         (vertex and value of each check), ``quadratic_stability``, ``all_passed``, ``criteria``.
     """
-    rows, A_cl = [], []
-    for v in vertices:
-        sys_v = vertex_system(system, v)
-        cl = closed_loop(sys_v, K, L)
-        A_cl.append(cl.A)
-        max_re = float(np.linalg.eigvals(cl.A).real.max())
-        hinf = hinf_norm(cl)[0] if max_re < 0.0 else math.inf
+    # the closed loops and their eigenvalues for the whole stack at once; the norm and step set of the stable ones
+    A_a, B2 = augmented(system, np.array([v.A for v in vertices]), np.array([v.B for v in vertices]))
+    A_cl = A_a + B2 @ K
+    abscissa = np.linalg.eigvals(A_cl).real.max(axis=1)
+    rows = []
+    for v, A_v, B_v, max_re in zip(vertices, A_a, B2, abscissa.tolist(), strict=True):
+        sys_v = replace(system, A_a=A_v, B2=B_v)
+        hinf = hinf_norm(closed_loop(sys_v, K, L))[0] if max_re < 0.0 else math.inf
         step = step_set_worst_case(sys_v, K, L, R, omega).bound if max_re < 0.0 else np.full(K.shape[0], math.inf)
         ok_hinf = math.isfinite(hinf) and (gamma is None or hinf <= gamma * (1.0 + 1e-6))
         rows.append(
@@ -192,7 +254,7 @@ def certify_vertices(
         k = int(np.argmax([value(r) for r in rows]))
         return {"vertex": k, "name": rows[k]["name"], "value": value(rows[k])}
 
-    qs = common_lyapunov(A_cl)
+    qs = common_lyapunov(A_cl, candidate=lyapunov_candidate)
     return {
         "vertex_count": len(rows),
         "vertices": rows,

@@ -26,10 +26,11 @@ import numpy as np
 from scipy.linalg import cholesky
 
 from heli_lmi_ros.certify import failed_checks
+from heli_lmi_ros.linalg import spd_inverse
 from heli_lmi_ros.model import HeliModel
 from heli_lmi_ros.robust_certify import certify_vertices, vertex_system
 from heli_lmi_ros.tracking import TrackingSystem
-from heli_lmi_ros.tracking_design import TrackingConfig, stacked_maps, vec, vertex_lmis
+from heli_lmi_ros.tracking_design import TrackingConfig, lmi_eigs, step_responses
 
 
 def vertex_systems(system: TrackingSystem, vertices: Sequence[HeliModel]) -> list[TrackingSystem]:
@@ -42,13 +43,11 @@ def decay_lmi_eigs(
 ) -> np.ndarray:
     """Largest eigenvalue of the stage-1 LMIs (:func:`tracking_design.vertex_lmis`) per system, shape (S,).
 
-    Evaluated in numpy at ``W = K X`` (the congruence of eq. 20-22): all negative, with X > 0,
-    re-proves the decay-rate LMI of every vertex for the one common X.
+    Evaluated in numpy at ``W = K X`` (the congruence of eq. 20-22), for every system at once: all
+    negative, with X > 0, re-proves the decay-rate LMI of every vertex for the one common X.
     """
     Bw = systems[0].B1 @ np.linalg.inv(cholesky(R, lower=False))
-    return np.array(
-        [max(float(np.linalg.eigvalsh(M).max()) for M in vertex_lmis(s, X, K @ X, Bw, cfg, np.block)) for s in systems]
-    )
+    return lmi_eigs(np.array([s.A_a for s in systems]), np.array([s.B2 for s in systems]), X, K, Bw, cfg)
 
 
 def tracking_costs(
@@ -60,11 +59,7 @@ def tracking_costs(
     cfg: TrackingConfig,
 ) -> np.ndarray:
     """Stage-2 tracking cost ``int_0^T ||R^1/2 E(t; L) R^-1/2||_F^2 dt`` (s) of each system, shape (S,)."""
-    out = []
-    for s in systems:
-        maps = stacked_maps([s], K, R, omega, cfg)
-        out.append(float(np.sum((maps["Ge"] @ vec(L) + maps["he"]) ** 2)))
-    return np.array(out)
+    return step_responses(systems, K, L, R, omega, cfg)[0]
 
 
 def vertex_checks(vc: dict[str, Any]) -> dict[str, dict[str, Any]]:
@@ -104,8 +99,12 @@ def robust_certificates(
     omega: np.ndarray,
     vertices: Sequence[HeliModel],
     cfg: TrackingConfig,
+    X: np.ndarray | None = None,
 ) -> tuple[dict[str, Any], list[str]]:
     """Every certificate at every vertex, the checks at the worst vertex, and the failed ones.
+
+    ``X``: the design's stage-1 ``X = P^-1``, whose P is the first common Lyapunov matrix tried (re-checked
+    at every vertex in numpy; :func:`robust_certify.common_lyapunov`).
 
     Returns
     -------
@@ -115,7 +114,7 @@ def robust_certificates(
     failed : list of str
         The failed checks (empty: every vertex passed).
     """
-    vc = certify_vertices(system, K, L, R, omega, vertices)
+    vc = certify_vertices(system, K, L, R, omega, vertices, lyapunov_candidate=None if X is None else spd_inverse(X))
     vc["checks"] = checks = vertex_checks(vc)
     costs = tracking_costs([system, *vertex_systems(system, vertices)], K, L, R, omega, cfg)
     k = int(np.argmax(costs[1:]))

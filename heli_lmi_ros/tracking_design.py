@@ -90,6 +90,13 @@ class TrackingConfig:
     lags : tuple of int
         Feedforward taps of a sampled design, samples: ``u = K x_a + sum_j L_j r_{k - lags[j]}``
         (``(0,)``: the paper's ``L r``).
+    stage1_cuts : bool
+        Robust design: stage 1 carries the LMIs of the vertices that bind only, added in rounds until every
+        vertex passes its numpy re-check (:class:`StateFeedbackLMI`).  Off by default: on the packaged
+        64-vertex set 37 vertices bind, and the rounds cost more than the all-vertex SDP (doc/robust.md).
+    stage2_cuts : bool
+        Robust design: stage 2 carries the authority cones of the systems that bind only (:class:`ConeSet`).
+        False: every vertex's cones from the start.  Either way the same optimum within solver tolerance.
     """
 
     authority_margin: float = 0.8
@@ -105,22 +112,65 @@ class TrackingConfig:
     weight_search: str = "scalar"
     solver: str = "CLARABEL"
     lags: tuple[int, ...] = (0,)
+    stage1_cuts: bool = False
+    stage2_cuts: bool = True
 
 
-def vertex_lmis(v: TrackingSystem, X: Any, W: Any, Bw: np.ndarray, cfg: TrackingConfig, block: Any) -> list[Any]:
-    """Left-hand sides of the stage-1 LMIs at system ``v`` (each must be < 0); X, W cvxpy or numpy.
+def vertex_lmis(A_a: Any, B2: Any, X: Any, W: Any, Bw: np.ndarray, cfg: TrackingConfig, block: Any) -> list[Any]:
+    """Left-hand sides of the stage-1 LMIs at plant ``(A_a, B2)`` (each must be < 0); X, W cvxpy or numpy.
 
     ``He((A_a + alpha I) X + B2 W) + B_w B_w^T`` (decay rate alpha) and, with ``min_damping`` > 0, the
     conic sector ``[[s He(M), c (M - M^T)], [c (M^T - M), s He(M)]]``, ``M = A_a X + B2 W``;
-    ``block`` is ``cvxpy.bmat`` or ``numpy.block``.
+    ``block`` is ``cvxpy.bmat`` or ``numpy.block``.  numpy ``A_a``, ``B2`` may carry leading batch axes
+    (one system per index), so that every vertex is re-checked at once.
     """
-    M = (v.A_a + cfg.decay_rate * np.eye(v.A_a.shape[0])) @ X + v.B2 @ W
-    out = [M + M.T + Bw @ Bw.T]
+
+    def tr(M: Any) -> Any:  # the transpose of each matrix of a stack (cvxpy expressions are 2-D)
+        return M.T if M.ndim == 2 else np.swapaxes(M, -1, -2)
+
+    M = (A_a + cfg.decay_rate * np.eye(A_a.shape[-1])) @ X + B2 @ W
+    out = [M + tr(M) + Bw @ Bw.T]
     if cfg.min_damping > 0.0:
-        M0 = v.A_a @ X + v.B2 @ W
+        M0 = A_a @ X + B2 @ W
         s, c = math.sqrt(1.0 - cfg.min_damping**2), cfg.min_damping
-        out.append(block([[s * (M0 + M0.T), c * (M0 - M0.T)], [c * (M0.T - M0), s * (M0 + M0.T)]]))
+        out.append(block([[s * (M0 + tr(M0)), c * (M0 - tr(M0))], [c * (tr(M0) - M0), s * (M0 + tr(M0))]]))
     return out
+
+
+def lmi_eigs(
+    A_a: np.ndarray, B2: np.ndarray, X: np.ndarray, K: np.ndarray, Bw: np.ndarray, cfg: TrackingConfig
+) -> np.ndarray:
+    """Largest eigenvalue of the stage-1 LMIs (:func:`vertex_lmis`) at ``W = K X``, per plant: shape (S,).
+
+    ``A_a`` (S, N, N) and ``B2`` (S, N, m) stack the plants; all values negative, with X > 0, prove the
+    decay rate alpha (and the damping sector) for every plant with the one X (the congruence of eq. 20-22).
+    """
+    lmis = vertex_lmis(A_a, B2, X, K @ X, Bw, cfg, np.block)
+    return np.max([np.linalg.eigvalsh(sym_stack(M))[:, -1] for M in lmis], axis=0)
+
+
+def sym_stack(M: np.ndarray) -> np.ndarray:
+    """Symmetric part of each matrix of a stack (..., N, N)."""
+    return (M + np.swapaxes(M, -1, -2)) / 2.0
+
+
+def vertex_solver_options(solver: str) -> dict[str, Any]:
+    """Solver options of the SDPs over many vertices: Clarabel's supernodal (faer) factorisation, one thread.
+
+    Their KKT systems couple every LMI through X, W; faer factors them 2-2.5x faster than the default
+    QDLDL (same iterations; 16 vertices measured), and one thread keeps the result deterministic.
+    """
+    return {"direct_solve_method": "faer", "max_threads": 1} if solver == "CLARABEL" else {}
+
+
+#: Vertices a cutting-plane round adds to an active set: the most violated first (stage 1, stage 2, certificates).
+CUTS_PER_ROUND = 4
+
+
+def most_violated(excess: np.ndarray, active: Sequence[int]) -> list[int]:
+    """Indices of the largest positive ``excess`` outside ``active``, at most CUTS_PER_ROUND, worst first."""
+    order = [int(i) for i in np.argsort(-excess) if excess[i] > 0.0 and int(i) not in set(active)]
+    return order[:CUTS_PER_ROUND]
 
 
 class StateFeedbackLMI:
@@ -134,43 +184,89 @@ class StateFeedbackLMI:
     With ``vertices`` the LMIs hold at every vertex system for one common X, W.  They are affine in
     (A_a, B2), so they then hold on the vertices' convex hull (quadratic stability with rate alpha),
     and the cost bounds the H2 cost at every vertex (a guaranteed cost over the polytope).
+
+    **Cutting plane** (``cfg.stage1_cuts``): the SDP carries the LMIs of the nominal model and of the
+    *active* vertices only (none at first).  After each solve every vertex's LMI is re-checked in numpy at
+    the returned X, W = K X (:func:`lmi_eigs`); the CUTS_PER_ROUND most violated vertices (largest eigenvalue
+    above ``-LMI_MARGIN / 2``) join the active set and the SDP is solved again, until no vertex is violated.
+    Not all violated ones at once: the nominal LMI is tight at the nominal optimum and ``lambda_max`` is
+    convex in the plant, so the nominal X violates nearly every vertex (all 64 of the packaged set).
+    The active set's SDP is a relaxation of the all-vertex one, so a point of it that meets every vertex's
+    LMI is also optimal for the all-vertex SDP; the decay-rate proof is the numpy re-check at every vertex.
+    The active set persists across solves (the weight search), and ``rounds`` records every round.
     """
 
     def __init__(
         self, sys: TrackingSystem, R: np.ndarray, cfg: TrackingConfig, vertices: Sequence[TrackingSystem] = ()
     ) -> None:
+        N, n, p = sys.A_a.shape[0], sys.n, sys.p
+        self.cfg, self.sys = cfg, sys
+        self.Rh = cholesky(R, lower=False)  # R^1/2 up to an orthogonal factor
+        self.Bw = sys.B1 @ np.linalg.inv(self.Rh)  # B1 and C_t do not depend on the plant: one Bw for all
+        self.Ct = self.Rh @ np.hstack([sys.C_t, np.zeros((p, p))])
+        self.Ci = self.Rh @ np.hstack([np.zeros((p, n)), np.eye(p)])
+        self.vertices = list(vertices)
+        self.A_v = np.array([v.A_a for v in vertices]).reshape(-1, N, N)
+        self.B_v = np.array([v.B2 for v in vertices]).reshape(-1, N, sys.m)
+        cut = cfg.stage1_cuts and len(self.vertices) > 1
+        self.active: list[int] = [] if cut else list(range(len(self.vertices)))
+        self.rounds: list[dict[str, Any]] = []
+        self.options = vertex_solver_options(cfg.solver) if self.vertices else {}
+        self._build()
+
+    def _build(self) -> None:
+        """(Re)build the SDP over the nominal model (cutting plane, or no vertices) and the active vertices."""
         import cvxpy as cp
 
-        N, n, p, m = sys.A_a.shape[0], sys.n, sys.p, sys.m
-        self.cfg = cfg
-        Rh = cholesky(R, lower=False)  # R^1/2 up to an orthogonal factor
-        Bw = sys.B1 @ np.linalg.inv(Rh)
+        sys, cfg = self.sys, self.cfg
+        N, p, m = sys.A_a.shape[0], sys.p, sys.m
         self.q2 = cp.Parameter(p, nonneg=True)  # q_j^2 per tracked channel
         self.X = X = cp.Variable((N, N), symmetric=True)
         self.W = W = cp.Variable((m, N))
         Y = cp.Variable((m, m), symmetric=True)
         # trace(C_z X C_z^T) + trace(Y), Y >= w_u^2 W X^-1 W^T: z = [R^1/2 x_t; diag(q) R^1/2 xi; w_u u]
-        Ct = Rh @ np.hstack([sys.C_t, np.zeros((p, p))])
-        Ci = Rh @ np.hstack([np.zeros((p, n)), np.eye(p)])
         Zu = cfg.control_weight * W
         cons = [X >> LMI_MARGIN * np.eye(N), sym(cp.bmat([[Y, Zu], [Zu.T, X]])) >> 0]
-        for v in vertices or (sys,):  # B1 and C_t do not depend on the plant: one Bw for all
-            cons += [sym(M) << -LMI_MARGIN * np.eye(M.shape[0]) for M in vertex_lmis(v, X, W, Bw, cfg, cp.bmat)]
-        cost = cp.trace(Ct @ X @ Ct.T) + self.q2 @ cp.diag(Ci @ X @ Ci.T) + cp.trace(Y)
+        nominal = [] if len(self.active) == len(self.vertices) > 0 else [(sys.A_a, sys.B2)]
+        for A, B in nominal + [(self.A_v[i], self.B_v[i]) for i in self.active]:
+            cons += [sym(M) << -LMI_MARGIN * np.eye(M.shape[0]) for M in vertex_lmis(A, B, X, W, self.Bw, cfg, cp.bmat)]
+        cost = cp.trace(self.Ct @ X @ self.Ct.T) + self.q2 @ cp.diag(self.Ci @ X @ self.Ci.T) + cp.trace(Y)
         self.problem = cp.Problem(cp.Minimize(cost), cons)
 
     def solve(self, q: float | np.ndarray) -> tuple[np.ndarray | None, np.ndarray | None, str]:
         """K (m, n+p) and X (n+p, n+p) at integral weight q (one, or one per channel: shape (p,)).
 
-        Returns (None, None, solver status) when the SDP gives no usable point.
+        Returns (None, None, solver status) when the SDP gives no usable point.  With a cutting plane,
+        the rounds until every vertex's LMI holds at the returned point (class docstring).
         """
+        while True:
+            K, X, status = self._solve_once(q)
+            if K is None or len(self.active) == len(self.vertices):
+                return K, X, status
+            eigs = lmi_eigs(self.A_v, self.B_v, X, K, self.Bw, self.cfg)
+            added = most_violated(eigs + LMI_MARGIN / 2.0, self.active)
+            self.rounds.append(
+                {
+                    "q": [float(v) for v in np.atleast_1d(q)],
+                    "active": len(self.active),
+                    "worst_lmi_eig": float(eigs.max()),
+                    "added": added,
+                }
+            )
+            if not added:
+                return K, X, status
+            self.active += added
+            self._build()
+
+    def _solve_once(self, q: float | np.ndarray) -> tuple[np.ndarray | None, np.ndarray | None, str]:
+        """One solve of the current SDP at integral weight(s) q."""
         import cvxpy as cp
 
         self.q2.value = np.broadcast_to(np.square(q), self.q2.shape).copy()
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             try:
-                self.problem.solve(solver=self.cfg.solver)
+                self.problem.solve(solver=self.cfg.solver, **self.options)
             except cp.error.SolverError as exc:
                 return None, None, f"solver_error: {str(exc).splitlines()[0]}"
         status = str(self.problem.status)
@@ -357,8 +453,66 @@ def stacked_maps(
     ``Gh``, ``hh`` stack every system's rows (shape (S T m p, m p), (S T m p)), so the authority constraint
     holds for each system's own response to the same (K, L).
     """
-    maps = [affine_maps(s, K, step_basis(s, K, omega, cfg.horizon, cfg.dt), R, cfg.lags) for s in systems]
+    return merge_maps([affine_maps(s, K, step_basis(s, K, omega, cfg.horizon, cfg.dt), R, cfg.lags) for s in systems])
+
+
+def merge_maps(maps: Sequence[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
+    """Stack :func:`affine_maps` of several systems: the cost of the first, the cone rows of all."""
     return {**maps[0], "Gh": np.concatenate([a["Gh"] for a in maps]), "hh": np.concatenate([a["hh"] for a in maps])}
+
+
+def step_responses(
+    systems: Sequence[TrackingSystem],
+    K: np.ndarray,
+    L: np.ndarray,
+    R: np.ndarray,
+    omega: np.ndarray,
+    cfg: TrackingConfig,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Stage-2 cost and grid peaks of one (K, L) at every system at once, from the closed loops themselves.
+
+    The responses of :func:`step_basis` with L fixed (``b_j = B1 e_j + B2 L e_j`` drives the loop), for all
+    systems and channels in one batch: exact ZOH of ``[x_a; r_j; 1]`` on the stage-2 grid.  Continuous
+    systems and ``L r`` (``lags == (0,)``) only: the robust design's.
+
+    Returns
+    -------
+    cost : ndarray, shape (S,)
+        ``int_0^T ||R^1/2 E(t; L) R^-1/2||_F^2 dt`` on the grid (the stage-2 cost at that L), s.
+    peak : ndarray, shape (S, m)
+        ``max_k ||h_i(t_k; L) R^-1/2||`` (:func:`grid_peak` at that L).
+    """
+    A_a = np.array([s.A_a for s in systems])
+    B2 = np.array([s.B2 for s in systems])
+    S, N, _ = B2.shape
+    p = omega.size
+    A_r, B_r, C_r = state_space(omega)
+    Cx = np.hstack([systems[0].C_t, np.zeros((p, p))])
+    steps = round(cfg.horizon / cfg.dt)
+    big = np.zeros((S, p, N + 3, N + 3))
+    big[:, :, :N, :N] = (A_a + B2 @ K)[:, None]
+    for j in range(p):
+        crj = C_r[j, 2 * j : 2 * j + 2]
+        b = systems[0].B1[:, j] + B2 @ L[:, j]  # (S, N)
+        big[:, j, :N, N : N + 2] = b[:, :, None] * crj
+        big[:, j, N : N + 2, N : N + 2] = A_r[2 * j : 2 * j + 2, 2 * j : 2 * j + 2]
+        big[:, j, N : N + 2, -1] = B_r[2 * j : 2 * j + 2, j]  # constant unit input carried as a state
+    Phi = expm(big * cfg.dt)
+    z = np.zeros((S, p, N + 3, 1))
+    z[:, :, -1] = 1.0
+    traj = np.empty((steps, S, p, N + 3))
+    for k in range(steps):
+        z = Phi @ z
+        traj[k] = z[..., 0]
+    x = traj[..., :N]  # (T, S, p, N): x_a of a unit step on channel j
+    g = np.sum(traj[..., N : N + 2] * C_r.reshape(p, p, 2)[np.arange(p), np.arange(p)], axis=-1)  # (T, S, p)
+    Rh = cholesky(R, lower=False)
+    Rm12 = np.linalg.inv(Rh)
+    E = g[..., None, :] * np.eye(p) - np.swapaxes(x @ Cx.T, -1, -2)  # E(t)[k, j] = delta_kj g_j - (C_x x_j)_k
+    H = np.swapaxes(x @ K.T, -1, -2) + g[..., None, :] * L  # H(t)[i, j] = (K x_j)_i + g_j L[i, j]
+    cost = cfg.dt * np.sum((Rh @ E @ Rm12) ** 2, axis=(0, 2, 3))
+    peak = np.linalg.norm(H @ Rm12, axis=3).max(axis=0)
+    return cost, peak
 
 
 def vec(L: np.ndarray) -> np.ndarray:
@@ -515,12 +669,12 @@ def synthesize_tracking(
             return found
         q, K, X, status, solves, tried = found
     q_text = ", ".join(f"{v:.4g}" for v in np.atleast_1d(q))
-    maps = stacked_maps(systems, K, R, omega, cfg)
+    cones = ConeSet(systems, K, R, omega, cfg)
     u_max = target
     programs = 0
     for _ in range(4):
-        programs += 1
-        L, cost, fstatus = feedforward(maps, sys.m, u_max, cfg.solver)
+        L, cost, fstatus, n = cones.feedforward(u_max)
+        programs += n
         if L is None:
             return _failed(name, f"{name} design: the feedforward program failed at q=({q_text}) ({fstatus})")
         bound = max(step_bound(s, K, L) for s in systems)
@@ -543,7 +697,7 @@ def synthesize_tracking(
         solver=cfg.solver,
         solver_status=f"stage 1: {status}; stage 2: {fstatus}",
         solve_time_s=time.perf_counter() - t0,
-        solves=solves,  # the stage-1 SDPs; the stage-2 cone programs are counted in the report
+        solves=solves + sum(bool(r["added"]) for r in getattr(lmi, "rounds", ())),  # the stage-1 SDPs, cuts too
         design=name,
         decay_rate=cfg.decay_rate,
         authority_margin=cfg.authority_margin,
@@ -556,10 +710,76 @@ def synthesize_tracking(
             "grid_u_max": u_max,
             "feedforward_programs": programs,
             "authority_systems": len(systems),
+            "cutting_plane": cutting_plane_report(lmi, cones, systems, vertices),
             "step_set_bound": bound,
             "stage1_X": X,  # the LMI's X = P^-1 (K = W X^-1): re-checkable decay-rate certificate, no E(P) claim
         },
     )
+
+
+class ConeSet:
+    """Stage 2 over several systems for one K, with the cones of the systems that bind (a cutting plane).
+
+    The program of :func:`feedforward` carries the nominal model's cones and those of the *active*
+    systems; after each solve every system's grid peak at that L is computed at once
+    (:func:`step_responses`), and the CUTS_PER_ROUND systems most above ``u_max`` join the active set,
+    until none is.  The active set's program is a relaxation of the all-system one, so its optimum,
+    feasible for every system, is the all-system optimum.  Without ``cfg.stage2_cuts`` (or with fewer than
+    three systems) every system is active from the start.  The active set persists across calls (the tightenings).
+    """
+
+    def __init__(
+        self, systems: Sequence[TrackingSystem], K: np.ndarray, R: np.ndarray, omega: np.ndarray, cfg: TrackingConfig
+    ) -> None:
+        self.systems, self.K, self.R, self.omega, self.cfg = systems, K, R, omega, cfg
+        self.active = [0] if cfg.stage2_cuts and len(systems) > 2 else list(range(len(systems)))
+        self.maps: dict[int, dict[str, np.ndarray]] = {}
+        self.rounds: list[dict[str, Any]] = []
+
+    def feedforward(self, u_max: float) -> tuple[np.ndarray | None, float, str, int]:
+        """:func:`feedforward` at ``u_max`` until every system's grid peak is within it; (L, cost, status, programs)."""
+        programs = 0
+        while True:
+            for i in self.active:
+                if i not in self.maps:
+                    self.maps[i] = stacked_maps([self.systems[i]], self.K, self.R, self.omega, self.cfg)
+            programs += 1
+            L, cost, status = feedforward(
+                merge_maps([self.maps[i] for i in self.active]), self.systems[0].m, u_max, self.cfg.solver
+            )
+            if L is None or len(self.active) == len(self.systems):
+                return L, cost, status, programs
+            peak = step_responses(self.systems, self.K, L, self.R, self.omega, self.cfg)[1].max(axis=1)
+            added = most_violated(peak - u_max * (1.0 + 1e-7), self.active)
+            self.rounds.append(
+                {"u_max": u_max, "active": len(self.active), "worst_grid_peak": float(peak.max()), "added": added}
+            )
+            if not added:
+                return L, cost, status, programs
+            self.active += added
+
+
+def cutting_plane_report(
+    lmi: Any, cones: ConeSet, systems: Sequence[TrackingSystem], vertices: Sequence[TrackingSystem]
+) -> dict[str, Any] | None:
+    """Rounds and active vertices of the robust design's two cutting planes (indices into ``vertices``).
+
+    None for the nominal design.
+    """
+    if not vertices:
+        return None
+    # stage 2's systems are the nominal model and the vertices that differ from it
+    index = {id(v): k for k, v in enumerate(vertices)}
+    stage2 = [index[id(systems[i])] for i in cones.active if i > 0]
+    return {
+        "vertices": len(vertices),
+        "stage1_rounds": len(lmi.rounds),
+        "stage1_vertices": sorted(lmi.active),
+        "stage1_trace": lmi.rounds,
+        "stage2_rounds": len(cones.rounds),
+        "stage2_vertices": sorted(stage2),
+        "stage2_trace": [{**r, "added": [index[id(systems[i])] for i in r["added"]]} for r in cones.rounds],
+    }
 
 
 def _authority_weight(
@@ -585,9 +805,12 @@ def _authority_weight(
         if K is None:
             tried[log_q] = (None, None, status, math.inf)
             return math.inf
-        maps = stacked_maps(systems, K, R, omega, cfg)
-        peak = float(grid_peak(maps, least_squares_L(maps, sys.m), sys.m).max())
-        tried[log_q] = (K, X, status, peak)  # maps are rebuilt for the chosen q (64 vertices: ~80 MB each)
+        maps = stacked_maps(systems[:1], K, R, omega, cfg)  # the cost is the nominal model's
+        L = least_squares_L(maps, sys.m)
+        peak = float(
+            (step_responses(systems, K, L, R, omega, cfg)[1] if len(systems) > 1 else grid_peak(maps, L, sys.m)).max()
+        )
+        tried[log_q] = (K, X, status, peak)
         if abs(peak - target) <= cfg.search_ftol * target:
             raise _TargetReachedError
         return peak - target

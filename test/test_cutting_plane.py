@@ -1,0 +1,185 @@
+"""The robust design's cutting planes: active vertex sets in stage 1, stage 2 and the common-Lyapunov check.
+
+Each vectorised vertex check is refereed by a per-vertex loop of the plain formula or of the per-system
+functions; each cutting plane by the all-vertex program it relaxes.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+from scipy.linalg import cholesky
+
+from heli_lmi_ros.actuators import IDEAL_PARAMS
+from heli_lmi_ros.certify import closed_loop, step_set_worst_case
+from heli_lmi_ros.design import build_design, run_synthesis
+from heli_lmi_ros.robust_certify import common_lyapunov, vertex_rates
+from heli_lmi_ros.robust_design import vertex_systems
+from heli_lmi_ros.settings import validate
+from heli_lmi_ros.synthesis import LMI_MARGIN
+from heli_lmi_ros.tracking_design import (
+    CUTS_PER_ROUND,
+    ConeSet,
+    StateFeedbackLMI,
+    feedforward,
+    grid_peak,
+    lmi_eigs,
+    stacked_maps,
+    step_responses,
+    synthesize_tracking,
+    vec,
+)
+
+pytestmark = pytest.mark.slow
+
+#: Cyclic gains +-40 %, rotor lag and moment derivatives +-20 %: 8 vertices, where the nominal stage-1 X fails.
+SET8 = {
+    "uncertainty_groups": ["cyclic:Alon,Alat,Blon,Blat", "rotor_lag:tau_f", "moment:Lu,Lv,Lb,Lw,Mu,Mv,Ma,Mw"],
+    "uncertainty_bounds": [0.4, 0.2, 0.2],
+}
+
+
+def referee_lmi_eig(sys, X, K, Bw, alpha):
+    """Return lambda_max of He((A_a + alpha I) X + B2 K X) + Bw Bw^T, written out for one system."""
+    M = (sys.A_a + alpha * np.eye(sys.A_a.shape[0])) @ X + sys.B2 @ K @ X
+    return float(np.linalg.eigvalsh(M + M.T + Bw @ Bw.T).max())
+
+
+@pytest.fixture(scope="module")
+def set8():
+    design = build_design(validate({**IDEAL_PARAMS, "design": "robust", **SET8}))
+    gains, certs = run_synthesis(design, arbitrary_references=False)
+    return design, gains, certs
+
+
+def test_cutting_plane_gains_pass_every_vertex_check(set8):
+    design, gains, certs = set8
+    assert gains.ok, gains.reason
+    vc = certs["vertex_certificates"]
+    assert vc["vertex_count"] == 8 and vc["all_passed"]
+    systems = vertex_systems(design.system, design.vertices)
+    # every vertex re-checked here one by one: Hurwitz with the decay rate, step set within the margin
+    for s in systems:
+        cl = closed_loop(s, gains.K, gains.L)
+        assert np.linalg.eigvals(cl.A).real.max() <= -design.tracking.decay_rate * (1 - 1e-6)
+        bound = step_set_worst_case(s, gains.K, gains.L, design.R, design.omega).bound
+        assert bound.max() <= gains.authority_margin
+    # the stage-1 X meets every vertex's LMI, active or not (the decay-rate proof on the hull)
+    X = gains.report["stage1_X"]
+    Bw = design.system.B1 @ np.linalg.inv(cholesky(design.R, lower=False))
+    eigs = [referee_lmi_eig(s, X, gains.K, Bw, design.tracking.decay_rate) for s in systems]
+    assert max(eigs) < -LMI_MARGIN / 2
+    # stage 2's L keeps every vertex's grid command within the program's u_max (per-system maps)
+    u_max = gains.report["grid_u_max"]
+    for s in systems:
+        maps = stacked_maps([s], gains.K, design.R, design.omega, design.tracking)
+        assert grid_peak(maps, gains.L, design.system.m).max() <= u_max * (1 + 1e-6)
+    cp = gains.report["cutting_plane"]  # by default stage 1 takes every vertex, stage 2 the binding ones
+    assert cp["vertices"] == 8 and cp["stage1_rounds"] == 0 and cp["stage1_vertices"] == list(range(8))
+    assert cp["stage2_rounds"] >= 1 and set(cp["stage2_vertices"]) <= set(range(8))
+
+
+def test_a_round_adds_the_vertices_the_nominal_x_violates(set8):
+    design = set8[0]
+    systems = vertex_systems(design.system, design.vertices)
+    cfg, q = replace(design.tracking, stage1_cuts=True), 50.0
+    lmi = StateFeedbackLMI(design.system, design.R, cfg, systems)
+    K, X, _ = lmi.solve(q)
+    assert K is not None and len(lmi.rounds) > 1
+    # round 0 is the nominal LMI alone: the same SDP without vertices, solved here on its own
+    K0, X0, _ = StateFeedbackLMI(design.system, design.R, cfg).solve(q)
+    Bw = design.system.B1 @ np.linalg.inv(cholesky(design.R, lower=False))
+    eig0 = np.array([referee_lmi_eig(s, X0, K0, Bw, cfg.decay_rate) for s in systems])
+    violated = [int(i) for i in np.argsort(-eig0) if eig0[i] > -LMI_MARGIN / 2][:CUTS_PER_ROUND]
+    assert violated and lmi.rounds[0]["added"] == violated
+    assert lmi.rounds[0]["worst_lmi_eig"] == pytest.approx(eig0.max(), rel=1e-4)
+    # the rounds end when one adds nothing or every vertex is active; the LMIs then hold at every vertex
+    assert lmi.rounds[-1]["added"] == [] or len(lmi.active) == len(systems)
+    assert sorted(lmi.active) == sorted(i for r in lmi.rounds for i in r["added"])
+    assert max(referee_lmi_eig(s, X, K, Bw, cfg.decay_rate) for s in systems) < -LMI_MARGIN / 2
+
+
+def test_stage2_round_adds_the_saturating_vertex_and_reaches_the_all_vertex_optimum(set8):
+    design, g0, _ = set8  # the robust K, below its own authority: the nominal cones alone leave vertices above
+    systems = [design.system, *vertex_systems(design.system, design.vertices)]
+    cfg, m, u_max = design.tracking, design.system.m, 0.6
+    cones = ConeSet(systems, g0.K, design.R, design.omega, cfg)
+    L, cost, _, programs = cones.feedforward(u_max)
+    assert L is not None and len(cones.rounds) > 1 and programs == len(cones.rounds)
+    own = [stacked_maps([s], g0.K, design.R, design.omega, cfg) for s in systems]
+    L0, _, _ = feedforward(own[0], m, u_max)  # round 0: the nominal model's cones only
+    peak0 = np.array([grid_peak(maps, L0, m).max() for maps in own])
+    violated = [int(i) for i in np.argsort(-peak0) if peak0[i] > u_max * (1 + 1e-7)][:CUTS_PER_ROUND]
+    assert violated and cones.rounds[0]["added"] == violated
+    # the relaxation's optimum is feasible for every system, so it is the all-system program's optimum
+    assert max(grid_peak(maps, L, m).max() for maps in own) <= u_max * (1 + 1e-6)
+    L_all, cost_all, _ = feedforward(stacked_maps(systems, g0.K, design.R, design.omega, cfg), m, u_max)
+    assert cost == pytest.approx(cost_all, rel=1e-6)
+    np.testing.assert_allclose(L, L_all, rtol=0, atol=1e-3 * np.abs(L_all).max())
+
+
+def test_all_vertices_active_from_the_start_is_the_same_design(set8):
+    design, gains, _ = set8
+    systems = vertex_systems(design.system, design.vertices)
+    cfg = design.tracking
+    full = synthesize_tracking(
+        design.system, design.R, design.omega, replace(cfg, stage1_cuts=False, stage2_cuts=False), systems
+    )
+    cut1 = synthesize_tracking(design.system, design.R, design.omega, replace(cfg, stage1_cuts=True), systems)
+    assert full.ok and cut1.ok
+    assert full.report["cutting_plane"]["stage2_rounds"] == 0 and cut1.report["cutting_plane"]["stage1_rounds"] > 1
+    for cut in (gains, cut1):
+        assert cut.report["integral_weight_q"] == pytest.approx(full.report["integral_weight_q"], rel=1e-9)
+        assert cut.report["tracking_cost"] == pytest.approx(full.report["tracking_cost"], rel=1e-4)
+        np.testing.assert_allclose(cut.K, full.K, rtol=0, atol=1e-4 * np.abs(full.K).max())
+        np.testing.assert_allclose(cut.L, full.L, rtol=0, atol=1e-3 * np.abs(full.L).max())
+
+
+def test_vectorised_vertex_checks_equal_the_per_system_ones(set8, tracking):
+    design = set8[0]
+    _, g0, _ = tracking
+    systems = [design.system, *vertex_systems(design.system, design.vertices)]
+    cfg, m = design.tracking, design.system.m
+    cost, peak = step_responses(systems, g0.K, g0.L, design.R, design.omega, cfg)
+    for k, s in enumerate(systems):
+        maps = stacked_maps([s], g0.K, design.R, design.omega, cfg)
+        assert cost[k] == pytest.approx(float(np.sum((maps["Ge"] @ vec(g0.L) + maps["he"]) ** 2)), rel=1e-9)
+        np.testing.assert_allclose(peak[k], grid_peak(maps, g0.L, m), rtol=1e-9)
+    X = g0.report["stage1_X"]
+    Bw = design.system.B1 @ np.linalg.inv(cholesky(design.R, lower=False))
+    A_a, B2 = np.array([s.A_a for s in systems]), np.array([s.B2 for s in systems])
+    eigs = lmi_eigs(A_a, B2, X, g0.K, Bw, cfg)
+    ref = [referee_lmi_eig(s, X, g0.K, Bw, cfg.decay_rate) for s in systems]
+    np.testing.assert_allclose(eigs, ref, rtol=1e-9, atol=1e-9 * np.abs(ref).max())
+    A_cl = A_a + B2 @ g0.K
+    P = np.linalg.inv(X)
+    rates = vertex_rates(P, A_cl)
+    Li = np.linalg.inv(np.linalg.cholesky(P))
+    ref_rates = [-np.linalg.eigvalsh(Li @ (A.T @ P + P @ A) @ Li.T).max() / 2 for A in A_cl]
+    np.testing.assert_allclose(rates, ref_rates, rtol=1e-9)
+
+
+def test_common_lyapunov_cutting_plane_reaches_the_all_vertex_verdict(set8):
+    design, gains, _ = set8
+    systems = vertex_systems(design.system, design.vertices)
+    A_cl = [closed_loop(s, gains.K, gains.L).A for s in systems]
+    iterations = 3
+    cut = common_lyapunov(A_cl, iterations=iterations)
+    full = common_lyapunov(A_cl, iterations=iterations, cutting_plane=False)
+    assert cut["holds"] and full["holds"]
+    assert full["rounds"] == 0 and full["sdp_solves"] == 1 + iterations
+    # both bisect the same true optimum from their own first rate: each ends within (upper - lo) / 2^iterations
+    upper = cut["decay_rate_upper"]
+    assert upper == full["decay_rate_upper"]
+    lo = min(common_lyapunov(A_cl, iterations=0, cutting_plane=c)["decay_rate"] for c in (True, False))
+    assert abs(cut["decay_rate"] - full["decay_rate"]) <= (upper - lo) / 2**iterations
+    assert max(cut["decay_rate"], full["decay_rate"]) <= upper * (1 + 1e-9)
+    # the re-checked rate holds at every vertex, active or not
+    own = np.array([-np.linalg.eigvals(A).real.max() for A in A_cl])
+    assert cut["decay_rate"] <= own.min() * (1 + 1e-9)
+    # a candidate that holds replaces the first SDP
+    cand = common_lyapunov(A_cl, iterations=0, candidate=np.linalg.inv(gains.report["stage1_X"]))
+    assert cand["holds"] and cand["sdp_solves"] == 0 and cand["solver_status"] == "candidate re-checked"
+    assert cand["decay_rate"] >= design.tracking.decay_rate * (1 - 1e-6)
