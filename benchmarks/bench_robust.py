@@ -2,7 +2,7 @@
 
 Three designs in one run, so that their ratios share the machine's load: the nominal design (``design:
 tracking``), the robust design with its cutting planes (the default) and the robust design with every vertex
-active from the start (``--full``: the design before the cutting planes).  Each row gives the rounds and
+active from the start (``--full``: stage 2 without its cutting plane; stage 1 takes every vertex by default).  Each row gives the rounds and
 the vertices each cutting plane used (stage 1, stage 2, the common-Lyapunov check of the certificates).
 
 Each run is a fresh interpreter: imports first (not timed), then build_design + run_synthesis
@@ -54,7 +54,7 @@ params = validate({**load_config("config/heli_lmi_robust.yaml"), "design": sys.a
 t0 = time.perf_counter()
 design = dm.build_design(params)
 if sys.argv[1].endswith("-full"):
-    design = replace(design, tracking=replace(design.tracking, cutting_plane=False))
+    design = replace(design, tracking=replace(design.tracking, stage1_cuts=False, stage2_cuts=False))
 gains, certs = dm.run_synthesis(design, arbitrary_references=False)
 total = time.perf_counter() - t0
 vc = certs.get("vertex_certificates") or {}

@@ -161,7 +161,7 @@ def common_lyapunov(
     if rates is not None and rates.min() > LYAPUNOV_MARGIN:
         best.update(rate=float(rates.min()), P=(candidate + candidate.T) / 2.0)
         status = "candidate re-checked"
-        iterations = 0
+        iterations, active = 0, []
     else:
         status = solve(0)
     if best["rate"] is not None:
