@@ -2,8 +2,9 @@
 
 Three designs in one run, so that their ratios share the machine's load: the nominal design (``design:
 tracking``), the robust design with its cutting planes (the default) and the robust design with every vertex
-active from the start (``--full``: stage 2 without its cutting plane; stage 1 takes every vertex by default).  Each row gives the rounds and
-the vertices each cutting plane used (stage 1, stage 2, the common-Lyapunov check of the certificates).
+active from the start (``--full``: stage 2 without its cutting plane; stage 1 takes every vertex by default).
+Each row gives the rounds and the vertices each cutting plane used (stage 1, stage 2, the common-Lyapunov
+check of the certificates).
 
 Each run is a fresh interpreter: imports first (not timed), then build_design + run_synthesis
 (arbitrary_references=False, as synthesis_node and ``heli-lmi campaign``) timed as a whole, with the
@@ -32,7 +33,8 @@ SNIPPET = """
 import json, os, sys, time
 from dataclasses import replace
 import cvxpy  # noqa: F401
-from heli_lmi_ros import design as dm, robust_design as rd, tracking_design as td
+from heli_lmi_ros import pipeline as dm
+from heli_lmi_ros.design import tracking as td
 from heli_lmi_ros.settings import load_config, validate
 spent = {}
 def timed(owner, name, key):
@@ -59,9 +61,9 @@ gains, certs = dm.run_synthesis(design, arbitrary_references=False)
 total = time.perf_counter() - t0
 vc = certs.get("vertex_certificates") or {}
 # interior models: the step-set bound is shown at the vertices only (not affine in (A, B)); sample the hull
-from heli_lmi_ros.certify import step_set_worst_case
-from heli_lmi_ros.robust_certify import vertex_system
-from heli_lmi_ros.uncertainty import from_params
+from heli_lmi_ros.certify.continuous import step_set_worst_case
+from heli_lmi_ros.certify.vertices import vertex_system
+from heli_lmi_ros.model.uncertainty import from_params
 uset = from_params(params, design.model)
 inner = [float(step_set_worst_case(vertex_system(design.system, uset.sample_model(i, 0)), gains.K, gains.L,
                                    design.R, design.omega).bound.max()) for i in range(int(sys.argv[2]))]

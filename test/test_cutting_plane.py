@@ -12,15 +12,11 @@ import numpy as np
 import pytest
 from scipy.linalg import cholesky
 
-from heli_lmi_ros.actuators import IDEAL_PARAMS
-from heli_lmi_ros.certify import closed_loop, step_set_worst_case
-from heli_lmi_ros.design import build_design, run_synthesis
-from heli_lmi_ros.robust_certify import common_lyapunov, vertex_rates
-from heli_lmi_ros.robust_design import vertex_systems
-from heli_lmi_ros.settings import validate
-from heli_lmi_ros.synthesis import LMI_MARGIN
-from heli_lmi_ros.tracking_design import (
-    CUTS_PER_ROUND,
+from heli_lmi_ros.certify.continuous import closed_loop, step_set_worst_case
+from heli_lmi_ros.certify.vertices import CUTS_PER_ROUND, common_lyapunov, vertex_rates
+from heli_lmi_ros.design.hinf import LMI_MARGIN
+from heli_lmi_ros.design.robust_checks import vertex_systems
+from heli_lmi_ros.design.tracking import (
     ConeSet,
     StateFeedbackLMI,
     feedforward,
@@ -31,6 +27,9 @@ from heli_lmi_ros.tracking_design import (
     synthesize_tracking,
     vec,
 )
+from heli_lmi_ros.model.actuators import IDEAL_PARAMS
+from heli_lmi_ros.pipeline import build_design, run_synthesis
+from heli_lmi_ros.settings import validate
 
 pytestmark = pytest.mark.slow
 

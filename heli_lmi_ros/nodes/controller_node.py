@@ -17,7 +17,7 @@ Malformed messages, and odometry in a frame of neither convention, are dropped a
 /diagnostics.
 
 After the gains it also waits for a first reference for them (WARN, nothing published): the
-law's heading origin is the reference heading of its first command (heli_lmi_ros.control), so
+law's heading origin is the reference heading of its first command (heli_lmi_ros.runtime.controller), so
 the loop starts at trim at whatever heading the reference generator holds.
 
 ``cmd`` is ``[lon lat col ped]``, each an offset from the model's hover trim (0 = trim, the
@@ -35,27 +35,27 @@ import time
 
 import numpy as np
 from geometry_msgs.msg import Vector3Stamped
-from nav_msgs.msg import Odometry
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.clock import Clock, ClockType
 from rclpy.timer import Timer
 from std_msgs.msg import Float64MultiArray
 
 from heli_lmi_ros import topics
-from heli_lmi_ros.actuators import from_params as actuator_from_params
-from heli_lmi_ros.control import Command, Controller
-from heli_lmi_ros.diagnostics import NO_REFERENCE, controller_status
-from heli_lmi_ros.messages import (
+from heli_lmi_ros.bag.messages import (
     MessageError,
     flapping_to_ab,
     gains_from_msg,
+    odometry_from_cdr,
     odometry_to_state,
     vector_from_msg,
 )
-from heli_lmi_ros.model import INPUT_NAMES, STATE_NAMES, load_model
+from heli_lmi_ros.model.actuators import from_params as actuator_from_params
+from heli_lmi_ros.model.hover import INPUT_NAMES, STATE_NAMES, load_model
 from heli_lmi_ros.nodes.common import FACTORY, HeliNode, main_for
+from heli_lmi_ros.runtime.controller import Command, Controller
+from heli_lmi_ros.runtime.diagnostics import NO_REFERENCE, controller_status
+from heli_lmi_ros.runtime.watchdog import Watchdog
 from heli_lmi_ros.settings import ACTUATOR_PARAMS
-from heli_lmi_ros.watchdog import Watchdog
 
 PARAMS = (
     "model_file",
@@ -92,7 +92,9 @@ class ControllerNode(HeliNode):
         # Everything touching the core runs in one mutually exclusive group; diagnostics beside it.
         control, report = MutuallyExclusiveCallbackGroup(), MutuallyExclusiveCallbackGroup()
         self.cmd_pub = self.publisher(topics.CMD)
-        self.subscription(topics.ODOM, self._on_odom, control)
+        # the state as CDR bytes: rclpy would build eleven message objects and two covariance arrays per state
+        # (about 65 µs) for the ten numbers the controller reads
+        self.subscription(topics.ODOM, self._on_odom, control, raw=True)
         self.subscription(topics.FLAPPING, self._on_flapping, control)
         self.subscription(topics.REFERENCE, self._on_reference, control)
         self.subscription(topics.GAINS, self._on_gains, control)
@@ -124,13 +126,14 @@ class ControllerNode(HeliNode):
     def _t(self) -> float:
         return self.now_ns() / NS
 
-    def _on_odom(self, msg: Odometry) -> None:
+    def _on_odom(self, data: bytes) -> None:
         try:
+            msg = odometry_from_cdr(data)
             x, _ = odometry_to_state(msg)
         except MessageError as exc:
             self.ctrl.reject(str(exc))
-            frames = (str(msg.header.frame_id), str(msg.child_frame_id))
-            if str(exc) == "odom_unknown_frame" and frames not in self.unknown_frames:
+            frames = (msg.header.frame_id, msg.child_frame_id) if str(exc) == "odom_unknown_frame" else None
+            if frames is not None and frames not in self.unknown_frames:
                 self.unknown_frames.add(frames)
                 self.get_logger().error(f"odometry in unknown frames {frames} refused; known: {FRAME_RULE}")
             return
