@@ -33,7 +33,7 @@ CUTS_PER_ROUND = 4
 
 
 def most_violated(excess: np.ndarray, active: Sequence[int]) -> list[int]:
-    """Indices of the largest positive ``excess`` outside ``active``, at most CUTS_PER_ROUND, worst first."""
+    """Return the indices of the largest positive ``excess`` outside ``active`` (at most CUTS_PER_ROUND)."""
     order = [int(i) for i in np.argsort(-excess) if excess[i] > 0.0 and int(i) not in set(active)]
     return order[:CUTS_PER_ROUND]
 

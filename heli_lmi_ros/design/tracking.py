@@ -744,7 +744,7 @@ class ConeSet:
 def cutting_plane_report(
     lmi: Any, cones: ConeSet, systems: Sequence[TrackingSystem], vertices: Sequence[TrackingSystem]
 ) -> dict[str, Any] | None:
-    """Rounds and active vertices of the robust design's two cutting planes (indices into ``vertices``).
+    """Return the rounds and active vertices of the robust design's cutting planes (indices into ``vertices``).
 
     None for the nominal design.
     """
