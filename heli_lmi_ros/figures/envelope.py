@@ -9,7 +9,7 @@ from heli_lmi_ros.analysis.envelope import EnvelopePoint
 
 
 def write_envelope_figure(points: Sequence[EnvelopePoint], path: str | Path) -> Path:
-    """Two rows (peak error in semi-axes of E(R), peak |u|) by one column per axis; a line per plant."""
+    """Write the figure: peak error in semi-axes of E(R) and peak ``|u|``, a column per axis, a line per plant."""
     import matplotlib
 
     matplotlib.use("Agg")
