@@ -16,7 +16,7 @@ import pytest
 import scipy.linalg
 import scipy.signal
 
-from heli_lmi_ros.certify.vertices import _decay_rate, augmented, certify_vertices, common_lyapunov, vertex_system
+from heli_lmi_ros.certify.vertices import augmented, certify_vertices, common_lyapunov, vertex_rates, vertex_system
 from heli_lmi_ros.core.augmentation import TrackingSystem, augment
 from heli_lmi_ros.core.reference import state_space
 from heli_lmi_ros.design.robust_checks import decay_lmi_eigs, robust_certificates, tracking_costs, vertex_checks
@@ -199,11 +199,11 @@ def test_decay_rate_is_the_generalised_eigenvalue_bound(rng):
     M = rng.standard_normal((3, 3))
     P = M @ M.T + 0.5 * np.eye(3)
     # the largest l with He(P A_v) <= -2 l P: scipy's generalised symmetric eigenvalues
-    ref = min(-scipy.linalg.eigh(A_v.T @ P + P @ A_v, P, eigvals_only=True).max() / 2.0 for A_v in A)
-    assert _decay_rate(P, A) == pytest.approx(ref, rel=1e-10)
+    ref = [-scipy.linalg.eigh(A_v.T @ P + P @ A_v, P, eigvals_only=True).max() / 2.0 for A_v in A]
+    np.testing.assert_allclose(vertex_rates(P, np.stack(A)), ref, rtol=1e-10)
     skew = np.triu(M, 1) - np.triu(M, 1).T
-    assert _decay_rate(P + skew, A) == pytest.approx(ref, rel=1e-10)  # only the symmetric part counts
-    assert _decay_rate(-P, A) is None
+    np.testing.assert_allclose(vertex_rates(P + skew, np.stack(A)), ref, rtol=1e-10)  # the symmetric part counts
+    assert vertex_rates(-P, np.stack(A)) is None
 
 
 def test_a_normal_vertex_pair_has_the_scalar_lyapunov_matrix():
@@ -230,7 +230,7 @@ def test_bisection_halves_the_gap_to_the_vertex_decay_rate():
 
 def test_a_solver_that_cannot_take_the_sdp_proves_nothing():
     qs = common_lyapunov([np.array([[-1.0]])], solver="OSQP")
-    assert qs == {
+    assert {k: qs[k] for k in ("holds", "reason", "decay_rate", "decay_rate_upper", "cond_P", "solver_status")} == {
         "holds": False,
         "reason": "no re-checked common P (solver_error)",
         "decay_rate": None,
