@@ -1,4 +1,4 @@
-"""Model files the tests derive from the packaged one, and gains made without an SDP."""
+"""Model files the tests derive from the packaged one, small tracking systems, and gains made without an SDP."""
 
 from __future__ import annotations
 
@@ -10,6 +10,7 @@ import numpy as np
 import yaml
 from scipy.linalg import solve_discrete_are
 
+from heli_lmi_ros.core.augmentation import TrackingSystem
 from heli_lmi_ros.design.result import SynthesisResult
 from heli_lmi_ros.paths import config_file
 
@@ -48,4 +49,20 @@ def dare_result(design: Any) -> SynthesisResult:
     """:func:`dare_gains` as a design's result, no feedforward."""
     return SynthesisResult(
         status="optimal", reason="", mode="certified", K=dare_gains(design), L=np.zeros((4, 4)), gamma=math.inf
+    )
+
+
+def scalar_tracking_system(A_a: np.ndarray, b: float, integral_weight: float = 1.0) -> TrackingSystem:
+    """Return one state x tracking r (eq. 2-3): ``x_a = [x; xi]``, ``B2 = [b; 0]``, ``z = [r - x; w xi]``."""
+    return TrackingSystem(
+        A_a=A_a,
+        B1=np.array([[0.0], [1.0]]),
+        B2=np.array([[b], [0.0]]),
+        C=np.array([[-1.0, 0.0], [0.0, integral_weight]]),
+        D1=np.array([[1.0], [0.0]]),
+        D2=np.zeros((2, 1)),
+        C_t=np.array([[1.0]]),
+        tracked=("x",),
+        state_names=("x", "int_x"),
+        input_names=("u",),
     )

@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 import pytest
+from models import scalar_tracking_system
 from scipy.linalg import expm, solve_continuous_lyapunov, sqrtm
 
 from heli_lmi_ros.certify.continuous import (
@@ -258,18 +259,8 @@ def test_failed_checks_name_value_limit_and_vertex():
 
 def _first_order(a: float, b: float, k: float, l: float) -> tuple[TrackingSystem, np.ndarray, np.ndarray]:
     """``x' = -a x + b u``, ``xi' = r - x``; gains on x only, so ``x' = -a x + b k x + b l r``."""
-    sys = TrackingSystem(
-        A_a=np.array([[-a, 0.0], [-1.0, -1.0]]),  # a leaky integral keeps the loop Hurwitz with K on x only
-        B1=np.array([[0.0], [1.0]]),
-        B2=np.array([[b], [0.0]]),
-        C=np.array([[-1.0, 0.0], [0.0, 1.0]]),
-        D1=np.array([[1.0], [0.0]]),
-        D2=np.zeros((2, 1)),
-        C_t=np.array([[1.0]]),
-        tracked=("x",),
-        state_names=("x", "int_x"),
-        input_names=("u",),
-    )
+    # a leaky integral keeps the loop Hurwitz with K on x only
+    sys = scalar_tracking_system(np.array([[-a, 0.0], [-1.0, -1.0]]), b)
     return sys, np.array([[k, 0.0]]), np.array([[l]])
 
 

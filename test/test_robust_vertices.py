@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 import scipy.linalg
 import scipy.signal
+from models import scalar_tracking_system
 
 from heli_lmi_ros.certify.vertices import augmented, certify_vertices, common_lyapunov, vertex_rates, vertex_system
 from heli_lmi_ros.core.augmentation import TrackingSystem, augment
@@ -38,18 +39,7 @@ PAIR = ((-0.5, 1.0), (-1.0, 2.0))
 
 def _system(a: float, b: float) -> TrackingSystem:
     """Build the one-state tracking system of eq. 2-3 (W_e = W_i = 1, no control weight)."""
-    return TrackingSystem(
-        A_a=np.array([[a, 0.0], [-1.0, 0.0]]),
-        B1=np.array([[0.0], [1.0]]),
-        B2=np.array([[b], [0.0]]),
-        C=np.array([[-1.0, 0.0], [0.0, 1.0]]),
-        D1=np.array([[1.0], [0.0]]),
-        D2=np.zeros((2, 1)),
-        C_t=np.array([[1.0]]),
-        tracked=("x",),
-        state_names=("x", "int_x"),
-        input_names=("u",),
-    )
+    return scalar_tracking_system(np.array([[a, 0.0], [-1.0, 0.0]]), b)
 
 
 def _model(a: float, b: float) -> HeliModel:

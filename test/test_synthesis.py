@@ -7,7 +7,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-from models import no_controls
+from models import no_controls, scalar_tracking_system
 
 from heli_lmi_ros.certify.continuous import closed_loop, hinf_norm
 from heli_lmi_ros.core.augmentation import TrackingSystem, augment
@@ -21,19 +21,7 @@ from heli_lmi_ros.settings import validate
 
 def integrator_system(b: float = 2.0) -> TrackingSystem:
     """x' = b u tracking r, z = r - x (no integral weight): inf ||T_rz|| = 1, reached by u = k (r - x)."""
-    A_a = np.array([[0.0, 0.0], [-1.0, 0.0]])
-    return TrackingSystem(
-        A_a=A_a,
-        B1=np.array([[0.0], [1.0]]),
-        B2=np.array([[b], [0.0]]),
-        C=np.array([[-1.0, 0.0], [0.0, 0.0]]),
-        D1=np.array([[1.0], [0.0]]),
-        D2=np.zeros((2, 1)),
-        C_t=np.array([[1.0]]),
-        tracked=("x",),
-        state_names=("x", "int_x"),
-        input_names=("u",),
-    )
+    return scalar_tracking_system(np.array([[0.0, 0.0], [-1.0, 0.0]]), b, integral_weight=0.0)
 
 
 @pytest.mark.parametrize("mode", ["certified", "paper"])
