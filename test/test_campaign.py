@@ -88,27 +88,6 @@ def test_result_does_not_depend_on_the_batch_size(task):
     assert batches(5, 2) == [(0, 2), (2, 4), (4, 5)]
 
 
-def test_dask_cluster_gives_the_local_result(task):
-    distributed = pytest.importorskip("distributed", reason="dask.distributed not installed (extra 'distributed')")
-    local = run_campaign(task, 6, batch=2)
-    # two workers talking TCP on the loopback interface only
-    with distributed.LocalCluster(
-        n_workers=2, threads_per_worker=1, processes=False, protocol="tcp", host="127.0.0.1", dashboard_address=None
-    ) as cluster:
-        assert cluster.scheduler_address.startswith("tcp://127.0.0.1:")
-        assert len(cluster.scheduler_info["workers"]) == 2
-        assert all(w.startswith("tcp://127.0.0.1:") for w in cluster.scheduler_info["workers"])
-        remote = run_campaign(task, 6, batch=2, scheduler=cluster.scheduler_address)
-    for key in local:
-        np.testing.assert_array_equal(local[key], remote[key], err_msg=key)
-
-
-def test_unreachable_scheduler_is_a_config_error(task):
-    pytest.importorskip("distributed", reason="dask.distributed not installed (extra 'distributed')")
-    with pytest.raises(ConfigError, match=r"'--scheduler' tcp://127\.0\.0\.1:9: cannot connect"):
-        run_campaign(task, 2, batch=1, scheduler="tcp://127.0.0.1:9")
-
-
 def test_metrics_of_a_known_history(task):
     spec = task.spec
     k, p = spec.r.shape

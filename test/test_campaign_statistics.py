@@ -168,9 +168,13 @@ def test_a_scheduler_without_dask_is_a_config_error(task, monkeypatch):
 def test_a_dask_cluster_gives_the_local_result(task):
     distributed = pytest.importorskip("distributed", reason="dask.distributed not installed (extra 'distributed')")
     local = run_campaign(task, 3, batch=2)
+    # two workers talking TCP on the loopback interface only
     with distributed.LocalCluster(
         n_workers=2, threads_per_worker=1, processes=False, protocol="tcp", host="127.0.0.1", dashboard_address=None
     ) as cluster:
+        assert cluster.scheduler_address.startswith("tcp://127.0.0.1:")
+        assert len(cluster.scheduler_info["workers"]) == 2
+        assert all(w.startswith("tcp://127.0.0.1:") for w in cluster.scheduler_info["workers"])
         remote = run_campaign(task, 3, batch=2, scheduler=cluster.scheduler_address)
     assert set(remote) == set(local)
     for key in local:
