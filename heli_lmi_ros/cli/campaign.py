@@ -9,8 +9,8 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from heli_lmi_ros.cli.common import EXIT_FAILED, add_config, gains_from_file, jsonable, load_params
-from heli_lmi_ros.errors import ConfigError, SynthesisError
+from heli_lmi_ros.cli.common import EXIT_FAILED, add_config, flown_gains, jsonable, load_params
+from heli_lmi_ros.errors import ConfigError
 
 
 def cmd_campaign(args: argparse.Namespace) -> int:
@@ -18,7 +18,7 @@ def cmd_campaign(args: argparse.Namespace) -> int:
     from heli_lmi_ros.certify.vertices import certify_vertices
     from heli_lmi_ros.figures.campaign import write_campaign_figure
     from heli_lmi_ros.model.uncertainty import from_params
-    from heli_lmi_ros.pipeline import build_design, run_synthesis
+    from heli_lmi_ros.pipeline import build_design
     from heli_lmi_ros.sim.campaign import evaluate, prepare, run_campaign, summarise
 
     params = load_params(args)
@@ -37,12 +37,7 @@ def cmd_campaign(args: argparse.Namespace) -> int:
             "'uncertainty_model_files'), so every sample would be the same model; set uncertainty_bounds, e.g. "
             "[0.2], or --config config/heli_lmi_robust.yaml"
         )
-    if args.gains_file:  # saved gains, re-certified on this design: the campaign costs only simulation
-        gains, certs = gains_from_file(args.gains_file, params, design, arbitrary_references=False)
-    else:
-        gains, certs = run_synthesis(design, arbitrary_references=False)
-    if not gains.ok:
-        raise SynthesisError(f"{gains.status}: {gains.reason}")
+    gains, certs = flown_gains(args, params, design)
     task = prepare(params, design, gains.K, gains.L, seed, gains.lags)
     t0 = time.perf_counter()
     result = run_campaign(task, samples, batch, args.scheduler)

@@ -8,6 +8,8 @@ from typing import Any, NoReturn
 
 import numpy as np
 
+from heli_lmi_ros.errors import SynthesisError
+
 EXIT_FAILED, EXIT_BAD_INPUT = 1, 2
 
 
@@ -46,6 +48,25 @@ def gains_from_file(
     from heli_lmi_ros.gains_file import load_gains_file
 
     return load_gains_file(path, design, params, arbitrary_references=arbitrary_references)
+
+
+def flown_gains(args: argparse.Namespace, params: dict[str, Any], design: Any) -> tuple[Any, dict[str, Any]]:
+    """Return the usable gains a command flies: ``--gains-file``'s, re-certified, or solved (no analysis SDP).
+
+    Raises
+    ------
+    SynthesisError
+        The gains are not usable (the message is their status and reason).
+    """
+    from heli_lmi_ros.pipeline import run_synthesis
+
+    if args.gains_file:  # saved gains, re-certified on this design: the command costs only simulation
+        gains, certs = gains_from_file(args.gains_file, params, design, arbitrary_references=False)
+    else:
+        gains, certs = run_synthesis(design, arbitrary_references=False)
+    if not gains.ok:
+        raise SynthesisError(f"{gains.status}: {gains.reason}")
+    return gains, certs
 
 
 def add_config(p: argparse.ArgumentParser, design: bool = True) -> None:

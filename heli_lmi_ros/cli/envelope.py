@@ -7,8 +7,7 @@ import json
 from dataclasses import asdict
 from pathlib import Path
 
-from heli_lmi_ros.cli.common import add_config, gains_from_file, jsonable, load_params
-from heli_lmi_ros.errors import SynthesisError
+from heli_lmi_ros.cli.common import add_config, flown_gains, jsonable, load_params
 
 
 def cmd_envelope(args: argparse.Namespace) -> int:
@@ -16,19 +15,13 @@ def cmd_envelope(args: argparse.Namespace) -> int:
     from heli_lmi_ros.analysis.envelope import SCALES, envelope
     from heli_lmi_ros.figures.envelope import write_envelope_figure
     from heli_lmi_ros.paths import check_new_file
-    from heli_lmi_ros.pipeline import build_design, run_synthesis
+    from heli_lmi_ros.pipeline import build_design
 
     params = load_params(args)
     if args.figure:  # refused before the runs, not after them
         check_new_file(Path(args.figure), "--figure", args.force)
     design = build_design(params)
-    gains = (
-        gains_from_file(args.gains_file, params, design, arbitrary_references=False)
-        if args.gains_file
-        else run_synthesis(design, arbitrary_references=False)
-    )
-    if not gains[0].ok:
-        raise SynthesisError(gains[0].reason)
+    gains = flown_gains(args, params, design)
     plants = ("linear", "nonlinear") if args.plant == "both" else (args.plant,)
     points = envelope(params, design, gains, args.scales or SCALES, plants)
     rep = {"scales": args.scales or list(SCALES), "plants": list(plants), "points": [asdict(p) for p in points]}
