@@ -61,8 +61,8 @@ def measured_state(x: np.ndarray, attitude: Sequence[float] | None = None) -> np
 
 
 @functools.cache
-def _jazzy_store() -> Any:
-    """Return rosbags' ROS2_JAZZY typestore, made once."""
+def jazzy_typestore() -> Any:
+    """Return rosbags' ROS2_JAZZY typestore, made once, on first use (the rclpy nodes but one never need it)."""
     return get_typestore(Stores.ROS2_JAZZY)
 
 
@@ -94,7 +94,7 @@ class MsgFactory:
     @classmethod
     def rosbags(cls) -> MsgFactory:
         """Make a factory of rosbags' ROS2_JAZZY typestore classes."""
-        store = _jazzy_store()
+        store = jazzy_typestore()
         return cls(lambda name: store.types[name], lambda a: np.asarray(a, dtype=np.float64), byte_level=False)
 
     @classmethod
@@ -318,7 +318,7 @@ def odometry_from_cdr(data: bytes) -> Any:
     the ten numbers :func:`odometry_to_state` reads.  Bytes that are no Odometry are ``odom_malformed``.
     """
     try:
-        return _jazzy_store().deserialize_cdr(data, "nav_msgs/msg/Odometry")
+        return jazzy_typestore().deserialize_cdr(data, "nav_msgs/msg/Odometry")
     except SerdeError as exc:
         raise MessageError("odom_malformed") from exc
 

@@ -31,12 +31,12 @@ from typing import Any
 
 from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
 from rosbags.rosbag2 import StoragePlugin, Writer
-from rosbags.typesys import Stores, get_typestore
 
+from heli_lmi_ros.bag.messages import jazzy_typestore
 from heli_lmi_ros.errors import ConfigError
 from heli_lmi_ros.topics import TopicSpec
 
-TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
+TYPESTORE = jazzy_typestore()
 ROS_DISTRO = "jazzy"  # of TYPESTORE's message definitions
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 # rosbag2's encoding of an unset (infinite) QoS duration.

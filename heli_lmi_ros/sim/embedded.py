@@ -140,7 +140,7 @@ def run_closed_loop(
         raise SynthesisError(gains.reason)
     sys, model = design.system, design.model
     p = sys.p
-    scenario = scenario or scenario_from(params, p)
+    scenario = scenario if scenario is not None else scenario_from(params, p)
     if scenario is None:
         raise ConfigError("'scenario' must be 'paper' or a scenario file for an embedded run, got ''")
     n_sub = rate_ratio(params["sim_rate"], params["control_rate"])
