@@ -46,6 +46,7 @@ thrust saturation at C_T,max, wake skew.
 from __future__ import annotations
 
 import math
+import operator
 from collections.abc import Mapping
 from dataclasses import dataclass
 from functools import cached_property
@@ -65,6 +66,9 @@ INFLOW_NEWTON_STEPS = 6
 #: Newton steps from a warm start (the inflow of the step's first RK4 stage, within ~1e-2 relative for dt <= 0.01 s):
 #: quadratic convergence takes 1e-2 to below 1e-16 in 3.
 INFLOW_WARM_STEPS = 3
+#: A Newton step below this, relative, ends the inflow iteration: the error left is of the order of the step squared
+#: (quadratic convergence: 1e-18, below rounding). On the grid above the result stays within 4e-16 of the root.
+INFLOW_STOP = 1e-9
 
 #: Physical keys the nonlinear model reads from the model file's ``physical:`` section.
 PHYSICAL_KEYS: tuple[str, ...] = (
@@ -75,6 +79,13 @@ PHYSICAL_KEYS: tuple[str, ...] = (
 )  # fmt: skip
 
 _I = {name: k for k, name in enumerate(STATE_NAMES)}
+#: The constants :func:`_derivative` reads, fetched in one call (one dictionary look-up each costs ~5 % of a call).
+_TERMS = operator.itemgetter(
+    "rho", "mass", "g", "rotation", "l_tr", "h_tr", "delta_col_max", "Omega", "R", "h_mr", "a_sigma", "rho_area",
+    "kappa", "profile", "K_mu", "eps0", "eps_lam", "k_cyc", "k_h", "K_beta", "tip_tr", "delta_ped_max", "a_sigma_tr",
+    "thrust_tr", "S_x", "S_y", "S_z", "eps_vf", "half_rho_vf", "C_La_vf", "stall2", "l_ht", "half_rho_ht", "C_La_ht",
+    "K_lambda_ht", "Ixx", "Iyy", "Izz", "tau_e_analog",
+)  # fmt: skip
 _TINY = 1e-24  # keeps 0/0 of the stall fade and of a zero-inflow rotor finite, far below any physical term
 
 
@@ -154,9 +165,10 @@ def load_physical(path: str | Path) -> tuple[dict[str, float], float]:
 def _inflow(xp: ModuleType, alpha: Any, beta: float, mu2: Any, mu_z: Any, start: Any = None) -> Any:
     """Solve for the induced inflow ratio of momentum theory with blade-element thrust ``C_T = alpha - beta lambda``.
 
-    Solves ``lambda = C_T / (2 sqrt(mu^2 + (lambda - mu_z)^2))`` (Gavrilets' lambda_0 equation) by
-    :data:`INFLOW_NEWTON_STEPS` Newton steps from its exact solution at ``mu = 0`` (axial flight), the root of
-    ``lambda^2 + (beta / 2 - mu_z) lambda - alpha / 2 = 0``; or by :data:`INFLOW_WARM_STEPS` from ``start``.
+    Solves ``lambda = C_T / (2 sqrt(mu^2 + (lambda - mu_z)^2))`` (Gavrilets' lambda_0 equation) by Newton steps
+    from its exact solution at ``mu = 0`` (axial flight), the root of ``lambda^2 + (beta / 2 - mu_z) lambda -
+    alpha / 2 = 0``, or from ``start``: at most :data:`INFLOW_NEWTON_STEPS` (:data:`INFLOW_WARM_STEPS` from
+    ``start``), stopping after a step below :data:`INFLOW_STOP` relative (every row's, for a batch).
     """
     if start is None:
         half_b = mu_z - 0.5 * beta
@@ -165,12 +177,19 @@ def _inflow(xp: ModuleType, alpha: Any, beta: float, mu2: Any, mu_z: Any, start:
         steps = INFLOW_NEWTON_STEPS
     else:
         lam, steps = start, INFLOW_WARM_STEPS
+    sqrt, tiny, stop = xp.sqrt, _TINY, INFLOW_STOP
     for _ in range(steps):
         ct = alpha - beta * lam
         d = lam - mu_z
-        s2 = mu2 + d * d + _TINY
-        half_inv = 0.5 / xp.sqrt(s2)
-        lam = lam - (lam - ct * half_inv) / (1.0 + (beta + ct * d / s2) * half_inv)
+        s2 = mu2 + d * d + tiny
+        half_inv = 0.5 / sqrt(s2)
+        delta = (lam - ct * half_inv) / (1.0 + (beta + ct * d / s2) * half_inv)
+        lam = lam - delta
+        if xp is math:
+            if abs(delta) <= stop * abs(lam):
+                break
+        elif (abs(delta) <= stop * abs(lam)).all():
+            break
     return lam
 
 
@@ -320,8 +339,11 @@ def _derivative(
     ``start``: warm starts of the two inflows (see :func:`_inflow`); None entries start cold. ``wind``: the air
     mass's NED velocity (None: still air); the loads see the body velocity relative to it (module docstring).
     """
-    K = model.constants
-    rho, m, g, rot = K["rho"], K["mass"], K["g"], K["rotation"]
+    (
+        rho, m, g, rot, lt, ht, d_col, omega, radius, h, a_sigma, rho_area, kappa, profile, k_mu, eps0, eps_lam,
+        k_cyc, k_h0, k_beta, tip_tr, d_ped, a_sigma_tr, thrust_tr_k, s_x, s_y, s_z, eps_vf, half_rho_vf, cla_vf,
+        stall2, lh, half_rho_ht, cla_ht, k_lam_ht, ixx, iyy, izz, tau,
+    ) = _TERMS(model.constants)  # fmt: skip
     _, _, _, u, v, w, q0, q1, q2, q3, p, q, r, a, b = s
     lon, lat, col, ped = c
     # body -> NED rotation from the (unit) quaternion; gravity in body axes is g * its third row
@@ -338,42 +360,39 @@ def _derivative(
     v_i = v_itr = 0.0
     lam = lam_tr = None
     flap_a = flap_b = 0.0  # TPP tilt the rotor drives a, b towards (Mettler form, data README 2)
-    lt, ht = K["l_tr"], K["h_tr"]
     if model.rotor:
-        theta0 = model.col_trim + col * K["delta_col_max"]
-        tip = (K["Omega"] - rot * r) * K["R"]  # governor holds rpm relative to the airframe (data README 4.4)
-        h = K["h_mr"]
+        theta0 = model.col_trim + col * d_col
+        tip = (omega - rot * r) * radius  # governor holds rpm relative to the airframe (data README 4.4)
         uh, vh = ua - h * q, va + h * p  # hub velocity (to the air), hub h_mr above the CG
         mu2, mu_z = (uh * uh + vh * vh) / (tip * tip), wa / tip
-        lam, ct = _rotor(xp, K["a_sigma"], theta0, mu2, mu_z, start[0])
-        dyn = K["rho_area"] * tip * tip
+        lam, ct = _rotor(xp, a_sigma, theta0, mu2, mu_z, start[0])
+        dyn = rho_area * tip * tip
         thrust = ct * dyn
         # C_Q = C_T (kappa lambda_i - mu_z) + sigma C_d0 (1 + 7/3 mu^2) / 8 (Gavrilets; kappa: data README 4.5)
-        torque = (ct * (K["kappa"] * lam - mu_z) + K["profile"] * (1.0 + 7.0 / 3.0 * mu2)) * dyn * K["R"]
+        torque = (ct * (kappa * lam - mu_z) + profile * (1.0 + 7.0 / 3.0 * mu2)) * dyn * radius
         v_i = lam * tip
         # flap-back / dihedral d a1 / d mu = 2 K_mu (4/3 theta0 - lambda) (Gavrilets; data README 4.3),
         # hub-spring cross-coupling A_b = rotation * eps, B_a = -rotation * eps (data README 4.2)
-        back = 2.0 * K["K_mu"] * (4.0 / 3.0 * theta0 - lam) / tip
-        eps = rot * K["eps0"] * (1.0 + K["eps_lam"] / lam)
-        flap_a = eps * b + K["k_cyc"] * lon + back * uh
-        flap_b = -eps * a + K["k_cyc"] * lat - back * vh
+        back = 2.0 * k_mu * (4.0 / 3.0 * theta0 - lam) / tip
+        eps = rot * eps0 * (1.0 + eps_lam / lam)
+        flap_a = eps * b + k_cyc * lon + back * uh
+        flap_b = -eps * a + k_cyc * lat - back * vh
         # thrust along the TPP normal, profile H-force at the hub (data README 4.3); moments about the CG
         ca = xp.cos(a)
-        k_h = K["k_h"] * tip
+        k_h = k_h0 * tip
         hx = -thrust * xp.sin(a) - k_h * uh
         hy = thrust * ca * xp.sin(b) - k_h * vh
         fx, fy, fz = hx, hy, -thrust * ca * xp.cos(b)
-        ml = K["K_beta"] * b + h * hy
-        mm = K["K_beta"] * a - h * hx
+        ml = k_beta * b + h * hy
+        mm = k_beta * a - h * hx
         mn = rot * torque  # reaction of the rotor drive on the airframe
         # tail rotor at (-l_tr, 0, -h_tr), thrust along rotation * y; more pedal = nose right
         ut, vt, wt = ua - ht * q, va - lt * r + ht * p, wa + lt * q
-        tip_tr = K["tip_tr"]
-        theta_tr = model.ped_trim - rot * ped * K["delta_ped_max"]
+        theta_tr = model.ped_trim - rot * ped * d_ped
         lam_tr, ct_tr = _rotor(
-            xp, K["a_sigma_tr"], theta_tr, (ut * ut + wt * wt) / (tip_tr * tip_tr), -rot * vt / tip_tr, start[1]
+            xp, a_sigma_tr, theta_tr, (ut * ut + wt * wt) / (tip_tr * tip_tr), -rot * vt / tip_tr, start[1]
         )
-        ty = rot * ct_tr * K["thrust_tr"]
+        ty = rot * ct_tr * thrust_tr_k
         v_itr = lam_tr * tip_tr
         fy = fy + ty
         ml = ml + ht * ty
@@ -382,21 +401,19 @@ def _derivative(
         # fuselage in the main-rotor wash, at the CG (Gavrilets)
         wf = wa - v_i
         k = -0.5 * rho * xp.sqrt(ua * ua + va * va + wf * wf)
-        fx = fx + k * K["S_x"] * ua
-        fy = fy + k * K["S_y"] * va
-        fz = fz + k * K["S_z"] * wf
+        fx = fx + k * s_x * ua
+        fy = fy + k * s_y * va
+        fz = fz + k * s_z * wf
         # vertical fin at the tail-rotor hub, in eps_vf of the tail wake (the wake runs along -rotation * y)
-        v_fin = va - lt * r + ht * p + rot * K["eps_vf"] * v_itr
-        y_fin = _surface(xp, K["half_rho_vf"], K["C_La_vf"], K["stall2"], ua - ht * q, v_fin)
+        v_fin = va - lt * r + ht * p + rot * eps_vf * v_itr
+        y_fin = _surface(xp, half_rho_vf, cla_vf, stall2, ua - ht * q, v_fin)
         fy = fy + y_fin
         ml = ml + ht * y_fin
         mn = mn - lt * y_fin
         # horizontal stabilizer l_ht aft of the CG, in K_lambda v_i of main-rotor wash
-        lh = K["l_ht"]
-        z_ht = _surface(xp, K["half_rho_ht"], K["C_La_ht"], K["stall2"], ua, wa + lh * q - K["K_lambda_ht"] * v_i)
+        z_ht = _surface(xp, half_rho_ht, cla_ht, stall2, ua, wa + lh * q - k_lam_ht * v_i)
         fz = fz + z_ht
         mm = mm + lh * z_ht
-    ixx, iyy, izz, tau = K["Ixx"], K["Iyy"], K["Izz"], K["tau_e_analog"]
     return [
         r11 * u + r12 * v + r13 * w,
         r21 * u + r22 * v + r23 * w,

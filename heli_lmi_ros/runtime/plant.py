@@ -182,7 +182,7 @@ class ActuatedPlant(ABC):
         u = self.u_in
         if self.disturbance_std > 0.0:
             u = u + self.rng.normal(0.0, self.disturbance_std, u.shape)
-        return np.clip(u, -1.0, 1.0)
+        return np.minimum(np.maximum(u, -1.0), 1.0)  # np.clip's values at a third of its cost on 4 entries
 
     @abstractmethod
     def _advance(self, h_ns: int, u: np.ndarray) -> None:
@@ -202,9 +202,9 @@ class ActuatedPlant(ABC):
             if t >= end:
                 break
         self._t_ns = end
-        if self._servo_high.size:  # the servos' travel and rate limits, in place
+        if self._servo_high.size:  # the servos' travel and rate limits, in place (np.clip's values, cheaper)
             s = self.servo
-            np.clip(s, self._servo_low, self._servo_high, out=s)
+            np.minimum(np.maximum(s, self._servo_low, out=s), self._servo_high, out=s)
         return self.x
 
 

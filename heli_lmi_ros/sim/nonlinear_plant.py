@@ -35,6 +35,7 @@ _DIRECT = ("u", "v", "q", "p", "a", "b", "w", "r")
 _DIRECT_LIN = np.array([STATE_NAMES.index(n) for n in _DIRECT])
 _DIRECT_FULL = np.array([FULL_NAMES.index(n) for n in _DIRECT])
 _EULER = np.array([STATE_NAMES.index(n) for n in ("phi", "theta", "psi")])
+_ONE = np.ones(1)
 
 
 class NonlinearPlant(ActuatedPlant):
@@ -69,7 +70,7 @@ class NonlinearPlant(ActuatedPlant):
         self.state = point.state.copy()  # the 15 states of heli_lmi_ros.model.nonlinear
         self._A_s, self._B_s, self._C_s, self._D_s = self.actuator.servo_bank()
         self._servo = np.zeros(self._A_s.shape[0])
-        self._pieces: dict[int, tuple[np.ndarray, ...]] = {}
+        self._pieces: dict[int, np.ndarray] = {}
 
     @property
     def servo(self) -> np.ndarray:
@@ -96,27 +97,34 @@ class NonlinearPlant(ActuatedPlant):
     def x(self, value: np.ndarray) -> None:
         self.state = from_linear_state(self.point.x + np.asarray(value, dtype=float), self.state[:3])
 
-    def _servo_piece(self, h_ns: int) -> tuple[np.ndarray, ...]:
-        """Return the servo bank's ZOH over h (Phi, Gamma) and the servo outputs at 0, h/2, h (Y_s, Y_u).
+    def _servo_piece(self, h_ns: int) -> np.ndarray:
+        """Return the map of ``[s; u; 1]`` over h to the airframe's inputs at 0, h/2, h and the servo states at h.
 
-        ``y(c h) = C_s s(c h) + D_s u`` for c = 0, 1/2, 1 stacked: ``Y_s s + Y_u u``, shape (3 m,).
+        Rows: ``y(c h) = C_s s(c h) + D_s u`` plus the trim's inputs for c = 0, 1/2, 1 (m each), then the servo
+        bank's ZOH ``Phi s + Gamma u`` (2 k); shape (3 m + 2 k, 2 k + m + 1). One product a step.
         """
         if h_ns not in self._pieces:
             h, C, D = h_ns / NS, self._C_s, self._D_s
             Phi, Gamma = zoh(self._A_s, self._B_s, h)
             Phi_h, Gamma_h = zoh(self._A_s, self._B_s, h / 2)
-            Y_s = np.vstack([C, C @ Phi_h, C @ Phi])
-            Y_u = np.vstack([D, C @ Gamma_h + D, C @ Gamma + D])
-            self._pieces[h_ns] = (Phi, Gamma, Y_s, Y_u)
+            trim = self.point.inputs[:, None]
+            self._pieces[h_ns] = np.block(
+                [
+                    [C, D, trim],
+                    [C @ Phi_h, C @ Gamma_h + D, trim],
+                    [C @ Phi, C @ Gamma + D, trim],
+                    [Phi, Gamma, np.zeros((Phi.shape[0], 1))],
+                ]
+            )
         return self._pieces[h_ns]
 
     def _advance(self, h_ns: int, u: np.ndarray) -> None:
-        Phi, Gamma, Y_s, Y_u = self._servo_piece(h_ns)
-        s = self._servo
-        y = (Y_s @ s + Y_u @ u).reshape(3, -1) + self.point.inputs
+        out = self._servo_piece(h_ns) @ np.concatenate((self._servo, u, _ONE))
+        m = u.shape[0]
+        y = out[: 3 * m].tolist()
         wind = None if self.air is None else self.air_velocity
-        self.state = rk4_step(self.heli, self.state, y[0], h_ns / NS, (y[1], y[2]), wind)
-        self._servo = Phi @ s + Gamma @ u
+        self.state = rk4_step(self.heli, self.state, y[:m], h_ns / NS, (y[m : 2 * m], y[2 * m :]), wind)
+        self._servo = out[3 * m :]
 
 
 def hover(params: Mapping[str, Any]) -> tuple[NonlinearHeli, Trim]:
