@@ -19,7 +19,7 @@ def cmd_campaign(args: argparse.Namespace) -> int:
     from heli_lmi_ros.figures.campaign import write_campaign_figure
     from heli_lmi_ros.model.uncertainty import from_params
     from heli_lmi_ros.pipeline import build_design
-    from heli_lmi_ros.sim.campaign import evaluate, prepare, run_campaign, summarise
+    from heli_lmi_ros.sim.campaign import evaluate, evaluate_nonlinear, prepare, run_campaign, summarise, unvaried_keys
 
     params = load_params(args)
     samples = params["campaign_samples"] if args.samples is None else args.samples
@@ -38,16 +38,17 @@ def cmd_campaign(args: argparse.Namespace) -> int:
             "[0.2], or --config config/heli_lmi_robust.yaml"
         )
     gains, certs = flown_gains(args, params, design)
-    task = prepare(params, design, gains.K, gains.L, seed, gains.lags)
+    task = prepare(params, design, gains.K, gains.L, seed, gains.lags, args.plant)
     t0 = time.perf_counter()
     result = run_campaign(task, samples, batch, args.scheduler)
     wall = time.perf_counter() - t0
     m = design.model
-    nominal = evaluate(task, m.A[None], m.B[None])
+    nominal = evaluate(task, m.A[None], m.B[None]) if task.heli is None else evaluate_nonlinear(task, [task.heli])
     s = design.system
     report: dict[str, Any] = {
         "samples": samples,
         "seed": seed,
+        "plant": args.plant,
         "vertex_count": task.uset.vertex_count,
         "groups": {g.name: {"keys": list(g.keys), "delta": g.delta} for g in task.uset.groups},
         "model_files": [nom.name for nom in task.uset.nominals],
@@ -56,6 +57,8 @@ def cmd_campaign(args: argparse.Namespace) -> int:
         "campaign_wall_time_s": wall,
         "summary": summarise(result, design, nominal),
     }
+    if task.heli is not None:  # what the physical parameters leave fixed (sim.campaign.PHYSICAL_OF)
+        report["not_varied"] = unvaried_keys(task.uset)
     if args.vertices:
         report["vertex_certificates"] = certs.get("vertex_certificates") or certify_vertices(
             s, gains.K, gains.L, design.R, design.omega, task.uset.vertices()
@@ -65,7 +68,7 @@ def cmd_campaign(args: argparse.Namespace) -> int:
         out.mkdir(parents=True, exist_ok=True)
         per_sample = {k: v for k, v in result.items() if not k.startswith("envelope")}
         (out / "campaign.json").write_text(json.dumps(jsonable({**report, "per_sample": per_sample})))
-        if not args.no_figures:
+        if not args.no_figures and task.heli is None:  # the figure's spectra are the linear models'
             report["figure"] = str(write_campaign_figure(result, nominal, task.spec, s, out / "campaign.png"))
     if args.json:
         print(json.dumps(jsonable(report)))
@@ -92,8 +95,14 @@ def _print_campaign(rep: dict[str, Any], tracked: Sequence[str], inputs: Sequenc
     for nm in inputs:
         q = s["peak_u"][nm]
         print(f"  peak |u_{nm}|{'':6s} median {q['median']:.4f}  p95 {q['p95']:.4f}  max {q['max']:.4f}")
-    q = s["max_real_eig"]
-    print(f"  max Re(eig) of the closed loop: worst {q['max']:.4g} 1/s (nominal {q['nominal']:.4g})")
+    if "max_real_eig" in s:
+        q = s["max_real_eig"]
+        print(f"  max Re(eig) of the closed loop: worst {q['max']:.4g} 1/s (nominal {q['nominal']:.4g})")
+    else:
+        print(
+            f"  nonlinear plant: {s['unstable']} of {s['samples']} runs diverged (stable fraction "
+            f"{s['stable_fraction']:.3f}); not varied (no physical parameter): {', '.join(rep['not_varied']) or '-'}"
+        )
     vc = rep.get("vertex_certificates")
     if vc:
         w = vc["worst"]
@@ -115,6 +124,13 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     s.add_argument("--seed", type=int, help="campaign seed (default: seed)")
     s.add_argument("--batch", type=int, help="samples per batch (default: campaign_batch)")
     s.add_argument("--scheduler", help="dask.distributed scheduler address; default: in process")
+    s.add_argument(
+        "--plant",
+        choices=("linear", "nonlinear"),
+        default="linear",
+        help="fly the set's linear models, or the nonlinear helicopter with its physical parameters scaled by the "
+        "same draws (doc/nonlinear.md)",
+    )
     s.add_argument("--vertices", action="store_true", help="also certify the gains at every vertex of the set")
     s.add_argument(
         "--gains",

@@ -190,6 +190,11 @@ class ActuatedPlant(ABC):
 
     def step(self) -> np.ndarray:
         """Advance one step; returns the new airframe state (n,)."""
+        self.advance()
+        return self.x
+
+    def advance(self) -> None:
+        """Advance one step without reading the state back (:meth:`step`; a nonlinear plant's costs a pose)."""
         t, end = self._t_ns, self._t_ns + round(self.dt * NS)
         if self.air is not None:
             self.air_velocity = self.air.step(self.dt)
@@ -205,7 +210,6 @@ class ActuatedPlant(ABC):
         if self._servo_high.size:  # the servos' travel and rate limits, in place (np.clip's values, cheaper)
             s = self.servo
             np.minimum(np.maximum(s, self._servo_low, out=s), self._servo_high, out=s)
-        return self.x
 
 
 class Plant(ActuatedPlant):

@@ -41,12 +41,15 @@ from heli_lmi_ros.core.reference import ReferenceModel, Scenario
 from heli_lmi_ros.errors import ConfigError
 from heli_lmi_ros.model.actuators import ActuatorModel
 from heli_lmi_ros.model.hover import STATE_NAMES
-from heli_lmi_ros.model.uncertainty import UncertaintySet, from_params
+from heli_lmi_ros.model.nonlinear import NonlinearHeli
+from heli_lmi_ros.model.trim import Trim, trim
+from heli_lmi_ros.model.uncertainty import UncertaintySet, from_params, sample_rng
 from heli_lmi_ros.pipeline import Design
 from heli_lmi_ros.runtime.law import ActuatorReplica, ControlLaw
 from heli_lmi_ros.runtime.plant import NS
 from heli_lmi_ros.scenario_file import scenario_from
 from heli_lmi_ros.sim.embedded import rate_ratio
+from heli_lmi_ros.sim.nonlinear_plant import BatchNonlinearPlant, batch_heli, hover
 
 _I = {name: k for k, name in enumerate(STATE_NAMES)}
 _BODY = [_I["u"], _I["v"], _I["w"], _I["p"], _I["q"], _I["r"]]
@@ -375,6 +378,7 @@ class CampaignTask:
     uset: UncertaintySet
     spec: LoopSpec
     seed: int
+    heli: NonlinearHeli | None = None  # the nominal nonlinear helicopter to fly (None: the linear models)
 
 
 def evaluate(task: CampaignTask, A: np.ndarray, B: np.ndarray) -> dict[str, Any]:
@@ -388,7 +392,9 @@ def evaluate(task: CampaignTask, A: np.ndarray, B: np.ndarray) -> dict[str, Any]
 
 
 def run_batch(task: CampaignTask, start: int, stop: int) -> dict[str, Any]:
-    """Evaluate samples ``start .. stop-1`` of the seeded campaign (see :func:`evaluate`)."""
+    """Evaluate samples ``start .. stop-1`` of the seeded campaign (:func:`evaluate`, :func:`evaluate_nonlinear`)."""
+    if task.heli is not None:
+        return evaluate_nonlinear(task, [sample_heli(task, i) for i in range(start, stop)])
     AB = [task.uset.sample(i, task.seed) for i in range(start, stop)]
     return evaluate(task, np.stack([a for a, _ in AB]), np.stack([b for _, b in AB]))
 
@@ -432,7 +438,9 @@ def run_campaign(task: CampaignTask, samples: int, batch: int, scheduler: str | 
 
 
 def _quantiles(v: np.ndarray) -> dict[str, float]:
-    q = np.quantile(v, [0.0, 0.5, 0.95, 1.0])
+    with np.errstate(invalid="ignore"):  # between two inf (runs that diverged) the interpolation is inf - inf
+        q = np.quantile(v, [0.0, 0.5, 0.95, 1.0])
+    q = np.where(np.isnan(q) & ~np.isnan(v).any(), np.inf, q)
     return {"min": float(q[0]), "median": float(q[1]), "p95": float(q[2]), "max": float(q[3])}
 
 
@@ -440,24 +448,194 @@ def summarise(result: Mapping[str, Any], design: Design, nominal: Mapping[str, A
     """Distribution of each figure (min / median / 95th percentile / max per channel) and the counts."""
     s = design.system
     per = {"ise": s.tracked, "peak_error": s.tracked, "peak_u": s.input_names}
-    out: dict[str, Any] = {"samples": int(result["max_real_eig"].size)}
+    out: dict[str, Any] = {"samples": int(result["saturated_fraction"].size)}
     for key, names in per.items():
         out[key] = {
             nm: {**_quantiles(result[key][:, j]), "nominal": float(nominal[key][0, j])} for j, nm in enumerate(names)
         }
-    for key in ("saturated_fraction", "max_real_eig"):
+    nonlinear = "diverged" in result  # a nonlinear campaign: diverged runs instead of the linear loop's spectra
+    for key in ("saturated_fraction",) if nonlinear else ("saturated_fraction", "max_real_eig"):
         out[key] = {**_quantiles(result[key]), "nominal": float(nominal[key][0])}
-    out["unstable"] = int((result["max_real_eig"] >= 0.0).sum())
+    out["unstable"] = int(result["diverged"].sum() if nonlinear else (result["max_real_eig"] >= 0.0).sum())
     out["saturated"] = int((result["saturated_fraction"] > 0.0).sum())
+    if nonlinear:
+        out["stable_fraction"] = 1.0 - out["unstable"] / out["samples"]
     return out
 
 
 def prepare(
-    params: Mapping[str, Any], design: Design, K: np.ndarray, L: np.ndarray, seed: int, lags: tuple[int, ...] = (0,)
+    params: Mapping[str, Any],
+    design: Design,
+    K: np.ndarray,
+    L: np.ndarray,
+    seed: int,
+    lags: tuple[int, ...] = (0,),
+    plant: str = "linear",
 ) -> CampaignTask:
-    """Build a campaign's task: the uncertainty set and scenario of ``params`` around the nominal ``design``."""
+    """Build a campaign's task: the uncertainty set and scenario of ``params`` around the nominal ``design``.
+
+    ``plant``: ``linear`` flies the set's models, ``nonlinear`` the nonlinear helicopter of the model file with its
+    physical parameters scaled by the same draws (:func:`sample_heli`).
+
+    Raises
+    ------
+    ConfigError
+        No scenario; a nonlinear campaign on a set of several model files.
+    """
     scenario = scenario_from(params, design.system.p)
     if scenario is None:
         raise ConfigError("'scenario' must be 'paper' or a scenario file for a campaign, got ''")
     spec = loop_spec(params, design, K, L, scenario, lags)
-    return CampaignTask(design, from_params(params, design.model), spec, seed)
+    uset = from_params(params, design.model)
+    if plant == "linear":
+        return CampaignTask(design, uset, spec, seed)
+    if len(uset.nominals) > 1:
+        raise ConfigError(
+            "campaign --plant nonlinear: the uncertainty set mixes model files, which has no physical parameters; "
+            "drop 'uncertainty_model_files'"
+        )
+    return CampaignTask(design, uset, spec, seed, hover(params)[0])
+
+
+# -- the nonlinear helicopter -------------------------------------------------------------------------------------
+#: The physical parameter (the model file's ``physical:`` section) that sets each linear parameter, and the power of
+#: its group's factor s that it takes: a nonlinear campaign scales it by ``s ** power``. Exact (the linearisation's
+#: derivative moves by s) for the inertias (every moment derivative of the axis, and Ncol, Nped with Izz), tau_f,
+#: the cyclic gearing and the collective / pedal ranges; the fuselage areas move only their part of Xu, Yv, Zw
+#: (the rotor's H-force and inflow make the rest: ``test_nonlinear_campaign`` prints the fractions).
+PHYSICAL_OF: dict[str, tuple[str, int]] = {
+    "tau_f": ("tau_e_analog", -1),
+    **dict.fromkeys(("Alon", "Alat", "Blon", "Blat"), ("K_cyc", 1)),
+    "Zcol": ("delta_col_max", 1),
+    "Ncol": ("delta_col_max", 1),
+    "Nped": ("delta_ped_max", 1),
+    **dict.fromkeys(("Lu", "Lv", "Lb", "Lw"), ("Ixx", -1)),
+    **dict.fromkeys(("Mu", "Mv", "Ma", "Mw"), ("Iyy", -1)),
+    **dict.fromkeys(("Nv", "Np", "Nw", "Nr"), ("Izz", -1)),
+    "Xu": ("S_x", 1),
+    "Yv": ("S_y", 1),
+    "Zw": ("S_z", 1),
+}
+#: A run has diverged once its body speed exceeds this (m/s; twice the model's range, mu = 0.15 at 19.4 m/s), it
+#: turns upside down, or its state is not finite; it is then counted, and flown no further.
+DIVERGED_SPEED = 40.0
+
+
+def physical_scales(uset: UncertaintySet, factors: np.ndarray) -> dict[str, float]:
+    """Return the factor of each physical parameter at group factors ``factors`` (k,) (:data:`PHYSICAL_OF`).
+
+    A parameter set by several keys of one group takes that group's factor once; by several groups, their product.
+    """
+    scales: dict[str, float] = {}
+    for group, s in zip(uset.groups, factors, strict=True):
+        for name, power in {PHYSICAL_OF[k] for k in group.keys if k in PHYSICAL_OF}:
+            scales[name] = scales.get(name, 1.0) * float(s) ** power
+    return scales
+
+
+def unvaried_keys(uset: UncertaintySet) -> list[str]:
+    """Return the uncertain linear parameters that no physical parameter of :data:`PHYSICAL_OF` varies."""
+    return [k for g in uset.groups for k in g.keys if k not in PHYSICAL_OF]
+
+
+def sample_heli(task: CampaignTask, index: int) -> NonlinearHeli:
+    """Return sample ``index`` of a nonlinear campaign: the nominal helicopter at the sample's group factors.
+
+    The factors are the linear campaign's sample ``index`` (the same seeded draw), mapped by :func:`physical_scales`.
+    """
+    _, factors = task.uset.sample_factors(sample_rng(task.seed, index))
+    phys = dict(task.heli.phys)
+    for name, scale in physical_scales(task.uset, factors).items():
+        phys[name] = phys[name] * scale
+    return replace(task.heli, phys=phys)
+
+
+def simulate_nonlinear_batch(
+    heli: NonlinearHeli, points: Sequence[Trim], spec: LoopSpec
+) -> tuple[BatchRun, np.ndarray]:
+    """Fly the closed loop of ``spec`` on N nonlinear helicopters at once, each from its own trim.
+
+    :func:`heli_lmi_ros.sim.embedded.run_closed_loop` with ``plant_model: nonlinear`` for each (the controller
+    sees the deviation from the helicopter's trim, flapping included), stepped together
+    (:class:`~heli_lmi_ros.sim.nonlinear_plant.BatchNonlinearPlant`, the law for all N).
+
+    Parameters
+    ----------
+    heli : NonlinearHeli
+        Of :func:`~heli_lmi_ros.sim.nonlinear_plant.batch_heli` over the N helicopters.
+    points : sequence of Trim
+        Their hover trims, N.
+
+    Returns
+    -------
+    run : BatchRun
+        ``x`` the deviations from the trims; a diverged run's rows from its divergence on are its trim's (0).
+    diverged : ndarray of bool, shape (N,)
+        Runs that diverged (:data:`DIVERGED_SPEED`).
+    """
+    N = len(points)
+    plant = BatchNonlinearPlant(heli, points, spec.dt_c / spec.n_sub, spec.actuator)
+    rest, n = plant.state.copy(), len(STATE_NAMES)
+    state = spec.law.start(N)
+    steps, m = spec.r.shape[0], spec.law.K.shape[0]
+    hist_x, hist_raw, hist_u = np.empty((steps, N, n)), np.empty((steps, N, m)), np.empty((steps, N, m))
+    diverged = np.zeros(N, dtype=bool)
+    with np.errstate(all="ignore"):  # a diverging run overflows on its own rows only
+        for k in range(steps):
+            s = plant.state
+            q1, q2 = s[:, 7], s[:, 8]
+            bad = ~np.isfinite(s).all(axis=1) | (np.linalg.norm(s[:, 3:6], axis=1) > DIVERGED_SPEED)
+            bad |= 1.0 - 2.0 * (q1 * q1 + q2 * q2) < 0.0  # upside down
+            if bad.any():  # counted, then parked at its trim so that its numbers stay finite
+                diverged |= bad
+                plant.state = np.where(diverged[:, None], rest, s)
+                plant.servo[diverged] = 0.0
+            x = plant.x
+            out = spec.law.step(state, x, np.broadcast_to(spec.r[k], (N, spec.r.shape[1])))
+            hist_x[k], hist_raw[k], hist_u[k] = x, out.raw, out.u
+            plant.set_command(np.where(diverged[:, None], 0.0, out.u))
+            for _ in range(spec.n_sub):
+                plant.advance()
+    return BatchRun(*(h.transpose(1, 0, 2) for h in (hist_x, hist_raw, hist_u))), diverged
+
+
+def evaluate_nonlinear(task: CampaignTask, helis: Sequence[NonlinearHeli]) -> dict[str, Any]:
+    """Fly N nonlinear helicopters: per-sample figures (:func:`batch_metrics`), ``diverged``, state envelope partials.
+
+    A helicopter without a hover trim, or whose run diverged, is counted in ``diverged``; its tracking figures are
+    inf and it is left out of the envelope.
+    """
+    points: list[Trim | None] = []
+    for h in helis:
+        try:
+            points.append(trim(h, 0.0))
+        except ConfigError:
+            points.append(None)
+    ok = np.array([p is not None for p in points])
+    N, spec = len(helis), task.spec
+    p, m = spec.r.shape[1], spec.law.K.shape[0]
+    out = {
+        "ise": np.full((N, p), np.inf),
+        "peak_error": np.full((N, p), np.inf),
+        "peak_u": np.full((N, m), np.inf),
+        "saturated_fraction": np.ones(N),
+        "diverged": ~ok,
+    }
+    xt = np.zeros((0, spec.r.shape[0], p))
+    if ok.any():
+        run, diverged = simulate_nonlinear_batch(
+            batch_heli([h for h, good in zip(helis, ok, strict=True) if good]),
+            [q for q in points if q is not None],
+            spec,
+        )
+        for key, value in batch_metrics(run, spec).items():
+            out[key][ok] = value
+        rows = np.flatnonzero(ok)[diverged]
+        for key in ("ise", "peak_error", "peak_u"):
+            out[key][rows] = np.inf
+        out["saturated_fraction"][rows] = 1.0
+        out["diverged"][rows] = True
+        xt = run.x[~diverged][:, :, spec.tracked_index]
+    out["envelope_min"], out["envelope_max"] = xt.min(axis=0, initial=np.inf), xt.max(axis=0, initial=-np.inf)
+    out["envelope_sum"] = xt.sum(axis=0) if xt.size else np.zeros((spec.r.shape[0], p))
+    return out

@@ -219,7 +219,7 @@ def run_closed_loop(
             hist["raw"].append(cmd.raw if cmd.raw is not None else np.full(len(sys.input_names), np.nan))
             plant.set_command(cmd.u)
             for j in range(1, n_sub + 1):
-                plant.step()
+                plant.advance()
                 if bag is not None or sensor is not None or j == n_sub:  # a sensor draws for every message
                     sensed = sense()
                     if bag is not None:

@@ -15,17 +15,19 @@ relative to the air (:mod:`heli_lmi_ros.model.nonlinear`), held over each step.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
+from dataclasses import fields, replace
 from typing import Any
 
 import numpy as np
 
 from heli_lmi_ros.core.frames import quaternion_to_euler
 from heli_lmi_ros.core.linalg import zoh
+from heli_lmi_ros.errors import ConfigError
 from heli_lmi_ros.model.actuators import ActuatorModel
 from heli_lmi_ros.model.hover import INPUT_NAMES, STATE_NAMES, HeliModel
 from heli_lmi_ros.model.nonlinear import STATE_NAMES as FULL_NAMES
-from heli_lmi_ros.model.nonlinear import NonlinearHeli, from_linear_state, rk4_step
+from heli_lmi_ros.model.nonlinear import NonlinearHeli, from_linear_state, rk4_step, to_linear_state
 from heli_lmi_ros.model.trim import Trim, load_nonlinear, trim
 from heli_lmi_ros.runtime.disturbances import Air, air_from_params
 from heli_lmi_ros.runtime.plant import NS, ActuatedPlant, OperatingPoint, Plant, Pose
@@ -35,7 +37,6 @@ _DIRECT = ("u", "v", "q", "p", "a", "b", "w", "r")
 _DIRECT_LIN = np.array([STATE_NAMES.index(n) for n in _DIRECT])
 _DIRECT_FULL = np.array([FULL_NAMES.index(n) for n in _DIRECT])
 _EULER = np.array([STATE_NAMES.index(n) for n in ("phi", "theta", "psi")])
-_ONE = np.ones(1)
 
 
 class NonlinearPlant(ActuatedPlant):
@@ -98,33 +99,100 @@ class NonlinearPlant(ActuatedPlant):
         self.state = from_linear_state(self.point.x + np.asarray(value, dtype=float), self.state[:3])
 
     def _servo_piece(self, h_ns: int) -> np.ndarray:
-        """Return the map of ``[s; u; 1]`` over h to the airframe's inputs at 0, h/2, h and the servo states at h.
+        """Return the map of ``[s; u; y_trim]`` over h to the airframe's inputs at 0, h/2, h and the servo states at h.
 
-        Rows: ``y(c h) = C_s s(c h) + D_s u`` plus the trim's inputs for c = 0, 1/2, 1 (m each), then the servo
-        bank's ZOH ``Phi s + Gamma u`` (2 k); shape (3 m + 2 k, 2 k + m + 1). One product a step.
+        Rows: ``y(c h) = C_s s(c h) + D_s u + y_trim`` for c = 0, 1/2, 1 (m each; ``y_trim`` the trim's inputs),
+        then the servo bank's ZOH ``Phi s + Gamma u`` (2 k); shape (3 m + 2 k, 2 k + 2 m). One product a step.
         """
         if h_ns not in self._pieces:
             h, C, D = h_ns / NS, self._C_s, self._D_s
             Phi, Gamma = zoh(self._A_s, self._B_s, h)
             Phi_h, Gamma_h = zoh(self._A_s, self._B_s, h / 2)
-            trim = self.point.inputs[:, None]
+            eye = np.eye(D.shape[0])
             self._pieces[h_ns] = np.block(
                 [
-                    [C, D, trim],
-                    [C @ Phi_h, C @ Gamma_h + D, trim],
-                    [C @ Phi, C @ Gamma + D, trim],
-                    [Phi, Gamma, np.zeros((Phi.shape[0], 1))],
+                    [C, D, eye],
+                    [C @ Phi_h, C @ Gamma_h + D, eye],
+                    [C @ Phi, C @ Gamma + D, eye],
+                    [Phi, Gamma, np.zeros((Phi.shape[0], D.shape[0]))],
                 ]
             )
         return self._pieces[h_ns]
 
     def _advance(self, h_ns: int, u: np.ndarray) -> None:
-        out = self._servo_piece(h_ns) @ np.concatenate((self._servo, u, _ONE))
-        m = u.shape[0]
-        y = out[: 3 * m].tolist()
+        # one row [s; u; y_trim] for a plant, one per helicopter for a batch (BatchNonlinearPlant)
+        out = np.concatenate((self._servo, u, self.point.inputs), axis=-1) @ self._servo_piece(h_ns).T
+        m = u.shape[-1]
+        y0, yh, ye = (out[..., j * m : (j + 1) * m] for j in range(3))
         wind = None if self.air is None else self.air_velocity
-        self.state = rk4_step(self.heli, self.state, y[:m], h_ns / NS, (y[m : 2 * m], y[2 * m :]), wind)
-        self._servo = out[3 * m :]
+        self.state = rk4_step(self.heli, self.state, y0, h_ns / NS, (yh, ye), wind)
+        self._servo = out[..., 3 * m :]
+
+
+class BatchNonlinearPlant(NonlinearPlant):
+    """N nonlinear helicopters stepped at once: :class:`NonlinearPlant` with a sample axis first (for campaigns).
+
+    The same delay line, servo maps, limits and RK4 (the model is vectorised; its parameters may differ per
+    helicopter, see :func:`batch_heli`); still air, no input disturbance.
+
+    Parameters
+    ----------
+    heli : NonlinearHeli
+        Of :func:`batch_heli`.
+    points : sequence of Trim
+        Each helicopter's operating point, N.
+    dt, actuator
+        As :class:`NonlinearPlant`.
+    """
+
+    def __init__(
+        self, heli: NonlinearHeli, points: Sequence[Trim], dt: float, actuator: ActuatorModel | None = None
+    ) -> None:
+        stacked = {f.name: np.stack([getattr(t, f.name) for t in points]) for f in fields(Trim)}
+        super().__init__(heli, Trim(**stacked), dt, actuator=actuator)
+        N, m = len(points), len(INPUT_NAMES)
+        self.u, self.u_in = np.zeros((N, m)), np.zeros((N, m))
+        self._servo = np.zeros((N, self._A_s.shape[0]))
+
+    @property
+    def servo(self) -> np.ndarray:
+        """Servo states (N, 2 k)."""
+        return self._servo
+
+    @property
+    def x(self) -> np.ndarray:
+        """Deviations of the airframe states from their operating points (N, n), heading wrapped to [-pi, pi)."""
+        return to_linear_state(self.state, self.point.x)
+
+    @x.setter
+    def x(self, value: np.ndarray) -> None:
+        self.state = from_linear_state(self.point.x + np.asarray(value, dtype=float), self.state[:, :3])
+
+
+def batch_heli(helis: Sequence[NonlinearHeli]) -> NonlinearHeli:
+    """Return one model whose parameters are arrays over ``helis`` (N,) where they differ (floats where not).
+
+    The model's one code path then evaluates helicopter i on row i of a batch (numpy broadcasting).
+    """
+    first = helis[0]
+    if any(
+        (h.rotor, h.airframe, h.phys["rotation"]) != (first.rotor, first.airframe, first.phys["rotation"])
+        for h in helis
+    ):
+        raise ConfigError(
+            "batch_heli: the helicopters must share the rotation sense and the rotor and airframe switches"
+        )
+
+    def column(values: list[float]) -> float | np.ndarray:
+        return values[0] if all(v == values[0] for v in values) else np.array(values)
+
+    phys = {k: column([h.phys[k] for h in helis]) for k in first.phys}
+    return replace(
+        first,
+        phys=phys,
+        col_trim=column([h.col_trim for h in helis]),
+        ped_trim=column([h.ped_trim for h in helis]),
+    )
 
 
 def hover(params: Mapping[str, Any]) -> tuple[NonlinearHeli, Trim]:

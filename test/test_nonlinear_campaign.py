@@ -1,0 +1,118 @@
+"""Nonlinear campaigns: batch rows are single NonlinearPlant runs, divergence is counted, the physical mapping."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from heli_lmi_ros.errors import ConfigError
+from heli_lmi_ros.model.hover import INPUT_NAMES, STATE_NAMES
+from heli_lmi_ros.model.trim import linearise, trim
+from heli_lmi_ros.model.uncertainty import Group, UncertaintySet
+from heli_lmi_ros.settings import validate
+from heli_lmi_ros.sim.campaign import (
+    PHYSICAL_OF,
+    evaluate_nonlinear,
+    physical_scales,
+    prepare,
+    sample_heli,
+    simulate_nonlinear_batch,
+    summarise,
+)
+from heli_lmi_ros.sim.embedded import run_closed_loop
+from heli_lmi_ros.sim.nonlinear_plant import NonlinearPlant, batch_heli, hover
+
+K = {n: i for i, n in enumerate(STATE_NAMES)}
+J = {n: i for i, n in enumerate(INPUT_NAMES)}
+PARAMS = {"uncertainty_bounds": [0.2], "duration": 3.0, "plant_model": "nonlinear"}
+
+
+@pytest.fixture(scope="module")
+def nominal():
+    heli, point = hover(validate({"plant_model": "nonlinear"}))
+    return heli, point, linearise(heli, point)
+
+
+def _factor_of(heli, scales: dict[str, float]):
+    """Return the linearisation of ``heli`` with physical parameters scaled, about its own hover trim."""
+    scaled = replace(heli, phys={**heli.phys, **{k: heli.phys[k] * s for k, s in scales.items()}})
+    return linearise(scaled, trim(scaled, 0.0))
+
+
+@pytest.mark.parametrize(
+    ("keys", "entries"),
+    [
+        (("Lb", "Ma", "Nr"), [("A", "p", "b"), ("A", "q", "a"), ("A", "r", "r"), ("A", "p", "v"), ("A", "q", "u")]),
+        (("tau_f",), [("A", "a", "a"), ("A", "b", "b")]),
+        (("Alon", "Blat"), [("B", "a", "lon"), ("B", "b", "lat")]),
+        (("Zcol", "Nped"), [("B", "w", "col"), ("B", "r", "ped")]),
+    ],
+)
+def test_the_exact_mappings_move_the_linearisation_by_the_group_factor(nominal, keys, entries):
+    """Inertias, tau_f, cyclic gearing, collective / pedal ranges: the derivatives they set scale by s exactly."""
+    heli, _, (A0, B0) = nominal
+    s = 1.2
+    uset = UncertaintySet(nominals=(), groups=(Group("g", keys, 0.2),))
+    A, B = _factor_of(heli, physical_scales(uset, np.array([s])))
+    for which, row, col in entries:
+        new, old = (A[K[row], K[col]], A0[K[row], K[col]]) if which == "A" else (B[K[row], J[col]], B0[K[row], J[col]])
+        # central differences of step 1e-6 on derivatives of order 1..400: truncation and rounding below 1e-7 relative
+        assert new / old == pytest.approx(s, rel=1e-7), (which, row, col)
+
+
+def test_the_fuselage_areas_move_their_part_of_the_drag_derivatives(nominal):
+    """Xu, Yv, Zw by S_x, S_y, S_z: in the factor's direction, by less than it (the rotor makes the rest)."""
+    heli, _, (A0, _) = nominal
+    s = 1.2
+    uset = UncertaintySet(nominals=(), groups=(Group("force", ("Xu", "Yv", "Zw"), 0.2),))
+    A, _ = _factor_of(heli, physical_scales(uset, np.array([s])))
+    for name in ("u", "v", "w"):
+        ratio = A[K[name], K[name]] / A0[K[name], K[name]]
+        assert 1.0 < ratio < s, name
+    assert {PHYSICAL_OF[k][0] for k in ("Xu", "Yv", "Zw")} == {"S_x", "S_y", "S_z"}
+
+
+def test_a_parameter_of_two_groups_takes_the_product_and_one_group_counts_once():
+    uset = UncertaintySet(nominals=(), groups=(Group("a", ("Lb", "Lu"), 0.2), Group("b", ("Lv",), 0.2)))
+    assert physical_scales(uset, np.array([1.25, 0.8])) == pytest.approx({"Ixx": 1.0 / (1.25 * 0.8)})
+
+
+def test_batch_rows_equal_single_nonlinear_plant_runs(flying):
+    """Each row of the batch is run_closed_loop on a NonlinearPlant of that helicopter (servos, delay, replica)."""
+    design, gains, certs = flying
+    params = validate(PARAMS)
+    task = prepare(params, design, gains.K, gains.L, seed=3, lags=gains.lags, plant="nonlinear")
+    helis = [sample_heli(task, i) for i in range(2)]
+    points = [trim(h, 0.0) for h in helis]
+    run, diverged = simulate_nonlinear_batch(batch_heli(helis), points, task.spec)
+    assert not diverged.any()
+    dt = task.spec.dt_c / task.spec.n_sub
+    for i, (h, point) in enumerate(zip(helis, points, strict=True)):
+        plant = NonlinearPlant(h, point, dt, actuator=design.loop.actuator)
+        single = run_closed_loop(params, None, design, (gains, certs), plant=plant)
+        # numpy's vectorised sin, cos, atan2 against libm's (last bit) and a batch's inflow iterations, set by its
+        # slowest row: round-off of 1e-15 a step grown by the closed loop over 1500 steps stays below 1e-11
+        np.testing.assert_allclose(run.x[i], single.x, rtol=0, atol=1e-11)
+        np.testing.assert_allclose(run.u[i], single.u, rtol=0, atol=1e-11)
+    assert np.abs(run.x[0] - run.x[1]).max() > 1e-4  # two different helicopters
+
+
+def test_a_diverging_or_untrimmable_sample_is_counted_not_a_crash(flying):
+    design, gains, _ = flying
+    task = prepare(validate(PARAMS), design, gains.K, gains.L, seed=3, lags=gains.lags, plant="nonlinear")
+    heli = task.heli
+    reversed_cyclic = replace(heli, phys={**heli.phys, "K_cyc": -heli.phys["K_cyc"]})  # positive attitude feedback
+    no_cyclic = replace(heli, phys={**heli.phys, "K_cyc": 0.0})  # nothing tilts the rotor: no hover trim
+    with pytest.raises(ConfigError, match="no trim found"):
+        trim(no_cyclic, 0.0)
+    out = evaluate_nonlinear(task, [heli, reversed_cyclic, no_cyclic])
+    alone = evaluate_nonlinear(task, [heli])
+    assert out["diverged"].tolist() == [False, True, True]
+    assert np.isinf(out["ise"][1:]).all() and np.isfinite(out["ise"][0]).all()
+    np.testing.assert_allclose(out["ise"][0], alone["ise"][0], rtol=1e-12)  # rows do not leak into each other
+    np.testing.assert_allclose(out["envelope_sum"], alone["envelope_sum"], rtol=0, atol=1e-12)  # diverged left out
+    summary = summarise(out, design, alone)
+    assert summary["unstable"] == 2 and summary["stable_fraction"] == pytest.approx(1.0 / 3.0)
+    assert summary["ise"]["u"]["max"] == np.inf and "max_real_eig" not in summary
