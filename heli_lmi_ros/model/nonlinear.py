@@ -250,14 +250,14 @@ def _columns(state: np.ndarray, controls: np.ndarray) -> tuple[ModuleType, bool,
     state = np.asarray(state, dtype=float)
     if state.ndim == 1:
         return math, True, state.tolist(), _control_columns(None, controls)
-    return np, False, list(state.T), _control_columns(state.shape[0], controls)
+    return np, False, list(np.ascontiguousarray(state.T)), _control_columns(state.shape[0], controls)
 
 
 def _control_columns(batch: int | None, controls: np.ndarray) -> list[Any]:
     """Split controls into columns: floats for one state (``batch`` None), arrays of ``batch`` rows otherwise."""
     if batch is None:
         return np.asarray(controls, dtype=float).tolist()
-    return list(np.broadcast_to(np.asarray(controls, dtype=float), (batch, 4)).T)
+    return list(np.ascontiguousarray(np.broadcast_to(np.asarray(controls, dtype=float), (batch, 4)).T))
 
 
 def _assemble(single: bool, cols: list[Any]) -> np.ndarray:
@@ -316,9 +316,10 @@ def rk4_step(
     xp, single, s, c = _columns(state, controls)
     batch = None if single else len(s[0])
     c_half, c_end = (c, c) if later is None else (_control_columns(batch, v) for v in later)
-    k1, inflow = _derivative(model, xp, s, c, wind=wind)  # the later stages start their inflow from the first's
-    k2 = _derivative(model, xp, [x + 0.5 * dt * k for x, k in zip(s, k1, strict=True)], c_half, inflow, wind)[0]
-    k3 = _derivative(model, xp, [x + 0.5 * dt * k for x, k in zip(s, k2, strict=True)], c_half, inflow, wind)[0]
+    # each later stage starts its inflow from the stage before (k3's state is k2's to O(dt^2))
+    k1, inflow = _derivative(model, xp, s, c, wind=wind)
+    k2, inflow = _derivative(model, xp, [x + 0.5 * dt * k for x, k in zip(s, k1, strict=True)], c_half, inflow, wind)
+    k3, inflow = _derivative(model, xp, [x + 0.5 * dt * k for x, k in zip(s, k2, strict=True)], c_half, inflow, wind)
     k4 = _derivative(model, xp, [x + dt * k for x, k in zip(s, k3, strict=True)], c_end, inflow, wind)[0]
     new = [x + dt / 6.0 * (a + 2.0 * (b + d) + e) for x, a, b, d, e in zip(s, k1, k2, k3, k4, strict=True)]
     norm = xp.sqrt(new[6] ** 2 + new[7] ** 2 + new[8] ** 2 + new[9] ** 2)

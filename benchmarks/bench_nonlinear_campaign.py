@@ -1,0 +1,102 @@
+"""A nonlinear campaign against one nonlinear run of the same scenario, same process (issue 15 goal: <= 10x).
+
+Run: python benchmarks/bench_nonlinear_campaign.py [--samples 100 ...] [--bound 0.2] [--repeat 3] [--sim-rate HZ]
+
+The default design (the sampled tracking design on the loop that flies: servos, 40 ms, 100 Hz) is synthesised
+once, outside the timing. Timed, CPU and wall:
+
+1. one embedded run of the paper scenario on the nonlinear helicopter (``plant_model: nonlinear``), the median of
+   ``--repeat``;
+2. ``heli-lmi campaign --plant nonlinear``'s work for each ``--samples`` N (one batch of N): the N hover trims and the
+   batched closed loop (:func:`heli_lmi_ros.sim.campaign.run_campaign`), the default uncertainty groups at
+   ``--bound`` mapped onto physical parameters (:data:`heli_lmi_ros.sim.campaign.PHYSICAL_OF`).
+
+Printed: the ratio campaign / run for each N (goal for N = 100: <= 10), its cost per sample, and the campaign's
+summary (stable fraction, tracking and command quantiles). The machine and its load are printed: CPU and wall
+times on a shared machine.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import statistics
+import time
+
+import numpy as np
+from machine import cpu_model
+
+from heli_lmi_ros.pipeline import build_design, run_synthesis
+from heli_lmi_ros.settings import validate
+from heli_lmi_ros.sim.campaign import evaluate_nonlinear, prepare, run_campaign, summarise
+from heli_lmi_ros.sim.embedded import run_closed_loop
+
+GOAL = 10.0
+
+
+def _clock() -> tuple[float, float]:
+    return time.perf_counter(), time.process_time()
+
+
+def main() -> None:
+    """Run the benchmark with the command-line options and print the machine and its figures."""
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--samples", type=int, nargs="+", default=[100], help="campaign sizes (one batch each)")
+    ap.add_argument("--bound", type=float, default=0.2, help="relative bound of every uncertainty group")
+    ap.add_argument("--repeat", type=int, default=3, help="timed single runs (median reported)")
+    ap.add_argument("--sim-rate", type=float, default=None, help="plant integration rate, Hz (default: the settings')")
+    args = ap.parse_args()
+    print(
+        f"machine: {cpu_model()}, {os.cpu_count()} CPU(s), {platform.platform()}, Python {platform.python_version()}, "
+        f"numpy {np.__version__}; load average before {os.getloadavg()}"
+    )
+    rate = {} if args.sim_rate is None else {"sim_rate": args.sim_rate}
+    params = validate({**rate, "plant_model": "nonlinear", "uncertainty_bounds": [args.bound]})
+    design = build_design(params)
+    gains, certs = run_synthesis(design, arbitrary_references=False)
+    assert gains.ok, gains.reason
+    singles = []
+    for _ in range(args.repeat):
+        (w0, c0) = _clock()
+        run_closed_loop(params, None, design, (gains, certs))
+        (w1, c1) = _clock()
+        singles.append((w1 - w0, c1 - c0))
+    wall_1, cpu_1 = statistics.median(w for w, _ in singles), statistics.median(c for _, c in singles)
+    print(
+        f"\none nonlinear embedded run, paper scenario, plant at {params['sim_rate']:g} Hz: "
+        f"wall {wall_1:.2f} s, CPU {cpu_1:.2f} s (median of {args.repeat})"
+    )
+    task = prepare(params, design, gains.K, gains.L, params["seed"], gains.lags, plant="nonlinear")
+    nominal = evaluate_nonlinear(task, [task.heli])
+    print("| samples | wall s | CPU s | CPU / one run | wall / one run | CPU per sample / one run |")
+    print("|---|---|---|---|---|---|")
+    summaries, ratios = {}, {}
+    for n in args.samples:
+        (w0, c0) = _clock()
+        result = run_campaign(task, n, n)
+        (w1, c1) = _clock()
+        wall, cpu = w1 - w0, c1 - c0
+        summaries[n], ratios[n] = summarise(result, design, nominal), cpu / cpu_1
+        print(f"| {n} | {wall:.1f} | {cpu:.1f} | {cpu / cpu_1:.1f}x | {wall / wall_1:.1f}x | {cpu / cpu_1 / n:.3f} |")
+    if 100 in ratios:
+        verdict = "met" if ratios[100] <= GOAL else "NOT met"
+        print(f"goal: 100 samples <= {GOAL:g}x one run (CPU): {ratios[100]:.1f}x, {verdict}")
+    print(f"load average after {os.getloadavg()}")
+    for n, s in summaries.items():
+        print(
+            f"\n{n} samples, bound {args.bound:g}: {s['unstable']} diverged "
+            f"(stable fraction {s['stable_fraction']:.3f}), {s['saturated']} saturated"
+        )
+        for key, label in (("ise", "∫(e/c)² s"), ("peak_error", "peak |e|/c"), ("peak_u", "peak |u|")):
+            print(
+                f"  {label}: "
+                + ", ".join(
+                    f"{nm} median {q['median']:.3g} p95 {q['p95']:.3g} max {q['max']:.3g} (nominal {q['nominal']:.3g})"
+                    for nm, q in s[key].items()
+                )
+            )
+
+
+if __name__ == "__main__":
+    main()
