@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+import json
 from dataclasses import replace
 
 import numpy as np
 import pytest
+import yaml
 
+from heli_lmi_ros.cli import main
 from heli_lmi_ros.errors import ConfigError
 from heli_lmi_ros.model.hover import INPUT_NAMES, STATE_NAMES
 from heli_lmi_ros.model.trim import linearise, trim
@@ -26,7 +29,8 @@ from heli_lmi_ros.sim.nonlinear_plant import NonlinearPlant, batch_heli, hover
 
 K = {n: i for i, n in enumerate(STATE_NAMES)}
 J = {n: i for i, n in enumerate(INPUT_NAMES)}
-PARAMS = {"uncertainty_bounds": [0.2], "duration": 3.0, "plant_model": "nonlinear"}
+#: The paper steps at 1 s, flown 1.5 s on; RK4 at 5 ms (the delay and the control period whole steps): quick.
+PARAMS = {"uncertainty_bounds": [0.2], "duration": 2.5, "sim_rate": 200.0, "plant_model": "nonlinear"}
 
 
 @pytest.fixture(scope="module")
@@ -93,7 +97,7 @@ def test_batch_rows_equal_single_nonlinear_plant_runs(flying):
         plant = NonlinearPlant(h, point, dt, actuator=design.loop.actuator)
         single = run_closed_loop(params, None, design, (gains, certs), plant=plant)
         # numpy's vectorised sin, cos, atan2 against libm's (last bit) and a batch's inflow iterations, set by its
-        # slowest row: round-off of 1e-15 a step grown by the closed loop over 1500 steps stays below 1e-11
+        # slowest row: round-off of 1e-15 a step grown by the closed loop over 500 steps stays below 1e-11
         np.testing.assert_allclose(run.x[i], single.x, rtol=0, atol=1e-11)
         np.testing.assert_allclose(run.u[i], single.u, rtol=0, atol=1e-11)
     assert np.abs(run.x[0] - run.x[1]).max() > 1e-4  # two different helicopters
@@ -116,3 +120,15 @@ def test_a_diverging_or_untrimmable_sample_is_counted_not_a_crash(flying):
     summary = summarise(out, design, alone)
     assert summary["unstable"] == 2 and summary["stable_fraction"] == pytest.approx(1.0 / 3.0)
     assert summary["ise"]["u"]["max"] == np.inf and "max_real_eig" not in summary
+
+
+@pytest.mark.slow
+def test_cli_campaign_plant_nonlinear_reports_the_nonlinear_summary(tmp_path, capsys):
+    config = tmp_path / "set.yaml"
+    config.write_text(yaml.safe_dump({"/**": {"ros__parameters": {"uncertainty_bounds": [0.2], "duration": 1.5}}}))
+    assert main(["campaign", "--config", str(config), "--plant", "nonlinear", "--samples", "2", "--json"]) == 0
+    rep = json.loads(capsys.readouterr().out)
+    s = rep["summary"]
+    assert rep["plant"] == "nonlinear" and s["samples"] == 2 and s["unstable"] == 0 and s["stable_fraction"] == 1.0
+    assert "max_real_eig" not in s and set(rep["not_varied"]) == {"Xa", "Yb", "Za", "Zb", "Zr", "Ab", "Ba"}
+    assert s["ise"]["u"]["min"] <= s["ise"]["u"]["max"] < np.inf

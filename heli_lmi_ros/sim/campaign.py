@@ -22,6 +22,13 @@ Every model runs the controller semantics of :func:`heli_lmi_ros.sim.embedded.ru
 The sample axis is split into batches; sample ``i`` is seeded by ``(seed, i)`` only, so the
 result does not depend on the batch size or on where a batch runs (in process, or on a
 dask.distributed cluster with ``scheduler``).
+
+A nonlinear campaign (``prepare(..., plant="nonlinear")``, ``heli-lmi campaign --plant nonlinear``) flies the
+nonlinear helicopter instead: sample ``i`` draws the same group factors, maps them onto the physical
+parameters that set the groups' derivatives (:data:`PHYSICAL_OF`), trims the helicopter at hover and flies the
+same law from there, N helicopters stepped together
+(:class:`~heli_lmi_ros.sim.nonlinear_plant.BatchNonlinearPlant`; each row is its embedded run to round-off).
+Its stability is whether the run diverged (:data:`DIVERGED_SPEED`), counted in the summary's ``unstable``.
 """
 
 from __future__ import annotations
