@@ -534,7 +534,11 @@ def linear_derivative(model: NonlinearHeli, x: np.ndarray, controls: np.ndarray)
     from heli_lmi_ros.model.hover import STATE_NAMES as LINEAR_NAMES
 
     x = np.atleast_2d(np.asarray(x, dtype=float))
-    sd = f(model, from_linear_state(x), controls)
+    full = from_linear_state(x)
+    if x.shape[0] == 1:  # one state (a trim's root finding): the float path, 20x faster than a batch of one
+        sd = f(model, full[0], np.reshape(controls, 4))[None]
+    else:
+        sd = f(model, full, controls)
     k = {n: i for i, n in enumerate(LINEAR_NAMES)}
     phi, theta = x[:, k["phi"]], x[:, k["theta"]]
     p, q, r = x[:, k["p"]], x[:, k["q"]], x[:, k["r"]]
