@@ -245,12 +245,16 @@ def _constants(model: NonlinearHeli) -> dict[str, float]:
     }
 
 
-def _columns(state: np.ndarray, controls: np.ndarray) -> tuple[ModuleType, bool, list[Any], list[Any]]:
-    """Split state and controls into per-component columns: Python floats for one state, arrays for a batch."""
+def _columns(state: np.ndarray, controls: np.ndarray) -> tuple[ModuleType, bool, Any, list[Any]]:
+    """Split state and controls into per-component columns: Python floats for one state, for a batch arrays.
+
+    A batch's state columns are the rows of one contiguous (15, N) array (a strided column costs a quarter more
+    a ufunc), which :func:`rk4_step` combines in one operation a stage.
+    """
     state = np.asarray(state, dtype=float)
     if state.ndim == 1:
         return math, True, state.tolist(), _control_columns(None, controls)
-    return np, False, list(np.ascontiguousarray(state.T)), _control_columns(state.shape[0], controls)
+    return np, False, np.ascontiguousarray(state.T), _control_columns(state.shape[0], controls)
 
 
 def _control_columns(batch: int | None, controls: np.ndarray) -> list[Any]:
@@ -260,8 +264,8 @@ def _control_columns(batch: int | None, controls: np.ndarray) -> list[Any]:
     return list(np.ascontiguousarray(np.broadcast_to(np.asarray(controls, dtype=float), (batch, 4)).T))
 
 
-def _assemble(single: bool, cols: list[Any]) -> np.ndarray:
-    return np.array(cols) if single else np.stack(cols, axis=-1)
+def _assemble(single: bool, cols: Any) -> np.ndarray:
+    return np.array(cols) if single else np.ascontiguousarray(np.asarray(cols).T)
 
 
 def f(model: NonlinearHeli, state: np.ndarray, controls: np.ndarray, wind: np.ndarray | None = None) -> np.ndarray:
@@ -317,14 +321,28 @@ def rk4_step(
     batch = None if single else len(s[0])
     c_half, c_end = (c, c) if later is None else (_control_columns(batch, v) for v in later)
     # each later stage starts its inflow from the stage before (k3's state is k2's to O(dt^2))
+    if single:  # Python floats, column by column
+
+        def stage(h: float, k: list[float]) -> Any:
+            return [x + h * d for x, d in zip(s, k, strict=True)]
+    else:  # the (15, N) columns in one operation (the same arithmetic, entry by entry)
+
+        def stage(h: float, k: list[np.ndarray]) -> Any:
+            return s + h * np.array(k)
+
     k1, inflow = _derivative(model, xp, s, c, wind=wind)
-    k2, inflow = _derivative(model, xp, [x + 0.5 * dt * k for x, k in zip(s, k1, strict=True)], c_half, inflow, wind)
-    k3, inflow = _derivative(model, xp, [x + 0.5 * dt * k for x, k in zip(s, k2, strict=True)], c_half, inflow, wind)
-    k4 = _derivative(model, xp, [x + dt * k for x, k in zip(s, k3, strict=True)], c_end, inflow, wind)[0]
-    new = [x + dt / 6.0 * (a + 2.0 * (b + d) + e) for x, a, b, d, e in zip(s, k1, k2, k3, k4, strict=True)]
-    norm = xp.sqrt(new[6] ** 2 + new[7] ** 2 + new[8] ** 2 + new[9] ** 2)
-    new[6:10] = [x / norm for x in new[6:10]]
-    return _assemble(single, new)
+    k2, inflow = _derivative(model, xp, stage(0.5 * dt, k1), c_half, inflow, wind)
+    k3, inflow = _derivative(model, xp, stage(0.5 * dt, k2), c_half, inflow, wind)
+    k4 = _derivative(model, xp, stage(dt, k3), c_end, inflow, wind)[0]
+    if single:
+        new = [x + dt / 6.0 * (a + 2.0 * (b + d) + e) for x, a, b, d, e in zip(s, k1, k2, k3, k4, strict=True)]
+        norm = math.sqrt(new[6] ** 2 + new[7] ** 2 + new[8] ** 2 + new[9] ** 2)
+        new[6:10] = [x / norm for x in new[6:10]]
+        return np.array(new)
+    a, b, d, e = (np.array(k) for k in (k1, k2, k3, k4))
+    new = s + dt / 6.0 * (a + 2.0 * (b + d) + e)
+    new[6:10] /= np.sqrt(new[6] ** 2 + new[7] ** 2 + new[8] ** 2 + new[9] ** 2)
+    return np.ascontiguousarray(new.T)
 
 
 def _derivative(
