@@ -12,6 +12,7 @@ from typing import Any
 import rclpy
 from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
 from rcl_interfaces.srv import SetParameters
+from rclpy.executors import SingleThreadedExecutor
 from std_srvs.srv import SetBool, Trigger
 
 from heli_lmi_ros.nodes.common import FACTORY, qos
@@ -24,10 +25,20 @@ class Graph:
     def __init__(self, name: str) -> None:
         rclpy.init()
         self.node = rclpy.create_node(name)
+        # One executor holding the node: rclpy.spin_once(node) adds and removes the node on every call, and
+        # each add wakes the wait at once to rebuild it, which doubles the cost of a callback and starves a
+        # test that takes hundreds of messages a second.
+        self.executor = SingleThreadedExecutor()
+        self.executor.add_node(self.node)
 
     def close(self) -> None:
+        self.executor.shutdown()
         self.node.destroy_node()
         rclpy.shutdown()
+
+    def spin_once(self, timeout: float) -> None:
+        """Run one ready callback, waiting at most ``timeout`` s for one."""
+        self.executor.spin_once(timeout_sec=timeout)
 
     def collect(
         self,
@@ -50,7 +61,7 @@ class Graph:
     def spin_until(self, predicate: Callable[[], bool], timeout: float) -> bool:
         end = time.monotonic() + timeout
         while time.monotonic() < end:
-            rclpy.spin_once(self.node, timeout_sec=0.05)
+            self.spin_once(0.05)
             if predicate():
                 return True
         return False
@@ -61,7 +72,7 @@ class Graph:
             if not client.wait_for_service(timeout_sec=timeout):
                 raise AssertionError(f"{name} not available")
             future = client.call_async(request)
-            rclpy.spin_until_future_complete(self.node, future, timeout_sec=timeout)
+            self.executor.spin_until_future_complete(future, timeout_sec=timeout)
             if future.result() is None:
                 raise AssertionError(f"{name} did not answer")
             return future.result()

@@ -24,7 +24,6 @@ require_ros()
 
 import launch_testing  # noqa: E402
 import launch_testing.asserts  # noqa: E402
-import rclpy  # noqa: E402
 from ament_index_python.packages import get_package_share_directory  # noqa: E402
 from builtin_interfaces.msg import Time  # noqa: E402
 from diagnostic_msgs.msg import DiagnosticStatus  # noqa: E402
@@ -42,7 +41,6 @@ RATE = 100.0  # Hz, control_rate of config/heli_lmi.yaml
 TIMEOUT = 0.2  # s, state_timeout of every launched controller
 LATE = 0.3  # s, allowance for the executors of two processes on 2 shared cores (0.36 s seen at load 4)
 U = 0.5  # the state's u; with K[lon, u] = 1 the command's first entry (the failsafe's is 0)
-FLUSH = 0.1  # s of further states while the commands queued in this process are taken (< TIMEOUT)
 STATUS_EVERY = 1.0  # s, the controller's /diagnostics period (steady clock)
 #: namespace -> (control_trigger, executor, use_sim_time)
 #: the events variant only where this rclpy has the EventsExecutor (not Jazzy's rclpy 7.1.3)
@@ -113,6 +111,7 @@ class TestWatchdog(unittest.TestCase):
             )
         cls.clock_pub = node.create_publisher(FACTORY.cls(topics.CLOCK.msgtype), topics.CLOCK.name, qos(topics.CLOCK))
         cls.sim_ns = 1_000_000_000_000  # simulated time, advanced with the states
+        cls.sent = 0
         cls.diags = cls.g.collect(topics.DIAGNOSTICS)
 
     @classmethod
@@ -120,7 +119,10 @@ class TestWatchdog(unittest.TestCase):
         cls.g.close()
 
     def states(self, seconds: float, clock: bool = True, odom: bool = True) -> float:
-        """Publish a state to every node (and /clock) at RATE for ``seconds``; monotonic time of the last."""
+        """Publish a state to every node (and /clock) at RATE for ``seconds``; monotonic time of the last.
+
+        The states sent are counted in ``sent``.
+        """
         x = np.zeros(len(STATE_NAMES))
         x[STATE_NAMES.index("u")] = U
         due = end = last = time.monotonic()
@@ -134,12 +136,13 @@ class TestWatchdog(unittest.TestCase):
                 for pub in self.ref_pubs.values():
                     pub.publish(FACTORY.vector_msg(np.zeros(4), "reference", ["u", "v", "w", "psi"]))
                 last = time.monotonic()
-            due += 1.0 / RATE
-            # one callback even when behind (a late loop publishes without waiting): else a starved
-            # test takes no command at all while it catches up
-            rclpy.spin_once(self.g.node, timeout_sec=0.0)
+                type(self).sent += 1
+            # Behind (this process starved), the ticks missed are skipped, not sent in a burst: a sim-time
+            # node takes the newest /clock (depth 1) but the oldest of its queued states (depth 5), so a
+            # burst would age its state by the burst's simulated time and give a failsafe.
+            due = max(due, time.monotonic()) + 1.0 / RATE
             while time.monotonic() < due:
-                rclpy.spin_once(self.g.node, timeout_sec=max(0.0, due - time.monotonic()))
+                self.g.spin_once(max(0.0, due - time.monotonic()))
         return last
 
     def tick_clock(self) -> None:
@@ -177,23 +180,48 @@ class TestWatchdog(unittest.TestCase):
             and any(kv.key == "stale_on" for kv in s.values) == with_stale_on
         }
 
+    def flowing(self) -> set[str]:
+        """Namespaces whose commands both readers of this process take, the last one the state's."""
+        return {ns for ns, c in self.cmds.items() if c and c[-1][1] == U and self.counted[ns]}
+
+    def drain(self) -> None:
+        """Stop the states (/clock runs on) until every node's failsafe has reached the counting readers.
+
+        A node's commands arrive in the order it sent them, so its failsafe marks the end of what it sent
+        from the states before, however far behind this process (its single-threaded spin serves the
+        subscriptions in their order, so the last namespaces' commands wait longest) has fallen.
+        """
+        end = time.monotonic() + 60.0
+        while time.monotonic() < end and not all(c and c[-1] == 0.0 for c in self.counted.values()):
+            self.states(0.1, odom=False)
+
     def test_1_commands_flow(self):
         end = time.monotonic() + 60.0  # the nodes' start-up, discovery, the gains
         self.states(2.0, odom=False)  # /clock first: a state before it would be stamped with the wall clock
-        while time.monotonic() < end and not all(c and c[-1][1] == U for c in self.cmds.values()):
+        # Both readers of every node matched: each is discovered on its own, and a reader that matches late
+        # would count none (or part) of the window below.
+        while time.monotonic() < end and self.flowing() != set(NODES):
             self.states(0.2)
-        self.assertEqual({ns for ns, c in self.cmds.items() if c and c[-1][1] == U}, set(NODES), "no commands")
+        self.assertEqual(self.flowing(), set(NODES), "no commands")
+        self.drain()
         for cmds in self.counted.values():
             cmds.clear()
+        sent = self.sent
         self.states(2.0)
-        self.states(FLUSH)  # the states go on while the commands still queued here are taken
-        # 2 s at RATE: 200 states and ticks, so 200 commands (+ FLUSH's) in every variant, fewer only by
-        # the states and ticks a starved controller skips; a timer left asleep would send one per TIMEOUT
-        # (10).  More than a quarter of the rate, 50: a factor 5 above that, 3/4 lost to the load allowed.
-        counts = {ns: len(cmds) for ns, cmds in self.counted.items()}
-        for ns, cmds in self.counted.items():  # none a failsafe
-            self.assertGreater(len(cmds), 0.25 * RATE * 2.0, f"{ns}: {counts}")
-            self.assertTrue(all(u == U for u in cmds), ns)
+        sent = self.sent - sent
+        self.drain()
+        # Each node: failsafes until the first state (timer mode), the states' commands, failsafes once
+        # they are stale; a failsafe among the states' commands would break the run of U.
+        runs = {ns: "".join("U" if u == U else "0" if u == 0.0 else "?" for u in c) for ns, c in self.counted.items()}
+        # One command per state (and tick) sent, fewer only by those a starved controller skips, more by
+        # TIMEOUT's in timer mode; a timer left asleep would send one per TIMEOUT (10 in the 2 s).  More
+        # than a quarter of the states sent: 3/4 lost to the load allowed, while the 2 s at RATE (200, the
+        # states a quiet machine sends) keep that a factor 5 above the sleeping timer's.
+        self.assertGreater(sent, 0.5 * RATE * 2.0, "this process sent too few states to tell")
+        counts = {ns: run.count("U") for ns, run in runs.items()}
+        for ns, run in runs.items():
+            self.assertRegex(run, r"^0*U+0+$", f"{ns}: the commands in order (U: the state's, 0: failsafe)")
+            self.assertGreater(counts[ns], 0.25 * sent, f"{ns}: {counts} of {sent} states sent")
 
     def test_2_stale_state_on_the_nodes_clock(self):
         """/clock keeps running: the node-clock timer sends the failsafe (no ``stale_on``)."""
