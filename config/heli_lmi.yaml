@@ -17,6 +17,7 @@
     control_weight: [0.0]
     solver: CLARABEL
     design: tracking               # certified mode: tracking (H2 + decay LMI, convex L program) | hinf (L2-gain SDP)
+    design_model: packaged         # packaged (the model file's derivatives) | nonlinear_hover (its nonlinear model, linearised)
     authority_margin: 0.8          # tracking design: exact worst |u_i| over step targets c^T R c <= 1 from trim
     integral_weight_search: scalar # tracking/robust: one integral weight q ('scalar') or one per channel ('per_channel')
     reference_omega: [2.0]         # rad/s (reference_node; certificates)
@@ -37,6 +38,8 @@
     control_rate: 100.0            # Hz (controller_node, reference_node)
     sim_rate: 500.0                # Hz (plant_sim_node)
     plant_model: linear            # linear | nonlinear (the 15-state model of the physical section, RK4 at sim_rate)
+    trim_feedforward: false        # controller: trim-map feedforward at the reference velocity (nonlinear model's trims)
+    trim_map_bounds: [10.0, 4.0, 4.0]  # m/s, controller: the trim map's body u, v, w half-widths (2 m/s grid)
     state_timeout: 0.1             # s
     flapping_timeout: 0.1          # s
     failsafe_command: [0.0, 0.0, 0.0, 0.0]

@@ -27,7 +27,8 @@ from heli_lmi_ros.design.tracking import SampledStateFeedback, TrackingConfig, s
 from heli_lmi_ros.errors import ConfigError
 from heli_lmi_ros.model import uncertainty
 from heli_lmi_ros.model.actuators import from_params as actuator_from_params
-from heli_lmi_ros.model.hover import HeliModel, load_model
+from heli_lmi_ros.model.hover import HeliModel
+from heli_lmi_ros.model.trim import design_model_from_params
 from heli_lmi_ros.settings import per_reference, reference_R
 
 
@@ -73,7 +74,7 @@ SAMPLED_INTEGRAL_RANGE, SAMPLED_INITIAL_WEIGHT = (0.01, 100.0), 3.0
 
 def build_design(p: Mapping[str, Any]) -> Design:
     """Build the design problem from parameters already checked by :func:`settings.validate`."""
-    model = load_model(p["model_file"] or None)
+    model = design_model_from_params(p)
     n_ref, m = len(p["tracked_states"]), model.B.shape[1]
     # settings allow one value or one per channel; per_reference broadcasts, the cores check sizes
     weights = (

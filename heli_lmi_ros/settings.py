@@ -199,6 +199,14 @@ SPECS: tuple[ParamSpec, ...] = (
         choices=("tracking", "robust", "hinf"),
     ),
     ParamSpec(
+        "design_model",
+        "packaged",
+        "the linear model the gains are designed on and the controller's flapping estimator runs: 'packaged' (the "
+        "model file's Mettler derivatives) or 'nonlinear_hover' (the hover linearisation of its physical section's "
+        "nonlinear model, every coupling kept; not with design 'robust')",
+        choices=("packaged", "nonlinear_hover"),
+    ),
+    ParamSpec(
         "authority_margin",
         0.8,
         "tracking design: exact worst |u_i| over the step set c^T R c <= 1 from trim (normalised command)",
@@ -306,6 +314,22 @@ SPECS: tuple[ParamSpec, ...] = (
         "plant_sim and heli-lmi simulate: the simulated airframe, 'linear' (the model file's A, B, exact ZOH) or "
         "'nonlinear' (the 6-DOF model of its physical section about its hover trim, RK4 at sim_rate)",
         choices=("linear", "nonlinear"),
+    ),
+    ParamSpec(
+        "trim_feedforward",
+        False,
+        "controller: add the nonlinear model's trim inputs at the reference velocity and fly the deviation from "
+        "its trim attitude and flapping there (a trim map over trim_map_bounds, computed at start-up), beyond the "
+        "design model's own steady state; needs tracked states u, v, w, psi",
+    ),
+    ParamSpec(
+        "trim_map_bounds",
+        [10.0, 4.0, 4.0],
+        "controller: half-widths of the trim map's grid of body velocities u, v, w (2 m/s spacing), m/s; 0 "
+        "holds that velocity at 0 (the trims must exist: advance ratio <= 0.15)",
+        low=0.0,
+        high=19.0,
+        length=(3,),
     ),
     ParamSpec("state_timeout", 0.1, "state older than this triggers the failsafe command, s", low=1e-3, high=10.0),
     ParamSpec(
@@ -508,6 +532,11 @@ def check_consistency(p: Mapping[str, Any], present: Collection[str] | None = No
             "'integral_weight_search' must be 'scalar' with design 'robust' (its stage 1 holds at every vertex "
             f"for one q), got '{p['integral_weight_search']}'"
         )
+    if has("design", "design_model") and p["design"] == "robust" and p["design_model"] != "packaged":
+        raise ConfigError(
+            "'design_model' must be 'packaged' with design 'robust' (its uncertainty set scales the model file's "
+            f"derivatives), got '{p['design_model']}'"
+        )
     if has("uncertainty_groups", "uncertainty_bounds"):
         parse_groups(p["uncertainty_groups"], p["uncertainty_bounds"])
 
@@ -531,6 +560,7 @@ DESIGN_PARAMS = (
     "control_weight",
     "solver",
     "design",
+    "design_model",
     "authority_margin",
     "integral_weight_search",
     "reference_omega",

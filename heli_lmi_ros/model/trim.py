@@ -1,23 +1,29 @@
 """Trim and linearisation of the nonlinear helicopter (:mod:`heli_lmi_ros.model.nonlinear`), ROS-free.
 
-Trim: straight and level flight at ground speed U (north, heading 0, no wind); unknowns the pitch
+Trim: straight and level flight at ground speed U (north, heading 0, no wind), or steady flight at a
+body velocity (u, v, w) (:func:`trim_at_velocity`: climbing, descending, sideways); unknowns the pitch
 and roll attitudes, the TPP tilts and the four commands; equations zero linear, angular and
 flapping accelerations (8 x 8, ``scipy.optimize.root``). Linearisation: central differences of
 :func:`heli_lmi_ros.model.nonlinear.linear_derivative` about the trim, in the linear model's state order
-and units, all perturbations in one batched evaluation.
+and units, all perturbations in one batched evaluation; :func:`hover_linear_model` is the hover one as a
+design model.  :class:`TrimMap`: the trims over a grid of body velocities, interpolated (the controller's
+trim-map feedforward, :mod:`heli_lmi_ros.runtime.law`).
 """
 
 from __future__ import annotations
 
+import itertools
 import math
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from scipy.optimize import root
 
 from heli_lmi_ros.errors import ConfigError
-from heli_lmi_ros.model.hover import INPUT_NAMES, STATE_NAMES, HeliModel, default_model_path
+from heli_lmi_ros.model.hover import INPUT_NAMES, STATE_NAMES, HeliModel, default_model_path, load_model
 from heli_lmi_ros.model.nonlinear import NonlinearHeli, from_linear_state, linear_derivative, load_physical
 
 #: Upper advance ratio of the model's validity (Gavrilets, Mettler & Feron: validated for mu < 0.15).
@@ -39,7 +45,8 @@ class Trim:
     Attributes
     ----------
     speed : float
-        Ground speed north, m/s (no wind: the airspeed).
+        Ground speed north (:func:`trim`) or the body velocity's magnitude (:func:`trim_at_velocity`), m/s;
+        no wind: the airspeed.
     x : ndarray, shape (11,)
         Linear-model state ``[u v theta phi q p a b w r psi]`` at trim (body velocities, attitudes), SI.
     inputs : ndarray, shape (4,)
@@ -83,6 +90,34 @@ def _equations(model: NonlinearHeli, speed: float, z: np.ndarray) -> np.ndarray:
     return linear_derivative(model, x, u)[0, _ACCELERATIONS]
 
 
+_VELOCITY = [_K[n] for n in ("u", "v", "w")]
+
+
+def _body_point(velocity: np.ndarray, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Return the linear-model state and commands of a body velocity (3,) and the trim unknowns z (8,)."""
+    x = np.zeros(11)
+    x[_VELOCITY] = velocity
+    x[[_K[n] for n in _UNKNOWN_STATES]] = z[:4]
+    return x, z[4:]
+
+
+def _body_equations(model: NonlinearHeli, velocity: np.ndarray, z: np.ndarray) -> np.ndarray:
+    x, u = _body_point(velocity, z)
+    return linear_derivative(model, x, u)[0, _ACCELERATIONS]
+
+
+def _check_range(model: NonlinearHeli, speed: float) -> None:
+    """Raise ConfigError when the speed (m/s) is not finite or beyond :data:`MU_MAX`, naming both."""
+    if not math.isfinite(speed):
+        raise ConfigError(f"trim: speed must be a finite number of m/s, got {speed!r}")
+    mu = abs(speed) / model.tip_speed
+    if mu > MU_MAX:
+        raise ConfigError(
+            f"trim: speed {speed:g} m/s is advance ratio mu = {mu:.3f}, outside the model's range mu <= {MU_MAX} "
+            f"(|speed| <= {MU_MAX * model.tip_speed:.1f} m/s at Omega R = {model.tip_speed:.1f} m/s)"
+        )
+
+
 def trim(model: NonlinearHeli, speed: float = 0.0, start: np.ndarray | None = None) -> Trim:
     """Trim at ground speed ``speed`` (m/s, north, level, heading 0).
 
@@ -100,14 +135,7 @@ def trim(model: NonlinearHeli, speed: float = 0.0, start: np.ndarray | None = No
     ConfigError
         Speed outside the model's range (the message names it and the limit), or no convergence.
     """
-    if not math.isfinite(speed):
-        raise ConfigError(f"trim: speed must be a finite number of m/s, got {speed!r}")
-    mu = abs(speed) / model.tip_speed
-    if mu > MU_MAX:
-        raise ConfigError(
-            f"trim: speed {speed:g} m/s is advance ratio mu = {mu:.3f}, outside the model's range mu <= {MU_MAX} "
-            f"(|speed| <= {MU_MAX * model.tip_speed:.1f} m/s at Omega R = {model.tip_speed:.1f} m/s)"
-        )
+    _check_range(model, speed)
     if start is None and speed != 0.0:
         steps = np.linspace(0.0, speed, max(2, math.ceil(abs(speed) / _CONTINUATION_STEP) + 1))
         z = trim(model, 0.0).unknowns
@@ -151,16 +179,67 @@ def _hover_start(model: NonlinearHeli) -> np.ndarray:
 
 
 def _solve(model: NonlinearHeli, speed: float, z0: np.ndarray) -> np.ndarray:
-    sol = root(lambda z: _equations(model, speed, z), z0, method="hybr", options={"xtol": TRIM_XTOL})
+    return _root(lambda z: _equations(model, speed, z), z0, f"speed {speed:g} m/s")
+
+
+def _root(equations: Callable[[np.ndarray], np.ndarray], z0: np.ndarray, where: str) -> np.ndarray:
+    sol = root(equations, z0, method="hybr", options={"xtol": TRIM_XTOL})
     if not sol.success:
-        raise ConfigError(f"trim: no trim found at speed {speed:g} m/s ({' '.join(str(sol.message).split())})")
+        raise ConfigError(f"trim: no trim found at {where} ({' '.join(str(sol.message).split())})")
     return sol.x
 
 
 def _jacobian(model: NonlinearHeli, speed: float, z: np.ndarray) -> np.ndarray:
+    return _fd_jacobian(lambda z: _equations(model, speed, z), z)
+
+
+def _fd_jacobian(equations: Callable[[np.ndarray], np.ndarray], z: np.ndarray) -> np.ndarray:
     steps = np.eye(8) * FD_STEP
-    cols = [(_equations(model, speed, z + dz) - _equations(model, speed, z - dz)) / (2 * FD_STEP) for dz in steps]
+    cols = [(equations(z + dz) - equations(z - dz)) / (2 * FD_STEP) for dz in steps]
     return np.stack(cols, axis=1)
+
+
+def _solve_body(model: NonlinearHeli, velocity: np.ndarray, z0: np.ndarray) -> np.ndarray:
+    """Return the trim unknowns (8,) at the body velocity (3,), m/s, from z0 (raises as :func:`trim_at_velocity`)."""
+    _check_range(model, float(np.linalg.norm(velocity)))
+    return _root(lambda z: _body_equations(model, velocity, z), z0, f"body velocity {velocity.tolist()} m/s")
+
+
+def trim_at_velocity(model: NonlinearHeli, velocity: np.ndarray, start: np.ndarray | None = None) -> Trim:
+    """Trim in steady flight at the body velocity ``velocity`` = (u, v, w), m/s: zero rates, heading 0, no wind.
+
+    The attitude the solver finds sets the flight path (w > 0 with a level attitude is a descent).
+
+    Parameters
+    ----------
+    model : NonlinearHeli
+    velocity : ndarray, shape (3,)
+        Body velocity, m/s; its magnitude over ``Omega R`` must not exceed :data:`MU_MAX`.
+    start : ndarray, shape (8,), optional
+        Initial ``[theta phi a b lon lat col ped]`` (a neighbouring trim's :attr:`Trim.unknowns`); default the hover
+        trim's.
+
+    Raises
+    ------
+    ConfigError
+        Speed outside the model's range, or no convergence (the message names the velocity).
+    """
+    velocity = np.asarray(velocity, dtype=float)
+    z = _solve_body(model, velocity, trim(model, 0.0).unknowns if start is None else np.asarray(start, dtype=float))
+
+    def equations(z: np.ndarray) -> np.ndarray:
+        return _body_equations(model, velocity, z)
+
+    x, u = _body_point(velocity, z)
+    return Trim(
+        speed=float(np.linalg.norm(velocity)),
+        x=x,
+        inputs=u,
+        state=from_linear_state(x),
+        residual=equations(z),
+        jacobian_norm=float(np.linalg.norm(_fd_jacobian(equations, z), 2)),
+        unknowns=z,
+    )
 
 
 def load_nonlinear(path: str | Path | None = None) -> NonlinearHeli:
@@ -257,3 +336,129 @@ def compare_with_linear(A: np.ndarray, B: np.ndarray, linear: HeliModel) -> dict
         nl, lin = derivative(A, B, name), derivative(linear.A, linear.B, name)
         out[name] = {"nonlinear": nl, "linear": lin, "rel_diff": nl / lin - 1.0 if lin != 0.0 else None}
     return out
+
+
+#: Entries of a central-difference linearisation below this are rounding (eps |f| / h with |f| ~ 10 m/s^2 and
+#: h = FD_STEP is 2e-9; the smallest physical coupling of the hover model is 2e-4): zero in the design model.
+FD_NOISE = 1e-8
+
+
+def hover_linear_model(path: str | Path | None = None) -> HeliModel:
+    """Return the nonlinear model's hover linearisation (:func:`linearise`) as an 11-state design model.
+
+    Every coupling the linearisation finds is kept (the kinematics at the trim roll, the tail rotor's side force
+    and rolling moment, the speed-induced flapping), only the central differences' rounding
+    (:data:`FD_NOISE`) is zeroed; states and commands are the deviations from the hover trim, as the plant's.
+    ``params`` is empty: the model has no Mettler derivatives to scale (no uncertainty set is built on it).
+    """
+    heli = load_nonlinear(path)
+    A, B = linearise(heli, trim(heli, 0.0))
+    A[np.abs(A) < FD_NOISE] = 0.0
+    B[np.abs(B) < FD_NOISE] = 0.0
+    name = load_model(path).name
+    return HeliModel(name=f"{name}, nonlinear hover linearisation", A=A, B=B, params={}, g=heli.g)
+
+
+#: Body velocities a trim map covers, in its axes' order.
+MAP_AXES: tuple[str, ...] = ("u", "v", "w")
+#: Grid spacing of a trim map, m/s: the trilinear interpolation error is below h^2 / 8 |f''| (1e-3 of a full
+#: throw on collective at the paper's step, test/test_trim_map.py).
+MAP_SPACING = 2.0
+
+
+@dataclass(frozen=True)
+class TrimMap:
+    """Trims of the nonlinear model over a grid of body velocities, as offsets from its hover trim.
+
+    Attributes
+    ----------
+    axes : tuple of 3 ndarrays
+        The grid of body u, v, w, m/s, each increasing (one point, 0: that velocity is not scheduled).
+    x : ndarray, shape (n_u, n_v, n_w, 11)
+        Trim state minus the hover trim's, the linear model's order and units.
+    inputs : ndarray, shape (n_u, n_v, n_w, 4)
+        Trim commands minus the hover trim's, normalised.
+    """
+
+    axes: tuple[np.ndarray, np.ndarray, np.ndarray]
+    x: np.ndarray
+    inputs: np.ndarray
+
+    def at(self, velocity: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Interpolate the map (trilinear; held at its edges) at body velocities (N, 3), m/s.
+
+        Returns
+        -------
+        x : ndarray, shape (N, 11)
+        inputs : ndarray, shape (N, 4)
+        """
+        velocity = np.atleast_2d(velocity)
+        lo, frac = [], []
+        for k, ax in enumerate(self.axes):
+            i = np.clip(np.searchsorted(ax, velocity[:, k], side="right") - 1, 0, max(ax.size - 2, 0))
+            h = ax[np.minimum(i + 1, ax.size - 1)] - ax[i]
+            frac.append(np.clip((velocity[:, k] - ax[i]) / np.where(h > 0.0, h, 1.0), 0.0, 1.0))
+            lo.append(i)
+        x = np.zeros((velocity.shape[0], self.x.shape[-1]))
+        u = np.zeros((velocity.shape[0], self.inputs.shape[-1]))
+        for corner in itertools.product((0, 1), repeat=3):
+            idx = tuple(np.minimum(lo[k] + c, self.axes[k].size - 1) for k, c in enumerate(corner))
+            weight = np.prod([f if c else 1.0 - f for f, c in zip(frac, corner, strict=True)], axis=0)[:, None]
+            x += weight * self.x[idx]
+            u += weight * self.inputs[idx]
+        return x, u
+
+
+def map_axes(bounds: Sequence[float], spacing: float = MAP_SPACING) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Return the grid of a trim map: per axis of :data:`MAP_AXES`, -b to b in steps of at most ``spacing``, 0 on it.
+
+    A bound of 0 gives the single point 0 (the velocity not scheduled).
+    """
+    out = []
+    for b in bounds:
+        half = math.ceil(b / spacing) if b > 0.0 else 0
+        out.append(np.linspace(-b, b, 2 * half + 1))
+    return tuple(out)
+
+
+def build_trim_map(model: NonlinearHeli, axes: tuple[np.ndarray, np.ndarray, np.ndarray]) -> TrimMap:
+    """Trim at every grid point of ``axes`` (:func:`trim_at_velocity`), each from its nearest solved neighbour.
+
+    Raises
+    ------
+    ConfigError
+        A grid point outside the model's range or without a trim (the message names it).
+    """
+    hover = trim(model, 0.0)  # the plant's operating point: at zero velocity the two trims are the same problem
+    shape = tuple(ax.size for ax in axes)
+    points = np.array(list(itertools.product(*(range(n) for n in shape))))
+    velocities = np.stack([axes[k][points[:, k]] for k in range(3)], axis=1)
+    order = np.argsort(np.linalg.norm(velocities, axis=1), kind="stable")  # out from hover
+    solved: list[int] = []
+    unknowns = np.zeros((len(points), 8))
+    x, inputs = np.zeros((*shape, 11)), np.zeros((*shape, 4))
+    for i in order:
+        if solved:  # continuation: start from the nearest trim already found
+            j = solved[int(np.argmin(np.linalg.norm(velocities[solved] - velocities[i], axis=1)))]
+            start = unknowns[j]
+        else:
+            start = hover.unknowns
+        unknowns[i] = _solve_body(model, velocities[i], start) if velocities[i].any() else hover.unknowns
+        solved.append(i)
+        xi, ui = _body_point(velocities[i], unknowns[i])
+        x[tuple(points[i])] = xi - hover.x
+        inputs[tuple(points[i])] = ui - hover.inputs
+    return TrimMap(tuple(np.asarray(ax, dtype=float) for ax in axes), x, inputs)
+
+
+def trim_map_from_params(params: Mapping[str, Any]) -> TrimMap | None:
+    """Return the trim map ``trim_feedforward`` asks for (None: off), over ``trim_map_bounds`` of the model file."""
+    if not params["trim_feedforward"]:
+        return None
+    return build_trim_map(load_nonlinear(params["model_file"] or None), map_axes(params["trim_map_bounds"]))
+
+
+def design_model_from_params(params: Mapping[str, Any]) -> HeliModel:
+    """Return the linear model ``design_model`` names: the model file's (packaged) or its hover linearisation."""
+    path = params["model_file"] or None
+    return load_model(path) if params["design_model"] == "packaged" else hover_linear_model(path)

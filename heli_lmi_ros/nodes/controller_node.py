@@ -50,7 +50,8 @@ from heli_lmi_ros.bag.messages import (
     vector_from_msg,
 )
 from heli_lmi_ros.model.actuators import from_params as actuator_from_params
-from heli_lmi_ros.model.hover import INPUT_NAMES, STATE_NAMES, load_model
+from heli_lmi_ros.model.hover import INPUT_NAMES, STATE_NAMES
+from heli_lmi_ros.model.trim import design_model_from_params, trim_map_from_params
 from heli_lmi_ros.nodes.common import FACTORY, HeliNode, main_for
 from heli_lmi_ros.runtime.controller import Command, Controller
 from heli_lmi_ros.runtime.diagnostics import NO_REFERENCE, controller_status
@@ -59,6 +60,9 @@ from heli_lmi_ros.settings import ACTUATOR_PARAMS
 
 PARAMS = (
     "model_file",
+    "design_model",
+    "trim_feedforward",
+    "trim_map_bounds",
     "control_rate",
     "state_timeout",
     "flapping_timeout",
@@ -76,10 +80,20 @@ class ControllerNode(HeliNode):
 
     def __init__(self) -> None:
         super().__init__(
-            "controller_node", PARAMS, read_only=("model_file", "control_rate", "control_trigger", "executor")
+            "controller_node",
+            PARAMS,
+            read_only=(
+                "model_file",
+                "design_model",
+                "trim_feedforward",
+                "trim_map_bounds",
+                "control_rate",
+                "control_trigger",
+                "executor",
+            ),
         )
         p = self.params
-        model = load_model(p["model_file"] or None)
+        model = design_model_from_params(p)  # the gains' design model: the flapping estimator's and the schedule's
         self.ctrl = Controller(
             model,
             1.0 / p["control_rate"],
@@ -87,6 +101,7 @@ class ControllerNode(HeliNode):
             p["flapping_timeout"],
             np.array(p["failsafe_command"]),
             actuator_from_params(p, model.B.shape[1]),
+            trim_map_from_params(p),
         )
         self.on_state = p["control_trigger"] == "state"
         # Everything touching the core runs in one mutually exclusive group; diagnostics beside it.

@@ -37,7 +37,8 @@ import numpy as np
 from heli_lmi_ros.core.linalg import zoh
 from heli_lmi_ros.model.actuators import ActuatorModel
 from heli_lmi_ros.model.hover import HeliModel
-from heli_lmi_ros.runtime.law import ActuatorReplica, ControlLaw, LawState
+from heli_lmi_ros.model.trim import TrimMap
+from heli_lmi_ros.runtime.law import ActuatorReplica, ControlLaw, LawState, TrimSchedule
 
 # Status words of a command, also the diagnostics' vocabulary.
 NO_GAINS = "no_gains"
@@ -132,6 +133,8 @@ class Controller:
         Command on stale state, inside [-1, 1].
     actuator : ActuatorModel, optional
         The loop's actuator model: gains of a sampled design for it carry its servo and delay states.
+    trim_map : TrimMap, optional
+        The trim-map feedforward (:class:`heli_lmi_ros.runtime.law.TrimSchedule`) for every gains installed; None: off.
     """
 
     def __init__(
@@ -142,7 +145,9 @@ class Controller:
         flapping_timeout: float = 0.1,
         failsafe: np.ndarray | None = None,
         actuator: ActuatorModel | None = None,
+        trim_map: TrimMap | None = None,
     ) -> None:
+        self.model, self.trim_map = model, trim_map
         self.n, self.m = model.A.shape[0], model.B.shape[1]
         self.dt = dt
         self.state_timeout = state_timeout
@@ -247,6 +252,12 @@ class Controller:
             return self.reject("gains_wrong_shape")
         if not (np.all(np.isfinite(K)) and np.all(np.isfinite(L))):
             return self.reject("gains_non_finite")
+        schedule = None
+        if self.trim_map is not None:
+            try:
+                schedule = TrimSchedule(self.trim_map, self.model, tracked)
+            except ValueError:
+                return self.reject("gains_not_trim_scheduled")
         idx = np.array([self.state_names.index(t) for t in tracked], dtype=int)
         C_t = np.zeros((p, self.n))
         C_t[np.arange(p), idx] = 1.0
@@ -255,7 +266,7 @@ class Controller:
         self.C_t, self.tracked = C_t, list(tracked)
         replica = self._replica if n_eta and K.shape[1] == self.n + n_eta + p else None
         psi = (tracked.index("psi"), self.state_names.index("psi")) if "psi" in tracked else None
-        self.law = ControlLaw(K, L, idx, self.dt, self._failsafe, lags, replica, psi)
+        self.law = ControlLaw(K, L, idx, self.dt, self._failsafe, lags, replica, psi, schedule)
         self._s = self.law.start(1)  # from trim, as the design's responses
         self.law.receive(self._s, self.r[None])  # the reference now held
         return True
@@ -322,7 +333,13 @@ class Controller:
         if saturated.any():
             c.saturated_commands += 1
             c.saturated_per_channel += saturated
-        # the rotor sees the servo outputs, not the command
-        servo = u if self.replica is None else self.replica.output(out.eta[0], u)
+        # the rotor sees the servo outputs, not the command; the replica's are those of the command without the trim
+        # offset, which reaches the rotor too (held: it follows the shaped reference, slow against the servos)
+        if self.replica is None:
+            servo = u
+        elif out.trim is None:
+            servo = self.replica.output(out.eta[0], u)
+        else:
+            servo = self.replica.output(out.eta[0], u - out.trim[0]) + out.trim[0]
         self.estimator.step(out.x[0], servo)
         return Command(u, OK, saturated, raw, estimated)

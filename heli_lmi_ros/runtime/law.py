@@ -16,12 +16,18 @@ integrator freeze, heading unwrap and reference taps are the same code:
   control rate gives the design's taps; in lock step, as in the embedded run and the campaign, one sample
   a period);
 * a tracked heading is unwrapped to within pi of ``r_psi`` and taken from the heading origin, the ``r_psi``
-  of the first command (:mod:`heli_lmi_ros.runtime.controller`); a past heading tap is taken within pi of today's.
+  of the first command (:mod:`heli_lmi_ros.runtime.controller`); a past heading tap is taken within pi of today's;
+* with a trim schedule (:class:`TrimSchedule`, off by default), the law flies the deviation from the trim at the
+  newest reference velocity: it adds the trim map's inputs there and takes the map's attitude and flapping from the
+  measured state, each beyond what the design model's own steady state at that reference already has, so that
+  the gains see the design model's steady state wherever the map is right; the replica follows the command
+  without that offset (the servo states of the deviation).
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -30,6 +36,7 @@ from heli_lmi_ros.certify.sampled import actuator_state_names, sampled_plant
 from heli_lmi_ros.core.linalg import matvec
 from heli_lmi_ros.model.actuators import ActuatorModel
 from heli_lmi_ros.model.hover import HeliModel
+from heli_lmi_ros.model.trim import MAP_AXES, TrimMap
 
 
 def wrap_angle(a: float | np.ndarray) -> float | np.ndarray:
@@ -88,6 +95,64 @@ class ActuatorReplica:
         return matvec(self.A, eta) + matvec(self.B, u)
 
 
+def _deviation(u: np.ndarray, du: np.ndarray) -> np.ndarray:
+    """Return the commands sent (N, m) without the trim offsets du (N, m), a non-finite offset taken as none."""
+    return u - np.where(np.isfinite(du), du, 0.0)
+
+
+class TrimSchedule:
+    """The trim map's offsets at the reference, beyond the design model's own steady state there.
+
+    At a constant reference r the design model ``x_dot = A x + B u`` rests at ``(x_s, u_s) = S r``, the solution of
+    ``A x + B u = 0``, ``C_t x = r``; the nonlinear model at the trim of r's velocities. The law adds
+    ``du(r) = u_map(r) - u_s(r)`` to its command and takes ``dx(r) = x_map(r) - x_s(r)`` (untracked states only)
+    from the state, so that at the nonlinear trim of r the gains see ``(x_s, u_s)``: the integrators rest where
+    they do on the design model.
+
+    Parameters
+    ----------
+    trim_map : TrimMap
+        Offsets from the hover trim over body velocities.
+    model : HeliModel
+        The design model.
+    tracked : sequence of str
+        The tracked states, in reference order: u, v, w and psi, as many as commands (S exists and is unique).
+
+    Raises
+    ------
+    ValueError
+        Tracked states the map cannot schedule, or no unique steady state of the design model (the message says).
+    """
+
+    def __init__(self, trim_map: TrimMap, model: HeliModel, tracked: Sequence[str]) -> None:
+        names, (n, m) = model.state_names, model.B.shape
+        if not set(tracked) <= {*MAP_AXES, "psi"} or len(tracked) != m:
+            raise ValueError(
+                f"a trim schedule needs {m} tracked states among {[*MAP_AXES, 'psi']}, got {list(tracked)}"
+            )
+        p = len(tracked)
+        C_t = np.zeros((p, n))
+        C_t[np.arange(p), [names.index(t) for t in tracked]] = 1.0
+        M = np.block([[model.A, model.B], [C_t, np.zeros((p, m))]])
+        if np.linalg.cond(M) > 1e12:
+            raise ValueError("a trim schedule needs the design model's steady state at a reference to be unique")
+        S = np.linalg.solve(M, np.vstack([np.zeros((n, p)), np.eye(p)]))  # (n + m, p): [x_s; u_s] per unit r
+        self.map = trim_map
+        self.S_x, self.S_u = S[:n], S[n:]
+        #: the map's axes in r (-1: that velocity is not tracked and held at 0)
+        self.axes = np.array([tracked.index(a) if a in tracked else -1 for a in MAP_AXES])
+        untracked = np.ones(n, dtype=bool)
+        untracked[[names.index(t) for t in tracked]] = False
+        self.untracked = untracked
+
+    def offsets(self, r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Return ``dx`` (N, n), zero on the tracked states, and ``du`` (N, m) at the references r (N, p)."""
+        velocity = np.where(self.axes >= 0, r[:, np.maximum(self.axes, 0)], 0.0)
+        x_map, u_map = self.map.at(velocity)
+        dx = np.where(self.untracked, x_map - r @ self.S_x.T, 0.0)
+        return dx, u_map - r @ self.S_u.T
+
+
 @dataclass
 class LawState:
     """What the law carries from one period to the next, for N loops.
@@ -129,9 +194,11 @@ class LawStep:
     finite : ndarray of bool, shape (N,)
         The command and the advanced integrators were finite.
     x : ndarray, shape (N, n)
-        The state the law used: the heading unwrapped and from the origin.
+        The measured state with the heading unwrapped and from the origin (before a trim schedule's offsets).
     eta : ndarray, shape (N, n_eta)
         The replica states the command was computed with (before this period's advance).
+    trim : ndarray, shape (N, m), or None
+        The trim schedule's input offset in ``raw`` (None without a schedule): the replica's command is ``u - trim``.
     """
 
     u: np.ndarray
@@ -140,6 +207,7 @@ class LawStep:
     finite: np.ndarray
     x: np.ndarray
     eta: np.ndarray
+    trim: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -164,6 +232,8 @@ class ControlLaw:
         The servo and delay states K weighs; None for gains of the ideal loop (n_eta = 0).
     psi : tuple of int, or None
         (reference index, state index) of a tracked heading.
+    trim : TrimSchedule, optional
+        The trim-map feedforward (None: off, the law of eq. 4 alone).
     """
 
     K: np.ndarray
@@ -174,6 +244,7 @@ class ControlLaw:
     lags: tuple[int, ...] = (0,)
     replica: ActuatorReplica | None = None
     psi: tuple[int, int] | None = None
+    trim: TrimSchedule | None = None
 
     @property
     def m(self) -> int:
@@ -240,8 +311,14 @@ class ControlLaw:
         with np.errstate(over="ignore", invalid="ignore"):  # a non-finite command is the failsafe's, no warning
             if self.psi is not None:
                 self._heading(s, x, r)
-            x_a = np.concatenate([x, s.eta, s.xi], axis=1)
-            raw = matvec(self.K, x_a) + matvec(self.L, self._taps(s, r))  # eq. 4
+            if self.trim is None:
+                du = None
+                x_a = np.concatenate([x, s.eta, s.xi], axis=1)
+                raw = matvec(self.K, x_a) + matvec(self.L, self._taps(s, r))  # eq. 4
+            else:
+                dx, du = self.trim.offsets(r)
+                x_a = np.concatenate([x - dx, s.eta, s.xi], axis=1)
+                raw = matvec(self.K, x_a) + matvec(self.L, self._taps(s, r)) + du
             xi = s.xi + self.dt * (r - x[:, self.tracked])  # xi' = r - x_t (eq. 3)
         finite = np.isfinite(raw).all(axis=1) & np.isfinite(xi).all(axis=1)
         saturated = (np.abs(raw) > 1.0) & finite[:, None]
@@ -250,8 +327,8 @@ class ControlLaw:
         np.copyto(s.xi, xi, where=free[:, None])  # in place: one call, not a mask read and a mask write
         eta = s.eta
         if self.replica is not None:
-            s.eta = self.replica.step(s.eta, u)
-        return LawStep(u, raw, saturated, finite, x, eta)
+            s.eta = self.replica.step(s.eta, u if du is None else _deviation(u, du))
+        return LawStep(u, raw, saturated, finite, x, eta, du)
 
     def coast(self, s: LawState) -> np.ndarray:
         """Send the failsafe command to the N loops, which have no valid state; return it, (N, m).
@@ -260,5 +337,6 @@ class ControlLaw:
         """
         u = np.broadcast_to(self.failsafe, (s.xi.shape[0], self.m)).copy()
         if self.replica is not None:
-            s.eta = self.replica.step(s.eta, u)
+            scheduled = self.trim is not None and s.r is not None
+            s.eta = self.replica.step(s.eta, _deviation(u, self.trim.offsets(s.r)[1]) if scheduled else u)
         return u

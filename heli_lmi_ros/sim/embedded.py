@@ -27,6 +27,7 @@ from heli_lmi_ros.core.metrics import channel_metrics
 from heli_lmi_ros.core.reference import ReferenceModel, Scenario
 from heli_lmi_ros.design.result import SynthesisResult
 from heli_lmi_ros.errors import ConfigError, SynthesisError
+from heli_lmi_ros.model.trim import trim_map_from_params
 from heli_lmi_ros.pipeline import Design, build_design, run_synthesis
 from heli_lmi_ros.runtime.controller import Controller
 from heli_lmi_ros.runtime.diagnostics import controller_status, synthesis_status
@@ -151,7 +152,13 @@ def run_closed_loop(
     point = plant.operating_point
     sensor = sensor_from_params(params)
     ctrl = Controller(
-        model, dt_c, params["state_timeout"], params["flapping_timeout"], np.array(params["failsafe_command"]), actuator
+        model,
+        dt_c,
+        params["state_timeout"],
+        params["flapping_timeout"],
+        np.array(params["failsafe_command"]),
+        actuator,
+        trim_map_from_params(params),
     )
     refm = ReferenceModel(design.omega, dt_c)
     f = MsgFactory.rosbags()

@@ -1,0 +1,172 @@
+"""Design model and trim-map feedforward: body-velocity trims, the map, the law's schedule, on and off."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from heli_lmi_ros.errors import ConfigError
+from heli_lmi_ros.model.trim import (
+    FD_NOISE,
+    _body_equations,
+    _fd_jacobian,
+    build_trim_map,
+    hover_linear_model,
+    linearise,
+    load_nonlinear,
+    map_axes,
+    trim,
+    trim_at_velocity,
+)
+from heli_lmi_ros.pipeline import build_design
+from heli_lmi_ros.runtime.controller import Controller
+from heli_lmi_ros.runtime.law import ControlLaw, TrimSchedule
+from heli_lmi_ros.settings import validate
+
+TRACKED = ["u", "v", "w", "psi"]
+IDX = np.array([0, 1, 8, 10])
+VELOCITY = np.array([0, 1, 8])  # u, v, w in the linear model's state order
+#: A small map around the paper's step (5, 2, 2) m/s: 3 x 3 x 3 trims; (5, 1, 1) is a cell's centre.
+AXES = (np.array([2.0, 4.0, 6.0]), np.array([0.0, 2.0, 4.0]), np.array([0.0, 2.0, 4.0]))
+CENTRE = np.array([5.0, 1.0, 1.0])
+
+
+def _bound(values):
+    """Return trilinear interpolation's error bound sum_k h_k^2 / 8 max |f_kk| per last-axis entry of the map values.
+
+    h_k^2 f_kk is estimated by the second differences along axis k (max over the grid); a factor 2 allows for
+    curvature between the nodes, which the differences do not see.
+    """
+    return 2.0 * sum(np.abs(np.diff(values, 2, axis=k)).max(axis=(0, 1, 2)) for k in range(3)) / 8.0
+
+
+@pytest.fixture(scope="module")
+def heli():
+    return load_nonlinear()
+
+
+@pytest.fixture(scope="module")
+def trim_map(heli):
+    return build_trim_map(heli, AXES)
+
+
+def test_a_body_velocity_trim_is_the_level_trim_at_its_velocity(heli):
+    """Trimming at the body velocity of the 5 m/s level trim finds that trim: two parametrisations, one condition."""
+    level = trim(heli, 5.0)
+    body = trim_at_velocity(heli, level.x[VELOCITY])
+    J = _fd_jacobian(lambda z: _body_equations(heli, level.x[VELOCITY], z), body.unknowns)
+    # both solve the same nonsingular equations: |dz| <= |J^-1| (|f(z_level)| + |f(z_body)|), with the FD Jacobian
+    bound = np.linalg.norm(np.linalg.inv(J), 2) * (np.linalg.norm(level.residual) + np.linalg.norm(body.residual))
+    assert np.linalg.norm(body.unknowns - level.unknowns) <= 2.0 * bound + 1e-15
+    assert np.array_equal(body.x[VELOCITY], level.x[VELOCITY])
+
+
+def test_a_body_velocity_trim_outside_the_range_is_refused(heli):
+    """Beyond mu = 0.15 the trim refuses and names the advance ratio."""
+    with pytest.raises(ConfigError, match="advance ratio"):
+        trim_at_velocity(heli, np.array([20.0, 0.0, 0.0]))
+
+
+def test_the_map_holds_the_trims_at_its_nodes_and_interpolates_within_its_error_bound(heli, trim_map):
+    """At a node the map is the trim; inside, trilinear interpolation errs by at most sum_k h_k^2 / 8 max |f_kk|."""
+    hover = trim(heli, 0.0)
+    node = trim_at_velocity(heli, np.array([4.0, 2.0, 0.0]))
+    x, u = trim_map.at(np.array([[4.0, 2.0, 0.0]]))
+    assert np.allclose(u[0], node.inputs - hover.inputs, atol=1e-9)  # continuation vs a fresh start: the same root
+    assert np.allclose(x[0], node.x - hover.x, atol=1e-9)
+    bound = _bound(trim_map.inputs)
+    truth = trim_at_velocity(heli, CENTRE).inputs - hover.inputs
+    _, u = trim_map.at(CENTRE[None])
+    assert np.all(np.abs(u[0] - truth) <= bound), (u[0] - truth, bound)
+    assert np.abs(truth[2]) > 4.0 * bound[2]  # the test sees the collective it schedules
+
+
+def test_the_feedforward_at_a_constant_reference_is_the_trim_solution(heli, trim_map, model):
+    """At a constant r the schedule's inputs plus the design model's own steady inputs are the trim's (scipy root).
+
+    And ``S r`` is the design model's steady state there: ``A x + B u = 0``, ``C_t x = r``.
+    """
+    schedule = TrimSchedule(trim_map, model, TRACKED)
+    r = np.array([[*CENTRE, 0.3]])
+    dx, du = schedule.offsets(r)
+    x_s, u_s = schedule.S_x @ r[0], schedule.S_u @ r[0]
+    assert np.allclose(model.A @ x_s + model.B @ u_s, 0.0, atol=1e-12)
+    assert np.allclose(x_s[IDX], r[0], atol=1e-12)
+    hover, point = trim(heli, 0.0), trim_at_velocity(heli, CENTRE)
+    assert np.all(np.abs(du[0] + u_s - (point.inputs - hover.inputs)) <= _bound(trim_map.inputs) + 1e-12)
+    assert np.array_equal(dx[0, IDX], np.zeros(4))  # the tracked states are the law's own
+    untracked = np.setdiff1d(np.arange(11), IDX)
+    error = dx[0, untracked] + x_s[untracked] - (point.x - hover.x)[untracked]
+    assert np.all(np.abs(error) <= _bound(trim_map.x)[untracked] + 1e-12)
+
+
+def _gains(rng, n_eta=0):
+    K = rng.normal(0.0, 0.05, (4, 11 + n_eta + 4))
+    L = rng.normal(0.0, 0.05, (4, 4))
+    return K, L
+
+
+def test_the_law_adds_the_offsets_and_takes_them_from_the_untracked_states(trim_map, model, rng):
+    """raw(on) - raw(off) = du - K_x dx exactly to rounding, at any state and reference; the integrators agree."""
+    K, L = _gains(rng)
+    schedule = TrimSchedule(trim_map, model, TRACKED)
+    off = ControlLaw(K, L, IDX, 0.01, np.zeros(4), (0,), None, (3, 10))
+    on = ControlLaw(K, L, IDX, 0.01, np.zeros(4), (0,), None, (3, 10), schedule)
+    s_off, s_on = off.start(3), on.start(3)
+    for _ in range(5):
+        x = rng.normal(0.0, 0.2, (3, 11))
+        r = np.column_stack([rng.uniform(2.0, 6.0, 3), rng.uniform(0.0, 2.5, (3, 2)), rng.uniform(-1.0, 1.0, 3)])
+        a, b = off.step(s_off, x, r), on.step(s_on, x, r)
+        dx, du = schedule.offsets(r - np.column_stack([np.zeros((3, 3)), s_on.origin]))
+        assert np.allclose(b.raw - a.raw, du - dx @ K[:, :11].T, rtol=0.0, atol=1e-14)
+        assert np.array_equal(b.trim, du)
+        assert np.array_equal(s_on.xi, s_off.xi) or not (a.saturated.any() or b.saturated.any())
+
+
+def test_feedforward_on_at_hover_and_off_give_the_same_commands_bit_for_bit(trim_map, model, rng):
+    """At r = 0 every offset is 0.0 exactly (0 is a node): the controller sends the commands it sends without it."""
+    hover_map = build_trim_map(load_nonlinear(), map_axes([2.0, 0.0, 0.0]))
+    assert not hover_map.at(np.zeros((1, 3)))[1].any()
+    K, L = _gains(rng)
+    plain = Controller(model, 0.01)
+    scheduled = Controller(model, 0.01, trim_map=hover_map)
+    for c in (plain, scheduled):
+        assert c.set_gains(K, L, TRACKED)
+    assert plain.law.trim is None and scheduled.law.trim is not None
+    for k in range(20):
+        x = rng.normal(0.0, 0.3, 11)
+        for c in (plain, scheduled):
+            c.update_state(x, 0.01 * k)
+            c.update_reference(np.zeros(4))
+        a, b = plain.step(0.01 * k), scheduled.step(0.01 * k)
+        assert np.array_equal(a.u, b.u) and np.array_equal(a.raw, b.raw)
+    assert np.array_equal(plain.estimator.ab, scheduled.estimator.ab)
+
+
+def test_gains_the_map_cannot_schedule_are_refused(trim_map, model, rng):
+    """Tracked states other than u, v, w, psi (four) have no trim in the map: the controller refuses the gains."""
+    K = rng.normal(0.0, 0.05, (4, 11 + 3))
+    L = rng.normal(0.0, 0.05, (4, 3))
+    ctrl = Controller(model, 0.01, trim_map=trim_map)
+    assert not ctrl.set_gains(K, L, ["u", "v", "theta"])
+    assert ctrl.counters.rejected["gains_not_trim_scheduled"] == 1
+
+
+def test_the_hover_design_model_is_the_linearisation_without_its_rounding(heli):
+    """Each entry of the design model is the linearisation's, 0 where that is below FD_NOISE; psi acts on nothing."""
+    A, B = linearise(heli, trim(heli, 0.0))
+    m = hover_linear_model()
+    for full, kept in ((A, m.A), (B, m.B)):
+        small = np.abs(full) < FD_NOISE
+        assert np.array_equal(kept[~small], full[~small]) and not kept[small].any()
+    assert not m.A[:, m.state_names.index("psi")].any()
+    assert m.A[m.state_names.index("theta"), m.state_names.index("r")] == pytest.approx(-np.sin(trim(heli).x[3]))
+
+
+def test_the_design_model_setting_builds_the_design_on_that_model_and_robust_refuses_it():
+    """design_model: nonlinear_hover designs on the linearisation; the robust design's set needs the packaged one."""
+    design = build_design(validate({"design_model": "nonlinear_hover"}))
+    assert np.array_equal(design.model.A, hover_linear_model().A)
+    assert design.loop.model is design.model  # the certificates run on the design model
+    with pytest.raises(ConfigError, match="design_model"):
+        validate({"design": "robust", "design_model": "nonlinear_hover"})
