@@ -16,6 +16,12 @@ own hover linearisation (:func:`heli_lmi_ros.model.trim.linearise`: model mismat
 nonlinear plant with the paper's steps scaled by 0.5 and 0.1 (a nonlinear effect shrinks with the amplitude,
 a linear mismatch does not), and the trim's inputs at the scenario's forward speed against hover (what the
 hover linearisation, whose speed derivatives of thrust and torque vanish, cannot know).
+
+The design rows (``--designs``, default on): the same scenario for the packaged design, the design on the nonlinear
+model's hover linearisation (``design_model: nonlinear_hover``, its flapping estimator from the same model), and
+each with the trim-map feedforward (``trim_feedforward``), every one against its own linear plant (its design model,
+feedforward off: the design's nominal response); the consistent design with the feedforward also at steps x0.5,
+x0.1 and on one channel at a time (linear plant: the same step).
 """
 
 from __future__ import annotations
@@ -57,6 +63,12 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--repeat", type=int, default=3, help="timed nonlinear runs per row (median reported)")
     ap.add_argument("--sim-rate", type=float, default=1000.0, help="plant integration rate, Hz (default 1000)")
+    ap.add_argument(
+        "--designs",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="also the design-model and trim-feedforward rows (two more syntheses, the trim map)",
+    )
     args = ap.parse_args()
     print(
         f"machine: {cpu_model()}, {os.cpu_count()} CPU(s), {platform.platform()}, Python {platform.python_version()}, "
@@ -105,6 +117,8 @@ def main() -> None:
         print(f"| {label} | {wall:.2f} | {dur / wall:.1f}x | {cpu:.2f} | {dur / cpu:.1f}x |")
     print(f"goal >= {GOAL_REAL_TIME:g}x real time; load average after {os.getloadavg()}")
     _diagnosis(linear, nonlinear, design, pre, res_lin, args.sim_rate)
+    if args.designs:
+        _designs(args.sim_rate)
 
 
 def _diagnosis(linear: dict, nonlinear: dict, design, pre, res_lin: RunResult, sim_rate: float) -> None:
@@ -185,6 +199,75 @@ def _attribution(design, pre, res_lin: RunResult, A: np.ndarray, B: np.ndarray, 
             res.summary["tracking"][n]["ise_norm_s"] / res_lin.summary["tracking"][n]["ise_norm_s"] for n in names
         ]
         print(f"| {label} | " + " | ".join(f"{r:.1f}x" for r in ratios) + " |")
+
+
+#: The design rows: label -> the parameters of the design and of its controller.
+_DESIGNS = {
+    "packaged design": {},
+    "packaged design + trim feedforward": {"trim_feedforward": True},
+    "consistent design (nonlinear_hover)": {"design_model": "nonlinear_hover"},
+    "consistent design + trim feedforward": {"design_model": "nonlinear_hover", "trim_feedforward": True},
+}
+
+
+def _scenario_file(d: Path, label: str, target: np.ndarray, duration: float, t: float) -> str:
+    """Write a one-step scenario file in directory d; return its path."""
+    path = d / f"{label}.yaml"
+    path.write_text(yaml.safe_dump({"duration": duration, "steps": [{"t": t, "target": target.tolist()}]}))
+    return str(path)
+
+
+def _designs(sim_rate: float) -> None:
+    """Print the per-channel ratios, nonlinear over own linear plant, of each design of :data:`_DESIGNS`."""
+    print("\nDesigns: ∫(e/c)² and peak |e|/c, nonlinear plant over the design's own linear plant (feedforward off)")
+    built: dict[str, tuple] = {}
+    with tempfile.TemporaryDirectory() as d:
+        scenario = paper_scenario(4)
+        t0, target = float(scenario.times[0]), scenario.targets[0]
+        cases = [(label, extra, "paper", None) for label, extra in _DESIGNS.items()]
+        best = "consistent design + trim feedforward"
+        for scale in (0.5, 0.1):
+            cases.append((best, _DESIGNS[best], f"steps x{scale}", scale * target))
+        for j, name in enumerate(("u", "v", "w", "psi")):
+            one = np.zeros_like(target)
+            one[j] = target[j]
+            cases.append((best, _DESIGNS[best], f"{name} step only", one))
+        header = None
+        for label, extra, steps, tgt in cases:
+            model_key = extra.get("design_model", "packaged")
+            base = {"sim_rate": sim_rate, "design_model": model_key}
+            if tgt is not None:
+                base["scenario"] = _scenario_file(Path(d), steps.replace(" ", "_"), tgt, scenario.duration, t0)
+            if model_key not in built:
+                design = build_design(validate(base))
+                built[model_key] = (design, run_synthesis(design, arbitrary_references=False))
+            design, pre = built[model_key]
+            assert pre[0].ok, pre[0].reason
+            lin = run_closed_loop(validate(base), None, design, pre)
+            t_start = time.process_time()
+            nl = run_closed_loop(validate({**base, **extra, "plant_model": "nonlinear"}), None, design, pre)
+            cpu = time.process_time() - t_start
+            names = design.system.tracked
+            if header is None:
+                header = names
+                print("| design | steps | " + " | ".join(f"{n} ∫ ratio | {n} peak ratio" for n in names) + " |")
+                print("|---|---|" + "---|---|" * len(names))
+            cells = []
+            for n in names:
+                a, b = lin.summary["tracking"][n], nl.summary["tracking"][n]
+                ratio_ise, ratio_peak = b["ise_norm_s"] / a["ise_norm_s"], b["peak_error_norm"] / a["peak_error_norm"]
+                cells.append(f"{ratio_ise:.2f} | {ratio_peak:.2f}")
+            print(f"| {label} | {steps} | " + " | ".join(cells) + " |")
+            peak = nl.summary["peak_abs_command"]
+            print(
+                f"    {pre[0].status}; linear ∫(e/c)² "
+                + ", ".join(f"{n} {lin.summary['tracking'][n]['ise_norm_s']:.2e}" for n in names)
+                + "; nonlinear "
+                + ", ".join(f"{n} {nl.summary['tracking'][n]['ise_norm_s']:.2e}" for n in names)
+                + "; nonlinear peak |u| "
+                + ", ".join(f"{k} {v:.3f}" for k, v in peak.items())
+                + f"; clipped samples {nl.summary['clipped_samples']}; nonlinear run {cpu:.1f} s CPU, trim map in"
+            )
 
 
 def _steady_inputs(design, speed: float) -> np.ndarray:

@@ -17,6 +17,7 @@ from heli_lmi_ros.model.trim import (
     map_axes,
     trim,
     trim_at_velocity,
+    trim_map_from_params,
 )
 from heli_lmi_ros.pipeline import build_design
 from heli_lmi_ros.runtime.controller import Controller
@@ -26,18 +27,19 @@ from heli_lmi_ros.settings import validate
 TRACKED = ["u", "v", "w", "psi"]
 IDX = np.array([0, 1, 8, 10])
 VELOCITY = np.array([0, 1, 8])  # u, v, w in the linear model's state order
-#: A small map around the paper's step (5, 2, 2) m/s: 3 x 3 x 3 trims; (5, 1, 1) is a cell's centre.
-AXES = (np.array([2.0, 4.0, 6.0]), np.array([0.0, 2.0, 4.0]), np.array([0.0, 2.0, 4.0]))
-CENTRE = np.array([5.0, 1.0, 1.0])
+#: A small map around the paper's step (5, 2, 2) m/s: 5 x 5 x 5 trims; CENTRE is the centre of an inner cell.
+AXES = (np.array([2.0, 3.5, 5.0, 6.5, 8.0]), np.linspace(0.0, 4.0, 5), np.linspace(0.0, 4.0, 5))
+CENTRE = np.array([5.75, 1.5, 1.5])
 
 
 def _bound(values):
-    """Return trilinear interpolation's error bound sum_k h_k^2 / 8 max |f_kk| per last-axis entry of the map values.
+    """Return the cubic spline's error bound sum_k 5/384 h_k^4 max |d^4 f / dv_k^4| per entry of the map values.
 
-    h_k^2 f_kk is estimated by the second differences along axis k (max over the grid); a factor 2 allows for
-    curvature between the nodes, which the differences do not see.
+    The complete cubic spline's constant (Hall & Meyer 1976); h_k^4 times the fourth derivative is estimated by the
+    fourth differences along axis k (one per grid line: five points), and a factor 2 allows for the not-a-knot ends
+    and for the curvature between the nodes that the differences do not see.
     """
-    return 2.0 * sum(np.abs(np.diff(values, 2, axis=k)).max(axis=(0, 1, 2)) for k in range(3)) / 8.0
+    return 2.0 * 5.0 / 384.0 * sum(np.abs(np.diff(values, 4, axis=k)).max(axis=(0, 1, 2)) for k in range(3))
 
 
 @pytest.fixture(scope="module")
@@ -68,17 +70,17 @@ def test_a_body_velocity_trim_outside_the_range_is_refused(heli):
 
 
 def test_the_map_holds_the_trims_at_its_nodes_and_interpolates_within_its_error_bound(heli, trim_map):
-    """At a node the map is the trim; inside, trilinear interpolation errs by at most sum_k h_k^2 / 8 max |f_kk|."""
+    """At a node the map is the trim; inside, its cubic spline errs by at most sum_k 5/384 h_k^4 max |f_kkkk|."""
     hover = trim(heli, 0.0)
-    node = trim_at_velocity(heli, np.array([4.0, 2.0, 0.0]))
-    x, u = trim_map.at(np.array([[4.0, 2.0, 0.0]]))
+    node = trim_at_velocity(heli, np.array([5.0, 2.0, 1.0]))
+    x, u = trim_map.at(np.array([[5.0, 2.0, 1.0]]))
     assert np.allclose(u[0], node.inputs - hover.inputs, atol=1e-9)  # continuation vs a fresh start: the same root
     assert np.allclose(x[0], node.x - hover.x, atol=1e-9)
     bound = _bound(trim_map.inputs)
     truth = trim_at_velocity(heli, CENTRE).inputs - hover.inputs
     _, u = trim_map.at(CENTRE[None])
     assert np.all(np.abs(u[0] - truth) <= bound), (u[0] - truth, bound)
-    assert np.abs(truth[2]) > 4.0 * bound[2]  # the test sees the collective it schedules
+    assert np.abs(truth[2]) > 50.0 * bound[2]  # the test sees the collective it schedules
 
 
 def test_the_feedforward_at_a_constant_reference_is_the_trim_solution(heli, trim_map, model):
@@ -123,10 +125,14 @@ def test_the_law_adds_the_offsets_and_takes_them_from_the_untracked_states(trim_
         assert np.array_equal(s_on.xi, s_off.xi) or not (a.saturated.any() or b.saturated.any())
 
 
-def test_feedforward_on_at_hover_and_off_give_the_same_commands_bit_for_bit(trim_map, model, rng):
-    """At r = 0 every offset is 0.0 exactly (0 is a node): the controller sends the commands it sends without it."""
+def test_feedforward_off_is_the_law_of_eq_4_and_on_at_hover_agrees_with_it_to_rounding(model, rng):
+    """Off (the default) builds no map and the law has no schedule: its step is eq. 4's branch, unchanged.
+
+    On, at r = 0 (a node of the map, where every offset is a rounding of 0): the same commands to 1e-15.
+    """
+    assert trim_map_from_params(validate({})) is None
     hover_map = build_trim_map(load_nonlinear(), map_axes([2.0, 0.0, 0.0]))
-    assert not hover_map.at(np.zeros((1, 3)))[1].any()
+    assert np.abs(hover_map.at(np.zeros((1, 3)))[1]).max() < 1e-16
     K, L = _gains(rng)
     plain = Controller(model, 0.01)
     scheduled = Controller(model, 0.01, trim_map=hover_map)
@@ -139,8 +145,9 @@ def test_feedforward_on_at_hover_and_off_give_the_same_commands_bit_for_bit(trim
             c.update_state(x, 0.01 * k)
             c.update_reference(np.zeros(4))
         a, b = plain.step(0.01 * k), scheduled.step(0.01 * k)
-        assert np.array_equal(a.u, b.u) and np.array_equal(a.raw, b.raw)
-    assert np.array_equal(plain.estimator.ab, scheduled.estimator.ab)
+        assert np.allclose(a.raw, b.raw, rtol=0.0, atol=1e-15) and np.allclose(a.u, b.u, rtol=0.0, atol=1e-15)
+    assert np.allclose(plain.estimator.ab, scheduled.estimator.ab, rtol=0.0, atol=1e-15)
+    assert np.allclose(plain.xi, scheduled.xi, rtol=0.0, atol=1e-15)
 
 
 def test_gains_the_map_cannot_schedule_are_refused(trim_map, model, rng):

@@ -20,7 +20,9 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from scipy.interpolate import RegularGridInterpolator
 from scipy.optimize import root
+from scipy.sparse.linalg import spsolve
 
 from heli_lmi_ros.errors import ConfigError
 from heli_lmi_ros.model.hover import INPUT_NAMES, STATE_NAMES, HeliModel, default_model_path, load_model
@@ -216,8 +218,8 @@ def trim_at_velocity(model: NonlinearHeli, velocity: np.ndarray, start: np.ndarr
     velocity : ndarray, shape (3,)
         Body velocity, m/s; its magnitude over ``Omega R`` must not exceed :data:`MU_MAX`.
     start : ndarray, shape (8,), optional
-        Initial ``[theta phi a b lon lat col ped]`` (a neighbouring trim's :attr:`Trim.unknowns`); default the hover
-        trim's.
+        Initial ``[theta phi a b lon lat col ped]`` (a neighbouring trim's :attr:`Trim.unknowns`); default: from the
+        hover trim, continued along the velocity in steps of at most 2.5 m/s.
 
     Raises
     ------
@@ -225,7 +227,12 @@ def trim_at_velocity(model: NonlinearHeli, velocity: np.ndarray, start: np.ndarr
         Speed outside the model's range, or no convergence (the message names the velocity).
     """
     velocity = np.asarray(velocity, dtype=float)
-    z = _solve_body(model, velocity, trim(model, 0.0).unknowns if start is None else np.asarray(start, dtype=float))
+    if start is None:  # from hover, along the velocity in steps of at most 2.5 m/s
+        z = trim(model, 0.0).unknowns
+        for s in np.linspace(0.0, 1.0, math.ceil(np.linalg.norm(velocity) / _CONTINUATION_STEP) + 1)[1:]:
+            z = _solve_body(model, s * velocity, z)
+    else:
+        z = _solve_body(model, velocity, np.asarray(start, dtype=float))
 
     def equations(z: np.ndarray) -> np.ndarray:
         return _body_equations(model, velocity, z)
@@ -361,19 +368,23 @@ def hover_linear_model(path: str | Path | None = None) -> HeliModel:
 
 #: Body velocities a trim map covers, in its axes' order.
 MAP_AXES: tuple[str, ...] = ("u", "v", "w")
-#: Grid spacing of a trim map, m/s: the trilinear interpolation error is below h^2 / 8 |f''| (1e-3 of a full
-#: throw on collective at the paper's step, test/test_trim_map.py).
-MAP_SPACING = 2.0
+#: Grid spacing of a trim map, m/s, and its fewest points on an axis (the cubic spline's four, and one more).
+MAP_SPACING, MAP_MIN_POINTS = 2.0, 5
 
 
 @dataclass(frozen=True)
 class TrimMap:
     """Trims of the nonlinear model over a grid of body velocities, as offsets from its hover trim.
 
+    Interpolated by tensor-product cubic splines (:class:`scipy.interpolate.RegularGridInterpolator`, ``cubic``):
+    near hover the trims curve (translational lift), which trilinear interpolation on the 2 m/s grid gets wrong by
+    up to 4e-3 of a full throw on collective and pedal against 2e-3 for the spline (1e-4 near hover).
+
     Attributes
     ----------
     axes : tuple of 3 ndarrays
-        The grid of body u, v, w, m/s, each increasing (one point, 0: that velocity is not scheduled).
+        The grid of body u, v, w, m/s, each increasing, with at least :data:`MAP_MIN_POINTS` points or one
+        (0: that velocity is not scheduled).
     x : ndarray, shape (n_u, n_v, n_w, 11)
         Trim state minus the hover trim's, the linear model's order and units.
     inputs : ndarray, shape (n_u, n_v, n_w, 4)
@@ -384,8 +395,20 @@ class TrimMap:
     x: np.ndarray
     inputs: np.ndarray
 
+    def __post_init__(self) -> None:
+        if any(1 < ax.size < 4 for ax in self.axes):
+            raise ValueError(f"a trim map's axes need 1 or at least 4 points, got {[ax.size for ax in self.axes]}")
+        active = tuple(k for k, ax in enumerate(self.axes) if ax.size > 1)
+        values = np.concatenate([self.x, self.inputs], axis=-1)
+        values = values.reshape(*(self.axes[k].size for k in active), values.shape[-1])
+        # the spline's coefficients by a direct sparse solve: scipy's default is an iterative one, to about 1e-9
+        grid = [self.axes[k] for k in active]
+        spline = RegularGridInterpolator(grid, values, method="cubic", solver=spsolve) if active else None
+        object.__setattr__(self, "_active", active)
+        object.__setattr__(self, "_spline", spline)
+
     def at(self, velocity: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Interpolate the map (trilinear; held at its edges) at body velocities (N, 3), m/s.
+        """Interpolate the map at body velocities (N, 3), m/s, each held at the grid's edges.
 
         Returns
         -------
@@ -393,30 +416,23 @@ class TrimMap:
         inputs : ndarray, shape (N, 4)
         """
         velocity = np.atleast_2d(velocity)
-        lo, frac = [], []
-        for k, ax in enumerate(self.axes):
-            i = np.clip(np.searchsorted(ax, velocity[:, k], side="right") - 1, 0, max(ax.size - 2, 0))
-            h = ax[np.minimum(i + 1, ax.size - 1)] - ax[i]
-            frac.append(np.clip((velocity[:, k] - ax[i]) / np.where(h > 0.0, h, 1.0), 0.0, 1.0))
-            lo.append(i)
-        x = np.zeros((velocity.shape[0], self.x.shape[-1]))
-        u = np.zeros((velocity.shape[0], self.inputs.shape[-1]))
-        for corner in itertools.product((0, 1), repeat=3):
-            idx = tuple(np.minimum(lo[k] + c, self.axes[k].size - 1) for k, c in enumerate(corner))
-            weight = np.prod([f if c else 1.0 - f for f, c in zip(frac, corner, strict=True)], axis=0)[:, None]
-            x += weight * self.x[idx]
-            u += weight * self.inputs[idx]
-        return x, u
+        n = self.x.shape[-1]
+        if self._spline is None:
+            values = np.broadcast_to(np.concatenate([self.x, self.inputs], axis=-1).reshape(-1), (len(velocity), -1))
+        else:
+            points = np.column_stack([np.clip(velocity[:, k], self.axes[k][0], self.axes[k][-1]) for k in self._active])
+            values = self._spline(points)
+        return values[:, :n], values[:, n:]
 
 
 def map_axes(bounds: Sequence[float], spacing: float = MAP_SPACING) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Return the grid of a trim map: per axis of :data:`MAP_AXES`, -b to b in steps of at most ``spacing``, 0 on it.
+    """Return the grid of a trim map: per axis of :data:`MAP_AXES`, -b to b, 0 on it, spacing at most ``spacing``.
 
-    A bound of 0 gives the single point 0 (the velocity not scheduled).
+    At least :data:`MAP_MIN_POINTS` points; a bound of 0 gives the single point 0 (the velocity not scheduled).
     """
     out = []
     for b in bounds:
-        half = math.ceil(b / spacing) if b > 0.0 else 0
+        half = max(MAP_MIN_POINTS // 2, math.ceil(b / spacing)) if b > 0.0 else 0
         out.append(np.linspace(-b, b, 2 * half + 1))
     return tuple(out)
 
