@@ -1,6 +1,6 @@
 """The default gains flown on the nonlinear helicopter vs the linear model (issue 15 goals), embedded loop.
 
-Run: python benchmarks/bench_nonlinear_loop.py [--repeat N] [--sim-rate HZ]
+Run: python benchmarks/bench_nonlinear_loop.py [--repeat N] [--sim-rate HZ] [--no-designs]
 
 The default design (the sampled tracking design on the loop that flies: servos, 40 ms of delay, 100 Hz) is
 synthesised once, on the packaged linear model, outside the timing. The paper scenario then runs in the
@@ -21,7 +21,7 @@ The design rows (``--designs``, default on): the same scenario for the packaged 
 model's hover linearisation (``design_model: nonlinear_hover``, its flapping estimator from the same model), and
 each with the trim-map feedforward (``trim_feedforward``), every one against its own linear plant (its design model,
 feedforward off: the design's nominal response); the consistent design with the feedforward also at steps x0.5,
-x0.1 and on one channel at a time (linear plant: the same step).
+x0.1 and on some channels only (one at a time, and pairs: where the channels couple).
 """
 
 from __future__ import annotations
@@ -210,6 +210,10 @@ _DESIGNS = {
 }
 
 
+#: The paper's steps on some channels only (the others' errors have no step to normalise by: nan).
+_SUBSETS = (("u",), ("v",), ("w",), ("psi",), ("u", "v", "w"), ("u", "psi"), ("u", "w"), ("v", "psi"))
+
+
 def _scenario_file(d: Path, label: str, target: np.ndarray, duration: float, t: float) -> str:
     """Write a one-step scenario file in directory d; return its path."""
     path = d / f"{label}.yaml"
@@ -228,10 +232,9 @@ def _designs(sim_rate: float) -> None:
         best = "consistent design + trim feedforward"
         for scale in (0.5, 0.1):
             cases.append((best, _DESIGNS[best], f"steps x{scale}", scale * target))
-        for j, name in enumerate(("u", "v", "w", "psi")):
-            one = np.zeros_like(target)
-            one[j] = target[j]
-            cases.append((best, _DESIGNS[best], f"{name} step only", one))
+        for subset in _SUBSETS:
+            some = np.where([n in subset for n in ("u", "v", "w", "psi")], target, 0.0)
+            cases.append((best, _DESIGNS[best], f"{'+'.join(subset)} only", some))
         header = None
         for label, extra, steps, tgt in cases:
             model_key = extra.get("design_model", "packaged")

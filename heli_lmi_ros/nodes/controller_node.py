@@ -20,6 +20,10 @@ After the gains it also waits for a first reference for them (WARN, nothing publ
 law's heading origin is the reference heading of its first command (heli_lmi_ros.runtime.controller), so
 the loop starts at trim at whatever heading the reference generator holds.
 
+The flapping estimator runs on the gains' design model (``design_model``: the model file's or its nonlinear
+model's hover linearisation), and ``trim_feedforward`` adds the trim-map feedforward of
+:class:`heli_lmi_ros.runtime.law.TrimSchedule` (its map of the nonlinear model's trims, a few seconds at start-up).
+
 ``cmd`` is ``[lon lat col ped]``, each an offset from the model's hover trim (0 = trim, the
 failsafe default) normalised to +-1 of the model's full throw about trim (``delta_cyc_max``,
 ``delta_col_max``, ``delta_ped_max`` of the model file); the vehicle's actuator interface adds

@@ -16,6 +16,10 @@ centred"), each channel normalised so that +-1 is the model's full throw about t
 (``delta_cyc_max``, ``delta_col_max``, ``delta_ped_max`` in the model file); the vehicle's
 actuator interface adds its own trim and scales.
 
+With a trim map (``trim_feedforward``) the law flies the deviation from the nonlinear model's trim at the
+reference velocity (:class:`heli_lmi_ros.runtime.law.TrimSchedule`); the flapping estimator, on the design model's
+flapping rows, still sees the whole servo output.
+
 Heading: a tracked ``psi`` enters the law as a deviation of the linear model, like every other
 state.  The measured heading is unwrapped to within pi of the reference (``r_psi - psi`` in
 (-pi, pi], :func:`heli_lmi_ros.runtime.law.wrap_angle`), and both are taken from the heading origin, the reference
