@@ -19,7 +19,7 @@ from heli_lmi_ros.model.trim import (
     trim_at_velocity,
     trim_map_from_params,
 )
-from heli_lmi_ros.pipeline import build_design
+from heli_lmi_ros.pipeline import build_design, run_synthesis
 from heli_lmi_ros.runtime.controller import Controller
 from heli_lmi_ros.runtime.law import ControlLaw, TrimSchedule
 from heli_lmi_ros.settings import validate
@@ -177,3 +177,15 @@ def test_the_design_model_setting_builds_the_design_on_that_model_and_robust_ref
     assert design.loop.model is design.model  # the certificates run on the design model
     with pytest.raises(ConfigError, match="design_model"):
         validate({"design": "robust", "design_model": "nonlinear_hover"})
+
+
+@pytest.mark.slow
+def test_the_design_on_the_hover_linearisation_is_certified_on_it():
+    """The default design on the linearisation certifies: every check on the design model and its loop that flies."""
+    design = build_design(validate({"design_model": "nonlinear_hover"}))
+    gains, certificates = run_synthesis(design, arbitrary_references=False)
+    assert gains.ok, gains.reason
+    assert all(c["passed"] for c in certificates["checks"].values())
+    assert all(c["passed"] for c in certificates["flying_checks"].values())
+    # the loop is stable on this model: the closed loop's spectral radius of the flying loop is below 1
+    assert certificates["flying_loop"]["spectral_radius"] < 1.0
