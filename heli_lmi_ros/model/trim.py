@@ -368,7 +368,7 @@ def hover_linear_model(path: str | Path | None = None) -> HeliModel:
 
 #: Body velocities a trim map covers, in its axes' order.
 MAP_AXES: tuple[str, ...] = ("u", "v", "w")
-#: Grid spacing of a trim map, m/s, and its fewest points on an axis (the cubic spline's four, and one more).
+#: Grid spacing of a trim map, m/s, and its fewest points on an axis (the cubic spline's four; odd, to hold 0).
 MAP_SPACING, MAP_MIN_POINTS = 2.0, 5
 
 
@@ -378,7 +378,7 @@ class TrimMap:
 
     Interpolated by tensor-product cubic splines (:class:`scipy.interpolate.RegularGridInterpolator`, ``cubic``):
     near hover the trims curve (translational lift), which trilinear interpolation on the 2 m/s grid gets wrong by
-    up to 4e-3 of a full throw on collective and pedal against 2e-3 for the spline (1e-4 near hover).
+    up to 7.5e-3 of a full throw on collective and pedal, the spline by 2e-3 (6e-5 within 1 m/s of hover).
 
     Attributes
     ----------

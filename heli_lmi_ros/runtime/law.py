@@ -134,7 +134,7 @@ class TrimSchedule:
         C_t = np.zeros((p, n))
         C_t[np.arange(p), [names.index(t) for t in tracked]] = 1.0
         M = np.block([[model.A, model.B], [C_t, np.zeros((p, m))]])
-        if np.linalg.cond(M) > 1e12:
+        if np.linalg.cond(M) > 1e12:  # numerically singular: no unique steady state to subtract
             raise ValueError("a trim schedule needs the design model's steady state at a reference to be unique")
         S = np.linalg.solve(M, np.vstack([np.zeros((n, p)), np.eye(p)]))  # (n + m, p): [x_s; u_s] per unit r
         self.map = trim_map
@@ -311,14 +311,11 @@ class ControlLaw:
         with np.errstate(over="ignore", invalid="ignore"):  # a non-finite command is the failsafe's, no warning
             if self.psi is not None:
                 self._heading(s, x, r)
-            if self.trim is None:
-                du = None
-                x_a = np.concatenate([x, s.eta, s.xi], axis=1)
-                raw = matvec(self.K, x_a) + matvec(self.L, self._taps(s, r))  # eq. 4
-            else:
-                dx, du = self.trim.offsets(r)
-                x_a = np.concatenate([x - dx, s.eta, s.xi], axis=1)
-                raw = matvec(self.K, x_a) + matvec(self.L, self._taps(s, r)) + du
+            dx, du = (None, None) if self.trim is None else self.trim.offsets(r)
+            x_a = np.concatenate([x if dx is None else x - dx, s.eta, s.xi], axis=1)
+            raw = matvec(self.K, x_a) + matvec(self.L, self._taps(s, r))  # eq. 4
+            if du is not None:
+                raw += du
             xi = s.xi + self.dt * (r - x[:, self.tracked])  # xi' = r - x_t (eq. 3)
         finite = np.isfinite(raw).all(axis=1) & np.isfinite(xi).all(axis=1)
         saturated = (np.abs(raw) > 1.0) & finite[:, None]
