@@ -4,7 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+import yaml
+from models import dare_result
 
+from heli_lmi_ros import cli
 from heli_lmi_ros.errors import ConfigError
 from heli_lmi_ros.model.trim import (
     FD_NOISE,
@@ -23,6 +26,7 @@ from heli_lmi_ros.pipeline import build_design, run_synthesis
 from heli_lmi_ros.runtime.controller import Controller
 from heli_lmi_ros.runtime.law import ControlLaw, TrimSchedule
 from heli_lmi_ros.settings import validate
+from heli_lmi_ros.sim.embedded import run_closed_loop
 
 TRACKED = ["u", "v", "w", "psi"]
 IDX = np.array([0, 1, 8, 10])
@@ -189,3 +193,26 @@ def test_the_design_on_the_hover_linearisation_is_certified_on_it():
     assert all(c["passed"] for c in certificates["flying_checks"].values())
     # the loop is stable on this model: the closed loop's spectral radius of the flying loop is below 1
     assert certificates["flying_loop"]["spectral_radius"] < 1.0
+
+
+@pytest.mark.slow
+def test_a_run_with_the_consistent_design_and_the_feedforward_replays_exactly(tmp_path):
+    """The run's controller (design model, schedule) is the one replay rebuilds from the same config: difference 0."""
+    values = {
+        "plant_model": "nonlinear",
+        "duration": 3.0,
+        "design_model": "nonlinear_hover",
+        "trim_feedforward": True,
+        "trim_map_bounds": [2.0, 0.0, 2.0],  # v held at 0: a single-point axis, and 25 trims
+    }
+    config = tmp_path / "config.yaml"
+    config.write_text(yaml.safe_dump({"/**": {"ros__parameters": values}}))
+    params = validate(values)
+    design = build_design(params)
+    bag = tmp_path / "run"
+    res = run_closed_loop(params, bag, design, (dare_result(design), {}))
+    assert np.all(np.isfinite(res.x)) and res.summary["clipped_samples"] == 0
+    assert cli.main(["replay", str(bag), "--config", str(config), "--plant", "nonlinear", "--tolerance", "0"]) == 0
+    without = {**values, "trim_feedforward": False}
+    config.write_text(yaml.safe_dump({"/**": {"ros__parameters": without}}))
+    assert cli.main(["replay", str(bag), "--config", str(config), "--plant", "nonlinear", "--tolerance", "1e-3"]) == 1

@@ -29,6 +29,7 @@ from heli_lmi_ros.bag.messages import (
 from heli_lmi_ros.bag.recording import BagError, read_bag
 from heli_lmi_ros.model.actuators import ActuatorModel
 from heli_lmi_ros.model.hover import INPUT_NAMES, STATE_NAMES, HeliModel
+from heli_lmi_ros.model.trim import TrimMap
 from heli_lmi_ros.runtime.controller import Controller
 from heli_lmi_ros.runtime.plant import OperatingPoint
 
@@ -89,12 +90,14 @@ def replay(
     namespace: str = topics.DEFAULT_NAMESPACE,
     actuator: ActuatorModel | None = None,
     point: OperatingPoint | None = None,
+    trim_map: TrimMap | None = None,
 ) -> ReplayReport:
     """Replay ``bag`` through a fresh :class:`~heli_lmi_ros.runtime.controller.Controller`.
 
     The topics read are vehicle ``namespace``'s.
     ``actuator`` is the loop's actuator model, for gains that weigh its servo and delay states; ``point`` the
-    operating point the controller's state is measured from (a nonlinear plant's trim; None: the odometry's state).
+    operating point the controller's state is measured from (a nonlinear plant's trim; None: the odometry's state);
+    ``trim_map`` the controller's trim-map feedforward (None: off).
 
     Raises
     ------
@@ -112,7 +115,7 @@ def replay(
         ((t, _ORDER[topic], k, topic, msg) for topic, msgs in data.items() for k, (t, msg) in enumerate(msgs)),
         key=lambda e: e[:3],
     )
-    ctrl = Controller(model, 1.0 / control_rate, state_timeout, flapping_timeout, failsafe, actuator)
+    ctrl = Controller(model, 1.0 / control_rate, state_timeout, flapping_timeout, failsafe, actuator, trim_map)
     worst, worst_t, compared = 0.0, 0.0, 0
     not_compared: Counter[str] = Counter()
     for t_ns, _, _, topic, msg in events:

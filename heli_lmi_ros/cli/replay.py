@@ -17,14 +17,14 @@ def cmd_replay(args: argparse.Namespace) -> int:
     """Run ``heli-lmi replay``: recompute every recorded command; exit 1 unless all compared and within tolerance."""
     from heli_lmi_ros.bag.replay import replay
     from heli_lmi_ros.model.actuators import from_params as actuator_from_params
-    from heli_lmi_ros.model.hover import load_model
+    from heli_lmi_ros.model.trim import design_model_from_params, trim_map_from_params
     from heli_lmi_ros.sim.nonlinear_plant import operating_point
 
     tol = args.tolerance
     if not (math.isfinite(tol) and tol >= 0.0):
         raise ConfigError(f"--tolerance must be a finite number >= 0, got {tol!r}")
     p = load_params(args)
-    model = load_model(p["model_file"] or None)
+    model = design_model_from_params(p)  # the controller's: its flapping estimator and trim schedule
     rep = replay(
         args.bag,
         model,
@@ -35,6 +35,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
         args.namespace,
         actuator_from_params(p, model.B.shape[1]),
         operating_point(p),
+        trim_map_from_params(p),
     )
     not_compared = ", ".join(f"{k} {n}" for k, n in sorted(rep.not_compared.items())) or "none"
     print(
