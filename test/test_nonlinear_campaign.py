@@ -132,3 +132,9 @@ def test_cli_campaign_plant_nonlinear_reports_the_nonlinear_summary(tmp_path, ca
     assert rep["plant"] == "nonlinear" and s["samples"] == 2 and s["unstable"] == 0 and s["stable_fraction"] == 1.0
     assert "max_real_eig" not in s and set(rep["not_varied"]) == {"Xa", "Yb", "Za", "Zb", "Zr", "Ab", "Ba"}
     assert s["ise"]["u"]["min"] <= s["ise"]["u"]["max"] < np.inf
+
+
+def test_a_nonlinear_campaign_refuses_the_trim_map_it_does_not_fly(flying):
+    design, gains, _ = flying
+    with pytest.raises(ConfigError, match="trim_feedforward"):
+        prepare(validate({**PARAMS, "trim_feedforward": True}), design, gains.K, gains.L, 0, gains.lags, "nonlinear")

@@ -487,7 +487,7 @@ def prepare(
     Raises
     ------
     ConfigError
-        No scenario; a nonlinear campaign on a set of several model files.
+        No scenario; a nonlinear campaign on a set of several model files or with ``trim_feedforward``.
     """
     scenario = scenario_from(params, design.system.p)
     if scenario is None:
@@ -501,6 +501,8 @@ def prepare(
             "campaign --plant nonlinear: the uncertainty set mixes model files, which has no physical parameters; "
             "drop 'uncertainty_model_files'"
         )
+    if params["trim_feedforward"]:  # the batched law flies without the trim map
+        raise ConfigError("campaign --plant nonlinear: 'trim_feedforward' is not in campaigns; set it false")
     return CampaignTask(design, uset, spec, seed, hover(params)[0])
 
 
