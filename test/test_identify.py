@@ -17,6 +17,7 @@ from heli_lmi_ros.analysis.excitation_flight import EXCITATION, fly
 from heli_lmi_ros.analysis.identify import (
     DOMINANT,
     FITTED,
+    REQUIRED,
     identify,
     robust_parameters,
     uncertainty_bounds,
@@ -154,17 +155,19 @@ def test_identify_refuses_a_bag_without_excitation(model, tmp_path, capsys):
 
 
 def test_identify_refuses_a_control_derivative_it_cannot_pin_down(model, tmp_path, capsys, monkeypatch):
-    """Only the lateral cyclic swept: the unexcited Alon is the worst-known control derivative, refused by name.
+    """Only the lateral cyclic swept: the worst-known control derivative is refused by name.
 
-    Its first-pass error is a few percent (the closed loop's noise feedback excites lon a little), so the
-    10 % rule lets it pass; at a 2 % rule it is refused, in one line, before anything is written.
+    The first-pass errors of the derivatives the flight leaves unexcited are a few percent (the closed loop's
+    noise feedback excites them a little; which is worst depends on the noise draw), so the 10 % rule lets
+    them pass; at a 2 % rule the worst is refused, in one line, before anything is written.
     """
     fly(model, Plan((Manoeuvre("lat", "chirp", 1.0, 0.08, 20.0),)), tmp_path / "bag", duration=25.0, noise=NOISE)
     monkeypatch.setattr("heli_lmi_ros.analysis.identify.MAX_RELATIVE_ERROR", 0.02)
     out = tmp_path / "m.yaml"
     assert main(["identify", str(tmp_path / "bag"), "--out", str(out)]) == 2
     err = capsys.readouterr().err
-    assert re.search(r"too little excitation to identify: Alon would have a \d+ % standard error \(> 2 %\)", err)
+    names = "|".join(REQUIRED)
+    assert re.search(rf"too little excitation to identify: ({names}) would have a \d+ % standard error \(> 2 %\)", err)
     assert err.count("\n") == 1 and not out.exists()
 
 
@@ -203,7 +206,7 @@ def test_cli_refuses_robust_config_paths_before_reading_the_bag(tmp_path, capsys
     existing.write_text("keep")
     base = ["identify", str(tmp_path / "missing"), "--out", str(tmp_path / "m.yaml"), "--robust-config"]
     assert main([*base, str(existing)]) == 2
-    assert "already exists; use --force to replace it (--robust-config)" in capsys.readouterr().err
+    assert f"--robust-config {existing}: file exists; choose a new name or pass --force" in capsys.readouterr().err
     assert main([*base, str(tmp_path / "m.yaml")]) == 2
     assert "is the --out model file" in capsys.readouterr().err
     assert existing.read_text() == "keep" and not (tmp_path / "m.yaml").exists()
@@ -352,7 +355,7 @@ def test_cli_writes_a_model_file_that_loads(truth_bags, tmp_path, capsys):
     rel = [3 * rep["parameters"][k]["standard_error"] / abs(rep["parameters"][k]["value"]) for k in force]
     assert rep["bounds_sigma"] == 3.0 and rep["uncertainty_bounds"][0] == max(rel)
     assert main(["identify", str(path), "--out", str(out)]) == 2
-    assert "already exists" in capsys.readouterr().err
+    assert f"--out {out}: file exists; choose a new name or pass --force" in capsys.readouterr().err
 
 
 #: Two groups (4 vertices): the robust SDP test's set, whose synthesis takes seconds, not the minutes of 64.

@@ -1,4 +1,4 @@
-"""Fly an excitation plan on the linear plant under a stabilising controller, recorded to MCAP.
+"""Fly an excitation plan on the linear or nonlinear plant under a stabilising controller, recorded to MCAP.
 
 The loop is the embedded run's (:mod:`heli_lmi_ros.sim.embedded`), composed from the same pieces, in the same
 causal order per control period::
@@ -9,8 +9,11 @@ The recorded ``cmd`` is what the plant receives (controller plus excitation), st
 computed from the odometry stamped ``t_k`` and is held until the next command.  The excitation alone is
 recorded on ``excitation`` (layout ``excitation:lon,lat,col,ped``) at every command, so a bag says which
 channel was excited when.  Gaussian noise can be added to the recorded odometry (the controller flies on
-the same noisy odometry, as on a vehicle).  The stabilising controller is an LQI on the ideal loop
-(:func:`heli_lmi_ros.design.lqi.lqi_gain`): it needs no SDP, so a test flight costs only the simulation.
+the same noisy odometry, as on a vehicle), and the plant can fly in wind and turbulence.  The odometry
+carries the plant's real pose, as a vehicle's does: the nonlinear plant's includes its hover trim
+attitude, which :mod:`heli_lmi_ros.analysis.identify` estimates.  The stabilising controller is an LQI
+on the ideal loop (:func:`heli_lmi_ros.design.lqi.lqi_gain`): it needs no SDP, so a test flight costs only
+the simulation.
 """
 
 from __future__ import annotations
@@ -28,10 +31,14 @@ from heli_lmi_ros.core.augmentation import augment
 from heli_lmi_ros.design.lqi import lqi_gain
 from heli_lmi_ros.model.actuators import ActuatorModel
 from heli_lmi_ros.model.hover import INPUT_NAMES, HeliModel
+from heli_lmi_ros.model.nonlinear import NonlinearHeli
+from heli_lmi_ros.model.trim import Trim
 from heli_lmi_ros.runtime.controller import Controller
 from heli_lmi_ros.runtime.diagnostics import ERROR, OK
-from heli_lmi_ros.runtime.plant import Plant
+from heli_lmi_ros.runtime.disturbances import Air, OdometrySensor
+from heli_lmi_ros.runtime.plant import ActuatedPlant, Plant
 from heli_lmi_ros.sim.embedded import rate_ratio
+from heli_lmi_ros.sim.nonlinear_plant import NonlinearPlant
 
 NS = 1_000_000_000
 #: The excitation added to the command, one value per input (a std_msgs/Float64MultiArray, as cmd).
@@ -40,7 +47,7 @@ EXCITATION = topics.TopicSpec("excitation", "std_msgs/msg/Float64MultiArray", re
 FLIGHT_TOPICS = (topics.ODOM, topics.CMD, EXCITATION, topics.DIAGNOSTICS)
 STATUS_NAME = "heli_lmi_ros: excitation"
 TRACKED = ("u", "v", "w", "psi")  # the stabilising LQI's integrals (augment's default)
-_IDX = {"att": [2, 3, 10], "rate": [4, 5, 9], "vel": [0, 1, 8]}  # theta phi psi, q p r, u v w
+_RATES = [4, 5, 9]  # q p r
 
 
 @dataclass(frozen=True)
@@ -86,7 +93,7 @@ def limit_passed(x: np.ndarray, attitude_limit: float, rate_limit: float) -> str
     att = np.abs(x[[2, 3]])
     if att.max() > attitude_limit:
         return f"attitude limit {attitude_limit:g} rad passed ({att.max():.3g} rad)"
-    rate = np.abs(x[_IDX["rate"]])
+    rate = np.abs(x[_RATES])
     if rate.max() > rate_limit:
         return f"rate limit {rate_limit:g} rad/s passed ({rate.max():.3g} rad/s)"
     return ""
@@ -106,13 +113,15 @@ def fly(
     start_time: float = 0.0,
     seed: int = 0,
     integral_weight: float = 1e-3,
+    nonlinear: tuple[NonlinearHeli, Trim] | None = None,
+    air: Air | None = None,
 ) -> FlightResult:
     """Fly ``plan`` from hover trim and record odom, cmd and excitation to a new bag.
 
     Parameters
     ----------
     model : HeliModel
-        The plant's (true) model.
+        The linear plant's (true) model, and the one the stabilising LQI is designed on.
     plan : Plan
     bag_path : path
         New bag directory.
@@ -123,12 +132,13 @@ def fly(
     actuator : ActuatorModel, optional
         Servos and delay of the plant (None: ideal).
     noise : (float, float, float)
-        Standard deviations of the Gaussian noise on the recorded (and flown-on) odometry: body velocities
-        (m/s), angular rates (rad/s), Euler angles (rad).
+        Standard deviations of the odometry's white noise
+        (:class:`~heli_lmi_ros.runtime.disturbances.OdometrySensor`; the controller flies on the same noisy
+        odometry): body velocities (m/s), angular rates (rad/s), Euler angles (rad).
     attitude_limit, rate_limit : float
         The flight stops (excitation off, recording closed) when ``|phi|``, ``|theta|`` pass the first (rad)
         or ``|p|``, ``|q|``, ``|r|`` the second (rad/s); the reason goes to the diagnostics and
-        :attr:`FlightResult.aborted`.
+        :attr:`FlightResult.aborted`.  Both are deviations from the trim.
     start_time : float
         Clock time of the first message, s (a bag need not start at 0).
     seed : int
@@ -137,17 +147,24 @@ def fly(
         The stabilising LQI's weight on the velocity and heading integrals: small lets the velocities
         wander as under a pilot's attitude hold, which the speed derivatives (Xu, Yv) need: 1e-3 gives
         Xu a Cramér–Rao error 15 times smaller than 1 on the default plan with the default noise.
+    nonlinear : (NonlinearHeli, Trim), optional
+        Fly the nonlinear helicopter about this trim (:class:`~heli_lmi_ros.sim.nonlinear_plant.NonlinearPlant`,
+        RK4 at the odometry rate) instead of ``model``.  Commands are offsets from the trim's inputs; the
+        odometry carries the real pose (the trim attitude in it, as a vehicle's and the embedded run's) and
+        the controller flies its deviation from the trim.
+    air : Air, optional
+        Wind and turbulence the plant flies in (:mod:`heli_lmi_ros.runtime.disturbances`; None: still air).
     """
     n_sub = rate_ratio(odom_rate, control_rate)
     dt_c = 1.0 / control_rate
-    plant = Plant(model, dt_c / n_sub, actuator=actuator)
+    if nonlinear is None:
+        plant: ActuatedPlant = Plant(model, dt_c / n_sub, actuator=actuator, air=air)
+    else:
+        plant = NonlinearPlant(*nonlinear, dt_c / n_sub, actuator=actuator, air=air)
     ctrl = Controller(model, dt_c)
     ctrl.set_gains(stabilising_gains(model, integral_weight), np.zeros((4, 4)), TRACKED)
     ctrl.update_reference(np.zeros(len(TRACKED)))
-    rng = np.random.default_rng(seed)
-    sd = np.zeros(11)
-    for key, s in zip(("vel", "rate", "att"), noise, strict=True):
-        sd[_IDX[key]] = s
+    sensor = OdometrySensor(np.repeat(noise, 3), np.zeros(1), seed) if any(noise) else None
     f = MsgFactory.rosbags()
     t0 = round(start_time * NS)
     steps = round((plan.duration + 2.0 if duration is None else duration) / dt_c) + 1
@@ -155,10 +172,16 @@ def fly(
     aborted = ""
     flap = ctrl.estimator.idx
 
+    point = plant.operating_point
+
     def observe(t_ns: int) -> np.ndarray:
-        y = measured_state(plant.x) + sd * rng.standard_normal(11)
-        bag.write(topics.ODOM.name, f.odometry(y, t0 + t_ns), t0 + t_ns)
-        return y
+        """Record the odometry of the plant's real pose (one sensor draw); return the controller's state."""
+        pose = plant.pose()
+        sensed = pose if sensor is None else sensor.measure(pose)
+        msg = f.odometry(sensed.x, t0 + t_ns, sensed.position, attitude=sensed.attitude)
+        bag.write(topics.ODOM.name, msg, t0 + t_ns)
+        measured = measured_state(sensed.x, sensed.attitude)  # the Odometry round trip, as the embedded run
+        return measured if point is None else point.state(measured)
 
     def status(level: int, message: str, t_ns: int) -> None:
         bag.write(topics.DIAGNOSTICS.name, f.diagnostics(t0 + t_ns, [(level, STATUS_NAME, message, {})]), t0 + t_ns)

@@ -59,8 +59,9 @@ from heli_lmi_ros.model.hover import (
     load_model,
     parse_model,
 )
+from heli_lmi_ros.model.nonlinear import load_physical
 from heli_lmi_ros.model.uncertainty import DEFAULT_GROUPS, parse_groups, uncertainty_set
-from heli_lmi_ros.paths import config_file
+from heli_lmi_ros.paths import config_file, write_new_file
 from heli_lmi_ros.settings import RosYamlLoader, validate
 
 #: Derivatives estimated (every other key keeps the prior's value): the rotor-body coupling, damping,
@@ -85,10 +86,19 @@ FITTED: tuple[str, ...] = (
     "Ncol",
     "Nped",
 )
+#: The hover trim attitude (rad) the odometry's attitude is about: a vehicle's odometry (and the nonlinear
+#: plant's) carries the real pose, whose hover roll is a few degrees (the tail rotor's side force).  The
+#: model's attitude is the deviation from it, and its kinematics and gravity are linearised about it
+#: (:func:`attitude_terms`): at the nonlinear helicopter's 4.8 degree trim roll a yaw rate pitches the
+#: body by ``-sin(phi0) r``, and ignoring that made Xu 270 % high on the linearisation's own linear plant.
+TRIM_ATTITUDE: tuple[str, ...] = ("phi0", "theta0")
 #: The issue's dominant parameters (the truth tests' subject).
 DOMINANT: tuple[str, ...] = ("Xu", "Yv", "Zw", "Lb", "Ma", "Nr", "tau_f", "Alon", "Blat", "Zcol", "Nped")
 MEASURED: tuple[str, ...] = ("u", "v", "w", "p", "q", "r", "phi", "theta", "psi")
 _MEAS = np.array([STATE_NAMES.index(s) for s in MEASURED])
+_ATT = np.array([MEASURED.index("phi"), MEASURED.index("theta")])  # the channels TRIM_ATTITUDE offsets
+_S = {name: i for i, name in enumerate(STATE_NAMES)}
+_PED = INPUT_NAMES.index("ped")
 #: A bag shorter than this (s of overlapping odom and cmd) is refused.
 MIN_DURATION = 20.0
 #: Largest delay searched, s.
@@ -198,6 +208,92 @@ def load_flight(bag: str | Path, namespace: str = topics.DEFAULT_NAMESPACE) -> F
     return FlightData(h, u, y, (origin / NS) + grid[0], float(1.0 / np.median(np.diff(ts_o))), peak)
 
 
+def tail_rotor_ratios(model_file: str | Path | None = None) -> tuple[float, float] | None:
+    """Return the pedal's side force and rolling moment per unit of its yaw moment, from a model file's geometry.
+
+    The tail rotor's thrust ``T`` (along body y, ``l_tr`` aft of and ``h_tr`` above the centre of mass) gives
+    ``v' = T / m``, ``p' = h_tr T / Ixx`` and ``r' = -l_tr T / Izz``, so a pedal command whose yaw
+    acceleration is ``Nped`` also gives ``Yped = -Izz / (m l_tr) Nped`` (m/s^2) and
+    ``Lped = -Izz h_tr / (Ixx l_tr) Nped`` (rad/s^2).  The Mettler keys have no place for them; left out, a
+    pedal sweep's side force is explained with Yv and Lv (on the nonlinear helicopter's own linearisation
+    Yv came out 32 % and Lv 40 % low; with them 5 % and 2 %).
+
+    Returns
+    -------
+    (float, float) or None
+        ``(Yped / Nped, Lped / Nped)``, dimensionless and 1/m; None when the file (packaged when None) has no
+        ``physical`` section (then the pedal has no side force, as in the Mettler structure).
+
+    Raises
+    ------
+    ConfigError
+        The file has a ``physical`` section the nonlinear model cannot read (:func:`load_physical`).
+    """
+    source = Path(model_file) if model_file is not None else default_model_path()
+    doc = yaml.safe_load(source.read_text(encoding="utf-8"))
+    if not isinstance(doc, dict) or "physical" not in doc:
+        return None
+    P, _ = load_physical(source)
+    return -P["Izz"] / (P["mass"] * P["l_tr"]), -P["Izz"] * P["h_tr"] / (P["Ixx"] * P["l_tr"])
+
+
+def attitude_terms(A: np.ndarray, phi0: float, theta0: float, g: float) -> np.ndarray:
+    """Return A (11, 11) with its kinematic and gravity terms linearised about the trim attitude (phi0, theta0).
+
+    At hover (no trim velocity or rate) the Euler kinematics ``theta' = q cos(phi) - r sin(phi)``,
+    ``phi' = p + (q sin(phi) + r cos(phi)) tan(theta)``, ``psi' = (q sin(phi) + r cos(phi)) / cos(theta)`` and
+    the body-axis gravity ``g (-sin(theta), sin(phi) cos(theta), cos(phi) cos(theta))`` give these entries
+    exactly; the Mettler structure's ``1`` and ``+-g`` are their values at a level trim.  Angles in rad.
+    """
+    A = A.copy()
+    sp, cp, st, ct = math.sin(phi0), math.cos(phi0), math.sin(theta0), math.cos(theta0)
+    k = _S
+    A[k["theta"], [k["q"], k["r"]]] = [cp, -sp]
+    A[k["phi"], [k["p"], k["q"], k["r"]]] = [1.0, sp * st / ct, cp * st / ct]
+    A[k["psi"], [k["q"], k["r"]]] = [sp / ct, cp / ct]
+    A[[k["u"], k["v"], k["w"]], k["theta"]] = [-g * ct, -g * sp * st, -g * cp * st]
+    A[[k["u"], k["v"], k["w"]], k["phi"]] = [0.0, g * cp * ct, -g * sp * ct]
+    return A
+
+
+def kinematic_input(y: np.ndarray, phi0: float, theta0: float, g: float) -> np.ndarray:
+    """Return the rigid-body kinematics and gravity that :func:`attitude_terms` leaves out, from measurements.
+
+    The model's velocity and attitude rows are linear about a hover trim (no velocity or rate).  The rest of
+    the rigid-body equations, ``-omega x V``, gravity ``g (-sin(theta), sin(phi) cos(theta), cos(phi) cos(theta))``
+    and the Euler kinematics beyond their linearisation, is known exactly: it is computed here from the
+    measured states and enters the model as a known input (the speed derivatives need it: a yaw sweep at
+    1 rad/s turns 0.8 m/s of u into 0.8 m/s^2 of v through ``-r u``).
+
+    Parameters
+    ----------
+    y : ndarray, shape (k, 9)
+        Measured channels (:data:`MEASURED` order; m/s, rad/s, rad, the attitude with the trim in it).
+    phi0, theta0 : float
+        Trim attitude, rad.
+    g : float
+        m/s^2.
+
+    Returns
+    -------
+    ndarray, shape (k, 11)
+        Rate of each model state (:data:`STATE_NAMES` order) not in the linear model: m/s^2, rad/s.
+    """
+    u, v, w, p, q, r, phi, theta = (y[:, MEASURED.index(c)] for c in MEASURED[:8])
+    dphi, dth = phi - phi0, theta - theta0
+    sp, cp, st, ct = np.sin(phi), np.cos(phi), np.sin(theta), np.cos(theta)
+    sp0, cp0, st0, ct0 = math.sin(phi0), math.cos(phi0), math.sin(theta0), math.cos(theta0)
+    out = np.zeros((y.shape[0], len(STATE_NAMES)))
+    k = _S
+    out[:, k["u"]] = r * v - q * w - g * (st - st0) + g * ct0 * dth
+    out[:, k["v"]] = p * w - r * u + g * (sp * ct - sp0 * ct0) - g * (cp0 * ct0 * dphi - sp0 * st0 * dth)
+    out[:, k["w"]] = q * u - p * v + g * (cp * ct - cp0 * ct0) + g * (sp0 * ct0 * dphi + cp0 * st0 * dth)
+    out[:, k["theta"]] = q * cp - r * sp - (cp0 * q - sp0 * r)
+    out[:, k["phi"]] = (q * sp + r * cp) * st / ct - (sp0 * q + cp0 * r) * st0 / ct0
+    out[:, k["psi"]] = (q * sp + r * cp) / ct - (sp0 * q + cp0 * r) / ct0
+    return out
+
+
 def discretise(A: np.ndarray, B: np.ndarray, h: float, f: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``(Phi, Gamma_a, Gamma_b)`` of a step h whose input switches from u_{k-d-1} to u_{k-d} at ``f h``."""
     n, m = B.shape
@@ -226,12 +322,27 @@ class OutputError:
     servos : ActuatorModel, optional
         Known servo dynamics between the delayed command and the rotor (None: none); their delays are
         not used (the delay is the fitted one).
+    rigid_body : bool
+        The flight is a rigid body's (a vehicle's, the nonlinear plant's), not the linear model's: the trim
+        attitude (:data:`TRIM_ATTITUDE`) is estimated too and the kinematics and gravity are exact
+        (:func:`attitude_terms`, :func:`kinematic_input`).
+    tail_rotor : (float, float), optional
+        The pedal's side force and rolling moment per unit yaw moment (:func:`tail_rotor_ratios`; None: none).
     """
 
     def __init__(
-        self, data: FlightData, prior: HeliModel, segment: float = 10.0, servos: ActuatorModel | None = None
+        self,
+        data: FlightData,
+        prior: HeliModel,
+        segment: float = 10.0,
+        servos: ActuatorModel | None = None,
+        rigid_body: bool = False,
+        tail_rotor: tuple[float, float] | None = None,
     ) -> None:
         self.data, self.prior = data, prior
+        self.rigid_body, self.tail_rotor = rigid_body, tail_rotor
+        #: What the parameter vector holds besides the delay, in order.
+        self.names: tuple[str, ...] = (*FITTED, *TRIM_ATTITUDE) if rigid_body else FITTED
         self.servos = ActuatorModel.ideal(len(INPUT_NAMES)) if servos is None else servos
         self.n_states = len(STATE_NAMES) + 2 * self.servos.servo_channels.size  # profiled per segment
         h = data.h
@@ -248,20 +359,36 @@ class OutputError:
         self.evaluations = 0
 
     def simulate(self, values: np.ndarray, delay: float) -> np.ndarray:
-        """Predicted measured channels (S, N+1, 9) for the fitted ``values`` (FITTED order) and ``delay`` (s).
+        """Predicted measured channels (S, N+1, 9) for ``values`` (:attr:`names` order) and ``delay`` (s).
 
         Each segment starts from the state that fits it best for these parameters (see the module text).
         """
         self.evaluations += 1
         params = dict(self.prior.params)
-        params.update(zip(FITTED, map(float, values), strict=True))
-        A, B = self.servos.plant(*build_matrices(params, self.prior.g))  # [airframe; servo states]
+        params.update(zip(FITTED, map(float, values[: len(FITTED)]), strict=True))
+        A, B = build_matrices(params, self.prior.g)
+        offset = np.zeros(len(MEASURED))
+        if self.rigid_body:
+            phi0, theta0 = map(float, values[len(FITTED) :])
+            A = attitude_terms(A, phi0, theta0, self.prior.g)
+            offset[_ATT] = phi0, theta0
+        if self.tail_rotor is not None:
+            B[[_S["v"], _S["p"]], _PED] = np.multiply(self.tail_rotor, params["Nped"])
+        A, B = self.servos.plant(A, B)  # [airframe; servo states]
         h = self.data.h
         d = min(math.floor(delay / h + 1e-12), self.d_max)
         f = min(max(delay / h - d, 0.0), 1.0)
-        Phi, Ga, Gb = discretise(A, B, h, f)
         held = self.idx[:, :-1] - d  # >= 1: the first segment starts after the longest delay
-        forced_in = self.data.u[held - 1] @ Ga.T + self.data.u[held] @ Gb.T
+        if self.rigid_body:  # the known kinematic input drives the airframe rows, undelayed (over the whole step)
+            m = B.shape[1]
+            Phi, Ga, Gb = discretise(A, np.hstack([B, np.eye(A.shape[0], len(STATE_NAMES))]), h, f)
+            Ge, Ga, Gb = Ga[:, m:] + Gb[:, m:], Ga[:, :m], Gb[:, :m]
+            kin = kinematic_input(self.data.y, phi0, theta0, self.prior.g)
+            kin = 0.5 * (kin[:-1] + kin[1:])  # over [t_j, t_j + h): the mean of its ends (trapezoidal)
+            forced_in = self.data.u[held - 1] @ Ga.T + self.data.u[held] @ Gb.T + kin[self.idx[:, :-1]] @ Ge.T
+        else:
+            Phi, Ga, Gb = discretise(A, B, h, f)
+            forced_in = self.data.u[held - 1] @ Ga.T + self.data.u[held] @ Gb.T
         S, n = self.starts.size, A.shape[0]
         # rows 0..S-1: each segment's forced response; rows S..S+n-1 start at I and become (Phi^j)^T, whose
         # measured columns are (C Phi^j)^T: one product per step gives both
@@ -279,10 +406,10 @@ class OutputError:
         w = self.weights
         Ow = O * w[None, :, None]
         G = np.einsum("jcn,jcm->nm", Ow, Ow)
-        b = np.einsum("jcn,sjc->ns", Ow, (self.y_seg - forced) * w)
+        b = np.einsum("jcn,sjc->ns", Ow, (self.y_seg - offset - forced) * w)
         scale = 1.0 / np.sqrt(np.diag(G))  # Jacobi scaling: the flapping columns are small
         x0 = scale[:, None] * np.linalg.lstsq(G * np.outer(scale, scale), scale[:, None] * b, rcond=None)[0]  # (n, S)
-        return forced + np.einsum("jcn,ns->sjc", O, x0)
+        return offset + forced + np.einsum("jcn,ns->sjc", O, x0)
 
     def residuals(self, theta: np.ndarray) -> np.ndarray:
         """Weighted residuals of ``theta = [values..., delay]``, flattened."""
@@ -350,6 +477,8 @@ def identify(
     delay: float | None = None,
     segment: float = 10.0,
     servos: ActuatorModel | None = None,
+    rigid_body: bool = False,
+    tail_rotor: tuple[float, float] | None = None,
 ) -> Identification:
     """Estimate :data:`FITTED` (and the input delay unless given) from ``bag``.
 
@@ -367,6 +496,13 @@ def identify(
         The vehicle's servo dynamics, when known (their delay fields are ignored: ``delay`` is the whole
         input delay).  Without them the delay also stands for the servos' lag, which biases the rotor
         derivatives (5-10 % with the X-Cell servos of ``config/heli_lmi.yaml``).
+    rigid_body : bool
+        The bag is a rigid body's (a vehicle's, the nonlinear plant's; ``--rigid-body``): estimate the trim
+        attitude its odometry is about and take the kinematics and gravity exactly (:class:`OutputError`).
+        False (the default): the package's linear plant, level at trim, whose kinematics are linear.
+    tail_rotor : (float, float), optional
+        The pedal's side force and rolling moment per unit of its yaw moment (:func:`tail_rotor_ratios` of the
+        prior's model file; None: none, as in the Mettler structure).
 
     Raises
     ------
@@ -383,8 +519,10 @@ def identify(
         raise BagError(f"{bag}: too short to identify: {data.duration:.1f} s of odom and cmd, at least {need:g} s")
     if data.excitation_peak == 0.0:
         raise BagError(f"{bag}: no excitation (its excitation topic is zero throughout); fly an excitation plan")
-    problem = OutputError(data, prior, segment, servos)
-    p0 = np.array([prior.params[k] for k in FITTED])
+    problem = OutputError(data, prior, segment, servos, rigid_body, tail_rotor)
+    # the trim attitude starts at the flight's mean attitude (the stabilising loop holds the trim)
+    trim0 = data.y[:, _ATT].mean(axis=0) if rigid_body else np.zeros(0)
+    p0 = np.concatenate([[prior.params[k] for k in FITTED], trim0])
     h = data.h
     if delay is None:  # coarse search on the prior, then the joint fit from the best
         grid = np.arange(0.0, (problem.d_max + 1) * h - 1e-12, h / 2)
@@ -392,7 +530,9 @@ def identify(
         d0 = float(grid[int(np.argmin(costs))])
     else:
         d0 = delay
-    scale = np.append(np.abs(p0), h)
+    # the trim attitude's scale is the attitude's spread over the flight (floored for a motionless, exact record)
+    att_spread = np.maximum(data.y[:, _ATT].std(axis=0), 1e-6) if rigid_body else np.zeros(0)
+    scale = np.concatenate([np.abs(p0[: len(FITTED)]), att_spread, [h]])
     lo = np.append(np.full(p0.size, -np.inf), 0.0)
     hi = np.append(np.full(p0.size, np.inf), (problem.d_max + 1) * h - 1e-9)
     lo[FITTED.index("tau_f")] = 1e-3
@@ -431,7 +571,7 @@ def identify(
             r = sol.fun.reshape(-1, len(MEASURED)) / problem.weights
             problem.weights = 1.0 / np.maximum(np.sqrt(np.mean(r**2, axis=0)), 1e-12)
     full = theta if delay is None else np.append(theta, delay)
-    names = (*FITTED, "delay")
+    names = (*problem.names, "delay")
     values = dict(zip(names, map(float, full), strict=True))
     errors = dict(zip(names, map(float, np.append(se, 0.0) if delay is not None else se), strict=True))
     params = {**prior.params, **{k: values[k] for k in FITTED}}
@@ -449,8 +589,11 @@ def identify(
         "solve_time_s": time.perf_counter() - t0,
         "excitation_topic": data.excitation_peak is not None,
         "servos": None if servos is None else servos.describe(),
+        "rigid_body": rigid_body,
+        "tail_rotor": None if tail_rotor is None else list(tail_rotor),
+        "estimated": list(problem.names),
     }
-    prior_values = {**{k: prior.params[k] for k in FITTED}, "delay": d0 if delay is None else delay}
+    prior_values = {**dict(zip(problem.names, map(float, p0), strict=True)), "delay": d0 if delay is None else delay}
     return Identification(
         values,
         errors,
@@ -474,11 +617,19 @@ def model_document(result: Identification, bag: str | Path, prior_path: str | Pa
     delay_text = f"{v['delay']:.4f} s" + (" (given)" if result.delay_fixed else f" +- {se['delay']:.2g} s (estimated)")
     prior_name = doc.get("model", source.stem)
     doc["model"] = result.model.name
+    rigid = ""
+    if result.info["rigid_body"]:
+        rigid = (
+            f" Rigid body: trim attitude phi0 {v['phi0']:.4f} rad, theta0 {v['theta0']:.4f} rad (estimated; the "
+            "model's attitude is the deviation from it), exact kinematics and gravity"
+            + ("" if result.info["tail_rotor"] is None else ", the pedal's side force and roll from the tail rotor")
+            + "."
+        )
     doc["description"] = (
         f"IDENTIFIED from {bag_name} by heli-lmi identify (time-domain output error on {result.info['segments']} "
         f"segments of {result.info['segment_s']:g} s, odometry and commands only, closed loop); input delay "
-        f"{delay_text}. Fitted: {', '.join(FITTED)}; every other derivative, and the 'physical' section, are "
-        f"the prior's ({prior_name}, {source})."
+        f"{delay_text}.{rigid} Fitted: {', '.join(FITTED)}; every other derivative, and the 'physical' section, "
+        f"are the prior's ({prior_name}, {source})."
     )
     for key in FITTED:
         doc["parameters"][key] = {
@@ -490,19 +641,20 @@ def model_document(result: Identification, bag: str | Path, prior_path: str | Pa
     return doc
 
 
-def write_model(result: Identification, bag: str | Path, out: str | Path, prior_path: str | Path | None) -> Path:
-    """Write the identified model file and check that it loads back to the identified matrices."""
+def write_model(
+    result: Identification, bag: str | Path, out: str | Path, prior_path: str | Path | None, force: bool = False
+) -> Path:
+    """Write the identified model file (whole or not at all) once it loads back to the identified matrices.
+
+    An existing ``out`` is refused unless ``force`` (:func:`heli_lmi_ros.paths.write_new_file`).
+    """
     out = Path(out)
     doc = model_document(result, bag, prior_path)
     text = yaml.safe_dump(doc, sort_keys=False, allow_unicode=True, width=100000)
     parsed = parse_model(yaml.safe_load(text), str(out))
     if not (np.array_equal(parsed.A, result.model.A) and np.array_equal(parsed.B, result.model.B)):
         raise ConfigError(f"{out}: the written model does not read back to the identified one")
-    try:
-        out.write_text(text, encoding="utf-8")
-    except OSError as exc:
-        raise ConfigError(f"{out}: cannot write the model file ({exc.strerror or exc})") from None
-    return out
+    return write_new_file(out, text, "--out", force)
 
 
 def uncertainty_bounds(
@@ -568,8 +720,13 @@ def robust_parameters(
     return params
 
 
-def write_robust_config(params: dict[str, Any], bag: str | Path, out: str | Path, k_sigma: float) -> Path:
-    """Write :func:`robust_parameters` ``params`` as a parameters file for ``heli-lmi synth --config`` or the nodes."""
+def write_robust_config(
+    params: dict[str, Any], bag: str | Path, out: str | Path, k_sigma: float, force: bool = False
+) -> Path:
+    """Write :func:`robust_parameters` ``params`` as a parameters file for ``heli-lmi synth --config`` or the nodes.
+
+    The file appears whole or not at all; an existing ``out`` is refused unless ``force``.
+    """
     out = Path(out)
     header = (
         f"# design: robust over the model set identified from {bag} by heli-lmi identify: each uncertainty\n"
@@ -579,11 +736,7 @@ def write_robust_config(params: dict[str, Any], bag: str | Path, out: str | Path
     text = header + yaml.safe_dump({"/**": {"ros__parameters": params}}, sort_keys=False, allow_unicode=True)
     if yaml.load(text, Loader=RosYamlLoader)["/**"]["ros__parameters"] != params:
         raise ConfigError(f"{out}: the written parameters do not read back as written")
-    try:
-        out.write_text(text, encoding="utf-8")
-    except OSError as exc:
-        raise ConfigError(f"{out}: cannot write the parameters file ({exc.strerror or exc})") from None
-    return out
+    return write_new_file(out, text, "--robust-config", force)
 
 
 def report(
@@ -596,7 +749,7 @@ def report(
         "kept_from_prior": [k for k in PARAMETER_KEYS if k not in FITTED],
         "parameters": {
             k: {"prior": result.prior[k], "value": result.values[k], "standard_error": result.standard_errors[k]}
-            for k in (*FITTED, "delay")
+            for k in (*result.info["estimated"], "delay")
         },
         "delay_given": result.delay_fixed,
         "fit": result.fit,

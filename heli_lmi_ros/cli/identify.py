@@ -20,17 +20,19 @@ def cmd_identify(args: argparse.Namespace) -> int:
         identify,
         report,
         robust_parameters,
+        tail_rotor_ratios,
         write_model,
         write_robust_config,
     )
     from heli_lmi_ros.model.hover import load_model
+    from heli_lmi_ros.paths import check_new_file
     from heli_lmi_ros.settings import load_config
 
     out = Path(args.out)
     robust = Path(args.robust_config) if args.robust_config else None
     for path, flag in ((out, "--out"), (robust, "--robust-config")):
-        if path is not None and path.exists() and not args.force:
-            raise ConfigError(f"{path}: already exists; use --force to replace it ({flag})")
+        if path is not None:
+            check_new_file(path, flag, args.force)
     if robust is not None and robust.resolve() == out.resolve():
         raise ConfigError(f"--robust-config {robust}: is the --out model file; give the parameters file its own path")
     k_sigma = BOUNDS_SIGMA if args.bounds_sigma is None else args.bounds_sigma
@@ -43,13 +45,22 @@ def cmd_identify(args: argparse.Namespace) -> int:
 
         servos = from_params(config, 4, with_computation=False)
     groups = config["uncertainty_groups"]
-    result = identify(args.bag, load_model(args.prior), args.namespace, args.delay, servos=servos)
+    tail_rotor = tail_rotor_ratios(args.prior) if args.rigid_body else None
+    result = identify(
+        args.bag,
+        load_model(args.prior),
+        args.namespace,
+        args.delay,
+        servos=servos,
+        rigid_body=args.rigid_body,
+        tail_rotor=tail_rotor,
+    )
     # the robust set is checked before either file is written: a refused set leaves no model file behind
     params = None if robust is None else robust_parameters(result, out, k_sigma, groups)
-    write_model(result, args.bag, out, args.prior)
+    write_model(result, args.bag, out, args.prior, args.force)
     rep = report(result, out, k_sigma, groups)
     if robust is not None:
-        rep["robust_config"] = str(write_robust_config(params, args.bag, robust, k_sigma))
+        rep["robust_config"] = str(write_robust_config(params, args.bag, robust, k_sigma, args.force))
     if args.figure:
         from heli_lmi_ros.figures.identify import write_identify_figure
 
@@ -69,6 +80,13 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     )
     s.add_argument("--namespace", default=DEFAULT_NAMESPACE, help=f"vehicle namespace (default {DEFAULT_NAMESPACE})")
     s.add_argument("--delay", type=float, metavar="S", help="input delay, s (default: estimated)")
+    s.add_argument(
+        "--rigid-body",
+        action="store_true",
+        help="a vehicle's bag (or the nonlinear plant's): estimate the trim attitude, take the kinematics and "
+        "gravity exactly, and the pedal's side force and roll from the prior's tail-rotor geometry (default: the "
+        "linear plant's bag)",
+    )
     s.add_argument(
         "--config",
         help="the vehicle's servo dynamics and uncertainty_groups from this parameters YAML (default: no servos, "
