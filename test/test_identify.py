@@ -212,6 +212,13 @@ def test_cli_refuses_robust_config_paths_before_reading_the_bag(tmp_path, capsys
     assert existing.read_text() == "keep" and not (tmp_path / "m.yaml").exists()
 
 
+#: The plan of the noisier flight: longer cyclic pulses (3-2-1-1 unit 0.6 s) at peak 0.12, and a looser velocity
+#: hold, so that u and v wander more (up to 3.2 m/s; attitude up to 0.36 rad of the 0.5 rad limit).  With
+#: the default plan Xu's standard error is 3.4 % at this noise; with this one 1.5 %.
+SPEED_PLAN = default_plan((0.12, 0.12, 0.08, 0.08), unit=0.6)
+SPEED_INTEGRAL_WEIGHT = 1e-4
+
+
 # -- truth tests (a 90 s flight and the fit each take 10-20 s) --------------------------------------------
 @pytest.fixture(scope="module")
 def truth_bags(tmp_path_factory) -> dict[str, tuple]:
@@ -219,13 +226,15 @@ def truth_bags(tmp_path_factory) -> dict[str, tuple]:
     root = tmp_path_factory.mktemp("identify")
     nominal = load_model()
     bags = {}
-    for name, true, rate, start, noise in (
-        ("nominal", nominal, 100.0, 0.0, NOISE),
-        ("perturbed", perturbed(nominal, PERTURBATION), 200.0, 1000.0, NOISE),
-        ("noisy", perturbed(nominal, PERTURBATION), 100.0, 0.0, NOISE_REALISTIC),
+    for name, true, rate, start, noise, plan, weight in (
+        ("nominal", nominal, 100.0, 0.0, NOISE, default_plan(), 1e-3),
+        ("perturbed", perturbed(nominal, PERTURBATION), 200.0, 1000.0, NOISE, default_plan(), 1e-3),
+        ("noisy", perturbed(nominal, PERTURBATION), 100.0, 0.0, NOISE_REALISTIC, SPEED_PLAN, SPEED_INTEGRAL_WEIGHT),
     ):
         path = root / name
-        res = fly(true, default_plan(), path, 90.0, 100.0, rate, delay_plant(), noise, start_time=start, seed=3)
+        res = fly(
+            true, plan, path, 90.0, 100.0, rate, delay_plant(), noise, start_time=start, seed=3, integral_weight=weight
+        )
         assert not res.aborted
         bags[name] = (path, true)
     return bags
@@ -255,16 +264,17 @@ def test_identify_recovers_the_true_model(truth_bags, identified, case):
 
 
 @pytest.mark.slow
-def test_identify_with_noisier_odometry_meets_the_10_percent_goal(truth_bags, identified):
-    """0.05 m/s, 0.01 rad/s, 0.005 rad: dominant ones within the issue's 10 %, every fitted within 4 sigma.
+def test_identify_with_noisier_odometry_meets_the_3_percent_goal(truth_bags, identified):
+    """0.05 m/s, 0.01 rad/s, 0.005 rad on the speed plan: dominant ones within 3 %, every fitted within 4 sigma.
 
-    Xu's standard error is about 3.3 % here (its information is the velocities' slow wander, under the
-    largest noise), so 3 % is beyond a 90 s flight for it; the others' errors are below 0.6 %.
+    Xu's standard error is 1.5 % here (seeds 3-5; its information is the velocities' slow wander, under the
+    largest noise), so 3 % is two of them; the others' errors are below 0.6 %.
     """
     _, true = truth_bags["noisy"]
     res = identified["noisy"]
+    assert res.standard_errors["Xu"] / abs(res.values["Xu"]) < 0.02  # the plan's point: below the 3.4 % of the default
     for key in DOMINANT:
-        assert res.values[key] == pytest.approx(true.params[key], rel=0.10), key
+        assert res.values[key] == pytest.approx(true.params[key], rel=0.03), key
     for key in FITTED:
         assert abs(res.values[key] - true.params[key]) <= 4.0 * res.standard_errors[key], key
     assert res.values["delay"] == pytest.approx(DELAY, abs=1e-3)
@@ -301,7 +311,7 @@ def test_uncertainty_bounds_hold_every_fitted_key_within_k_sigma(identified, tmp
 
 @pytest.mark.slow
 def test_robust_parameters_refuse_a_bound_of_one(identified, tmp_path):
-    """At 100 sigma Xu's +-330 % leaves its sign open: refused in one line naming the group."""
+    """At 100 sigma Xu's +-150 % leaves its sign open: refused in one line naming the group."""
     with pytest.raises(ConfigError, match=r"^uncertainty group 'force' would need a bound of [\d.]+ at 100 sigma"):
         robust_parameters(identified["noisy"], tmp_path / "model.yaml", 100.0)
 
