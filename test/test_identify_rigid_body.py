@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
+import yaml
 from scipy.linalg import expm
 from scipy.spatial.transform import Rotation
 
@@ -12,12 +15,12 @@ from heli_lmi_ros.analysis.excitation_flight import fly
 from heli_lmi_ros.analysis.identify import (
     DOMINANT,
     attitude_terms,
-    identify,
     kinematic_input,
     tail_rotor_ratios,
 )
+from heli_lmi_ros.cli import main
 from heli_lmi_ros.model.actuators import ActuatorModel
-from heli_lmi_ros.model.hover import INPUT_NAMES, STATE_NAMES, build_matrices, load_model
+from heli_lmi_ros.model.hover import INPUT_NAMES, STATE_NAMES, build_matrices, default_model_path, load_model
 from heli_lmi_ros.model.trim import derivative, linearise, load_nonlinear, trim
 
 _S = {n: i for i, n in enumerate(STATE_NAMES)}
@@ -103,8 +106,26 @@ def reference(A: np.ndarray, B: np.ndarray) -> dict[str, float]:
     return ref
 
 
+def test_tail_rotor_ratios_are_the_linearisations_pedal_column(hover, tmp_path):
+    """The packaged file's geometry gives the pedal's v' and p' per unit r' of the nonlinear model's linearisation.
+
+    The referee is the linearisation's own pedal column (only the tail rotor's thrust moves with the pedal,
+    so the ratios are exact to the central differences' 1e-8); a model file without ``physical`` has none.
+    """
+    _, _, _, B = hover
+    ped = INPUT_NAMES.index("ped")
+    y, r = tail_rotor_ratios()
+    assert y == pytest.approx(B[_S["v"], ped] / B[_S["r"], ped], rel=1e-7)
+    assert r == pytest.approx(B[_S["p"], ped] / B[_S["r"], ped], rel=1e-7)
+    bare = tmp_path / "bare.yaml"
+    doc = yaml.safe_load(default_model_path().read_text(encoding="utf-8"))
+    del doc["physical"]
+    bare.write_text(yaml.safe_dump(doc))
+    assert tail_rotor_ratios(bare) is None
+
+
 @pytest.mark.slow
-def test_nonlinear_helicopter_identifies_within_10_percent_of_its_linearisation(hover, tmp_path):
+def test_nonlinear_helicopter_identifies_within_10_percent_of_its_linearisation(hover, tmp_path, capsys):
     """A 90 s flight of the nonlinear helicopter with odometry noise: every dominant derivative within 10 %.
 
     The odometry carries the real pose (4.8 degrees of trim roll); identify estimates that trim, takes the
@@ -121,10 +142,17 @@ def test_nonlinear_helicopter_identifies_within_10_percent_of_its_linearisation(
         nonlinear=(heli, point),
     )  # fmt: skip
     assert not res.aborted
-    result = identify(bag, rigid_body=True, tail_rotor=tail_rotor_ratios())
+    out = tmp_path / "identified.yaml"
+    assert main(["identify", str(bag), "--out", str(out), "--rigid-body", "--json"]) == 0
+    rep = json.loads(capsys.readouterr().out)
+    assert rep["rigid_body"] and rep["tail_rotor"] == list(tail_rotor_ratios())
+    value = {k: p["value"] for k, p in rep["parameters"].items()}
     ref = reference(A, B)
     for key in DOMINANT:
-        assert result.values[key] == pytest.approx(ref[key], rel=0.10), key
+        assert value[key] == pytest.approx(ref[key], rel=0.10), key
     for name, state in (("phi0", "phi"), ("theta0", "theta")):  # measured: 2.8 and 2.3 standard errors off
-        assert abs(result.values[name] - point.x[_S[state]]) <= 5.0 * result.standard_errors[name], name
-    assert result.values["delay"] == pytest.approx(0.02, abs=2e-3)
+        assert abs(value[name] - point.x[_S[state]]) <= 5.0 * rep["parameters"][name]["standard_error"], name
+    assert value["delay"] == pytest.approx(0.02, abs=2e-3)
+    description = yaml.safe_load(out.read_text(encoding="utf-8"))["description"]
+    assert f"trim attitude phi0 {value['phi0']:.4f} rad, theta0 {value['theta0']:.4f} rad" in description
+    assert load_model(out).params["Xu"] == value["Xu"]
