@@ -20,6 +20,10 @@ After the gains it also waits for a first reference for them (WARN, nothing publ
 law's heading origin is the reference heading of its first command (heli_lmi_ros.runtime.controller), so
 the loop starts at trim at whatever heading the reference generator holds.
 
+The flapping estimator runs on the gains' design model (``design_model``: the model file's or its nonlinear
+model's hover linearisation), and ``trim_feedforward`` adds the trim-map feedforward of
+:class:`heli_lmi_ros.runtime.law.TrimSchedule` (its map of the nonlinear model's trims, a few seconds at start-up).
+
 ``cmd`` is ``[lon lat col ped]``, each an offset from the model's hover trim (0 = trim, the
 failsafe default) normalised to +-1 of the model's full throw about trim (``delta_cyc_max``,
 ``delta_col_max``, ``delta_ped_max`` of the model file); the vehicle's actuator interface adds
@@ -50,7 +54,8 @@ from heli_lmi_ros.bag.messages import (
     vector_from_msg,
 )
 from heli_lmi_ros.model.actuators import from_params as actuator_from_params
-from heli_lmi_ros.model.hover import INPUT_NAMES, STATE_NAMES, load_model
+from heli_lmi_ros.model.hover import INPUT_NAMES, STATE_NAMES
+from heli_lmi_ros.model.trim import design_model_from_params, trim_map_from_params
 from heli_lmi_ros.nodes.common import FACTORY, HeliNode, main_for
 from heli_lmi_ros.runtime.controller import Command, Controller
 from heli_lmi_ros.runtime.diagnostics import NO_REFERENCE, controller_status
@@ -59,6 +64,9 @@ from heli_lmi_ros.settings import ACTUATOR_PARAMS
 
 PARAMS = (
     "model_file",
+    "design_model",
+    "trim_feedforward",
+    "trim_map_bounds",
     "control_rate",
     "state_timeout",
     "flapping_timeout",
@@ -76,10 +84,20 @@ class ControllerNode(HeliNode):
 
     def __init__(self) -> None:
         super().__init__(
-            "controller_node", PARAMS, read_only=("model_file", "control_rate", "control_trigger", "executor")
+            "controller_node",
+            PARAMS,
+            read_only=(
+                "model_file",
+                "design_model",
+                "trim_feedforward",
+                "trim_map_bounds",
+                "control_rate",
+                "control_trigger",
+                "executor",
+            ),
         )
         p = self.params
-        model = load_model(p["model_file"] or None)
+        model = design_model_from_params(p)  # the gains' design model: the flapping estimator's and the schedule's
         self.ctrl = Controller(
             model,
             1.0 / p["control_rate"],
@@ -87,6 +105,7 @@ class ControllerNode(HeliNode):
             p["flapping_timeout"],
             np.array(p["failsafe_command"]),
             actuator_from_params(p, model.B.shape[1]),
+            trim_map_from_params(p),
         )
         self.on_state = p["control_trigger"] == "state"
         # Everything touching the core runs in one mutually exclusive group; diagnostics beside it.
