@@ -25,7 +25,15 @@ theta psi) at every instant, weighted by one over each channel's residual RMS (t
 weights by the channel's spread).  In closed loop this is consistent when the odometry noise is white:
 the prediction depends on the commands, i.e. on past noise only.
 
-Only :data:`FITTED` and the delay are estimated; the other derivatives keep the prior file's values.
+Rigid body (``rigid_body=True``, ``heli-lmi identify --rigid-body``).  The package's linear plant is level at
+trim and linear in its kinematics; a vehicle (and the nonlinear plant) is neither, and its odometry carries
+the real pose.  Then the trim attitude :data:`TRIM_ATTITUDE` is estimated with the derivatives, the
+kinematics and gravity are linearised about it (:func:`attitude_terms`), the rest of the rigid-body
+equations enters as a known input computed from the measurements (:func:`kinematic_input`), and the pedal's
+side force and roll can be tied to Nped by the tail rotor's geometry (:func:`tail_rotor_ratios`).
+
+Only :data:`FITTED` and the delay (and the trim attitude) are estimated; the other derivatives keep the prior
+file's values.
 Cramér–Rao standard errors come from the Jacobian at the optimum and the residual variance,
 ``cov = s^2 (J^T J)^-1``; with coloured residuals (model error) they are optimistic.
 """
@@ -438,7 +446,8 @@ class Identification:
     Attributes
     ----------
     values, standard_errors, prior : dict[str, float]
-        Estimate, Cramér–Rao standard error and prior value of each fitted derivative, and ``delay`` (s;
+        Estimate, Cramér–Rao standard error and prior value of each fitted derivative, of the trim attitude
+        (``phi0``, ``theta0``, rad, rigid body only; its "prior" the flight's mean attitude) and ``delay`` (s;
         its "prior" is the start of the fit: the best of a coarse search on the prior model, or the given one).
     delay_fixed : bool
         The delay was given, not estimated.
