@@ -84,7 +84,7 @@ _TERMS = operator.itemgetter(
     "rho", "mass", "g", "rotation", "l_tr", "h_tr", "delta_col_max", "Omega", "R", "h_mr", "a_sigma", "rho_area",
     "kappa", "profile", "K_mu", "eps0", "eps_lam", "k_cyc", "k_h", "K_beta", "tip_tr", "delta_ped_max", "a_sigma_tr",
     "thrust_tr", "S_x", "S_y", "S_z", "eps_vf", "half_rho_vf", "C_La_vf", "stall2", "l_ht", "half_rho_ht", "C_La_ht",
-    "K_lambda_ht", "Ixx", "Iyy", "Izz", "tau_e_analog",
+    "K_lambda_ht", "Ixx", "Iyy", "Izz", "tau_e_analog", "col_trim", "ped_trim",
 )  # fmt: skip
 _TINY = 1e-24  # keeps 0/0 of the stall fade and of a zero-inflow rotor finite, far below any physical term
 
@@ -118,6 +118,14 @@ class NonlinearHeli:
     def constants(self) -> dict[str, float]:
         """The physical values and the derived constants of every component (computed once)."""
         return _constants(self)
+
+    @cached_property
+    def array_constants(self) -> dict[str, np.ndarray]:
+        """:attr:`constants` as arrays, 0-d for a float: a batch's operands.
+
+        numpy multiplies an array by a 0-d array a third faster than by a Python float (no scalar conversion).
+        """
+        return {k: np.asarray(v) for k, v in self.constants.items()}
 
     @property
     def tip_speed(self) -> float:
@@ -168,7 +176,9 @@ def _inflow(xp: ModuleType, alpha: Any, beta: float, mu2: Any, mu_z: Any, start:
     Solves ``lambda = C_T / (2 sqrt(mu^2 + (lambda - mu_z)^2))`` (Gavrilets' lambda_0 equation) by Newton steps
     from its exact solution at ``mu = 0`` (axial flight), the root of ``lambda^2 + (beta / 2 - mu_z) lambda -
     alpha / 2 = 0``, or from ``start``: at most :data:`INFLOW_NEWTON_STEPS` (:data:`INFLOW_WARM_STEPS` from
-    ``start``), stopping after a step below :data:`INFLOW_STOP` relative (every row's, for a batch).
+    ``start``), stopping after a step below :data:`INFLOW_STOP` relative (every row's, for a batch). A batch from
+    ``start`` takes all its steps: the test costs a quarter of a step, and a step past convergence moves lambda by
+    rounding only.
     """
     if start is None:
         half_b = mu_z - 0.5 * beta
@@ -188,12 +198,12 @@ def _inflow(xp: ModuleType, alpha: Any, beta: float, mu2: Any, mu_z: Any, start:
         if xp is math:
             if abs(delta) <= stop * abs(lam):
                 break
-        elif (abs(delta) <= stop * abs(lam)).all():
+        elif start is None and (abs(delta) <= stop * abs(lam)).all():
             break
     return lam
 
 
-def _rotor(xp: ModuleType, a_sigma: float, theta0: Any, mu2: Any, mu_z: Any, start: Any) -> tuple[Any, Any]:
+def _rotor(xp: ModuleType, a_sigma: Any, theta0: Any, mu2: Any, mu_z: Any, start: Any = None) -> tuple[Any, Any]:
     """Compute blade-element thrust with momentum inflow (Gavrilets): ``(lambda_i, C_T)``.
 
     ``C_T = (a sigma / 2) [theta0 (1/3 + mu^2 / 2) + (mu_z - lambda_i) / 2]``; ``mu_z`` is the shaft-axis
@@ -204,7 +214,22 @@ def _rotor(xp: ModuleType, a_sigma: float, theta0: Any, mu2: Any, mu_z: Any, sta
     return lam, alpha - 0.25 * a_sigma * lam
 
 
-def _surface(xp: ModuleType, half_rho_s: float, lift_slope: float, stall2: float, along: Any, normal: Any) -> Any:
+def _both(fn: Any, first: tuple[Any, ...], second: tuple[Any, ...], like: np.ndarray) -> tuple[Any, Any]:
+    """Return ``fn(np, *first)`` and ``fn(np, *second)`` of a batch (two rotors, two surfaces), ``like`` a column (N,).
+
+    The two are one ``(2, N)`` problem: the same arithmetic entry by entry at half the numpy calls (each costs
+    about as much for one helicopter as for a hundred). Floats call ``fn`` twice instead (cheaper than this call).
+    """
+    pair = np.empty((len(first), 2, *like.shape))
+    for row, x, y in zip(pair, first, second, strict=True):
+        row[0], row[1] = x, y
+    out = fn(np, *pair)
+    if isinstance(out, tuple):
+        return tuple(o[0] for o in out), tuple(o[1] for o in out)
+    return out[0], out[1]
+
+
+def _surface(xp: ModuleType, half_rho_s: Any, lift_slope: Any, stall2: Any, along: Any, normal: Any) -> Any:
     """Compute the normal force on a fin or stabilizer moving at ``along`` (chordwise) and ``normal``, N.
 
     ``-rho S (C_La |along| normal * fade + |normal| normal) / 2`` (Gavrilets' fin / stabilizer force);
@@ -225,6 +250,8 @@ def _constants(model: NonlinearHeli) -> dict[str, float]:
     return {
         **P,
         "g": model.g,
+        "col_trim": model.col_trim,
+        "ped_trim": model.ped_trim,
         "rho_area": P["rho"] * area,
         "sigma": sigma,
         "a_sigma": P["lift_slope"] * sigma,
@@ -261,7 +288,10 @@ def _control_columns(batch: int | None, controls: np.ndarray) -> list[Any]:
     """Split controls into columns: floats for one state (``batch`` None), arrays of ``batch`` rows otherwise."""
     if batch is None:
         return np.asarray(controls, dtype=float).tolist()
-    return list(np.ascontiguousarray(np.broadcast_to(np.asarray(controls, dtype=float), (batch, 4)).T))
+    u = np.asarray(controls, dtype=float)
+    if u.shape != (batch, 4):  # np.broadcast_to costs as much as the rest of this call
+        u = np.broadcast_to(u, (batch, 4))
+    return list(np.ascontiguousarray(u.T))
 
 
 def _assemble(single: bool, cols: Any) -> np.ndarray:
@@ -326,9 +356,11 @@ def rk4_step(
         def stage(h: float, k: list[float]) -> Any:
             return [x + h * d for x, d in zip(s, k, strict=True)]
     else:  # the (15, N) columns in one operation (the same arithmetic, entry by entry)
+        stacked: list[np.ndarray] = []  # k1, k2, k3 as (15, N), for the step's sum too
 
         def stage(h: float, k: list[np.ndarray]) -> Any:
-            return s + h * np.array(k)
+            stacked.append(np.array(k))
+            return s + h * stacked[-1]
 
     k1, inflow = _derivative(model, xp, s, c, wind=wind)
     k2, inflow = _derivative(model, xp, stage(0.5 * dt, k1), c_half, inflow, wind)
@@ -339,7 +371,7 @@ def rk4_step(
         norm = math.sqrt(new[6] ** 2 + new[7] ** 2 + new[8] ** 2 + new[9] ** 2)
         new[6:10] = [x / norm for x in new[6:10]]
         return np.array(new)
-    a, b, d, e = (np.array(k) for k in (k1, k2, k3, k4))
+    a, b, d, e = (*stacked, np.array(k4))
     new = s + dt / 6.0 * (a + 2.0 * (b + d) + e)
     new[6:10] /= np.sqrt(new[6] ** 2 + new[7] ** 2 + new[8] ** 2 + new[9] ** 2)
     return np.ascontiguousarray(new.T)
@@ -361,14 +393,16 @@ def _derivative(
     (
         rho, m, g, rot, lt, ht, d_col, omega, radius, h, a_sigma, rho_area, kappa, profile, k_mu, eps0, eps_lam,
         k_cyc, k_h0, k_beta, tip_tr, d_ped, a_sigma_tr, thrust_tr_k, s_x, s_y, s_z, eps_vf, half_rho_vf, cla_vf,
-        stall2, lh, half_rho_ht, cla_ht, k_lam_ht, ixx, iyy, izz, tau,
-    ) = _TERMS(model.constants)  # fmt: skip
+        stall2, lh, half_rho_ht, cla_ht, k_lam_ht, ixx, iyy, izz, tau, col_trim, ped_trim,
+    ) = _TERMS(model.constants if xp is math else model.array_constants)  # fmt: skip
     _, _, _, u, v, w, q0, q1, q2, q3, p, q, r, a, b = s
     lon, lat, col, ped = c
     # body -> NED rotation from the (unit) quaternion; gravity in body axes is g * its third row
-    r31, r32, r33 = 2.0 * (q1 * q3 - q0 * q2), 2.0 * (q2 * q3 + q0 * q1), 1.0 - 2.0 * (q1 * q1 + q2 * q2)
-    r11, r12, r13 = 1.0 - 2.0 * (q2 * q2 + q3 * q3), 2.0 * (q1 * q2 - q0 * q3), 2.0 * (q1 * q3 + q0 * q2)
-    r21, r22, r23 = 2.0 * (q1 * q2 + q0 * q3), 1.0 - 2.0 * (q1 * q1 + q3 * q3), 2.0 * (q2 * q3 - q0 * q1)
+    q11, q22, q33 = q1 * q1, q2 * q2, q3 * q3  # the nine products, each once
+    q01, q02, q03, q12, q13, q23 = q0 * q1, q0 * q2, q0 * q3, q1 * q2, q1 * q3, q2 * q3
+    r31, r32, r33 = 2.0 * (q13 - q02), 2.0 * (q23 + q01), 1.0 - 2.0 * (q11 + q22)
+    r11, r12, r13 = 1.0 - 2.0 * (q22 + q33), 2.0 * (q12 - q03), 2.0 * (q13 + q02)
+    r21, r22, r23 = 2.0 * (q12 + q03), 1.0 - 2.0 * (q11 + q33), 2.0 * (q23 - q01)
     ua, va, wa = u, v, w  # velocity relative to the air: the loads' (below); u, v, w: the kinematics'
     if wind is not None:
         wn, we, wd = (float(x) for x in wind)
@@ -380,11 +414,21 @@ def _derivative(
     lam = lam_tr = None
     flap_a = flap_b = 0.0  # TPP tilt the rotor drives a, b towards (Mettler form, data README 2)
     if model.rotor:
-        theta0 = model.col_trim + col * d_col
+        theta0 = col_trim + col * d_col
         tip = (omega - rot * r) * radius  # governor holds rpm relative to the airframe (data README 4.4)
         uh, vh = ua - h * q, va + h * p  # hub velocity (to the air), hub h_mr above the CG
         mu2, mu_z = (uh * uh + vh * vh) / (tip * tip), wa / tip
-        lam, ct = _rotor(xp, a_sigma, theta0, mu2, mu_z, start[0])
+        # tail rotor at (-l_tr, 0, -h_tr), thrust along rotation * y; more pedal = nose right
+        ut, vt, wt = ua - ht * q, va - lt * r + ht * p, wa + lt * q
+        theta_tr = ped_trim - rot * ped * d_ped
+        mu2_tr, mu_z_tr = (ut * ut + wt * wt) / (tip_tr * tip_tr), -rot * vt / tip_tr
+        if xp is math:
+            lam, ct = _rotor(xp, a_sigma, theta0, mu2, mu_z, start[0])
+            lam_tr, ct_tr = _rotor(xp, a_sigma_tr, theta_tr, mu2_tr, mu_z_tr, start[1])
+        else:
+            warm = () if start[0] is None else start
+            main, tail = (a_sigma, theta0, mu2, mu_z, *warm[:1]), (a_sigma_tr, theta_tr, mu2_tr, mu_z_tr, *warm[1:])
+            (lam, ct), (lam_tr, ct_tr) = _both(_rotor, main, tail, u)
         dyn = rho_area * tip * tip
         thrust = ct * dyn
         # C_Q = C_T (kappa lambda_i - mu_z) + sigma C_d0 (1 + 7/3 mu^2) / 8 (Gavrilets; kappa: data README 4.5)
@@ -405,12 +449,6 @@ def _derivative(
         ml = k_beta * b + h * hy
         mm = k_beta * a - h * hx
         mn = rot * torque  # reaction of the rotor drive on the airframe
-        # tail rotor at (-l_tr, 0, -h_tr), thrust along rotation * y; more pedal = nose right
-        ut, vt, wt = ua - ht * q, va - lt * r + ht * p, wa + lt * q
-        theta_tr = model.ped_trim - rot * ped * d_ped
-        lam_tr, ct_tr = _rotor(
-            xp, a_sigma_tr, theta_tr, (ut * ut + wt * wt) / (tip_tr * tip_tr), -rot * vt / tip_tr, start[1]
-        )
         ty = rot * ct_tr * thrust_tr_k
         v_itr = lam_tr * tip_tr
         fy = fy + ty
@@ -425,12 +463,17 @@ def _derivative(
         fz = fz + k * s_z * wf
         # vertical fin at the tail-rotor hub, in eps_vf of the tail wake (the wake runs along -rotation * y)
         v_fin = va - lt * r + ht * p + rot * eps_vf * v_itr
-        y_fin = _surface(xp, half_rho_vf, cla_vf, stall2, ua - ht * q, v_fin)
+        # and the horizontal stabilizer l_ht aft of the CG, in K_lambda v_i of main-rotor wash
+        along_vf, w_ht = ua - ht * q, wa + lh * q - k_lam_ht * v_i
+        if xp is math:
+            y_fin = _surface(xp, half_rho_vf, cla_vf, stall2, along_vf, v_fin)
+            z_ht = _surface(xp, half_rho_ht, cla_ht, stall2, ua, w_ht)
+        else:
+            fin, stab = (half_rho_vf, cla_vf, stall2, along_vf, v_fin), (half_rho_ht, cla_ht, stall2, ua, w_ht)
+            y_fin, z_ht = _both(_surface, fin, stab, u)
         fy = fy + y_fin
         ml = ml + ht * y_fin
         mn = mn - lt * y_fin
-        # horizontal stabilizer l_ht aft of the CG, in K_lambda v_i of main-rotor wash
-        z_ht = _surface(xp, half_rho_ht, cla_ht, stall2, ua, wa + lh * q - k_lam_ht * v_i)
         fz = fz + z_ht
         mm = mm + lh * z_ht
     return [
