@@ -81,10 +81,11 @@ PHYSICAL_KEYS: tuple[str, ...] = (
 _I = {name: k for k, name in enumerate(STATE_NAMES)}
 #: The constants :func:`_derivative` reads, fetched in one call (one dictionary look-up each costs ~5 % of a call).
 _TERMS = operator.itemgetter(
-    "rho", "mass", "g", "rotation", "l_tr", "h_tr", "delta_col_max", "Omega", "R", "h_mr", "a_sigma", "rho_area",
-    "kappa", "profile", "K_mu", "eps0", "eps_lam", "k_cyc", "k_h", "K_beta", "tip_tr", "delta_ped_max", "a_sigma_tr",
-    "thrust_tr", "S_x", "S_y", "S_z", "eps_vf", "half_rho_vf", "C_La_vf", "stall2", "l_ht", "half_rho_ht", "C_La_ht",
-    "K_lambda_ht", "Ixx", "Iyy", "Izz", "tau_e_analog", "col_trim", "ped_trim",
+    "drag", "mass", "g", "rotation", "l_tr", "h_tr", "delta_col_max", "Omega", "R", "h_mr", "a_sigma", "rho_area",
+    "kappa", "profile", "two_K_mu", "rot_eps0", "eps_lam", "k_cyc", "k_h", "K_beta", "tip_tr", "delta_ped_max",
+    "a_sigma_tr", "thrust_tr", "S_x", "S_y", "S_z", "rot_eps_vf", "half_rho_vf", "C_La_vf", "stall2", "l_ht",
+    "half_rho_ht", "C_La_ht", "K_lambda_ht", "Ixx", "Iyy", "Izz", "tau_e_analog", "col_trim", "ped_trim", "tip_tr2",
+    "Iyy_Izz", "Izz_Ixx", "Ixx_Iyy",
 )  # fmt: skip
 _TINY = 1e-24  # keeps 0/0 of the stall fade and of a zero-inflow rotor finite, far below any physical term
 
@@ -247,6 +248,8 @@ def _constants(model: NonlinearHeli) -> dict[str, float]:
     sigma_tr = P["n_blades_tr"] * P["chord_tr"] / (math.pi * P["R_tr"])
     tip_tr = P["n_tr"] * P["Omega"] * P["R_tr"]
     lock = P["rho"] * P["chord"] * P["lift_slope"] * P["R"] ** 4 / P["I_beta"]
+    # cross-coupling eps = 8 (nu^2 - 1) / gamma* = eps0 (1 + a sigma / (16 lambda)) (data README 4.2)
+    eps0 = 8.0 * P["K_beta"] / (P["I_beta"] * P["Omega"] ** 2) / lock
     return {
         **P,
         "g": model.g,
@@ -259,8 +262,6 @@ def _constants(model: NonlinearHeli) -> dict[str, float]:
         "profile": sigma * P["Cd0"] / 8.0,
         # profile H-force k_H / (Omega R) = rho A sigma C_d0 / 4 (data README 4.3)
         "k_h": P["rho"] * area * sigma * P["Cd0"] / 4.0,
-        # cross-coupling eps = 8 (nu^2 - 1) / gamma* = eps0 (1 + a sigma / (16 lambda)) (data README 4.2)
-        "eps0": 8.0 * P["K_beta"] / (P["I_beta"] * P["Omega"] ** 2) / lock,
         "eps_lam": P["lift_slope"] * sigma / 16.0,
         "k_cyc": P["K_cyc"] * P["delta_cyc_max"],
         "tip_tr": tip_tr,
@@ -269,6 +270,15 @@ def _constants(model: NonlinearHeli) -> dict[str, float]:
         "half_rho_vf": 0.5 * P["rho"] * P["S_vf"],
         "half_rho_ht": 0.5 * P["rho"] * P["S_ht"],
         "stall2": P["stall_ratio"] ** 2,
+        # products of constants alone, formed here in the order the derivative's expressions form them
+        "drag": -0.5 * P["rho"],
+        "two_K_mu": 2.0 * P["K_mu"],
+        "rot_eps0": P["rotation"] * eps0,
+        "rot_eps_vf": P["rotation"] * P["eps_vf"],
+        "tip_tr2": tip_tr * tip_tr,
+        "Iyy_Izz": P["Iyy"] - P["Izz"],
+        "Izz_Ixx": P["Izz"] - P["Ixx"],
+        "Ixx_Iyy": P["Ixx"] - P["Iyy"],
     }
 
 
@@ -391,9 +401,10 @@ def _derivative(
     mass's NED velocity (None: still air); the loads see the body velocity relative to it (module docstring).
     """
     (
-        rho, m, g, rot, lt, ht, d_col, omega, radius, h, a_sigma, rho_area, kappa, profile, k_mu, eps0, eps_lam,
-        k_cyc, k_h0, k_beta, tip_tr, d_ped, a_sigma_tr, thrust_tr_k, s_x, s_y, s_z, eps_vf, half_rho_vf, cla_vf,
-        stall2, lh, half_rho_ht, cla_ht, k_lam_ht, ixx, iyy, izz, tau, col_trim, ped_trim,
+        drag, m, g, rot, lt, ht, d_col, omega, radius, h, a_sigma, rho_area, kappa, profile, two_k_mu, rot_eps0,
+        eps_lam, k_cyc, k_h0, k_beta, tip_tr, d_ped, a_sigma_tr, thrust_tr_k, s_x, s_y, s_z, rot_eps_vf, half_rho_vf,
+        cla_vf, stall2, lh, half_rho_ht, cla_ht, k_lam_ht, ixx, iyy, izz, tau, col_trim, ped_trim, tip_tr2, iyy_izz,
+        izz_ixx, ixx_iyy,
     ) = _TERMS(model.constants if xp is math else model.array_constants)  # fmt: skip
     _, _, _, u, v, w, q0, q1, q2, q3, p, q, r, a, b = s
     lon, lat, col, ped = c
@@ -421,7 +432,7 @@ def _derivative(
         # tail rotor at (-l_tr, 0, -h_tr), thrust along rotation * y; more pedal = nose right
         ut, vt, wt = ua - ht * q, va - lt * r + ht * p, wa + lt * q
         theta_tr = ped_trim - rot * ped * d_ped
-        mu2_tr, mu_z_tr = (ut * ut + wt * wt) / (tip_tr * tip_tr), -rot * vt / tip_tr
+        mu2_tr, mu_z_tr = (ut * ut + wt * wt) / tip_tr2, -rot * vt / tip_tr
         if xp is math:
             lam, ct = _rotor(xp, a_sigma, theta0, mu2, mu_z, start[0])
             lam_tr, ct_tr = _rotor(xp, a_sigma_tr, theta_tr, mu2_tr, mu_z_tr, start[1])
@@ -436,8 +447,8 @@ def _derivative(
         v_i = lam * tip
         # flap-back / dihedral d a1 / d mu = 2 K_mu (4/3 theta0 - lambda) (Gavrilets; data README 4.3),
         # hub-spring cross-coupling A_b = rotation * eps, B_a = -rotation * eps (data README 4.2)
-        back = 2.0 * k_mu * (4.0 / 3.0 * theta0 - lam) / tip
-        eps = rot * eps0 * (1.0 + eps_lam / lam)
+        back = two_k_mu * (4.0 / 3.0 * theta0 - lam) / tip
+        eps = rot_eps0 * (1.0 + eps_lam / lam)
         flap_a = eps * b + k_cyc * lon + back * uh
         flap_b = -eps * a + k_cyc * lat - back * vh
         # thrust along the TPP normal, profile H-force at the hub (data README 4.3); moments about the CG
@@ -457,12 +468,12 @@ def _derivative(
     if model.airframe:
         # fuselage in the main-rotor wash, at the CG (Gavrilets)
         wf = wa - v_i
-        k = -0.5 * rho * xp.sqrt(ua * ua + va * va + wf * wf)
+        k = drag * xp.sqrt(ua * ua + va * va + wf * wf)
         fx = fx + k * s_x * ua
         fy = fy + k * s_y * va
         fz = fz + k * s_z * wf
         # vertical fin at the tail-rotor hub, in eps_vf of the tail wake (the wake runs along -rotation * y)
-        v_fin = va - lt * r + ht * p + rot * eps_vf * v_itr
+        v_fin = va - lt * r + ht * p + rot_eps_vf * v_itr
         # and the horizontal stabilizer l_ht aft of the CG, in K_lambda v_i of main-rotor wash
         along_vf, w_ht = ua - ht * q, wa + lh * q - k_lam_ht * v_i
         if xp is math:
@@ -487,9 +498,9 @@ def _derivative(
         0.5 * (q0 * p + q2 * r - q3 * q),
         0.5 * (q0 * q - q1 * r + q3 * p),
         0.5 * (q0 * r + q1 * q - q2 * p),
-        ((iyy - izz) * q * r + ml) / ixx,
-        ((izz - ixx) * p * r + mm) / iyy,
-        ((ixx - iyy) * p * q + mn) / izz,
+        (iyy_izz * q * r + ml) / ixx,
+        (izz_ixx * p * r + mm) / iyy,
+        (ixx_iyy * p * q + mn) / izz,
         -q + (flap_a - a) / tau,
         -p + (flap_b - b) / tau,
     ], (lam, lam_tr)
