@@ -537,6 +537,13 @@ def check_consistency(p: Mapping[str, Any], present: Collection[str] | None = No
             "'design_model' must be 'packaged' with design 'robust' (its uncertainty set scales the model file's "
             f"derivatives), got '{p['design_model']}'"
         )
+    # the trim map schedules the body velocities and the heading (model.trim.MAP_AXES and psi), one per command
+    scheduled = {"u", "v", "w", "psi"}
+    if has("trim_feedforward", "tracked_states") and p["trim_feedforward"] and set(p["tracked_states"]) != scheduled:
+        raise ConfigError(
+            f"'trim_feedforward' needs 'tracked_states' {sorted(scheduled)} in any order (the trim map's body "
+            f"velocities and the heading), got {p['tracked_states']}"
+        )
     if has("uncertainty_groups", "uncertainty_bounds"):
         parse_groups(p["uncertainty_groups"], p["uncertainty_bounds"])
 

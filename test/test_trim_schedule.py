@@ -9,8 +9,10 @@ from models import dare_result
 
 from heli_lmi_ros import cli
 from heli_lmi_ros.errors import ConfigError
+from heli_lmi_ros.model import trim as trim_module
 from heli_lmi_ros.model.trim import (
     FD_NOISE,
+    MU_MAX,
     _body_equations,
     _fd_jacobian,
     build_trim_map,
@@ -161,6 +163,40 @@ def test_gains_the_map_cannot_schedule_are_refused(trim_map, model, rng):
     ctrl = Controller(model, 0.01, trim_map=trim_map)
     assert not ctrl.set_gains(K, L, ["u", "v", "theta"])
     assert ctrl.counters.rejected["gains_not_trim_scheduled"] == 1
+
+
+@pytest.mark.parametrize(
+    "tracked", [["psi", "w", "v", "u"], ["u", "v", "w"], ["u", "v", "theta", "psi"], ["u", "v", "w", "psi", "r"]]
+)
+def test_the_settings_refuse_the_tracked_states_the_schedule_refuses(trim_map, model, tracked):
+    """validate refuses trim_feedforward with exactly the tracked states TrimSchedule cannot schedule, naming both."""
+    try:
+        TrimSchedule(trim_map, model, tracked)
+        schedulable = True
+    except ValueError:
+        schedulable = False
+    per_reference = ("reference_bounds", "error_weight", "integral_weight", "reference_omega")
+    values = {"tracked_states": tracked, "trim_feedforward": True, **{k: validate({})[k][:1] for k in per_reference}}
+    if schedulable:
+        assert validate(values)["tracked_states"] == tracked
+    else:
+        with pytest.raises(ConfigError, match="'trim_feedforward' needs 'tracked_states'"):
+            validate(values)
+    assert validate({**values, "trim_feedforward": False})["tracked_states"] == tracked  # off: any tracked states
+
+
+def test_a_trim_map_beyond_the_range_is_refused_at_its_corner_naming_the_bounds(heli, monkeypatch):
+    """Each bound is inside mu <= 0.15, the corner (19, 19, 0) m/s is not: refused before the map is built."""
+    bounds = [19.0, 19.0, 0.0]
+    assert max(bounds) / heli.tip_speed <= MU_MAX < np.linalg.norm(bounds) / heli.tip_speed
+    params = validate({"trim_feedforward": True, "trim_map_bounds": bounds})
+
+    def never(*args):
+        raise AssertionError("the map was built")
+
+    monkeypatch.setattr(trim_module, "build_trim_map", never)
+    with pytest.raises(ConfigError, match=r"'trim_map_bounds' \[19.0, 19.0, 0.0\] m/s: .*advance ratio"):
+        trim_map_from_params(params)
 
 
 def test_the_hover_design_model_is_the_linearisation_without_its_rounding(heli):

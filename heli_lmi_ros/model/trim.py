@@ -383,8 +383,8 @@ class TrimMap:
     Attributes
     ----------
     axes : tuple of 3 ndarrays
-        The grid of body u, v, w, m/s, each increasing, with at least :data:`MAP_MIN_POINTS` points or one
-        (0: that velocity is not scheduled).
+        The grid of body u, v, w, m/s, each increasing, with at least 4 points (the cubic spline's; :func:`map_axes`
+        gives :data:`MAP_MIN_POINTS`) or one (that velocity is not scheduled: held at the map's value there).
     x : ndarray, shape (n_u, n_v, n_w, 11)
         Trim state minus the hover trim's, the linear model's order and units.
     inputs : ndarray, shape (n_u, n_v, n_w, 4)
@@ -468,10 +468,23 @@ def build_trim_map(model: NonlinearHeli, axes: tuple[np.ndarray, np.ndarray, np.
 
 
 def trim_map_from_params(params: Mapping[str, Any]) -> TrimMap | None:
-    """Return the trim map ``trim_feedforward`` asks for (None: off), over ``trim_map_bounds`` of the model file."""
+    """Return the trim map ``trim_feedforward`` asks for (None: off), over ``trim_map_bounds`` of the model file.
+
+    Raises
+    ------
+    ConfigError
+        The grid's corner beyond the model's range, or a grid point without a trim (the message names
+        ``trim_map_bounds``).
+    """
     if not params["trim_feedforward"]:
         return None
-    return build_trim_map(load_nonlinear(params["model_file"] or None), map_axes(params["trim_map_bounds"]))
+    bounds = params["trim_map_bounds"]
+    model = load_nonlinear(params["model_file"] or None)
+    try:
+        _check_range(model, math.hypot(*bounds))  # the grid's farthest corner, before its trims are solved
+        return build_trim_map(model, map_axes(bounds))
+    except ConfigError as exc:
+        raise ConfigError(f"'trim_map_bounds' {list(bounds)} m/s: {exc}") from None
 
 
 def design_model_from_params(params: Mapping[str, Any]) -> HeliModel:
