@@ -9,7 +9,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from heli_lmi_ros.cli.common import EXIT_FAILED, add_config, flown_gains, jsonable, load_params
+from heli_lmi_ros.cli.common import EXIT_FAILED, add_config, add_plant, flown_gains, jsonable, load_params
 from heli_lmi_ros.errors import ConfigError
 
 
@@ -38,7 +38,7 @@ def cmd_campaign(args: argparse.Namespace) -> int:
             "[0.2], or --config config/heli_lmi_robust.yaml"
         )
     gains, certs = flown_gains(args, params, design)
-    task = prepare(params, design, gains.K, gains.L, seed, gains.lags, args.plant)
+    task = prepare(params, design, gains.K, gains.L, seed, gains.lags, params["plant_model"])
     t0 = time.perf_counter()
     result = run_campaign(task, samples, batch, args.scheduler)
     wall = time.perf_counter() - t0
@@ -48,7 +48,7 @@ def cmd_campaign(args: argparse.Namespace) -> int:
     report: dict[str, Any] = {
         "samples": samples,
         "seed": seed,
-        "plant": args.plant,
+        "plant": params["plant_model"],
         "vertex_count": task.uset.vertex_count,
         "groups": {g.name: {"keys": list(g.keys), "delta": g.delta} for g in task.uset.groups},
         "model_files": [nom.name for nom in task.uset.nominals],
@@ -124,12 +124,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     s.add_argument("--seed", type=int, help="campaign seed (default: seed)")
     s.add_argument("--batch", type=int, help="samples per batch (default: campaign_batch)")
     s.add_argument("--scheduler", help="dask.distributed scheduler address; default: in process")
-    s.add_argument(
-        "--plant",
-        choices=("linear", "nonlinear"),
-        default="linear",
-        help="fly the set's linear models, or the nonlinear helicopter with its physical parameters scaled by the "
-        "same draws (doc/nonlinear.md)",
+    add_plant(
+        s,
+        "fly the set's linear models, or the nonlinear helicopter with its physical parameters scaled by the same "
+        "draws (doc/nonlinear.md)",
     )
     s.add_argument("--vertices", action="store_true", help="also certify the gains at every vertex of the set")
     s.add_argument(
