@@ -62,19 +62,17 @@ from heli_lmi_ros.runtime.diagnostics import NO_REFERENCE, controller_status
 from heli_lmi_ros.runtime.watchdog import Watchdog
 from heli_lmi_ros.settings import ACTUATOR_PARAMS
 
-PARAMS = (
+#: Fixed after start-up: the design model, the trim map and the loop's timing are built from them once.
+READ_ONLY = (
     "model_file",
     "design_model",
     "trim_feedforward",
     "trim_map_bounds",
     "control_rate",
-    "state_timeout",
-    "flapping_timeout",
-    "failsafe_command",
     "control_trigger",
     "executor",
-    *ACTUATOR_PARAMS,
 )
+PARAMS = (*READ_ONLY, "state_timeout", "flapping_timeout", "failsafe_command", *ACTUATOR_PARAMS)
 NS = 1e9
 FRAME_RULE = "world frame *_ned | *_enu | map | odom | earth | world, body frame *_frd | *_flu | base_link"
 
@@ -83,19 +81,7 @@ class ControllerNode(HeliNode):
     """The controller of the module docstring: u = K x_a + L r on cmd, failsafe on stale or bad input."""
 
     def __init__(self) -> None:
-        super().__init__(
-            "controller_node",
-            PARAMS,
-            read_only=(
-                "model_file",
-                "design_model",
-                "trim_feedforward",
-                "trim_map_bounds",
-                "control_rate",
-                "control_trigger",
-                "executor",
-            ),
-        )
+        super().__init__("controller_node", PARAMS, read_only=READ_ONLY)
         p = self.params
         model = design_model_from_params(p)  # the gains' design model: the flapping estimator's and the schedule's
         self.ctrl = Controller(
