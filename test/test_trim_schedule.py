@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 import pytest
 import yaml
@@ -67,6 +69,24 @@ def test_a_body_velocity_trim_is_the_level_trim_at_its_velocity(heli):
     bound = np.linalg.norm(np.linalg.inv(J), 2) * (np.linalg.norm(level.residual) + np.linalg.norm(body.residual))
     assert np.linalg.norm(body.unknowns - level.unknowns) <= 2.0 * bound + 1e-15
     assert np.array_equal(body.x[VELOCITY], level.x[VELOCITY])
+
+
+def test_a_body_velocity_trim_from_hover_reaches_every_direction_of_a_map(heli):
+    """From hover (no start), every node of a +-2 m/s map and its +-4 m/s corners: the map's trims, to 1e-9.
+
+    The map reaches each node from its nearest solved neighbour, another path to the same root of the same
+    equations; straight from hover, ``hybr`` fails where v and w are both negative.
+    """
+    hover_map = build_trim_map(heli, map_axes([4.0, 4.0, 4.0]))
+    hover = trim(heli, 0.0)
+    index = [np.flatnonzero(np.isin(ax, (-4.0, -2.0, 0.0, 2.0, 4.0))) for ax in hover_map.axes]
+    for i, j, k in itertools.product(*index):
+        v = np.array([hover_map.axes[a][n] for a, n in enumerate((i, j, k))])
+        if not v.any() or (np.abs(v).max() == 4.0 and np.abs(v).min() < 4.0):  # the nodes at 2 m/s, and corners
+            continue
+        point = trim_at_velocity(heli, v)
+        assert np.allclose(point.inputs - hover.inputs, hover_map.inputs[i, j, k], rtol=0.0, atol=1e-9), v
+        assert np.allclose(point.x - hover.x, hover_map.x[i, j, k], rtol=0.0, atol=1e-9), v
 
 
 def test_a_body_velocity_trim_outside_the_range_is_refused(heli):

@@ -219,7 +219,7 @@ def trim_at_velocity(model: NonlinearHeli, velocity: np.ndarray, start: np.ndarr
         Body velocity, m/s; its magnitude over ``Omega R`` must not exceed :data:`MU_MAX`.
     start : ndarray, shape (8,), optional
         Initial ``[theta phi a b lon lat col ped]`` (a neighbouring trim's :attr:`Trim.unknowns`); default: from the
-        hover trim, continued along the velocity in steps of at most 2.5 m/s.
+        hover trim, continued along u, then v, then w in steps of at most 2.5 m/s.
 
     Raises
     ------
@@ -227,10 +227,15 @@ def trim_at_velocity(model: NonlinearHeli, velocity: np.ndarray, start: np.ndarr
         Speed outside the model's range, or no convergence (the message names the velocity).
     """
     velocity = np.asarray(velocity, dtype=float)
-    if start is None:  # from hover, along the velocity in steps of at most 2.5 m/s
-        z = trim(model, 0.0).unknowns
-        for s in np.linspace(0.0, 1.0, math.ceil(np.linalg.norm(velocity) / _CONTINUATION_STEP) + 1)[1:]:
-            z = _solve_body(model, s * velocity, z)
+    if start is None:
+        # from hover one axis at a time, in steps of at most 2.5 m/s: straight along the velocity hybr fails where v
+        # and w are both negative (at 52 of the 274 nodes of the default trim map, and already at 0.7 m/s)
+        _check_range(model, float(np.linalg.norm(velocity)))
+        z, reached = trim(model, 0.0).unknowns, np.zeros(3)
+        for k in np.flatnonzero(velocity):
+            for s in np.linspace(0.0, velocity[k], math.ceil(abs(velocity[k]) / _CONTINUATION_STEP) + 1)[1:]:
+                reached[k] = s
+                z = _solve_body(model, reached.copy(), z)
     else:
         z = _solve_body(model, velocity, np.asarray(start, dtype=float))
 
