@@ -382,8 +382,9 @@ class TrimMap:
     """Trims of the nonlinear model over a grid of body velocities, as offsets from its hover trim.
 
     Interpolated by tensor-product cubic splines (:class:`scipy.interpolate.RegularGridInterpolator`, ``cubic``):
-    near hover the trims curve (translational lift), which trilinear interpolation on the 2 m/s grid gets wrong by
-    up to 7.5e-3 of a full throw on collective and pedal, the spline by 2e-3 (6e-5 within 1 m/s of hover).
+    near hover the trims curve (translational lift), which trilinear interpolation on the default 2 m/s grid gets
+    wrong by up to 7.5e-3 of a full throw on the collective within 1 m/s of hover, the spline by 1.5e-4; at the
+    cells' centres the spline by 3.8e-3 at most (pedal), trilinear by 1.4e-2 (``benchmarks/bench_trim_map.py``).
 
     Attributes
     ----------

@@ -22,7 +22,8 @@ the loop starts at trim at whatever heading the reference generator holds.
 
 The flapping estimator runs on the gains' design model (``design_model``: the model file's or its nonlinear
 model's hover linearisation), and ``trim_feedforward`` adds the trim-map feedforward of
-:class:`heli_lmi_ros.runtime.law.TrimSchedule` (its map of the nonlinear model's trims, a few seconds at start-up).
+:class:`heli_lmi_ros.runtime.law.TrimSchedule` (its map of the nonlinear model's trims, built at start-up:
+0.6 s of CPU for the default bounds, ``benchmarks/bench_trim_map.py``).
 
 ``cmd`` is ``[lon lat col ped]``, each an offset from the model's hover trim (0 = trim, the
 failsafe default) normalised to +-1 of the model's full throw about trim (``delta_cyc_max``,
