@@ -326,7 +326,7 @@ SPECS: tuple[ParamSpec, ...] = (
         "trim_map_bounds",
         [10.0, 4.0, 4.0],
         "controller: half-widths of the trim map's grid of body velocities u, v, w (2 m/s spacing), m/s; 0 "
-        "holds that velocity at 0 (the trims must exist: advance ratio <= 0.15)",
+        "holds that velocity at 0 (the trims must exist: the grid's corner |(u, v, w)| at advance ratio <= 0.15)",
         low=0.0,
         high=19.0,
         length=(3,),
