@@ -345,8 +345,8 @@ def compare_with_linear(A: np.ndarray, B: np.ndarray, linear: HeliModel) -> dict
     return out
 
 
-#: Entries of a central-difference linearisation below this are rounding (eps |f| / h with |f| ~ 10 m/s^2 and
-#: h = FD_STEP is 2e-9; the smallest physical coupling of the hover model is 2e-4): zero in the design model.
+#: Entries of a central-difference linearisation below this are rounding (``eps |f| / h`` with ``|f|`` ~ 10 m/s^2
+#: and h = FD_STEP is 2e-9; the smallest physical coupling of the hover model is 2e-4): zero in the design model.
 FD_NOISE = 1e-8
 
 
