@@ -3,13 +3,16 @@
 from __future__ import annotations
 
 import math
+import warnings
 
 import numpy as np
 import pytest
 from models import scalar_tracking_system
-from scipy.linalg import expm, solve_continuous_lyapunov, sqrtm
+from scipy.linalg import cholesky, expm, solve_continuous_lyapunov, sqrtm
+from scipy.optimize import OptimizeWarning
 
 from heli_lmi_ros.certify.continuous import (
+    INVARIANCE_MARGIN,
     ClosedLoop,
     _interval_growth,
     certify,
@@ -40,6 +43,31 @@ def test_hinf_of_a_second_order_resonance(zeta):
     exact = 1.0 / (2 * zeta * math.sqrt(1 - zeta * zeta))
     norm, w = hinf_norm(cl)
     assert norm == pytest.approx(exact, rel=1e-7)
+    assert w == pytest.approx(w0 * math.sqrt(1 - 2 * zeta * zeta), rel=1e-3)
+
+
+def _second_order(w0: float, zeta: float) -> ClosedLoop:
+    """``w0^2 / (s^2 + 2 zeta w0 s + w0^2)``."""
+    return ClosedLoop(
+        A=np.array([[0.0, 1.0], [-w0 * w0, -2 * zeta * w0]]),
+        B=np.array([[0.0], [w0 * w0]]),
+        C=np.array([[1.0, 0.0]]),
+        D=np.zeros((1, 1)),
+    )
+
+
+def test_hinf_of_a_well_damped_pair_is_its_dc_gain():
+    # zeta >= 1/sqrt 2: |G(jw)|^2 = 1 / ((1 - w^2)^2 + (2 zeta w)^2) <= 1, the peak at w = 0, between no poles
+    norm, w = hinf_norm(_second_order(1.0, 0.9))
+    assert norm == pytest.approx(1.0, rel=1e-12) and w == 0.0
+
+
+@pytest.mark.parametrize("w0", [1e-3, 1e3])
+def test_hinf_of_a_resonance_far_from_1_rad_s(w0):
+    # the imaginary-axis test is relative to |eigenvalue|: the same resonance at 1e3 and 1e-3 rad/s
+    zeta = 0.3
+    norm, w = hinf_norm(_second_order(w0, zeta))
+    assert norm == pytest.approx(1.0 / (2 * zeta * math.sqrt(1 - zeta * zeta)), rel=1e-7)
     assert w == pytest.approx(w0 * math.sqrt(1 - 2 * zeta * zeta), rel=1e-3)
 
 
@@ -177,8 +205,9 @@ def test_hinf_equals_python_control_and_names_its_peak(seed):
     # a sigma_max value (a lower bound) within the iteration's 2 rtol of the norm
     assert ref * (1 - 3e-8) <= h <= ref * (1 + 1e-9)
     assert float(sigma_max(cl, w)[0]) == pytest.approx(h, rel=1e-12)
-    loose, _ = hinf_norm(cl, rtol=1e-3)
+    loose, w_loose = hinf_norm(cl, rtol=1e-3)
     assert ref * (1 - 2.5e-3) <= loose <= ref * (1 + 1e-9)
+    assert float(sigma_max(cl, w_loose)[0]) == pytest.approx(loose, rel=1e-12)  # where it was found
 
 
 def test_hinf_of_two_resonances_finds_the_higher_one():
@@ -276,9 +305,10 @@ def test_the_invariant_set_of_a_first_order_loop_is_its_exact_interval():
     assert exact * (1 - 1e-6) <= out["bound"][0] <= exact * 1.0026**0.5 * (1 + 1e-4)
     assert out["holds"] and out["reason"] == "" and out["reference_scale"] == pytest.approx(1.0 / out["bound"][0])
     assert out["alpha"] == pytest.approx(a, rel=0.06)
-    big = invariant_set_guarantee(cl, K * 4.0, L * 4.0, R)
-    assert not big["holds"] and big["reference_scale"] == pytest.approx(1.0 / big["bound"][0])
-    assert big["bound"][0] == pytest.approx(4.0 * out["bound"][0], rel=1e-3)  # linear in the gains
+    for scale in (2.5, 4.0):  # bounds of 1.4 and 2.2: no guarantee
+        big = invariant_set_guarantee(cl, K * scale, L * scale, R)
+        assert not big["holds"] and big["reference_scale"] == pytest.approx(1.0 / big["bound"][0])
+        assert big["bound"][0] == pytest.approx(scale * out["bound"][0], rel=1e-3)  # linear in the gains
     unstable = ClosedLoop(np.array([[0.5]]), np.array([[1.0]]), np.eye(1), np.zeros((1, 1)))
     assert invariant_set_guarantee(unstable, K, L, R) == {
         "holds": False,
@@ -286,6 +316,91 @@ def test_the_invariant_set_of_a_first_order_loop_is_its_exact_interval():
         "bound": None,
         "reference_scale": 0.0,
     }
+
+
+def _scalar_invariant_bound(a: float, b: float, R: float, k: float, l: float, alpha: float) -> float:
+    """Closed form of the analysis SDP at multiplier alpha on ``x' = -a x + b r``, with its strictness margin.
+
+    ``[[(alpha - 2a) Q, b], [b, -alpha R]] <= -eps I`` holds iff both diagonal entries are <= -eps and
+    ``((2a - alpha) Q - eps) (alpha R - eps) >= b^2``: the least Q is ``(b^2 / (alpha R - eps) + eps) / (2a - alpha)``
+    (above the constraint ``Q >= eps``), and the bound is ``|k| sqrt(Q) + |l| / sqrt(R)``.
+    """
+    eps = INVARIANCE_MARGIN
+    Q = (b * b / (alpha * R - eps) + eps) / (2.0 * a - alpha)
+    return abs(k) * math.sqrt(Q) + abs(l) / math.sqrt(R)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(("a", "b", "R", "k", "l"), [(1.0, 1.0, 4.0, 0.6, 0.5), (2.0, 0.5, 9.0, -1.5, 0.3)])
+def test_the_analysis_sdp_of_a_scalar_loop_is_its_closed_form_at_the_multiplier_found(a, b, R, k, l):
+    # Clarabel's relative gap tolerance 1e-8 on mu = k^2 Q: 1e-7 on the bound leaves a factor 5, and the
+    # margin eps = 1e-6 moves the bound by 6e-7 (first loop) and 1e-5 (second) relative
+    cl = ClosedLoop(np.array([[-a]]), np.array([[b]]), np.eye(1), np.zeros((1, 1)))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", OptimizeWarning)  # the multiplier search's options are all scipy's
+        out = invariant_set_guarantee(cl, np.array([[k]]), np.array([[l]]), np.array([[R]]))
+    assert out["bound"][0] == pytest.approx(_scalar_invariant_bound(a, b, R, k, l, out["alpha"]), rel=1e-7)
+    # the bound is convex in alpha with its minimum at alpha = a (the exact interval |x| <= b / (a sqrt R))
+    exact = abs(k) * b / (a * math.sqrt(R)) + abs(l) / math.sqrt(R)
+    assert exact * (1 - 1e-6) <= out["bound"][0] <= exact * 1.0026**0.5 * (1 + 1e-4)
+
+
+def _analysis_mu(A, B, R, K, alpha):
+    """Solve ``min max_i k_i Q k_i^T`` s.t. ``[[He(A Q) + alpha Q, B], [B^T, -alpha R]] <= 0``, Q >= 0 by SCS.
+
+    inf if infeasible.
+    """
+    import cvxpy as cp
+
+    Q, mu = cp.Variable((A.shape[0],) * 2, symmetric=True), cp.Variable()
+    M = cp.bmat([[A @ Q + Q @ A.T + alpha * Q, B], [B.T, -alpha * R]])
+    prob = cp.Problem(cp.Minimize(mu), [M << 0, Q >> 0] + [K[i] @ Q @ K[i] <= mu for i in range(K.shape[0])])
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        prob.solve(solver="SCS", eps_abs=1e-9, eps_rel=1e-9, max_iters=100_000)
+    return math.inf if mu.value is None else float(mu.value)
+
+
+@pytest.mark.slow
+def test_the_analysis_sdp_constrains_every_input_and_searches_the_multiplier():
+    """Two states, two references, three inputs (more than states): the third input binds.
+
+    Referee: the same analysis problem without the strictness margin, solved by SCS, at the multiplier
+    found and on a grid of multipliers up to the decay limit (alpha < 2 * 2: A's eigenvalues are -2 +- j).
+    """
+    A = np.array([[-1.0, 2.0], [-1.0, -3.0]])
+    B = np.array([[1.0, 0.0], [0.5, 1.0]])
+    R = np.array([[3.0, 0.5], [0.5, 2.0]])
+    K = np.array([[1.0, 0.2], [0.3, -0.5], [-1.2, 1.5]])
+    L = np.array([[0.2, 0.1], [0.0, 0.3], [0.4, -0.2]])
+    out = invariant_set_guarantee(ClosedLoop(A, B, np.eye(2), np.zeros((2, 2))), K, L, R)
+    lr = np.array([math.sqrt(v @ np.linalg.solve(R, v)) for v in L])  # ||l_i R^-1/2||
+    kq = (np.array(out["bound"]) - lr) ** 2  # k_i Q k_i^T at the returned ellipsoid
+    assert int(np.argmax(kq)) == 2
+    # at the multiplier found: the SDP's optimum, raised by the margin 1e-6 (3.5e-6 relative measured) and
+    # SCS's 1e-9
+    at = _analysis_mu(A, B, R, K, out["alpha"])
+    assert at <= kq.max() <= at * (1 + 1e-5)
+    # over the multipliers: Brent's 10 steps to 0.05 on log alpha lose far less than 0.1 % (2e-6 measured)
+    grid = [_analysis_mu(A, B, R, K, alpha) for alpha in np.geomspace(0.05, 3.9, 31)]
+    assert kq.max() <= min(grid) * (1 + 1e-3)
+    assert not out["holds"] and out["reference_scale"] == 1.0 / max(out["bound"])
+
+
+def test_an_ellipsoid_failing_the_re_check_is_no_guarantee(monkeypatch):
+    """The solver's point goes through ``ellipsoid_invariance``, which must come out strictly negative."""
+    import heli_lmi_ros.certify.continuous as continuous
+
+    cl = ClosedLoop(np.array([[-1.0]]), np.array([[1.0]]), np.eye(1), np.zeros((1, 1)))
+    failed = {
+        "holds": False,
+        "reason": "solver ellipsoid fails the invariance re-check",
+        "bound": None,
+        "reference_scale": 0.0,
+    }
+    for margin in (0.0, 0.5):  # on the limit, and positive
+        monkeypatch.setattr(continuous, "ellipsoid_invariance", lambda *args, v=margin: v)
+        assert invariant_set_guarantee(cl, np.array([[0.6]]), np.array([[0.5]]), np.array([[4.0]])) == failed
 
 
 def test_certify_collects_every_certificate(rng):
@@ -364,11 +479,15 @@ def test_certify_of_a_marginal_loop_reports_infinite_bounds():
     assert out["step_set_inter_sample"] == "none: unstable loop"
 
 
-def test_certify_on_two_inputs_bounds_the_step_set_and_the_ellipsoid():
-    # x' = A x + u tracking both states; E(P) from a Lyapunov equation; the spectral norms by scipy's sqrtm
-    A = np.array([[-1.0, 0.5], [0.0, -2.0]])
-    sys = TrackingSystem(
-        A_a=np.block([[A, np.zeros((2, 2))], [-np.eye(2), np.zeros((2, 2))]]),
+#: Stabilising gains of :func:`_two_inputs` (on x and the integrals) and its tilted step set.
+K2 = np.array([[-3.0, 0.2, 4.0, 0.0], [0.1, -2.0, 0.0, 3.0]])
+R2 = np.array([[2.0, 0.3], [0.3, 1.0]])
+
+
+def _two_inputs(A: np.ndarray, leak: float = 0.0) -> TrackingSystem:
+    """``x' = A x + u`` tracking both states, integrals ``xi' = r - x - leak xi``."""
+    return TrackingSystem(
+        A_a=np.block([[A, np.zeros((2, 2))], [-np.eye(2), -leak * np.eye(2)]]),
         B1=np.vstack([np.zeros((2, 2)), np.eye(2)]),
         B2=np.vstack([np.eye(2), np.zeros((2, 2))]),
         C=np.hstack([-np.eye(2), np.zeros((2, 2))]),
@@ -379,9 +498,133 @@ def test_certify_on_two_inputs_bounds_the_step_set_and_the_ellipsoid():
         state_names=("x1", "x2", "int_x1", "int_x2"),
         input_names=("u1", "u2"),
     )
-    K = np.array([[-3.0, 0.2, 4.0, 0.0], [0.1, -2.0, 0.0, 3.0]])
+
+
+def _extended(sys, K, L, omega):
+    """The loop driven by the reference models from a constant target: ``Z' = F Z + G``, ``u = Cu Z c``."""
+    cl = closed_loop(sys, K, L)
+    A_r, B_r, C_r = state_space(omega)
+    N, p = cl.A.shape[0], omega.size
+    F = np.block([[cl.A, cl.B @ C_r], [np.zeros((2 * p, N)), A_r]])
+    return F, np.vstack([np.zeros((N, p)), B_r]), np.hstack([K, L @ C_r])
+
+
+def _Z(F, G, t):
+    """``Z(t) = int_0^t e^{F s} G ds`` on a uniform grid t from 0 (one matrix exponential), shape (T, nz, p)."""
+    nz, p = G.shape
+    M = np.zeros((nz + p, nz + p))
+    M[:nz, :nz], M[:nz, nz:] = F, G
+    step = expm(M * (t[1] - t[0]))
+    X, out = np.vstack([np.zeros((nz, p)), np.eye(p)]), np.empty((t.size, nz, p))
+    for k in range(t.size):
+        out[k] = X[:nz]
+        X = step @ X
+    return out
+
+
+def _lyapunov_tail(F, G, Cu, R, T):
+    """``||Cu_i Z_inf R^-1/2|| + sqrt(Cu_i P^-1 Cu_i^T) sqrt(lambda_max(E^T P E))``, ``F^T P + P F = -I``.
+
+    E = (Z(T) - Z_inf) R^-1/2 (symmetric square root): the bound on every ``||h_i(t) R^-1/2||``, t >= T,
+    since ``Z(t) - Z_inf = e^{F (t - T)} (Z(T) - Z_inf)`` and ``x^T P x`` decays along the loop.
+    """
+    Si = np.linalg.inv(sqrtm(R).real)
+    P = solve_continuous_lyapunov(F.T, -np.eye(F.shape[0]))
+    Z_inf = -np.linalg.solve(F, G)
+    E = (_Z(F, G, np.array([0.0, T]))[1] - Z_inf) @ Si
+    gain = np.sqrt(np.einsum("in,ni->i", Cu, np.linalg.solve(P, Cu.T)))
+    return np.linalg.norm(Cu @ Z_inf @ Si, axis=1) + gain * math.sqrt(np.linalg.eigvalsh(E.T @ P @ E).max())
+
+
+def test_step_set_worst_case_at_its_defaults_is_the_brute_force_grid_peak():
+    """An overshooting loop (peaks at 1.4 s and 2.5 s, after the first 1 s block) on the default 1 ms grid."""
+    sys = _two_inputs(np.array([[-0.1, 0.3], [0.0, -0.2]]))
+    L, omega = np.array([[2.0, -0.5], [0.5, 2.0]]), np.array([1.2, 0.6])
+    wc = step_set_worst_case(sys, K2, L, R2, omega)
+    F, G, Cu = _extended(sys, K2, L, omega)
+    t = 1e-3 * np.arange(round(wc.horizon * 1e3) + 1)
+    H = Cu @ _Z(F, G, t)  # (T, m, p)
+    val = np.linalg.norm(H @ np.linalg.inv(sqrtm(R2).real), axis=2)
+    k = np.argmax(val, axis=0)
+    assert wc.dt == 1e-3 and np.all(wc.t_peak > 1.0)
+    np.testing.assert_allclose(wc.peak, val.max(axis=0), rtol=1e-9)
+    np.testing.assert_allclose(wc.t_peak, t[k], rtol=0, atol=1e-9)
+    for i in range(2):  # the worst target is on the boundary of E(R) and attains the peak there
+        c = wc.c_worst[i]
+        assert c @ R2 @ c == pytest.approx(1.0, rel=1e-12)
+        assert abs(H[k[i], i] @ c) == pytest.approx(wc.peak[i], rel=1e-9)
+    # the grid runs in whole seconds until the tail bound is within tol of the peak, and no longer
+    tol = 1e-6 * max(1.0, float(np.abs(Cu @ np.linalg.solve(F, G) @ np.linalg.inv(cholesky(R2))).max()))
+    assert wc.horizon == round(wc.horizon) and wc.horizon > 2.0
+    assert np.all(_lyapunov_tail(F, G, Cu, R2, wc.horizon) <= wc.peak + tol)
+    assert not np.all(_lyapunov_tail(F, G, Cu, R2, wc.horizon - 1.0) <= wc.peak + tol)
+    # the inter-sample term: dt^2 / 8 of the curvature, tiny on this grid, and the tail below it
+    assert np.all(wc.peak < wc.bound) and np.all(wc.bound <= wc.peak * (1 + 1e-5))
+
+
+@pytest.mark.parametrize(
+    ("dt", "gain", "omega"),
+    [
+        (0.02, 0.0, (3.0, 1.5)),
+        (0.5, 0.0, (3.0, 1.5)),
+        (0.02, 1.0, (3.0, 1.5)),
+        (0.02, 0.0, (1.0, 0.5)),
+        (0.5, 30.0, (0.7, 0.4)),
+    ],
+)
+def test_the_inter_sample_term_bounds_the_second_derivative(dt, gain, omega):
+    """``bound - peak = dt^2 / 8 c_i``: c_i bounds ``sup ||h_i''||``, by the interval growth at each left end.
+
+    The referee: ``h''(t) = Cu F Z'(t)``, ``Z'(t) = e^{F t} G``, sampled 40 times per interval, and the
+    curvature bound as documented, ``c_i = max_k ||h_i''(t_k)|| + E_i ||Z'(t_k)||`` over the left ends
+    t_k, with ``E_i = sup_{s <= dt} ||(Cu F)_i (e^{F s} - I)||`` sampled on 2001 points (the module's
+    sub-grid bound exceeds that sup by at most ``0.0102 sup_s ||(Cu F)_i e^{F s}||``).  With L = 0 the
+    command starts with zero curvature, so its largest ``||h_i''||`` lies inside the response; the bound's
+    largest term lies inside a 1 s block, not at its start, for the slow references (at 0.2 s on the
+    0.02 s grid with L = 0; at 3.5 s on the 0.5 s grid with L = 30, where ``||Z'||`` peaks).
+    """
+    sys, omega = _two_inputs(np.array([[-1.0, 0.5], [0.0, -2.0]])), np.array(omega)
+    L = gain * np.array([[1.0, 0.5], [0.0, 1.0]])
+    wc = step_set_worst_case(sys, K2, L, R2, omega, dt=dt)
+    F, G, Cu = _extended(sys, K2, L, omega)
+    Si = np.linalg.inv(sqrtm(R2).real)
+    t = dt / 40 * np.arange(round(wc.horizon / dt) * 40 + 1)
+    Z = _Z(F, G, t)
+    Zd = (F @ Z + G) @ Si
+    h2 = np.linalg.norm(Cu @ F @ Zd, axis=2)
+    if gain == 0.0:
+        assert np.all(np.argmax(h2, axis=0) > 0)
+    curv = (wc.bound - wc.peak) * 8.0 / dt**2
+    assert np.all(h2.max(axis=0) <= curv)
+    s = np.linspace(0.0, dt, 2001)
+    E_s = np.array([Cu @ F @ expm(F * sk) for sk in s])  # (Cu F) e^{F s}
+    grow = np.linalg.norm(E_s - Cu @ F, axis=2).max(axis=0)
+    reach = np.linalg.norm(E_s, axis=2).max(axis=0)
+    left = slice(0, -1, 40)  # the left ends t_k = k dt
+    zd = np.linalg.norm(Zd[left], 2, axis=(1, 2))
+    lower = (h2[left] + grow * zd[:, None]).max(axis=0)
+    upper = (h2[left] + (grow + 0.0102 * reach) * zd[:, None]).max(axis=0)
+    assert np.all(lower * (1 - 1e-9) <= curv) and np.all(curv <= upper * (1 + 1e-9))
+    assert np.all(np.linalg.norm(Cu @ Z @ Si, axis=2).max(axis=0) <= wc.bound)  # the command itself, densely
+
+
+def test_a_loop_unsettled_at_the_horizon_cap_is_bounded_by_its_lyapunov_tail():
+    """Plant poles at -0.01 and -0.015 (no feedback on x): the tail stays above the peak past the 600 s cap."""
+    sys = _two_inputs(np.array([[-0.01, 0.005], [0.0, -0.015]]), leak=1.0)
+    K, L, omega = np.zeros((2, 4)), np.array([[1.0, 0.4], [-0.3, 0.8]]), np.array([2.0, 1.0])
+    F, G, Cu = _extended(sys, K, L, omega)
+    at_default = step_set_worst_case(sys, K, L, R2, omega)
+    for cap, wc in ((600.0, at_default), (3.0, step_set_worst_case(sys, K, L, R2, omega, max_horizon=3.0))):
+        assert wc.horizon == cap
+        # 6e5 products of the one-step map against one exponential: 2.5e-11 measured at 600 s
+        np.testing.assert_allclose(wc.bound, _lyapunov_tail(F, G, Cu, R2, cap), rtol=1e-9)
+        assert np.all(wc.bound > 3.0 * wc.peak)
+
+
+def test_certify_on_two_inputs_bounds_the_step_set_and_the_ellipsoid():
+    # x' = A x + u tracking both states; E(P) from a Lyapunov equation; the spectral norms by scipy's sqrtm
+    sys, K, R = _two_inputs(np.array([[-1.0, 0.5], [0.0, -2.0]])), K2, R2
     L, omega = np.array([[1.0, 0.5], [0.0, 1.0]]), np.array([3.0, 1.5])
-    R = np.array([[2.0, 0.3], [0.3, 1.0]])
     cl = closed_loop(sys, K, L)
     P = solve_continuous_lyapunov(cl.A.T, -np.eye(4))
     out = certify(sys, K, L, R, omega, P=P, arbitrary_references=False)
