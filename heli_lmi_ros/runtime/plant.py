@@ -182,7 +182,7 @@ class ActuatedPlant(ABC):
         u = self.u_in
         if self.disturbance_std > 0.0:
             u = u + self.rng.normal(0.0, self.disturbance_std, u.shape)
-        return np.clip(u, -1.0, 1.0)
+        return np.minimum(np.maximum(u, -1.0), 1.0)  # np.clip's values at a third of its cost on 4 entries
 
     @abstractmethod
     def _advance(self, h_ns: int, u: np.ndarray) -> None:
@@ -190,6 +190,11 @@ class ActuatedPlant(ABC):
 
     def step(self) -> np.ndarray:
         """Advance one step; returns the new airframe state (n,)."""
+        self.advance()
+        return self.x
+
+    def advance(self) -> None:
+        """Advance one step without reading the state back (:meth:`step`; a nonlinear plant's costs a pose)."""
         t, end = self._t_ns, self._t_ns + round(self.dt * NS)
         if self.air is not None:
             self.air_velocity = self.air.step(self.dt)
@@ -202,10 +207,9 @@ class ActuatedPlant(ABC):
             if t >= end:
                 break
         self._t_ns = end
-        if self._servo_high.size:  # the servos' travel and rate limits, in place
+        if self._servo_high.size:  # the servos' travel and rate limits, in place (np.clip's values, cheaper)
             s = self.servo
-            np.clip(s, self._servo_low, self._servo_high, out=s)
-        return self.x
+            np.minimum(np.maximum(s, self._servo_low, out=s), self._servo_high, out=s)
 
 
 class Plant(ActuatedPlant):
