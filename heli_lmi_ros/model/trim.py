@@ -219,7 +219,7 @@ def trim_at_velocity(model: NonlinearHeli, velocity: np.ndarray, start: np.ndarr
         Body velocity, m/s; its magnitude over ``Omega R`` must not exceed :data:`MU_MAX`.
     start : ndarray, shape (8,), optional
         Initial ``[theta phi a b lon lat col ped]`` (a neighbouring trim's :attr:`Trim.unknowns`); default: from the
-        hover trim, continued along the velocity in steps of at most 2.5 m/s.
+        hover trim, continued along u, then v, then w in steps of at most 2.5 m/s.
 
     Raises
     ------
@@ -227,10 +227,15 @@ def trim_at_velocity(model: NonlinearHeli, velocity: np.ndarray, start: np.ndarr
         Speed outside the model's range, or no convergence (the message names the velocity).
     """
     velocity = np.asarray(velocity, dtype=float)
-    if start is None:  # from hover, along the velocity in steps of at most 2.5 m/s
-        z = trim(model, 0.0).unknowns
-        for s in np.linspace(0.0, 1.0, math.ceil(np.linalg.norm(velocity) / _CONTINUATION_STEP) + 1)[1:]:
-            z = _solve_body(model, s * velocity, z)
+    if start is None:
+        # from hover one axis at a time, in steps of at most 2.5 m/s: straight along the velocity hybr fails where v
+        # and w are both negative (at 52 of the 274 nodes of the default trim map, and already at 0.7 m/s)
+        _check_range(model, float(np.linalg.norm(velocity)))
+        z, reached = trim(model, 0.0).unknowns, np.zeros(3)
+        for k in np.flatnonzero(velocity):
+            for s in np.linspace(0.0, velocity[k], math.ceil(abs(velocity[k]) / _CONTINUATION_STEP) + 1)[1:]:
+                reached[k] = s
+                z = _solve_body(model, reached.copy(), z)
     else:
         z = _solve_body(model, velocity, np.asarray(start, dtype=float))
 
@@ -377,14 +382,15 @@ class TrimMap:
     """Trims of the nonlinear model over a grid of body velocities, as offsets from its hover trim.
 
     Interpolated by tensor-product cubic splines (:class:`scipy.interpolate.RegularGridInterpolator`, ``cubic``):
-    near hover the trims curve (translational lift), which trilinear interpolation on the 2 m/s grid gets wrong by
-    up to 7.5e-3 of a full throw on collective and pedal, the spline by 2e-3 (6e-5 within 1 m/s of hover).
+    near hover the trims curve (translational lift), which trilinear interpolation on the default 2 m/s grid gets
+    wrong by up to 7.5e-3 of a full throw on the collective within 1 m/s of hover, the spline by 1.5e-4; at the
+    cells' centres the spline by 3.8e-3 at most (pedal), trilinear by 1.4e-2 (``benchmarks/bench_trim_map.py``).
 
     Attributes
     ----------
     axes : tuple of 3 ndarrays
-        The grid of body u, v, w, m/s, each increasing, with at least :data:`MAP_MIN_POINTS` points or one
-        (0: that velocity is not scheduled).
+        The grid of body u, v, w, m/s, each increasing, with at least 4 points (the cubic spline's; :func:`map_axes`
+        gives :data:`MAP_MIN_POINTS`) or one (that velocity is not scheduled: held at the map's value there).
     x : ndarray, shape (n_u, n_v, n_w, 11)
         Trim state minus the hover trim's, the linear model's order and units.
     inputs : ndarray, shape (n_u, n_v, n_w, 4)
@@ -468,10 +474,23 @@ def build_trim_map(model: NonlinearHeli, axes: tuple[np.ndarray, np.ndarray, np.
 
 
 def trim_map_from_params(params: Mapping[str, Any]) -> TrimMap | None:
-    """Return the trim map ``trim_feedforward`` asks for (None: off), over ``trim_map_bounds`` of the model file."""
+    """Return the trim map ``trim_feedforward`` asks for (None: off), over ``trim_map_bounds`` of the model file.
+
+    Raises
+    ------
+    ConfigError
+        The grid's corner beyond the model's range, or a grid point without a trim (the message names
+        ``trim_map_bounds``).
+    """
     if not params["trim_feedforward"]:
         return None
-    return build_trim_map(load_nonlinear(params["model_file"] or None), map_axes(params["trim_map_bounds"]))
+    bounds = params["trim_map_bounds"]
+    model = load_nonlinear(params["model_file"] or None)
+    try:
+        _check_range(model, math.hypot(*bounds))  # the grid's farthest corner, before its trims are solved
+        return build_trim_map(model, map_axes(bounds))
+    except ConfigError as exc:
+        raise ConfigError(f"'trim_map_bounds' {list(bounds)} m/s: {exc}") from None
 
 
 def design_model_from_params(params: Mapping[str, Any]) -> HeliModel:
