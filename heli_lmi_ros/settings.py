@@ -326,7 +326,7 @@ SPECS: tuple[ParamSpec, ...] = (
         "trim_map_bounds",
         [10.0, 4.0, 4.0],
         "controller: half-widths of the trim map's grid of body velocities u, v, w (2 m/s spacing), m/s; 0 "
-        "holds that velocity at 0 (the trims must exist: advance ratio <= 0.15)",
+        "holds that velocity at 0 (the trims must exist: the grid's corner |(u, v, w)| at advance ratio <= 0.15)",
         low=0.0,
         high=19.0,
         length=(3,),
@@ -536,6 +536,13 @@ def check_consistency(p: Mapping[str, Any], present: Collection[str] | None = No
         raise ConfigError(
             "'design_model' must be 'packaged' with design 'robust' (its uncertainty set scales the model file's "
             f"derivatives), got '{p['design_model']}'"
+        )
+    # the trim map schedules the body velocities and the heading (model.trim.MAP_AXES and psi), one per command
+    scheduled = {"u", "v", "w", "psi"}
+    if has("trim_feedforward", "tracked_states") and p["trim_feedforward"] and set(p["tracked_states"]) != scheduled:
+        raise ConfigError(
+            f"'trim_feedforward' needs 'tracked_states' {sorted(scheduled)} in any order (the trim map's body "
+            f"velocities and the heading), got {p['tracked_states']}"
         )
     if has("uncertainty_groups", "uncertainty_bounds"):
         parse_groups(p["uncertainty_groups"], p["uncertainty_bounds"])

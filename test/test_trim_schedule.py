@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 import pytest
 import yaml
@@ -9,8 +11,10 @@ from models import dare_result
 
 from heli_lmi_ros import cli
 from heli_lmi_ros.errors import ConfigError
+from heli_lmi_ros.model import trim as trim_module
 from heli_lmi_ros.model.trim import (
     FD_NOISE,
+    MU_MAX,
     _body_equations,
     _fd_jacobian,
     build_trim_map,
@@ -65,6 +69,24 @@ def test_a_body_velocity_trim_is_the_level_trim_at_its_velocity(heli):
     bound = np.linalg.norm(np.linalg.inv(J), 2) * (np.linalg.norm(level.residual) + np.linalg.norm(body.residual))
     assert np.linalg.norm(body.unknowns - level.unknowns) <= 2.0 * bound + 1e-15
     assert np.array_equal(body.x[VELOCITY], level.x[VELOCITY])
+
+
+def test_a_body_velocity_trim_from_hover_reaches_every_direction_of_a_map(heli):
+    """From hover (no start), every node of a +-2 m/s map and its +-4 m/s corners: the map's trims, to 1e-9.
+
+    The map reaches each node from its nearest solved neighbour, another path to the same root of the same
+    equations; straight from hover, ``hybr`` fails where v and w are both negative.
+    """
+    hover_map = build_trim_map(heli, map_axes([4.0, 4.0, 4.0]))
+    hover = trim(heli, 0.0)
+    index = [np.flatnonzero(np.isin(ax, (-4.0, -2.0, 0.0, 2.0, 4.0))) for ax in hover_map.axes]
+    for i, j, k in itertools.product(*index):
+        v = np.array([hover_map.axes[a][n] for a, n in enumerate((i, j, k))])
+        if not v.any() or (np.abs(v).max() == 4.0 and np.abs(v).min() < 4.0):  # the nodes at 2 m/s, and corners
+            continue
+        point = trim_at_velocity(heli, v)
+        assert np.allclose(point.inputs - hover.inputs, hover_map.inputs[i, j, k], rtol=0.0, atol=1e-9), v
+        assert np.allclose(point.x - hover.x, hover_map.x[i, j, k], rtol=0.0, atol=1e-9), v
 
 
 def test_a_body_velocity_trim_outside_the_range_is_refused(heli):
@@ -161,6 +183,40 @@ def test_gains_the_map_cannot_schedule_are_refused(trim_map, model, rng):
     ctrl = Controller(model, 0.01, trim_map=trim_map)
     assert not ctrl.set_gains(K, L, ["u", "v", "theta"])
     assert ctrl.counters.rejected["gains_not_trim_scheduled"] == 1
+
+
+@pytest.mark.parametrize(
+    "tracked", [["psi", "w", "v", "u"], ["u", "v", "w"], ["u", "v", "theta", "psi"], ["u", "v", "w", "psi", "r"]]
+)
+def test_the_settings_refuse_the_tracked_states_the_schedule_refuses(trim_map, model, tracked):
+    """validate refuses trim_feedforward with exactly the tracked states TrimSchedule cannot schedule, naming both."""
+    try:
+        TrimSchedule(trim_map, model, tracked)
+        schedulable = True
+    except ValueError:
+        schedulable = False
+    per_reference = ("reference_bounds", "error_weight", "integral_weight", "reference_omega")
+    values = {"tracked_states": tracked, "trim_feedforward": True, **{k: validate({})[k][:1] for k in per_reference}}
+    if schedulable:
+        assert validate(values)["tracked_states"] == tracked
+    else:
+        with pytest.raises(ConfigError, match="'trim_feedforward' needs 'tracked_states'"):
+            validate(values)
+    assert validate({**values, "trim_feedforward": False})["tracked_states"] == tracked  # off: any tracked states
+
+
+def test_a_trim_map_beyond_the_range_is_refused_at_its_corner_naming_the_bounds(heli, monkeypatch):
+    """Each bound is inside mu <= 0.15, the corner (19, 19, 0) m/s is not: refused before the map is built."""
+    bounds = [19.0, 19.0, 0.0]
+    assert max(bounds) / heli.tip_speed <= MU_MAX < np.linalg.norm(bounds) / heli.tip_speed
+    params = validate({"trim_feedforward": True, "trim_map_bounds": bounds})
+
+    def never(*args):
+        raise AssertionError("the map was built")
+
+    monkeypatch.setattr(trim_module, "build_trim_map", never)
+    with pytest.raises(ConfigError, match=r"'trim_map_bounds' \[19.0, 19.0, 0.0\] m/s: .*advance ratio"):
+        trim_map_from_params(params)
 
 
 def test_the_hover_design_model_is_the_linearisation_without_its_rounding(heli):
