@@ -424,13 +424,14 @@ def _derivative(
     v_i = v_itr = 0.0
     lam = lam_tr = None
     flap_a = flap_b = 0.0  # TPP tilt the rotor drives a, b towards (Mettler form, data README 2)
+    # the tail-rotor hub at (-l_tr, 0, -h_tr): the tail rotor's and the fin's velocity (to the air)
+    ut, vt, wt = ua - ht * q, va - lt * r + ht * p, wa + lt * q
     if model.rotor:
         theta0 = col_trim + col * d_col
         tip = (omega - rot * r) * radius  # governor holds rpm relative to the airframe (data README 4.4)
         uh, vh = ua - h * q, va + h * p  # hub velocity (to the air), hub h_mr above the CG
         mu2, mu_z = (uh * uh + vh * vh) / (tip * tip), wa / tip
-        # tail rotor at (-l_tr, 0, -h_tr), thrust along rotation * y; more pedal = nose right
-        ut, vt, wt = ua - ht * q, va - lt * r + ht * p, wa + lt * q
+        # tail rotor, thrust along rotation * y; more pedal = nose right
         theta_tr = ped_trim - rot * ped * d_ped
         mu2_tr, mu_z_tr = (ut * ut + wt * wt) / tip_tr2, -rot * vt / tip_tr
         if xp is math:
@@ -473,14 +474,14 @@ def _derivative(
         fy = fy + k * s_y * va
         fz = fz + k * s_z * wf
         # vertical fin at the tail-rotor hub, in eps_vf of the tail wake (the wake runs along -rotation * y)
-        v_fin = va - lt * r + ht * p + rot_eps_vf * v_itr
+        v_fin = vt + rot_eps_vf * v_itr
         # and the horizontal stabilizer l_ht aft of the CG, in K_lambda v_i of main-rotor wash
-        along_vf, w_ht = ua - ht * q, wa + lh * q - k_lam_ht * v_i
+        w_ht = wa + lh * q - k_lam_ht * v_i
         if xp is math:
-            y_fin = _surface(xp, half_rho_vf, cla_vf, stall2, along_vf, v_fin)
+            y_fin = _surface(xp, half_rho_vf, cla_vf, stall2, ut, v_fin)
             z_ht = _surface(xp, half_rho_ht, cla_ht, stall2, ua, w_ht)
         else:
-            fin, stab = (half_rho_vf, cla_vf, stall2, along_vf, v_fin), (half_rho_ht, cla_ht, stall2, ua, w_ht)
+            fin, stab = (half_rho_vf, cla_vf, stall2, ut, v_fin), (half_rho_ht, cla_ht, stall2, ua, w_ht)
             y_fin, z_ht = _both(_surface, fin, stab, u)
         fy = fy + y_fin
         ml = ml + ht * y_fin
