@@ -7,6 +7,8 @@ remapping takes precedence over the constructor's) and names its topics relative
 
 from __future__ import annotations
 
+import contextlib
+import faulthandler
 import signal
 import sys
 import traceback
@@ -182,6 +184,10 @@ def main_for(make_node: Callable[[], HeliNode], args: Sequence[str] | None = Non
     exception raised once the shutdown has begun (SIGINT, SIGTERM: :class:`Interrupts`) is part of
     the shutdown, whatever the executor was doing: exit code 0, the exception named on stderr.
     """
+    # A crash in native code (rcl, DDS, a compressor) then leaves the Python stacks of every thread on stderr
+    # (the launch log), not only launch's 'exit code -11'; a stderr without a file descriptor has none.
+    with contextlib.suppress(OSError, ValueError, AttributeError):
+        faulthandler.enable()
     interrupts = Interrupts()
     rclpy.init(args=args)
     node = None
