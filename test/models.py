@@ -18,12 +18,23 @@ from heli_lmi_ros.paths import config_file
 CONTROL_KEYS = ("Alon", "Blat", "Zcol", "Ncol", "Nped")
 
 
+def model_with(values: dict[str, float]) -> dict[str, Any]:
+    """The default model's mapping with the parameters ``values`` (key -> value) set."""
+    data = yaml.safe_load(config_file("raptor90se_hover.yaml").read_text())
+    for key, value in values.items():
+        data["parameters"][key]["value"] = value
+    return data
+
+
+def write_model_with(values: dict[str, float], path: Path) -> str:
+    """Write :func:`model_with` to ``path`` and return the path as a string (a ``model_file`` parameter)."""
+    Path(path).write_text(yaml.safe_dump(model_with(values)))
+    return str(path)
+
+
 def no_controls() -> dict[str, Any]:
     """The default model's mapping with every control derivative set to 0."""
-    data = yaml.safe_load(config_file("raptor90se_hover.yaml").read_text())
-    for key in CONTROL_KEYS:
-        data["parameters"][key]["value"] = 0.0
-    return data
+    return model_with(dict.fromkeys(CONTROL_KEYS, 0.0))
 
 
 def write_no_controls(directory: Path) -> Path:

@@ -7,6 +7,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 import yaml
+from models import write_model_with
 
 from heli_lmi_ros.bag.messages import measured_state
 from heli_lmi_ros.errors import ConfigError
@@ -27,14 +28,6 @@ def task(certified):
     return prepare(load_config(ROBUST), design, gains.K, gains.L, seed=11)
 
 
-def _model_file(params: dict[str, float], path) -> str:
-    data = yaml.safe_load(config_file("raptor90se_hover.yaml").read_text())
-    for key, value in params.items():
-        data["parameters"][key]["value"] = value
-    path.write_text(yaml.safe_dump(data))
-    return str(path)
-
-
 @pytest.fixture(scope="module")
 def singles(task, certified, tmp_path_factory):
     """Three samples of the set run one by one through embedded.run_closed_loop, from model files."""
@@ -43,7 +36,7 @@ def singles(task, certified, tmp_path_factory):
     out = []
     for i, m in enumerate(models):
         params = validate(
-            {**IDEAL_PARAMS, "model_file": _model_file(m.params, tmp_path_factory.mktemp("m") / f"s{i}.yaml")}
+            {**IDEAL_PARAMS, "model_file": write_model_with(m.params, tmp_path_factory.mktemp("m") / f"s{i}.yaml")}
         )
         sample_design = build_design(params)
         assert np.array_equal(sample_design.model.A, m.A) and np.array_equal(sample_design.model.B, m.B)
@@ -138,7 +131,7 @@ def test_batched_loop_that_flies_equals_the_single_runs(flying, tmp_path):
     models = [task.uset.sample_model(i, task.seed) for i in range(2)]
     run = simulate_batch(np.stack([m.A for m in models]), np.stack([m.B for m in models]), task.spec)
     for i, m in enumerate(models):
-        p_i = validate({**params, "model_file": _model_file(m.params, tmp_path / f"s{i}.yaml")})
+        p_i = validate({**params, "model_file": write_model_with(m.params, tmp_path / f"s{i}.yaml")})
         single = run_closed_loop(p_i, None, build_design(p_i), (gains, certs))
         np.testing.assert_allclose(run.x[i], single.x, rtol=0, atol=1e-11)
         np.testing.assert_allclose(run.u[i], single.u, rtol=0, atol=1e-12)

@@ -12,13 +12,13 @@ import sys
 import numpy as np
 import pytest
 import yaml
+from models import write_model_with
 from scipy.linalg import solve_continuous_are, solve_discrete_are
 
 from heli_lmi_ros.core.augmentation import augment
 from heli_lmi_ros.errors import ConfigError
 from heli_lmi_ros.model.actuators import IDEAL_PARAMS
 from heli_lmi_ros.model.uncertainty import from_params
-from heli_lmi_ros.paths import config_file
 from heli_lmi_ros.pipeline import build_design
 from heli_lmi_ros.settings import validate
 from heli_lmi_ros.sim.campaign import (
@@ -94,14 +94,6 @@ def test_closed_loop_eigenvalues_of_each_model(task):
     assert len(set(eig.real.max(axis=1).tolist())) == 4  # the vertices do differ
 
 
-def _model_file(params: dict[str, float], path) -> str:
-    data = yaml.safe_load(config_file("raptor90se_hover.yaml").read_text())
-    for key, value in params.items():
-        data["parameters"][key]["value"] = value
-    path.write_text(yaml.safe_dump(data))
-    return str(path)
-
-
 def test_the_loop_that_flies_decays_at_its_spectral_radius(tmp_path):
     params = validate(GROUPS)
     design = build_design(params)  # the sampled design model of the loop that flies: Ts, servos, delay
@@ -114,7 +106,7 @@ def test_the_loop_that_flies_decays_at_its_spectral_radius(tmp_path):
     rates = max_real_eig(design, np.stack([v.A for v in verts]), np.stack([v.B for v in verts]), K)
     for rate, v in zip(rates, verts, strict=True):
         # each vertex's own sampled design model, built from its model file
-        d_v = build_design(validate({**params, "model_file": _model_file(v.params, tmp_path / "v.yaml")}))
+        d_v = build_design(validate({**params, "model_file": write_model_with(v.params, tmp_path / "v.yaml")}))
         rho = np.abs(np.linalg.eigvals(d_v.system.A_a + d_v.system.B2 @ K)).max()
         assert rate == pytest.approx(np.log(rho) / Ts, rel=1e-9)
     assert np.all(rates < 0.0) and len(set(rates.tolist())) == 4
