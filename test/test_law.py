@@ -9,6 +9,8 @@ from dataclasses import replace
 import numpy as np
 import pytest
 import yaml
+from hypothesis import example, given, settings
+from hypothesis import strategies as st
 from models import dare_gains
 from scipy.linalg import solve_continuous_are
 
@@ -369,6 +371,83 @@ def test_an_overflow_is_never_a_warning():
         # a tap 2e308 behind today's heading (an infinite difference) is used as it is: a finite command
         out = _past_tap(1e308, -1e308)
         assert out.finite[0] and out.raw[0, 3] == 1e308
+
+
+#: Values that reach the special branches: overflow, NaN, infinity, headings a whole turn or more away.
+SPECIAL = st.sampled_from([math.pi, -math.pi, 3 * math.pi, 1e308, -1e308, math.nan, math.inf, -math.inf])
+#: (measured, reference) headings whose difference r - psi is exactly pi (kept) and exactly -pi (wrapped).
+EXACT_PI = st.sampled_from([(X_PI, R_PI), (R_PI, X_PI)])
+
+
+@settings(max_examples=150, deadline=None)
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    replica=st.booleans(),
+    lags=st.sampled_from([(0,), (0, 1), (0, 2, 5)]),
+    heading=st.booleans(),
+    xi0=st.sampled_from([0.0, 1.79e308]),
+    specials=st.lists(st.tuples(st.integers(0, 11), st.integers(0, 14), SPECIAL), max_size=3),
+    pairs=st.lists(st.tuples(st.integers(0, 11), EXACT_PI), max_size=2),
+)
+# the integrators alone overflow (w tracked, r - w = 1e308 on integrators at 1.79e308); heading errors of +-pi
+@example(seed=1, replica=False, lags=(0,), heading=True, xi0=1.79e308, specials=[(3, 8, -1e308)], pairs=[])
+@example(
+    seed=2, replica=True, lags=(0, 1), heading=True, xi0=0.0, specials=[], pairs=[(2, (R_PI, X_PI)), (5, (X_PI, R_PI))]
+)
+def test_the_one_loop_step_is_the_batch_step_bit_for_bit(model, seed, replica, lags, heading, xi0, specials, pairs):
+    """ControlLaw.step_one, the controller's path, is step at N = 1 bit for bit, and as silent.
+
+    Random gains large enough that some steps clip, headings that wrap (state and reference), and special
+    values (overflow, NaN, inf, a heading error of exactly +-pi) planted at random steps and entries of x and r.
+    """
+    rng = np.random.default_rng(seed)
+    law = _law(model, rng, _replica(model) if replica else None, lags, scale=0.3)
+    if not heading:
+        law = replace(law, psi=None)
+    steps = 12
+    X = rng.normal(0.0, 1.0, (steps, 11))
+    X[:, 10] = rng.uniform(-10.0, 10.0, steps)
+    R = rng.normal(0.0, 1.0, (steps, 4))
+    R[:, 3] = rng.uniform(-10.0, 10.0, steps)
+    for k, i, v in specials:
+        if i < 11:
+            X[k, i] = v
+        else:
+            R[k, i - 11] = v
+    R[0, 3] = 0.0  # the heading origin, so that the planted pairs keep their difference exactly
+    for k, (x_psi, r_psi) in pairs:
+        X[k, 10], R[k, 3] = x_psi, r_psi
+    batch, one = law.start(1), law.start(1)
+    batch.xi[:] = one.xi[:] = xi0
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        for k in range(steps):
+            law.receive(batch, R[k : k + 1])
+            law.receive(one, R[k : k + 1])
+            a, b = law.step(batch, X[k : k + 1]), law.step_one(one, X[k])
+            assert b.finite is bool(a.finite[0])
+            for name in ("u", "raw", "saturated", "x", "eta"):
+                np.testing.assert_array_equal(getattr(b, name), getattr(a, name)[0], err_msg=name)
+            for name in ("xi", "eta", "r", "history", "origin"):
+                np.testing.assert_array_equal(getattr(one, name), getattr(batch, name), err_msg=name)
+
+
+@pytest.mark.parametrize("v", [1.0, -1.0, np.nextafter(1.0, 2.0), np.nextafter(-1.0, -2.0)])
+def test_the_one_loop_step_clips_beyond_one_only(v):
+    """A raw command of exactly +-1 is not clipped (the integrators advance); one ulp beyond it is, in both paths."""
+    K = np.zeros((4, 15))
+    K[0, 0] = 1.0
+    law = ControlLaw(K, np.zeros((4, 4)), IDX, 0.01, FAILSAFE)
+    batch, one = law.start(1), law.start(1)
+    x = np.zeros(11)
+    x[0] = v
+    law.receive(batch, np.ones((1, 4)))
+    law.receive(one, np.ones((1, 4)))
+    a, b = law.step(batch, x[None]), law.step_one(one, x)
+    assert b.saturated[0] == (abs(v) > 1.0) == a.saturated[0, 0]
+    np.testing.assert_array_equal(b.u, a.u[0])
+    np.testing.assert_array_equal(one.xi, batch.xi)
+    assert np.any(one.xi != 0.0) == (abs(v) <= 1.0)
 
 
 def test_gains_without_tracked_states_are_pure_state_feedback(model):

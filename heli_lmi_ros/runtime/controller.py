@@ -38,7 +38,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from heli_lmi_ros.core.linalg import zoh
+from heli_lmi_ros.core.linalg import matvec, zoh
 from heli_lmi_ros.model.actuators import ActuatorModel
 from heli_lmi_ros.model.hover import HeliModel
 from heli_lmi_ros.model.trim import TrimMap
@@ -116,7 +116,7 @@ class FlappingEstimator:
 
     def step(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
         """Advance one control step with x (n,) and the held command u (m,); returns (a, b)."""
-        self.ab = self.Phi @ self.ab + self.Gamma @ np.concatenate([x[self.rest], u])
+        self.ab = matvec(self.Phi, self.ab) + matvec(self.Gamma, np.concatenate([x[self.rest], u]))
         return self.ab
 
 
@@ -325,16 +325,16 @@ class Controller:
         x = self.x.copy()
         estimated = t - self.t_flap > self.flapping_timeout
         x[self.estimator.idx] = self.estimator.ab  # the last measurement, or the running estimate
-        out = self.law.step(self._s, x[None])
-        u, raw = out.u[0], out.raw[0]
-        if not out.finite[0]:  # the failsafe went out, and neither the integrators nor the estimate advance
+        out = self.law.step_one(self._s, x)
+        u, raw = out.u, out.raw
+        if not out.finite:  # the failsafe went out, and neither the integrators nor the estimate advance
             c.non_finite_commands += 1
             c.failsafe_commands += 1
             return Command(u, COMMAND_NON_FINITE, none, raw, estimated)
-        saturated = out.saturated[0]
+        saturated = out.saturated
         c.commands += 1
         c.peak_abs_raw = np.maximum(c.peak_abs_raw, np.abs(raw))
-        if saturated.any():
+        if np.count_nonzero(saturated):  # not ndarray.any, which goes through a Python wrapper
             c.saturated_commands += 1
             c.saturated_per_channel += saturated
         # the rotor sees the servo outputs, not the command; the replica's are those of the command without the trim
@@ -342,8 +342,8 @@ class Controller:
         if self.replica is None:
             servo = u
         elif out.trim is None:
-            servo = self.replica.output(out.eta[0], u)
+            servo = self.replica.output(out.eta, u)
         else:
-            servo = self.replica.output(out.eta[0], u - out.trim[0]) + out.trim[0]
-        self.estimator.step(out.x[0], servo)
+            servo = self.replica.output(out.eta, u - out.trim) + out.trim
+        self.estimator.step(out.x, servo)
         return Command(u, OK, saturated, raw, estimated)

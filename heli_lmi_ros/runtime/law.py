@@ -29,6 +29,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -93,6 +94,27 @@ class ActuatorReplica:
     def step(self, eta: np.ndarray, u: np.ndarray) -> np.ndarray:
         """Return eta (..., n_eta) one period on, the command u (..., m) sent."""
         return matvec(self.A, eta) + matvec(self.B, u)
+
+
+def _within_pi(ref: float, angle: float) -> float:
+    """Return the angle (rad) unwrapped to within pi of ``ref``: ``ref - angle`` in (-pi, pi], exactly.
+
+    The scalar :func:`_outside_pi` rule: an angle within pi, or whose difference is not finite, is kept.
+    """
+    e = ref - angle
+    return ref - wrap_angle(e) if (e <= -math.pi or e > math.pi) and math.isfinite(e) else angle
+
+
+@np.errstate(over="ignore", invalid="ignore")  # a non-finite command is the failsafe's, no warning
+def _feedback(K: np.ndarray, x_a: np.ndarray, L: np.ndarray, taps: np.ndarray, du: np.ndarray | None) -> np.ndarray:
+    """Return one loop's ``K x_a + L taps [+ du]`` (eq. 4), (m,): :meth:`ControlLaw.step`'s products and sums.
+
+    A decorated function, not a ``with`` block: numpy then sets its error state per call at a quarter of the cost.
+    """
+    raw = matvec(K, x_a) + matvec(L, taps)
+    if du is not None:
+        raw += du
+    return raw
 
 
 def _deviation(u: np.ndarray, du: np.ndarray) -> np.ndarray:
@@ -179,9 +201,8 @@ class LawState:
     origin: np.ndarray | None = None
 
 
-@dataclass(frozen=True)
-class LawStep:
-    """One period's outcome for N loops.
+class LawStep(NamedTuple):
+    """One period's outcome for N loops (a named tuple: built per state, at a third of a frozen dataclass's cost).
 
     Attributes
     ----------
@@ -325,6 +346,64 @@ class ControlLaw:
         eta = s.eta
         if self.replica is not None:
             s.eta = self.replica.step(s.eta, u if du is None else _deviation(u, du))
+        return LawStep(u, raw, saturated, finite, x, eta, du)
+
+    def step_one(self, s: LawState, x: np.ndarray) -> LawStep:
+        """Step one loop (N = 1) from the newest reference: :meth:`step` bit for bit, in fewer numpy calls.
+
+        The controller's per-state path.  The matrix products are :meth:`step`'s BLAS products on the same
+        vectors; the work on the m commands, the p integrators and the heading is done on Python floats,
+        whose IEEE operations are numpy's element-wise ones (and never warn: an overflow is inf).
+
+        Parameters
+        ----------
+        s : LawState
+            The state of one loop, advanced in place.
+        x : ndarray, shape (n,)
+            The measured state (flapping included).
+
+        Returns
+        -------
+        LawStep
+            :meth:`step`'s outcome without the batch axis: u, raw, saturated (m,), x (n,), eta (n_eta,),
+            trim (m,) or None, and ``finite`` a bool.
+        """
+        x, r = np.array(x, dtype=float), s.r[0].copy()
+        if s.history is None and self.lags[-1]:  # the reference held since before the gains
+            s.history = np.repeat(s.r[None], self.lags[-1], axis=0)
+        past = [s.history[lag - 1, 0] for lag in self.lags[1:]]
+        if self.psi is not None:
+            j, k = self.psi
+            if s.origin is None:
+                s.origin = s.r[:, j].copy()
+            r_psi, origin = float(r[j]), float(s.origin[0])
+            x[k] = _within_pi(r_psi, float(x[k])) - origin
+            r[j] = r_psi = r_psi - origin
+            for i, h in enumerate(past):  # past headings from the origin, within pi of today's
+                past[i] = h = h.copy()
+                h[j] = _within_pi(r_psi, float(h[j]) - origin)
+        x_a = [x, s.eta[0], s.xi[0]]
+        if self.trim is None:
+            du = None
+        else:
+            with np.errstate(over="ignore", invalid="ignore"):
+                dx, du = (a[0] for a in self.trim.offsets(r[None]))
+                x_a[0] = x - dx
+        raw = _feedback(self.K, np.concatenate(x_a), self.L, np.concatenate([r, *past]) if past else r, du)
+        dt, old = self.dt, zip(s.xi[0].tolist(), r.tolist(), x[self.tracked].tolist(), strict=True)
+        xi = [z + dt * (v - w) for z, v, w in old]  # xi' = r - x_t (eq. 3)
+        values = raw.tolist()
+        finite = all(map(math.isfinite, values)) and all(map(math.isfinite, xi))
+        clipped = [v > 1.0 or v < -1.0 for v in values] if finite else []  # abs(v) > 1 of a finite v
+        if True in clipped:
+            saturated, u = np.array(clipped), np.minimum(np.maximum(raw, -1.0), 1.0)  # clip's values, not its wrapper
+        else:
+            saturated, u = np.zeros(self.m, dtype=bool), raw.copy() if finite else self.failsafe.copy()
+            if finite:  # conditional integration: the integrators advance only while no channel is clipped
+                s.xi[0] = xi
+        eta = s.eta[0]
+        if self.replica is not None:
+            s.eta = self.replica.step(eta, u if du is None else _deviation(u, du))[None]
         return LawStep(u, raw, saturated, finite, x, eta, du)
 
     def coast(self, s: LawState) -> np.ndarray:
