@@ -2,6 +2,7 @@
 
 Run: python benchmarks/bench_controller.py                 (core only, no ROS needed)
      python benchmarks/bench_controller.py --ros           (also the node; needs a sourced ROS 2 Jazzy)
+     python benchmarks/bench_controller.py --spin-cost     (only the executor's CPU per idle spin, by node)
      python benchmarks/bench_controller.py --ros --fifo 50 (both processes SCHED_FIFO 50, as root; how a
                                                             vehicle computer would run its control loop)
      python benchmarks/bench_controller.py --ros --rates 500 --triggers state --executors single_threaded events
@@ -45,6 +46,7 @@ import time
 from importlib.util import find_spec
 
 import numpy as np
+from machine import cpu_model
 
 from heli_lmi_ros.model.hover import INPUT_NAMES, STATE_NAMES
 from heli_lmi_ros.pipeline import build_design, run_synthesis
@@ -256,6 +258,61 @@ def node(
     return statistics.median(lat), float(np.percentile(lat, 99)), len(got) / seconds, late, cpu / len(got)
 
 
+def spin_cost(spins: int = 2000, repeat: int = 7) -> None:
+    """Print the CPU time of an idle ``spin_once`` (nothing ready) of controller_node and of bare nodes.
+
+    The single-threaded executor builds a new wait set at every spin, in Python, from every entity of its
+    nodes; rclpy's default QoS event handlers (two per publisher and subscription) are entities too.  Medians
+    of ``repeat`` runs of ``spins`` spins, process CPU time (this process's DDS threads included).
+    """
+    import rclpy
+    from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
+    from rclpy.executors import SingleThreadedExecutor
+    from std_msgs.msg import Float64MultiArray
+
+    from heli_lmi_ros.nodes.controller_node import ControllerNode
+
+    def bare(name: str, pairs: int, events: bool) -> rclpy.node.Node:
+        n = rclpy.create_node(name, namespace="/bench_spin_cost")
+        for i in range(pairs):  # the echo node's entities: a subscription and a publisher
+            n.create_subscription(
+                Float64MultiArray,
+                f"s{i}",
+                lambda m: None,
+                10,
+                event_callbacks=SubscriptionEventCallbacks(use_default_callbacks=events),
+            )
+            n.create_publisher(
+                Float64MultiArray, f"p{i}", 10, event_callbacks=PublisherEventCallbacks(use_default_callbacks=events)
+            )
+        return n
+
+    rclpy.init()
+    nodes = [
+        ("controller_node (the package's)", ControllerNode),
+        ("bare node: 1 subscription, 1 publisher (the echo node's)", lambda: bare("echo", 1, True)),
+        ("bare node: 4 subscriptions, 4 publishers", lambda: bare("four", 4, True)),
+        ("bare node: 4 subscriptions, 4 publishers, no default QoS event handlers", lambda: bare("none", 4, False)),
+    ]
+    print("\n| node | waitables | CPU per idle spin_once |\n|---|---|---|")
+    for label, make in nodes:
+        node = make()
+        ex = SingleThreadedExecutor()
+        ex.add_node(node)
+        for _ in range(200):
+            ex.spin_once(timeout_sec=0)
+        costs = []
+        for _ in range(repeat):
+            t0 = time.process_time()
+            for _ in range(spins):
+                ex.spin_once(timeout_sec=0)
+            costs.append((time.process_time() - t0) / spins)
+        print(f"| {label} | {len(list(node.waitables))} | {statistics.median(costs) * 1e6:.1f} µs |", flush=True)
+        ex.shutdown()
+        node.destroy_node()
+    rclpy.shutdown()
+
+
 def _cpu_seconds(pid: int) -> float:
     """User + system CPU time of process ``pid`` so far, s (``/proc/<pid>/stat`` fields 14 and 15)."""
     with open(f"/proc/{pid}/stat") as f:
@@ -280,7 +337,12 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=1, help="runs of every row, interleaved")
     ap.add_argument("--node-files", nargs="+", default=[], help="other controller_node.py versions to measure too")
     ap.add_argument("--no-echo", action="store_true", help="skip the echo rows")
+    ap.add_argument("--spin-cost", action="store_true", help="only the CPU of an idle executor spin, per node")
     args = ap.parse_args()
+    if args.spin_cost:
+        print(f"machine: {cpu_model()}, {os.cpu_count()} CPUs; load average {os.getloadavg()[0]:.1f}")
+        spin_cost()
+        return
     wanted = {*(args.executors or ()), args.receiver}
     if args.ros and "events" in wanted and find_spec("rclpy.experimental") is None:
         ap.error("events executor: rclpy.experimental (EventsExecutor) is not in this rclpy")

@@ -19,6 +19,7 @@ from typing import Any
 import rclpy
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
 from rclpy.callback_groups import CallbackGroup
+from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.executors import Executor, ExternalShutdownException, MultiThreadedExecutor, SingleThreadedExecutor
 from rclpy.node import Node
@@ -110,16 +111,40 @@ class HeliNode(Node):
         return self.get_clock().now().nanoseconds
 
     # -- topics of the table, relative to this node's namespace ----------------------------------
-    def publisher(self, spec: TopicSpec) -> Publisher:
-        """Create a publisher on ``spec`` (relative name, so in this node's namespace) with the table's QoS."""
-        return self.create_publisher(FACTORY.cls(spec.msgtype), spec.relative, qos(spec))
+    # rclpy gives every publisher and subscription two QoS event handlers (incompatible QoS, incompatible type)
+    # that only log a warning; each is a waitable the executor adds to, and checks in, a new wait set at every
+    # spin, in Python: about 7 µs a handler per spin (benchmarks/bench_controller.py --spin-cost).  ``events``
+    # False leaves them out where the warning cannot come or comes from the other side.
+    def publisher(self, spec: TopicSpec, events: bool = True) -> Publisher:
+        """Create a publisher on ``spec`` (relative name, so in this node's namespace) with the table's QoS.
+
+        ``events`` False: without rclpy's default QoS event handlers (a ROS subscriber that requests an incompatible
+        QoS, or another type, warns on its side).
+        """
+        callbacks = PublisherEventCallbacks(use_default_callbacks=events)
+        return self.create_publisher(FACTORY.cls(spec.msgtype), spec.relative, qos(spec), event_callbacks=callbacks)
 
     def subscription(
-        self, spec: TopicSpec, callback: Callable[[Any], None], group: CallbackGroup | None = None, raw: bool = False
+        self,
+        spec: TopicSpec,
+        callback: Callable[[Any], None],
+        group: CallbackGroup | None = None,
+        raw: bool = False,
+        events: bool = True,
     ) -> Subscription:
-        """Subscription on ``spec`` in this node's namespace with the table's QoS (``raw``: the CDR bytes)."""
+        """Subscription on ``spec`` in this node's namespace with the table's QoS (``raw``: the CDR bytes).
+
+        ``events`` False: without rclpy's default QoS event handlers, for a best-effort volatile topic, which every
+        publisher's QoS can serve (a publisher of another type shows as the missing input it is).
+        """
         return self.create_subscription(
-            FACTORY.cls(spec.msgtype), spec.relative, callback, qos(spec), callback_group=group, raw=raw
+            FACTORY.cls(spec.msgtype),
+            spec.relative,
+            callback,
+            qos(spec),
+            callback_group=group,
+            event_callbacks=SubscriptionEventCallbacks(use_default_callbacks=events),
+            raw=raw,
         )
 
     def status_name(self, name: str) -> str:
@@ -129,7 +154,7 @@ class HeliNode(Node):
     def publish_statuses(self, statuses: Sequence[tuple[int, str, str, dict[str, Any]]]) -> None:
         """Publish ``(level, name, message, values)`` tuples on the global /diagnostics, names tagged."""
         if self._diag_pub is None:
-            self._diag_pub = self.publisher(DIAGNOSTICS)
+            self._diag_pub = self.publisher(DIAGNOSTICS, events=False)
         tagged = [(level, self.status_name(name), message, values) for level, name, message, values in statuses]
         self._diag_pub.publish(FACTORY.diagnostics(self.now_ns(), tagged))
 

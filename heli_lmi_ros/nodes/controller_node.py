@@ -97,11 +97,13 @@ class ControllerNode(HeliNode):
         self.on_state = p["control_trigger"] == "state"
         # Everything touching the core runs in one mutually exclusive group; diagnostics beside it.
         control, report = MutuallyExclusiveCallbackGroup(), MutuallyExclusiveCallbackGroup()
-        self.cmd_pub = self.publisher(topics.CMD)
+        # the state path's entities without rclpy's default QoS event handlers, each a cost at every spin
+        # (nodes.common.HeliNode.subscription); the low-rate inputs, reliable, keep them
+        self.cmd_pub = self.publisher(topics.CMD, events=False)
         # the state as CDR bytes: rclpy would build eleven message objects and two covariance arrays per state
         # (about 65 µs) for the ten numbers the controller reads
-        self.subscription(topics.ODOM, self._on_odom, control, raw=True)
-        self.subscription(topics.FLAPPING, self._on_flapping, control)
+        self.subscription(topics.ODOM, self._on_odom, control, raw=True, events=False)
+        self.subscription(topics.FLAPPING, self._on_flapping, control, events=False)
         self.subscription(topics.REFERENCE, self._on_reference, control)
         self.subscription(topics.GAINS, self._on_gains, control)
         period = 1.0 / p["control_rate"]
