@@ -107,7 +107,8 @@ class FlappingEstimator:
         self.rest = rest
         A_ff = model.A[np.ix_(self.idx, self.idx)]
         B_ext = np.hstack([model.A[np.ix_(self.idx, rest)], model.B[self.idx]])
-        self.Phi, self.Gamma = zoh(A_ff, B_ext, dt)
+        # contiguous: ndarray.dot (matvec of one vector) would copy a strided view at every step
+        self.Phi, self.Gamma = (np.ascontiguousarray(M) for M in zoh(A_ff, B_ext, dt))
         self.ab = np.zeros(2)
 
     def reset(self, ab: np.ndarray) -> None:
@@ -280,7 +281,7 @@ class Controller:
         x = np.asarray(x, dtype=float)
         if x.shape != (self.n,):
             return self.reject("state_wrong_size")
-        if not (np.isfinite(x).all() and math.isfinite(t)):  # per state: the methods cost half of np.all
+        if not (all(map(math.isfinite, x.tolist())) and math.isfinite(t)):  # per state: no ndarray.all wrapper
             return self.reject("state_non_finite")
         if t < self.t_state:
             return self.reject("state_out_of_order")
@@ -314,14 +315,13 @@ class Controller:
 
     def step(self, t: float) -> Command:
         """Compute the command at time t (s) and advance the law's state by one period."""
-        none = np.zeros(self.m, dtype=bool)
         if self.law is None:
-            return Command(None, NO_GAINS, none)
+            return Command(None, NO_GAINS, np.zeros(self.m, dtype=bool))
         c = self.counters
         if self.x is None or t - self.t_state > self.state_timeout:
             c.failsafe_commands += 1
             u = self.law.coast(self._s)[0]
-            return Command(u, NO_STATE if self.x is None else STALE, none)
+            return Command(u, NO_STATE if self.x is None else STALE, np.zeros(self.m, dtype=bool))
         x = self.x.copy()
         estimated = t - self.t_flap > self.flapping_timeout
         x[self.estimator.idx] = self.estimator.ab  # the last measurement, or the running estimate
@@ -330,7 +330,7 @@ class Controller:
         if not out.finite:  # the failsafe went out, and neither the integrators nor the estimate advance
             c.non_finite_commands += 1
             c.failsafe_commands += 1
-            return Command(u, COMMAND_NON_FINITE, none, raw, estimated)
+            return Command(u, COMMAND_NON_FINITE, out.saturated, raw, estimated)  # no channel is marked
         saturated = out.saturated
         c.commands += 1
         c.peak_abs_raw = np.maximum(c.peak_abs_raw, np.abs(raw))

@@ -77,7 +77,7 @@ class ActuatorReplica:
     def __init__(self, model: HeliModel, actuator: ActuatorModel, dt: float) -> None:
         sp, A_w, B_w = sampled_plant(model, actuator, dt)
         n = model.A.shape[0]
-        self.A, self.B = A_w[n:, n:], B_w[n:]
+        self.A, self.B = np.ascontiguousarray(A_w[n:, n:]), B_w[n:]  # contiguous: no copy in each ndarray.dot
         self.names = actuator_state_names(actuator, model.input_names, sp.nb)
         _, _, C_s, D_s = actuator.servo_bank()
         m, k2 = model.B.shape[1], C_s.shape[1]
