@@ -3,7 +3,8 @@
 ``u = clip(K x_a + sum_j L_j r_{k - lag_j}, -1, 1)``, ``x_a = [x; eta; xi]`` and ``xi_{k+1} = xi_k + dt (r - x_t)``.
 The controller core (:class:`heli_lmi_ros.runtime.controller.Controller`, N = 1) and the Monte-Carlo campaign
 (:func:`heli_lmi_ros.sim.campaign.simulate_batch`) both step this one law, so their commands, failsafe,
-integrator freeze, heading unwrap and reference taps are the same code:
+integrator freeze, heading unwrap and reference taps are the same (the core through :meth:`ControlLaw.step_one`,
+the one-loop step on Python floats, bit for bit :meth:`ControlLaw.step` at N = 1 and tested so):
 
 * conditional integration: a loop's integrators advance only while none of its channels is clipped;
 * a loop whose command or integrators are not finite (finite inputs can still overflow) sends the failsafe
