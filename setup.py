@@ -38,6 +38,8 @@ setup(
     extras_require={
         "test": [
             "pytest>=7.4,<8",
+            # the README's test command runs one worker a core (-n auto)
+            "pytest-xdist>=3.5",
             "hypothesis>=6.100",
             "mcap-ros2-support>=0.5",
             "ruff>=0.6",
