@@ -9,6 +9,7 @@ from typing import Any
 import numpy as np
 
 from heli_lmi_ros.core.augmentation import TrackingSystem
+from heli_lmi_ros.figures.canvas import new_figure, save_figure
 from heli_lmi_ros.sim.campaign import LoopSpec
 
 
@@ -16,18 +17,13 @@ def write_campaign_figure(
     result: Mapping[str, Any], nominal: Mapping[str, Any], spec: LoopSpec, system: TrackingSystem, path: Path
 ) -> Path:
     """Histograms of ``int e^2/c^2``, ``peak |e|/c``, ``peak |u|``, ``max Re(eig)`` (top); x_t's envelope (bottom)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     cols = max(4, system.p)
-    fig, ax = plt.subplots(2, cols, figsize=(3.2 * cols, 6.4), squeeze=False)
     n = result["max_real_eig"].size
-    fig.suptitle(
+    title = (
         f"Campaign: {n} models, {int((result['max_real_eig'] >= 0).sum())} unstable, "
         f"{int((result['saturated_fraction'] > 0).sum())} saturated"
     )
+    fig, ax = new_figure(2, cols, (3.2 * cols, 6.4), title)
     panels = (
         ("ise", system.tracked, "int (e/c)^2 dt [s]"),
         ("peak_error", system.tracked, "peak |e|/c"),
@@ -49,13 +45,8 @@ def write_campaign_figure(
         a.set_xlabel("t [s]")
         a.set_ylabel(name)
     ax[1, 0].legend(fontsize=7, loc="lower right")
-    for a in ax.ravel():
-        a.grid(True, alpha=0.3)
     for a in ax[0, 4:]:
         a.set_visible(False)
     for a in ax[1, system.p :]:
         a.set_visible(False)
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-    return path
+    return save_figure(fig, ax, path, dpi=100, time_axis=False)

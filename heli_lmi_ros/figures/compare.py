@@ -6,22 +6,15 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from heli_lmi_ros.analysis.compare import Entry
-from heli_lmi_ros.figures.run import save_figure
+from heli_lmi_ros.figures.canvas import save_figure, time_axes
 
 
 def overlay_figure(
     entries: dict[str, Entry], scenario: str, tracked: Sequence[str], inputs: Sequence[str], path: Path
 ) -> Path:
     """Tracking (p rows) and commands (m rows) of every design on one scenario, overlaid."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     rows = len(tracked) + len(inputs)
-    fig, ax = plt.subplots(rows, 1, figsize=(8, 1.6 * rows + 0.8), sharex=True, squeeze=False)
-    ax = ax[:, 0]
-    fig.suptitle(f"designs compared on scenario {scenario}")
+    fig, ax = time_axes(rows, f"designs compared on scenario {scenario}", width=8, row_height=1.6)
     drawn_ref = False
     for k, (name, e) in enumerate(entries.items()):
         if not e.runs:
@@ -37,4 +30,4 @@ def overlay_figure(
             ax[len(tracked) + i].set_ylabel(f"u_{u}")
         drawn_ref = True
     ax[0].legend(loc="lower right", fontsize=7, ncol=3)
-    return save_figure(plt, fig, ax, path)
+    return save_figure(fig, ax, path)

@@ -6,19 +6,15 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from heli_lmi_ros.analysis.envelope import EnvelopePoint
+from heli_lmi_ros.figures.canvas import new_figure, save_figure
 
 
 def write_envelope_figure(points: Sequence[EnvelopePoint], path: str | Path) -> Path:
     """Write the figure: peak error in semi-axes of E(R) and peak ``|u|``, a column per axis, a line per plant."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     axes = list(dict.fromkeys(p.axis for p in points))
     plants = list(dict.fromkeys(p.plant for p in points))
-    fig, ax = plt.subplots(2, len(axes), figsize=(3.2 * len(axes), 5.5), sharex=True, squeeze=False)
-    fig.suptitle("boundary steps of E(R) scaled by s: inside the certified set for s <= 1")
+    title = "boundary steps of E(R) scaled by s: inside the certified set for s <= 1"
+    fig, ax = new_figure(2, len(axes), (3.2 * len(axes), 5.5), title, sharex=True)
     for c, name in enumerate(axes):
         for k, plant in enumerate(plants):
             pts = [p for p in points if p.axis == name and p.plant == plant and p.finite]
@@ -36,9 +32,4 @@ def write_envelope_figure(points: Sequence[EnvelopePoint], path: str | Path) -> 
     ax[0, 0].set_ylabel("peak |e| / b")
     ax[1, 0].set_ylabel("peak |u| (unclipped)")
     ax[0, 0].legend(fontsize=7)
-    for a in ax.ravel():
-        a.grid(True, alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return Path(path)
+    return save_figure(fig, ax, path, time_axis=False)

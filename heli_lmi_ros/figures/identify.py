@@ -4,18 +4,17 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import numpy as np
-
 from heli_lmi_ros.analysis.identify import MEASURED, Identification
-from heli_lmi_ros.figures.run import _axes, save_figure
+from heli_lmi_ros.figures.canvas import save_figure, time_axes
 
 _UNITS = {"u": "m/s", "v": "m/s", "w": "m/s", "p": "rad/s", "q": "rad/s", "r": "rad/s"}
 
 
 def write_identify_figure(result: Identification, path: str | Path) -> Path:
     """Plot every measured channel (grey) and the prediction (blue) per segment, with each channel's VAF."""
-    plt, fig, ax = _axes(len(MEASURED), "identify: measured (grey) and identified model (blue), per segment")
-    fig.set_size_inches(10, 1.4 * len(MEASURED) + 0.6)
+    fig, ax = time_axes(
+        len(MEASURED), "identify: measured (grey) and identified model (blue), per segment", width=10, row_height=1.4
+    )
     for c, name in enumerate(MEASURED):
         for s in range(result.time.shape[0]):  # segments apart: each starts from its own fitted state
             ax[c].plot(result.time[s], result.measured[s, :, c], color="0.6", lw=0.8)
@@ -23,4 +22,4 @@ def write_identify_figure(result: Identification, path: str | Path) -> Path:
             ax[c].axvline(result.time[s, 0], color="k", lw=0.4, ls=":")
         ax[c].set_ylabel(f"{name} [{_UNITS.get(name, 'rad')}]")
         ax[c].set_title(f"VAF {result.fit[name]['vaf_percent']:.1f} %", fontsize=8, loc="right")
-    return save_figure(plt, fig, np.asarray(ax), Path(path))
+    return save_figure(fig, ax, path)

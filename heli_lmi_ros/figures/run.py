@@ -6,35 +6,25 @@ from pathlib import Path
 
 import numpy as np
 
+from heli_lmi_ros.figures.canvas import save_figure, time_axes
 from heli_lmi_ros.model.hover import STATE_NAMES
 from heli_lmi_ros.sim.embedded import RunResult
 
 _UNITS = {"u": "m/s", "v": "m/s", "w": "m/s", "psi": "rad"}
 
 
-def _axes(rows: int, title: str):
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, axes = plt.subplots(rows, 1, figsize=(7, 1.9 * rows + 0.6), sharex=True, squeeze=False)
-    fig.suptitle(title)
-    return plt, fig, axes[:, 0]
-
-
 def write_figures(res: RunResult, tracked: tuple[str, ...], input_names: tuple[str, ...], out: Path) -> list[Path]:
     """Write fig3_references.png, fig4_tracking.png, fig5_commands.png, fig6_attitude.png into ``out``."""
     paths = []
-    plt, fig, ax = _axes(len(tracked), "Fig. 3 - reference trajectories from step targets")
+    fig, ax = time_axes(len(tracked), "Fig. 3 - reference trajectories from step targets")
     for j, name in enumerate(tracked):
         ax[j].plot(res.t, res.target[:, j], "k--", lw=1, label="step target")
         ax[j].plot(res.t, res.r[:, j], "C0", label="reference r")
         ax[j].set_ylabel(f"{name} [{_UNITS.get(name, '')}]")
     ax[0].legend(loc="lower right")
-    paths.append(save_figure(plt, fig, ax, out / "fig3_references.png"))
+    paths.append(save_figure(fig, ax, out / "fig3_references.png"))
 
-    plt, fig, ax = _axes(len(tracked), "Fig. 4 - reference tracking and error e = r - x_t (right axis)")
+    fig, ax = time_axes(len(tracked), "Fig. 4 - reference tracking and error e = r - x_t (right axis)")
     for j, name in enumerate(tracked):
         y = res.x[:, res.tracked_index[j]]
         ax[j].plot(res.t, res.r[:, j], "k--", lw=1, label="reference r")
@@ -45,9 +35,9 @@ def write_figures(res: RunResult, tracked: tuple[str, ...], input_names: tuple[s
         err.set_ylabel("e", color="C3")
         err.tick_params(axis="y", colors="C3")
     ax[0].legend(loc="lower right")
-    paths.append(save_figure(plt, fig, ax, out / "fig4_tracking.png"))
+    paths.append(save_figure(fig, ax, out / "fig4_tracking.png"))
 
-    plt, fig, ax = _axes(len(input_names), "Fig. 5 - control inputs (limits +-1)")
+    fig, ax = time_axes(len(input_names), "Fig. 5 - control inputs (limits +-1)")
     for i, name in enumerate(input_names):
         ax[i].plot(res.t, res.u[:, i], "C2")
         ax[i].axhline(1.0, color="r", lw=0.8, ls=":")
@@ -55,22 +45,11 @@ def write_figures(res: RunResult, tracked: tuple[str, ...], input_names: tuple[s
         peak = float(np.abs(res.raw[:, i]).max())
         ax[i].set_ylabel(f"u_{name}")
         ax[i].set_title(f"peak |u| = {peak:.3f}", fontsize=8, loc="right")
-    paths.append(save_figure(plt, fig, ax, out / "fig5_commands.png"))
+    paths.append(save_figure(fig, ax, out / "fig5_commands.png"))
 
-    plt, fig, ax = _axes(2, "Fig. 6 - roll and pitch angles")
+    fig, ax = time_axes(2, "Fig. 6 - roll and pitch angles")
     for k, (state, name) in enumerate((("phi", "phi (roll)"), ("theta", "theta (pitch)"))):
         ax[k].plot(res.t, np.degrees(res.x[:, STATE_NAMES.index(state)]), "C3")
         ax[k].set_ylabel(f"{name} [deg]")
-    paths.append(save_figure(plt, fig, ax, out / "fig6_attitude.png"))
+    paths.append(save_figure(fig, ax, out / "fig6_attitude.png"))
     return paths
-
-
-def save_figure(plt, fig, ax, path: Path) -> Path:  # noqa: ANN001 - matplotlib types
-    """Label the time axis, grid every axis, write the PNG at ``path`` and close the figure."""
-    ax[-1].set_xlabel("t [s]")
-    for a in ax:
-        a.grid(True, alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
