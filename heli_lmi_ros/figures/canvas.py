@@ -11,7 +11,7 @@ import numpy as np
 def new_figure(
     rows: int, cols: int, figsize: tuple[float, float], title: str, **subplots: Any
 ) -> tuple[Any, np.ndarray]:
-    """A ``matplotlib.figure.Figure`` with a (rows, cols) grid of axes, always 2-D, and its title.
+    """Return a ``matplotlib.figure.Figure`` with its title and a (rows, cols) grid of axes, always 2-D.
 
     ``savefig`` renders a PNG with Agg whatever backend the caller's process uses, and the figure is freed
     with its last reference (pyplot would keep it until closed, and its import costs a second or two).
@@ -25,7 +25,7 @@ def new_figure(
 
 
 def time_axes(rows: int, title: str, width: float = 7.0, row_height: float = 1.9) -> tuple[Any, np.ndarray]:
-    """A column of ``rows`` axes sharing the time axis: (figure, axes of shape (rows,))."""
+    """Return a figure with a column of ``rows`` axes sharing the time axis: (figure, axes of shape (rows,))."""
     fig, ax = new_figure(rows, 1, (width, row_height * rows + 0.6), title, sharex=True)
     return fig, ax[:, 0]
 
