@@ -49,3 +49,71 @@ def _png_shape(path):
     import matplotlib.image
 
     return matplotlib.image.imread(path).shape[:2]
+
+
+def _campaign(nonlinear: bool, rng: np.random.Generator):
+    """A synthetic campaign result of 30 samples, 4 tracked states and 4 inputs, 50 periods."""
+    from types import SimpleNamespace
+
+    N, p, k = 30, 4, 50
+    result = {
+        "ise": rng.random((N, p)),
+        "peak_error": rng.random((N, p)),
+        "peak_u": rng.random((N, p)),
+        "saturated_fraction": np.where(np.arange(N) < 5, 0.1, 0.0),  # samples 0-4 saturate
+        "envelope_min": -np.ones((k, p)),
+        "envelope_max": np.ones((k, p)),
+    }
+    if nonlinear:  # samples 0-2 diverged: inf figures, as sim.campaign.evaluate_nonlinear leaves them
+        result["diverged"] = np.arange(N) < 3
+        for key in ("ise", "peak_error", "peak_u"):
+            result[key][:3] = np.inf
+        result["saturated_fraction"][:3] = 1.0
+    else:
+        result["max_real_eig"] = np.where(np.arange(N) < 2, 0.1, -1.0)
+    spec = SimpleNamespace(r=np.zeros((k, p)), dt_c=0.01)
+    system = SimpleNamespace(p=p, tracked=("u", "v", "w", "psi"), input_names=("lon", "lat", "col", "ped"))
+    return result, {"envelope_sum": np.zeros((k, p))}, spec, system
+
+
+def _drawn(monkeypatch) -> tuple[list[str], list[np.ndarray]]:
+    """Record every figure title and histogram's data drawn from now on."""
+    from matplotlib.axes import Axes
+    from matplotlib.figure import Figure
+
+    titles, hists = [], []
+    real_title, real_hist = Figure.suptitle, Axes.hist
+
+    def title(fig, t, **kw):
+        titles.append(t)
+        return real_title(fig, t, **kw)
+
+    def hist(ax, x, *a, **kw):
+        hists.append(np.asarray(x))
+        return real_hist(ax, x, *a, **kw)
+
+    monkeypatch.setattr(Figure, "suptitle", title)
+    monkeypatch.setattr(Axes, "hist", hist)
+    return titles, hists
+
+
+def test_a_campaign_figure_of_linear_models_counts_the_unstable_ones(tmp_path, monkeypatch):
+    from heli_lmi_ros.figures.campaign import write_campaign_figure
+
+    titles, hists = _drawn(monkeypatch)
+    result, nominal, spec, system = _campaign(False, np.random.default_rng(0))
+    path = write_campaign_figure(result, nominal, spec, system, tmp_path / "c.png")
+    assert titles == ["Campaign: 30 models, 2 unstable, 5 saturated"]
+    assert [h.shape for h in hists] == [(30,)] * 13  # 3 panels of 4 channels, and max Re(eig)
+    assert _png_shape(path) == (640, 1280)
+
+
+def test_a_campaign_figure_of_nonlinear_helicopters_leaves_the_diverged_runs_out(tmp_path, monkeypatch):
+    from heli_lmi_ros.figures.campaign import write_campaign_figure
+
+    titles, hists = _drawn(monkeypatch)
+    result, nominal, spec, system = _campaign(True, np.random.default_rng(0))
+    write_campaign_figure(result, nominal, spec, system, tmp_path / "c.png")
+    # 3 diverged; of the 27 that flew, samples 3 and 4 saturated
+    assert titles == ["Campaign: 30 nonlinear helicopters, 3 diverged, 2 saturated"]
+    assert len(hists) == 12 and all(h.shape == (27,) and np.isfinite(h).all() for h in hists)

@@ -126,8 +126,11 @@ def test_a_diverging_or_untrimmable_sample_is_counted_not_a_crash(flying):
 def test_cli_campaign_plant_nonlinear_reports_the_nonlinear_summary(tmp_path, capsys):
     config = tmp_path / "set.yaml"
     config.write_text(yaml.safe_dump({"/**": {"ros__parameters": {"uncertainty_bounds": [0.2], "duration": 1.5}}}))
-    assert main(["campaign", "--config", str(config), "--plant", "nonlinear", "--samples", "2", "--json"]) == 0
+    out = tmp_path / "out"
+    args = ["campaign", "--config", str(config), "--plant", "nonlinear", "--samples", "2", "--json", "--out", str(out)]
+    assert main(args) == 0
     rep = json.loads(capsys.readouterr().out)
+    assert rep["figure"] == str(out / "campaign.png") and (out / "campaign.png").stat().st_size > 10_000
     s = rep["summary"]
     assert rep["plant"] == "nonlinear" and s["samples"] == 2 and s["unstable"] == 0 and s["stable_fraction"] == 1.0
     assert "max_real_eig" not in s and set(rep["not_varied"]) == {"Xa", "Yb", "Za", "Zb", "Zr", "Ab", "Ba"}

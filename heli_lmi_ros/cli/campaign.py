@@ -68,7 +68,7 @@ def cmd_campaign(args: argparse.Namespace) -> int:
         out.mkdir(parents=True, exist_ok=True)
         per_sample = {k: v for k, v in result.items() if not k.startswith("envelope")}
         (out / "campaign.json").write_text(json.dumps(jsonable({**report, "per_sample": per_sample})))
-        if not args.no_figures and task.heli is None:  # the figure's spectra are the linear models'
+        if not args.no_figures:
             report["figure"] = str(write_campaign_figure(result, nominal, task.spec, s, out / "campaign.png"))
     if args.json:
         print(json.dumps(jsonable(report)))
