@@ -326,9 +326,9 @@ SPECS: tuple[ParamSpec, ...] = (
         "trim_map_bounds",
         [10.0, 4.0, 4.0],
         "controller: half-widths of the trim map's grid of body velocities u, v, w (2 m/s spacing), m/s; 0 "
-        "holds that velocity at 0 (the trims must exist: the grid's corner |(u, v, w)| at advance ratio <= 0.15)",
+        "holds that velocity at 0 (the trims must exist: the grid's corner |(u, v, w)| at advance ratio <= 0.15, "
+        "checked on the model file's rotor when trim_feedforward is on)",
         low=0.0,
-        high=19.0,
         length=(3,),
     ),
     ParamSpec("state_timeout", 0.1, "state older than this triggers the failsafe command, s", low=1e-3, high=10.0),
