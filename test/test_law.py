@@ -344,6 +344,19 @@ def test_integer_inputs_are_taken_as_floats():
     assert si.r.dtype == float
 
 
+def test_integer_inputs_are_taken_as_floats_by_the_one_loop_step():
+    """An integer state (a direct caller's) gives step_one the float state's outcome, the heading's fraction kept."""
+    law = _heading_law((0, 2))
+    si, sf = law.start(1), law.start(1)
+    for x, r in ((0, 0.5), (3, 3.25), (-3, 3.5), (-3, -3.0)):
+        law.receive(si, _r_psi(r))
+        law.receive(sf, _r_psi(r))
+        a, b = law.step_one(si, _x_psi(x)[0].astype(int)), law.step_one(sf, _x_psi(float(x))[0])
+        assert a.x.dtype == float
+        np.testing.assert_array_equal(a.raw, b.raw)
+        np.testing.assert_array_equal(a.x, b.x)
+
+
 def test_one_row_whose_integrators_overflow_leaves_the_others_integrating():
     law = ControlLaw(np.zeros((4, 15)), np.zeros((4, 4)), IDX, 0.01, FAILSAFE)
     s = law.start(2)
@@ -425,7 +438,7 @@ def test_the_one_loop_step_is_the_batch_step_bit_for_bit(model, seed, replica, l
             law.receive(batch, R[k : k + 1])
             law.receive(one, R[k : k + 1])
             a, b = law.step(batch, X[k : k + 1]), law.step_one(one, X[k])
-            assert b.finite is bool(a.finite[0])
+            assert b.finite is bool(a.finite[0]) and b.saturated.dtype == a.saturated.dtype == bool
             for name in ("u", "raw", "saturated", "x", "eta"):
                 np.testing.assert_array_equal(getattr(b, name), getattr(a, name)[0], err_msg=name)
             for name in ("xi", "eta", "r", "history", "origin"):

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import itertools
+import warnings
 
 import numpy as np
 import pytest
@@ -12,6 +13,7 @@ from models import dare_result
 from heli_lmi_ros import cli
 from heli_lmi_ros.errors import ConfigError
 from heli_lmi_ros.model import trim as trim_module
+from heli_lmi_ros.model.actuators import ActuatorModel
 from heli_lmi_ros.model.trim import (
     FD_NOISE,
     MU_MAX,
@@ -28,7 +30,7 @@ from heli_lmi_ros.model.trim import (
 )
 from heli_lmi_ros.pipeline import build_design, run_synthesis
 from heli_lmi_ros.runtime.controller import Controller
-from heli_lmi_ros.runtime.law import ControlLaw, TrimSchedule
+from heli_lmi_ros.runtime.law import ActuatorReplica, ControlLaw, TrimSchedule
 from heli_lmi_ros.settings import validate
 from heli_lmi_ros.sim.embedded import run_closed_loop
 
@@ -149,6 +151,33 @@ def test_the_law_adds_the_offsets_and_takes_them_from_the_untracked_states(trim_
         assert np.allclose(b.raw - a.raw, du - dx @ K[:, :11].T, rtol=0.0, atol=1e-14)
         assert np.array_equal(b.trim, du)
         assert np.array_equal(s_on.xi, s_off.xi) or not (a.saturated.any() or b.saturated.any())
+
+
+def test_the_one_loop_step_of_a_scheduled_law_is_its_batch_step_bit_for_bit(trim_map, model, rng):
+    """step_one with the trim schedule (offsets in the command and the state, the replica fed u - du) is step at N = 1.
+
+    Some steps clip, one overflows; no warning in either path.
+    """
+    act = ActuatorModel(np.array([36.0, 36.0, 36.0, 44.0]), np.array([0.5, 0.5, 0.5, 0.6]), actuator_delay=0.03)
+    replica = ActuatorReplica(model, act, 0.01)
+    K, L = _gains(rng, replica.A.shape[0])
+    L = np.hstack([L, rng.normal(0.0, 0.05, (4, 4))])
+    law = ControlLaw(K, L, IDX, 0.01, np.zeros(4), (0, 2), replica, (3, 10), TrimSchedule(trim_map, model, TRACKED))
+    batch, one = law.start(1), law.start(1)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        for k in range(12):
+            x = rng.normal(0.0, 0.5 if k % 3 else 5.0, 11)  # every third step clips
+            x[0] = 1e308 if k == 7 else x[0]
+            r = np.r_[rng.uniform(2.0, 6.0), rng.uniform(0.0, 2.5, 2), rng.uniform(-4.0, 4.0)]
+            law.receive(batch, r[None])
+            law.receive(one, r[None])
+            a, b = law.step(batch, x[None]), law.step_one(one, x)
+            assert b.finite is bool(a.finite[0]) and b.saturated.dtype == bool
+            for name in ("u", "raw", "saturated", "x", "eta", "trim"):
+                np.testing.assert_array_equal(getattr(b, name), getattr(a, name)[0], err_msg=name)
+            np.testing.assert_array_equal(one.xi, batch.xi)
+            np.testing.assert_array_equal(one.eta, batch.eta)
 
 
 def test_feedforward_off_is_the_law_of_eq_4_and_on_at_hover_agrees_with_it_to_rounding(model, rng):
