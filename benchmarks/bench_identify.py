@@ -5,9 +5,13 @@ linear plant with a 20 ms input delay and Gaussian odometry noise, then times
 :func:`heli_lmi_ros.analysis.identify.identify` (bag read included) and prints each dominant derivative's
 relative error and relative Cramér–Rao standard error.  With several seeds it flies once per seed, times
 identify once each, and prints the median and range of Xu's error and standard error over the seeds.
+``--nonlinear`` flies the nonlinear helicopter instead (identified with ``rigid_body``, compared with its
+hover linearisation, :func:`~heli_lmi_ros.analysis.identify.linearisation_reference`), ``--w20`` in Dryden
+turbulence at 10 m (the turbulence seeded with the flight's seed), ``--method`` picks identify's method.
 
 Run: python benchmarks/bench_identify.py [--repeat N] [--odom-rate HZ] [--noise VEL RATE ATT] [--seed S ...]
-     [--band W0 W1] [--sweep S] [--unit S] [--peak A A A A] [--integral-weight W]
+     [--band W0 W1] [--sweep S] [--unit S] [--peak A A A A] [--integral-weight W] [--nonlinear] [--w20 M/S]
+     [--method output_error|filter_error]
 """
 
 from __future__ import annotations
@@ -25,9 +29,15 @@ from machine import cpu_model
 
 from heli_lmi_ros.analysis.excitation import SWEEP_RANGE, default_plan
 from heli_lmi_ros.analysis.excitation_flight import fly
-from heli_lmi_ros.analysis.identify import DOMINANT, identify
+from heli_lmi_ros.analysis.identify import DOMINANT, METHODS, identify, linearisation_reference, tail_rotor_ratios
 from heli_lmi_ros.model.actuators import ActuatorModel
 from heli_lmi_ros.model.hover import load_model
+from heli_lmi_ros.model.trim import linearise, load_nonlinear, trim
+from heli_lmi_ros.model.turbulence import DrydenTurbulence, low_altitude_scales
+from heli_lmi_ros.runtime.disturbances import Air
+
+#: Altitude of the turbulence (m): MIL-F-8785C low altitude, where the scales are shortest.
+ALTITUDE = 10.0
 
 
 def main() -> None:
@@ -49,24 +59,40 @@ def main() -> None:
     ap.add_argument("--unit", type=float, default=0.3, help="3-2-1-1 unit, s")
     ap.add_argument("--peak", type=float, nargs=4, default=(0.08,) * 4, metavar=("LON", "LAT", "COL", "PED"))
     ap.add_argument("--integral-weight", type=float, default=1e-3, help="the stabilising LQI's integral weight")
+    ap.add_argument("--nonlinear", action="store_true", help="fly the nonlinear helicopter (identify as a rigid body)")
+    ap.add_argument("--w20", type=float, default=0.0, help="Dryden turbulence's wind at 20 ft, m/s (0: still air)")
+    ap.add_argument("--method", choices=METHODS, default=METHODS[0])
     args = ap.parse_args()
     model = load_model()
+    nonlinear, truth, tail_rotor = None, model.params, None
+    if args.nonlinear:
+        heli = load_nonlinear()
+        point = trim(heli, 0.0)
+        nonlinear, truth, tail_rotor = (
+            (heli, point),
+            linearisation_reference(*linearise(heli, point)),
+            tail_rotor_ratios(),
+        )
     delay = ActuatorModel(np.zeros(4), np.ones(4), actuator_delay=0.02)
     plan = default_plan(args.peak, args.sweep, args.unit, band=tuple(args.band))
     print(f"machine: {cpu_model()}, {os.cpu_count()} CPU(s), {platform.platform()}, load {os.getloadavg()[0]:.1f}")
     print(
         f"plan: {plan.duration:.1f} s, chirps {args.sweep:g} s over {args.band[0]:g}-{args.band[1]:g} rad/s, "
         f"3-2-1-1 unit {args.unit:g} s, peaks {' '.join(map(str, args.peak))}; integral weight "
-        f"{args.integral_weight:g}"
+        f"{args.integral_weight:g}; {'nonlinear' if args.nonlinear else 'linear'} plant, W20 {args.w20:g} m/s at "
+        f"{ALTITUDE:g} m, method {args.method}"
     )
     xu_err, xu_se = [], []
     for seed in args.seed:
         with tempfile.TemporaryDirectory() as d:
             bag = Path(d) / "flight"
             t0 = time.perf_counter()
+            air = None
+            if args.w20 > 0.0:
+                air = Air(np.zeros(3), DrydenTurbulence(low_altitude_scales(ALTITUDE, args.w20), seed))
             res = fly(
                 model, plan, bag, 90.0, 100.0, args.odom_rate, delay, tuple(args.noise), seed=seed,
-                integral_weight=args.integral_weight,
+                integral_weight=args.integral_weight, nonlinear=nonlinear, air=air,
             )  # fmt: skip
             flight = time.perf_counter() - t0
             if res.aborted:
@@ -75,9 +101,9 @@ def main() -> None:
             times = []
             for _ in range(args.repeat if len(args.seed) == 1 else 1):
                 t0 = time.perf_counter()
-                out = identify(bag)
+                out = identify(bag, rigid_body=args.nonlinear, tail_rotor=tail_rotor, method=args.method)
                 times.append(time.perf_counter() - t0)
-        rel = {k: out.values[k] / model.params[k] - 1.0 for k in DOMINANT}
+        rel = {k: out.values[k] / truth[k] - 1.0 for k in DOMINANT}
         worst = max(DOMINANT, key=lambda k: abs(rel[k]))
         print(
             f"seed {seed}: identify, 90 s flight, odom {args.odom_rate:g} Hz, noise {' '.join(map(str, args.noise))}: "

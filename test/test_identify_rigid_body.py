@@ -16,12 +16,13 @@ from heli_lmi_ros.analysis.identify import (
     DOMINANT,
     attitude_terms,
     kinematic_input,
+    linearisation_reference,
     tail_rotor_ratios,
 )
 from heli_lmi_ros.cli import main
 from heli_lmi_ros.model.actuators import ActuatorModel
 from heli_lmi_ros.model.hover import INPUT_NAMES, STATE_NAMES, build_matrices, default_model_path, load_model
-from heli_lmi_ros.model.trim import derivative, linearise, load_nonlinear, trim
+from heli_lmi_ros.model.trim import linearise, load_nonlinear, trim
 
 _S = {n: i for i, n in enumerate(STATE_NAMES)}
 KINEMATIC = [("theta", c) for c in ("q", "r")] + [("phi", c) for c in ("p", "q", "r")] + [("psi", c) for c in "qr"]
@@ -93,19 +94,6 @@ NOISE = (0.02, 0.005, 0.002)
 PEAK = 0.04
 
 
-def reference(A: np.ndarray, B: np.ndarray) -> dict[str, float]:
-    """Return the Mettler keys of the nonlinear helicopter's linearisation (the packaged model's reduction).
-
-    ``derivative`` folds the steady speed-induced flapping into Xu and Yv, as the packaged model was derived;
-    tau_f, Alon and Blat come from the flapping rows' ``1/tau_f``, ``Alon/tau_f`` and ``Blat/tau_f``.
-    """
-    ref = {k: derivative(A, B, k) for k in DOMINANT if k not in ("tau_f", "Alon", "Blat")}
-    ref["tau_f"] = 1.0 / derivative(A, B, "1/tau_f")
-    ref["Alon"] = derivative(A, B, "Alon/tau_f") * ref["tau_f"]
-    ref["Blat"] = derivative(A, B, "Blat/tau_f") * ref["tau_f"]
-    return ref
-
-
 def test_tail_rotor_ratios_are_the_linearisations_pedal_column(hover, tmp_path):
     """The packaged file's geometry gives the pedal's v' and p' per unit r' of the nonlinear model's linearisation.
 
@@ -147,7 +135,7 @@ def test_nonlinear_helicopter_identifies_within_10_percent_of_its_linearisation(
     rep = json.loads(capsys.readouterr().out)
     assert rep["rigid_body"] and rep["tail_rotor"] == list(tail_rotor_ratios())
     value = {k: p["value"] for k, p in rep["parameters"].items()}
-    ref = reference(A, B)
+    ref = linearisation_reference(A, B)
     for key in DOMINANT:
         assert value[key] == pytest.approx(ref[key], rel=0.10), key
     for name, state in (("phi0", "phi"), ("theta0", "theta")):  # measured: 2.8 and 2.3 standard errors off

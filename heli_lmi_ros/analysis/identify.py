@@ -1,4 +1,4 @@
-"""Identify the model file's derivatives from a recorded flight: time-domain output error, in closed loop.
+"""Identify the model file's derivatives from a recorded flight: output error or filter error, in closed loop.
 
 Data.  Only ``odom`` and ``cmd`` are used (flapping is rarely measured), with their receive times; the
 clock's origin and the odometry rate are free.  Time convention (how the package records): a command
@@ -32,6 +32,12 @@ kinematics and gravity are linearised about it (:func:`attitude_terms`), the res
 equations enters as a known input computed from the measurements (:func:`kinematic_input`), and the pedal's
 side force and roll can be tied to Nped by the tail rotor's geometry (:func:`tail_rotor_ratios`).
 
+Filter error (``method="filter_error"``, ``heli-lmi identify --method filter_error``).  For a flight in
+turbulence, whose gusts are process noise that output error does not model: after output error's first
+pass, the residuals are the innovations of a steady-state Kalman filter of the model (:class:`FilterError`),
+with random-walk gust and angular-acceleration states whose intensities are fitted with the derivatives,
+and the measurement noise from the data (second differences, then the innovations: the relaxation step).
+
 Only :data:`FITTED` and the delay (and the trim attitude) are estimated; the other derivatives keep the prior
 file's values.
 Cramér–Rao standard errors come from the Jacobian at the optimum and the residual variance,
@@ -49,7 +55,7 @@ from typing import Any
 
 import numpy as np
 import yaml
-from scipy.linalg import expm
+from scipy.linalg import expm, solve_discrete_are
 from scipy.optimize import least_squares
 
 from heli_lmi_ros import topics
@@ -68,6 +74,7 @@ from heli_lmi_ros.model.hover import (
     parse_model,
 )
 from heli_lmi_ros.model.nonlinear import load_physical
+from heli_lmi_ros.model.trim import derivative
 from heli_lmi_ros.model.uncertainty import DEFAULT_GROUPS, parse_groups, uncertainty_set
 from heli_lmi_ros.paths import config_file, write_new_file
 from heli_lmi_ros.settings import RosYamlLoader, validate
@@ -107,6 +114,7 @@ _MEAS = np.array([STATE_NAMES.index(s) for s in MEASURED])
 _ATT = np.array([MEASURED.index("phi"), MEASURED.index("theta")])  # the channels TRIM_ATTITUDE offsets
 _S = {name: i for i, name in enumerate(STATE_NAMES)}
 _PED = INPUT_NAMES.index("ped")
+_VEL = np.array([_S[c] for c in ("u", "v", "w")])  # the velocity columns the gusts enter by
 #: A bag shorter than this (s of overlapping odom and cmd) is refused.
 MIN_DURATION = 20.0
 #: Largest delay searched, s.
@@ -130,6 +138,22 @@ PASS1_ITERATIONS = 15
 BOUNDS_SIGMA = 3.0
 #: The packaged parameters file of ``design: robust`` that an identified set's parameters start from.
 ROBUST_CONFIG = "heli_lmi_robust.yaml"
+#: Methods of :func:`identify`: the residuals are the output error of each segment's simulation
+#: (:class:`OutputError`), or a Kalman filter's innovations (:class:`FilterError`), which also model the
+#: gusts as process noise.
+METHODS: tuple[str, ...] = ("output_error", "filter_error")
+#: The filter-error method's process-noise parameters: natural logs of the gust random walks' intensities
+#: (u, v, w of the air in body axes, (m/s)^2/s), fitted with the derivatives.
+PROCESS_NOISE: tuple[str, ...] = ("ln_q_u", "ln_q_v", "ln_q_w", "ln_q_p", "ln_q_q", "ln_q_r")
+#: The rates whose accelerations the last three drive: the moments the gusts give beyond the model's
+#: velocity columns (a rotor's torque and flapping change with the square of the airspeed, for one).
+_MOMENT = np.array([STATE_NAMES.index(c) for c in ("p", "q", "r")])
+#: Their start: a random walk of 1e-4 (m/s)^2/s drifts 0.1 m/s in 100 s.
+LN_Q0 = math.log(1e-4)
+#: Process noise (variance per step) on every state of the filter, so that the Riccati equation is regular.
+_Q_FLOOR = 1e-12
+#: Relaxation steps of the filter-error method (fit, then the measurement noise from the innovations).
+RELAXATIONS = 2
 EXCITATION_TOPIC = "excitation"  # relative name (heli_lmi_ros.analysis.excitation_flight.EXCITATION)
 NS = 1_000_000_000
 
@@ -245,6 +269,20 @@ def tail_rotor_ratios(model_file: str | Path | None = None) -> tuple[float, floa
     return -P["Izz"] / (P["mass"] * P["l_tr"]), -P["Izz"] * P["h_tr"] / (P["Ixx"] * P["l_tr"])
 
 
+def linearisation_reference(A: np.ndarray, B: np.ndarray) -> dict[str, float]:
+    """Return the :data:`DOMINANT` Mettler keys of a rigid body's linearisation (A (11, 11), B (11, 4)).
+
+    The packaged model's reduction (:func:`heli_lmi_ros.model.trim.derivative`): the steady speed-induced
+    flapping folded into Xu and Yv; tau_f, Alon and Blat from the flapping rows' ``1/tau_f``, ``Alon/tau_f``
+    and ``Blat/tau_f``.  What identify on the nonlinear helicopter's flights is compared with.
+    """
+    ref = {k: derivative(A, B, k) for k in DOMINANT if k not in ("tau_f", "Alon", "Blat")}
+    ref["tau_f"] = 1.0 / derivative(A, B, "1/tau_f")
+    ref["Alon"] = derivative(A, B, "Alon/tau_f") * ref["tau_f"]
+    ref["Blat"] = derivative(A, B, "Blat/tau_f") * ref["tau_f"]
+    return ref
+
+
 def attitude_terms(A: np.ndarray, phi0: float, theta0: float, g: float) -> np.ndarray:
     """Return A (11, 11) with its kinematic and gravity terms linearised about the trim attitude (phi0, theta0).
 
@@ -317,6 +355,42 @@ def discretise(A: np.ndarray, B: np.ndarray, h: float, f: float) -> tuple[np.nda
     return P1 @ Pf, P1 @ Gf, G1
 
 
+@dataclass(frozen=True)
+class Discrete:
+    """A model discretised on the grid for a delay of ``(d + f) h`` (:func:`discretise`).
+
+    Attributes
+    ----------
+    Phi : ndarray, shape (n, n)
+    Ga, Gb : ndarray, shape (n, 4)
+        Input matrices of the commands ``u_{j-d-1}`` and ``u_{j-d}`` over step j.
+    offset : ndarray, shape (9,)
+        Added to the model's measured channels (the trim attitude; zero on the linear plant).
+    d : int
+        Whole grid steps of the delay.
+    Ge : ndarray, shape (n, 11), optional
+        Input matrix of the known kinematic input (rigid body only).
+    kin : ndarray, shape (k - 1, 11), optional
+        That input over each step, from the measurements (:func:`kinematic_input`).
+    """
+
+    Phi: np.ndarray
+    Ga: np.ndarray
+    Gb: np.ndarray
+    offset: np.ndarray
+    d: int
+    Ge: np.ndarray | None = None
+    kin: np.ndarray | None = None
+
+    def forced(self, u: np.ndarray, steps: np.ndarray) -> np.ndarray:
+        """Input term of the steps ``steps`` (any shape, each >= d + 1) of commands ``u`` (k, 4): shape (*steps, n)."""
+        held = steps - self.d
+        out = u[held - 1] @ self.Ga.T + u[held] @ self.Gb.T
+        if self.Ge is not None:
+            out = out + self.kin[steps] @ self.Ge.T
+        return out
+
+
 class OutputError:
     """The segmented output-error problem of one flight.
 
@@ -365,6 +439,56 @@ class OutputError:
         self.y_seg = data.y[self.idx]
         self.weights = 1.0 / np.maximum(self.y_seg.reshape(-1, len(MEASURED)).std(axis=0), 1e-12)
         self.evaluations = 0
+        self._kin_trim: tuple[float, float] | None = None
+        self._kin = np.zeros((0, len(STATE_NAMES)))
+
+    def discrete(self, values: np.ndarray, delay: float, gusts: bool = False) -> Discrete:
+        """The model of ``values`` (:attr:`names` order first) and ``delay`` (s), discretised on the grid.
+
+        With ``gusts``, six random-walk disturbance states follow the model's (:data:`PROCESS_NOISE`): the gusts
+        (u, v, w of the air, m/s, body axes), which enter through the model's own velocity columns,
+        ``x' = A (x - [g; 0]) + ...`` (the aerodynamics act on the air-relative velocity; the kinematic input
+        stays on the ground-relative one), and angular accelerations on p, q and r (rad/s^2).
+        """
+        params = dict(self.prior.params)
+        params.update(zip(FITTED, map(float, values[: len(FITTED)]), strict=True))
+        A, B = build_matrices(params, self.prior.g)
+        offset = np.zeros(len(MEASURED))
+        phi0 = theta0 = 0.0
+        if self.rigid_body:
+            phi0, theta0 = map(float, values[len(FITTED) : len(FITTED) + len(TRIM_ATTITUDE)])
+            A = attitude_terms(A, phi0, theta0, self.prior.g)
+            offset[_ATT] = phi0, theta0
+        if self.tail_rotor is not None:
+            B[[_S["v"], _S["p"]], _PED] = np.multiply(self.tail_rotor, params["Nped"])
+        A, B = self.servos.plant(A, B)  # [airframe; servo states]
+        if gusts:
+            n, extra = A.shape[0], len(PROCESS_NOISE)
+            E = np.zeros((n, _MOMENT.size))
+            E[_MOMENT, np.arange(_MOMENT.size)] = 1.0
+            A = np.block([[A, -A[:, _VEL], E], [np.zeros((extra, n + extra))]])
+            B = np.vstack([B, np.zeros((extra, B.shape[1]))])
+        h = self.data.h
+        d = min(math.floor(delay / h + 1e-12), self.d_max)
+        f = min(max(delay / h - d, 0.0), 1.0)
+        if self.rigid_body:  # the known kinematic input drives the airframe rows, undelayed (over the whole step)
+            m = B.shape[1]
+            Phi, Ga, Gb = discretise(A, np.hstack([B, np.eye(A.shape[0], len(STATE_NAMES))]), h, f)
+            Ge, Ga, Gb = Ga[:, m:] + Gb[:, m:], Ga[:, :m], Gb[:, :m]
+            return Discrete(Phi, Ga, Gb, offset, d, Ge, self.kinematics(phi0, theta0))
+        Phi, Ga, Gb = discretise(A, B, h, f)
+        return Discrete(Phi, Ga, Gb, offset, d)
+
+    def kinematics(self, phi0: float, theta0: float) -> np.ndarray:
+        """The known kinematic input (k - 1, 11) over each step about the trim attitude (phi0, theta0), rad.
+
+        It is the mean of :func:`kinematic_input` at the step's ends (trapezoidal).  The last trim's is kept:
+        a finite-difference Jacobian moves the trim in two of its columns only.
+        """
+        if self._kin_trim != (phi0, theta0):
+            kin = kinematic_input(self.data.y, phi0, theta0, self.prior.g)
+            self._kin, self._kin_trim = 0.5 * (kin[:-1] + kin[1:]), (phi0, theta0)
+        return self._kin
 
     def simulate(self, values: np.ndarray, delay: float) -> np.ndarray:
         """Predicted measured channels (S, N+1, 9) for ``values`` (:attr:`names` order) and ``delay`` (s).
@@ -372,32 +496,10 @@ class OutputError:
         Each segment starts from the state that fits it best for these parameters (see the module text).
         """
         self.evaluations += 1
-        params = dict(self.prior.params)
-        params.update(zip(FITTED, map(float, values[: len(FITTED)]), strict=True))
-        A, B = build_matrices(params, self.prior.g)
-        offset = np.zeros(len(MEASURED))
-        if self.rigid_body:
-            phi0, theta0 = map(float, values[len(FITTED) :])
-            A = attitude_terms(A, phi0, theta0, self.prior.g)
-            offset[_ATT] = phi0, theta0
-        if self.tail_rotor is not None:
-            B[[_S["v"], _S["p"]], _PED] = np.multiply(self.tail_rotor, params["Nped"])
-        A, B = self.servos.plant(A, B)  # [airframe; servo states]
-        h = self.data.h
-        d = min(math.floor(delay / h + 1e-12), self.d_max)
-        f = min(max(delay / h - d, 0.0), 1.0)
-        held = self.idx[:, :-1] - d  # >= 1: the first segment starts after the longest delay
-        if self.rigid_body:  # the known kinematic input drives the airframe rows, undelayed (over the whole step)
-            m = B.shape[1]
-            Phi, Ga, Gb = discretise(A, np.hstack([B, np.eye(A.shape[0], len(STATE_NAMES))]), h, f)
-            Ge, Ga, Gb = Ga[:, m:] + Gb[:, m:], Ga[:, :m], Gb[:, :m]
-            kin = kinematic_input(self.data.y, phi0, theta0, self.prior.g)
-            kin = 0.5 * (kin[:-1] + kin[1:])  # over [t_j, t_j + h): the mean of its ends (trapezoidal)
-            forced_in = self.data.u[held - 1] @ Ga.T + self.data.u[held] @ Gb.T + kin[self.idx[:, :-1]] @ Ge.T
-        else:
-            Phi, Ga, Gb = discretise(A, B, h, f)
-            forced_in = self.data.u[held - 1] @ Ga.T + self.data.u[held] @ Gb.T
-        S, n = self.starts.size, A.shape[0]
+        sys = self.discrete(values, delay)
+        Phi, offset = sys.Phi, sys.offset
+        forced_in = sys.forced(self.data.u, self.idx[:, :-1])  # >= 1: the first segment starts after the longest delay
+        S, n = self.starts.size, Phi.shape[0]
         # rows 0..S-1: each segment's forced response; rows S..S+n-1 start at I and become (Phi^j)^T, whose
         # measured columns are (C Phi^j)^T: one product per step gives both
         z = np.vstack([np.zeros((S, n)), np.eye(n)])
@@ -437,6 +539,107 @@ class OutputError:
                 "nrms": float(np.sqrt(np.mean(err[:, c] ** 2)) / spread) if spread else float("nan"),
             }
         return out
+
+
+class FilterError:
+    """The filter-error problem of one flight: the residuals are a steady-state Kalman filter's innovations.
+
+    The model of :meth:`OutputError.discrete` with gust states (random walks, entering through the model's
+    velocity columns) is run over the whole record as the predictor
+    ``x_{j+1} = Phi x_j + Gamma u + K (y_j - C x_j)``, ``K = Phi P C^T (C P C^T + R)^-1``, with ``P`` the
+    stationary prediction covariance of the discrete Riccati equation for the process noise ``Q`` (the gust
+    increments, ``exp(ln_q) h`` per step, :data:`PROCESS_NOISE`, fitted with the derivatives) and the
+    measurement noise ``R`` (diagonal, :attr:`noise`; set by :meth:`relax`).  The filter is stable whatever
+    the candidate, so the record is one piece: no segments, no profiled initial states.
+
+    Parameters
+    ----------
+    oe : OutputError
+        The flight's output-error problem: its data, prior, servos and rigid-body terms (and its
+        :meth:`~OutputError.discrete`) are this problem's.
+    burn : float
+        Start of the residuals, s after the first step (the filter starts from the measured states).
+    """
+
+    def __init__(self, oe: OutputError, burn: float = 1.0) -> None:
+        self.oe = oe
+        #: What the parameter vector holds besides the delay, in order.
+        self.names: tuple[str, ...] = (*oe.names, *PROCESS_NOISE)
+        h, k = oe.data.h, oe.data.u.shape[0]
+        steps = np.arange(oe.d_max + 1, k - 1)  # every delayed command index >= 0; a kinematic input each
+        self.T = steps.size
+        self.nb = math.ceil(math.sqrt(self.T))  # steps per block of the blockwise recursion
+        self.S = math.ceil(self.T / self.nb)
+        self.steps = np.minimum(steps[0] + np.arange(self.S * self.nb), steps[-1]).reshape(self.S, self.nb)
+        self.y = oe.data.y[self.steps]  # (S, nb, 9); the padding past the record repeats its last step
+        self.burn = min(round(burn / h), self.T - 1)
+        # measurement noise: the second differences of white noise have 6 times its variance (a start; see relax)
+        self.noise = np.maximum(np.mean(np.diff(oe.data.y, 2, axis=0) ** 2, axis=0) / 6.0, 1e-12)
+        self.weights = 1.0 / np.sqrt(self.noise)
+        self.evaluations = 0
+
+    def filter(self, values: np.ndarray, delay: float) -> tuple[np.ndarray, np.ndarray]:
+        """Innovations (T, 9) of ``values`` (:attr:`names` order) and ``delay`` (s), and ``diag(C P C^T)`` (9,).
+
+        The predictor is linear and time-invariant, so it runs in blocks of :attr:`nb` steps at once: a first
+        sweep gives each block's response from a zero state and ``(Phi - K C)^nb`` (one product per step gives
+        both, as in :meth:`OutputError.simulate`), then the blocks' initial states follow in sequence, and a
+        second sweep from those gives the predictions (without a large product at the end: the BLAS threads
+        of one cost more than both sweeps on a loaded machine).
+        """
+        self.evaluations += 1
+        sys = self.oe.discrete(values[: len(self.oe.names)], delay, gusts=True)
+        n = sys.Phi.shape[0]
+        K, P = self.gain(sys.Phi, values[len(self.oe.names) :])
+        AfT = (sys.Phi - K @ np.eye(n)[_MEAS]).T
+        drive = sys.forced(self.oe.data.u, self.steps) + (self.y - sys.offset) @ K.T  # (S, nb, n)
+        z = np.vstack([np.zeros((self.S, n)), np.eye(n)])
+        for i in range(self.nb):
+            z = z @ AfT
+            z[: self.S] += drive[:, i]
+        x = np.zeros(n)
+        x[_MEAS] = self.oe.data.y[self.steps[0, 0]] - sys.offset  # the measured states; the rest at trim
+        starts = np.empty((self.S, n))
+        for s in range(self.S):
+            starts[s] = x
+            x = x @ z[self.S :] + z[s]
+        pred = np.empty((self.nb, self.S, len(MEASURED)))
+        for i in range(self.nb):
+            pred[i] = starts[:, _MEAS]
+            starts = starts @ AfT + drive[:, i]
+        pred = sys.offset + pred.transpose(1, 0, 2)
+        return (self.y - pred).reshape(-1, len(MEASURED))[: self.T], np.diag(P[np.ix_(_MEAS, _MEAS)])
+
+    def gain(self, Phi: np.ndarray, ln_q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Steady-state predictor gain ``K`` (n, 9) and prediction covariance ``P`` (n, n) of the filter model.
+
+        ``Phi`` (n, n) is the model with its disturbance states last (:meth:`OutputError.discrete` with
+        ``gusts``), ``ln_q`` (6,) the logs of their increments' intensities (:data:`PROCESS_NOISE`).
+        """
+        n = Phi.shape[0]
+        q = np.zeros(n)
+        q[n - len(PROCESS_NOISE) :] = np.exp(ln_q) * self.oe.data.h
+        C = np.eye(n)[_MEAS]
+        # a floor on every state keeps the pencil off the unit circle (the heading's integrator)
+        P = solve_discrete_are(Phi.T, C.T, np.diag(q + _Q_FLOOR), np.diag(self.noise))
+        CP = P[_MEAS]
+        return np.linalg.solve(CP[:, _MEAS] + np.diag(self.noise), CP @ Phi.T).T, P  # Phi P C^T (C P C^T + R)^-1
+
+    def residuals(self, theta: np.ndarray) -> np.ndarray:
+        """Weighted innovations of ``theta = [values..., delay]`` after the burn-in, flattened."""
+        e, _ = self.filter(theta[:-1], theta[-1])
+        return (e[self.burn :] * self.weights).ravel()
+
+    def relax(self, theta: np.ndarray) -> None:
+        """Set the measurement noise and the weights from the innovations of ``theta`` (the relaxation step).
+
+        The innovations' covariance is ``C P C^T + R``, so ``R`` is their variance less the filter's own
+        part, floored at a hundredth of it; each channel is then weighted by one over its innovations' RMS.
+        """
+        e, cpc = self.filter(theta[:-1], theta[-1])
+        var = np.mean(e[self.burn :] ** 2, axis=0)
+        self.noise = np.maximum(var - cpc, 0.01 * var)
+        self.weights = 1.0 / np.sqrt(var)
 
 
 @dataclass(frozen=True)
@@ -488,6 +691,7 @@ def identify(
     servos: ActuatorModel | None = None,
     rigid_body: bool = False,
     tail_rotor: tuple[float, float] | None = None,
+    method: str = "output_error",
 ) -> Identification:
     """Estimate :data:`FITTED` (and the input delay unless given) from ``bag``.
 
@@ -512,6 +716,12 @@ def identify(
     tail_rotor : (float, float), optional
         The pedal's side force and rolling moment per unit of its yaw moment (:func:`tail_rotor_ratios` of the
         prior's model file; None: none, as in the Mettler structure).
+    method : str
+        One of :data:`METHODS`.  ``output_error`` (the default): both passes simulate each segment from the
+        commands.  ``filter_error``: the first pass (and its refusals) is output error's; from there the
+        derivatives, the gusts' process noise :data:`PROCESS_NOISE` and the delay are fitted to the
+        innovations of a Kalman filter of the model (:class:`FilterError`), :data:`RELAXATIONS` times, the
+        measurement noise set from the innovations in between.  For a flight in turbulence.
 
     Raises
     ------
@@ -520,6 +730,8 @@ def identify(
     """
     if delay is not None and not (math.isfinite(delay) and 0.0 <= delay <= MAX_DELAY):
         raise ConfigError(f"--delay must be in [0, {MAX_DELAY}] s, got {delay!r}")
+    if method not in METHODS:
+        raise ConfigError(f"method must be one of {', '.join(METHODS)}, got {method!r}")
     t0 = time.perf_counter()
     prior = prior or load_model()
     data = load_flight(bag, namespace)
@@ -579,8 +791,42 @@ def identify(
                 raise BagError(f"{bag}: too little excitation to identify: {reason}; fly an excitation plan")
             r = sol.fun.reshape(-1, len(MEASURED)) / problem.weights
             problem.weights = 1.0 / np.maximum(np.sqrt(np.mean(r**2, axis=0)), 1e-12)
-    full = theta if delay is None else np.append(theta, delay)
+            if method == "filter_error":
+                break
     names = (*problem.names, "delay")
+    p_start = dict(zip(problem.names, map(float, p0), strict=True))
+    if method == "filter_error":
+        fe = FilterError(problem)
+        q0 = np.full(len(PROCESS_NOISE), LN_Q0)
+        p_start.update(zip(PROCESS_NOISE, q0, strict=True))
+        theta = np.insert(theta, len(problem.names), q0)
+        free = slice(None) if delay is None else slice(0, -1)
+        scale, lo, hi = (
+            np.insert(a, len(problem.names), np.full(q0.size, v))
+            for a, v in ((scale, 1.0), (lo, -np.inf), (hi, np.inf))
+        )
+
+        def fe_fun(theta_free: np.ndarray) -> np.ndarray:
+            return fe.residuals(theta_free if delay is None else np.append(theta_free, delay))
+
+        iterations: list[int] = []
+        for step in range(RELAXATIONS):
+            if step:
+                fe.relax(theta if delay is None else np.append(theta, delay))
+            last = step == RELAXATIONS - 1
+            sol = least_squares(
+                fe_fun,
+                theta,
+                x_scale=scale[free],
+                bounds=(lo[free], hi[free]),
+                xtol=1e-10,
+                max_nfev=None if last else PASS1_ITERATIONS,
+            )
+            theta = sol.x
+            iterations.append(int(sol.nfev))
+        se = _standard_errors(sol.jac, sol.fun, theta.size)
+        names = (*fe.names, "delay")
+    full = theta if delay is None else np.append(theta, delay)
     values = dict(zip(names, map(float, full), strict=True))
     errors = dict(zip(names, map(float, np.append(se, 0.0) if delay is not None else se), strict=True))
     params = {**prior.params, **{k: values[k] for k in FITTED}}
@@ -594,26 +840,31 @@ def identify(
         "segments": int(problem.starts.size),
         "segment_s": problem.N * h,
         "residuals": int(sol.fun.size),
-        "evaluations": problem.evaluations,
+        "evaluations": problem.evaluations + (fe.evaluations if method == "filter_error" else 0),
         "solve_time_s": time.perf_counter() - t0,
         "excitation_topic": data.excitation_peak is not None,
         "servos": None if servos is None else servos.describe(),
         "rigid_body": rigid_body,
         "tail_rotor": None if tail_rotor is None else list(tail_rotor),
-        "estimated": list(problem.names),
+        "estimated": list(names[:-1]),
+        "method": method,
     }
-    prior_values = {**dict(zip(problem.names, map(float, p0), strict=True)), "delay": d0 if delay is None else delay}
+    if method == "filter_error":
+        info["measurement_noise_std"] = dict(zip(MEASURED, map(float, np.sqrt(fe.noise)), strict=True))
+        info["filter_error_iterations"] = iterations
+    prior_values = {**p_start, "delay": d0 if delay is None else delay}
+    fitted = full[: len(problem.names)], full[-1]
     return Identification(
         values,
         errors,
         prior_values,
         delay is not None,
-        problem.channel_fit(full),
+        problem.channel_fit(np.append(*fitted)),
         model,
         info,
         problem.idx * h,
         problem.y_seg,
-        problem.simulate(full[:-1], full[-1]),
+        problem.simulate(*fitted),
     )
 
 
@@ -634,17 +885,20 @@ def model_document(result: Identification, bag: str | Path, prior_path: str | Pa
             + ("" if result.info["tail_rotor"] is None else ", the pedal's side force and roll from the tail rotor")
             + "."
         )
+    how = f"time-domain output error on {result.info['segments']} segments of {result.info['segment_s']:g} s"
+    if result.info["method"] == "filter_error":
+        how = "filter error: a Kalman filter's innovations, the gusts as process noise"
     doc["description"] = (
-        f"IDENTIFIED from {bag_name} by heli-lmi identify (time-domain output error on {result.info['segments']} "
-        f"segments of {result.info['segment_s']:g} s, odometry and commands only, closed loop); input delay "
-        f"{delay_text}.{rigid} Fitted: {', '.join(FITTED)}; every other derivative, and the 'physical' section, "
+        f"IDENTIFIED from {bag_name} by heli-lmi identify ({how}, odometry and commands only, closed loop); input "
+        f"delay {delay_text}.{rigid} Fitted: {', '.join(FITTED)}; every other derivative, and the 'physical' section, "
         f"are the prior's ({prior_name}, {source})."
     )
     for key in FITTED:
         doc["parameters"][key] = {
             "value": v[key],
             "standard_error": se[key],
-            "source": f"identified from {bag_name} (heli-lmi identify, output error); Cramér-Rao standard error "
+            "source": f"identified from {bag_name} (heli-lmi identify, {result.info['method'].replace('_', ' ')}); "
+            "Cramér-Rao standard error "
             f"{se[key]:.3g}; prior {result.prior[key]:.6g}",
         }
     return doc

@@ -54,6 +54,7 @@ def cmd_identify(args: argparse.Namespace) -> int:
         servos=servos,
         rigid_body=args.rigid_body,
         tail_rotor=tail_rotor,
+        method=args.method,
     )
     # the robust set is checked before either file is written: a refused set leaves no model file behind
     params = None if robust is None else robust_parameters(result, out, k_sigma, groups)
@@ -86,6 +87,13 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="a vehicle's bag (or the nonlinear plant's): estimate the trim attitude, take the kinematics and "
         "gravity exactly, and the pedal's side force and roll from the prior's tail-rotor geometry (default: the "
         "linear plant's bag)",
+    )
+    s.add_argument(
+        "--method",
+        choices=("output_error", "filter_error"),
+        default="output_error",
+        help="output_error (default): simulate each 10 s segment from the commands; filter_error: fit a Kalman "
+        "filter's innovations, with the gusts as process noise (for a flight in turbulence)",
     )
     s.add_argument(
         "--config",

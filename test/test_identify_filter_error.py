@@ -1,0 +1,142 @@
+"""identify's filter-error method: the gust states, the steady-state Kalman predictor and its innovations."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from heli_lmi_ros.analysis.identify import (
+    FITTED,
+    MEASURED,
+    PROCESS_NOISE,
+    FilterError,
+    FlightData,
+    OutputError,
+    discretise,
+    identify,
+    tail_rotor_ratios,
+)
+from heli_lmi_ros.errors import ConfigError
+from heli_lmi_ros.model.hover import STATE_NAMES, load_model
+
+_S = {n: i for i, n in enumerate(STATE_NAMES)}
+_MEAS = [_S[c] for c in MEASURED]
+VEL = [_S[c] for c in ("u", "v", "w")]
+MOMENT = [_S[c] for c in ("p", "q", "r")]
+H = 0.01  # s, grid step
+DELAY = 0.025  # s: two and a half steps, so both delayed commands count
+LN_Q = np.log([1e-3, 2e-3, 5e-4, 1e-4, 1e-4, 2e-5])  # (m/s)^2/s, (rad/s^2)^2/s
+
+
+def random_flight(seconds: float, seed: int) -> FlightData:
+    """Random commands and measurements on a 100 Hz grid (the predictor's algebra needs no physics)."""
+    rng = np.random.default_rng(seed)
+    k = round(seconds / H) + 1
+    return FlightData(H, rng.normal(0.0, 0.05, (k, 4)), rng.normal(0.0, 0.05, (k, len(MEASURED))), 0.0, 100.0, None)
+
+
+def values(rigid_body: bool) -> np.ndarray:
+    """Return the packaged model's fitted derivatives, a trim attitude (rigid body) and :data:`LN_Q`."""
+    prior = load_model()
+    return np.concatenate([[prior.params[k] for k in FITTED], [0.083, 0.003] if rigid_body else [], LN_Q])
+
+
+def test_gust_states_enter_through_the_velocity_columns():
+    """Over a step, a gust g (held) moves the airframe as ``x' = A (x - g)``: ``Phi`` on x, ``(I - Phi)`` on g.
+
+    Referees: that closed form (a constant shift of the velocity states), the airframe's own discretisation for
+    the state block, and :func:`discretise` of ``B = [e_p e_q e_r]`` for the angular accelerations; the
+    disturbances are random walks (identity, no input).  Agreement to the matrix exponentials' rounding, 1e-12.
+    """
+    oe = OutputError(random_flight(25.0, 0), load_model())
+    theta = values(False)[: len(FITTED)]
+    plain, aug = oe.discrete(theta, DELAY), oe.discrete(theta, DELAY, gusts=True)
+    n, extra = plain.Phi.shape[0], len(PROCESS_NOISE)
+    assert aug.Phi.shape == (n + extra, n + extra)
+    np.testing.assert_allclose(aug.Phi[:n, :n], plain.Phi, atol=1e-12)
+    np.testing.assert_allclose(aug.Phi[:n, n : n + 3], (np.eye(n) - plain.Phi)[:, VEL], atol=1e-12)
+    E = np.zeros((n, 3))
+    E[MOMENT, range(3)] = 1.0
+    np.testing.assert_allclose(aug.Phi[:n, n + 3 :], discretise(load_model().A, E, H, 0.0)[2], atol=1e-12)
+    assert np.array_equal(aug.Phi[n:], np.eye(n + extra)[n:])
+    for G, G_plain in ((aug.Ga, plain.Ga), (aug.Gb, plain.Gb)):
+        np.testing.assert_allclose(G[:n], G_plain, atol=1e-12)
+        assert not np.any(G[n:])
+
+
+@pytest.mark.parametrize("rigid_body", [False, True])
+def test_filter_is_the_sequential_steady_state_kalman_predictor(rigid_body):
+    """The blockwise innovations equal a plain step-by-step predictor with the same gain, and that gain is Kalman's.
+
+    Referees: P solves the filter Riccati equation (residual relative to P below 1e-9), ``Phi - K C`` is stable
+    (the stabilising solution), and the recursion ``x+ = Phi x + forced + K (y - off - C x)`` run one step
+    at a time (started, like the filter, from the first measured states) gives the same innovations to 1e-9
+    (rounding through a stable recursion of 2500 steps; the data are of order 0.1).
+    """
+    data = random_flight(25.0, 1)
+    oe = OutputError(data, load_model(), rigid_body=rigid_body, tail_rotor=tail_rotor_ratios() if rigid_body else None)
+    fe = FilterError(oe)
+    theta = values(rigid_body)
+    e, cpc = fe.filter(theta, DELAY)
+    sys = oe.discrete(theta[: len(oe.names)], DELAY, gusts=True)
+    Phi, n = sys.Phi, sys.Phi.shape[0]
+    K, P = fe.gain(Phi, theta[len(oe.names) :])
+    C, R = np.eye(n)[_MEAS], np.diag(fe.noise)
+    Q = np.zeros((n, n))
+    Q[n - 6 :, n - 6 :] = np.diag(np.exp(LN_Q) * H)
+    riccati = Phi @ P @ Phi.T + Q - Phi @ P @ C.T @ np.linalg.solve(C @ P @ C.T + R, C @ P @ Phi.T)
+    assert np.abs(riccati - P).max() <= 1e-9 * np.abs(P).max()
+    np.testing.assert_allclose(K, Phi @ P @ C.T @ np.linalg.inv(C @ P @ C.T + R), rtol=1e-9, atol=1e-12)
+    assert np.abs(np.linalg.eigvals(Phi - K @ C)).max() < 1.0
+    np.testing.assert_allclose(cpc, np.diag(C @ P @ C.T), rtol=1e-12)
+    steps = np.arange(oe.d_max + 1, data.u.shape[0] - 1)
+    forced = sys.forced(data.u, steps)
+    x = np.zeros(n)
+    x[_MEAS] = data.y[steps[0]] - sys.offset
+    want = np.empty((steps.size, len(MEASURED)))
+    for i, j in enumerate(steps):
+        want[i] = data.y[j] - sys.offset - x[_MEAS]
+        x = Phi @ x + forced[i] + K @ want[i]
+    assert e.shape == want.shape
+    np.testing.assert_allclose(e, want, atol=1e-9)
+
+
+def test_innovations_of_the_true_model_are_white_with_the_predicted_variance():
+    """On data drawn from the filter's own model, the innovations have variance ``C P C^T + R`` and no memory.
+
+    The flight is simulated from the augmented model (gust and moment random walks driven by their process
+    noise, the measured channels plus white noise of the filter's R).  Per channel, the innovations'
+    variance over T = 5800 samples has a relative standard error sqrt(2 / T) = 1.9 %, so 5 of them bound it
+    (10 %); their lag-one autocorrelation has a standard error 1 / sqrt(T), and 5 of them bound it.
+    """
+    rng = np.random.default_rng(4)
+    data = random_flight(60.0, 2)
+    oe = OutputError(data, load_model())
+    noise = np.array([0.02, 0.02, 0.02, 0.005, 0.005, 0.005, 0.002, 0.002, 0.002]) ** 2
+    theta = values(False)
+    sys = oe.discrete(theta[: len(oe.names)], DELAY, gusts=True)
+    n = sys.Phi.shape[0]
+    steps = np.arange(oe.d_max + 1, data.u.shape[0] - 1)
+    forced = sys.forced(data.u, steps)
+    q = np.zeros(n)
+    q[n - 6 :] = np.exp(LN_Q) * H
+    x = np.zeros(n)
+    y = data.y.copy()
+    for i, j in enumerate(steps):
+        y[j] = x[_MEAS] + rng.normal(0.0, np.sqrt(noise))
+        x = sys.Phi @ x + forced[i] + rng.normal(0.0, np.sqrt(q))
+    fe = FilterError(OutputError(FlightData(H, data.u, y, 0.0, 100.0, None), load_model()))
+    fe.noise = noise
+    e, cpc = fe.filter(theta, DELAY)
+    e = e[fe.burn :]
+    T = e.shape[0]
+    assert T > 5000
+    np.testing.assert_allclose(np.mean(e**2, axis=0), cpc + fe.noise, rtol=5.0 * np.sqrt(2.0 / T))
+    e = e / np.sqrt(cpc + fe.noise)
+    assert np.abs(np.mean(e[1:] * e[:-1], axis=0)).max() <= 5.0 / np.sqrt(T)
+
+
+def test_identify_refuses_an_unknown_method(tmp_path):
+    """A method that is not one of METHODS is refused before the bag is read."""
+    with pytest.raises(ConfigError, match="method must be one of output_error, filter_error"):
+        identify(tmp_path / "no_such_bag", method="equation_error")
