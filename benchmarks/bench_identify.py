@@ -61,7 +61,7 @@ def main() -> None:
     ap.add_argument("--integral-weight", type=float, default=1e-3, help="the stabilising LQI's integral weight")
     ap.add_argument("--nonlinear", action="store_true", help="fly the nonlinear helicopter (identify as a rigid body)")
     ap.add_argument("--w20", type=float, default=0.0, help="Dryden turbulence's wind at 20 ft, m/s (0: still air)")
-    ap.add_argument("--method", choices=METHODS, default=METHODS[0])
+    ap.add_argument("--method", choices=METHODS, nargs="+", default=[METHODS[0]], help="each on the same flights")
     args = ap.parse_args()
     model = load_model()
     nonlinear, truth, tail_rotor = None, model.params, None
@@ -80,9 +80,10 @@ def main() -> None:
         f"plan: {plan.duration:.1f} s, chirps {args.sweep:g} s over {args.band[0]:g}-{args.band[1]:g} rad/s, "
         f"3-2-1-1 unit {args.unit:g} s, peaks {' '.join(map(str, args.peak))}; integral weight "
         f"{args.integral_weight:g}; {'nonlinear' if args.nonlinear else 'linear'} plant, W20 {args.w20:g} m/s at "
-        f"{ALTITUDE:g} m, method {args.method}"
+        f"{ALTITUDE:g} m, method {' and '.join(args.method)}"
     )
-    xu_err, xu_se = [], []
+    xu_err: dict[str, list[float]] = {m: [] for m in args.method}
+    xu_se: dict[str, list[float]] = {m: [] for m in args.method}
     for seed in args.seed:
         with tempfile.TemporaryDirectory() as d:
             bag = Path(d) / "flight"
@@ -98,31 +99,35 @@ def main() -> None:
             if res.aborted:
                 print(f"seed {seed}: flight aborted: {res.aborted}")
                 continue
-            times = []
-            for _ in range(args.repeat if len(args.seed) == 1 else 1):
-                t0 = time.perf_counter()
-                out = identify(bag, rigid_body=args.nonlinear, tail_rotor=tail_rotor, method=args.method)
-                times.append(time.perf_counter() - t0)
-        rel = {k: out.values[k] / truth[k] - 1.0 for k in DOMINANT}
-        worst = max(DOMINANT, key=lambda k: abs(rel[k]))
-        print(
-            f"seed {seed}: identify, 90 s flight, odom {args.odom_rate:g} Hz, noise {' '.join(map(str, args.noise))}: "
-            f"median {statistics.median(times):.2f} s (runs {min(times):.2f}-{max(times):.2f} s, "
-            f"{out.info['evaluations']} model evaluations; flight + recording {flight:.2f} s); worst dominant error "
-            f"{worst} {100 * rel[worst]:+.2f} %; load {os.getloadavg()[0]:.1f}"
-        )
-        for k in DOMINANT:
-            se = out.standard_errors[k] / abs(out.values[k])
-            print(f"  {k:6s} error {100 * rel[k]:+7.3f} %   std error {100 * se:6.3f} %")
-        print(f"  delay  {1000 * out.values['delay']:.3f} ms (true 20 ms)")
-        xu_err.append(100 * rel["Xu"])
-        xu_se.append(100 * out.standard_errors["Xu"] / abs(out.values["Xu"]))
-    if len(xu_err) > 1:
-        print(
-            f"Xu over {len(xu_err)} seeds: error median {statistics.median(xu_err):+.2f} % (range "
-            f"{min(xu_err):+.2f} to {max(xu_err):+.2f}, RMS {np.sqrt(np.mean(np.square(xu_err))):.2f}); standard "
-            f"error median {statistics.median(xu_se):.2f} % (range {min(xu_se):.2f}-{max(xu_se):.2f})"
-        )
+            for method in args.method:
+                times = []
+                for _ in range(args.repeat if len(args.seed) == 1 else 1):
+                    t0 = time.perf_counter()
+                    out = identify(bag, rigid_body=args.nonlinear, tail_rotor=tail_rotor, method=method)
+                    times.append(time.perf_counter() - t0)
+                rel = {k: out.values[k] / truth[k] - 1.0 for k in DOMINANT}
+                worst = max(DOMINANT, key=lambda k: abs(rel[k]))
+                print(
+                    f"seed {seed}, {method}: identify, 90 s flight, odom {args.odom_rate:g} Hz, noise "
+                    f"{' '.join(map(str, args.noise))}: median {statistics.median(times):.2f} s (runs "
+                    f"{min(times):.2f}-{max(times):.2f} s, {out.info['evaluations']} model evaluations; flight + "
+                    f"recording {flight:.2f} s); worst dominant error {worst} {100 * rel[worst]:+.2f} %; load "
+                    f"{os.getloadavg()[0]:.1f}"
+                )
+                for k in DOMINANT:
+                    se = out.standard_errors[k] / abs(out.values[k])
+                    print(f"  {k:6s} error {100 * rel[k]:+7.3f} %   std error {100 * se:6.3f} %")
+                print(f"  delay  {1000 * out.values['delay']:.3f} ms (true 20 ms)")
+                xu_err[method].append(100 * rel["Xu"])
+                xu_se[method].append(100 * out.standard_errors["Xu"] / abs(out.values["Xu"]))
+    for method in args.method:
+        err, se = xu_err[method], xu_se[method]
+        if len(err) > 1:
+            print(
+                f"Xu over {len(err)} seeds, {method}: error median {statistics.median(err):+.2f} % (range "
+                f"{min(err):+.2f} to {max(err):+.2f}, RMS {np.sqrt(np.mean(np.square(err))):.2f}); standard "
+                f"error median {statistics.median(se):.2f} % (range {min(se):.2f}-{max(se):.2f})"
+            )
 
 
 if __name__ == "__main__":

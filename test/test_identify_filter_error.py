@@ -2,10 +2,16 @@
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
+import yaml
 
+from heli_lmi_ros.analysis.excitation import default_plan
+from heli_lmi_ros.analysis.excitation_flight import fly
 from heli_lmi_ros.analysis.identify import (
+    DOMINANT,
     FITTED,
     MEASURED,
     PROCESS_NOISE,
@@ -16,8 +22,12 @@ from heli_lmi_ros.analysis.identify import (
     identify,
     tail_rotor_ratios,
 )
+from heli_lmi_ros.cli import main
 from heli_lmi_ros.errors import ConfigError
+from heli_lmi_ros.model.actuators import ActuatorModel
 from heli_lmi_ros.model.hover import STATE_NAMES, load_model
+from heli_lmi_ros.model.turbulence import DrydenTurbulence, low_altitude_scales
+from heli_lmi_ros.runtime.disturbances import Air
 
 _S = {n: i for i, n in enumerate(STATE_NAMES)}
 _MEAS = [_S[c] for c in MEASURED]
@@ -140,3 +150,41 @@ def test_identify_refuses_an_unknown_method(tmp_path):
     """A method that is not one of METHODS is refused before the bag is read."""
     with pytest.raises(ConfigError, match="method must be one of output_error, filter_error"):
         identify(tmp_path / "no_such_bag", method="equation_error")
+
+
+#: Odometry noise of the turbulent flight (as the truth tests'): m/s, rad/s, rad.
+ODOM_NOISE = (0.02, 0.005, 0.002)
+
+
+@pytest.mark.slow
+def test_cli_filter_error_in_turbulence_writes_its_model_and_noise(tmp_path, capsys):
+    """``--method filter_error`` on a 30 s flight of the linear plant in turbulence (W20 = 1 m/s at 10 m).
+
+    The linear plant takes the gusts through its velocity columns, the filter's own gust model, so the
+    derivatives must come out within 4 of their Cramér–Rao standard errors (dominant ones; the errors are
+    the innovations', right for the true structure), and the measurement noise within 10 % of the sensor's:
+    each channel's innovation variance over 2900 samples has a 2.6 % relative standard error (1.3 % on the
+    standard deviation), and the filter's share, ``C P C^T``, is under a tenth of it.  The written model says
+    how it was identified.
+    """
+    bag = tmp_path / "bag"
+    air = Air(np.zeros(3), DrydenTurbulence(low_altitude_scales(10.0, 1.0), 3))
+    plant_delay = ActuatorModel(np.zeros(4), np.ones(4), actuator_delay=0.02)
+    plan = default_plan((0.08,) * 4, 3.0, 0.3)
+    res = fly(load_model(), plan, bag, 22.0, 100.0, 100.0, plant_delay, ODOM_NOISE, seed=3, air=air)
+    assert not res.aborted
+    out = tmp_path / "identified.yaml"
+    args = ["identify", str(bag), "--out", str(out), "--method", "filter_error", "--delay", "0.02", "--json"]
+    assert main(args) == 0
+    rep = json.loads(capsys.readouterr().out)
+    assert rep["method"] == "filter_error" and rep["estimated"][-len(PROCESS_NOISE) :] == list(PROCESS_NOISE)
+    true = load_model().params
+    for key in DOMINANT:
+        p = rep["parameters"][key]
+        assert abs(p["value"] - true[key]) <= 4.0 * p["standard_error"], key
+    noise = np.repeat(ODOM_NOISE, 3)
+    np.testing.assert_allclose([rep["measurement_noise_std"][c] for c in MEASURED], noise, rtol=0.1)
+    doc = yaml.safe_load(out.read_text(encoding="utf-8"))
+    assert "filter error: a Kalman filter's innovations" in doc["description"]
+    assert "(heli-lmi identify, filter error)" in doc["parameters"]["Lb"]["source"]
+    assert load_model(out).params["Lb"] == rep["parameters"]["Lb"]["value"]

@@ -154,6 +154,10 @@ LN_Q0 = math.log(1e-4)
 _Q_FLOOR = 1e-12
 #: Relaxation steps of the filter-error method (fit, then the measurement noise from the innovations).
 RELAXATIONS = 2
+#: Relative change of the filter-error cost at which its fit stops.  The cost is about the number of
+#: residuals (each channel weighted by its innovations' RMS), 2e4-8e4 for 20-90 s, so this stops once
+#: it moves by under 0.1: a tenth of what one standard error of one parameter moves it by.
+FE_FTOL = 1e-6
 EXCITATION_TOPIC = "excitation"  # relative name (heli_lmi_ros.analysis.excitation_flight.EXCITATION)
 NS = 1_000_000_000
 
@@ -820,6 +824,7 @@ def identify(
                 x_scale=scale[free],
                 bounds=(lo[free], hi[free]),
                 xtol=1e-10,
+                ftol=FE_FTOL,
                 max_nfev=None if last else PASS1_ITERATIONS,
             )
             theta = sol.x
