@@ -548,13 +548,14 @@ class OutputError:
 class FilterError:
     """The filter-error problem of one flight: the residuals are a steady-state Kalman filter's innovations.
 
-    The model of :meth:`OutputError.discrete` with gust states (random walks, entering through the model's
-    velocity columns) is run over the whole record as the predictor
-    ``x_{j+1} = Phi x_j + Gamma u + K (y_j - C x_j)``, ``K = Phi P C^T (C P C^T + R)^-1``, with ``P`` the
-    stationary prediction covariance of the discrete Riccati equation for the process noise ``Q`` (the gust
-    increments, ``exp(ln_q) h`` per step, :data:`PROCESS_NOISE`, fitted with the derivatives) and the
-    measurement noise ``R`` (diagonal, :attr:`noise`; set by :meth:`relax`).  The filter is stable whatever
-    the candidate, so the record is one piece: no segments, no profiled initial states.
+    The model of :meth:`OutputError.discrete` with its six disturbance states (random-walk gusts entering
+    through the model's velocity columns, and angular accelerations) is run over the whole record as the
+    predictor ``x_{j+1} = Phi x_j + Gamma u + K (y_j - C x_j)``, ``K = Phi P C^T (C P C^T + R)^-1``, with
+    ``P`` the stationary prediction covariance of the discrete Riccati equation for the process noise ``Q``
+    (the disturbances' increments, ``exp(ln_q) h`` per step, :data:`PROCESS_NOISE`, fitted with the
+    derivatives) and the measurement noise ``R`` (diagonal, :attr:`noise`: from second differences, then
+    :meth:`relax`).  The filter is stable whatever the candidate, so the record is one piece: no segments,
+    no profiled initial states.
 
     Parameters
     ----------
