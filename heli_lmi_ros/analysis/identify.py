@@ -142,13 +142,14 @@ ROBUST_CONFIG = "heli_lmi_robust.yaml"
 #: (:class:`OutputError`), or a Kalman filter's innovations (:class:`FilterError`), which also model the
 #: gusts as process noise.
 METHODS: tuple[str, ...] = ("output_error", "filter_error")
-#: The filter-error method's process-noise parameters: natural logs of the gust random walks' intensities
-#: (u, v, w of the air in body axes, (m/s)^2/s), fitted with the derivatives.
+#: The filter-error method's process-noise parameters, fitted with the derivatives: natural logs of the
+#: intensities of its random walks, the gusts (u, v, w of the air in body axes, (m/s)^2/s) and the angular
+#: accelerations on p, q, r ((rad/s^2)^2/s).
 PROCESS_NOISE: tuple[str, ...] = ("ln_q_u", "ln_q_v", "ln_q_w", "ln_q_p", "ln_q_q", "ln_q_r")
 #: The rates whose accelerations the last three drive: the moments the gusts give beyond the model's
 #: velocity columns (a rotor's torque and flapping change with the square of the airspeed, for one).
 _MOMENT = np.array([STATE_NAMES.index(c) for c in ("p", "q", "r")])
-#: Their start: a random walk of 1e-4 (m/s)^2/s drifts 0.1 m/s in 100 s.
+#: Their start: a gust random walk of 1e-4 (m/s)^2/s drifts 0.1 m/s in 100 s.
 LN_Q0 = math.log(1e-4)
 #: Process noise (variance per step) on every state of the filter, so that the Riccati equation is regular.
 _Q_FLOOR = 1e-12
@@ -814,7 +815,7 @@ def identify(
         def fe_fun(theta_free: np.ndarray) -> np.ndarray:
             return fe.residuals(theta_free if delay is None else np.append(theta_free, delay))
 
-        iterations: list[int] = []
+        nfev: list[int] = []  # function evaluations of each fit, the Jacobian's aside
         for step in range(RELAXATIONS):
             if step:
                 fe.relax(theta if delay is None else np.append(theta, delay))
@@ -829,7 +830,7 @@ def identify(
                 max_nfev=None if last else PASS1_ITERATIONS,
             )
             theta = sol.x
-            iterations.append(int(sol.nfev))
+            nfev.append(int(sol.nfev))
         se = _standard_errors(sol.jac, sol.fun, theta.size)
         names = (*fe.names, "delay")
     full = theta if delay is None else np.append(theta, delay)
@@ -857,7 +858,7 @@ def identify(
     }
     if method == "filter_error":
         info["measurement_noise_std"] = dict(zip(MEASURED, map(float, np.sqrt(fe.noise)), strict=True))
-        info["filter_error_iterations"] = iterations
+        info["filter_error_nfev"] = nfev
     prior_values = {**p_start, "delay": d0 if delay is None else delay}
     fitted = full[: len(problem.names)], full[-1]
     return Identification(
