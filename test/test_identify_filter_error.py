@@ -87,7 +87,7 @@ def test_filter_is_the_sequential_steady_state_kalman_predictor(rigid_body):
     oe = OutputError(data, load_model(), rigid_body=rigid_body, tail_rotor=tail_rotor_ratios() if rigid_body else None)
     fe = FilterError(oe)
     theta = values(rigid_body)
-    e, cpc = fe.filter(theta, DELAY)
+    e, cpc = fe.innovations(theta, DELAY)
     sys = oe.discrete(theta[: len(oe.names)], DELAY, gusts=True)
     Phi, n = sys.Phi, sys.Phi.shape[0]
     K, P = fe.gain(Phi, theta[len(oe.names) :])
@@ -137,7 +137,7 @@ def test_innovations_of_the_true_model_are_white_with_the_predicted_variance():
         x = sys.Phi @ x + forced[i] + rng.normal(0.0, np.sqrt(q))
     fe = FilterError(OutputError(FlightData(H, data.u, y, 0.0, 100.0, None), load_model()))
     fe.noise = noise
-    e, cpc = fe.filter(theta, DELAY)
+    e, cpc = fe.innovations(theta, DELAY)
     e = e[fe.burn :]
     T = e.shape[0]
     assert T > 5000

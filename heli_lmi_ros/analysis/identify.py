@@ -448,7 +448,7 @@ class OutputError:
         self._kin = np.zeros((0, len(STATE_NAMES)))
 
     def discrete(self, values: np.ndarray, delay: float, gusts: bool = False) -> Discrete:
-        """The model of ``values`` (:attr:`names` order first) and ``delay`` (s), discretised on the grid.
+        """Return the model of ``values`` (:attr:`names` order first) and ``delay`` (s), discretised on the grid.
 
         With ``gusts``, six random-walk disturbance states follow the model's (:data:`PROCESS_NOISE`): the gusts
         (u, v, w of the air, m/s, body axes), which enter through the model's own velocity columns,
@@ -485,7 +485,7 @@ class OutputError:
         return Discrete(Phi, Ga, Gb, offset, d)
 
     def kinematics(self, phi0: float, theta0: float) -> np.ndarray:
-        """The known kinematic input (k - 1, 11) over each step about the trim attitude (phi0, theta0), rad.
+        """Return the known kinematic input (k - 1, 11) over each step about the trim attitude (phi0, theta0), rad.
 
         It is the mean of :func:`kinematic_input` at the step's ends (trapezoidal).  The last trim's is kept:
         a finite-difference Jacobian moves the trim in two of its columns only.
@@ -584,7 +584,7 @@ class FilterError:
         self.weights = 1.0 / np.sqrt(self.noise)
         self.evaluations = 0
 
-    def filter(self, values: np.ndarray, delay: float) -> tuple[np.ndarray, np.ndarray]:
+    def innovations(self, values: np.ndarray, delay: float) -> tuple[np.ndarray, np.ndarray]:
         """Innovations (T, 9) of ``values`` (:attr:`names` order) and ``delay`` (s), and ``diag(C P C^T)`` (9,).
 
         The predictor is linear and time-invariant, so it runs in blocks of :attr:`nb` steps at once: a first
@@ -633,7 +633,7 @@ class FilterError:
 
     def residuals(self, theta: np.ndarray) -> np.ndarray:
         """Weighted innovations of ``theta = [values..., delay]`` after the burn-in, flattened."""
-        e, _ = self.filter(theta[:-1], theta[-1])
+        e, _ = self.innovations(theta[:-1], theta[-1])
         return (e[self.burn :] * self.weights).ravel()
 
     def relax(self, theta: np.ndarray) -> None:
@@ -642,7 +642,7 @@ class FilterError:
         The innovations' covariance is ``C P C^T + R``, so ``R`` is their variance less the filter's own
         part, floored at a hundredth of it; each channel is then weighted by one over its innovations' RMS.
         """
-        e, cpc = self.filter(theta[:-1], theta[-1])
+        e, cpc = self.innovations(theta[:-1], theta[-1])
         var = np.mean(e[self.burn :] ** 2, axis=0)
         self.noise = np.maximum(var - cpc, 0.01 * var)
         self.weights = 1.0 / np.sqrt(var)
