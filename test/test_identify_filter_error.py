@@ -100,13 +100,15 @@ def test_filter_is_the_sequential_steady_state_kalman_predictor(rigid_body):
     assert np.abs(np.linalg.eigvals(Phi - K @ C)).max() < 1.0
     np.testing.assert_allclose(cpc, np.diag(C @ P @ C.T), rtol=1e-12)
     steps = np.arange(oe.d_max + 1, data.u.shape[0] - 1)
-    forced = sys.forced(data.u, steps)
     x = np.zeros(n)
     x[_MEAS] = data.y[steps[0]] - sys.offset
     want = np.empty((steps.size, len(MEASURED)))
     for i, j in enumerate(steps):
         want[i] = data.y[j] - sys.offset - x[_MEAS]
-        x = Phi @ x + forced[i] + K @ want[i]
+        forced = sys.Ga @ data.u[j - sys.d - 1] + sys.Gb @ data.u[j - sys.d]
+        if rigid_body:
+            forced += sys.Ge @ sys.kin[j]
+        x = Phi @ x + forced + K @ want[i]
     assert e.shape == want.shape
     np.testing.assert_allclose(e, want, atol=1e-9)
 
@@ -117,11 +119,20 @@ def test_innovations_of_the_true_model_are_white_with_the_predicted_variance():
     The flight is simulated from the augmented model (gust and moment random walks driven by their process
     noise, the measured channels plus white noise of the filter's R).  Per channel, the innovations'
     variance over T = 5800 samples has a relative standard error sqrt(2 / T) = 1.9 %, so 5 of them bound it
-    (10 %); their lag-one autocorrelation has a standard error 1 / sqrt(T), and 5 of them bound it.
+    (10 %); their lag-one autocorrelation has a standard error 1 / sqrt(T), and 5 of them bound it.  The
+    relaxation step then recovers R as that variance less ``C P C^T``, to the same 5 standard errors of the
+    variance.  The starting estimate, from second differences, is checked on the random flight's white
+    measurements (sigma 0.05): the mean of the squared second differences of white noise is 6 sigma^2,
+    with a relative standard error sqrt(2 (1 + 2 (4/9 + 1/36)) / T) = 2.5 % (their autocorrelations at
+    lags 1 and 2 are -2/3 and 1/6), and 5 of them bound it.
     """
     rng = np.random.default_rng(4)
     data = random_flight(60.0, 2)
     oe = OutputError(data, load_model())
+    white = FilterError(oe)
+    T = white.T
+    assert white.burn == round(1.0 / H)
+    np.testing.assert_allclose(white.noise, 0.05**2, rtol=5.0 * np.sqrt(2.0 * (1.0 + 2.0 * (4 / 9 + 1 / 36)) / T))
     noise = np.array([0.02, 0.02, 0.02, 0.005, 0.005, 0.005, 0.002, 0.002, 0.002]) ** 2
     theta = values(False)
     sys = oe.discrete(theta[: len(oe.names)], DELAY, gusts=True)
@@ -141,9 +152,16 @@ def test_innovations_of_the_true_model_are_white_with_the_predicted_variance():
     e = e[fe.burn :]
     T = e.shape[0]
     assert T > 5000
-    np.testing.assert_allclose(np.mean(e**2, axis=0), cpc + fe.noise, rtol=5.0 * np.sqrt(2.0 / T))
-    e = e / np.sqrt(cpc + fe.noise)
-    assert np.abs(np.mean(e[1:] * e[:-1], axis=0)).max() <= 5.0 / np.sqrt(T)
+    var = np.mean(e**2, axis=0)
+    np.testing.assert_allclose(var, cpc + fe.noise, rtol=5.0 * np.sqrt(2.0 / T))
+    white = e / np.sqrt(cpc + fe.noise)
+    assert np.abs(np.mean(white[1:] * white[:-1], axis=0)).max() <= 5.0 / np.sqrt(T)
+    fe.relax(np.append(theta, DELAY))  # from the true R
+    assert fe.evaluations == 2
+    np.testing.assert_allclose(fe.weights, 1.0 / np.sqrt(var), rtol=1e-12)
+    assert np.all(np.abs(fe.noise - noise) <= 5.0 * np.sqrt(2.0 / T) * (cpc + noise))
+    e, _ = fe.innovations(theta, DELAY)
+    np.testing.assert_array_equal(fe.residuals(np.append(theta, DELAY)), (e[fe.burn :] * fe.weights).ravel())
 
 
 def test_identify_refuses_an_unknown_method(tmp_path):
