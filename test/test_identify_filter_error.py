@@ -206,3 +206,16 @@ def test_cli_filter_error_in_turbulence_writes_its_model_and_noise(tmp_path, cap
     assert "filter error: a Kalman filter's innovations" in doc["description"]
     assert "(heli-lmi identify, filter error)" in doc["parameters"]["Lb"]["source"]
     assert load_model(out).params["Lb"] == rep["parameters"]["Lb"]["value"]
+
+
+def test_the_cli_offers_exactly_the_methods_identify_has():
+    import argparse
+
+    from heli_lmi_ros.analysis.identify import METHODS
+    from heli_lmi_ros.cli import identify as cli_identify
+
+    sub = argparse.ArgumentParser().add_subparsers()
+    cli_identify.add_parser(sub)
+    (parser,) = sub.choices.values()
+    (action,) = [a for a in parser._actions if a.dest == "method"]
+    assert tuple(action.choices) == tuple(METHODS) and action.default == METHODS[0]
