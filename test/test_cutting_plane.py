@@ -6,6 +6,7 @@ functions; each cutting plane by the all-vertex program it relaxes.
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import replace
 
 import numpy as np
@@ -14,18 +15,22 @@ from scipy.linalg import cholesky
 
 from heli_lmi_ros.certify.continuous import closed_loop, step_set_worst_case
 from heli_lmi_ros.certify.vertices import CUTS_PER_ROUND, common_lyapunov, vertex_rates
+from heli_lmi_ros.core.linalg import sym
 from heli_lmi_ros.design.hinf import LMI_MARGIN
 from heli_lmi_ros.design.robust_checks import vertex_systems
 from heli_lmi_ros.design.tracking import (
+    MIX_BLOCK,
     ConeSet,
     StateFeedbackLMI,
     feedforward,
     grid_peak,
     lmi_eigs,
+    mixed_basis,
     stacked_maps,
     step_responses,
     synthesize_tracking,
     vec,
+    vertex_lmis,
 )
 from heli_lmi_ros.model.actuators import IDEAL_PARAMS
 from heli_lmi_ros.pipeline import build_design, run_synthesis
@@ -182,3 +187,67 @@ def test_common_lyapunov_cutting_plane_reaches_the_all_vertex_verdict(set8):
     cand = common_lyapunov(A_cl, iterations=0, candidate=np.linalg.inv(gains.report["stage1_X"]))
     assert cand["holds"] and cand["sdp_solves"] == 0 and cand["solver_status"] == "candidate re-checked"
     assert cand["decay_rate"] >= design.tracking.decay_rate * (1 - 1e-6)
+
+
+def test_mixed_basis_is_an_orthonormal_basis_of_x_w_y():
+    N, m = 7, 3
+    Xb, Wb, Yb = mixed_basis(N, m)
+    n = Xb.shape[0]
+    np.testing.assert_array_equal(Xb, Xb.swapaxes(1, 2))
+    np.testing.assert_array_equal(Yb, Yb.swapaxes(1, 2))
+    iu, iy = np.triu_indices(N), np.triu_indices(m)
+    # column k of the map z -> [svec X; vec W; svec Y] (upper triangles, unweighted)
+    J = np.array([np.r_[Xb[k][iu], Wb[k].ravel(order="F"), Yb[k][iy]] for k in range(n)]).T
+    assert J.shape == (n, n) == (iu[0].size + m * N + iy[0].size,) * 2
+    np.testing.assert_allclose(J.T @ J, np.eye(n), rtol=0, atol=1e-14 * n)
+    assert (np.count_nonzero(J, axis=0) <= MIX_BLOCK).all()
+
+
+def plain_sdp(design, lmi, q):
+    """Return the vertex SDP of ``lmi`` written out in cvxpy's own X, W, Y: one bmat expression a vertex."""
+    import cvxpy as cp
+
+    cfg, N, m = design.tracking, design.system.A_a.shape[0], design.system.m
+    X, W, Y = cp.Variable((N, N), symmetric=True), cp.Variable((m, N)), cp.Variable((m, m), symmetric=True)
+    eye = LMI_MARGIN * np.eye(N)
+    cons = [X >> eye, sym(cp.bmat([[Y, W], [W.T, X]])) >> 0]
+    cons += [sym(M) << -eye for s in lmi.vertices for M in vertex_lmis(s.A_a, s.B2, X, W, lmi.Bw, cfg, cp.bmat)]
+    cost = cp.trace(lmi.Ct @ X @ lmi.Ct.T) + q**2 * cp.trace(lmi.Ci @ X @ lmi.Ci.T) + cp.trace(Y)
+    assert cfg.control_weight == 1.0
+    return cp.Problem(cp.Minimize(cost), cons), X, W
+
+
+def fewest_entries_in_a_vertex_lmi(problem, vertices):
+    """Return the fewest entries (upper triangle) any variable held by the vertex LMIs has in one of them."""
+    import cvxpy as cp
+
+    data = problem.get_problem_data(cp.CLARABEL)[0]
+    ends = np.cumsum([k * (k + 1) // 2 for k in data["dims"].psd])
+    assert ends.size == 2 + vertices  # X > 0, the H2 cost's block, then one LMI per vertex
+    A = data["A"].tocsc()
+    counts = np.array([np.diff(A[a:b].tocsc().indptr) for a, b in itertools.pairwise(ends[1:])])
+    return counts[:, counts.max(axis=0) > 0].min()
+
+
+def test_the_mixed_variables_appear_several_times_in_every_vertex_lmi(set8):
+    design = set8[0]
+    lmi = StateFeedbackLMI(design.system, design.R, design.tracking, vertex_systems(design.system, design.vertices))
+    lmi.q2.value = np.ones(lmi.q2.shape)
+    # in X, W some entries appear once in each vertex LMI (the pathology of mixed_basis's docstring)
+    assert fewest_entries_in_a_vertex_lmi(plain_sdp(design, lmi, 1.0)[0], len(design.vertices)) == 1
+    assert fewest_entries_in_a_vertex_lmi(lmi.problem, len(design.vertices)) >= MIX_BLOCK // 2
+
+
+def test_the_vertex_sdp_in_matrix_form_is_the_sdp_in_x_w_y(set8):
+    design, gains, _ = set8
+    q = gains.report["integral_weight_q"]
+    lmi = StateFeedbackLMI(design.system, design.R, design.tracking, vertex_systems(design.system, design.vertices))
+    K, X, status = lmi.solve(q)
+    ref, Xr, Wr = plain_sdp(design, lmi, q)
+    ref.solve(solver="CLARABEL")
+    assert status == ref.status == "optimal"
+    # Clarabel's relative gap tolerance is 1e-8; the optimal (X, W) is determined less sharply than the cost
+    assert lmi.problem.value == pytest.approx(ref.value, rel=1e-6)
+    np.testing.assert_allclose(X, Xr.value, rtol=0, atol=1e-4 * np.abs(Xr.value).max())
+    K0 = Wr.value @ np.linalg.inv(Xr.value)
+    np.testing.assert_allclose(K, K0, rtol=0, atol=1e-4 * np.abs(K0).max())

@@ -155,6 +155,48 @@ def sym_stack(M: np.ndarray) -> np.ndarray:
     return (M + np.swapaxes(M, -1, -2)) / 2.0
 
 
+#: Decision variables of the vertex SDP mixed together by one orthonormal transform (:func:`mixed_basis`).
+MIX_BLOCK = 8
+
+
+def mixed_basis(N: int, m: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """X, W, Y of stage 1 for each column of the orthonormal map ``[svec X; vec W; svec Y] = T z``.
+
+    T is block diagonal, each block of MIX_BLOCK consecutive entries an orthonormal DCT-II matrix (svec: the
+    upper triangle, row by row, unweighted), so z parametrises the same SDP.  Why: the KKT system of Clarabel
+    couples each vertex's dense cone block to the variables the cone holds, and its fill-reducing ordering
+    (minimum degree) eliminates every cone before the shared variables only if no shared variable has a lower
+    degree than a cone row.  In the plain variables many entries of X and W appear once in each vertex LMI (the
+    sparse helicopter model: an entry of W only through one nonzero of B2); they are eliminated first and join
+    every vertex's cone into one front: on the 64-vertex set 6.5 M nonzeros in the factor instead of 1.5 M,
+    and ~9x the time a solve.  A column of T holds MIX_BLOCK entries, so it appears at least MIX_BLOCK times
+    in each vertex LMI (the alpha I term holds every entry of X, a nonzero column of B2 every entry of W).
+
+    Returns
+    -------
+    X : ndarray, shape (n, N, N)
+    W : ndarray, shape (n, m, N)
+    Y : ndarray, shape (n, m, m)
+        ``n = N (N + 1) / 2 + m N + m (m + 1) / 2``; each symmetric.
+    """
+    from scipy.fft import dct
+    from scipy.linalg import block_diag
+
+    def unsvec(v: np.ndarray, k: int) -> np.ndarray:  # (n, k(k+1)/2) -> (n, k, k) symmetric
+        out = np.zeros((v.shape[0], k, k))
+        i, j = np.triu_indices(k)
+        out[:, i, j] = v
+        out[:, j, i] = v
+        return out
+
+    sizes = np.cumsum([N * (N + 1) // 2, m * N])
+    n = sizes[-1] + m * (m + 1) // 2
+    T = block_diag(*[dct(np.eye(min(MIX_BLOCK, n - k)), norm="ortho", axis=0) for k in range(0, n, MIX_BLOCK)])
+    cols = T.T  # column k of T, as a row
+    W = cols[:, sizes[0] : sizes[1]].reshape(n, N, m).swapaxes(1, 2)  # vec W is column-major
+    return unsvec(cols[:, : sizes[0]], N), W, unsvec(cols[:, sizes[1] :], m)
+
+
 class StateFeedbackLMI:
     """Stage 1, with the integral weight q as a cvxpy Parameter (the search only re-solves).
 
@@ -203,15 +245,29 @@ class StateFeedbackLMI:
         sys, cfg = self.sys, self.cfg
         N, p, m = sys.A_a.shape[0], sys.p, sys.m
         self.q2 = cp.Parameter(p, nonneg=True)  # q_j^2 per tracked channel
-        self.X = X = cp.Variable((N, N), symmetric=True)
-        self.W = W = cp.Variable((m, N))
-        Y = cp.Variable((m, m), symmetric=True)
+        nominal = [] if len(self.active) == len(self.vertices) > 0 else [(sys.A_a, sys.B2)]
+        plants = nominal + [(self.A_v[i], self.B_v[i]) for i in self.active]
+        if self.vertices:  # the mixed variables (mixed_basis), each LMI as its coefficient matrix: one product
+            Xb, Wb, Yb = mixed_basis(N, m)
+            z = cp.Variable(Xb.shape[0])
+
+            def linear(basis: np.ndarray) -> Any:  # the expression sum_k z_k basis[k]
+                return cp.reshape(basis.reshape(basis.shape[0], -1).T @ z, basis.shape[1:], order="C")
+
+            X, W, Y = linear(Xb), linear(Wb), linear(Yb)
+            lmis = []
+            for A, B in plants:  # the constant part (B_w B_w^T) apart, so that the coefficients keep their zeros
+                const = vertex_lmis(A, B, np.zeros((N, N)), np.zeros((m, N)), self.Bw, cfg, np.block)
+                lin = vertex_lmis(A, B, Xb, Wb, np.zeros_like(self.Bw), cfg, np.block)
+                lmis += [linear(M) + M0 for M, M0 in zip(lin, const, strict=True)]
+        else:
+            X, W, Y = cp.Variable((N, N), symmetric=True), cp.Variable((m, N)), cp.Variable((m, m), symmetric=True)
+            lmis = [M for A, B in plants for M in vertex_lmis(A, B, X, W, self.Bw, cfg, cp.bmat)]
+        self.X, self.W = X, W
         # trace(C_z X C_z^T) + trace(Y), Y >= w_u^2 W X^-1 W^T: z = [R^1/2 x_t; diag(q) R^1/2 xi; w_u u]
         Zu = cfg.control_weight * W
         cons = [X >> LMI_MARGIN * np.eye(N), sym(cp.bmat([[Y, Zu], [Zu.T, X]])) >> 0]
-        nominal = [] if len(self.active) == len(self.vertices) > 0 else [(sys.A_a, sys.B2)]
-        for A, B in nominal + [(self.A_v[i], self.B_v[i]) for i in self.active]:
-            cons += [sym(M) << -LMI_MARGIN * np.eye(M.shape[0]) for M in vertex_lmis(A, B, X, W, self.Bw, cfg, cp.bmat)]
+        cons += [sym(M) << -LMI_MARGIN * np.eye(M.shape[0]) for M in lmis]
         cost = cp.trace(self.Ct @ X @ self.Ct.T) + self.q2 @ cp.diag(self.Ci @ X @ self.Ci.T) + cp.trace(Y)
         self.problem = cp.Problem(cp.Minimize(cost), cons)
 
