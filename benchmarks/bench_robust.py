@@ -14,7 +14,10 @@ their functions.  The nominal design (``design: tracking``) on the same config i
 Also the exact step-set worst |u_i| of the nominal model, the worst vertex and the worst of ``--interior``
 seeded samples inside the set (outside the timing).
 
-Run: python benchmarks/bench_robust.py [--repeat N] [--interior N] [--full]
+``--eight``: also the robust design over eight groups (256 vertices), the stated set with its moment group split
+into roll (Lu, Lv, Lb, Lw), pitch (Mu, Mv, Ma, Mw) and yaw (Nv, Np, Nw, Nr) moments, each at +-20 %.
+
+Run: python benchmarks/bench_robust.py [--repeat N] [--interior N] [--full] [--eight]
 """
 
 from __future__ import annotations
@@ -49,10 +52,11 @@ def timed(owner, name, key):
 timed(td.StateFeedbackLMI, "solve", "stage1_sdps_s")
 timed(td, "stacked_maps", "stage2_maps_s")
 timed(td, "feedforward", "stage2_cone_programs_s")
-timed(td, "step_set_worst_case", "rigorous_step_bound_s")
+timed(td, "step_set_at", "rigorous_step_bound_s")
 timed(dm, "certify", "nominal_certificates_s")
 timed(dm, "robust_certificates", "vertex_certificates_s")
-params = validate({**load_config("config/heli_lmi_robust.yaml"), "design": sys.argv[1].split("-")[0]})
+params = validate({**load_config("config/heli_lmi_robust.yaml"), "design": sys.argv[1].split("-")[0],
+                   **json.loads(sys.argv[3])})
 t0 = time.perf_counter()
 design = dm.build_design(params)
 if sys.argv[1].endswith("-full"):
@@ -79,6 +83,21 @@ print(json.dumps({"total_s": total, "status": gains.status, "solves": gains.solv
                   "load": os.getloadavg()[0], **spent}))
 """
 
+#: The stated set with its moment group split in three: eight groups, 256 vertices (``--eight``).
+EIGHT_GROUPS = {
+    "uncertainty_groups": [
+        "force:Xu,Xa,Yv,Yb,Za,Zb,Zw,Zr",
+        "roll_moment:Lu,Lv,Lb,Lw",
+        "pitch_moment:Mu,Mv,Ma,Mw",
+        "yaw_moment:Nv,Np,Nw,Nr",
+        "rotor_lag:tau_f",
+        "rotor_coupling:Ab,Ba",
+        "cyclic:Alon,Alat,Blon,Blat",
+        "collective_pedal:Zcol,Ncol,Nped",
+    ],
+    "uncertainty_bounds": [0.2, 0.2, 0.2, 0.2, 0.2, 0.2, 0.1, 0.2],
+}
+
 KEYS = (
     "stage1_sdps_s",
     "stage2_maps_s",
@@ -95,6 +114,7 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=1)
     ap.add_argument("--interior", type=int, default=200, help="interior samples (seed 0) for the step-set bound")
     ap.add_argument("--full", action="store_true", help="also the robust design with every vertex active")
+    ap.add_argument("--eight", action="store_true", help="also the robust design over eight groups (256 vertices)")
     args = ap.parse_args()
     env = {**os.environ, "PYTHONPATH": os.getcwd()}
     print(
@@ -105,10 +125,12 @@ def main() -> None:
     print(f"| design | vertices | SDPs | total s (median) | x nominal | {used} | {head} | status | 1-min load |")
     print("|---" * (len(KEYS) + 9) + "|")
     nominal = None
-    for name in ("tracking", "robust", *(("robust-full",) if args.full else ())):
+    rows = [("tracking", {}), ("robust", {})]
+    rows += [("robust-full", {})] * args.full + [("robust-eight", EIGHT_GROUPS)] * args.eight
+    for name, extra in rows:
         runs = []
         for _ in range(args.repeat):
-            cmd = [sys.executable, "-c", SNIPPET, name, str(args.interior)]
+            cmd = [sys.executable, "-c", SNIPPET, name, str(args.interior), json.dumps(extra)]
             out = subprocess.run(cmd, capture_output=True, text=True, check=True, env=env)
             runs.append(json.loads(out.stdout.strip().splitlines()[-1]))
         med = {k: statistics.median(r.get(k, 0.0) for r in runs) for k in ("total_s", *KEYS)}

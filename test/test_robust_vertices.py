@@ -17,7 +17,16 @@ import scipy.linalg
 import scipy.signal
 from models import scalar_tracking_system
 
-from heli_lmi_ros.certify.vertices import augmented, certify_vertices, common_lyapunov, vertex_rates, vertex_system
+from heli_lmi_ros.certify import vertices
+from heli_lmi_ros.certify.continuous import step_set_worst_case
+from heli_lmi_ros.certify.vertices import (
+    augmented,
+    certify_vertices,
+    common_lyapunov,
+    step_set_at,
+    vertex_rates,
+    vertex_system,
+)
 from heli_lmi_ros.core.augmentation import TrackingSystem, augment
 from heli_lmi_ros.core.reference import state_space
 from heli_lmi_ros.design.robust_checks import decay_lmi_eigs, robust_certificates, tracking_costs, vertex_checks
@@ -403,3 +412,29 @@ def test_robust_certificates_name_the_worst_tracking_vertex_and_the_failed_check
     worst = vc["worst"]["step_set_bound"]
     _, failed2 = robust_certificates(nominal, K, L, np.array([[(worst["value"] / 1.2) ** 2]]), OMEGA, verts, cfg)
     assert failed2 == [f"vertices_step_set_saturation_free (1.2 vs limit 1 at {worst['name']})"]
+
+
+def test_step_set_at_computes_each_loop_once_and_keys_on_every_input(monkeypatch):
+    calls = []
+
+    def counted(*args):
+        calls.append(args)
+        return step_set_worst_case(*args)
+
+    monkeypatch.setattr(vertices, "step_set_worst_case", counted)
+    monkeypatch.setattr(vertices, "_STEP_SETS", {})
+    R = np.array([[1.0]])
+    sys = _system(*PAIR[0])
+    first = step_set_at(sys, K, L, R, OMEGA)
+    assert step_set_at(sys, K.copy(), L.copy(), R.copy(), OMEGA.copy()) is first and len(calls) == 1
+    np.testing.assert_array_equal(first.bound, step_set_worst_case(sys, K, L, R, OMEGA).bound)
+    # a change in any input is a new loop: the plant, K, L, R, the bandwidths
+    others = [(_system(*PAIR[1]), K, L, R, OMEGA), (sys, 1.5 * K, L, R, OMEGA), (sys, K, L + 0.1, R, OMEGA)]
+    others += [(sys, K, L, 2.0 * R, OMEGA), (sys, K, L, R, 2.0 * OMEGA)]
+    for args in others:
+        assert step_set_at(*args).bound.tolist() == step_set_worst_case(*args).bound.tolist()
+    assert len(calls) == 1 + len(others)
+    # full: the memo starts over rather than grow
+    monkeypatch.setattr(vertices, "STEP_SET_MEMO", len(others) + 1)
+    step_set_at(sys, K, L + 0.3, R, OMEGA)
+    assert len(vertices._STEP_SETS) == 1

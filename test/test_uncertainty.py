@@ -47,12 +47,13 @@ def test_bad_sets_are_refused_naming_the_field_and_range(values, needle):
 
 
 def test_too_many_vertices_are_refused_with_the_count(model):
-    groups = [Group(f"g{k}", (key,), 0.1) for k, key in enumerate(("Xu", "Yv", "Zw", "Nr", "Lb", "Ma", "Nped"))]
+    keys = ("Xu", "Yv", "Zw", "Nr", "Lb", "Ma", "Nped", "Lu", "Mv")
+    groups = [Group(f"g{k}", (key,), 0.1) for k, key in enumerate(keys)]
     with pytest.raises(
-        ConfigError, match=r"has 128 vertices \(1 model file\(s\) x 2\^7 uncertain groups\); at most 64"
+        ConfigError, match=r"has 512 vertices \(1 model file\(s\) x 2\^9 uncertain groups\); at most 256"
     ):
         uncertainty_set(model, groups)
-    assert uncertainty_set(model, groups[:6]).vertex_count == MAX_VERTICES
+    assert uncertainty_set(model, groups[:8]).vertex_count == MAX_VERTICES
 
 
 def test_robust_config_spans_64_distinct_vertices_around_the_default(model):
@@ -291,12 +292,13 @@ def test_tau_f_may_share_a_factor_with_a_key_it_does_not_divide():
 
 def test_two_files_count_twice_towards_the_vertex_limit(model):
     other = parse_model(_model_data({"Xu": -0.2}), "other")
-    groups = [Group(f"g{k}", (key,), 0.1) for k, key in enumerate(("Xu", "Yv", "Zw", "Nr", "Lb", "Ma"))]
-    assert uncertainty_set(model, groups[:5], [other]).vertex_count == 64
+    keys = ("Xu", "Yv", "Zw", "Nr", "Lb", "Ma", "Nped", "Lu")
+    groups = [Group(f"g{k}", (key,), 0.1) for k, key in enumerate(keys)]
+    assert uncertainty_set(model, groups[:7], [other]).vertex_count == 256
     with pytest.raises(ConfigError) as exc:
         uncertainty_set(model, groups, [other])
     assert str(exc.value) == (
-        "the uncertainty set has 128 vertices (2 model file(s) x 2^6 uncertain groups); at most 64 are allowed: "
+        "the uncertainty set has 512 vertices (2 model file(s) x 2^8 uncertain groups); at most 256 are allowed: "
         "merge groups or drop model files"
     )
 

@@ -22,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from heli_lmi_ros.certify.continuous import closed_loop, hinf_norm, step_set_worst_case
+from heli_lmi_ros.certify.continuous import StepWorstCase, closed_loop, hinf_norm, step_set_worst_case
 from heli_lmi_ros.core.augmentation import TrackingSystem
 from heli_lmi_ros.model.hover import HeliModel
 
@@ -30,6 +30,31 @@ from heli_lmi_ros.model.hover import HeliModel
 LYAPUNOV_MARGIN = 1e-9
 #: Vertices a cutting-plane round adds to an active set: the most violated first (stage 1, stage 2, certificates).
 CUTS_PER_ROUND = 4
+
+
+#: Step-set certificates computed, by their exact inputs; at most STEP_SET_MEMO of them are kept.
+_STEP_SETS: dict[tuple[bytes, ...], StepWorstCase] = {}
+STEP_SET_MEMO = 1024
+
+
+def step_set_at(
+    system: TrackingSystem, K: np.ndarray, L: np.ndarray, R: np.ndarray, omega: np.ndarray
+) -> StepWorstCase:
+    """:func:`certify.continuous.step_set_worst_case` of ``system`` under (K, L), each loop computed once.
+
+    The robust design's last check and the vertex certificates afterwards ask for the same loops (the final K, L
+    at every vertex): 65 of them, about as long as the three stage-1 SDPs.  The result is a function of the
+    closed loop's (A, B), K, L, R and omega alone, so it is remembered by their bytes and shapes: the same
+    computation, not a copy of the design's numbers.
+    """
+    cl = closed_loop(system, K, L)
+    arrays = (cl.A, cl.B, K, L, R, omega)
+    key = tuple(repr(a.shape).encode() + np.ascontiguousarray(a, dtype=float).tobytes() for a in arrays)
+    if key not in _STEP_SETS:
+        if len(_STEP_SETS) >= STEP_SET_MEMO:
+            _STEP_SETS.clear()
+        _STEP_SETS[key] = step_set_worst_case(system, K, L, R, omega)
+    return _STEP_SETS[key]
 
 
 def most_violated(excess: np.ndarray, active: Sequence[int]) -> list[int]:
@@ -254,7 +279,7 @@ def certify_vertices(
     for v, A_v, B_v, max_re in zip(vertices, A_a, B2, abscissa.tolist(), strict=True):
         sys_v = replace(system, A_a=A_v, B2=B_v)
         hinf = hinf_norm(closed_loop(sys_v, K, L))[0] if max_re < 0.0 else math.inf
-        step = step_set_worst_case(sys_v, K, L, R, omega).bound if max_re < 0.0 else np.full(K.shape[0], math.inf)
+        step = step_set_at(sys_v, K, L, R, omega).bound if max_re < 0.0 else np.full(K.shape[0], math.inf)
         ok_hinf = math.isfinite(hinf) and (gamma is None or hinf <= gamma * (1.0 + 1e-6))
         rows.append(
             {

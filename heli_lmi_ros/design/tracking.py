@@ -46,8 +46,8 @@ import numpy as np
 from scipy.linalg import cholesky, expm, solve_discrete_are
 from scipy.optimize import brentq, minimize_scalar
 
-from heli_lmi_ros.certify.continuous import closed_loop, hinf_norm, step_set_worst_case
-from heli_lmi_ros.certify.vertices import most_violated, vertex_solver_options
+from heli_lmi_ros.certify.continuous import closed_loop, hinf_norm
+from heli_lmi_ros.certify.vertices import most_violated, step_set_at, vertex_solver_options
 from heli_lmi_ros.core.augmentation import TrackingSystem
 from heli_lmi_ros.core.linalg import spd_inverse, sym, zoh
 from heli_lmi_ros.core.reference import state_space
@@ -657,7 +657,7 @@ def synthesize_tracking(
         take the worst of them.  Empty: the nominal design.
     step_bound : callable, optional
         ``(system, K, L) -> float``: the rigorous worst ``|u_i|`` (or servo output) over the step set that
-        stage 3 holds to ``authority_margin``; default :func:`certify.step_set_worst_case` on the system's own
+        stage 3 holds to ``authority_margin``; default :func:`certify.vertices.step_set_at` on the system's own
         continuous loop.  A sampled design passes its flying loop's (:func:`heli_lmi_ros.certify.sampled.step_set`).
     stage1 : callable, optional
         ``(stage-1 solver) -> (q, K, X, status, solves)`` or None: chooses the integral weight instead of
@@ -674,7 +674,7 @@ def synthesize_tracking(
     if step_bound is None:
 
         def step_bound(s: TrackingSystem, K: np.ndarray, L: np.ndarray) -> float:
-            return float(step_set_worst_case(s, K, L, R, omega).bound.max())
+            return float(step_set_at(s, K, L, R, omega).bound.max())
 
     # the nominal system first (its cost), then every vertex that differs from it
     systems = [sys] + [v for v in vertices if not (np.array_equal(v.A_a, sys.A_a) and np.array_equal(v.B2, sys.B2))]

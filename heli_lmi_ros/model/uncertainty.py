@@ -19,7 +19,7 @@ model of the set, and a common quadratic Lyapunov function of the vertex closed 
 (affine in (A, B) for fixed K) proves stability of every model in it.
 
 The vertex count ``n_files * 2^k`` (k = groups with a non-zero bound) is limited to
-:data:`MAX_VERTICES`, so k <= 6 for one model file.
+:data:`MAX_VERTICES`, so k <= 8 for one model file.
 """
 
 from __future__ import annotations
@@ -35,8 +35,8 @@ import numpy as np
 from heli_lmi_ros.errors import ConfigError
 from heli_lmi_ros.model.hover import PARAMETER_KEYS, HeliModel, build_matrices, load_model
 
-#: Largest number of vertex models accepted (2^6: six uncertain groups on one model file).
-MAX_VERTICES = 64
+#: Largest number of vertex models accepted (2^8: eight uncertain groups on one model file).
+MAX_VERTICES = 256
 #: Derivatives that appear divided by tau_f in (A, B) (the flapping rows).
 _DIVIDED_BY_TAU = frozenset({"Ab", "Ba", "Alon", "Alat", "Blon", "Blat"})
 
