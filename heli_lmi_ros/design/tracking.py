@@ -84,7 +84,7 @@ class TrackingConfig:
     weight_search : str
         ``"scalar"``: one q for every channel (stage 3 as above).  ``"per_channel"``: then one bounded
         1-D minimisation of the stage-2 cost on each log q_j in turn.  Nominal design only (settings
-        refuse it with ``design: robust``): with the vertices' common X a stage-1 solve takes 25 s, and
+        refuse it with ``design: robust``): with the vertices' common X a stage-1 solve takes 4-10 s, and
         with a nominal stage 1 the +-20 % set's vertex loops had no common Lyapunov matrix.
     solver : str
         cvxpy solver of both convex stages.
@@ -169,8 +169,9 @@ def mixed_basis(N: int, m: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     degree than a cone row.  In the plain variables many entries of X and W appear once in each vertex LMI (the
     sparse helicopter model: an entry of W only through one nonzero of B2); they are eliminated first and join
     every vertex's cone into one front: on the 64-vertex set 6.5 M nonzeros in the factor instead of 1.5 M,
-    and ~9x the time a solve.  A column of T holds MIX_BLOCK entries, so it appears at least MIX_BLOCK times
-    in each vertex LMI (the alpha I term holds every entry of X, a nonzero column of B2 every entry of W).
+    and ~9x the time a solve.  A column of T holds MIX_BLOCK entries, each in at least one entry of every vertex
+    LMI (the alpha I term holds every entry of X, a nonzero column of B2 every entry of W), so the column appears
+    several times in each (at least 4 on the packaged model, where entries of W share the rows of B2).
 
     Returns
     -------
@@ -247,7 +248,7 @@ class StateFeedbackLMI:
         self.q2 = cp.Parameter(p, nonneg=True)  # q_j^2 per tracked channel
         nominal = [] if len(self.active) == len(self.vertices) > 0 else [(sys.A_a, sys.B2)]
         plants = nominal + [(self.A_v[i], self.B_v[i]) for i in self.active]
-        if self.vertices:  # the mixed variables (mixed_basis), each LMI as its coefficient matrix: one product
+        if len(plants) > 1:  # mixed variables (mixed_basis: cones that share them), each LMI one coefficient matrix
             Xb, Wb, Yb = mixed_basis(N, m)
             z = cp.Variable(Xb.shape[0])
 
