@@ -94,7 +94,8 @@ class TrackingConfig:
     stage1_cuts : bool
         Robust design: stage 1 carries the LMIs of the vertices that bind only, added in rounds until every
         vertex passes its numpy re-check (:class:`StateFeedbackLMI`).  Off by default: on the packaged
-        64-vertex set 37 vertices bind, and the rounds cost more than the all-vertex SDP (doc/robust.md).
+        64-vertex set most vertices bind (52 within 1e-4 of the margin), and the rounds cost more than the all-vertex
+        SDP (doc/robust.md).
     stage2_cuts : bool
         Robust design: stage 2 carries the authority cones of the systems that bind only (:class:`ConeSet`).
         False: every vertex's cones from the start.  Either way the same optimum within solver tolerance.
