@@ -46,8 +46,8 @@ import numpy as np
 from scipy.linalg import cholesky, expm, solve_discrete_are
 from scipy.optimize import brentq, minimize_scalar
 
-from heli_lmi_ros.certify.continuous import closed_loop, hinf_norm, step_set_worst_case
-from heli_lmi_ros.certify.vertices import most_violated, vertex_solver_options
+from heli_lmi_ros.certify.continuous import closed_loop, hinf_norm
+from heli_lmi_ros.certify.vertices import most_violated, step_set_at, vertex_solver_options
 from heli_lmi_ros.core.augmentation import TrackingSystem
 from heli_lmi_ros.core.linalg import spd_inverse, sym, zoh
 from heli_lmi_ros.core.reference import state_space
@@ -84,7 +84,7 @@ class TrackingConfig:
     weight_search : str
         ``"scalar"``: one q for every channel (stage 3 as above).  ``"per_channel"``: then one bounded
         1-D minimisation of the stage-2 cost on each log q_j in turn.  Nominal design only (settings
-        refuse it with ``design: robust``): with the vertices' common X a stage-1 solve takes 25 s, and
+        refuse it with ``design: robust``): with the vertices' common X a stage-1 solve takes 4-10 s, and
         with a nominal stage 1 the +-20 % set's vertex loops had no common Lyapunov matrix.
     solver : str
         cvxpy solver of both convex stages.
@@ -94,7 +94,8 @@ class TrackingConfig:
     stage1_cuts : bool
         Robust design: stage 1 carries the LMIs of the vertices that bind only, added in rounds until every
         vertex passes its numpy re-check (:class:`StateFeedbackLMI`).  Off by default: on the packaged
-        64-vertex set 37 vertices bind, and the rounds cost more than the all-vertex SDP (doc/robust.md).
+        64-vertex set most vertices bind (52 within 1e-4 of the margin), and the rounds cost more than the all-vertex
+        SDP (doc/robust.md).
     stage2_cuts : bool
         Robust design: stage 2 carries the authority cones of the systems that bind only (:class:`ConeSet`).
         False: every vertex's cones from the start.  Either way the same optimum within solver tolerance.
@@ -155,6 +156,49 @@ def sym_stack(M: np.ndarray) -> np.ndarray:
     return (M + np.swapaxes(M, -1, -2)) / 2.0
 
 
+#: Decision variables of the vertex SDP mixed together by one orthonormal transform (:func:`mixed_basis`).
+MIX_BLOCK = 8
+
+
+def mixed_basis(N: int, m: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """X, W, Y of stage 1 for each column of the orthonormal map ``[svec X; vec W; svec Y] = T z``.
+
+    T is block diagonal, each block of MIX_BLOCK consecutive entries an orthonormal DCT-II matrix (svec: the
+    upper triangle, row by row, unweighted), so z parametrises the same SDP.  Why: the KKT system of Clarabel
+    couples each vertex's dense cone block to the variables the cone holds, and its fill-reducing ordering
+    (minimum degree) eliminates every cone before the shared variables only if no shared variable has a lower
+    degree than a cone row.  In the plain variables many entries of X and W appear once in each vertex LMI (the
+    sparse helicopter model: an entry of W only through one nonzero of B2); they are eliminated first and join
+    every vertex's cone into one front: on the 64-vertex set 6.5 M nonzeros in the factor instead of 1.5 M,
+    and ~9x the time a solve.  A column of T holds MIX_BLOCK entries, each in at least one entry of every vertex
+    LMI (the alpha I term holds every entry of X, a nonzero column of B2 every entry of W), so the column appears
+    several times in each (at least 4 on the packaged model, where entries of W share the rows of B2).
+
+    Returns
+    -------
+    X : ndarray, shape (n, N, N)
+    W : ndarray, shape (n, m, N)
+    Y : ndarray, shape (n, m, m)
+        ``n = N (N + 1) / 2 + m N + m (m + 1) / 2``; each symmetric.
+    """
+    from scipy.fft import dct
+    from scipy.linalg import block_diag
+
+    def unsvec(v: np.ndarray, k: int) -> np.ndarray:  # (n, k(k+1)/2) -> (n, k, k) symmetric
+        out = np.zeros((v.shape[0], k, k))
+        i, j = np.triu_indices(k)
+        out[:, i, j] = v
+        out[:, j, i] = v
+        return out
+
+    sizes = np.cumsum([N * (N + 1) // 2, m * N])
+    n = sizes[-1] + m * (m + 1) // 2
+    T = block_diag(*[dct(np.eye(min(MIX_BLOCK, n - k)), norm="ortho", axis=0) for k in range(0, n, MIX_BLOCK)])
+    cols = T.T  # column k of T, as a row
+    W = cols[:, sizes[0] : sizes[1]].reshape(n, N, m).swapaxes(1, 2)  # vec W is column-major
+    return unsvec(cols[:, : sizes[0]], N), W, unsvec(cols[:, sizes[1] :], m)
+
+
 class StateFeedbackLMI:
     """Stage 1, with the integral weight q as a cvxpy Parameter (the search only re-solves).
 
@@ -203,15 +247,29 @@ class StateFeedbackLMI:
         sys, cfg = self.sys, self.cfg
         N, p, m = sys.A_a.shape[0], sys.p, sys.m
         self.q2 = cp.Parameter(p, nonneg=True)  # q_j^2 per tracked channel
-        self.X = X = cp.Variable((N, N), symmetric=True)
-        self.W = W = cp.Variable((m, N))
-        Y = cp.Variable((m, m), symmetric=True)
+        nominal = [] if len(self.active) == len(self.vertices) > 0 else [(sys.A_a, sys.B2)]
+        plants = nominal + [(self.A_v[i], self.B_v[i]) for i in self.active]
+        if len(plants) > 1:  # mixed variables (mixed_basis: cones that share them), each LMI one coefficient matrix
+            Xb, Wb, Yb = mixed_basis(N, m)
+            z = cp.Variable(Xb.shape[0])
+
+            def linear(basis: np.ndarray) -> Any:  # the expression sum_k z_k basis[k]
+                return cp.reshape(basis.reshape(basis.shape[0], -1).T @ z, basis.shape[1:], order="C")
+
+            X, W, Y = linear(Xb), linear(Wb), linear(Yb)
+            lmis = []
+            for A, B in plants:  # the constant part (B_w B_w^T) apart, so that the coefficients keep their zeros
+                const = vertex_lmis(A, B, np.zeros((N, N)), np.zeros((m, N)), self.Bw, cfg, np.block)
+                lin = vertex_lmis(A, B, Xb, Wb, np.zeros_like(self.Bw), cfg, np.block)
+                lmis += [linear(M) + M0 for M, M0 in zip(lin, const, strict=True)]
+        else:
+            X, W, Y = cp.Variable((N, N), symmetric=True), cp.Variable((m, N)), cp.Variable((m, m), symmetric=True)
+            lmis = [M for A, B in plants for M in vertex_lmis(A, B, X, W, self.Bw, cfg, cp.bmat)]
+        self.X, self.W = X, W
         # trace(C_z X C_z^T) + trace(Y), Y >= w_u^2 W X^-1 W^T: z = [R^1/2 x_t; diag(q) R^1/2 xi; w_u u]
         Zu = cfg.control_weight * W
         cons = [X >> LMI_MARGIN * np.eye(N), sym(cp.bmat([[Y, Zu], [Zu.T, X]])) >> 0]
-        nominal = [] if len(self.active) == len(self.vertices) > 0 else [(sys.A_a, sys.B2)]
-        for A, B in nominal + [(self.A_v[i], self.B_v[i]) for i in self.active]:
-            cons += [sym(M) << -LMI_MARGIN * np.eye(M.shape[0]) for M in vertex_lmis(A, B, X, W, self.Bw, cfg, cp.bmat)]
+        cons += [sym(M) << -LMI_MARGIN * np.eye(M.shape[0]) for M in lmis]
         cost = cp.trace(self.Ct @ X @ self.Ct.T) + self.q2 @ cp.diag(self.Ci @ X @ self.Ci.T) + cp.trace(Y)
         self.problem = cp.Problem(cp.Minimize(cost), cons)
 
@@ -601,7 +659,7 @@ def synthesize_tracking(
         take the worst of them.  Empty: the nominal design.
     step_bound : callable, optional
         ``(system, K, L) -> float``: the rigorous worst ``|u_i|`` (or servo output) over the step set that
-        stage 3 holds to ``authority_margin``; default :func:`certify.step_set_worst_case` on the system's own
+        stage 3 holds to ``authority_margin``; default :func:`certify.vertices.step_set_at` on the system's own
         continuous loop.  A sampled design passes its flying loop's (:func:`heli_lmi_ros.certify.sampled.step_set`).
     stage1 : callable, optional
         ``(stage-1 solver) -> (q, K, X, status, solves)`` or None: chooses the integral weight instead of
@@ -618,7 +676,7 @@ def synthesize_tracking(
     if step_bound is None:
 
         def step_bound(s: TrackingSystem, K: np.ndarray, L: np.ndarray) -> float:
-            return float(step_set_worst_case(s, K, L, R, omega).bound.max())
+            return float(step_set_at(s, K, L, R, omega).bound.max())
 
     # the nominal system first (its cost), then every vertex that differs from it
     systems = [sys] + [v for v in vertices if not (np.array_equal(v.A_a, sys.A_a) and np.array_equal(v.B2, sys.B2))]
