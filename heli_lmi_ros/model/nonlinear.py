@@ -87,6 +87,9 @@ _TERMS = operator.itemgetter(
     "half_rho_ht", "C_La_ht", "K_lambda_ht", "Ixx", "Iyy", "Izz", "tau_e_analog", "col_trim", "ped_trim", "tip_tr2",
     "Iyy_Izz", "Izz_Ixx", "Ixx_Iyy",
 )  # fmt: skip
+#: libyaml's safe loader where PyYAML has it: the same values as ``yaml.safe_load`` in a tenth of the time (the
+#: model file is read at every nonlinear plant's construction).
+_LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
 _TINY = 1e-24  # keeps 0/0 of the stall fade and of a zero-inflow rotor finite, far below any physical term
 
 
@@ -151,7 +154,7 @@ def load_physical(path: str | Path) -> tuple[dict[str, float], float]:
     """
     path = Path(path)
     try:
-        data = yaml.safe_load(path.read_text(encoding="utf-8"))
+        data = yaml.load(path.read_text(encoding="utf-8"), Loader=_LOADER)
     except (OSError, yaml.YAMLError) as exc:
         raise ConfigError(f"{path}: cannot read the model file ({exc})") from None
     raw = data.get("physical") if isinstance(data, dict) else None

@@ -15,6 +15,7 @@ relative to the air (:mod:`heli_lmi_ros.model.nonlinear`), held over each step.
 
 from __future__ import annotations
 
+import operator
 from collections.abc import Mapping, Sequence
 from dataclasses import fields, replace
 from typing import Any
@@ -32,11 +33,11 @@ from heli_lmi_ros.model.trim import Trim, load_nonlinear, trim
 from heli_lmi_ros.runtime.disturbances import Air, air_from_params
 from heli_lmi_ros.runtime.plant import NS, ActuatedPlant, OperatingPoint, Plant, Pose
 
-#: The linear model's velocity, rate and flapping states: their places in the model and in the 15-state vector.
-_DIRECT = ("u", "v", "q", "p", "a", "b", "w", "r")
-_DIRECT_LIN = np.array([STATE_NAMES.index(n) for n in _DIRECT])
-_DIRECT_FULL = np.array([FULL_NAMES.index(n) for n in _DIRECT])
-_EULER = np.array([STATE_NAMES.index(n) for n in ("phi", "theta", "psi")])
+#: The linear model's state from the 15 states followed by the Euler angles (phi, theta, psi): one look-up a pose.
+_EULER_NAMES = ("phi", "theta", "psi")
+_POSE = operator.itemgetter(
+    *(len(FULL_NAMES) + _EULER_NAMES.index(n) if n in _EULER_NAMES else FULL_NAMES.index(n) for n in STATE_NAMES)
+)
 
 
 class NonlinearPlant(ActuatedPlant):
@@ -80,12 +81,10 @@ class NonlinearPlant(ActuatedPlant):
 
     def pose(self) -> Pose:
         """Return the real pose: body velocities and rates, flapping, ZYX Euler angles, quaternion, NED position."""
-        s = self.state
-        attitude = (float(s[7]), float(s[8]), float(s[9]), float(s[6]))  # (x, y, z, w) of the scalar-first q
-        x = np.empty(self.n)
-        x[_DIRECT_LIN] = s[_DIRECT_FULL]
-        x[_EULER] = quaternion_to_euler(*attitude)
-        return Pose(x, s[:3].copy(), attitude)
+        s = self.state.tolist()  # Python floats: the same values, read cheaper than an array's entries
+        attitude = (s[7], s[8], s[9], s[6])  # (x, y, z, w) of the scalar-first q
+        s.extend(quaternion_to_euler(*attitude))
+        return Pose(np.array(_POSE(s)), self.state[:3].copy(), attitude)
 
     @property
     def x(self) -> np.ndarray:
@@ -123,7 +122,7 @@ class NonlinearPlant(ActuatedPlant):
         # one row [s; u; y_trim] for a plant, one per helicopter for a batch (BatchNonlinearPlant)
         out = np.concatenate((self._servo, u, self.point.inputs), axis=-1) @ self._servo_piece(h_ns).T
         m = u.shape[-1]
-        y0, yh, ye = (out[..., j * m : (j + 1) * m] for j in range(3))
+        y0, yh, ye = out[..., :m], out[..., m : 2 * m], out[..., 2 * m : 3 * m]  # slices: a generator costs 3x
         wind = None if self.air is None else self.air_velocity
         self.state = rk4_step(self.heli, self.state, y0, h_ns / NS, (yh, ye), wind)
         self._servo = out[..., 3 * m :]
