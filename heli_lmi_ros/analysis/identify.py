@@ -48,7 +48,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -688,6 +688,28 @@ def _standard_errors(jac: np.ndarray, resid: np.ndarray, free: int) -> np.ndarra
     return np.sqrt(np.diag(np.linalg.pinv(JtJ)) * s2)
 
 
+def _fit(
+    residuals: Callable[[np.ndarray], np.ndarray],
+    theta: np.ndarray,
+    delay: float | None,
+    scale: np.ndarray,
+    lo: np.ndarray,
+    hi: np.ndarray,
+    **options: Any,
+) -> Any:
+    """``scipy.optimize.least_squares`` of ``residuals`` over the free parameters ``theta``.
+
+    With a given ``delay`` it is appended to every evaluation, and the last entries of ``scale``, ``lo``, ``hi``
+    (the delay's) are left out; ``options`` go to least_squares.
+    """
+    free = slice(None) if delay is None else slice(0, -1)
+
+    def fun(theta_free: np.ndarray) -> np.ndarray:
+        return residuals(theta_free if delay is None else np.append(theta_free, delay))
+
+    return least_squares(fun, theta, x_scale=scale[free], bounds=(lo[free], hi[free]), xtol=1e-10, **options)
+
+
 def identify(
     bag: str | Path,
     prior: HeliModel | None = None,
@@ -764,20 +786,9 @@ def identify(
     hi = np.append(np.full(p0.size, np.inf), (problem.d_max + 1) * h - 1e-9)
     lo[FITTED.index("tau_f")] = 1e-3
 
-    def fun(theta_free: np.ndarray) -> np.ndarray:
-        return problem.residuals(theta_free if delay is None else np.append(theta_free, delay))
-
     theta = np.append(p0, d0) if delay is None else p0.copy()
-    sl = slice(None) if delay is None else slice(0, -1)
     for first in (True, False):  # the second pass weighs each channel by one over its first-pass residual RMS
-        sol = least_squares(
-            fun,
-            theta,
-            x_scale=scale[sl],
-            bounds=(lo[sl], hi[sl]),
-            xtol=1e-10,
-            max_nfev=PASS1_ITERATIONS if first else None,
-        )
+        sol = _fit(problem.residuals, theta, delay, scale, lo, hi, max_nfev=PASS1_ITERATIONS if first else None)
         theta = sol.x
         se = _standard_errors(sol.jac, sol.fun, theta.size + problem.starts.size * problem.n_states)
         if first:  # refuse a flight whose responses are noise, or that cannot pin the control derivatives down
@@ -806,28 +817,17 @@ def identify(
         q0 = np.full(len(PROCESS_NOISE), LN_Q0)
         p_start.update(zip(PROCESS_NOISE, q0, strict=True))
         theta = np.insert(theta, len(problem.names), q0)
-        free = slice(None) if delay is None else slice(0, -1)
         scale, lo, hi = (
             np.insert(a, len(problem.names), np.full(q0.size, v))
             for a, v in ((scale, 1.0), (lo, -np.inf), (hi, np.inf))
         )
-
-        def fe_fun(theta_free: np.ndarray) -> np.ndarray:
-            return fe.residuals(theta_free if delay is None else np.append(theta_free, delay))
-
         nfev: list[int] = []  # function evaluations of each fit, the Jacobian's aside
         for step in range(RELAXATIONS):
             if step:
                 fe.relax(theta if delay is None else np.append(theta, delay))
             last = step == RELAXATIONS - 1
-            sol = least_squares(
-                fe_fun,
-                theta,
-                x_scale=scale[free],
-                bounds=(lo[free], hi[free]),
-                xtol=1e-10,
-                ftol=FE_FTOL,
-                max_nfev=None if last else PASS1_ITERATIONS,
+            sol = _fit(
+                fe.residuals, theta, delay, scale, lo, hi, ftol=FE_FTOL, max_nfev=None if last else PASS1_ITERATIONS
             )
             theta = sol.x
             nfev.append(int(sol.nfev))
