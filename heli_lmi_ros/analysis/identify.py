@@ -388,7 +388,10 @@ class Discrete:
     kin: np.ndarray | None = None
 
     def forced(self, u: np.ndarray, steps: np.ndarray) -> np.ndarray:
-        """Input term of the steps ``steps`` (any shape, each >= d + 1) of commands ``u`` (k, 4): shape (*steps, n)."""
+        """Return the input term of the steps ``steps`` (any shape, each >= d + 1) of commands ``u`` (k, 4).
+
+        Shape ``(*steps.shape, n)``.
+        """
         held = steps - self.d
         out = u[held - 1] @ self.Ga.T + u[held] @ self.Gb.T
         if self.Ge is not None:
