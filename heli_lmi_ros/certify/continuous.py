@@ -25,7 +25,7 @@ from scipy.linalg import cho_factor, cholesky, schur, solve_continuous_lyapunov,
 from scipy.optimize import minimize_scalar
 
 from heli_lmi_ros.core.augmentation import TrackingSystem
-from heli_lmi_ros.core.linalg import zoh
+from heli_lmi_ros.core.linalg import inverse_sqrt, zoh
 from heli_lmi_ros.core.reference import state_space
 
 #: Strictness margin of the analysis SDP's invariance LMI, above Clarabel's 1e-8 feasibility tolerance
@@ -208,7 +208,7 @@ def step_set_worst_case(
     G = np.vstack([np.zeros((N, p)), B_r])
     Cu = np.hstack([K, L @ C_r])
     Phi, Gam = zoh(F, G, dt)
-    Rm12 = np.linalg.inv(cholesky(R, lower=False))  # R^-1/2 up to an orthogonal factor
+    Rm12 = inverse_sqrt(R)  # R^-1/2 up to an orthogonal factor
     Z_inf = -np.linalg.solve(F, G)
     PL = cholesky(solve_continuous_lyapunov(F.T, -np.eye(F.shape[0])), lower=True)  # P_L = PL PL^T
     gain_tail = np.linalg.norm(solve_triangular(PL, Cu.T, lower=True).T, axis=1)  # ||Cu_i PL^-T||
@@ -426,8 +426,7 @@ def certify(
         bound = product_set_bound(K, L, P, Ri)
         out["ellipsoid_bound"] = bound.tolist()
         out["ellipsoid_norm_bound"] = float(
-            np.linalg.norm(K @ np.linalg.inv(cholesky(P, lower=False)), 2)
-            + np.linalg.norm(L @ np.linalg.inv(cholesky(Ri, lower=False)), 2)
+            np.linalg.norm(K @ inverse_sqrt(P), 2) + np.linalg.norm(L @ inverse_sqrt(Ri), 2)
         )
         out["ellipsoid_invariance_margin"] = ellipsoid_invariance(cl, P, Ri)
         out["ellipsoid_invariant"] = bool(out["ellipsoid_invariance_margin"] < 0.0)

@@ -29,7 +29,7 @@ from scipy.optimize import minimize_scalar
 
 from heli_lmi_ros.certify.continuous import ClosedLoop, _interval_growth, closed_loop, frequency_response, hinf_norm
 from heli_lmi_ros.core.augmentation import TrackingSystem, augment
-from heli_lmi_ros.core.linalg import zoh
+from heli_lmi_ros.core.linalg import inverse_sqrt, zoh
 from heli_lmi_ros.core.reference import state_space
 from heli_lmi_ros.model.actuators import ActuatorModel
 from heli_lmi_ros.model.hover import HeliModel
@@ -408,7 +408,7 @@ def step_set(
     NW = FF.shape[0]
     Cy = np.hstack([loop.C, loop.L @ C_r])  # u_k = Cy W_k
     Ce = np.hstack([-C_t @ np.eye(N)[loop.x_index], C_r])  # e_k = r_k - x_t,k
-    Rm12 = np.linalg.inv(cholesky(R, lower=False))
+    Rm12 = inverse_sqrt(R)
     servos = _servo_maps(loop, Cy, NW)
     Z_inf = np.linalg.solve(np.eye(NW) - FF, GG)
     PL = cholesky(solve_discrete_lyapunov(FF.T, np.eye(NW)), lower=True)  # FF^T P FF - P = -I, P = PL PL^T

@@ -5,7 +5,7 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
-from scipy.linalg import cho_factor, cho_solve
+from scipy.linalg import cho_factor, cho_solve, cholesky
 from scipy.signal import cont2discrete
 
 
@@ -18,6 +18,15 @@ def spd_inverse(X: np.ndarray) -> np.ndarray:
     """Return the inverse of a symmetric positive definite matrix, by Cholesky (stable, exactly symmetric)."""
     c = cho_factor(sym(X))
     return sym(cho_solve(c, np.eye(X.shape[0])))
+
+
+def inverse_sqrt(M: np.ndarray) -> np.ndarray:
+    """Return ``U^-1`` for the upper Cholesky factor U of a symmetric positive definite M (``M = U^T U``).
+
+    ``M^-1/2`` up to an orthogonal factor: ``B @ inverse_sqrt(R)`` maps the unit ball onto the ellipsoid
+    ``w^T R w <= 1`` of the references (eq. 25), and ``||L inverse_sqrt(R)||`` is L's gain over it.
+    """
+    return np.linalg.inv(cholesky(M, lower=False))
 
 
 def matvec(M: np.ndarray, v: np.ndarray) -> np.ndarray:

@@ -23,12 +23,11 @@ from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
-from scipy.linalg import cholesky
 
 from heli_lmi_ros.certify.continuous import failed_checks
 from heli_lmi_ros.certify.vertices import certify_vertices, vertex_system
 from heli_lmi_ros.core.augmentation import TrackingSystem
-from heli_lmi_ros.core.linalg import spd_inverse
+from heli_lmi_ros.core.linalg import inverse_sqrt, spd_inverse
 from heli_lmi_ros.design.tracking import TrackingConfig, lmi_eigs, step_responses
 from heli_lmi_ros.model.hover import HeliModel
 
@@ -46,7 +45,7 @@ def decay_lmi_eigs(
     Evaluated in numpy at ``W = K X`` (the congruence of eq. 20-22), for every system at once: all
     negative, with X > 0, re-proves the decay-rate LMI of every vertex for the one common X.
     """
-    Bw = systems[0].B1 @ np.linalg.inv(cholesky(R, lower=False))
+    Bw = systems[0].B1 @ inverse_sqrt(R)
     return lmi_eigs(np.array([s.A_a for s in systems]), np.array([s.B2 for s in systems]), X, K, Bw, cfg)
 
 

@@ -49,7 +49,7 @@ from scipy.optimize import brentq, minimize_scalar
 from heli_lmi_ros.certify.continuous import closed_loop, hinf_norm
 from heli_lmi_ros.certify.vertices import most_violated, step_set_at, vertex_solver_options
 from heli_lmi_ros.core.augmentation import TrackingSystem
-from heli_lmi_ros.core.linalg import spd_inverse, sym, zoh
+from heli_lmi_ros.core.linalg import inverse_sqrt, spd_inverse, sym, zoh
 from heli_lmi_ros.core.reference import state_space
 from heli_lmi_ros.design.hinf import LMI_MARGIN, unstabilisable_modes
 from heli_lmi_ros.design.result import Status, SynthesisResult
@@ -228,7 +228,7 @@ class StateFeedbackLMI:
         N, n, p = sys.A_a.shape[0], sys.n, sys.p
         self.cfg, self.sys = cfg, sys
         self.Rh = cholesky(R, lower=False)  # R^1/2 up to an orthogonal factor
-        self.Bw = sys.B1 @ np.linalg.inv(self.Rh)  # B1 and C_t do not depend on the plant: one Bw for all
+        self.Bw = sys.B1 @ inverse_sqrt(R)  # B1 and C_t do not depend on the plant: one Bw for all
         self.Ct = self.Rh @ np.hstack([sys.C_t, np.zeros((p, p))])
         self.Ci = self.Rh @ np.hstack([np.zeros((p, n)), np.eye(p)])
         self.vertices = list(vertices)
@@ -461,7 +461,7 @@ def affine_maps(
     dt = float(basis.t[1] - basis.t[0])
     Cx = np.hstack([sys.C_t, np.zeros((p, p))])
     Rh = cholesky(R, lower=False)
-    Rm12 = np.linalg.inv(Rh)
+    Rm12 = inverse_sqrt(R)
     # E(t)[:, j] = e_j g_j - Cx (P_j + Q_j L[:, j]);  H(t)[:, j] = K P_j + (K Q_j + g_j I) L[:, j]
     E0 = np.einsum("tj,kj->tkj", basis.g, np.eye(p)) - np.einsum("kn,tnj->tkj", Cx, basis.P)  # (T, p, p)
     H0 = np.einsum("in,tnj->tij", K, basis.P)  # (T, m, p)
@@ -547,7 +547,7 @@ def step_responses(
     x = traj[..., :N]  # (T, S, p, N): x_a of a unit step on channel j
     g = np.sum(traj[..., N : N + 2] * C_r.reshape(p, p, 2)[np.arange(p), np.arange(p)], axis=-1)  # (T, S, p)
     Rh = cholesky(R, lower=False)
-    Rm12 = np.linalg.inv(Rh)
+    Rm12 = inverse_sqrt(R)
     E = g[..., None, :] * np.eye(p) - np.swapaxes(x @ Cx.T, -1, -2)  # E(t)[k, j] = delta_kj g_j - (C_x x_j)_k
     H = np.swapaxes(x @ K.T, -1, -2) + g[..., None, :] * L  # H(t)[i, j] = (K x_j)_i + g_j L[i, j]
     cost = cfg.dt * np.sum((Rh @ E @ Rm12) ** 2, axis=(0, 2, 3))
