@@ -65,16 +65,20 @@ class SampledPlant:
 
 
 def _integrals(A: np.ndarray, B: np.ndarray, h: float) -> tuple[np.ndarray, np.ndarray]:
-    """``(e^{A h}, int_0^h e^{A s} ds B)`` by one exponential of the block matrix (Van Loan)."""
-    N, m = B.shape
-    M = np.zeros((N + m, N + m))
-    M[:N, :N], M[:N, N:] = A * h, B * h
+    """``(e^{A h}, int_0^h e^{A s} ds B)`` by one exponential of the block matrix (Van Loan); A, B may be stacks."""
+    N, m = B.shape[-2:]
+    M = np.zeros((*B.shape[:-2], N + m, N + m))
+    M[..., :N, :N], M[..., :N, N:] = A * h, B * h
     E = expm(M)
-    return E[:N, :N], E[:N, N:]
+    return E[..., :N, :N], E[..., :N, N:]
 
 
 def discretise(A: np.ndarray, B: np.ndarray, Ts: float, delay: float) -> SampledPlant:
-    """Exact ZOH discretisation of ``x' = A x + B u(t - delay)`` at period Ts (module docstring)."""
+    """Exact ZOH discretisation of ``x' = A x + B u(t - delay)`` at period Ts (module docstring).
+
+    A (..., N, N) and B (..., N, m) may be stacks of plants (scipy's expm of a stack is that of each); the
+    matrices of the result then carry the same leading axes.
+    """
     d = math.floor(delay / Ts + 1e-9)
     frac = delay - d * Ts
     if frac <= 1e-9 * Ts:
@@ -90,29 +94,29 @@ def with_buffer(sp: SampledPlant) -> tuple[np.ndarray, np.ndarray]:
 
     Returns
     -------
-    A_w : ndarray, shape (N + m nb, N + m nb)
-    B_w : ndarray, shape (N + m nb, m)
-        Input u_k.
+    A_w : ndarray, shape (..., N + m nb, N + m nb)
+    B_w : ndarray, shape (..., N + m nb, m)
+        Input u_k; the leading axes are those of a stack of plants (:func:`discretise`).
     """
-    N, m = sp.Gamma0.shape
+    *stack, N, m = sp.Gamma0.shape
     nb = sp.nb
-    A_w = np.zeros((N + m * nb, N + m * nb))
-    B_w = np.zeros((N + m * nb, m))
-    A_w[:N, :N] = sp.Phi
+    A_w = np.zeros((*stack, N + m * nb, N + m * nb))
+    B_w = np.zeros((*stack, N + m * nb, m))
+    A_w[..., :N, :N] = sp.Phi
 
     def slot(j: int) -> slice:  # u_{k-j}
         return slice(N + m * (j - 1), N + m * j)
 
     if sp.d == 0:
-        B_w[:N] = sp.Gamma0
+        B_w[..., :N, :] = sp.Gamma0
     else:
-        A_w[:N, slot(sp.d)] = sp.Gamma0
+        A_w[..., :N, slot(sp.d)] = sp.Gamma0
     if sp.frac > 0.0:
-        A_w[:N, slot(sp.d + 1)] = sp.Gamma1
+        A_w[..., :N, slot(sp.d + 1)] = sp.Gamma1
     if nb:
-        B_w[slot(1)] = np.eye(m)
+        B_w[..., slot(1), :] = np.eye(m)
         for j in range(2, nb + 1):
-            A_w[slot(j), slot(j - 1)] = np.eye(m)
+            A_w[..., slot(j), slot(j - 1)] = np.eye(m)
     return A_w, B_w
 
 
@@ -308,6 +312,54 @@ def flying_loop(
 def spectral_radius(M: np.ndarray) -> float:
     """Largest ``|eig|``."""
     return float(np.abs(np.linalg.eigvals(M)).max()) if M.size else 0.0
+
+
+def flying_spectral_radii(
+    A: np.ndarray, B: np.ndarray, actuator: ActuatorModel, Ts: float, C_t: np.ndarray, K: np.ndarray, replica: bool
+) -> np.ndarray:
+    """Spectral radius of the loop that flies, closed by K alone, around each of N airframes, shape (N,).
+
+    That of :func:`flying_loop` ``(model, actuator, actuator if replica else None, Ts, C_t, K, 0)`` for each
+    airframe, with every airframe discretised in one batch (:func:`discretise` of the stack).  With the replica,
+    the error ``e = eta - [s; b]`` between the replica and the true servo and delay states, both driven by the
+    command sent, obeys ``e_{k+1} = A_e e_k`` on its own: in the coordinates ``[x; s; b; e; xi]`` the loop is
+    block triangular, and its eigenvalues are those of ``A_e`` (the servo and delay rows of the sampled plant,
+    the same for every airframe) with those of the loop on ``[x; s; b; xi]`` in which K reads the true servo
+    and delay states: the sampled design model's ``A_a + B_2 K`` (:func:`design_system`).  The eigenvalue
+    problems are then of size ``n_w + p`` instead of ``n_w + n_eta + p``, a quarter of the cost.
+
+    Parameters
+    ----------
+    A : ndarray, shape (N, n, n)
+    B : ndarray, shape (N, n, m)
+        The airframes.
+    actuator : ActuatorModel
+        The true servos and total delay, which the replica (if any) copies.
+    C_t : ndarray, shape (p, n)
+        Tracked airframe states.
+    K : ndarray, shape (m, n + n_eta + p)
+        n_eta the size of the servo and delay states with the replica, 0 without (a gain on ``[x; xi]``).
+    replica : bool
+        The controller holds the replica of the servo and delay states.
+    """
+    N, n, m = B.shape
+    pairs = [actuator.plant(a, b) for a, b in zip(A, B, strict=True)]
+    A_w, B_w = with_buffer(
+        discretise(np.stack([a for a, _ in pairs]), np.stack([b for _, b in pairs]), Ts, actuator.delay)
+    )
+    Nw, p = A_w.shape[1], C_t.shape[0]
+    Ne = Nw - n if replica else 0
+    if K.shape != (m, n + Ne + p):
+        raise ValueError(f"K must have shape ({m}, {n + Ne + p}) for this actuator model, got {K.shape}")
+    K_w = np.zeros((m, Nw))  # K on the true [x; s; b]: the replica's columns read the true states
+    K_w[:, : n + Ne] = K[:, : n + Ne]
+    M = np.zeros((N, Nw + p, Nw + p))
+    M[:, :Nw, :Nw] = A_w + B_w @ K_w
+    M[:, :Nw, Nw:] = B_w @ K[:, n + Ne :]
+    M[:, Nw:, :n] = -Ts * C_t
+    M[:, Nw:, Nw:] = np.eye(p)
+    rho = np.abs(np.linalg.eigvals(M)).max(axis=1)
+    return np.maximum(rho, spectral_radius(A_w[0, n:, n:])) if replica else rho
 
 
 @dataclass(frozen=True)

@@ -19,7 +19,7 @@ def cmd_campaign(args: argparse.Namespace) -> int:
     from heli_lmi_ros.figures.campaign import write_campaign_figure
     from heli_lmi_ros.model.uncertainty import from_params
     from heli_lmi_ros.pipeline import build_design
-    from heli_lmi_ros.sim.campaign import evaluate, evaluate_nonlinear, prepare, run_campaign, summarise, unvaried_keys
+    from heli_lmi_ros.sim.campaign import prepare, run_campaign, summarise, unvaried_keys
 
     params = load_params(args)
     samples = params["campaign_samples"] if args.samples is None else args.samples
@@ -40,10 +40,9 @@ def cmd_campaign(args: argparse.Namespace) -> int:
     gains, certs = flown_gains(args, params, design)
     task = prepare(params, design, gains.K, gains.L, seed, gains.lags, params["plant_model"])
     t0 = time.perf_counter()
-    result = run_campaign(task, samples, batch, args.scheduler)
+    result = run_campaign(task, samples, batch, args.scheduler, nominal=True)
     wall = time.perf_counter() - t0
-    m = design.model
-    nominal = evaluate(task, m.A[None], m.B[None]) if task.heli is None else evaluate_nonlinear(task, [task.heli])
+    nominal = result.pop("nominal")
     s = design.system
     report: dict[str, Any] = {
         "samples": samples,

@@ -190,9 +190,14 @@ class LawState:
         The newest reference sample, as received (absolute heading).
     history : ndarray, shape (lags[-1], N, p), or None
         The samples before it, newest first, as received; None until the first command, which fills it with
-        the reference then held.
+        the reference then held.  A view of ``buffer``.
     origin : ndarray, shape (N,), or None
         Heading origin: r_psi of the first command; None before it, or when psi is not tracked.
+    buffer : ndarray, shape (2 lags[-1], N, p), or None
+        The history's storage: ``history`` is ``buffer[start : start + lags[-1]]``, and a new sample moves the
+        view one slot down instead of every sample one slot up; the samples move once every ``lags[-1]``.
+    start : int
+        Where ``history`` starts in ``buffer``.
     """
 
     xi: np.ndarray
@@ -200,6 +205,8 @@ class LawState:
     r: np.ndarray | None = None
     history: np.ndarray | None = None
     origin: np.ndarray | None = None
+    buffer: np.ndarray | None = None
+    start: int = 0
 
 
 class LawStep(NamedTuple):
@@ -294,22 +301,36 @@ class ControlLaw:
         """Return ``[r_k, r_{k - lag_1}, ...]`` (N, p len(lags)): past headings from the origin, within pi of today."""
         if s.history is None:
             return r
-        past = [s.history[lag - 1] for lag in self.lags[1:]]
+        N, p = r.shape
+        taps = np.empty((N, len(self.lags), p))  # every lag's block at once: one gather, one wrap test
+        taps[:, 0] = r
+        taps[:, 1:] = s.history[np.subtract(self.lags[1:], 1)].transpose(1, 0, 2)
         if self.psi is not None:
             j = self.psi[0]
-            for i, h in enumerate(past):
-                past[i] = h = h.copy()
-                h[:, j] -= s.origin  # under step's errstate: an overflow is inf, never a warning
-                e = r[:, j] - h[:, j]
-                out = _outside_pi(e)
-                if out is not None:  # a wrap of the reference is no step
-                    h[out, j] = r[out, j] - wrap_angle(e[out])
-        return np.concatenate([r, *past], axis=1)
+            h = taps[:, 1:, j]  # (N, lags - 1), a view
+            h -= s.origin[:, None]  # under step's errstate: an overflow is inf, never a warning
+            e = r[:, j, None] - h
+            out = _outside_pi(e)
+            if out is not None:  # a wrap of the reference is no step
+                h[out] = np.broadcast_to(r[:, j, None], e.shape)[out] - wrap_angle(e[out])
+        return taps.reshape(N, -1)
+
+    def _hold(self, s: LawState) -> None:
+        """Fill the history with the newest sample, held since before the gains (the first command's)."""
+        H = self.lags[-1]
+        s.buffer = np.empty((2 * H, *s.r.shape))
+        s.buffer[H:] = s.r
+        s.start, s.history = H, s.buffer[H:]
 
     def receive(self, s: LawState, r: np.ndarray) -> None:
         """Take a new reference sample (N, p), in the tracked states' units; the one it replaces joins the history."""
         if s.history is not None and s.r is not None:
-            s.history = np.roll(s.history, 1, axis=0)
+            H = self.lags[-1]
+            if s.start == 0:  # the view at the buffer's bottom: its newest H - 1 samples move to the top once
+                s.buffer[H + 1 :] = s.history[: H - 1]
+                s.start = H + 1
+            s.start -= 1
+            s.history = s.buffer[s.start : s.start + H]
             s.history[0] = s.r
         s.r = np.array(r, dtype=float)
 
@@ -328,8 +349,8 @@ class ControlLaw:
         if r is not None:
             self.receive(s, r)
         x, r = np.array(x, dtype=float), s.r.copy()
-        if s.history is None and self.lags[-1]:  # the reference held since before the gains
-            s.history = np.repeat(s.r[None], self.lags[-1], axis=0)
+        if s.history is None and self.lags[-1]:
+            self._hold(s)
         with np.errstate(over="ignore", invalid="ignore"):  # a non-finite command is the failsafe's, no warning
             if self.psi is not None:
                 self._heading(s, x, r)
@@ -339,9 +360,12 @@ class ControlLaw:
             if du is not None:
                 raw += du
             xi = s.xi + self.dt * (r - x[:, self.tracked])  # xi' = r - x_t (eq. 3)
-        finite = np.isfinite(raw).all(axis=1) & np.isfinite(xi).all(axis=1)
-        saturated = (np.abs(raw) > 1.0) & finite[:, None]
-        u = np.where(finite[:, None], raw.clip(-1.0, 1.0), self.failsafe)
+        if np.isfinite(raw).all() and np.isfinite(xi).all():  # the usual case: no failsafe row, in fewer calls
+            finite, saturated, u = np.ones(raw.shape[0], dtype=bool), np.abs(raw) > 1.0, raw.clip(-1.0, 1.0)
+        else:
+            finite = np.isfinite(raw).all(axis=1) & np.isfinite(xi).all(axis=1)
+            saturated = (np.abs(raw) > 1.0) & finite[:, None]
+            u = np.where(finite[:, None], raw.clip(-1.0, 1.0), self.failsafe)
         free = finite & ~saturated.any(axis=1)  # conditional integration: no wind-up while clipped
         np.copyto(s.xi, xi, where=free[:, None])  # in place: one call, not a mask read and a mask write
         eta = s.eta
@@ -370,8 +394,8 @@ class ControlLaw:
             trim (m,) or None, and ``finite`` a bool.
         """
         x, r = np.array(x, dtype=float), s.r[0].copy()
-        if s.history is None and self.lags[-1]:  # the reference held since before the gains
-            s.history = np.repeat(s.r[None], self.lags[-1], axis=0)
+        if s.history is None and self.lags[-1]:
+            self._hold(s)
         past = [s.history[lag - 1, 0] for lag in self.lags[1:]]
         if self.psi is not None:
             j, k = self.psi

@@ -41,7 +41,7 @@ from typing import Any
 import numpy as np
 from scipy.linalg import expm
 
-from heli_lmi_ros.certify.sampled import spectral_radius
+from heli_lmi_ros.certify.sampled import flying_spectral_radii
 from heli_lmi_ros.certify.vertices import augmented
 from heli_lmi_ros.core.linalg import matvec, zoh
 from heli_lmi_ros.core.reference import ReferenceModel, Scenario
@@ -136,12 +136,32 @@ def zoh_batch(A: np.ndarray, B: np.ndarray, dt: float) -> tuple[np.ndarray, np.n
     return E[:, :n, :n], E[:, :n, n:]
 
 
+#: Largest |phi|, |theta|, |psi| (rad) whose Odometry round trip returns the angle itself to round-off, unwrapped:
+#: the closed forms' error is a few eps / cos(theta) (at most 4 eps / cos(theta) measured, 1.1e-14 rad at
+#: theta = 1.5), and an angle this far from +-pi (theta from +-pi/2) is no wrap.
+ROUND_TRIP_PASS = np.array([3.0, 1.5, 3.0])
+
+
 def measured_states(x: np.ndarray) -> np.ndarray:
     """:func:`heli_lmi_ros.bag.messages.measured_state` of every row of x (N, n), equal to round-off.
 
-    The array form of the closed forms of :func:`~heli_lmi_ros.bag.messages.euler_to_quaternion` and
-    :func:`~heli_lmi_ros.bag.messages.quaternion_to_euler` (scalar there for the 500 Hz loop); scipy's
-    Rotation does the same round trip 7x slower, which would double the campaign's time.
+    A row whose attitude is inside :data:`ROUND_TRIP_PASS` keeps its angles (what the round trip returns, to its
+    own round-off); the others go through the array form of the closed forms of
+    :func:`~heli_lmi_ros.bag.messages.euler_to_quaternion` and
+    :func:`~heli_lmi_ros.bag.messages.quaternion_to_euler` (scalar there for the 500 Hz loop), which wrap them.
+    """
+    out = x.copy()
+    out[:, _FLAP] = 0.0
+    wrap = (np.abs(x[:, _EULER]) >= ROUND_TRIP_PASS).any(axis=1)
+    if wrap.any():
+        out[wrap] = _round_trip(x[wrap])
+    return out
+
+
+def _round_trip(x: np.ndarray) -> np.ndarray:
+    """Return the rows of x (N, n) through the round trip: body rates and speeds kept, a = b = 0, Euler wrapped.
+
+    scipy's Rotation does the same round trip 7x slower.
     """
     phi, theta, psi = (x[:, k] / 2 for k in _EULER)
     cr, sr, cp, sp, cy, sy = np.cos(phi), np.sin(phi), np.cos(theta), np.sin(theta), np.cos(psi), np.sin(psi)
@@ -359,20 +379,15 @@ def max_real_eig(design: Design, A: np.ndarray, B: np.ndarray, K: np.ndarray) ->
     """Largest closed-loop real part of every model (N,), 1/s.
 
     The ideal loop's :func:`closed_loop_eigenvalues`; the loop that flies around each model otherwise,
-    as ``ln(rho) / Ts`` of its spectral radius rho (:meth:`heli_lmi_ros.certify.flying.FlyingSpec.feedback`).
+    as ``ln(rho) / Ts`` of its spectral radius rho (:meth:`heli_lmi_ros.certify.flying.FlyingSpec.feedback`,
+    all N at once: :func:`~heli_lmi_ros.certify.sampled.flying_spectral_radii`).
     """
     spec = design.loop
     if spec.actuator.is_ideal and K.shape[1] == design.system.n + design.system.p:
         return closed_loop_eigenvalues(design, A, B, K).real.max(axis=1)
     n = design.model.A.shape[0]
-    spec = replace(spec, replica=K.shape[1] > n + design.system.p)
-    C_t = design.system.C_t[:, :n]
-    rho = np.array(
-        [
-            spectral_radius(replace(spec, model=replace(design.model, A=a, B=b)).feedback(K, C_t).closed)
-            for a, b in zip(A, B, strict=True)
-        ]
-    )
+    replica = K.shape[1] > n + design.system.p
+    rho = flying_spectral_radii(A, B, spec.actuator, spec.Ts, design.system.C_t[:, :n], K, replica)
     with np.errstate(divide="ignore"):
         return np.log(rho) / spec.Ts
 
@@ -388,26 +403,59 @@ class CampaignTask:
     heli: NonlinearHeli | None = None  # the nominal nonlinear helicopter to fly (None: the linear models)
 
 
-def evaluate(task: CampaignTask, A: np.ndarray, B: np.ndarray) -> dict[str, Any]:
-    """Run the closed loop of N models (A (N, n, n), B (N, n, m)): per-sample figures, state envelope partials."""
+def _envelope(xt: np.ndarray) -> dict[str, np.ndarray]:
+    """Envelope partials of tracked-state histories xt (N, k, p): min, max and sum over the rows, each (k, p)."""
+    return {
+        "envelope_min": xt.min(axis=0, initial=np.inf),
+        "envelope_max": xt.max(axis=0, initial=-np.inf),
+        "envelope_sum": xt.sum(axis=0),
+    }
+
+
+def _nominal_apart(out: dict[str, Any], xt: np.ndarray) -> None:
+    """Move the last row of every per-sample figure of ``out`` (the nominal model's) to ``out["nominal"]``, in place.
+
+    ``xt`` (0 or 1, k, p): the nominal's tracked states (none if its run diverged), for its envelope: its history.
+    """
+    nominal = {k: v[-1:] for k, v in out.items()}
+    out.update({k: v[:-1] for k, v in out.items()}, nominal={**nominal, **_envelope(xt)})
+
+
+def evaluate(task: CampaignTask, A: np.ndarray, B: np.ndarray, nominal: bool = False) -> dict[str, Any]:
+    """Run the closed loop of N models (A (N, n, n), B (N, n, m)): per-sample figures, state envelope partials.
+
+    ``nominal``: fly the nominal model too, as one more row of the batch (the rows are independent: its figures
+    are those of its own N = 1 run), and return its figures (N = 1) under ``"nominal"``, out of the envelope.
+    """
+    N = B.shape[0]
+    if nominal:
+        model = task.design.model
+        A, B = np.concatenate([A, model.A[None]]), np.concatenate([B, model.B[None]])
     run = simulate_batch(A, B, task.spec)
     out = batch_metrics(run, task.spec)
     out["max_real_eig"] = max_real_eig(task.design, A, B, task.spec.law.K)
     xt = run.x[:, :, task.spec.tracked_index]
-    out["envelope_min"], out["envelope_max"], out["envelope_sum"] = xt.min(axis=0), xt.max(axis=0), xt.sum(axis=0)
+    if nominal:
+        _nominal_apart(out, xt[N:])
+    out.update(_envelope(xt[:N]))
     return out
 
 
-def run_batch(task: CampaignTask, start: int, stop: int) -> dict[str, Any]:
-    """Evaluate samples ``start .. stop-1`` of the seeded campaign (:func:`evaluate`, :func:`evaluate_nonlinear`)."""
+def run_batch(task: CampaignTask, start: int, stop: int, nominal: bool = False) -> dict[str, Any]:
+    """Evaluate samples ``start .. stop-1`` of the seeded campaign (:func:`evaluate`, :func:`evaluate_nonlinear`).
+
+    ``nominal``: the nominal model or helicopter flies as one more row, its figures under ``"nominal"``.
+    """
     if task.heli is not None:
-        return evaluate_nonlinear(task, [sample_heli(task, i) for i in range(start, stop)])
+        return evaluate_nonlinear(task, [sample_heli(task, i) for i in range(start, stop)], nominal)
     AB = [task.uset.sample(i, task.seed) for i in range(start, stop)]
-    return evaluate(task, np.stack([a for a, _ in AB]), np.stack([b for _, b in AB]))
+    return evaluate(task, np.stack([a for a, _ in AB]), np.stack([b for _, b in AB]), nominal)
 
 
 def _merge(parts: Sequence[dict[str, Any]]) -> dict[str, Any]:
-    out = {k: np.concatenate([q[k] for q in parts]) for k in parts[0] if not k.startswith("envelope")}
+    out = {k: np.concatenate([q[k] for q in parts]) for k in parts[0] if not k.startswith(("envelope", "nominal"))}
+    if "nominal" in parts[-1]:
+        out["nominal"] = parts[-1]["nominal"]
     out["envelope_min"] = np.min([q["envelope_min"] for q in parts], axis=0)
     out["envelope_max"] = np.max([q["envelope_max"] for q in parts], axis=0)
     out["envelope_sum"] = np.sum([q["envelope_sum"] for q in parts], axis=0)
@@ -419,8 +467,14 @@ def batches(samples: int, batch: int) -> list[tuple[int, int]]:
     return [(i, min(i + batch, samples)) for i in range(0, samples, batch)]
 
 
-def run_campaign(task: CampaignTask, samples: int, batch: int, scheduler: str | None = None) -> dict[str, Any]:
+def run_campaign(
+    task: CampaignTask, samples: int, batch: int, scheduler: str | None = None, nominal: bool = False
+) -> dict[str, Any]:
     """All batches, in process or on the dask.distributed scheduler at ``scheduler``; merged per-sample arrays.
+
+    ``nominal``: the last batch flies the nominal model (or helicopter) as one more row, and the result carries
+    its figures under ``"nominal"`` (those of :func:`evaluate` or :func:`evaluate_nonlinear` on it alone): no
+    separate run of one row, which would cost a batch's per-period overhead.
 
     Raises
     ------
@@ -428,8 +482,9 @@ def run_campaign(task: CampaignTask, samples: int, batch: int, scheduler: str | 
         ``scheduler`` given but dask.distributed is not installed or not reachable.
     """
     ranges = batches(samples, batch)
+    with_nominal = [nominal and i == len(ranges) - 1 for i in range(len(ranges))]
     if scheduler is None:
-        return _merge([run_batch(task, a, b) for a, b in ranges])
+        return _merge([run_batch(task, a, b, w) for (a, b), w in zip(ranges, with_nominal, strict=True)])
     try:
         from distributed import Client
     except ImportError:
@@ -440,7 +495,9 @@ def run_campaign(task: CampaignTask, samples: int, batch: int, scheduler: str | 
         raise ConfigError(f"'--scheduler' {scheduler}: cannot connect ({exc})") from None
     with client:
         shared = client.scatter(task, broadcast=True)
-        futures = client.map(run_batch, [shared] * len(ranges), [a for a, _ in ranges], [b for _, b in ranges])
+        futures = client.map(
+            run_batch, [shared] * len(ranges), [a for a, _ in ranges], [b for _, b in ranges], with_nominal
+        )
         return _merge(client.gather(futures))
 
 
@@ -608,12 +665,15 @@ def simulate_nonlinear_batch(
     return BatchRun(*(h.transpose(1, 0, 2) for h in (hist_x, hist_raw, hist_u))), diverged
 
 
-def evaluate_nonlinear(task: CampaignTask, helis: Sequence[NonlinearHeli]) -> dict[str, Any]:
+def evaluate_nonlinear(task: CampaignTask, helis: Sequence[NonlinearHeli], nominal: bool = False) -> dict[str, Any]:
     """Fly N nonlinear helicopters: per-sample figures (:func:`batch_metrics`), ``diverged``, state envelope partials.
 
     A helicopter without a hover trim, or whose run diverged, is counted in ``diverged``; its tracking figures are
-    inf and it is left out of the envelope.
+    inf and it is left out of the envelope.  ``nominal``: fly the nominal helicopter too, as one more row, its
+    figures (N = 1) under ``"nominal"``, out of the envelope (:func:`evaluate`).
     """
+    if nominal:
+        helis = [*helis, task.heli]
     points: list[Trim | None] = []
     for h in helis:
         try:
@@ -630,7 +690,7 @@ def evaluate_nonlinear(task: CampaignTask, helis: Sequence[NonlinearHeli]) -> di
         "saturated_fraction": np.ones(N),
         "diverged": ~ok,
     }
-    xt = np.zeros((0, spec.r.shape[0], p))
+    xt = xt_nominal = np.zeros((0, spec.r.shape[0], p))
     if ok.any():
         run, diverged = simulate_nonlinear_batch(
             batch_heli([h for h, good in zip(helis, ok, strict=True) if good]),
@@ -644,7 +704,9 @@ def evaluate_nonlinear(task: CampaignTask, helis: Sequence[NonlinearHeli]) -> di
             out[key][rows] = np.inf
         out["saturated_fraction"][rows] = 1.0
         out["diverged"][rows] = True
-        xt = run.x[~diverged][:, :, spec.tracked_index]
-    out["envelope_min"], out["envelope_max"] = xt.min(axis=0, initial=np.inf), xt.max(axis=0, initial=-np.inf)
-    out["envelope_sum"] = xt.sum(axis=0) if xt.size else np.zeros((spec.r.shape[0], p))
+        sample = np.flatnonzero(ok) < N - nominal  # the nominal row is no sample
+        xt, xt_nominal = (run.x[~diverged & mask][:, :, spec.tracked_index] for mask in (sample, ~sample))
+    if nominal:
+        _nominal_apart(out, xt_nominal)
+    out.update(_envelope(xt))
     return out
