@@ -83,9 +83,12 @@ def discretise(A: np.ndarray, B: np.ndarray, Ts: float, delay: float) -> Sampled
     frac = delay - d * Ts
     if frac <= 1e-9 * Ts:
         frac = 0.0
-    Phi, _ = _integrals(A, B, Ts)
-    E0, Gamma0 = _integrals(A, B, Ts - frac)
-    _, G = _integrals(A, B, frac)
+    Phi, Gamma = _integrals(A, B, Ts)
+    if frac == 0.0:  # the same exponentials: once (the integral over no time is zero)
+        E0, Gamma0, G = Phi, Gamma, np.zeros_like(B)
+    else:
+        E0, Gamma0 = _integrals(A, B, Ts - frac)
+        _, G = _integrals(A, B, frac)
     return SampledPlant(Phi=Phi, Gamma0=Gamma0, Gamma1=E0 @ G, d=d, frac=frac, Ts=Ts)
 
 

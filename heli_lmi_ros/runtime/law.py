@@ -23,10 +23,14 @@ the one-loop step on Python floats, bit for bit :meth:`ControlLaw.step` at N = 1
   measured state, each beyond what the design model's own steady state at that reference already has, so that
   the gains see the design model's steady state wherever the map is right; the replica follows the command
   without that offset (the servo states of the deviation).
+
+Loops that share one reference (the campaign's N models) may be given it as one row (1, p): the reference, its
+history and the taps are then kept and computed once, and broadcast to the N loops, which changes no value.
 """
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -87,14 +91,25 @@ class ActuatorReplica:
         if sp.d >= 1:
             self.C_y[:, k2 + m * (sp.d - 1) : k2 + m * sp.d] += D_s
         self.D_y = D_s if sp.d == 0 else np.zeros((m, m))
+        #: first row of the command one period back (u_{k-1}) where, with a whole period of delay, the command
+        #: enters alone: then ``B = [0; I; 0]`` and ``B u`` is a placement, not a product (None: d = 0)
+        self.slot = k2 if sp.d >= 1 else None
 
     def output(self, eta: np.ndarray, u: np.ndarray) -> np.ndarray:
         """Return the servo-output estimate (..., m) while command u (..., m) is sent from replica states eta."""
         return matvec(self.C_y, eta) + matvec(self.D_y, u)
 
     def step(self, eta: np.ndarray, u: np.ndarray) -> np.ndarray:
-        """Return eta (..., n_eta) one period on, the command u (..., m) sent."""
-        return matvec(self.A, eta) + matvec(self.B, u)
+        """Return eta (..., n_eta) one period on, the command u (..., m) sent (finite: a command is).
+
+        ``A eta + B u``, the value of its two products (zeros' signs aside): with a whole period of delay the
+        command is added to the rows of its slot, which ``A`` leaves empty, instead of a product with ``B``.
+        """
+        if self.slot is None:
+            return matvec(self.A, eta) + matvec(self.B, u)
+        out = matvec(self.A, eta)
+        out[..., self.slot : self.slot + u.shape[-1]] += u
+        return out
 
 
 def _within_pi(ref: float, angle: float) -> float:
@@ -186,14 +201,14 @@ class LawState:
         Integrals of the tracking errors (eq. 3).
     eta : ndarray, shape (N, n_eta)
         Replica of the servo and delay states (n_eta = 0 for gains of the ideal loop).
-    r : ndarray, shape (N, p), or None
-        The newest reference sample, as received (absolute heading).
-    history : ndarray, shape (lags[-1], N, p), or None
+    r : ndarray, shape (N, p) or (1, p), or None
+        The newest reference sample, as received (absolute heading); one row when the N loops share it.
+    history : ndarray, shape (lags[-1], N, p) or (lags[-1], 1, p), or None
         The samples before it, newest first, as received; None until the first command, which fills it with
         the reference then held.  A view of ``buffer``.
-    origin : ndarray, shape (N,), or None
+    origin : ndarray, shape (N,) or (1,), or None
         Heading origin: r_psi of the first command; None before it, or when psi is not tracked.
-    buffer : ndarray, shape (2 lags[-1], N, p), or None
+    buffer : ndarray, shape (2 lags[-1], N or 1, p), or None
         The history's storage: ``history`` is ``buffer[start : start + lags[-1]]``, and a new sample moves the
         view one slot down instead of every sample one slot up; the samples move once every ``lags[-1]``.
     start : int
@@ -280,6 +295,11 @@ class ControlLaw:
         """Number of commands."""
         return self.K.shape[0]
 
+    @functools.cached_property
+    def _past_rows(self) -> np.ndarray:
+        """Rows of the history that the taps after the first read, ``lags[1:] - 1``."""
+        return np.subtract(self.lags[1:], 1)
+
     def start(self, N: int) -> LawState:
         """Return the state of N loops at engagement: integrators and replica at zero (trim), no history yet."""
         n_eta = 0 if self.replica is None else self.replica.A.shape[0]
@@ -293,7 +313,7 @@ class ControlLaw:
         e = r[:, j] - x[:, k]  # under step's errstate: x and r are finite, so an overflow is all there can be
         out = _outside_pi(e)
         if out is not None:  # only then: the usual case stays bit for bit
-            x[out, k] = r[out, j] - wrap_angle(e[out])
+            x[out, k] = np.broadcast_to(r[:, j], e.shape)[out] - wrap_angle(e[out])
         x[:, k] -= s.origin
         r[:, j] -= s.origin
 
@@ -304,7 +324,7 @@ class ControlLaw:
         N, p = r.shape
         taps = np.empty((N, len(self.lags), p))  # every lag's block at once: one gather, one wrap test
         taps[:, 0] = r
-        taps[:, 1:] = s.history[np.subtract(self.lags[1:], 1)].transpose(1, 0, 2)
+        taps[:, 1:] = s.history[self._past_rows].transpose(1, 0, 2)
         if self.psi is not None:
             j = self.psi[0]
             h = taps[:, 1:, j]  # (N, lags - 1), a view
@@ -323,7 +343,7 @@ class ControlLaw:
         s.start, s.history = H, s.buffer[H:]
 
     def receive(self, s: LawState, r: np.ndarray) -> None:
-        """Take a new reference sample (N, p), in the tracked states' units; the one it replaces joins the history."""
+        """Take a new reference sample (N or 1, p), in the tracked states' units; the one it replaces joins history."""
         if s.history is not None and s.r is not None:
             H = self.lags[-1]
             if s.start == 0:  # the view at the buffer's bottom: its newest H - 1 samples move to the top once
@@ -343,8 +363,9 @@ class ControlLaw:
             Advanced in place.
         x : ndarray, shape (N, n)
             The measured states (flapping included).
-        r : ndarray, shape (N, p), optional
-            A new reference sample, received first (:meth:`receive`): the lock-step caller's one per period.
+        r : ndarray, shape (N, p) or (1, p), optional
+            A new reference sample, received first (:meth:`receive`): the lock-step caller's one per period; one
+            row for loops that share it (module docstring), in every call.
         """
         if r is not None:
             self.receive(s, r)
@@ -360,14 +381,17 @@ class ControlLaw:
             if du is not None:
                 raw += du
             xi = s.xi + self.dt * (r - x[:, self.tracked])  # xi' = r - x_t (eq. 3)
-        if np.isfinite(raw).all() and np.isfinite(xi).all():  # the usual case: no failsafe row, in fewer calls
+        usual = np.isfinite(raw).all() and np.isfinite(xi).all()  # no failsafe row: the same in fewer calls
+        if usual:
             finite, saturated, u = np.ones(raw.shape[0], dtype=bool), np.abs(raw) > 1.0, raw.clip(-1.0, 1.0)
         else:
             finite = np.isfinite(raw).all(axis=1) & np.isfinite(xi).all(axis=1)
             saturated = (np.abs(raw) > 1.0) & finite[:, None]
             u = np.where(finite[:, None], raw.clip(-1.0, 1.0), self.failsafe)
-        free = finite & ~saturated.any(axis=1)  # conditional integration: no wind-up while clipped
-        np.copyto(s.xi, xi, where=free[:, None])  # in place: one call, not a mask read and a mask write
+        if usual and not saturated.any():
+            s.xi[...] = xi
+        else:  # conditional integration: no wind-up while clipped
+            np.copyto(s.xi, xi, where=(finite & ~saturated.any(axis=1))[:, None])  # in place: one call
         eta = s.eta
         if self.replica is not None:
             s.eta = self.replica.step(s.eta, u if du is None else _deviation(u, du))

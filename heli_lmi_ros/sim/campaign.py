@@ -306,16 +306,19 @@ class _BatchPlant:
         u_old = np.clip(self.u_in, -1.0, 1.0)
         u_new = np.clip(self.queue[0][1], -1.0, 1.0) if arrivals else np.zeros_like(u_old)
         fused, servo = self._period_maps(n_sub, arrival)
+        w = np.concatenate([self.xs, u_old, u_new], axis=1)
         if self.pos.size:
-            v = np.concatenate([self.xs[:, self.n :], u_old, u_new], axis=1)
+            v = w[:, self.n :]
             s = (v @ servo.reshape(-1, v.shape[1]).T).reshape(v.shape[0], n_sub, -1)  # at every sub-step's end
             k = self.pos - self.n
             limited = self.rate_limit > 0.0
-            if (np.abs(s[:, :, k]) > 1.0).any() or (np.abs(s[:, :, k[limited] + 1]) > self.rate_limit[limited]).any():
+            if (np.abs(s[:, :, k]) > 1.0).any() or (
+                limited.any() and (np.abs(s[:, :, k[limited] + 1]) > self.rate_limit[limited]).any()
+            ):
                 for _ in range(n_sub):
                     self.step()
                 return
-        self.xs = matvec(fused, np.concatenate([self.xs, u_old, u_new], axis=1))
+        self.xs = matvec(fused, w)
         if arrivals:
             self.u_in = self.queue.popleft()[1]
         self.t_ns = t + T
@@ -341,7 +344,7 @@ def simulate_batch(A: np.ndarray, B: np.ndarray, spec: LoopSpec) -> BatchRun:
         x = plant.xs[:, :n]
         xm = measured_states(x)
         xm[:, _FLAP] = x[:, _FLAP]  # the flapping measurement of the same instant
-        out = spec.law.step(state, xm, np.broadcast_to(spec.r[k], (N, spec.r.shape[1])))
+        out = spec.law.step(state, xm, spec.r[k][None])  # one reference row, shared by the N loops
         hist_x[k], hist_raw[k], hist_u[k] = x, out.raw, out.u
         plant.set_command(out.u)
         plant.period(spec.n_sub)
@@ -657,7 +660,7 @@ def simulate_nonlinear_batch(
                 plant.state = np.where(diverged[:, None], rest, s)
                 plant.servo[diverged] = 0.0
             x = plant.x
-            out = spec.law.step(state, x, np.broadcast_to(spec.r[k], (N, spec.r.shape[1])))
+            out = spec.law.step(state, x, spec.r[k][None])
             hist_x[k], hist_raw[k], hist_u[k] = x, out.raw, out.u
             plant.set_command(np.where(diverged[:, None], 0.0, out.u))
             for _ in range(spec.n_sub):
