@@ -122,6 +122,28 @@ def test_vectorised_attitude_round_trip_equals_the_message_one():
     assert np.abs(ref[:, 10]).max() <= np.pi and np.abs(x[:, 10]).max() > np.pi
 
 
+def test_the_round_trip_passes_the_angles_through_where_it_cannot_wrap():
+    """Inside ROUND_TRIP_PASS the angles are kept, within the message round trip's own rounding; beyond, wrapped.
+
+    The bound: the quaternion's components carry a few eps each (sums of products of rounded sines and cosines),
+    and the Euler angles recovered from them divide that by cos(theta) (atan2's arguments are of size cos(theta),
+    asin's slope is 1 / cos(theta)): 8 eps / cos(theta), twice the largest seen over 200 000 states.
+    """
+    rng = np.random.default_rng(8)
+    x = rng.normal(size=(2000, 11))
+    phi, theta, psi = campaign._EULER
+    x[:, [phi, psi]] = rng.uniform(-2.999, 2.999, (2000, 2))
+    x[:, theta] = rng.uniform(-1.499, 1.499, 2000)
+    x[:3, [phi, theta, psi]] = [[3.0, 0.1, 0.2], [0.1, -1.5, 0.2], [0.1, 0.2, 3.5]]  # on or past a bound
+    out = campaign.measured_states(x)
+    ref = np.array([measured_state(row) for row in x])
+    np.testing.assert_array_equal(out[3:, [phi, theta, psi]], x[3:, [phi, theta, psi]])  # passed through
+    bound = 8 * np.finfo(float).eps / np.cos(x[3:, theta])
+    assert (np.abs(out[3:] - ref[3:]) <= bound[:, None]).all()
+    np.testing.assert_allclose(out[:3], ref[:3], rtol=0, atol=1e-14)  # the round trip itself
+    assert out[2, psi] == pytest.approx(3.5 - 2 * np.pi, abs=1e-14) and not (out[:, campaign._FLAP]).any()
+
+
 def test_batched_loop_that_flies_equals_the_single_runs(flying, tmp_path):
     """Servos, delay line, replica and FIR taps in the batch: each sample is its embedded run (Plant + Controller)."""
     design, gains, certs = flying

@@ -151,6 +151,30 @@ def test_the_campaign_merges_its_batches_in_order(task):
     assert batches(4, 2) == [(0, 2), (2, 4)] and batches(3, 5) == [(0, 3)] and batches(0, 2) == []
 
 
+def test_the_nominal_flies_as_one_more_row_of_the_last_batch(task):
+    """With ``nominal``: the samples' figures and envelopes bit for bit as without, the nominal's its own run's.
+
+    The rows of a batch are independent (one product per row), so the nominal's figures are those of
+    ``evaluate`` on it alone, and leaving its row out leaves the samples' envelope as it was.
+    """
+    plain = run_campaign(task, 5, batch=2)
+    both = run_campaign(task, 5, batch=2, nominal=True)
+    nominal = both.pop("nominal")
+    assert set(both) == set(plain)
+    for key in plain:
+        np.testing.assert_array_equal(both[key], plain[key], err_msg=key)
+    m = task.design.model
+    alone = evaluate(task, m.A[None], m.B[None])
+    assert set(nominal) == set(alone)
+    for key in alone:
+        np.testing.assert_array_equal(nominal[key], alone[key], err_msg=key)
+    assert nominal["ise"].shape == (1, task.design.system.p)
+    assert not np.array_equal(nominal["ise"][0], plain["ise"][-1])  # a model of its own, not the last sample
+    one = run_batch(task, 0, 2, nominal=True)  # one batch: the nominal is its third row
+    np.testing.assert_array_equal(one["nominal"]["ise"], alone["ise"])
+    np.testing.assert_array_equal(one["ise"], plain["ise"][:2])
+
+
 def test_a_scheduler_without_dask_is_a_config_error(task, monkeypatch):
     monkeypatch.setitem(sys.modules, "distributed", None)  # as if the extra were not installed
     with pytest.raises(ConfigError, match=r"^'--scheduler' needs dask\.distributed: pip install"):
@@ -159,7 +183,7 @@ def test_a_scheduler_without_dask_is_a_config_error(task, monkeypatch):
 
 def test_a_dask_cluster_gives_the_local_result(task):
     distributed = pytest.importorskip("distributed", reason="dask.distributed not installed (extra 'distributed')")
-    local = run_campaign(task, 3, batch=2)
+    local = run_campaign(task, 3, batch=2, nominal=True)
     # two workers talking TCP on the loopback interface only
     with distributed.LocalCluster(
         n_workers=2, threads_per_worker=1, processes=False, protocol="tcp", host="127.0.0.1", dashboard_address=None
@@ -167,10 +191,13 @@ def test_a_dask_cluster_gives_the_local_result(task):
         assert cluster.scheduler_address.startswith("tcp://127.0.0.1:")
         assert len(cluster.scheduler_info["workers"]) == 2
         assert all(w.startswith("tcp://127.0.0.1:") for w in cluster.scheduler_info["workers"])
-        remote = run_campaign(task, 3, batch=2, scheduler=cluster.scheduler_address)
+        remote = run_campaign(task, 3, batch=2, scheduler=cluster.scheduler_address, nominal=True)
     assert set(remote) == set(local)
     for key in local:
-        np.testing.assert_array_equal(remote[key], local[key], err_msg=key)
+        if key != "nominal":
+            np.testing.assert_array_equal(remote[key], local[key], err_msg=key)
+    for key in local["nominal"]:
+        np.testing.assert_array_equal(remote["nominal"][key], local["nominal"][key], err_msg=key)
 
 
 def test_an_unreachable_scheduler_is_a_config_error(task):

@@ -70,6 +70,62 @@ def test_each_row_of_a_batch_is_the_single_loop(model, rng):
     assert np.any(batch.xi != 0.0) and np.any(batch.eta != 0.0)
 
 
+def test_one_shared_reference_row_is_that_reference_on_every_row(model, rng):
+    """N loops given one reference row (1, p) step bit for bit as when each row holds it: wraps and taps included."""
+    law = _law(model, rng, _replica(model), lags=(0, 2, 5))
+    N, steps = 6, 30
+    X = rng.normal(0.0, 2.0, (steps, N, 11))
+    X[:, :, 10] = rng.uniform(-6.0, 6.0, (steps, N))  # headings beyond pi of the reference: unwrapped per row
+    R = rng.normal(0.0, 1.0, (steps, 1, 4))
+    R[:, 0, 3] = wrap_angle(2.5 + 0.4 * np.arange(steps))  # a reference heading through pi: the taps unwrap it
+    shared, each = law.start(N), law.start(N)
+    unwrapped = False
+    for k in range(steps):
+        a = law.step(shared, X[k], R[k])
+        b = law.step(each, X[k], np.repeat(R[k], N, axis=0))
+        for name in ("u", "raw", "saturated", "finite", "x", "eta"):
+            np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
+        np.testing.assert_array_equal(shared.xi, each.xi)
+        unwrapped |= bool((np.abs(R[k, 0, 3] - X[k, :, 10]) > np.pi).any())
+    assert unwrapped and shared.r.shape == (1, 4) and shared.history.shape == (5, 1, 4)
+    np.testing.assert_array_equal(shared.history[:, 0], each.history[:, 1])
+
+
+def test_the_history_is_the_samples_received_newest_first(model, rng):
+    """After every sample the history is the ones before it, newest first, the first held before them.
+
+    Over three lengths of the history, so that its view moves through the whole buffer and back twice.
+    """
+    law = _law(model, rng, lags=(0, 3, 7))
+    s = law.start(2)
+    samples = rng.normal(size=(22, 2, 4))
+    for k, r in enumerate(samples):
+        law.step(s, np.zeros((2, 11)), r)
+        expected = [samples[max(k - 1 - i, 0)] for i in range(7)]
+        np.testing.assert_array_equal(s.history, expected, err_msg=str(k))
+        np.testing.assert_array_equal(s.r, r)
+        assert s.history.base is s.buffer and s.buffer.shape == (14, 2, 4)
+
+
+def test_the_replica_places_the_command_in_its_delay_slot(model, rng):
+    """With whole periods of delay ``B = [0; I; 0]``: stepping adds u to its slot, the value of ``A eta + B u``."""
+    rep = _replica(model)
+    assert rep.slot == 8  # after the four servos' positions and rates
+    np.testing.assert_array_equal(rep.B[rep.slot : rep.slot + 4], np.eye(4))
+    assert not np.delete(rep.B, np.s_[rep.slot : rep.slot + 4], axis=0).any()
+    eta, u = rng.normal(size=(5, rep.A.shape[0])), rng.uniform(-1.0, 1.0, (5, 4))
+    products = (rep.A @ eta[..., None])[..., 0] + (rep.B @ u[..., None])[..., 0]
+    np.testing.assert_array_equal(rep.step(eta, u), products)
+    np.testing.assert_array_equal(rep.step(eta[0], u[0]), products[0])  # one loop's vectors
+    act = ActuatorModel(np.array([36.0, 36.0, 36.0, 44.0]), np.array([0.5, 0.5, 0.5, 0.6]), actuator_delay=0.005)
+    short = ActuatorReplica(model, act, 0.01)  # less than a period: the command drives the servos at once
+    assert short.slot is None and short.B[:8].any()
+    eta = rng.normal(size=(5, short.A.shape[0]))
+    np.testing.assert_array_equal(
+        short.step(eta, u), (short.A @ eta[..., None])[..., 0] + (short.B @ u[..., None])[..., 0]
+    )
+
+
 def test_overflow_and_nan_send_the_failsafe_and_freeze_only_those_rows(model, rng):
     """Row 1 overflows (finite inputs), row 2 holds a NaN: failsafe, integrators frozen, replica fed the failsafe."""
     rep = _replica(model)

@@ -117,6 +117,12 @@ def test_a_diverging_or_untrimmable_sample_is_counted_not_a_crash(flying):
     assert np.isinf(out["ise"][1:]).all() and np.isfinite(out["ise"][0]).all()
     np.testing.assert_allclose(out["ise"][0], alone["ise"][0], rtol=1e-12)  # rows do not leak into each other
     np.testing.assert_allclose(out["envelope_sum"], alone["envelope_sum"], rtol=0, atol=1e-12)  # diverged left out
+    # the nominal as a row after them: its figures its own run's (to the batch's round-off), and out of the envelope
+    both = evaluate_nonlinear(task, [reversed_cyclic, no_cyclic], nominal=True)
+    assert both["diverged"].tolist() == [True, True] and both["nominal"]["diverged"].tolist() == [False]
+    for key in ("ise", "peak_error", "peak_u", "saturated_fraction", "envelope_sum"):
+        np.testing.assert_allclose(both["nominal"][key], alone[key], rtol=1e-12, atol=1e-12, err_msg=key)
+    assert np.isinf(both["envelope_min"]).all() and not both["envelope_sum"].any()  # no sample flew to the end
     summary = summarise(out, design, alone)
     assert summary["unstable"] == 2 and summary["stable_fraction"] == pytest.approx(1.0 / 3.0)
     assert summary["ise"]["u"]["max"] == np.inf and "max_real_eig" not in summary

@@ -16,7 +16,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.integrate import solve_ivp
-from scipy.linalg import expm, solve_discrete_are
+from scipy.linalg import eig, expm, solve_discrete_are
 from scipy.signal import cont2discrete
 
 from heli_lmi_ros.certify.continuous import ClosedLoop, closed_loop, hinf_norm
@@ -29,6 +29,7 @@ from heli_lmi_ros.certify.sampled import (
     discretise,
     fir_closed_loop,
     flying_loop,
+    flying_spectral_radii,
     sampled_hinf_norm,
     sampled_plant,
     spectral_radius,
@@ -153,6 +154,23 @@ def test_whole_periods_and_fraction(delay, d, frac):
         assert sp.frac == 0.0 and sp.nb == d and np.all(sp.Gamma1 == 0.0)
     else:
         assert sp.frac > 0.0 and sp.nb == d + 1
+
+
+@pytest.mark.parametrize("case", list(CASES))
+def test_a_stack_of_plants_is_discretised_as_each(case):
+    """Discretise and buffer 5 airframes in series with the servos at once: each one's matrices, bit for bit."""
+    act = _act(case)
+    rng = np.random.default_rng(5)
+    pairs = [act.plant(TINY.A * rng.uniform(0.5, 1.5, (2, 2)), TINY.B) for _ in range(5)]
+    sp = discretise(np.stack([a for a, _ in pairs]), np.stack([b for _, b in pairs]), TS, act.delay)
+    A_w, B_w = with_buffer(sp)
+    for i, (a, b) in enumerate(pairs):
+        one = discretise(a, b, TS, act.delay)
+        for name in ("Phi", "Gamma0", "Gamma1"):
+            np.testing.assert_array_equal(getattr(sp, name)[i], getattr(one, name), err_msg=name)
+        for stacked, alone in zip((A_w[i], B_w[i]), with_buffer(one), strict=True):
+            np.testing.assert_array_equal(stacked, alone)
+    assert (sp.d, sp.frac, sp.nb) == (one.d, one.frac, one.nb)
 
 
 def test_delayed_input_against_solve_ivp():
@@ -405,6 +423,51 @@ def test_flying_loop_refuses_wrong_shapes():
     with pytest.raises(ValueError, match="starting at 0"):
         flying_loop(TINY, act, act, TS, C_T, K, np.zeros((2, 4)), lags=(1, 3))
     assert flying_loop(TINY, act, act, TS, C_T, K, np.zeros((2, 4)), lags=(0, 3)).A.shape == (22, 22)
+
+
+def _radius_and_rounding(M: np.ndarray) -> tuple[float, float]:
+    """Return rho(M) and a first-order bound of its rounding in ``eigvals``: ``n eps ||M||_F kappa``.
+
+    kappa is the largest eigenvalue condition number ``1 / |y^H x|`` (unit left and right eigenvectors) among the
+    eigenvalues of modulus above rho / 2: those that can be the largest once perturbed.
+    """
+    w, vl, vr = eig(M, left=True, right=True)
+    kappa = 1.0 / np.abs(np.sum(vl.conj() * vr, axis=0))
+    rho = float(np.abs(w).max())
+    return rho, M.shape[0] * np.finfo(float).eps * float(np.linalg.norm(M)) * float(kappa[np.abs(w) > rho / 2].max())
+
+
+@pytest.mark.parametrize("replica", [True, False])
+@pytest.mark.parametrize("case", list(CASES))
+def test_flying_spectral_radii_are_those_of_each_flying_loop(case, replica):
+    """Six airframes at once, the replica's error split off: each one's flying_loop radius, to its rounding.
+
+    The referee closes the whole loop (replica states included) around each airframe; the radii of the batched
+    and reduced loops must be within the sum of both eigenvalue problems' rounding bounds (the reduced loop's
+    eigenvalues are a subset of the whole loop's, so its bound is taken as the whole loop's).
+    """
+    act = _act(case)
+    _, K = _design(act)
+    if not replica:  # a gain on [x; xi] alone: the design of the ideal loop flown on this one
+        K = np.hstack([K[:, :2], K[:, -2:]])
+    rng = np.random.default_rng(6)
+    A, B = TINY.A * rng.uniform(0.7, 1.3, (6, 2, 2)), TINY.B * rng.uniform(0.7, 1.3, (6, 2, 2))
+    rho = flying_spectral_radii(A, B, act, TS, C_T, K, replica)
+    assert rho.shape == (6,)
+    for i in range(6):
+        loop = flying_loop(Tiny(A[i], B[i]), act, act if replica else None, TS, C_T, K, np.zeros((2, 2)))
+        ref, rounding = _radius_and_rounding(loop.closed)
+        assert abs(rho[i] - ref) <= 2.0 * rounding, (i, rho[i], ref)
+    assert np.ptp(rho) > 1e-3  # the airframes differ: no sample's radius stands in for another's
+
+
+def test_flying_spectral_radii_refuse_a_wrong_gain_shape():
+    act = _act("whole")
+    _, K = _design(act)
+    with pytest.raises(ValueError, match=r"K must have shape \(2, 4\) for this actuator model, got \(2, 12\)"):
+        flying_spectral_radii(TINY.A[None], TINY.B[None], act, TS, C_T, K, False)
+    with pytest.raises(ValueError, match=r"K must have shape \(2, 12\)"):
+        flying_spectral_radii(TINY.A[None], TINY.B[None], act, TS, C_T, K[:, :4], True)
 
 
 # ---------------------------------------------------------------- FIR closed loop on the design model
