@@ -6,8 +6,9 @@ Run: python benchmarks/bench_campaign_gains.py [--samples 1000] [--batch 250] [-
 2. ``heli-lmi synth --out F`` of the same design (not timed);
 3. ``heli-lmi campaign --gains F`` end to end: the file read and re-certified, the nominal run, N samples
    of the default uncertainty groups at ``--bound`` on the loop that flies (servos, delay, replica, taps),
-   and the loop-that-flies spectral radius of every sample.
-It prints both wall times and their ratio (the goal: at most 3).
+   and the loop-that-flies spectral radius of every sample; the nominal model flies as one more row.
+It prints both wall times and their ratio (the goal: at most 3), both CPU times and theirs (what a shared
+machine's load moves less), and the machine.
 """
 
 from __future__ import annotations
@@ -22,6 +23,7 @@ import time
 from pathlib import Path
 
 import yaml
+from machine import cpu_model
 
 from heli_lmi_ros.cli import main as heli_lmi
 from heli_lmi_ros.pipeline import build_design, run_synthesis
@@ -36,9 +38,9 @@ def main() -> None:
     ap.add_argument("--bound", type=float, default=0.2)
     args = ap.parse_args()
     load = os.getloadavg()
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     gains, _ = run_synthesis(build_design(validate({})), arbitrary_references=False)
-    synthesis = time.perf_counter() - t0
+    synthesis, synthesis_cpu = time.perf_counter() - t0, time.process_time() - c0
     assert gains.ok, gains.reason
     with tempfile.TemporaryDirectory() as d:
         cfg = Path(d) / "set.yaml"
@@ -47,7 +49,7 @@ def main() -> None:
         with contextlib.redirect_stdout(io.StringIO()):
             assert heli_lmi(["synth", "--out", str(path)]) == 0
         out = io.StringIO()
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         with contextlib.redirect_stdout(out):
             rc = heli_lmi(
                 [
@@ -64,20 +66,20 @@ def main() -> None:
                     "--no-figures",
                 ]
             )
-        campaign = time.perf_counter() - t0
+        campaign, campaign_cpu = time.perf_counter() - t0, time.process_time() - c0
     rep = json.loads(out.getvalue())
     s = rep["summary"]
-    print(f"load average at start: {load[0]:.1f}, {load[1]:.1f}, {load[2]:.1f} on {os.cpu_count()} CPUs")
-    print("| run | wall time, s |")
-    print("|---|---|")
-    print(f"| default synthesis (after import) | {synthesis:.2f} |")
+    print(f"{cpu_model()}; load average at start: {load[0]:.1f}, {load[1]:.1f}, {load[2]:.1f} on {os.cpu_count()} CPUs")
+    print("| run | wall time, s | CPU time, s |")
+    print("|---|---|---|")
+    print(f"| default synthesis (after import) | {synthesis:.2f} | {synthesis_cpu:.2f} |")
     print(
         f"| campaign --gains FILE: {args.samples} samples, {len(rep['groups'])} groups at +-{args.bound:g}, "
-        f"loop that flies, end to end | {campaign:.2f} |"
+        f"loop that flies, end to end | {campaign:.2f} | {campaign_cpu:.2f} |"
     )
     print(
-        f"ratio {campaign / synthesis:.2f} (goal <= 3); exit {rc}; unstable {s['unstable']}, saturated "
-        f"{s['saturated']}; of which the samples' loop {rep['campaign_wall_time_s']:.2f} s"
+        f"ratio {campaign / synthesis:.2f} (goal <= 3; CPU {campaign_cpu / synthesis_cpu:.2f}); exit {rc}; unstable "
+        f"{s['unstable']}, saturated {s['saturated']}; of which the samples' loop {rep['campaign_wall_time_s']:.2f} s"
     )
 
 
