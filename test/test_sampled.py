@@ -158,11 +158,15 @@ def test_whole_periods_and_fraction(delay, d, frac):
 
 @pytest.mark.parametrize("case", list(CASES))
 def test_a_stack_of_plants_is_discretised_as_each(case):
-    """Discretise and buffer 5 airframes in series with the servos at once: each one's matrices, bit for bit."""
+    """Put 5 airframes in series with the servos, discretise and buffer them at once: each one's, bit for bit."""
     act = _act(case)
     rng = np.random.default_rng(5)
-    pairs = [act.plant(TINY.A * rng.uniform(0.5, 1.5, (2, 2)), TINY.B) for _ in range(5)]
-    sp = discretise(np.stack([a for a, _ in pairs]), np.stack([b for _, b in pairs]), TS, act.delay)
+    A = TINY.A * rng.uniform(0.5, 1.5, (5, 2, 2))
+    pairs = [act.plant(a, TINY.B) for a in A]
+    A_p, B_p = act.plant(A, np.broadcast_to(TINY.B, (5, 2, 2)))  # the stack in series with the servos: each's
+    np.testing.assert_array_equal(A_p, [a for a, _ in pairs])
+    np.testing.assert_array_equal(B_p, [b for _, b in pairs])
+    sp = discretise(A_p, B_p, TS, act.delay)
     A_w, B_w = with_buffer(sp)
     for i, (a, b) in enumerate(pairs):
         one = discretise(a, b, TS, act.delay)

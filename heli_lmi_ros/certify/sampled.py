@@ -346,10 +346,7 @@ def flying_spectral_radii(
         The controller holds the replica of the servo and delay states.
     """
     N, n, m = B.shape
-    pairs = [actuator.plant(a, b) for a, b in zip(A, B, strict=True)]
-    A_w, B_w = with_buffer(
-        discretise(np.stack([a for a, _ in pairs]), np.stack([b for _, b in pairs]), Ts, actuator.delay)
-    )
+    A_w, B_w = with_buffer(discretise(*actuator.plant(A, B), Ts, actuator.delay))
     Nw, p = A_w.shape[1], C_t.shape[0]
     Ne = Nw - n if replica else 0
     if K.shape != (m, n + Ne + p):

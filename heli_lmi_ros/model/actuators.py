@@ -127,15 +127,19 @@ class ActuatorModel:
     def plant(self, A: np.ndarray, B: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Put the airframe ``x' = A x + B y`` in series with the servos: state ``[x; s]``, input u_in.
 
+        A (..., n, n) and B (..., n, m) may be stacks of airframes (the result then has their leading axes).
+
         Returns
         -------
-        A_p : ndarray, shape (n + 2 k, n + 2 k)
-        B_p : ndarray, shape (n + 2 k, m)
+        A_p : ndarray, shape (..., n + 2 k, n + 2 k)
+        B_p : ndarray, shape (..., n + 2 k, m)
         """
         A_s, B_s, C_s, D_s = self.servo_bank()
-        n, k2 = A.shape[0], A_s.shape[0]
-        A_p = np.block([[A, B @ C_s], [np.zeros((k2, n)), A_s]])
-        B_p = np.vstack([B @ D_s, B_s])
+        *stack, n, m = B.shape
+        k2 = A_s.shape[0]
+        A_p, B_p = np.zeros((*stack, n + k2, n + k2)), np.zeros((*stack, n + k2, m))
+        A_p[..., :n, :n], A_p[..., :n, n:], A_p[..., n:, n:] = A, B @ C_s, A_s
+        B_p[..., :n, :], B_p[..., n:, :] = B @ D_s, B_s
         return A_p, B_p
 
     def describe(self) -> dict[str, Any]:
