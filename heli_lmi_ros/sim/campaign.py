@@ -11,13 +11,15 @@ Every model runs the controller semantics of :func:`heli_lmi_ros.sim.embedded.ru
   on the servo states, which do not depend on the airframe), the period's sub-steps are one exact map,
   equal to them to round-off: the plant costs one batched product a period instead of one a sub-step;
 * the controller sees the state after the Odometry round trip
-  (:func:`heli_lmi_ros.bag.messages.measured_state`: a = b = 0, attitude through a quaternion),
-  then the measured flapping;
+  (:func:`heli_lmi_ros.bag.messages.measured_state`: a = b = 0, attitude through a quaternion; the identity to
+  its rounding where no angle can wrap, :func:`measured_states`), then the measured flapping;
 * the controller core's law, :class:`heli_lmi_ros.runtime.law.ControlLaw`, stepped for all N at once:
   ``u = clip(K x_a + L r, -1, 1)`` (eq. 4) with the replica of the servo and delay states and the FIR
   reference taps of a sampled design, conditional integration, the failsafe command and frozen
   integrators where a command overflows, the heading unwrapped and taken from its origin;
-* the references come from the same reference models and scenario.
+* the references come from the same reference models and scenario, one row the N models share;
+* the nominal model can fly as one more row of a batch (:func:`run_campaign` ``nominal``), its figures its
+  own run's, since the rows are independent.
 
 The sample axis is split into batches; sample ``i`` is seeded by ``(seed, i)`` only, so the
 result does not depend on the batch size or on where a batch runs (in process, or on a
