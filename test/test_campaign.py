@@ -135,8 +135,11 @@ def test_the_round_trip_passes_the_angles_through_where_it_cannot_wrap():
     x[:, [phi, psi]] = rng.uniform(-2.999, 2.999, (2000, 2))
     x[:, theta] = rng.uniform(-1.499, 1.499, 2000)
     x[:3, [phi, theta, psi]] = [[3.0, 0.1, 0.2], [0.1, -1.5, 0.2], [0.1, 0.2, 3.5]]  # on or past a bound
+    x[3:5, [phi, theta, psi]] = [[0.1, np.pi / 2, 0.2], [0.2, -np.pi / 2, 0.2]]  # sin(theta) rounds beyond +-1
     out = campaign.measured_states(x)
     ref = np.array([measured_state(row) for row in x])
+    assert out[3, theta] == np.pi / 2 and out[4, theta] == -np.pi / 2 and np.isfinite(out[3:5]).all()  # clipped
+    x, out, ref = np.delete(x, [3, 4], axis=0), np.delete(out, [3, 4], axis=0), np.delete(ref, [3, 4], axis=0)
     np.testing.assert_array_equal(out[3:, [phi, theta, psi]], x[3:, [phi, theta, psi]])  # passed through
     bound = 8 * np.finfo(float).eps / np.cos(x[3:, theta])
     assert (np.abs(out[3:] - ref[3:]) <= bound[:, None]).all()

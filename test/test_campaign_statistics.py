@@ -170,9 +170,10 @@ def test_the_nominal_flies_as_one_more_row_of_the_last_batch(task):
         np.testing.assert_array_equal(nominal[key], alone[key], err_msg=key)
     assert nominal["ise"].shape == (1, task.design.system.p)
     assert not np.array_equal(nominal["ise"][0], plain["ise"][-1])  # a model of its own, not the last sample
-    one = run_batch(task, 0, 2, nominal=True)  # one batch: the nominal is its third row
-    np.testing.assert_array_equal(one["nominal"]["ise"], alone["ise"])
+    one = run_campaign(task, 2, batch=5, nominal=True)  # one batch: the nominal is its third row
+    np.testing.assert_array_equal(one.pop("nominal")["ise"], alone["ise"])
     np.testing.assert_array_equal(one["ise"], plain["ise"][:2])
+    assert set(one) == set(plain)
 
 
 def test_a_scheduler_without_dask_is_a_config_error(task, monkeypatch):

@@ -117,7 +117,9 @@ def test_the_replica_places_the_command_in_its_delay_slot(model, rng):
     products = (rep.A @ eta[..., None])[..., 0] + (rep.B @ u[..., None])[..., 0]
     np.testing.assert_array_equal(rep.step(eta, u), products)
     np.testing.assert_array_equal(rep.step(eta[0], u[0]), products[0])  # one loop's vectors
-    act = ActuatorModel(np.array([36.0, 36.0, 36.0, 44.0]), np.array([0.5, 0.5, 0.5, 0.6]), actuator_delay=0.005)
+    act = ActuatorModel(np.array([36.0, 36.0, 36.0, 44.0]), np.array([0.5, 0.5, 0.5, 0.6]), actuator_delay=0.01)
+    assert ActuatorReplica(model, act, 0.01).slot == 8  # one whole period is enough
+    act = replace(act, actuator_delay=0.005)
     short = ActuatorReplica(model, act, 0.01)  # less than a period: the command drives the servos at once
     assert short.slot is None and short.B[:8].any()
     eta = rng.normal(size=(5, short.A.shape[0]))
@@ -147,6 +149,31 @@ def test_overflow_and_nan_send_the_failsafe_and_freeze_only_those_rows(model, rn
     np.testing.assert_array_equal(s.xi[0], xi0[0] + 0.01 * (r[0] - x[0, IDX]))
     np.testing.assert_array_equal(s.eta[1:], rep.step(eta0[1:], np.tile(FAILSAFE, (2, 1))))
     assert np.all(np.isfinite(s.xi)) and np.all(np.isfinite(s.eta))
+
+
+def test_beside_a_failsafe_row_the_others_clip_and_integrate_as_alone(model):
+    """Take the general path beside a non-finite row: the others' commands, clips and integrators as alone.
+
+    Bit for bit, for raw commands of 1.5, exactly 1, -1.5 and 0.25 beside the failsafe row.
+    """
+    K = np.zeros((4, 15))
+    K[:, 0] = 1.0  # every raw command is the state u
+    law = ControlLaw(K, np.zeros((4, 4)), IDX, 0.01, FAILSAFE)
+    x = np.zeros((5, 11))
+    x[:, 0] = [1.5, 1.0, -1.5, 0.25, np.inf]
+    r = np.full((5, 4), 0.5)
+    batch = law.start(5)
+    out = law.step(batch, x, r)
+    assert out.finite.tolist() == [True, True, True, True, False]
+    assert out.saturated[:, 0].tolist() == [True, False, True, False, False]
+    np.testing.assert_array_equal(out.u[:, 0], [1.0, 1.0, -1.0, 0.25, FAILSAFE[0]])
+    for i in range(4):
+        one = law.start(1)
+        alone = law.step(one, x[i : i + 1], r[i : i + 1])
+        for name in ("u", "raw", "saturated"):
+            np.testing.assert_array_equal(getattr(out, name)[i], getattr(alone, name)[0], err_msg=name)
+        np.testing.assert_array_equal(batch.xi[i], one.xi[0])
+    assert batch.xi[[0, 2, 4]].tolist() == [[0.0] * 4] * 3 and batch.xi[1, 0] == 0.01 * (0.5 - 1.0)
 
 
 def test_integrator_overflow_alone_is_a_failsafe(model, rng):

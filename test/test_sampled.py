@@ -465,6 +465,26 @@ def test_flying_spectral_radii_are_those_of_each_flying_loop(case, replica):
     assert np.ptp(rho) > 1e-3  # the airframes differ: no sample's radius stands in for another's
 
 
+def test_flying_spectral_radii_where_the_servos_decay_slowest():
+    """Take in the replica error's modes where they are the slowest, and no servo modes without a replica.
+
+    Slow, lightly damped servos: with a replica its error's modes set the loop's radius; without one the
+    loop's radius is below the servos' open-loop decay (the feedback damps them).  One airframe each (a batch
+    of one); the referee closes the whole loop, as above.
+    """
+    act = ActuatorModel(np.array([5.0, 5.0]), np.array([0.05, 0.05]), actuator_delay=0.04)
+    _, K = _design(act)
+    ref, rounding = _radius_and_rounding(flying_loop(TINY, act, act, TS, C_T, K, np.zeros((2, 2))).closed)
+    servos = spectral_radius(sampled_plant(TINY, act, TS)[1][2:, 2:])  # servo and delay rows: the replica's error
+    assert ref == pytest.approx(servos, abs=1e-12)
+    assert abs(flying_spectral_radii(TINY.A[None], TINY.B[None], act, TS, C_T, K, True)[0] - ref) <= 2.0 * rounding
+    act = ActuatorModel(np.array([8.0, 8.0]), np.array([0.01, 0.01]))
+    K = np.array([[0.41, -0.05, 0.68, -0.11], [0.14, 0.21, 0.07, 0.69]])  # found by a search: damps the servos
+    ref, rounding = _radius_and_rounding(flying_loop(TINY, act, None, TS, C_T, K, np.zeros((2, 2))).closed)
+    assert ref < spectral_radius(sampled_plant(TINY, act, TS)[1][2:, 2:]) - 5e-4
+    assert abs(flying_spectral_radii(TINY.A[None], TINY.B[None], act, TS, C_T, K, False)[0] - ref) <= 2.0 * rounding
+
+
 def test_flying_spectral_radii_refuse_a_wrong_gain_shape():
     act = _act("whole")
     _, K = _design(act)
