@@ -20,6 +20,7 @@ from heli_lmi_ros.sim.campaign import (
     evaluate_nonlinear,
     physical_scales,
     prepare,
+    run_batch,
     sample_heli,
     simulate_nonlinear_batch,
     summarise,
@@ -101,6 +102,21 @@ def test_batch_rows_equal_single_nonlinear_plant_runs(flying):
         np.testing.assert_allclose(run.x[i], single.x, rtol=0, atol=1e-11)
         np.testing.assert_allclose(run.u[i], single.u, rtol=0, atol=1e-11)
     assert np.abs(run.x[0] - run.x[1]).max() > 1e-4  # two different helicopters
+
+
+def test_a_nonlinear_batch_is_its_samples_and_the_nominal_flown_together(flying):
+    """run_batch of a nonlinear campaign: samples 1 and 2 (sample_heli) and the nominal as a last row."""
+    design, gains, _ = flying
+    task = prepare(validate(PARAMS), design, gains.K, gains.L, seed=3, lags=gains.lags, plant="nonlinear")
+    out = run_batch(task, 1, 3, nominal=True)
+    ref = evaluate_nonlinear(task, [sample_heli(task, 1), sample_heli(task, 2)], nominal=True)
+    assert set(out) == set(ref) and set(out["nominal"]) == set(ref["nominal"])
+    for key in ref:
+        if key != "nominal":
+            np.testing.assert_array_equal(out[key], ref[key], err_msg=key)
+    for key in ref["nominal"]:
+        np.testing.assert_array_equal(out["nominal"][key], ref["nominal"][key], err_msg=key)
+    assert out["ise"].shape == (2, 4) and np.abs(out["ise"][0] - out["ise"][1]).max() > 0.0
 
 
 def test_a_diverging_or_untrimmable_sample_is_counted_not_a_crash(flying):
