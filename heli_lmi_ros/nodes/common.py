@@ -30,7 +30,7 @@ from rclpy.subscription import Subscription
 
 from heli_lmi_ros.bag.messages import MsgFactory
 from heli_lmi_ros.errors import ConfigError
-from heli_lmi_ros.settings import SPEC_BY_NAME, check_consistency, defaults
+from heli_lmi_ros.settings import SPEC_BY_NAME, ParamSpec, check_consistency, defaults
 from heli_lmi_ros.topics import DEFAULT_NAMESPACE, DIAGNOSTICS, TopicSpec
 
 FACTORY = MsgFactory.rclpy()
@@ -47,14 +47,21 @@ def qos(spec: TopicSpec, depth: int | None = None) -> QoSProfile:
 
 
 def descriptor(name: str, read_only: bool = False) -> ParameterDescriptor:
-    """Describe parameter ``name``: its spec's description and, for scalars, its range."""
-    spec = SPEC_BY_NAME[name]
+    """Describe parameter ``name``: :func:`spec_descriptor` of its spec."""
+    return spec_descriptor(SPEC_BY_NAME[name], read_only)
+
+
+def spec_descriptor(spec: ParamSpec, read_only: bool = False) -> ParameterDescriptor:
+    """Describe a parameter of spec ``spec``: its description and, for scalars, its range."""
     d = ParameterDescriptor(description=spec.description, read_only=read_only)
     d.additional_constraints = spec.range_text()
     if isinstance(spec.default, float) and spec.low is not None and spec.high is not None:
         d.floating_point_range = [FloatingPointRange(from_value=float(spec.low), to_value=float(spec.high), step=0.0)]
-    elif isinstance(spec.default, int) and not isinstance(spec.default, bool) and spec.low is not None:
-        d.integer_range = [IntegerRange(from_value=int(spec.low), to_value=int(spec.high), step=1)]
+    elif isinstance(spec.default, int) and not isinstance(spec.default, bool) and (spec.low, spec.high) != (None, None):
+        # an open end is int64's, the range of an INTEGER parameter itself
+        low = -(2**63) if spec.low is None else int(spec.low)
+        high = 2**63 - 1 if spec.high is None else int(spec.high)
+        d.integer_range = [IntegerRange(from_value=low, to_value=high, step=1)]
     return d
 
 
