@@ -70,5 +70,7 @@
     uncertainty_groups: ["force:Xu,Xa,Yv,Yb,Za,Zb,Zw,Zr", "moment:Lu,Lv,Lb,Lw,Mu,Mv,Ma,Mw,Nv,Np,Nw,Nr", "rotor_lag:tau_f", "rotor_coupling:Ab,Ba", "cyclic:Alon,Alat,Blon,Blat", "collective_pedal:Zcol,Ncol,Nped"]
     uncertainty_bounds: [0.0]      # relative bound per group in [0, 1); 0 = the nominal model only
     uncertainty_model_files: [""]  # further model files spanning the polytope ('' = none)
+    uncertainty_servo_omega: 0.0   # every servo's omega times one s in [1 - d, 1 + d], d in [0, 1); 0 = exact
+    uncertainty_actuator_delay: [0.0, 0.0]  # range [lo, hi] of actuator_delay, s; [0.0, 0.0] = exact
     campaign_samples: 1000         # heli-lmi campaign
     campaign_batch: 250

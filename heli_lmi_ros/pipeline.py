@@ -26,7 +26,9 @@ from heli_lmi_ros.design.robust_checks import robust_certificates, vertex_system
 from heli_lmi_ros.design.tracking import SampledStateFeedback, TrackingConfig, synthesize_tracking
 from heli_lmi_ros.errors import ConfigError
 from heli_lmi_ros.model import uncertainty
+from heli_lmi_ros.model.actuators import EXACT, ActuatorUncertainty
 from heli_lmi_ros.model.actuators import from_params as actuator_from_params
+from heli_lmi_ros.model.actuators import uncertainty_from_params as actuator_uncertainty
 from heli_lmi_ros.model.hover import HeliModel
 from heli_lmi_ros.model.trim import design_model_from_params
 from heli_lmi_ros.settings import per_reference, reference_R
@@ -51,6 +53,8 @@ class Design:
         ``design: robust``: the vertex models of the uncertainty set (empty: nominal design).
     loop : FlyingSpec or None
         The loop that flies (actuators, rate, margin requirements); None: the design model's loop only.
+    actuator_uncertainty : ActuatorUncertainty
+        The actuator's uncertain groups: the loop that flies is certified at their corners too.
     """
 
     model: HeliModel
@@ -61,6 +65,7 @@ class Design:
     tracking: TrackingConfig | None = None
     vertices: tuple[HeliModel, ...] = ()
     loop: flying.FlyingSpec | None = None
+    actuator_uncertainty: ActuatorUncertainty = EXACT
 
     @property
     def sampled(self) -> bool:
@@ -127,7 +132,7 @@ def build_design(p: Mapping[str, Any]) -> Design:
     robust = p["mode"] == "certified" and p["design"] == "robust"
     vertices = tuple(uncertainty.from_params(p, model).vertices()) if robust else ()
     omega = omega_vector(per_reference(p["reference_omega"], n_ref), n_ref)
-    return Design(model, system, config, R, omega, tracking, vertices, spec)
+    return Design(model, system, config, R, omega, tracking, vertices, spec, actuator_uncertainty(p))
 
 
 def assess(gains: SynthesisResult, certificates: dict[str, Any]) -> dict[str, dict[str, Any]]:
@@ -276,6 +281,20 @@ def certify_gains(
         )
     certificates["flying_loop"] = flown
     certificates["margins"] = flown.get("margins")  # at the top too, where a reviewer looks first (None: unstable)
+    unc = design.actuator_uncertainty
+    if unc.count:
+        certificates["actuator_corners"] = flying.corner_certificates(
+            design.loop,
+            unc.corners(design.loop.actuator),
+            unc.delay_range,
+            gains.K,
+            gains.L,
+            C_t,
+            design.R,
+            design.omega,
+            gains.lags,
+            _authority(gains),
+        )
     failed_vertices: list[str] = []
     if design.vertices:  # design: robust; the status decision takes the failed vertex checks too
         certificates["vertex_certificates"], failed_vertices = robust_certificates(
@@ -318,6 +337,11 @@ def sampled_certificates(design: Design, gains: SynthesisResult, flown: dict[str
     }
 
 
+def _authority(gains: SynthesisResult) -> float:
+    """Return the limit of the flying loop's step-set bound: the tracking designs' margin, else 1 (saturation-free)."""
+    return gains.authority_margin if gains.design in ("tracking", "robust", "lqi") else 1.0
+
+
 def decide_status(
     gains: SynthesisResult,
     certificates: dict[str, Any],
@@ -334,8 +358,7 @@ def decide_status(
     certificates["lmi_checks"] = None if gains.lmi_checks is None else dict(gains.lmi_checks)
     flown: dict[str, dict[str, Any]] = {}
     if design is not None and "flying_loop" in certificates:
-        authority = gains.authority_margin if gains.design in ("tracking", "robust", "lqi") else 1.0
-        flown = flying.checks(design.loop, certificates["flying_loop"], authority)
+        flown = flying.checks(design.loop, certificates["flying_loop"], _authority(gains))
         certificates["flying_checks"] = flown
     failed = ", ".join([*failed_checks(checks), *(f"vertex {v}" for v in failed_vertices)])
     failed_flying = ", ".join(failed_checks(flown))
@@ -346,11 +369,16 @@ def decide_status(
             f"not certified on the loop that flies at {1.0 / spec.Ts:g} Hz with {spec.actuator.delay * 1e3:.4g} ms "
             f"of delay: {failed_flying}"
         )
+    corners = certificates.get("actuator_corners")
+    if corners is not None and not corners["all_passed"]:  # the worst corner of each failed check, named as a vertex
+        named = {k: {**w, "vertex": f"corner {w['corner']}"} for k, w in corners["worst"].items()}
+        at = "not certified at the actuator corners (nominal airframe): " + ", ".join(failed_checks(named))
+        where = "; ".join(t for t in (where, at) if t)
     if gains.mode == "certified":
-        status = Status.UNCERTIFIED if failed or failed_flying else Status.CERTIFIED
+        status = Status.UNCERTIFIED if failed or where else Status.CERTIFIED
         reason = "; ".join(t for t in (f"certificate(s) failed: {failed}" if failed else "", where) if t)
         return replace(gains, status=status, reason=reason)
-    if failed or failed_flying:
+    if failed or where:
         reason = f"paper claim(s) not confirmed by the certificates: {failed}" if failed else ""
         return replace(gains, reason="; ".join(t for t in (reason, where) if t))
     return gains

@@ -26,6 +26,7 @@ import yaml
 
 from heli_lmi_ros.design.result import MODES
 from heli_lmi_ros.errors import ConfigError, yaml_error_line
+from heli_lmi_ros.model.actuators import uncertainty_from_params as actuator_uncertainty
 from heli_lmi_ros.model.hover import INPUT_NAMES, STATE_NAMES
 from heli_lmi_ros.model.uncertainty import DEFAULT_GROUPS, parse_groups
 
@@ -447,6 +448,22 @@ SPECS: tuple[ParamSpec, ...] = (
         [""],
         "further model YAML files whose (A, B) span the polytope with model_file; '' entries are ignored",
     ),
+    ParamSpec(
+        "uncertainty_servo_omega",
+        0.0,
+        "relative bound delta of one factor s in [1 - delta, 1 + delta] on every servo's omega, in [0, 1) (0 = exact)",
+        low=0.0,
+        high=1.0,
+    ),
+    ParamSpec(
+        "uncertainty_actuator_delay",
+        [0.0, 0.0],
+        "range [lo, hi] of the transport delay actuator_delay, s, lo <= actuator_delay <= hi, lo < hi; "
+        "[0.0, 0.0] = exact",
+        low=0.0,
+        high=0.5,
+        length=(2,),
+    ),
     ParamSpec("campaign_samples", 1000, "campaign: number of models drawn inside the set", low=1, high=10_000_000),
     ParamSpec(
         "campaign_batch", 250, "campaign: samples per batch (one batched loop or dask task)", low=1, high=100_000
@@ -546,6 +563,8 @@ def check_consistency(p: Mapping[str, Any], present: Collection[str] | None = No
         )
     if has("uncertainty_groups", "uncertainty_bounds"):
         parse_groups(p["uncertainty_groups"], p["uncertainty_bounds"])
+    if has("uncertainty_servo_omega", "uncertainty_actuator_delay", "servo_omega", "actuator_delay"):
+        actuator_uncertainty(p)
 
 
 #: The parameters of the actuator model (heli_lmi_ros.model.actuators.from_params).
@@ -583,6 +602,8 @@ DESIGN_PARAMS = (
     "uncertainty_groups",
     "uncertainty_bounds",
     "uncertainty_model_files",
+    "uncertainty_servo_omega",
+    "uncertainty_actuator_delay",
 )
 
 

@@ -10,6 +10,7 @@ import yaml
 from models import write_model_with
 
 from heli_lmi_ros.bag.messages import measured_state
+from heli_lmi_ros.certify.sampled import flying_loop, spectral_radius
 from heli_lmi_ros.errors import ConfigError
 from heli_lmi_ros.model.actuators import IDEAL_PARAMS
 from heli_lmi_ros.paths import config_file
@@ -140,3 +141,41 @@ def test_batched_loop_that_flies_equals_the_single_runs(flying, tmp_path):
     eig = campaign.max_real_eig(design, np.stack([m.A for m in models]), np.stack([m.B for m in models]), gains.K)
     assert np.all(eig < 0.0)
     assert eig[0] != eig[1]
+
+
+def test_each_sample_flies_its_own_actuator_and_the_replica_stays_nominal(flying):
+    """Per-sample servos and delay: max_real_eig against the flying loop built per sample with the nominal replica.
+
+    A sample's figures do not depend on its batch (rows with other delays cut elsewhere), and the actuator's
+    draws change the runs but not the models.  The nonlinear campaign refuses the actuator groups.
+    """
+    design, gains, _ = flying
+    groups = {"uncertainty_servo_omega": 0.2, "uncertainty_actuator_delay": [0.02, 0.05]}
+    params = validate({"uncertainty_bounds": [0.1], "duration": 2.0, **groups})
+    task = prepare(params, design, gains.K, gains.L, seed=2, lags=gains.lags)
+    out = campaign.run_batch(task, 0, 3)
+    spec, C_t = design.loop, design.system.C_t[:, : design.model.A.shape[0]]
+    zero = np.zeros((gains.K.shape[0], C_t.shape[0]))  # the margins' loop: K alone
+    for i in range(3):
+        act = task.uset.sample_actuator(i, 2, spec.actuator)
+        A, B = task.uset.sample(i, 2)
+        loop = flying_loop(replace(design.model, A=A, B=B), act, spec.actuator, spec.Ts, C_t, gains.K, zero)
+        assert out["max_real_eig"][i] == pytest.approx(np.log(spectral_radius(loop.closed)) / spec.Ts, rel=1e-12)
+    alone = campaign.run_batch(task, 2, 3)
+    for key in ("ise", "peak_error", "peak_u", "max_real_eig"):
+        np.testing.assert_allclose(alone[key][0], out[key][2], rtol=1e-9, atol=0)
+    nominal = campaign.run_batch(
+        prepare(
+            validate({**params, "uncertainty_servo_omega": 0.0, "uncertainty_actuator_delay": [0.0, 0.0]}),
+            design,
+            gains.K,
+            gains.L,
+            seed=2,
+            lags=gains.lags,
+        ),
+        0,
+        3,
+    )
+    assert (np.abs(nominal["ise"] - out["ise"]) > 1e-6 * np.abs(out["ise"])).all()
+    with pytest.raises(ConfigError, match="the actuator's uncertainty is flown on the linear plant only"):
+        prepare(params, design, gains.K, gains.L, seed=2, lags=gains.lags, plant="nonlinear")

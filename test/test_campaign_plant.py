@@ -7,12 +7,14 @@ limits, itself checked against :class:`heli_lmi_ros.runtime.plant.Plant` through
 from __future__ import annotations
 
 import copy
+from dataclasses import replace
 
 import numpy as np
 import pytest
 
 from heli_lmi_ros.model.actuators import ActuatorModel
 from heli_lmi_ros.model.hover import load_model
+from heli_lmi_ros.runtime.plant import Plant
 from heli_lmi_ros.sim.campaign import _BatchPlant
 
 T, N_SUB = 0.01, 5
@@ -91,15 +93,16 @@ def test_the_servo_maps_are_the_servo_states_at_each_sub_steps_end(actuator, rng
         plant.period(N_SUB)
     plant.xs[:, n:] = rng.uniform(-0.5, 0.5, (1, plant.xs.shape[1] - n))
     plant.set_command(rng.uniform(-0.3, 0.3, (1, 4)))
-    t = plant.t_ns
-    arrivals = [a - t for a, _ in plant.queue if a < t + N_SUB * plant.h_ns]
-    _, servo = plant._period_maps(N_SUB, arrivals[0] if arrivals else None)
-    u_new = plant.queue[0][1] if arrivals else np.zeros((1, 4))
+    t, period = plant.t_ns, N_SUB * plant.h_ns
+    plant._take(t)
+    arrivals = [(a[0] - t, u) for a, u in plant.queue if t < a[0] < t + period]
+    _, servo = plant._period_maps(N_SUB, np.array([arrivals[0][0] if arrivals else period]))
+    u_new = arrivals[0][1] if arrivals else np.zeros((1, 4))
     v = np.concatenate([plant.xs[0, n:], plant.u_in[0], u_new[0]])
     ref = copy.deepcopy(plant)
     for j in range(N_SUB):
         ref.step()
-        np.testing.assert_allclose(servo[j] @ v, ref.xs[0, n:], rtol=0, atol=1e-13)
+        np.testing.assert_allclose(servo[0, j] @ v, ref.xs[0, n:], rtol=0, atol=1e-13)
 
 
 def _period_both_ways(plant: _BatchPlant) -> tuple[np.ndarray, np.ndarray]:
@@ -163,7 +166,49 @@ def test_two_commands_in_one_period_are_followed_sub_step_by_sub_step(rng):
     plant.set_command(rng.uniform(-0.2, 0.2, (3, 4)))
     for _ in range(3):
         plant.period(N_SUB)
-    assert len([a for a, _ in plant.queue if a < plant.t_ns + N_SUB * plant.h_ns]) == 2
+    assert len([a for a, _ in plant.queue if (a < plant.t_ns + N_SUB * plant.h_ns).all()]) == 2
     fused, sub = _period_both_ways(plant)
     np.testing.assert_array_equal(fused, sub)
     assert not plant.queue
+
+
+def _row_actuators(rate_limit: float) -> list[ActuatorModel]:
+    """Three rows' own servos and delays: inside a period, on the 40 ms grid, inside a sub-step."""
+    return [
+        replace(_actuator(delay, rate_limit), omega=np.full(4, 36.0 * s))
+        for delay, s in ((0.0333, 0.8), (0.04, 1.0), (0.0471, 1.2))
+    ]
+
+
+@pytest.mark.parametrize(("amplitude", "rate_limit"), [(0.3, 0.0), (1.0, 2.0)], ids=["free", "limits-bind"])
+@pytest.mark.parametrize("by_period", [True, False], ids=["period", "sub-steps"])
+def test_per_row_actuators_are_plant_with_each_rows_actuator(amplitude, rate_limit, by_period, rng):
+    """Row i with its own servo bandwidth and delay against Plant with that actuator, the same commands.
+
+    Full-scale commands make the servos hit their travel and 2 /s rate limits (then :meth:`period` steps by
+    sub-steps, which cut each row at its own arrivals); the tolerance is the period test's round-off.
+    """
+    A, B = _models()
+    acts = _row_actuators(rate_limit)
+    plant = _BatchPlant(A, B, acts, T / N_SUB)
+    model = load_model()
+    refs = [Plant(replace(model, A=a, B=b), T / N_SUB, actuator=act) for a, b, act in zip(A, B, acts, strict=True)]
+    commands = rng.uniform(-amplitude, amplitude, (60, A.shape[0], 4))
+    hit = False
+    for u in commands:
+        plant.set_command(u)
+        if by_period:
+            plant.period(N_SUB)
+        else:
+            for _ in range(N_SUB):
+                plant.step()
+        for i, ref in enumerate(refs):
+            ref.set_command(u[i])
+            for _ in range(N_SUB):
+                ref.advance()
+        want = np.stack([ref.xs for ref in refs])
+        np.testing.assert_allclose(plant.xs, want, rtol=0, atol=RTOL * max(np.abs(want).max(), 1.0))
+        np.testing.assert_array_equal(plant.u_in, np.stack([ref.u_in for ref in refs]))
+        hit |= bool((np.abs(want[:, plant.pos]) == 1.0).any() or (np.abs(want[:, plant.pos + 1]) == 2.0).any())
+    assert hit == (amplitude == 1.0)  # the limits bound in the full-scale runs only
+    assert np.abs(plant.xs[:, plant.n :]).max() > 0.1  # the servos moved

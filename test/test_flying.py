@@ -12,13 +12,20 @@ import pytest
 from heli_lmi_ros import cli
 from heli_lmi_ros.bag.messages import MsgFactory, gains_from_msg
 from heli_lmi_ros.certify.continuous import HINF_RTOL
-from heli_lmi_ros.certify.flying import DELAY_TOL, FlyingSpec
-from heli_lmi_ros.certify.sampled import fir_closed_loop, fir_hinf_norm, sampled_hinf_norm, spectral_radius, step_set
+from heli_lmi_ros.certify.flying import DELAY_TOL, FlyingSpec, corner_certificates
+from heli_lmi_ros.certify.sampled import (
+    fir_closed_loop,
+    fir_hinf_norm,
+    flying_loop,
+    sampled_hinf_norm,
+    spectral_radius,
+    step_set,
+)
 from heli_lmi_ros.core.linalg import zoh
 from heli_lmi_ros.core.reference import ReferenceModel
 from heli_lmi_ros.design.lqi import flying_lqi
-from heli_lmi_ros.model.actuators import IDEAL_PARAMS, ActuatorModel
-from heli_lmi_ros.pipeline import build_design, certify_gains, run_synthesis
+from heli_lmi_ros.model.actuators import IDEAL_PARAMS, ActuatorModel, ActuatorUncertainty
+from heli_lmi_ros.pipeline import build_design, certify_gains, decide_status, run_synthesis
 from heli_lmi_ros.runtime.controller import Controller
 from heli_lmi_ros.runtime.plant import Plant
 from heli_lmi_ros.settings import validate
@@ -298,3 +305,74 @@ def test_a_heading_reference_across_pi_is_no_step_for_the_taps():
         out[wrapped] = np.array(cmds)
     np.testing.assert_allclose(out[True], out[False], atol=1e-12)
     assert np.abs(out[True]).max() < 0.05  # 0.04 rad over two periods, not 2 pi
+
+
+#: Checks whose limit is an upper bound (the rest are lower bounds): the worst corner is the largest value.
+_AT_MOST = {"flying_stable", "flying_step_set_within_authority", "gain_margin_down"}
+
+
+def _corners(flying, unc: ActuatorUncertainty) -> tuple[object, dict]:
+    """Return the status the default gains' corner certificates decide (the fixture's others kept), and those."""
+    design, gains, certs = flying
+    spec = design.loop
+    ac = corner_certificates(
+        spec,
+        unc.corners(spec.actuator),
+        unc.delay_range,
+        gains.K,
+        gains.L,
+        _C_t(design),
+        design.R,
+        design.omega,
+        gains.lags,
+        gains.authority_margin,
+    )
+    certs = {**certs, "actuator_corners": ac}
+    return decide_status(gains, certs, (), replace(design, actuator_uncertainty=unc)), ac
+
+
+def test_the_actuator_corners_are_certified_with_the_nominal_replica(flying):
+    """Each corner is the loop with that plant actuator and the design's replica; the worst corner of each check.
+
+    Referees: the spectral radius of :func:`sampled.flying_loop` built directly at each corner (a replica with the
+    corner's servos instead gives another one, so the test tells them apart); the delay range, covered by the
+    extra-delay margin at lo, against the spectral radius on a 2.5 ms grid over [lo, hi + margin_delay].
+    """
+    design, gains, _ = flying
+    unc = ActuatorUncertainty(0.2, (0.02, 0.05))
+    out, ac = _corners(flying, unc)
+    C_t, spec = _C_t(design), design.loop
+    assert out.status == "uncertified" and "not certified at the actuator corners (nominal airframe)" in out.reason
+    assert not ac["all_passed"] and "corner servo_omega_factor=0.8,actuator_delay=0.05" in out.reason
+    rows = ac["corners"]
+    assert list(rows) == [label for label, _ in unc.corners(spec.actuator)]
+    for label, act in unc.corners(spec.actuator):
+        loop = flying_loop(design.model, act, spec.actuator, spec.Ts, C_t, gains.K, gains.L, gains.lags)
+        assert rows[label]["spectral_radius"] == spectral_radius(loop.closed)
+        own = replace(spec.actuator, omega=act.omega)  # the replica with the corner's servos, the nominal delay
+        other = flying_loop(design.model, act, own, spec.Ts, C_t, gains.K, gains.L, gains.lags)
+        assert abs(spectral_radius(other.closed) - rows[label]["spectral_radius"]) > 1e-6
+        if act.actuator_delay == 0.02:
+            assert rows[label]["checks"]["flying_delay_range_covered"]["passed"]
+            for d in np.arange(0.02, 0.05 + spec.requirements.delay + 1e-9, 0.0025):
+                grid = replace(spec, plant_actuator=replace(act, actuator_delay=d))
+                assert spectral_radius(grid.feedback(gains.K, C_t).closed) < 1.0
+    for name, worst in ac["worst"].items():
+        values = [r["checks"][name]["value"] for r in rows.values() if name in r["checks"]]
+        assert worst["value"] == (max(values) if name in _AT_MOST else min(values))
+        assert worst["passed"] == all(r["checks"][name]["passed"] for r in rows.values() if name in r["checks"])
+    assert not ac["worst"]["phase_margin"]["passed"] and ac["worst"]["flying_stable"]["passed"]
+    assert "actuator_corners" not in flying[2]  # off by default: the default certificates have none
+
+
+def test_a_delay_range_the_design_meets_at_both_ends_is_certified(flying, capsys, tmp_path):
+    """[20, 30] ms around the default 30 ms: the corner at 20 ms passes too; ``heli-lmi synth`` prints both."""
+    out, ac = _corners(flying, ActuatorUncertainty(0.0, (0.02, 0.03)))
+    assert out.status == "certified" and ac["all_passed"], out.reason
+    assert list(ac["corners"]) == ["actuator_delay=0.02", "actuator_delay=0.03"]
+    cfg = tmp_path / "delay.yaml"
+    cfg.write_text("/**:\n  ros__parameters:\n    uncertainty_actuator_delay: [0.02, 0.03]\n", encoding="utf-8")
+    assert cli.main(["synth", "--config", str(cfg)]) == 0
+    text = capsys.readouterr().out
+    assert "actuator corners (2, nominal airframe), all passed: True" in text
+    assert "flying_delay_range_covered" in text and "at actuator_delay=0.02" in text

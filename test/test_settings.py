@@ -316,6 +316,11 @@ RULES = [
         {"design", "integral_weight_search"},
         "'integral_weight_search' must be 'scalar'",
     ),
+    (
+        {"uncertainty_actuator_delay": [0.04, 0.05]},
+        {"uncertainty_servo_omega", "uncertainty_actuator_delay", "servo_omega", "actuator_delay"},
+        "'uncertainty_actuator_delay' must be",
+    ),
 ]
 
 

@@ -10,6 +10,8 @@ from hypothesis import strategies as st
 from scipy.optimize import linprog
 
 from heli_lmi_ros.errors import ConfigError
+from heli_lmi_ros.model.actuators import ActuatorUncertainty
+from heli_lmi_ros.model.actuators import from_params as actuator_from_params
 from heli_lmi_ros.model.hover import PARAMETER_KEYS, parse_model
 from heli_lmi_ros.model.uncertainty import (
     DEFAULT_GROUPS,
@@ -17,6 +19,7 @@ from heli_lmi_ros.model.uncertainty import (
     Group,
     from_params,
     parse_groups,
+    sample_rng,
     uncertainty_set,
 )
 from heli_lmi_ros.paths import config_file
@@ -310,3 +313,80 @@ def test_from_params_loads_the_model_file_when_no_nominal_is_given(model, tmp_pa
     assert uset.nominals[0].params["Xu"] == -0.3 and [g.name for g in uset.groups] == ["a"]
     (default,) = from_params(validate({})).nominals
     assert np.array_equal(default.A, model.A)
+
+
+ACTUATOR_SET = {"uncertainty_bounds": [0.2], "uncertainty_servo_omega": 0.2, "uncertainty_actuator_delay": [0.02, 0.05]}
+
+
+@pytest.mark.parametrize(
+    ("values", "needle"),
+    [
+        ({"uncertainty_servo_omega": 1.0}, "'uncertainty_servo_omega' must be a relative bound in [0, 1)"),
+        ({"uncertainty_servo_omega": -0.1}, "'uncertainty_servo_omega' must be a number in [0.0, 1.0]"),
+        ({"uncertainty_servo_omega": 0.1, "servo_omega": [0.0]}, "'uncertainty_servo_omega' must be 0 without servos"),
+        ({"uncertainty_actuator_delay": [0.04, 0.05]}, "0 <= lo <= actuator_delay (0.03) <= hi and lo < hi"),
+        ({"uncertainty_actuator_delay": [0.02, 0.025]}, "0 <= lo <= actuator_delay (0.03) <= hi and lo < hi"),
+        ({"uncertainty_actuator_delay": [0.03, 0.03]}, "must be [0.0, 0.0] (exact) or a range [lo, hi]"),
+        (
+            {"uncertainty_actuator_delay": [0.02]},
+            "'uncertainty_actuator_delay' must be a list of numbers in [0.0, 0.5]",
+        ),
+        (
+            {"uncertainty_actuator_delay": [0.02, 0.6]},
+            "'uncertainty_actuator_delay' must be a list of numbers in [0.0, 0.5]",
+        ),
+    ],
+)
+def test_bad_actuator_groups_are_refused_naming_the_field_and_range(values, needle):
+    with pytest.raises(ConfigError) as exc:
+        validate(values, "actuator.yaml")
+    assert needle in str(exc.value) and "actuator.yaml" in str(exc.value)
+
+
+def test_actuator_groups_count_as_groups_of_the_set(model):
+    """Each doubles the vertex count (towards MAX_VERTICES), and is described with its range."""
+    uset = from_params(validate(ACTUATOR_SET), model)
+    assert uset.vertex_count == 2 ** (6 + 2) == MAX_VERTICES
+    assert len(uset.vertices()) == 2**6  # the model vertices; the actuator's corners are the flying loop's
+    assert uset.actuator.describe() == {"servo_omega_factor": [0.8, 1.2], "actuator_delay": [0.02, 0.05]}
+    groups = parse_groups(["a:Xu", "b:Yv", "c:Zw", "d:Nr", "e:Lb", "f:Ma", "g:Nped"], [0.1])
+    with pytest.raises(ConfigError, match=r"has 512 vertices \(1 model file\(s\) x 2\^9 uncertain groups, 2 of the"):
+        uncertainty_set(model, groups, (), uset.actuator)
+    assert from_params(validate({}), model).actuator.count == 0
+
+
+def test_a_samples_actuator_is_drawn_after_its_model_factors(model):
+    """Sample i's model is the same with the actuator groups on; its actuator continues the same generator."""
+    on = from_params(validate(ACTUATOR_SET), model)
+    off = from_params(validate({"uncertainty_bounds": [0.2]}), model)
+    nominal = actuator_from_params(validate({}), 4)
+    draws = []
+    for i in range(50):
+        np.testing.assert_array_equal(on.sample(i, 3)[0], off.sample(i, 3)[0])
+        rng = sample_rng(3, i)
+        rng.uniform(size=6)  # the six model factors
+        s, d = rng.uniform([0.8, 0.02], [1.2, 0.05])
+        act = on.sample_actuator(i, 3, nominal)
+        np.testing.assert_array_equal(act.omega, nominal.omega * s)
+        assert act.actuator_delay == d and act.computation_delay == nominal.computation_delay
+        np.testing.assert_array_equal(act.damping, nominal.damping)
+        draws.append((s, d))
+    s, d = np.array(draws).T
+    assert 0.8 <= s.min() < 0.85 and 1.15 < s.max() <= 1.2 and 0.02 <= d.min() < 0.025 and 0.045 < d.max() <= 0.05
+
+
+def test_actuator_corners_are_the_box_corners_in_product_order():
+    nominal = actuator_from_params(validate({}), 4)
+    unc = ActuatorUncertainty(0.1, (0.02, 0.05))
+    corners = unc.corners(nominal)
+    assert [label for label, _ in corners] == [
+        "servo_omega_factor=0.9,actuator_delay=0.02",
+        "servo_omega_factor=0.9,actuator_delay=0.05",
+        "servo_omega_factor=1.1,actuator_delay=0.02",
+        "servo_omega_factor=1.1,actuator_delay=0.05",
+    ]
+    for (_, act), (s, d) in zip(corners, [(0.9, 0.02), (0.9, 0.05), (1.1, 0.02), (1.1, 0.05)], strict=True):
+        np.testing.assert_array_equal(act.omega, nominal.omega * s)
+        assert act.actuator_delay == d
+    assert ActuatorUncertainty().corners(nominal) == []
+    assert ActuatorUncertainty(0.0, (0.0, 0.04)).count == 1

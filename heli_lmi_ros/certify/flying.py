@@ -10,6 +10,7 @@ multiloop disk margin, and the extra common input delay the loop tolerates beyon
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from typing import Any
 
@@ -54,19 +55,30 @@ class MarginRequirements:
 
 @dataclass(frozen=True)
 class FlyingSpec:
-    """The loop that flies: airframe, actuators, sampling, and the margin requirements."""
+    """The loop that flies: airframe, actuators, sampling, and the margin requirements.
+
+    ``actuator`` is the one the controller knows (its replica's, a sampled design's); ``plant_actuator``, when
+    given, the true one it flies with (a corner or a sample of the actuator's uncertainty).
+    """
 
     model: HeliModel
     actuator: ActuatorModel
     Ts: float
     requirements: MarginRequirements
     replica: bool  # the controller holds servo and delay states (a sampled design); False: K on [x; xi]
+    plant_actuator: ActuatorModel | None = None
+
+    @property
+    def true_actuator(self) -> ActuatorModel:
+        """The actuator the loop flies with (``plant_actuator``, else the known one)."""
+        return self.actuator if self.plant_actuator is None else self.plant_actuator
 
     def loop(
         self, K: np.ndarray, L: np.ndarray, C_t: np.ndarray, extra_delay: float = 0.0, lags: tuple[int, ...] = (0,)
     ) -> FlyingLoop:
         """:func:`sampled.flying_loop` with ``extra_delay`` added to the true plant's delay, s."""
-        plant = replace(self.actuator, actuator_delay=self.actuator.actuator_delay + extra_delay)
+        true = self.true_actuator
+        plant = replace(true, actuator_delay=true.actuator_delay + extra_delay)
         return flying_loop(self.model, plant, self.actuator if self.replica else None, self.Ts, C_t, K, L, lags)
 
     def feedback(self, K: np.ndarray, C_t: np.ndarray, extra_delay: float = 0.0) -> FlyingLoop:
@@ -140,8 +152,8 @@ def certificates(
     rho = spectral_radius(loop.closed)
     out: dict[str, Any] = {
         "control_rate_hz": 1.0 / spec.Ts,
-        "delay_s": spec.actuator.delay,
-        "actuators": spec.actuator.describe(),
+        "delay_s": spec.true_actuator.delay,
+        "actuators": spec.true_actuator.describe(),
         "spectral_radius": rho,
         "stable": bool(rho < 1.0),
         # the continuous-time decay rate a spectral radius rho at period Ts means
@@ -191,3 +203,60 @@ def checks(spec: FlyingSpec, c: dict[str, Any], authority: float) -> dict[str, d
     out["disk_gain_margin"] = check(mg["disk"]["gain_margin_db"], req.disk_gain_db, at_most=False)
     out["extra_delay_margin"] = check(mg["extra_delay_s"], req.delay, at_most=False)
     return out
+
+
+def corner_certificates(
+    spec: FlyingSpec,
+    corners: Sequence[tuple[str, ActuatorModel]],
+    delay_range: tuple[float, float] | None,
+    K: np.ndarray,
+    L: np.ndarray,
+    C_t: np.ndarray,
+    R: np.ndarray,
+    omega: np.ndarray,
+    lags: tuple[int, ...],
+    authority: float,
+) -> dict[str, Any]:
+    """The loop that flies at each actuator corner (nominal airframe, the controller's replica nominal).
+
+    Every corner gets :func:`certificates` and :func:`checks`.  With a delay range ``(lo, hi)``, each corner
+    at ``lo`` also gets ``flying_delay_range_covered``: its extra-delay margin (stable for every extra delay
+    below it) must reach ``hi - lo + requirements.delay``, which then covers every transport delay of the
+    range with the required margin beyond it, at that corner's servo bandwidth.  The servo bandwidth
+    between its corners is not covered (the loop is not multi-affine in it): the corners are checks there.
+
+    Returns
+    -------
+    dict
+        ``corners`` {label: {actuators, spectral_radius, checks}}, ``worst`` {check: {passed, value, limit,
+        corner}} (a failed corner's value furthest past its limit, else the one closest to it),
+        ``all_passed``, ``covers``.
+    """
+    rows: dict[str, dict[str, Any]] = {}
+    for label, act in corners:
+        corner = replace(spec, plant_actuator=act)
+        c = certificates(corner, K, L, C_t, R, omega, lags)
+        chk = checks(corner, c, authority)
+        if delay_range is not None and act.actuator_delay == delay_range[0] and c["stable"]:
+            need = delay_range[1] - delay_range[0] + spec.requirements.delay
+            extra = c["margins"]["extra_delay_s"]
+            chk["flying_delay_range_covered"] = {"passed": bool(extra >= need), "value": extra, "limit": need}
+        rows[label] = {"actuators": c["actuators"], "spectral_radius": c["spectral_radius"], "checks": chk}
+    worst: dict[str, dict[str, Any]] = {}
+    for label, row in rows.items():
+        for name, chk in row["checks"].items():
+            # signed distance to the limit: negative when failed, so the smallest is the worst corner
+            gap = abs(chk["value"] - chk["limit"]) * (1.0 if chk["passed"] else -1.0)
+            if name not in worst or gap < worst[name]["gap"]:
+                worst[name] = {**chk, "corner": label, "gap": gap}
+    for w in worst.values():
+        del w["gap"]
+    return {
+        "corners": rows,
+        "worst": worst,
+        "all_passed": all(w["passed"] for w in worst.values()),
+        "covers": (
+            "the actuator corners at the nominal airframe; the delay range exactly at each servo corner where "
+            "flying_delay_range_covered passed; the servo bandwidth between its corners: checked at them only"
+        ),
+    }

@@ -122,6 +122,17 @@ def _print_summary(rep: dict[str, Any]) -> None:
     print("  checks: " + ", ".join(f"{k} {'passed' if v['passed'] else 'FAILED'}" for k, v in c["checks"].items()))
     if "flying_loop" in c:
         _print_flying(c["flying_loop"], c.get("flying_checks", {}), names, rep["reference_names"])
+    corners = c.get("actuator_corners")
+    if corners:
+        print(
+            f"  actuator corners ({len(corners['corners'])}, nominal airframe), all passed: {corners['all_passed']}; "
+            "worst corner of each check:"
+        )
+        for name, chk in corners["worst"].items():
+            print(
+                f"    {name:34s} {chk['value']:.6g} (limit {chk['limit']:.6g}) "
+                f"{'passed' if chk['passed'] else 'FAILED'} at {chk['corner']}"
+            )
 
 
 def _print_flying(f: dict[str, Any], checks: dict[str, Any], names: list[str], refs: list[str]) -> None:

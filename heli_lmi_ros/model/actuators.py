@@ -17,10 +17,11 @@ answers each state within its measured latency (p99 about 2.5 ms on the referenc
 from __future__ import annotations
 
 import hashlib
+import itertools
 import json
 import math
-from collections.abc import Mapping
-from dataclasses import dataclass
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -184,3 +185,98 @@ def from_params(p: Mapping[str, Any], m: int, with_computation: bool = True) -> 
         computation_delay=computation_delay(p) if with_computation else 0.0,
         rate_limit=per_channel("servo_rate_limit"),
     )
+
+
+@dataclass(frozen=True)
+class ActuatorUncertainty:
+    """The actuator's uncertain groups: one servo-bandwidth factor and the transport delay's range.
+
+    Attributes
+    ----------
+    omega_delta : float
+        Relative bound delta in [0, 1): every servo's omega times one factor ``s in [1 - delta, 1 + delta]``
+        (0: exact).
+    delay_range : tuple of 2 floats or None
+        ``(lo, hi)``, s, the range of ``actuator_delay`` (None: exact).
+    """
+
+    omega_delta: float = 0.0
+    delay_range: tuple[float, float] | None = None
+
+    @property
+    def count(self) -> int:
+        """Number of uncertain actuator groups (0, 1 or 2): each doubles the set's vertex count."""
+        return int(self.omega_delta > 0.0) + int(self.delay_range is not None)
+
+    def axes(self) -> list[tuple[str, float, float]]:
+        """Return ``(name, lo, hi)`` of each uncertain group: servo factor (1), transport delay (s)."""
+        out = []
+        if self.omega_delta > 0.0:
+            out.append(("servo_omega_factor", 1.0 - self.omega_delta, 1.0 + self.omega_delta))
+        if self.delay_range is not None:
+            out.append(("actuator_delay", *self.delay_range))
+        return out
+
+    def at(self, nominal: ActuatorModel, values: Sequence[float]) -> ActuatorModel:
+        """Return ``nominal`` with the groups of :meth:`axes` at ``values`` (one per group, in that order)."""
+        named = dict(zip((a[0] for a in self.axes()), values, strict=True))
+        return replace(
+            nominal,
+            omega=nominal.omega * named.get("servo_omega_factor", 1.0),
+            actuator_delay=float(named.get("actuator_delay", nominal.actuator_delay)),
+        )
+
+    def corners(self, nominal: ActuatorModel) -> list[tuple[str, ActuatorModel]]:
+        """Return the ``2^count`` corner actuators with their labels (empty when exact)."""
+        axes = self.axes()
+        if not axes:
+            return []
+        out = []
+        for corner in itertools.product(*[(lo, hi) for _, lo, hi in axes]):
+            label = ",".join(f"{name}={v:g}" for (name, _, _), v in zip(axes, corner, strict=True))
+            out.append((label, self.at(nominal, corner)))
+        return out
+
+    def draw(self, rng: np.random.Generator, nominal: ActuatorModel) -> ActuatorModel:
+        """Draw one actuator from ``rng``: each group uniform on its range, in the order of :meth:`axes`."""
+        axes = self.axes()
+        if not axes:
+            return nominal
+        return self.at(nominal, rng.uniform([lo for _, lo, _ in axes], [hi for _, _, hi in axes]))
+
+    def describe(self) -> dict[str, Any]:
+        """JSON-ready description: each uncertain group's range (empty when exact)."""
+        return {name: [lo, hi] for name, lo, hi in self.axes()}
+
+
+#: The exact actuator: no uncertain group.
+EXACT = ActuatorUncertainty()
+
+
+def uncertainty_from_params(p: Mapping[str, Any]) -> ActuatorUncertainty:
+    """Build the actuator groups of ``uncertainty_servo_omega`` and ``uncertainty_actuator_delay``.
+
+    Raises
+    ------
+    ConfigError
+        A bound outside [0, 1) (or one on a loop without servos), a delay range that is not ``[0.0, 0.0]``
+        (exact) and does not contain ``actuator_delay`` with ``lo < hi``.
+    """
+    delta = p["uncertainty_servo_omega"]
+    if not (math.isfinite(delta) and 0.0 <= delta < 1.0):
+        raise ConfigError(
+            f"'uncertainty_servo_omega' must be a relative bound in [0, 1) (1 or more stops or flips a servo), "
+            f"got {delta!r}"
+        )
+    if delta > 0.0 and not any(w > 0.0 for w in p["servo_omega"]):
+        raise ConfigError("'uncertainty_servo_omega' must be 0 without servos (every 'servo_omega' is 0)")
+    lo, hi = p["uncertainty_actuator_delay"]
+    if lo == hi == 0.0:
+        return ActuatorUncertainty(float(delta))
+    d = p["actuator_delay"]
+    if not (0.0 <= lo <= d <= hi and lo < hi):
+        raise ConfigError(
+            f"'uncertainty_actuator_delay' must be [0.0, 0.0] (exact) or a range [lo, hi] in s with "
+            f"0 <= lo <= actuator_delay ({d:g}) <= hi and lo < hi, got {[lo, hi]}"
+        )
+    return ActuatorUncertainty(float(delta), (float(lo), float(hi)))

@@ -18,8 +18,14 @@ convex hull of the vertex models of every file.  Hence the vertex polytope conta
 model of the set, and a common quadratic Lyapunov function of the vertex closed loops
 (affine in (A, B) for fixed K) proves stability of every model in it.
 
-The vertex count ``n_files * 2^k`` (k = groups with a non-zero bound) is limited to
-:data:`MAX_VERTICES`, so k <= 8 for one model file.
+The actuator's groups (:class:`~heli_lmi_ros.model.actuators.ActuatorUncertainty`: one factor on
+every servo's bandwidth, the transport delay's range) are groups of the set too: each doubles the
+vertex count, and a campaign sample draws them after its model factors.  They are *not* covered by
+the argument above: the sampled loop is not multi-affine in a servo's omega or in a delay, so their
+corners are checks of the loop that flies (:mod:`heli_lmi_ros.certify.flying`), no hull proof.
+
+The vertex count ``n_files * 2^(k + k_a)`` (k = groups with a non-zero bound, k_a the uncertain
+actuator groups) is limited to :data:`MAX_VERTICES`, so k + k_a <= 8 for one model file.
 """
 
 from __future__ import annotations
@@ -33,6 +39,8 @@ from typing import Any
 import numpy as np
 
 from heli_lmi_ros.errors import ConfigError
+from heli_lmi_ros.model.actuators import EXACT, ActuatorModel, ActuatorUncertainty
+from heli_lmi_ros.model.actuators import uncertainty_from_params as actuator_uncertainty
 from heli_lmi_ros.model.hover import PARAMETER_KEYS, HeliModel, build_matrices, load_model
 
 #: Largest number of vertex models accepted (2^8: eight uncertain groups on one model file).
@@ -70,15 +78,22 @@ class UncertaintySet:
         The model files spanning the set (the first is the design model).
     groups : tuple[Group, ...]
         Groups with a non-zero bound; k = len(groups).
+    actuator : ActuatorUncertainty
+        The actuator's uncertain groups (exact by default).
     """
 
     nominals: tuple[HeliModel, ...]
     groups: tuple[Group, ...]
+    actuator: ActuatorUncertainty = EXACT
 
     @property
     def vertex_count(self) -> int:
-        """Number of vertex models: every nominal model at each of the 2^k corners."""
-        return len(self.nominals) * 2 ** len(self.groups)
+        """Number of corners of the set: every nominal model at each of the 2^(k + k_a) corners of the box.
+
+        :meth:`vertices` gives the ``n_files * 2^k`` vertex models; the 2^k_a actuator corners are
+        :meth:`ActuatorUncertainty.corners`.
+        """
+        return len(self.nominals) * 2 ** (len(self.groups) + self.actuator.count)
 
     def scaled_params(self, nominal: HeliModel, factors: np.ndarray) -> dict[str, float]:
         """Parameters of ``nominal`` with group factors ``factors`` (k,) applied (tau_f through 1/tau_f)."""
@@ -95,7 +110,7 @@ class UncertaintySet:
         return HeliModel(name=name, A=A, B=B, params=params, g=nominal.g)
 
     def vertices(self) -> list[HeliModel]:
-        """Build the ``vertex_count`` vertex models: every file at every corner of the factor box."""
+        """Build the vertex models: every file at every corner of the factor box (the actuator's left out)."""
         corners = [np.array(c) for c in itertools.product(*[(1.0 - g.delta, 1.0 + g.delta) for g in self.groups])]
         out = []
         for nom in self.nominals:
@@ -122,6 +137,15 @@ class UncertaintySet:
         A = sum(w * mod.A for w, mod in zip(weights, models, strict=True))
         B = sum(w * mod.B for w, mod in zip(weights, models, strict=True))
         return A, B
+
+    def sample_actuator(self, index: int, seed: int, nominal: ActuatorModel) -> ActuatorModel:
+        """Draw the actuator of sample ``index``: from its generator, after the model's draws of :meth:`sample`.
+
+        So a sample's model factors are the same whether the actuator groups are on or not.
+        """
+        rng = sample_rng(seed, index)
+        self.sample_factors(rng)
+        return self.actuator.draw(rng, nominal)
 
     def sample_model(self, index: int, seed: int) -> HeliModel:
         """Sample ``index`` as a model with parameters (one model file only: a mix of files has none)."""
@@ -185,22 +209,30 @@ def parse_groups(entries: Sequence[str], bounds: Sequence[float]) -> list[Group]
 
 
 def uncertainty_set(
-    nominal: HeliModel, groups: Sequence[Group], extra_models: Sequence[HeliModel] = ()
+    nominal: HeliModel,
+    groups: Sequence[Group],
+    extra_models: Sequence[HeliModel] = (),
+    actuator: ActuatorUncertainty = EXACT,
 ) -> UncertaintySet:
     """Build the set around ``nominal`` (and ``extra_models``); refuses more than :data:`MAX_VERTICES` vertices."""
     active = tuple(g for g in groups if g.delta > 0.0)
-    uset = UncertaintySet(nominals=(nominal, *extra_models), groups=active)
+    uset = UncertaintySet(nominals=(nominal, *extra_models), groups=active, actuator=actuator)
     if uset.vertex_count > MAX_VERTICES:
+        k = len(active) + actuator.count
+        of_actuator = f", {actuator.count} of the actuator" if actuator.count else ""
         raise ConfigError(
             f"the uncertainty set has {uset.vertex_count} vertices ({len(uset.nominals)} model file(s) x 2^"
-            f"{len(active)} uncertain groups); at most {MAX_VERTICES} are allowed: merge groups or drop model files"
+            f"{k} uncertain groups{of_actuator}); at most {MAX_VERTICES} are allowed: merge groups or drop model files"
         )
     return uset
 
 
 def from_params(params: Mapping[str, Any], nominal: HeliModel | None = None) -> UncertaintySet:
-    """Build the set of ``uncertainty_groups``, ``uncertainty_bounds``, ``uncertainty_model_files`` (validated)."""
+    """Build the set of ``uncertainty_groups``, ``uncertainty_bounds``, ``uncertainty_model_files`` (validated).
+
+    With the actuator groups of ``uncertainty_servo_omega`` and ``uncertainty_actuator_delay``.
+    """
     nominal = nominal or load_model(params["model_file"] or None)
     groups = parse_groups(params["uncertainty_groups"], params["uncertainty_bounds"])
     extra = [load_model(f) for f in params["uncertainty_model_files"] if f]
-    return uncertainty_set(nominal, groups, extra)
+    return uncertainty_set(nominal, groups, extra, actuator_uncertainty(params))

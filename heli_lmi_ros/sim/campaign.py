@@ -127,12 +127,15 @@ def loop_spec(
     return LoopSpec(law, dt_c, n_sub, r, np.where(c > 0.0, c, 1.0), None if actuator.is_ideal else actuator)
 
 
-def zoh_batch(A: np.ndarray, B: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
-    """Exact ZOH of a stack of models: A (N, n, n), B (N, n, m) -> Phi (N, n, n), Gamma (N, n, m)."""
+def zoh_batch(A: np.ndarray, B: np.ndarray, dt: float | np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Exact ZOH of a stack of models: A (N, n, n), B (N, n, m) -> Phi (N, n, n), Gamma (N, n, m).
+
+    ``dt``: the step, s, one for all or one per model (N,).
+    """
     N, n, m = B.shape
     M = np.zeros((N, n + m, n + m))
     M[:, :n, :n], M[:, :n, n:] = A, B
-    E = expm(M * dt)
+    E = expm(M * np.reshape(dt, (-1, 1, 1)))
     return E[:, :n, :n], E[:, :n, n:]
 
 
@@ -177,52 +180,85 @@ class BatchRun:
 
 
 class _BatchPlant:
-    """:class:`heli_lmi_ros.runtime.plant.Plant` for N models at once (the same pieces, cuts and limits)."""
+    """:class:`heli_lmi_ros.runtime.plant.Plant` for N models at once (the same pieces, cuts and limits).
 
-    def __init__(self, A: np.ndarray, B: np.ndarray, actuator: ActuatorModel | None, dt: float) -> None:
+    ``actuator`` is one actuator model for every row, or one per row (a campaign's per-sample servos and
+    delays; they share their servo channels and rate limits): row i is then Plant with its own actuator, cut
+    where its own delayed commands arrive.
+    """
+
+    def __init__(
+        self, A: np.ndarray, B: np.ndarray, actuator: ActuatorModel | Sequence[ActuatorModel] | None, dt: float
+    ) -> None:
         N, n, m = B.shape
-        self.n, self.actuator = n, actuator
-        if actuator is None:
+        rows = [actuator] * N if actuator is None or isinstance(actuator, ActuatorModel) else list(actuator)
+        first = rows[0]
+        self.n, self.actuator = n, first
+        if first is None:
             self.A_p, self.B_p = A, B
         else:
-            pairs = [actuator.plant(a, b) for a, b in zip(A, B, strict=True)]
+            pairs = [act.plant(a, b) for act, a, b in zip(rows, A, B, strict=True)]
             self.A_p, self.B_p = np.stack([a for a, _ in pairs]), np.stack([b for _, b in pairs])
         self.h_ns = round(dt * NS)
-        self.delay_ns = 0 if actuator is None else round(actuator.delay * NS)
+        self.delay_ns = np.array([0 if act is None else round(act.delay * NS) for act in rows], dtype=np.int64)
         self.xs = np.zeros((N, self.A_p.shape[1]))
         self.u_in = np.zeros((N, m))
-        self.queue: deque[tuple[int, np.ndarray]] = deque()
+        self.queue: deque[tuple[np.ndarray, np.ndarray]] = deque()  # (arrival of each row, ns; commands (N, m))
         self.t_ns = 0
-        self.pieces: dict[int, tuple[np.ndarray, np.ndarray]] = {self.h_ns: zoh_batch(self.A_p, self.B_p, dt)}
-        ch = np.zeros(0, dtype=int) if actuator is None else actuator.servo_channels
+        self.pieces: dict[bytes, tuple[np.ndarray, np.ndarray]] = {
+            np.full(N, self.h_ns).tobytes(): zoh_batch(self.A_p, self.B_p, dt)
+        }
+        ch = np.zeros(0, dtype=int) if first is None else first.servo_channels
         self.pos = n + 2 * np.arange(ch.size)
-        self.rate_limit = np.zeros(0) if actuator is None else actuator.rate_limit[ch]
-        self.periods: dict[tuple[int, int | None], tuple[np.ndarray, np.ndarray]] = {}
+        self.rate_limit = np.zeros(0) if first is None else first.rate_limit[ch]
+        # the servo banks: one per distinct bandwidth row (a bank does not depend on the airframe)
+        omega = np.stack([np.zeros(m) if act is None else act.omega for act in rows])
+        distinct, bank_of = np.unique(omega, axis=0, return_inverse=True)
+        self.bank_of = bank_of.ravel()
+        self.banks = [replace(first, omega=w).servo_bank()[:2] for w in distinct] if ch.size else []
+        self.periods: dict[tuple[int, bytes], tuple[np.ndarray, np.ndarray]] = {}
 
     def set_command(self, u: np.ndarray) -> None:
-        """Hold the commands (N, m) from now (they reach the servos ``delay`` later)."""
-        if self.delay_ns == 0:
-            self.u_in = u.copy()
-        else:
-            self.queue.append((self.t_ns + self.delay_ns, u.copy()))
+        """Hold the commands (N, m) from now (row i's reach its servos ``delay_i`` later)."""
+        self.queue.append((self.t_ns + self.delay_ns, u.copy()))
 
-    def _piece(self, h_ns: int) -> tuple[np.ndarray, np.ndarray]:
-        if h_ns not in self.pieces:
-            self.pieces[h_ns] = zoh_batch(self.A_p, self.B_p, h_ns / NS)
-        return self.pieces[h_ns]
+    def _take(self, t: int | np.ndarray) -> None:
+        """Make each row hold the newest command that has reached its servos by ``t`` (ns, one or per row)."""
+        for arrival, u in self.queue:  # oldest first: a newer arrival overwrites an older one
+            due = arrival <= t
+            self.u_in[due] = u[due]
+        while self.queue and (self.queue[0][0] <= t).all():
+            self.queue.popleft()
+
+    def _piece(self, h_ns: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """ZOH maps of row i over ``h_ns[i]`` ns, (N, n_x, n_x), (N, n_x, m); identity and zero where h is 0."""
+        key = h_ns.tobytes()
+        if key not in self.pieces:
+            N, nx, m = self.B_p.shape
+            Phi, Gamma = np.broadcast_to(np.eye(nx), (N, nx, nx)).copy(), np.zeros((N, nx, m))
+            rows = h_ns > 0
+            Phi[rows], Gamma[rows] = zoh_batch(self.A_p[rows], self.B_p[rows], h_ns[rows] / NS)
+            self.pieces[key] = Phi, Gamma
+        return self.pieces[key]
 
     def step(self) -> None:
-        """Advance one sub-step, cut where a delayed command arrives (Plant.step)."""
-        t, end = self.t_ns, self.t_ns + self.h_ns
+        """Advance one sub-step, each row cut where its delayed commands arrive (Plant.step)."""
+        end = self.t_ns + self.h_ns
+        t = np.full(self.xs.shape[0], self.t_ns)
         while True:
-            while self.queue and self.queue[0][0] <= t:
-                self.u_in = self.queue.popleft()[1]
-            stop = min(end, self.queue[0][0]) if self.queue else end
+            self._take(t)
+            stop = np.full_like(t, end)
+            for arrival, _ in self.queue:  # each row's next arrival before the sub-step's end
+                stop = np.where((arrival > t) & (arrival < stop), arrival, stop)
             Phi, Gamma = self._piece(stop - t)
             u = np.clip(self.u_in, -1.0, 1.0)
-            self.xs = matvec(Phi, self.xs) + matvec(Gamma, u)
+            moving = stop > t
+            if moving.all():
+                self.xs = matvec(Phi, self.xs) + matvec(Gamma, u)
+            else:  # rows already at the end stay as they are (a diverged row's inf times 0 would be nan)
+                self.xs[moving] = matvec(Phi[moving], self.xs[moving]) + matvec(Gamma[moving], u[moving])
             t = stop
-            if t >= end:
+            if (t >= end).all():
                 break
         self.t_ns = end
         if self.pos.size:  # the servos' travel and rate limits
@@ -231,64 +267,71 @@ class _BatchPlant:
             rate = self.pos[limited] + 1
             self.xs[:, rate] = np.clip(self.xs[:, rate], -self.rate_limit[limited], self.rate_limit[limited])
 
-    def _period_maps(self, n_sub: int, arrival: int | None) -> tuple[np.ndarray, np.ndarray]:
+    def _period_maps(self, n_sub: int, cut: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``[Phi_T, G_old, G_new]`` (N, n_x, n_x + 2m) of a period, and the servo states' maps at its sub-step ends.
 
-        ``arrival``: where in the period (ns from its start) the next command reaches the servos, or None.
-        The servo maps ``(n_sub, k2, k2 + 2m)`` give ``s_j`` from ``[s_0; u_old; u_new]``; the servos do not
-        depend on the airframe, so they are the same for every model.
+        ``cut`` (N,): where in the period (ns from its start) each row's next command reaches its servos, the
+        period's length where none does.  The servo maps ``(N, n_sub, k2, k2 + 2m)`` give ``s_j`` from
+        ``[s_0; u_old; u_new]``; they do not depend on the airframe, so they are computed once per distinct
+        bank and cut.
         """
-        key = (n_sub, arrival)
+        key = (n_sub, cut.tobytes())
         if key not in self.periods:
-            T = n_sub * self.h_ns
-            cut = T if arrival is None else arrival
+            T = np.full_like(cut, n_sub * self.h_ns)
             Phi_T = self._piece(T)[0]
-            Phi_b, Gamma_b = self._piece(T - cut) if cut < T else (None, None)
-            _, Gamma_a = self._piece(cut)
-            G_old = Gamma_a if Phi_b is None else Phi_b @ Gamma_a
-            G_new = np.zeros_like(G_old) if Gamma_b is None else Gamma_b
-            fused = np.concatenate([Phi_T, G_old, G_new], axis=2)
-            servo = np.zeros((n_sub, 0, 0))
+            Phi_b, Gamma_b = self._piece(T - cut)
+            Gamma_a = self._piece(cut)[1]
+            fused = np.concatenate([Phi_T, Phi_b @ Gamma_a, Gamma_b], axis=2)  # Phi_b = I, Gamma_b = 0: no arrival
+            servo = np.zeros((cut.size, n_sub, 0, 0))
             if self.pos.size:
-                A_s, B_s, _, _ = self.actuator.servo_bank()
-                k2, m = B_s.shape
-                M, ends = np.eye(k2 + 2 * m)[:k2], []  # s as a map of [s_0; u_old; u_new]
-                t = 0
-                for j in range(1, n_sub + 1):
-                    end = j * self.h_ns
-                    for a, b, u in ((t, min(end, cut), 0), (max(t, cut), end, 1)):
-                        if b > a:  # a piece of this sub-step with the old (0) or the new (1) command
-                            Phi_s, Gamma_s = zoh(A_s, B_s, (b - a) / NS)
-                            M = Phi_s @ M
-                            M[:, k2 + u * m : k2 + (u + 1) * m] += Gamma_s
-                    t = end
-                    ends.append(M.copy())
-                servo = np.stack(ends)
+                pairs, which = np.unique(np.column_stack([self.bank_of, cut]), axis=0, return_inverse=True)
+                maps = [self._servo_maps(n_sub, *self.banks[b], int(c)) for b, c in pairs]
+                servo = np.stack(maps)[which.ravel()]
             self.periods[key] = (fused, servo)
         return self.periods[key]
+
+    def _servo_maps(self, n_sub: int, A_s: np.ndarray, B_s: np.ndarray, cut: int) -> np.ndarray:
+        """Servo states at each sub-step's end as maps of ``[s_0; u_old; u_new]``, (n_sub, k2, k2 + 2m)."""
+        k2, m = B_s.shape
+        M, ends = np.eye(k2 + 2 * m)[:k2], []
+        t = 0
+        for j in range(1, n_sub + 1):
+            end = j * self.h_ns
+            for a, b, u in ((t, min(end, cut), 0), (max(t, cut), end, 1)):
+                if b > a:  # a piece of this sub-step with the old (0) or the new (1) command
+                    Phi_s, Gamma_s = zoh(A_s, B_s, (b - a) / NS)
+                    M = Phi_s @ M
+                    M[:, k2 + u * m : k2 + (u + 1) * m] += Gamma_s
+            t = end
+            ends.append(M.copy())
+        return np.stack(ends)
 
     def period(self, n_sub: int) -> None:
         """Advance one control period of ``n_sub`` sub-steps, as :meth:`step` ``n_sub`` times would, to round-off.
 
-        One exact ZOH map over the period, the delayed command's arrival included, replaces the sub-steps
-        wherever no servo travel or rate limit binds at a sub-step's end (checked on the servo states alone);
-        a period in which one does is stepped sub-step by sub-step, so the limits act exactly as in Plant.
+        One exact ZOH map over the period, each row's delayed command's arrival included, replaces the
+        sub-steps wherever no servo travel or rate limit binds at a sub-step's end (checked on the servo
+        states alone); a period in which one does, or in which a row takes two commands, is stepped sub-step
+        by sub-step, so the limits act exactly as in Plant.
         """
         t, T = self.t_ns, n_sub * self.h_ns
-        while self.queue and self.queue[0][0] <= t:
-            self.u_in = self.queue.popleft()[1]
-        arrivals = [a for a, _ in self.queue if a < t + T]
-        if len(arrivals) > 1:  # more than one command a period: only sub-steps follow them
+        self._take(t)
+        N = self.xs.shape[0]
+        cut, u_new, count = np.full(N, T), np.zeros_like(self.u_in), np.zeros(N, dtype=int)
+        for arrival, u in self.queue:  # each row's arrival inside the period
+            inside = (arrival > t) & (arrival < t + T)
+            count += inside
+            cut = np.where(inside, arrival - t, cut)
+            u_new[inside] = u[inside]
+        if (count > 1).any():  # more than one command a period: only sub-steps follow them
             for _ in range(n_sub):
                 self.step()
             return
-        arrival = arrivals[0] - t if arrivals else None
-        u_old = np.clip(self.u_in, -1.0, 1.0)
-        u_new = np.clip(self.queue[0][1], -1.0, 1.0) if arrivals else np.zeros_like(u_old)
-        fused, servo = self._period_maps(n_sub, arrival)
+        u_old, u_new = np.clip(self.u_in, -1.0, 1.0), np.clip(u_new, -1.0, 1.0)
+        fused, servo = self._period_maps(n_sub, cut)
         if self.pos.size:
             v = np.concatenate([self.xs[:, self.n :], u_old, u_new], axis=1)
-            s = (v @ servo.reshape(-1, v.shape[1]).T).reshape(v.shape[0], n_sub, -1)  # at every sub-step's end
+            s = matvec(servo, v[:, None, :])  # (N, n_sub, k2): at every sub-step's end
             k = self.pos - self.n
             limited = self.rate_limit > 0.0
             if (np.abs(s[:, :, k]) > 1.0).any() or (np.abs(s[:, :, k[limited] + 1]) > self.rate_limit[limited]).any():
@@ -296,21 +339,24 @@ class _BatchPlant:
                     self.step()
                 return
         self.xs = matvec(fused, np.concatenate([self.xs, u_old, u_new], axis=1))
-        if arrivals:
-            self.u_in = self.queue.popleft()[1]
         self.t_ns = t + T
+        self._take(self.t_ns - 1)  # the arrivals inside the period (integer ns); one at its end waits, as in step
 
 
-def simulate_batch(A: np.ndarray, B: np.ndarray, spec: LoopSpec) -> BatchRun:
+def simulate_batch(
+    A: np.ndarray, B: np.ndarray, spec: LoopSpec, actuators: Sequence[ActuatorModel] | None = None
+) -> BatchRun:
     """Simulate the closed loop of ``spec`` on N models at once.
 
     Parameters
     ----------
     A : ndarray, shape (N, n, n)
     B : ndarray, shape (N, n, m)
+    actuators : sequence of N ActuatorModel, optional
+        Each model's own actuator (None: ``spec.actuator`` for all); the controller's replica stays ``spec``'s.
     """
     N, n, m = B.shape
-    plant = _BatchPlant(A, B, spec.actuator, spec.dt_c / spec.n_sub)
+    plant = _BatchPlant(A, B, spec.actuator if actuators is None else actuators, spec.dt_c / spec.n_sub)
     steps = spec.r.shape[0]
     state = spec.law.start(N)
     # time-major while written (one contiguous block a period), sample-major views for the figures
@@ -355,22 +401,28 @@ def closed_loop_eigenvalues(design: Design, A: np.ndarray, B: np.ndarray, K: np.
     return np.linalg.eigvals(A_a + B2 @ K)
 
 
-def max_real_eig(design: Design, A: np.ndarray, B: np.ndarray, K: np.ndarray) -> np.ndarray:
+def max_real_eig(
+    design: Design, A: np.ndarray, B: np.ndarray, K: np.ndarray, actuators: Sequence[ActuatorModel] | None = None
+) -> np.ndarray:
     """Largest closed-loop real part of every model (N,), 1/s.
 
     The ideal loop's :func:`closed_loop_eigenvalues`; the loop that flies around each model otherwise,
-    as ``ln(rho) / Ts`` of its spectral radius rho (:meth:`heli_lmi_ros.certify.flying.FlyingSpec.feedback`).
+    as ``ln(rho) / Ts`` of its spectral radius rho (:meth:`heli_lmi_ros.certify.flying.FlyingSpec.feedback`),
+    with each model's own actuator when ``actuators`` (N) are given (the replica stays the design's).
     """
     spec = design.loop
-    if spec.actuator.is_ideal and K.shape[1] == design.system.n + design.system.p:
+    if actuators is None and spec.actuator.is_ideal and K.shape[1] == design.system.n + design.system.p:
         return closed_loop_eigenvalues(design, A, B, K).real.max(axis=1)
     n = design.model.A.shape[0]
     spec = replace(spec, replica=K.shape[1] > n + design.system.p)
     C_t = design.system.C_t[:, :n]
+    plants = [None] * len(A) if actuators is None else actuators
     rho = np.array(
         [
-            spectral_radius(replace(spec, model=replace(design.model, A=a, B=b)).feedback(K, C_t).closed)
-            for a, b in zip(A, B, strict=True)
+            spectral_radius(
+                replace(spec, model=replace(design.model, A=a, B=b), plant_actuator=act).feedback(K, C_t).closed
+            )
+            for a, b, act in zip(A, B, plants, strict=True)
         ]
     )
     with np.errstate(divide="ignore"):
@@ -388,11 +440,16 @@ class CampaignTask:
     heli: NonlinearHeli | None = None  # the nominal nonlinear helicopter to fly (None: the linear models)
 
 
-def evaluate(task: CampaignTask, A: np.ndarray, B: np.ndarray) -> dict[str, Any]:
-    """Run the closed loop of N models (A (N, n, n), B (N, n, m)): per-sample figures, state envelope partials."""
-    run = simulate_batch(A, B, task.spec)
+def evaluate(
+    task: CampaignTask, A: np.ndarray, B: np.ndarray, actuators: Sequence[ActuatorModel] | None = None
+) -> dict[str, Any]:
+    """Run the closed loop of N models (A (N, n, n), B (N, n, m)): per-sample figures, state envelope partials.
+
+    ``actuators``: each model's own actuator (None: the nominal one for all).
+    """
+    run = simulate_batch(A, B, task.spec, actuators)
     out = batch_metrics(run, task.spec)
-    out["max_real_eig"] = max_real_eig(task.design, A, B, task.spec.law.K)
+    out["max_real_eig"] = max_real_eig(task.design, A, B, task.spec.law.K, actuators)
     xt = run.x[:, :, task.spec.tracked_index]
     out["envelope_min"], out["envelope_max"], out["envelope_sum"] = xt.min(axis=0), xt.max(axis=0), xt.sum(axis=0)
     return out
@@ -403,7 +460,11 @@ def run_batch(task: CampaignTask, start: int, stop: int) -> dict[str, Any]:
     if task.heli is not None:
         return evaluate_nonlinear(task, [sample_heli(task, i) for i in range(start, stop)])
     AB = [task.uset.sample(i, task.seed) for i in range(start, stop)]
-    return evaluate(task, np.stack([a for a, _ in AB]), np.stack([b for _, b in AB]))
+    actuators = None
+    if task.uset.actuator.count:  # each sample's own servos and delay, drawn after its model factors
+        nominal = task.design.loop.actuator
+        actuators = [task.uset.sample_actuator(i, task.seed, nominal) for i in range(start, stop)]
+    return evaluate(task, np.stack([a for a, _ in AB]), np.stack([b for _, b in AB]), actuators)
 
 
 def _merge(parts: Sequence[dict[str, Any]]) -> dict[str, Any]:
@@ -500,6 +561,11 @@ def prepare(
         raise ConfigError(
             "campaign --plant nonlinear: the uncertainty set mixes model files, which has no physical parameters; "
             "drop 'uncertainty_model_files'"
+        )
+    if uset.actuator.count:  # BatchNonlinearPlant has one delay line for all helicopters
+        raise ConfigError(
+            "campaign --plant nonlinear: the actuator's uncertainty is flown on the linear plant only; set "
+            "'uncertainty_servo_omega' 0.0 and 'uncertainty_actuator_delay' [0.0, 0.0]"
         )
     if params["trim_feedforward"]:  # the batched law flies without the trim map
         raise ConfigError("campaign --plant nonlinear: 'trim_feedforward' is not in campaigns; set it false")
