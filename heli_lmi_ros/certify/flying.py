@@ -217,7 +217,7 @@ def corner_certificates(
     lags: tuple[int, ...],
     authority: float,
 ) -> dict[str, Any]:
-    """The loop that flies at each actuator corner (nominal airframe, the controller's replica nominal).
+    """Certify the loop that flies at each actuator corner (nominal airframe, the controller's replica nominal).
 
     Every corner gets :func:`certificates` and :func:`checks`.  With a delay range ``(lo, hi)``, each corner
     at ``lo`` also gets ``flying_delay_range_covered``: its extra-delay margin (stable for every extra delay

@@ -51,6 +51,7 @@ def cmd_campaign(args: argparse.Namespace) -> int:
         "plant": params["plant_model"],
         "vertex_count": task.uset.vertex_count,
         "groups": {g.name: {"keys": list(g.keys), "delta": g.delta} for g in task.uset.groups},
+        "actuator_groups": task.uset.actuator.describe(),  # each sample's servo factor and delay ranges
         "model_files": [nom.name for nom in task.uset.nominals],
         "gamma": gains.gamma,
         "gains": args.gains_file or "synthesised",
@@ -81,7 +82,8 @@ def cmd_campaign(args: argparse.Namespace) -> int:
 def _print_campaign(rep: dict[str, Any], tracked: Sequence[str], inputs: Sequence[str]) -> None:
     s = rep["summary"]
     print(
-        f"campaign: {rep['samples']} models (seed {rep['seed']}, {len(rep['groups'])} uncertain group(s), "
+        f"campaign: {rep['samples']} models (seed {rep['seed']}, "
+        f"{len(rep['groups']) + len(rep['actuator_groups'])} uncertain group(s), "
         f"{rep['vertex_count']} vertices) in {rep['campaign_wall_time_s']:.2f} s: "
         f"{s['unstable']} unstable, {s['saturated']} saturated; gains {rep['gains']}"
     )

@@ -193,7 +193,7 @@ class _BatchPlant:
         N, n, m = B.shape
         rows = [actuator] * N if actuator is None or isinstance(actuator, ActuatorModel) else list(actuator)
         first = rows[0]
-        self.n, self.actuator = n, first
+        self.n = n
         if first is None:
             self.A_p, self.B_p = A, B
         else:
@@ -217,6 +217,7 @@ class _BatchPlant:
         self.bank_of = bank_of.ravel()
         self.banks = [replace(first, omega=w).servo_bank()[:2] for w in distinct] if ch.size else []
         self.periods: dict[tuple[int, bytes], tuple[np.ndarray, np.ndarray]] = {}
+        self.servo_maps: dict[tuple[int, int, int], np.ndarray] = {}  # (n_sub, bank, cut): a row's servo maps
 
     def set_command(self, u: np.ndarray) -> None:
         """Hold the commands (N, m) from now (row i's reach its servos ``delay_i`` later)."""
@@ -285,13 +286,20 @@ class _BatchPlant:
             servo = np.zeros((cut.size, n_sub, 0, 0))
             if self.pos.size:
                 pairs, which = np.unique(np.column_stack([self.bank_of, cut]), axis=0, return_inverse=True)
-                maps = [self._servo_maps(n_sub, *self.banks[b], int(c)) for b, c in pairs]
+                maps = [self._servo_maps(n_sub, int(b), int(c)) for b, c in pairs]
                 servo = np.stack(maps)[which.ravel()]
             self.periods[key] = (fused, servo)
         return self.periods[key]
 
-    def _servo_maps(self, n_sub: int, A_s: np.ndarray, B_s: np.ndarray, cut: int) -> np.ndarray:
-        """Servo states at each sub-step's end as maps of ``[s_0; u_old; u_new]``, (n_sub, k2, k2 + 2m)."""
+    def _servo_maps(self, n_sub: int, bank: int, cut: int) -> np.ndarray:
+        """Servo states of ``bank`` at each sub-step's end as maps of ``[s_0; u_old; u_new]``, (n_sub, k2, k2 + 2m).
+
+        Kept per (bank, cut): a row's cut is the same in every period once its delay has passed.
+        """
+        key = (n_sub, bank, cut)
+        if key in self.servo_maps:
+            return self.servo_maps[key]
+        A_s, B_s = self.banks[bank]
         k2, m = B_s.shape
         M, ends = np.eye(k2 + 2 * m)[:k2], []
         t = 0
@@ -304,7 +312,8 @@ class _BatchPlant:
                     M[:, k2 + u * m : k2 + (u + 1) * m] += Gamma_s
             t = end
             ends.append(M.copy())
-        return np.stack(ends)
+        self.servo_maps[key] = np.stack(ends)
+        return self.servo_maps[key]
 
     def period(self, n_sub: int) -> None:
         """Advance one control period of ``n_sub`` sub-steps, as :meth:`step` ``n_sub`` times would, to round-off.
