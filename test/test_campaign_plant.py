@@ -212,3 +212,39 @@ def test_per_row_actuators_are_plant_with_each_rows_actuator(amplitude, rate_lim
         hit |= bool((np.abs(want[:, plant.pos]) == 1.0).any() or (np.abs(want[:, plant.pos + 1]) == 2.0).any())
     assert hit == (amplitude == 1.0)  # the limits bound in the full-scale runs only
     assert np.abs(plant.xs[:, plant.n :]).max() > 0.1  # the servos moved
+
+
+def test_each_rows_own_servos_judge_its_limits():
+    """A 36 rad/s row first, a 900 rad/s one second: only the second's servos pass 1 inside the period.
+
+    Judged by the first row's servos the period would be one map and the second row's inner overshoot
+    unclipped; judged by its own, the period is stepped and equals Plant with that actuator.
+    """
+    A, B = _models(2)
+    acts = [_actuator(0.0), _actuator(0.0, omega=900.0)]
+    plant = _BatchPlant(A, B, acts, T / N_SUB)
+    ref = Plant(replace(load_model(), A=A[1], B=B[1]), T / N_SUB, actuator=acts[1])
+    u = np.full((2, 4), 0.9)
+    plant.set_command(u)
+    plant.period(N_SUB)
+    ref.set_command(u[1])
+    for _ in range(N_SUB):
+        ref.advance()
+    np.testing.assert_allclose(plant.xs[1], ref.xs, rtol=0, atol=RTOL * max(np.abs(ref.xs).max(), 1.0))
+    assert (np.abs(plant.xs[0, plant.n :: 2]) < 0.9).all()  # the slow row's servos still on their way
+
+
+def test_the_ideal_plant_is_plant_on_each_row(rng):
+    """No servos, no delay: each command acts from its period's start, as in Plant."""
+    A, B = _models()
+    plant = _BatchPlant(A, B, None, T / N_SUB)
+    refs = [Plant(replace(load_model(), A=a, B=b), T / N_SUB) for a, b in zip(A, B, strict=True)]
+    for u in rng.uniform(-1.5, 1.5, (20, A.shape[0], 4)):
+        plant.set_command(u)
+        plant.period(N_SUB)
+        for i, ref in enumerate(refs):
+            ref.set_command(u[i])
+            for _ in range(N_SUB):
+                ref.advance()
+        want = np.stack([ref.xs for ref in refs])
+        np.testing.assert_allclose(plant.xs, want, rtol=0, atol=RTOL * max(np.abs(want).max(), 1.0))

@@ -390,3 +390,38 @@ def test_actuator_corners_are_the_box_corners_in_product_order():
         assert act.actuator_delay == d
     assert ActuatorUncertainty().corners(nominal) == []
     assert ActuatorUncertainty(0.0, (0.0, 0.04)).count == 1
+
+
+@pytest.mark.parametrize(
+    "values",
+    [
+        {"uncertainty_actuator_delay": [0.0, 0.04]},  # lo at 0
+        {"uncertainty_actuator_delay": [0.03, 0.05]},  # lo at actuator_delay
+        {"uncertainty_actuator_delay": [0.02, 0.03]},  # hi at actuator_delay
+        {"uncertainty_servo_omega": 0.5, "servo_omega": [0.5]},  # a slow servo is a servo
+        {"uncertainty_servo_omega": 0.1, "servo_omega": [0.0, 0.0, 0.0, 44.0]},  # one servo is enough
+    ],
+)
+def test_actuator_groups_at_the_ends_of_their_ranges_are_accepted(values):
+    unc = from_params(validate(values)).actuator
+    assert unc.count == 1
+    assert unc.describe() == (
+        {"actuator_delay": values["uncertainty_actuator_delay"]}
+        if "uncertainty_actuator_delay" in values
+        else {"servo_omega_factor": [1.0 - values["uncertainty_servo_omega"], 1.0 + values["uncertainty_servo_omega"]]}
+    )
+
+
+def test_a_servo_factor_without_servos_is_refused_in_one_exact_line():
+    with pytest.raises(ConfigError) as exc:
+        validate({"uncertainty_servo_omega": 0.1, "servo_omega": [0.0]}, "a.yaml")
+    assert str(exc.value) == "a.yaml: 'uncertainty_servo_omega' must be 0 without servos (every 'servo_omega' is 0)"
+
+
+def test_one_actuator_group_leaves_the_other_fields_nominal():
+    nominal = actuator_from_params(validate({}), 4)
+    for _, act in ActuatorUncertainty(0.0, (0.02, 0.05)).corners(nominal):
+        np.testing.assert_array_equal(act.omega, nominal.omega)
+    for _, act in ActuatorUncertainty(0.3).corners(nominal):
+        assert act.actuator_delay == nominal.actuator_delay
+    assert ActuatorUncertainty().draw(np.random.default_rng(0), nominal) is nominal

@@ -251,13 +251,8 @@ class _BatchPlant:
             stop = np.full_like(t, end)
             for arrival, _ in self.queue:  # each row's next arrival before the sub-step's end
                 stop = np.where((arrival > t) & (arrival < stop), arrival, stop)
-            Phi, Gamma = self._piece(stop - t)
-            u = np.clip(self.u_in, -1.0, 1.0)
-            moving = stop > t
-            if moving.all():
-                self.xs = matvec(Phi, self.xs) + matvec(Gamma, u)
-            else:  # rows already at the end stay as they are (a diverged row's inf times 0 would be nan)
-                self.xs[moving] = matvec(Phi[moving], self.xs[moving]) + matvec(Gamma[moving], u[moving])
+            Phi, Gamma = self._piece(stop - t)  # a row already at the end: I and 0, its state unchanged exactly
+            self.xs = matvec(Phi, self.xs) + matvec(Gamma, np.clip(self.u_in, -1.0, 1.0))
             t = stop
             if (t >= end).all():
                 break
