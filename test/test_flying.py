@@ -349,11 +349,15 @@ def test_the_actuator_corners_are_certified_with_the_nominal_replica(flying):
     for label, act in unc.corners(spec.actuator):
         loop = flying_loop(design.model, act, spec.actuator, spec.Ts, C_t, gains.K, gains.L, gains.lags)
         assert rows[label]["spectral_radius"] == spectral_radius(loop.closed)
+        assert rows[label]["actuators"] == act.describe()
         own = replace(spec.actuator, omega=act.omega)  # the replica with the corner's servos, the nominal delay
         other = flying_loop(design.model, act, own, spec.Ts, C_t, gains.K, gains.L, gains.lags)
         assert abs(spectral_radius(other.closed) - rows[label]["spectral_radius"]) > 1e-6
-        if act.actuator_delay == 0.02:
-            assert rows[label]["checks"]["flying_delay_range_covered"]["passed"]
+        if act.actuator_delay != 0.02:  # the range is covered from its lower end
+            assert "flying_delay_range_covered" not in rows[label]["checks"]
+        else:
+            covered = rows[label]["checks"]["flying_delay_range_covered"]
+            assert covered["passed"] and covered["limit"] == 0.05 - 0.02 + spec.requirements.delay
             for d in np.arange(0.02, 0.05 + spec.requirements.delay + 1e-9, 0.0025):
                 grid = replace(spec, plant_actuator=replace(act, actuator_delay=d))
                 assert spectral_radius(grid.feedback(gains.K, C_t).closed) < 1.0
@@ -362,6 +366,10 @@ def test_the_actuator_corners_are_certified_with_the_nominal_replica(flying):
         assert worst["value"] == (max(values) if name in _AT_MOST else min(values))
         assert worst["passed"] == all(r["checks"][name]["passed"] for r in rows.values() if name in r["checks"])
     assert not ac["worst"]["phase_margin"]["passed"] and ac["worst"]["flying_stable"]["passed"]
+    # both lower ends are stable past the 0.1 s searched: on a tie the first corner is the worst
+    assert ac["worst"]["flying_delay_range_covered"]["corner"] == "servo_omega_factor=0.8,actuator_delay=0.02"
+    assert ac["covers"].startswith("the actuator corners at the nominal airframe; the delay range exactly")
+    assert ac["covers"].endswith("the servo bandwidth between its corners: checked at them only")
     assert "actuator_corners" not in flying[2]  # off by default: the default certificates have none
 
 
@@ -376,3 +384,14 @@ def test_a_delay_range_the_design_meets_at_both_ends_is_certified(flying, capsys
     text = capsys.readouterr().out
     assert "actuator corners (2, nominal airframe), all passed: True" in text
     assert "flying_delay_range_covered" in text and "at actuator_delay=0.02" in text
+
+
+def test_a_servo_factor_alone_has_no_delay_range_to_cover(flying):
+    """+-5 % on omega: two corners, each with the nominal loop's checks and no delay-range check."""
+    out, ac = _corners(flying, ActuatorUncertainty(0.05))
+    assert list(ac["corners"]) == ["servo_omega_factor=0.95", "servo_omega_factor=1.05"]
+    assert all("flying_delay_range_covered" not in r["checks"] for r in ac["corners"].values())
+    assert set(ac["corners"]["servo_omega_factor=1.05"]["checks"]) == set(flying[2]["flying_checks"])
+    # the design fills its authority margin on the nominal servos: 5 % slower ones pass it
+    assert out.status == "uncertified" and not ac["all_passed"]
+    assert "flying_step_set_within_authority" in out.reason and "corner servo_omega_factor=0.95)" in out.reason
