@@ -220,10 +220,12 @@ def corner_certificates(
     """Certify the loop that flies at each actuator corner (nominal airframe, the controller's replica nominal).
 
     Every corner gets :func:`certificates` and :func:`checks`.  With a delay range ``(lo, hi)``, each corner
-    at ``lo`` also gets ``flying_delay_range_covered``: its extra-delay margin (stable for every extra delay
-    below it) must reach ``hi - lo + requirements.delay``, which then covers every transport delay of the
-    range with the required margin beyond it, at that corner's servo bandwidth.  The servo bandwidth
-    between its corners is not covered (the loop is not multi-affine in it): the corners are checks there.
+    at ``lo`` also gets ``flying_delay_range_covered``: its extra-delay margin (the first instability of the
+    scan of :data:`DELAY_SEARCH`, bisected) must reach ``hi - lo + requirements.delay``, which then covers the
+    range's transport delays with the required margin beyond it, at that corner's servo bandwidth, as far as
+    the delay margin itself does (a window of instability narrower than the scan's step could be missed).
+    The servo bandwidth between its corners is not covered (the loop is not multi-affine in it): the corners
+    are checks there.
 
     Returns
     -------
