@@ -1,10 +1,13 @@
 """What the actuator's uncertainty costs: the corner certificates of a synthesis, and a campaign's samples.
 
-Run: python benchmarks/bench_actuator_uncertainty.py [--omega 0.2] [--delay 0.02 0.05] [--samples 250] [--repeat 3]
+Run: python benchmarks/bench_actuator_uncertainty.py [--omega 0.2] [--delay 0.02 0.05] [--samples 250]
+[--nonlinear-samples 100] [--repeat 3]
 
 In one run, on the default design's gains: ``certify_gains`` without and with the actuator groups (the
-difference is the corners), and a linear campaign of ``--samples`` models of the default groups at +-20 %
-without and with a per-sample actuator.  Medians of ``--repeat``; the machine and its load are printed.
+difference is the corners), a linear campaign of ``--samples`` models of the default groups at +-20 %
+without and with a per-sample actuator, and a nonlinear campaign (``plant="nonlinear"``, plant at 500 Hz) of
+``--nonlinear-samples`` helicopters the same two ways, alternating round by round (0 skips it).  Medians of
+``--repeat``; the machine and its load are printed.
 """
 
 from __future__ import annotations
@@ -17,8 +20,9 @@ from dataclasses import replace
 
 from machine import cpu_model
 
+from heli_lmi_ros.design.result import SynthesisResult
 from heli_lmi_ros.model.actuators import ActuatorUncertainty
-from heli_lmi_ros.pipeline import build_design, certify_gains, run_synthesis
+from heli_lmi_ros.pipeline import Design, build_design, certify_gains, run_synthesis
 from heli_lmi_ros.settings import validate
 from heli_lmi_ros.sim.campaign import prepare, run_campaign
 
@@ -38,6 +42,7 @@ def main() -> None:
     ap.add_argument("--omega", type=float, default=0.2)
     ap.add_argument("--delay", type=float, nargs=2, default=[0.02, 0.05])
     ap.add_argument("--samples", type=int, default=250)
+    ap.add_argument("--nonlinear-samples", type=int, default=100)
     ap.add_argument("--repeat", type=int, default=3)
     args = ap.parse_args()
     print(f"machine: {cpu_model()}, {os.cpu_count()} cores, load {os.getloadavg()[0]:.2f}")
@@ -59,7 +64,32 @@ def main() -> None:
         task = prepare(validate({**base, **extra}), design, gains.K, gains.L, 0, gains.lags)
         wall = _median_time(lambda task=task: run_campaign(task, args.samples, args.samples), args.repeat)
         print(f"campaign, {args.samples} samples, 10 s scenario, {label}: {wall:.2f} s")
+    if args.nonlinear_samples:
+        _nonlinear(design, gains, {**base, "plant_model": "nonlinear"}, groups, args.nonlinear_samples, args.repeat)
     print(f"load at the end {os.getloadavg()[0]:.2f}")
+
+
+def _nonlinear(design: Design, gains: SynthesisResult, base: dict, groups: dict, samples: int, repeat: int) -> None:
+    """Time a nonlinear campaign with the nominal actuator and with per-sample ones, alternating; print the ratio."""
+    tasks = {
+        label: prepare(validate({**base, **extra}), design, gains.K, gains.L, 0, gains.lags, plant="nonlinear")
+        for label, extra in (("nominal actuator", {}), ("per-sample actuators", groups))
+    }
+    times: dict[str, list[float]] = {label: [] for label in tasks}
+    unstable = {}
+    for _ in range(repeat):
+        for label, task in tasks.items():
+            t0 = time.perf_counter()
+            result = run_campaign(task, samples, samples)
+            times[label].append(time.perf_counter() - t0)
+            unstable[label] = int(result["diverged"].sum())
+    med = {label: statistics.median(t) for label, t in times.items()}
+    for label in tasks:
+        print(
+            f"nonlinear campaign, {samples} helicopters, 10 s scenario, {label}: {med[label]:.2f} s "
+            f"(rounds {', '.join(f'{t:.2f}' for t in times[label])}; {unstable[label]} diverged)"
+        )
+    print(f"per-sample / nominal actuator: {med['per-sample actuators'] / med['nominal actuator']:.2f}x")
 
 
 if __name__ == "__main__":

@@ -202,5 +202,3 @@ def test_each_sample_flies_its_own_actuator_and_the_replica_stays_nominal(flying
         3,
     )
     assert (np.abs(nominal["ise"] - out["ise"]) > 1e-6 * np.abs(out["ise"])).all()
-    with pytest.raises(ConfigError, match="the actuator's uncertainty is flown on the linear plant only"):
-        prepare(params, design, gains.K, gains.L, seed=2, lags=gains.lags, plant="nonlinear")

@@ -32,6 +32,8 @@ K = {n: i for i, n in enumerate(STATE_NAMES)}
 J = {n: i for i, n in enumerate(INPUT_NAMES)}
 #: The paper steps at 1 s, flown 1.5 s on; RK4 at 5 ms (the delay and the control period whole steps): quick.
 PARAMS = {"uncertainty_bounds": [0.2], "duration": 2.5, "sim_rate": 200.0, "plant_model": "nonlinear"}
+#: Each sample's servo bandwidth within +-20 % and transport delay in [20, 50] ms (the nominal's is 30 ms).
+ACTUATOR_GROUPS = {"uncertainty_servo_omega": 0.2, "uncertainty_actuator_delay": [0.02, 0.05]}
 
 
 @pytest.fixture(scope="module")
@@ -84,18 +86,26 @@ def test_a_parameter_of_two_groups_takes_the_product_and_one_group_counts_once()
     assert physical_scales(uset, np.array([1.25, 0.8])) == pytest.approx({"Ixx": 1.0 / (1.25 * 0.8)})
 
 
-def test_batch_rows_equal_single_nonlinear_plant_runs(flying):
-    """Each row of the batch is run_closed_loop on a NonlinearPlant of that helicopter (servos, delay, replica)."""
+@pytest.mark.parametrize("groups", [{}, ACTUATOR_GROUPS], ids=["nominal actuator", "per-sample actuators"])
+def test_batch_rows_equal_single_nonlinear_plant_runs(flying, groups):
+    """Each row of the batch is run_closed_loop on a NonlinearPlant of that helicopter (servos, delay, replica).
+
+    With the actuator groups, of that helicopter and its own actuator (delays off the 5 ms step: cut per row).
+    """
     design, gains, certs = flying
-    params = validate(PARAMS)
+    params = validate({**PARAMS, **groups})
     task = prepare(params, design, gains.K, gains.L, seed=3, lags=gains.lags, plant="nonlinear")
     helis = [sample_heli(task, i) for i in range(2)]
     points = [trim(h, 0.0) for h in helis]
-    run, diverged = simulate_nonlinear_batch(batch_heli(helis), points, task.spec)
+    acts = [task.uset.sample_actuator(i, 3, design.loop.actuator) for i in range(2)]
+    run, diverged = simulate_nonlinear_batch(batch_heli(helis), points, task.spec, acts if groups else None)
     assert not diverged.any()
     dt = task.spec.dt_c / task.spec.n_sub
-    for i, (h, point) in enumerate(zip(helis, points, strict=True)):
-        plant = NonlinearPlant(h, point, dt, actuator=design.loop.actuator)
+    if groups:  # two different actuators, their delays cutting the RK4 steps
+        assert acts[0].omega[0] != acts[1].omega[0] and len({a.delay for a in acts}) == 2
+        assert all(round(a.delay * 1e9) % round(dt * 1e9) for a in acts)
+    for i, (h, point, act) in enumerate(zip(helis, points, acts, strict=True)):
+        plant = NonlinearPlant(h, point, dt, actuator=act)
         single = run_closed_loop(params, None, design, (gains, certs), plant=plant)
         # numpy's vectorised sin, cos, atan2 against libm's (last bit) and a batch's inflow iterations, set by its
         # slowest row: round-off of 1e-15 a step grown by the closed loop over 500 steps stays below 1e-11
@@ -117,6 +127,25 @@ def test_a_nonlinear_batch_is_its_samples_and_the_nominal_flown_together(flying)
     for key in ref["nominal"]:
         np.testing.assert_array_equal(out["nominal"][key], ref["nominal"][key], err_msg=key)
     assert out["ise"].shape == (2, 4) and np.abs(out["ise"][0] - out["ise"][1]).max() > 0.0
+
+
+def test_a_nonlinear_batch_flies_each_samples_actuator_and_the_nominal_the_nominal_one(flying):
+    """run_batch with the actuator groups: each sample its drawn actuator, the nominal row the design's."""
+    design, gains, _ = flying
+    task = prepare(validate({**PARAMS, **ACTUATOR_GROUPS}), design, gains.K, gains.L, 3, gains.lags, "nonlinear")
+    plain = prepare(validate(PARAMS), design, gains.K, gains.L, seed=3, lags=gains.lags, plant="nonlinear")
+    out = run_batch(task, 1, 3, nominal=True)
+    acts = [task.uset.sample_actuator(i, 3, design.loop.actuator) for i in (1, 2)]
+    ref = evaluate_nonlinear(task, [sample_heli(task, 1), sample_heli(task, 2)], True, acts)
+    for key in ref:
+        if key != "nominal":
+            np.testing.assert_array_equal(out[key], ref[key], err_msg=key)
+    alone = evaluate_nonlinear(plain, [plain.heli])  # the nominal helicopter and actuator alone
+    for key in ("ise", "peak_error", "peak_u", "saturated_fraction", "envelope_sum"):
+        # a batch's round-off (its inflow iterations set by its slowest row), as in the diverging test below
+        np.testing.assert_allclose(out["nominal"][key], alone[key], rtol=1e-12, atol=1e-12, err_msg=key)
+    nominal_actuator = run_batch(plain, 1, 3)  # the same helicopters behind the nominal actuator
+    assert (np.abs(out["ise"] - nominal_actuator["ise"]) > 1e-6 * out["ise"]).all()
 
 
 def test_a_diverging_or_untrimmable_sample_is_counted_not_a_crash(flying):

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -14,14 +15,22 @@ from heli_lmi_ros.bag.messages import odometry_to_state
 from heli_lmi_ros.bag.recording import read_bag
 from heli_lmi_ros.bag.replay import replay
 from heli_lmi_ros.cli import common as cli_common
+from heli_lmi_ros.errors import ConfigError
 from heli_lmi_ros.model.actuators import ActuatorModel, from_params
 from heli_lmi_ros.model.hover import STATE_NAMES, HeliModel
-from heli_lmi_ros.model.trim import linearise
+from heli_lmi_ros.model.trim import linearise, trim
 from heli_lmi_ros.pipeline import build_design
 from heli_lmi_ros.runtime.plant import Plant
 from heli_lmi_ros.settings import validate
 from heli_lmi_ros.sim.embedded import run_closed_loop
-from heli_lmi_ros.sim.nonlinear_plant import NonlinearPlant, build_plant, hover, operating_point
+from heli_lmi_ros.sim.nonlinear_plant import (
+    BatchNonlinearPlant,
+    NonlinearPlant,
+    batch_heli,
+    build_plant,
+    hover,
+    operating_point,
+)
 
 EPS = np.finfo(float).eps
 DT = 1e-3
@@ -162,3 +171,39 @@ def test_the_command_line_takes_the_plant():
     assert cli_common.load_params(cli.build_parser().parse_args(["replay", "bag"]))["plant_model"] == "linear"
     assert cli.main(["simulate", "--plant", "rigid"]) == cli.EXIT_BAD_INPUT
     assert math.isclose(validate({"plant_model": "nonlinear"})["sim_rate"], 500.0)
+
+
+@pytest.mark.parametrize("rate_limit", [np.zeros(4), np.array([3.0, 0.0, 4.0, 0.0])], ids=["free", "rate-limited"])
+def test_a_batch_with_one_actuator_per_row_is_each_rows_single_plant(trimmed, actuator, rate_limit):
+    """Per-row delays (off the 1 ms grid and on it) and servo bandwidths: row i is NonlinearPlant with its own."""
+    heli, point, _ = trimmed
+    heavier = replace(heli, phys={**heli.phys, "Ixx": 1.3 * heli.phys["Ixx"]})
+    helis, points = [heli, heavier, heli], [point, trim(heavier, 0.0), point]
+    acts = [
+        ActuatorModel(actuator.omega * s, actuator.damping, delay, 0.0072, rate_limit)
+        for s, delay in ((1.0, 0.0305), (0.8, 0.0213), (1.2, 0.0128))  # the last: 20 ms in all, whole steps
+    ]
+    batch = BatchNonlinearPlant(batch_heli(helis), points, DT, acts)
+    singles = [NonlinearPlant(h, p, DT, actuator=a) for h, p, a in zip(helis, points, acts, strict=True)]
+    commands = np.random.default_rng(6).choice([-1.0, -0.4, 0.0, 0.6, 1.0], (30, 3, 4)) * 0.3
+    peak = np.zeros((3, 2))  # each row's largest |rate| of the two servos a limit can hold to 3 and 4 per s
+    for k in range(300):
+        if k % 10 == 0:
+            assert batch.set_command(commands[k // 10])
+            assert all(p.set_command(c) for p, c in zip(singles, commands[k // 10], strict=True))
+        batch.advance()
+        for i, p in enumerate(singles):
+            p.advance()
+            assert np.array_equal(batch.u_in[i], p.u_in), (k, i)  # each row's own arrivals
+            # the servo piece as one gemv a row against the single plant's product: a few ulps a step
+            np.testing.assert_allclose(batch.servo[i], p.servo, rtol=0, atol=(k + 1) * 16 * EPS)
+            # numpy's sin, cos and sqrt against libm's (last bit) on O(1) states, 300 open-loop steps
+            np.testing.assert_allclose(batch.state[i], p.state, rtol=0, atol=1e-12)
+            peak[i] = np.maximum(peak[i], np.abs(p.servo[[1, 5]]))
+    if rate_limit.any():  # the limits held every row's rates at them
+        np.testing.assert_array_equal(peak, np.broadcast_to(rate_limit[[0, 2]], peak.shape))
+    else:  # free, every row's rates went past them: the limited case binds
+        assert (peak > [3.0, 4.0]).all()
+    assert len({float(np.abs(p.state[3:6]).max()) for p in singles}) == 3  # three different flights
+    with pytest.raises(ConfigError, match="one actuator per helicopter"):
+        BatchNonlinearPlant(batch_heli(helis), points, DT, [*acts[:2], replace(acts[2], rate_limit=np.ones(4))])

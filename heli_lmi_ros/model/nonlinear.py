@@ -337,7 +337,7 @@ def rk4_step(
     model: NonlinearHeli,
     state: np.ndarray,
     controls: np.ndarray,
-    dt: float,
+    dt: float | np.ndarray,
     later: tuple[np.ndarray, np.ndarray] | None = None,
     wind: np.ndarray | None = None,
 ) -> np.ndarray:
@@ -348,8 +348,8 @@ def rk4_step(
     state : ndarray, shape (15,) or (N, 15)
     controls : ndarray, shape (4,) or (N, 4)
         At the start of the step.
-    dt : float
-        s.
+    dt : float or ndarray, shape (N,)
+        s; a batch's rows may take steps of their own lengths.
     later : (ndarray, ndarray), optional
         The controls at ``dt / 2`` and at ``dt``, each shaped as ``controls``, for inputs that move over the
         step (servo outputs); None holds ``controls``.

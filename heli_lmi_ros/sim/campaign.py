@@ -29,7 +29,9 @@ A nonlinear campaign (``prepare(..., plant="nonlinear")``, ``heli-lmi campaign -
 nonlinear helicopter instead: sample ``i`` draws the same group factors, maps them onto the physical
 parameters that set the groups' derivatives (:data:`PHYSICAL_OF`), trims the helicopter at hover and flies the
 same law from there, N helicopters stepped together
-(:class:`~heli_lmi_ros.sim.nonlinear_plant.BatchNonlinearPlant`; each row is its embedded run to round-off).
+(:class:`~heli_lmi_ros.sim.nonlinear_plant.BatchNonlinearPlant`; each row is its embedded run to round-off);
+with the actuator groups, each behind its own drawn actuator (per-row delay lines and servo maps), the replica
+the nominal.
 Its stability is whether the run diverged (:data:`DIVERGED_SPEED`), counted in the summary's ``unstable``.
 """
 
@@ -58,7 +60,7 @@ from heli_lmi_ros.runtime.law import ActuatorReplica, ControlLaw
 from heli_lmi_ros.runtime.plant import NS
 from heli_lmi_ros.scenario_file import scenario_from
 from heli_lmi_ros.sim.embedded import rate_ratio
-from heli_lmi_ros.sim.nonlinear_plant import BatchNonlinearPlant, batch_heli, hover
+from heli_lmi_ros.sim.nonlinear_plant import BatchNonlinearPlant, batch_heli, hover, next_arrival, take_arrived
 
 _I = {name: k for k, name in enumerate(STATE_NAMES)}
 _BODY = [_I["u"], _I["v"], _I["w"], _I["p"], _I["q"], _I["r"]]
@@ -247,11 +249,7 @@ class _BatchPlant:
 
     def _take(self, t: int | np.ndarray) -> None:
         """Make each row hold the newest command that has reached its servos by ``t`` (ns, one or per row)."""
-        for arrival, u in self.queue:  # oldest first: a newer arrival overwrites an older one
-            due = arrival <= t
-            self.u_in[due] = u[due]
-        while self.queue and (self.queue[0][0] <= t).all():
-            self.queue.popleft()
+        take_arrived(self.queue, self.u_in, t)
 
     def _piece(self, h_ns: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """ZOH maps of row i over ``h_ns[i]`` ns, (N, n_x, n_x), (N, n_x, m); identity and zero where h is 0."""
@@ -270,9 +268,7 @@ class _BatchPlant:
         t = np.full(self.xs.shape[0], self.t_ns)
         while True:
             self._take(t)
-            stop = np.full_like(t, end)
-            for arrival, _ in self.queue:  # each row's next arrival before the sub-step's end
-                stop = np.where((arrival > t) & (arrival < stop), arrival, stop)
+            stop = next_arrival(self.queue, t, end)  # each row's next arrival before the sub-step's end
             Phi, Gamma = self._piece(stop - t)  # a row already at the end: I and 0, its state unchanged exactly
             self.xs = matvec(Phi, self.xs) + matvec(Gamma, np.clip(self.u_in, -1.0, 1.0))
             t = stop
@@ -524,13 +520,13 @@ def run_batch(task: CampaignTask, start: int, stop: int, nominal: bool = False) 
 
     ``nominal``: the nominal model or helicopter flies as one more row, its figures under ``"nominal"``.
     """
-    if task.heli is not None:
-        return evaluate_nonlinear(task, [sample_heli(task, i) for i in range(start, stop)], nominal)
-    AB = [task.uset.sample(i, task.seed) for i in range(start, stop)]
     actuators = None
     if task.uset.actuator.count:  # each sample's own servos and delay, drawn after its model factors
         base = task.design.loop.actuator
         actuators = [task.uset.sample_actuator(i, task.seed, base) for i in range(start, stop)]
+    if task.heli is not None:
+        return evaluate_nonlinear(task, [sample_heli(task, i) for i in range(start, stop)], nominal, actuators)
+    AB = [task.uset.sample(i, task.seed) for i in range(start, stop)]
     return evaluate(task, np.stack([a for a, _ in AB]), np.stack([b for _, b in AB]), nominal, actuators)
 
 
@@ -640,11 +636,6 @@ def prepare(
             "campaign --plant nonlinear: the uncertainty set mixes model files, which has no physical parameters; "
             "drop 'uncertainty_model_files'"
         )
-    if uset.actuator.count:  # BatchNonlinearPlant has one delay line for all helicopters
-        raise ConfigError(
-            "campaign --plant nonlinear: the actuator's uncertainty is flown on the linear plant only; set "
-            "'uncertainty_servo_omega' 0.0 and 'uncertainty_actuator_delay' [0.0, 0.0]"
-        )
     if params["trim_feedforward"]:  # the batched law flies without the trim map
         raise ConfigError("campaign --plant nonlinear: 'trim_feedforward' is not in campaigns; set it false")
     return CampaignTask(design, uset, spec, seed, hover(params)[0])
@@ -704,7 +695,7 @@ def sample_heli(task: CampaignTask, index: int) -> NonlinearHeli:
 
 
 def simulate_nonlinear_batch(
-    heli: NonlinearHeli, points: Sequence[Trim], spec: LoopSpec
+    heli: NonlinearHeli, points: Sequence[Trim], spec: LoopSpec, actuators: Sequence[ActuatorModel] | None = None
 ) -> tuple[BatchRun, np.ndarray]:
     """Fly the closed loop of ``spec`` on N nonlinear helicopters at once, each from its own trim.
 
@@ -718,6 +709,9 @@ def simulate_nonlinear_batch(
         Of :func:`~heli_lmi_ros.sim.nonlinear_plant.batch_heli` over the N helicopters.
     points : sequence of Trim
         Their hover trims, N.
+    actuators : sequence of N ActuatorModel, optional
+        Each helicopter's own servos and delay (None: ``spec.actuator`` for all); the controller's replica stays
+        ``spec``'s.
 
     Returns
     -------
@@ -727,7 +721,7 @@ def simulate_nonlinear_batch(
         Runs that diverged (:data:`DIVERGED_SPEED`).
     """
     N = len(points)
-    plant = BatchNonlinearPlant(heli, points, spec.dt_c / spec.n_sub, spec.actuator)
+    plant = BatchNonlinearPlant(heli, points, spec.dt_c / spec.n_sub, spec.actuator if actuators is None else actuators)
     rest, n = plant.state.copy(), len(STATE_NAMES)
     state = spec.law.start(N)
     steps, m = spec.r.shape[0], spec.law.K.shape[0]
@@ -752,15 +746,23 @@ def simulate_nonlinear_batch(
     return BatchRun(*(h.transpose(1, 0, 2) for h in (hist_x, hist_raw, hist_u))), diverged
 
 
-def evaluate_nonlinear(task: CampaignTask, helis: Sequence[NonlinearHeli], nominal: bool = False) -> dict[str, Any]:
+def evaluate_nonlinear(
+    task: CampaignTask,
+    helis: Sequence[NonlinearHeli],
+    nominal: bool = False,
+    actuators: Sequence[ActuatorModel] | None = None,
+) -> dict[str, Any]:
     """Fly N nonlinear helicopters: per-sample figures (:func:`batch_metrics`), ``diverged``, state envelope partials.
 
     A helicopter without a hover trim, or whose run diverged, is counted in ``diverged``; its tracking figures are
     inf and it is left out of the envelope.  ``nominal``: fly the nominal helicopter too, as one more row, its
-    figures (N = 1) under ``"nominal"``, out of the envelope (:func:`evaluate`).
+    figures (N = 1) under ``"nominal"``, out of the envelope (:func:`evaluate`).  ``actuators``: each helicopter's
+    own actuator (None: the nominal one for all); the nominal row flies the nominal one.
     """
     if nominal:
         helis = [*helis, task.heli]
+        if actuators is not None:
+            actuators = [*actuators, task.design.loop.actuator]
     points: list[Trim | None] = []
     for h in helis:
         try:
@@ -783,6 +785,7 @@ def evaluate_nonlinear(task: CampaignTask, helis: Sequence[NonlinearHeli], nomin
             batch_heli([h for h, good in zip(helis, ok, strict=True) if good]),
             [q for q in points if q is not None],
             spec,
+            None if actuators is None else [a for a, good in zip(actuators, ok, strict=True) if good],
         )
         for key, value in batch_metrics(run, spec).items():
             out[key][ok] = value
