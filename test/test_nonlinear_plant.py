@@ -18,8 +18,10 @@ from heli_lmi_ros.cli import common as cli_common
 from heli_lmi_ros.errors import ConfigError
 from heli_lmi_ros.model.actuators import ActuatorModel, from_params
 from heli_lmi_ros.model.hover import STATE_NAMES, HeliModel
+from heli_lmi_ros.model.nonlinear import rk4_step
 from heli_lmi_ros.model.trim import linearise, trim
 from heli_lmi_ros.pipeline import build_design
+from heli_lmi_ros.runtime.disturbances import Air
 from heli_lmi_ros.runtime.plant import Plant
 from heli_lmi_ros.settings import validate
 from heli_lmi_ros.sim.embedded import run_closed_loop
@@ -173,17 +175,29 @@ def test_the_command_line_takes_the_plant():
     assert math.isclose(validate({"plant_model": "nonlinear"})["sim_rate"], 500.0)
 
 
-@pytest.mark.parametrize("rate_limit", [np.zeros(4), np.array([3.0, 0.0, 4.0, 0.0])], ids=["free", "rate-limited"])
-def test_a_batch_with_one_actuator_per_row_is_each_rows_single_plant(trimmed, actuator, rate_limit):
-    """Per-row delays (off the 1 ms grid and on it) and servo bandwidths: row i is NonlinearPlant with its own."""
+RATES = np.array([3.0, 0.0, 4.0, 0.0])  # rate limits of two servos, per s
+
+
+def _row_actuators(actuator, rate_limit):
+    """Three actuators: delays off the 1 ms grid and on it (20 ms in all), bandwidths x 1, 0.8, 1.2."""
+    return [
+        ActuatorModel(actuator.omega * s, actuator.damping, delay, 0.0072, rate_limit)
+        for s, delay in ((1.0, 0.0305), (0.8, 0.0213), (1.2, 0.0128))
+    ]
+
+
+@pytest.mark.parametrize(
+    ("rate_limit", "per_row"),
+    [(np.zeros(4), True), (RATES, True), (RATES, False)],
+    ids=["free", "rate-limited", "one for all"],
+)
+def test_a_batch_with_one_actuator_per_row_is_each_rows_single_plant(trimmed, actuator, rate_limit, per_row):
+    """Per-row delays and servo bandwidths: row i is NonlinearPlant with its own (or all with the first one)."""
     heli, point, _ = trimmed
     heavier = replace(heli, phys={**heli.phys, "Ixx": 1.3 * heli.phys["Ixx"]})
     helis, points = [heli, heavier, heli], [point, trim(heavier, 0.0), point]
-    acts = [
-        ActuatorModel(actuator.omega * s, actuator.damping, delay, 0.0072, rate_limit)
-        for s, delay in ((1.0, 0.0305), (0.8, 0.0213), (1.2, 0.0128))  # the last: 20 ms in all, whole steps
-    ]
-    batch = BatchNonlinearPlant(batch_heli(helis), points, DT, acts)
+    acts = _row_actuators(actuator, rate_limit) if per_row else [_row_actuators(actuator, rate_limit)[0]] * 3
+    batch = BatchNonlinearPlant(batch_heli(helis), points, DT, acts if per_row else acts[0])
     singles = [NonlinearPlant(h, p, DT, actuator=a) for h, p, a in zip(helis, points, acts, strict=True)]
     commands = np.random.default_rng(6).choice([-1.0, -0.4, 0.0, 0.6, 1.0], (30, 3, 4)) * 0.3
     peak = np.zeros((3, 2))  # each row's largest |rate| of the two servos a limit can hold to 3 and 4 per s
@@ -203,7 +217,46 @@ def test_a_batch_with_one_actuator_per_row_is_each_rows_single_plant(trimmed, ac
     if rate_limit.any():  # the limits held every row's rates at them
         np.testing.assert_array_equal(peak, np.broadcast_to(rate_limit[[0, 2]], peak.shape))
     else:  # free, every row's rates went past them: the limited case binds
-        assert (peak > [3.0, 4.0]).all()
+        assert (peak > RATES[[0, 2]]).all()
     assert len({float(np.abs(p.state[3:6]).max()) for p in singles}) == 3  # three different flights
-    with pytest.raises(ConfigError, match="one actuator per helicopter"):
-        BatchNonlinearPlant(batch_heli(helis), points, DT, [*acts[:2], replace(acts[2], rate_limit=np.ones(4))])
+
+
+def test_a_batch_of_row_actuators_refuses_what_it_cannot_fly_and_keeps_a_finished_row(trimmed, actuator):
+    """Mismatched actuators and bad commands are refused; a row already at a step's end is kept bit for bit."""
+    heli, point, _ = trimmed
+    acts = _row_actuators(actuator, RATES)
+    helis, points = batch_heli([heli] * 3), [point] * 3
+    for wrong in ([*acts[:2], replace(acts[2], rate_limit=np.ones(4))], acts[:2]):
+        with pytest.raises(ConfigError, match=r"^BatchNonlinearPlant: one actuator per helicopter"):
+            BatchNonlinearPlant(helis, points, DT, wrong)
+    assert BatchNonlinearPlant(batch_heli([heli]), [point], DT, acts[1:2]).servo.shape == (1, 8)
+    batch = BatchNonlinearPlant(helis, points, DT, acts)
+    assert batch.set_command(np.full((3, 4), 0.2))
+    for bad in (np.zeros(4), np.full((3, 4), np.nan)):
+        assert not batch.set_command(bad)
+    np.testing.assert_array_equal(batch.u, np.full((3, 4), 0.2))
+    batch.advance()
+    batch.state[0, 3] = 1e300  # overflowing loads: an RK4 step of length 0 would make the row NaN
+    batch.servo[2, 1] = np.inf
+    state, servo = batch.state.copy(), batch.servo.copy()
+    with np.errstate(all="ignore"):
+        batch._advance_rows(np.array([0, round(DT * 1e9), 0]), np.zeros((3, 4)))
+    np.testing.assert_array_equal(batch.state[[0, 2]], state[[0, 2]])
+    np.testing.assert_array_equal(batch.servo[[0, 2]], servo[[0, 2]])
+    assert not np.array_equal(batch.state[1], state[1])  # the moving row moved
+
+
+@pytest.mark.parametrize("wind", [None, np.array([3.0, -4.0, 1.5])], ids=["still", "wind"])
+def test_a_channel_without_a_servo_passes_its_command_through(trimmed, wind):
+    """Ideal actuators: a step under command u is the RK4 step of the airframe under trim + u held (in the wind)."""
+    heli, point, _ = trimmed
+    plant = NonlinearPlant(heli, point, DT, air=None if wind is None else Air(wind))
+    u = np.array([0.1, -0.2, 0.05, 0.3])
+    assert plant.set_command(u)
+    plant.advance()
+    # y = D u + y_trim with D = I: sums of exact products, the same controls at every stage up to an ulp
+    ref = rk4_step(heli, point.state, point.inputs + u, DT, wind=wind)
+    np.testing.assert_allclose(plant.state, ref, rtol=0, atol=4 * EPS)
+    assert np.abs(plant.state - point.state).max() > 1e3 * EPS  # the command moved it
+    if wind is not None:  # and the wind did too
+        assert np.abs(ref - rk4_step(heli, point.state, point.inputs + u, DT)).max() > 1e3 * EPS
