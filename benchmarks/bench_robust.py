@@ -52,7 +52,7 @@ def timed(owner, name, key):
 timed(td.StateFeedbackLMI, "solve", "stage1_sdps_s")
 timed(td, "stacked_maps", "stage2_maps_s")
 timed(td, "feedforward", "stage2_cone_programs_s")
-timed(td, "step_set_at", "rigorous_step_bound_s")
+timed(td, "step_sets_at", "rigorous_step_bound_s")
 timed(dm, "certify", "nominal_certificates_s")
 timed(dm, "robust_certificates", "vertex_certificates_s")
 params = validate({**load_config("config/heli_lmi_robust.yaml"), "design": sys.argv[1].split("-")[0],
@@ -65,12 +65,13 @@ gains, certs = dm.run_synthesis(design, arbitrary_references=False)
 total = time.perf_counter() - t0
 vc = certs.get("vertex_certificates") or {}
 # interior models: the step-set bound is shown at the vertices only (not affine in (A, B)); sample the hull
-from heli_lmi_ros.certify.continuous import step_set_worst_case
+from heli_lmi_ros.certify.continuous import step_set_worst_cases
 from heli_lmi_ros.certify.vertices import vertex_system
 from heli_lmi_ros.model.uncertainty import from_params
 uset = from_params(params, design.model)
-inner = [float(step_set_worst_case(vertex_system(design.system, uset.sample_model(i, 0)), gains.K, gains.L,
-                                   design.R, design.omega).bound.max()) for i in range(int(sys.argv[2]))]
+inner = [float(wc.bound.max()) for wc in step_set_worst_cases(
+    [vertex_system(design.system, uset.sample_model(i, 0)) for i in range(int(sys.argv[2]))], gains.K, gains.L,
+    design.R, design.omega)]
 cp = gains.report.get("cutting_plane") or {}
 qs = vc.get("quadratic_stability") or {}
 used = {"stage1": [cp.get("stage1_rounds"), len(cp.get("stage1_vertices", []))],

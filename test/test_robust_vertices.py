@@ -18,12 +18,13 @@ import scipy.signal
 from models import scalar_tracking_system
 
 from heli_lmi_ros.certify import vertices
-from heli_lmi_ros.certify.continuous import step_set_worst_case
+from heli_lmi_ros.certify.continuous import step_set_worst_case, step_set_worst_cases
 from heli_lmi_ros.certify.vertices import (
     augmented,
     certify_vertices,
     common_lyapunov,
     step_set_at,
+    step_sets_at,
     vertex_rates,
     vertex_system,
 )
@@ -417,24 +418,49 @@ def test_robust_certificates_name_the_worst_tracking_vertex_and_the_failed_check
 def test_step_set_at_computes_each_loop_once_and_keys_on_every_input(monkeypatch):
     calls = []
 
-    def counted(*args):
-        calls.append(args)
-        return step_set_worst_case(*args)
+    def counted(systems, *args):
+        calls.append(len(systems))
+        return step_set_worst_cases(systems, *args)
 
-    monkeypatch.setattr(vertices, "step_set_worst_case", counted)
+    monkeypatch.setattr(vertices, "step_set_worst_cases", counted)
     monkeypatch.setattr(vertices, "_STEP_SETS", {})
     R = np.array([[1.0]])
     sys = _system(*PAIR[0])
     first = step_set_at(sys, K, L, R, OMEGA)
-    assert step_set_at(sys, K.copy(), L.copy(), R.copy(), OMEGA.copy()) is first and len(calls) == 1
+    assert step_set_at(sys, K.copy(), L.copy(), R.copy(), OMEGA.copy()) is first and calls == [1]
     np.testing.assert_array_equal(first.bound, step_set_worst_case(sys, K, L, R, OMEGA).bound)
     # a change in any input is a new loop: the plant, K, L, R, the bandwidths
     others = [(_system(*PAIR[1]), K, L, R, OMEGA), (sys, 1.5 * K, L, R, OMEGA), (sys, K, L + 0.1, R, OMEGA)]
     others += [(sys, K, L, 2.0 * R, OMEGA), (sys, K, L, R, 2.0 * OMEGA)]
     for args in others:
         assert step_set_at(*args).bound.tolist() == step_set_worst_case(*args).bound.tolist()
-    assert len(calls) == 1 + len(others)
+    assert calls == [1] * (1 + len(others))
     # full: the memo starts over rather than grow
     monkeypatch.setattr(vertices, "STEP_SET_MEMO", len(others) + 1)
     step_set_at(sys, K, L + 0.3, R, OMEGA)
     assert len(vertices._STEP_SETS) == 1
+
+
+def test_step_sets_at_computes_the_unseen_loops_in_one_batch_and_keeps_their_order(monkeypatch):
+    calls = []
+
+    def counted(systems, *args):
+        calls.append(len(systems))
+        return step_set_worst_cases(systems, *args)
+
+    monkeypatch.setattr(vertices, "step_set_worst_cases", counted)
+    monkeypatch.setattr(vertices, "_STEP_SETS", {})
+    R = np.array([[1.0]])
+    a, b = (_system(*v) for v in PAIR)
+    seen = step_set_at(b, K, L, R, OMEGA)
+    got = step_sets_at([a, b, a], K, L, R, OMEGA)
+    # b was remembered and a appears twice: one batch of the one loop not seen, each result in its place
+    assert calls == [1, 1] and got[1] is seen and got[0] is got[2]
+    assert got[0].bound.tolist() == step_set_worst_case(a, K, L, R, OMEGA).bound.tolist()
+    # a batch larger than the memo is returned whole and the memo stays within its size
+    monkeypatch.setattr(vertices, "STEP_SET_MEMO", 2)
+    more = [_system(-0.5 - 0.1 * i, 1.0) for i in range(4)]
+    assert [w.bound.tolist() for w in step_sets_at(more, K, L, R, OMEGA)] == [
+        step_set_worst_case(s, K, L, R, OMEGA).bound.tolist() for s in more
+    ]
+    assert len(vertices._STEP_SETS) == 2

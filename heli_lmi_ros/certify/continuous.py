@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import math
 import warnings
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -158,25 +159,41 @@ class StepWorstCase:
 
 
 def _interval_growth(CuF: np.ndarray, F: np.ndarray, dt: float, step_norm: float = 0.01) -> np.ndarray:
-    """Rigorous ``sup_{0 <= s <= dt} ||(Cu F)_i (e^{F s} - I)||`` per row i, shape (m,).
+    """Rigorous ``sup_{0 <= s <= dt} ||(Cu F)_i (e^{F s} - I)||`` per row i, shape (..., m).
 
     On a sub-grid ``s_j = j delta`` with ``||F|| delta <= step_norm``: for s in [s_j, s_j + delta],
     ``e^{F s} - I = (e^{F s_j} - I) + e^{F s_j} (e^{F (s - s_j)} - I)`` and
     ``||e^{F v} - I|| <= e^{||F|| v} - 1``, so the row norm is at most
     ``||(Cu F)_i (e^{F s_j} - I)|| + ||(Cu F)_i e^{F s_j}|| (e^{||F|| delta} - 1)``.
+
+    Parameters
+    ----------
+    CuF : ndarray, shape (..., m, N)
+    F : ndarray, shape (..., N, N)
+        Leading axes: one system each, with its own sub-grid (all advanced together).
     """
     from scipy.linalg import expm
 
-    nF = float(np.linalg.norm(F, 2))
-    n_sub = max(1, math.ceil(nF * dt / step_norm))
+    lead, (m, N) = F.shape[:-2], CuF.shape[-2:]
+    CuF, F = CuF.reshape(-1, m, N), F.reshape(-1, N, N)
+    nF = np.linalg.norm(F, 2, axis=(1, 2))
+    n_sub = np.array([max(1, math.ceil(v * dt / step_norm)) for v in nF.tolist()])
     delta = dt / n_sub
-    E_step = expm(F * delta)
-    grow = math.expm1(nF * delta)
-    rows = np.empty((n_sub, *CuF.shape))  # (Cu F)_i e^{F s_j}, j = 0 .. n_sub - 1 (the last ends at s = dt)
-    rows[0] = CuF
-    for j in range(1, n_sub):
-        rows[j] = rows[j - 1] @ E_step
-    return (np.linalg.norm(rows - CuF, axis=2) + np.linalg.norm(rows, axis=2) * grow).max(axis=0)
+    E_step = expm(F * delta[:, None, None])
+    grow = np.array([math.expm1(v) for v in (nF * delta).tolist()])
+    sup = np.zeros(CuF.shape[:2])
+    row = CuF  # (Cu F)_i e^{F s_j}, j = 0 .. n_sub - 1 (the last ends at s = dt)
+    for j in range(int(n_sub.max())):
+        if j:
+            row = row @ E_step
+        val = np.linalg.norm(row - CuF, axis=2) + np.linalg.norm(row, axis=2) * grow[:, None]
+        sup = np.where((j < n_sub)[:, None], np.maximum(sup, val), sup)
+    return sup.reshape(*lead, m)
+
+
+#: Systems that :func:`step_set_worst_cases` advances together: their 1 s block maps (systems, 1 / dt, N, N)
+#: are ~70 MB for the helicopter's N = 23.
+STEP_SET_CHUNK = 32
 
 
 def step_set_worst_case(
@@ -201,64 +218,158 @@ def step_set_worst_case(
     omega : ndarray, shape (p,)
         Reference-model bandwidths, rad/s.
     """
-    cl = closed_loop(sys, K, L)
+    return step_set_worst_cases([sys], K, L, R, omega, dt, max_horizon)[0]
+
+
+def step_set_worst_cases(
+    systems: Sequence[TrackingSystem],
+    K: np.ndarray,
+    L: np.ndarray,
+    R: np.ndarray,
+    omega: np.ndarray,
+    dt: float = 1e-3,
+    max_horizon: float = 600.0,
+) -> list[StepWorstCase]:
+    """:func:`step_set_worst_case` of each system under the same (K, L), STEP_SET_CHUNK systems at a time.
+
+    Each system keeps its own horizon (its blocks stop when its own tail bound does) and its own sub-grid of
+    :func:`_interval_growth`; every product is the one-system computation's, so each result is the one
+    :func:`step_set_worst_case` gives for that system alone.
+    """
+    return [
+        wc
+        for i in range(0, len(systems), STEP_SET_CHUNK)
+        for wc in _step_set_chunk(systems[i : i + STEP_SET_CHUNK], K, L, R, omega, dt, max_horizon)
+    ]
+
+
+def _step_set_chunk(
+    systems: Sequence[TrackingSystem],
+    K: np.ndarray,
+    L: np.ndarray,
+    R: np.ndarray,
+    omega: np.ndarray,
+    dt: float,
+    max_horizon: float,
+) -> list[StepWorstCase]:
+    """:func:`step_set_worst_cases` of at most STEP_SET_CHUNK systems, advanced over the same 1 s blocks.
+
+    A block of ``block = fine * coarse`` steps from ``Z_k`` (``Z' = F Z + G``, ``Z'_0 = G``): the coarse points
+    ``Z_{k + a fine} = Phi^fine Z_{k + (a-1) fine} + S_fine`` one after the other, then every step at once,
+    ``Z_{k + a fine + c} = Phi^c Z_{k + a fine} + S_c`` and ``Z'_{k + a fine + c} = Phi^c Z'_{k + a fine}``
+    (``S_c = sum_{i<c} Phi^i Gam``), as one matrix product per system.
+    """
     A_r, B_r, C_r = state_space(omega)
-    N, p = cl.A.shape[0], omega.size
-    F = np.block([[cl.A, cl.B @ C_r], [np.zeros((2 * p, N)), A_r]])
+    loops = [closed_loop(s, K, L) for s in systems]
+    S, N, p, m = len(loops), loops[0].A.shape[0], omega.size, K.shape[0]
+    F = np.array([np.block([[cl.A, cl.B @ C_r], [np.zeros((2 * p, N)), A_r]]) for cl in loops])  # (S, M, M)
+    M = F.shape[1]
     G = np.vstack([np.zeros((N, p)), B_r])
     Cu = np.hstack([K, L @ C_r])
-    Phi, Gam = zoh(F, G, dt)
+    Phi, Gam = (np.array(a) for a in zip(*(zoh(f, G, dt) for f in F), strict=True))
     Rm12 = inverse_sqrt(R)  # R^-1/2 up to an orthogonal factor
-    Z_inf = -np.linalg.solve(F, G)
-    PL = cholesky(solve_continuous_lyapunov(F.T, -np.eye(F.shape[0])), lower=True)  # P_L = PL PL^T
-    gain_tail = np.linalg.norm(solve_triangular(PL, Cu.T, lower=True).T, axis=1)  # ||Cu_i PL^-T||
-    u_inf = np.linalg.norm(Cu @ Z_inf @ Rm12, axis=1)
-    m = K.shape[0]
-    peak = np.zeros(m)
-    t_peak = np.zeros(m)
-    arg_c = np.zeros((m, p))
-    curv = np.zeros(m)
-    # One block of 1 s advanced at once: Z_{k+j} = Phi^j Z_k + S_j, S_j = sum_{i<j} Phi^i Gam.
-    block = round(1.0 / dt)
-    Phi_j = np.empty((block, *Phi.shape))
-    S_j = np.empty((block, *Gam.shape))
-    Phi_j[0], S_j[0] = Phi, Gam
-    for j in range(1, block):
-        Phi_j[j] = Phi @ Phi_j[j - 1]
-        S_j[j] = Phi @ S_j[j - 1] + Gam
+    Z_inf = np.array([-np.linalg.solve(f, G) for f in F]) @ Rm12  # in R^-1/2 units, as every Z below
+    PL = np.array([cholesky(solve_continuous_lyapunov(f.T, -np.eye(M)), lower=True) for f in F])  # P_L = PL PL^T
+    gain_tail = np.array([np.linalg.norm(solve_triangular(c, Cu.T, lower=True).T, axis=1) for c in PL])
+    u_inf = np.linalg.norm(Cu @ Z_inf, axis=2)  # (S, m)
+    tol = 1e-6 * np.maximum(1.0, np.abs(Cu @ Z_inf).max(axis=(1, 2)))
     CuF = Cu @ F
-    E_sup = _interval_growth(CuF, F, dt)
-    Z = np.zeros((F.shape[0], p))
+    E_sup = _interval_growth(CuF, F, dt)  # (S, m)
+    block = round(1.0 / dt)
+    fine = max(d for d in range(1, math.isqrt(block) + 1) if block % d == 0)
+    coarse = block // fine
+    Pc = np.empty((S, fine + 1, M, M))  # Phi^c and S_c R^-1/2, c = 0 .. fine
+    Sc = np.empty((S, fine + 1, M, p))
+    Pc[:, 0], Sc[:, 0] = np.eye(M), 0.0
+    for c in range(1, fine + 1):
+        Pc[:, c], Sc[:, c] = Phi @ Pc[:, c - 1], Phi @ Sc[:, c - 1] + Gam @ Rm12
+    CuP = (Cu @ Pc[:, 1:]).reshape(S, fine * m, M)  # u at the ends of the steps: c = 1 .. fine
+    CuS = (Cu @ Sc[:, 1:])[:, :, :, None, :]
+    Pd = Pc[:, :fine].reshape(S, fine * M, M)  # Z' at their left ends: c = 0 .. fine - 1
+    CuFP = (CuF[:, None] @ Pc[:, :fine]).reshape(S, fine * m, M)
+    Pf, Sf = Pc[:, fine], np.concatenate([Sc[:, fine], np.zeros((S, M, p))], axis=2)
+    Q = np.concatenate([np.zeros((S, M, p)), np.broadcast_to(G @ Rm12, (S, M, p))], axis=2)  # [Z_k, Z'_k] R^-1/2
+    peak, t_peak, curv = np.zeros((S, m)), np.zeros((S, m)), np.zeros((S, m))
+    arg_c = np.zeros((S, m, p))
+
+    def time_order(v: np.ndarray) -> np.ndarray:  # (s, fine, m, coarse) -> (s, m, block), step a fine + c
+        return v.transpose(0, 2, 3, 1).reshape(v.shape[0], m, block)
+
+    live = np.arange(S)  # the systems whose blocks still run; the arrays above hold their rows only
+    out: list[StepWorstCase | None] = [None] * S
     k = 0
-    tol = 1e-6 * max(1.0, float(np.abs(Cu @ Z_inf @ Rm12).max()))
-    while True:
-        Zs = Phi_j @ Z + S_j  # (block, nz, p)
-        H = Cu @ Zs @ Rm12  # (block, m, p)
-        val = np.linalg.norm(H, axis=2)
-        j = np.argmax(val, axis=0)
-        better = val[j, np.arange(m)] > peak
-        peak[better] = val[j[better], better]
-        t_peak[better] = (k + j[better] + 1) * dt
-        arg_c[better] = H[j[better], better]
+    while live.size:
+        s = live.size
+        Qa = np.empty((s, M, coarse, 2 * p))
+        for a in range(coarse):
+            Qa[:, :, a] = Q
+            Q = Pf @ Q + Sf
+        Za, Da = (np.ascontiguousarray(Qa[..., h]).reshape(s, M, coarse * p) for h in (slice(p), slice(p, None)))
+        # u, (Cu F) Z' and Z' at every step, (s, fine, ., coarse, p): step k + a fine + c at [:, c, :, a]
+        H = (CuP @ Za).reshape(s, fine, m, coarse, p) + CuS
+        dd = np.linalg.norm((CuFP @ Da).reshape(s, fine, m, coarse, p), axis=4)
+        Yd = (Pd @ Da).reshape(s, fine, M, coarse, p)
+        val = time_order(np.linalg.norm(H, axis=4))  # (s, m, block)
+        j = np.argmax(val, axis=2)
+        best = np.take_along_axis(val, j[..., None], axis=2)[..., 0]
+        better = best > peak
+        peak = np.where(better, best, peak)
+        t_peak = np.where(better, (k + j + 1) * dt, t_peak)
+        at = H[np.arange(s)[:, None], j % fine, np.arange(m), j // fine]  # (s, m, p)
+        arg_c = np.where(better[..., None], at, arg_c)
         # sup ||h_i''|| over [t_k, t_k + dt]: Z' = F Z + G gives Z'(t_k + s) = e^{F s} Z'_k, hence
         # h_i''(t_k + s) = Cu_i F Z'_k R^-1/2 + Cu_i F (e^{F s} - I) Z'_k R^-1/2.
-        Zd = F @ np.concatenate([Z[None], Zs[:-1]]) + G  # Z' at each left end
-        dd = CuF @ Zd @ Rm12
-        Yd = Zd @ Rm12
-        zd = np.sqrt(np.linalg.eigvalsh(Yd.swapaxes(1, 2) @ Yd)[:, -1])  # ||Yd||_2 per step (block,): p x p Gram
-        sup2 = np.linalg.norm(dd, axis=2) + E_sup[None, :] * zd[:, None]
-        curv = np.maximum(curv, sup2.max(axis=0))
-        Z = Zs[-1]
+        curv = np.maximum(curv, _curvature_sup(time_order(dd), E_sup, Yd, curv))
         k += block
-        E_T = (Z - Z_inf) @ Rm12
-        tail = u_inf + gain_tail * np.linalg.norm(PL.T @ E_T, 2)
-        if np.all(tail <= peak + tol) or k * dt >= max_horizon:
-            break
-    # Inter-sample, rigorous: ||h(t) - linear interpolation|| <= dt^2 / 8 sup||h''|| on each interval,
-    # and the norm of the interpolation is at most the larger end value (<= the grid peak).
-    bound = np.maximum(peak + dt * dt / 8.0 * curv, tail)
-    c_worst = (Rm12 @ (arg_c / np.linalg.norm(arg_c, axis=1, keepdims=True)).T).T
-    return StepWorstCase(peak=peak, bound=bound, t_peak=t_peak, c_worst=c_worst, horizon=k * dt, dt=dt)
+        tail = u_inf + gain_tail * np.linalg.norm(np.swapaxes(PL, 1, 2) @ (Q[..., :p] - Z_inf), 2, axis=(1, 2))[:, None]
+        done = np.all(tail <= peak + tol[:, None], axis=1) | (k * dt >= max_horizon)
+        # Inter-sample, rigorous: ||h(t) - linear interpolation|| <= dt^2 / 8 sup||h''|| on each interval,
+        # and the norm of the interpolation is at most the larger end value (<= the grid peak).
+        bound = np.maximum(peak + dt * dt / 8.0 * curv, tail)
+        c_worst = np.swapaxes(Rm12 @ np.swapaxes(arg_c / np.linalg.norm(arg_c, axis=2, keepdims=True), 1, 2), 1, 2)
+        for r in np.nonzero(done)[0]:
+            out[live[r]] = StepWorstCase(
+                peak=peak[r], bound=bound[r], t_peak=t_peak[r], c_worst=c_worst[r], horizon=k * dt, dt=dt
+            )
+        keep = ~done
+        live = live[keep]
+        if live.size < s:
+            Q, Z_inf, PL, gain_tail, u_inf, tol, E_sup = (a[keep] for a in (Q, Z_inf, PL, gain_tail, u_inf, tol, E_sup))
+            CuP, CuS, Pd, CuFP, Pf, Sf = (a[keep] for a in (CuP, CuS, Pd, CuFP, Pf, Sf))
+            peak, t_peak, curv, arg_c = (a[keep] for a in (peak, t_peak, curv, arg_c))
+    return out  # type: ignore[return-value]
+
+
+def _curvature_sup(dd: np.ndarray, E_sup: np.ndarray, Yd: np.ndarray, curv: np.ndarray) -> np.ndarray:
+    """``max_k ||dd_ik|| + E_sup_i ||Yd_k||_2`` per system and row, shape (S, m), from the steps that can reach it.
+
+    ``||Yd_k||_2`` (an eigenvalue of its p x p Gram matrix, ~3 us each) is computed only where the bounds
+    ``max_j ||Yd_k e_j|| <= ||Yd_k||_2 <= ||Yd_k||_F`` leave the step above both ``curv`` and the block's
+    best lower bound; the maximum is that of every step (the same products).
+
+    Parameters
+    ----------
+    dd : ndarray, shape (S, m, block)
+        ``||(Cu F)_i Z'_k R^-1/2||`` at each step k = a fine + c.
+    E_sup : ndarray, shape (S, m)
+    Yd : ndarray, shape (S, fine, M, coarse, p)
+        ``Z'_k R^-1/2`` at step k = a fine + c in ``[:, c, :, a]``.
+    curv : ndarray, shape (S, m)
+        The maximum so far (earlier blocks).
+    """
+    S, fine, _, _, p = Yd.shape
+    cols = np.square(Yd).sum(axis=2).transpose(0, 2, 1, 3).reshape(S, 1, -1, p)  # squared column norms, time order
+    slack = 1.0 + 1e-9  # the bounds a little wide, so that no rounding of them hides the maximising step
+    lower = dd + E_sup[:, :, None] * np.sqrt(cols.max(axis=3)) / slack
+    upper = dd + E_sup[:, :, None] * np.sqrt(cols.sum(axis=3)) * slack
+    floor = np.maximum(curv, lower.max(axis=2))
+    sys_i, step = np.nonzero(np.any(upper >= floor[:, :, None], axis=1))
+    out = np.zeros_like(curv)
+    if sys_i.size:
+        Yc = Yd[sys_i, step % fine, :, step // fine]  # (candidates, M, p)
+        zd = np.sqrt(np.linalg.eigvalsh(Yc.swapaxes(1, 2) @ Yc)[:, -1])
+        np.maximum.at(out, sys_i, dd[sys_i, :, step] + E_sup[sys_i] * zd[:, None])
+    return out
 
 
 def product_set_bound(K: np.ndarray, L: np.ndarray, P: np.ndarray, R: np.ndarray) -> np.ndarray:

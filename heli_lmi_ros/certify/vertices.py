@@ -1,7 +1,7 @@
 """Certificates of one controller ``u = K x_a + L r`` at every vertex of an uncertainty set.
 
 Per vertex (from K, L alone, with :mod:`heli_lmi_ros.certify.continuous`): closed-loop eigenvalues,
-``||T_rz||_inf`` and the exact step-set worst ``|u_i|``; the worst vertex of each is reported
+``||T_rz||_inf`` and the exact step-set worst ``|u_i|`` (every vertex's at once); the worst vertex of each is reported
 and ``all_passed`` holds only when every vertex passes every check.
 
 Per-vertex eigenvalues do not prove stability of the models *between* the vertices (a convex
@@ -22,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from heli_lmi_ros.certify.continuous import StepWorstCase, closed_loop, hinf_norm, step_set_worst_case
+from heli_lmi_ros.certify.continuous import StepWorstCase, closed_loop, hinf_norm, step_set_worst_cases
 from heli_lmi_ros.core.augmentation import TrackingSystem
 from heli_lmi_ros.model.hover import HeliModel
 
@@ -40,21 +40,33 @@ STEP_SET_MEMO = 1024
 def step_set_at(
     system: TrackingSystem, K: np.ndarray, L: np.ndarray, R: np.ndarray, omega: np.ndarray
 ) -> StepWorstCase:
-    """:func:`certify.continuous.step_set_worst_case` of ``system`` under (K, L), each loop computed once.
+    """:func:`certify.continuous.step_set_worst_case` of ``system`` under (K, L), each loop computed once."""
+    return step_sets_at([system], K, L, R, omega)[0]
+
+
+def step_sets_at(
+    systems: Sequence[TrackingSystem], K: np.ndarray, L: np.ndarray, R: np.ndarray, omega: np.ndarray
+) -> list[StepWorstCase]:
+    """:func:`certify.continuous.step_set_worst_case` of each system under (K, L), each loop computed once.
 
     The robust design's last check and the vertex certificates afterwards ask for the same loops (the final K, L
-    at every vertex): 65 of them, about as long as the three stage-1 SDPs.  The result is a function of the
-    closed loop's (A, B), K, L, R and omega alone, so it is remembered by their bytes and shapes: the same
-    computation, not a copy of the design's numbers.
+    at every vertex).  The result is a function of the closed loop's (A, B), K, L, R and omega alone, so it is
+    remembered by their bytes and shapes: the same computation, not a copy of the design's numbers.  The loops
+    not seen before are computed together (:func:`certify.continuous.step_set_worst_cases`).
     """
-    cl = closed_loop(system, K, L)
-    arrays = (cl.A, cl.B, K, L, R, omega)
-    key = tuple(repr(a.shape).encode() + np.ascontiguousarray(a, dtype=float).tobytes() for a in arrays)
-    if key not in _STEP_SETS:
-        if len(_STEP_SETS) >= STEP_SET_MEMO:
+    keys = []
+    for s in systems:
+        cl = closed_loop(s, K, L)
+        arrays = (cl.A, cl.B, K, L, R, omega)
+        keys.append(tuple(repr(a.shape).encode() + np.ascontiguousarray(a, dtype=float).tobytes() for a in arrays))
+    found = {key: _STEP_SETS[key] for key in keys if key in _STEP_SETS}
+    new = {key: s for key, s in zip(keys, systems, strict=True) if key not in found}
+    if new:
+        found.update(zip(new, step_set_worst_cases(list(new.values()), K, L, R, omega), strict=True))
+        if len(_STEP_SETS) + len(new) > STEP_SET_MEMO:
             _STEP_SETS.clear()
-        _STEP_SETS[key] = step_set_worst_case(system, K, L, R, omega)
-    return _STEP_SETS[key]
+        _STEP_SETS.update((key, found[key]) for key in list(new)[:STEP_SET_MEMO])
+    return [found[key] for key in keys]
 
 
 def most_violated(excess: np.ndarray, active: Sequence[int]) -> list[int]:
@@ -275,11 +287,13 @@ def certify_vertices(
     A_a, B2 = augmented(system, np.array([v.A for v in vertices]), np.array([v.B for v in vertices]))
     A_cl = A_a + B2 @ K
     abscissa = np.linalg.eigvals(A_cl).real.max(axis=1)
+    systems = [replace(system, A_a=A_v, B2=B_v) for A_v, B_v in zip(A_a, B2, strict=True)]
+    stable = np.nonzero(abscissa < 0.0)[0].tolist()
+    steps = dict(zip(stable, step_sets_at([systems[i] for i in stable], K, L, R, omega), strict=True))
     rows = []
-    for v, A_v, B_v, max_re in zip(vertices, A_a, B2, abscissa.tolist(), strict=True):
-        sys_v = replace(system, A_a=A_v, B2=B_v)
+    for i, (v, sys_v, max_re) in enumerate(zip(vertices, systems, abscissa.tolist(), strict=True)):
         hinf = hinf_norm(closed_loop(sys_v, K, L))[0] if max_re < 0.0 else math.inf
-        step = step_set_at(sys_v, K, L, R, omega).bound if max_re < 0.0 else np.full(K.shape[0], math.inf)
+        step = steps[i].bound if max_re < 0.0 else np.full(K.shape[0], math.inf)
         ok_hinf = math.isfinite(hinf) and (gamma is None or hinf <= gamma * (1.0 + 1e-6))
         rows.append(
             {

@@ -47,7 +47,7 @@ from scipy.linalg import cholesky, expm, solve_discrete_are
 from scipy.optimize import brentq, minimize_scalar
 
 from heli_lmi_ros.certify.continuous import closed_loop, hinf_norm
-from heli_lmi_ros.certify.vertices import most_violated, step_set_at, vertex_solver_options
+from heli_lmi_ros.certify.vertices import most_violated, step_sets_at, vertex_solver_options
 from heli_lmi_ros.core.augmentation import TrackingSystem
 from heli_lmi_ros.core.linalg import inverse_sqrt, spd_inverse, sym, zoh
 from heli_lmi_ros.core.reference import state_space
@@ -659,8 +659,8 @@ def synthesize_tracking(
         take the worst of them.  Empty: the nominal design.
     step_bound : callable, optional
         ``(system, K, L) -> float``: the rigorous worst ``|u_i|`` (or servo output) over the step set that
-        stage 3 holds to ``authority_margin``; default :func:`certify.vertices.step_set_at` on the system's own
-        continuous loop.  A sampled design passes its flying loop's (:func:`heli_lmi_ros.certify.sampled.step_set`).
+        stage 3 holds to ``authority_margin``; default :func:`certify.vertices.step_sets_at` on the systems' own
+        continuous loops.  A sampled design passes its flying loop's (:func:`heli_lmi_ros.certify.sampled.step_set`).
     stage1 : callable, optional
         ``(stage-1 solver) -> (q, K, X, status, solves)`` or None: chooses the integral weight instead of
         the authority-driven search of stage 3 (a sampled design chooses it by its margins); None from it
@@ -673,13 +673,15 @@ def synthesize_tracking(
         the computed ``||T_rz||_inf`` of the final gains on ``sys`` (no SDP gamma), ``X`` None.
     """
     name = "robust" if vertices else "tracking"
-    if step_bound is None:
-
-        def step_bound(s: TrackingSystem, K: np.ndarray, L: np.ndarray) -> float:
-            return float(step_set_at(s, K, L, R, omega).bound.max())
-
     # the nominal system first (its cost), then every vertex that differs from it
     systems = [sys] + [v for v in vertices if not (np.array_equal(v.A_a, sys.A_a) and np.array_equal(v.B2, sys.B2))]
+
+    def worst_bound(K: np.ndarray, L: np.ndarray) -> float:
+        """The rigorous step-set bound of stage 3 over every system (the default: all their loops at once)."""
+        if step_bound is None:
+            return max(float(wc.bound.max()) for wc in step_sets_at(systems, K, L, R, omega))
+        return max(step_bound(s, K, L) for s in systems)
+
     bad = unstabilisable_modes(sys)
     if bad:
         modes = ", ".join(f"{z.real:.3g}{z.imag:+.3g}j" for z in bad)
@@ -717,7 +719,7 @@ def synthesize_tracking(
         programs += n
         if L is None:
             return _failed(name, f"{name} design: the feedforward program failed at q=({q_text}) ({fstatus})")
-        bound = max(step_bound(s, K, L) for s in systems)
+        bound = worst_bound(K, L)
         if bound <= cfg.authority_margin:
             break
         u_max *= cfg.authority_margin / bound * (1.0 - 1e-3)
