@@ -78,6 +78,8 @@ used = {"stage1": [cp.get("stage1_rounds"), len(cp.get("stage1_vertices", []))],
         "stage2": [cp.get("stage2_rounds"), len(cp.get("stage2_vertices", []))],
         "lyapunov": [qs.get("rounds"), len(qs.get("active_vertices", []))]}
 print(json.dumps({"total_s": total, "status": gains.status, "solves": gains.solves, "vertices": len(design.vertices),
+                  "q_search": [round(q, 2) for q, _ in gains.report.get("q_search", [])],
+                  "q_predictor": gains.report.get("q_predictor"), "q": gains.report.get("integral_weight_q"),
                   "used": used,
                   "worst_vertex_step": (vc.get("worst") or {}).get("step_set_bound", {}).get("value"),
                   "nominal_step": max(certs["step_set_bound"]), "interior_step_max": max(inner),
@@ -123,8 +125,11 @@ def main() -> None:
     )
     head = " | ".join(KEYS) + " | step-set max |u_i|: nominal, worst vertex, worst interior sample"
     used = "rounds / vertices used: stage 1, stage 2, common P"
-    print(f"| design | vertices | SDPs | total s (median) | x nominal | {used} | {head} | status | 1-min load |")
-    print("|---" * (len(KEYS) + 9) + "|")
+    path = "q of the full stage-1 SDPs (sorted) -> q; predictor SDP: vertices at q"
+    print(
+        f"| design | vertices | SDPs | {path} | total s (median) | x nominal | {used} | {head} | status | 1-min load |"
+    )
+    print("|---" * (len(KEYS) + 10) + "|")
     nominal = None
     rows = [("tracking", {}), ("robust", {})]
     rows += [("robust-full", {})] * args.full + [("robust-eight", EIGHT_GROUPS)] * args.eight
@@ -142,8 +147,11 @@ def main() -> None:
             if runs[0]["vertices"]
             else "-"
         )
+        pred = runs[0]["q_predictor"]
+        q_path = " ".join(f"{q:g}" for q in runs[0]["q_search"]) + f" -> {runs[0]['q']:.4g}"
+        q_path += f"; {pred['vertices']} at {pred['q']:.4g}" if pred else ""
         print(
-            f"| {name} | {runs[0]['vertices']} | {runs[0]['solves']} | {med['total_s']:.1f} | "
+            f"| {name} | {runs[0]['vertices']} | {runs[0]['solves']} | {q_path} | {med['total_s']:.1f} | "
             + f"{med['total_s'] / nominal:.1f} | {rounds} | "
             + " | ".join(f"{med[k]:.1f}" for k in KEYS)
             + f" | {runs[0]['nominal_step']:.4f}, {runs[0]['worst_vertex_step'] or float('nan'):.4f}, "

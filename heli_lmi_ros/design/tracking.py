@@ -158,6 +158,8 @@ def sym_stack(M: np.ndarray) -> np.ndarray:
 
 #: Decision variables of the vertex SDP mixed together by one orthonormal transform (:func:`mixed_basis`).
 MIX_BLOCK = 8
+#: Share of the stage-1 dual mass whose vertices make the weight search's predictor SDP (:func:`_authority_weight`).
+PREDICTOR_DUAL_SHARE = 0.9
 
 
 def mixed_basis(N: int, m: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -226,7 +228,7 @@ class StateFeedbackLMI:
         self, sys: TrackingSystem, R: np.ndarray, cfg: TrackingConfig, vertices: Sequence[TrackingSystem] = ()
     ) -> None:
         N, n, p = sys.A_a.shape[0], sys.n, sys.p
-        self.cfg, self.sys = cfg, sys
+        self.cfg, self.sys, self.R = cfg, sys, R
         self.Rh = cholesky(R, lower=False)  # R^1/2 up to an orthogonal factor
         self.Bw = sys.B1 @ inverse_sqrt(R)  # B1 and C_t do not depend on the plant: one Bw for all
         self.Ct = self.Rh @ np.hstack([sys.C_t, np.zeros((p, p))])
@@ -249,6 +251,9 @@ class StateFeedbackLMI:
         self.q2 = cp.Parameter(p, nonneg=True)  # q_j^2 per tracked channel
         nominal = [] if len(self.active) == len(self.vertices) > 0 else [(sys.A_a, sys.B2)]
         plants = nominal + [(self.A_v[i], self.B_v[i]) for i in self.active]
+        labels = [-1] * len(nominal) + list(self.active)  # the vertex of each plant (-1: the nominal model)
+        per_plant = len(vertex_lmis(sys.A_a, sys.B2, np.eye(N), np.zeros((m, N)), self.Bw, cfg, np.block))
+        self.lmi_vertex = [v for v in labels for _ in range(per_plant)]  # the vertex of each LMI, in order
         if len(plants) > 1:  # mixed variables (mixed_basis: cones that share them), each LMI one coefficient matrix
             Xb, Wb, Yb = mixed_basis(N, m)
             z = cp.Variable(Xb.shape[0])
@@ -269,9 +274,26 @@ class StateFeedbackLMI:
         # trace(C_z X C_z^T) + trace(Y), Y >= w_u^2 W X^-1 W^T: z = [R^1/2 x_t; diag(q) R^1/2 xi; w_u u]
         Zu = cfg.control_weight * W
         cons = [X >> LMI_MARGIN * np.eye(N), sym(cp.bmat([[Y, Zu], [Zu.T, X]])) >> 0]
-        cons += [sym(M) << -LMI_MARGIN * np.eye(M.shape[0]) for M in lmis]
+        self.lmi_cons = [sym(M) << -LMI_MARGIN * np.eye(M.shape[0]) for M in lmis]
+        cons += self.lmi_cons
         cost = cp.trace(self.Ct @ X @ self.Ct.T) + self.q2 @ cp.diag(self.Ci @ X @ self.Ci.T) + cp.trace(Y)
         self.problem = cp.Problem(cp.Minimize(cost), cons)
+
+    def binding_vertices(self, share: float = PREDICTOR_DUAL_SHARE) -> list[int]:
+        """Return the fewest vertices whose LMIs carry ``share`` of the last solve's dual mass, the largest first.
+
+        The mass of a vertex is the Frobenius norm of its LMIs' dual matrices (their Lagrange multipliers): the
+        vertices the optimum leans on.  Empty before a solve or without vertices.
+        """
+        mass = np.zeros(len(self.vertices))
+        for v, con in zip(self.lmi_vertex, self.lmi_cons, strict=True):
+            if v >= 0 and con.dual_value is not None:
+                mass[v] += float(np.linalg.norm(con.dual_value))
+        if not mass.any():
+            return []
+        order = np.argsort(-mass, kind="stable")
+        count = int(np.searchsorted(np.cumsum(mass[order]), share * mass.sum())) + 1
+        return [int(i) for i in order[:count]]
 
     def solve(self, q: float | np.ndarray) -> tuple[np.ndarray | None, np.ndarray | None, str]:
         """K (m, n+p) and X (n+p, n+p) at integral weight q (one, or one per channel: shape (p,)).
@@ -699,6 +721,7 @@ def synthesize_tracking(
     lmi = SampledStateFeedback(sys, R, cfg) if sys.Ts > 0.0 else StateFeedbackLMI(sys, R, cfg, vertices)
     target = cfg.authority_margin * (1.0 - GRID_MARGIN)
     tried: dict[float, tuple[Any, ...]] = {}
+    predictor: dict[str, Any] = {}
     if stage1 is not None:
         chosen = stage1(lmi)
         if chosen is None:
@@ -706,7 +729,7 @@ def synthesize_tracking(
             return replace(_failed(name, reason), stage1_failed=True)
         q, K, X, status, solves = chosen
     else:
-        found = _authority_weight(lmi, systems, R, omega, cfg, target, name)
+        found = _authority_weight(lmi, systems, R, omega, cfg, target, name, predictor)
         if isinstance(found, SynthesisResult):
             return found
         q, K, X, status, solves, tried = found
@@ -748,6 +771,7 @@ def synthesize_tracking(
             "integral_weight_q": q if isinstance(q, float) else [float(v) for v in q],
             "weight_search": cfg.weight_search,
             "q_search": sorted((math.exp(x), v[3]) for x, v in tried.items()),
+            "q_predictor": predictor or None,
             "tracking_cost": cost,
             "grid_u_max": u_max,
             "feedforward_programs": programs,
@@ -832,13 +856,23 @@ def _authority_weight(
     cfg: TrackingConfig,
     target: float,
     name: str,
+    predictor: dict[str, Any],
 ) -> tuple[Any, ...] | SynthesisResult:
     """Stage 3's search: the q whose least-squares L just reaches ``target`` (module docstring).
 
-    Returns ``(q, K, X, status, solves, tried)`` or the failed :class:`SynthesisResult`.
+    Returns ``(q, K, X, status, solves, tried)`` or the failed :class:`SynthesisResult`; ``predictor`` receives
+    the first step's prediction (:func:`_predicted_step`: its vertices, q, peak, slope and predicted q), if any.
     """
     sys = systems[0]
     tried: dict[float, tuple[Any, ...]] = {}
+
+    def peak_at(K: np.ndarray) -> float:
+        """The least-squares L's grid peak over every system (the cost is the nominal model's)."""
+        maps = stacked_maps(systems[:1], K, R, omega, cfg)
+        L = least_squares_L(maps, sys.m)
+        return float(
+            (step_responses(systems, K, L, R, omega, cfg)[1] if len(systems) > 1 else grid_peak(maps, L, sys.m)).max()
+        )
 
     def excess(log_q: float) -> float:
         if log_q in tried:  # brentq re-evaluates the bracket's ends
@@ -847,11 +881,7 @@ def _authority_weight(
         if K is None:
             tried[log_q] = (None, None, status, math.inf)
             return math.inf
-        maps = stacked_maps(systems[:1], K, R, omega, cfg)  # the cost is the nominal model's
-        L = least_squares_L(maps, sys.m)
-        peak = float(
-            (step_responses(systems, K, L, R, omega, cfg)[1] if len(systems) > 1 else grid_peak(maps, L, sys.m)).max()
-        )
+        peak = peak_at(K)
         tried[log_q] = (K, X, status, peak)
         if abs(peak - target) <= cfg.search_ftol * target:
             raise _TargetReachedError
@@ -860,12 +890,15 @@ def _authority_weight(
     lo, hi = (math.log(v) for v in cfg.integral_range)
     # Bracket the root from the initial weight outwards in steps of log 3, then Brent's method; stop as
     # soon as the least-squares peak is within search_ftol of the target (stage 2 enforces it exactly).
+    # Over many vertices the first step is predicted instead (:func:`_predicted_step`).
     a = b = math.log(cfg.initial_weight)
     try:
         fa = fb = excess(a)
         step = math.log(3.0) if fa < 0.0 else -math.log(3.0)
+        jump = _predicted_step(lmi, peak_at, a, fa + target, target, step, predictor) if math.isfinite(fa) else None
         while math.isfinite(fa):
-            b = min(max(a + step, lo), hi)
+            b = min(max(a + (step if jump is None else jump), lo), hi)
+            jump = None
             fb = excess(b)
             if b == a or not math.isfinite(fb) or (fa < 0.0) != (fb < 0.0):
                 break
@@ -882,7 +915,7 @@ def _authority_weight(
     log_q = min((x for x, v in tried.items() if v[0] is not None), key=lambda x: abs(tried[x][3] - target))
     K, X, status, _ = tried[log_q]
     q: float | np.ndarray = math.exp(log_q)
-    solves = len(tried)
+    solves = len(tried) + bool(predictor)  # the predictor's SDP too
     if cfg.weight_search == "per_channel":
         found = per_channel_weights(lmi, systems, R, omega, cfg, q, target)
         if found is None:
@@ -890,6 +923,42 @@ def _authority_weight(
         q, K, X, status, n = found
         solves += n
     return q, K, X, status, solves, tried
+
+
+def _predicted_step(
+    lmi: Any,
+    peak_at: Callable[[np.ndarray], float],
+    x0: float,
+    peak0: float,
+    target: float,
+    step: float,
+    report: dict[str, Any],
+) -> float | None:
+    """First step of the weight search on log q, from a stage-1 SDP over the vertices the first solve leans on.
+
+    The vertices carrying PREDICTOR_DUAL_SHARE of the first solve's dual mass
+    (:meth:`StateFeedbackLMI.binding_vertices`) make a smaller SDP whose peak moves with q as the full one's.  It is
+    solved at ``x0 + step`` (the step the search would take), and the log-log secant through ``(x0, peak0)`` and that
+    point predicts the root.  The predictor only places the next full solve: the search's stopping rule and
+    bracketing are unchanged, and a full solve at the predicted q that misses the tolerance continues the search from
+    there.  None (the plain step) without vertices, when the binding set is not smaller than half of them, or when
+    the smaller SDP's peak does not rise with q.
+    """
+    vertices = lmi.binding_vertices() if isinstance(lmi, StateFeedbackLMI) and lmi.vertices else []
+    if not vertices or 2 * len(vertices) > len(lmi.vertices):
+        return None
+    small = StateFeedbackLMI(lmi.sys, lmi.R, lmi.cfg, [lmi.vertices[i] for i in vertices])
+    report.update(vertices=len(vertices), q=math.exp(x0 + step))
+    K, _, _ = small.solve(report["q"])
+    if K is None:
+        return None
+    report["peak"] = peak = peak_at(K)
+    report["slope"] = slope = (math.log(peak) - math.log(peak0)) / step  # d log(peak) / d log(q), smaller SDP
+    if not slope > 0.0:
+        return None
+    predicted = (math.log(target) - math.log(peak0)) / slope
+    report["predicted_q"] = math.exp(x0 + predicted)
+    return predicted
 
 
 def cone_limited_gains(
