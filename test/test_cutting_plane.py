@@ -7,6 +7,7 @@ functions; each cutting plane by the all-vertex program it relaxes.
 from __future__ import annotations
 
 import itertools
+import math
 from dataclasses import replace
 
 import numpy as np
@@ -20,10 +21,13 @@ from heli_lmi_ros.design.hinf import LMI_MARGIN
 from heli_lmi_ros.design.robust_checks import vertex_systems
 from heli_lmi_ros.design.tracking import (
     MIX_BLOCK,
+    PREDICTOR_DUAL_SHARE,
     ConeSet,
     StateFeedbackLMI,
+    _predicted_step,
     feedforward,
     grid_peak,
+    least_squares_L,
     lmi_eigs,
     mixed_basis,
     stacked_maps,
@@ -251,3 +255,58 @@ def test_the_vertex_sdp_in_matrix_form_is_the_sdp_in_x_w_y(set8):
     np.testing.assert_allclose(X, Xr.value, rtol=0, atol=1e-4 * np.abs(Xr.value).max())
     K0 = Wr.value @ np.linalg.inv(Xr.value)
     np.testing.assert_allclose(K, K0, rtol=0, atol=1e-4 * np.abs(K0).max())
+
+
+def test_binding_vertices_are_the_fewest_that_carry_the_dual_share(set8):
+    design = set8[0]
+    systems = vertex_systems(design.system, design.vertices)
+    lmi = StateFeedbackLMI(design.system, design.R, design.tracking, systems)
+    assert lmi.binding_vertices() == []  # no solve yet: no duals
+    assert lmi.solve(50.0)[0] is not None
+    # every vertex active, one decay LMI each, in vertex order after X > 0 and the cost's Schur block
+    duals = [c.dual_value for c in lmi.problem.constraints[2:]]
+    assert len(duals) == len(systems)
+    mass = np.array([np.linalg.norm(d) for d in duals])
+    for share in (0.5, PREDICTOR_DUAL_SHARE, 0.999):
+        got = lmi.binding_vertices(share)
+        # brute force over every subset: the fewest vertices with that share of the mass, the heaviest of them
+        need = min(
+            (
+                c
+                for n in range(1, 9)
+                for c in itertools.combinations(range(8), n)
+                if mass[list(c)].sum() >= share * mass.sum()
+            ),
+            key=lambda c: (len(c), -mass[list(c)].sum()),
+        )
+        assert sorted(got) == sorted(need) and list(mass[got]) == sorted(mass[got], reverse=True)
+
+
+def test_the_predicted_step_is_the_log_log_secant_through_the_smaller_sdp(set8, monkeypatch):
+    design = set8[0]
+    sys, R, omega, cfg = design.system, design.R, design.omega, design.tracking
+    systems = vertex_systems(sys, design.vertices)
+
+    def peak_at(K):  # the search's peak: the nominal least-squares L, every system's grid peak
+        L = least_squares_L(stacked_maps([sys], K, R, omega, cfg), sys.m)
+        return float(step_responses([sys, *systems], K, L, R, omega, cfg)[1].max())
+
+    lmi = StateFeedbackLMI(sys, R, cfg, systems)
+    x0, step, target = math.log(50.0), -math.log(3.0), 0.7
+    peak0 = peak_at(lmi.solve(50.0)[0])
+    heavy = lmi.binding_vertices(0.5)
+    assert 0 < len(heavy) <= len(systems) // 2
+    monkeypatch.setattr(StateFeedbackLMI, "binding_vertices", lambda self: heavy)
+    report = {}
+    jump = _predicted_step(lmi, peak_at, x0, peak0, target, step, report)
+    # the referee: the SDP over those vertices at q0 / 3, and the straight line through both points in log-log
+    peak1 = peak_at(StateFeedbackLMI(sys, R, cfg, [systems[i] for i in heavy]).solve(50.0 / 3.0)[0])
+    slope = math.log(peak1 / peak0) / step
+    assert slope > 0.0 and report["vertices"] == len(heavy) and report["q"] == pytest.approx(50.0 / 3.0)
+    assert report["peak"] == pytest.approx(peak1, rel=1e-9) and jump == pytest.approx(math.log(target / peak0) / slope)
+    assert report["predicted_q"] == pytest.approx(50.0 * math.exp(jump))
+    # a peak that does not rise with q predicts nothing (the plain step is taken)
+    assert _predicted_step(lmi, lambda K: 2.0 * peak0, x0, peak0, target, step, {}) is None
+    # nor does a binding set of more than half of the vertices
+    monkeypatch.setattr(StateFeedbackLMI, "binding_vertices", lambda self: list(range(len(systems) // 2 + 1)))
+    assert _predicted_step(lmi, peak_at, x0, peak0, target, step, {}) is None
