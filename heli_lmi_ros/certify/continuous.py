@@ -283,10 +283,12 @@ def _step_set_chunk(
     Pc[:, 0], Sc[:, 0] = np.eye(M), 0.0
     for c in range(1, fine + 1):
         Pc[:, c], Sc[:, c] = Phi @ Pc[:, c - 1], Phi @ Sc[:, c - 1] + Gam @ Rm12
-    CuP = (Cu @ Pc[:, 1:]).reshape(S, fine * m, M)  # u at the ends of the steps: c = 1 .. fine
+    # per c one product of shape (., M) @ (M, coarse p): small enough for BLAS to keep it on one thread, which a
+    # shared machine needs (two threads took 4-6x the CPU time on two loaded cores)
+    CuP = Cu @ Pc[:, 1:]  # u at the ends of the steps: c = 1 .. fine, (S, fine, m, M)
     CuS = (Cu @ Sc[:, 1:])[:, :, :, None, :]
-    Pd = Pc[:, :fine].reshape(S, fine * M, M)  # Z' at their left ends: c = 0 .. fine - 1
-    CuFP = (CuF[:, None] @ Pc[:, :fine]).reshape(S, fine * m, M)
+    Pd = Pc[:, :fine]  # Z' at their left ends: c = 0 .. fine - 1
+    CuFP = CuF[:, None] @ Pd
     Pf, Sf = Pc[:, fine], np.concatenate([Sc[:, fine], np.zeros((S, M, p))], axis=2)
     Q = np.concatenate([np.zeros((S, M, p)), np.broadcast_to(G @ Rm12, (S, M, p))], axis=2)  # [Z_k, Z'_k] R^-1/2
     peak, t_peak, curv = np.zeros((S, m)), np.zeros((S, m)), np.zeros((S, m))
@@ -304,7 +306,7 @@ def _step_set_chunk(
         for a in range(coarse):
             Qa[:, :, a] = Q
             Q = Pf @ Q + Sf
-        Za, Da = (np.ascontiguousarray(Qa[..., h]).reshape(s, M, coarse * p) for h in (slice(p), slice(p, None)))
+        Za, Da = (np.ascontiguousarray(Qa[..., h]).reshape(s, 1, M, coarse * p) for h in (slice(p), slice(p, None)))
         # u, (Cu F) Z' and Z' at every step, (s, fine, ., coarse, p): step k + a fine + c at [:, c, :, a]
         H = (CuP @ Za).reshape(s, fine, m, coarse, p) + CuS
         dd = np.linalg.norm((CuFP @ Da).reshape(s, fine, m, coarse, p), axis=4)
