@@ -52,17 +52,19 @@ def timed(owner, name, key):
 timed(td.StateFeedbackLMI, "solve", "stage1_sdps_s")
 timed(td, "stacked_maps", "stage2_maps_s")
 timed(td, "feedforward", "stage2_cone_programs_s")
-timed(td, "step_sets_at", "rigorous_step_bound_s")
+for name in ("step_sets_at", "step_set_at"):  # the stacked loops, or one loop at a time (the code before them)
+    if hasattr(td, name):
+        timed(td, name, "rigorous_step_bound_s")
 timed(dm, "certify", "nominal_certificates_s")
 timed(dm, "robust_certificates", "vertex_certificates_s")
 params = validate({**load_config("config/heli_lmi_robust.yaml"), "design": sys.argv[1].split("-")[0],
                    **json.loads(sys.argv[3])})
-t0 = time.perf_counter()
+t0, c0 = time.perf_counter(), time.process_time()
 design = dm.build_design(params)
 if sys.argv[1].endswith("-full"):
     design = replace(design, tracking=replace(design.tracking, stage1_cuts=False, stage2_cuts=False))
 gains, certs = dm.run_synthesis(design, arbitrary_references=False)
-total = time.perf_counter() - t0
+total, cpu = time.perf_counter() - t0, time.process_time() - c0
 vc = certs.get("vertex_certificates") or {}
 # interior models: the step-set bound is shown at the vertices only (not affine in (A, B)); sample the hull
 from heli_lmi_ros.certify.continuous import step_set_worst_cases
@@ -77,7 +79,8 @@ qs = vc.get("quadratic_stability") or {}
 used = {"stage1": [cp.get("stage1_rounds"), len(cp.get("stage1_vertices", []))],
         "stage2": [cp.get("stage2_rounds"), len(cp.get("stage2_vertices", []))],
         "lyapunov": [qs.get("rounds"), len(qs.get("active_vertices", []))]}
-print(json.dumps({"total_s": total, "status": gains.status, "solves": gains.solves, "vertices": len(design.vertices),
+print(json.dumps({"total_s": total, "cpu_s": cpu, "status": gains.status, "solves": gains.solves,
+                  "vertices": len(design.vertices),
                   "q_search": [round(q, 2) for q, _ in gains.report.get("q_search", [])],
                   "q_predictor": gains.report.get("q_predictor"), "q": gains.report.get("integral_weight_q"),
                   "used": used,
@@ -127,9 +130,10 @@ def main() -> None:
     used = "rounds / vertices used: stage 1, stage 2, common P"
     path = "q of the full stage-1 SDPs (sorted) -> q; predictor SDP: vertices at q"
     print(
-        f"| design | vertices | SDPs | {path} | total s (median) | x nominal | {used} | {head} | status | 1-min load |"
+        f"| design | vertices | SDPs | {path} | total s (median) | x nominal | CPU s, all threads | x nominal | {used} "
+        + f"| {head} | status | 1-min load |"
     )
-    print("|---" * (len(KEYS) + 10) + "|")
+    print("|---" * (len(KEYS) + 12) + "|")
     nominal = None
     rows = [("tracking", {}), ("robust", {})]
     rows += [("robust-full", {})] * args.full + [("robust-eight", EIGHT_GROUPS)] * args.eight
@@ -139,20 +143,20 @@ def main() -> None:
             cmd = [sys.executable, "-c", SNIPPET, name, str(args.interior), json.dumps(extra)]
             out = subprocess.run(cmd, capture_output=True, text=True, check=True, env=env)
             runs.append(json.loads(out.stdout.strip().splitlines()[-1]))
-        med = {k: statistics.median(r.get(k, 0.0) for r in runs) for k in ("total_s", *KEYS)}
-        nominal = nominal or med["total_s"]
+        med = {k: statistics.median(r.get(k, 0.0) for r in runs) for k in ("total_s", "cpu_s", *KEYS)}
+        nominal = nominal or (med["total_s"], med["cpu_s"])
         u = runs[0]["used"]
         rounds = (
             ", ".join(f"{u[k][0]} / {u[k][1]}" for k in ("stage1", "stage2", "lyapunov"))
             if runs[0]["vertices"]
             else "-"
         )
-        pred = runs[0]["q_predictor"]
+        pred = runs[0].get("q_predictor")
         q_path = " ".join(f"{q:g}" for q in runs[0]["q_search"]) + f" -> {runs[0]['q']:.4g}"
         q_path += f"; {pred['vertices']} at {pred['q']:.4g}" if pred else ""
         print(
             f"| {name} | {runs[0]['vertices']} | {runs[0]['solves']} | {q_path} | {med['total_s']:.1f} | "
-            + f"{med['total_s'] / nominal:.1f} | {rounds} | "
+            + f"{med['total_s'] / nominal[0]:.1f} | {med['cpu_s']:.1f} | {med['cpu_s'] / nominal[1]:.1f} | {rounds} | "
             + " | ".join(f"{med[k]:.1f}" for k in KEYS)
             + f" | {runs[0]['nominal_step']:.4f}, {runs[0]['worst_vertex_step'] or float('nan'):.4f}, "
             + f"{runs[0]['interior_step_max']:.4f} | {runs[0]['status']} | "

@@ -699,7 +699,7 @@ def synthesize_tracking(
     systems = [sys] + [v for v in vertices if not (np.array_equal(v.A_a, sys.A_a) and np.array_equal(v.B2, sys.B2))]
 
     def worst_bound(K: np.ndarray, L: np.ndarray) -> float:
-        """The rigorous step-set bound of stage 3 over every system (the default: all their loops at once)."""
+        """Return the rigorous step-set bound of stage 3 over every system (the default: all their loops at once)."""
         if step_bound is None:
             return max(float(wc.bound.max()) for wc in step_sets_at(systems, K, L, R, omega))
         return max(step_bound(s, K, L) for s in systems)
@@ -867,7 +867,7 @@ def _authority_weight(
     tried: dict[float, tuple[Any, ...]] = {}
 
     def peak_at(K: np.ndarray) -> float:
-        """The least-squares L's grid peak over every system (the cost is the nominal model's)."""
+        """Return the least-squares L's grid peak over every system (the cost is the nominal model's)."""
         maps = stacked_maps(systems[:1], K, R, omega, cfg)
         L = least_squares_L(maps, sys.m)
         return float(
