@@ -86,3 +86,20 @@ def test_the_grid_peak_is_the_sampled_response_of_scipys_exponential(loops):
         assert np.all(wc.bound >= wc.peak)
         # the worst targets lie on the boundary of E(R): c^T R c = 1
         np.testing.assert_allclose(np.linalg.norm(wc.c_worst @ np.linalg.cholesky(R), axis=1), 1.0, rtol=1e-12)
+
+
+def test_the_curvature_maximum_is_that_of_every_step(loops, monkeypatch):
+    systems, K, L, R, omega = loops
+    got = step_set_worst_cases(systems, K, L, R, omega)
+
+    def every_step(dd, E_sup, Yd, curv):  # the referee: ||Z' R^-1/2||_2 by SVD at every step, no bounds
+        S, fine, M, coarse, p = Yd.shape
+        steps = Yd.transpose(0, 3, 1, 2, 4).reshape(S, coarse * fine, M, p)  # time order a fine + c
+        return (dd + E_sup[:, :, None] * np.linalg.norm(steps, 2, axis=(2, 3))[:, None, :]).max(axis=2)
+
+    monkeypatch.setattr(continuous, "_curvature_sup", every_step)
+    for a, b in zip(got, step_set_worst_cases(systems, K, L, R, omega), strict=True):
+        # the bound's curvature term dt^2/8 sup||h''|| is ~1e-4 of the peak here: an SVD and an eigenvalue of the
+        # Gram matrix agree to ~1e-15 of ||Z'||, far below it
+        np.testing.assert_allclose(a.bound, b.bound, rtol=1e-12, atol=0.0)
+        assert np.all(a.bound - a.peak > 1e-6 * a.peak)  # the curvature term is there to be checked
