@@ -10,6 +10,7 @@ import yaml
 from models import write_model_with
 
 from heli_lmi_ros.bag.messages import measured_state
+from heli_lmi_ros.certify.sampled import flying_loop, spectral_radius
 from heli_lmi_ros.errors import ConfigError
 from heli_lmi_ros.model.actuators import IDEAL_PARAMS
 from heli_lmi_ros.paths import config_file
@@ -122,6 +123,31 @@ def test_vectorised_attitude_round_trip_equals_the_message_one():
     assert np.abs(ref[:, 10]).max() <= np.pi and np.abs(x[:, 10]).max() > np.pi
 
 
+def test_the_round_trip_passes_the_angles_through_where_it_cannot_wrap():
+    """Inside ROUND_TRIP_PASS the angles are kept, within the message round trip's own rounding; beyond, wrapped.
+
+    The bound: the quaternion's components carry a few eps each (sums of products of rounded sines and cosines),
+    and the Euler angles recovered from them divide that by cos(theta) (atan2's arguments are of size cos(theta),
+    asin's slope is 1 / cos(theta)): 8 eps / cos(theta), twice the largest seen over 200 000 states.
+    """
+    rng = np.random.default_rng(8)
+    x = rng.normal(size=(2000, 11))
+    phi, theta, psi = campaign._EULER
+    x[:, [phi, psi]] = rng.uniform(-2.999, 2.999, (2000, 2))
+    x[:, theta] = rng.uniform(-1.499, 1.499, 2000)
+    x[:3, [phi, theta, psi]] = [[3.0, 0.1, 0.2], [0.1, -1.5, 0.2], [0.1, 0.2, 3.5]]  # on or past a bound
+    x[3:5, [phi, theta, psi]] = [[0.1, np.pi / 2, 0.2], [0.2, -np.pi / 2, 0.2]]  # sin(theta) rounds beyond +-1
+    out = campaign.measured_states(x)
+    ref = np.array([measured_state(row) for row in x])
+    assert out[3, theta] == np.pi / 2 and out[4, theta] == -np.pi / 2 and np.isfinite(out[3:5]).all()  # clipped
+    x, out, ref = np.delete(x, [3, 4], axis=0), np.delete(out, [3, 4], axis=0), np.delete(ref, [3, 4], axis=0)
+    np.testing.assert_array_equal(out[3:, [phi, theta, psi]], x[3:, [phi, theta, psi]])  # passed through
+    bound = 8 * np.finfo(float).eps / np.cos(x[3:, theta])
+    assert (np.abs(out[3:] - ref[3:]) <= bound[:, None]).all()
+    np.testing.assert_allclose(out[:3], ref[:3], rtol=0, atol=1e-14)  # the round trip itself
+    assert out[2, psi] == pytest.approx(3.5 - 2 * np.pi, abs=1e-14) and not (out[:, campaign._FLAP]).any()
+
+
 def test_batched_loop_that_flies_equals_the_single_runs(flying, tmp_path):
     """Servos, delay line, replica and FIR taps in the batch: each sample is its embedded run (Plant + Controller)."""
     design, gains, certs = flying
@@ -140,3 +166,41 @@ def test_batched_loop_that_flies_equals_the_single_runs(flying, tmp_path):
     eig = campaign.max_real_eig(design, np.stack([m.A for m in models]), np.stack([m.B for m in models]), gains.K)
     assert np.all(eig < 0.0)
     assert eig[0] != eig[1]
+
+
+def test_each_sample_flies_its_own_actuator_and_the_replica_stays_nominal(flying):
+    """Per-sample servos and delay: max_real_eig against the flying loop built per sample with the nominal replica.
+
+    A sample's figures do not depend on its batch (rows with other delays cut elsewhere), and the actuator's
+    draws change the runs but not the models.  The nonlinear campaign refuses the actuator groups.
+    """
+    design, gains, _ = flying
+    groups = {"uncertainty_servo_omega": 0.2, "uncertainty_actuator_delay": [0.02, 0.05]}
+    params = validate({"uncertainty_bounds": [0.1], "duration": 2.0, **groups})
+    task = prepare(params, design, gains.K, gains.L, seed=2, lags=gains.lags)
+    out = campaign.run_batch(task, 0, 3)
+    spec, C_t = design.loop, design.system.C_t[:, : design.model.A.shape[0]]
+    zero = np.zeros((gains.K.shape[0], C_t.shape[0]))  # the margins' loop: K alone
+    for i in range(3):
+        act = task.uset.sample_actuator(i, 2, spec.actuator)
+        A, B = task.uset.sample(i, 2)
+        loop = flying_loop(replace(design.model, A=A, B=B), act, spec.actuator, spec.Ts, C_t, gains.K, zero)
+        assert out["max_real_eig"][i] == pytest.approx(np.log(spectral_radius(loop.closed)) / spec.Ts, rel=1e-12)
+    alone = campaign.run_batch(task, 2, 3)
+    for key in ("ise", "peak_error", "peak_u", "max_real_eig"):
+        np.testing.assert_allclose(alone[key][0], out[key][2], rtol=1e-9, atol=0)
+    nominal = campaign.run_batch(
+        prepare(
+            validate({**params, "uncertainty_servo_omega": 0.0, "uncertainty_actuator_delay": [0.0, 0.0]}),
+            design,
+            gains.K,
+            gains.L,
+            seed=2,
+            lags=gains.lags,
+        ),
+        0,
+        3,
+    )
+    assert (np.abs(nominal["ise"] - out["ise"]) > 1e-6 * np.abs(out["ise"])).all()
+    with pytest.raises(ConfigError, match="the actuator's uncertainty is flown on the linear plant only"):
+        prepare(params, design, gains.K, gains.L, seed=2, lags=gains.lags, plant="nonlinear")

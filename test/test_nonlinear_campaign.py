@@ -20,6 +20,7 @@ from heli_lmi_ros.sim.campaign import (
     evaluate_nonlinear,
     physical_scales,
     prepare,
+    run_batch,
     sample_heli,
     simulate_nonlinear_batch,
     summarise,
@@ -103,6 +104,21 @@ def test_batch_rows_equal_single_nonlinear_plant_runs(flying):
     assert np.abs(run.x[0] - run.x[1]).max() > 1e-4  # two different helicopters
 
 
+def test_a_nonlinear_batch_is_its_samples_and_the_nominal_flown_together(flying):
+    """run_batch of a nonlinear campaign: samples 1 and 2 (sample_heli) and the nominal as a last row."""
+    design, gains, _ = flying
+    task = prepare(validate(PARAMS), design, gains.K, gains.L, seed=3, lags=gains.lags, plant="nonlinear")
+    out = run_batch(task, 1, 3, nominal=True)
+    ref = evaluate_nonlinear(task, [sample_heli(task, 1), sample_heli(task, 2)], nominal=True)
+    assert set(out) == set(ref) and set(out["nominal"]) == set(ref["nominal"])
+    for key in ref:
+        if key != "nominal":
+            np.testing.assert_array_equal(out[key], ref[key], err_msg=key)
+    for key in ref["nominal"]:
+        np.testing.assert_array_equal(out["nominal"][key], ref["nominal"][key], err_msg=key)
+    assert out["ise"].shape == (2, 4) and np.abs(out["ise"][0] - out["ise"][1]).max() > 0.0
+
+
 def test_a_diverging_or_untrimmable_sample_is_counted_not_a_crash(flying):
     design, gains, _ = flying
     task = prepare(validate(PARAMS), design, gains.K, gains.L, seed=3, lags=gains.lags, plant="nonlinear")
@@ -117,6 +133,12 @@ def test_a_diverging_or_untrimmable_sample_is_counted_not_a_crash(flying):
     assert np.isinf(out["ise"][1:]).all() and np.isfinite(out["ise"][0]).all()
     np.testing.assert_allclose(out["ise"][0], alone["ise"][0], rtol=1e-12)  # rows do not leak into each other
     np.testing.assert_allclose(out["envelope_sum"], alone["envelope_sum"], rtol=0, atol=1e-12)  # diverged left out
+    # the nominal as a row after them: its figures its own run's (to the batch's round-off), and out of the envelope
+    both = evaluate_nonlinear(task, [reversed_cyclic, no_cyclic], nominal=True)
+    assert both["diverged"].tolist() == [True, True] and both["nominal"]["diverged"].tolist() == [False]
+    for key in ("ise", "peak_error", "peak_u", "saturated_fraction", "envelope_sum"):
+        np.testing.assert_allclose(both["nominal"][key], alone[key], rtol=1e-12, atol=1e-12, err_msg=key)
+    assert np.isinf(both["envelope_min"]).all() and not both["envelope_sum"].any()  # no sample flew to the end
     summary = summarise(out, design, alone)
     assert summary["unstable"] == 2 and summary["stable_fraction"] == pytest.approx(1.0 / 3.0)
     assert summary["ise"]["u"]["max"] == np.inf and "max_real_eig" not in summary

@@ -19,7 +19,7 @@ def cmd_campaign(args: argparse.Namespace) -> int:
     from heli_lmi_ros.figures.campaign import write_campaign_figure
     from heli_lmi_ros.model.uncertainty import from_params
     from heli_lmi_ros.pipeline import build_design
-    from heli_lmi_ros.sim.campaign import evaluate, evaluate_nonlinear, prepare, run_campaign, summarise, unvaried_keys
+    from heli_lmi_ros.sim.campaign import prepare, run_campaign, summarise, unvaried_keys
 
     params = load_params(args)
     samples = params["campaign_samples"] if args.samples is None else args.samples
@@ -40,10 +40,9 @@ def cmd_campaign(args: argparse.Namespace) -> int:
     gains, certs = flown_gains(args, params, design)
     task = prepare(params, design, gains.K, gains.L, seed, gains.lags, params["plant_model"])
     t0 = time.perf_counter()
-    result = run_campaign(task, samples, batch, args.scheduler)
+    result = run_campaign(task, samples, batch, args.scheduler, nominal=True)
     wall = time.perf_counter() - t0
-    m = design.model
-    nominal = evaluate(task, m.A[None], m.B[None]) if task.heli is None else evaluate_nonlinear(task, [task.heli])
+    nominal = result.pop("nominal")
     s = design.system
     report: dict[str, Any] = {
         "samples": samples,
@@ -51,6 +50,7 @@ def cmd_campaign(args: argparse.Namespace) -> int:
         "plant": params["plant_model"],
         "vertex_count": task.uset.vertex_count,
         "groups": {g.name: {"keys": list(g.keys), "delta": g.delta} for g in task.uset.groups},
+        "actuator_groups": task.uset.actuator.describe(),  # each sample's servo factor and delay ranges
         "model_files": [nom.name for nom in task.uset.nominals],
         "gamma": gains.gamma,
         "gains": args.gains_file or "synthesised",
@@ -81,7 +81,8 @@ def cmd_campaign(args: argparse.Namespace) -> int:
 def _print_campaign(rep: dict[str, Any], tracked: Sequence[str], inputs: Sequence[str]) -> None:
     s = rep["summary"]
     print(
-        f"campaign: {rep['samples']} models (seed {rep['seed']}, {len(rep['groups'])} uncertain group(s), "
+        f"campaign: {rep['samples']} models (seed {rep['seed']}, "
+        f"{len(rep['groups']) + len(rep['actuator_groups'])} uncertain group(s), "
         f"{rep['vertex_count']} vertices) in {rep['campaign_wall_time_s']:.2f} s: "
         f"{s['unstable']} unstable, {s['saturated']} saturated; gains {rep['gains']}"
     )
