@@ -8,7 +8,7 @@
 /**:
   ros__parameters:
     design: robust                                      # certified mode; 'tracking' = nominal design
-    authority_margin: 0.97                              # step-set worst |u_i| <= 0.97 at every vertex (goal <= 1)
+    authority_margin: 0.96                              # step-set worst |u_i| <= 0.96 at every vertex (goal <= 1)
     uncertainty_groups:
       - "force:Xu,Xa,Yv,Yb,Za,Zb,Zw,Zr"                 # force derivatives (Xa = -g, Yb = g: thrust-tilt, +-20 % too)
       - "moment:Lu,Lv,Lb,Lw,Mu,Mv,Ma,Mw,Nv,Np,Nw,Nr"    # moment derivatives (hub stiffness Lb, Ma; yaw Nv..Nr)

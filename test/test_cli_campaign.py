@@ -23,7 +23,7 @@ def test_campaign_json_files_and_exit_status(tmp_path, capsys):
     # (benchmarks/bench_robust.py), test_robust_design covers it on small sets.
     config = yaml.safe_load(open(ROBUST, encoding="utf-8"))
     config["/**"]["ros__parameters"]["design"] = "tracking"
-    # at authority 0.97 the nominal design of the ideal loop tolerates 14.9 ms of extra delay, not 20
+    # at authority 0.96 the nominal design of the ideal loop tolerates 15.3 ms of extra delay, not 20
     config["/**"]["ros__parameters"]["margin_delay"] = 0.01
     nominal_gains = tmp_path / "robust_set_nominal_gains.yaml"
     nominal_gains.write_text(yaml.safe_dump(config))
