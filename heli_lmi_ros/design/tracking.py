@@ -856,15 +856,17 @@ def _authority_weight(
     cfg: TrackingConfig,
     target: float,
     name: str,
-    predictor: dict[str, Any],
+    predictor: dict[str, Any] | None = None,
 ) -> tuple[Any, ...] | SynthesisResult:
     """Stage 3's search: the q whose least-squares L just reaches ``target`` (module docstring).
 
     Returns ``(q, K, X, status, solves, tried)`` or the failed :class:`SynthesisResult`; ``predictor`` receives
-    the first step's prediction (:func:`_predicted_step`: its vertices, q, peak, slope and predicted q), if any.
+    the first step's prediction (:func:`_predicted_step`: its vertices, q, peak, slope and predicted q), if any
+    (None: not kept).
     """
     sys = systems[0]
     tried: dict[float, tuple[Any, ...]] = {}
+    predictor = {} if predictor is None else predictor
 
     def peak_at(K: np.ndarray) -> float:
         """Return the least-squares L's grid peak over every system (the cost is the nominal model's)."""
