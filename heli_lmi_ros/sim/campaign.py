@@ -143,9 +143,9 @@ def zoh_batch(A: np.ndarray, B: np.ndarray, dt: float | np.ndarray) -> tuple[np.
     return E[:, :n, :n], E[:, :n, n:]
 
 
-#: Bounds of |phi|, |theta|, |psi| (rad) below which the Odometry round trip returns the angle itself to round-off,
-#: unwrapped: the closed forms' error is a few eps / cos(theta) (at most 4 eps / cos(theta) measured, 1.3e-14 rad
-#: at theta = 1.5), and an angle this far from +-pi (theta from +-pi/2) is no wrap.
+#: Bounds of ``|phi|``, ``|theta|``, ``|psi|`` (rad) below which the Odometry round trip returns the angle itself to
+#: round-off, unwrapped: the closed forms' error is a few eps / cos(theta) (at most 4 eps / cos(theta) measured,
+#: 1.3e-14 rad at theta = 1.5), and an angle this far from +-pi (theta from +-pi/2) is no wrap.
 ROUND_TRIP_PASS = np.array([3.0, 1.5, 3.0])
 
 
