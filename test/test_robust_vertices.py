@@ -415,15 +415,21 @@ def test_robust_certificates_name_the_worst_tracking_vertex_and_the_failed_check
     assert failed2 == [f"vertices_step_set_saturation_free (1.2 vs limit 1 at {worst['name']})"]
 
 
-def test_step_set_at_computes_each_loop_once_and_keys_on_every_input(monkeypatch):
-    calls = []
+@pytest.fixture
+def calls(monkeypatch):
+    """Return the sizes of the batches the step-set memo computes, from an empty memo."""
+    sizes = []
 
     def counted(systems, *args):
-        calls.append(len(systems))
+        sizes.append(len(systems))
         return step_set_worst_cases(systems, *args)
 
     monkeypatch.setattr(vertices, "step_set_worst_cases", counted)
     monkeypatch.setattr(vertices, "_STEP_SETS", {})
+    return sizes
+
+
+def test_step_set_at_computes_each_loop_once_and_keys_on_every_input(monkeypatch, calls):
     R = np.array([[1.0]])
     sys = _system(*PAIR[0])
     first = step_set_at(sys, K, L, R, OMEGA)
@@ -441,15 +447,7 @@ def test_step_set_at_computes_each_loop_once_and_keys_on_every_input(monkeypatch
     assert len(vertices._STEP_SETS) == 1
 
 
-def test_step_sets_at_computes_the_unseen_loops_in_one_batch_and_keeps_their_order(monkeypatch):
-    calls = []
-
-    def counted(systems, *args):
-        calls.append(len(systems))
-        return step_set_worst_cases(systems, *args)
-
-    monkeypatch.setattr(vertices, "step_set_worst_cases", counted)
-    monkeypatch.setattr(vertices, "_STEP_SETS", {})
+def test_step_sets_at_computes_the_unseen_loops_in_one_batch_and_keeps_their_order(monkeypatch, calls):
     R = np.array([[1.0]])
     a, b = (_system(*v) for v in PAIR)
     seen = step_set_at(b, K, L, R, OMEGA)
