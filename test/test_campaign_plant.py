@@ -180,6 +180,17 @@ def _row_actuators(rate_limit: float) -> list[ActuatorModel]:
     ]
 
 
+def _period_of_each(refs: list[Plant], u: np.ndarray, xs: np.ndarray) -> np.ndarray:
+    """Fly one period of each reference Plant under its row of u; assert xs (the batch's) is their stack, return it."""
+    for ref, row in zip(refs, u, strict=True):
+        ref.set_command(row)
+        for _ in range(N_SUB):
+            ref.advance()
+    want = np.stack([ref.xs for ref in refs])
+    np.testing.assert_allclose(xs, want, rtol=0, atol=RTOL * max(np.abs(want).max(), 1.0))
+    return want
+
+
 @pytest.mark.parametrize(("amplitude", "rate_limit"), [(0.3, 0.0), (1.0, 2.0)], ids=["free", "limits-bind"])
 @pytest.mark.parametrize("by_period", [True, False], ids=["period", "sub-steps"])
 def test_per_row_actuators_are_plant_with_each_rows_actuator(amplitude, rate_limit, by_period, rng):
@@ -202,12 +213,7 @@ def test_per_row_actuators_are_plant_with_each_rows_actuator(amplitude, rate_lim
         else:
             for _ in range(N_SUB):
                 plant.step()
-        for i, ref in enumerate(refs):
-            ref.set_command(u[i])
-            for _ in range(N_SUB):
-                ref.advance()
-        want = np.stack([ref.xs for ref in refs])
-        np.testing.assert_allclose(plant.xs, want, rtol=0, atol=RTOL * max(np.abs(want).max(), 1.0))
+        want = _period_of_each(refs, u, plant.xs)
         np.testing.assert_array_equal(plant.u_in, np.stack([ref.u_in for ref in refs]))
         hit |= bool((np.abs(want[:, plant.pos]) == 1.0).any() or (np.abs(want[:, plant.pos + 1]) == 2.0).any())
     assert hit == (amplitude == 1.0)  # the limits bound in the full-scale runs only
@@ -242,9 +248,4 @@ def test_the_ideal_plant_is_plant_on_each_row(rng):
     for u in rng.uniform(-1.5, 1.5, (20, A.shape[0], 4)):
         plant.set_command(u)
         plant.period(N_SUB)
-        for i, ref in enumerate(refs):
-            ref.set_command(u[i])
-            for _ in range(N_SUB):
-                ref.advance()
-        want = np.stack([ref.xs for ref in refs])
-        np.testing.assert_allclose(plant.xs, want, rtol=0, atol=RTOL * max(np.abs(want).max(), 1.0))
+        _period_of_each(refs, u, plant.xs)
