@@ -29,7 +29,14 @@ from machine import cpu_model
 
 from heli_lmi_ros.analysis.excitation import SWEEP_RANGE, default_plan
 from heli_lmi_ros.analysis.excitation_flight import fly
-from heli_lmi_ros.analysis.identify import DOMINANT, METHODS, identify, linearisation_reference, tail_rotor_ratios
+from heli_lmi_ros.analysis.identify import (
+    DOMINANT,
+    METHODS,
+    TAIL_RATE,
+    identify,
+    linearisation_reference,
+    tail_rotor_ratios,
+)
 from heli_lmi_ros.model.actuators import ActuatorModel
 from heli_lmi_ros.model.hover import load_model
 from heli_lmi_ros.model.trim import linearise, load_nonlinear, trim
@@ -118,6 +125,8 @@ def main() -> None:
                     se = out.standard_errors[k] / abs(out.values[k])
                     print(f"  {k:6s} error {100 * rel[k]:+7.3f} %   std error {100 * se:6.3f} %")
                 print(f"  delay  {1000 * out.values['delay']:.3f} ms (true 20 ms)")
+                if TAIL_RATE in out.values:  # the filter error's tail-rotor share of Nr (rad/s^2 per rad/s)
+                    print(f"  {TAIL_RATE} {out.values[TAIL_RATE]:.4f} (std error {out.standard_errors[TAIL_RATE]:.4f})")
                 xu_err[method].append(100 * rel["Xu"])
                 xu_se[method].append(100 * out.standard_errors["Xu"] / abs(out.values["Xu"]))
     for method in args.method:

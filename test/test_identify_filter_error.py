@@ -7,6 +7,7 @@ import json
 import numpy as np
 import pytest
 import yaml
+from scipy.linalg import expm
 
 from heli_lmi_ros.analysis.excitation import default_plan
 from heli_lmi_ros.analysis.excitation_flight import fly
@@ -15,9 +16,11 @@ from heli_lmi_ros.analysis.identify import (
     FITTED,
     MEASURED,
     PROCESS_NOISE,
+    TAIL_RATE,
     FilterError,
     FlightData,
     OutputError,
+    attitude_terms,
     discretise,
     identify,
     tail_rotor_ratios,
@@ -25,7 +28,7 @@ from heli_lmi_ros.analysis.identify import (
 from heli_lmi_ros.cli import main
 from heli_lmi_ros.errors import ConfigError
 from heli_lmi_ros.model.actuators import ActuatorModel
-from heli_lmi_ros.model.hover import STATE_NAMES, load_model
+from heli_lmi_ros.model.hover import STATE_NAMES, build_matrices, load_model
 from heli_lmi_ros.model.turbulence import DrydenTurbulence, low_altitude_scales
 from heli_lmi_ros.runtime.disturbances import Air
 
@@ -36,6 +39,7 @@ MOMENT = [_S[c] for c in ("p", "q", "r")]
 H = 0.01  # s, grid step
 DELAY = 0.025  # s: two and a half steps, so both delayed commands count
 LN_Q = np.log([1e-3, 2e-3, 5e-4, 1e-4, 1e-4, 2e-5])  # (m/s)^2/s, (rad/s^2)^2/s
+NR_TAIL = -1.0  # rad/s^2 per rad/s: the tail rotor's share of the yaw damping (TAIL_RATE)
 
 
 def random_flight(seconds: float, seed: int) -> FlightData:
@@ -46,9 +50,13 @@ def random_flight(seconds: float, seed: int) -> FlightData:
 
 
 def values(rigid_body: bool) -> np.ndarray:
-    """Return the packaged model's fitted derivatives, a trim attitude (rigid body) and :data:`LN_Q`."""
+    """Return the packaged model's fitted derivatives, a trim attitude and :data:`LN_Q` (and :data:`NR_TAIL`).
+
+    The rigid body's flight is given the tail rotor's geometry, so the filter also fits :data:`TAIL_RATE`.
+    """
     prior = load_model()
-    return np.concatenate([[prior.params[k] for k in FITTED], [0.083, 0.003] if rigid_body else [], LN_Q])
+    rigid = [0.083, 0.003] if rigid_body else []
+    return np.concatenate([[prior.params[k] for k in FITTED], rigid, LN_Q, [NR_TAIL] if rigid_body else []])
 
 
 def test_gust_states_enter_through_the_velocity_columns():
@@ -74,6 +82,28 @@ def test_gust_states_enter_through_the_velocity_columns():
         assert not np.any(G[n:])
 
 
+def test_the_yaw_rate_gives_the_tail_rotors_side_force_and_roll():
+    """``tail_rate`` adds the tail rotor's side force and roll per yaw rate: ``A[[v, p], r] += ratios * tail_rate``.
+
+    Referee: the continuous rigid-body model built here (the packaged derivatives, :func:`attitude_terms` at the
+    trim attitude, those two entries) and its matrix exponential over the step (no servos, so the model's
+    state block is ``expm(A h)``), to the exponential's rounding, 1e-12.  Without the tail rotor's geometry
+    the filter has no such parameter.
+    """
+    ratios = tail_rotor_ratios()
+    oe = OutputError(random_flight(25.0, 0), load_model(), rigid_body=True, tail_rotor=ratios)
+    theta = values(True)[: len(oe.names)]
+    sys = oe.discrete(theta, DELAY, gusts=True, tail_rate=NR_TAIL)
+    params = {**load_model().params, **dict(zip(FITTED, theta, strict=False))}
+    A = attitude_terms(build_matrices(params, load_model().g)[0], *theta[len(FITTED) :], load_model().g)
+    A[[_S["v"], _S["p"]], _S["r"]] += np.multiply(ratios, NR_TAIL)
+    n = A.shape[0]
+    np.testing.assert_allclose(sys.Phi[:n, :n], expm(A * H), rtol=0.0, atol=1e-12)
+    plain = oe.discrete(theta, DELAY, gusts=True)
+    assert np.abs(sys.Phi[:n, :n] - plain.Phi[:n, :n]).max() > 1e-3  # h * 0.137 in p: the entries show
+    assert TAIL_RATE not in FilterError(OutputError(random_flight(25.0, 0), load_model(), rigid_body=True)).names
+
+
 @pytest.mark.parametrize("rigid_body", [False, True])
 def test_filter_is_the_sequential_steady_state_kalman_predictor(rigid_body):
     """The blockwise innovations equal a plain step-by-step predictor with the same gain, and that gain is Kalman's.
@@ -87,10 +117,11 @@ def test_filter_is_the_sequential_steady_state_kalman_predictor(rigid_body):
     oe = OutputError(data, load_model(), rigid_body=rigid_body, tail_rotor=tail_rotor_ratios() if rigid_body else None)
     fe = FilterError(oe)
     theta = values(rigid_body)
+    assert fe.names[len(oe.names) :] == (*PROCESS_NOISE, *((TAIL_RATE,) if rigid_body else ()))
     e, cpc = fe.innovations(theta, DELAY)
-    sys = oe.discrete(theta[: len(oe.names)], DELAY, gusts=True)
+    sys = oe.discrete(theta[: len(oe.names)], DELAY, gusts=True, tail_rate=NR_TAIL if rigid_body else None)
     Phi, n = sys.Phi, sys.Phi.shape[0]
-    K, P = fe.gain(Phi, theta[len(oe.names) :])
+    K, P = fe.gain(Phi, LN_Q)
     C, R = np.eye(n)[_MEAS], np.diag(fe.noise)
     Q = np.zeros((n, n))
     Q[n - 6 :, n - 6 :] = np.diag(np.exp(LN_Q) * H)

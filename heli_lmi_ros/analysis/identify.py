@@ -35,7 +35,8 @@ side force and roll can be tied to Nped by the tail rotor's geometry (:func:`tai
 Filter error (``method="filter_error"``, ``heli-lmi identify --method filter_error``).  For a flight in
 turbulence, whose gusts are process noise that output error does not model: after output error's first
 pass, the residuals are the innovations of a steady-state Kalman filter of the model (:class:`FilterError`),
-with random-walk gust and angular-acceleration states whose intensities are fitted with the derivatives,
+with random-walk gust and angular-acceleration states whose intensities are fitted with the derivatives
+(and, with the tail rotor's geometry, its share of Nr, :data:`TAIL_RATE`: the yaw rate's side force and roll),
 and the measurement noise from the data (second differences, then the innovations: the relaxation step).
 
 Only :data:`FITTED` and the delay (and the trim attitude) are estimated; the other derivatives keep the prior
@@ -149,6 +150,12 @@ PROCESS_NOISE: tuple[str, ...] = ("ln_q_u", "ln_q_v", "ln_q_w", "ln_q_p", "ln_q_
 #: The rates whose accelerations the last three drive: the moments the gusts give beyond the model's
 #: velocity columns (a rotor's torque and flapping change with the square of the airspeed, for one).
 _MOMENT = np.array([STATE_NAMES.index(c) for c in ("p", "q", "r")])
+#: The filter-error method's share of Nr that is the tail rotor's (rad/s^2 per rad/s), fitted with the derivatives
+#: when the tail rotor's geometry is given: a yaw rate changes the tail rotor's thrust as the pedal does, so it
+#: also gives the side force and roll of :func:`tail_rotor_ratios` (``A[v, r]``, ``A[p, r]``, not Mettler keys).
+#: Left out, the filter's side gust explains them, and through Nv's gust-to-yaw coupling it biased Nr
+#: (13 % low on the nonlinear helicopter at W20 = 1 m/s; 0.8 % with it).  Its start is the first pass's Nr.
+TAIL_RATE = "Nr_tail"
 #: Their start: a gust random walk of 1e-4 (m/s)^2/s drifts 0.1 m/s in 100 s.
 LN_Q0 = math.log(1e-4)
 #: Process noise (variance per step) on every state of the filter, so that the Riccati equation is regular.
@@ -450,13 +457,17 @@ class OutputError:
         self._kin_trim: tuple[float, float] | None = None
         self._kin = np.zeros((0, len(STATE_NAMES)))
 
-    def discrete(self, values: np.ndarray, delay: float, gusts: bool = False) -> Discrete:
+    def discrete(
+        self, values: np.ndarray, delay: float, gusts: bool = False, tail_rate: float | None = None
+    ) -> Discrete:
         """Return the model of ``values`` (:attr:`names` order first) and ``delay`` (s), discretised on the grid.
 
         With ``gusts``, six random-walk disturbance states follow the model's (:data:`PROCESS_NOISE`): the gusts
         (u, v, w of the air, m/s, body axes), which enter through the model's own velocity columns,
         ``x' = A (x - [g; 0]) + ...`` (the aerodynamics act on the air-relative velocity; the kinematic input
-        stays on the ground-relative one), and angular accelerations on p, q and r (rad/s^2).
+        stays on the ground-relative one), and angular accelerations on p, q and r (rad/s^2).  ``tail_rate``
+        (:data:`TAIL_RATE`, rad/s^2 per rad/s; needs :attr:`tail_rotor`): the yaw rate's side force and roll,
+        ``A[[v, p], r] = tail_rotor * tail_rate``.
         """
         params = dict(self.prior.params)
         params.update(zip(FITTED, map(float, values[: len(FITTED)]), strict=True))
@@ -469,6 +480,8 @@ class OutputError:
             offset[_ATT] = phi0, theta0
         if self.tail_rotor is not None:
             B[[_S["v"], _S["p"]], _PED] = np.multiply(self.tail_rotor, params["Nped"])
+        if tail_rate is not None:
+            A[[_S["v"], _S["p"]], _S["r"]] += np.multiply(self.tail_rotor, tail_rate)
         A, B = self.servos.plant(A, B)  # [airframe; servo states]
         if gusts:
             n, extra = A.shape[0], len(PROCESS_NOISE)
@@ -553,7 +566,8 @@ class FilterError:
     """The filter-error problem of one flight: the residuals are a steady-state Kalman filter's innovations.
 
     The model of :meth:`OutputError.discrete` with its six disturbance states (random-walk gusts entering
-    through the model's velocity columns, and angular accelerations) is run over the whole record as the
+    through the model's velocity columns, and angular accelerations; with the tail rotor's geometry, also the
+    yaw rate's side force and roll, :data:`TAIL_RATE`) is run over the whole record as the
     predictor ``x_{j+1} = Phi x_j + Gamma u + K (y_j - C x_j)``, ``K = Phi P C^T (C P C^T + R)^-1``, with
     ``P`` the stationary prediction covariance of the discrete Riccati equation for the process noise ``Q``
     (the disturbances' increments, ``exp(ln_q) h`` per step, :data:`PROCESS_NOISE`, fitted with the
@@ -573,7 +587,7 @@ class FilterError:
     def __init__(self, oe: OutputError, burn: float = 1.0) -> None:
         self.oe = oe
         #: What the parameter vector holds besides the delay, in order.
-        self.names: tuple[str, ...] = (*oe.names, *PROCESS_NOISE)
+        self.names: tuple[str, ...] = (*oe.names, *PROCESS_NOISE, *(() if oe.tail_rotor is None else (TAIL_RATE,)))
         h, k = oe.data.h, oe.data.u.shape[0]
         steps = np.arange(oe.d_max + 1, k - 1)  # every delayed command index >= 0; a kinematic input each
         self.T = steps.size
@@ -597,9 +611,11 @@ class FilterError:
         of one cost more than both sweeps on a loaded machine).
         """
         self.evaluations += 1
-        sys = self.oe.discrete(values[: len(self.oe.names)], delay, gusts=True)
+        m = len(self.oe.names)
+        tail = None if self.oe.tail_rotor is None else float(values[m + len(PROCESS_NOISE)])
+        sys = self.oe.discrete(values[:m], delay, gusts=True, tail_rate=tail)
         n = sys.Phi.shape[0]
-        K, P = self.gain(sys.Phi, values[len(self.oe.names) :])
+        K, P = self.gain(sys.Phi, values[m : m + len(PROCESS_NOISE)])
         AfT = (sys.Phi - K @ np.eye(n)[_MEAS]).T
         drive = sys.forced(self.oe.data.u, self.steps) + (self.y - sys.offset) @ K.T  # (S, nb, n)
         z = np.vstack([np.zeros((self.S, n)), np.eye(n)])
@@ -750,9 +766,10 @@ def identify(
     method : str
         One of :data:`METHODS`.  ``output_error`` (the default): both passes simulate each segment from the
         commands.  ``filter_error``: the first pass (and its refusals) is output error's; from there the
-        derivatives, the gusts' process noise :data:`PROCESS_NOISE` and the delay are fitted to the
-        innovations of a Kalman filter of the model (:class:`FilterError`), :data:`RELAXATIONS` times, the
-        measurement noise set from the innovations in between.  For a flight in turbulence.
+        derivatives, the gusts' process noise :data:`PROCESS_NOISE` (and :data:`TAIL_RATE` with ``tail_rotor``)
+        and the delay are fitted to the innovations of a Kalman filter of the model (:class:`FilterError`),
+        :data:`RELAXATIONS` times, the measurement noise set from the innovations in between.  For a flight in
+        turbulence.
 
     Raises
     ------
@@ -817,12 +834,16 @@ def identify(
     p_start = dict(zip(problem.names, map(float, p0), strict=True))
     if method == "filter_error":
         fe = FilterError(problem)
-        q0 = np.full(len(PROCESS_NOISE), LN_Q0)
-        p_start.update(zip(PROCESS_NOISE, q0, strict=True))
-        theta = np.insert(theta, len(problem.names), q0)
+        start = np.full(len(PROCESS_NOISE), LN_Q0)
+        extra_scale = np.ones(start.size)
+        if tail_rotor is not None:
+            nr = theta[FITTED.index("Nr")]
+            start, extra_scale = np.append(start, nr), np.append(extra_scale, abs(nr))
+        p_start.update(zip(fe.names[len(problem.names) :], map(float, start), strict=True))
+        theta = np.insert(theta, len(problem.names), start)
         scale, lo, hi = (
-            np.insert(a, len(problem.names), np.full(q0.size, v))
-            for a, v in ((scale, 1.0), (lo, -np.inf), (hi, np.inf))
+            np.insert(a, len(problem.names), v)
+            for a, v in ((scale, extra_scale), (lo, np.full(start.size, -np.inf)), (hi, np.full(start.size, np.inf)))
         )
         nfev: list[int] = []  # function evaluations of each fit, the Jacobian's aside
         for step in range(RELAXATIONS):
