@@ -28,7 +28,7 @@ from heli_lmi_ros.analysis.identify import (
 from heli_lmi_ros.cli import main
 from heli_lmi_ros.errors import ConfigError
 from heli_lmi_ros.model.actuators import ActuatorModel
-from heli_lmi_ros.model.hover import STATE_NAMES, build_matrices, load_model
+from heli_lmi_ros.model.hover import INPUT_NAMES, STATE_NAMES, build_matrices, load_model
 from heli_lmi_ros.model.turbulence import DrydenTurbulence, low_altitude_scales
 from heli_lmi_ros.runtime.disturbances import Air
 
@@ -96,12 +96,47 @@ def test_the_yaw_rate_gives_the_tail_rotors_side_force_and_roll():
     sys = oe.discrete(theta, DELAY, gusts=True, tail_rate=NR_TAIL)
     params = {**load_model().params, **dict(zip(FITTED, theta, strict=False))}
     A = attitude_terms(build_matrices(params, load_model().g)[0], *theta[len(FITTED) :], load_model().g)
-    A[[_S["v"], _S["p"]], _S["r"]] += np.multiply(ratios, NR_TAIL)
+    A[[_S["v"], _S["p"]], _S["r"]] = np.multiply(ratios, NR_TAIL)
     n = A.shape[0]
     np.testing.assert_allclose(sys.Phi[:n, :n], expm(A * H), rtol=0.0, atol=1e-12)
     plain = oe.discrete(theta, DELAY, gusts=True)
     assert np.abs(sys.Phi[:n, :n] - plain.Phi[:n, :n]).max() > 1e-3  # h * 0.137 in p: the entries show
     assert TAIL_RATE not in FilterError(OutputError(random_flight(25.0, 0), load_model(), rigid_body=True)).names
+
+
+def test_the_delay_splits_the_step_and_the_kinematic_input_spans_it():
+    """A delay of 2.5 steps: the commands two and three steps back, switching half-way, and the trim offset.
+
+    Referees: the closed forms by the matrix exponential of ``[[A, B], [0, 0]]`` (built here for the rigid
+    body: :func:`attitude_terms` and the pedal's tie): ``Gb = int_0^{h/2} e^{As} ds B`` and ``Ga = e^{A h/2}
+    int_0^{h/2} e^{As} ds B``, and the kinematic input over the whole step, ``Ge = int_0^h e^{As} ds``; to the
+    exponentials' rounding, 1e-12.  The measured attitude is the trim attitude plus the model's.
+    """
+    ratios = tail_rotor_ratios()
+    oe = OutputError(random_flight(25.0, 0), load_model(), rigid_body=True, tail_rotor=ratios)
+    theta = values(True)[: len(oe.names)]
+    sys = oe.discrete(theta, DELAY)
+    g = load_model().g
+    A, B = build_matrices({**load_model().params, **dict(zip(FITTED, theta, strict=False))}, g)
+    A = attitude_terms(A, *theta[len(FITTED) :], g)
+    B[[_S["v"], _S["p"]], INPUT_NAMES.index("ped")] = np.multiply(ratios, load_model().params["Nped"])
+    n = A.shape[0]
+
+    def integral(M: np.ndarray, t: float) -> tuple[np.ndarray, np.ndarray]:
+        """Return ``e^{A t}`` and ``int_0^t e^{As} ds M``."""
+        Z = np.zeros((n + M.shape[1], n + M.shape[1]))
+        Z[:n, :n], Z[:n, n:] = A * t, M * t
+        E = expm(Z)
+        return E[:n, :n], E[:n, n:]
+
+    half, piece = integral(B, H / 2)
+    assert sys.d == 2
+    np.testing.assert_allclose(sys.Gb, piece, rtol=0.0, atol=1e-12)
+    np.testing.assert_allclose(sys.Ga, half @ piece, rtol=0.0, atol=1e-12)
+    np.testing.assert_allclose(sys.Ge, integral(np.eye(n), H)[1], rtol=0.0, atol=1e-12)
+    want = np.zeros(len(MEASURED))
+    want[[MEASURED.index("phi"), MEASURED.index("theta")]] = theta[len(FITTED) :]
+    assert np.array_equal(sys.offset, want)
 
 
 @pytest.mark.parametrize("rigid_body", [False, True])
@@ -163,6 +198,7 @@ def test_innovations_of_the_true_model_are_white_with_the_predicted_variance():
     white = FilterError(oe)
     T = white.T
     assert white.burn == round(1.0 / H)
+    assert np.array_equal(white.weights, 1.0 / np.sqrt(white.noise))  # each channel in its noise's units
     np.testing.assert_allclose(white.noise, 0.05**2, rtol=5.0 * np.sqrt(2.0 * (1.0 + 2.0 * (4 / 9 + 1 / 36)) / T))
     noise = np.array([0.02, 0.02, 0.02, 0.005, 0.005, 0.005, 0.002, 0.002, 0.002]) ** 2
     theta = values(False)

@@ -481,7 +481,7 @@ class OutputError:
         if self.tail_rotor is not None:
             B[[_S["v"], _S["p"]], _PED] = np.multiply(self.tail_rotor, params["Nped"])
         if tail_rate is not None:
-            A[[_S["v"], _S["p"]], _S["r"]] += np.multiply(self.tail_rotor, tail_rate)
+            A[[_S["v"], _S["p"]], _S["r"]] = np.multiply(self.tail_rotor, tail_rate)  # zero in the Mettler keys
         A, B = self.servos.plant(A, B)  # [airframe; servo states]
         if gusts:
             n, extra = A.shape[0], len(PROCESS_NOISE)
