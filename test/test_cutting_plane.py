@@ -263,9 +263,9 @@ def test_binding_vertices_are_the_fewest_that_carry_the_dual_share(set8):
     lmi = StateFeedbackLMI(design.system, design.R, design.tracking, systems)
     assert lmi.binding_vertices() == []  # no solve yet: no duals
     assert lmi.solve(50.0)[0] is not None
-    # every vertex active, one decay LMI each, in vertex order after X > 0 and the cost's Schur block
-    duals = [c.dual_value for c in lmi.problem.constraints[2:]]
-    assert len(duals) == len(systems)
+    # every vertex active: one batched decay LMI, a cone per vertex in vertex order, after X > 0 and the cost's block
+    (duals,) = [c.dual_value for c in lmi.problem.constraints[2:]]
+    assert duals.shape == (len(systems), *design.system.A_a.shape)
     mass = np.array([np.linalg.norm(d) for d in duals])
     for share in (0.5, PREDICTOR_DUAL_SHARE, 0.999):
         got = lmi.binding_vertices(share)

@@ -252,29 +252,30 @@ class StateFeedbackLMI:
         nominal = [] if len(self.active) == len(self.vertices) > 0 else [(sys.A_a, sys.B2)]
         plants = nominal + [(self.A_v[i], self.B_v[i]) for i in self.active]
         labels = [-1] * len(nominal) + list(self.active)  # the vertex of each plant (-1: the nominal model)
-        per_plant = len(vertex_lmis(sys.A_a, sys.B2, np.eye(N), np.zeros((m, N)), self.Bw, cfg, np.block))
-        self.lmi_vertex = [v for v in labels for _ in range(per_plant)]  # the vertex of each LMI, in order
         if len(plants) > 1:  # mixed variables (mixed_basis: cones that share them), each LMI one coefficient matrix
             Xb, Wb, Yb = mixed_basis(N, m)
             z = cp.Variable(Xb.shape[0])
 
-            def linear(basis: np.ndarray) -> Any:  # the expression sum_k z_k basis[k]
+            def linear(basis: np.ndarray) -> Any:  # the expression sum_k z_k basis[k], shape basis.shape[1:]
                 return cp.reshape(basis.reshape(basis.shape[0], -1).T @ z, basis.shape[1:], order="C")
 
             X, W, Y = linear(Xb), linear(Wb), linear(Yb)
-            lmis = []
-            for A, B in plants:  # the constant part (B_w B_w^T) apart, so that the coefficients keep their zeros
-                const = vertex_lmis(A, B, np.zeros((N, N)), np.zeros((m, N)), self.Bw, cfg, np.block)
-                lin = vertex_lmis(A, B, Xb, Wb, np.zeros_like(self.Bw), cfg, np.block)
-                lmis += [linear(M) + M0 for M, M0 in zip(lin, const, strict=True)]
+            A, B = np.array([a for a, _ in plants]), np.array([b for _, b in plants])
+            # one batched cone constraint per kind of LMI (cvxpy compiles it ~3x faster than one per plant); the
+            # constant part (B_w B_w^T) apart, so that the coefficients keep their zeros
+            lin = vertex_lmis(A[:, None], B[:, None], Xb, Wb, np.zeros_like(self.Bw), cfg, np.block)
+            const = vertex_lmis(A, B, np.zeros((N, N)), np.zeros((m, N)), self.Bw, cfg, np.block)
+            lmis = [linear(np.moveaxis(M, 1, 0)) + M0 for M, M0 in zip(lin, const, strict=True)]
         else:
             X, W, Y = cp.Variable((N, N), symmetric=True), cp.Variable((m, N)), cp.Variable((m, m), symmetric=True)
-            lmis = [M for A, B in plants for M in vertex_lmis(A, B, X, W, self.Bw, cfg, cp.bmat)]
+            lmis = [sym(M) for M in vertex_lmis(*plants[0], X, W, self.Bw, cfg, cp.bmat)]
+        self.lmi_vertex = np.array(labels)  # the vertex of each plant (-1: the nominal model): each LMI's batch axis
+        self.canon_backend = "SCIPY" if len(plants) > 1 else None  # cvxpy's C++ backend has no 3-D reshape
         self.X, self.W = X, W
         # trace(C_z X C_z^T) + trace(Y), Y >= w_u^2 W X^-1 W^T: z = [R^1/2 x_t; diag(q) R^1/2 xi; w_u u]
         Zu = cfg.control_weight * W
         cons = [X >> LMI_MARGIN * np.eye(N), sym(cp.bmat([[Y, Zu], [Zu.T, X]])) >> 0]
-        self.lmi_cons = [sym(M) << -LMI_MARGIN * np.eye(M.shape[0]) for M in lmis]
+        self.lmi_cons = [M << -LMI_MARGIN * np.eye(M.shape[-1]) for M in lmis]  # He(.): symmetric as built, or sym
         cons += self.lmi_cons
         cost = cp.trace(self.Ct @ X @ self.Ct.T) + self.q2 @ cp.diag(self.Ci @ X @ self.Ci.T) + cp.trace(Y)
         self.problem = cp.Problem(cp.Minimize(cost), cons)
@@ -286,9 +287,11 @@ class StateFeedbackLMI:
         vertices the optimum leans on.  Empty before a solve or without vertices.
         """
         mass = np.zeros(len(self.vertices))
-        for v, con in zip(self.lmi_vertex, self.lmi_cons, strict=True):
-            if v >= 0 and con.dual_value is not None:
-                mass[v] += float(np.linalg.norm(con.dual_value))
+        vertex = self.lmi_vertex >= 0
+        for con in self.lmi_cons:
+            if con.dual_value is not None:
+                dual = np.reshape(con.dual_value, (len(self.lmi_vertex), *con.shape[-2:]))  # one plant: 2-D
+                np.add.at(mass, self.lmi_vertex[vertex], np.linalg.norm(dual, axis=(1, 2))[vertex])
         if not mass.any():
             return []
         order = np.argsort(-mass, kind="stable")
@@ -328,7 +331,7 @@ class StateFeedbackLMI:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             try:
-                self.problem.solve(solver=self.cfg.solver, **self.options)
+                self.problem.solve(solver=self.cfg.solver, canon_backend=self.canon_backend, **self.options)
             except cp.error.SolverError as exc:
                 return None, None, f"solver_error: {str(exc).splitlines()[0]}"
         status = str(self.problem.status)
