@@ -225,7 +225,7 @@ def fewest_entries_in_a_vertex_lmi(problem, vertices):
     """Return the fewest entries (upper triangle) any variable held by the vertex LMIs has in one of them."""
     import cvxpy as cp
 
-    data = problem.get_problem_data(cp.CLARABEL)[0]
+    data = problem.get_problem_data(cp.CLARABEL, canon_backend="SCIPY")[0]
     ends = np.cumsum([k * (k + 1) // 2 for k in data["dims"].psd])
     assert ends.size == 2 + vertices  # X > 0, the H2 cost's block, then one LMI per vertex
     A = data["A"].tocsc()
@@ -248,9 +248,9 @@ def test_the_vertex_sdp_in_matrix_form_is_the_sdp_in_x_w_y(set8):
     lmi = StateFeedbackLMI(design.system, design.R, design.tracking, vertex_systems(design.system, design.vertices))
     K, X, status = lmi.solve(q)
     ref, Xr, Wr = plain_sdp(design, lmi, q)
-    ref.solve(solver="CLARABEL")
+    ref.solve(solver="CLARABEL", **{k: v for k, v in lmi.solve_options.items() if k != "canon_backend"})
     assert status == ref.status == "optimal"
-    # Clarabel's relative gap tolerance is 1e-8; the optimal (X, W) is determined less sharply than the cost
+    # Clarabel's relative gap tolerance (VERTEX_CLARABEL) is 1e-7; (X, W) are determined less sharply than the cost
     assert lmi.problem.value == pytest.approx(ref.value, rel=1e-6)
     np.testing.assert_allclose(X, Xr.value, rtol=0, atol=1e-4 * np.abs(Xr.value).max())
     K0 = Wr.value @ np.linalg.inv(Xr.value)

@@ -160,6 +160,11 @@ def sym_stack(M: np.ndarray) -> np.ndarray:
 MIX_BLOCK = 8
 #: Share of the stage-1 dual mass whose vertices make the weight search's predictor SDP (:func:`_authority_weight`).
 PREDICTOR_DUAL_SHARE = 0.9
+#: Clarabel's settings for the stage-1 SDPs over two or more plants.  With its defaults (step fraction 0.99, tolerances 1e-8)
+#: the 256-vertex SDP at q = 50 takes 40 iterations and ends AlmostSolved (its last step is 0); with these, 30 and
+#: Solved, K within 2.4e-4 of the default's.  A point counts only once every vertex's LMI is re-checked at it in
+#: numpy (the cutting plane's re-check, the vertex certificates).
+VERTEX_CLARABEL = {"max_step_fraction": 0.95, "tol_gap_abs": 1e-7, "tol_gap_rel": 1e-7, "tol_feas": 1e-7}
 
 
 def mixed_basis(N: int, m: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -270,7 +275,10 @@ class StateFeedbackLMI:
             X, W, Y = cp.Variable((N, N), symmetric=True), cp.Variable((m, N)), cp.Variable((m, m), symmetric=True)
             lmis = [sym(M) for M in vertex_lmis(*plants[0], X, W, self.Bw, cfg, cp.bmat)]
         self.lmi_vertex = np.array(labels)  # the vertex of each plant (-1: the nominal model): each LMI's batch axis
-        self.canon_backend = "SCIPY" if len(plants) > 1 else None  # cvxpy's C++ backend has no 3-D reshape
+        # cvxpy's C++ backend has no 3-D reshape
+        self.solve_options = {**self.options, "canon_backend": "SCIPY"} if len(plants) > 1 else self.options
+        if len(plants) > 1 and cfg.solver == "CLARABEL":
+            self.solve_options.update(VERTEX_CLARABEL)
         self.X, self.W = X, W
         # trace(C_z X C_z^T) + trace(Y), Y >= w_u^2 W X^-1 W^T: z = [R^1/2 x_t; diag(q) R^1/2 xi; w_u u]
         Zu = cfg.control_weight * W
@@ -331,7 +339,7 @@ class StateFeedbackLMI:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             try:
-                self.problem.solve(solver=self.cfg.solver, canon_backend=self.canon_backend, **self.options)
+                self.problem.solve(solver=self.cfg.solver, **self.solve_options)
             except cp.error.SolverError as exc:
                 return None, None, f"solver_error: {str(exc).splitlines()[0]}"
         status = str(self.problem.status)
