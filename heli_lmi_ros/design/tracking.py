@@ -160,10 +160,10 @@ def sym_stack(M: np.ndarray) -> np.ndarray:
 MIX_BLOCK = 8
 #: Share of the stage-1 dual mass whose vertices make the weight search's predictor SDP (:func:`_authority_weight`).
 PREDICTOR_DUAL_SHARE = 0.9
-#: Clarabel's settings for the stage-1 SDPs over two or more plants.  With its defaults (step fraction 0.99, tolerances 1e-8)
-#: the 256-vertex SDP at q = 50 takes 40 iterations and ends AlmostSolved (its last step is 0); with these, 30 and
-#: Solved, K within 2.4e-4 of the default's.  A point counts only once every vertex's LMI is re-checked at it in
-#: numpy (the cutting plane's re-check, the vertex certificates).
+#: Clarabel's settings for the stage-1 SDPs over two or more plants.  With its defaults (step fraction 0.99,
+#: tolerances 1e-8) the 256-vertex SDP at q = 50 takes 40 iterations and ends AlmostSolved (its last step is 0);
+#: with these 30, Solved, K within 2.4e-4 of the default's.  A point counts only once every vertex's LMI is
+#: re-checked at it in numpy (the cutting plane's re-check, the vertex certificates).
 VERTEX_CLARABEL = {"max_step_fraction": 0.95, "tol_gap_abs": 1e-7, "tol_gap_rel": 1e-7, "tol_feas": 1e-7}
 
 
