@@ -562,23 +562,28 @@ def step_responses(
     A_r, B_r, C_r = state_space(omega)
     Cx = np.hstack([systems[0].C_t, np.zeros((p, p))])
     steps = round(cfg.horizon / cfg.dt)
-    big = np.zeros((S, p, N + 3, N + 3))
-    big[:, :, :N, :N] = (A_a + B2 @ K)[:, None]
-    for j in range(p):
-        crj = C_r[j, 2 * j : 2 * j + 2]
-        b = systems[0].B1[:, j] + B2 @ L[:, j]  # (S, N)
-        big[:, j, :N, N : N + 2] = b[:, :, None] * crj
-        big[:, j, N : N + 2, N : N + 2] = A_r[2 * j : 2 * j + 2, 2 * j : 2 * j + 2]
-        big[:, j, N : N + 2, -1] = B_r[2 * j : 2 * j + 2, j]  # constant unit input carried as a state
+    # one loop per system, every channel's step at once: state [x_a; r; c], the targets c held (c' = 0)
+    M = N + 3 * p
+    big = np.zeros((S, M, M))
+    big[:, :N, :N] = A_a + B2 @ K
+    big[:, :N, N : N + 2 * p] = (systems[0].B1 + B2 @ L) @ C_r  # b_j = B1 e_j + B2 L e_j drives on r_j
+    big[:, N : N + 2 * p, N : N + 2 * p] = A_r
+    big[:, N : N + 2 * p, N + 2 * p :] = B_r
     Phi = expm(big * cfg.dt)
-    z = np.zeros((S, p, N + 3, 1))
-    z[:, :, -1] = 1.0
-    traj = np.empty((steps, S, p, N + 3))
-    for k in range(steps):
-        z = Phi @ z
-        traj[k] = z[..., 0]
-    x = traj[..., :N]  # (T, S, p, N): x_a of a unit step on channel j
-    g = np.sum(traj[..., N : N + 2] * C_r.reshape(p, p, 2)[np.arange(p), np.arange(p)], axis=-1)  # (T, S, p)
+    # z_k = Phi^k z_0 (z_0 = [0; 0; e_j] per channel j), k = 1 .. steps, as columns k p + j, by doubling: the n
+    # steps known times Phi^n give the next n (log2(steps) products)
+    traj = np.empty((S, M, steps * p))
+    traj[:, :, :p] = Phi[:, :, N + 2 * p :]
+    done, power = 1, Phi
+    while done < steps:
+        n = min(done, steps - done)
+        traj[:, :, done * p : (done + n) * p] = power @ traj[:, :, : n * p]
+        done += n
+        if done < steps:  # n was done / 2: Phi^done = (Phi^n)^2
+            power = power @ power
+    traj = traj.reshape(S, M, steps, p)
+    x = traj[:, :N].transpose(2, 0, 3, 1)  # (T, S, p, N): x_a of a unit step on channel j
+    g = traj[:, N : N + 2 * p : 2][:, np.arange(p), :, np.arange(p)].transpose(2, 1, 0)  # (T, S, p): r_j of step j
     Rh = cholesky(R, lower=False)
     Rm12 = inverse_sqrt(R)
     E = g[..., None, :] * np.eye(p) - np.swapaxes(x @ Cx.T, -1, -2)  # E(t)[k, j] = delta_kj g_j - (C_x x_j)_k
