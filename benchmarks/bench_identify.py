@@ -4,7 +4,9 @@ Flies an excitation plan (:func:`heli_lmi_ros.analysis.excitation.default_plan`,
 linear plant with a 20 ms input delay and Gaussian odometry noise, then times
 :func:`heli_lmi_ros.analysis.identify.identify` (bag read included) and prints each dominant derivative's
 relative error and relative Cramér–Rao standard error.  With several seeds it flies once per seed, times
-identify once each, and prints the median and range of Xu's error and standard error over the seeds.
+identify once each, and prints the median and range of Xu's error and standard error over the seeds, each
+dominant derivative's error range and RMS in its standard errors, and the flights whose dominant
+derivatives are all within :data:`TOLERANCE` of the truth.
 ``--nonlinear`` flies the nonlinear helicopter instead (identified with ``rigid_body``, compared with its
 hover linearisation, :func:`~heli_lmi_ros.analysis.identify.linearisation_reference`), ``--w20`` in Dryden
 turbulence at 10 m (the turbulence seeded with the flight's seed), ``--method`` picks identify's method.
@@ -45,6 +47,8 @@ from heli_lmi_ros.runtime.disturbances import Air
 
 #: Altitude of the turbulence (m): MIL-F-8785C low altitude, where the scales are shortest.
 ALTITUDE = 10.0
+#: The issue's bound on each dominant derivative's relative error for the nonlinear helicopter.
+TOLERANCE = 0.1
 
 
 def main() -> None:
@@ -91,6 +95,8 @@ def main() -> None:
     )
     xu_err: dict[str, list[float]] = {m: [] for m in args.method}
     xu_se: dict[str, list[float]] = {m: [] for m in args.method}
+    # per method, per flown seed: each dominant derivative's relative error and its standard errors' count
+    errs: dict[str, list[tuple[int, dict[str, float], dict[str, float]]]] = {m: [] for m in args.method}
     for seed in args.seed:
         with tempfile.TemporaryDirectory() as d:
             bag = Path(d) / "flight"
@@ -128,6 +134,8 @@ def main() -> None:
                 if TAIL_RATE in out.values:  # the filter error's tail-rotor share of Nr (rad/s^2 per rad/s)
                     print(f"  {TAIL_RATE} {out.values[TAIL_RATE]:.4f} (std error {out.standard_errors[TAIL_RATE]:.4f})")
                 xu_err[method].append(100 * rel["Xu"])
+                z = {k: (out.values[k] - truth[k]) / out.standard_errors[k] for k in DOMINANT}
+                errs[method].append((seed, rel, z))
                 xu_se[method].append(100 * out.standard_errors["Xu"] / abs(out.values["Xu"]))
     for method in args.method:
         err, se = xu_err[method], xu_se[method]
@@ -136,6 +144,25 @@ def main() -> None:
                 f"Xu over {len(err)} seeds, {method}: error median {statistics.median(err):+.2f} % (range "
                 f"{min(err):+.2f} to {max(err):+.2f}, RMS {np.sqrt(np.mean(np.square(err))):.2f}); standard "
                 f"error median {statistics.median(se):.2f} % (range {min(se):.2f}-{max(se):.2f})"
+            )
+            for k in DOMINANT:
+                e = [100 * rel[k] for _, rel, _ in errs[method]]
+                zk = [z[k] for _, _, z in errs[method]]
+                print(
+                    f"  {k:6s} over the seeds: error {min(e):+7.2f} to {max(e):+7.2f} % (mean "
+                    f"{statistics.mean(e):+6.2f}, SD {statistics.stdev(e):5.2f}); RMS "
+                    f"{np.sqrt(np.mean(np.square(zk))):4.2f} standard errors"
+                )
+            misses = [
+                f"seed {seed} {k} {100 * rel[k]:+.2f} %"
+                for seed, rel, _ in errs[method]
+                for k in DOMINANT
+                if abs(rel[k]) > TOLERANCE
+            ]
+            held = sum(all(abs(rel[k]) <= TOLERANCE for k in DOMINANT) for _, rel, _ in errs[method])
+            print(
+                f"every dominant derivative within {100 * TOLERANCE:g} % on {held} of {len(errs[method])} seeds"
+                + (f"; outside: {', '.join(misses)}" if misses else "")
             )
 
 
