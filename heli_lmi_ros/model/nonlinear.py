@@ -131,6 +131,17 @@ class NonlinearHeli:
         """
         return {k: np.asarray(v) for k, v in self.constants.items()}
 
+    @cached_property
+    def _batch_by_size(self) -> dict[int, dict[str, np.ndarray]]:
+        return {}
+
+    def batch_constants(self, n: int) -> dict[str, np.ndarray]:
+        """Return :attr:`array_constants` and the packed rows of a batch of ``n``'s formulas (computed once per n)."""
+        by_size = self._batch_by_size
+        if n not in by_size:
+            by_size[n] = _batch_constants(self, n)
+        return by_size[n]
+
     @property
     def tip_speed(self) -> float:
         """Main-rotor tip speed Omega R at the governed rpm, m/s."""
@@ -174,7 +185,18 @@ def load_physical(path: str | Path) -> tuple[dict[str, float], float]:
     return phys, float(data.get("g", 9.81))
 
 
-def _inflow(xp: ModuleType, alpha: Any, beta: float, mu2: Any, mu_z: Any, start: Any = None) -> Any:
+def _inflow(
+    xp: ModuleType,
+    alpha: Any,
+    beta: Any,
+    mu2: Any,
+    mu_z: Any,
+    start: Any = None,
+    half: Any = 0.5,
+    one: Any = 1.0,
+    two: Any = 2.0,
+    tiny: Any = _TINY,
+) -> Any:
     """Solve for the induced inflow ratio of momentum theory with blade-element thrust ``C_T = alpha - beta lambda``.
 
     Solves ``lambda = C_T / (2 sqrt(mu^2 + (lambda - mu_z)^2))`` (Gavrilets' lambda_0 equation) by Newton steps
@@ -182,22 +204,23 @@ def _inflow(xp: ModuleType, alpha: Any, beta: float, mu2: Any, mu_z: Any, start:
     alpha / 2 = 0``, or from ``start``: at most :data:`INFLOW_NEWTON_STEPS` (:data:`INFLOW_WARM_STEPS` from
     ``start``), stopping after a step below :data:`INFLOW_STOP` relative (every row's, for a batch). A batch from
     ``start`` takes all its steps: the test costs a quarter of a step, and a step past convergence moves lambda by
-    rounding only.
+    rounding only. ``half``, ``one``, ``two``, ``tiny``: the formula's literals, a batch's as 0-d arrays
+    (:data:`_BATCH_LITERALS`).
     """
     if start is None:
-        half_b = mu_z - 0.5 * beta
-        disc = half_b * half_b + 2.0 * alpha
-        lam = 0.5 * (half_b + xp.sqrt(0.5 * (disc + abs(disc))))  # max(disc, 0) for floats and arrays alike
+        half_b = mu_z - half * beta
+        disc = half_b * half_b + two * alpha
+        lam = half * (half_b + xp.sqrt(half * (disc + abs(disc))))  # max(disc, 0) for floats and arrays alike
         steps = INFLOW_NEWTON_STEPS
     else:
         lam, steps = start, INFLOW_WARM_STEPS
-    sqrt, tiny, stop = xp.sqrt, _TINY, INFLOW_STOP
+    sqrt, stop = xp.sqrt, INFLOW_STOP
     for _ in range(steps):
         ct = alpha - beta * lam
         d = lam - mu_z
         s2 = mu2 + d * d + tiny
-        half_inv = 0.5 / sqrt(s2)
-        delta = (lam - ct * half_inv) / (1.0 + (beta + ct * d / s2) * half_inv)
+        half_inv = half / sqrt(s2)
+        delta = (lam - ct * half_inv) / (one + (beta + ct * d / s2) * half_inv)
         lam = lam - delta
         if xp is math:
             if abs(delta) <= stop * abs(lam):
@@ -207,39 +230,40 @@ def _inflow(xp: ModuleType, alpha: Any, beta: float, mu2: Any, mu_z: Any, start:
     return lam
 
 
-def _rotor(xp: ModuleType, a_sigma: Any, theta0: Any, mu2: Any, mu_z: Any, start: Any = None) -> tuple[Any, Any]:
+def _rotor(
+    xp: ModuleType,
+    a_sigma: Any,
+    theta0: Any,
+    mu2: Any,
+    mu_z: Any,
+    start: Any = None,
+    half: Any = 0.5,
+    one: Any = 1.0,
+    two: Any = 2.0,
+    tiny: Any = _TINY,
+    third: Any = 1.0 / 3.0,
+    quarter: Any = 0.25,
+) -> tuple[Any, Any]:
     """Compute blade-element thrust with momentum inflow (Gavrilets): ``(lambda_i, C_T)``.
 
     ``C_T = (a sigma / 2) [theta0 (1/3 + mu^2 / 2) + (mu_z - lambda_i) / 2]``; ``mu_z`` is the shaft-axis
-    advance ratio, positive against the thrust (descent); ``start``: a warm start of the inflow, or None.
+    advance ratio, positive against the thrust (descent); ``start``: a warm start of the inflow, or None;
+    ``half`` ... ``quarter``: the literals, as :func:`_inflow`'s.
     """
-    alpha = 0.5 * a_sigma * (theta0 * (1.0 / 3.0 + 0.5 * mu2) + 0.5 * mu_z)
-    lam = _inflow(xp, alpha, 0.25 * a_sigma, mu2, mu_z, start)
-    return lam, alpha - 0.25 * a_sigma * lam
+    alpha = half * a_sigma * (theta0 * (third + half * mu2) + half * mu_z)
+    lam = _inflow(xp, alpha, quarter * a_sigma, mu2, mu_z, start, half, one, two, tiny)
+    return lam, alpha - quarter * a_sigma * lam
 
 
-def _both(fn: Any, first: tuple[Any, ...], second: tuple[Any, ...], like: np.ndarray) -> tuple[Any, Any]:
-    """Return ``fn(np, *first)`` and ``fn(np, *second)`` of a batch (two rotors, two surfaces), ``like`` a column (N,).
-
-    The two are one ``(2, N)`` problem: the same arithmetic entry by entry at half the numpy calls (each costs
-    about as much for one helicopter as for a hundred). Floats call ``fn`` twice instead (cheaper than this call).
-    """
-    pair = np.empty((len(first), 2, *like.shape))
-    for row, x, y in zip(pair, first, second, strict=True):
-        row[0], row[1] = x, y
-    out = fn(np, *pair)
-    if isinstance(out, tuple):
-        return tuple(o[0] for o in out), tuple(o[1] for o in out)
-    return out[0], out[1]
-
-
-def _surface(xp: ModuleType, half_rho_s: Any, lift_slope: Any, stall2: Any, along: Any, normal: Any) -> Any:
+def _surface(
+    xp: ModuleType, half_rho_s: Any, lift_slope: Any, stall2: Any, along: Any, normal: Any, tiny: Any = _TINY
+) -> Any:
     """Compute the normal force on a fin or stabilizer moving at ``along`` (chordwise) and ``normal``, N.
 
     ``-rho S (C_La |along| normal * fade + |normal| normal) / 2`` (Gavrilets' fin / stabilizer force);
     the lift-slope term fades as ``exp(-(normal / (stall along))^4)`` past the stall ratio.
     """
-    ratio = normal * normal / (stall2 * along * along + _TINY)
+    ratio = normal * normal / (stall2 * along * along + tiny)
     return -half_rho_s * (lift_slope * abs(along) * normal * xp.exp(-ratio * ratio) + abs(normal) * normal)
 
 
@@ -285,30 +309,12 @@ def _constants(model: NonlinearHeli) -> dict[str, float]:
     }
 
 
-def _columns(state: np.ndarray, controls: np.ndarray) -> tuple[ModuleType, bool, Any, list[Any]]:
-    """Split state and controls into per-component columns: Python floats for one state, for a batch arrays.
-
-    A batch's state columns are the rows of one contiguous (15, N) array (a strided column costs a quarter more
-    a ufunc), which :func:`rk4_step` combines in one operation a stage.
-    """
-    state = np.asarray(state, dtype=float)
-    if state.ndim == 1:
-        return math, True, state.tolist(), _control_columns(None, controls)
-    return np, False, np.ascontiguousarray(state.T), _control_columns(state.shape[0], controls)
-
-
-def _control_columns(batch: int | None, controls: np.ndarray) -> list[Any]:
-    """Split controls into columns: floats for one state (``batch`` None), arrays of ``batch`` rows otherwise."""
-    if batch is None:
-        return np.asarray(controls, dtype=float).tolist()
+def _control_rows(batch: int, controls: np.ndarray) -> np.ndarray:
+    """Return a batch's controls as rows (4, ``batch``), contiguous: one command a row."""
     u = np.asarray(controls, dtype=float)
     if u.shape != (batch, 4):  # np.broadcast_to costs as much as the rest of this call
         u = np.broadcast_to(u, (batch, 4))
-    return list(np.ascontiguousarray(u.T))
-
-
-def _assemble(single: bool, cols: Any) -> np.ndarray:
-    return np.array(cols) if single else np.ascontiguousarray(np.asarray(cols).T)
+    return np.ascontiguousarray(u.T)
 
 
 def f(model: NonlinearHeli, state: np.ndarray, controls: np.ndarray, wind: np.ndarray | None = None) -> np.ndarray:
@@ -329,8 +335,12 @@ def f(model: NonlinearHeli, state: np.ndarray, controls: np.ndarray, wind: np.nd
     ndarray, same shape as ``state``
         d(state)/dt in SI units.
     """
-    xp, single, s, c = _columns(state, controls)
-    return _assemble(single, _derivative(model, xp, s, c, wind=wind)[0])
+    state = np.asarray(state, dtype=float)
+    if state.ndim == 1:
+        return np.array(_derivative(model, state.tolist(), np.asarray(controls, dtype=float).tolist(), wind=wind)[0])
+    k = model.batch_constants(state.shape[0])
+    cmd = _commands(k, _control_rows(state.shape[0], controls))
+    return np.ascontiguousarray(_batch_derivative(model, k, np.ascontiguousarray(state.T), cmd, wind=wind)[0].T)
 
 
 def rk4_step(
@@ -360,45 +370,59 @@ def rk4_step(
     -------
     ndarray, same shape as ``state``
     """
-    xp, single, s, c = _columns(state, controls)
-    batch = None if single else len(s[0])
-    c_half, c_end = (c, c) if later is None else (_control_columns(batch, v) for v in later)
+    state = np.asarray(state, dtype=float)
+    if state.ndim == 2:
+        return _batch_rk4_step(model, state, controls, dt, later, wind)
     # each later stage starts its inflow from the stage before (k3's state is k2's to O(dt^2))
-    if single:  # Python floats, column by column
+    s = state.tolist()  # Python floats, column by column
+    c = np.asarray(controls, dtype=float).tolist()
+    c_half, c_end = (c, c) if later is None else (np.asarray(v, dtype=float).tolist() for v in later)
 
-        def stage(h: float, k: list[float]) -> Any:
-            return [x + h * d for x, d in zip(s, k, strict=True)]
-    else:  # the (15, N) columns in one operation (the same arithmetic, entry by entry)
-        stacked: list[np.ndarray] = []  # k1, k2, k3 as (15, N), for the step's sum too
+    def stage(h: float, k: list[float]) -> list[float]:
+        return [x + h * d for x, d in zip(s, k, strict=True)]
 
-        def stage(h: float, k: list[np.ndarray]) -> Any:
-            stacked.append(np.array(k))
-            return s + h * stacked[-1]
+    k1, inflow = _derivative(model, s, c, wind=wind)
+    k2, inflow = _derivative(model, stage(0.5 * dt, k1), c_half, inflow, wind)
+    k3, inflow = _derivative(model, stage(0.5 * dt, k2), c_half, inflow, wind)
+    k4 = _derivative(model, stage(dt, k3), c_end, inflow, wind)[0]
+    new = [x + dt / 6.0 * (a + 2.0 * (b + d) + e) for x, a, b, d, e in zip(s, k1, k2, k3, k4, strict=True)]
+    norm = math.sqrt(new[6] ** 2 + new[7] ** 2 + new[8] ** 2 + new[9] ** 2)
+    new[6:10] = [x / norm for x in new[6:10]]
+    return np.array(new)
 
-    k1, inflow = _derivative(model, xp, s, c, wind=wind)
-    k2, inflow = _derivative(model, xp, stage(0.5 * dt, k1), c_half, inflow, wind)
-    k3, inflow = _derivative(model, xp, stage(0.5 * dt, k2), c_half, inflow, wind)
-    k4 = _derivative(model, xp, stage(dt, k3), c_end, inflow, wind)[0]
-    if single:
-        new = [x + dt / 6.0 * (a + 2.0 * (b + d) + e) for x, a, b, d, e in zip(s, k1, k2, k3, k4, strict=True)]
-        norm = math.sqrt(new[6] ** 2 + new[7] ** 2 + new[8] ** 2 + new[9] ** 2)
-        new[6:10] = [x / norm for x in new[6:10]]
-        return np.array(new)
-    a, b, d, e = (*stacked, np.array(k4))
-    new = s + dt / 6.0 * (a + 2.0 * (b + d) + e)
+
+def _batch_rk4_step(
+    model: NonlinearHeli,
+    state: np.ndarray,
+    controls: np.ndarray,
+    dt: float | np.ndarray,
+    later: tuple[np.ndarray, np.ndarray] | None,
+    wind: np.ndarray | None,
+) -> np.ndarray:
+    """Take :func:`rk4_step` of a batch (N, 15): the stages on the (15, N) columns, each in one operation."""
+    n = state.shape[0]
+    k = model.batch_constants(n)
+    s = np.ascontiguousarray(state.T)
+    c = _commands(k, _control_rows(n, controls))
+    c_half, c_end = (c, c) if later is None else (_commands(k, _control_rows(n, v)) for v in later)
+    h = 0.5 * dt
+    k1, inflow = _batch_derivative(model, k, s, c, None, wind)
+    k2, inflow = _batch_derivative(model, k, s + h * k1, c_half, inflow, wind)
+    k3, inflow = _batch_derivative(model, k, s + h * k2, c_half, inflow, wind)
+    k4 = _batch_derivative(model, k, s + dt * k3, c_end, inflow, wind)[0]
+    new = s + dt / 6.0 * (k1 + 2.0 * (k2 + k3) + k4)
     new[6:10] /= np.sqrt(new[6] ** 2 + new[7] ** 2 + new[8] ** 2 + new[9] ** 2)
     return np.ascontiguousarray(new.T)
 
 
 def _derivative(
     model: NonlinearHeli,
-    xp: ModuleType,
-    s: list[Any],
-    c: list[Any],
+    s: list[float],
+    c: list[float],
     start: tuple[Any, Any] = (None, None),
     wind: np.ndarray | None = None,
-) -> tuple[list[Any], tuple[Any, Any]]:
-    """Compute the state derivative of columns ``s`` under commands ``c``, and the main and tail inflows.
+) -> tuple[list[float], tuple[Any, Any]]:
+    """Compute the state derivative of one state ``s`` (15 floats) under commands ``c``, and the two inflows.
 
     ``start``: warm starts of the two inflows (see :func:`_inflow`); None entries start cold. ``wind``: the air
     mass's NED velocity (None: still air); the loads see the body velocity relative to it (module docstring).
@@ -408,7 +432,7 @@ def _derivative(
         eps_lam, k_cyc, k_h0, k_beta, tip_tr, d_ped, a_sigma_tr, thrust_tr_k, s_x, s_y, s_z, rot_eps_vf, half_rho_vf,
         cla_vf, stall2, lh, half_rho_ht, cla_ht, k_lam_ht, ixx, iyy, izz, tau, col_trim, ped_trim, tip_tr2, iyy_izz,
         izz_ixx, ixx_iyy,
-    ) = _TERMS(model.constants if xp is math else model.array_constants)  # fmt: skip
+    ) = _TERMS(model.constants)  # fmt: skip
     _, _, _, u, v, w, q0, q1, q2, q3, p, q, r, a, b = s
     lon, lat, col, ped = c
     # body -> NED rotation from the (unit) quaternion; gravity in body axes is g * its third row
@@ -437,13 +461,8 @@ def _derivative(
         # tail rotor, thrust along rotation * y; more pedal = nose right
         theta_tr = ped_trim - rot * ped * d_ped
         mu2_tr, mu_z_tr = (ut * ut + wt * wt) / tip_tr2, -rot * vt / tip_tr
-        if xp is math:
-            lam, ct = _rotor(xp, a_sigma, theta0, mu2, mu_z, start[0])
-            lam_tr, ct_tr = _rotor(xp, a_sigma_tr, theta_tr, mu2_tr, mu_z_tr, start[1])
-        else:
-            warm = () if start[0] is None else start
-            main, tail = (a_sigma, theta0, mu2, mu_z, *warm[:1]), (a_sigma_tr, theta_tr, mu2_tr, mu_z_tr, *warm[1:])
-            (lam, ct), (lam_tr, ct_tr) = _both(_rotor, main, tail, u)
+        lam, ct = _rotor(math, a_sigma, theta0, mu2, mu_z, start[0])
+        lam_tr, ct_tr = _rotor(math, a_sigma_tr, theta_tr, mu2_tr, mu_z_tr, start[1])
         dyn = rho_area * tip * tip
         thrust = ct * dyn
         # C_Q = C_T (kappa lambda_i - mu_z) + sigma C_d0 (1 + 7/3 mu^2) / 8 (Gavrilets; kappa: data README 4.5)
@@ -456,11 +475,11 @@ def _derivative(
         flap_a = eps * b + k_cyc * lon + back * uh
         flap_b = -eps * a + k_cyc * lat - back * vh
         # thrust along the TPP normal, profile H-force at the hub (data README 4.3); moments about the CG
-        ca = xp.cos(a)
+        ca = math.cos(a)
         k_h = k_h0 * tip
-        hx = -thrust * xp.sin(a) - k_h * uh
-        hy = thrust * ca * xp.sin(b) - k_h * vh
-        fx, fy, fz = hx, hy, -thrust * ca * xp.cos(b)
+        hx = -thrust * math.sin(a) - k_h * uh
+        hy = thrust * ca * math.sin(b) - k_h * vh
+        fx, fy, fz = hx, hy, -thrust * ca * math.cos(b)
         ml = k_beta * b + h * hy
         mm = k_beta * a - h * hx
         mn = rot * torque  # reaction of the rotor drive on the airframe
@@ -472,7 +491,7 @@ def _derivative(
     if model.airframe:
         # fuselage in the main-rotor wash, at the CG (Gavrilets)
         wf = wa - v_i
-        k = drag * xp.sqrt(ua * ua + va * va + wf * wf)
+        k = drag * math.sqrt(ua * ua + va * va + wf * wf)
         fx = fx + k * s_x * ua
         fy = fy + k * s_y * va
         fz = fz + k * s_z * wf
@@ -480,12 +499,8 @@ def _derivative(
         v_fin = vt + rot_eps_vf * v_itr
         # and the horizontal stabilizer l_ht aft of the CG, in K_lambda v_i of main-rotor wash
         w_ht = wa + lh * q - k_lam_ht * v_i
-        if xp is math:
-            y_fin = _surface(xp, half_rho_vf, cla_vf, stall2, ut, v_fin)
-            z_ht = _surface(xp, half_rho_ht, cla_ht, stall2, ua, w_ht)
-        else:
-            fin, stab = (half_rho_vf, cla_vf, stall2, ut, v_fin), (half_rho_ht, cla_ht, stall2, ua, w_ht)
-            y_fin, z_ht = _both(_surface, fin, stab, u)
+        y_fin = _surface(math, half_rho_vf, cla_vf, stall2, ut, v_fin)
+        z_ht = _surface(math, half_rho_ht, cla_ht, stall2, ua, w_ht)
         fy = fy + y_fin
         ml = ml + ht * y_fin
         mn = mn - lt * y_fin
@@ -508,6 +523,202 @@ def _derivative(
         -q + (flap_a - a) / tau,
         -p + (flap_b - b) / tau,
     ], (lam, lam_tr)
+
+
+# -- the batch: the same arithmetic, entry by entry, in packed (k, N) arrays ----------------------------------------
+# numpy's per-call overhead (0.6-0.9 us) costs about as much as 100 helicopters' arithmetic, so the batch forms the
+# quantities that go through one formula (the two rotors, the two surfaces, the three axes) as the rows of one array
+# and gathers operands with one ``take``. Every operand of a packed operation has the result's shape or is 0-d
+# (numpy's fast path: a broadcast row or column, or a strided view, costs about twice). Each entry keeps the float
+# path's operations in their order (products by exact factors of 2, sums with exact zeros, sign flips), so that a
+# row is the float path's to the last bit but for numpy's sin, cos and exp against libm's.
+
+
+def _rotation_map() -> np.ndarray:
+    """Return the map of the quaternion's pairwise products ``q_a q_b`` (16, a-major) to ``R - I`` and ``R``'s row 3.
+
+    Rows: the nine entries of the body -> NED rotation R column by column (r11 r21 r31 r12 ...), then r31 r32 r33
+    (gravity's direction in body axes). Every entry is ``2 (q_a q_b +- q_c q_d)`` off the identity: products by 2
+    and one sum, exact in any order, so that the map's product rounds as the float path's formula does.
+    """
+    entries = {
+        (0, 0): ((2, 2, -2.0), (3, 3, -2.0)), (0, 1): ((1, 2, 2.0), (0, 3, -2.0)), (0, 2): ((1, 3, 2.0), (0, 2, 2.0)),
+        (1, 0): ((1, 2, 2.0), (0, 3, 2.0)), (1, 1): ((1, 1, -2.0), (3, 3, -2.0)), (1, 2): ((2, 3, 2.0), (0, 1, -2.0)),
+        (2, 0): ((1, 3, 2.0), (0, 2, -2.0)), (2, 1): ((2, 3, 2.0), (0, 1, 2.0)), (2, 2): ((1, 1, -2.0), (2, 2, -2.0)),
+    }  # fmt: skip
+    T = np.zeros((12, 4, 4))
+    for (i, j), terms in entries.items():
+        for a, b, coef in terms:
+            T[3 * j + i, a, b] = coef
+            if i == 2:
+                T[9 + j, a, b] = coef
+    return T.reshape(12, 16)
+
+
+_ROTATION = _rotation_map()
+#: The identity the rotation's entries are taken off, in :func:`_rotation_map`'s rows (12, 1).
+_ROTATION_EYE = np.r_[np.eye(3).T.reshape(9), 0.0, 0.0, 1.0][:, None]
+#: The literals of the formulas the batch shares with the float path, as 0-d arrays: numpy takes a 0-d operand at
+#: its fast path, a Python float it converts at every call (the same values: the same results).
+_BATCH_LITERALS = {
+    name: np.asarray(value)
+    for name, value in {"half": 0.5, "one": 1.0, "two": 2.0, "tiny": _TINY, "third": 1.0 / 3.0, "quarter": 0.25}.items()
+}
+_ONE, _FOUR_THIRDS, _SEVEN_THIRDS = _BATCH_LITERALS["one"], np.asarray(4.0 / 3.0), np.asarray(7.0 / 3.0)
+# hub air velocities x (8, N) = air[_HUB_AIR] + lever * state[_HUB_RATE] (vt then + h_tr p): rows
+# [uh ut ua vh wt wa vt w_ht], so that the rotor pairs (uh, ut), (vh, wt), (wa, vt) and the surfaces' (ut, ua),
+# (vt, w_ht) are slices
+_HUB_AIR = np.array([0, 0, 0, 1, 2, 2, 1, 2])
+_HUB_RATE = np.array([1, 1, 1, 0, 1, 1, 2, 1]) + _I["p"]
+# the bilinear terms of the state derivative as products of two gathers of the state, ``(first, second)``: vel x
+# rates as the first three products less the next three, the quaternion rate as three terms of four (its signs on
+# the second factor), the gyroscopic products (the inertia difference multiplies the first factor first)
+_PRODUCTS = (
+    *(("v", "r"), ("w", "p"), ("u", "q")), *(("w", "q"), ("u", "r"), ("v", "p")),
+    *(("q1", "p"), ("q0", "p"), ("q0", "q"), ("q0", "r")),
+    *(("q2", "q"), ("q2", "r"), ("q1", "-r"), ("q1", "q")),
+    *(("q3", "r"), ("q3", "-q"), ("q3", "p"), ("q2", "-p")),
+    *(("q", "r"), ("p", "r"), ("p", "q")),
+)  # fmt: skip
+_FIRST = np.array([_I[a] for a, _ in _PRODUCTS])
+_SECOND = np.array([_I[b.lstrip("-")] for _, b in _PRODUCTS])
+_VEL3 = np.repeat(np.arange(3, 6), 3)  # u u u v v v w w w: R's columns times the velocity
+_ROTOR_R = np.array([_I["r"], _I["r"]])
+_BA = np.array([_I["b"], _I["a"]])
+_QP = np.array([_I["q"], _I["p"]])
+_SWAP = np.array([1, 0])
+
+
+def _batch_constants(model: NonlinearHeli, n: int) -> dict[str, np.ndarray]:
+    """Pack the constants the batch derivative of ``n`` helicopters reads: 0-d, (n,), or its formulas' rows (k, n).
+
+    The packed rows are whole (k, n) arrays, not broadcast, for numpy's fast path.
+    """
+    c = model.array_constants
+
+    def pack(*values: Any) -> np.ndarray:
+        return np.stack([np.broadcast_to(np.asarray(v, dtype=float), (n,)) for v in values])
+
+    rot = c["rotation"]
+    return {
+        **c,
+        "lever": pack(-c["h_mr"], -c["h_tr"], 0.0, c["h_mr"], c["l_tr"], 0.0, -c["l_tr"], c["l_ht"]),
+        # tip speeds (Omega - rotation r) R of the main rotor, the tail's fixed
+        "tip_c": pack(c["Omega"], c["tip_tr"]),
+        "tip_r": pack(rot, 0.0),
+        "tip_radius": pack(c["R"], 1.0),
+        "muz_sign": pack(1.0, -rot),
+        "a_sigma2": pack(c["a_sigma"], c["a_sigma_tr"]),
+        "theta_trim": pack(c["col_trim"], c["ped_trim"]),
+        "theta_gain": pack(c["delta_col_max"], -rot * c["delta_ped_max"]),
+        "k_cyc2": pack(c["k_cyc"], c["k_cyc"]),
+        "half_rho2": pack(c["half_rho_vf"], c["half_rho_ht"]),
+        "lift_slope2": pack(c["C_La_vf"], c["C_La_ht"]),
+        "wash2": pack(c["rot_eps_vf"], -c["K_lambda_ht"]),
+        "tau2": pack(c["tau_e_analog"], c["tau_e_analog"]),
+        "areas": pack(c["S_x"], c["S_y"], c["S_z"]),
+        "mass3": pack(c["mass"], c["mass"], c["mass"]),
+        "inertia_diff": pack(c["Iyy_Izz"], c["Izz_Ixx"], c["Ixx_Iyy"]),
+        "inertia": pack(c["Ixx"], c["Iyy"], c["Izz"]),
+        "half_signs": pack(-0.5, 0.5, 0.5, 0.5),
+        "second_sign": pack(*(-1.0 if b.startswith("-") else 1.0 for _, b in _PRODUCTS)),
+        "eye": np.broadcast_to(_ROTATION_EYE, (len(_ROTATION_EYE), n)).copy(),
+    }
+
+
+@dataclass(frozen=True)
+class _Commands:
+    """The command terms of one stage's controls (4, N), formed once for the stages that share them.
+
+    Attributes: ``cyclic`` ``K_cyc delta_cyc_max [lon lat]`` (2, N); ``theta`` the main and tail blade pitches
+    (2, N), rad; ``theta43`` ``4/3`` of the main rotor's (N,).
+    """
+
+    cyclic: np.ndarray
+    theta: np.ndarray
+    theta43: np.ndarray
+
+
+def _commands(k: Mapping[str, np.ndarray], controls: np.ndarray) -> _Commands:
+    """Form the command terms of controls (4, N) (the float path's ``theta0``, ``theta_tr``, ``k_cyc lon``...)."""
+    theta = k["theta_trim"] + controls[2:4] * k["theta_gain"]
+    return _Commands(k["k_cyc2"] * controls[0:2], theta, _FOUR_THIRDS * theta[0])
+
+
+def _batch_derivative(
+    model: NonlinearHeli,
+    k: Mapping[str, np.ndarray],
+    s: np.ndarray,
+    cmd: _Commands,
+    start: np.ndarray | None = None,
+    wind: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray | None]:
+    """Compute :func:`_derivative` of a batch's columns ``s`` (15, N): d(state)/dt (15, N) and the two inflows (2, N).
+
+    ``k``: :func:`_batch_constants`; ``cmd``: :func:`_commands` of the stage's controls; ``start``: the inflows' warm
+    start (2, N), or None (cold).
+    """
+    N = s.shape[1]
+    vel, flap = s[3:6], s[13:15]
+    p, a, b = s[10], s[13], s[14]
+    quat = s[6:10]
+    R = _ROTATION @ (quat[:, None] * quat).reshape(16, N) + k["eye"]  # R by columns, then its third row (12, N)
+    air = vel  # velocity relative to the air: the loads' (below); vel: the kinematics'
+    if wind is not None:
+        wn, we, wd = (float(x) for x in wind)
+        air = vel - (R[0:9:3] * wn + R[1:9:3] * we + R[2:9:3] * wd)  # R^T wind
+    x = air.take(_HUB_AIR, 0) + k["lever"] * s.take(_HUB_RATE, 0)  # [uh ut ua vh wt wa vt w_ht] (8, N)
+    x[6] += k["h_tr"] * p
+    force, moment, target = np.zeros((3, N)), np.zeros((3, N)), np.zeros((2, N))  # target: the TPP tilt driven to
+    v_i = lam = None
+    if model.rotor:
+        tip = (k["tip_c"] - k["tip_r"] * s.take(_ROTOR_R, 0)) * k["tip_radius"]  # main, tail (2, N)
+        mu2 = (x[0:2] * x[0:2] + x[3:5] * x[3:5]) / (tip * tip)
+        mu_z = x[5:7] * k["muz_sign"] / tip
+        lam, ct = _rotor(np, k["a_sigma2"], cmd.theta, mu2, mu_z, start, **_BATCH_LITERALS)
+        v_i = lam * tip  # main and tail induced velocities
+        tip0, lam0, ct0 = tip[0], lam[0], ct[0]
+        dyn = k["rho_area"] * tip0 * tip0
+        thrust = ct0 * dyn
+        torque = (ct0 * (k["kappa"] * lam0 - mu_z[0]) + k["profile"] * (_ONE + _SEVEN_THIRDS * mu2[0])) * dyn * k["R"]
+        back = k["two_K_mu"] * (cmd.theta43 - lam0) / tip0
+        eps = k["rot_eps0"] * (_ONE + k["eps_lam"] / lam0)
+        np.add(eps * b + cmd.cyclic[0], back * x[0], out=target[0])
+        np.subtract(-eps * a + cmd.cyclic[1], back * x[3], out=target[1])
+        sin, cos = np.sin(flap), np.cos(flap)
+        ca, k_h = cos[0], k["k_h"] * tip0
+        hx = -thrust * sin[0] - k_h * x[0]
+        hy = thrust * ca * sin[1] - k_h * x[3]
+        ty = k["rotation"] * ct[1] * k["thrust_tr"]
+        force[0] = hx
+        np.add(hy, ty, out=force[1])
+        np.multiply(-thrust * ca, cos[1], out=force[2])
+        np.add(k["K_beta"] * b + k["h_mr"] * hy, k["h_tr"] * ty, out=moment[0])
+        np.subtract(k["K_beta"] * a, k["h_mr"] * hx, out=moment[1])
+        np.subtract(k["rotation"] * torque, k["l_tr"] * ty, out=moment[2])
+    if model.airframe:
+        fus = air.copy()
+        if v_i is not None:
+            fus[2] -= v_i[0]  # the fuselage in the main-rotor wash
+        force += k["drag"] * np.sqrt(fus[0] * fus[0] + fus[1] * fus[1] + fus[2] * fus[2]) * k["areas"] * fus
+        normal = x[6:8] if v_i is None else x[6:8] + k["wash2"] * v_i.take(_SWAP, 0)
+        tiny = _BATCH_LITERALS["tiny"]
+        side = _surface(np, k["half_rho2"], k["lift_slope2"], k["stall2"], x[1:3], normal, tiny)  # fin y, stab z
+        force[1:3] += side
+        moment[0] += k["h_tr"] * side[0]
+        moment[1] += k["l_ht"] * side[1]
+        moment[2] -= k["l_tr"] * side[0]
+    first = s.take(_FIRST, 0)
+    first[18:21] *= k["inertia_diff"]
+    prod = first * (s.take(_SECOND, 0) * k["second_sign"])
+    col = R[0:9] * s.take(_VEL3, 0)
+    out = np.empty((15, N))
+    np.add(col[0:3] + col[3:6], col[6:9], out=out[0:3])
+    np.add(prod[0:3] - prod[3:6] + force / k["mass3"], k["g"] * R[9:12], out=out[3:6])
+    np.multiply(k["half_signs"], prod[6:10] + prod[10:14] + prod[14:18], out=out[6:10])
+    np.divide(prod[18:21] + moment, k["inertia"], out=out[10:13])
+    np.subtract((target - flap) / k["tau2"], s.take(_QP, 0), out=out[13:15])
+    return out, lam
 
 
 def quaternion_from_euler(phi: Any, theta: Any, psi: Any) -> np.ndarray:
