@@ -49,7 +49,7 @@ import math
 import operator
 from collections.abc import Mapping
 from dataclasses import dataclass
-from functools import cached_property
+from functools import cache, cached_property
 from pathlib import Path
 from types import ModuleType
 from typing import Any
@@ -196,6 +196,7 @@ def _inflow(
     one: Any = 1.0,
     two: Any = 2.0,
     tiny: Any = _TINY,
+    stop: Any = INFLOW_STOP,
 ) -> Any:
     """Solve for the induced inflow ratio of momentum theory with blade-element thrust ``C_T = alpha - beta lambda``.
 
@@ -204,8 +205,7 @@ def _inflow(
     alpha / 2 = 0``, or from ``start``: at most :data:`INFLOW_NEWTON_STEPS` (:data:`INFLOW_WARM_STEPS` from
     ``start``), stopping after a step below :data:`INFLOW_STOP` relative (every row's, for a batch). A batch from
     ``start`` takes all its steps: the test costs a quarter of a step, and a step past convergence moves lambda by
-    rounding only. ``half``, ``one``, ``two``, ``tiny``: the formula's literals, a batch's as 0-d arrays
-    (:data:`_BATCH_LITERALS`).
+    rounding only. ``half`` ... ``stop``: the formula's literals, a batch's as 0-d arrays (:data:`_BATCH_LITERALS`).
     """
     if start is None:
         half_b = mu_z - half * beta
@@ -214,7 +214,7 @@ def _inflow(
         steps = INFLOW_NEWTON_STEPS
     else:
         lam, steps = start, INFLOW_WARM_STEPS
-    sqrt, stop = xp.sqrt, INFLOW_STOP
+    sqrt = xp.sqrt
     for _ in range(steps):
         ct = alpha - beta * lam
         d = lam - mu_z
@@ -225,7 +225,7 @@ def _inflow(
         if xp is math:
             if abs(delta) <= stop * abs(lam):
                 break
-        elif start is None and (abs(delta) <= stop * abs(lam)).all():
+        elif start is None and np.count_nonzero(abs(delta) <= stop * abs(lam)) == lam.size:  # all(): a third the cost
             break
     return lam
 
@@ -241,6 +241,7 @@ def _rotor(
     one: Any = 1.0,
     two: Any = 2.0,
     tiny: Any = _TINY,
+    stop: Any = INFLOW_STOP,
     third: Any = 1.0 / 3.0,
     quarter: Any = 0.25,
 ) -> tuple[Any, Any]:
@@ -251,7 +252,7 @@ def _rotor(
     ``half`` ... ``quarter``: the literals, as :func:`_inflow`'s.
     """
     alpha = half * a_sigma * (theta0 * (third + half * mu2) + half * mu_z)
-    lam = _inflow(xp, alpha, quarter * a_sigma, mu2, mu_z, start, half, one, two, tiny)
+    lam = _inflow(xp, alpha, quarter * a_sigma, mu2, mu_z, start, half, one, two, tiny, stop)
     return lam, alpha - quarter * a_sigma * lam
 
 
@@ -562,7 +563,15 @@ _ROTATION_EYE = np.r_[np.eye(3).T.reshape(9), 0.0, 0.0, 1.0][:, None]
 #: its fast path, a Python float it converts at every call (the same values: the same results).
 _BATCH_LITERALS = {
     name: np.asarray(value)
-    for name, value in {"half": 0.5, "one": 1.0, "two": 2.0, "tiny": _TINY, "third": 1.0 / 3.0, "quarter": 0.25}.items()
+    for name, value in {
+        "half": 0.5,
+        "one": 1.0,
+        "two": 2.0,
+        "tiny": _TINY,
+        "stop": INFLOW_STOP,
+        "third": 1.0 / 3.0,
+        "quarter": 0.25,
+    }.items()
 }
 _ONE, _FOUR_THIRDS, _SEVEN_THIRDS = _BATCH_LITERALS["one"], np.asarray(4.0 / 3.0), np.asarray(7.0 / 3.0)
 # hub air velocities x (8, N) = air[_HUB_AIR] + lever * state[_HUB_RATE] (vt then + h_tr p): rows
@@ -723,18 +732,14 @@ def _batch_derivative(
 
 def quaternion_from_euler(phi: Any, theta: Any, psi: Any) -> np.ndarray:
     """Return the unit quaternion ``[q0 q1 q2 q3]`` (body -> NED) of ZYX Euler angles, rad; shape ``(..., 4)``."""
-    cf, sf = np.cos(np.multiply(phi, 0.5)), np.sin(np.multiply(phi, 0.5))
-    ct, st = np.cos(np.multiply(theta, 0.5)), np.sin(np.multiply(theta, 0.5))
-    cp, sp = np.cos(np.multiply(psi, 0.5)), np.sin(np.multiply(psi, 0.5))
-    return np.stack(
-        [
-            cf * ct * cp + sf * st * sp,
-            sf * ct * cp - cf * st * sp,
-            cf * st * cp + sf * ct * sp,
-            cf * ct * sp - sf * st * cp,
-        ],
-        axis=-1,
-    )
+    half = np.multiply(np.stack(np.broadcast_arrays(phi, theta, psi)), 0.5)  # the three angles' cosines at once
+    (cf, ct, cp), (sf, st, sp) = np.cos(half), np.sin(half)
+    q = np.empty((*half.shape[1:], 4))
+    q[..., 0] = cf * ct * cp + sf * st * sp
+    q[..., 1] = sf * ct * cp - cf * st * sp
+    q[..., 2] = cf * st * cp + sf * ct * sp
+    q[..., 3] = cf * ct * sp - sf * st * cp
+    return q
 
 
 def euler_from_quaternion(quat: np.ndarray) -> np.ndarray:
@@ -749,6 +754,15 @@ def euler_from_quaternion(quat: np.ndarray) -> np.ndarray:
 
 #: Where each of the linear model's 11 states sits: velocity and rate entries index the 15-state vector.
 _LINEAR_FROM_FULL = {"u": "u", "v": "v", "q": "q", "p": "p", "a": "a", "b": "b", "w": "w", "r": "r"}
+
+
+@cache
+def _linear_indices() -> tuple[np.ndarray, np.ndarray, dict[str, int]]:
+    """Return the linear states that are full states' entries (their columns, then the full ones) and all columns."""
+    from heli_lmi_ros.model.hover import STATE_NAMES as LINEAR_NAMES
+
+    lin = {n: i for i, n in enumerate(LINEAR_NAMES)}
+    return np.array([lin[n] for n in _LINEAR_FROM_FULL]), np.array([_I[n] for n in _LINEAR_FROM_FULL.values()]), lin
 
 
 def to_linear_state(state: np.ndarray, reference: np.ndarray | None = None) -> np.ndarray:
@@ -792,15 +806,12 @@ def from_linear_state(x: np.ndarray, position: np.ndarray | None = None) -> np.n
     -------
     ndarray, shape (15,) or (N, 15)
     """
-    from heli_lmi_ros.model.hover import STATE_NAMES as LINEAR_NAMES
-
     x = np.asarray(x, dtype=float)
-    k = {n: i for i, n in enumerate(LINEAR_NAMES)}
+    lin_cols, full_cols, k = _linear_indices()
     s = np.zeros((*x.shape[:-1], len(STATE_NAMES)))
     if position is not None:
         s[..., 0:3] = position
-    for lin, full in _LINEAR_FROM_FULL.items():
-        s[..., _I[full]] = x[..., k[lin]]
+    s[..., full_cols] = x[..., lin_cols]
     s[..., 6:10] = quaternion_from_euler(x[..., k["phi"]], x[..., k["theta"]], x[..., k["psi"]])
     return s
 
@@ -818,17 +829,20 @@ def linear_derivative(model: NonlinearHeli, x: np.ndarray, controls: np.ndarray)
     -------
     ndarray, shape (N, 11)
     """
-    from heli_lmi_ros.model.hover import STATE_NAMES as LINEAR_NAMES
-
     x = np.atleast_2d(np.asarray(x, dtype=float))
     full = from_linear_state(x)
     if x.shape[0] == 1:  # one state (a trim's root finding): the float path, 20x faster than a batch of one
         sd = f(model, full[0], np.reshape(controls, 4))[None]
     else:
         sd = f(model, full, controls)
-    k = {n: i for i, n in enumerate(LINEAR_NAMES)}
+    lin_cols, full_cols, k = _linear_indices()
     phi, theta = x[:, k["phi"]], x[:, k["theta"]]
     p, q, r = x[:, k["p"]], x[:, k["q"]], x[:, k["r"]]
-    qr = q * np.sin(phi) + r * np.cos(phi)
-    rates = {"phi": p + qr * np.tan(theta), "theta": q * np.cos(phi) - r * np.sin(phi), "psi": qr / np.cos(theta)}
-    return np.stack([rates[n] if n in rates else sd[:, _I[_LINEAR_FROM_FULL[n]]] for n in LINEAR_NAMES], axis=-1)
+    sin_phi, cos_phi = np.sin(phi), np.cos(phi)
+    qr = q * sin_phi + r * cos_phi
+    out = np.empty(x.shape)
+    out[:, lin_cols] = sd[:, full_cols]
+    out[:, k["phi"]] = p + qr * np.tan(theta)
+    out[:, k["theta"]] = q * cos_phi - r * sin_phi
+    out[:, k["psi"]] = qr / np.cos(theta)
+    return out
