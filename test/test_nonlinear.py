@@ -275,6 +275,45 @@ def test_a_batch_evaluates_as_its_rows(heli, hover):
     )
 
 
+#: Parameters that differ per row of the batch below: lever arms, rotor, inertias, areas, the flapping lag.
+_ROW_PARAMETERS = ("h_mr", "l_tr", "h_tr", "l_ht", "Omega", "R", "K_cyc", "Ixx", "Izz", "S_y", "tau_e_analog", "mass")
+
+
+@pytest.mark.parametrize(("rotor", "airframe"), [(True, True), (True, False), (False, True), (False, False)])
+@pytest.mark.parametrize("wind", [None, np.array([3.0, -2.0, 1.5])], ids=["still air", "wind"])
+def test_a_batch_of_different_helicopters_is_each_ones_float_derivative_and_step(heli, hover, rotor, airframe, wind):
+    """The batch's packed derivative (its own code) against the float path, row by row, every branch.
+
+    Row i's parameters are scaled by its own factors (one array per parameter, as ``batch_heli`` builds). The two
+    paths differ by numpy's sin, cos, exp against libm's (1 ulp) and by the inflow's iteration count (a batch's set
+    by its slowest row; either within 4e-16 of the root): a few ulps of a row's largest term, bounded by 32.
+    """
+    point, _, _ = hover
+    rng = np.random.default_rng(11)
+    n = 9
+    scales = {k: rng.uniform(0.8, 1.2, n) for k in _ROW_PARAMETERS}
+    col_trim, ped_trim = heli.col_trim * rng.uniform(0.9, 1.1, n), heli.ped_trim * rng.uniform(0.9, 1.1, n)
+    phys = {**heli.phys, **{k: heli.phys[k] * s for k, s in scales.items()}}
+    batch = replace(heli, phys=phys, col_trim=col_trim, ped_trim=ped_trim, rotor=rotor, airframe=airframe)
+    rows = [
+        replace(batch, phys={k: float(np.broadcast_to(v, n)[i]) for k, v in phys.items()}, col_trim=col_trim[i],
+                ped_trim=ped_trim[i])
+        for i in range(n)
+    ]  # fmt: skip
+    states = from_linear_state(point.x + rng.normal(0.0, 0.3, (n, 11)), rng.normal(0.0, 1.0, (n, 3)))
+    controls, dt = point.inputs + rng.normal(0.0, 0.2, (n, 4)), rng.uniform(1e-3, 5e-3, n)
+    later = (controls + 0.01, controls - 0.02)
+    d = f(batch, states, controls, wind)
+    step = rk4_step(batch, states, controls, dt, later, wind)
+    eps = np.finfo(float).eps
+    for i, h in enumerate(rows):
+        d_i = f(h, states[i], controls[i], wind)
+        np.testing.assert_allclose(d[i], d_i, rtol=0, atol=32 * eps * np.abs(d_i).max())
+        s_i = rk4_step(h, states[i], controls[i], dt[i], (later[0][i], later[1][i]), wind)
+        np.testing.assert_allclose(step[i], s_i, rtol=0, atol=32 * eps * np.abs(s_i).max())
+    assert np.abs(d[0] - d[1]).max() > 1e-3  # the rows are different helicopters
+
+
 def test_rk4_is_fourth_order_against_a_tight_reference(heli, hover):
     point, _, _ = hover
     s0 = point.state + np.r_[np.zeros(10), 0.3, -0.2, 0.1, 0.01, -0.01]

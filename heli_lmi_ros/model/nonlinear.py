@@ -52,7 +52,7 @@ from dataclasses import dataclass
 from functools import cache, cached_property
 from pathlib import Path
 from types import ModuleType
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 import yaml
@@ -411,7 +411,7 @@ def _batch_rk4_step(
     k2, inflow = _batch_derivative(model, k, s + h * k1, c_half, inflow, wind)
     k3, inflow = _batch_derivative(model, k, s + h * k2, c_half, inflow, wind)
     k4 = _batch_derivative(model, k, s + dt * k3, c_end, inflow, wind)[0]
-    new = s + dt / 6.0 * (k1 + 2.0 * (k2 + k3) + k4)
+    new = s + dt / 6.0 * (k1 + _TWO * (k2 + k3) + k4)
     new[6:10] /= np.sqrt(new[6] ** 2 + new[7] ** 2 + new[8] ** 2 + new[9] ** 2)
     return np.ascontiguousarray(new.T)
 
@@ -573,7 +573,8 @@ _BATCH_LITERALS = {
         "quarter": 0.25,
     }.items()
 }
-_ONE, _FOUR_THIRDS, _SEVEN_THIRDS = _BATCH_LITERALS["one"], np.asarray(4.0 / 3.0), np.asarray(7.0 / 3.0)
+_ONE, _TWO = _BATCH_LITERALS["one"], _BATCH_LITERALS["two"]
+_FOUR_THIRDS, _SEVEN_THIRDS = np.asarray(4.0 / 3.0), np.asarray(7.0 / 3.0)
 # hub air velocities x (8, N) = air[_HUB_AIR] + lever * state[_HUB_RATE] (vt then + h_tr p): rows
 # [uh ut ua vh wt wa vt w_ht], so that the rotor pairs (uh, ut), (vh, wt), (wa, vt) and the surfaces' (ut, ua),
 # (vt, w_ht) are slices
@@ -635,12 +636,12 @@ def _batch_constants(model: NonlinearHeli, n: int) -> dict[str, np.ndarray]:
     }
 
 
-@dataclass(frozen=True)
-class _Commands:
+class _Commands(NamedTuple):
     """The command terms of one stage's controls (4, N), formed once for the stages that share them.
 
-    Attributes: ``cyclic`` ``K_cyc delta_cyc_max [lon lat]`` (2, N); ``theta`` the main and tail blade pitches
-    (2, N), rad; ``theta43`` ``4/3`` of the main rotor's (N,).
+    A tuple: a frozen dataclass costs as much to build as its three products. ``cyclic``: ``K_cyc delta_cyc_max
+    [lon lat]`` (2, N); ``theta``: the main and tail blade pitches (2, N), rad; ``theta43``: ``4/3`` of the main
+    rotor's (N,).
     """
 
     cyclic: np.ndarray
@@ -779,17 +780,16 @@ def to_linear_state(state: np.ndarray, reference: np.ndarray | None = None) -> n
     ndarray, shape (11,) or (N, 11)
         m/s, rad, rad/s.
     """
-    from heli_lmi_ros.model.hover import STATE_NAMES as LINEAR_NAMES
-
     s = np.asarray(state, dtype=float)
-    phi, theta, psi = np.moveaxis(euler_from_quaternion(s[..., 6:10]), -1, 0)
-    angles = {"theta": theta, "phi": phi, "psi": psi}
-    x = np.stack([angles[n] if n in angles else s[..., _I[_LINEAR_FROM_FULL[n]]] for n in LINEAR_NAMES], axis=-1)
+    lin_cols, full_cols, k = _linear_indices()
+    x = np.empty((*s.shape[:-1], len(k)))
+    x[..., lin_cols] = s[..., full_cols]
+    x[..., [k["phi"], k["theta"], k["psi"]]] = euler_from_quaternion(s[..., 6:10])
     if reference is None:
         return x
     dx = x - np.asarray(reference, dtype=float)
-    k = LINEAR_NAMES.index("psi")
-    dx[..., k] = (dx[..., k] + math.pi) % (2.0 * math.pi) - math.pi
+    psi = k["psi"]
+    dx[..., psi] = (dx[..., psi] + math.pi) % (2.0 * math.pi) - math.pi
     return dx
 
 
