@@ -12,8 +12,9 @@ once, outside the timing. Timed, CPU and wall:
    ``--bound`` mapped onto physical parameters (:data:`heli_lmi_ros.sim.campaign.PHYSICAL_OF`).
 
 Printed: the ratio campaign / run for each N (goal for N = 100: <= 10), its cost per sample, and the campaign's
-summary (stable fraction, tracking and command quantiles). The machine and its load are printed: CPU and wall
-times on a shared machine.
+summary (stable fraction, tracking and command quantiles); then one RK4 step of N helicopters (the campaign's
+samples at their trims, the plant's step) against one of a single helicopter, CPU, median of 5 rounds. The
+machine and its load are printed: CPU and wall times on a shared machine.
 """
 
 from __future__ import annotations
@@ -23,20 +24,50 @@ import os
 import platform
 import statistics
 import time
+from collections.abc import Callable
 
 import numpy as np
 from machine import cpu_model
 
+from heli_lmi_ros.model.nonlinear import rk4_step
+from heli_lmi_ros.model.trim import trim
 from heli_lmi_ros.pipeline import build_design, run_synthesis
 from heli_lmi_ros.settings import validate
-from heli_lmi_ros.sim.campaign import evaluate_nonlinear, prepare, run_campaign, summarise
+from heli_lmi_ros.sim.campaign import CampaignTask, evaluate_nonlinear, prepare, run_campaign, sample_heli, summarise
 from heli_lmi_ros.sim.embedded import run_closed_loop
+from heli_lmi_ros.sim.nonlinear_plant import batch_heli
 
 GOAL = 10.0
 
 
 def _clock() -> tuple[float, float]:
     return time.perf_counter(), time.process_time()
+
+
+def _cpu_per_call(call: Callable[[], object], number: int) -> float:
+    """Return the median over 5 rounds of ``call()``'s CPU time, s (``number`` calls a round)."""
+    rounds = []
+    for _ in range(5):
+        c0 = time.process_time()
+        for _ in range(number):
+            call()
+        rounds.append((time.process_time() - c0) / number)
+    return statistics.median(rounds)
+
+
+def step_times(task: CampaignTask, n: int, dt: float) -> tuple[float, float]:
+    """Return the CPU time of one RK4 step of ``n`` helicopters (the campaign's samples at their trims) and of one, s.
+
+    The servo outputs move over the step (``later``), as the plant's do.
+    """
+    helis = [sample_heli(task, i) for i in range(n)]
+    points = [trim(h, 0.0) for h in helis]
+    heli, state = batch_heli(helis), np.stack([p.state for p in points])
+    u = np.stack([p.inputs for p in points])
+    later = (u + 0.01, u + 0.02)
+    batch = _cpu_per_call(lambda: rk4_step(heli, state, u, dt, later), 200)
+    one = _cpu_per_call(lambda: rk4_step(helis[0], state[0], u[0], dt, (later[0][0], later[1][0])), 2000)
+    return batch, one
 
 
 def main() -> None:
@@ -82,6 +113,13 @@ def main() -> None:
     if 100 in ratios:
         verdict = "met" if ratios[100] <= GOAL else "NOT met"
         print(f"goal: 100 samples <= {GOAL:g}x one run (CPU): {ratios[100]:.1f}x, {verdict}")
+    dt = task.spec.dt_c / task.spec.n_sub
+    for n in args.samples:
+        batch, one = step_times(task, n, dt)
+        print(
+            f"one RK4 step ({dt * 1e3:g} ms): {n} helicopters {batch * 1e6:.0f} us, one {one * 1e6:.1f} us, "
+            f"{batch / one:.1f}x (CPU, median of 5)"
+        )
     print(f"load average after {os.getloadavg()}")
     for n, s in summaries.items():
         print(

@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 from scipy.optimize import brentq
+from scipy.spatial.transform import Rotation
 
 from heli_lmi_ros.cli import EXIT_BAD_INPUT, main
 from heli_lmi_ros.errors import ConfigError
@@ -20,8 +21,12 @@ from heli_lmi_ros.model.hover import default_model_path
 from heli_lmi_ros.model.nonlinear import (
     INFLOW_NEWTON_STEPS,
     _inflow,
+    _rotation_map,
+    _rotor,
+    _surface,
     f,
     from_linear_state,
+    linear_derivative,
     quaternion_from_euler,
     rk4_step,
     to_linear_state,
@@ -262,6 +267,59 @@ def test_inflow_solves_the_momentum_equation_across_the_envelope():
         assert lam[k] == pytest.approx(brentq(residual, 1e-6, 0.3, xtol=1e-16), rel=1e-13), (k, INFLOW_NEWTON_STEPS)
 
 
+@pytest.mark.parametrize("mu", [0.0, 0.08, MU_MAX])
+def test_rotor_thrust_is_the_blade_element_formula_at_the_momentum_inflow(mu):
+    """Forward flight: C_T = (a sigma / 2) [theta0 (1/3 + mu^2 / 2) + (mu_z - lambda) / 2], lambda the momentum root.
+
+    Referees: the formula written out, and the root bracketed (brentq) of the momentum equation at that C_T.
+    """
+    a_sigma, theta0, mu_z = 5.5 * 2 * 0.058 / (math.pi * 0.775), 0.12, -0.01
+    lam, ct = _rotor(math, a_sigma, theta0, mu * mu, mu_z)
+    assert ct == pytest.approx(a_sigma / 2 * (theta0 * (1 / 3 + mu * mu / 2) + (mu_z - lam) / 2), rel=1e-14)
+
+    def momentum(x):
+        return x - (a_sigma / 2 * (theta0 * (1 / 3 + mu * mu / 2) + (mu_z - x) / 2)) / (2 * math.hypot(mu, x - mu_z))
+
+    assert lam == pytest.approx(brentq(momentum, 1e-6, 0.3, xtol=1e-16), rel=1e-13)
+
+
+def test_a_surface_at_its_stall_ratio_keeps_a_fade_of_exp_minus_one():
+    """At |normal / along| = stall ratio the lift-slope term is faded by exp(-1) exactly (Gavrilets' smooth switch)."""
+    half_rho, lift_slope, stall, along = 0.3, 3.5, 0.4, -8.0
+    normal = stall * abs(along)
+    expected = -half_rho * (lift_slope * abs(along) * normal * math.exp(-1.0) + normal * normal)
+    assert _surface(math, half_rho, lift_slope, stall * stall, along, normal) == pytest.approx(expected, rel=1e-14)
+
+
+def test_the_euler_angle_rates_are_the_attitude_kinematics_of_the_quaternion_rate(heli, hover):
+    """linear_derivative's phi, theta, psi rates against a central difference of the angles along f's quaternion rate.
+
+    Step 1e-6 s: truncation h^2 / 6 times the angles' third derivative below 1e-12, rounding eps / h about 2e-10.
+    """
+    point, _, _ = hover
+    rng = np.random.default_rng(13)
+    x = point.x + rng.normal(0.0, 0.3, (5, 11))  # attitudes off level, rates up to ~1 rad/s
+    d = linear_derivative(heli, x, point.inputs)
+    h = 1e-6
+    for row, xi in zip(d, x, strict=True):
+        s = from_linear_state(xi)
+        ds = f(heli, s, point.inputs)
+        rates = (to_linear_state(s + h * ds) - to_linear_state(s - h * ds)) / (2 * h)
+        for name in ("phi", "theta", "psi"):
+            assert row[K[name]] == pytest.approx(rates[K[name]], abs=1e-8), name
+
+
+def test_the_batch_rotation_map_is_the_quaternion_rotation_matrix():
+    """_rotation_map's rows on q_a q_b: R by columns and R's third row, against scipy's rotation of the quaternion."""
+    rng = np.random.default_rng(17)
+    T, eye = _rotation_map(), np.r_[np.eye(3).T.reshape(9), 0.0, 0.0, 1.0]
+    for q in rng.normal(size=(6, 4)):
+        q /= np.linalg.norm(q)
+        R = Rotation.from_quat([q[1], q[2], q[3], q[0]]).as_matrix()  # scipy: scalar last
+        rows = T @ np.outer(q, q).reshape(16) + eye
+        np.testing.assert_allclose(rows, np.r_[R.T.reshape(9), R[2]], rtol=0, atol=8 * np.finfo(float).eps)
+
+
 def test_a_batch_evaluates_as_its_rows(heli, hover):
     point, _, _ = hover
     rng = np.random.default_rng(3)
@@ -281,19 +339,23 @@ _ROW_PARAMETERS = ("h_mr", "l_tr", "h_tr", "l_ht", "Omega", "R", "K_cyc", "Ixx",
 
 @pytest.mark.parametrize(("rotor", "airframe"), [(True, True), (True, False), (False, True), (False, False)])
 @pytest.mark.parametrize("wind", [None, np.array([3.0, -2.0, 1.5])], ids=["still air", "wind"])
-def test_a_batch_of_different_helicopters_is_each_ones_float_derivative_and_step(heli, hover, rotor, airframe, wind):
+@pytest.mark.parametrize("rotation", [-1.0, 1.0], ids=["clockwise", "mirrored"])
+def test_a_batch_of_different_helicopters_is_each_ones_float_derivative_and_step(
+    heli, hover, rotor, airframe, wind, rotation
+):
     """The batch's packed derivative (its own code) against the float path, row by row, every branch.
 
-    Row i's parameters are scaled by its own factors (one array per parameter, as ``batch_heli`` builds). The two
-    paths differ by numpy's sin, cos, exp against libm's (1 ulp) and by the inflow's iteration count (a batch's set
-    by its slowest row; either within 4e-16 of the root): a few ulps of a row's largest term, bounded by 32.
+    Row i's parameters are scaled by its own factors (one array per parameter, as ``batch_heli`` builds); both
+    rotation senses (the packed constants carry its signs). The two paths differ by numpy's sin, cos, exp against
+    libm's (1 ulp) and by the inflow's iteration count (a batch's set by its slowest row; either within 4e-16 of
+    the root): a few ulps of a row's largest term, bounded by 32.
     """
     point, _, _ = hover
     rng = np.random.default_rng(11)
     n = 9
     scales = {k: rng.uniform(0.8, 1.2, n) for k in _ROW_PARAMETERS}
     col_trim, ped_trim = heli.col_trim * rng.uniform(0.9, 1.1, n), heli.ped_trim * rng.uniform(0.9, 1.1, n)
-    phys = {**heli.phys, **{k: heli.phys[k] * s for k, s in scales.items()}}
+    phys = {**heli.phys, **{k: heli.phys[k] * s for k, s in scales.items()}, "rotation": rotation}
     batch = replace(heli, phys=phys, col_trim=col_trim, ped_trim=ped_trim, rotor=rotor, airframe=airframe)
     rows = [
         replace(batch, phys={k: float(np.broadcast_to(v, n)[i]) for k, v in phys.items()}, col_trim=col_trim[i],
@@ -312,6 +374,10 @@ def test_a_batch_of_different_helicopters_is_each_ones_float_derivative_and_step
         s_i = rk4_step(h, states[i], controls[i], dt[i], (later[0][i], later[1][i]), wind)
         np.testing.assert_allclose(step[i], s_i, rtol=0, atol=32 * eps * np.abs(s_i).max())
     assert np.abs(d[0] - d[1]).max() > 1e-3  # the rows are different helicopters
+    # one command for all rows: each row's own copy of it
+    np.testing.assert_array_equal(
+        f(batch, states, controls[0], wind), f(batch, states, np.tile(controls[0], (n, 1)), wind)
+    )
 
 
 def test_rk4_is_fourth_order_against_a_tight_reference(heli, hover):
@@ -351,6 +417,8 @@ def test_linear_state_round_trip_and_heading_wrap(hover):
     s = point.state.copy()
     s[6:10] = quaternion_from_euler(point.x[K["phi"]], point.x[K["theta"]], -math.pi + 0.01)
     assert to_linear_state(s, x_ref)[K["psi"]] == pytest.approx(0.02, abs=1e-12)
+    s[FULL_NAMES.index("u")] += 5.0  # only the heading wraps: a deviation of 5 m/s stays 5 m/s (exact difference)
+    assert to_linear_state(s, x_ref)[K["u"]] == s[FULL_NAMES.index("u")] - x_ref[K["u"]]
 
 
 def test_cli_trim_prints_state_inputs_matrices_and_the_comparison():

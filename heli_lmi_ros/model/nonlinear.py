@@ -40,7 +40,9 @@ Left out: rotor-speed dynamics (governor ideal), inflow dynamics, ground effect,
 thrust saturation at C_T,max, wake skew.
 
 :func:`f` evaluates one state as Python floats (the ``math`` module; fast for single runs) or a batch
-``(N, 15)`` with numpy; both run the same code.
+``(N, 15)`` with numpy, in packed ``(k, N)`` rows (:func:`_batch_derivative`: the two rotors, the two surfaces,
+the three axes each one operation); the batch does each entry's operations in the float path's order, so that a
+row is the float path's but for numpy's sin, cos and exp against libm's and the inflow's iteration count.
 """
 
 from __future__ import annotations

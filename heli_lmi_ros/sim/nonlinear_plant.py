@@ -288,7 +288,8 @@ class BatchNonlinearPlant(NonlinearPlant):
 def batch_heli(helis: Sequence[NonlinearHeli]) -> NonlinearHeli:
     """Return one model whose parameters are arrays over ``helis`` (N,) where they differ (floats where not).
 
-    The model's one code path then evaluates helicopter i on row i of a batch (numpy broadcasting).
+    The model's batch path then evaluates helicopter i on row i of a batch (its packed rows one array per
+    parameter, :func:`heli_lmi_ros.model.nonlinear.f`).
     """
     first = helis[0]
     if any(
