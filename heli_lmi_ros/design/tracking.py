@@ -160,6 +160,11 @@ def sym_stack(M: np.ndarray) -> np.ndarray:
 MIX_BLOCK = 8
 #: Share of the stage-1 dual mass whose vertices make the weight search's predictor SDP (:func:`_authority_weight`).
 PREDICTOR_DUAL_SHARE = 0.9
+#: Clarabel's settings for the stage-1 SDPs over two or more plants.  With its defaults (step fraction 0.99,
+#: tolerances 1e-8) the 256-vertex SDP at q = 50 takes 40 iterations and ends AlmostSolved (its last step is 0);
+#: with these 30, Solved, K within 2.4e-4 of the default's.  A point counts only once every vertex's LMI is
+#: re-checked at it in numpy (the cutting plane's re-check, the vertex certificates).
+VERTEX_CLARABEL = {"max_step_fraction": 0.95, "tol_gap_abs": 1e-7, "tol_gap_rel": 1e-7, "tol_feas": 1e-7}
 
 
 def mixed_basis(N: int, m: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -252,29 +257,33 @@ class StateFeedbackLMI:
         nominal = [] if len(self.active) == len(self.vertices) > 0 else [(sys.A_a, sys.B2)]
         plants = nominal + [(self.A_v[i], self.B_v[i]) for i in self.active]
         labels = [-1] * len(nominal) + list(self.active)  # the vertex of each plant (-1: the nominal model)
-        per_plant = len(vertex_lmis(sys.A_a, sys.B2, np.eye(N), np.zeros((m, N)), self.Bw, cfg, np.block))
-        self.lmi_vertex = [v for v in labels for _ in range(per_plant)]  # the vertex of each LMI, in order
         if len(plants) > 1:  # mixed variables (mixed_basis: cones that share them), each LMI one coefficient matrix
             Xb, Wb, Yb = mixed_basis(N, m)
             z = cp.Variable(Xb.shape[0])
 
-            def linear(basis: np.ndarray) -> Any:  # the expression sum_k z_k basis[k]
+            def linear(basis: np.ndarray) -> Any:  # the expression sum_k z_k basis[k], shape basis.shape[1:]
                 return cp.reshape(basis.reshape(basis.shape[0], -1).T @ z, basis.shape[1:], order="C")
 
             X, W, Y = linear(Xb), linear(Wb), linear(Yb)
-            lmis = []
-            for A, B in plants:  # the constant part (B_w B_w^T) apart, so that the coefficients keep their zeros
-                const = vertex_lmis(A, B, np.zeros((N, N)), np.zeros((m, N)), self.Bw, cfg, np.block)
-                lin = vertex_lmis(A, B, Xb, Wb, np.zeros_like(self.Bw), cfg, np.block)
-                lmis += [linear(M) + M0 for M, M0 in zip(lin, const, strict=True)]
+            A, B = np.array([a for a, _ in plants]), np.array([b for _, b in plants])
+            # one batched cone constraint per kind of LMI (cvxpy compiles it ~3x faster than one per plant); the
+            # constant part (B_w B_w^T) apart, so that the coefficients keep their zeros
+            lin = vertex_lmis(A[:, None], B[:, None], Xb, Wb, np.zeros_like(self.Bw), cfg, np.block)
+            const = vertex_lmis(A, B, np.zeros((N, N)), np.zeros((m, N)), self.Bw, cfg, np.block)
+            lmis = [linear(np.moveaxis(M, 1, 0)) + M0 for M, M0 in zip(lin, const, strict=True)]
         else:
             X, W, Y = cp.Variable((N, N), symmetric=True), cp.Variable((m, N)), cp.Variable((m, m), symmetric=True)
-            lmis = [M for A, B in plants for M in vertex_lmis(A, B, X, W, self.Bw, cfg, cp.bmat)]
+            lmis = [sym(M) for M in vertex_lmis(*plants[0], X, W, self.Bw, cfg, cp.bmat)]
+        self.lmi_vertex = np.array(labels)  # the vertex of each plant (-1: the nominal model): each LMI's batch axis
+        # cvxpy's C++ backend has no 3-D reshape
+        self.solve_options = {**self.options, "canon_backend": "SCIPY"} if len(plants) > 1 else self.options
+        if len(plants) > 1 and cfg.solver == "CLARABEL":
+            self.solve_options.update(VERTEX_CLARABEL)
         self.X, self.W = X, W
         # trace(C_z X C_z^T) + trace(Y), Y >= w_u^2 W X^-1 W^T: z = [R^1/2 x_t; diag(q) R^1/2 xi; w_u u]
         Zu = cfg.control_weight * W
         cons = [X >> LMI_MARGIN * np.eye(N), sym(cp.bmat([[Y, Zu], [Zu.T, X]])) >> 0]
-        self.lmi_cons = [sym(M) << -LMI_MARGIN * np.eye(M.shape[0]) for M in lmis]
+        self.lmi_cons = [M << -LMI_MARGIN * np.eye(M.shape[-1]) for M in lmis]  # He(.): symmetric as built, or sym
         cons += self.lmi_cons
         cost = cp.trace(self.Ct @ X @ self.Ct.T) + self.q2 @ cp.diag(self.Ci @ X @ self.Ci.T) + cp.trace(Y)
         self.problem = cp.Problem(cp.Minimize(cost), cons)
@@ -286,9 +295,11 @@ class StateFeedbackLMI:
         vertices the optimum leans on.  Empty before a solve or without vertices.
         """
         mass = np.zeros(len(self.vertices))
-        for v, con in zip(self.lmi_vertex, self.lmi_cons, strict=True):
-            if v >= 0 and con.dual_value is not None:
-                mass[v] += float(np.linalg.norm(con.dual_value))
+        vertex = self.lmi_vertex >= 0
+        for con in self.lmi_cons:
+            if con.dual_value is not None:
+                dual = np.reshape(con.dual_value, (len(self.lmi_vertex), *con.shape[-2:]))  # one plant: 2-D
+                np.add.at(mass, self.lmi_vertex[vertex], np.linalg.norm(dual, axis=(1, 2))[vertex])
         if not mass.any():
             return []
         order = np.argsort(-mass, kind="stable")
@@ -328,7 +339,7 @@ class StateFeedbackLMI:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             try:
-                self.problem.solve(solver=self.cfg.solver, **self.options)
+                self.problem.solve(solver=self.cfg.solver, **self.solve_options)
             except cp.error.SolverError as exc:
                 return None, None, f"solver_error: {str(exc).splitlines()[0]}"
         status = str(self.problem.status)
@@ -551,23 +562,28 @@ def step_responses(
     A_r, B_r, C_r = state_space(omega)
     Cx = np.hstack([systems[0].C_t, np.zeros((p, p))])
     steps = round(cfg.horizon / cfg.dt)
-    big = np.zeros((S, p, N + 3, N + 3))
-    big[:, :, :N, :N] = (A_a + B2 @ K)[:, None]
-    for j in range(p):
-        crj = C_r[j, 2 * j : 2 * j + 2]
-        b = systems[0].B1[:, j] + B2 @ L[:, j]  # (S, N)
-        big[:, j, :N, N : N + 2] = b[:, :, None] * crj
-        big[:, j, N : N + 2, N : N + 2] = A_r[2 * j : 2 * j + 2, 2 * j : 2 * j + 2]
-        big[:, j, N : N + 2, -1] = B_r[2 * j : 2 * j + 2, j]  # constant unit input carried as a state
+    # one loop per system, every channel's step at once: state [x_a; r; c], the targets c held (c' = 0)
+    M = N + 3 * p
+    big = np.zeros((S, M, M))
+    big[:, :N, :N] = A_a + B2 @ K
+    big[:, :N, N : N + 2 * p] = (systems[0].B1 + B2 @ L) @ C_r  # b_j = B1 e_j + B2 L e_j drives on r_j
+    big[:, N : N + 2 * p, N : N + 2 * p] = A_r
+    big[:, N : N + 2 * p, N + 2 * p :] = B_r
     Phi = expm(big * cfg.dt)
-    z = np.zeros((S, p, N + 3, 1))
-    z[:, :, -1] = 1.0
-    traj = np.empty((steps, S, p, N + 3))
-    for k in range(steps):
-        z = Phi @ z
-        traj[k] = z[..., 0]
-    x = traj[..., :N]  # (T, S, p, N): x_a of a unit step on channel j
-    g = np.sum(traj[..., N : N + 2] * C_r.reshape(p, p, 2)[np.arange(p), np.arange(p)], axis=-1)  # (T, S, p)
+    # z_k = Phi^k z_0 (z_0 = [0; 0; e_j] per channel j), k = 1 .. steps, as columns k p + j, by doubling: the n
+    # steps known times Phi^n give the next n (log2(steps) products)
+    traj = np.empty((S, M, steps * p))
+    traj[:, :, :p] = Phi[:, :, N + 2 * p :]
+    done, power = 1, Phi
+    while done < steps:
+        n = min(done, steps - done)
+        traj[:, :, done * p : (done + n) * p] = power @ traj[:, :, : n * p]
+        done += n
+        if done < steps:  # n was done / 2: Phi^done = (Phi^n)^2
+            power = power @ power
+    traj = traj.reshape(S, M, steps, p)
+    x = traj[:, :N].transpose(2, 0, 3, 1)  # (T, S, p, N): x_a of a unit step on channel j
+    g = traj[:, N : N + 2 * p : 2][:, np.arange(p), :, np.arange(p)].transpose(2, 1, 0)  # (T, S, p): r_j of step j
     Rh = cholesky(R, lower=False)
     Rm12 = inverse_sqrt(R)
     E = g[..., None, :] * np.eye(p) - np.swapaxes(x @ Cx.T, -1, -2)  # E(t)[k, j] = delta_kj g_j - (C_x x_j)_k
