@@ -596,7 +596,6 @@ _FIRST = np.array([_I[a] for a, _ in _PRODUCTS])
 _SECOND = np.array([_I[b.lstrip("-")] for _, b in _PRODUCTS])
 _VEL3 = np.repeat(np.arange(3, 6), 3)  # u u u v v v w w w: R's columns times the velocity
 _ROTOR_R = np.array([_I["r"], _I["r"]])
-_BA = np.array([_I["b"], _I["a"]])
 _QP = np.array([_I["q"], _I["p"]])
 _SWAP = np.array([1, 0])
 
