@@ -282,6 +282,28 @@ def test_binding_vertices_are_the_fewest_that_carry_the_dual_share(set8):
         assert sorted(got) == sorted(need) and list(mass[got]) == sorted(mass[got], reverse=True)
 
 
+def test_binding_vertices_of_a_cutting_plane_count_the_active_vertices_only(set8):
+    design = set8[0]
+    systems = vertex_systems(design.system, design.vertices)
+    lmi = StateFeedbackLMI(design.system, design.R, replace(design.tracking, stage1_cuts=True), systems)
+    assert lmi._solve_once(50.0)[0] is not None  # round 0: the nominal LMI alone, one plant, no vertex
+    assert lmi.binding_vertices() == []
+    lmi.active = [6, 1, 4]  # a round's active set, out of vertex order
+    lmi._build()
+    assert lmi._solve_once(50.0)[0] is not None
+    # the batched LMI's cones: the nominal model's first, then the active vertices in the order they joined
+    (duals,) = [c.dual_value for c in lmi.problem.constraints[2:]]
+    assert duals.shape[0] == 1 + len(lmi.active)
+    mass = np.zeros(len(systems))
+    for v, d in zip(lmi.active, duals[1:], strict=True):
+        mass[v] = np.linalg.norm(d)
+    assert np.linalg.norm(duals[0]) > 0.0  # the nominal model's mass, which no vertex may receive
+    got = lmi.binding_vertices(0.999)
+    order = sorted(lmi.active, key=lambda v: -mass[v])
+    need = order[: int(np.searchsorted(np.cumsum(mass[order]), 0.999 * mass.sum())) + 1]
+    assert got == need
+
+
 def test_the_predicted_step_is_the_log_log_secant_through_the_smaller_sdp(set8, monkeypatch):
     design = set8[0]
     sys, R, omega, cfg = design.system, design.R, design.omega, design.tracking
