@@ -627,14 +627,23 @@ class RosYamlLoader(yaml.SafeLoader):
     """
 
 
+class RosYamlDumper(yaml.SafeDumper):
+    """PyYAML's safe dumper that quotes every string :class:`RosYamlLoader` would read as a number.
+
+    A dumper quotes a string whose plain form its own resolvers would type otherwise; PyYAML's do not
+    take ``0E0`` for a float, so ``yaml.safe_dump`` writes it bare and ROS 2 reads back the double 0.0.
+    """
+
+
 # Copy the resolver lists before adding to them: add_implicit_resolver copies the dict shallowly,
-# so appending would change yaml.SafeLoader itself.
-RosYamlLoader.yaml_implicit_resolvers = {k: list(v) for k, v in yaml.SafeLoader.yaml_implicit_resolvers.items()}
-RosYamlLoader.add_implicit_resolver(
-    "tag:yaml.org,2002:float",
-    re.compile(r"^[-+]?[0-9]+(?:\.[0-9]*)?[eE][-+]?[0-9]+$"),
-    list("-+0123456789"),
-)
+# so appending would change yaml.SafeLoader (yaml.SafeDumper) itself.
+for _cls in (RosYamlLoader, RosYamlDumper):
+    _cls.yaml_implicit_resolvers = {k: list(v) for k, v in _cls.yaml_implicit_resolvers.items()}
+    _cls.add_implicit_resolver(
+        "tag:yaml.org,2002:float",
+        re.compile(r"^[-+]?[0-9]+(?:\.[0-9]*)?[eE][-+]?[0-9]+$"),
+        list("-+0123456789"),
+    )
 
 
 def load_config(path: str | Path | None) -> dict[str, Any]:

@@ -14,7 +14,16 @@ from hypothesis import strategies as st
 
 from heli_lmi_ros.errors import ConfigError
 from heli_lmi_ros.paths import config_file
-from heli_lmi_ros.settings import SPEC_BY_NAME, SPECS, ParamSpec, defaults, load_config, validate
+from heli_lmi_ros.settings import (
+    SPEC_BY_NAME,
+    SPECS,
+    ParamSpec,
+    RosYamlDumper,
+    RosYamlLoader,
+    defaults,
+    load_config,
+    validate,
+)
 
 
 def test_packaged_config_equals_the_defaults():
@@ -239,7 +248,7 @@ def test_config_file_round_trip_equals_the_direct_check(tmp_path, spec_value):
     """A value written to a ros__parameters file loads as the same value, or fails with the same reason."""
     spec, value = spec_value
     path = tmp_path / "c.yaml"
-    path.write_text(yaml.safe_dump({"/**": {"ros__parameters": {spec.name: value}}}))
+    path.write_text(yaml.dump({"/**": {"ros__parameters": {spec.name: value}}}, Dumper=RosYamlDumper))
     try:
         direct = validate({spec.name: value}, str(path))
     except ConfigError as exc:  # a cross-field rule (e.g. sim_rate >= control_rate): the file gives the same reason
@@ -248,6 +257,19 @@ def test_config_file_round_trip_equals_the_direct_check(tmp_path, spec_value):
         assert str(from_file.value) == str(exc)
     else:
         assert load_config(path) == direct and direct[spec.name] == value
+
+
+@given(st.one_of(st.text(), st.from_regex(r"[-+]?[0-9]+(\.[0-9]*)?[eE][-+]?[0-9]+", fullmatch=True)))
+def test_a_string_written_by_the_ros_dumper_reads_back_as_that_string(text):
+    doc = yaml.dump({"k": text}, Dumper=RosYamlDumper)
+    assert yaml.load(doc, Loader=RosYamlLoader) == {"k": text}
+
+
+def test_yaml_safe_dump_writes_a_string_that_ros_reads_as_a_double():
+    # why RosYamlDumper exists: PyYAML 1.1 types 0E0 as a string and leaves it bare, ROS 2 types it 0.0
+    assert yaml.load(yaml.safe_dump({"k": "0E0"}), Loader=RosYamlLoader) == {"k": 0.0}
+    assert yaml.dump({"k": "0E0"}, Dumper=RosYamlDumper) == "k: '0E0'\n"
+    assert yaml.dump({"k": 1e-3, "n": 3}, Dumper=RosYamlDumper) == yaml.safe_dump({"k": 1e-3, "n": 3})
 
 
 # --- exact texts and boundaries (mutation study) -----------------------------------------------------------------

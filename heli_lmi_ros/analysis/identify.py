@@ -78,7 +78,7 @@ from heli_lmi_ros.model.nonlinear import load_physical
 from heli_lmi_ros.model.trim import derivative
 from heli_lmi_ros.model.uncertainty import DEFAULT_GROUPS, parse_groups, uncertainty_set
 from heli_lmi_ros.paths import config_file, write_new_file
-from heli_lmi_ros.settings import RosYamlLoader, validate
+from heli_lmi_ros.settings import RosYamlDumper, RosYamlLoader, validate
 
 #: Derivatives estimated (every other key keeps the prior's value): the rotor-body coupling, damping,
 #: control and the couplings large enough to show in the response.  Xa = -g and Yb = g are thrust = weight.
@@ -1027,7 +1027,9 @@ def write_robust_config(
         f"# group's bound holds its fitted derivatives within {k_sigma:g} Cramér-Rao standard errors of the\n"
         f"# estimate (optimistic when the model structure is not the vehicle's). Base: {ROBUST_CONFIG}.\n"
     )
-    text = header + yaml.safe_dump({"/**": {"ros__parameters": params}}, sort_keys=False, allow_unicode=True)
+    text = header + yaml.dump(
+        {"/**": {"ros__parameters": params}}, Dumper=RosYamlDumper, sort_keys=False, allow_unicode=True
+    )
     if yaml.load(text, Loader=RosYamlLoader)["/**"]["ros__parameters"] != params:
         raise ConfigError(f"{out}: the written parameters do not read back as written")
     return write_new_file(out, text, "--robust-config", force)
