@@ -282,6 +282,40 @@ def test_binding_vertices_are_the_fewest_that_carry_the_dual_share(set8):
         assert sorted(got) == sorted(need) and list(mass[got]) == sorted(mass[got], reverse=True)
 
 
+def test_the_vertex_sdp_is_solved_with_its_settings_and_only_an_optimal_point_counts(set8, monkeypatch):
+    import cvxpy as cp
+
+    design = set8[0]
+    systems = vertex_systems(design.system, design.vertices)
+
+    def fresh() -> StateFeedbackLMI:  # cvxpy keeps a problem's Clarabel instance, settings and all, for re-solves
+        lmi = StateFeedbackLMI(design.system, design.R, design.tracking, systems)
+        lmi.q2.value = np.full(lmi.q2.shape, 2500.0)
+        return lmi
+
+    lmi = fresh()
+    _, X, _ = lmi.solve(50.0)
+    assert X is not None and lmi.solve_options["max_step_fraction"] == 0.95
+    # the settings reach Clarabel: one thread, deterministic, so the same settings give the same point to the bit
+    same, default = fresh(), fresh()
+    same.problem.solve(solver="CLARABEL", **same.solve_options)
+    assert np.array_equal(X, (same.X.value + same.X.value.T) / 2.0)
+    default.problem.solve(solver="CLARABEL", canon_backend="SCIPY")  # Clarabel's defaults: another point
+    assert not np.array_equal(X, (default.X.value + default.X.value.T) / 2.0)
+
+    def not_optimal(**_):  # the variables keep the last point, the solver calls it infeasible
+        lmi.problem._status = cp.INFEASIBLE_INACCURATE
+
+    monkeypatch.setattr(lmi.problem, "solve", not_optimal)
+    assert lmi.solve(50.0) == (None, None, cp.INFEASIBLE_INACCURATE)
+
+    def fails(**_):
+        raise cp.error.SolverError("Clarabel failed.\nsecond line")
+
+    monkeypatch.setattr(lmi.problem, "solve", fails)
+    assert lmi.solve(50.0) == (None, None, "solver_error: Clarabel failed.")
+
+
 def test_binding_vertices_of_a_cutting_plane_count_the_active_vertices_only(set8):
     design = set8[0]
     systems = vertex_systems(design.system, design.vertices)
