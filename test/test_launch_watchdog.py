@@ -206,9 +206,11 @@ class TestWatchdog(unittest.TestCase):
         self.drain()
         for cmds in self.counted.values():
             cmds.clear()
-        sent = self.sent
+        sent, start = self.sent, time.monotonic()
         self.states(2.0)
-        sent = self.sent - sent
+        while self.sent - sent <= 0.5 * RATE * 2.0 and time.monotonic() - start < 8.0:
+            self.states(0.5)  # this process starved by the load: on until it has sent enough states to tell
+        window, sent = time.monotonic() - start, self.sent - sent
         self.drain()
         # Each node: failsafes until the first state (timer mode), the states' commands, failsafes once
         # they are stale; a failsafe among the states' commands would break the run of U.
@@ -216,12 +218,16 @@ class TestWatchdog(unittest.TestCase):
         # One command per state (and tick) sent, fewer only by those a starved controller skips, more by
         # TIMEOUT's in timer mode; a timer left asleep would send one per TIMEOUT (10 in the 2 s).  More
         # than a quarter of the states sent: 3/4 lost to the load allowed, while the 2 s at RATE (200, the
-        # states a quiet machine sends) keep that a factor 5 above the sleeping timer's.
+        # states a quiet machine sends) keep that a factor 5 above the sleeping timer's; a window that the
+        # load stretched must still hold twice the sleeping timer's commands in it.
         self.assertGreater(sent, 0.5 * RATE * 2.0, "this process sent too few states to tell")
+        asleep = window / TIMEOUT
         counts = {ns: run.count("U") for ns, run in runs.items()}
         for ns, run in runs.items():
             self.assertRegex(run, r"^0*U+0+$", f"{ns}: the commands in order (U: the state's, 0: failsafe)")
-            self.assertGreater(counts[ns], 0.25 * sent, f"{ns}: {counts} of {sent} states sent")
+            self.assertGreater(
+                counts[ns], max(0.25 * sent, 2.0 * asleep), f"{ns}: {counts} of {sent} states sent in {window:.1f} s"
+            )
 
     def test_2_stale_state_on_the_nodes_clock(self):
         """/clock keeps running: the node-clock timer sends the failsafe (no ``stale_on``)."""
