@@ -282,6 +282,21 @@ def test_binding_vertices_are_the_fewest_that_carry_the_dual_share(set8):
         assert sorted(got) == sorted(need) and list(mass[got]) == sorted(mass[got], reverse=True)
 
 
+def test_one_plant_keeps_the_plain_variables_and_clarabel_defaults(set8):
+    import cvxpy as cp
+
+    design = set8[0]
+    systems = vertex_systems(design.system, design.vertices)
+    for lmi in (
+        StateFeedbackLMI(design.system, design.R, design.tracking),  # the nominal design: its gains bit for bit
+        StateFeedbackLMI(design.system, design.R, replace(design.tracking, stage1_cuts=True), systems),  # round 0
+    ):
+        assert isinstance(lmi.X, cp.Variable) and lmi.X.shape == design.system.A_a.shape
+        assert not set(lmi.solve_options) & {"max_step_fraction", "tol_feas", "canon_backend"}
+    lmi = StateFeedbackLMI(design.system, design.R, design.tracking, systems)
+    assert not isinstance(lmi.X, cp.Variable) and lmi.solve_options["canon_backend"] == "SCIPY"
+
+
 def test_the_vertex_sdp_is_solved_with_its_settings_and_only_an_optimal_point_counts(set8, monkeypatch):
     import cvxpy as cp
 
