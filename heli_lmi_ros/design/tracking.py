@@ -266,7 +266,7 @@ class StateFeedbackLMI:
 
             X, W, Y = linear(Xb), linear(Wb), linear(Yb)
             A, B = np.array([a for a, _ in plants]), np.array([b for _, b in plants])
-            # one batched cone constraint per kind of LMI (cvxpy compiles it ~3x faster than one per plant); the
+            # one batched cone constraint per kind of LMI (cvxpy compiles it 4-6x faster than one per plant); the
             # constant part (B_w B_w^T) apart, so that the coefficients keep their zeros
             lin = vertex_lmis(A[:, None], B[:, None], Xb, Wb, np.zeros_like(self.Bw), cfg, np.block)
             const = vertex_lmis(A, B, np.zeros((N, N)), np.zeros((m, N)), self.Bw, cfg, np.block)
