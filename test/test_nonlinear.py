@@ -20,10 +20,12 @@ from heli_lmi_ros.model.hover import STATE_NAMES as LINEAR_NAMES
 from heli_lmi_ros.model.hover import default_model_path
 from heli_lmi_ros.model.nonlinear import (
     INFLOW_NEWTON_STEPS,
+    _batch_inflow,
     _inflow,
     _rotation_map,
     _rotor,
     _surface,
+    batch_rk4_step,
     f,
     from_linear_state,
     linear_derivative,
@@ -254,17 +256,34 @@ def test_airframe_loads_at_hover_are_the_rotor_wash_on_fuselage_fin_and_stabiliz
 
 
 def test_inflow_solves_the_momentum_equation_across_the_envelope():
+    """The float path's inflow and the batch's (its own Newton form, from the halves of alpha and beta), cold."""
     a_sigma = 5.5 * 2 * 0.058 / (math.pi * 0.775)
     rng = np.random.default_rng(7)
     theta0, mu, mu_z = rng.uniform(0.02, 0.25, 200), rng.uniform(0.0, MU_MAX, 200), rng.uniform(-0.03, 0.02, 200)
-    lam = _inflow(np, 0.5 * a_sigma * (theta0 * (1 / 3 + mu**2 / 2) + mu_z / 2), a_sigma / 4, mu**2, mu_z)
+    alpha = 0.5 * a_sigma * (theta0 * (1 / 3 + mu**2 / 2) + mu_z / 2)
+    batch = _batch_inflow(alpha / 2, np.asarray(a_sigma / 8), mu**2, mu_z)
     for k in range(0, 200, 20):  # referee: bracketing root of the same equation
-        alpha = 0.5 * a_sigma * (theta0[k] * (1 / 3 + mu[k] ** 2 / 2) + mu_z[k] / 2)
 
-        def residual(x, k=k, alpha=alpha):
-            return x - (alpha - a_sigma / 4 * x) / (2 * math.hypot(mu[k], x - mu_z[k]))
+        def residual(x, k=k):
+            return x - (alpha[k] - a_sigma / 4 * x) / (2 * math.hypot(mu[k], x - mu_z[k]))
 
-        assert lam[k] == pytest.approx(brentq(residual, 1e-6, 0.3, xtol=1e-16), rel=1e-13), (k, INFLOW_NEWTON_STEPS)
+        root = brentq(residual, 1e-6, 0.3, xtol=1e-16)
+        assert _inflow(alpha[k], a_sigma / 4, mu[k] ** 2, mu_z[k]) == pytest.approx(root, rel=1e-13), k
+        assert batch[k] == pytest.approx(root, rel=1e-13), (k, INFLOW_NEWTON_STEPS)
+
+
+def test_a_batch_inflow_from_a_start_far_off_or_not_finite_is_the_cold_one():
+    """A start the Newton steps do not bring to the test (10x the root, NaN): the cold solution, to its rounding."""
+    a_sigma = 5.5 * 2 * 0.058 / (math.pi * 0.775)
+    rng = np.random.default_rng(9)
+    theta0, mu, mu_z = rng.uniform(0.02, 0.25, (2, 50)), rng.uniform(0.0, MU_MAX, (2, 50)), np.full((2, 50), -0.01)
+    alpha2, beta2 = a_sigma / 4 * (theta0 * (1 / 3 + mu**2 / 2) + mu_z / 2), np.asarray(a_sigma / 8)
+    cold = _batch_inflow(alpha2, beta2, mu**2, mu_z)
+    near = _batch_inflow(alpha2, beta2, mu**2, mu_z, cold * (1.0 + 1e-3))
+    # each path ends after a step below 1e-9 relative: the error left is a third of its square (quadratic)
+    np.testing.assert_allclose(near, cold, rtol=4 * np.finfo(float).eps)
+    for bad in (10.0 * cold, np.where(np.arange(50) == 7, np.nan, cold)):
+        np.testing.assert_array_equal(_batch_inflow(alpha2, beta2, mu**2, mu_z, bad), cold)
 
 
 @pytest.mark.parametrize("mu", [0.0, 0.08, MU_MAX])
@@ -274,7 +293,7 @@ def test_rotor_thrust_is_the_blade_element_formula_at_the_momentum_inflow(mu):
     Referees: the formula written out, and the root bracketed (brentq) of the momentum equation at that C_T.
     """
     a_sigma, theta0, mu_z = 5.5 * 2 * 0.058 / (math.pi * 0.775), 0.12, -0.01
-    lam, ct = _rotor(math, a_sigma, theta0, mu * mu, mu_z)
+    lam, ct = _rotor(a_sigma, theta0, mu * mu, mu_z)
     assert ct == pytest.approx(a_sigma / 2 * (theta0 * (1 / 3 + mu * mu / 2) + (mu_z - lam) / 2), rel=1e-14)
 
     def momentum(x):
@@ -333,6 +352,18 @@ def test_a_batch_evaluates_as_its_rows(heli, hover):
     )
 
 
+def _cold_rk4(heli, s0, controls, dt, wind=None):
+    """Return the RK4 step of the float path's cold derivative f (start, half-step, end controls), renormalised."""
+    u0, uh, ue = controls
+    k1 = f(heli, s0, u0, wind)
+    k2 = f(heli, s0 + dt / 2 * k1, uh, wind)
+    k3 = f(heli, s0 + dt / 2 * k2, uh, wind)
+    k4 = f(heli, s0 + dt * k3, ue, wind)
+    new = s0 + dt / 6 * (k1 + 2 * (k2 + k3) + k4)
+    new[6:10] /= np.linalg.norm(new[6:10])
+    return new
+
+
 #: Parameters that differ per row of the batch below: lever arms, rotor, inertias, areas, the flapping lag.
 _ROW_PARAMETERS = ("h_mr", "l_tr", "h_tr", "l_ht", "Omega", "R", "K_cyc", "Ixx", "Izz", "S_y", "tau_e_analog", "mass")
 
@@ -347,8 +378,10 @@ def test_a_batch_of_different_helicopters_is_each_ones_float_derivative_and_step
 
     Row i's parameters are scaled by its own factors (one array per parameter, as ``batch_heli`` builds); both
     rotation senses (the packed constants carry its signs). The two paths differ by numpy's sin, cos, exp against
-    libm's (1 ulp) and by the inflow's iteration count (a batch's set by its slowest row; either within 4e-16 of
-    the root): a few ulps of a row's largest term, bounded by 32.
+    libm's (1 ulp) and by the inflow's iteration (a batch's set by its slowest row; either within 4e-16 of the
+    root): a few ulps of a row's largest term, bounded by 32. The step's referee is RK4 on the float path's
+    cold derivative (every stage's inflow to the root): the float step's warm stages stop after three Newton
+    steps, which the commands' jumps here (0.03 within a step) leave up to 1e-10 off, the batch's at the test.
     """
     point, _, _ = hover
     rng = np.random.default_rng(11)
@@ -371,7 +404,7 @@ def test_a_batch_of_different_helicopters_is_each_ones_float_derivative_and_step
     for i, h in enumerate(rows):
         d_i = f(h, states[i], controls[i], wind)
         np.testing.assert_allclose(d[i], d_i, rtol=0, atol=32 * eps * np.abs(d_i).max())
-        s_i = rk4_step(h, states[i], controls[i], dt[i], (later[0][i], later[1][i]), wind)
+        s_i = _cold_rk4(h, states[i], (controls[i], later[0][i], later[1][i]), dt[i], wind)
         np.testing.assert_allclose(step[i], s_i, rtol=0, atol=32 * eps * np.abs(s_i).max())
     assert np.abs(d[0] - d[1]).max() > 1e-3  # the rows are different helicopters
     # one command for all rows: each row's own copy of it
@@ -398,13 +431,37 @@ def test_rk4_warm_inflow_equals_a_cold_rk4_from_f(heli, hover):
     point, _, _ = hover
     s0 = from_linear_state(point.x + np.r_[2.0, -1.0, 0.1, -0.1, 0.5, -0.5, 0.02, -0.02, 1.5, 0.8, 0.0])
     u, dt = point.inputs + np.array([0.3, -0.3, 0.4, -0.4]), 0.01
-    k1 = f(heli, s0, u)
-    k2 = f(heli, s0 + dt / 2 * k1, u)
-    k3 = f(heli, s0 + dt / 2 * k2, u)
-    k4 = f(heli, s0 + dt * k3, u)
-    cold = s0 + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-    cold[6:10] /= np.linalg.norm(cold[6:10])
-    assert rk4_step(heli, s0, u, dt) == pytest.approx(cold, rel=1e-13, abs=1e-13)
+    assert rk4_step(heli, s0, u, dt) == pytest.approx(_cold_rk4(heli, s0, (u, u, u), dt), rel=1e-13, abs=1e-13)
+
+
+def test_a_batch_flown_with_its_inflows_carried_over_is_its_cold_rk4_and_restarts_where_a_state_jumps(heli, hover):
+    """batch_rk4_step from the step before's inflows (predicted stage by stage) against RK4 on cold derivatives.
+
+    200 steps of 2 ms, the commands moving as servo outputs do; at step 100 one row's state is set anew (its
+    carried inflow then off by the jump: more Newton steps). Each step is compared from the same state, so that
+    the bound is a step's round-off: 32 ulps of a row's largest term, as for the batch against its rows.
+    """
+    point, _, _ = hover
+    rng = np.random.default_rng(21)
+    n, dt = 6, 2e-3
+    s = from_linear_state(point.x + rng.normal(0.0, 0.1, (n, 11)))
+    phase = rng.uniform(0.0, 2 * np.pi, (n, 4))
+
+    def command(t):
+        return point.inputs + 0.2 * np.sin(8.0 * t + phase)
+
+    inflow, eps = None, np.finfo(float).eps
+    for j in range(200):
+        if j == 100:
+            s[2] = from_linear_state(point.x + np.r_[3.0, -2.0, 0.3, -0.3, 1.0, -1.0, 0.05, -0.05, 2.0, 1.0, 0.0])
+        u = tuple(command((j + c) * dt) for c in (0.0, 0.5, 1.0))
+        new, inflow = batch_rk4_step(heli, s, u[0], dt, u[1:], None, inflow)
+        for i in range(n):
+            ref = _cold_rk4(heli, s[i], (u[0][i], u[1][i], u[2][i]), dt)
+            np.testing.assert_allclose(new[i], ref, rtol=0, atol=32 * eps * np.abs(ref).max(), err_msg=f"{j} {i}")
+        s = new
+    assert inflow[1].shape == (2, n) and np.all(inflow[1] > 0.0)
+    assert batch_rk4_step(replace(heli, rotor=False), s, u[0], dt, u[1:], None, inflow)[1] is None  # no rotor
 
 
 def test_linear_state_round_trip_and_heading_wrap(hover):

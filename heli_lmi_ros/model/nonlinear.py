@@ -52,6 +52,7 @@ import operator
 from collections.abc import Mapping
 from dataclasses import dataclass
 from functools import cache, cached_property
+from itertools import pairwise
 from pathlib import Path
 from types import ModuleType
 from typing import Any, NamedTuple
@@ -187,75 +188,43 @@ def load_physical(path: str | Path) -> tuple[dict[str, float], float]:
     return phys, float(data.get("g", 9.81))
 
 
-def _inflow(
-    xp: ModuleType,
-    alpha: Any,
-    beta: Any,
-    mu2: Any,
-    mu_z: Any,
-    start: Any = None,
-    half: Any = 0.5,
-    one: Any = 1.0,
-    two: Any = 2.0,
-    tiny: Any = _TINY,
-    stop: Any = INFLOW_STOP,
-) -> Any:
+def _inflow(alpha: float, beta: float, mu2: float, mu_z: float, start: float | None = None) -> float:
     """Solve for the induced inflow ratio of momentum theory with blade-element thrust ``C_T = alpha - beta lambda``.
 
     Solves ``lambda = C_T / (2 sqrt(mu^2 + (lambda - mu_z)^2))`` (Gavrilets' lambda_0 equation) by Newton steps
     from its exact solution at ``mu = 0`` (axial flight), the root of ``lambda^2 + (beta / 2 - mu_z) lambda -
     alpha / 2 = 0``, or from ``start``: at most :data:`INFLOW_NEWTON_STEPS` (:data:`INFLOW_WARM_STEPS` from
-    ``start``), stopping after a step below :data:`INFLOW_STOP` relative (every row's, for a batch). A batch from
-    ``start`` takes all its steps: the test costs a quarter of a step, and a step past convergence moves lambda by
-    rounding only. ``half`` ... ``stop``: the formula's literals, a batch's as 0-d arrays (:data:`_BATCH_LITERALS`).
+    ``start``), stopping after a step below :data:`INFLOW_STOP` relative. The float path's; a batch's is
+    :func:`_batch_inflow`.
     """
     if start is None:
-        half_b = mu_z - half * beta
-        disc = half_b * half_b + two * alpha
-        lam = half * (half_b + xp.sqrt(half * (disc + abs(disc))))  # max(disc, 0) for floats and arrays alike
+        half_b = mu_z - 0.5 * beta
+        disc = half_b * half_b + 2.0 * alpha
+        lam = 0.5 * (half_b + math.sqrt(0.5 * (disc + abs(disc))))  # max(disc, 0)
         steps = INFLOW_NEWTON_STEPS
     else:
         lam, steps = start, INFLOW_WARM_STEPS
-    sqrt = xp.sqrt
     for _ in range(steps):
         ct = alpha - beta * lam
         d = lam - mu_z
-        s2 = mu2 + d * d + tiny
-        half_inv = half / sqrt(s2)
-        delta = (lam - ct * half_inv) / (one + (beta + ct * d / s2) * half_inv)
+        s2 = mu2 + d * d + _TINY
+        half_inv = 0.5 / math.sqrt(s2)
+        delta = (lam - ct * half_inv) / (1.0 + (beta + ct * d / s2) * half_inv)
         lam = lam - delta
-        if xp is math:
-            if abs(delta) <= stop * abs(lam):
-                break
-        elif start is None and np.count_nonzero(abs(delta) <= stop * abs(lam)) == lam.size:  # all(): a third the cost
+        if abs(delta) <= INFLOW_STOP * abs(lam):
             break
     return lam
 
 
-def _rotor(
-    xp: ModuleType,
-    a_sigma: Any,
-    theta0: Any,
-    mu2: Any,
-    mu_z: Any,
-    start: Any = None,
-    half: Any = 0.5,
-    one: Any = 1.0,
-    two: Any = 2.0,
-    tiny: Any = _TINY,
-    stop: Any = INFLOW_STOP,
-    third: Any = 1.0 / 3.0,
-    quarter: Any = 0.25,
-) -> tuple[Any, Any]:
+def _rotor(a_sigma: float, theta0: float, mu2: float, mu_z: float, start: float | None = None) -> tuple[float, float]:
     """Compute blade-element thrust with momentum inflow (Gavrilets): ``(lambda_i, C_T)``.
 
     ``C_T = (a sigma / 2) [theta0 (1/3 + mu^2 / 2) + (mu_z - lambda_i) / 2]``; ``mu_z`` is the shaft-axis
-    advance ratio, positive against the thrust (descent); ``start``: a warm start of the inflow, or None;
-    ``half`` ... ``quarter``: the literals, as :func:`_inflow`'s.
+    advance ratio, positive against the thrust (descent); ``start``: a warm start of the inflow, or None.
     """
-    alpha = half * a_sigma * (theta0 * (third + half * mu2) + half * mu_z)
-    lam = _inflow(xp, alpha, quarter * a_sigma, mu2, mu_z, start, half, one, two, tiny, stop)
-    return lam, alpha - quarter * a_sigma * lam
+    alpha = 0.5 * a_sigma * (theta0 * (1.0 / 3.0 + 0.5 * mu2) + 0.5 * mu_z)
+    lam = _inflow(alpha, 0.25 * a_sigma, mu2, mu_z, start)
+    return lam, alpha - 0.25 * a_sigma * lam
 
 
 def _surface(
@@ -312,12 +281,12 @@ def _constants(model: NonlinearHeli) -> dict[str, float]:
     }
 
 
-def _control_rows(batch: int, controls: np.ndarray) -> np.ndarray:
-    """Return a batch's controls as rows (4, ``batch``), contiguous: one command a row."""
-    u = np.asarray(controls, dtype=float)
-    if u.shape != (batch, 4):  # np.broadcast_to costs as much as the rest of this call
-        u = np.broadcast_to(u, (batch, 4))
-    return np.ascontiguousarray(u.T)
+def _control_rows(batch: int, *controls: np.ndarray) -> np.ndarray:
+    """Return s stages' controls of a batch, each (``batch``, 4) or (4,), as rows (4 s, ``batch``): a command a row."""
+    u = [np.asarray(c, dtype=float) for c in controls]
+    if any(c.shape != (batch, 4) for c in u):  # np.broadcast_to costs as much as the rest of this call
+        u = [np.broadcast_to(c, (batch, 4)) for c in u]
+    return np.concatenate(u, axis=1).T
 
 
 def f(model: NonlinearHeli, state: np.ndarray, controls: np.ndarray, wind: np.ndarray | None = None) -> np.ndarray:
@@ -342,7 +311,7 @@ def f(model: NonlinearHeli, state: np.ndarray, controls: np.ndarray, wind: np.nd
     if state.ndim == 1:
         return np.array(_derivative(model, state.tolist(), np.asarray(controls, dtype=float).tolist(), wind=wind)[0])
     k = model.batch_constants(state.shape[0])
-    cmd = _commands(k, _control_rows(state.shape[0], controls))
+    cmd = _commands(k, _control_rows(state.shape[0], controls))[0]
     return np.ascontiguousarray(_batch_derivative(model, k, np.ascontiguousarray(state.T), cmd, wind=wind)[0].T)
 
 
@@ -375,7 +344,7 @@ def rk4_step(
     """
     state = np.asarray(state, dtype=float)
     if state.ndim == 2:
-        return _batch_rk4_step(model, state, controls, dt, later, wind)
+        return batch_rk4_step(model, state, controls, dt, later, wind)[0]
     # each later stage starts its inflow from the stage before (k3's state is k2's to O(dt^2))
     s = state.tolist()  # Python floats, column by column
     c = np.asarray(controls, dtype=float).tolist()
@@ -394,28 +363,51 @@ def rk4_step(
     return np.array(new)
 
 
-def _batch_rk4_step(
+def batch_rk4_step(
     model: NonlinearHeli,
     state: np.ndarray,
     controls: np.ndarray,
     dt: float | np.ndarray,
-    later: tuple[np.ndarray, np.ndarray] | None,
-    wind: np.ndarray | None,
-) -> np.ndarray:
-    """Take :func:`rk4_step` of a batch (N, 15): the stages on the (15, N) columns, each in one operation."""
+    later: tuple[np.ndarray, np.ndarray] | None = None,
+    wind: np.ndarray | None = None,
+    inflow: tuple[np.ndarray, np.ndarray] | None = None,
+) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray] | None]:
+    """Take :func:`rk4_step` of a batch (N, 15), its inflows started from the step before's (``inflow``).
+
+    The stages run on the (15, N) columns, each in one operation. Each stage's inflow starts from a prediction:
+    the first's the step before's last (the same time), the second's and the last's linear through the inflows
+    half a step and a step before them, the third's the second's (the same time). ``inflow``: the step before's
+    ``(midpoint, end)`` inflows (third and last stages', each (2, N)); None: the first stage cold, as the float
+    path's every step, the second from it.
+
+    Returns
+    -------
+    state : ndarray, shape (N, 15)
+    inflow : (ndarray, ndarray) or None
+        This step's ``(midpoint, end)`` inflows, the next step's ``inflow`` (None: no rotor).
+    """
     n = state.shape[0]
     k = model.batch_constants(n)
     s = np.ascontiguousarray(state.T)
-    c = _commands(k, _control_rows(n, controls))
-    c_half, c_end = (c, c) if later is None else (_commands(k, _control_rows(n, v)) for v in later)
+    if later is None:
+        c = c_half = c_end = _commands(k, _control_rows(n, controls))[0]
+    else:
+        c, c_half, c_end = _commands(k, _control_rows(n, controls, *later))
+    before, end = (None, None) if inflow is None else inflow
     h = 0.5 * dt
-    k1, inflow = _batch_derivative(model, k, s, c, None, wind)
-    k2, inflow = _batch_derivative(model, k, s + h * k1, c_half, inflow, wind)
-    k3, inflow = _batch_derivative(model, k, s + h * k2, c_half, inflow, wind)
-    k4 = _batch_derivative(model, k, s + dt * k3, c_end, inflow, wind)[0]
+    k1, lam1 = _batch_derivative(model, k, s, c, end, wind)
+    k2, lam2 = _batch_derivative(model, k, s + h * k1, c_half, _ahead(lam1, before), wind)
+    k3, lam3 = _batch_derivative(model, k, s + h * k2, c_half, lam2, wind)
+    k4, lam4 = _batch_derivative(model, k, s + dt * k3, c_end, _ahead(lam3, lam1), wind)
     new = s + dt / 6.0 * (k1 + _TWO * (k2 + k3) + k4)
-    new[6:10] /= np.sqrt(new[6] ** 2 + new[7] ** 2 + new[8] ** 2 + new[9] ** 2)
-    return np.ascontiguousarray(new.T)
+    quat = new[6:10]
+    quat /= np.sqrt(np.add.reduce(quat * quat, 0))  # row after row: the float path's order of the four squares
+    return np.ascontiguousarray(new.T), None if lam4 is None else (lam3, lam4)
+
+
+def _ahead(now: np.ndarray | None, before: np.ndarray | None) -> np.ndarray | None:
+    """Return the inflows half a step after ``now``, linear through ``before`` half a step before (None: ``now``)."""
+    return now if before is None or now is None else now + (now - before)
 
 
 def _derivative(
@@ -464,8 +456,8 @@ def _derivative(
         # tail rotor, thrust along rotation * y; more pedal = nose right
         theta_tr = ped_trim - rot * ped * d_ped
         mu2_tr, mu_z_tr = (ut * ut + wt * wt) / tip_tr2, -rot * vt / tip_tr
-        lam, ct = _rotor(math, a_sigma, theta0, mu2, mu_z, start[0])
-        lam_tr, ct_tr = _rotor(math, a_sigma_tr, theta_tr, mu2_tr, mu_z_tr, start[1])
+        lam, ct = _rotor(a_sigma, theta0, mu2, mu_z, start[0])
+        lam_tr, ct_tr = _rotor(a_sigma_tr, theta_tr, mu2_tr, mu_z_tr, start[1])
         dyn = rho_area * tip * tip
         thrust = ct * dyn
         # C_Q = C_T (kappa lambda_i - mu_z) + sigma C_d0 (1 + 7/3 mu^2) / 8 (Gavrilets; kappa: data README 4.5)
@@ -561,22 +553,11 @@ def _rotation_map() -> np.ndarray:
 _ROTATION = _rotation_map()
 #: The identity the rotation's entries are taken off, in :func:`_rotation_map`'s rows (12, 1).
 _ROTATION_EYE = np.r_[np.eye(3).T.reshape(9), 0.0, 0.0, 1.0][:, None]
-#: The literals of the formulas the batch shares with the float path, as 0-d arrays: numpy takes a 0-d operand at
-#: its fast path, a Python float it converts at every call (the same values: the same results).
-_BATCH_LITERALS = {
-    name: np.asarray(value)
-    for name, value in {
-        "half": 0.5,
-        "one": 1.0,
-        "two": 2.0,
-        "tiny": _TINY,
-        "stop": INFLOW_STOP,
-        "third": 1.0 / 3.0,
-        "quarter": 0.25,
-    }.items()
-}
-_ONE, _TWO = _BATCH_LITERALS["one"], _BATCH_LITERALS["two"]
-_FOUR_THIRDS, _SEVEN_THIRDS = np.asarray(4.0 / 3.0), np.asarray(7.0 / 3.0)
+#: The literals of the batch's formulas as 0-d arrays: numpy takes a 0-d operand at its fast path, a Python float it
+#: converts at every call (the same values: the same results).
+_HALF, _ONE, _TWO, _THIRD = np.asarray(0.5), np.asarray(1.0), np.asarray(2.0), np.asarray(1.0 / 3.0)
+_FOUR, _FOUR_THIRDS, _SEVEN_THIRDS = np.asarray(4.0), np.asarray(4.0 / 3.0), np.asarray(7.0 / 3.0)
+_ZERO, _TINY_0D, _STOP = np.asarray(0.0), np.asarray(_TINY), np.asarray(INFLOW_STOP)
 # hub air velocities x (8, N) = air[_HUB_AIR] + lever * state[_HUB_RATE] (vt then + h_tr p): rows
 # [uh ut ua vh wt wa vt w_ht], so that the rotor pairs (uh, ut), (vh, wt), (wa, vt) and the surfaces' (ut, ua),
 # (vt, w_ht) are slices
@@ -596,7 +577,23 @@ _FIRST = np.array([_I[a] for a, _ in _PRODUCTS])
 _SECOND = np.array([_I[b.lstrip("-")] for _, b in _PRODUCTS])
 _VEL3 = np.repeat(np.arange(3, 6), 3)  # u u u v v v w w w: R's columns times the velocity
 _ROTOR_R = np.array([_I["r"], _I["r"]])
+_BA = np.array([_I["b"], _I["a"]])
+_UV_HUB = np.array([0, 3])  # uh, vh of the hub air velocities
+_FIN_STAB_FIN = np.array([0, 1, 0])  # the fin's, the stabilizer's, the fin's force: the moments' order
 _QP = np.array([_I["q"], _I["p"]])
+
+
+def _gather_rows(*parts: np.ndarray) -> tuple[np.ndarray, list[slice]]:
+    """Return the state rows of ``parts`` one after the other, and each part's slice of them: one ``take`` for all."""
+    ends = np.cumsum([0, *(len(q) for q in parts)]).tolist()
+    return np.concatenate(parts), [slice(a, b) for a, b in pairwise(ends)]
+
+
+# the state rows every stage gathers, in one take: the hub velocities' (still air), their rates, the rotors' r, the
+# flapping swapped (b, a), the two factors of the bilinear terms, the velocity by R's columns, the flapping's rates
+_GATHER, (_G_AIR, _G_RATE, _G_R, _G_BA, _G_FIRST, _G_SECOND, _G_VEL3, _G_QP) = _gather_rows(
+    _HUB_AIR + _I["u"], _HUB_RATE, _ROTOR_R, _BA, _FIRST, _SECOND, _VEL3, _QP
+)
 _SWAP = np.array([1, 0])
 
 
@@ -619,10 +616,16 @@ def _batch_constants(model: NonlinearHeli, n: int) -> dict[str, np.ndarray]:
         "tip_r": pack(rot, 0.0),
         "tip_radius": pack(c["R"], 1.0),
         "muz_sign": pack(1.0, -rot),
-        "a_sigma2": pack(c["a_sigma"], c["a_sigma_tr"]),
-        "theta_trim": pack(c["col_trim"], c["ped_trim"]),
-        "theta_gain": pack(c["delta_col_max"], -rot * c["delta_ped_max"]),
-        "k_cyc2": pack(c["k_cyc"], c["k_cyc"]),
+        # a sigma / 4 and / 8 (exact scalings): alpha / 2 and beta / 2 of the two rotors' inflows
+        "quarter_a_sigma2": pack(c["a_sigma"], c["a_sigma_tr"]) * 0.25,
+        "eighth_a_sigma2": pack(c["a_sigma"], c["a_sigma_tr"]) * 0.125,
+        # the command terms of the three controls an RK4 step sees (start, half, end), stage after stage
+        "theta_trim3": pack(*(c["col_trim"], c["ped_trim"]) * 3),
+        "theta_gain3": pack(*(c["delta_col_max"], -rot * c["delta_ped_max"]) * 3),
+        "k_cyc3": pack(*(c["k_cyc"],) * 6),
+        "signs2": pack(1.0, -1.0),
+        "h_mr_signs": pack(c["h_mr"], -c["h_mr"]),
+        "side_lever": pack(c["h_tr"], c["l_ht"], -c["l_tr"]),
         "half_rho2": pack(c["half_rho_vf"], c["half_rho_ht"]),
         "lift_slope2": pack(c["C_La_vf"], c["C_La_ht"]),
         "wash2": pack(c["rot_eps_vf"], -c["K_lambda_ht"]),
@@ -650,10 +653,49 @@ class _Commands(NamedTuple):
     theta43: np.ndarray
 
 
-def _commands(k: Mapping[str, np.ndarray], controls: np.ndarray) -> _Commands:
-    """Form the command terms of controls (4, N) (the float path's ``theta0``, ``theta_tr``, ``k_cyc lon``...)."""
-    theta = k["theta_trim"] + controls[2:4] * k["theta_gain"]
-    return _Commands(k["k_cyc2"] * controls[0:2], theta, _FOUR_THIRDS * theta[0])
+# the rows of controls (4 s, N), s stages' [lon lat col ped] one after the other, that the command terms take
+_CYCLIC_ROWS, _PITCH_ROWS = np.array([0, 1, 4, 5, 8, 9]), np.array([2, 3, 6, 7, 10, 11])
+
+
+def _commands(k: Mapping[str, np.ndarray], rows: np.ndarray) -> list[_Commands]:
+    """Form the command terms of s stages' controls ``rows`` (4 s, N), s <= 3, all stages in each operation.
+
+    Each entry the float path's ``theta0``, ``theta_tr``, ``k_cyc lon``...
+    """
+    n = len(rows) // 2  # rows of each term
+    theta = k["theta_trim3"][:n] + rows.take(_PITCH_ROWS[:n], 0) * k["theta_gain3"][:n]
+    cyclic = k["k_cyc3"][:n] * rows.take(_CYCLIC_ROWS[:n], 0)
+    theta43 = _FOUR_THIRDS * theta[0::2]
+    return [_Commands(cyclic[i : i + 2], theta[i : i + 2], theta43[i // 2]) for i in range(0, n, 2)]
+
+
+def _batch_inflow(
+    alpha2: np.ndarray, beta2: np.ndarray, mu2: np.ndarray, mu_z: np.ndarray, start: np.ndarray | None = None
+) -> np.ndarray:
+    """Solve :func:`_inflow`'s equation for a batch's rotors (k, N), from its halves ``alpha / 2``, ``beta / 2``.
+
+    The same root by Newton steps on ``G(lambda) = lambda (sqrt(mu^2 + (lambda - mu_z)^2) + beta / 2) - alpha / 2``,
+    12 operations a step against 17 for :func:`_inflow`'s residual, from the axial root of :func:`_inflow` (cold)
+    or from ``start``: at most :data:`INFLOW_NEWTON_STEPS`, ending after a step below :data:`INFLOW_STOP` relative
+    in every entry; from a start where none was, cold (a start far from the root: a state set anew). Quadratic
+    convergence: the error after a step is about a third of the step's square, relative, so that a start within
+    1e-5 is at rounding after one step (:func:`batch_rk4_step`'s predictions mostly), within 1e-2 after two or
+    three; cold, in forward flight, five or six.
+    """
+    mu2_tiny = mu2 + _TINY_0D
+    lam = start
+    if start is None:
+        half_b = mu_z - beta2
+        lam = _HALF * (half_b + np.sqrt(np.maximum(half_b * half_b + _FOUR * alpha2, _ZERO)))
+    for _ in range(INFLOW_NEWTON_STEPS):
+        d = lam - mu_z
+        r = np.sqrt(mu2_tiny + d * d)
+        t = r + beta2
+        delta = (lam * t - alpha2) / (t + lam * d / r)
+        lam = lam - delta
+        if np.count_nonzero(abs(delta) <= _STOP * abs(lam)) == lam.size:  # all(): a third the cost
+            return lam
+    return lam if start is None else _batch_inflow(alpha2, beta2, mu2, mu_z)
 
 
 def _batch_derivative(
@@ -671,22 +713,29 @@ def _batch_derivative(
     """
     N = s.shape[1]
     vel, flap = s[3:6], s[13:15]
-    p, a, b = s[10], s[13], s[14]
     quat = s[6:10]
     R = _ROTATION @ (quat[:, None] * quat).reshape(16, N) + k["eye"]  # R by columns, then its third row (12, N)
     air = vel  # velocity relative to the air: the loads' (below); vel: the kinematics'
     if wind is not None:
         wn, we, wd = (float(x) for x in wind)
         air = vel - (R[0:9:3] * wn + R[1:9:3] * we + R[2:9:3] * wd)  # R^T wind
-    x = air.take(_HUB_AIR, 0) + k["lever"] * s.take(_HUB_RATE, 0)  # [uh ut ua vh wt wa vt w_ht] (8, N)
-    x[6] += k["h_tr"] * p
-    force, moment, target = np.zeros((3, N)), np.zeros((3, N)), np.zeros((2, N))  # target: the TPP tilt driven to
+    g = s.take(_GATHER, 0)
+    hub_air = g[_G_AIR] if wind is None else air.take(_HUB_AIR, 0)
+    x = hub_air + k["lever"] * g[_G_RATE]  # [uh ut ua vh wt wa vt w_ht] (8, N)
+    x[6] += k["h_tr"] * s[10]  # + h_tr p
+    force, moment, target = np.zeros((3, N)), np.zeros((3, N)), _ZERO  # target: the TPP tilt driven to
     v_i = lam = None
     if model.rotor:
-        tip = (k["tip_c"] - k["tip_r"] * s.take(_ROTOR_R, 0)) * k["tip_radius"]  # main, tail (2, N)
-        mu2 = (x[0:2] * x[0:2] + x[3:5] * x[3:5]) / (tip * tip)
+        tip = (k["tip_c"] - k["tip_r"] * g[_G_R]) * k["tip_radius"]  # main, tail (2, N)
+        xx = x * x
+        mu2 = (xx[0:2] + xx[3:5]) / (tip * tip)
         mu_z = x[5:7] * k["muz_sign"] / tip
-        lam, ct = _rotor(np, k["a_sigma2"], cmd.theta, mu2, mu_z, start, **_BATCH_LITERALS)
+        # _rotor's C_T and inflow from the halves of alpha and beta (exact scalings: the same values)
+        alpha2 = k["quarter_a_sigma2"] * (cmd.theta * (_THIRD + _HALF * mu2) + _HALF * mu_z)
+        beta2 = k["eighth_a_sigma2"]
+        lam = _batch_inflow(alpha2, beta2, mu2, mu_z, start)
+        ct = alpha2 - beta2 * lam
+        ct += ct
         v_i = lam * tip  # main and tail induced velocities
         tip0, lam0, ct0 = tip[0], lam[0], ct[0]
         dyn = k["rho_area"] * tip0 * tip0
@@ -694,41 +743,42 @@ def _batch_derivative(
         torque = (ct0 * (k["kappa"] * lam0 - mu_z[0]) + k["profile"] * (_ONE + _SEVEN_THIRDS * mu2[0])) * dyn * k["R"]
         back = k["two_K_mu"] * (cmd.theta43 - lam0) / tip0
         eps = k["rot_eps0"] * (_ONE + k["eps_lam"] / lam0)
-        np.add(eps * b + cmd.cyclic[0], back * x[0], out=target[0])
-        np.subtract(-eps * a + cmd.cyclic[1], back * x[3], out=target[1])
-        sin, cos = np.sin(flap), np.cos(flap)
-        ca, k_h = cos[0], k["k_h"] * tip0
-        hx = -thrust * sin[0] - k_h * x[0]
-        hy = thrust * ca * sin[1] - k_h * x[3]
+        # [eps b + k_cyc lon + back uh, -eps a + k_cyc lat - back vh]: the float path's, a sign flip exact
+        uv = x.take(_UV_HUB, 0)  # uh, vh
+        target = k["signs2"] * eps * g[_G_BA] + cmd.cyclic
+        target += k["signs2"] * back * uv
+        sin, cos_ba = np.sin(flap), np.cos(g[_G_BA])  # [sin a, sin b], [cos b, cos a]
+        pull = thrust * cos_ba
+        np.negative(thrust, out=pull[0])  # [-T, T cos a]
+        hxy = pull * sin - k["k_h"] * tip0 * uv  # the hub forces [hx, hy], each the float path's
         ty = k["rotation"] * ct[1] * k["thrust_tr"]
-        force[0] = hx
-        np.add(hy, ty, out=force[1])
-        np.multiply(-thrust * ca, cos[1], out=force[2])
-        np.add(k["K_beta"] * b + k["h_mr"] * hy, k["h_tr"] * ty, out=moment[0])
-        np.subtract(k["K_beta"] * a, k["h_mr"] * hx, out=moment[1])
+        force[0:2] = hxy
+        force[1] += ty
+        np.multiply(-pull[1], cos_ba[0], out=force[2])  # -T cos a cos b
+        # [K_beta b + h_mr hy, K_beta a - h_mr hx], then the tail's
+        np.add(k["K_beta"] * g[_G_BA], k["h_mr_signs"] * hxy.take(_SWAP, 0), out=moment[0:2])
+        moment[0] += k["h_tr"] * ty
         np.subtract(k["rotation"] * torque, k["l_tr"] * ty, out=moment[2])
     if model.airframe:
         fus = air.copy()
         if v_i is not None:
             fus[2] -= v_i[0]  # the fuselage in the main-rotor wash
-        force += k["drag"] * np.sqrt(fus[0] * fus[0] + fus[1] * fus[1] + fus[2] * fus[2]) * k["areas"] * fus
+        # the sum row after row: the float path's order of the three squares
+        force += k["drag"] * np.sqrt(np.add.reduce(fus * fus, 0)) * k["areas"] * fus
         normal = x[6:8] if v_i is None else x[6:8] + k["wash2"] * v_i.take(_SWAP, 0)
-        tiny = _BATCH_LITERALS["tiny"]
-        side = _surface(np, k["half_rho2"], k["lift_slope2"], k["stall2"], x[1:3], normal, tiny)  # fin y, stab z
+        side = _surface(np, k["half_rho2"], k["lift_slope2"], k["stall2"], x[1:3], normal, _TINY_0D)  # fin y, stab z
         force[1:3] += side
-        moment[0] += k["h_tr"] * side[0]
-        moment[1] += k["l_ht"] * side[1]
-        moment[2] -= k["l_tr"] * side[0]
-    first = s.take(_FIRST, 0)
+        moment += k["side_lever"] * side.take(_FIN_STAB_FIN, 0)  # + h_tr y_fin, + l_ht z_ht, - l_tr y_fin
+    first = g[_G_FIRST]
     first[18:21] *= k["inertia_diff"]
-    prod = first * (s.take(_SECOND, 0) * k["second_sign"])
-    col = R[0:9] * s.take(_VEL3, 0)
+    prod = first * (g[_G_SECOND] * k["second_sign"])
+    col = R[0:9] * g[_G_VEL3]
     out = np.empty((15, N))
     np.add(col[0:3] + col[3:6], col[6:9], out=out[0:3])
     np.add(prod[0:3] - prod[3:6] + force / k["mass3"], k["g"] * R[9:12], out=out[3:6])
     np.multiply(k["half_signs"], prod[6:10] + prod[10:14] + prod[14:18], out=out[6:10])
     np.divide(prod[18:21] + moment, k["inertia"], out=out[10:13])
-    np.subtract((target - flap) / k["tau2"], s.take(_QP, 0), out=out[13:15])
+    np.subtract((target - flap) / k["tau2"], g[_G_QP], out=out[13:15])
     return out, lam
 
 

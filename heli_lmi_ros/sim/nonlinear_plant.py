@@ -29,7 +29,13 @@ from heli_lmi_ros.errors import ConfigError
 from heli_lmi_ros.model.actuators import ActuatorModel
 from heli_lmi_ros.model.hover import INPUT_NAMES, STATE_NAMES, HeliModel
 from heli_lmi_ros.model.nonlinear import STATE_NAMES as FULL_NAMES
-from heli_lmi_ros.model.nonlinear import NonlinearHeli, from_linear_state, rk4_step, to_linear_state
+from heli_lmi_ros.model.nonlinear import (
+    NonlinearHeli,
+    batch_rk4_step,
+    from_linear_state,
+    rk4_step,
+    to_linear_state,
+)
 from heli_lmi_ros.model.trim import Trim, load_nonlinear, trim
 from heli_lmi_ros.runtime.disturbances import Air, air_from_params
 from heli_lmi_ros.runtime.plant import NS, ActuatedPlant, OperatingPoint, Plant, Pose
@@ -200,6 +206,7 @@ class BatchNonlinearPlant(NonlinearPlant):
         N, m = len(points), len(INPUT_NAMES)
         self.u, self.u_in = np.zeros((N, m)), np.zeros((N, m))
         self._servo = np.zeros((N, self._A_s.shape[0]))
+        self._inflow: tuple[np.ndarray, np.ndarray] | None = None  # the last step's inflows: the next one's starts
         self._rows: list[ActuatorModel] | None = rows  # None: one actuator, the single plant's delay line and maps
         if rows is None:
             return
@@ -235,6 +242,17 @@ class BatchNonlinearPlant(NonlinearPlant):
     @x.setter
     def x(self, value: np.ndarray) -> None:
         self.state = from_linear_state(self.point.x + np.asarray(value, dtype=float), self.state[:, :3])
+        self._inflow = None
+
+    def _integrate(self, h: float | np.ndarray, out: np.ndarray) -> None:
+        """:meth:`NonlinearPlant._integrate` of the batch (still air), its inflows started from the step before's.
+
+        A start far off (a row's state set anew) costs its step the cold inflow (:func:`batch_rk4_step`).
+        """
+        m = self.u.shape[-1]
+        later = (out[:, m : 2 * m], out[:, 2 * m : 3 * m])
+        self.state, self._inflow = batch_rk4_step(self.heli, self.state, out[:, :m], h, later, None, self._inflow)
+        self._servo = out[:, 3 * m :]
 
     def set_command(self, u: np.ndarray) -> bool:
         """Hold new commands (N, m); row i's reach its servos its own delay later (per-row actuators)."""
