@@ -796,12 +796,21 @@ def quaternion_from_euler(phi: Any, theta: Any, psi: Any) -> np.ndarray:
 
 def euler_from_quaternion(quat: np.ndarray) -> np.ndarray:
     """Return the ZYX Euler angles ``[phi theta psi]`` (rad) of quaternions ``(..., 4)`` (normalised first)."""
-    q = np.asarray(quat, dtype=float)
-    q0, q1, q2, q3 = np.moveaxis(q / np.linalg.norm(q, axis=-1, keepdims=True), -1, 0)
+    return np.stack(_euler_angles(np.asarray(quat, dtype=float)), axis=-1)
+
+
+def _euler_angles(q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Return :func:`euler_from_quaternion`'s phi, theta, psi of quaternions ``q`` (..., 4), each (...,), rad.
+
+    The norm is ``np.linalg.norm``'s (the root of the reduced squares) and the clip ``np.clip``'s, at a third of
+    their cost.
+    """
+    q = q / np.sqrt(np.add.reduce(q * q, axis=-1, keepdims=True))
+    q0, q1, q2, q3 = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
     phi = np.arctan2(2.0 * (q0 * q1 + q2 * q3), 1.0 - 2.0 * (q1 * q1 + q2 * q2))
-    theta = np.arcsin(np.clip(2.0 * (q0 * q2 - q3 * q1), -1.0, 1.0))
+    theta = np.arcsin(np.minimum(np.maximum(2.0 * (q0 * q2 - q3 * q1), -1.0), 1.0))
     psi = np.arctan2(2.0 * (q0 * q3 + q1 * q2), 1.0 - 2.0 * (q2 * q2 + q3 * q3))
-    return np.stack([phi, theta, psi], axis=-1)
+    return phi, theta, psi
 
 
 #: Where each of the linear model's 11 states sits: velocity and rate entries index the 15-state vector.
@@ -835,7 +844,7 @@ def to_linear_state(state: np.ndarray, reference: np.ndarray | None = None) -> n
     lin_cols, full_cols, k = _linear_indices()
     x = np.empty((*s.shape[:-1], len(k)))
     x[..., lin_cols] = s[..., full_cols]
-    x[..., [k["phi"], k["theta"], k["psi"]]] = euler_from_quaternion(s[..., 6:10])
+    x[..., k["phi"]], x[..., k["theta"]], x[..., k["psi"]] = _euler_angles(s[..., 6:10])
     if reference is None:
         return x
     dx = x - np.asarray(reference, dtype=float)
