@@ -282,11 +282,11 @@ def _constants(model: NonlinearHeli) -> dict[str, float]:
 
 
 def _control_rows(batch: int, *controls: np.ndarray) -> np.ndarray:
-    """Return s stages' controls of a batch, each (``batch``, 4) or (4,), as rows (4 s, ``batch``): a command a row."""
+    """Return s stages' controls of a batch, each (``batch``, 4) or (4,), as rows (s, 4, ``batch``): a command a row."""
     u = [np.asarray(c, dtype=float) for c in controls]
     if any(c.shape != (batch, 4) for c in u):  # np.broadcast_to costs as much as the rest of this call
         u = [np.broadcast_to(c, (batch, 4)) for c in u]
-    return np.concatenate(u, axis=1).T
+    return np.concatenate(u, axis=1).reshape(batch, len(u), 4).transpose(1, 2, 0)  # np.stack costs twice
 
 
 def f(model: NonlinearHeli, state: np.ndarray, controls: np.ndarray, wind: np.ndarray | None = None) -> np.ndarray:
@@ -620,9 +620,9 @@ def _batch_constants(model: NonlinearHeli, n: int) -> dict[str, np.ndarray]:
         "quarter_a_sigma2": pack(c["a_sigma"], c["a_sigma_tr"]) * 0.25,
         "eighth_a_sigma2": pack(c["a_sigma"], c["a_sigma_tr"]) * 0.125,
         # the command terms of the three controls an RK4 step sees (start, half, end), stage after stage
-        "theta_trim3": pack(*(c["col_trim"], c["ped_trim"]) * 3),
-        "theta_gain3": pack(*(c["delta_col_max"], -rot * c["delta_ped_max"]) * 3),
-        "k_cyc3": pack(*(c["k_cyc"],) * 6),
+        "theta_trim3": pack(*(c["col_trim"], c["ped_trim"]) * 3).reshape(3, 2, n),
+        "theta_gain3": pack(*(c["delta_col_max"], -rot * c["delta_ped_max"]) * 3).reshape(3, 2, n),
+        "k_cyc3": pack(*(c["k_cyc"],) * 6).reshape(3, 2, n),
         "signs2": pack(1.0, -1.0),
         "h_mr_signs": pack(c["h_mr"], -c["h_mr"]),
         "side_lever": pack(c["h_tr"], c["l_ht"], -c["l_tr"]),
@@ -653,20 +653,16 @@ class _Commands(NamedTuple):
     theta43: np.ndarray
 
 
-# the rows of controls (4 s, N), s stages' [lon lat col ped] one after the other, that the command terms take
-_CYCLIC_ROWS, _PITCH_ROWS = np.array([0, 1, 4, 5, 8, 9]), np.array([2, 3, 6, 7, 10, 11])
-
-
 def _commands(k: Mapping[str, np.ndarray], rows: np.ndarray) -> list[_Commands]:
-    """Form the command terms of s stages' controls ``rows`` (4 s, N), s <= 3, all stages in each operation.
+    """Form the command terms of s stages' controls ``rows`` (s, 4, N), s <= 3, all stages in each operation.
 
     Each entry the float path's ``theta0``, ``theta_tr``, ``k_cyc lon``...
     """
-    n = len(rows) // 2  # rows of each term
-    theta = k["theta_trim3"][:n] + rows.take(_PITCH_ROWS[:n], 0) * k["theta_gain3"][:n]
-    cyclic = k["k_cyc3"][:n] * rows.take(_CYCLIC_ROWS[:n], 0)
-    theta43 = _FOUR_THIRDS * theta[0::2]
-    return [_Commands(cyclic[i : i + 2], theta[i : i + 2], theta43[i // 2]) for i in range(0, n, 2)]
+    n = len(rows)
+    theta = k["theta_trim3"][:n] + rows[:, 2:4] * k["theta_gain3"][:n]
+    cyclic = k["k_cyc3"][:n] * rows[:, 0:2]
+    theta43 = _FOUR_THIRDS * theta[:, 0]
+    return [_Commands(cyclic[i], theta[i], theta43[i]) for i in range(n)]
 
 
 def _batch_inflow(
