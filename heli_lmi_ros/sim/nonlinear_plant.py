@@ -206,6 +206,8 @@ class BatchNonlinearPlant(NonlinearPlant):
         N, m = len(points), len(INPUT_NAMES)
         self.u, self.u_in = np.zeros((N, m)), np.zeros((N, m))
         self._servo = np.zeros((N, self._A_s.shape[0]))
+        # the servo limits as whole (N, 2 k) operands: numpy's fast path, a third of a broadcast row's cost
+        self._servo_low, self._servo_high = (np.tile(b, (N, 1)) for b in (self._servo_low, self._servo_high))
         self._inflow: tuple[np.ndarray, np.ndarray] | None = None  # the last step's inflows: the next one's starts
         self._rows: list[ActuatorModel] | None = rows  # None: one actuator, the single plant's delay line and maps
         if rows is None:
