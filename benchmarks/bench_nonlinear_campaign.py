@@ -12,9 +12,10 @@ once, outside the timing. Timed, CPU and wall:
    ``--bound`` mapped onto physical parameters (:data:`heli_lmi_ros.sim.campaign.PHYSICAL_OF`).
 
 Printed: the ratio campaign / run for each N (goal for N = 100: <= 10), its cost per sample, and the campaign's
-summary (stable fraction, tracking and command quantiles); then one RK4 step of N helicopters (the campaign's
-samples at their trims, the plant's step) against one of a single helicopter, CPU, median of 5 rounds. The
-machine and its load are printed: CPU and wall times on a shared machine.
+summary (stable fraction, tracking and command quantiles); then one plant step of N helicopters (the campaign's
+samples from their trims behind the loop's servos and delay, commands alternating, as the campaign flies them: the
+batch's inflows carried from step to step) against one of a single helicopter (:class:`NonlinearPlant`), CPU,
+median of 5 rounds. The machine and its load are printed: CPU and wall times on a shared machine.
 """
 
 from __future__ import annotations
@@ -29,13 +30,12 @@ from collections.abc import Callable
 import numpy as np
 from machine import cpu_model
 
-from heli_lmi_ros.model.nonlinear import rk4_step
 from heli_lmi_ros.model.trim import trim
 from heli_lmi_ros.pipeline import build_design, run_synthesis
 from heli_lmi_ros.settings import validate
 from heli_lmi_ros.sim.campaign import CampaignTask, evaluate_nonlinear, prepare, run_campaign, sample_heli, summarise
 from heli_lmi_ros.sim.embedded import run_closed_loop
-from heli_lmi_ros.sim.nonlinear_plant import batch_heli
+from heli_lmi_ros.sim.nonlinear_plant import BatchNonlinearPlant, NonlinearPlant, batch_heli
 
 GOAL = 10.0
 
@@ -56,18 +56,23 @@ def _cpu_per_call(call: Callable[[], object], number: int) -> float:
 
 
 def step_times(task: CampaignTask, n: int, dt: float) -> tuple[float, float]:
-    """Return the CPU time of one RK4 step of ``n`` helicopters (the campaign's samples at their trims) and of one, s.
+    """Return the CPU time of one plant step of ``n`` helicopters (the campaign's samples) and of one, s.
 
-    The servo outputs move over the step (``later``), as the plant's do.
+    Each plant starts at its trims behind the loop's actuator; the commands alternate +-0.02 every 50 steps (the
+    servos always moving), as in flight; 200 steps a round, the plants flying on from round to round.
     """
     helis = [sample_heli(task, i) for i in range(n)]
     points = [trim(h, 0.0) for h in helis]
-    heli, state = batch_heli(helis), np.stack([p.state for p in points])
-    u = np.stack([p.inputs for p in points])
-    later = (u + 0.01, u + 0.02)
-    batch = _cpu_per_call(lambda: rk4_step(heli, state, u, dt, later), 200)
-    one = _cpu_per_call(lambda: rk4_step(helis[0], state[0], u[0], dt, (later[0][0], later[1][0])), 2000)
-    return batch, one
+    batch = BatchNonlinearPlant(batch_heli(helis), points, dt, task.spec.actuator)
+    one = NonlinearPlant(helis[0], points[0], dt, actuator=task.spec.actuator)
+
+    def fly(plant: NonlinearPlant) -> None:
+        for j in range(200):
+            if j % 50 == 0:
+                plant.set_command(np.full(plant.u.shape, 0.02 if j % 100 else -0.02))
+            plant.advance()
+
+    return _cpu_per_call(lambda: fly(batch), 1) / 200, _cpu_per_call(lambda: fly(one), 1) / 200
 
 
 def main() -> None:
@@ -117,7 +122,7 @@ def main() -> None:
     for n in args.samples:
         batch, one = step_times(task, n, dt)
         print(
-            f"one RK4 step ({dt * 1e3:g} ms): {n} helicopters {batch * 1e6:.0f} us, one {one * 1e6:.1f} us, "
+            f"one plant step ({dt * 1e3:g} ms): {n} helicopters {batch * 1e6:.0f} us, one {one * 1e6:.1f} us, "
             f"{batch / one:.1f}x (CPU, median of 5)"
         )
     print(f"load average after {os.getloadavg()}")

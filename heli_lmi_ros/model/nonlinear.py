@@ -42,7 +42,9 @@ thrust saturation at C_T,max, wake skew.
 :func:`f` evaluates one state as Python floats (the ``math`` module; fast for single runs) or a batch
 ``(N, 15)`` with numpy, in packed ``(k, N)`` rows (:func:`_batch_derivative`: the two rotors, the two surfaces,
 the three axes each one operation); the batch does each entry's operations in the float path's order, so that a
-row is the float path's but for numpy's sin, cos and exp against libm's and the inflow's iteration count.
+row is the float path's but for numpy's sin, cos and exp against libm's and the inflow, which the batch solves by
+its own Newton form to the same root (:func:`_batch_inflow`; :func:`batch_rk4_step` starts it from the step
+before's).
 """
 
 from __future__ import annotations
@@ -66,8 +68,8 @@ STATE_NAMES: tuple[str, ...] = ("n", "e", "d", "u", "v", "w", "q0", "q1", "q2", 
 #: Newton steps of the momentum-inflow solution. From the axial-flight root they reach 4e-15 relative on a
 #: grid of theta0 in [-0.05, 0.3] rad, mu <= 0.16, mu_z in [-0.06, 0.03] (positive thrust), for both rotors.
 INFLOW_NEWTON_STEPS = 6
-#: Newton steps from a warm start (the inflow of the step's first RK4 stage, within ~1e-2 relative for dt <= 0.01 s):
-#: quadratic convergence takes 1e-2 to below 1e-16 in 3.
+#: The float path's Newton steps from a warm start (the inflow of the step's first RK4 stage, within ~1e-2 relative for
+#: dt <= 0.01 s): quadratic convergence takes 1e-2 to below 1e-16 in 3.
 INFLOW_WARM_STEPS = 3
 #: A Newton step below this, relative, ends the inflow iteration: the error left is of the order of the step squared
 #: (quadratic convergence: 1e-18, below rounding). On the grid above the result stays within 4e-16 of the root.
@@ -526,7 +528,8 @@ def _derivative(
 # and gathers operands with one ``take``. Every operand of a packed operation has the result's shape or is 0-d
 # (numpy's fast path: a broadcast row or column, or a strided view, costs about twice). Each entry keeps the float
 # path's operations in their order (products by exact factors of 2, sums with exact zeros, sign flips), so that a
-# row is the float path's to the last bit but for numpy's sin, cos and exp against libm's.
+# row is the float path's to the last bit but for numpy's sin, cos and exp against libm's and the inflow's Newton
+# form (the same root to rounding).
 
 
 def _rotation_map() -> np.ndarray:

@@ -171,9 +171,10 @@ class BatchNonlinearPlant(NonlinearPlant):
     """N nonlinear helicopters stepped at once: :class:`NonlinearPlant` with a sample axis first (for campaigns).
 
     The same delay line, servo maps, limits and RK4 (the model is vectorised; its parameters may differ per
-    helicopter, see :func:`batch_heli`); still air, no input disturbance.  With one actuator per helicopter, row
-    i is :class:`NonlinearPlant` with its own: its own delay line on the integer-nanosecond clock, each step cut
-    where its own delayed commands arrive (the other rows' pieces do not cut it), its own servo maps.
+    helicopter, see :func:`batch_heli`; each step's rotor inflows start from the step before's,
+    :func:`~heli_lmi_ros.model.nonlinear.batch_rk4_step`); still air, no input disturbance.  With one actuator per
+    helicopter, row i is :class:`NonlinearPlant` with its own: its own delay line on the integer-nanosecond clock,
+    each step cut where its own delayed commands arrive (the other rows' pieces do not cut it), its own servo maps.
 
     Parameters
     ----------
