@@ -5,8 +5,8 @@ Run: python benchmarks/bench_nonlinear_campaign.py [--samples 100 ...] [--bound 
 The default design (the sampled tracking design on the loop that flies: servos, 40 ms, 100 Hz) is synthesised
 once, outside the timing. Timed, CPU and wall:
 
-1. one embedded run of the paper scenario on the nonlinear helicopter (``plant_model: nonlinear``), the median of
-   ``--repeat``;
+1. one embedded run of the paper scenario on the nonlinear helicopter (``plant_model: nonlinear``), ``--repeat``
+   times before the campaigns and as many after (the median of all: a shared machine's speed drifts);
 2. ``heli-lmi campaign --plant nonlinear``'s work for each ``--samples`` N (one batch of N): the N hover trims and the
    batched closed loop (:func:`heli_lmi_ros.sim.campaign.run_campaign`), the default uncertainty groups at
    ``--bound`` mapped onto physical parameters (:data:`heli_lmi_ros.sim.campaign.PHYSICAL_OF`).
@@ -80,7 +80,7 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--samples", type=int, nargs="+", default=[100], help="campaign sizes (one batch each)")
     ap.add_argument("--bound", type=float, default=0.2, help="relative bound of every uncertainty group")
-    ap.add_argument("--repeat", type=int, default=3, help="timed single runs (median reported)")
+    ap.add_argument("--repeat", type=int, default=3, help="timed single runs before and after (median reported)")
     ap.add_argument("--sim-rate", type=float, default=None, help="plant integration rate, Hz (default: the settings')")
     args = ap.parse_args()
     print(
@@ -92,27 +92,38 @@ def main() -> None:
     design = build_design(params)
     gains, certs = run_synthesis(design, arbitrary_references=False)
     assert gains.ok, gains.reason
-    singles = []
-    for _ in range(args.repeat):
-        (w0, c0) = _clock()
-        run_closed_loop(params, None, design, (gains, certs))
-        (w1, c1) = _clock()
-        singles.append((w1 - w0, c1 - c0))
-    wall_1, cpu_1 = statistics.median(w for w, _ in singles), statistics.median(c for _, c in singles)
-    print(
-        f"\none nonlinear embedded run, paper scenario, plant at {params['sim_rate']:g} Hz: "
-        f"wall {wall_1:.2f} s, CPU {cpu_1:.2f} s (median of {args.repeat})"
-    )
+
+    def single_runs() -> list[tuple[float, float]]:
+        runs = []
+        for _ in range(args.repeat):
+            (w0, c0) = _clock()
+            run_closed_loop(params, None, design, (gains, certs))
+            (w1, c1) = _clock()
+            runs.append((w1 - w0, c1 - c0))
+        return runs
+
+    before = single_runs()
     task = prepare(params, design, gains.K, gains.L, params["seed"], gains.lags, plant="nonlinear")
     nominal = evaluate_nonlinear(task, [task.heli])
-    print("| samples | wall s | CPU s | CPU / one run | wall / one run | CPU per sample / one run |")
-    print("|---|---|---|---|---|---|")
-    summaries, ratios = {}, {}
+    campaigns = {}
     for n in args.samples:
         (w0, c0) = _clock()
         result = run_campaign(task, n, n)
         (w1, c1) = _clock()
-        wall, cpu = w1 - w0, c1 - c0
+        campaigns[n] = (w1 - w0, c1 - c0, result)
+    after = single_runs()  # the one run timed on both sides of the campaigns: the machine's drift in the median
+    singles = before + after
+    wall_1, cpu_1 = statistics.median(w for w, _ in singles), statistics.median(c for _, c in singles)
+    print(
+        f"\none nonlinear embedded run, paper scenario, plant at {params['sim_rate']:g} Hz: "
+        f"wall {wall_1:.2f} s, CPU {cpu_1:.2f} s (median of {len(singles)}: CPU "
+        f"{statistics.median(c for _, c in before):.2f} s before the campaigns, "
+        f"{statistics.median(c for _, c in after):.2f} s after)"
+    )
+    print("| samples | wall s | CPU s | CPU / one run | wall / one run | CPU per sample / one run |")
+    print("|---|---|---|---|---|---|")
+    summaries, ratios = {}, {}
+    for n, (wall, cpu, result) in campaigns.items():
         summaries[n], ratios[n] = summarise(result, design, nominal), cpu / cpu_1
         print(f"| {n} | {wall:.1f} | {cpu:.1f} | {cpu / cpu_1:.1f}x | {wall / wall_1:.1f}x | {cpu / cpu_1 / n:.3f} |")
     if 100 in ratios:
