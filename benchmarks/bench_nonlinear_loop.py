@@ -20,8 +20,10 @@ hover linearisation, whose speed derivatives of thrust and torque vanish, cannot
 The design rows (``--designs``, default on): the same scenario for the packaged design, the design on the nonlinear
 model's hover linearisation (``design_model: nonlinear_hover``, its flapping estimator from the same model), and
 each with the trim-map feedforward (``trim_feedforward``), every one against its own linear plant (its design model,
-feedforward off: the design's nominal response); the consistent design with the feedforward also at steps x0.5,
-x0.1 and on some channels only (one at a time, and pairs: where the channels couple).
+feedforward off: the design's nominal response), and each with the kinematic compensation
+(``kinematic_compensation``, :mod:`heli_lmi_ros.runtime.kinematics`); the consistent design with the feedforward, with
+and without the compensation, also at steps x0.5, x0.1 and on some channels only (one at a time, and pairs: where the
+channels couple).
 """
 
 from __future__ import annotations
@@ -207,7 +209,20 @@ _DESIGNS = {
     "packaged design + trim feedforward": {"trim_feedforward": True},
     "consistent design (nonlinear_hover)": {"design_model": "nonlinear_hover"},
     "consistent design + trim feedforward": {"design_model": "nonlinear_hover", "trim_feedforward": True},
+    "packaged design + kinematic compensation": {"kinematic_compensation": True},
+    "packaged design + trim feedforward + kinematic compensation": {
+        "trim_feedforward": True,
+        "kinematic_compensation": True,
+    },
+    "consistent design + kinematic compensation": {"design_model": "nonlinear_hover", "kinematic_compensation": True},
+    "consistent design + trim feedforward + kinematic compensation": {
+        "design_model": "nonlinear_hover",
+        "trim_feedforward": True,
+        "kinematic_compensation": True,
+    },
 }
+#: The designs also flown at scaled steps and on some channels only.
+_BEST = ("consistent design + trim feedforward", "consistent design + trim feedforward + kinematic compensation")
 
 
 #: The paper's steps on some channels only (the others' errors have no step to normalise by: nan).
@@ -229,12 +244,12 @@ def _designs(sim_rate: float) -> None:
         scenario = paper_scenario(4)
         t0, target = float(scenario.times[0]), scenario.targets[0]
         cases = [(label, extra, "paper", None) for label, extra in _DESIGNS.items()]
-        best = "consistent design + trim feedforward"
-        for scale in (0.5, 0.1):
-            cases.append((best, _DESIGNS[best], f"steps x{scale}", scale * target))
-        for subset in _SUBSETS:
-            some = np.where([n in subset for n in ("u", "v", "w", "psi")], target, 0.0)
-            cases.append((best, _DESIGNS[best], f"{'+'.join(subset)} only", some))
+        for best in _BEST:
+            for scale in (0.5, 0.1):
+                cases.append((best, _DESIGNS[best], f"steps x{scale}", scale * target))
+            for subset in _SUBSETS:
+                some = np.where([n in subset for n in ("u", "v", "w", "psi")], target, 0.0)
+                cases.append((best, _DESIGNS[best], f"{'+'.join(subset)} only", some))
         header = None
         for label, extra, steps, tgt in cases:
             model_key = extra.get("design_model", "packaged")

@@ -40,6 +40,7 @@
     plant_model: linear            # linear | nonlinear (the 15-state model of the physical section, RK4 at sim_rate)
     trim_feedforward: false        # controller: trim-map feedforward at the reference velocity (nonlinear model's trims)
     trim_map_bounds: [10.0, 4.0, 4.0]  # m/s, controller: the trim map's body u, v, w half-widths (2 m/s grid)
+    kinematic_compensation: false  # controller: cancel the rigid body's kinematic terms (runtime.kinematics)
     state_timeout: 0.1             # s
     flapping_timeout: 0.1          # s
     failsafe_command: [0.0, 0.0, 0.0, 0.0]

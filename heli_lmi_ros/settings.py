@@ -324,6 +324,13 @@ SPECS: tuple[ParamSpec, ...] = (
         "design model's own steady state; needs tracked states u, v, w, psi",
     ),
     ParamSpec(
+        "kinematic_compensation",
+        False,
+        "controller: cancel the rigid body's kinematic terms beyond their hover linearisation (the body axes "
+        "turning under the velocity, gravity on the tilted axes, the Euler heading rate) through the collective "
+        "and pedal and the pitch, roll and yaw rate the gains see (runtime.kinematics); not in campaigns",
+    ),
+    ParamSpec(
         "trim_map_bounds",
         [10.0, 4.0, 4.0],
         "controller: half-widths of the trim map's grid of body velocities u, v, w (2 m/s spacing), m/s; 0 "

@@ -31,6 +31,7 @@ from heli_lmi_ros.model.actuators import ActuatorModel
 from heli_lmi_ros.model.hover import INPUT_NAMES, STATE_NAMES, HeliModel
 from heli_lmi_ros.model.trim import TrimMap
 from heli_lmi_ros.runtime.controller import Controller
+from heli_lmi_ros.runtime.kinematics import KinematicCompensation
 from heli_lmi_ros.runtime.plant import OperatingPoint
 
 REQUIRED = (topics.GAINS.name, topics.ODOM.name, topics.REFERENCE.name, topics.CMD.name)
@@ -91,13 +92,14 @@ def replay(
     actuator: ActuatorModel | None = None,
     point: OperatingPoint | None = None,
     trim_map: TrimMap | None = None,
+    kinematics: KinematicCompensation | None = None,
 ) -> ReplayReport:
     """Replay ``bag`` through a fresh :class:`~heli_lmi_ros.runtime.controller.Controller`.
 
     The topics read are vehicle ``namespace``'s.
     ``actuator`` is the loop's actuator model, for gains that weigh its servo and delay states; ``point`` the
     operating point the controller's state is measured from (a nonlinear plant's trim; None: the odometry's state);
-    ``trim_map`` the controller's trim-map feedforward (None: off).
+    ``trim_map`` the controller's trim-map feedforward and ``kinematics`` its kinematic compensation (None: off).
 
     Raises
     ------
@@ -115,7 +117,9 @@ def replay(
         ((t, _ORDER[topic], k, topic, msg) for topic, msgs in data.items() for k, (t, msg) in enumerate(msgs)),
         key=lambda e: e[:3],
     )
-    ctrl = Controller(model, 1.0 / control_rate, state_timeout, flapping_timeout, failsafe, actuator, trim_map)
+    ctrl = Controller(
+        model, 1.0 / control_rate, state_timeout, flapping_timeout, failsafe, actuator, trim_map, kinematics
+    )
     worst, worst_t, compared = 0.0, 0.0, 0
     not_compared: Counter[str] = Counter()
     for t_ns, _, _, topic, msg in events:

@@ -28,6 +28,8 @@ def cmd_campaign(args: argparse.Namespace) -> int:
     for name, value, low in (("--samples", samples, 1), ("--seed", seed, 0), ("--batch", batch, 1)):
         if value < low:
             raise ConfigError(f"{name} must be an integer >= {low}, got {value}")
+    if params["kinematic_compensation"]:  # the batched law flies without it
+        raise ConfigError("campaign: 'kinematic_compensation' is not in campaigns; set it false")
     design = build_design(params)
     if args.vertices and design.sampled:  # before the synthesis: say it at once
         raise ConfigError("campaign --vertices: the vertex certificates are those of the ideal loop's designs")

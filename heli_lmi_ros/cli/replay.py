@@ -18,6 +18,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
     from heli_lmi_ros.bag.replay import replay
     from heli_lmi_ros.model.actuators import from_params as actuator_from_params
     from heli_lmi_ros.model.trim import design_model_from_params, trim_map_from_params
+    from heli_lmi_ros.runtime.kinematics import kinematics_from_params
     from heli_lmi_ros.sim.nonlinear_plant import operating_point
 
     tol = args.tolerance
@@ -36,6 +37,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
         actuator_from_params(p, model.B.shape[1]),
         operating_point(p),
         trim_map_from_params(p),
+        kinematics_from_params(p, model),
     )
     not_compared = ", ".join(f"{k} {n}" for k, n in sorted(rep.not_compared.items())) or "none"
     print(

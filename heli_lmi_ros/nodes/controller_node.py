@@ -23,7 +23,8 @@ the loop starts at trim at whatever heading the reference generator holds.
 The flapping estimator runs on the gains' design model (``design_model``: the model file's or its nonlinear
 model's hover linearisation), and ``trim_feedforward`` adds the trim-map feedforward of
 :class:`heli_lmi_ros.runtime.law.TrimSchedule` (its map of the nonlinear model's trims, built at start-up:
-0.6 s of CPU for the default bounds, ``benchmarks/bench_trim_map.py``).
+0.6 s of CPU for the default bounds, ``benchmarks/bench_trim_map.py``); ``kinematic_compensation`` cancels the
+rigid body's kinematic terms (:mod:`heli_lmi_ros.runtime.kinematics`).
 
 ``cmd`` is ``[lon lat col ped]``, each an offset from the model's hover trim (0 = trim, the
 failsafe default) normalised to +-1 of the model's full throw about trim (``delta_cyc_max``,
@@ -60,6 +61,7 @@ from heli_lmi_ros.model.trim import design_model_from_params, trim_map_from_para
 from heli_lmi_ros.nodes.common import FACTORY, HeliNode, main_for
 from heli_lmi_ros.runtime.controller import Command, Controller
 from heli_lmi_ros.runtime.diagnostics import NO_REFERENCE, controller_status
+from heli_lmi_ros.runtime.kinematics import kinematics_from_params
 from heli_lmi_ros.runtime.watchdog import Watchdog
 from heli_lmi_ros.settings import ACTUATOR_PARAMS
 
@@ -69,6 +71,7 @@ READ_ONLY = (
     "design_model",
     "trim_feedforward",
     "trim_map_bounds",
+    "kinematic_compensation",
     "control_rate",
     "control_trigger",
     "executor",
@@ -93,6 +96,7 @@ class ControllerNode(HeliNode):
             np.array(p["failsafe_command"]),
             actuator_from_params(p, model.B.shape[1]),
             trim_map_from_params(p),
+            kinematics_from_params(p, model),
         )
         self.on_state = p["control_trigger"] == "state"
         # Everything touching the core runs in one mutually exclusive group; diagnostics beside it.

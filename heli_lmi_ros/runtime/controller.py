@@ -17,8 +17,9 @@ centred"), each channel normalised so that +-1 is the model's full throw about t
 actuator interface adds its own trim and scales.
 
 With a trim map (``trim_feedforward``) the law flies the deviation from the nonlinear model's trim at the
-reference velocity (:class:`heli_lmi_ros.runtime.law.TrimSchedule`); the flapping estimator, on the design model's
-flapping rows, still sees the whole servo output.
+reference velocity (:class:`heli_lmi_ros.runtime.law.TrimSchedule`); with ``kinematic_compensation`` it cancels
+the rigid body's kinematic remainders (:mod:`heli_lmi_ros.runtime.kinematics`); the flapping estimator, on the
+design model's flapping rows, still sees the whole servo output.
 
 Heading: a tracked ``psi`` enters the law as a deviation of the linear model, like every other
 state.  The measured heading is unwrapped to within pi of the reference (``r_psi - psi`` in
@@ -42,6 +43,7 @@ from heli_lmi_ros.core.linalg import matvec, zoh
 from heli_lmi_ros.model.actuators import ActuatorModel
 from heli_lmi_ros.model.hover import HeliModel
 from heli_lmi_ros.model.trim import TrimMap
+from heli_lmi_ros.runtime.kinematics import KinematicCompensation
 from heli_lmi_ros.runtime.law import ActuatorReplica, ControlLaw, LawState, TrimSchedule
 
 # Status words of a command, also the diagnostics' vocabulary.
@@ -140,6 +142,8 @@ class Controller:
         The loop's actuator model: gains of a sampled design for it carry its servo and delay states.
     trim_map : TrimMap, optional
         The trim-map feedforward (:class:`heli_lmi_ros.runtime.law.TrimSchedule`) for every gains installed; None: off.
+    kinematics : KinematicCompensation, optional
+        The kinematic compensation (``kinematic_compensation``) for every gains installed; None: off.
     """
 
     def __init__(
@@ -151,8 +155,9 @@ class Controller:
         failsafe: np.ndarray | None = None,
         actuator: ActuatorModel | None = None,
         trim_map: TrimMap | None = None,
+        kinematics: KinematicCompensation | None = None,
     ) -> None:
-        self.model, self.trim_map = model, trim_map
+        self.model, self.trim_map, self.kinematics = model, trim_map, kinematics
         self.n, self.m = model.A.shape[0], model.B.shape[1]
         self.dt = dt
         self.state_timeout = state_timeout
@@ -271,7 +276,7 @@ class Controller:
         self.C_t, self.tracked = C_t, list(tracked)
         replica = self._replica if n_eta and K.shape[1] == self.n + n_eta + p else None
         psi = (tracked.index("psi"), self.state_names.index("psi")) if "psi" in tracked else None
-        self.law = ControlLaw(K, L, idx, self.dt, self._failsafe, lags, replica, psi, schedule)
+        self.law = ControlLaw(K, L, idx, self.dt, self._failsafe, lags, replica, psi, schedule, self.kinematics)
         self._s = self.law.start(1)  # from trim, as the design's responses
         self.law.receive(self._s, self.r[None])  # the reference now held
         return True

@@ -22,7 +22,10 @@ the one-loop step on Python floats, bit for bit :meth:`ControlLaw.step` at N = 1
   newest reference velocity: it adds the trim map's inputs there and takes the map's attitude and flapping from the
   measured state, each beyond what the design model's own steady state at that reference already has, so that
   the gains see the design model's steady state wherever the map is right; the replica follows the command
-  without that offset (the servo states of the deviation).
+  without that offset (the servo states of the deviation);
+* with a kinematic compensation (:class:`heli_lmi_ros.runtime.kinematics.KinematicCompensation`, off by default),
+  the law adds its command offset and takes its state offset from the measured state as well, beyond their
+  values at the scheduled trim attitude; the replica follows the command without it too.
 
 Loops that share one reference (the campaign's N models) may be given it as one row (1, p): the reference, its
 history and the taps are then kept and computed once, and broadcast to the N loops, which changes no value.
@@ -43,6 +46,7 @@ from heli_lmi_ros.core.linalg import matvec
 from heli_lmi_ros.model.actuators import ActuatorModel
 from heli_lmi_ros.model.hover import HeliModel
 from heli_lmi_ros.model.trim import MAP_AXES, TrimMap
+from heli_lmi_ros.runtime.kinematics import KinematicCompensation
 
 
 def wrap_angle(a: float | np.ndarray) -> float | np.ndarray:
@@ -182,6 +186,7 @@ class TrimSchedule:
         untracked = np.ones(n, dtype=bool)
         untracked[[names.index(t) for t in tracked]] = False
         self.untracked = untracked
+        self._attitude = [names.index("theta"), names.index("phi")]
 
     def offsets(self, r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Return ``dx`` (N, n), zero on the tracked states, and ``du`` (N, m) at the references r (N, p)."""
@@ -189,6 +194,10 @@ class TrimSchedule:
         x_map, u_map = self.map.at(velocity)
         dx = np.where(self.untracked, x_map - r @ self.S_x.T, 0.0)
         return dx, u_map - r @ self.S_u.T
+
+    def attitude(self, r: np.ndarray, dx: np.ndarray) -> np.ndarray:
+        """Return the pitch and roll (N, 2) of the trims at r (N, p) from their offsets dx (:meth:`offsets`), rad."""
+        return dx[:, self._attitude] + r @ self.S_x[self._attitude].T
 
 
 @dataclass
@@ -242,7 +251,8 @@ class LawStep(NamedTuple):
     eta : ndarray, shape (N, n_eta)
         The replica states the command was computed with (before this period's advance).
     trim : ndarray, shape (N, m), or None
-        The trim schedule's input offset in ``raw`` (None without a schedule): the replica's command is ``u - trim``.
+        The input offset in ``raw``, the trim schedule's and the kinematic compensation's (None without either):
+        the replica's command is ``u - trim``.
     """
 
     u: np.ndarray
@@ -278,6 +288,8 @@ class ControlLaw:
         (reference index, state index) of a tracked heading.
     trim : TrimSchedule, optional
         The trim-map feedforward (None: off, the law of eq. 4 alone).
+    kinematics : KinematicCompensation, optional
+        The kinematic compensation (None: off).
     """
 
     K: np.ndarray
@@ -289,6 +301,7 @@ class ControlLaw:
     replica: ActuatorReplica | None = None
     psi: tuple[int, int] | None = None
     trim: TrimSchedule | None = None
+    kinematics: KinematicCompensation | None = None
 
     @property
     def m(self) -> int:
@@ -304,6 +317,14 @@ class ControlLaw:
         """Return the state of N loops at engagement: integrators and replica at zero (trim), no history yet."""
         n_eta = 0 if self.replica is None else self.replica.A.shape[0]
         return LawState(np.zeros((N, self.tracked.size)), np.zeros((N, n_eta)))
+
+    def _offsets(self, x: np.ndarray, r: np.ndarray) -> tuple[np.ndarray | None, np.ndarray | None]:
+        """Return the state and command offsets (N, n), (N, m) of the trim schedule and the compensation (None: off)."""
+        dx, du = (None, None) if self.trim is None else self.trim.offsets(r)
+        if self.kinematics is None:
+            return dx, du
+        kdx, kdu = self.kinematics.offsets(x, None if dx is None else self.trim.attitude(r, dx))
+        return (kdx, kdu) if dx is None else (dx + kdx, du + kdu)
 
     def _heading(self, s: LawState, x: np.ndarray, r: np.ndarray) -> None:
         """Unwrap x's heading to within pi of r's and take both from the origin, in place."""
@@ -375,7 +396,7 @@ class ControlLaw:
         with np.errstate(over="ignore", invalid="ignore"):  # a non-finite command is the failsafe's, no warning
             if self.psi is not None:
                 self._heading(s, x, r)
-            dx, du = (None, None) if self.trim is None else self.trim.offsets(r)
+            dx, du = self._offsets(x, r)
             x_a = np.concatenate([x if dx is None else x - dx, s.eta, s.xi], axis=1)
             raw = matvec(self.K, x_a) + matvec(self.L, self._taps(s, r))  # eq. 4
             if du is not None:
@@ -432,11 +453,11 @@ class ControlLaw:
                 past[i] = h = h.copy()
                 h[j] = _within_pi(r_psi, float(h[j]) - origin)
         x_a = [x, s.eta[0], s.xi[0]]
-        if self.trim is None:
+        if self.trim is None and self.kinematics is None:
             du = None
         else:
             with np.errstate(over="ignore", invalid="ignore"):
-                dx, du = (a[0] for a in self.trim.offsets(r[None]))
+                dx, du = (a[0] for a in self._offsets(x[None], r[None]))
                 x_a[0] = x - dx
         raw = _feedback(self.K, np.concatenate(x_a), self.L, np.concatenate([r, *past]) if past else r, du)
         dt, old = self.dt, zip(s.xi[0].tolist(), r.tolist(), x[self.tracked].tolist(), strict=True)

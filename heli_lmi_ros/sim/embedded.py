@@ -33,6 +33,7 @@ from heli_lmi_ros.runtime.controller import Controller
 from heli_lmi_ros.runtime.diagnostics import controller_status, synthesis_status
 from heli_lmi_ros.runtime.disturbances import PARAMS as DISTURBANCE_PARAMS
 from heli_lmi_ros.runtime.disturbances import sensor_from_params
+from heli_lmi_ros.runtime.kinematics import kinematics_from_params
 from heli_lmi_ros.runtime.plant import ActuatedPlant, Pose
 from heli_lmi_ros.scenario_file import scenario_from
 from heli_lmi_ros.sim.nonlinear_plant import build_plant
@@ -159,6 +160,7 @@ def run_closed_loop(
         np.array(params["failsafe_command"]),
         actuator,
         trim_map_from_params(params),
+        kinematics_from_params(params, model),
     )
     refm = ReferenceModel(design.omega, dt_c)
     f = MsgFactory.rosbags()

@@ -1,0 +1,254 @@
+"""Kinematic compensation: the rigid body's remainders, their cancellation on the nonlinear model, the law's wiring."""
+
+from __future__ import annotations
+
+import math
+import warnings
+from dataclasses import replace
+
+import numpy as np
+import pytest
+import yaml
+from models import dare_result
+
+from heli_lmi_ros import cli
+from heli_lmi_ros.model.actuators import ActuatorModel
+from heli_lmi_ros.model.hover import STATE_NAMES, load_model
+from heli_lmi_ros.model.nonlinear import linear_derivative
+from heli_lmi_ros.model.trim import TrimMap, hover_linear_model, load_nonlinear, trim
+from heli_lmi_ros.pipeline import build_design
+from heli_lmi_ros.runtime.controller import Controller
+from heli_lmi_ros.runtime.kinematics import KinematicCompensation, kinematics_from_params
+from heli_lmi_ros.runtime.law import ActuatorReplica, ControlLaw, TrimSchedule
+from heli_lmi_ros.settings import validate
+from heli_lmi_ros.sim.embedded import run_closed_loop
+
+K = {name: i for i, name in enumerate(STATE_NAMES)}
+TRACKED = ["u", "v", "w", "psi"]
+IDX = np.array([K[t] for t in TRACKED])
+EPS = np.finfo(float).eps
+
+
+def _state(**values: float) -> np.ndarray:
+    x = np.zeros(len(STATE_NAMES))
+    for name, value in values.items():
+        x[K[name]] = value
+    return x
+
+
+#: A deviation from hover in the paper's forward step: pitched down, banked, turning, climbing, every rate non-zero.
+MANOEUVRE = _state(u=3.0, v=1.5, w=1.0, q=-0.4, p=0.3, r=0.35, theta=-0.3, phi=0.2, psi=0.1)
+
+
+@pytest.fixture(scope="module")
+def heli():
+    return load_nonlinear()
+
+
+@pytest.fixture(scope="module")
+def hover(heli):
+    return trim(heli, 0.0)
+
+
+@pytest.fixture(scope="module")
+def model():
+    """The consistent design model: the nonlinear model's own hover linearisation."""
+    return hover_linear_model()
+
+
+@pytest.fixture(scope="module")
+def comp(model, hover, heli):
+    return KinematicCompensation(model, hover.x[K["theta"]], hover.x[K["phi"]], heli.g)
+
+
+def test_the_remainders_are_the_rigid_body_terms_beyond_their_hover_linearisation(heli, hover, comp):
+    """Against the nonlinear model with rotor and airframe off (rigid body and gravity alone), by central differences.
+
+    Its u, v, w and heading rates minus their value and first-order expansion at the trim are the compensation's
+    remainders plus the rotation terms it leaves out (``r v - q w``, ``p w``, ``-p v``: module docstring).
+    """
+    body = replace(heli, rotor=False, airframe=False)
+
+    def rates(x: np.ndarray) -> np.ndarray:
+        return linear_derivative(body, x[None], np.zeros(4))[0][[K["u"], K["v"], K["w"], K["psi"]]]
+
+    h = 1e-5
+    J = np.column_stack([(rates(hover.x + h * e) - rates(hover.x - h * e)) / (2.0 * h) for e in np.eye(11)])
+    x = MANOEUVRE
+    remainder = rates(hover.x + x) - rates(hover.x) - J @ x
+    _, v, w, p, q, r = (x[K[n]] for n in ("u", "v", "w", "p", "q", "r"))
+    left_out = np.array([r * v - q * w, p * w, -p * v, 0.0])
+    # the difference quotient's rounding (eps |f| / h, |f| <= 2 g) and truncation (h^2 |f'''| / 6, |f'''| <= g), per
+    # entry of J, times |x|_1
+    tol = 10.0 * (EPS * 2.0 * heli.g / h + h * h * heli.g) * np.abs(x).sum()
+    np.testing.assert_allclose(comp.remainders(x[None])[0] + left_out, remainder, rtol=0.0, atol=tol)
+    assert np.abs(remainder).min() > 1e3 * tol  # every remainder is there to cancel
+
+
+def test_the_offsets_vanish_at_the_trim_with_a_zero_jacobian(comp):
+    """Zero at the hover trim; central differences of width h there are within h^2 of 0: second order by construction.
+
+    The same differences at the manoeuvre are of order one (the offsets are not trivially zero), and with a base
+    attitude the gravity remainder at that attitude is taken away: zero at a state with it and no rates.
+    """
+
+    def both(x: np.ndarray, base: np.ndarray | None = None) -> np.ndarray:
+        return np.concatenate(comp.offsets(x[None], base), axis=1)[0]
+
+    assert np.array_equal(both(np.zeros(11)), np.zeros(15))
+    h = 1e-3
+    slope = np.column_stack([(both(h * e) - both(-h * e)) / (2.0 * h) for e in np.eye(11)])
+    # the offsets' third derivatives are gravity's and the heading's over their divisors, below 2 here
+    assert np.abs(slope).max() <= 2.0 * h * h
+    moving = np.column_stack([(both(MANOEUVRE + h * e) - both(MANOEUVRE - h * e)) / (2.0 * h) for e in np.eye(11)])
+    assert np.abs(moving).max() > 0.1
+    attitude = _state(theta=-0.2, phi=0.1, u=4.0, v=1.0, w=1.0)
+    base = attitude[[K["theta"], K["phi"]]][None]
+    assert np.allclose(both(attitude, base), 0.0, rtol=0.0, atol=1e-15)
+    assert np.abs(both(attitude)).max() > 1e-3
+
+
+def test_the_compensated_command_cancels_the_remainder_on_the_nonlinear_model_to_the_neglected_order(heli, hover, comp):
+    """On the nonlinear model (rotor on, servos at steady state), the offset command moves w_dot by -N_w, r_dot by 0.
+
+    To the neglected order: the collective's local effectiveness away from hover differs by O(|x|) from the design
+    model's, so along x = s d the error left is O(s^3) against N_w = O(s^2): halving s divides the relative error by
+    about 2.  The pedal's share holds the collective's yaw torque: without it r_dot would move by O(s^2).
+    """
+
+    def rates(x: np.ndarray, du: np.ndarray) -> np.ndarray:
+        return linear_derivative(heli, (hover.x + x)[None], hover.inputs + du)[0][[K["w"], K["r"]]]
+
+    relative, scales = [], 0.1 / 2.0 ** np.arange(4)
+    for s in scales:
+        x = s * MANOEUVRE
+        _, du = comp.offsets(x[None])
+        moved = rates(x, du[0]) - rates(x, np.zeros(4))
+        n_w = comp.remainders(x[None])[0, 2]
+        relative.append((abs(moved[0] + n_w) / abs(n_w), abs(moved[1]) / abs(n_w)))
+        col_only = du[0] * [0.0, 0.0, 1.0, 0.0]
+        yaw_without_pedal = abs(rates(x, col_only)[1] - rates(x, np.zeros(4))[1]) / abs(n_w)
+        assert yaw_without_pedal > 0.01  # the pedal's share is needed
+    relative = np.array(relative)
+    assert np.all(relative < 0.1 * scales[:, None])  # a tenth of s: what is left is of the next order
+    assert np.all(relative[2:] < 0.7 * relative[1:-1])  # and it halves with s (a mix of orders at the largest s)
+
+
+def test_turn_coordination_gives_the_gains_the_bank_of_a_level_turn(comp, model):
+    """A yaw rate r at forward speed u at trim attitude: the roll offset is r u / A[v, phi], the coordinated bank."""
+    x = _state(u=5.0, r=0.2)
+    dx, du = comp.offsets(x[None])
+    assert math.isclose(dx[0, K["phi"]], 5.0 * 0.2 / model.A[K["v"], K["phi"]], rel_tol=1e-15)
+    assert dx[0, K["phi"]] > 0.0  # banked into a right turn
+    assert np.array_equal(du, np.zeros((1, 4)))  # no collective: q u = 0 at level
+
+
+def test_the_heading_rate_the_gains_see_is_the_euler_rate(comp, model, hover):
+    """At a pitched, banked state the gains' yaw rate times A[psi, r], with q's share, is the Euler heading rate."""
+    x = _state(theta=-0.5, phi=0.3, q=0.2, r=0.3)
+    dx, _ = comp.offsets(x[None])
+    seen = x - dx[0]
+    T, F = hover.x[K["theta"]] + x[K["theta"]], hover.x[K["phi"]] + x[K["phi"]]
+    euler = (x[K["q"]] * math.sin(F) + x[K["r"]] * math.cos(F)) / math.cos(T)
+    linear = model.A[K["psi"], K["q"]] * seen[K["q"]] + model.A[K["psi"], K["r"]] * seen[K["r"]]
+    assert math.isclose(linear, euler, rel_tol=0.0, abs_tol=1e-7)  # the design model's A[psi, q]: rounded to 1e-8
+
+
+def test_a_design_model_without_a_divisor_is_refused(hover, heli):
+    """An entry the offsets divide by that is zero is named."""
+    packaged = load_model()
+    B = packaged.B.copy()
+    B[K["w"], 2] = 0.0
+    with pytest.raises(ValueError, match=r"B\[w, col\]"):
+        KinematicCompensation(replace(packaged, B=B), hover.x[K["theta"]], hover.x[K["phi"]], heli.g)
+
+
+def _gains(rng: np.random.Generator, n_eta: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    return rng.normal(0.0, 0.05, (4, 11 + n_eta + 4)), rng.normal(0.0, 0.05, (4, 4))
+
+
+def _constant_map(rng: np.random.Generator) -> TrimMap:
+    """A trim map whose trims are all one (a cubic spline through equal values is that value): the same everywhere."""
+    x, inputs = rng.normal(0.0, 0.1, 11), rng.normal(0.0, 0.1, 4)
+    axes = (np.linspace(-8.0, 8.0, 5), np.zeros(1), np.zeros(1))
+    return TrimMap(axes, np.tile(x, (5, 1, 1, 1)), np.tile(inputs, (5, 1, 1, 1)))
+
+
+def test_the_law_adds_the_offsets_beyond_the_scheduled_trim_and_its_one_loop_step_is_the_batch_step(comp, model, rng):
+    """raw(trim + compensation) - raw(trim) = du - K_x dx of the compensation at the scheduled trim attitude.
+
+    The schedule's trim attitude is the map's; step_one is step at N = 1 bit for bit (replica fed u - du, some steps
+    clipping, one overflowing), without a warning.
+    """
+    trim_map = _constant_map(rng)
+    schedule = TrimSchedule(trim_map, model, TRACKED)
+    r = np.array([[4.0, 1.0, 1.5, 0.2], [2.0, 0.5, -1.0, -0.1]])
+    dx_t, _ = schedule.offsets(r)
+    np.testing.assert_allclose(
+        schedule.attitude(r, dx_t), trim_map.x[0, 0, 0, [K["theta"], K["phi"]]][None].repeat(2, 0), atol=1e-15
+    )
+    Kg, L = _gains(rng)
+    plain = ControlLaw(Kg, L, IDX, 0.01, np.zeros(4), (0,), None, (3, 10), schedule)
+    both = ControlLaw(Kg, L, IDX, 0.01, np.zeros(4), (0,), None, (3, 10), schedule, comp)
+    s_plain, s_both = plain.start(2), both.start(2)
+    for _ in range(4):
+        x = rng.normal(0.0, 0.2, (2, 11))
+        a, b = plain.step(s_plain, x, r), both.step(s_both, x, r)
+        dx, du = comp.offsets(b.x, schedule.attitude(r - np.column_stack([np.zeros((2, 3)), s_both.origin]), dx_t))
+        np.testing.assert_allclose(b.raw - a.raw, du - dx @ Kg[:, :11].T, rtol=0.0, atol=1e-14)
+        np.testing.assert_allclose(b.trim - a.trim, du, rtol=0.0, atol=1e-15)
+    act = ActuatorModel(np.array([36.0, 36.0, 36.0, 44.0]), np.array([0.5, 0.5, 0.5, 0.6]), actuator_delay=0.03)
+    replica = ActuatorReplica(model, act, 0.01)
+    Kg, L = _gains(rng, replica.A.shape[0])
+    for trim_schedule in (None, schedule):
+        law = ControlLaw(Kg, L, IDX, 0.01, np.zeros(4), (0,), replica, (3, 10), trim_schedule, comp)
+        batch, one = law.start(1), law.start(1)
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            for k in range(10):
+                x = rng.normal(0.0, 0.5 if k % 3 else 5.0, 11)  # every third step clips
+                x[0] = 1e308 if k == 7 else x[0]
+                rk = np.r_[rng.uniform(2.0, 6.0), rng.uniform(0.0, 2.5, 2), rng.uniform(-4.0, 4.0)]
+                law.receive(batch, rk[None])
+                law.receive(one, rk[None])
+                a, b = law.step(batch, x[None]), law.step_one(one, x)
+                assert b.finite is bool(a.finite[0])
+                for name in ("u", "raw", "saturated", "x", "eta", "trim"):
+                    np.testing.assert_array_equal(getattr(b, name), getattr(a, name)[0], err_msg=name)
+                np.testing.assert_array_equal(one.eta, batch.eta)
+                if a.finite[0]:  # the replica follows the command without the offsets
+                    np.testing.assert_allclose(batch.eta[0], replica.step(a.eta, a.u - a.trim)[0], rtol=0.0, atol=1e-15)
+
+
+def test_compensation_is_off_by_default_and_on_from_the_parameter_about_the_hover_trim(model, hover):
+    """The default builds none and the controller's law has none; on, it is taken about the model file's hover trim."""
+    assert kinematics_from_params(validate({}), model) is None
+    assert Controller(model, 0.01).kinematics is None
+    on = kinematics_from_params(validate({"kinematic_compensation": True}), model)
+    assert (on.theta0, on.phi0) == (hover.x[K["theta"]], hover.x[K["phi"]])
+    ctrl = Controller(model, 0.01, kinematics=on)
+    assert ctrl.set_gains(*_gains(np.random.default_rng(0)), TRACKED) and ctrl.law.kinematics is on
+
+
+def test_a_campaign_refuses_the_compensation(tmp_path, capsys):
+    """The batched law flies without it: heli-lmi campaign says so and exits with the configuration error."""
+    config = tmp_path / "config.yaml"
+    config.write_text(yaml.safe_dump({"/**": {"ros__parameters": {"kinematic_compensation": True}}}))
+    assert cli.main(["campaign", "--config", str(config)]) == 2
+    assert "'kinematic_compensation' is not in campaigns" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_a_run_with_the_compensation_replays_exactly(tmp_path):
+    """The run's controller (with the compensation) is the one replay rebuilds from the same config: difference 0."""
+    values = {"plant_model": "nonlinear", "duration": 3.0, "kinematic_compensation": True}
+    config = tmp_path / "config.yaml"
+    config.write_text(yaml.safe_dump({"/**": {"ros__parameters": values}}))
+    params = validate(values)
+    design = build_design(params)
+    bag = tmp_path / "run"
+    res = run_closed_loop(params, bag, design, (dare_result(design), {}))
+    assert np.all(np.isfinite(res.x)) and res.summary["clipped_samples"] == 0
+    assert cli.main(["replay", str(bag), "--config", str(config), "--plant", "nonlinear", "--tolerance", "0"]) == 0
+    config.write_text(yaml.safe_dump({"/**": {"ros__parameters": {**values, "kinematic_compensation": False}}}))
+    assert cli.main(["replay", str(bag), "--config", str(config), "--plant", "nonlinear", "--tolerance", "1e-6"]) == 1
