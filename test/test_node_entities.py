@@ -33,3 +33,18 @@ def test_the_state_path_has_no_default_event_handlers_and_the_reliable_inputs_ke
         node.destroy_node()
     finally:
         rclpy.try_shutdown()
+
+
+def test_the_kinematic_compensation_parameter_reaches_the_controller():
+    """controller_node's read-only ``kinematic_compensation``: off by default, on from the command line."""
+    loopback_dds()
+    for value, expected in ((None, False), ("true", True)):
+        args = ["--ros-args", "-r", "__ns:=/test_node_entities"]
+        rclpy.init(args=args if value is None else [*args, "-p", f"kinematic_compensation:={value}"])
+        try:
+            node = ControllerNode()
+            assert node.params["kinematic_compensation"] is expected
+            assert (node.ctrl.kinematics is not None) is expected
+            node.destroy_node()
+        finally:
+            rclpy.try_shutdown()
