@@ -13,7 +13,7 @@ from models import dare_result
 
 from heli_lmi_ros import cli
 from heli_lmi_ros.model.actuators import ActuatorModel
-from heli_lmi_ros.model.hover import STATE_NAMES, load_model
+from heli_lmi_ros.model.hover import STATE_NAMES, default_model_path, load_model
 from heli_lmi_ros.model.nonlinear import linear_derivative
 from heli_lmi_ros.model.trim import TrimMap, hover_linear_model, load_nonlinear, trim
 from heli_lmi_ros.pipeline import build_design
@@ -56,8 +56,9 @@ def model():
     return hover_linear_model()
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture
 def comp(model, hover, heli):
+    """Built per test: mutation testing maps the constructor to every test that calls it."""
     return KinematicCompensation(model, hover.x[K["theta"]], hover.x[K["phi"]], heli.g)
 
 
@@ -152,6 +153,46 @@ def test_the_heading_rate_the_gains_see_is_the_euler_rate(comp, model, hover):
     euler = (x[K["q"]] * math.sin(F) + x[K["r"]] * math.cos(F)) / math.cos(T)
     linear = model.A[K["psi"], K["q"]] * seen[K["q"]] + model.A[K["psi"], K["r"]] * seen[K["r"]]
     assert math.isclose(linear, euler, rel_tol=0.0, abs_tol=1e-7)  # the design model's A[psi, q]: rounded to 1e-8
+
+
+def test_tilted_at_rest_the_gains_see_the_tilted_gravity_and_the_collective_cancels_its_vertical_share(
+    heli, hover, comp, model
+):
+    """Tilted at rest, the gains' u and v rates are gravity's, and the collective leaves w's the design model's.
+
+    The design model's u and v rows at the attitude the gains see are gravity's body components; the plant's w rate
+    with the collective offset is the design model's.
+
+    Referee: the nonlinear model with rotor and airframe off (rigid body and gravity), its u, v, w rates from the
+    trim's. Each row's own offset (A[u, theta], A[v, phi], B[w, col]) closes the gap; the other offsets' entries in
+    the row (e.g. A[u, phi], B[w, ped]) see them too, which bounds what is left.
+    """
+    body = replace(heli, rotor=False, airframe=False)
+    x = _state(theta=-0.5, phi=0.35)
+    dx, du = comp.offsets(x[None])
+    rows = [K["u"], K["v"], K["w"]]
+    A, B = model.A[rows], model.B[rows]
+    f = linear_derivative(body, np.stack([hover.x + x, hover.x]), np.zeros(4))
+    gravity = f[0, rows] - f[1, rows]
+    seen = A[:2] @ (x - dx[0])  # the rates the gains' model gives the state they see
+    cancelled = gravity[2] + B[2] @ du[0]  # the plant's w rate with the offset command: the design model's
+    own = np.abs([A[0, K["theta"]] * dx[0, K["theta"]], A[1, K["phi"]] * dx[0, K["phi"]], B[2, 2] * du[0, 2]])
+    cross = np.r_[np.abs(A[:2]) @ np.abs(dx[0]), np.abs(B[2]) @ np.abs(du[0])] - own
+    tol = cross + 1e-7  # 1e-7: the design model's central differences
+    assert np.all(np.abs(np.r_[seen, cancelled] - np.r_[gravity[:2], A[2] @ x]) <= tol)
+    assert np.all(own > 0.1) and np.all(cross < 0.05 * own)  # the offsets close the gap, their cross terms small
+
+
+def test_the_compensation_is_about_the_model_files_hover_trim(tmp_path, model, hover):
+    """Another model file (a heavier airframe: more thrust, another tail-rotor balance) gives that file's trim."""
+    data = yaml.safe_load(default_model_path().read_text(encoding="utf-8"))
+    data["physical"]["mass"]["value"] *= 1.3
+    path = tmp_path / "heavy.yaml"
+    path.write_text(yaml.safe_dump(data))
+    heavy = trim(load_nonlinear(path), 0.0)
+    on = kinematics_from_params(validate({"kinematic_compensation": True, "model_file": str(path)}), model)
+    assert (on.theta0, on.phi0) == (heavy.x[K["theta"]], heavy.x[K["phi"]])
+    assert abs(on.phi0 - hover.x[K["phi"]]) > 1e-3
 
 
 def test_a_design_model_without_a_divisor_is_refused(hover, heli):
