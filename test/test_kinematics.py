@@ -12,6 +12,7 @@ import yaml
 from models import dare_result
 
 from heli_lmi_ros import cli
+from heli_lmi_ros.errors import ConfigError
 from heli_lmi_ros.model.actuators import ActuatorModel
 from heli_lmi_ros.model.hover import STATE_NAMES, default_model_path, load_model
 from heli_lmi_ros.model.nonlinear import linear_derivative
@@ -196,12 +197,14 @@ def test_the_compensation_is_about_the_model_files_hover_trim(tmp_path, model, h
 
 
 def test_a_design_model_without_a_divisor_is_refused(hover, heli):
-    """An entry the offsets divide by that is zero is named."""
+    """An entry the offsets divide by that is zero is named, and the parameter too."""
     packaged = load_model()
     B = packaged.B.copy()
     B[K["w"], 2] = 0.0
     with pytest.raises(ValueError, match=r"B\[w, col\]"):
         KinematicCompensation(replace(packaged, B=B), hover.x[K["theta"]], hover.x[K["phi"]], heli.g)
+    with pytest.raises(ConfigError, match=r"'kinematic_compensation': .*B\[w, col\]"):  # the parameter's message
+        kinematics_from_params(validate({"kinematic_compensation": True}), replace(packaged, B=B))
 
 
 def _gains(rng: np.random.Generator, n_eta: int = 0) -> tuple[np.ndarray, np.ndarray]:

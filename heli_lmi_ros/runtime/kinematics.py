@@ -32,6 +32,7 @@ from typing import Any
 
 import numpy as np
 
+from heli_lmi_ros.errors import ConfigError
 from heli_lmi_ros.model.hover import HeliModel
 from heli_lmi_ros.model.trim import load_nonlinear, trim
 
@@ -131,10 +132,19 @@ class KinematicCompensation:
 
 
 def kinematics_from_params(params: Mapping[str, Any], model: HeliModel) -> KinematicCompensation | None:
-    """Return the compensation ``kinematic_compensation`` asks for (None: off), about the model file's hover trim."""
+    """Return the compensation ``kinematic_compensation`` asks for (None: off), about the model file's hover trim.
+
+    Raises
+    ------
+    ConfigError
+        The design model ``model`` lacks an entry the offsets divide by (the message names it).
+    """
     if not params["kinematic_compensation"]:
         return None
     heli = load_nonlinear(params["model_file"] or None)
     point = trim(heli, 0.0)
     k = {name: i for i, name in enumerate(model.state_names)}
-    return KinematicCompensation(model, float(point.x[k["theta"]]), float(point.x[k["phi"]]), heli.g)
+    try:
+        return KinematicCompensation(model, float(point.x[k["theta"]]), float(point.x[k["phi"]]), heli.g)
+    except ValueError as exc:
+        raise ConfigError(f"'kinematic_compensation': {exc}") from None
