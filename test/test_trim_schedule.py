@@ -111,6 +111,15 @@ def test_the_map_holds_the_trims_at_its_nodes_and_interpolates_within_its_error_
     assert np.abs(truth[2]) > 50.0 * bound[2]  # the test sees the collective it schedules
 
 
+def test_a_map_of_one_node_holds_its_trim_at_every_velocity(heli):
+    """trim_map_bounds 0, 0, 0 (no velocity scheduled): the map is the hover trim's node, wherever it is read."""
+    one = build_trim_map(heli, map_axes([0.0, 0.0, 0.0]))
+    x, u = one.at(np.array([[3.0, -1.0, 2.0], [0.0, 0.0, 0.0]]))
+    assert x.shape == (2, 11) and u.shape == (2, 4)
+    hover, node = trim(heli, 0.0), trim_at_velocity(heli, np.zeros(3))
+    assert np.allclose(x, node.x - hover.x, atol=1e-9) and np.allclose(u, node.inputs - hover.inputs, atol=1e-9)
+
+
 def test_the_feedforward_at_a_constant_reference_is_the_trim_solution(heli, trim_map, model):
     """At a constant r the schedule's inputs plus the design model's own steady inputs are the trim's (scipy root).
 

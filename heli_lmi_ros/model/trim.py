@@ -424,7 +424,8 @@ class TrimMap:
         velocity = np.atleast_2d(velocity)
         n = self.x.shape[-1]
         if self._spline is None:
-            values = np.broadcast_to(np.concatenate([self.x, self.inputs], axis=-1).reshape(-1), (len(velocity), -1))
+            node = np.concatenate([self.x, self.inputs], axis=-1).reshape(-1)  # the one node: held everywhere
+            values = np.broadcast_to(node, (len(velocity), node.size))
         else:
             points = np.column_stack([np.clip(velocity[:, k], self.axes[k][0], self.axes[k][-1]) for k in self._active])
             values = self._spline(points)
