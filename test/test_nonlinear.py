@@ -20,12 +20,14 @@ from heli_lmi_ros.model.hover import STATE_NAMES as LINEAR_NAMES
 from heli_lmi_ros.model.hover import default_model_path
 from heli_lmi_ros.model.nonlinear import (
     INFLOW_NEWTON_STEPS,
+    _ahead,
     _batch_inflow,
     _inflow,
     _rotation_map,
     _rotor,
     _surface,
     batch_rk4_step,
+    euler_from_quaternion,
     f,
     from_linear_state,
     linear_derivative,
@@ -462,6 +464,51 @@ def test_a_batch_flown_with_its_inflows_carried_over_is_its_cold_rk4_and_restart
         s = new
     assert inflow[1].shape == (2, n) and np.all(inflow[1] > 0.0)
     assert batch_rk4_step(replace(heli, rotor=False), s, u[0], dt, u[1:], None, inflow)[1] is None  # no rotor
+
+
+def test_each_batch_stage_starts_its_inflow_from_its_prediction(heli, hover, monkeypatch):
+    """Stage 1 from the step before's end, 2 and 4 linear through half a step and a step before, 3 from 2.
+
+    The starts change no result beyond rounding (each iteration runs to its test), only the Newton steps it takes:
+    the starts themselves are checked, against the closed form 2 now - before.
+    """
+    import heli_lmi_ros.model.nonlinear as nonlinear
+
+    point, _, _ = hover
+    s, u = np.tile(point.state, (3, 1)), np.tile(point.inputs, (3, 1))
+    before, end = np.full((2, 3), 0.02), np.full((2, 3), 0.03)
+    np.testing.assert_array_equal(_ahead(end, before), 2.0 * end - before)
+    assert _ahead(end, None) is end and _ahead(None, before) is None
+    starts, inflows = [], []
+    real = nonlinear._batch_derivative
+
+    def spy(model, k, state, cmd, start=None, wind=None):
+        starts.append(start)
+        out = real(model, k, state, cmd, start, wind)
+        inflows.append(out[1])
+        return out
+
+    monkeypatch.setattr(nonlinear, "_batch_derivative", spy)
+    _, carried = batch_rk4_step(heli, s, u, 2e-3, (u + 0.01, u + 0.02), None, (before, end))
+    lam1, lam2, lam3, lam4 = inflows
+    assert starts[0] is end and starts[2] is lam2
+    np.testing.assert_array_equal(starts[1], 2.0 * lam1 - before)
+    np.testing.assert_array_equal(starts[3], 2.0 * lam3 - lam1)
+    assert carried[0] is lam3 and carried[1] is lam4
+    starts.clear()
+    batch_rk4_step(heli, s, u, 2e-3)  # none carried: stage 1 cold, stage 2 from it
+    assert starts[0] is None and starts[1] is not None
+
+
+def test_euler_angles_of_a_scaled_quaternion_and_at_the_pitch_singularity():
+    """The angles of 3 q are those of q (normalised first); at theta = +-pi/2 the rounded sine is clipped to +-1."""
+    rng = np.random.default_rng(23)
+    q = rng.normal(size=(5, 4))
+    np.testing.assert_allclose(euler_from_quaternion(3.0 * q), euler_from_quaternion(q), rtol=0, atol=1e-14)
+    a = math.sqrt(0.5)  # 2 a a rounds to 1 + 2 eps: arcsin of it is NaN without the clip
+    assert 2.0 * a * a > 1.0
+    theta = euler_from_quaternion(np.array([[a, 0.0, a, 0.0], [a, 0.0, -a, 0.0]]))[:, 1]
+    np.testing.assert_array_equal(theta, [math.pi / 2, -math.pi / 2])
 
 
 def test_linear_state_round_trip_and_heading_wrap(hover):

@@ -246,6 +246,33 @@ def test_a_batch_of_row_actuators_refuses_what_it_cannot_fly_and_keeps_a_finishe
     assert not np.array_equal(batch.state[1], state[1])  # the moving row moved
 
 
+def test_a_batch_carries_each_steps_inflows_into_the_next_and_drops_them_for_a_state_set_anew(
+    trimmed, actuator, monkeypatch
+):
+    """BatchNonlinearPlant hands batch_rk4_step the step before's inflows; none at the start or after x is set."""
+    import heli_lmi_ros.sim.nonlinear_plant as nonlinear_plant
+
+    heli, point, _ = trimmed
+    batch = BatchNonlinearPlant(batch_heli([heli] * 2), [point] * 2, DT, actuator)
+    given, returned = [], []
+    real = nonlinear_plant.batch_rk4_step
+
+    def spy(*args):
+        given.append(args[-1])
+        out = real(*args)
+        returned.append(out[1])
+        return out
+
+    monkeypatch.setattr(nonlinear_plant, "batch_rk4_step", spy)
+    batch.set_command(np.full((2, 4), 0.05))
+    batch.advance()
+    batch.advance()
+    batch.x = np.zeros((2, len(STATE_NAMES)))
+    batch.advance()
+    assert given[0] is None and given[1] is returned[0] and given[2] is None
+    assert returned[1][1].shape == (2, 2) and np.all(returned[1][1] > 0.0)
+
+
 @pytest.mark.parametrize("wind", [None, np.array([3.0, -4.0, 1.5])], ids=["still", "wind"])
 def test_a_channel_without_a_servo_passes_its_command_through(trimmed, wind):
     """Ideal actuators: a step under command u is the RK4 step of the airframe under trim + u held (in the wind)."""
