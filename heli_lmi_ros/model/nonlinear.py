@@ -678,8 +678,8 @@ def _batch_inflow(
     or from ``start``: at most :data:`INFLOW_NEWTON_STEPS`, ending after a step below :data:`INFLOW_STOP` relative
     in every entry; from a start where none was, cold (a start far from the root: a state set anew). Quadratic
     convergence: the error after a step is about a third of the step's square, relative, so that a start within
-    1e-5 is at rounding after one step (:func:`batch_rk4_step`'s predictions mostly), within 1e-2 after two or
-    three; cold, in forward flight, five or six.
+    1e-9 passes the test after one step (half of :func:`batch_rk4_step`'s predictions in a campaign, nine in ten
+    of its first stages), within 1e-4 after two, 1e-2 after three; cold, in forward flight, five or six.
     """
     mu2_tiny = mu2 + _TINY_0D
     lam = start
