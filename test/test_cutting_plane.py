@@ -297,6 +297,7 @@ def test_one_plant_keeps_the_plain_variables_and_clarabel_defaults(set8):
     assert not isinstance(lmi.X, cp.Variable) and lmi.solve_options["canon_backend"] == "SCIPY"
 
 
+@pytest.mark.filterwarnings("ignore:Solution may be inaccurate")  # Clarabel's defaults end inaccurate: the point
 def test_the_vertex_sdp_is_solved_with_its_settings_and_only_an_optimal_point_counts(set8, monkeypatch):
     import cvxpy as cp
 
