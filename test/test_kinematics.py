@@ -3,13 +3,12 @@
 from __future__ import annotations
 
 import math
-import warnings
 from dataclasses import replace
 
 import numpy as np
 import pytest
 import yaml
-from models import dare_result
+from models import assert_one_loop_step_is_batch_step, assert_replays_exactly_and_not_without
 
 from heli_lmi_ros import cli
 from heli_lmi_ros.errors import ConfigError
@@ -17,12 +16,10 @@ from heli_lmi_ros.model.actuators import ActuatorModel
 from heli_lmi_ros.model.hover import STATE_NAMES, default_model_path, load_model
 from heli_lmi_ros.model.nonlinear import linear_derivative
 from heli_lmi_ros.model.trim import TrimMap, hover_linear_model, load_nonlinear, trim
-from heli_lmi_ros.pipeline import build_design
 from heli_lmi_ros.runtime.controller import Controller
 from heli_lmi_ros.runtime.kinematics import KinematicCompensation, kinematics_from_params
 from heli_lmi_ros.runtime.law import ActuatorReplica, ControlLaw, TrimSchedule
 from heli_lmi_ros.settings import validate
-from heli_lmi_ros.sim.embedded import run_closed_loop
 
 K = {name: i for i, name in enumerate(STATE_NAMES)}
 TRACKED = ["u", "v", "w", "psi"]
@@ -246,22 +243,7 @@ def test_the_law_adds_the_offsets_beyond_the_scheduled_trim_and_its_one_loop_ste
     Kg, L = _gains(rng, replica.A.shape[0])
     for trim_schedule in (None, schedule):
         law = ControlLaw(Kg, L, IDX, 0.01, np.zeros(4), (0,), replica, (3, 10), trim_schedule, comp)
-        batch, one = law.start(1), law.start(1)
-        with warnings.catch_warnings():
-            warnings.simplefilter("error")
-            for k in range(10):
-                x = rng.normal(0.0, 0.5 if k % 3 else 5.0, 11)  # every third step clips
-                x[0] = 1e308 if k == 7 else x[0]
-                rk = np.r_[rng.uniform(2.0, 6.0), rng.uniform(0.0, 2.5, 2), rng.uniform(-4.0, 4.0)]
-                law.receive(batch, rk[None])
-                law.receive(one, rk[None])
-                a, b = law.step(batch, x[None]), law.step_one(one, x)
-                assert b.finite is bool(a.finite[0])
-                for name in ("u", "raw", "saturated", "x", "eta", "trim"):
-                    np.testing.assert_array_equal(getattr(b, name), getattr(a, name)[0], err_msg=name)
-                np.testing.assert_array_equal(one.eta, batch.eta)
-                if a.finite[0]:  # the replica follows the command without the offsets
-                    np.testing.assert_allclose(batch.eta[0], replica.step(a.eta, a.u - a.trim)[0], rtol=0.0, atol=1e-15)
+        assert_one_loop_step_is_batch_step(law, rng, 10, replica)
 
 
 def test_compensation_is_off_by_default_and_on_from_the_parameter_about_the_hover_trim(model, hover):
@@ -286,13 +268,4 @@ def test_a_campaign_refuses_the_compensation(tmp_path, capsys):
 def test_a_run_with_the_compensation_replays_exactly(tmp_path):
     """The run's controller (with the compensation) is the one replay rebuilds from the same config: difference 0."""
     values = {"plant_model": "nonlinear", "duration": 3.0, "kinematic_compensation": True}
-    config = tmp_path / "config.yaml"
-    config.write_text(yaml.safe_dump({"/**": {"ros__parameters": values}}))
-    params = validate(values)
-    design = build_design(params)
-    bag = tmp_path / "run"
-    res = run_closed_loop(params, bag, design, (dare_result(design), {}))
-    assert np.all(np.isfinite(res.x)) and res.summary["clipped_samples"] == 0
-    assert cli.main(["replay", str(bag), "--config", str(config), "--plant", "nonlinear", "--tolerance", "0"]) == 0
-    config.write_text(yaml.safe_dump({"/**": {"ros__parameters": {**values, "kinematic_compensation": False}}}))
-    assert cli.main(["replay", str(bag), "--config", str(config), "--plant", "nonlinear", "--tolerance", "1e-6"]) == 1
+    assert_replays_exactly_and_not_without(tmp_path, values, {"kinematic_compensation": False}, 1e-6)

@@ -3,14 +3,11 @@
 from __future__ import annotations
 
 import itertools
-import warnings
 
 import numpy as np
 import pytest
-import yaml
-from models import dare_result
+from models import assert_one_loop_step_is_batch_step, assert_replays_exactly_and_not_without
 
-from heli_lmi_ros import cli
 from heli_lmi_ros.errors import ConfigError
 from heli_lmi_ros.model import trim as trim_module
 from heli_lmi_ros.model.actuators import ActuatorModel
@@ -32,7 +29,6 @@ from heli_lmi_ros.pipeline import build_design, run_synthesis
 from heli_lmi_ros.runtime.controller import Controller
 from heli_lmi_ros.runtime.law import ActuatorReplica, ControlLaw, TrimSchedule
 from heli_lmi_ros.settings import validate
-from heli_lmi_ros.sim.embedded import run_closed_loop
 
 TRACKED = ["u", "v", "w", "psi"]
 IDX = np.array([0, 1, 8, 10])
@@ -172,21 +168,7 @@ def test_the_one_loop_step_of_a_scheduled_law_is_its_batch_step_bit_for_bit(trim
     K, L = _gains(rng, replica.A.shape[0])
     L = np.hstack([L, rng.normal(0.0, 0.05, (4, 4))])
     law = ControlLaw(K, L, IDX, 0.01, np.zeros(4), (0, 2), replica, (3, 10), TrimSchedule(trim_map, model, TRACKED))
-    batch, one = law.start(1), law.start(1)
-    with warnings.catch_warnings():
-        warnings.simplefilter("error")
-        for k in range(12):
-            x = rng.normal(0.0, 0.5 if k % 3 else 5.0, 11)  # every third step clips
-            x[0] = 1e308 if k == 7 else x[0]
-            r = np.r_[rng.uniform(2.0, 6.0), rng.uniform(0.0, 2.5, 2), rng.uniform(-4.0, 4.0)]
-            law.receive(batch, r[None])
-            law.receive(one, r[None])
-            a, b = law.step(batch, x[None]), law.step_one(one, x)
-            assert b.finite is bool(a.finite[0]) and b.saturated.dtype == bool
-            for name in ("u", "raw", "saturated", "x", "eta", "trim"):
-                np.testing.assert_array_equal(getattr(b, name), getattr(a, name)[0], err_msg=name)
-            np.testing.assert_array_equal(one.xi, batch.xi)
-            np.testing.assert_array_equal(one.eta, batch.eta)
+    assert_one_loop_step_is_batch_step(law, rng, 12)
 
 
 def test_feedforward_off_is_the_law_of_eq_4_and_on_at_hover_agrees_with_it_to_rounding(model, rng):
@@ -299,14 +281,4 @@ def test_a_run_with_the_consistent_design_and_the_feedforward_replays_exactly(tm
         "trim_feedforward": True,
         "trim_map_bounds": [2.0, 0.0, 2.0],  # v held at 0: a single-point axis, and 25 trims
     }
-    config = tmp_path / "config.yaml"
-    config.write_text(yaml.safe_dump({"/**": {"ros__parameters": values}}))
-    params = validate(values)
-    design = build_design(params)
-    bag = tmp_path / "run"
-    res = run_closed_loop(params, bag, design, (dare_result(design), {}))
-    assert np.all(np.isfinite(res.x)) and res.summary["clipped_samples"] == 0
-    assert cli.main(["replay", str(bag), "--config", str(config), "--plant", "nonlinear", "--tolerance", "0"]) == 0
-    without = {**values, "trim_feedforward": False}
-    config.write_text(yaml.safe_dump({"/**": {"ros__parameters": without}}))
-    assert cli.main(["replay", str(bag), "--config", str(config), "--plant", "nonlinear", "--tolerance", "1e-3"]) == 1
+    assert_replays_exactly_and_not_without(tmp_path, values, {"trim_feedforward": False}, 1e-3)
