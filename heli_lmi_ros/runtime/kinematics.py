@@ -71,6 +71,8 @@ class KinematicCompensation:
             raise ValueError(f"kinematic compensation needs the design model's {zero} non-zero")
         self.k, self.col, self.ped = k, col, ped
         self.theta0, self.phi0, self.g = theta0, phi0, g
+        # the trim attitude's sines and cosines, made once: every remainder is expanded about them
+        self._trig0 = np.sin(theta0), np.cos(theta0), np.sin(phi0), np.cos(phi0)
         self.a_u, self.a_v, self.a_psi = divisors["A[u, theta]"], divisors["A[v, phi]"], divisors["A[psi, r]"]
         self.z_col = divisors["B[w, col]"]
         self.ped_per_col = -model.B[k["r"], col] / divisors["B[r, ped]"]
@@ -83,7 +85,7 @@ class KinematicCompensation:
         its gradient's product at the trim; theta, phi (N,) are deviations, rad.
         """
         t0, f0, g = self.theta0, self.phi0, self.g
-        st0, ct0, sf0, cf0 = np.sin(t0), np.cos(t0), np.sin(f0), np.cos(f0)
+        st0, ct0, sf0, cf0 = self._trig0
         st, ct, sf, cf = np.sin(t0 + theta), np.cos(t0 + theta), np.sin(f0 + phi), np.cos(f0 + phi)
         return g * np.column_stack(
             [
@@ -111,7 +113,8 @@ class KinematicCompensation:
         if base is not None:
             grav -= self.gravity(base[:, 0], base[:, 1])
         pitch, roll = self.theta0 + theta, self.phi0 + phi
-        hover = (q * np.sin(self.phi0) + r * np.cos(self.phi0)) / np.cos(self.theta0)  # its linearisation
+        _, ct0, sf0, cf0 = self._trig0
+        hover = (q * sf0 + r * cf0) / ct0  # its linearisation
         heading = (q * np.sin(roll) + r * np.cos(roll)) / np.cos(pitch) - hover
         return np.column_stack([grav[:, 0], grav[:, 1] - r * u, grav[:, 2] + q * u, heading])
 
