@@ -1,6 +1,6 @@
 """The default gains flown on the nonlinear helicopter vs the linear model (issue 15 goals), embedded loop.
 
-Run: python benchmarks/bench_nonlinear_loop.py [--repeat N] [--sim-rate HZ] [--no-designs]
+Run: python benchmarks/bench_nonlinear_loop.py [--repeat N] [--sim-rate HZ] [--odom-rate HZ] [--no-designs]
 
 The default design (the sampled tracking design on the loop that flies: servos, 40 ms of delay, 100 Hz) is
 synthesised once, on the packaged linear model, outside the timing. The paper scenario then runs in the
@@ -8,8 +8,10 @@ embedded loop (:func:`heli_lmi_ros.sim.embedded.run_closed_loop`) on the linear 
 (``plant_model: nonlinear``: RK4 at ``sim_rate``, the same actuator model in front), both at the same
 ``sim_rate``. Printed: per tracked channel the integral of (e/c)^2 and the peak |e|/c of both plants and
 their ratio (goal: nonlinear within 1.5x of linear), the fraction of commands beyond +-1, and the wall and
-CPU time of the 20 s nonlinear run with and without recording the bag (goal: >= 10x real time). The machine
-and its load are printed: the times are wall-clock times on a shared machine.
+CPU time of the 20 s nonlinear run with and without recording the bag (goal: >= 10x real time), the plant
+publishing its odometry and flapping at ``--odom-rate`` (``odom_rate``; default 0: every plant step; the run is
+the same at any rate, the bag holds fewer messages). The machine and its load are printed: the times are
+wall-clock times on a shared machine.
 
 Where the ratios come from (the diagnosis rows): the same gains on the linear plant of the nonlinear model's
 own hover linearisation (:func:`heli_lmi_ros.model.trim.linearise`: model mismatch alone, amplitude-free), on the
@@ -66,6 +68,12 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=3, help="timed nonlinear runs per row (median reported)")
     ap.add_argument("--sim-rate", type=float, default=1000.0, help="plant integration rate, Hz (default 1000)")
     ap.add_argument(
+        "--odom-rate",
+        type=float,
+        default=0.0,
+        help="the timed nonlinear runs' odometry rate, Hz (default 0: every plant step)",
+    )
+    ap.add_argument(
         "--designs",
         action=argparse.BooleanOptionalAction,
         default=True,
@@ -77,7 +85,7 @@ def main() -> None:
         f"numpy {np.__version__}; load average before {os.getloadavg()}"
     )
     linear = validate({"sim_rate": args.sim_rate})
-    nonlinear = validate({"sim_rate": args.sim_rate, "plant_model": "nonlinear"})
+    nonlinear = validate({"sim_rate": args.sim_rate, "plant_model": "nonlinear", "odom_rate": args.odom_rate})
     design = build_design(linear)
     pre = run_synthesis(design, arbitrary_references=False)
     assert pre[0].ok, pre[0].reason
@@ -110,7 +118,10 @@ def main() -> None:
             + ", ".join(f"{n} {res.summary['tracking'][n]['final_error']:+.1e}" for n in names)
         )
     dur = res_nl.summary["duration_s"]
-    print(f"\n20 s nonlinear embedded run at {args.sim_rate:g} Hz RK4 ({args.repeat} runs each, median)")
+    odom = f"{args.odom_rate:g} Hz" if args.odom_rate else "every plant step"
+    print(
+        f"\n20 s nonlinear embedded run at {args.sim_rate:g} Hz RK4, odometry {odom} ({args.repeat} runs each, median)"
+    )
     print("| run | wall s | real-time factor | CPU s | real-time factor on CPU time |")
     print("|---|---|---|---|---|")
     for rec, rows in runs.items():

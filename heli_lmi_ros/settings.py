@@ -16,7 +16,7 @@ import array
 import itertools
 import math
 import re
-from collections.abc import Collection, Mapping
+from collections.abc import Callable, Collection, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -310,6 +310,15 @@ SPECS: tuple[ParamSpec, ...] = (
     ParamSpec("control_rate", 100.0, "controller rate, Hz", low=1.0, high=2000.0),
     ParamSpec("sim_rate", 500.0, "plant integration rate, Hz", low=1.0, high=20000.0),
     ParamSpec(
+        "odom_rate",
+        0.0,
+        "plant: rate of the published odometry and flapping, Hz (a sensor's, e.g. an EKF's 100-400 Hz); "
+        "0 = every plant step (sim_rate); else sim_rate / n with control_rate dividing it (a fresh "
+        "odometry at every control instant)",
+        low=0.0,
+        high=20000.0,
+    ),
+    ParamSpec(
         "plant_model",
         "linear",
         "plant_sim and heli-lmi simulate: the simulated airframe, 'linear' (the model file's A, B, exact ZOH) or "
@@ -550,6 +559,13 @@ def check_consistency(p: Mapping[str, Any], present: Collection[str] | None = No
         raise ConfigError("'tau1' must be > 0 in paper mode (the paper uses 14)")
     if has("sim_rate", "control_rate") and p["sim_rate"] < p["control_rate"]:
         raise ConfigError(f"'sim_rate' ({p['sim_rate']} Hz) must be >= 'control_rate' ({p['control_rate']} Hz)")
+    if p["odom_rate"] != 0.0:
+        for fast, slow in (("sim_rate", "odom_rate"), ("odom_rate", "control_rate")):
+            if has(fast, slow):
+                try:
+                    rate_ratio(p[fast], p[slow], fast, slow)
+                except ConfigError as exc:
+                    raise ConfigError(f"{exc}; {_allowed_odom_rates(p, has)}") from None
     if has("design", "integral_weight_search") and p["design"] == "robust" and p["integral_weight_search"] != "scalar":
         # per channel, stage 1 would hold on the nominal model only: no common Lyapunov matrix by construction
         raise ConfigError(
@@ -572,6 +588,36 @@ def check_consistency(p: Mapping[str, Any], present: Collection[str] | None = No
         parse_groups(p["uncertainty_groups"], p["uncertainty_bounds"])
     if has("uncertainty_servo_omega", "uncertainty_actuator_delay", "servo_omega", "actuator_delay"):
         actuator_uncertainty(p)
+
+
+def rate_ratio(fast: float, slow: float, fast_name: str = "sim_rate", slow_name: str = "control_rate") -> int:
+    """Return the whole number of ``fast`` periods in one ``slow`` period (rates in Hz), or raise ConfigError.
+
+    Lock step needs the rates to divide exactly; the message names both fields.
+    """
+    ratio = fast / slow
+    if abs(ratio - round(ratio)) > 1e-9 * ratio:
+        raise ConfigError(f"'{fast_name}' ({fast} Hz) must be an integer multiple of '{slow_name}' ({slow} Hz)")
+    return round(ratio)
+
+
+def _allowed_odom_rates(p: Mapping[str, Any], has: Callable[..., bool]) -> str:
+    """Word the ``odom_rate`` values the present rates allow, for a refusal's message."""
+    if has("sim_rate", "control_rate"):
+        try:
+            n_sub = rate_ratio(p["sim_rate"], p["control_rate"])
+        except ConfigError:
+            return "no 'odom_rate' but 0 (every plant step) while 'sim_rate' is not a multiple of 'control_rate'"
+        rates = [p["control_rate"] * d for d in range(1, n_sub + 1) if n_sub % d == 0]
+        return f"'odom_rate' must be 0 (every plant step) or one of {rates} Hz"
+    if has("sim_rate"):
+        return f"'odom_rate' must be 0 (every plant step) or {p['sim_rate']} Hz / n for a whole n"
+    return f"'odom_rate' must be 0 (every plant step) or n x {p['control_rate']} Hz for a whole n"
+
+
+def odom_every(p: Mapping[str, Any]) -> int:
+    """Return the plant steps per published odometry (and flapping) message: ``sim_rate / odom_rate``, 1 for 0."""
+    return 1 if p["odom_rate"] == 0.0 else rate_ratio(p["sim_rate"], p["odom_rate"], "sim_rate", "odom_rate")
 
 
 #: The parameters of the actuator model (heli_lmi_ros.model.actuators.from_params).

@@ -13,6 +13,10 @@ several, published once), since the controller and reference run on that clock t
 tick, on a loaded machine (a 500 Hz rclpy timer ticking at 180 Hz), flew the controller against
 a vehicle in slow motion (0.36 x real time, commands 2.6 x the certified step-set peak).
 
+``odom_rate`` (0: every step) publishes odometry and flapping every ``sim_rate / odom_rate`` steps, as a
+sensor (an EKF) publishes at its own rate: a tick publishes the newest such step it made, stamped with
+its time, or nothing.  ``control_rate`` is declared to refuse an ``odom_rate`` it does not divide.
+
 ``odom_frame_convention`` picks the axes of the published odometry and flapping: the model's
 NED/FRD (``odom_ned``/``base_link_frd``) or REP-103 ENU/FLU (``odom``/``base_link``).
 
@@ -27,6 +31,7 @@ from __future__ import annotations
 
 import sys
 from collections import Counter
+from dataclasses import replace
 
 from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import SetBool
@@ -39,11 +44,15 @@ from heli_lmi_ros.nodes.common import FACTORY, HeliNode, main_for
 from heli_lmi_ros.runtime.diagnostics import OK, PLANT, WARN
 from heli_lmi_ros.runtime.disturbances import PARAMS as DISTURBANCE_PARAMS
 from heli_lmi_ros.runtime.disturbances import sensor_from_params
+from heli_lmi_ros.runtime.plant import Pose
+from heli_lmi_ros.settings import odom_every
 from heli_lmi_ros.sim.nonlinear_plant import build_plant
 
 PARAMS = (
     "model_file",
     "sim_rate",
+    "odom_rate",
+    "control_rate",
     "plant_model",
     "disturbance_std",
     "seed",
@@ -77,6 +86,9 @@ class PlantSimNode(HeliNode):
         self.rejected: Counter = Counter()
         self.sim_ns = 0
         self.step_ns = round(1e9 * self.plant.dt)
+        self.steps = 0  # made since the start
+        self.odom_every = odom_every(p)
+        self.due: tuple[Pose, int] | None = None  # the newest odometry step of this tick: its pose and time, ns
         self.next_ns: int | None = None  # wall clock: when the next step is due (None: at the next tick)
         self.catch_up_steps = 0  # steps beyond one a tick, made because the tick came late
         self.convention = p["odom_frame_convention"]
@@ -106,29 +118,38 @@ class PlantSimNode(HeliNode):
         if self.paused:
             return
         if self.clock_pub is not None:  # it owns time: one step a tick
-            self.plant.step()
             self.sim_ns += self.step_ns
+            self._step(self.sim_ns)
             self.clock_pub.publish(FACTORY.clock(self.sim_ns))
-            t_ns = self.sim_ns
         else:
             now = self.now_ns()
             if self.next_ns is None:
                 self.next_ns = now
             steps = 0
             while self.next_ns <= now:
-                self.plant.step()
+                self._step(self.next_ns)  # the time the state is of
                 self.next_ns += self.step_ns
                 steps += 1
             if steps == 0:  # the timer ran ahead of the clock by its jitter: nothing new to publish
                 return
             self.catch_up_steps += steps - 1
-            t_ns = self.next_ns - self.step_ns  # the time the state is of
-        pose = self.plant.deviation_pose()
+        if self.due is None:  # no odometry instant in this tick
+            return
+        pose, t_ns = self.due
+        self.due = None
         sensed = pose if self.sensor is None else self.sensor.measure(pose)
         self.odom_pub.publish(
             FACTORY.odometry(sensed.x, t_ns, sensed.position, convention=self.convention, attitude=sensed.attitude)
         )
         self.flap_pub.publish(FACTORY.flapping(pose.x[self.flap_idx], t_ns, convention=self.convention))
+
+    def _step(self, t_ns: int) -> None:
+        """Advance the plant one step, to time ``t_ns`` (ns); keep the pose of an odometry step to publish."""
+        self.plant.step()
+        self.steps += 1
+        if self.steps % self.odom_every == 0:
+            pose = self.plant.deviation_pose()
+            self.due = (replace(pose, x=pose.x.copy()), t_ns)  # a copy: the tick's later steps move the plant
 
     def _publish_diagnostics(self) -> None:
         level = WARN if self.rejected or self.paused else OK

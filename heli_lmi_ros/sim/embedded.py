@@ -4,11 +4,13 @@ Every exchange goes through the same stock messages the nodes publish (built wit
 classes), in the causal order of one control period::
 
     reference (r_k)  ->  controller (u_k from the newest odom, flapping, r_k)  ->  plant
-    plant steps sim_rate/control_rate times holding u_k, publishing odom + flapping each step
+    plant steps sim_rate/control_rate times holding u_k, publishing odom + flapping every sim_rate/odom_rate steps
 
-so the recorded bag is what ``ros2 bag record`` would see and replays exactly.  The plant flies in the
-parameters' wind and turbulence, and the odometry it publishes, which is what the controller reads, carries
-their sensor noise and bias (:mod:`heli_lmi_ros.runtime.disturbances`); one draw a plant step, recorded or not.
+(``odom_rate`` 0: every step), so the recorded bag is what ``ros2 bag record`` would see and replays exactly.
+The control instants are odometry instants (the settings make ``control_rate`` divide ``odom_rate``), so the
+controller sees the same states at any odometry rate.  The plant flies in the parameters' wind and turbulence,
+and the odometry it publishes, which is what the controller reads, carries their sensor noise and bias
+(:mod:`heli_lmi_ros.runtime.disturbances`); one draw a published message, recorded or not.
 """
 
 from __future__ import annotations
@@ -36,6 +38,7 @@ from heli_lmi_ros.runtime.disturbances import sensor_from_params
 from heli_lmi_ros.runtime.kinematics import kinematics_from_params
 from heli_lmi_ros.runtime.plant import ActuatedPlant, Pose
 from heli_lmi_ros.scenario_file import scenario_from
+from heli_lmi_ros.settings import odom_every, rate_ratio
 from heli_lmi_ros.sim.nonlinear_plant import build_plant
 
 NS = 1_000_000_000
@@ -77,16 +80,6 @@ class RunResult:
     gains: SynthesisResult
     certificates: dict[str, Any]
     summary: dict[str, Any]
-
-
-def rate_ratio(sim_rate: float, control_rate: float) -> int:
-    """Plant steps per control period; the rates must divide exactly for lock step."""
-    ratio = sim_rate / control_rate
-    if abs(ratio - round(ratio)) > 1e-9 * ratio:
-        raise ConfigError(
-            f"'sim_rate' ({sim_rate} Hz) must be an integer multiple of 'control_rate' ({control_rate} Hz)"
-        )
-    return round(ratio)
 
 
 def summarise(
@@ -146,6 +139,7 @@ def run_closed_loop(
     if scenario is None:
         raise ConfigError("'scenario' must be 'paper' or a scenario file for an embedded run, got ''")
     n_sub = rate_ratio(params["sim_rate"], params["control_rate"])
+    n_odom = odom_every(params)  # divides n_sub (settings.check_consistency)
     dt_c = 1.0 / params["control_rate"]
     # one process: the computation delay of the loop that flies is the plant's to model (in design.loop.actuator)
     actuator = design.loop.actuator
@@ -229,7 +223,8 @@ def run_closed_loop(
             plant.set_command(cmd.u)
             for j in range(1, n_sub + 1):
                 plant.advance()
-                if bag is not None or sensor is not None or j == n_sub:  # a sensor draws for every message
+                # a sensor draws for every message; the controller reads the last (j == n_sub)
+                if j % n_odom == 0 and (bag is not None or sensor is not None or j == n_sub):
                     sensed = sense()
                     if bag is not None:
                         publish_pose(sensed, round((t + j * dt_c / n_sub) * NS))
