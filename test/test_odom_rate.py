@@ -19,7 +19,7 @@ from heli_lmi_ros.model.hover import STATE_NAMES
 from heli_lmi_ros.pipeline import build_design
 from heli_lmi_ros.runtime.disturbances import OdometrySensor
 from heli_lmi_ros.runtime.plant import Pose
-from heli_lmi_ros.settings import SPEC_BY_NAME, check_consistency, defaults, odom_every, validate
+from heli_lmi_ros.settings import SPEC_BY_NAME, check_consistency, defaults, odom_every, rate_ratio, validate
 from heli_lmi_ros.sim.embedded import run_closed_loop
 
 EPS = np.finfo(float).eps
@@ -93,37 +93,60 @@ def test_the_default_is_every_plant_step():
     assert odom_every(validate({"sim_rate": 1000.0, "odom_rate": 1000.0})) == 1
 
 
+def test_rate_ratio_names_the_two_fields_and_takes_decimal_rounding_only():
+    assert rate_ratio(500.0, 100.0) == 5
+    with pytest.raises(ConfigError) as exc:
+        rate_ratio(500.0, 300.0)  # the lock step's fields by default
+    assert str(exc.value) == "'sim_rate' (500.0 Hz) must be an integer multiple of 'control_rate' (300.0 Hz)"
+    with pytest.raises(ConfigError) as exc:
+        odom_every({"sim_rate": 500.0, "odom_rate": 200.0})  # unvalidated: refused, not rounded to 2
+    assert str(exc.value) == "'sim_rate' (500.0 Hz) must be an integer multiple of 'odom_rate' (200.0 Hz)"
+    # the tolerance is relative to the ratio: 1e-10 of it is rounding of the rates, 1e-8 is not
+    assert rate_ratio(1e5 * (1 + 1e-10), 1.0) == 100_000
+    with pytest.raises(ConfigError):
+        rate_ratio(1e5 * (1 + 1e-8), 1.0)
+
+
+ALLOWED_500_100 = "'odom_rate' must be 0 (every plant step) or one of [100.0, 500.0] Hz"
+
+
 @pytest.mark.parametrize(
-    ("values", "needle"),
+    ("values", "message"),
     [
         (
             {"odom_rate": 200.0},
-            "'sim_rate' (500.0 Hz) must be an integer multiple of 'odom_rate' (200.0 Hz); "
-            "'odom_rate' must be 0 (every plant step) or one of [100.0, 500.0] Hz",
+            f"'sim_rate' (500.0 Hz) must be an integer multiple of 'odom_rate' (200.0 Hz); {ALLOWED_500_100}",
         ),
         (
             {"odom_rate": 250.0},
-            "'odom_rate' (250.0 Hz) must be an integer multiple of 'control_rate' (100.0 Hz); "
-            "'odom_rate' must be 0 (every plant step) or one of [100.0, 500.0] Hz",
+            f"'odom_rate' (250.0 Hz) must be an integer multiple of 'control_rate' (100.0 Hz); {ALLOWED_500_100}",
         ),
-        ({"odom_rate": 1000.0}, "'sim_rate' (500.0 Hz) must be an integer multiple of 'odom_rate' (1000.0 Hz)"),
+        (
+            {"odom_rate": 1000.0},
+            f"'sim_rate' (500.0 Hz) must be an integer multiple of 'odom_rate' (1000.0 Hz); {ALLOWED_500_100}",
+        ),
         (
             {"sim_rate": 500.0, "control_rate": 300.0, "odom_rate": 500.0},
-            "no 'odom_rate' but 0 (every plant step) while 'sim_rate' is not a multiple of 'control_rate'",
+            "'odom_rate' (500.0 Hz) must be an integer multiple of 'control_rate' (300.0 Hz); no 'odom_rate' but 0 "
+            "(every plant step) while 'sim_rate' is not a multiple of 'control_rate'",
         ),
         ({"odom_rate": -1.0}, "'odom_rate' must be a number in [0.0, 20000.0], got -1.0"),
-        ({"odom_rate": 100}, "'odom_rate' must be a number in [0.0, 20000.0], got 100 (write 100.0"),
+        (
+            {"odom_rate": 100},
+            "'odom_rate' must be a number in [0.0, 20000.0], got 100 (write 100.0: ROS 2 parameters are typed and "
+            "an integer is not a double)",
+        ),
     ],
 )
-def test_rates_that_do_not_divide_are_refused_naming_the_fields_and_the_allowed_values(values, needle):
+def test_rates_that_do_not_divide_are_refused_naming_the_fields_and_the_allowed_values(values, message):
     with pytest.raises(ConfigError) as exc:
         validate(values, "cfg.yaml")
-    assert needle in str(exc.value) and str(exc.value).startswith("cfg.yaml: ")
+    assert str(exc.value) == f"cfg.yaml: {message}"
 
 
 @pytest.mark.parametrize(("sim_rate", "control_rate"), [(500.0, 100.0), (1000.0, 100.0), (600.0, 50.0), (90.0, 30.0)])
 def test_the_allowed_rates_named_are_those_accepted(sim_rate, control_rate):
-    """The refusal's list is every sim_rate / n the settings accept (brute force over n), each at its own rate."""
+    """The refusal's list is every sim_rate / n the settings accept (brute force over n)."""
     rates = {"sim_rate": sim_rate, "control_rate": control_rate}
     accepted = []
     for n in range(1, round(sim_rate) + 1):
@@ -133,23 +156,33 @@ def test_the_allowed_rates_named_are_those_accepted(sim_rate, control_rate):
             continue
     with pytest.raises(ConfigError) as exc:
         validate({**rates, "odom_rate": 0.7 * control_rate})  # divides neither
-    assert str(exc.value).endswith(f"one of {sorted(accepted)} Hz")
+    assert str(exc.value).endswith(f"; 'odom_rate' must be 0 (every plant step) or one of {sorted(accepted)} Hz")
     for rate in accepted:  # each a whole number of plant steps, and of control periods a whole number of it
         n_odom, per_control = sim_rate / rate, rate / control_rate
         assert n_odom == round(n_odom) and per_control == round(per_control)
 
 
-@pytest.mark.parametrize(
-    ("names", "needle"),
-    [
-        ({"sim_rate", "odom_rate"}, r"'odom_rate' must be 0 \(every plant step\) or 500.0 Hz / n for a whole n$"),
-        ({"odom_rate", "control_rate"}, r"'odom_rate' must be 0 \(every plant step\) or n x 100.0 Hz for a whole n$"),
-    ],
-)
-def test_a_node_without_one_of_the_rates_names_what_it_knows(names, needle):
-    """plant_sim_node declares both; a node with one rate words the allowed values from it alone."""
-    bad = {"sim_rate": {"odom_rate": 300.0}, "control_rate": {"odom_rate": 150.0}}
-    (other,) = names - {"odom_rate"}
-    with pytest.raises(ConfigError, match=needle):
-        check_consistency({**defaults(), **bad[other]}, names)
-    check_consistency({**defaults(), **bad[other]}, names - {other})  # without the other rate: no rule
+NODE_RULES = [
+    # plant_sim_node declares all three rates: the list
+    ({"sim_rate", "odom_rate", "control_rate"}, {"odom_rate": 300.0}, f"; {ALLOWED_500_100}"),
+    # a node with one of the two other rates words the allowed values from it alone
+    (
+        {"sim_rate", "odom_rate"},
+        {"odom_rate": 300.0},
+        "; 'odom_rate' must be 0 (every plant step) or 500.0 Hz / n for a whole n",
+    ),
+    (
+        {"odom_rate", "control_rate"},
+        {"odom_rate": 150.0},
+        "; 'odom_rate' must be 0 (every plant step) or n x 100.0 Hz for a whole n",
+    ),
+]
+
+
+@pytest.mark.parametrize(("names", "values", "ending"), NODE_RULES)
+def test_a_node_checks_the_rates_it_declares(names, values, ending):
+    p = {**defaults(), **values}
+    with pytest.raises(ConfigError) as exc:
+        check_consistency(p, names)
+    assert str(exc.value).endswith(ending)
+    check_consistency(p, {"odom_rate"})  # with odom_rate alone: no rule
