@@ -35,9 +35,9 @@
     margin_disk_gain_db: 6.0       # required multiloop disk gain margin
     margin_delay: 0.02             # s, required extra common input delay
     # loop
-    control_rate: 100.0            # Hz (controller_node, reference_node)
+    control_rate: 100.0            # Hz (controller_node, reference_node; plant_sim_node checks odom_rate against it)
     sim_rate: 500.0                # Hz (plant_sim_node)
-    odom_rate: 0.0                 # Hz, plant: published odometry + flapping; 0 = every plant step (sim_rate)
+    odom_rate: 0.0                 # Hz, plant: odometry + flapping every sim_rate/odom_rate steps; 0 = every step
     plant_model: linear            # linear | nonlinear (the 15-state model of the physical section, RK4 at sim_rate)
     trim_feedforward: false        # controller: trim-map feedforward at the reference velocity (nonlinear model's trims)
     trim_map_bounds: [10.0, 4.0, 4.0]  # m/s, controller: the trim map's body u, v, w half-widths (2 m/s grid)

@@ -88,7 +88,6 @@ class PlantSimNode(HeliNode):
         self.step_ns = round(1e9 * self.plant.dt)
         self.steps = 0  # made since the start
         self.odom_every = odom_every(p)
-        self.due: tuple[Pose, int] | None = None  # the newest odometry step of this tick: its pose and time, ns
         self.next_ns: int | None = None  # wall clock: when the next step is due (None: at the next tick)
         self.catch_up_steps = 0  # steps beyond one a tick, made because the tick came late
         self.convention = p["odom_frame_convention"]
@@ -119,37 +118,42 @@ class PlantSimNode(HeliNode):
             return
         if self.clock_pub is not None:  # it owns time: one step a tick
             self.sim_ns += self.step_ns
-            self._step(self.sim_ns)
+            due = self._advance(1, self.sim_ns)
             self.clock_pub.publish(FACTORY.clock(self.sim_ns))
         else:
             now = self.now_ns()
             if self.next_ns is None:
                 self.next_ns = now
-            steps = 0
-            while self.next_ns <= now:
-                self._step(self.next_ns)  # the time the state is of
-                self.next_ns += self.step_ns
-                steps += 1
-            if steps == 0:  # the timer ran ahead of the clock by its jitter: nothing new to publish
+            if self.next_ns > now:  # the timer ran ahead of the clock by its jitter: nothing new to publish
                 return
+            steps = (now - self.next_ns) // self.step_ns + 1  # every step due by now
+            due = self._advance(steps, self.next_ns)
+            self.next_ns += steps * self.step_ns
             self.catch_up_steps += steps - 1
-        if self.due is None:  # no odometry instant in this tick
+        if due is None:  # no odometry step in this tick
             return
-        pose, t_ns = self.due
-        self.due = None
+        pose, t_ns = due
         sensed = pose if self.sensor is None else self.sensor.measure(pose)
         self.odom_pub.publish(
             FACTORY.odometry(sensed.x, t_ns, sensed.position, convention=self.convention, attitude=sensed.attitude)
         )
         self.flap_pub.publish(FACTORY.flapping(pose.x[self.flap_idx], t_ns, convention=self.convention))
 
-    def _step(self, t_ns: int) -> None:
-        """Advance the plant one step, to time ``t_ns`` (ns); keep the pose of an odometry step to publish."""
-        self.plant.step()
-        self.steps += 1
-        if self.steps % self.odom_every == 0:
-            pose = self.plant.deviation_pose()
-            self.due = (replace(pose, x=pose.x.copy()), t_ns)  # a copy: the tick's later steps move the plant
+    def _advance(self, steps: int, t_ns: int) -> tuple[Pose, int] | None:
+        """Make ``steps`` plant steps, the first due at ``t_ns`` (ns); return the tick's newest odometry step.
+
+        That step's pose and the time it is of (the time its step was due), or None when the tick made none;
+        the pose is read at that step only.
+        """
+        newest = (self.steps + steps) // self.odom_every * self.odom_every  # its count of steps since the start
+        due = None
+        for k in range(steps):
+            self.plant.step()
+            self.steps += 1
+            if self.steps == newest:
+                pose = self.plant.deviation_pose()
+                due = (replace(pose, x=pose.x.copy()), t_ns + k * self.step_ns)  # a copy: later steps move the plant
+        return due
 
     def _publish_diagnostics(self) -> None:
         level = WARN if self.rejected or self.paused else OK
