@@ -328,7 +328,8 @@ SPECS: tuple[ParamSpec, ...] = (
         False,
         "controller: cancel the rigid body's kinematic terms beyond their hover linearisation (the body axes "
         "turning under the velocity, gravity on the tilted axes, the Euler heading rate) through the collective "
-        "and pedal and the pitch, roll and yaw rate the gains see (runtime.kinematics); not in campaigns",
+        "and pedal and the pitch, roll and yaw rate the gains see, at the state the design closed loop predicts "
+        "one transport delay on (runtime.kinematics); not in campaigns",
     ),
     ParamSpec(
         "trim_map_bounds",

@@ -246,6 +246,74 @@ def test_the_law_adds_the_offsets_beyond_the_scheduled_trim_and_its_one_loop_ste
         assert_one_loop_step_is_batch_step(law, rng, 10, replica)
 
 
+def _delayed_replica(model, delay: float = 0.03, computation: float = 0.01) -> ActuatorReplica:
+    act = ActuatorModel(
+        np.array([36.0, 36.0, 36.0, 44.0]),
+        np.array([0.5, 0.5, 0.5, 0.6]),
+        actuator_delay=delay,
+        computation_delay=computation,
+    )
+    return ActuatorReplica(model, act, 0.01)
+
+
+def test_the_prediction_is_the_design_closed_loop_one_transport_delay_on(comp, model, rng):
+    """M z + G r is what h periods of the law itself (no compensation) on the sampled design plant add to x.
+
+    The referee steps the plant ``[x; eta]`` of ``sampled_plant`` under ``ControlLaw.step`` (taps at lags 0 and 2,
+    the reference held since before the first command), the law's own replica being the plant's servo and delay
+    states; h = 40 ms / 10 ms.  No command clips (gains and states small), so eq. 4 is linear along the way.
+    """
+    replica = _delayed_replica(model)
+    assert replica.delay_periods == 4
+    n, n_eta = 11, replica.A.shape[0]
+    Kg = rng.normal(0.0, 0.02, (4, n + n_eta + 4))
+    L = rng.normal(0.0, 0.02, (4, 8))
+    plain = ControlLaw(Kg, L, IDX, 0.01, np.zeros(4), (0, 2), replica)
+    law = replace(plain, kinematics=comp)
+    assert plain._prediction is None  # no compensation: no prediction
+    M, G = law._prediction
+    for _ in range(3):
+        s = plain.start(1)
+        x, r = rng.normal(0.0, 0.1, n), rng.normal(0.0, 1.0, 4)
+        s.eta[0], s.xi[0] = rng.normal(0.0, 0.1, n_eta), rng.normal(0.0, 0.3, 4)
+        z = np.concatenate([x, s.eta[0], s.xi[0]])
+        x_k = x.copy()
+        for _ in range(4):
+            eta = s.eta[0].copy()
+            out = plain.step(s, x_k[None], r[None])
+            assert not out.saturated.any()
+            x_k = replica.A_w[:n] @ np.concatenate([x_k, eta]) + replica.B_w[:n] @ out.u[0]
+        # h products on each side, each rounding by a few eps of its rows' absolute sums (measured: < 0.4 of this)
+        scale = np.abs(M).sum(axis=1) * np.abs(z).max() + np.abs(G).sum(axis=1) * np.abs(r).max()
+        np.testing.assert_allclose(M @ z + G @ r, x_k - x, rtol=0.0, atol=10 * 4 * EPS * scale.max())
+
+
+def test_the_law_takes_the_offsets_at_the_predicted_state_and_none_without_a_delay(comp, model, rng):
+    """With a delayed replica the offsets are the compensation's at x + M [x; eta; xi] + G r, not at x.
+
+    raw(compensated) - raw(plain) = du - K_x dx there, which differs from the offsets at the measured state; a
+    replica without delay (servos only) predicts nothing: the offsets at the measured state.
+    """
+    for replica, predicted in ((_delayed_replica(model), True), (_delayed_replica(model, 0.0, 0.0), False)):
+        Kg, L = _gains(rng, replica.A.shape[0])
+        plain = ControlLaw(Kg, L, IDX, 0.01, np.zeros(4), (0,), replica)
+        law = replace(plain, kinematics=comp)
+        assert (law._prediction is not None) is predicted
+        s_plain, s_law = plain.start(2), law.start(2)
+        for _ in range(3):
+            x = MANOEUVRE + rng.normal(0.0, 0.05, (2, 11))
+            r = np.array([[4.0, 1.0, 1.5, 0.0]]).repeat(2, 0)
+            z = np.concatenate([x, s_law.eta, s_law.xi], axis=1)
+            a, b = plain.step(s_plain, x, r), law.step(s_law, x, r)
+            at = x + z @ law._prediction[0].T + r @ law._prediction[1].T if predicted else x
+            dx, du = comp.offsets(at)
+            np.testing.assert_allclose(b.raw - a.raw, du - dx @ Kg[:, :11].T, rtol=0.0, atol=1e-14)
+            if predicted:
+                dx0, du0 = comp.offsets(x)
+                assert np.abs(du - du0).max() > 1e-3 and np.abs(dx - dx0).max() > 1e-3
+            s_plain.eta, s_plain.xi = s_law.eta.copy(), s_law.xi.copy()  # one replica and integrators for both
+
+
 def test_compensation_is_off_by_default_and_on_from_the_parameter_about_the_hover_trim(model, hover):
     """The default builds none and the controller's law has none; on, it is taken about the model file's hover trim."""
     assert kinematics_from_params(validate({}), model) is None

@@ -23,6 +23,12 @@ value at the scheduled trim attitude, which the trim map's inputs already hold, 
 rotation terms with the fast roll and pitch rates through an attitude offset or with the lateral velocity
 (``-p v`` in ``w_dot``, ``p w`` in ``v_dot``, ``r v - q w`` in ``u_dot``): cancelled a servo lag and 40 ms late,
 they destabilised the paper scenario on the nonlinear plant (``doc/nonlinear.md``).
+
+The offsets reach the airframe a transport delay after the state they are computed from. The law
+(:class:`heli_lmi_ros.runtime.law.ControlLaw`) therefore takes them at the state its sampled design closed loop
+predicts that delay on, from the measured state, its replica of the servo and delay states and its integrators
+(a Smith predictor's horizon: the commands already on their way are in the replica); without a delay, at the
+measured state.
 """
 
 from __future__ import annotations

@@ -25,7 +25,8 @@ the one-loop step on Python floats, bit for bit :meth:`ControlLaw.step` at N = 1
   without that offset (the servo states of the deviation);
 * with a kinematic compensation (:class:`heli_lmi_ros.runtime.kinematics.KinematicCompensation`, off by default),
   the law adds its command offset and takes its state offset from the measured state as well, beyond their
-  values at the scheduled trim attitude; the replica follows the command without it too.
+  values at the scheduled trim attitude, both taken at the state the design closed loop predicts one transport
+  delay on (when a command sent now reaches the servos); the replica follows the command without it too.
 
 Loops that share one reference (the campaign's N models) may be given it as one row (1, p): the reference, its
 history and the taps are then kept and computed once, and broadcast to the N loops, which changes no value.
@@ -87,6 +88,10 @@ class ActuatorReplica:
         sp, A_w, B_w = sampled_plant(model, actuator, dt)
         n = model.A.shape[0]
         self.A, self.B = np.ascontiguousarray(A_w[n:, n:]), B_w[n:]  # contiguous: no copy in each ndarray.dot
+        #: the sampled design plant ``[x; eta]`` (read-only, shared), for the law's prediction over the delay
+        self.A_w, self.B_w = A_w, B_w
+        #: the loop's transport delay in whole control periods, rounded: how late a command acts on the airframe
+        self.delay_periods = round(sp.d + sp.frac / dt)
         self.names = actuator_state_names(actuator, model.input_names, sp.nb)
         _, _, C_s, D_s = actuator.servo_bank()
         m, k2 = model.B.shape[1], C_s.shape[1]
@@ -309,6 +314,30 @@ class ControlLaw:
         return self.K.shape[0]
 
     @functools.cached_property
+    def _prediction(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """Return ``(M, G)``: the design closed loop's state change over the loop's delay, None without one.
+
+        Over ``h`` periods (the replica's transport delay) at a held reference r, the sampled design plant under
+        this law (eq. 4 with the taps all r, the integrators of eq. 3, no clipping) moves ``x`` by
+        ``M [x; eta; xi] + G r``: ``M`` (n, n + n_eta + p) the first n rows of ``Phi^h - I`` and ``G`` (n, p)
+        those of ``sum_{i < h} Phi^i Gamma``, with ``Phi`` and ``Gamma`` the closed loop's.
+        """
+        if self.kinematics is None or self.replica is None or self.replica.delay_periods == 0:
+            return None
+        A_w, B_w, h = self.replica.A_w, self.replica.B_w, self.replica.delay_periods
+        n_w, p = A_w.shape[0], self.tracked.size
+        C_t = np.zeros((p, n_w))
+        C_t[np.arange(p), self.tracked] = 1.0
+        L_r = self.L.reshape(self.m, len(self.lags), p).sum(axis=1)  # every tap holds r
+        Phi = np.block([[A_w + B_w @ self.K[:, :n_w], B_w @ self.K[:, n_w:]], [-self.dt * C_t, np.eye(p)]])
+        Gamma = np.vstack([B_w @ L_r, self.dt * np.eye(p)])
+        power, G = np.eye(Phi.shape[0]), np.zeros_like(Gamma)
+        for _ in range(h):
+            power, G = Phi @ power, Phi @ G + Gamma
+        n = self.kinematics.n
+        return (power - np.eye(Phi.shape[0]))[:n], G[:n]
+
+    @functools.cached_property
     def _past_rows(self) -> np.ndarray:
         """Rows of the history that the taps after the first read, ``lags[1:] - 1``."""
         return np.subtract(self.lags[1:], 1)
@@ -318,11 +347,19 @@ class ControlLaw:
         n_eta = 0 if self.replica is None else self.replica.A.shape[0]
         return LawState(np.zeros((N, self.tracked.size)), np.zeros((N, n_eta)))
 
-    def _offsets(self, x: np.ndarray, r: np.ndarray) -> tuple[np.ndarray | None, np.ndarray | None]:
-        """Return the state and command offsets (N, n), (N, m) of the trim schedule and the compensation (None: off)."""
+    def _offsets(self, s: LawState, x: np.ndarray, r: np.ndarray) -> tuple[np.ndarray | None, np.ndarray | None]:
+        """Return the state and command offsets (N, n), (N, m) of the trim schedule and the compensation (None: off).
+
+        The compensation's are taken at the state :attr:`_prediction` expects one loop delay on, when its offsets
+        reach the airframe (a Smith predictor's horizon), from the state the gains see without them.
+        """
         dx, du = (None, None) if self.trim is None else self.trim.offsets(r)
         if self.kinematics is None:
             return dx, du
+        prediction = self._prediction
+        if prediction is not None:
+            M, G = prediction
+            x = x + matvec(M, np.concatenate([x if dx is None else x - dx, s.eta, s.xi], axis=1)) + matvec(G, r)
         kdx, kdu = self.kinematics.offsets(x, None if dx is None else self.trim.attitude(r, dx))
         return (kdx, kdu) if dx is None else (dx + kdx, du + kdu)
 
@@ -396,7 +433,7 @@ class ControlLaw:
         with np.errstate(over="ignore", invalid="ignore"):  # a non-finite command is the failsafe's, no warning
             if self.psi is not None:
                 self._heading(s, x, r)
-            dx, du = self._offsets(x, r)
+            dx, du = self._offsets(s, x, r)
             x_a = np.concatenate([x if dx is None else x - dx, s.eta, s.xi], axis=1)
             raw = matvec(self.K, x_a) + matvec(self.L, self._taps(s, r))  # eq. 4
             if du is not None:
@@ -457,7 +494,7 @@ class ControlLaw:
             du = None
         else:
             with np.errstate(over="ignore", invalid="ignore"):
-                dx, du = (a[0] for a in self._offsets(x[None], r[None]))
+                dx, du = (a[0] for a in self._offsets(s, x[None], r[None]))
                 x_a[0] = x - dx
         raw = _feedback(self.K, np.concatenate(x_a), self.L, np.concatenate([r, *past]) if past else r, du)
         dt, old = self.dt, zip(s.xi[0].tolist(), r.tolist(), x[self.tracked].tolist(), strict=True)
