@@ -261,9 +261,12 @@ def test_the_prediction_is_the_design_closed_loop_one_transport_delay_on(comp, m
 
     The referee steps the plant ``[x; eta]`` of ``sampled_plant`` under ``ControlLaw.step`` (taps at lags 0 and 2,
     the reference held since before the first command), the law's own replica being the plant's servo and delay
-    states; h = 40 ms / 10 ms.  No command clips (gains and states small), so eq. 4 is linear along the way.
+    states; h = 37 ms / 10 ms rounded, 4, so the first command of the four reaches the airframe for 3 ms and the gains
+    count (G is not zero). No command clips (gains and states small), so eq. 4 is linear along the way.
     """
-    replica = _delayed_replica(model)
+    assert _delayed_replica(model).delay_periods == 4  # 40 ms
+    assert _delayed_replica(model, 0.022).delay_periods == 3  # 32 ms
+    replica = _delayed_replica(model, 0.027)
     assert replica.delay_periods == 4
     n, n_eta = 11, replica.A.shape[0]
     Kg = rng.normal(0.0, 0.02, (4, n + n_eta + 4))
@@ -286,27 +289,35 @@ def test_the_prediction_is_the_design_closed_loop_one_transport_delay_on(comp, m
         # h products on each side, each rounding by a few eps of its rows' absolute sums (measured: < 0.4 of this)
         scale = np.abs(M).sum(axis=1) * np.abs(z).max() + np.abs(G).sum(axis=1) * np.abs(r).max()
         np.testing.assert_allclose(M @ z + G @ r, x_k - x, rtol=0.0, atol=10 * 4 * EPS * scale.max())
+        assert np.abs(G @ r).max() > 1e6 * EPS * scale.max()
 
 
 def test_the_law_takes_the_offsets_at_the_predicted_state_and_none_without_a_delay(comp, model, rng):
-    """With a delayed replica the offsets are the compensation's at x + M [x; eta; xi] + G r, not at x.
+    """With a delayed replica the offsets are the compensation's at x + M [x - dx_trim; eta; xi] + G r, not at x.
 
-    raw(compensated) - raw(plain) = du - K_x dx there, which differs from the offsets at the measured state; a
-    replica without delay (servos only) predicts nothing: the offsets at the measured state.
+    raw(compensated) - raw(plain) = du - K_x dx there, which differs from the offsets at the measured state, with
+    and without a trim schedule (whose state offset the prediction starts from and whose trim attitude the
+    offsets are taken beyond); a replica without delay (servos only) predicts nothing: the offsets at x.
     """
-    for replica, predicted in ((_delayed_replica(model), True), (_delayed_replica(model, 0.0, 0.0), False)):
+    schedule = TrimSchedule(_constant_map(rng), model, TRACKED)
+    cases = [(_delayed_replica(model, 0.027), True, None), (_delayed_replica(model, 0.027), True, schedule)]
+    for replica, predicted, trim_schedule in [*cases, (_delayed_replica(model, 0.0, 0.0), False, None)]:
         Kg, L = _gains(rng, replica.A.shape[0])
-        plain = ControlLaw(Kg, L, IDX, 0.01, np.zeros(4), (0,), replica)
+        plain = ControlLaw(Kg, L, IDX, 0.01, np.zeros(4), (0,), replica, None, trim_schedule)
         law = replace(plain, kinematics=comp)
         assert (law._prediction is not None) is predicted
         s_plain, s_law = plain.start(2), law.start(2)
         for _ in range(3):
             x = MANOEUVRE + rng.normal(0.0, 0.05, (2, 11))
             r = np.array([[4.0, 1.0, 1.5, 0.0]]).repeat(2, 0)
-            z = np.concatenate([x, s_law.eta, s_law.xi], axis=1)
+            dx_t, base = np.zeros((2, 11)), None
+            if trim_schedule is not None:
+                dx_t = trim_schedule.offsets(r)[0]
+                base = trim_schedule.attitude(r, dx_t)
+            z = np.concatenate([x - dx_t, s_law.eta, s_law.xi], axis=1)
             a, b = plain.step(s_plain, x, r), law.step(s_law, x, r)
             at = x + z @ law._prediction[0].T + r @ law._prediction[1].T if predicted else x
-            dx, du = comp.offsets(at)
+            dx, du = comp.offsets(at, base)
             np.testing.assert_allclose(b.raw - a.raw, du - dx @ Kg[:, :11].T, rtol=0.0, atol=1e-14)
             if predicted:
                 dx0, du0 = comp.offsets(x)
