@@ -338,7 +338,7 @@ SPECS: tuple[ParamSpec, ...] = (
         "controller: cancel the rigid body's kinematic terms beyond their hover linearisation (the body axes "
         "turning under the velocity, gravity on the tilted axes, the Euler heading rate) through the collective "
         "and pedal and the pitch, roll and yaw rate the gains see, at the state the design closed loop predicts "
-        "one transport delay on (runtime.kinematics); not in campaigns",
+        "one transport delay on, the turn's -r u from the reference (runtime.kinematics); not in campaigns",
     ),
     ParamSpec(
         "trim_map_bounds",

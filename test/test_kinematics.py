@@ -18,7 +18,7 @@ from heli_lmi_ros.model.nonlinear import linear_derivative
 from heli_lmi_ros.model.trim import TrimMap, hover_linear_model, load_nonlinear, trim
 from heli_lmi_ros.runtime.controller import Controller
 from heli_lmi_ros.runtime.kinematics import KinematicCompensation, kinematics_from_params
-from heli_lmi_ros.runtime.law import ActuatorReplica, ControlLaw, TrimSchedule
+from heli_lmi_ros.runtime.law import ActuatorReplica, ControlLaw, TrimSchedule, wrap_angle
 from heli_lmi_ros.settings import validate
 
 K = {name: i for i, name in enumerate(STATE_NAMES)}
@@ -64,7 +64,8 @@ def test_the_remainders_are_the_rigid_body_terms_beyond_their_hover_linearisatio
     """Against the nonlinear model with rotor and airframe off (rigid body and gravity alone), by central differences.
 
     Its u, v, w and heading rates minus their value and first-order expansion at the trim are the compensation's
-    remainders plus the rotation terms it leaves out (``r v - q w``, ``p w``, ``-p v``: module docstring).
+    remainders plus the rotation terms it leaves out (``r v - q w``, ``p w``, ``-p v``) and ``-r u``, which it takes
+    from the reference (module docstring).
     """
     body = replace(heli, rotor=False, airframe=False)
 
@@ -75,8 +76,8 @@ def test_the_remainders_are_the_rigid_body_terms_beyond_their_hover_linearisatio
     J = np.column_stack([(rates(hover.x + h * e) - rates(hover.x - h * e)) / (2.0 * h) for e in np.eye(11)])
     x = MANOEUVRE
     remainder = rates(hover.x + x) - rates(hover.x) - J @ x
-    _, v, w, p, q, r = (x[K[n]] for n in ("u", "v", "w", "p", "q", "r"))
-    left_out = np.array([r * v - q * w, p * w, -p * v, 0.0])
+    u, v, w, p, q, r = (x[K[n]] for n in ("u", "v", "w", "p", "q", "r"))
+    left_out = np.array([r * v - q * w, p * w - r * u, -p * v, 0.0])
     # the difference quotient's rounding (eps |f| / h, |f| <= 2 g) and truncation (h^2 |f'''| / 6, |f'''| <= g), per
     # entry of J, times |x|_1
     tol = 10.0 * (EPS * 2.0 * heli.g / h + h * h * heli.g) * np.abs(x).sum()
@@ -133,13 +134,17 @@ def test_the_compensated_command_cancels_the_remainder_on_the_nonlinear_model_to
     assert np.all(relative[2:] < 0.7 * relative[1:-1])  # and it halves with s (a mix of orders at the largest s)
 
 
-def test_turn_coordination_gives_the_gains_the_bank_of_a_level_turn(comp, model):
-    """A yaw rate r at forward speed u at trim attitude: the roll offset is r u / A[v, phi], the coordinated bank."""
+def test_turn_coordination_gives_the_gains_the_bank_of_the_commanded_level_turn(comp, model):
+    """A commanded turn r u at trim attitude: the roll offset is r u / A[v, phi], the coordinated bank.
+
+    The measured yaw rate gives none: the turn is the reference's, not the state's.
+    """
     x = _state(u=5.0, r=0.2)
-    dx, du = comp.offsets(x[None])
+    dx, du = comp.offsets(x[None], None, 5.0 * 0.2)
     assert math.isclose(dx[0, K["phi"]], 5.0 * 0.2 / model.A[K["v"], K["phi"]], rel_tol=1e-15)
     assert dx[0, K["phi"]] > 0.0  # banked into a right turn
     assert np.array_equal(du, np.zeros((1, 4)))  # no collective: q u = 0 at level
+    assert np.array_equal(comp.offsets(x[None])[0], np.zeros((1, 11)))
 
 
 def test_the_heading_rate_the_gains_see_is_the_euler_rate(comp, model, hover):
@@ -323,6 +328,32 @@ def test_the_law_takes_the_offsets_at_the_predicted_state_and_none_without_a_del
                 dx0, du0 = comp.offsets(x)
                 assert np.abs(du - du0).max() > 1e-3 and np.abs(dx - dx0).max() > 1e-3
             s_plain.eta, s_plain.xi = s_law.eta.copy(), s_law.xi.copy()  # one replica and integrators for both
+
+
+def test_the_law_takes_the_commanded_turn_from_the_two_newest_heading_references(comp, model, rng):
+    """raw(compensated) - raw(plain) = du - K_x dx of the offsets with turn = wrap(psi_k - psi_{k-1}) / dt u_ref.
+
+    The heading reference crosses pi (a wrapped sample is 0.02 rad on, not 2 pi back); the first command has no
+    sample before it (no turn); without a tracked heading there is none either.
+    """
+    Kg, L = _gains(rng)
+    dt = 0.01
+    headings = [3.10, 3.12, 3.14, wrap_angle(3.16), wrap_angle(3.18)]
+    for psi, expect_turn in (((3, 10), True), (None, False)):
+        plain = ControlLaw(Kg, L, IDX, dt, np.zeros(4), (0,), None, psi)
+        law = replace(plain, kinematics=comp)
+        s_plain, s_law = plain.start(1), law.start(1)
+        turns = []
+        for k, heading in enumerate(headings):
+            x = MANOEUVRE + rng.normal(0.0, 0.05, 11)
+            r = np.array([[4.0 + 0.1 * k, 1.0, 1.5, heading]])
+            a, b = plain.step(s_plain, x[None], r), law.step(s_law, x[None], r)
+            turn = 0.0 if k == 0 or not expect_turn else 0.02 / dt * r[0, 0]  # the wrapped step too
+            turns.append(turn)
+            dx, du = comp.offsets(b.x, None, turn)
+            np.testing.assert_allclose(b.raw - a.raw, du - dx @ Kg[:, :11].T, rtol=0.0, atol=1e-12)
+            s_plain.xi = s_law.xi.copy()
+        assert bool(max(turns) > 5.0) is expect_turn  # 2 rad/s at 4 m/s and more
 
 
 def test_compensation_is_off_by_default_and_on_from_the_parameter_about_the_hover_trim(model, hover):

@@ -11,18 +11,22 @@ directly, as dynamic inversion does:
   model; on the consistent design it is the nonlinear model's own), and the pedal that holds that collective's
   yaw torque, ``du_ped = -B[r, col] / B[r, ped] du_col``;
 * ``v``: no input acts on it alone (the lateral force comes with a rolling moment), so the gains are given the
-  roll the remainder needs, ``phi_seen = phi + N_v / A[v, phi]`` (turn coordination: ``r u / g`` in a turn), as
+  roll the remainder needs, ``phi_seen = phi + N_v / A[v, phi]``, as
   :class:`heli_lmi_ros.runtime.law.TrimSchedule` gives them the trim attitude; ``u`` likewise the pitch,
-  ``theta_seen = theta + N_u / A[u, theta]``;
+  ``theta_seen = theta + N_u / A[u, theta]``. v's ``-r u`` is taken from the reference, the turn commanded
+  (``turn``: the heading reference's rate times the forward-speed reference; turn coordination as a feedforward,
+  ``r u / g`` of bank in a level turn): from the measured yaw rate it fed the gusts' yaw rate into the roll the
+  gains see, ``u / g`` rad per rad/s at speed, and lost control in moderate turbulence (``doc/nonlinear.md``);
 * ``psi``: the gains are given the yaw rate whose linear-model heading rate is the measured one,
   ``r_seen = r + N_psi / A[psi, r]``.
 
 Each remainder ``N`` is the term's value minus its first-order expansion about the hover trim (the operating
 point the controller's state is measured from), so it is zero there with a zero Jacobian; with a trim schedule its
-value at the scheduled trim attitude, which the trim map's inputs already hold, is subtracted too. Left out: the
-rotation terms with the fast roll and pitch rates through an attitude offset or with the lateral velocity
-(``-p v`` in ``w_dot``, ``p w`` in ``v_dot``, ``r v - q w`` in ``u_dot``): cancelled a servo lag and 40 ms late,
-they destabilised the paper scenario on the nonlinear plant (``doc/nonlinear.md``).
+value at the scheduled trim attitude, which the trim map's inputs already hold, is subtracted too. Left out of the
+state's remainders: the rotation terms with the fast roll and pitch rates through an attitude offset or with the
+lateral velocity (``-p v`` in ``w_dot``, ``p w`` in ``v_dot``, ``r v - q w`` in ``u_dot``): cancelled a servo lag and
+40 ms late, they destabilised the paper scenario on the nonlinear plant (``doc/nonlinear.md``); and ``-r u``, which
+the reference gives.
 
 The offsets reach the airframe a transport delay after the state they are computed from. The law
 (:class:`heli_lmi_ros.runtime.law.ControlLaw`) therefore takes them at the state its sampled design closed loop
@@ -102,7 +106,9 @@ class KinematicCompensation:
         )
 
     def remainders(self, x: np.ndarray, base: np.ndarray | None = None) -> np.ndarray:
-        """Return the cancelled remainders ``[N_u, N_v, N_w, N_psi]`` (N, 4): m/s^2 and rad/s.
+        """Return the cancelled remainders ``[N_u, N_v, N_w, N_psi]`` (N, 4) of the state: m/s^2 and rad/s.
+
+        v's ``-r u`` is not among them: :meth:`offsets` takes it from the reference.
 
         Parameters
         ----------
@@ -122,15 +128,19 @@ class KinematicCompensation:
         _, ct0, sf0, cf0 = self._trig0
         hover = (q * sf0 + r * cf0) / ct0  # its linearisation
         heading = (q * np.sin(roll) + r * np.cos(roll)) / np.cos(pitch) - hover
-        return np.column_stack([grav[:, 0], grav[:, 1] - r * u, grav[:, 2] + q * u, heading])
+        return np.column_stack([grav[:, 0], grav[:, 1], grav[:, 2] + q * u, heading])
 
-    def offsets(self, x: np.ndarray, base: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    def offsets(
+        self, x: np.ndarray, base: np.ndarray | None = None, turn: np.ndarray | float = 0.0
+    ) -> tuple[np.ndarray, np.ndarray]:
         """Return the state offset ``dx`` (N, n) the gains see taken away and the command offset ``du`` (N, m).
 
-        x and base as in :meth:`remainders`. The gains see ``x - dx``: an offset ``-N / a`` on the state whose
+        x and base as in :meth:`remainders`; ``turn`` (N,) or scalar, m/s^2: the commanded yaw rate times forward
+        speed, whose ``-turn`` joins v's remainder. The gains see ``x - dx``: an offset ``-N / a`` on the state whose
         design-model entry ``a`` the remainder's rate has makes that row's ``a x_seen`` include the remainder.
         """
         rem, k = self.remainders(x, base), self.k
+        rem[:, 1] -= turn
         dx, du = np.zeros((len(x), self.n)), np.zeros((len(x), self.m))
         dx[:, k["theta"]] = -rem[:, 0] / self.a_u
         dx[:, k["phi"]] = -rem[:, 1] / self.a_v

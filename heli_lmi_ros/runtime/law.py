@@ -26,7 +26,9 @@ the one-loop step on Python floats, bit for bit :meth:`ControlLaw.step` at N = 1
 * with a kinematic compensation (:class:`heli_lmi_ros.runtime.kinematics.KinematicCompensation`, off by default),
   the law adds its command offset and takes its state offset from the measured state as well, beyond their
   values at the scheduled trim attitude, both taken at the state the design closed loop predicts one transport
-  delay on (when a command sent now reaches the servos); the replica follows the command without it too.
+  delay on (when a command sent now reaches the servos), with the turn commanded by the reference (the heading
+  reference's rate over the newest two samples times the forward-speed reference); the replica follows the command
+  without it too.
 
 Loops that share one reference (the campaign's N models) may be given it as one row (1, p): the reference, its
 history and the taps are then kept and computed once, and broadcast to the N loops, which changes no value.
@@ -217,6 +219,9 @@ class LawState:
         Replica of the servo and delay states (n_eta = 0 for gains of the ideal loop).
     r : ndarray, shape (N, p) or (1, p), or None
         The newest reference sample, as received (absolute heading); one row when the N loops share it.
+    previous : ndarray, shape (N, p) or (1, p), or None
+        The sample before the newest, as received (None until a second one): the kinematic compensation's
+        commanded turn.
     history : ndarray, shape (lags[-1], N, p) or (lags[-1], 1, p), or None
         The samples before it, newest first, as received; None until the first command, which fills it with
         the reference then held.  A view of ``buffer``.
@@ -232,6 +237,7 @@ class LawState:
     xi: np.ndarray
     eta: np.ndarray
     r: np.ndarray | None = None
+    previous: np.ndarray | None = None
     history: np.ndarray | None = None
     origin: np.ndarray | None = None
     buffer: np.ndarray | None = None
@@ -360,8 +366,27 @@ class ControlLaw:
         if prediction is not None:
             M, G = prediction
             x = x + matvec(M, np.concatenate([x if dx is None else x - dx, s.eta, s.xi], axis=1)) + matvec(G, r)
-        kdx, kdu = self.kinematics.offsets(x, None if dx is None else self.trim.attitude(r, dx))
+        kdx, kdu = self.kinematics.offsets(x, None if dx is None else self.trim.attitude(r, dx), self._turn(s))
         return (kdx, kdu) if dx is None else (dx + kdx, du + kdu)
+
+    @functools.cached_property
+    def _turn_references(self) -> tuple[int, int] | None:
+        """Return the reference indices of the forward speed and the heading, None unless both are tracked."""
+        if self.psi is None or self.kinematics is None or self.kinematics.k["u"] not in self.tracked:
+            return None
+        return int(np.flatnonzero(self.tracked == self.kinematics.k["u"])[0]), self.psi[0]
+
+    def _turn(self, s: LawState) -> np.ndarray | float:
+        """Return the commanded yaw rate times forward speed (N,) or (1,), m/s^2: 0 without both or one sample.
+
+        The heading reference's rate is the difference of its two newest samples (wrapped to (-pi, pi]) over the
+        period: one sample a period, as the taps assume.
+        """
+        refs = self._turn_references
+        if refs is None or s.previous is None:
+            return 0.0
+        j_u, j_psi = refs
+        return wrap_angle(s.r[:, j_psi] - s.previous[:, j_psi]) / self.dt * s.r[:, j_u]
 
     def _heading(self, s: LawState, x: np.ndarray, r: np.ndarray) -> None:
         """Unwrap x's heading to within pi of r's and take both from the origin, in place."""
@@ -410,7 +435,7 @@ class ControlLaw:
             s.start -= 1
             s.history = s.buffer[s.start : s.start + H]
             s.history[0] = s.r
-        s.r = np.array(r, dtype=float)
+        s.previous, s.r = s.r, np.array(r, dtype=float)
 
     def step(self, s: LawState, x: np.ndarray, r: np.ndarray | None = None) -> LawStep:
         """Compute the commands of N loops from the newest reference and advance their state by one period.
