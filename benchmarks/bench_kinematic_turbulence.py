@@ -1,4 +1,4 @@
-"""The kinematic compensation in turbulence: does it keep control where the loop without it does?
+"""The kinematic compensation in turbulence: whether it keeps control where the loop without it does.
 
 Run: python benchmarks/bench_kinematic_turbulence.py [--seeds N] [--level moderate]
 
