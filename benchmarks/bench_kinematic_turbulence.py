@@ -13,10 +13,8 @@ from __future__ import annotations
 
 import argparse
 import os
-import platform
 
-import numpy as np
-from machine import cpu_model
+from machine import banner
 
 from heli_lmi_ros.pipeline import build_design, run_synthesis
 from heli_lmi_ros.settings import validate
@@ -31,10 +29,7 @@ def main() -> None:
     ap.add_argument("--seeds", type=int, default=10, help="turbulence and noise seeds")
     ap.add_argument("--level", default="moderate", choices=("light", "moderate", "severe"))
     args = ap.parse_args()
-    print(
-        f"machine: {cpu_model()}, {os.cpu_count()} CPU(s), {platform.platform()}, Python {platform.python_version()}, "
-        f"numpy {np.__version__}; load average before {os.getloadavg()}"
-    )
+    print(banner())
     base = {"sim_rate": 1000.0, "design_model": "nonlinear_hover"}
     design = build_design(validate(base))
     pre = run_synthesis(design, arbitrary_references=False)

@@ -22,13 +22,12 @@ from __future__ import annotations
 
 import argparse
 import os
-import platform
 import statistics
 import time
 from collections.abc import Callable
 
 import numpy as np
-from machine import cpu_model
+from machine import banner
 
 from heli_lmi_ros.model.trim import trim
 from heli_lmi_ros.pipeline import build_design, run_synthesis
@@ -83,10 +82,7 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=3, help="timed single runs before and after (median reported)")
     ap.add_argument("--sim-rate", type=float, default=None, help="plant integration rate, Hz (default: the settings')")
     args = ap.parse_args()
-    print(
-        f"machine: {cpu_model()}, {os.cpu_count()} CPU(s), {platform.platform()}, Python {platform.python_version()}, "
-        f"numpy {np.__version__}; load average before {os.getloadavg()}"
-    )
+    print(banner())
     rate = {} if args.sim_rate is None else {"sim_rate": args.sim_rate}
     params = validate({**rate, "plant_model": "nonlinear", "uncertainty_bounds": [args.bound]})
     design = build_design(params)

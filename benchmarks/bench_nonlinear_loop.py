@@ -32,7 +32,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import platform
 import statistics
 import tempfile
 import time
@@ -40,7 +39,7 @@ from pathlib import Path
 
 import numpy as np
 import yaml
-from machine import cpu_model
+from machine import banner
 
 from heli_lmi_ros.core.reference import paper_scenario
 from heli_lmi_ros.model.hover import HeliModel
@@ -80,10 +79,7 @@ def main() -> None:
         help="also the design-model and trim-feedforward rows (two more syntheses, the trim map)",
     )
     args = ap.parse_args()
-    print(
-        f"machine: {cpu_model()}, {os.cpu_count()} CPU(s), {platform.platform()}, Python {platform.python_version()}, "
-        f"numpy {np.__version__}; load average before {os.getloadavg()}"
-    )
+    print(banner())
     linear = validate({"sim_rate": args.sim_rate})
     nonlinear = validate({"sim_rate": args.sim_rate, "plant_model": "nonlinear", "odom_rate": args.odom_rate})
     design = build_design(linear)

@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import os
 import platform
 from pathlib import Path
+
+import numpy as np
 
 
 def cpu_model() -> str:
@@ -15,3 +18,11 @@ def cpu_model() -> str:
     except OSError:
         pass
     return platform.processor() or "unknown CPU"
+
+
+def banner() -> str:
+    """Return the line a benchmark prints first: CPU, cores, platform, Python, numpy and the load average now."""
+    return (
+        f"machine: {cpu_model()}, {os.cpu_count()} CPU(s), {platform.platform()}, Python {platform.python_version()}, "
+        f"numpy {np.__version__}; load average before {os.getloadavg()}"
+    )
