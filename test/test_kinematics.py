@@ -20,6 +20,7 @@ from heli_lmi_ros.runtime.controller import Controller
 from heli_lmi_ros.runtime.kinematics import KinematicCompensation, kinematics_from_params
 from heli_lmi_ros.runtime.law import ActuatorReplica, ControlLaw, TrimSchedule, wrap_angle
 from heli_lmi_ros.settings import validate
+from heli_lmi_ros.sim.embedded import run_closed_loop
 
 K = {name: i for i, name in enumerate(STATE_NAMES)}
 TRACKED = ["u", "v", "w", "psi"]
@@ -379,3 +380,26 @@ def test_a_run_with_the_compensation_replays_exactly(tmp_path):
     """The run's controller (with the compensation) is the one replay rebuilds from the same config: difference 0."""
     values = {"plant_model": "nonlinear", "duration": 3.0, "kinematic_compensation": True}
     assert_replays_exactly_and_not_without(tmp_path, values, {"kinematic_compensation": False}, 1e-6)
+
+
+@pytest.mark.slow
+def test_the_option_keeps_control_in_turbulence_where_the_measured_turn_lost_it():
+    """Moderate turbulence and odometry noise, seed 8, 500 Hz: no command beyond +-1 (peak 0.62).
+
+    With v's -r u from the measured yaw rate the same run clipped 1262 of its 2001 commands (peak |u| 798): the
+    gusts' yaw rate fed into the roll the gains see (doc/nonlinear.md, benchmarks/bench_kinematic_turbulence.py).
+    """
+    values = {
+        "sim_rate": 500.0,
+        "design_model": "nonlinear_hover",
+        "plant_model": "nonlinear",
+        "trim_feedforward": True,
+        "kinematic_compensation": True,
+        "turbulence_level": "moderate",
+        "turbulence_seed": 8,
+        "odom_noise_std": [0.05, 0.05, 0.05, 0.01, 0.01, 0.01, 0.005, 0.005, 0.005],
+        "odom_noise_seed": 8,
+    }
+    summary = run_closed_loop(validate(values)).summary
+    assert summary["clipped_samples"] == 0
+    assert max(summary["peak_abs_command"].values()) < 1.0
