@@ -16,8 +16,8 @@ from heli_lmi_ros.core.metrics import step_metrics
 from heli_lmi_ros.errors import ConfigError
 from heli_lmi_ros.pipeline import build_design
 from heli_lmi_ros.runtime.plant import Plant
-from heli_lmi_ros.settings import validate
-from heli_lmi_ros.sim.embedded import rate_ratio, run_closed_loop
+from heli_lmi_ros.settings import rate_ratio, validate
+from heli_lmi_ros.sim.embedded import run_closed_loop
 
 
 @pytest.fixture(scope="module")

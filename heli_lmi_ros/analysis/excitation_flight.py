@@ -37,7 +37,7 @@ from heli_lmi_ros.runtime.controller import Controller
 from heli_lmi_ros.runtime.diagnostics import ERROR, OK
 from heli_lmi_ros.runtime.disturbances import Air, OdometrySensor
 from heli_lmi_ros.runtime.plant import ActuatedPlant, Plant
-from heli_lmi_ros.sim.embedded import rate_ratio
+from heli_lmi_ros.settings import rate_ratio
 from heli_lmi_ros.sim.nonlinear_plant import NonlinearPlant
 
 NS = 1_000_000_000

@@ -59,7 +59,7 @@ from heli_lmi_ros.pipeline import Design
 from heli_lmi_ros.runtime.law import ActuatorReplica, ControlLaw
 from heli_lmi_ros.runtime.plant import NS
 from heli_lmi_ros.scenario_file import scenario_from
-from heli_lmi_ros.sim.embedded import rate_ratio
+from heli_lmi_ros.settings import rate_ratio
 from heli_lmi_ros.sim.nonlinear_plant import BatchNonlinearPlant, batch_heli, hover, next_arrival, take_arrived
 
 _I = {name: k for k, name in enumerate(STATE_NAMES)}
