@@ -25,7 +25,8 @@ each with the trim-map feedforward (``trim_feedforward``), every one against its
 feedforward off: the design's nominal response), and each with the kinematic compensation
 (``kinematic_compensation``, :mod:`heli_lmi_ros.runtime.kinematics`); the consistent design with the feedforward, with
 and without the compensation, also at steps x0.5, x0.1 and on some channels only (one at a time, and pairs: where the
-channels couple).
+channels couple). Last, per design model, the LMI design against the LQI of the loop that flies
+(:func:`heli_lmi_ros.design.lqi.flying_lqi`) with the same options: absolute figures beside the ratios.
 """
 
 from __future__ import annotations
@@ -42,9 +43,10 @@ import yaml
 from machine import banner
 
 from heli_lmi_ros.core.reference import paper_scenario
+from heli_lmi_ros.design.lqi import flying_lqi
 from heli_lmi_ros.model.hover import HeliModel
 from heli_lmi_ros.model.trim import linearise, trim
-from heli_lmi_ros.pipeline import build_design, run_synthesis
+from heli_lmi_ros.pipeline import build_design, certify_gains, run_synthesis
 from heli_lmi_ros.runtime.plant import Plant
 from heli_lmi_ros.settings import validate
 from heli_lmi_ros.sim.embedded import RunResult, run_closed_loop
@@ -128,6 +130,7 @@ def main() -> None:
     _diagnosis(linear, nonlinear, design, pre, res_lin, args.sim_rate)
     if args.designs:
         _designs(args.sim_rate)
+        _against_lqi(args.sim_rate)
 
 
 def _diagnosis(linear: dict, nonlinear: dict, design, pre, res_lin: RunResult, sim_rate: float) -> None:
@@ -292,6 +295,71 @@ def _designs(sim_rate: float) -> None:
                 + "; nonlinear peak |u| "
                 + ", ".join(f"{k} {v:.3f}" for k, v in peak.items())
                 + f"; clipped samples {nl.summary['clipped_samples']}; nonlinear run {cpu:.1f} s CPU, trim map in"
+            )
+
+
+#: The controller options the LQI rows fly both designs with, cumulatively.
+_OPTIONS = (
+    ("nothing", {}),
+    ("trim feedforward", {"trim_feedforward": True}),
+    ("trim feedforward + kinematic compensation", {"trim_feedforward": True, "kinematic_compensation": True}),
+)
+
+
+def _against_lqi(sim_rate: float) -> None:
+    """Print the LMI tracking design against the LQI of the loop that flies, linear and nonlinear, per design model.
+
+    The LQI (:func:`heli_lmi_ros.design.lqi.flying_lqi`: Riccati, the same margins and actuator authority, L = 0) is
+    what an engineer would fly instead; a ratio to a design's own linear plant rewards a design that tracks badly
+    there, so the absolute figures of both are printed beside the ratios.
+    """
+    print(
+        "\nAgainst the LQI of the loop that flies (Riccati, same margins and authority, L = 0): ∫(e/c)² s on the own "
+        "linear plant, on the nonlinear plant (its ratio to the linear), and LQI / LMI on the nonlinear plant"
+    )
+    for model_key in ("packaged", "nonlinear_hover"):
+        base = {"sim_rate": sim_rate, "design_model": model_key}
+        design = build_design(validate(base))
+        lmi = run_synthesis(design, arbitrary_references=False)
+        lqi = certify_gains(design, flying_lqi(design), arbitrary_references=False)
+        assert lmi[0].ok and lqi[0].ok, (lmi[0].reason, lqi[0].reason)
+        names = design.system.tracked
+        print(
+            f"\ndesign model {model_key}: LMI {lmi[0].status}, LQI {lqi[0].status} (integral weight "
+            f"{lqi[0].report['integral_weight']:.3g})"
+        )
+        print("| controller options | gains | " + " | ".join(names) + " | peak |e|/c " + " ".join(names) + " |")
+        print("|---|---|" + "---|" * len(names) + "---|")
+        nonlinear: dict[str, dict[str, RunResult]] = {}
+        for gains_label, pre in (("LMI", lmi), ("LQI", lqi)):
+            lin = run_closed_loop(validate(base), None, design, pre).summary["tracking"]
+            print(
+                f"| (linear plant) | {gains_label} | "
+                + " | ".join(f"{lin[n]['ise_norm_s']:.2e}" for n in names)
+                + " | "
+                + " ".join(f"{lin[n]['peak_error_norm']:.3f}" for n in names)
+                + " |"
+            )
+            for label, extra in _OPTIONS:
+                res = run_closed_loop(validate({**base, **extra, "plant_model": "nonlinear"}), None, design, pre)
+                nonlinear.setdefault(label, {})[gains_label] = res
+                t = res.summary["tracking"]
+                print(
+                    f"| {label} | {gains_label} | "
+                    + " | ".join(
+                        f"{t[n]['ise_norm_s']:.2e} ({t[n]['ise_norm_s'] / lin[n]['ise_norm_s']:.2f}x)" for n in names
+                    )
+                    + " | "
+                    + " ".join(f"{t[n]['peak_error_norm']:.3f}" for n in names)
+                    + f" | clipped {res.summary['clipped_samples']}"
+                )
+        for label, runs in nonlinear.items():
+            a, b = runs["LMI"].summary["tracking"], runs["LQI"].summary["tracking"]
+            print(
+                f"nonlinear, {label}: LQI / LMI ∫(e/c)² "
+                + ", ".join(f"{n} {b[n]['ise_norm_s'] / a[n]['ise_norm_s']:.1f}" for n in names)
+                + "; peak "
+                + ", ".join(f"{n} {b[n]['peak_error_norm'] / a[n]['peak_error_norm']:.2f}" for n in names)
             )
 
 

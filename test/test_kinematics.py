@@ -11,11 +11,13 @@ import yaml
 from models import assert_one_loop_step_is_batch_step, assert_replays_exactly_and_not_without
 
 from heli_lmi_ros import cli
+from heli_lmi_ros.design.lqi import flying_lqi
 from heli_lmi_ros.errors import ConfigError
 from heli_lmi_ros.model.actuators import ActuatorModel
 from heli_lmi_ros.model.hover import STATE_NAMES, default_model_path, load_model
 from heli_lmi_ros.model.nonlinear import linear_derivative
 from heli_lmi_ros.model.trim import TrimMap, hover_linear_model, load_nonlinear, trim
+from heli_lmi_ros.pipeline import build_design, certify_gains, run_synthesis
 from heli_lmi_ros.runtime.controller import Controller
 from heli_lmi_ros.runtime.kinematics import KinematicCompensation, kinematics_from_params
 from heli_lmi_ros.runtime.law import ActuatorReplica, ControlLaw, TrimSchedule, wrap_angle
@@ -403,3 +405,26 @@ def test_the_option_keeps_control_in_turbulence_where_the_measured_turn_lost_it(
     summary = run_closed_loop(validate(values)).summary
     assert summary["clipped_samples"] == 0
     assert max(summary["peak_abs_command"].values()) < 1.0
+
+
+@pytest.mark.slow
+def test_on_the_nonlinear_paper_run_the_options_improve_every_channel_and_beat_the_lqi_of_the_loop_that_flies():
+    """Consistent design, paper scenario on the nonlinear plant at 500 Hz: ∫(e/c)² and peak |e|/c of every channel.
+
+    Trim feedforward + compensation against neither (at 1 kHz: ∫ u 3.6e-3 against 4.2e-3, v 2.6e-3 / 3.7e-2,
+    w 1.1e-3 / 5.7e-2, psi 1.6e-3 / 3.3e-2), and against the LQI of the loop that flies with the same options
+    (0.75, 0.85, 0.27, 1.5: the LQI has no reference feedforward; benchmarks/bench_nonlinear_loop.py).
+    """
+    base = {"sim_rate": 500.0, "design_model": "nonlinear_hover", "plant_model": "nonlinear"}
+    options = {"trim_feedforward": True, "kinematic_compensation": True}
+    design = build_design(validate(base))
+    lmi = run_synthesis(design, arbitrary_references=False)
+    lqi = certify_gains(design, flying_lqi(design), arbitrary_references=False)
+    assert lmi[0].ok and lqi[0].ok
+    best, plain, other = (
+        run_closed_loop(validate(values), None, design, gains).summary["tracking"]
+        for values, gains in (({**base, **options}, lmi), (base, lmi), ({**base, **options}, lqi))
+    )
+    for n in design.system.tracked:
+        for key in ("ise_norm_s", "peak_error_norm"):
+            assert best[n][key] < plain[n][key] and best[n][key] < other[n][key], (n, key)
