@@ -25,8 +25,9 @@ each with the trim-map feedforward (``trim_feedforward``), every one against its
 feedforward off: the design's nominal response), and each with the kinematic compensation
 (``kinematic_compensation``, :mod:`heli_lmi_ros.runtime.kinematics`); the consistent design with the feedforward, with
 and without the compensation, also at steps x0.5, x0.1 and on some channels only (one at a time, and pairs: where the
-channels couple). Last, per design model, the LMI design against the LQI of the loop that flies
-(:func:`heli_lmi_ros.design.lqi.flying_lqi`) with the same options: absolute figures beside the ratios.
+channels couple), and the largest scale of the steps at which it meets the goal. Last, per design model, the LMI
+design against the LQI of the loop that flies (:func:`heli_lmi_ros.design.lqi.flying_lqi`) with the same options:
+absolute figures beside the ratios.
 """
 
 from __future__ import annotations
@@ -41,6 +42,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 from machine import banner
+from scipy.optimize import brentq
 
 from heli_lmi_ros.core.reference import paper_scenario
 from heli_lmi_ros.design.lqi import flying_lqi
@@ -130,6 +132,7 @@ def main() -> None:
     _diagnosis(linear, nonlinear, design, pre, res_lin, args.sim_rate)
     if args.designs:
         _designs(args.sim_rate)
+        _goal_scale(args.sim_rate)
         _against_lqi(args.sim_rate)
 
 
@@ -296,6 +299,46 @@ def _designs(sim_rate: float) -> None:
                 + ", ".join(f"{k} {v:.3f}" for k, v in peak.items())
                 + f"; clipped samples {nl.summary['clipped_samples']}; nonlinear run {cpu:.1f} s CPU, trim map in"
             )
+
+
+def _goal_scale(sim_rate: float, bracket: tuple[float, float] = (0.1, 0.5)) -> None:
+    """Print the largest scale of the paper's steps at which the best design meets the 1.5x goal on every figure.
+
+    The worst of the eight ratios (∫(e/c)² and peak of each channel, nonlinear over own linear) as a function of
+    the scale, solved for the goal by :func:`scipy.optimize.brentq` inside ``bracket`` (0.01 in the scale).
+    """
+    label = _BEST[-1]
+    extra = _DESIGNS[label]
+    base = {"sim_rate": sim_rate, "design_model": extra["design_model"]}
+    design = build_design(validate(base))
+    pre = run_synthesis(design, arbitrary_references=False)
+    names = design.system.tracked
+    lin = run_closed_loop(validate(base), None, design, pre).summary["tracking"]  # amplitude-free: a linear plant
+    scenario = paper_scenario(len(names))
+    worst: dict[float, tuple[float, str]] = {}
+    with tempfile.TemporaryDirectory() as d:
+
+        def excess(scale: float) -> float:
+            path = _scenario_file(Path(d), f"x{scale}", scale * scenario.targets[0], scenario.duration, 1.0)
+            nl = run_closed_loop(
+                validate({**base, **extra, "plant_model": "nonlinear", "scenario": path}), None, design, pre
+            ).summary["tracking"]
+            ratios = {
+                f"{n} {k}": nl[n][key] / lin[n][key]
+                for n in names
+                for k, key in (("∫", "ise_norm_s"), ("peak", "peak_error_norm"))
+            }
+            which = max(ratios, key=ratios.get)
+            worst[scale] = (ratios[which], which)
+            return ratios[which] - GOAL_RATIO
+
+        scale = brentq(excess, *bracket, xtol=0.01)
+    target = ", ".join(f"{n} {v:.3g}" for n, v in zip(names, scale * scenario.targets[0], strict=True))
+    print(
+        f"\n{label}: the {GOAL_RATIO}x goal holds up to the paper's steps x{scale:.2f} ({target}; SI), where "
+        f"{worst[scale][1]} reaches it; worst ratio at each scale tried: "
+        + ", ".join(f"x{s:.3f} {w:.2f} ({n})" for s, (w, n) in sorted(worst.items()))
+    )
 
 
 #: The controller options the LQI rows fly both designs with, cumulatively.
