@@ -33,6 +33,7 @@ absolute figures beside the ratios.
 from __future__ import annotations
 
 import argparse
+import functools
 import os
 import statistics
 import tempfile
@@ -249,10 +250,18 @@ def _scenario_file(d: Path, label: str, target: np.ndarray, duration: float, t: 
     return str(path)
 
 
+@functools.cache
+def _synthesised(model_key: str) -> tuple:
+    """Return the default design on the ``design_model`` named and its (gains, certificates), made once a run."""
+    design = build_design(validate({"design_model": model_key}))
+    pre = run_synthesis(design, arbitrary_references=False)
+    assert pre[0].ok, pre[0].reason
+    return design, pre
+
+
 def _designs(sim_rate: float) -> None:
     """Print the per-channel ratios, nonlinear over own linear plant, of each design of :data:`_DESIGNS`."""
     print("\nDesigns: ∫(e/c)² and peak |e|/c, nonlinear plant over the design's own linear plant (feedforward off)")
-    built: dict[str, tuple] = {}
     with tempfile.TemporaryDirectory() as d:
         scenario = paper_scenario(4)
         t0, target = float(scenario.times[0]), scenario.targets[0]
@@ -269,11 +278,7 @@ def _designs(sim_rate: float) -> None:
             base = {"sim_rate": sim_rate, "design_model": model_key}
             if tgt is not None:
                 base["scenario"] = _scenario_file(Path(d), steps.replace(" ", "_"), tgt, scenario.duration, t0)
-            if model_key not in built:
-                design = build_design(validate(base))
-                built[model_key] = (design, run_synthesis(design, arbitrary_references=False))
-            design, pre = built[model_key]
-            assert pre[0].ok, pre[0].reason
+            design, pre = _synthesised(model_key)
             lin = run_closed_loop(validate(base), None, design, pre)
             t_start = time.process_time()
             nl = run_closed_loop(validate({**base, **extra, "plant_model": "nonlinear"}), None, design, pre)
@@ -310,8 +315,7 @@ def _goal_scale(sim_rate: float, bracket: tuple[float, float] = (0.1, 0.5)) -> N
     label = _BEST[-1]
     extra = _DESIGNS[label]
     base = {"sim_rate": sim_rate, "design_model": extra["design_model"]}
-    design = build_design(validate(base))
-    pre = run_synthesis(design, arbitrary_references=False)
+    design, pre = _synthesised(base["design_model"])
     names = design.system.tracked
     lin = run_closed_loop(validate(base), None, design, pre).summary["tracking"]  # amplitude-free: a linear plant
     scenario = paper_scenario(len(names))
@@ -362,17 +366,18 @@ def _against_lqi(sim_rate: float) -> None:
     )
     for model_key in ("packaged", "nonlinear_hover"):
         base = {"sim_rate": sim_rate, "design_model": model_key}
-        design = build_design(validate(base))
-        lmi = run_synthesis(design, arbitrary_references=False)
+        design, lmi = _synthesised(model_key)
         lqi = certify_gains(design, flying_lqi(design), arbitrary_references=False)
-        assert lmi[0].ok and lqi[0].ok, (lmi[0].reason, lqi[0].reason)
+        assert lqi[0].ok, lqi[0].reason
         names = design.system.tracked
         print(
             f"\ndesign model {model_key}: LMI {lmi[0].status}, LQI {lqi[0].status} (integral weight "
             f"{lqi[0].report['integral_weight']:.3g})"
         )
-        print("| controller options | gains | " + " | ".join(names) + " | peak |e|/c " + " ".join(names) + " |")
-        print("|---|---|" + "---|" * len(names) + "---|")
+        print(
+            "| controller options | gains | " + " | ".join(names) + f" | peak \\|e\\|/c {', '.join(names)} | clipped |"
+        )
+        print("|---|---|" + "---|" * len(names) + "---|---|")
         nonlinear: dict[str, dict[str, RunResult]] = {}
         for gains_label, pre in (("LMI", lmi), ("LQI", lqi)):
             lin = run_closed_loop(validate(base), None, design, pre).summary["tracking"]
@@ -380,8 +385,8 @@ def _against_lqi(sim_rate: float) -> None:
                 f"| (linear plant) | {gains_label} | "
                 + " | ".join(f"{lin[n]['ise_norm_s']:.2e}" for n in names)
                 + " | "
-                + " ".join(f"{lin[n]['peak_error_norm']:.3f}" for n in names)
-                + " |"
+                + ", ".join(f"{lin[n]['peak_error_norm']:.3f}" for n in names)
+                + " | |"
             )
             for label, extra in _OPTIONS:
                 res = run_closed_loop(validate({**base, **extra, "plant_model": "nonlinear"}), None, design, pre)
@@ -393,8 +398,8 @@ def _against_lqi(sim_rate: float) -> None:
                         f"{t[n]['ise_norm_s']:.2e} ({t[n]['ise_norm_s'] / lin[n]['ise_norm_s']:.2f}x)" for n in names
                     )
                     + " | "
-                    + " ".join(f"{t[n]['peak_error_norm']:.3f}" for n in names)
-                    + f" | clipped {res.summary['clipped_samples']}"
+                    + ", ".join(f"{t[n]['peak_error_norm']:.3f}" for n in names)
+                    + f" | {res.summary['clipped_samples']} |"
                 )
         for label, runs in nonlinear.items():
             a, b = runs["LMI"].summary["tracking"], runs["LQI"].summary["tracking"]
