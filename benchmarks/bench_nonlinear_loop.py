@@ -336,7 +336,12 @@ def _goal_scale(sim_rate: float, bracket: tuple[float, float] = (0.1, 0.5)) -> N
             worst[scale] = (ratios[which], which)
             return ratios[which] - GOAL_RATIO
 
-        scale = brentq(excess, *bracket, xtol=0.01)
+        try:
+            scale = brentq(excess, *bracket, xtol=0.01)
+        except ValueError:  # the goal is met, or missed, at both ends: no crossing to solve for
+            ends = ", ".join(f"x{s:g} {worst[s][0]:.2f} ({worst[s][1]})" for s in bracket)
+            print(f"\n{label}: the worst ratio does not cross {GOAL_RATIO} between the scales {bracket}: {ends}")
+            return
     target = ", ".join(f"{n} {v:.3g}" for n, v in zip(names, scale * scenario.targets[0], strict=True))
     print(
         f"\n{label}: the {GOAL_RATIO}x goal holds up to the paper's steps x{scale:.2f} ({target}; SI), where "
